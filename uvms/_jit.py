@@ -1,0 +1,60 @@
+"""numba ``njit`` with an on-disk compile cache when one can be used, and without otherwise.
+
+The compile cache (``cache=True``) lives in ``__pycache__`` next to this package. Where that
+folder is read-only (an FMU extracted into a read-only place, a system install), numba
+falls back to ``~/.cache/numba``; if that is unusable too, decorating with ``cache=True``
+raises ``RuntimeError: cannot cache function ...: no locator available``. We then point
+numba at a fresh temporary folder seeded with any shipped cache files, and as a last
+resort compile without caching (correct, only slower to start). See spec/FMI.md,
+"Speed of the core inside an FMU".
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import tempfile
+
+import numba
+
+_HERE = os.path.dirname(os.path.abspath(__file__))
+_fallback_dir: str | None = None
+
+#: How the kernels were cached in this process: "package", "temporary", "none" or "default".
+cache_mode = "package"
+
+
+def _seed_temporary_cache() -> str:
+    """A temp folder holding a copy of the shipped ``__pycache__`` numba files."""
+    global _fallback_dir
+    if _fallback_dir is None:
+        _fallback_dir = tempfile.mkdtemp(prefix="uvms-numba-")
+        shipped = os.path.join(_HERE, "__pycache__")
+        if os.path.isdir(shipped):
+            for name in os.listdir(shipped):
+                if name.endswith((".nbi", ".nbc")):
+                    try:
+                        shutil.copy2(os.path.join(shipped, name), _fallback_dir)
+                    except OSError:
+                        pass
+    return _fallback_dir
+
+
+def njit(func):
+    """Compile ``func`` with numba, caching where the file system allows it."""
+    global cache_mode
+    try:
+        return numba.njit(cache=True, fastmath=False)(func)
+    except RuntimeError:
+        pass
+    old = numba.config.CACHE_DIR
+    try:
+        numba.config.CACHE_DIR = _seed_temporary_cache()
+        compiled = numba.njit(cache=True, fastmath=False)(func)
+        cache_mode = "temporary"
+        return compiled
+    except (RuntimeError, OSError):
+        cache_mode = "none"
+        return numba.njit(cache=False, fastmath=False)(func)
+    finally:
+        numba.config.CACHE_DIR = old

@@ -1,0 +1,334 @@
+"""``Model``: the public API over the parameters, the hydrodynamics and the compiled kernels.
+
+    >>> from uvms import Model
+    >>> m = Model.from_preset("mares", rho=1025.0, drag=True, current=(0.2, 0.0, 0.0))
+    >>> zeta_dot = m.forward_dynamics(eta, zeta, tau)
+
+All methods take and return numpy float64 vectors of length ``m.ndof`` (N) in the units and
+frames of :mod:`uvms.conventions`. Bad input raises ``ValueError`` naming the argument, the
+value and what is allowed; an attitude within the margin of theta = +-90 deg raises
+``AttitudeSingularityError`` where the Euler-rate transform is needed (kinematics,
+earth-frame form, integration).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+from . import dynamics as dyn
+from .conventions import COS_THETA_MIN, AttitudeSingularityError, Rzyx
+from .hydro import cylinder_added_mass, rigid_inertia, strip_quadrature
+from .params import Environment, Preset, Scaling, check_scalar
+from .presets import get_preset
+
+_F64 = np.dtype(np.float64)
+
+
+def _rx(alpha: float) -> np.ndarray:
+    c, s = math.cos(alpha), math.sin(alpha)
+    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+
+
+def pack_parameters(preset: Preset, env: Environment, scale: Scaling) -> np.ndarray:
+    """Write the packed parameter array read by :mod:`uvms.dynamics` (layout there)."""
+    links = preset.arm.links if preset.arm is not None else ()
+    nb = 1 + len(links)
+    P = np.zeros(dyn.HDR + nb * dyn.BLK)
+    P[dyn.H_NB] = nb
+    P[dyn.H_CUR:dyn.H_CUR + 3] = env.current
+    P[dyn.H_DRAG] = 1.0 if env.drag else 0.0
+    rho = env.rho * scale.rho
+    veh = preset.vehicle
+    hydro_factor = rho / veh.rho_ref   # tabulated coefficients hold at rho_ref
+    drag_factor = hydro_factor * scale.drag
+
+    def body(j):
+        return P[dyn.HDR + j * dyn.BLK: dyn.HDR + (j + 1) * dyn.BLK]
+
+    b = body(0)
+    b[dyn.O_IRB:dyn.O_IRB + 36] = scale.mass * rigid_inertia(
+        veh.mass, np.array(veh.r_g), np.array(veh.inertia)).ravel()
+    b[dyn.O_IMA:dyn.O_IMA + 36] = scale.mass * hydro_factor * np.array(veh.added_mass).ravel()
+    b[dyn.O_W] = veh.mass * env.g
+    b[dyn.O_B] = rho * (veh.buoyancy_ratio * veh.mass / veh.rho_ref) * env.g
+    b[dyn.O_RG:dyn.O_RG + 3] = veh.r_g
+    b[dyn.O_RB:dyn.O_RB + 3] = veh.r_b
+    b[dyn.O_DLIN:dyn.O_DLIN + 6] = drag_factor * np.array(veh.D_lin)
+    b[dyn.O_DQUAD:dyn.O_DQUAD + 6] = drag_factor * np.array(veh.d_quad)
+
+    for j, link in enumerate(links, start=1):
+        b = body(j)
+        com = np.array(link.com)
+        axis = np.array(link.cyl_axis)
+        b[dyn.O_IRB:dyn.O_IRB + 36] = scale.mass * rigid_inertia(
+            link.mass, com, np.array(link.inertia)).ravel()
+        b[dyn.O_IMA:dyn.O_IMA + 36] = scale.mass * cylinder_added_mass(
+            link.cyl_radius, link.cyl_length, axis, com, rho, link.C_a).ravel()
+        if j == 1:   # DH frame 0: body axes, origin at the arm base
+            R_fix, p_fix = np.eye(3), np.array(preset.arm.base)
+        else:        # joint j rotates about z of DH frame j-1 = the parent's body frame
+            R_fix, p_fix = np.eye(3), np.zeros(3)
+        R_link = _rx(link.alpha)
+        p_link = np.array([link.a, 0.0, link.d])
+        b[dyn.O_RFIX:dyn.O_RFIX + 9] = R_fix.ravel()
+        b[dyn.O_PFIX:dyn.O_PFIX + 3] = p_fix
+        b[dyn.O_RLINK:dyn.O_RLINK + 9] = R_link.ravel()
+        b[dyn.O_PLINK:dyn.O_PLINK + 3] = p_link
+        # joint axis z of the joint frame, in body coordinates; the joint origin sits at
+        # -R_link^T p_link in the body frame, so the body origin moves with w x (R_link^T p_link)
+        z_b = R_link.T @ np.array([0.0, 0.0, 1.0])
+        b[dyn.O_S:dyn.O_S + 3] = np.cross(z_b, R_link.T @ p_link)
+        b[dyn.O_S + 3:dyn.O_S + 6] = z_b
+        b[dyn.O_W] = link.mass * env.g
+        b[dyn.O_B] = rho * (link.buoyancy_ratio * link.mass / veh.rho_ref) * env.g
+        b[dyn.O_RG:dyn.O_RG + 3] = com
+        b[dyn.O_RB:dyn.O_RB + 3] = com
+        pts, wts = strip_quadrature(link.cyl_length, axis, com)
+        b[dyn.O_AXIS:dyn.O_AXIS + 3] = axis
+        b[dyn.O_NQ] = len(wts)
+        coef = 0.5 * rho * link.C_D * (2.0 * link.cyl_radius) * scale.drag * wts
+        quad = np.column_stack([pts, coef])
+        b[dyn.O_QUAD:dyn.O_QUAD + quad.size] = quad.ravel()
+    return P
+
+
+_STATUS_TEXT = {
+    dyn.STATUS_NOT_SPD: "the mass matrix is not positive definite (a parameter is unphysical)",
+    dyn.STATUS_NONFINITE_RESULT: "the result is not finite (the state diverged)",
+}
+
+
+class Model:
+    """A vehicle(-manipulator) model: one parameter set evaluated by the compiled kernels.
+
+    Build with :meth:`from_preset`; derive the "true" plant of an uncertainty study with
+    :meth:`scaled`. Instances are immutable in their parameters; each owns a small
+    workspace, so one instance must not be used from several threads at once.
+    """
+
+    def __init__(self, preset: Preset, environment: Environment | None = None,
+                 scaling: Scaling | None = None):
+        self.preset = preset
+        self.environment = environment if environment is not None else preset.environment
+        self.scaling = scaling if scaling is not None else Scaling()
+        self.ndof = preset.ndof
+        self.nbodies = 1 + (len(preset.arm.links) if preset.arm is not None else 0)
+        self._P = pack_parameters(preset, self.environment, self.scaling)
+        self._P.setflags(write=False)
+        self._ws = np.zeros(dyn.workspace_size(self.nbodies, self.ndof))
+        self._zeros = np.zeros(self.ndof)
+        self._zeros.setflags(write=False)
+        self._shape = (self.ndof,)
+        self.tau_max = np.array(preset.tau_max)
+        self.tau_max.setflags(write=False)
+
+    # ---- construction ------------------------------------------------------------------
+    @classmethod
+    def from_preset(cls, name: str, *, rho: float | None = None, g: float | None = None,
+                    drag: bool | None = None, current=None, mass_scale: float = 1.0,
+                    rho_scale: float = 1.0, drag_scale: float = 1.0) -> "Model":
+        """A model of a named preset (``"mares"`` or ``"jason_puma"``) with overrides.
+
+        Parameters
+        ----------
+        rho : water density, kg/m^3 (>= 0; 0 = rigid bodies in vacuum). Default 1025.
+        g : gravity, m/s^2 (>= 0). Default 9.81.
+        drag : evaluate vehicle and link drag. Default True.
+        current : NED current velocity (3,), m/s. Default zero.
+        mass_scale, rho_scale, drag_scale : see :class:`uvms.params.Scaling`.
+        """
+        preset = get_preset(name)
+        changes = {k: v for k, v in (("rho", rho), ("g", g), ("drag", drag),
+                                     ("current", current)) if v is not None}
+        env = dataclasses.replace(preset.environment, **changes)
+        return cls(preset, env, Scaling(mass=mass_scale, rho=rho_scale, drag=drag_scale))
+
+    def scaled(self, *, mass: float = 1.0, rho: float = 1.0, drag: float = 1.0) -> "Model":
+        """A copy whose inertia, density and drag are multiplied by the given factors
+        (on top of this model's own scaling)."""
+        s = Scaling(mass=self.scaling.mass * check_scalar("mass", mass, positive=True),
+                    rho=self.scaling.rho * check_scalar("rho", rho, positive=True),
+                    drag=self.scaling.drag * check_scalar("drag", drag, nonnegative=True))
+        return Model(self.preset, self.environment, s)
+
+    def __repr__(self) -> str:
+        e, s = self.environment, self.scaling
+        return (f"Model({self.preset.name!r}, ndof={self.ndof}, rho={e.rho}, g={e.g}, "
+                f"drag={e.drag}, current={e.current}, mass_scale={s.mass}, "
+                f"rho_scale={s.rho}, drag_scale={s.drag})")
+
+    # ---- input checking ----------------------------------------------------------------
+    def _vec(self, x, name: str) -> np.ndarray:
+        if type(x) is np.ndarray and x.dtype is _F64 and x.shape == self._shape:
+            return x
+        return self._convert(x, name)
+
+    def _convert(self, x, name: str) -> np.ndarray:
+        try:
+            a = np.ascontiguousarray(x, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise ValueError(f"{name} = {x!r} is not numeric; a vector of {self.ndof} finite "
+                             "reals is required") from None
+        if a.shape != self._shape:
+            raise ValueError(f"{name} has shape {a.shape}; shape {self._shape} is required "
+                             f"for preset {self.preset.name!r}")
+        return a
+
+    def _raise(self, status: int, **args) -> None:
+        names = {dyn.STATUS_BAD_ETA: "eta", dyn.STATUS_BAD_ZETA: "zeta",
+                 dyn.STATUS_BAD_TAU: "tau", dyn.STATUS_BAD_TAU_EXT: "tau_ext"}
+        if status in names:
+            name = names[status]
+            a = args[name]
+            bad = np.flatnonzero(~np.isfinite(a))
+            raise ValueError(f"{name} has non-finite entries at index {bad.tolist()} "
+                             f"(values {a[bad].tolist()}); finite reals are required")
+        if status == dyn.STATUS_SINGULAR_ATTITUDE:
+            theta = args.get("theta", float("nan"))
+            raise AttitudeSingularityError(
+                f"attitude theta = {theta!r} rad is within the margin of the Euler-angle "
+                f"singularity: |cos(theta)| must be >= {COS_THETA_MIN}")
+        if status == dyn.STATUS_BAD_STEP:
+            raise ValueError(f"h = {args.get('h')!r} is not allowed: the step size must be a "
+                             "finite real > 0")
+        raise FloatingPointError(_STATUS_TEXT.get(status, f"kernel status {status}"))
+
+    # ---- dynamics ----------------------------------------------------------------------
+    def mass_matrix(self, eta) -> np.ndarray:
+        """M(q): rigid-body plus added mass, (N, N), symmetric positive definite."""
+        eta = self._vec(eta, "eta")
+        M = np.empty(self.ndof * self.ndof)
+        n = np.empty(self.ndof)
+        st = dyn.mass_and_bias(self._P, eta, self._zeros, self._ws, M, n)
+        if st:
+            self._raise(st, eta=eta)
+        return M.reshape(self.ndof, self.ndof)
+
+    def bias(self, eta, zeta) -> np.ndarray:
+        """n(eta, zeta) = C(zeta) zeta + D(zeta_r) zeta_r + g(eta), (N,)."""
+        eta, zeta = self._vec(eta, "eta"), self._vec(zeta, "zeta")
+        M = np.empty(self.ndof * self.ndof)
+        n = np.empty(self.ndof)
+        st = dyn.mass_and_bias(self._P, eta, zeta, self._ws, M, n)
+        if st:
+            self._raise(st, eta=eta, zeta=zeta)
+        return n
+
+    def mass_and_bias(self, eta, zeta) -> tuple[np.ndarray, np.ndarray]:
+        """(M, n) in one evaluation."""
+        eta, zeta = self._vec(eta, "eta"), self._vec(zeta, "zeta")
+        M = np.empty(self.ndof * self.ndof)
+        n = np.empty(self.ndof)
+        st = dyn.mass_and_bias(self._P, eta, zeta, self._ws, M, n)
+        if st:
+            self._raise(st, eta=eta, zeta=zeta)
+        return M.reshape(self.ndof, self.ndof), n
+
+    def drag(self, eta, zeta) -> np.ndarray:
+        """d(zeta_r): the drag part of the bias vector (generalised forces), (N,)."""
+        eta, zeta = self._vec(eta, "eta"), self._vec(zeta, "zeta")
+        d = np.empty(self.ndof)
+        st = dyn.drag_force(self._P, eta, zeta, self._ws, d)
+        if st:
+            self._raise(st, eta=eta, zeta=zeta)
+        return d
+
+    def forward_dynamics(self, eta, zeta, tau, tau_ext=None, *, out=None) -> np.ndarray:
+        """zeta_dot = M^-1 (tau + tau_ext - n(eta, zeta)), (N,).
+
+        ``out`` (optional, float64 (N,)) receives the result instead of a new array.
+        """
+        eta = self._vec(eta, "eta")
+        zeta = self._vec(zeta, "zeta")
+        tau = self._vec(tau, "tau")
+        tau_ext = self._zeros if tau_ext is None else self._vec(tau_ext, "tau_ext")
+        if out is None:
+            out = np.empty(self.ndof)
+        st = dyn.forward_dynamics(self._P, eta, zeta, tau, tau_ext, self._ws, out)
+        if st:
+            self._raise(st, eta=eta, zeta=zeta, tau=tau, tau_ext=tau_ext)
+        return out
+
+    def kinematics(self, eta, zeta) -> np.ndarray:
+        """eta_dot = blockdiag(R, T, I) zeta, (N,)."""
+        eta, zeta = self._vec(eta, "eta"), self._vec(zeta, "zeta")
+        out = np.empty(self.ndof)
+        st = dyn.kinematics(eta, zeta, out)
+        if st:
+            self._raise(st, eta=eta, zeta=zeta, theta=float(eta[4]))
+        return out
+
+    def energy(self, eta, zeta) -> float:
+        """Total energy 1/2 zeta^T M zeta + sum_j (-W_j z_CG,j + B_j z_CB,j), J."""
+        eta, zeta = self._vec(eta, "eta"), self._vec(zeta, "zeta")
+        E = dyn.energy(self._P, eta, zeta, self._ws)
+        if not math.isfinite(E):
+            self._raise(dyn.STATUS_BAD_ETA if not np.all(np.isfinite(eta))
+                        else dyn.STATUS_BAD_ZETA, eta=eta, zeta=zeta)
+        return E
+
+    def step(self, eta, zeta, tau, h: float, tau_ext=None, *, nsteps: int = 1
+             ) -> tuple[np.ndarray, np.ndarray]:
+        """Advance the state by ``nsteps`` classical RK4 steps of ``h`` s, inputs held.
+
+        Returns new arrays (eta, zeta). Raises ``AttitudeSingularityError`` if the attitude
+        reaches the singularity margin and ``FloatingPointError`` if the state diverges.
+        """
+        eta, zeta = self._vec(eta, "eta"), self._vec(zeta, "zeta")
+        tau = self._vec(tau, "tau")
+        tau_ext = self._zeros if tau_ext is None else self._vec(tau_ext, "tau_ext")
+        h = float(h)
+        if not (h > 0.0 and math.isfinite(h)):
+            self._raise(dyn.STATUS_BAD_STEP, h=h)
+        if int(nsteps) != nsteps or nsteps < 1:
+            raise ValueError(f"nsteps = {nsteps!r} is not allowed: a whole number >= 1")
+        eta_out, zeta_out = np.empty(self.ndof), np.empty(self.ndof)
+        st = dyn.rk4_steps(self._P, eta, zeta, tau, tau_ext, h, int(nsteps), self._ws,
+                           eta_out, zeta_out)
+        if st:
+            self._raise(st, eta=eta, zeta=zeta, tau=tau, tau_ext=tau_ext, h=h,
+                        theta=float(eta_out[4]))
+        return eta_out, zeta_out
+
+    # ---- earth-frame form for the controllers -------------------------------------------
+    def earth_frame(self, eta, eta_dot) -> tuple[np.ndarray, np.ndarray]:
+        """(M_e, n_e) with ``M_e eta_ddot + n_e = J^-T tau`` (MODEL.md §1, Fossen ch. 7).
+
+        ``M_e = J^-T M J^-1`` and ``n_e = J^-T (n(eta, zeta) - M J^-1 J_dot zeta)`` with
+        ``zeta = J^-1 eta_dot``.
+        """
+        eta, eta_dot = self._vec(eta, "eta"), self._vec(eta_dot, "eta_dot")
+        for name, a in (("eta", eta), ("eta_dot", eta_dot)):
+            if not np.all(np.isfinite(a)):
+                bad = np.flatnonzero(~np.isfinite(a))
+                raise ValueError(f"{name} has non-finite entries at index {bad.tolist()}; "
+                                 "finite reals are required")
+        phi, theta, psi = eta[3], eta[4], eta[5]
+        cf, sf, ct, st = math.cos(phi), math.sin(phi), math.cos(theta), math.sin(theta)
+        if abs(ct) < COS_THETA_MIN:
+            self._raise(dyn.STATUS_SINGULAR_ATTITUDE, theta=float(theta))
+        R = Rzyx(phi, theta, psi)
+        Tinv = np.array([[1.0, 0.0, -st], [0.0, cf, ct * sf], [0.0, -sf, ct * cf]])
+        N = self.ndof
+        Jinv = np.eye(N)
+        Jinv[0:3, 0:3] = R.T
+        Jinv[3:6, 3:6] = Tinv
+        zeta = Jinv @ eta_dot
+        M, n = self.mass_and_bias(eta, zeta)
+        # J_dot zeta = [R S(w) v ; T_dot w ; 0]
+        v, w = zeta[0:3], zeta[3:6]
+        phid, thetad = eta_dot[3], eta_dot[4]
+        tt = st / ct
+        dT_dphi = np.array([[0.0, cf * tt, -sf * tt], [0.0, -sf, -cf],
+                            [0.0, cf / ct, -sf / ct]])
+        dT_dth = np.array([[0.0, sf / ct**2, cf / ct**2], [0.0, 0.0, 0.0],
+                           [0.0, sf * st / ct**2, cf * st / ct**2]])
+        Jdz = np.zeros(N)
+        Jdz[0:3] = R @ np.cross(w, v)
+        Jdz[3:6] = (dT_dphi * phid + dT_dth * thetad) @ w
+        M_e = Jinv.T @ M @ Jinv
+        n_e = Jinv.T @ (n - M @ (Jinv @ Jdz))
+        return 0.5 * (M_e + M_e.T), n_e
