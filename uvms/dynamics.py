@@ -50,7 +50,8 @@ O_AXIS = 122    # strip-theory cylinder axis, body frame (3)
 O_NQ = 125      # number of strip-theory stations
 O_QUAD = 126    # stations: x, y, z, coefficient (1/2 rho C_D 2r * weight) (4 per station)
 MAX_QUAD = 8
-BLK = O_QUAD + 4 * MAX_QUAD
+O_ITOT = O_QUAD + 4 * MAX_QUAD  # I_RB + M_A (36)
+BLK = O_ITOT + 36
 
 # workspace per body: Rn (9), pn (3), Rpc (9), ppc (3), v (6), a (6), f (6), Jac (6 N)
 W_RN, W_PN, W_RPC, W_PPC, W_V, W_A, W_F, W_JAC = 0, 9, 12, 21, 24, 30, 36, 42
@@ -154,8 +155,12 @@ def _forward_pass(P, eta, zeta, ws, N):
         qd = zeta[5 + j]
         _transform_motion(c, W_RPC, px, py, pz, p, W_V, c, W_V)
         _transform_motion(c, W_RPC, px, py, pz, p, W_A, c, W_A)
-        for col in range(N):
-            _transform_motion_col(c, W_RPC, px, py, pz, p, W_JAC, c, W_JAC, col, N)
+        for col in range(N):   # the parent's Jacobian has nonzero columns 0 .. 4+j only
+            if col < 5 + j:
+                _transform_motion_col(c, W_RPC, px, py, pz, p, W_JAC, c, W_JAC, col, N)
+            else:
+                for r in range(6):
+                    c[W_JAC + r * N + col] = 0.0
         # add the joint: v += S qd ; a += v x (S qd) ; Jac[:, 5+j] += S
         sl0, sl1, sl2 = P[o + O_S] * qd, P[o + O_S + 1] * qd, P[o + O_S + 2] * qd
         sa0, sa1, sa2 = P[o + O_S + 3] * qd, P[o + O_S + 4] * qd, P[o + O_S + 5] * qd
@@ -312,9 +317,8 @@ def _project_forces(P, ws, N, n_out):
         c = ws[j * stride:(j + 1) * stride]
         for r in range(6):
             fr = c[W_F + r]
-            if fr != 0.0:
-                for i in range(N):
-                    n_out[i] += c[W_JAC + r * N + i] * fr
+            for i in range(6 + j):   # nonzero Jacobian columns of body j
+                n_out[i] += c[W_JAC + r * N + i] * fr
     return
 
 
@@ -326,24 +330,26 @@ def _mass_matrix(P, ws, N, M_out):
     tmp = ws[nb * stride:nb * stride + 6 * N]
     for i in range(N * N):
         M_out[i] = 0.0
-    for j in range(nb):
-        o = HDR + j * BLK
-        c = ws[j * stride:(j + 1) * stride]
-        # columns of J_j that are nonzero: 0..5 and 6..5+j (chain)
-        ncol = 6 + j
+    # vehicle: J_0 = [I_6 0], its block is I_0 itself
+    for r in range(6):
+        for s in range(6):
+            M_out[r * N + s] = P[HDR + O_ITOT + 6 * r + s]
+    for j in range(1, nb):
+        o = HDR + j * BLK + O_ITOT
+        jac = ws[j * stride + W_JAC:(j + 1) * stride]
+        ncol = 6 + j   # nonzero columns of J_j in a chain: 0 .. 5+j
         for r in range(6):
             for col in range(ncol):
-                acc = 0.0
-                for s in range(6):
-                    acc += (P[o + O_IRB + 6 * r + s] + P[o + O_IMA + 6 * r + s]) \
-                        * c[W_JAC + s * N + col]
-                tmp[r * N + col] = acc
-        for i in range(ncol):
-            for k in range(i, ncol):
-                acc = 0.0
-                for r in range(6):
-                    acc += c[W_JAC + r * N + i] * tmp[r * N + k]
-                M_out[i * N + k] += acc
+                tmp[r * N + col] = 0.0
+            for s in range(6):
+                Irs = P[o + 6 * r + s]
+                for col in range(ncol):
+                    tmp[r * N + col] += Irs * jac[s * N + col]
+        for r in range(6):
+            for i in range(ncol):
+                Jri = jac[r * N + i]
+                for k in range(i, ncol):
+                    M_out[i * N + k] += Jri * tmp[r * N + k]
     for i in range(N):
         for k in range(i + 1, N):
             M_out[k * N + i] = M_out[i * N + k]
@@ -540,6 +546,18 @@ def rk4_steps(P, eta, zeta, tau, tau_ext, h, nsteps, ws, eta_out, zeta_out):
         for i in range(N):
             eta_out[i] = xe[i]
             zeta_out[i] = xz[i]
+    return STATUS_OK
+
+
+@njit
+def forward_kinematics(P, eta, zeta, ws):
+    """Run the forward pass only (body poses, velocities, Jacobians into ``ws``)."""
+    N = eta.shape[0]
+    if not _all_finite(eta):
+        return STATUS_BAD_ETA
+    if not _all_finite(zeta):
+        return STATUS_BAD_ZETA
+    _forward_pass(P, eta, zeta, ws, N)
     return STATUS_OK
 
 

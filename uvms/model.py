@@ -33,7 +33,13 @@ def _rx(alpha: float) -> np.ndarray:
 
 
 def pack_parameters(preset: Preset, env: Environment, scale: Scaling) -> np.ndarray:
-    """Write the packed parameter array read by :mod:`uvms.dynamics` (layout there)."""
+    """Write the packed parameter array read by :mod:`uvms.dynamics` (layout there).
+
+    Hydrodynamic quantities are evaluated at the effective density ``rho = env.rho *
+    scale.rho``: the vehicle's tabulated coefficients (given at ``rho_ref``) scale linearly
+    with it, the links' follow from their formulas; drag is further multiplied by
+    ``scale.drag`` and inertias (rigid and added) by ``scale.mass``.
+    """
     links = preset.arm.links if preset.arm is not None else ()
     nb = 1 + len(links)
     P = np.zeros(dyn.HDR + nb * dyn.BLK)
@@ -41,58 +47,59 @@ def pack_parameters(preset: Preset, env: Environment, scale: Scaling) -> np.ndar
     P[dyn.H_CUR:dyn.H_CUR + 3] = env.current
     P[dyn.H_DRAG] = 1.0 if env.drag else 0.0
     rho = env.rho * scale.rho
-    veh = preset.vehicle
-    hydro_factor = rho / veh.rho_ref   # tabulated coefficients hold at rho_ref
-    drag_factor = hydro_factor * scale.drag
+    blocks = P[dyn.HDR:].reshape(nb, dyn.BLK)
+    _pack_vehicle(blocks[0], preset.vehicle, env.g, rho, scale)
+    for j, link in enumerate(links, start=1):
+        base = np.array(preset.arm.base) if j == 1 else np.zeros(3)
+        _pack_link(blocks[j], link, base, env.g, rho, preset.vehicle.rho_ref, scale)
+    for b in blocks:
+        b[dyn.O_ITOT:dyn.O_ITOT + 36] = b[dyn.O_IRB:dyn.O_IRB + 36] + b[dyn.O_IMA:dyn.O_IMA + 36]
+    return P
 
-    def body(j):
-        return P[dyn.HDR + j * dyn.BLK: dyn.HDR + (j + 1) * dyn.BLK]
 
-    b = body(0)
+def _pack_vehicle(b: np.ndarray, veh, g: float, rho: float, scale: Scaling) -> None:
+    hydro = rho / veh.rho_ref   # tabulated coefficients hold at rho_ref
     b[dyn.O_IRB:dyn.O_IRB + 36] = scale.mass * rigid_inertia(
         veh.mass, np.array(veh.r_g), np.array(veh.inertia)).ravel()
-    b[dyn.O_IMA:dyn.O_IMA + 36] = scale.mass * hydro_factor * np.array(veh.added_mass).ravel()
-    b[dyn.O_W] = veh.mass * env.g
-    b[dyn.O_B] = rho * (veh.buoyancy_ratio * veh.mass / veh.rho_ref) * env.g
+    b[dyn.O_IMA:dyn.O_IMA + 36] = scale.mass * hydro * np.array(veh.added_mass).ravel()
+    b[dyn.O_W] = veh.mass * g
+    b[dyn.O_B] = rho * (veh.buoyancy_ratio * veh.mass / veh.rho_ref) * g
     b[dyn.O_RG:dyn.O_RG + 3] = veh.r_g
     b[dyn.O_RB:dyn.O_RB + 3] = veh.r_b
-    b[dyn.O_DLIN:dyn.O_DLIN + 6] = drag_factor * np.array(veh.D_lin)
-    b[dyn.O_DQUAD:dyn.O_DQUAD + 6] = drag_factor * np.array(veh.d_quad)
+    b[dyn.O_DLIN:dyn.O_DLIN + 6] = hydro * scale.drag * np.array(veh.D_lin)
+    b[dyn.O_DQUAD:dyn.O_DQUAD + 6] = hydro * scale.drag * np.array(veh.d_quad)
 
-    for j, link in enumerate(links, start=1):
-        b = body(j)
-        com = np.array(link.com)
-        axis = np.array(link.cyl_axis)
-        b[dyn.O_IRB:dyn.O_IRB + 36] = scale.mass * rigid_inertia(
-            link.mass, com, np.array(link.inertia)).ravel()
-        b[dyn.O_IMA:dyn.O_IMA + 36] = scale.mass * cylinder_added_mass(
-            link.cyl_radius, link.cyl_length, axis, com, rho, link.C_a).ravel()
-        if j == 1:   # DH frame 0: body axes, origin at the arm base
-            R_fix, p_fix = np.eye(3), np.array(preset.arm.base)
-        else:        # joint j rotates about z of DH frame j-1 = the parent's body frame
-            R_fix, p_fix = np.eye(3), np.zeros(3)
-        R_link = _rx(link.alpha)
-        p_link = np.array([link.a, 0.0, link.d])
-        b[dyn.O_RFIX:dyn.O_RFIX + 9] = R_fix.ravel()
-        b[dyn.O_PFIX:dyn.O_PFIX + 3] = p_fix
-        b[dyn.O_RLINK:dyn.O_RLINK + 9] = R_link.ravel()
-        b[dyn.O_PLINK:dyn.O_PLINK + 3] = p_link
-        # joint axis z of the joint frame, in body coordinates; the joint origin sits at
-        # -R_link^T p_link in the body frame, so the body origin moves with w x (R_link^T p_link)
-        z_b = R_link.T @ np.array([0.0, 0.0, 1.0])
-        b[dyn.O_S:dyn.O_S + 3] = np.cross(z_b, R_link.T @ p_link)
-        b[dyn.O_S + 3:dyn.O_S + 6] = z_b
-        b[dyn.O_W] = link.mass * env.g
-        b[dyn.O_B] = rho * (link.buoyancy_ratio * link.mass / veh.rho_ref) * env.g
-        b[dyn.O_RG:dyn.O_RG + 3] = com
-        b[dyn.O_RB:dyn.O_RB + 3] = com
-        pts, wts = strip_quadrature(link.cyl_length, axis, com)
-        b[dyn.O_AXIS:dyn.O_AXIS + 3] = axis
-        b[dyn.O_NQ] = len(wts)
-        coef = 0.5 * rho * link.C_D * (2.0 * link.cyl_radius) * scale.drag * wts
-        quad = np.column_stack([pts, coef])
-        b[dyn.O_QUAD:dyn.O_QUAD + quad.size] = quad.ravel()
-    return P
+
+def _pack_link(b: np.ndarray, link, p_fix: np.ndarray, g: float, rho: float,
+               rho_ref: float, scale: Scaling) -> None:
+    """One link. Its joint rotates about z of the parent's frame (DH frame j-1; for link 1,
+    DH frame 0 = body axes at the arm base ``p_fix``)."""
+    com = np.array(link.com)
+    axis = np.array(link.cyl_axis)
+    b[dyn.O_IRB:dyn.O_IRB + 36] = scale.mass * rigid_inertia(
+        link.mass, com, np.array(link.inertia)).ravel()
+    b[dyn.O_IMA:dyn.O_IMA + 36] = scale.mass * cylinder_added_mass(
+        link.cyl_radius, link.cyl_length, axis, com, rho, link.C_a).ravel()
+    R_link = _rx(link.alpha)
+    p_link = np.array([link.a, 0.0, link.d])
+    b[dyn.O_RFIX:dyn.O_RFIX + 9] = np.eye(3).ravel()
+    b[dyn.O_PFIX:dyn.O_PFIX + 3] = p_fix
+    b[dyn.O_RLINK:dyn.O_RLINK + 9] = R_link.ravel()
+    b[dyn.O_PLINK:dyn.O_PLINK + 3] = p_link
+    # joint axis (z of the joint frame) in body coordinates; the joint origin sits at
+    # -R_link^T p_link in the body frame, so the body origin moves with w x (R_link^T p_link)
+    z_b = R_link.T @ np.array([0.0, 0.0, 1.0])
+    b[dyn.O_S:dyn.O_S + 3] = np.cross(z_b, R_link.T @ p_link)
+    b[dyn.O_S + 3:dyn.O_S + 6] = z_b
+    b[dyn.O_W] = link.mass * g
+    b[dyn.O_B] = rho * (link.buoyancy_ratio * link.mass / rho_ref) * g
+    b[dyn.O_RG:dyn.O_RG + 3] = com
+    b[dyn.O_RB:dyn.O_RB + 3] = com
+    pts, wts = strip_quadrature(link.cyl_length, axis, com)
+    b[dyn.O_AXIS:dyn.O_AXIS + 3] = axis
+    b[dyn.O_NQ] = len(wts)
+    coef = 0.5 * rho * link.C_D * (2.0 * link.cyl_radius) * scale.drag * wts
+    b[dyn.O_QUAD:dyn.O_QUAD + 4 * len(wts)] = np.column_stack([pts, coef]).ravel()
 
 
 _STATUS_TEXT = {
@@ -241,9 +248,15 @@ class Model:
 
         ``out`` (optional, float64 (N,)) receives the result instead of a new array.
         """
-        eta = self._vec(eta, "eta")
-        zeta = self._vec(zeta, "zeta")
-        tau = self._vec(tau, "tau")
+        # fast path inlined (this is the hot call of every simulation): float64 vectors of
+        # the right length go straight to the kernel, anything else through _convert
+        shape = self._shape
+        if not (type(eta) is np.ndarray and eta.dtype is _F64 and eta.shape == shape):
+            eta = self._convert(eta, "eta")
+        if not (type(zeta) is np.ndarray and zeta.dtype is _F64 and zeta.shape == shape):
+            zeta = self._convert(zeta, "zeta")
+        if not (type(tau) is np.ndarray and tau.dtype is _F64 and tau.shape == shape):
+            tau = self._convert(tau, "tau")
         tau_ext = self._zeros if tau_ext is None else self._vec(tau_ext, "tau_ext")
         if out is None:
             out = np.empty(self.ndof)
@@ -269,6 +282,27 @@ class Model:
             self._raise(dyn.STATUS_BAD_ETA if not np.all(np.isfinite(eta))
                         else dyn.STATUS_BAD_ZETA, eta=eta, zeta=zeta)
         return E
+
+    def body_frames(self, eta, zeta=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Poses and velocities of every body (vehicle first, then the links).
+
+        Returns
+        -------
+        R : (nb, 3, 3) body -> NED rotations
+        p : (nb, 3) body-frame origins in NED, m
+        v : (nb, 6) spatial velocities [linear; angular] of each body at its origin, in its
+            own axes (m/s, rad/s)
+        """
+        eta = self._vec(eta, "eta")
+        zeta = self._zeros if zeta is None else self._vec(zeta, "zeta")
+        st = dyn.forward_kinematics(self._P, eta, zeta, self._ws)
+        if st:
+            self._raise(st, eta=eta, zeta=zeta)
+        stride = dyn.W_JAC + 6 * self.ndof
+        blocks = self._ws[:self.nbodies * stride].reshape(self.nbodies, stride)
+        return (blocks[:, dyn.W_RN:dyn.W_RN + 9].reshape(-1, 3, 3).copy(),
+                blocks[:, dyn.W_PN:dyn.W_PN + 3].copy(),
+                blocks[:, dyn.W_V:dyn.W_V + 6].copy())
 
     def step(self, eta, zeta, tau, h: float, tau_ext=None, *, nsteps: int = 1
              ) -> tuple[np.ndarray, np.ndarray]:

@@ -1,0 +1,48 @@
+"""The core works where numba cannot cache next to the package (read-only install, FMU
+extracted to a read-only folder): it falls back to a temporary cache folder, and results
+are the same. spec/FMI.md, "Speed of the core inside an FMU"."""
+
+import os
+import pathlib
+import shutil
+import subprocess
+import sys
+
+import numpy as np
+
+ROOT = pathlib.Path(__file__).resolve().parents[2]
+
+SCRIPT = r"""
+import numpy as np
+import uvms, uvms._jit
+m = uvms.Model.from_preset("jason_puma", current=(0.1, 0.0, 0.0))
+x = m.forward_dynamics(np.full(9, 0.1), np.full(9, 0.2), np.full(9, 3.0))
+print(uvms.__file__)
+print(uvms._jit.cache_mode)
+print(" ".join(repr(float(v)) for v in x))
+"""
+
+
+def test_unwritable_cache_locations_fall_back(tmp_path):
+    pkg = tmp_path / "site" / "uvms"
+    shutil.copytree(ROOT / "uvms", pkg, ignore=shutil.ignore_patterns("__pycache__"))
+    # numba cannot use the in-tree cache: __pycache__ is a file, not a folder (root ignores
+    # permission bits, so a read-only folder cannot be simulated with chmod) ...
+    (pkg / "__pycache__").write_text("not a folder")
+    # ... nor the user-wide one: the cache home is a file as well
+    blocker = tmp_path / "cache_home_is_a_file"
+    blocker.write_text("")
+    env = {k: v for k, v in os.environ.items() if not k.startswith("NUMBA_")}
+    env.update(PYTHONPATH=str(pkg.parent), XDG_CACHE_HOME=str(blocker), HOME=str(blocker),
+               PYTHONDONTWRITEBYTECODE="1")
+    r = subprocess.run([sys.executable, "-c", SCRIPT], capture_output=True, text=True,
+                       env=env, cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    where, mode, values = r.stdout.strip().splitlines()
+    assert where.startswith(str(pkg.parent))        # the copy was imported, not the repo
+    assert mode == "temporary"
+    from uvms import Model
+    ref = Model.from_preset("jason_puma", current=(0.1, 0.0, 0.0)).forward_dynamics(
+        np.full(9, 0.1), np.full(9, 0.2), np.full(9, 3.0))
+    # same compiled arithmetic, same inputs: bit-identical
+    np.testing.assert_array_equal(np.array([float(v) for v in values.split()]), ref)
