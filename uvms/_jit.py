@@ -11,6 +11,7 @@ resort compile without caching (correct, only slower to start). See spec/FMI.md,
 
 from __future__ import annotations
 
+import atexit
 import os
 import shutil
 import tempfile
@@ -29,6 +30,7 @@ def _seed_temporary_cache() -> str:
     global _fallback_dir
     if _fallback_dir is None:
         _fallback_dir = tempfile.mkdtemp(prefix="uvms-numba-")
+        atexit.register(shutil.rmtree, _fallback_dir, ignore_errors=True)
         shipped = os.path.join(_HERE, "__pycache__")
         if os.path.isdir(shipped):
             for name in os.listdir(shipped):

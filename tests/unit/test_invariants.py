@@ -154,8 +154,12 @@ def test_scaled_model_multiplies_inertia_only():
     m = Model.from_preset("jason_puma")
     eta = np.array([0, 0, 0, 0.1, 0.2, 0.3, 0.4, -0.5, 0.6])
     s = m.scaled(mass=1.25)
-    np.testing.assert_allclose(s.mass_matrix(eta), 1.25 * m.mass_matrix(eta), rtol=1e-14)
-    np.testing.assert_allclose(s.bias(eta, np.zeros(9)), m.bias(eta, np.zeros(9)), rtol=1e-14)
+    M = m.mass_matrix(eta)
+    # round-off only: entries are sums of terms up to |M|max with cancellation, so the
+    # tolerance is relative to |M|max (1e-14), not to each entry
+    np.testing.assert_allclose(s.mass_matrix(eta), 1.25 * M, rtol=0, atol=1e-14 * np.abs(M).max())
+    g = m.bias(eta, np.zeros(9))
+    np.testing.assert_allclose(s.bias(eta, np.zeros(9)), g, rtol=0, atol=1e-14 * np.abs(g).max())
     rigid = Model.from_preset("jason_puma", rho=0.0)
     r = m.scaled(rho=1.1)
     np.testing.assert_allclose(r.mass_matrix(eta) - rigid.mass_matrix(eta),

@@ -1,0 +1,96 @@
+"""THE signal table: every vector signal exchanged between components, declared once.
+
+FMU slaves register ``name[1]..name[n]`` from it (with per-element units and
+descriptions); the orchestrator wires connections from it. Sizes are ``"N"`` (the preset's
+number of DOF), or a fixed integer.
+
+Unit families give the unit of each element: a generalised vector of N = 6 + n entries has
+3 linear entries, 3 angular entries and n joint (angular) entries.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+#: unit families: (unit of entries 1-3, unit of entries 4..N)
+UNIT_FAMILIES = {
+    "pose": ("m", "rad"),
+    "velocity": ("m/s", "rad/s"),
+    "acceleration": ("m/s2", "rad/s2"),
+    "force": ("N", "N.m"),
+}
+
+#: SI base-unit exponents (kg, m, s, rad) of every unit used in the project, for the FMI
+#: UnitDefinitions.
+UNITS = {
+    "m": {"m": 1}, "rad": {"rad": 1}, "m/s": {"m": 1, "s": -1},
+    "rad/s": {"rad": 1, "s": -1}, "m/s2": {"m": 1, "s": -2}, "rad/s2": {"rad": 1, "s": -2},
+    "N": {"kg": 1, "m": 1, "s": -2}, "N.m": {"kg": 1, "m": 2, "s": -2},
+    "J": {"kg": 1, "m": 2, "s": -2}, "kg/m3": {"kg": 1, "m": -3}, "s": {"s": 1},
+    "Hz": {"s": -1}, "1": {}, "1/s": {"s": -1},
+}
+
+
+@dataclass(frozen=True)
+class Signal:
+    """A named vector signal."""
+
+    name: str
+    size: int | str
+    """Number of elements, or "N" for the preset's number of DOF."""
+    unit: str
+    """A unit of ``UNITS`` (all elements) or a family of ``UNIT_FAMILIES``."""
+    description: str
+
+    def length(self, ndof: int) -> int:
+        return ndof if self.size == "N" else int(self.size)
+
+    def element_unit(self, i: int) -> str:
+        """Unit of element i (0-based)."""
+        if self.unit in UNIT_FAMILIES:
+            lin, ang = UNIT_FAMILIES[self.unit]
+            return lin if i < 3 else ang
+        return self.unit
+
+
+_ELEMENT = {
+    "pose": ["x (north)", "y (east)", "z (down)", "roll phi", "pitch theta", "yaw psi"],
+    "velocity": ["surge u", "sway v", "heave w", "roll rate p", "pitch rate q", "yaw rate r"],
+    "force": ["surge force X", "sway force Y", "heave force Z", "roll moment K",
+              "pitch moment M", "yaw moment N"],
+}
+
+
+def element_label(signal: Signal, i: int) -> str:
+    """Human description of element i (0-based) of a generalised vector."""
+    family = {"acceleration": "velocity"}.get(signal.unit, signal.unit)
+    names = _ELEMENT.get(family)
+    if names is None or signal.size != "N":
+        return f"element {i + 1}"
+    if i < 6:
+        return names[i]
+    return f"joint {i - 5}"
+
+
+SIGNALS = {s.name: s for s in [
+    Signal("tau", "N", "force", "generalised force command: body-frame forces and moments "
+           "on the vehicle, joint torques (saturated)"),
+    Signal("tau_unsat", "N", "force", "generalised force command before saturation"),
+    Signal("tau_ext", "N", "force", "external generalised force (disturbance) on the plant"),
+    Signal("d", "N", "force", "disturbance generalised force"),
+    Signal("current", 3, "m/s", "ocean current velocity, NED"),
+    Signal("eta", "N", "pose", "NED position, ZYX Euler angles, joint angles"),
+    Signal("zeta", "N", "velocity", "body-frame linear and angular velocity, joint rates"),
+    Signal("eta_dot", "N", "velocity", "time derivative of eta (NED velocity, Euler rates, "
+           "joint rates)"),
+    Signal("energy", 1, "J", "total mechanical energy (kinetic + potential)"),
+    Signal("eta_d", "N", "pose", "desired eta"),
+    Signal("eta_d_dot", "N", "velocity", "time derivative of the desired eta"),
+    Signal("eta_d_ddot", "N", "acceleration", "second time derivative of the desired eta"),
+]}
+
+#: Default connections (source output -> destination input), wired by name.
+CONNECTIONS = [
+    ("eta", "eta"), ("eta_dot", "eta_dot"), ("eta_d", "eta_d"), ("eta_d_dot", "eta_d_dot"),
+    ("eta_d_ddot", "eta_d_ddot"), ("tau", "tau"), ("d", "tau_ext"),
+]
