@@ -124,7 +124,6 @@ class Model:
         self.ndof = preset.ndof
         self.nbodies = 1 + (len(preset.arm.links) if preset.arm is not None else 0)
         self._P = pack_parameters(preset, self.environment, self.scaling)
-        self._P.setflags(write=False)
         self._ws = np.zeros(dyn.workspace_size(self.nbodies, self.ndof))
         self._zeros = np.zeros(self.ndof)
         self._zeros.setflags(write=False)
@@ -164,8 +163,23 @@ class Model:
     def __repr__(self) -> str:
         e, s = self.environment, self.scaling
         return (f"Model({self.preset.name!r}, ndof={self.ndof}, rho={e.rho}, g={e.g}, "
-                f"drag={e.drag}, current={e.current}, mass_scale={s.mass}, "
+                f"drag={e.drag}, current={tuple(self.current)}, mass_scale={s.mass}, "
                 f"rho_scale={s.rho}, drag_scale={s.drag})")
+
+    # ---- the current is an input, not a parameter ---------------------------------------
+    @property
+    def current(self) -> np.ndarray:
+        """The ocean current in use, NED, m/s (initially ``environment.current``)."""
+        return self._P[dyn.H_CUR:dyn.H_CUR + 3].copy()
+
+    def set_current(self, current) -> None:
+        """Change the (uniform, constant-between-calls) ocean current, NED, m/s."""
+        c0, c1, c2 = (float(v) for v in current) if len(current) == 3 else (math.nan,) * 3
+        if not (math.isfinite(c0) and math.isfinite(c1) and math.isfinite(c2)):
+            raise ValueError(f"current = {list(current)!r} is not allowed: three finite "
+                             "reals (NED, m/s) are required")
+        P = self._P
+        P[dyn.H_CUR], P[dyn.H_CUR + 1], P[dyn.H_CUR + 2] = c0, c1, c2
 
     # ---- input checking ----------------------------------------------------------------
     def _vec(self, x, name: str) -> np.ndarray:

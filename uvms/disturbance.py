@@ -1,0 +1,167 @@
+"""Seeded, reproducible disturbance on the generalised forces (CONTROL.md §5).
+
+``d_i(t) = gain_i (mu + sigma_d w_i(t))``, with, by ``mode``:
+  0 off: d = 0;
+  1 filtered noise (default): w_i is Gaussian white noise sampled at ``sample_rate``
+    (100 Hz) through a 2nd-order Butterworth low-pass at ``cutoff`` (0.1 Hz), rescaled to
+    unit variance. The filter starts in its stationary distribution, so the variance is
+    the same from t = 0 on;
+  2 held sample (thesis-faithful): w_i is a standard Gaussian sample held for
+    ``hold_time`` (10 s);
+  3 constant (thesis chapter 7): d_i = gain_i mu.
+Samples live on a fixed grid (k = floor(t * sample_rate)) and are drawn from one seeded
+PCG64 stream in grid order, held between grid points: the same seed gives the same d(t)
+whatever the communication step.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+
+import numpy as np
+from scipy import linalg, signal
+
+from .params import check_scalar
+
+MODES = {0: "off", 1: "filtered noise", 2: "held sample", 3: "constant"}
+_GRID_EPS = 1e-6   # fraction of a sample: t within 1e-8 s of a grid point counts as on it
+
+
+@dataclass(frozen=True)
+class DisturbanceParams:
+    mode: int = 1
+    """0 off, 1 filtered noise, 2 held sample, 3 constant."""
+    mean: float = 1.0
+    """mu, N or N m."""
+    variance: float = 0.3
+    """sigma_d^2, N^2 or (N m)^2 (>= 0)."""
+    cutoff: float = 0.1
+    """Butterworth cut-off, Hz (0 < cutoff < sample_rate / 2)."""
+    sample_rate: float = 100.0
+    """White-noise sample rate, Hz (> 0)."""
+    hold_time: float = 10.0
+    """Hold time of mode 2, s (> 0)."""
+    seed: int = 0
+    """Seed of the PCG64 stream (>= 0)."""
+    gain: tuple = ()
+    """Per-channel gain (1 = on, 0 = off)."""
+
+    def __post_init__(self):
+        if self.mode not in MODES:
+            raise ValueError(f"parameter mode = {self.mode!r} is not allowed; allowed: {MODES}")
+        check_scalar("parameter mean", self.mean)
+        check_scalar("parameter variance", self.variance, nonnegative=True)
+        check_scalar("parameter sample_rate", self.sample_rate, positive=True)
+        check_scalar("parameter hold_time", self.hold_time, positive=True)
+        fc = check_scalar("parameter cutoff", self.cutoff, positive=True)
+        if not fc < 0.5 * self.sample_rate:
+            raise ValueError(f"parameter cutoff = {fc!r} Hz is not allowed: it must be below "
+                             f"half the sample rate ({0.5 * self.sample_rate} Hz)")
+        if int(self.seed) != self.seed or self.seed < 0:
+            raise ValueError(f"parameter seed = {self.seed!r} is not allowed: a whole "
+                             "number >= 0")
+        if not np.all(np.isfinite(np.asarray(self.gain, dtype=float))):
+            raise ValueError(f"parameter gain = {list(self.gain)} has non-finite entries")
+
+    @classmethod
+    def from_mapping(cls, values: dict, ndof: int) -> "DisturbanceParams":
+        kw = {}
+        for f in fields(cls):
+            v = values[f.name]
+            if f.name == "gain":
+                a = np.asarray(v, dtype=float).reshape(-1)
+                if a.size != ndof:
+                    raise ValueError(f"parameter gain has {a.size} elements; {ndof} required")
+                kw[f.name] = tuple(float(x) for x in a)
+            elif f.name in ("mode", "seed"):
+                kw[f.name] = int(v) if int(v) == v else v
+            else:
+                kw[f.name] = float(v)
+        return cls(**kw)
+
+    @classmethod
+    def parameter_table(cls, Parameter) -> tuple:
+        units = {"mode": "1", "mean": "N", "variance": "1", "cutoff": "Hz",
+                 "sample_rate": "Hz", "hold_time": "s", "seed": "1", "gain": "1"}
+        docs = {
+            "mode": "0 off, 1 filtered noise, 2 held sample (thesis), 3 constant (thesis ch. 7)",
+            "mean": "mean mu (N on forces, N m on moments and joints)",
+            "variance": "variance sigma_d^2 (N^2 or (N m)^2, >= 0)",
+            "cutoff": "Butterworth low-pass cut-off (0 < cutoff < sample_rate / 2)",
+            "sample_rate": "white-noise sample rate (> 0)",
+            "hold_time": "hold time of a sample in mode 2 (> 0)",
+            "seed": "seed of the random stream (>= 0)",
+            "gain": "per-channel gain (1 on, 0 off)",
+        }
+        out = []
+        for f in fields(cls):
+            integer = f.name in ("mode", "seed")
+            size = "N" if f.name == "gain" else 1
+            default = 1.0 if f.name == "gain" else f.default
+            out.append(Parameter(f.name, size, units[f.name], default, docs[f.name],
+                                 "integer" if integer else "real"))
+        return tuple(out)
+
+
+class DisturbanceGenerator:
+    """Evaluates d(t) for non-decreasing t; state save/restore via get_state/set_state."""
+
+    def __init__(self, params: DisturbanceParams, ndof: int):
+        self.p = params
+        self.n = ndof
+        self.gain = np.asarray(params.gain, dtype=float)
+        self.sigma = math.sqrt(params.variance)
+        self.rng = np.random.Generator(np.random.PCG64(params.seed))
+        self.k = -1                        # index of the current sample (-1: none yet)
+        self.w = np.zeros(ndof)            # unit-variance noise of the current sample
+        if params.mode == 1:
+            b, a = signal.butter(2, params.cutoff, fs=params.sample_rate)
+            A, B, C, D = signal.tf2ss(b, a)
+            P = linalg.solve_discrete_lyapunov(A, B @ B.T)   # stationary state covariance
+            var = float((C @ P @ C.T + D @ D.T)[0, 0])
+            self.A, self.B = A, B[:, 0]
+            self.C, self.D = C[0] / math.sqrt(var), float(D[0, 0]) / math.sqrt(var)
+            L = np.linalg.cholesky(P)
+            self.x = L @ self.rng.standard_normal((A.shape[0], ndof))  # (2, N), stationary
+
+    def _advance_to(self, k: int) -> None:
+        p = self.p
+        while self.k < k:
+            self.k += 1
+            if p.mode == 1:
+                e = self.rng.standard_normal(self.n)
+                self.w = self.C @ self.x + self.D * e
+                self.x = self.A @ self.x + np.outer(self.B, e)
+            elif p.mode == 2:
+                self.w = self.rng.standard_normal(self.n)
+
+    def value(self, t: float, out: np.ndarray) -> None:
+        """Write d(t) into ``out`` (N,)."""
+        p = self.p
+        if p.mode == 0:
+            out[:] = 0.0
+            return
+        if p.mode == 3:
+            out[:] = self.gain * p.mean
+            return
+        rate = p.sample_rate if p.mode == 1 else 1.0 / p.hold_time
+        k = math.floor(t * rate + _GRID_EPS)
+        if k < self.k:
+            raise ValueError(f"disturbance asked for t = {t!r} s, before its current sample "
+                             f"(time only moves forward; restore a saved state to go back)")
+        self._advance_to(k)
+        out[:] = self.gain * (p.mean + self.sigma * self.w)
+
+    def get_state(self):
+        s = {"k": self.k, "w": self.w.copy(), "rng": self.rng.bit_generator.state}
+        if self.p.mode == 1:
+            s["x"] = self.x.copy()
+        return s
+
+    def set_state(self, s) -> None:
+        self.k = s["k"]
+        self.w = s["w"].copy()
+        self.rng.bit_generator.state = s["rng"]
+        if self.p.mode == 1:
+            self.x = s["x"].copy()

@@ -1,0 +1,216 @@
+"""Reference trajectories with analytic derivatives (CONTROL.md §5).
+
+Vehicle paths (NED), selected by ``vehicle_path``:
+  0 hold: constant pose [x0, y0, z0, 0, 0, heading];
+  1 helix: ``P(s) = [R sin(W s), R (1 - cos(W s)), v_z s]`` rotated by ``heading`` about z
+    and offset by (x0, y0, z0);
+  2 semicircle: the same curve over half a turn (W s from 0 to pi), then hold.
+The path parameter s(t) starts at rest: its rate ds/dt rises from 0 to 1 with the quintic
+smoothstep ``10 u^3 - 15 u^4 + 6 u^5`` (u = t / blend) over the first ``blend`` seconds
+(the "5th-order blend"), and for the semicircle falls back to 0 the same way at the end.
+Position, velocity and acceleration then start at zero and stay continuous.
+Attitude follows the path tangent: psi_d = heading + W s (the unwrapped course angle),
+theta_d = -atan(v_z / (R W)), phi_d = 0.
+Joints (``joint_path`` 1): ``q_d,i = q0_i + A_i (1 - cos(2 pi t / T_i)) / 2``; 0 holds q0.
+Time is the simulation time (t = 0 at the start of the path).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+
+import numpy as np
+
+from .params import check_scalar
+from .presets import get_preset
+
+VEHICLE_PATHS = {0: "hold", 1: "helix", 2: "semicircle"}
+JOINT_PATHS = {0: "hold", 1: "raised cosine"}
+THETA_D_MAX = math.radians(60.0)   # keep clear of the Euler singularity (CONTROL.md §5)
+
+
+@dataclass(frozen=True)
+class ReferenceParams:
+    vehicle_path: int = 1
+    """0 hold, 1 helix, 2 semicircle."""
+    joint_path: int = 1
+    """0 hold, 1 raised cosine (arm presets only)."""
+    radius: float = 5.0
+    """Helix radius R, m (> 0)."""
+    omega: float = 2 * math.pi / 120
+    """Angular rate W along the helix, rad/s (> 0)."""
+    v_z: float = 0.02
+    """Descent rate along the helix, m/s (NED z down: > 0 dives)."""
+    x0: float = 0.0
+    """Start north position, m."""
+    y0: float = 0.0
+    """Start east position, m."""
+    z0: float = 0.0
+    """Start depth, m."""
+    heading: float = 0.0
+    """Initial course (and hold yaw), rad."""
+    blend: float = 10.0
+    """Smooth-start (and stop) time, s (> 0)."""
+    q0: tuple = ()
+    """Joint offsets, rad."""
+    amplitude: tuple = ()
+    """Joint amplitudes A, rad."""
+    period: tuple = ()
+    """Joint periods T, s (> 0)."""
+
+    def __post_init__(self):
+        if self.vehicle_path not in VEHICLE_PATHS:
+            raise ValueError(f"parameter vehicle_path = {self.vehicle_path!r} is not allowed; "
+                             f"allowed: {VEHICLE_PATHS}")
+        if self.joint_path not in JOINT_PATHS:
+            raise ValueError(f"parameter joint_path = {self.joint_path!r} is not allowed; "
+                             f"allowed: {JOINT_PATHS}")
+        for name in ("radius", "omega", "blend"):
+            check_scalar(f"parameter {name}", getattr(self, name), positive=True)
+        for name in ("v_z", "x0", "y0", "z0", "heading"):
+            check_scalar(f"parameter {name}", getattr(self, name))
+        theta = math.atan(self.v_z / (self.radius * self.omega))
+        if abs(theta) >= THETA_D_MAX:
+            raise ValueError(
+                f"parameters v_z = {self.v_z!r}, radius = {self.radius!r}, omega = "
+                f"{self.omega!r} give a path pitch of {math.degrees(theta):.1f} deg; "
+                f"|theta_d| < 60 deg is required (|v_z| < 1.73 radius omega)")
+        if self.vehicle_path == 2 and math.pi / self.omega < self.blend:
+            raise ValueError(f"semicircle: half a turn takes pi/omega = "
+                             f"{math.pi / self.omega:.3g} s, less than blend = {self.blend!r} "
+                             "s; lower omega or blend")
+        for name in ("q0", "amplitude", "period"):
+            a = np.asarray(getattr(self, name), dtype=float)
+            if not np.all(np.isfinite(a)):
+                raise ValueError(f"parameter {name} = {a.tolist()} has non-finite entries")
+        if np.any(np.asarray(self.period, dtype=float) <= 0):
+            raise ValueError(f"parameter period = {list(self.period)} must be > 0 everywhere")
+
+    @classmethod
+    def from_mapping(cls, values: dict, ndof: int) -> "ReferenceParams":
+        kw = {}
+        for f in fields(cls):
+            v = values[f.name]
+            if f.name in ("q0", "amplitude", "period"):
+                a = np.asarray(v, dtype=float).reshape(-1)
+                if a.size != ndof - 6:
+                    raise ValueError(f"parameter {f.name} has {a.size} elements; "
+                                     f"{ndof - 6} are required")
+                kw[f.name] = tuple(float(x) for x in a)
+            elif f.name in ("vehicle_path", "joint_path"):
+                kw[f.name] = int(v) if int(v) == v else v
+            else:
+                kw[f.name] = float(v) if np.ndim(v) == 0 else v
+        return cls(**kw)
+
+
+def defaults_for(preset: str) -> dict:
+    """Default reference parameters of a preset (CONTROL.md §5)."""
+    n = get_preset(preset).ndof - 6
+    d = {f.name: f.default for f in fields(ReferenceParams)}
+    if preset == "jason_puma":
+        d.update(radius=10.0, omega=0.02)   # speed R W = 0.2 m/s (CONTROL.md §5)
+    # joints (thesis figs. 7.4, 7.14 ranges): A = [0.8, 1.0, 1.0], q0 = [0, -0.2, -1.0], T = 60
+    d.update(q0=tuple([0.0, -0.2, -1.0][:n]), amplitude=tuple([0.8, 1.0, 1.0][:n]),
+             period=tuple([60.0] * n))
+    return d
+
+
+_UNITS = {"vehicle_path": "1", "joint_path": "1", "radius": "m", "omega": "rad/s",
+          "v_z": "m/s", "x0": "m", "y0": "m", "z0": "m", "heading": "rad", "blend": "s",
+          "q0": "rad", "amplitude": "rad", "period": "s"}
+
+
+def parameter_table(defaults: dict, Parameter) -> tuple:
+    """The component parameter descriptions (the Parameter class is passed in)."""
+    out = []
+    for f in fields(ReferenceParams):
+        integer = f.name in ("vehicle_path", "joint_path")
+        size = len(defaults[f.name]) if f.name in ("q0", "amplitude", "period") else 1
+        out.append(Parameter(f.name, size, _UNITS[f.name], defaults[f.name], _DOCS[f.name],
+                             "integer" if integer else "real"))
+    return tuple(out)
+
+
+_DOCS = {
+    "vehicle_path": "vehicle path: 0 hold, 1 helix, 2 semicircle",
+    "joint_path": "joint trajectory: 0 hold q0, 1 raised cosine",
+    "radius": "helix radius R (> 0)", "omega": "angular rate along the helix W (> 0)",
+    "v_z": "descent rate (NED z down)", "x0": "start north position",
+    "y0": "start east position", "z0": "start depth", "heading": "initial course / hold yaw",
+    "blend": "smooth start (quintic) time (> 0)", "q0": "joint offsets",
+    "amplitude": "joint amplitudes", "period": "joint periods (> 0)",
+}
+
+
+def _smoothstep(u: float) -> tuple[float, float, float]:
+    """b(u) = 10u^3 - 15u^4 + 6u^5, its derivative, and its integral from 0 (u in [0, 1])."""
+    u2 = u * u
+    b = u2 * u * (10.0 - 15.0 * u + 6.0 * u2)
+    db = 30.0 * u2 * (1.0 - 2.0 * u + u2)
+    B = u2 * u2 * (2.5 - 3.0 * u + u2)
+    return b, db, B
+
+
+def _ramp_up(t: float, Tb: float) -> tuple[float, float, float]:
+    """Path parameter s, ds/dt, d2s/dt2 for a start from rest blended over Tb."""
+    if t <= 0.0:
+        return 0.0, 0.0, 0.0
+    if t >= Tb:
+        return t - 0.5 * Tb, 1.0, 0.0
+    b, db, B = _smoothstep(t / Tb)
+    return Tb * B, b, db / Tb
+
+
+def path_parameter(p: ReferenceParams, t: float) -> tuple[float, float, float]:
+    """s(t), s_dot, s_ddot."""
+    if p.vehicle_path == 2:
+        s_total = math.pi / p.omega
+        t_end = s_total + p.blend
+        if t >= t_end - p.blend:
+            s, sd, sdd = _ramp_up(t_end - t, p.blend)   # mirrored ramp down
+            return s_total - s, sd, -sdd
+    return _ramp_up(t, p.blend)
+
+
+def evaluate(p: ReferenceParams, t: float, eta_d: np.ndarray, eta_d_dot: np.ndarray,
+             eta_d_ddot: np.ndarray) -> None:
+    """Write eta_d(t) and its first two time derivatives into the given (N,) arrays."""
+    eta_d[:] = 0.0
+    eta_d_dot[:] = 0.0
+    eta_d_ddot[:] = 0.0
+    ch, sh = math.cos(p.heading), math.sin(p.heading)
+    if p.vehicle_path == 0:
+        eta_d[0:3] = (p.x0, p.y0, p.z0)
+        eta_d[5] = p.heading
+    else:
+        R, W, vz = p.radius, p.omega, p.v_z
+        s, sd, sdd = path_parameter(p, t)
+        c, sn = math.cos(W * s), math.sin(W * s)
+        P = (R * sn, R * (1.0 - c), vz * s)
+        dP = (R * W * c, R * W * sn, vz)
+        ddP = (-R * W * W * sn, R * W * W * c, 0.0)
+        vel = [dP[k] * sd for k in range(3)]
+        acc = [ddP[k] * sd * sd + dP[k] * sdd for k in range(3)]
+        for arr, v in ((eta_d, P), (eta_d_dot, vel), (eta_d_ddot, acc)):
+            arr[0] = ch * v[0] - sh * v[1]
+            arr[1] = sh * v[0] + ch * v[1]
+            arr[2] = v[2]
+        eta_d[0] += p.x0
+        eta_d[1] += p.y0
+        eta_d[2] += p.z0
+        eta_d[4] = -math.atan(vz / (R * W))
+        eta_d[5] = p.heading + W * s
+        eta_d_dot[5] = W * sd
+        eta_d_ddot[5] = W * sdd
+    n = len(p.q0)
+    for i in range(n):
+        q0, A, T = p.q0[i], p.amplitude[i], p.period[i]
+        if p.joint_path == 1:
+            w = 2.0 * math.pi / T
+            eta_d[6 + i] = q0 + 0.5 * A * (1.0 - math.cos(w * t))
+            eta_d_dot[6 + i] = 0.5 * A * w * math.sin(w * t)
+            eta_d_ddot[6 + i] = 0.5 * A * w * w * math.cos(w * t)
+        else:
+            eta_d[6 + i] = q0
