@@ -5,7 +5,9 @@ component's signals and copies values in and out, and the orchestrator's direct 
 drives the same objects in-process. The protocol:
 
 * ``inputs``, ``outputs``: dicts name -> preallocated float64 array (write inputs in place,
-  read outputs in place; the arrays are never replaced).
+  read outputs in place; the arrays are never replaced). They are consecutive views of one
+  flat ``signal_block`` (inputs first, in ``INPUTS`` order, then outputs), so a wrapper can
+  move all signals with one vectorised copy.
 * ``parameters``: dict name -> value (float, int or float64 array), set before
   ``initialize``; ``PARAMETERS`` describes each (size, unit, default, description).
 * ``initialize(t0)`` validates the parameters (``ValueError`` naming the parameter, the
@@ -68,8 +70,14 @@ class Component:
     def __init__(self, preset: str):
         self.preset_name = preset
         self.ndof = get_preset(preset).ndof
-        self.inputs = {n: np.zeros(SIGNALS[n].length(self.ndof)) for n in self.INPUTS}
-        self.outputs = {n: np.zeros(SIGNALS[n].length(self.ndof)) for n in self.OUTPUTS}
+        names = self.INPUTS + self.OUTPUTS
+        sizes = [SIGNALS[n].length(self.ndof) for n in names]
+        self.signal_block = np.zeros(sum(sizes))
+        offsets = np.concatenate([[0], np.cumsum(sizes)])
+        views = {n: self.signal_block[offsets[k]:offsets[k + 1]] for k, n in enumerate(names)}
+        self.inputs = {n: views[n] for n in self.INPUTS}
+        self.outputs = {n: views[n] for n in self.OUTPUTS}
+        self.n_input_values = int(offsets[len(self.INPUTS)])
         self.parameters = {p.name: _default_value(p, self.ndof) for p in self.PARAMETERS}
         self.time = 0.0
 
@@ -83,7 +91,7 @@ class Component:
         for name, a in self.inputs.items():
             if not np.all(np.isfinite(a)):
                 i = int(np.flatnonzero(~np.isfinite(a))[0])
-                raise ValueError(f"input {name}[{i + 1}] = {a[i]!r} is not finite; "
+                raise ValueError(f"input {name}[{i + 1}] = {float(a[i])!r} is not finite; "
                                  "finite reals are required")
 
     def _vector_param(self, name: str) -> np.ndarray:
@@ -94,7 +102,7 @@ class Component:
             raise ValueError(f"parameter {name} has {v.size} elements; {n} are required")
         if not np.all(np.isfinite(v)):
             i = int(np.flatnonzero(~np.isfinite(v))[0])
-            raise ValueError(f"parameter {name}[{i + 1}] = {v[i]!r} is not finite")
+            raise ValueError(f"parameter {name}[{i + 1}] = {float(v[i])!r} is not finite")
         return v
 
     def _scalar_param(self, name: str, **rule) -> float:
@@ -167,10 +175,23 @@ class Plant(Component):
         self._check_inputs()
         n = max(1, math.ceil(h / self.h_max - 1e-9))
         self.model.set_current(self.inputs["current"])
-        eta, zeta = self.model.step(self.eta, self.zeta, self.inputs["tau"], h / n,
-                                    self.inputs["tau_ext"], nsteps=n)
+        try:
+            eta, zeta = self.model.step(self.eta, self.zeta, self.inputs["tau"], h / n,
+                                        self.inputs["tau_ext"], nsteps=n)
+        except FloatingPointError as exc:
+            raise FloatingPointError(f"{exc} during the step from t = {t!r} s; "
+                                     f"{self._largest()}") from None
         self.eta, self.zeta, self.time = eta, zeta, t + h
         self._update_outputs()
+
+    def _largest(self) -> str:
+        """The largest-magnitude element of the state and of each input, for messages."""
+        parts = []
+        for name, a in (("zeta", self.zeta), ("tau", self.inputs["tau"]),
+                        ("tau_ext", self.inputs["tau_ext"])):
+            i = int(np.argmax(np.abs(a)))
+            parts.append(f"{name}[{i + 1}] = {float(a[i]):.6g}")
+        return "largest: " + ", ".join(parts)
 
     def _state(self):
         return (self.time, self.eta, self.zeta)

@@ -20,7 +20,6 @@ import math
 from dataclasses import dataclass, fields
 
 import numpy as np
-from scipy import linalg, signal
 
 from .params import check_scalar
 
@@ -116,6 +115,8 @@ class DisturbanceGenerator:
         self.k = -1                        # index of the current sample (-1: none yet)
         self.w = np.zeros(ndof)            # unit-variance noise of the current sample
         if params.mode == 1:
+            from scipy import linalg, signal   # imported here: plant FMUs never need scipy
+
             b, a = signal.butter(2, params.cutoff, fs=params.sample_rate)
             A, B, C, D = signal.tf2ss(b, a)
             P = linalg.solve_discrete_lyapunov(A, B @ B.T)   # stationary state covariance

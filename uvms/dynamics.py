@@ -521,6 +521,8 @@ def rk4_steps(P, eta, zeta, tau, tau_ext, h, nsteps, ws, eta_out, zeta_out):
             xe[i] = eta_out[i]
             xz[i] = zeta_out[i]
         for stage in range(4):
+            if stage > 0 and not (_all_finite(xe) and _all_finite(xz)):
+                return STATUS_NONFINITE_RESULT
             st = _kinematics(xe, xz, ke)
             if st != STATUS_OK:
                 return st

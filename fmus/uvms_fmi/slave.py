@@ -1,0 +1,225 @@
+"""``ComponentSlave``: a pythonfmu FMI 2.0 co-simulation slave around one core component.
+
+Thin by design: it registers the component's variables (``uvms_fmi.table``), moves values
+between FMI and the component's arrays, and turns every failure into a logged message
+plus ``fmi2Discard`` (``do_step`` returning False), never an exception: an exception in a
+pythonfmu callback is ``fmi2Fatal``, after which the host may crash (spec/FMI.md).
+Measured pythonfmu 0.7.0 behaviour this relies on:
+* the return value of ``exit_initialization_mode`` is ignored, so a bad parameter is
+  logged there and reported by the next ``do_step``;
+* log text is used as a printf format by the C++ layer: ``%`` is escaped;
+* ``get_real`` must return a list; ``_fmu_state_to_bytes``/``_from_bytes`` are called on
+  the class (static methods).
+"""
+
+from __future__ import annotations
+
+import copy
+import os
+import pickle
+import re
+import sys
+
+# Compile numba code for a generic CPU so that the compile cache shipped inside the FMU
+# (built the same way) hits on any machine. Only effective if the host has not imported
+# numba already (then host-CPU code is compiled, with the same results).
+if "numba" not in sys.modules:
+    os.environ.setdefault("NUMBA_CPU_NAME", "generic")
+
+from pythonfmu import Fmi2Causality, Fmi2Initial, Fmi2Slave, Fmi2Variability, Integer, Real
+from pythonfmu.enums import Fmi2Status
+
+import uvms
+from uvms.components import COMPONENTS
+
+from .table import variables
+
+
+
+def _bundled_version(resources: str | None) -> str | None:
+    """The uvms version bundled in this FMU (read from the file, not imported)."""
+    if not resources:
+        return None
+    try:
+        with open(os.path.join(resources, "uvms", "__init__.py")) as fh:
+            return re.search(r'__version__\s*=\s*"([^"]+)"', fh.read()).group(1)
+    except (OSError, AttributeError):
+        return None
+
+
+#: Extra references to the slave module's namespace: one when the FMU class is defined
+#: (the module is being imported) and one per instance. pythonfmu 0.7.0's instantiation
+#: (its class lookup) releases one reference to the module's ``__dict__`` that it does not
+#: own. Measured: after one instance the module's namespace is freed memory, a second
+#: instance of the same FMU fails with "module has no attribute ..." (or segfaults), and
+#: at interpreter exit the module's deallocation frees the namespace again: glibc aborts
+#: with "corrupted double-linked list". The references balance the extra release; they
+#: are never given back (a few bytes per instance).
+_MODULE_REFS: list = []
+
+
+class ComponentSlave(Fmi2Slave):
+    """Base slave; a concrete FMU subclasses it and sets COMPONENT and PRESET."""
+
+    COMPONENT = ""
+    PRESET = ""
+    author = "uvms-cosim"
+    license = "MIT"
+    version = uvms.__version__
+
+    def __init_subclass__(cls, **kwargs):
+        super().__init_subclass__(**kwargs)
+        _MODULE_REFS.append(vars(sys.modules[cls.__module__]))
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        _MODULE_REFS.append(vars(sys.modules[type(self).__module__]))
+        self.component = COMPONENTS[self.COMPONENT](self.PRESET)
+        self.description = (f"uvms-cosim {self.COMPONENT} ({self.PRESET}), core uvms "
+                            f"{uvms.__version__}")
+        self._failed: str | None = None
+        self._start_time = 0.0
+        self._initialized = False
+        bundled = _bundled_version(self.resources)
+        if bundled is not None and bundled != uvms.__version__:
+            # another FMU's core was imported first in this process: refuse to step
+            self._failed = (f"this FMU bundles uvms {bundled} but uvms {uvms.__version__} "
+                            f"was already imported from {os.path.dirname(uvms.__file__)}; "
+                            "instantiate FMUs of one build only in one process")
+            self._log(self._failed)
+        else:
+            self._log(f"uvms {uvms.__version__} from {os.path.dirname(uvms.__file__)}",
+                      Fmi2Status.ok)
+        self._block = self.component.signal_block
+        self._n_in = self.component.n_input_values
+        self._setters = []
+        for var in variables(self.component):
+            self._register(var)
+        self._getters = [v.getter for v in self.vars.values()]
+
+    # ---- registration ------------------------------------------------------------------
+    def _register(self, var) -> None:
+        c = self.component
+        if var.causality in ("input", "output"):
+            arr = (c.inputs if var.causality == "input" else c.outputs)[var.key]
+            getter = (lambda a=arr, i=var.index: float(a[i]))
+            setter = (lambda v, a=arr, i=var.index: a.__setitem__(i, v))
+        elif var.index is None:
+            conv = float if var.kind == "real" else int
+            getter = (lambda k=var.key, f=conv: f(c.parameters[k]))
+            setter = (lambda v, k=var.key: c.parameters.__setitem__(k, v))
+        else:
+            arr = c.parameters[var.key]
+            getter = (lambda a=arr, i=var.index: float(a[i]))
+            setter = (lambda v, a=arr, i=var.index: a.__setitem__(i, v))
+        if var.causality == "output":
+            fmi_var = Real(var.name, causality=Fmi2Causality.output,
+                           variability=Fmi2Variability.continuous, initial=Fmi2Initial.exact,
+                           description=var.description, getter=getter)
+            setter = None
+        elif var.causality == "input":
+            fmi_var = Real(var.name, causality=Fmi2Causality.input,
+                           variability=Fmi2Variability.continuous,
+                           description=var.description, getter=getter, setter=setter)
+        else:
+            cls = Real if var.kind == "real" else Integer
+            fmi_var = cls(var.name, causality=Fmi2Causality.parameter,
+                          variability=Fmi2Variability.fixed, description=var.description,
+                          getter=getter, setter=setter)
+        self.register_variable(fmi_var)
+        self._setters.append(setter)
+
+    # ---- messages ----------------------------------------------------------------------
+    def _log(self, msg: str, status=Fmi2Status.error) -> None:
+        self.log(str(msg).replace("%", "%%"), status)
+
+    # ---- life cycle --------------------------------------------------------------------
+    def setup_experiment(self, start_time, stop_time=None, tolerance=None):
+        self._start_time = float(start_time)
+
+    def exit_initialization_mode(self):
+        if self._failed is not None:
+            return True
+        try:
+            self.component.initialize(self._start_time)
+            self._initialized = True
+        except Exception as exc:  # noqa: BLE001 - every failure becomes a message
+            self._failed = f"initialisation failed: {exc}"
+            self._log(f"{self.instance_name}: {self._failed}")
+        return True
+
+    def do_step(self, current_time, step_size):
+        if self._failed is not None:
+            self._log(f"{self.instance_name}: cannot step at t = {current_time!r} s: "
+                      f"{self._failed}")
+            return False
+        try:
+            if not step_size > 0.0:
+                raise ValueError(f"communication step {step_size!r} s: must be > 0")
+            self.component.do_step(current_time, step_size)
+            return True
+        except Exception as exc:  # noqa: BLE001 - the component is left unchanged
+            self._log(f"{self.instance_name}: step from t = {current_time!r} s "
+                      f"(h = {step_size!r} s) refused: {exc}")
+            return False
+
+    # ---- vectorised access -------------------------------------------------------------
+    def get_real(self, vrs):
+        try:
+            return self._block[vrs].tolist()        # signals: one fancy-indexed copy
+        except IndexError:                          # parameters (beyond the block)
+            return [float(self._getters[vr]()) for vr in vrs]
+
+    def set_real(self, vrs, values):
+        if vrs and max(vrs) < self._n_in:
+            self._block[vrs] = values               # inputs: one vectorised copy
+            return
+        self._set_each(vrs, values)
+
+    def set_integer(self, vrs, values):
+        self._set_each(vrs, values)
+
+    def _set_each(self, vrs, values):
+        for vr, v in zip(vrs, values):
+            setter = self._setters[vr] if 0 <= vr < len(self._setters) else None
+            if setter is None:
+                self._failed = f"variable with value reference {vr} cannot be set"
+                self._log(f"{self.instance_name}: {self._failed}")
+                continue
+            setter(v)
+
+    # ---- state -------------------------------------------------------------------------
+    def _get_fmu_state(self):
+        return {"block": self._block.copy(),
+                "parameters": copy.deepcopy(self.component.parameters),
+                "component": self.component.get_state() if self._initialized else None,
+                "initialized": self._initialized, "failed": self._failed}
+
+    def _set_fmu_state(self, state):
+        try:
+            self._restore(state)
+        except Exception as exc:  # noqa: BLE001
+            self._failed = f"state restore failed: {exc}"
+            self._log(f"{self.instance_name}: {self._failed}")
+
+    def _restore(self, state):
+        self._block[:] = state["block"]
+        for k, v in state["parameters"].items():
+            cur = self.component.parameters[k]
+            if hasattr(cur, "__setitem__"):
+                cur[:] = v                          # keep the arrays the setters write into
+            else:
+                self.component.parameters[k] = v
+        if state["component"] is not None:
+            if not self._initialized:   # a state loaded into a fresh instance
+                self.component.initialize(self._start_time)
+            self.component.set_state(state["component"])
+        self._initialized, self._failed = state["initialized"], state["failed"]
+
+    @staticmethod
+    def _fmu_state_to_bytes(state) -> bytes:
+        return pickle.dumps(state, protocol=pickle.HIGHEST_PROTOCOL)
+
+    @staticmethod
+    def _fmu_state_from_bytes(data: bytes):
+        return pickle.loads(data)

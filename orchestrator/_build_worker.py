@@ -1,0 +1,57 @@
+"""Build worker, run by ``orchestrator.build`` in a fresh process inside the staging folder:
+pythonfmu builds each slave, then the core's numba kernels are compiled once with every
+signature the FMUs use, which writes the compile cache into ``<stage>/uvms/__pycache__``.
+
+argv: the staging folder (holding uvms/, uvms_fmi/, the slave scripts and jobs.json).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+
+def warm_up(presets) -> None:
+    """Call every compiled kernel the components use, for each preset."""
+    import numpy as np
+
+    from uvms import Model
+    for name in presets:
+        m = Model.from_preset(name, current=(0.1, 0.0, 0.0))
+        n = m.ndof
+        x = np.full(n, 0.1)
+        m.step(x, x, x, 1e-3, x)
+        m.forward_dynamics(x, x, x)
+        m.mass_and_bias(x, x)
+        m.drag(x, x)
+        m.kinematics(x, x)
+        m.energy(x, x)
+        m.earth_frame(x, x)
+        m.body_frames(x, x)
+
+
+def main(stage: str) -> int:
+    stage_path = Path(stage)
+    spec = json.loads((stage_path / "jobs.json").read_text())
+    from pythonfmu.builder import FmuBuilder
+
+    for job in spec["jobs"]:
+        FmuBuilder.build_FMU(
+            stage_path / job["script"], dest=job["dest"],
+            project_files=[stage_path / "uvms", stage_path / "uvms_fmi"],
+            needsExecutionTool=False, canGetAndSetFMUstate=True, canSerializeFMUstate=True)
+    import uvms
+    if not Path(uvms.__file__).resolve().is_relative_to(stage_path.resolve()):
+        print(f"the build imported uvms from {uvms.__file__}, not the staged copy",
+              file=sys.stderr)
+        return 1
+    warm_up(spec["presets"])
+    # which FMU kinds call compiled kernels (and so need the cache shipped)
+    uses = {"plant": True, "reference": False, "disturbance": False}
+    (stage_path / "built.json").write_text(json.dumps({"uses_numba": uses}))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main(sys.argv[1]))

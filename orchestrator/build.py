@@ -1,0 +1,200 @@
+"""Build the FMUs: stage -> pythonfmu build -> warm numba cache -> XML post-processing ->
+ship the cache -> validate.
+
+``<out>/<preset>/<kind>.fmu`` for every preset and FMU kind. Each FMU bundles the core
+package ``uvms`` and the FMI layer ``uvms_fmi`` as resources; its slave class is named
+``uvms_<kind>_<preset>_<version>`` (the FMI model identifier; the module adds ``_slave``), unique across
+presets, kinds and versions, so any mix can be instantiated in one process
+(spec/FMI.md: modules are imported by name into the one interpreter of the host).
+
+Post-processing of modelDescription.xml (pythonfmu 0.7.0 writes none of these):
+``UnitDefinitions`` and a ``unit`` on every Real, ``dependencies=""`` on every output (all
+outputs are computed in doStep: none depends directly on an input), the core version in
+``generationTool``. Then ``fmpy.validation.validate_fmu`` must report no problem.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+import xml.etree.ElementTree as ET
+import zipfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import uvms
+from uvms.components import COMPONENTS
+from uvms.presets import PRESETS
+from uvms.signals import UNITS
+
+ROOT = Path(__file__).resolve().parents[1]
+FMU_SOURCES = ROOT / "fmus"
+
+#: FMU kind -> (template slave, its class name). Controllers join in a later step.
+KINDS = {
+    "plant": ("plant_uvms/plant_uvms.py", "PlantUvms"),
+    "reference": ("reference/reference.py", "Reference"),
+    "disturbance": ("disturbance/disturbance.py", "Disturbance"),
+}
+
+# children of fmiModelDescription, in the order of fmi2ModelDescription.xsd
+_MD_ORDER = ["ModelExchange", "CoSimulation", "UnitDefinitions", "TypeDefinitions",
+             "LogCategories", "DefaultExperiment", "VendorAnnotations", "ModelVariables",
+             "ModelStructure"]
+
+
+class BuildError(RuntimeError):
+    """A build step failed; the message says which FMU and why."""
+
+
+@dataclass(frozen=True)
+class BuiltFMU:
+    path: Path
+    kind: str
+    preset: str
+    model_identifier: str
+
+
+def model_identifier(kind: str, preset: str) -> str:
+    return f"uvms_{kind}_{preset}_{uvms.__version__.replace('.', '_')}"
+
+
+def _slave_source(kind: str, preset: str) -> str:
+    template, cls = KINDS[kind]
+    text = (FMU_SOURCES / template).read_text()
+    for old, new in ((f"class {cls}(", f"class {model_identifier(kind, preset)}("),
+                     ('PRESET = "mares"', f"PRESET = {preset!r}")):
+        if text.count(old) != 1:
+            raise BuildError(f"template {template}: expected exactly one {old!r}")
+        text = text.replace(old, new)
+    return text
+
+
+def _units_and_descriptions(kind: str, preset: str) -> dict[str, str | None]:
+    sys.path.insert(0, str(FMU_SOURCES))
+    try:
+        from uvms_fmi.table import variables
+    finally:
+        sys.path.pop(0)
+    return {v.name: v.unit for v in variables(COMPONENTS[kind](preset))}
+
+
+def postprocess_model_description(xml: bytes, units: dict[str, str | None],
+                                  tool: str) -> bytes:
+    """Add units, output dependencies and the tool/core version to a modelDescription."""
+    root = ET.fromstring(xml)
+    svs = root.find("ModelVariables").findall("ScalarVariable")
+    used, problems = set(), []
+    for sv in svs:
+        name = sv.get("name")
+        if not sv.get("description"):
+            problems.append(f"{name}: no description")
+        real = sv.find("Real")
+        if real is not None:
+            unit = units.get(name)
+            if unit not in UNITS:
+                problems.append(f"{name}: unit {unit!r} is not defined in uvms.signals.UNITS")
+                continue
+            real.set("unit", unit)
+            used.add(unit)
+    if problems:
+        raise BuildError("modelDescription: " + "; ".join(problems))
+    ud = ET.Element("UnitDefinitions")
+    for u in sorted(used):
+        ET.SubElement(ET.SubElement(ud, "Unit", name=u), "BaseUnit",
+                      {k: str(v) for k, v in UNITS[u].items()})
+    children = list(root)
+    pos = max(i for i, c in enumerate(children) if c.tag in ("ModelExchange", "CoSimulation"))
+    root.insert(pos + 1, ud)
+    outputs = root.find("ModelStructure/Outputs")
+    for unknown in (outputs if outputs is not None else []):
+        unknown.set("dependencies", "")       # computed in doStep: no direct feedthrough
+    initial = root.find("ModelStructure/InitialUnknowns")
+    for unknown in (initial if initial is not None else []):
+        unknown.set("dependencies", "")
+    root.set("generationTool", f"{root.get('generationTool')}; {tool}")
+    tags = [c.tag for c in root]
+    if tags != sorted(tags, key=_MD_ORDER.index):
+        raise BuildError(f"modelDescription children out of schema order: {tags}")
+    ET.indent(root)
+    return ET.tostring(root, encoding="UTF-8", xml_declaration=True)
+
+
+def _rewrite(fmu: Path, model_description: bytes, extra: list[tuple[str, Path]]) -> None:
+    tmp = fmu.with_suffix(".fmu.tmp")
+    with zipfile.ZipFile(fmu) as zin, zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as zout:
+        for info in zin.infolist():
+            if info.filename != "modelDescription.xml":
+                zout.writestr(info.filename, zin.read(info), compress_type=zipfile.ZIP_DEFLATED)
+        zout.writestr("modelDescription.xml", model_description)
+        for arcname, src in extra:
+            zout.write(src, arcname=arcname)
+    os.replace(tmp, fmu)
+
+
+def build(presets=("mares", "jason_puma"), out: str | Path = "build/fmus",
+          kinds=tuple(KINDS), log=print) -> list[BuiltFMU]:
+    """Build every (preset, kind) FMU into ``out/<preset>/<kind>.fmu``; validate each."""
+    for p in presets:
+        if p not in PRESETS:
+            raise ValueError(f"preset = {p!r} is unknown; allowed: {sorted(PRESETS)}")
+    for k in kinds:
+        if k not in KINDS:
+            raise ValueError(f"FMU kind = {k!r} is unknown; allowed: {sorted(KINDS)}")
+    out = Path(out)
+    t0 = time.perf_counter()
+    with tempfile.TemporaryDirectory(prefix="uvms-build-") as tmp:
+        stage = Path(tmp)
+        ignore = shutil.ignore_patterns("__pycache__", "*.pyc")
+        shutil.copytree(ROOT / "uvms", stage / "uvms", ignore=ignore)
+        shutil.copytree(FMU_SOURCES / "uvms_fmi", stage / "uvms_fmi", ignore=ignore)
+        jobs = []
+        for preset in presets:
+            for kind in kinds:
+                mid = model_identifier(kind, preset)
+                # module name != class name: with equal names a second instance of the FMU
+                # in one process fails to find its class (pythonfmu 0.7.0, measured)
+                (stage / f"{mid}_slave.py").write_text(_slave_source(kind, preset))
+                dest = stage / "out" / preset / f"{kind}.fmu"
+                dest.parent.mkdir(parents=True, exist_ok=True)
+                jobs.append({"script": f"{mid}_slave.py", "dest": str(dest), "kind": kind,
+                             "preset": preset, "mid": mid})
+        (stage / "jobs.json").write_text(json.dumps({"jobs": jobs, "presets": list(presets)}))
+        env = {k: v for k, v in os.environ.items() if not k.startswith("NUMBA_")}
+        env.update(PYTHONPATH=str(stage), NUMBA_CPU_NAME="generic", PYTHONDONTWRITEBYTECODE="1")
+        r = subprocess.run([sys.executable, "-P", "-m", "orchestrator._build_worker",
+                            str(stage)], cwd=stage, env=env, capture_output=True, text=True)
+        if r.returncode != 0:
+            raise BuildError(f"pythonfmu build failed:\n{r.stdout}\n{r.stderr}")
+        info = json.loads((stage / "built.json").read_text())
+        cache = sorted((stage / "uvms" / "__pycache__").glob("*.nb[ic]"))
+        extra = [(f"resources/uvms/__pycache__/{f.name}", f) for f in cache]
+        import numba
+        tool = (f"uvms-cosim build: uvms {uvms.__version__}, numba {numba.__version__}, "
+                f"{len(cache)} compile-cache files for NUMBA_CPU_NAME=generic")
+        from fmpy.validation import validate_fmu
+        built = []
+        for job in jobs:
+            fmu = Path(job["dest"])
+            with zipfile.ZipFile(fmu) as z:
+                md = z.read("modelDescription.xml")
+            md = postprocess_model_description(
+                md, _units_and_descriptions(job["kind"], job["preset"]), tool)
+            _rewrite(fmu, md, extra if info["uses_numba"][job["kind"]] else [])
+            problems = validate_fmu(str(fmu))
+            if problems:
+                raise BuildError(f"{fmu.name} ({job['preset']}): fmpy validate: {problems}")
+            target = out / job["preset"] / f"{job['kind']}.fmu"
+            target.parent.mkdir(parents=True, exist_ok=True)
+            shutil.copyfile(fmu, target.with_suffix(".fmu.tmp"))
+            os.replace(target.with_suffix(".fmu.tmp"), target)
+            built.append(BuiltFMU(target, job["kind"], job["preset"], job["mid"]))
+            log(f"built {target}  ({job['mid']}, {target.stat().st_size // 1024} KiB, "
+                "validated)")
+    log(f"{len(built)} FMUs in {time.perf_counter() - t0:.1f} s")
+    return built

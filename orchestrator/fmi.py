@@ -1,0 +1,268 @@
+"""A thin, fast layer over fmpy's FMI 2.0 co-simulation calls; every status check here.
+
+* One logger callback per process, registered once and kept alive (fmpy's logger proxy
+  keeps a single C global: a second registration redirects every instance's messages, and
+  a garbage-collected one crashes the host). Messages are kept per instance name.
+* ``Instance`` wraps one FMU instance: named vector signals, preallocated value-reference
+  and value buffers (``Port``), raw ``fmi2SetReal``/``fmi2GetReal``/``fmi2DoStep`` calls
+  (fmpy's own wrappers add a Python call and a status check per call), and
+  ``FMUError`` carrying the instance, the time, the status and the FMU's logged messages.
+* After ``fmi2Error`` or ``fmi2Fatal`` an instance is never called again except to be
+  freed (spec/FMI.md: a second call after fatal crashed hosts).
+"""
+
+from __future__ import annotations
+
+import atexit
+import ctypes
+import os
+import shutil
+import tempfile
+from collections import defaultdict
+
+import numpy as np
+from fmpy import extract, read_model_description
+from fmpy.fmi1 import calloc, free
+from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
+                       fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, fmi2Real,
+                       fmi2ValueReference)
+from fmpy.logging import addLoggerProxy
+
+OK, WARNING, DISCARD, ERROR, FATAL, PENDING = range(6)
+STATUS_NAMES = {OK: "ok", WARNING: "warning", DISCARD: "discard", ERROR: "error",
+                FATAL: "fatal", PENDING: "pending"}
+
+#: instance name -> list of (status, category, message), filled by the logger callback
+MESSAGES: dict[str, list[tuple[int, str, str]]] = defaultdict(list)
+_CALLBACKS = None
+#: FMU path -> its extraction folder, shared by all instances of that FMU in this process
+#: (pythonfmu imports the slave module once per process; a second extraction of the same
+#: FMU then fails to find the slave class: measured)
+_EXTRACTED: dict[str, str] = {}
+
+
+def extracted(path: str) -> str:
+    key = os.path.abspath(path)
+    if key not in _EXTRACTED:
+        _EXTRACTED[key] = extract(key, unzipdir=tempfile.mkdtemp(prefix="uvms-fmu-"))
+    return _EXTRACTED[key]
+
+
+def remove_extracted() -> None:
+    """Delete the extraction folders (after every instance is freed)."""
+    for d in _EXTRACTED.values():
+        shutil.rmtree(d, ignore_errors=True)
+    _EXTRACTED.clear()
+
+
+atexit.register(remove_extracted)
+
+
+def _logger(env, instance_name, status, category, message):
+    # called from C; must never raise
+    try:
+        MESSAGES[instance_name.decode(errors="replace")].append(
+            (int(status), category.decode(errors="replace") if category else "",
+             message.decode(errors="replace") if message else ""))
+    except Exception:  # noqa: BLE001
+        pass
+
+
+def callbacks() -> fmi2CallbackFunctions:
+    """The process-wide callbacks (created and registered with fmpy's proxy once)."""
+    global _CALLBACKS
+    if _CALLBACKS is None:
+        cb = fmi2CallbackFunctions()
+        cb.logger = fmi2CallbackLoggerTYPE(_logger)
+        cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+        cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+        addLoggerProxy(ctypes.byref(cb))
+        _CALLBACKS = cb
+    return _CALLBACKS
+
+
+def exit_process(code: int = 0) -> None:
+    """Flush and leave the process at once, skipping native finalisers.
+
+    Measured here: a process that has run pythonfmu FMUs executing numba-compiled code
+    aborts *at exit*, intermittently (0-9 runs in 10, varying from run to run), with glibc's
+    "corrupted double-linked list" raised inside another library's finaliser (libgfortran
+    closing its units in ``_dl_fini``), after every result was written. It was not
+    reproduced under valgrind or gdb and its origin is not found. Hosts of this project
+    that load FMUs therefore end with ``os._exit`` once their outputs are flushed and
+    closed, so the exit status reflects the work done, not the teardown.
+    """
+    import sys
+    remove_extracted()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except Exception:  # noqa: BLE001
+            pass
+    os._exit(code)
+
+
+class FMUError(RuntimeError):
+    """An FMU call returned discard, error or fatal (or a pending the master cannot use)."""
+
+    def __init__(self, instance: str, call: str, status: int, time: float | None,
+                 messages: list[str]):
+        self.instance, self.call, self.status, self.time = instance, call, status, time
+        self.messages = messages
+        at = f" at t = {time:.6g} s" if time is not None else ""
+        text = "; ".join(messages) if messages else "no message logged"
+        super().__init__(f"{instance}: {call} returned {STATUS_NAMES.get(status, status)}"
+                         f"{at}: {text}")
+
+
+class Port:
+    """Preallocated value references and values for a group of Real variables."""
+
+    def __init__(self, vrs: list[int]):
+        self.n = len(vrs)
+        self._vr = (fmi2ValueReference * self.n)(*vrs)
+        self._buf = (fmi2Real * self.n)()
+        self.values = np.ctypeslib.as_array(self._buf) if self.n else np.zeros(0)
+
+
+class Instance:
+    """One FMU instance (co-simulation) with named vector signals."""
+
+    def __init__(self, fmu_path: str, name: str, *, logging_on: bool = True):
+        self.name = name
+        self.path = str(fmu_path)
+        self.md = read_model_description(self.path)
+        self.unzip_dir = extracted(self.path)
+        self.vr = {v.name: v.valueReference for v in self.md.modelVariables}
+        self.types = {v.name: v.type for v in self.md.modelVariables}
+        self._slave = FMU2Slave(guid=self.md.guid, unzipDirectory=self.unzip_dir,
+                                modelIdentifier=self.md.coSimulation.modelIdentifier,
+                                instanceName=name)
+        dll = self._slave.dll
+        self._set_real, self._get_real = dll.fmi2SetReal, dll.fmi2GetReal
+        self._do_step = dll.fmi2DoStep
+        self.dead = False      # True after error/fatal: only free from then on
+        self.time: float | None = None
+        MESSAGES.pop(name, None)
+        try:
+            self._slave.instantiate(loggingOn=logging_on, callbacks=callbacks())
+        except Exception:
+            self.dead = True
+            raise FMUError(name, "fmi2Instantiate", FATAL, None, self.messages()) from None
+        self._c = self._slave.component
+
+    # ---- names -------------------------------------------------------------------------
+    def names(self, signal: str) -> list[str]:
+        """Scalar names of a vector signal ``sig[1]..sig[n]`` (or the scalar itself)."""
+        if signal in self.vr:
+            return [signal]
+        out, i = [], 1
+        while f"{signal}[{i}]" in self.vr:
+            out.append(f"{signal}[{i}]")
+            i += 1
+        if not out:
+            raise KeyError(f"{self.name}: no variable or vector signal named {signal!r}")
+        return out
+
+    def port(self, *signals: str) -> Port:
+        return Port([self.vr[n] for s in signals for n in self.names(s)])
+
+    def messages(self) -> list[str]:
+        return [m for _, _, m in MESSAGES.get(self.name, [])]
+
+    # ---- status ------------------------------------------------------------------------
+    def _check(self, status: int, call: str) -> int:
+        if status <= WARNING:
+            return status
+        if status >= ERROR:
+            self.dead = True
+        raise FMUError(self.name, call, status, self.time, self.messages())
+
+    def _alive(self, call: str) -> None:
+        if self.dead:
+            raise FMUError(self.name, call, ERROR, self.time,
+                           ["instance already failed; it may only be freed"])
+
+    # ---- life cycle --------------------------------------------------------------------
+    def initialize(self, start_time: float = 0.0, parameters: dict | None = None,
+                   stop_time: float | None = None) -> None:
+        """setupExperiment, enterInitializationMode, set parameters, exit."""
+        s = self._slave
+        self._alive("initialize")
+        self.time = start_time
+        self._check(s.fmi2SetupExperiment(self._c, 0, 0.0, start_time,
+                                          1 if stop_time is not None else 0,
+                                          stop_time or 0.0), "fmi2SetupExperiment")
+        self._check(s.fmi2EnterInitializationMode(self._c), "fmi2EnterInitializationMode")
+        for name, value in (parameters or {}).items():
+            self.set(name, value)
+        self._check(s.fmi2ExitInitializationMode(self._c), "fmi2ExitInitializationMode")
+
+    def set(self, name: str, value) -> None:
+        """Set a scalar or a whole vector signal/parameter by name (Real or Integer)."""
+        self._alive("set")
+        names = self.names(name)
+        values = np.atleast_1d(np.asarray(value))
+        if values.size != len(names):
+            raise ValueError(f"{self.name}.{name}: {values.size} values given, "
+                             f"{len(names)} required")
+        if self.types[names[0]] == "Integer":
+            vr = (fmi2ValueReference * len(names))(*[self.vr[n] for n in names])
+            buf = (ctypes.c_int * len(names))(*[int(v) for v in values])
+            self._check(self._slave.fmi2SetInteger(self._c, vr, len(names), buf),
+                        "fmi2SetInteger")
+        else:
+            p = Port([self.vr[n] for n in names])
+            p.values[:] = values
+            self.set_port(p)
+
+    def get(self, name: str) -> np.ndarray:
+        p = Port([self.vr[n] for n in self.names(name)])
+        return self.get_port(p).copy()
+
+    def set_port(self, p: Port) -> None:
+        self._check(self._set_real(self._c, p._vr, p.n, p._buf), "fmi2SetReal")
+
+    def get_port(self, p: Port) -> np.ndarray:
+        """Read into ``p.values`` (a view, overwritten by the next read) and return it."""
+        self._check(self._get_real(self._c, p._vr, p.n, p._buf), "fmi2GetReal")
+        return p.values
+
+    def do_step(self, t: float, h: float) -> None:
+        self.time = t
+        self._check(self._do_step(self._c, t, h, 1), "fmi2DoStep")
+
+    # ---- state -------------------------------------------------------------------------
+    def get_state(self):
+        self._alive("fmi2GetFMUstate")
+        return self._slave.getFMUstate()
+
+    def set_state(self, state) -> None:
+        self._alive("fmi2SetFMUstate")
+        self._slave.setFMUstate(state)
+
+    def serialize_state(self, state) -> bytes:
+        return bytes(self._slave.serializeFMUstate(state))
+
+    def deserialize_state(self, data: bytes):
+        return self._slave.deSerializeFMUstate(data)
+
+    def free_state(self, state) -> None:
+        self._slave.freeFMUstate(state)
+
+    def close(self) -> None:
+        """Terminate (if still healthy) and free the instance."""
+        s = self._slave
+        try:
+            if not self.dead:
+                s.fmi2Terminate(self._c)
+            s.fmi2FreeInstance(self._c)
+        finally:
+            # the shared library stays loaded: pythonfmu's objects live in this interpreter
+            self.dead = True
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()

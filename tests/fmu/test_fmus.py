@@ -1,0 +1,359 @@
+"""FMU suite I through real importers: validation and declared structure, the plant
+against the direct core, state save/restore, reference and disturbance, bad input that
+never crashes the host, and libcosim as a second importer.
+
+Runs that must use the FMUs' bundled core go through ``tests/fmu/host.py`` in a fresh
+subprocess that never imports ``uvms``.
+"""
+
+import json
+import math
+import pathlib
+import subprocess
+import sys
+import xml.etree.ElementTree as ET
+import zipfile
+
+import numpy as np
+import pytest
+
+from uvms.components import Disturbance, Plant, Reference
+
+HOST = pathlib.Path(__file__).with_name("host.py")
+PRESETS = ["mares", "jason_puma"]
+KINDS = ["plant", "reference", "disturbance"]
+
+
+def run_host(tmp_path, job, timeout=300):
+    """Run a job through fmpy in a fresh process; return (result dict, arrays, exit code)."""
+    jf, oj, on = tmp_path / "job.json", tmp_path / "out.json", tmp_path / "out.npz"
+    jf.write_text(json.dumps(job))
+    r = subprocess.run([sys.executable, "-P", str(HOST), str(jf), str(oj), str(on)],
+                       capture_output=True, text=True, timeout=timeout, cwd=tmp_path)
+    assert r.returncode == 0, f"host exited {r.returncode}\n{r.stdout}\n{r.stderr}"
+    return json.loads(oj.read_text()), dict(np.load(on)), r
+
+
+def _md(path):
+    with zipfile.ZipFile(path) as z:
+        return ET.fromstring(z.read("modelDescription.xml"))
+
+
+# ---- 1. validation and declared structure --------------------------------------------------
+@pytest.mark.parametrize("preset", PRESETS)
+@pytest.mark.parametrize("kind", KINDS)
+def test_fmu_validates_and_declares_structure(fmu_dir, preset, kind):
+    from fmpy.validation import validate_fmu
+    path = fmu_dir / preset / f"{kind}.fmu"
+    assert validate_fmu(str(path)) == []
+    root = _md(path)
+    assert root.get("fmiVersion") == "2.0"
+    assert "uvms 0.1.0" in root.get("generationTool")
+    units = {u.get("name") for u in root.find("UnitDefinitions")}
+    svs = root.find("ModelVariables").findall("ScalarVariable")
+    for sv in svs:
+        assert sv.get("description"), sv.get("name")
+        real = sv.find("Real")
+        if real is not None:
+            assert real.get("unit") in units, sv.get("name")
+        if sv.get("causality") == "output":
+            assert sv.get("initial") == "exact"
+    for unknown in root.find("ModelStructure/Outputs"):
+        assert unknown.get("dependencies") == ""       # no direct feedthrough anywhere
+    cs = root.find("CoSimulation")
+    assert cs.get("canGetAndSetFMUstate") == "true"
+    assert cs.get("canSerializeFMUstate") == "true"
+    assert cs.get("needsExecutionTool") == "false"
+
+
+def test_model_identifiers_unique(fmu_dir):
+    ids = [_md(fmu_dir / p / f"{k}.fmu").find("CoSimulation").get("modelIdentifier")
+           for p in PRESETS for k in KINDS]
+    assert len(set(ids)) == len(ids) == 6
+
+
+def test_plant_units_are_per_element(fmu_dir):
+    svs = {sv.get("name"): sv for sv in
+           _md(fmu_dir / "jason_puma" / "plant.fmu").find("ModelVariables")}
+    unit = {n: sv.find("Real").get("unit") for n, sv in svs.items() if sv.find("Real") is not None}
+    assert [unit[f"eta[{i}]"] for i in (1, 4, 7)] == ["m", "rad", "rad"]
+    assert [unit[f"tau[{i}]"] for i in (3, 6, 9)] == ["N", "N.m", "N.m"]
+    assert unit["energy"] == "J" and unit["current[1]"] == "m/s" and unit["rho"] == "kg/m3"
+
+
+def test_plant_shipped_compile_cache(fmu_dir):
+    with zipfile.ZipFile(fmu_dir / "mares" / "plant.fmu") as z:
+        cache = [n for n in z.namelist() if n.startswith("resources/uvms/__pycache__/")]
+    assert any(n.endswith(".nbi") for n in cache) and any(n.endswith(".nbc") for n in cache)
+
+
+# ---- 2. the plant through fmpy against the direct core ------------------------------------
+def _direct_plant(preset, params, tau, h, steps, tau_ext=None):
+    p = Plant(preset)
+    for k, v in params.items():
+        p.parameters[k] = np.asarray(v, dtype=float) if np.ndim(v) else v
+    p.initialize(0.0)
+    p.inputs["tau"][:] = tau
+    if tau_ext is not None:
+        p.inputs["tau_ext"][:] = tau_ext
+    out = [np.concatenate([p.outputs["eta"], p.outputs["zeta"]])]
+    for k in range(steps):
+        p.do_step(k * h, h)
+        out.append(np.concatenate([p.outputs["eta"], p.outputs["zeta"]]))
+    return np.array(out)
+
+
+@pytest.mark.parametrize("preset, h", [("mares", 1e-3), ("jason_puma", 1e-3),
+                                       ("jason_puma", 3.7e-3)])
+def test_plant_fmu_reproduces_direct_core(fmu_dir, tmp_path, preset, h):
+    """Same integrator, same substeps (h = 3.7 ms is split into 2 equal substeps of 1.85 ms):
+    the FMU's bundled core must reproduce the in-process core to 1e-12 (issue #3). Both run
+    the same compiled kernels; numba compiles the FMU's for a generic CPU, which may change
+    the rounding of fused operations, hence not bit-identical by requirement."""
+    n = 6 if preset == "mares" else 9
+    rng = np.random.default_rng(3)
+    eta0 = np.concatenate([rng.uniform(-1, 1, 3), rng.uniform(-0.4, 0.4, 3),
+                           rng.uniform(-1, 1, n - 6)])
+    params = {"eta0": eta0.tolist(), "zeta0": rng.uniform(-0.3, 0.3, n).tolist(),
+              "rho_scale": 1.1, "mass_scale": 1.25, "drag_scale": 0.9}
+    tau = rng.uniform(-20, 20, n)
+    steps = int(round(1.0 / h))
+    res, arr, _ = run_host(tmp_path, {
+        "fmus": {"plant": str(fmu_dir / preset / "plant.fmu")}, "params": {"plant": params},
+        "record": {"plant": ["eta", "zeta"]}, "inputs": {"plant": {"tau": tau.tolist()}},
+        "h": h, "steps": steps})
+    assert res["status"] == "completed", res
+    assert any("uvms 0.1.0 from" in m and "resources" in m for m in res["messages"]["plant"])
+    ref = _direct_plant(preset, params, tau, h, steps)
+    np.testing.assert_allclose(arr["plant"][0, :n], eta0, rtol=0, atol=0)  # outputs at t=0
+    err = np.abs(arr["plant"] - ref).max()
+    print(f"\n[fmpy vs direct] {preset}, h = {h * 1e3:g} ms, {steps} steps: max |diff| = "
+          f"{err:.2e}")
+    np.testing.assert_allclose(arr["plant"], ref, rtol=1e-12, atol=1e-12)
+
+
+STATE_SCRIPT = r"""
+import json, sys
+import numpy as np
+from orchestrator.fmi import Instance, exit_process
+path, out = sys.argv[1], sys.argv[2]
+eta0 = np.array([1.0, 2.0, 3.0, 0.1, -0.2, 0.3, 0.4, -0.5, 0.6])
+res = {}
+with Instance(path, "a") as a, Instance(path, "b") as b:
+    a.initialize(0.0, {"eta0": eta0})
+    b.initialize(0.0, {"eta0": eta0})
+    res["eta_t0"] = a.get("eta").tolist()
+    res["eta_dot_t0"] = a.get("eta_dot").tolist()
+    res["energy_t0"] = float(a.get("energy")[0])
+    a.set("tau", np.linspace(-50, 50, 9))
+    b.set("tau", np.linspace(-50, 50, 9))
+    for k in range(100):
+        a.do_step(k * 1e-3, 1e-3)
+    state = a.get_state()
+    blob = a.serialize_state(state)
+    runs = {}
+    for key, inst in (("run1", a), ("run2", a), ("run3", b)):
+        if key == "run2":
+            a.set_state(state)
+        if key == "run3":
+            b.set_state(b.deserialize_state(blob))
+        rows = []
+        for k in range(100, 300):
+            inst.do_step(k * 1e-3, 1e-3)
+            rows.append(inst.get("eta").tolist())
+        runs[key] = rows
+    a.free_state(state)
+res.update(runs)
+json.dump(res, open(out, "w"))
+exit_process(0)
+"""
+
+
+def test_plant_outputs_at_t0_and_state_restore(fmu_dir, tmp_path):
+    """Outputs right after initialisation; snapshot, run, restore, rerun is bit-identical,
+    also through serialise/deserialise into a second instance."""
+    script = tmp_path / "state.py"
+    script.write_text(STATE_SCRIPT)
+    r = subprocess.run([sys.executable, "-P", str(script),
+                        str(fmu_dir / "jason_puma" / "plant.fmu"), str(tmp_path / "s.json")],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-3000:]
+    res = json.loads((tmp_path / "s.json").read_text())
+    eta0 = np.array([1.0, 2.0, 3.0, 0.1, -0.2, 0.3, 0.4, -0.5, 0.6])
+    direct = Plant("jason_puma")
+    direct.parameters["eta0"][:] = eta0
+    direct.initialize(0.0)
+    np.testing.assert_array_equal(res["eta_t0"], eta0)
+    np.testing.assert_array_equal(res["eta_dot_t0"], 0.0)
+    # energy at t = 0 from the FMU's bundled core vs this process's: same formula, same
+    # inputs; generic-CPU code may round differently in the last bit: rtol 1e-14
+    assert res["energy_t0"] == pytest.approx(direct.outputs["energy"][0], rel=1e-14)
+    np.testing.assert_array_equal(res["run1"], res["run2"])
+    np.testing.assert_array_equal(res["run1"], res["run3"])
+    assert np.abs(np.array(res["run1"][-1]) - eta0).max() > 1e-3      # it moved
+
+
+# ---- 3. reference and disturbance ----------------------------------------------------------
+def test_reference_and_disturbance_fmus(fmu_dir, tmp_path):
+    """Reference FMU = the core's reference; the disturbance FMU gives the same sequence at
+    a 1 ms and a 20 ms communication step (same seed), another with another seed."""
+    h = 0.02
+    job = {"fmus": {"ref": str(fmu_dir / "jason_puma" / "reference.fmu"),
+                    "dist": str(fmu_dir / "jason_puma" / "disturbance.fmu")},
+           "params": {"ref": {"vehicle_path": 2, "radius": 3.0}, "dist": {"seed": 11}},
+           "record": {"ref": ["eta_d", "eta_d_dot", "eta_d_ddot"], "dist": ["d"]},
+           "h": h, "steps": 100}
+    res, arr, _ = run_host(tmp_path, job)
+    assert res["status"] == "completed", res
+    r = Reference("jason_puma")
+    r.parameters.update(vehicle_path=2, radius=3.0)
+    r.initialize(0.0)
+    expect = [np.concatenate(list(r.outputs.values()))]
+    for k in range(100):
+        r.do_step(k * h, h)
+        expect.append(np.concatenate(list(r.outputs.values())))
+    np.testing.assert_array_equal(arr["ref"], np.array(expect))
+    fine = dict(job, h=1e-3, steps=2000, fmus={"dist": job["fmus"]["dist"]},
+                record={"dist": ["d"]}, params={"dist": {"seed": 11}})
+    res2, arr2, _ = run_host(tmp_path, fine)
+    np.testing.assert_array_equal(arr2["dist"][::20], arr["dist"])
+    other = dict(fine, params={"dist": {"seed": 12}})
+    _, arr3, _ = run_host(tmp_path, other)
+    assert np.abs(arr3["dist"] - arr2["dist"]).max() > 1e-3
+    d = Disturbance("jason_puma")
+    d.parameters["seed"] = 11
+    d.initialize(0.0)
+    np.testing.assert_array_equal(arr["dist"][0], d.outputs["d"])
+
+
+# ---- 4. never crash the host ---------------------------------------------------------------
+SINGULAR = [0, 0, 0, 0, math.pi / 2, 0, 0, 0, 0]
+
+
+@pytest.mark.parametrize("case, params, bad_input, expect", [
+    ("nan input", {}, [5, "plant", "tau", 2, float("nan")], r"input tau\[3\] = nan is not finite"),
+    ("inf input", {}, [5, "plant", "current", 0, float("inf")],
+     r"input current\[1\] = inf is not finite"),
+    ("negative rho", {"rho": -5.0}, None, r"rho = -5.0 is not allowed: it must be >= 0"),
+    ("zero h_max", {"h_max": 0.0}, None, r"h_max = 0.0 is not allowed: it must be > 0"),
+    ("zero mass_scale", {"mass_scale": 0.0}, None, r"mass_scale = 0.0 is not allowed"),
+    ("negative mass_scale", {"mass_scale": -1.0}, None, r"mass_scale = -1.0 is not allowed"),
+    ("nan eta0", {"eta0": [0, 0, float("nan"), 0, 0, 0, 0, 0, 0]}, None,
+     r"eta0\[3\] = nan is not finite"),
+    ("singular attitude", {"eta0": SINGULAR}, None, r"theta = 1.5707963.* Euler-angle singularity"),
+    ("reaching the singularity", {"eta0": [0, 0, 0, 0, 1.5, 0, 0, 0, 0],
+                                  "zeta0": [0, 0, 0, 0, 3.0, 0, 0, 0, 0]}, None,
+     r"Euler-angle singularity"),
+    ("diverging state", {}, [3, "plant", "tau", 0, 1e300], r"not finite \(the state diverged\)"),
+])
+def test_bad_input_gives_discard_with_message(fmu_dir, tmp_path, case, params, bad_input, expect):
+    import re
+    job = {"fmus": {"plant": str(fmu_dir / "jason_puma" / "plant.fmu")},
+           "params": {"plant": params}, "record": {"plant": ["eta"]},
+           "inputs": {"plant": {"tau": [0.0] * 9}}, "h": 1e-3, "steps": 200}
+    if bad_input:
+        job["bad_input_at"] = bad_input
+    res, _, proc = run_host(tmp_path, job)
+    assert res["status"] == "failed", res          # the run stopped ...
+    assert res["error_status"] == 2                # ... with fmi2Discard, never fatal
+    assert re.search(expect, res["error"]), res["error"]   # naming variable and value
+    assert proc.returncode == 0                    # and the host exited normally
+
+
+def test_all_fmus_in_one_process(fmu_dir, tmp_path):
+    """Unique model identifiers: every FMU of both presets instantiated and stepped in one
+    host process."""
+    fmus = {f"{k}_{p}": str(fmu_dir / p / f"{k}.fmu") for p in PRESETS for k in KINDS}
+    record = {n: (["eta"] if n.startswith("plant") else ["d"] if n.startswith("dist")
+                  else ["eta_d"]) for n in fmus}
+    res, arr, _ = run_host(tmp_path, {"fmus": fmus, "record": record, "h": 0.01, "steps": 50})
+    assert res["status"] == "completed", res
+    assert len(arr) == 6
+
+
+# ---- 5. libcosim: a second, independent importer -------------------------------------------
+LIBCOSIM_SCRIPT = r"""
+import json, sys
+import numpy as np
+from libcosimpy.CosimEnums import CosimVariableType
+from libcosimpy.CosimExecution import CosimExecution
+from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
+from libcosimpy.CosimObserver import CosimObserver
+from libcosimpy.CosimSlave import CosimLocalSlave
+
+job = json.load(open(sys.argv[1]))
+log_output_level(CosimLogLevel.ERROR)
+h_ns = job["h_ns"]
+exe = CosimExecution.from_step_size(step_size=h_ns)          # integer nanoseconds
+idx = {n: exe.add_local_slave(CosimLocalSlave(fmu_path=p, instance_name=n))
+       for n, p in job["fmus"].items()}
+vr = {n: {v.name.decode(): v.reference for v in exe.slave_variables(i)} for n, i in idx.items()}
+types = {n: {v.name.decode(): v.type for v in exe.slave_variables(i)} for n, i in idx.items()}
+for n, params in job["params"].items():
+    for k, v in params.items():
+        if types[n][k] == CosimVariableType.INTEGER.value:
+            exe.integer_initial_value(idx[n], vr[n][k], int(v))
+        else:
+            exe.real_initial_value(idx[n], vr[n][k], float(v))
+for i in range(job["n"]):
+    exe.real_initial_value(idx["plant"], vr["plant"][f"tau[{i+1}]"], float(job["tau"][i]))
+for i in range(job["n"]):     # the disturbance drives the plant's tau_ext
+    exe.connect_real_variables(idx["dist"], vr["dist"][f"d[{i+1}]"],
+                               idx["plant"], vr["plant"][f"tau_ext[{i+1}]"])
+obs = CosimObserver.create_last_value()
+exe.add_observer(obs)
+names = [f"eta[{i+1}]" for i in range(job["n"])] + [f"zeta[{i+1}]" for i in range(job["n"])]
+refs = [vr["plant"][n] for n in names]
+dref = [vr["dist"][f"d[{i+1}]"] for i in range(job["n"])]
+rows, drows = [], []
+for k in range(1, job["steps"] + 1):
+    assert exe.simulate_until(target_time=k * h_ns)
+    rows.append(obs.last_real_values(idx["plant"], refs))
+    drows.append(obs.last_real_values(idx["dist"], dref))
+np.savez(sys.argv[2], plant=np.array(rows), dist=np.array(drows))
+import os
+sys.stdout.flush()
+os._exit(0)    # skip native teardown (see orchestrator.fmi.exit_process)
+"""
+
+
+def test_libcosim_runs_the_fmus_like_fmpy(fmu_dir, tmp_path):
+    """libcosim (integer-nanosecond times) runs plant + disturbance (+ a reference instance)
+    and gives the plant trajectory of an fmpy master doing the same coupling. libcosim steps
+    all slaves, then transfers outputs (a Jacobi scheme): the plant sees the disturbance of
+    the previous communication point; the fmpy run reproduces that by feeding the recorded
+    disturbance one step late. Same FMUs, same steps: agreement to 1e-12."""
+    n, h_ns, steps = 9, 1_000_000, 500
+    preset = "jason_puma"
+    tau = np.linspace(-30, 30, n)
+    job = {"fmus": {"plant": str(fmu_dir / preset / "plant.fmu"),
+                    "dist": str(fmu_dir / preset / "disturbance.fmu"),
+                    "ref": str(fmu_dir / preset / "reference.fmu")},
+           "params": {"dist": {"seed": 3, "mean": 5.0, "variance": 4.0}, "ref": {}},
+           "tau": tau.tolist(), "n": n, "h_ns": h_ns, "steps": steps}
+    (tmp_path / "lc.json").write_text(json.dumps(job))
+    (tmp_path / "lc.py").write_text(LIBCOSIM_SCRIPT)
+    r = subprocess.run([sys.executable, "-P", str(tmp_path / "lc.py"), str(tmp_path / "lc.json"),
+                        str(tmp_path / "lc.npz")], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-3000:]
+    lc = np.load(tmp_path / "lc.npz")
+    assert np.abs(lc["dist"]).max() > 0.1           # the disturbance was live
+    # the same coupling in process with the direct core: tau_ext(step k) = d(t_{k})
+    p = Plant(preset)
+    p.initialize(0.0)
+    p.inputs["tau"][:] = tau
+    d = Disturbance(preset)
+    d.parameters.update(seed=3, mean=5.0, variance=4.0)
+    d.initialize(0.0)
+    h = h_ns * 1e-9
+    rows = []
+    for k in range(steps):
+        t = k * h_ns * 1e-9
+        p.inputs["tau_ext"][:] = d.outputs["d"]
+        p.do_step(t, h)
+        d.do_step(t, h)
+        rows.append(np.concatenate([p.outputs["eta"], p.outputs["zeta"]]))
+    rows = np.array(rows)
+    err = np.abs(lc["plant"] - rows).max()
+    print(f"\n[libcosim vs direct/fmpy coupling] {steps} steps: max |diff| = {err:.2e}")
+    np.testing.assert_allclose(lc["plant"], rows, rtol=1e-12, atol=1e-12)
