@@ -16,8 +16,9 @@ ROOT = os.path.dirname(HERE)
 sys.path.insert(0, HERE)
 
 import bench_core  # noqa: E402
+import bench_fmu  # noqa: E402
 
-SECTIONS = [bench_core]
+SECTIONS = [bench_core, bench_fmu]
 
 
 def main() -> int:

@@ -14,6 +14,17 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     return demo.main()
 
 
+def _cmd_build(args: argparse.Namespace) -> int:
+    from .build import BuildError, build
+    presets = ("mares", "jason_puma") if args.preset == "all" else (args.preset,)
+    try:
+        build(presets=presets, out=args.out)
+    except BuildError as exc:
+        print(f"uvms-cosim build: failed: {exc}", file=sys.stderr)
+        return 1
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="uvms-cosim",
@@ -24,6 +35,19 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Run a short open-loop simulation of both presets and "
                                    "print energy and final state.")
     p.set_defaults(func=_cmd_demo)
+
+    p = sub.add_parser(
+        "build", help="build the FMUs (FMI 2.0 co-simulation) of one or all presets",
+        description="Build <out>/<preset>/plant.fmu, reference.fmu and disturbance.fmu "
+                    "with pythonfmu from the thin slaves under fmus/, bundling the core "
+                    "package and a warm numba compile cache; post-process each "
+                    "modelDescription.xml (units, dependencies, core version) and validate "
+                    "it with fmpy. Takes about 20 s for all presets.")
+    p.add_argument("--preset", choices=["mares", "jason_puma", "all"], default="all",
+                   help="which preset to build (default: all)")
+    p.add_argument("--out", default="build/fmus", metavar="DIR",
+                   help="output folder (default: build/fmus)")
+    p.set_defaults(func=_cmd_build)
     return parser
 
 

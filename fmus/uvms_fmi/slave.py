@@ -29,6 +29,8 @@ if "numba" not in sys.modules:
 from pythonfmu import Fmi2Causality, Fmi2Initial, Fmi2Slave, Fmi2Variability, Integer, Real
 from pythonfmu.enums import Fmi2Status
 
+import numpy as np
+
 import uvms
 from uvms.components import COMPONENTS
 
@@ -96,6 +98,7 @@ class ComponentSlave(Fmi2Slave):
         for var in variables(self.component):
             self._register(var)
         self._getters = [v.getter for v in self.vars.values()]
+        self._index_cache: dict = {}
 
     # ---- registration ------------------------------------------------------------------
     def _register(self, var) -> None:
@@ -163,18 +166,32 @@ class ComponentSlave(Fmi2Slave):
                       f"(h = {step_size!r} s) refused: {exc}")
             return False
 
-    # ---- vectorised access -------------------------------------------------------------
+    # ---- vectorised access ----------------------------------------------------------
+    # A host repeats the same value-reference lists every step: each list is mapped once to
+    # a slice (contiguous) or an index array into the signal block, then reused.
+    def _block_index(self, vrs, limit: int):
+        key = tuple(vrs)
+        idx = self._index_cache.get(key)
+        if idx is None:
+            if not key or max(key) >= limit or min(key) < 0:
+                return None
+            a, b = key[0], key[-1] + 1
+            idx = slice(a, b) if key == tuple(range(a, b)) else np.array(key, dtype=np.intp)
+            self._index_cache[key] = idx
+        return idx
+
     def get_real(self, vrs):
-        try:
-            return self._block[vrs].tolist()        # signals: one fancy-indexed copy
-        except IndexError:                          # parameters (beyond the block)
+        idx = self._block_index(vrs, self._block.size)
+        if idx is None:                             # parameters (beyond the block)
             return [float(self._getters[vr]()) for vr in vrs]
+        return self._block[idx].tolist()
 
     def set_real(self, vrs, values):
-        if vrs and max(vrs) < self._n_in:
-            self._block[vrs] = values               # inputs: one vectorised copy
+        idx = self._block_index(vrs, self._n_in)
+        if idx is None:                             # parameters, or a bad reference
+            self._set_each(vrs, values)
             return
-        self._set_each(vrs, values)
+        self._block[idx] = values                   # inputs: one vectorised copy
 
     def set_integer(self, vrs, values):
         self._set_each(vrs, values)

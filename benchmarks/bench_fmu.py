@@ -1,0 +1,118 @@
+"""FMI overhead of the plant FMU: jason_puma stepped through fmpy (orchestrator.fmi: raw
+fmi2SetReal/fmi2DoStep/fmi2GetReal with preallocated buffers) against the same plant
+component stepped directly in Python, at a 1 ms communication step, interleaved in one
+process. Each step moves what a closed loop needs: tau in (9 values), eta and eta_dot out
+(18 values). Also instantiate + initialise (+ first step) of every FMU, each in a fresh
+process (what a new co-simulation pays).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+ROOT = os.path.dirname(HERE)
+
+_OVERHEAD = r"""
+import json, sys, time
+import numpy as np
+from orchestrator.fmi import Instance, exit_process
+from uvms.components import Plant
+fmu, steps, repeats = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
+h = 1e-3
+tau = np.linspace(-20, 20, 9)
+direct = Plant("jason_puma"); direct.initialize(0.0)
+inst = Instance(fmu, "plant"); inst.initialize(0.0)
+tin = inst.port("tau"); out = inst.port("eta", "eta_dot")
+tin.values[:] = tau
+d_in, d_eta, d_etad = direct.inputs["tau"], direct.outputs["eta"], direct.outputs["eta_dot"]
+def run_direct(k0):
+    for k in range(k0, k0 + steps):
+        d_in[:] = tau
+        direct.do_step(k * h, h)
+        y = np.concatenate([d_eta, d_etad])
+def run_fmu(k0):
+    for k in range(k0, k0 + steps):
+        inst.set_port(tin)
+        inst.do_step(k * h, h)
+        y = inst.get_port(out)
+run_direct(0); run_fmu(0)
+res = {"direct": [], "fmu": []}
+k0 = steps
+for r in range(repeats):
+    for name, fn in (("direct", run_direct), ("fmu", run_fmu)):
+        t0 = time.perf_counter(); fn(k0); res[name].append((time.perf_counter() - t0) / steps * 1e6)
+    k0 += steps
+inst.close()
+print(json.dumps(res))
+exit_process(0)
+"""
+
+_STARTUP = r"""
+import json, sys, time
+t0 = time.perf_counter()
+from orchestrator.fmi import Instance, exit_process
+t1 = time.perf_counter()
+inst = Instance(sys.argv[1], "x")
+t2 = time.perf_counter()
+inst.initialize(0.0)
+t3 = time.perf_counter()
+inst.do_step(0.0, 1e-3)
+t4 = time.perf_counter()
+inst.close()
+print(json.dumps({"instantiate": t2 - t1, "initialize": t3 - t2, "first_step": t4 - t3}))
+exit_process(0)
+"""
+
+
+def _run(script: str, *args) -> dict:
+    r = subprocess.run([sys.executable, "-P", "-c", script, *map(str, args)], cwd=ROOT,
+                       capture_output=True, text=True, check=True)
+    return json.loads(r.stdout.strip().splitlines()[-1])
+
+
+def main() -> list[str]:
+    from orchestrator.build import build
+    with tempfile.TemporaryDirectory() as d:
+        build(out=d, log=lambda *a: None)
+        res = _run(_OVERHEAD, os.path.join(d, "jason_puma", "plant.fmu"), 2000, 9)
+        ratios = [f / g for f, g in zip(res["fmu"], res["direct"])]
+        starts = {}
+        for preset in ("mares", "jason_puma"):
+            for kind in ("plant", "reference", "disturbance"):
+                runs = [_run(_STARTUP, os.path.join(d, preset, f"{kind}.fmu")) for _ in range(3)]
+                starts[(preset, kind)] = {k: statistics.median(r[k] for r in runs)
+                                          for k in runs[0]}
+    lines = [
+        "## FMU suite I: plant FMU through fmpy vs the same plant stepped directly",
+        "",
+        "jason_puma, 1 ms communication step (one RK4 substep), per step: tau in (9), "
+        "eta and eta_dot out (18); 9 interleaved repeats of 2000 steps in one process.",
+        "",
+        f"- direct (core component in Python): {statistics.median(res['direct']):.1f} µs/step",
+        f"- through fmpy (raw FMI calls, preallocated buffers): "
+        f"{statistics.median(res['fmu']):.1f} µs/step",
+        f"- **FMI overhead ratio = {statistics.median(ratios):.2f}x** (min {min(ratios):.2f}, "
+        f"max {max(ratios):.2f}; target <= 1.3x)",
+        "",
+        "Start-up of each FMU in a fresh process (median of 3; instantiate includes "
+        "extraction and importing the bundled core; initialise includes loading the "
+        "shipped compile cache):",
+        "",
+        "| preset | FMU | instantiate | initialise | first doStep | total |",
+        "|---|---|---|---|---|---|",
+    ]
+    for (preset, kind), s in starts.items():
+        total = sum(s.values())
+        lines.append(f"| {preset} | {kind} | {s['instantiate']:.2f} s | {s['initialize']:.2f} s "
+                     f"| {s['first_step'] * 1e3:.0f} ms | {total:.2f} s |")
+    return lines
+
+
+if __name__ == "__main__":
+    print("\n".join(main()))
