@@ -103,6 +103,34 @@ class DisturbanceParams:
         return tuple(out)
 
 
+def butterworth2_state_space(cutoff: float, sample_rate: float):
+    """2nd-order Butterworth low-pass by the bilinear transform (cut-off pre-warped), as a
+    state-space filter x' = A x + B e, y = C x + D e (transposed direct form II).
+
+    ``K = tan(pi fc / fs)``, ``b = K^2 [1, 2, 1] / n``, ``a = [1, 2 (K^2 - 1) / n,
+    (1 - sqrt2 K + K^2) / n]`` with ``n = 1 + sqrt2 K + K^2`` (the same filter as
+    ``scipy.signal.butter(2, fc, fs=fs)``; checked in the tests).
+    """
+    K = math.tan(math.pi * cutoff / sample_rate)
+    n = 1.0 + math.sqrt(2.0) * K + K * K
+    b0 = K * K / n
+    b1, b2 = 2.0 * b0, b0
+    a1 = 2.0 * (K * K - 1.0) / n
+    a2 = (1.0 - math.sqrt(2.0) * K + K * K) / n
+    A = np.array([[-a1, 1.0], [-a2, 0.0]])
+    B = np.array([b1 - a1 * b0, b2 - a2 * b0])
+    C = np.array([1.0, 0.0])
+    return A, B, C, b0
+
+
+def stationary_covariance(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """P = A P A^T + B B^T for unit white input (A stable): a 4x4 linear solve."""
+    n = A.shape[0]
+    vecP = np.linalg.solve(np.eye(n * n) - np.kron(A, A), np.outer(B, B).ravel())
+    P = vecP.reshape(n, n)
+    return 0.5 * (P + P.T)
+
+
 class DisturbanceGenerator:
     """Evaluates d(t) for non-decreasing t; state save/restore via get_state/set_state."""
 
@@ -115,16 +143,13 @@ class DisturbanceGenerator:
         self.k = -1                        # index of the current sample (-1: none yet)
         self.w = np.zeros(ndof)            # unit-variance noise of the current sample
         if params.mode == 1:
-            from scipy import linalg, signal   # imported here: plant FMUs never need scipy
-
-            b, a = signal.butter(2, params.cutoff, fs=params.sample_rate)
-            A, B, C, D = signal.tf2ss(b, a)
-            P = linalg.solve_discrete_lyapunov(A, B @ B.T)   # stationary state covariance
-            var = float((C @ P @ C.T + D @ D.T)[0, 0])
-            self.A, self.B = A, B[:, 0]
-            self.C, self.D = C[0] / math.sqrt(var), float(D[0, 0]) / math.sqrt(var)
+            A, B, C, D = butterworth2_state_space(params.cutoff, params.sample_rate)
+            P = stationary_covariance(A, B)
+            var = float(C @ P @ C + D * D)
+            self.A, self.B = A, B
+            self.C, self.D = C / math.sqrt(var), D / math.sqrt(var)
             L = np.linalg.cholesky(P)
-            self.x = L @ self.rng.standard_normal((A.shape[0], ndof))  # (2, N), stationary
+            self.x = L @ self.rng.standard_normal((2, ndof))   # (2, N), stationary
 
     def _advance_to(self, k: int) -> None:
         p = self.p

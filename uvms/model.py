@@ -220,23 +220,11 @@ class Model:
     # ---- dynamics ----------------------------------------------------------------------
     def mass_matrix(self, eta) -> np.ndarray:
         """M(q): rigid-body plus added mass, (N, N), symmetric positive definite."""
-        eta = self._vec(eta, "eta")
-        M = np.empty(self.ndof * self.ndof)
-        n = np.empty(self.ndof)
-        st = dyn.mass_and_bias(self._P, eta, self._zeros, self._ws, M, n)
-        if st:
-            self._raise(st, eta=eta)
-        return M.reshape(self.ndof, self.ndof)
+        return self.mass_and_bias(eta, self._zeros)[0]
 
     def bias(self, eta, zeta) -> np.ndarray:
         """n(eta, zeta) = C(zeta) zeta + D(zeta_r) zeta_r + g(eta), (N,)."""
-        eta, zeta = self._vec(eta, "eta"), self._vec(zeta, "zeta")
-        M = np.empty(self.ndof * self.ndof)
-        n = np.empty(self.ndof)
-        st = dyn.mass_and_bias(self._P, eta, zeta, self._ws, M, n)
-        if st:
-            self._raise(st, eta=eta, zeta=zeta)
-        return n
+        return self.mass_and_bias(eta, zeta)[1]
 
     def mass_and_bias(self, eta, zeta) -> tuple[np.ndarray, np.ndarray]:
         """(M, n) in one evaluation."""

@@ -166,3 +166,20 @@ def test_reference_component_outputs_at_t0():
     r = Reference("jason_puma")
     r.initialize(0.0)
     np.testing.assert_allclose(r.outputs["eta_d"][6:], [0.0, -0.2, -1.0])
+
+
+def test_butterworth_matches_scipy_and_unit_variance():
+    """The hand-written filter equals scipy.signal.butter(2, fc, fs) (coefficients to
+    round-off, 1e-12), and the stationary variance equals the sum of the squared impulse
+    response (truncated after 20000 samples, where it has decayed below 1e-30)."""
+    from scipy import signal
+    from uvms.disturbance import butterworth2_state_space, stationary_covariance
+    A, B, C, D = butterworth2_state_space(0.1, 100.0)
+    num, den = signal.ss2tf(A, B[:, None], C[None, :], np.array([[D]]))
+    b_ref, a_ref = signal.butter(2, 0.1, fs=100.0)
+    np.testing.assert_allclose(num[0], b_ref, rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(den, a_ref, rtol=1e-12, atol=1e-15)
+    P = stationary_covariance(A, B)
+    imp = signal.lfilter(b_ref, a_ref, np.r_[1.0, np.zeros(19999)])
+    # I - kron(A, A) has condition ~1/(1 - |pole|^2)^2 ~ 1e4-1e5 here: rtol 1e-7
+    assert float(C @ P @ C + D * D) == pytest.approx(np.sum(imp**2), rel=1e-7)
