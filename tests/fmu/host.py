@@ -17,6 +17,8 @@ from orchestrator.fmi import FMUError, Instance, exit_process
 
 def main(job_file, out_json, out_npz):
     job = json.load(open(job_file))
+    if job.get("preimport_numba"):
+        import numba  # noqa: F401  (the FMU's generic-CPU cache can no longer be used)
     h, steps, t0 = job["h"], job["steps"], job.get("t0", 0.0)
     result = {"status": "completed", "error": None, "messages": {}}
     arrays = {}

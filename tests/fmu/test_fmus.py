@@ -169,6 +169,21 @@ exit_process(0)
 """
 
 
+def test_plant_runs_when_its_compile_cache_cannot_be_used(fmu_dir, tmp_path):
+    """A host that imported numba before the FMU fixes numba's target CPU, so the FMU's
+    shipped generic-CPU cache misses: the FMU compiles (a few seconds) and gives the same
+    trajectory as the direct core (1e-12, as above)."""
+    params = {"eta0": [0, 0, 0, 0.1, 0.2, 0.3]}
+    tau = np.full(6, 2.0)
+    res, arr, _ = run_host(tmp_path, {
+        "fmus": {"plant": str(fmu_dir / "mares" / "plant.fmu")}, "params": {"plant": params},
+        "record": {"plant": ["eta", "zeta"]}, "inputs": {"plant": {"tau": tau.tolist()}},
+        "h": 1e-3, "steps": 200, "preimport_numba": True})
+    assert res["status"] == "completed", res
+    ref = _direct_plant("mares", params, tau, 1e-3, 200)
+    np.testing.assert_allclose(arr["plant"], ref, rtol=1e-12, atol=1e-12)
+
+
 def test_plant_outputs_at_t0_and_state_restore(fmu_dir, tmp_path):
     """Outputs right after initialisation; snapshot, run, restore, rerun is bit-identical,
     also through serialise/deserialise into a second instance."""
