@@ -4,6 +4,8 @@ argv[2] (JSON) and argv[3] (npz). Exits 0 whatever the FMUs report.
 
 Job: {"fmus": {name: path}, "params": {name: {var: value}}, "record": {name: [signals]},
       "inputs": {name: {signal: [values]}}, "h": s, "steps": n, "t0": s,
+      "connect": [[src, output, dst, input], ...] (optional; Jacobi: every instance steps,
+      then outputs are copied to inputs; also once after initialisation),
       "snapshot_at": k (optional), "bad_input_at": [k, name, signal, index, value] (optional)}
 """
 
@@ -37,6 +39,16 @@ def main(job_file, out_json, out_npz):
                 p.values[:] = vals
                 insts[n].set_port(p)
                 in_ports[(n, sig)] = p
+        links = [(insts[a].port(o), insts[b], insts[b].port(i))
+                 for a, o, b, i in job.get("connect", [])]
+        srcs = [insts[a] for a, _, _, _ in job.get("connect", [])]
+
+        def transfer():
+            for (src_port, dst, dst_port), src in zip(links, srcs):
+                dst_port.values[:] = src.get_port(src_port)
+                dst.set_port(dst_port)
+
+        transfer()
         rec = {n: [insts[n].get_port(p).copy()] for n, p in ports.items()}
         bad = job.get("bad_input_at")
         for k in range(steps):
@@ -48,6 +60,7 @@ def main(job_file, out_json, out_npz):
                 insts[n].set_port(p)
             for inst in insts.values():
                 inst.do_step(t, h)
+            transfer()
             for n, p in ports.items():
                 rec[n].append(insts[n].get_port(p).copy())
         for n, r in rec.items():

@@ -334,10 +334,10 @@ os._exit(0)    # skip native teardown (see orchestrator.fmi.exit_process)
 
 def test_libcosim_runs_the_fmus_like_fmpy(fmu_dir, tmp_path):
     """libcosim (integer-nanosecond times) runs plant + disturbance (+ a reference instance)
-    and gives the plant trajectory of an fmpy master doing the same coupling. libcosim steps
-    all slaves, then transfers outputs (a Jacobi scheme): the plant sees the disturbance of
-    the previous communication point; the fmpy run reproduces that by feeding the recorded
-    disturbance one step late. Same FMUs, same steps: agreement to 1e-12."""
+    and gives the plant trajectory of an fmpy master doing the same coupling: every slave
+    steps, then outputs are transferred (Jacobi), with one transfer after initialisation.
+    Same FMUs, same steps: agreement to 1e-12 (libcosim's step sizes are differences of
+    nanosecond-rounded times, equal here to 1 ms exactly)."""
     n, h_ns, steps = 9, 1_000_000, 500
     preset = "jason_puma"
     tau = np.linspace(-30, 30, n)
@@ -353,22 +353,15 @@ def test_libcosim_runs_the_fmus_like_fmpy(fmu_dir, tmp_path):
     assert r.returncode == 0, r.stderr[-3000:]
     lc = np.load(tmp_path / "lc.npz")
     assert np.abs(lc["dist"]).max() > 0.1           # the disturbance was live
-    # the same coupling in process with the direct core: tau_ext(step k) = d(t_{k})
-    p = Plant(preset)
-    p.initialize(0.0)
-    p.inputs["tau"][:] = tau
-    d = Disturbance(preset)
-    d.parameters.update(seed=3, mean=5.0, variance=4.0)
-    d.initialize(0.0)
-    h = h_ns * 1e-9
-    rows = []
-    for k in range(steps):
-        t = k * h_ns * 1e-9
-        p.inputs["tau_ext"][:] = d.outputs["d"]
-        p.do_step(t, h)
-        d.do_step(t, h)
-        rows.append(np.concatenate([p.outputs["eta"], p.outputs["zeta"]]))
-    rows = np.array(rows)
+    # the same FMUs and coupling under fmpy (tests/fmu/host.py, Jacobi with a transfer
+    # after initialisation, as libcosim does)
+    res, arr, _ = run_host(tmp_path, {
+        "fmus": job["fmus"], "params": {"dist": job["params"]["dist"]},
+        "inputs": {"plant": {"tau": tau.tolist()}},
+        "connect": [["dist", "d", "plant", "tau_ext"]],
+        "record": {"plant": ["eta", "zeta"]}, "h": h_ns * 1e-9, "steps": steps})
+    assert res["status"] == "completed", res
+    rows = arr["plant"][1:]                         # libcosim's rows start after step 1
     err = np.abs(lc["plant"] - rows).max()
-    print(f"\n[libcosim vs direct/fmpy coupling] {steps} steps: max |diff| = {err:.2e}")
+    print(f"\n[libcosim vs fmpy, same coupling] {steps} steps: max |diff| = {err:.2e}")
     np.testing.assert_allclose(lc["plant"], rows, rtol=1e-12, atol=1e-12)

@@ -96,3 +96,20 @@ def test_mares_restoring_matches_fossen_gvect():
             r_b[0] * B * cth * sphi + r_b[1] * B * sth])
         n = m.bias(np.array([1.0, 2.0, 3.0, phi, theta, 0.7]), np.zeros(6))
         np.testing.assert_allclose(n, g_ref, rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize("name", ["mares", "jason_puma"])
+def test_every_parameter_has_unit_and_provenance(name):
+    """Parameters are data with provenance: every numeric field of the vehicle and the links
+    has a unit in its metadata and a provenance entry tagged [S] (sourced) or [A]
+    (assumed)."""
+    import dataclasses
+    preset = get_preset(name)
+    bodies = [preset.vehicle] + (list(preset.arm.links) if preset.arm else [])
+    for body in bodies:
+        for f in dataclasses.fields(body):
+            if f.name == "provenance":
+                continue
+            assert f.metadata.get("unit"), f"{type(body).__name__}.{f.name}: no unit"
+            tag = body.provenance.get(f.name, "")
+            assert tag[:3] in ("[S]", "[A]"), f"{type(body).__name__}.{f.name}: {tag!r}"
