@@ -48,7 +48,8 @@ def main(stage: str) -> int:
         return 1
     warm_up(spec["presets"])
     # which FMU kinds call compiled kernels (and so need the cache shipped)
-    uses = {"plant": True, "reference": False, "disturbance": False}
+    uses = {"plant": True, "reference": False, "disturbance": False,
+            "controller_fbl": True, "controller_smc": True, "controller_l1": True}
     (stage_path / "built.json").write_text(json.dumps({"uses_numba": uses}))
     return 0
 

@@ -35,11 +35,14 @@ from uvms.signals import UNITS
 ROOT = Path(__file__).resolve().parents[1]
 FMU_SOURCES = ROOT / "fmus"
 
-#: FMU kind -> (template slave, its class name). Controllers join in a later step.
+#: FMU kind -> (template slave, its class name)
 KINDS = {
     "plant": ("plant_uvms/plant_uvms.py", "PlantUvms"),
     "reference": ("reference/reference.py", "Reference"),
     "disturbance": ("disturbance/disturbance.py", "Disturbance"),
+    "controller_fbl": ("controller_fbl/controller_fbl.py", "ControllerFBL"),
+    "controller_smc": ("controller_smc/controller_smc.py", "ControllerSMC"),
+    "controller_l1": ("controller_l1/controller_l1.py", "ControllerL1"),
 }
 
 # children of fmiModelDescription, in the order of fmi2ModelDescription.xsd

@@ -260,4 +260,207 @@ class Disturbance(Component):
         self.generator.value(self.time, self.outputs["d"])
 
 
-COMPONENTS = {"plant": Plant, "reference": Reference, "disturbance": Disturbance}
+class Controller(Component):
+    """A sampled controller: at each sample instant (every Ts, which must be a whole
+    multiple of the communication step) it reads the inputs, advances its state and
+    computes the command, held until the next sample. The command is also computed at
+    initialisation, from the inputs set then."""
+
+    kind = "controller"
+    INPUTS = ("eta", "eta_dot", "eta_d", "eta_d_dot", "eta_d_ddot")
+    OUTPUTS = ("tau", "tau_unsat")
+    LAW = None
+
+    def _common_parameters(self, preset_name: str):
+        from .control.shared import default_gains
+        preset = get_preset(preset_name)
+        kp, kd = default_gains(preset.ndof)
+        return (
+            Parameter("Kp", "N", "1/s2", kp, "proportional gains K_p (> 0)"),
+            Parameter("Kd", "N", "1/s", kd, "derivative gains K_d (> 0)"),
+            Parameter("rho", 1, "kg/m3", 1025.0, "nominal water density of the controller's "
+                      "model (>= 0)"),
+            Parameter("mass_scale", 1, "1", 1.0, "nominal inertia of the controller's model "
+                      "relative to the preset (> 0)"),
+            Parameter("tau_max", "N", "force", preset.tau_max, "actuator limits (> 0)"),
+            Parameter("Ts", 1, "s", 1e-3, "sample time (> 0, a whole multiple of the "
+                      "communication step)"),
+        )
+
+    def __init__(self, preset: str):
+        self.PARAMETERS = self._common_parameters(preset) + self._law_parameters(preset)
+        super().__init__(preset)
+
+    def _law_parameters(self, preset_name: str):
+        return ()
+
+    def _nominal_model(self) -> Model:
+        import dataclasses
+        m = Model.from_preset(self.preset_name,
+                              rho=self._scalar_param("rho", nonnegative=True),
+                              mass_scale=self.parameters["mass_scale"])
+        tau_max = self._vector_param("tau_max")
+        if np.any(tau_max <= 0):
+            raise ValueError(f"parameter tau_max = {tau_max.tolist()}: every limit must be > 0")
+        preset = dataclasses.replace(m.preset, tau_max=tuple(tau_max))
+        return Model(preset, m.environment, m.scaling)
+
+    def _inputs(self):
+        from .control.shared import Inputs
+        i = self.inputs
+        return Inputs(i["eta"], i["eta_dot"], i["eta_d"], i["eta_d_dot"], i["eta_d_ddot"])
+
+    def initialize(self, t0: float = 0.0) -> None:
+        self.Ts = self._scalar_param("Ts", positive=True)
+        self.law_params = self._make_params(self._nominal_model())
+        self.time = float(t0)
+        self._check_inputs()
+        self.state = self._initial_state()
+        self.next_sample = float(t0)
+        self._command()
+
+    def _initial_state(self):
+        return None
+
+    def _command(self) -> None:
+        cmd = self.LAW.output(self.time, self.state, self._inputs(), self.law_params)
+        self.outputs["tau"][:] = cmd.tau
+        self.outputs["tau_unsat"][:] = cmd.tau_unsat
+
+    def do_step(self, t: float, h: float) -> None:
+        ratio = self.Ts / h
+        if abs(ratio - round(ratio)) > 1e-6 * ratio:
+            raise ValueError(f"communication step h = {h!r} s is not allowed with Ts = "
+                             f"{self.Ts!r} s: Ts must be a whole multiple of h")
+        if t >= self.next_sample - 1e-9 * self.Ts:
+            self._check_inputs()
+            state = self._advance(t)
+            self.time = t
+            old = self.state
+            self.state = state
+            try:
+                self._command()
+            except Exception:
+                self.state = old
+                raise
+            self.next_sample = t + self.Ts
+        self.time = t + h
+
+    def _advance(self, t: float):
+        return self.state
+
+    def _state(self):
+        return (self.time, self.next_sample, self.state)
+
+    def _restore(self, state) -> None:
+        self.time, self.next_sample, self.state = state
+        self._command()
+
+
+class ControllerFBL(Controller):
+    """Feedback linearisation (uvms.control.fbl)."""
+
+    kind = "controller_fbl"
+
+    def __init__(self, preset: str):
+        from .control import fbl
+        self.LAW = fbl
+        super().__init__(preset)
+
+    def _make_params(self, model):
+        return self.LAW.FBLParams(model, self._vector_param("Kp"), self._vector_param("Kd"))
+
+
+class ControllerSMC(Controller):
+    """Sliding mode with boundary layer (uvms.control.smc)."""
+
+    kind = "controller_smc"
+
+    def __init__(self, preset: str):
+        from .control import smc
+        self.LAW = smc
+        super().__init__(preset)
+
+    def _law_parameters(self, preset_name: str):
+        from .control.shared import default_gains
+        kp, kd = default_gains(get_preset(preset_name).ndof)
+        lam = np.sqrt(kp)
+        return (
+            Parameter("Lambda", "N", "1/s", lam, "sliding-surface slopes (> 0)"),
+            Parameter("kD", "N", "1/s", lam, "linear gain on s relative to diag(M_e) (> 0)"),
+            Parameter("Phi", "N", "velocity", 0.05, "boundary-layer widths (> 0)"),
+            Parameter("beta_M", 1, "1", 0.25, "assumed relative inertia error bound (>= 0)"),
+            Parameter("beta_rho", 1, "1", 0.10, "assumed relative density error bound (>= 0)"),
+            Parameter("gamma", 1, "N", 0.0, "extra switching margin (>= 0)"),
+            Parameter("switching", 1, "1", 0, "0 boundary layer sat(s/Phi), 1 pure sgn(s)",
+                      "integer"),
+        )
+
+    def _make_params(self, model):
+        p = self.parameters
+        sw = self._int_param("switching", {0, 1})
+        return self.LAW.SMCParams(model, self._vector_param("Lambda"), self._vector_param("kD"),
+                                  self._vector_param("Phi"), beta_M=float(p["beta_M"]),
+                                  beta_rho=float(p["beta_rho"]), gamma=float(p["gamma"]),
+                                  switching=("sat", "sign")[sw])
+
+
+class ControllerL1(Controller):
+    """L1 adaptive control (uvms.control.l1); also outputs its estimates."""
+
+    kind = "controller_l1"
+    OUTPUTS = ("tau", "tau_unsat", "omega_hat", "theta_hat", "sigma_hat", "x_tilde_norm")
+
+    def __init__(self, preset: str):
+        from .control import l1
+        self.LAW = l1
+        super().__init__(preset)
+
+    def _law_parameters(self, preset_name: str):
+        return (
+            Parameter("law", 1, "1", 0, "adaptation law: 0 piecewise constant, 1 projection",
+                      "integer"),
+            Parameter("omega_c", 1, "1/s", 20.0, "C(s) bandwidth of the pwc law (> 0)"),
+            Parameter("a_s", 1, "1/s", 10.0, "predictor pole of the pwc law (> 0)"),
+            Parameter("k", 1, "1/s", 20.0, "filter gain k of the projection law (> 0)"),
+            Parameter("gamma", 1, "1", 100.0, "adaptation gain of the projection law (> 0)"),
+            Parameter("substeps", 1, "1", 1, "internal steps per sample (projection law)",
+                      "integer"),
+            Parameter("omega_lower", 1, "1", 0.4, "lower bound of omega_hat (0 < . < 1)"),
+            Parameter("omega_upper", 1, "1", 2.0, "upper bound of omega_hat (> 1)"),
+            Parameter("theta_max", 1, "1/s2", 10.0, "bound of |theta_hat| (> 0)"),
+            Parameter("sigma_max", 1, "m/s2", 50.0, "bound of |sigma_hat| (> 0)"),
+            Parameter("eps", 1, "1", 0.1, "projection tolerance (> 0)"),
+            Parameter("scalar_omega", 1, "1", 0, "1: one omega_hat shared by all DOFs "
+                      "(thesis), 0: one per DOF", "integer"),
+        )
+
+    def _make_params(self, model):
+        p = self.parameters
+        return self.LAW.L1Params(
+            model, self._vector_param("Kp"), self._vector_param("Kd"), Ts=self.Ts,
+            law=("pwc", "projection")[self._int_param("law", {0, 1})],
+            omega_c=float(p["omega_c"]), a_s=float(p["a_s"]), k=float(p["k"]),
+            gamma=float(p["gamma"]), substeps=int(p["substeps"]),
+            omega_bounds=(float(p["omega_lower"]), float(p["omega_upper"])),
+            theta_max=float(p["theta_max"]), sigma_max=float(p["sigma_max"]),
+            eps=float(p["eps"]), scalar_omega=bool(self._int_param("scalar_omega", {0, 1})))
+
+    def _initial_state(self):
+        return self.LAW.initial_state(self._inputs(), self.law_params)
+
+    def _advance(self, t: float):
+        return self.LAW.update(t, self.state, self._inputs(), self.law_params)
+
+    def _command(self) -> None:
+        super()._command()
+        o, s = self.outputs, self.state
+        o["omega_hat"][:] = s.omega_hat
+        o["theta_hat"][:] = s.theta_hat
+        o["sigma_hat"][:] = s.sigma_hat
+        o["x_tilde_norm"][0] = s.x_tilde_norm
+
+
+COMPONENTS = {"plant": Plant, "reference": Reference, "disturbance": Disturbance,
+              "controller_fbl": ControllerFBL, "controller_smc": ControllerSMC,
+              "controller_l1": ControllerL1}

@@ -10,7 +10,8 @@ smoothstep ``10 u^3 - 15 u^4 + 6 u^5`` (u = t / blend) over the first ``blend`` 
 (the "5th-order blend"), and for the semicircle falls back to 0 the same way at the end.
 Position, velocity and acceleration then start at zero and stay continuous.
 Attitude follows the path tangent: psi_d = heading + W s (the unwrapped course angle),
-theta_d = -atan(v_z / (R W)), phi_d = 0.
+theta_d = -atan(v_z / (R W)) ds/dt (the climb angle of the path, blended in with the
+speed, so that the vehicle starts and ends level), phi_d = 0.
 Joints (``joint_path`` 1): ``q_d,i = q0_i + A_i (1 - cos(2 pi t / T_i)) / 2``; 0 holds q0.
 Time is the simulation time (t = 0 at the start of the path).
 """
@@ -144,33 +145,34 @@ _DOCS = {
 }
 
 
-def _smoothstep(u: float) -> tuple[float, float, float]:
-    """b(u) = 10u^3 - 15u^4 + 6u^5, its derivative, and its integral from 0 (u in [0, 1])."""
+def _smoothstep(u: float) -> tuple[float, float, float, float]:
+    """b(u) = 10u^3 - 15u^4 + 6u^5, b', b'' and the integral of b from 0 (u in [0, 1])."""
     u2 = u * u
     b = u2 * u * (10.0 - 15.0 * u + 6.0 * u2)
     db = 30.0 * u2 * (1.0 - 2.0 * u + u2)
+    ddb = 60.0 * u * (1.0 - 3.0 * u + 2.0 * u2)
     B = u2 * u2 * (2.5 - 3.0 * u + u2)
-    return b, db, B
+    return b, db, ddb, B
 
 
-def _ramp_up(t: float, Tb: float) -> tuple[float, float, float]:
-    """Path parameter s, ds/dt, d2s/dt2 for a start from rest blended over Tb."""
+def _ramp_up(t: float, Tb: float) -> tuple[float, float, float, float]:
+    """Path parameter s and its first three time derivatives, start from rest over Tb."""
     if t <= 0.0:
-        return 0.0, 0.0, 0.0
+        return 0.0, 0.0, 0.0, 0.0
     if t >= Tb:
-        return t - 0.5 * Tb, 1.0, 0.0
-    b, db, B = _smoothstep(t / Tb)
-    return Tb * B, b, db / Tb
+        return t - 0.5 * Tb, 1.0, 0.0, 0.0
+    b, db, ddb, B = _smoothstep(t / Tb)
+    return Tb * B, b, db / Tb, ddb / (Tb * Tb)
 
 
-def path_parameter(p: ReferenceParams, t: float) -> tuple[float, float, float]:
-    """s(t), s_dot, s_ddot."""
+def path_parameter(p: ReferenceParams, t: float) -> tuple[float, float, float, float]:
+    """s(t) and its first three time derivatives."""
     if p.vehicle_path == 2:
         s_total = math.pi / p.omega
         t_end = s_total + p.blend
         if t >= t_end - p.blend:
-            s, sd, sdd = _ramp_up(t_end - t, p.blend)   # mirrored ramp down
-            return s_total - s, sd, -sdd
+            s, sd, sdd, sddd = _ramp_up(t_end - t, p.blend)   # mirrored ramp down
+            return s_total - s, sd, -sdd, sddd
     return _ramp_up(t, p.blend)
 
 
@@ -186,7 +188,7 @@ def evaluate(p: ReferenceParams, t: float, eta_d: np.ndarray, eta_d_dot: np.ndar
         eta_d[5] = p.heading
     else:
         R, W, vz = p.radius, p.omega, p.v_z
-        s, sd, sdd = path_parameter(p, t)
+        s, sd, sdd, sddd = path_parameter(p, t)
         c, sn = math.cos(W * s), math.sin(W * s)
         P = (R * sn, R * (1.0 - c), vz * s)
         dP = (R * W * c, R * W * sn, vz)
@@ -200,7 +202,10 @@ def evaluate(p: ReferenceParams, t: float, eta_d: np.ndarray, eta_d_dot: np.ndar
         eta_d[0] += p.x0
         eta_d[1] += p.y0
         eta_d[2] += p.z0
-        eta_d[4] = -math.atan(vz / (R * W))
+        climb = -math.atan(vz / (R * W))
+        eta_d[4] = climb * sd
+        eta_d_dot[4] = climb * sdd
+        eta_d_ddot[4] = climb * sddd
         eta_d[5] = p.heading + W * s
         eta_d_dot[5] = W * sd
         eta_d_ddot[5] = W * sdd

@@ -27,7 +27,7 @@ UNITS = {
     "rad/s": {"rad": 1, "s": -1}, "m/s2": {"m": 1, "s": -2}, "rad/s2": {"rad": 1, "s": -2},
     "N": {"kg": 1, "m": 1, "s": -2}, "N.m": {"kg": 1, "m": 2, "s": -2},
     "J": {"kg": 1, "m": 2, "s": -2}, "kg/m3": {"kg": 1, "m": -3}, "s": {"s": 1},
-    "Hz": {"s": -1}, "1": {}, "1/s": {"s": -1},
+    "Hz": {"s": -1}, "1": {}, "1/s": {"s": -1}, "1/s2": {"s": -2},
 }
 
 
@@ -87,6 +87,10 @@ SIGNALS = {s.name: s for s in [
     Signal("eta_d", "N", "pose", "desired eta"),
     Signal("eta_d_dot", "N", "velocity", "time derivative of the desired eta"),
     Signal("eta_d_ddot", "N", "acceleration", "second time derivative of the desired eta"),
+    Signal("omega_hat", "N", "1", "L1 estimate of the input gain omega (1 = nominal)"),
+    Signal("theta_hat", "N", "1/s2", "L1 estimate theta (gain on the state norm ||x||_inf)"),
+    Signal("sigma_hat", "N", "acceleration", "L1 estimate sigma of the matched uncertainty"),
+    Signal("x_tilde_norm", 1, "1", "L1 prediction error ||x_hat - x||_inf (mixed units)"),
 ]}
 
 #: Default connections (source output -> destination input), wired by name.

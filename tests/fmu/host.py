@@ -4,8 +4,10 @@ argv[2] (JSON) and argv[3] (npz). Exits 0 whatever the FMUs report.
 
 Job: {"fmus": {name: path}, "params": {name: {var: value}}, "record": {name: [signals]},
       "inputs": {name: {signal: [values]}}, "h": s, "steps": n, "t0": s,
-      "connect": [[src, output, dst, input], ...] (optional; Jacobi: every instance steps,
-      then outputs are copied to inputs; also once after initialisation),
+      "connect": [[src, output, dst, input], ...] (optional; copied once after
+      initialisation, then per step: "jacobi" (default) steps every instance and then
+      copies all; "gauss-seidel" steps the instances in "order", copying each one's inputs
+      just before its step),
       "snapshot_at": k (optional), "bad_input_at": [k, name, signal, index, value] (optional)}
 """
 
@@ -48,7 +50,15 @@ def main(job_file, out_json, out_npz):
                 dst_port.values[:] = src.get_port(src_port)
                 dst.set_port(dst_port)
 
+        def transfer_into(name):
+            for (src_port, dst, dst_port), src in zip(links, srcs):
+                if dst is insts[name]:
+                    dst_port.values[:] = src.get_port(src_port)
+                    dst.set_port(dst_port)
+
         transfer()
+        gauss_seidel = job.get("algorithm", "jacobi") == "gauss-seidel"
+        order = job.get("order", list(insts))
         rec = {n: [insts[n].get_port(p).copy()] for n, p in ports.items()}
         bad = job.get("bad_input_at")
         for k in range(steps):
@@ -58,9 +68,14 @@ def main(job_file, out_json, out_npz):
                 p = in_ports.get((n, sig)) or insts[n].port(sig)
                 p.values[i] = v
                 insts[n].set_port(p)
-            for inst in insts.values():
-                inst.do_step(t, h)
-            transfer()
+            if gauss_seidel:
+                for name in order:
+                    transfer_into(name)
+                    insts[name].do_step(t, h)
+            else:
+                for inst in insts.values():
+                    inst.do_step(t, h)
+                transfer()
             for n, p in ports.items():
                 rec[n].append(insts[n].get_port(p).copy())
         for n, r in rec.items():

@@ -21,7 +21,8 @@ from uvms.components import Disturbance, Plant, Reference
 
 HOST = pathlib.Path(__file__).with_name("host.py")
 PRESETS = ["mares", "jason_puma"]
-KINDS = ["plant", "reference", "disturbance"]
+KINDS = ["plant", "reference", "disturbance", "controller_fbl", "controller_smc",
+         "controller_l1"]
 
 
 def run_host(tmp_path, job, timeout=300):
@@ -69,7 +70,7 @@ def test_fmu_validates_and_declares_structure(fmu_dir, preset, kind):
 def test_model_identifiers_unique(fmu_dir):
     ids = [_md(fmu_dir / p / f"{k}.fmu").find("CoSimulation").get("modelIdentifier")
            for p in PRESETS for k in KINDS]
-    assert len(set(ids)) == len(ids) == 6
+    assert len(set(ids)) == len(ids) == 12
 
 
 def test_plant_units_are_per_element(fmu_dir):
@@ -280,10 +281,10 @@ def test_all_fmus_in_one_process(fmu_dir, tmp_path):
     host process."""
     fmus = {f"{k}_{p}": str(fmu_dir / p / f"{k}.fmu") for p in PRESETS for k in KINDS}
     record = {n: (["eta"] if n.startswith("plant") else ["d"] if n.startswith("dist")
-                  else ["eta_d"]) for n in fmus}
-    res, arr, _ = run_host(tmp_path, {"fmus": fmus, "record": record, "h": 0.01, "steps": 50})
+                  else ["tau"] if n.startswith("controller") else ["eta_d"]) for n in fmus}
+    res, arr, _ = run_host(tmp_path, {"fmus": fmus, "record": record, "h": 1e-3, "steps": 50})
     assert res["status"] == "completed", res
-    assert len(arr) == 6
+    assert len(arr) == 12
 
 
 # ---- 5. libcosim: a second, independent importer -------------------------------------------

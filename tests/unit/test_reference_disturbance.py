@@ -48,8 +48,9 @@ def test_smooth_start_and_helix_geometry():
     assert np.hypot(ed[0], ed[1]) == pytest.approx(R * W, rel=1e-12)   # full speed
     assert e[5] == pytest.approx(W * s)             # course = tangent direction
     assert math.atan2(ed[1], ed[0]) == pytest.approx(math.remainder(e[5], 2 * math.pi))
-    assert e[4] == pytest.approx(-math.atan(0.02 / (R * W)))
+    assert e[4] == pytest.approx(-math.atan(0.02 / (R * W)))   # full speed: climb angle
     assert abs(e[4]) < math.radians(60)
+    assert _eval(p, 0.0, 6)[0][4] == 0.0                          # starts level
 
 
 def test_semicircle_stops_after_half_a_turn():

@@ -1,0 +1,177 @@
+"""The control laws work, not just run (spec/CONTROL.md §1-3): closed loops of core
+components (tests/loop_helpers.py) with the plant model as the truth and the controllers'
+nominal models."""
+
+import math
+
+import numpy as np
+import pytest
+
+from loop_helpers import run_loop
+from uvms import Model
+from uvms.components import ControllerFBL, ControllerL1, ControllerSMC
+from uvms.control import l1
+from uvms.control.shared import Inputs, default_gains, project, wrap
+
+
+def test_fbl_exact_model_error_obeys_the_linear_ode():
+    """Exact model (plant = nominal), hold reference, initial error e0, e_dot0 = 0: every
+    DOF must follow the critically damped solution e(t) = e0 (1 + w t) exp(-w t) of
+    e'' + K_d e' + K_p e = 0 (w = 0.5 rad/s vehicle, 2 rad/s joints). The only departure is
+    the zero-order hold of the 1 ms sampled command: O(Ts w) ~ 1e-3 relative; bound 2e-3 of
+    |e0| per DOF. No command saturates (checked), else the ODE would not apply."""
+    eta0 = np.array([0.5, -0.3, 0.2, 0.05, -0.05, 0.1, 0.1, -0.1, 0.1])
+    r = run_loop("jason_puma", ControllerFBL, T=10.0, plant={"eta0": eta0},
+                 reference={"vehicle_path": 0, "joint_path": 0, "q0": [0.0, 0.0, 0.0]},
+                 record=("tau", "tau_unsat"))
+    wn = np.array([0.5] * 6 + [2.0] * 3)
+    t = r["t"][:, None]
+    analytic = eta0 * (1 + wn * t) * np.exp(-wn * t)
+    err = np.abs(r["e"] - analytic).max(axis=0)
+    print(f"\n[fbl] max |e - e_analytic| per DOF over 10 s: {np.array2string(err, precision=2)}")
+    np.testing.assert_array_less(err, 2e-3 * np.abs(eta0))
+    np.testing.assert_array_equal(r["tau"], r["tau_unsat"])      # never saturated
+    assert np.abs(r["e"][-1]).max() < 0.2 * np.abs(eta0).max()   # and it converged
+
+
+@pytest.fixture(scope="module")
+def smc_runs():
+    """MARES on the helix with the thesis's FBL/SMC uncertainty (plant inertia x1.25,
+    density x1.10), boundary layer and pure sgn."""
+    runs = {}
+    for sw in (0, 1):
+        runs[sw] = run_loop("mares", ControllerSMC, T=20.0,
+                            plant={"mass_scale": 1.25, "rho_scale": 1.10},
+                            controller={"switching": sw})
+    return runs
+
+
+def test_smc_boundary_layer_holds_after_reaching(smc_runs):
+    """|s_i| <= Phi_i (0.05) once reached (after 8 s), with a 10 % allowance for the 1 ms
+    sampling of the switching term; s from the recorded eta, eta_dot and reference."""
+    r = smc_runs[0]
+    lam = np.sqrt(default_gains(6)[0])
+    s = r["e_dot"] + lam * r["e"]
+    tail = r["t"] > 8.0
+    s_max = np.abs(s[tail]).max(axis=0)
+    print(f"\n[smc] max |s| after reaching: {np.array2string(s_max, precision=4)} (Phi 0.05)")
+    np.testing.assert_array_less(s_max, 1.1 * 0.05)
+
+
+def test_smc_sign_option_chatters(smc_runs):
+    """Total variation of the command per second: pure sgn at least 50x the boundary layer
+    on the surge force (measured ~1000x)."""
+    tv = {sw: np.abs(np.diff(r["tau"], axis=0)).sum(axis=0) / 20.0 for sw, r in smc_runs.items()}
+    print(f"\n[smc] TV(tau)/s: sat {np.array2string(tv[0], precision=2)}, "
+          f"sgn {np.array2string(tv[1], precision=2)}")
+    assert tv[1][0] > 50 * tv[0][0]
+    assert tv[1].sum() > 50 * tv[0].sum()
+
+
+def _abstract_l1(law, omega, sigma, T, **kw):
+    """Drive the L1 update with a known per-DOF error system:
+    e'' = omega (u_n + u_ad) + sigma - eta_d'' (6 DOFs), excited by a two-tone eta_d''.
+    Returns the time series of the estimates and of the true lumped uncertainty."""
+    m = Model.from_preset("mares")
+    kp, kd = default_gains(6)
+    p = l1.L1Params(m, kp, kd, law=law, **kw)
+    Ts, n = p.Ts, 6
+    x = np.zeros((n, 2))
+    out = {k: [] for k in ("omega_hat", "sigma_hat", "lumped", "x_tilde", "x")}
+    st = None
+    for k in range(int(round(T / Ts))):
+        t = k * Ts
+        acc_d = np.sin(0.5 * t) + np.sin(1.35 * t + 1.0)
+        u = Inputs(eta=x[:, 0].copy(), eta_dot=x[:, 1].copy(), eta_d=np.zeros(n),
+                   eta_d_dot=np.zeros(n), eta_d_ddot=np.full(n, acc_d))
+        st = l1.initial_state(u, p) if st is None else st
+        st = l1.update(t, st, u, p)
+        u_n = u.eta_d_ddot - kp * x[:, 0] - kd * x[:, 1]
+        acc = omega * (u_n + st.u_ad) + sigma - u.eta_d_ddot
+        x = x + Ts * np.column_stack([x[:, 1] + 0.5 * Ts * acc, acc])   # exact, ZOH
+        out["omega_hat"].append(st.omega_hat.copy())
+        out["sigma_hat"].append(st.sigma_hat.copy())
+        out["lumped"].append((omega - 1.0) * (u_n + st.u_ad) + sigma)
+        out["x_tilde"].append(st.x_tilde_norm)
+        out["x"].append(np.abs(x).max())
+    return {k: np.array(v) for k, v in out.items()}
+
+
+SIGMA = np.array([0.2, -0.1, 0.05, 0.3, 0.0, -0.2])
+
+
+def test_l1_pwc_estimate_tracks_the_lumped_uncertainty():
+    """Piecewise-constant law (default): sigma_hat moves from 0 and tracks the true lumped
+    uncertainty (omega - 1)(u_n + u_ad) + sigma (omega = 0.5: 100 % inertia error, and a
+    constant disturbance). After 5 s the estimate is within 0.03 m/s^2 of it (measured 0.023:
+    the law reproduces e^{-a Ts} = 0.990 of the lumped value, |lumped| up to ~2.5, one sample
+    late); the prediction error stays below 5e-3
+    and the tracking error below 0.1 (C(s) at 20 rad/s against a 1.35 rad/s excitation)."""
+    r = _abstract_l1("pwc", 0.5, SIGMA, 20.0)
+    tail = slice(5000, None)
+    assert np.abs(r["sigma_hat"][0]).max() == 0.0 and np.abs(r["sigma_hat"][-1]).max() > 0.1
+    gap = np.abs(r["sigma_hat"][tail] - r["lumped"][tail]).max()
+    print(f"\n[l1 pwc] max |sigma_hat - lumped| after 5 s = {gap:.2e}, "
+          f"max x_tilde = {r['x_tilde'].max():.2e}, max |x| = {r['x'][tail].max():.3f}")
+    assert gap < 0.03
+    assert r["x_tilde"].max() < 5e-3
+    assert r["x"][tail].max() < 0.1
+
+
+def test_l1_projection_keeps_estimates_in_their_sets():
+    """A disturbance far beyond sigma_max and an input gain outside [omega_l, omega_u]:
+    with a large adaptation gain the estimates press against their bounds but never leave
+    them."""
+    r = _abstract_l1("projection", 0.2, np.full(6, 40.0), 5.0, gamma=1e4, sigma_max=5.0,
+                     omega_bounds=(0.4, 2.0), theta_max=1.0)
+    assert r["sigma_hat"].max() <= 5.0 and r["sigma_hat"].min() >= -5.0
+    assert r["omega_hat"].min() >= 0.4 and r["omega_hat"].max() <= 2.0
+    assert r["sigma_hat"].max() > 4.0          # it did press against the bound
+
+
+def test_projection_operator_property():
+    """(theta - theta*)(Proj(theta, y) - y) <= 0 for every theta* in the inner set
+    {f <= 0} = {|theta| <= w / sqrt(1 + eps)} (Lavretsky & Gibson; CONTROL.md §3.1), for
+    theta anywhere."""
+    rng = np.random.default_rng(0)
+    theta = rng.uniform(-1.5, 1.5, 1000)
+    y = rng.normal(size=1000)
+    star = rng.uniform(-1.0, 1.0, 1000) / math.sqrt(1.1)
+    pr = project(theta, y, np.zeros(1000), np.ones(1000), 0.1)
+    assert np.all((theta - star) * (pr - y) <= 1e-15)
+    inside = np.abs(theta) < 1.0 / math.sqrt(1.1)     # f <= 0: untouched
+    np.testing.assert_array_equal(pr[inside], y[inside])
+
+
+def test_l1_with_zero_uncertainty_is_close_to_the_baseline():
+    """Exact model, no disturbance: L1 (default pwc law) adds almost nothing to FBL with the
+    same baseline gains; the tracking errors differ by < 2 % of the FBL error (what remains
+    is the predictor's response to the 1 ms sampling)."""
+    eta0 = np.array([0.3, -0.2, 0.1, 0.05, -0.05, 0.1])
+    kw = dict(T=6.0, plant={"eta0": eta0}, reference={"vehicle_path": 0})
+    fbl = run_loop("mares", ControllerFBL, **kw)
+    l1r = run_loop("mares", ControllerL1, record=("tau", "sigma_hat"), **kw)
+    diff = np.abs(l1r["e"] - fbl["e"]).max()
+    print(f"\n[l1 vs fbl, no uncertainty] max |e_L1 - e_FBL| = {diff:.2e}")
+    assert diff < 0.02 * np.abs(fbl["e"]).max()
+
+
+def test_controllers_reject_bad_parameters():
+    c = ControllerL1("mares")
+    c.parameters["omega_lower"] = 1.5
+    with pytest.raises(ValueError, match=r"omega_bounds = .* 0 < lower < 1 < upper"):
+        c.initialize(0.0)
+    c = ControllerSMC("mares")
+    c.parameters["Phi"][:] = 0.0
+    with pytest.raises(ValueError, match=r"Phi = .* values > 0 are required"):
+        c.initialize(0.0)
+    c = ControllerFBL("mares")
+    c.parameters["Ts"] = 0.01
+    c.initialize(0.0)
+    with pytest.raises(ValueError, match=r"Ts must be a whole multiple of h"):
+        c.do_step(0.0, 0.003)
+
+
+def test_wrap_is_in_half_open_interval():
+    a = wrap(np.array([math.pi, -math.pi, 3 * math.pi, 0.1]))
+    np.testing.assert_allclose(a, [math.pi, math.pi, math.pi, 0.1])

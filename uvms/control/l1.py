@@ -1,0 +1,197 @@
+"""L1 adaptive control on top of nominal inversion [Hovakimyan & Cao 2010, ch. 2-3;
+Xargay, Hovakimyan & Cao, ACC 2010; CONTROL.md §3 with its errata §6].
+
+``tau_e = M_e_hat (u_n + u_ad) + n_e_hat``, ``u_n = eta_d_ddot - K_p e - K_d e_dot``.
+Per DOF i, with x_i = [e_i, e_dot_i], A_m = [[0, 1], [-k_p, -k_d]], b = [0, 1]:
+
+    x_dot = A_m x + b (omega (u_n + u_ad) - u_n + f)
+
+[R] omega, the unknown input gain (M = (1 + delta) M_hat gives omega = 1 / (1 + delta)),
+multiplies the whole commanded acceleration u_n + u_ad; f lumps the rest (density, drag,
+coupling, disturbance). Two adaptation laws:
+
+* ``law="pwc"`` (default; piecewise constant at T_s [book §3.3; L1Quad]): predictor
+  ``x_hat_dot = A_m x + A_s x_tilde + b u_ad + sigma_hat`` (A_s = -a I), and at each
+  sample ``sigma_hat = -Phi(T_s)^-1 e^{A_s T_s} x_tilde`` with
+  ``Phi(T) = A_s^-1 (e^{A_s T} - I)``; ``u_ad = -C(s) sigma_hat_matched``,
+  C(s) = w_c / (s + w_c). sigma_hat lumps every uncertainty; omega_hat is reported as 1
+  and theta_hat as 0 (not estimated by this law).
+* ``law="projection"`` (thesis-faithful): predictor
+  ``x_hat_dot = A_m x_hat + b (omega_hat (u_n + u_ad) - u_n + theta_hat ||x||_inf +
+  sigma_hat)``, ``x_hat(0) = x(0)``; gradient laws with projection
+  ``theta_hat' = G Proj(theta_hat, -x_tilde^T P b ||x||_inf)``,
+  ``sigma_hat' = G Proj(sigma_hat, -x_tilde^T P b)``,
+  ``omega_hat' = G Proj(omega_hat, -x_tilde^T P b (u_n + u_ad))``, clipped to their sets
+  after every step; ``u_ad = -k D(s) (omega_hat u_ad + theta_hat ||x|| + sigma_hat +
+  (omega_hat - 1) u_n)``, D(s) = 1/s, i.e. u_ad relaxes at rate k omega_hat towards
+  ``-(theta_hat ||x|| + sigma_hat + (omega_hat - 1) u_n) / omega_hat`` (discretised
+  exactly over each step). ``scalar_omega=True`` shares one omega_hat across DOFs (the
+  thesis's choice).
+||x||_inf is the full-state norm over all DOFs (the regressor of theta_hat).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.linalg import expm
+
+from ..model import Model
+from .shared import (Command, Inputs, body_command, check_positive_vector, check_sample_time,
+                     lyapunov_2x2, project, tracking_error)
+
+
+@dataclass(frozen=True)
+class L1Params:
+    model: Model
+    """The controller's nominal model."""
+    Kp: np.ndarray
+    """Baseline proportional gains, 1/s^2 (per DOF, > 0)."""
+    Kd: np.ndarray
+    """Baseline derivative gains, 1/s (per DOF, > 0)."""
+    Ts: float = 1e-3
+    """Sample (and discretisation) time, s."""
+    law: str = "pwc"
+    """"pwc" (piecewise constant, default) or "projection"."""
+    omega_c: float = 20.0
+    """Low-pass bandwidth of C(s) for the pwc law, rad/s."""
+    a_s: float = 10.0
+    """Predictor pole of the pwc law: A_s = -a_s I, 1/s."""
+    k: float = 20.0
+    """Filter gain of the projection law: C(s) = omega k / (s + omega k), 1/s."""
+    gamma: float = 100.0
+    """Adaptation gain of the projection law."""
+    substeps: int = 1
+    """Internal steps per sample for the projection law (thesis gains need T_s/n <= 1e-4 s)."""
+    omega_bounds: tuple = (0.4, 2.0)
+    """Set of omega_hat (1 = nominal)."""
+    theta_max: float = 10.0
+    """|theta_hat| bound, 1/s^2."""
+    sigma_max: float = 50.0
+    """|sigma_hat| bound, m/s^2 or rad/s^2."""
+    eps: float = 0.1
+    """Projection tolerance."""
+    scalar_omega: bool = False
+    """Share one omega_hat across DOFs (thesis-faithful)."""
+    derived: dict = field(default_factory=dict, compare=False, repr=False)
+
+    def __post_init__(self):
+        n = self.model.ndof
+        object.__setattr__(self, "Kp", check_positive_vector("Kp", self.Kp, n))
+        object.__setattr__(self, "Kd", check_positive_vector("Kd", self.Kd, n))
+        check_sample_time(self.Ts)
+        if self.law not in ("pwc", "projection"):
+            raise ValueError(f"law = {self.law!r} is not allowed; allowed: 'pwc', 'projection'")
+        for name in ("omega_c", "a_s", "k", "gamma", "theta_max", "sigma_max", "eps"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} = {v!r} is not allowed: a finite value > 0")
+        lo, hi = self.omega_bounds
+        if not (0 < lo < 1 < hi):
+            raise ValueError(f"omega_bounds = {self.omega_bounds!r} is not allowed: "
+                             "0 < lower < 1 < upper")
+        if int(self.substeps) != self.substeps or self.substeps < 1:
+            raise ValueError(f"substeps = {self.substeps!r} is not allowed: a whole number >= 1")
+        self.derived.update(_discretise(self))
+
+
+def _discretise(p: L1Params) -> dict:
+    """Exact discretisations at h = Ts / substeps (per DOF)."""
+    n = p.model.ndof
+    h = p.Ts / p.substeps
+    Ad, Bd = np.zeros((n, 2, 2)), np.zeros((n, 2))
+    for i in range(n):
+        A = np.array([[0.0, 1.0], [-p.Kp[i], -p.Kd[i]]])
+        aug = np.zeros((3, 3))
+        aug[:2, :2], aug[:2, 2] = A, [0.0, 1.0]
+        E = expm(aug * h)
+        Ad[i], Bd[i] = E[:2, :2], E[:2, 2]
+    eT = math.exp(-p.a_s * p.Ts)
+    Am = np.zeros((n, 2, 2))
+    Am[:, 0, 1] = 1.0
+    Am[:, 1, 0], Am[:, 1, 1] = -p.Kp, -p.Kd
+    return {"h": h, "Am": Am, "Ad": Ad, "Bd": Bd, "Pb": lyapunov_2x2(p.Kp, p.Kd)[:, :, 1],
+            "mu": p.a_s * eT / (1.0 - eT),        # Phi(T)^-1 e^{A_s T} for A_s = -a I
+            "eT": eT, "filt": math.exp(-p.omega_c * p.Ts)}
+
+
+@dataclass
+class L1State:
+    x_hat: np.ndarray          # (n, 2) predictor
+    omega_hat: np.ndarray      # (n,)
+    theta_hat: np.ndarray      # (n,)
+    sigma_hat: np.ndarray      # (n,) matched estimate
+    sigma_um: np.ndarray       # (n,) unmatched estimate (pwc law)
+    u_ad: np.ndarray           # (n,)
+    x_tilde_norm: float = 0.0
+
+
+def initial_state(u: Inputs, p: L1Params) -> L1State:
+    n = p.model.ndof
+    e, e_dot = tracking_error(u)
+    return L1State(x_hat=np.column_stack([e, e_dot]), omega_hat=np.ones(n),
+                   theta_hat=np.zeros(n), sigma_hat=np.zeros(n), sigma_um=np.zeros(n),
+                   u_ad=np.zeros(n))
+
+
+def baseline(u: Inputs, p: L1Params) -> tuple[np.ndarray, np.ndarray]:
+    """(x (n, 2), u_n) from the measurements."""
+    e, e_dot = tracking_error(u)
+    return np.column_stack([e, e_dot]), u.eta_d_ddot - p.Kp * e - p.Kd * e_dot
+
+
+def output(t: float, x: L1State, u: Inputs, p: L1Params) -> Command:
+    _, u_n = baseline(u, p)
+    M_e, n_e = p.model.earth_frame(u.eta, u.eta_dot)
+    return body_command(p.model, u.eta, M_e @ (u_n + x.u_ad) + n_e)
+
+
+def update(t: float, x: L1State, u: Inputs, p: L1Params) -> L1State:
+    """Advance the adaptive states over one sample T_s (inputs held over it)."""
+    d = p.derived
+    xs, u_n = baseline(u, p)
+    s = L1State(**{k: (v.copy() if isinstance(v, np.ndarray) else v)
+                   for k, v in vars(x).items()})
+    x_tilde = s.x_hat - xs
+    s.x_tilde_norm = float(np.abs(x_tilde).max())
+    Ad, Bd = d["Ad"], d["Bd"]
+    if p.law == "pwc":
+        sig = -d["mu"] * x_tilde                            # (n, 2): [unmatched, matched]
+        sig[:, 1] = np.clip(sig[:, 1], -p.sigma_max, p.sigma_max)
+        s.sigma_um, s.sigma_hat = sig[:, 0].copy(), sig[:, 1].copy()
+        s.u_ad = d["filt"] * s.u_ad - (1.0 - d["filt"]) * s.sigma_hat
+        # predictor over the next sample with the measured x held: z = x_hat - x obeys
+        # z' = A_s z + F, F = A_m x + b u_ad + sigma_hat, solved exactly (A_s = -a I)
+        F = np.einsum("nij,nj->ni", d["Am"], xs) + sig
+        F[:, 1] += s.u_ad
+        s.x_hat = xs + d["eT"] * x_tilde + (1.0 - d["eT"]) / p.a_s * F
+        return s
+    G, Pb, h = p.gamma, d["Pb"], d["h"]
+    norm_x = float(np.abs(xs).max())
+    lo, hi = p.omega_bounds
+    c_w, w_w = 0.5 * (lo + hi), 0.5 * (hi - lo)
+    zeros = np.zeros_like(s.theta_hat)
+    for _ in range(p.substeps):
+        x_tilde = s.x_hat - xs
+        xPb = np.einsum("ni,ni->n", x_tilde, Pb)
+        reg = u_n + s.u_ad
+        y_w = -xPb * reg
+        if p.scalar_omega:
+            y_w = np.full_like(y_w, y_w.sum())
+        s.omega_hat = np.clip(s.omega_hat + h * G * project(s.omega_hat, y_w, c_w + zeros,
+                                                            w_w + zeros, p.eps), lo, hi)
+        s.theta_hat = np.clip(s.theta_hat + h * G * project(
+            s.theta_hat, -xPb * norm_x, zeros, p.theta_max + zeros, p.eps),
+            -p.theta_max, p.theta_max)
+        s.sigma_hat = np.clip(s.sigma_hat + h * G * project(
+            s.sigma_hat, -xPb, zeros, p.sigma_max + zeros, p.eps), -p.sigma_max, p.sigma_max)
+        eta_hat_rest = s.theta_hat * norm_x + s.sigma_hat + (s.omega_hat - 1.0) * u_n
+        rate = p.k * s.omega_hat
+        a = np.exp(-rate * h)
+        s.u_ad = a * s.u_ad + (1.0 - a) * (-eta_hat_rest / s.omega_hat)
+        drive = s.omega_hat * (u_n + s.u_ad) - u_n + s.theta_hat * norm_x + s.sigma_hat
+        s.x_hat = np.einsum("nij,nj->ni", Ad, s.x_hat) + Bd * drive[:, None]
+    return s
+

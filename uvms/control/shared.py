@@ -1,0 +1,118 @@
+"""Math shared by the controllers: tracking error with angle wrapping, the earth-frame
+nominal inversion, saturation, body-frame mapping, projection, first-order filters.
+
+Conventions (spec/CONTROL.md): ``e = eta - eta_d`` with every angular entry (index >= 3:
+Euler angles and joints) wrapped to (-pi, pi]; ``e_dot = eta_dot - eta_d_dot``. The
+controllers compute an earth-frame command ``tau_e`` and send ``tau = J^T tau_e``
+(MODEL.md §1), saturated elementwise to the actuator limits.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..conventions import J_matrix
+from ..model import Model
+
+
+@dataclass
+class Inputs:
+    """What every controller reads (NED/Euler/joint coordinates, SI units)."""
+
+    eta: np.ndarray
+    eta_dot: np.ndarray
+    eta_d: np.ndarray
+    eta_d_dot: np.ndarray
+    eta_d_ddot: np.ndarray
+
+
+@dataclass
+class Command:
+    """A controller's output: the saturated body-frame command and what led to it."""
+
+    tau: np.ndarray          # body frame, saturated (N)
+    tau_unsat: np.ndarray    # body frame, before saturation
+    tau_e: np.ndarray        # earth frame, before saturation
+
+
+def wrap(a: np.ndarray) -> np.ndarray:
+    """Wrap to (-pi, pi]."""
+    w = np.mod(a + np.pi, 2.0 * np.pi) - np.pi
+    return np.where(w == -np.pi, np.pi, w)
+
+
+def tracking_error(u: Inputs) -> tuple[np.ndarray, np.ndarray]:
+    """(e, e_dot); angular entries of e (index >= 3) wrapped."""
+    e = u.eta - u.eta_d
+    e[3:] = wrap(e[3:])
+    return e, u.eta_dot - u.eta_d_dot
+
+
+def saturate(tau: np.ndarray, tau_max: np.ndarray) -> np.ndarray:
+    return np.clip(tau, -tau_max, tau_max)
+
+
+def body_command(model: Model, eta: np.ndarray, tau_e: np.ndarray) -> Command:
+    """tau = J^T tau_e, saturated to the model's actuator limits."""
+    tau_unsat = J_matrix(eta).T @ tau_e
+    return Command(saturate(tau_unsat, model.tau_max), tau_unsat, tau_e)
+
+
+def project(theta: np.ndarray, y: np.ndarray, centre: np.ndarray, half_width: np.ndarray,
+            eps: float) -> np.ndarray:
+    """Elementwise projection operator [Lavretsky & Gibson, arXiv:1112.4232; Hovakimyan &
+    Cao 2010, App. B] for scalar parameters in [centre - half_width, centre + half_width]:
+    with ``f = ((eps + 1) d^2 - w^2) / (eps w^2)``, ``d = theta - centre``,
+    ``Proj = y (1 - min(f, 1))`` where f > 0 and y d > 0, else y. It satisfies
+    (theta - theta*) (Proj - y) <= 0 for every theta* with f(theta*) <= 0."""
+    d = theta - centre
+    w2 = half_width * half_width
+    f = ((eps + 1.0) * d * d - w2) / (eps * w2)
+    out = y.copy()
+    mask = (f > 0.0) & (y * d > 0.0)
+    out[mask] = y[mask] * (1.0 - np.minimum(f[mask], 1.0))
+    return out
+
+
+def first_order_coefficient(bandwidth, dt: float):
+    """Exact ZOH discretisation of 1/(s/w + 1): y+ = a y + (1 - a) v, a = exp(-w dt)."""
+    return np.exp(-np.asarray(bandwidth, dtype=float) * dt)
+
+
+def lyapunov_2x2(kp: np.ndarray, kd: np.ndarray) -> np.ndarray:
+    """P (per DOF, shape (n, 2, 2)) solving A_m^T P + P A_m = -I for
+    A_m = [[0, 1], [-kp, -kd]] (closed form)."""
+    p12 = 1.0 / (2.0 * kp)
+    p22 = (1.0 + 2.0 * p12) / (2.0 * kd)
+    p11 = kd * p12 + kp * p22
+    P = np.zeros((len(kp), 2, 2))
+    P[:, 0, 0], P[:, 0, 1], P[:, 1, 0], P[:, 1, 1] = p11, p12, p12, p22
+    return P
+
+
+def default_gains(ndof: int, zeta: float = 1.0, wn_vehicle: float = 0.5,
+                  wn_joint: float = 2.0) -> tuple[np.ndarray, np.ndarray]:
+    """K_p = w_n^2, K_d = 2 zeta w_n per DOF; w_n = 0.5 rad/s (vehicle), 2 rad/s (joints)
+    (CONTROL.md §1 [R])."""
+    wn = np.full(ndof, wn_vehicle)
+    wn[6:] = wn_joint
+    return wn * wn, 2.0 * zeta * wn
+
+
+def check_positive_vector(name: str, v, n: int) -> np.ndarray:
+    a = np.asarray(v, dtype=float).reshape(-1)
+    if a.size == 1:
+        a = np.full(n, float(a[0]))
+    if a.shape != (n,) or not np.all(np.isfinite(a)) or np.any(a <= 0):
+        raise ValueError(f"{name} = {np.asarray(v).tolist()} is not allowed: {n} finite "
+                         "values > 0 are required")
+    return a
+
+
+def check_sample_time(Ts: float) -> float:
+    if not (isinstance(Ts, (int, float)) and math.isfinite(Ts) and Ts > 0):
+        raise ValueError(f"Ts = {Ts!r} is not allowed: the sample time must be > 0 s")
+    return float(Ts)
