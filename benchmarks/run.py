@@ -15,10 +15,11 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
 sys.path.insert(0, HERE)
 
+import bench_controllers  # noqa: E402
 import bench_core  # noqa: E402
 import bench_fmu  # noqa: E402
 
-SECTIONS = [bench_core, bench_fmu]
+SECTIONS = [bench_core, bench_fmu, bench_controllers]
 
 
 def main() -> int:

@@ -68,12 +68,12 @@ def test_smc_sign_option_chatters(smc_runs):
     assert tv[1].sum() > 50 * tv[0].sum()
 
 
-def _abstract_l1(law, omega, sigma, T, **kw):
+def _abstract_l1(law, omega, sigma, T, wn=0.5, **kw):
     """Drive the L1 update with a known per-DOF error system:
     e'' = omega (u_n + u_ad) + sigma - eta_d'' (6 DOFs), excited by a two-tone eta_d''.
     Returns the time series of the estimates and of the true lumped uncertainty."""
     m = Model.from_preset("mares")
-    kp, kd = default_gains(6)
+    kp, kd = default_gains(6, wn_vehicle=wn)
     p = l1.L1Params(m, kp, kd, law=law, **kw)
     Ts, n = p.Ts, 6
     x = np.zeros((n, 2))
@@ -116,6 +116,25 @@ def test_l1_pwc_estimate_tracks_the_lumped_uncertainty():
     assert gap < 0.03
     assert r["x_tilde"].max() < 5e-3
     assert r["x"][tail].max() < 0.1
+
+
+def test_l1_projection_law_estimates_converge_to_the_true_values():
+    """Projection (gradient) law, known constant input-gain error omega = 0.5 (100 % inertia
+    error) and constant disturbance sigma per DOF, a two-tone excitation (persistent) and a
+    3 rad/s reference model (the adaptation converges at a rate set by A_m): omega_hat and
+    sigma_hat leave their initial values (1 and 0) and, after 20 s, are within 0.01 of the
+    true values in every DOF (measured ~1e-3); the prediction error falls below 1e-3.
+    theta_hat is held near 0 (theta_max = 1e-6): with it free, theta_hat ||x|| and
+    sigma_hat are nearly collinear and the split between them is not identifiable."""
+    r = _abstract_l1("projection", 0.5, SIGMA, 25.0, wn=3.0, gamma=100.0, theta_max=1e-6)
+    tail = slice(20000, None)
+    w_err = np.abs(r["omega_hat"][tail] - 0.5).max()
+    s_err = np.abs(r["sigma_hat"][tail] - SIGMA).max()
+    print(f"\n[l1 projection] after 20 s: max |omega_hat - 0.5| = {w_err:.1e}, "
+          f"max |sigma_hat - sigma| = {s_err:.1e}, final x_tilde = {r['x_tilde'][-1]:.1e}")
+    assert np.abs(r["omega_hat"][1000] - 1.0).max() > 0.05     # it moved early on
+    assert w_err < 0.01 and s_err < 0.01
+    assert r["x_tilde"][tail].max() < 1e-3
 
 
 def test_l1_projection_keeps_estimates_in_their_sets():

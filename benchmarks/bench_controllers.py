@@ -1,0 +1,83 @@
+"""Controller step cost, jason_puma: each controller component stepped directly in Python
+and its FMU stepped through fmpy (raw FMI calls, preallocated buffers), interleaved in one
+process. Per step: the five input vectors in (45 values), doStep, tau out (9 values);
+Ts = communication step = 1 ms, so every step is a sample.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+ROOT = os.path.dirname(HERE)
+
+_SCRIPT = r"""
+import json, sys, time
+import numpy as np
+from orchestrator.fmi import Instance, exit_process
+from uvms.components import COMPONENTS
+folder, steps, repeats = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
+h = 1e-3
+out = {}
+for kind in ("controller_fbl", "controller_smc", "controller_l1"):
+    direct = COMPONENTS[kind]("jason_puma"); direct.initialize(0.0)
+    inst = Instance(f"{folder}/jason_puma/{kind}.fmu", kind); inst.initialize(0.0)
+    names = ("eta", "eta_dot", "eta_d", "eta_d_dot", "eta_d_ddot")
+    pin = inst.port(*names); pout = inst.port("tau")
+    def values(k):
+        return 0.01 * np.sin(k * h + np.arange(45))
+    def run_direct(k0):
+        for k in range(k0, k0 + steps):
+            v = values(k)
+            for j, n in enumerate(names):
+                direct.inputs[n][:] = v[9 * j:9 * (j + 1)]
+            direct.do_step(k * h, h)
+            tau = direct.outputs["tau"].copy()
+    def run_fmu(k0):
+        for k in range(k0, k0 + steps):
+            pin.values[:] = values(k)
+            inst.set_port(pin)
+            inst.do_step(k * h, h)
+            tau = inst.get_port(pout)
+    run_direct(0); run_fmu(0)
+    res = {"direct": [], "fmu": []}
+    k0 = steps
+    for r in range(repeats):
+        for name, fn in (("direct", run_direct), ("fmu", run_fmu)):
+            t0 = time.perf_counter(); fn(k0); res[name].append((time.perf_counter() - t0) / steps * 1e6)
+        k0 += steps
+    inst.close()
+    out[kind] = res
+print(json.dumps(out))
+exit_process(0)
+"""
+
+
+def main(folder: str | None = None) -> list[str]:
+    from orchestrator.build import build
+    with tempfile.TemporaryDirectory() as d:
+        if folder is None:
+            build(presets=("jason_puma",), out=d, log=lambda *a: None)
+            folder = d
+        r = subprocess.run([sys.executable, "-P", "-c", _SCRIPT, folder, "500", "7"], cwd=ROOT,
+                           capture_output=True, text=True, check=True)
+        res = json.loads(r.stdout.strip().splitlines()[-1])
+    lines = ["## FMU suite II: controller step, directly and through its FMU", "",
+             "jason_puma, Ts = h = 1 ms; per step 45 input values, doStep, 9 output values; "
+             "7 interleaved repeats of 500 steps in one process.", "",
+             "| controller | direct µs/step | FMU µs/step | ratio (min-max) |", "|---|---|---|---|"]
+    for kind, v in res.items():
+        ratios = [f / g for f, g in zip(v["fmu"], v["direct"])]
+        lines.append(f"| {kind.split('_')[1].upper()} | {statistics.median(v['direct']):.0f} | "
+                     f"{statistics.median(v['fmu']):.0f} | {statistics.median(ratios):.2f}x "
+                     f"({min(ratios):.2f}-{max(ratios):.2f}) |")
+    return lines
+
+
+if __name__ == "__main__":
+    print("\n".join(main(sys.argv[1] if len(sys.argv) > 1 else None)))
