@@ -598,3 +598,99 @@ def energy(P, eta, zeta, ws):
         for k in range(N):
             T += zeta[i] * M[i * N + k] * zeta[k]
     return 0.5 * T + potential_energy(P, eta, ws)
+
+
+@njit
+def earth_frame(P, eta, eta_dot, ws, Me_out, ne_out):
+    """M_e = J^-T M J^-1 and n_e = J^-T (n(eta, zeta) - M J^-1 J_dot zeta), zeta =
+    J^-1 eta_dot (flat N*N and N outputs). Returns a status."""
+    N = eta.shape[0]
+    if not _all_finite(eta):
+        return STATUS_BAD_ETA
+    if not _all_finite(eta_dot):
+        return STATUS_BAD_ZETA
+    cf, sf = math.cos(eta[3]), math.sin(eta[3])
+    ct, st = math.cos(eta[4]), math.sin(eta[4])
+    cp, sp = math.cos(eta[5]), math.sin(eta[5])
+    if abs(ct) < COS_THETA_MIN:
+        return STATUS_SINGULAR_ATTITUDE
+    nb = int(P[H_NB])
+    o = nb * (W_JAC + 6 * N) + 6 * N
+    M = ws[o:o + N * N]
+    n = ws[o + N * N:o + N * N + N]
+    spare = ws[o + N * N + N:o + 2 * N * N + 6 * N]
+    Ji = spare[0:N * N]                       # J^-1 = blockdiag(R^T, T^-1, I)
+    zeta = spare[N * N:N * N + N]
+    tmp = spare[N * N + N:N * N + 2 * N]
+    for k in range(N * N):
+        Ji[k] = 0.0
+    R = (cp * ct, -sp * cf + cp * st * sf, sp * sf + cp * cf * st,
+         sp * ct, cp * cf + sf * st * sp, -cp * sf + st * sp * cf,
+         -st, ct * sf, ct * cf)
+    for r in range(3):
+        for c in range(3):
+            Ji[r * N + c] = R[3 * c + r]
+    Ti = (1.0, 0.0, -st, 0.0, cf, ct * sf, 0.0, -sf, ct * cf)
+    for r in range(3):
+        for c in range(3):
+            Ji[(3 + r) * N + 3 + c] = Ti[3 * r + c]
+    for k in range(6, N):
+        Ji[k * N + k] = 1.0
+    for r in range(N):
+        acc = 0.0
+        for c in range(N):
+            acc += Ji[r * N + c] * eta_dot[c]
+        zeta[r] = acc
+    _forward_pass(P, eta, zeta, ws, N)
+    _body_forces(P, ws, N, False)
+    _project_forces(P, ws, N, n)
+    _mass_matrix(P, ws, N, M)
+    # J_dot zeta = [R (w x v) ; T_dot w ; 0]
+    v0, v1, v2, w0, w1, w2 = zeta[0], zeta[1], zeta[2], zeta[3], zeta[4], zeta[5]
+    c0, c1, c2 = w1 * v2 - w2 * v1, w2 * v0 - w0 * v2, w0 * v1 - w1 * v0
+    for k in range(N):
+        tmp[k] = 0.0
+    for r in range(3):
+        tmp[r] = R[3 * r] * c0 + R[3 * r + 1] * c1 + R[3 * r + 2] * c2
+    phid, thd = eta_dot[3], eta_dot[4]
+    tt = st / ct
+    ct2 = ct * ct
+    # T_dot = dT/dphi phid + dT/dtheta thd
+    tmp[3] = (cf * tt * w1 - sf * tt * w2) * phid + (sf / ct2 * w1 + cf / ct2 * w2) * thd
+    tmp[4] = (-sf * w1 - cf * w2) * phid
+    tmp[5] = (cf / ct * w1 - sf / ct * w2) * phid + (sf * st / ct2 * w1 + cf * st / ct2 * w2) * thd
+    # q = J^-1 (J_dot zeta) (into zeta's slot, zeta no longer needed), then n - M q
+    for r in range(N):
+        acc = 0.0
+        for c in range(N):
+            acc += Ji[r * N + c] * tmp[c]
+        zeta[r] = acc
+    for r in range(N):
+        acc = n[r]
+        for c in range(N):
+            acc -= M[r * N + c] * zeta[c]
+        tmp[r] = acc
+    # n_e = J^-T tmp ; M_e = J^-T M J^-1
+    for r in range(N):
+        acc = 0.0
+        for c in range(N):
+            acc += Ji[c * N + r] * tmp[c]
+        ne_out[r] = acc
+    for r in range(N):               # MJ = M J^-1 into spare rows? use Me_out as scratch
+        for c in range(N):
+            acc = 0.0
+            for k in range(N):
+                acc += M[r * N + k] * Ji[k * N + c]
+            Me_out[r * N + c] = acc
+    for c in range(N):
+        for r in range(N):
+            tmp[r] = Me_out[r * N + c]
+        for r in range(N):
+            acc = 0.0
+            for k in range(N):
+                acc += Ji[k * N + r] * tmp[k]
+            M[r * N + c] = acc
+    for r in range(N):
+        for c in range(N):
+            Me_out[r * N + c] = 0.5 * (M[r * N + c] + M[c * N + r])
+    return STATUS_OK

@@ -19,7 +19,7 @@ import math
 import numpy as np
 
 from . import dynamics as dyn
-from .conventions import COS_THETA_MIN, AttitudeSingularityError, Rzyx
+from .conventions import COS_THETA_MIN, AttitudeSingularityError
 from .hydro import cylinder_added_mass, rigid_inertia, strip_quadrature
 from .params import Environment, Preset, Scaling, check_scalar
 from .presets import get_preset
@@ -334,37 +334,16 @@ class Model:
         """(M_e, n_e) with ``M_e eta_ddot + n_e = J^-T tau`` (MODEL.md §1, Fossen ch. 7).
 
         ``M_e = J^-T M J^-1`` and ``n_e = J^-T (n(eta, zeta) - M J^-1 J_dot zeta)`` with
-        ``zeta = J^-1 eta_dot``.
+        ``zeta = J^-1 eta_dot``; M_e is returned exactly symmetric.
         """
         eta, eta_dot = self._vec(eta, "eta"), self._vec(eta_dot, "eta_dot")
-        for name, a in (("eta", eta), ("eta_dot", eta_dot)):
-            if not np.all(np.isfinite(a)):
-                bad = np.flatnonzero(~np.isfinite(a))
-                raise ValueError(f"{name} has non-finite entries at index {bad.tolist()}; "
+        M_e = np.empty(self.ndof * self.ndof)
+        n_e = np.empty(self.ndof)
+        st = dyn.earth_frame(self._P, eta, eta_dot, self._ws, M_e, n_e)
+        if st:
+            if st == dyn.STATUS_BAD_ZETA:
+                bad = np.flatnonzero(~np.isfinite(eta_dot))
+                raise ValueError(f"eta_dot has non-finite entries at index {bad.tolist()}; "
                                  "finite reals are required")
-        phi, theta, psi = eta[3], eta[4], eta[5]
-        cf, sf, ct, st = math.cos(phi), math.sin(phi), math.cos(theta), math.sin(theta)
-        if abs(ct) < COS_THETA_MIN:
-            self._raise(dyn.STATUS_SINGULAR_ATTITUDE, theta=float(theta))
-        R = Rzyx(phi, theta, psi)
-        Tinv = np.array([[1.0, 0.0, -st], [0.0, cf, ct * sf], [0.0, -sf, ct * cf]])
-        N = self.ndof
-        Jinv = np.eye(N)
-        Jinv[0:3, 0:3] = R.T
-        Jinv[3:6, 3:6] = Tinv
-        zeta = Jinv @ eta_dot
-        M, n = self.mass_and_bias(eta, zeta)
-        # J_dot zeta = [R S(w) v ; T_dot w ; 0]
-        v, w = zeta[0:3], zeta[3:6]
-        phid, thetad = eta_dot[3], eta_dot[4]
-        tt = st / ct
-        dT_dphi = np.array([[0.0, cf * tt, -sf * tt], [0.0, -sf, -cf],
-                            [0.0, cf / ct, -sf / ct]])
-        dT_dth = np.array([[0.0, sf / ct**2, cf / ct**2], [0.0, 0.0, 0.0],
-                           [0.0, sf * st / ct**2, cf * st / ct**2]])
-        Jdz = np.zeros(N)
-        Jdz[0:3] = R @ np.cross(w, v)
-        Jdz[3:6] = (dT_dphi * phid + dT_dth * thetad) @ w
-        M_e = Jinv.T @ M @ Jinv
-        n_e = Jinv.T @ (n - M @ (Jinv @ Jdz))
-        return 0.5 * (M_e + M_e.T), n_e
+            self._raise(st, eta=eta, theta=float(eta[4]))
+        return M_e.reshape(self.ndof, self.ndof), n_e
