@@ -21,7 +21,7 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from .params import check_scalar
+from .params import check_scalar, fields_from_mapping
 
 MODES = {0: "off", 1: "filtered noise", 2: "held sample", 3: "constant"}
 _GRID_EPS = 1e-6   # fraction of a sample: t within 1e-8 s of a grid point counts as on it
@@ -65,19 +65,8 @@ class DisturbanceParams:
 
     @classmethod
     def from_mapping(cls, values: dict, ndof: int) -> "DisturbanceParams":
-        kw = {}
-        for f in fields(cls):
-            v = values[f.name]
-            if f.name == "gain":
-                a = np.asarray(v, dtype=float).reshape(-1)
-                if a.size != ndof:
-                    raise ValueError(f"parameter gain has {a.size} elements; {ndof} required")
-                kw[f.name] = tuple(float(x) for x in a)
-            elif f.name in ("mode", "seed"):
-                kw[f.name] = int(v) if int(v) == v else v
-            else:
-                kw[f.name] = float(v)
-        return cls(**kw)
+        return fields_from_mapping(cls, values, vectors={"gain": ndof},
+                                   integers={"mode", "seed"})
 
     @classmethod
     def parameter_table(cls, Parameter) -> tuple:

@@ -55,6 +55,29 @@ def check_array(name: str, value, shape: tuple[int, ...]) -> np.ndarray:
     return a
 
 
+def fields_from_mapping(cls, values: dict, *, vectors: dict[str, int], integers: set[str]):
+    """Build a parameter dataclass from a component's parameter mapping: ``vectors`` maps
+    vector fields to their required length (stored as tuples), ``integers`` names whole-
+    number fields; the rest are floats. Validation stays in the class's __post_init__."""
+    from dataclasses import fields as dc_fields
+    kw = {}
+    for f in dc_fields(cls):
+        if f.name not in values:
+            continue
+        v = values[f.name]
+        if f.name in vectors:
+            a = np.asarray(v, dtype=float).reshape(-1)
+            if a.size != vectors[f.name]:
+                raise ValueError(f"parameter {f.name} has {a.size} elements; "
+                                 f"{vectors[f.name]} are required")
+            kw[f.name] = tuple(float(x) for x in a)
+        elif f.name in integers:
+            kw[f.name] = int(v) if float(v) == int(v) else v
+        else:
+            kw[f.name] = float(v)
+    return cls(**kw)
+
+
 def _tuple(a: np.ndarray):
     return tuple(map(tuple, a)) if a.ndim == 2 else tuple(float(x) for x in a)
 

@@ -23,7 +23,7 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from .params import check_scalar
+from .params import check_scalar, fields_from_mapping
 from .presets import get_preset
 
 VEHICLE_PATHS = {0: "hold", 1: "helix", 2: "semicircle"}
@@ -90,20 +90,9 @@ class ReferenceParams:
 
     @classmethod
     def from_mapping(cls, values: dict, ndof: int) -> "ReferenceParams":
-        kw = {}
-        for f in fields(cls):
-            v = values[f.name]
-            if f.name in ("q0", "amplitude", "period"):
-                a = np.asarray(v, dtype=float).reshape(-1)
-                if a.size != ndof - 6:
-                    raise ValueError(f"parameter {f.name} has {a.size} elements; "
-                                     f"{ndof - 6} are required")
-                kw[f.name] = tuple(float(x) for x in a)
-            elif f.name in ("vehicle_path", "joint_path"):
-                kw[f.name] = int(v) if int(v) == v else v
-            else:
-                kw[f.name] = float(v) if np.ndim(v) == 0 else v
-        return cls(**kw)
+        n = ndof - 6
+        return fields_from_mapping(cls, values, integers={"vehicle_path", "joint_path"},
+                                   vectors={"q0": n, "amplitude": n, "period": n})
 
 
 def defaults_for(preset: str) -> dict:
