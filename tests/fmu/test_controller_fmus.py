@@ -19,7 +19,7 @@ CONTROLLERS = {"controller_fbl": ControllerFBL, "controller_smc": ControllerSMC,
 LINKS = [["plant", "eta", "ctrl", "eta"], ["plant", "eta_dot", "ctrl", "eta_dot"],
          ["ref", "eta_d", "ctrl", "eta_d"], ["ref", "eta_d_dot", "ctrl", "eta_d_dot"],
          ["ref", "eta_d_ddot", "ctrl", "eta_d_ddot"], ["ctrl", "tau", "plant", "tau"]]
-T = {"mares": 20.0, "jason_puma": 10.0}
+T = {"mares": 30.0, "jason_puma": 20.0}   # 20 s resp. 10 s at full speed after the blend
 
 
 def start_pose(preset):
@@ -48,7 +48,8 @@ def test_closed_loop_through_fmus_tracks_the_helix(fmu_dir, tmp_path, preset, ki
     arithmetic; 1e-9 leaves room for generic-CPU code in the FMUs), and track the helix:
     with the exact nominal model, position error < 0.05 m and attitude/joint error
     < 0.05 rad over the whole run (the reference starts at rest at the initial pose, so the
-    errors are the small transients of the smooth start)."""
+    errors are the small transients of the smooth start). The reference must have moved
+    more than 2 m, so that the tracking is not trivial."""
     res, arr, _ = run_host(tmp_path, loop_job(fmu_dir, preset, kind, T[preset]))
     assert res["status"] == "completed", res
     direct = run_loop(preset, CONTROLLERS[kind], T=T[preset],
@@ -57,8 +58,10 @@ def test_closed_loop_through_fmus_tracks_the_helix(fmu_dir, tmp_path, preset, ki
     e = arr["plant"] - arr["ref"]
     e[:, 3:] = np.mod(e[:, 3:] + np.pi, 2 * np.pi) - np.pi
     pos, ang = np.abs(e[:, :3]).max(), np.abs(e[:, 3:]).max()
+    travelled = np.linalg.norm(arr["ref"][-1, :3] - arr["ref"][0, :3])
+    assert travelled > 2.0
     print(f"\n[{kind} {preset}] max |position error| = {pos:.2e} m, max |angle error| = "
-          f"{ang:.2e} rad, max |eta_FMU - eta_direct| = "
+          f"{ang:.2e} rad over {travelled:.1f} m, max |eta_FMU - eta_direct| = "
           f"{np.abs(arr['plant'] - direct['eta']).max():.1e}")
     assert pos < 0.05 and ang < 0.05
 
