@@ -1,0 +1,104 @@
+"""The certified L1 norm (orchestrator.l1.l1_norm): known answers of CONTROL.md §4,
+random MIMO systems against a dense impulse-response reference, norm inequalities, and
+clear errors."""
+
+import math
+
+import numpy as np
+import pytest
+
+control = pytest.importorskip("control")
+
+from orchestrator.l1 import l1_norm  # noqa: E402
+
+s = control.tf("s")
+
+
+def _second_order(z):
+    return 1 / (s**2 + 2 * z * s + 1)
+
+
+# CONTROL.md §4; values quoted to 6 significant figures, so the reference itself is known
+# to +-5e-6 relative: the certified bracket must contain it within that rounding.
+KNOWN = [
+    ("1/(s+2)", 1 / (s + 2), 0.5),
+    ("1/(s+1)^2", 1 / (s + 1) ** 2, 1.0),
+    ("zeta 0.1", _second_order(0.1), 1 / math.tanh(math.pi * 0.1 / (2 * math.sqrt(1 - 0.01)))),
+    ("zeta 0.3", _second_order(0.3), 2.18637),
+    ("zeta 0.7", _second_order(0.7), 1.09641),
+    ("feedthrough (s+2)/(s+1)", (s + 2) / (s + 1), 2.0),
+    ("s/((s+1)(s+50))", s / ((s + 1) * (s + 50)), 0.0369307),
+]
+
+
+@pytest.mark.parametrize("name, G, ref", KNOWN, ids=[k[0] for k in KNOWN])
+def test_known_answers(name, G, ref):
+    est, lo, up = l1_norm(G)
+    print(f"\n[l1 norm] {name}: {est:.7f} in [{lo:.7f}, {up:.7f}], reference {ref:.7g}")
+    assert (up - lo) <= 1e-4 * up                  # the stated relative gap
+    assert lo * (1 - 5e-6) <= ref <= up * (1 + 5e-6)
+
+
+def test_coth_formula_reproduces_the_spec_values():
+    for z, quoted in ((0.1, 6.38682), (0.3, 2.18637), (0.7, 1.09641)):
+        value = 1 / math.tanh(math.pi * z / (2 * math.sqrt(1 - z * z)))
+        assert value == pytest.approx(quoted, rel=5e-6)
+
+
+def _dense_reference(A, B, C, D, T, n=400_001):
+    """int |g_ij| by the trapezoid rule on n points of [0, T] plus |d_ij|; error ~1e-7 here."""
+    from scipy.linalg import expm
+    t = np.linspace(0.0, T, n)
+    E = expm(A * (t[1] - t[0]))
+    x = B.copy()
+    G = np.empty((n,) + (C.shape[0], B.shape[1]))
+    for k in range(n):
+        G[k] = C @ x
+        x = E @ x
+    integral = np.trapezoid(np.abs(G), t, axis=0)
+    return float((integral + np.abs(D)).sum(axis=1).max())
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_random_stable_mimo_against_dense_reference(seed):
+    rng = np.random.default_rng(seed)
+    n, m, p = 4, 2, 3
+    A = rng.normal(size=(n, n))
+    A -= (np.max(np.linalg.eigvals(A).real) + 0.5) * np.eye(n)     # stable, margin 0.5
+    B, C, D = rng.normal(size=(n, m)), rng.normal(size=(p, n)), rng.normal(size=(p, m))
+    est, lo, up = l1_norm(control.ss(A, B, C, D))
+    ref = _dense_reference(A, B, C, D, T=60.0)
+    assert (up - lo) <= 1e-4 * up
+    # the dense reference carries its own trapezoid error (~1e-6 relative at this grid)
+    assert lo * (1 - 1e-5) <= ref <= up * (1 + 1e-5)
+
+
+@pytest.mark.parametrize("G", [1 / (s + 2), _second_order(0.1), (s + 2) / (s + 1),
+                               s / ((s + 1) * (s + 50))])
+def test_dc_gain_le_hinf_le_l1(G):
+    """|G(0)| <= ||G||_Hinf <= ||G||_L1 (Hinf from a dense frequency sweep that includes
+    w = 0: a lower bound of the true Hinf norm, so the second check is conservative)."""
+    w = np.concatenate([[0.0], np.logspace(-4, 4, 40001)])
+    mag = np.abs(np.asarray(control.frequency_response(G, w).magnitude)).ravel()
+    dc = abs(complex(control.evalfr(G, 0)))
+    hinf = float(mag.max())
+    _, lo, up = l1_norm(G)
+    assert dc <= hinf * (1 + 1e-12)
+    assert hinf <= up * (1 + 1e-12)
+
+
+def test_first_order_filter_has_unit_l1_norm():
+    w_c = 20.0
+    _, lo, up = l1_norm(w_c / (s + w_c))
+    assert lo <= 1.0 <= up
+
+
+def test_bad_systems_are_refused():
+    with pytest.raises(ValueError, match=r"not stable .* the L1 norm is infinite"):
+        l1_norm(1 / (s - 1))
+    with pytest.raises(ValueError, match=r"not stable"):
+        l1_norm(1 / (s**2 + 1))                       # marginally stable
+    with pytest.raises(ValueError, match=r"discrete-time \(dt = 0.1\)"):
+        l1_norm(control.tf([1], [1, -0.5], 0.1))
+    with pytest.raises(ValueError, match=r"rtol = 0 is not allowed"):
+        l1_norm(1 / (s + 1), rtol=0)
