@@ -110,3 +110,82 @@ def l1_norm(sys, rtol: float = 1e-4, max_points: int = 2_000_000):
         raise RuntimeError(f"l1_norm: gap {(upper - lower) / upper:.2e} after "
                            f"{int(T / h)} points; raise max_points")
     return 0.5 * (lower + upper), lower, upper
+
+
+# ---- the L1 design check (CONTROL.md §4) ---------------------------------------------------
+def error_dynamics(kp: float, kd: float):
+    """H(s) = (sI - A_m)^-1 b, A_m = [[0, 1], [-kp, -kd]], b = [0, 1]: outputs e, e_dot."""
+    Am = np.array([[0.0, 1.0], [-kp, -kd]])
+    return control.ss(Am, np.array([[0.0], [1.0]]), np.eye(2), np.zeros((2, 1)))
+
+
+def lowpass(bandwidth: float):
+    """C(s) = w / (s + w)."""
+    return control.tf([bandwidth], [1.0, bandwidth])
+
+
+def design_G(kp: float, kd: float, bandwidth: float):
+    """G(s) = H(s) (I - C(s)) of one DOF (CONTROL.md §4, errata 6.44: H(s)(I - C(s)))."""
+    return error_dynamics(kp, kd) * (1 - lowpass(bandwidth))
+
+
+def condition(kp, kd, bandwidth, L) -> tuple[float, float]:
+    """(lambda_upper, lambda_lower) = L ||G||_L1 with certified bounds, for per-DOF gains
+    (vectors or scalars): the worst DOF counts."""
+    kp, kd = np.atleast_1d(kp), np.atleast_1d(kd)
+    lo = up = 0.0
+    for p, d in zip(np.broadcast_to(kp, kp.shape), np.broadcast_to(kd, kp.shape)):
+        _, l, u = l1_norm(design_G(float(p), float(d), bandwidth))
+        lo, up = max(lo, l), max(up, u)
+    return L * up, L * lo
+
+
+def min_bandwidth(G_of_bandwidth, L: float, lo: float = 1e-2, hi: float = 1e4,
+                  points: int = 60, rtol: float = 1e-3) -> float:
+    """Smallest filter bandwidth w with L ||G_w||_L1 < 1, certified with the upper bound:
+    scan a log grid, then bisect in the first bracket where the condition starts to hold.
+    ``G_of_bandwidth(w)`` returns the system G for bandwidth w."""
+    def holds(w):
+        return L * l1_norm(G_of_bandwidth(w))[2] < 1.0
+
+    grid = np.logspace(math.log10(lo), math.log10(hi), points)
+    prev = None
+    for w in grid:
+        if holds(w):
+            break
+        prev = w
+    else:
+        raise ValueError(f"min_bandwidth: the L1 condition does not hold for any bandwidth "
+                         f"up to {hi:g} rad/s with L = {L:g}")
+    if prev is None:
+        return float(w)
+    a, b = prev, w
+    while (b - a) > rtol * b:
+        mid = math.sqrt(a * b)
+        if holds(mid):
+            b = mid
+        else:
+            a = mid
+    return float(b)
+
+
+def time_delay_margin(kp: float, kd: float, k: float, theta_bound: float,
+                      omega_bounds=(0.5, 2.0)) -> float:
+    """Time-delay margin of the L1 loop [Cao & Hovakimyan, IEEE TAC 2010]: the loop at the
+    plant input ``L_o(s) = (C / (1 - C)) (1 + theta^T Hbar(s))``, ``C = w k / (s + w k)`` (so
+    C/(1-C) = w k / s), ``Hbar = (sI - A_m - b theta^T)^-1 b``; margin = min over the
+    corners of the theta box and the omega bounds of (phase margin / crossover frequency)."""
+    Am = np.array([[0.0, 1.0], [-kp, -kd]])
+    b = np.array([[0.0], [1.0]])
+    best = math.inf
+    for t1 in (-theta_bound, theta_bound):
+        for t2 in (-theta_bound, theta_bound):
+            theta = np.array([[t1, t2]])
+            Hbar = control.ss(Am + b @ theta, b, theta, np.zeros((1, 1)))
+            for w in omega_bounds:
+                Lo = control.tf([w * k], [1.0, 0.0]) * (1 + Hbar)
+                gm, pm, wcg, wcp = control.margin(Lo)
+                if not (np.isfinite(pm) and np.isfinite(wcp) and wcp > 0):
+                    continue
+                best = min(best, math.radians(pm) / wcp)
+    return best

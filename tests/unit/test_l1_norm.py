@@ -102,3 +102,23 @@ def test_bad_systems_are_refused():
         l1_norm(control.tf([1], [1, -0.5], 0.1))
     with pytest.raises(ValueError, match=r"rtol = 0 is not allowed"):
         l1_norm(1 / (s + 1), rtol=0)
+
+
+def test_minimum_bandwidth_reference_cases():
+    """CONTROL.md §4: k_p = k_d = 4, L = 5 -> w_c,min ~ 5.23 rad/s; scalar a_m = 1, L = 10 ->
+    16.7 rad/s (quoted to 3 figures: rel 2e-3)."""
+    from orchestrator.l1 import design_G, lowpass, min_bandwidth
+    w1 = min_bandwidth(lambda w: design_G(4.0, 4.0, w), 5.0)
+    w2 = min_bandwidth(lambda w: control.tf([1], [1, 1]) * (1 - lowpass(w)), 10.0)
+    print(f"\n[l1 design] min bandwidth: {w1:.4f} rad/s (ref 5.23), {w2:.4f} rad/s (ref 16.7)")
+    assert w1 == pytest.approx(5.23, rel=2e-3)
+    assert w2 == pytest.approx(16.7, rel=2e-3)
+
+
+@pytest.mark.parametrize("k, ref", [(1000.0, 0.785e-3), (50.0, 15.7e-3), (5.0, 150e-3)])
+def test_time_delay_margin_reference_cases(k, ref):
+    """CONTROL.md §4: k_p = 1, k_d = 2, theta in +-0.5, omega in [0.5, 2] (3 figures)."""
+    from orchestrator.l1 import time_delay_margin
+    tdm = time_delay_margin(1.0, 2.0, k, 0.5)
+    print(f"\n[l1 design] time-delay margin k = {k:g}: {tdm * 1e3:.3f} ms (ref {ref * 1e3:g} ms)")
+    assert tdm == pytest.approx(ref, rel=5e-3)
