@@ -56,8 +56,14 @@ def _brackets(A, B, C, h, T):
     # states of every input at every grid point: X[k] = e^{A t_k} B, (K+1, n, m)
     X = np.empty((K + 1, n, m))
     X[0] = B
-    for k in range(K):
-        X[k + 1] = E @ X[k]
+    blk = 256                                   # E^1..E^blk, then one product per block
+    powers = np.empty((blk, n, n))
+    powers[0] = E
+    for j in range(1, blk):
+        powers[j] = E @ powers[j - 1]
+    for k0 in range(0, K, blk):
+        cnt = min(blk, K - k0)
+        X[k0 + 1:k0 + 1 + cnt] = powers[:cnt] @ X[k0]
     for i in range(p):
         c = C[i:i + 1, :]
         # Van Loan: W(h) = int_0^h e^{A^T s} c^T c e^{A s} ds
@@ -189,3 +195,74 @@ def time_delay_margin(kp: float, kd: float, k: float, theta_bound: float,
                     continue
                 best = min(best, math.radians(pm) / wcp)
     return best
+
+
+def uncertainty(plant, nominal, eta, eta_dot) -> np.ndarray:
+    """f(eta, eta_dot) = M_e^-1 (n_e_hat - n_e): the acceleration error the nominal
+    inversion leaves (the part not proportional to the command; the inertia mismatch is the
+    input gain omega of the L1 design)."""
+    M_e, n_e = plant.earth_frame(eta, eta_dot)
+    _, n_hat = nominal.earth_frame(eta, eta_dot)
+    return np.linalg.solve(M_e, n_hat - n_e)
+
+
+def estimate_L(plant, nominal, eta_lo, eta_hi, eta_dot_lo, eta_dot_hi, *, samples: int = 200,
+               seed: int = 0, step: float = 1e-6) -> dict:
+    """Lipschitz bound L of the uncertainty f over a box of states, from sampled Jacobians.
+
+    At ``samples`` points drawn uniformly (seeded) in the box, the Jacobian of f with
+    respect to x = (eta, eta_dot) is taken by central differences (relative step ``step``);
+    its induced infinity norm (largest row sum, the regressor being ||x||_inf over all DOFs)
+    is the local Lipschitz constant; L is the largest sample. An estimate, not a bound: the
+    report says how many samples and where the maximum was.
+    """
+    rng = np.random.default_rng(seed)
+    n = plant.ndof
+    lo = np.concatenate([eta_lo, eta_dot_lo])
+    hi = np.concatenate([eta_hi, eta_dot_hi])
+    best, where = 0.0, None
+    for _ in range(samples):
+        x = rng.uniform(lo, hi)
+        J = np.empty((n, 2 * n))
+        for k in range(2 * n):
+            dx = step * max(1.0, abs(x[k]))
+            xp, xm = x.copy(), x.copy()
+            xp[k] += dx
+            xm[k] -= dx
+            J[:, k] = (uncertainty(plant, nominal, xp[:n], xp[n:])
+                       - uncertainty(plant, nominal, xm[:n], xm[n:])) / (2 * dx)
+        local = float(np.abs(J).sum(axis=1).max())
+        if local > best:
+            best, where = local, x
+    return {"L": best, "samples": samples, "seed": seed, "argmax": where,
+            "method": "max over samples of the inf-norm of central-difference Jacobians "
+                      "of f = M_e^-1 (n_e_hat - n_e) over the given box"}
+
+
+def design_check(params, L: float) -> dict:
+    """The L1-norm condition for an L1 controller's parameters (uvms.control.l1.L1Params).
+
+    The filter bandwidth at the smallest input gain of the omega_hat set counts (omega_l k
+    for the projection law; omega_c for the piecewise-constant law, whose estimate carries
+    the input-gain error as part of sigma). Reports lambda = L ||G||_L1 (certified upper
+    bound), the verdict, the smallest bandwidth that satisfies the condition for the worst
+    DOF, and the time-delay margin (theta box +-L/2 per component, i.e. |theta|_1 <= L).
+    """
+    kp, kd = np.asarray(params.Kp), np.asarray(params.Kd)
+    lo_w, hi_w = params.omega_bounds
+    if params.law == "projection":
+        bandwidth, k, omegas = lo_w * params.k, params.k, (lo_w, hi_w)
+    else:
+        bandwidth, k, omegas = params.omega_c, params.omega_c, (1.0, 1.0)
+    lam_up, lam_lo = condition(kp, kd, bandwidth, L)
+    worst = int(np.argmax([l1_norm(design_G(float(p), float(d), bandwidth))[2]
+                           for p, d in zip(kp, kd)]))
+    scale = bandwidth / (k * omegas[0])
+    try:
+        w_min = min_bandwidth(lambda w: design_G(float(kp[worst]), float(kd[worst]), w), L)
+    except ValueError:
+        w_min = math.inf
+    tdm = time_delay_margin(float(kp[worst]), float(kd[worst]), k * scale, 0.5 * L, omegas)
+    return {"lambda": lam_up, "lambda_lower": lam_lo, "holds": lam_up < 1.0,
+            "bandwidth": bandwidth, "min_bandwidth": w_min, "margin": 1.0 - lam_up,
+            "time_delay_margin": tdm, "worst_dof": worst, "L": L}

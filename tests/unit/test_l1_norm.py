@@ -122,3 +122,45 @@ def test_time_delay_margin_reference_cases(k, ref):
     tdm = time_delay_margin(1.0, 2.0, k, 0.5)
     print(f"\n[l1 design] time-delay margin k = {k:g}: {tdm * 1e3:.3f} ms (ref {ref * 1e3:g} ms)")
     assert tdm == pytest.approx(ref, rel=5e-3)
+
+
+def test_estimate_L_of_the_model_mismatch():
+    """Identical plant and nominal models leave no uncertainty (L = 0 to round-off); a
+    density mismatch gives L > 0 that grows with the mismatch."""
+    from uvms import Model
+    from orchestrator.l1 import estimate_L
+    nom = Model.from_preset("mares")
+    box = (np.r_[-5, -1, -1, -0.3, -0.5, -3.0], np.r_[5, 10, 5, 0.3, 0.5, 3.0],
+           -0.5 * np.ones(6), 0.5 * np.ones(6))
+    same = estimate_L(nom, nom, *box, samples=10)["L"]
+    small = estimate_L(nom.scaled(rho=1.1), nom, *box, samples=20)["L"]
+    large = estimate_L(nom.scaled(rho=1.25), nom, *box, samples=20)["L"]
+    assert same < 1e-6
+    assert 0 < small < large
+
+
+def test_design_check_verdicts():
+    """MARES defaults with L = 12 (the sampled L of the thesis's L1 condition, 25 % rho and
+    100 % M): the default piecewise-constant design (w_c = 20 rad/s) fails the condition
+    (lambda ~ 1.19, the certified minimum bandwidth is ~24.2 rad/s); the thesis-faithful
+    projection design (k = 1000, bandwidth w_l k = 400 rad/s) passes with a 0.78 ms
+    time-delay margin (the CONTROL.md §4 order of magnitude for k = 1000)."""
+    from uvms import Model
+    from uvms.control.l1 import L1Params
+    from uvms.control.shared import default_gains
+    from orchestrator.l1 import design_check
+    nom = Model.from_preset("mares")
+    kp, kd = default_gains(6)
+    pwc = design_check(L1Params(nom, kp, kd, law="pwc"), 12.0)
+    proj = design_check(L1Params(nom, kp, kd, law="projection", k=1000.0), 12.0)
+    print(f"\n[l1 design check] pwc: lambda {pwc['lambda']:.4f}, min bandwidth "
+          f"{pwc['min_bandwidth']:.3f} rad/s; projection k=1000: lambda {proj['lambda']:.4f}, "
+          f"time-delay margin {proj['time_delay_margin'] * 1e3:.3f} ms")
+    assert not pwc["holds"] and pwc["lambda"] > 1
+    assert pwc["min_bandwidth"] > pwc["bandwidth"]
+    assert proj["holds"] and proj["lambda"] < 0.1
+    assert 0.5e-3 < proj["time_delay_margin"] < 1.0e-3
+    # the certified minimum bandwidth does satisfy the condition, just
+    from orchestrator.l1 import condition
+    lam, _ = condition(kp, kd, pwc["min_bandwidth"], 12.0)
+    assert lam < 1.0 <= condition(kp, kd, 0.99 * pwc["min_bandwidth"], 12.0)[0]
