@@ -6,15 +6,11 @@ Ts = communication step = 1 ms, so every step is a sample.
 
 from __future__ import annotations
 
-import json
-import os
 import statistics
-import subprocess
 import sys
 import tempfile
 
-HERE = os.path.dirname(os.path.abspath(__file__))
-ROOT = os.path.dirname(HERE)
+from common import INTERLEAVE, run_json
 
 _SCRIPT = r"""
 import json, sys, time
@@ -44,15 +40,8 @@ for kind in ("controller_fbl", "controller_smc", "controller_l1"):
             inst.set_port(pin)
             inst.do_step(k * h, h)
             tau = inst.get_port(pout)
-    run_direct(0); run_fmu(0)
-    res = {"direct": [], "fmu": []}
-    k0 = steps
-    for r in range(repeats):
-        for name, fn in (("direct", run_direct), ("fmu", run_fmu)):
-            t0 = time.perf_counter(); fn(k0); res[name].append((time.perf_counter() - t0) / steps * 1e6)
-        k0 += steps
+    out[kind] = interleave({"direct": run_direct, "fmu": run_fmu}, steps, repeats)
     inst.close()
-    out[kind] = res
 print(json.dumps(out))
 exit_process(0)
 """
@@ -64,9 +53,7 @@ def main(folder: str | None = None) -> list[str]:
         if folder is None:
             build(presets=("jason_puma",), out=d, log=lambda *a: None)
             folder = d
-        r = subprocess.run([sys.executable, "-P", "-c", _SCRIPT, folder, "500", "7"], cwd=ROOT,
-                           capture_output=True, text=True, check=True)
-        res = json.loads(r.stdout.strip().splitlines()[-1])
+        res = run_json(INTERLEAVE + _SCRIPT, folder, 500, 7)
     lines = ["## FMU suite II: controller step, directly and through its FMU", "",
              "jason_puma, Ts = h = 1 ms; per step 45 input values, doStep, 9 output values; "
              "7 interleaved repeats of 500 steps in one process.", "",

@@ -8,15 +8,11 @@ process (what a new co-simulation pays).
 
 from __future__ import annotations
 
-import json
 import os
 import statistics
-import subprocess
-import sys
 import tempfile
 
-HERE = os.path.dirname(os.path.abspath(__file__))
-ROOT = os.path.dirname(HERE)
+from common import INTERLEAVE, run_json
 
 _OVERHEAD = r"""
 import json, sys, time
@@ -41,13 +37,7 @@ def run_fmu(k0):
         inst.set_port(tin)
         inst.do_step(k * h, h)
         y = inst.get_port(out)
-run_direct(0); run_fmu(0)
-res = {"direct": [], "fmu": []}
-k0 = steps
-for r in range(repeats):
-    for name, fn in (("direct", run_direct), ("fmu", run_fmu)):
-        t0 = time.perf_counter(); fn(k0); res[name].append((time.perf_counter() - t0) / steps * 1e6)
-    k0 += steps
+res = interleave({"direct": run_direct, "fmu": run_fmu}, steps, repeats)
 inst.close()
 print(json.dumps(res))
 exit_process(0)
@@ -70,22 +60,16 @@ exit_process(0)
 """
 
 
-def _run(script: str, *args) -> dict:
-    r = subprocess.run([sys.executable, "-P", "-c", script, *map(str, args)], cwd=ROOT,
-                       capture_output=True, text=True, check=True)
-    return json.loads(r.stdout.strip().splitlines()[-1])
-
-
 def main() -> list[str]:
     from orchestrator.build import build
     with tempfile.TemporaryDirectory() as d:
         build(out=d, log=lambda *a: None)
-        res = _run(_OVERHEAD, os.path.join(d, "jason_puma", "plant.fmu"), 2000, 9)
+        res = run_json(INTERLEAVE + _OVERHEAD, os.path.join(d, "jason_puma", "plant.fmu"), 2000, 9)
         ratios = [f / g for f, g in zip(res["fmu"], res["direct"])]
         starts = {}
         for preset in ("mares", "jason_puma"):
             for kind in ("plant", "reference", "disturbance"):
-                runs = [_run(_STARTUP, os.path.join(d, preset, f"{kind}.fmu")) for _ in range(3)]
+                runs = [run_json(_STARTUP, os.path.join(d, preset, f"{kind}.fmu")) for _ in range(3)]
                 starts[(preset, kind)] = {k: statistics.median(r[k] for r in runs)
                                           for k in runs[0]}
     lines = [

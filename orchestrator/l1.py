@@ -252,17 +252,16 @@ def design_check(params, L: float) -> dict:
     lo_w, hi_w = params.omega_bounds
     if params.law == "projection":
         bandwidth, k, omegas = lo_w * params.k, params.k, (lo_w, hi_w)
-    else:
+    else:                       # C/(1 - C) = w_c / s: the loop of omega k = w_c, omega = 1
         bandwidth, k, omegas = params.omega_c, params.omega_c, (1.0, 1.0)
-    lam_up, lam_lo = condition(kp, kd, bandwidth, L)
-    worst = int(np.argmax([l1_norm(design_G(float(p), float(d), bandwidth))[2]
-                           for p, d in zip(kp, kd)]))
-    scale = bandwidth / (k * omegas[0])
+    norms = [l1_norm(design_G(float(p), float(d), bandwidth)) for p, d in zip(kp, kd)]
+    worst = int(np.argmax([u for _, _, u in norms]))
+    lam_up, lam_lo = L * norms[worst][2], L * max(lo for _, lo, _ in norms)
     try:
         w_min = min_bandwidth(lambda w: design_G(float(kp[worst]), float(kd[worst]), w), L)
     except ValueError:
         w_min = math.inf
-    tdm = time_delay_margin(float(kp[worst]), float(kd[worst]), k * scale, 0.5 * L, omegas)
+    tdm = time_delay_margin(float(kp[worst]), float(kd[worst]), k, 0.5 * L, omegas)
     return {"lambda": lam_up, "lambda_lower": lam_lo, "holds": lam_up < 1.0,
             "bandwidth": bandwidth, "min_bandwidth": w_min, "margin": 1.0 - lam_up,
             "time_delay_margin": tdm, "worst_dof": worst, "L": L}

@@ -6,6 +6,7 @@ that the control laws work."""
 import numpy as np
 
 from uvms.components import Disturbance, Plant, Reference
+from uvms.conventions import wrap_angle
 
 
 def run_loop(preset, controller_cls, *, T, h=1e-3, plant=None, controller=None,
@@ -60,7 +61,7 @@ def run_loop(preset, controller_cls, *, T, h=1e-3, plant=None, controller=None,
     sample(n * h)
     res = {k: np.array(v) for k, v in out.items()}
     e = res["eta"] - res["eta_d"]
-    e[:, 3:] = np.mod(e[:, 3:] + np.pi, 2 * np.pi) - np.pi
+    e[:, 3:] = wrap_angle(e[:, 3:])
     res["e"] = e
     res["e_dot"] = res["eta_dot"] - res["eta_d_dot"]
     return res

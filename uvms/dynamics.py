@@ -85,6 +85,16 @@ def _all_finite(x):
 
 
 @njit
+def _check_state(eta, zeta):
+    """STATUS_OK, or which of the two state vectors has a non-finite entry."""
+    if not _all_finite(eta):
+        return STATUS_BAD_ETA
+    if not _all_finite(zeta):
+        return STATUS_BAD_ZETA
+    return STATUS_OK
+
+
+@njit
 def _forward_pass(P, eta, zeta, ws, N):
     """Kinematics, velocities, velocity-product accelerations and Jacobians of all bodies."""
     nb = int(P[H_NB])
@@ -391,10 +401,9 @@ def _cholesky_solve(A, b, N):
 def mass_and_bias(P, eta, zeta, ws, M_out, n_out):
     """Fill M (flat N*N) and n (N) at (eta, zeta). Returns a status."""
     N = eta.shape[0]
-    if not _all_finite(eta):
-        return STATUS_BAD_ETA
-    if not _all_finite(zeta):
-        return STATUS_BAD_ZETA
+    st = _check_state(eta, zeta)
+    if st != STATUS_OK:
+        return st
     _forward_pass(P, eta, zeta, ws, N)
     _body_forces(P, ws, N, False)
     _project_forces(P, ws, N, n_out)
@@ -406,10 +415,9 @@ def mass_and_bias(P, eta, zeta, ws, M_out, n_out):
 def drag_force(P, eta, zeta, ws, n_out):
     """The drag part d(zeta_r) of the bias vector (generalised forces). Returns a status."""
     N = eta.shape[0]
-    if not _all_finite(eta):
-        return STATUS_BAD_ETA
-    if not _all_finite(zeta):
-        return STATUS_BAD_ZETA
+    st = _check_state(eta, zeta)
+    if st != STATUS_OK:
+        return st
     _forward_pass(P, eta, zeta, ws, N)
     _body_forces(P, ws, N, True)
     _project_forces(P, ws, N, n_out)
@@ -438,10 +446,9 @@ def _accel(P, eta, zeta, tau, tau_ext, ws, out):
 @njit
 def forward_dynamics(P, eta, zeta, tau, tau_ext, ws, out):
     """zeta_dot = M^-1 (tau + tau_ext - n) into ``out``. Returns a status."""
-    if not _all_finite(eta):
-        return STATUS_BAD_ETA
-    if not _all_finite(zeta):
-        return STATUS_BAD_ZETA
+    st = _check_state(eta, zeta)
+    if st != STATUS_OK:
+        return st
     if not _all_finite(tau):
         return STATUS_BAD_TAU
     if not _all_finite(tau_ext):
@@ -477,10 +484,9 @@ def _kinematics(eta, zeta, out):
 @njit
 def kinematics(eta, zeta, out):
     """Checked eta_dot. Returns a status."""
-    if not _all_finite(eta):
-        return STATUS_BAD_ETA
-    if not _all_finite(zeta):
-        return STATUS_BAD_ZETA
+    st = _check_state(eta, zeta)
+    if st != STATUS_OK:
+        return st
     return _kinematics(eta, zeta, out)
 
 
@@ -492,10 +498,9 @@ def rk4_steps(P, eta, zeta, tau, tau_ext, h, nsteps, ws, eta_out, zeta_out):
     non-OK status the outputs hold the last good state.
     """
     N = eta.shape[0]
-    if not _all_finite(eta):
-        return STATUS_BAD_ETA
-    if not _all_finite(zeta):
-        return STATUS_BAD_ZETA
+    st = _check_state(eta, zeta)
+    if st != STATUS_OK:
+        return st
     if not _all_finite(tau):
         return STATUS_BAD_TAU
     if not _all_finite(tau_ext):
@@ -555,10 +560,9 @@ def rk4_steps(P, eta, zeta, tau, tau_ext, h, nsteps, ws, eta_out, zeta_out):
 def forward_kinematics(P, eta, zeta, ws):
     """Run the forward pass only (body poses, velocities, Jacobians into ``ws``)."""
     N = eta.shape[0]
-    if not _all_finite(eta):
-        return STATUS_BAD_ETA
-    if not _all_finite(zeta):
-        return STATUS_BAD_ZETA
+    st = _check_state(eta, zeta)
+    if st != STATUS_OK:
+        return st
     _forward_pass(P, eta, zeta, ws, N)
     return STATUS_OK
 
@@ -605,10 +609,9 @@ def earth_frame(P, eta, eta_dot, ws, Me_out, ne_out):
     """M_e = J^-T M J^-1 and n_e = J^-T (n(eta, zeta) - M J^-1 J_dot zeta), zeta =
     J^-1 eta_dot (flat N*N and N outputs). Returns a status."""
     N = eta.shape[0]
-    if not _all_finite(eta):
-        return STATUS_BAD_ETA
-    if not _all_finite(eta_dot):
-        return STATUS_BAD_ZETA
+    st = _check_state(eta, eta_dot)
+    if st != STATUS_OK:
+        return st
     cf, sf = math.cos(eta[3]), math.sin(eta[3])
     ct, st = math.cos(eta[4]), math.sin(eta[4])
     cp, sp = math.cos(eta[5]), math.sin(eta[5])

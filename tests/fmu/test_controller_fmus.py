@@ -13,6 +13,7 @@ import pytest
 from loop_helpers import run_loop
 from test_fmus import run_host
 from uvms.components import ControllerFBL, ControllerL1, ControllerSMC, Reference
+from uvms.conventions import wrap_angle
 
 CONTROLLERS = {"controller_fbl": ControllerFBL, "controller_smc": ControllerSMC,
                "controller_l1": ControllerL1}
@@ -56,7 +57,7 @@ def test_closed_loop_through_fmus_tracks_the_helix(fmu_dir, tmp_path, preset, ki
                       plant={"eta0": start_pose(preset)})
     np.testing.assert_allclose(arr["plant"], direct["eta"], rtol=1e-9, atol=1e-9)
     e = arr["plant"] - arr["ref"]
-    e[:, 3:] = np.mod(e[:, 3:] + np.pi, 2 * np.pi) - np.pi
+    e[:, 3:] = wrap_angle(e[:, 3:])
     pos, ang = np.abs(e[:, :3]).max(), np.abs(e[:, 3:]).max()
     travelled = np.linalg.norm(arr["ref"][-1, :3] - arr["ref"][0, :3])
     assert travelled > 2.0

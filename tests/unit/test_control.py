@@ -11,7 +11,8 @@ from loop_helpers import run_loop
 from uvms import Model
 from uvms.components import ControllerFBL, ControllerL1, ControllerSMC
 from uvms.control import l1
-from uvms.control.shared import Inputs, default_gains, project, wrap
+from uvms.control.shared import Inputs, default_gains, project
+from uvms.conventions import wrap_angle
 
 
 def test_fbl_exact_model_error_obeys_the_linear_ode():
@@ -192,5 +193,5 @@ def test_controllers_reject_bad_parameters():
 
 
 def test_wrap_is_in_half_open_interval():
-    a = wrap(np.array([math.pi, -math.pi, 3 * math.pi, 0.1]))
+    a = wrap_angle(np.array([math.pi, -math.pi, 3 * math.pi, 0.1]))
     np.testing.assert_allclose(a, [math.pi, math.pi, math.pi, 0.1])

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..conventions import J_matrix
+from ..conventions import J_matrix, wrap_angle
 from ..model import Model
 
 
@@ -38,16 +38,10 @@ class Command:
     tau_e: np.ndarray        # earth frame, before saturation
 
 
-def wrap(a: np.ndarray) -> np.ndarray:
-    """Wrap to (-pi, pi]."""
-    w = np.mod(a + np.pi, 2.0 * np.pi) - np.pi
-    return np.where(w == -np.pi, np.pi, w)
-
-
 def tracking_error(u: Inputs) -> tuple[np.ndarray, np.ndarray]:
     """(e, e_dot); angular entries of e (index >= 3) wrapped."""
     e = u.eta - u.eta_d
-    e[3:] = wrap(e[3:])
+    e[3:] = wrap_angle(e[3:])
     return e, u.eta_dot - u.eta_d_dot
 
 

@@ -19,7 +19,7 @@ k_D diag(M_e_hat). ``sat`` = clip to [-1, 1] keeps |s_i| <= Phi_i after reaching
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -45,6 +45,8 @@ class SMCParams:
     """Extra switching margin, N or N m (>= 0)."""
     switching: str = "sat"
     """"sat" (boundary layer) or "sign" (pure switching)."""
+    rigid_model: Model = field(init=False, repr=False, compare=False)
+    """Derived: the nominal model at rho = 0 (its bias is the non-hydrodynamic part)."""
 
     def __post_init__(self):
         n = self.model.ndof
