@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
@@ -22,6 +23,72 @@ def _cmd_build(args: argparse.Namespace) -> int:
     except BuildError as exc:
         print(f"uvms-cosim build: failed: {exc}", file=sys.stderr)
         return 1
+    return 0
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from . import scenario as scenario_mod
+    from .runner import RunError, run
+    sc = scenario_mod.load(args.scenario).with_overrides(duration=args.duration,
+                                                         algorithm=args.algorithm)
+    out = Path(args.out) if args.out else Path("results") / sc.name
+    try:
+        res = run(sc, out=out, backend=args.backend, fmu_dir=Path(args.fmu_dir),
+                  force=args.force, progress=False if args.quiet else None,
+                  figures=False if args.no_figures else None)
+    except RunError as exc:
+        print(f"uvms-cosim run: error: {exc}", file=sys.stderr)
+        return 2
+    print(summary(sc, res))
+    args.loaded_fmus = args.backend == "fmu"
+    return {"completed": 0, "failed": 1, "interrupted": 130}[res.status]
+
+
+def summary(sc, res) -> str:
+    """The one-screen end-of-run summary."""
+    m = res.metrics
+    lines = [f"{sc.name}: {res.status} ({sc.preset}, {sc.controller_law}, "
+             f"{sc.algorithm}, {res.steps} steps of {sc.step:g} s)"]
+    if res.message:
+        lines.append(f"  {res.message}")
+    lines.append(f"  simulated {res.sim_time:.3f} s in {res.wall_time:.2f} s: real-time "
+                 f"factor {res.rtf:.2f}x")
+    if m.get("simulated_time"):
+        err = m["error"]["after_settling"]
+        if not err["samples"]:
+            err, which = m["error"]["whole_run"], "whole run"
+        else:
+            which = f"after t = {m['settling_time']:g} s"
+        lines.append(f"  tracking error ({which}):        RMS          max |e|")
+        units = {"position": "m", "attitude": "rad", "joints": "rad"}
+        for g, v in err["grouped"].items():
+            lines.append(f"    {g:<10} ({units[g]:>3})              {v['rms']:10.4g}  "
+                         f"{v['max_abs']:10.4g}")
+        c = m["command"]
+        sat = max(c["saturated_fraction"])
+        lines.append(f"  command: peak |tau| {max(c['peak']):.4g}, total effort "
+                     f"{sum(c['effort']):.4g}, max chattering {max(c['tv_per_s']):.4g} /s, "
+                     f"saturated {100 * sat:.1f} % of steps (worst channel)")
+        if "l1" in m:
+            lines.append(f"  L1: max ||x_tilde||_inf = {m['l1']['x_tilde_inf']:.4g}")
+    if res.out is not None:
+        lines.append(f"  results in {res.out}/")
+    return "\n".join(lines)
+
+
+def _cmd_export_ssp(args: argparse.Namespace) -> int:
+    from . import scenario as scenario_mod
+    from .runner import ensure_fmus
+    from .ssp import export_ssp
+    sc = scenario_mod.load(args.scenario)
+    out = Path(args.out)
+    if out.exists() and not args.force:
+        print(f"uvms-cosim export-ssp: error: {out} exists; pass --force to overwrite it",
+              file=sys.stderr)
+        return 2
+    ensure_fmus(sc, Path(args.fmu_dir), lambda msg: print(msg, file=sys.stderr))
+    path = export_ssp(sc, Path(args.fmu_dir), out)
+    print(f"wrote {path}")
     return 0
 
 
@@ -48,6 +115,51 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="build/fmus", metavar="DIR",
                    help="output folder (default: build/fmus)")
     p.set_defaults(func=_cmd_build)
+
+    p = sub.add_parser(
+        "run", help="run a scenario file (co-simulation of the FMUs) and write its results",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        description="Run a scenario (TOML; schema in the README and in "
+                    "orchestrator/scenario.py).\n\n"
+                    "The scenario is validated first: an unknown key, a wrong type or an "
+                    "out-of-range\nvalue stops here with exit code 2 and a message naming "
+                    "the key.\n\nThe run folder (--out, default results/<name>) gets "
+                    "results.csv, results.mat,\nmetrics.json, run.json (scenario as "
+                    "resolved, versions, git revision, seeds, wall\ntime, real-time factor, "
+                    "status) and PNG figures. A failed or interrupted run\n(Ctrl-C, "
+                    "SIGTERM) keeps what it computed, with status failed or interrupted.\n\n"
+                    "Exit codes: 0 completed, 1 failed, 2 bad input, 130 interrupted.",
+        epilog="example: uvms-cosim run scenarios/examples/mares_fbl_helix.toml "
+               "--duration 20")
+    p.add_argument("scenario", metavar="SCENARIO", help="scenario file (.toml)")
+    p.add_argument("--out", metavar="DIR", help="run folder (default: results/<name>)")
+    p.add_argument("--backend", choices=["fmu", "direct"], default="fmu",
+                   help="fmu: the built FMUs through fmpy (default); direct: the same "
+                        "components in-process, without FMI")
+    p.add_argument("--algorithm", choices=["gauss-seidel", "jacobi"],
+                   help="coupling algorithm (default: the scenario's, else gauss-seidel)")
+    p.add_argument("--duration", type=float, metavar="S",
+                   help="simulated seconds (default: the scenario's)")
+    p.add_argument("--force", action="store_true",
+                   help="overwrite a non-empty run folder")
+    p.add_argument("--fmu-dir", default="build/fmus", metavar="DIR",
+                   help="where the FMUs are (built there if missing; default build/fmus)")
+    p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_cmd_run)
+
+    p = sub.add_parser(
+        "export-ssp", help="write a scenario as an SSP 1.0 package (for libcosim etc.)",
+        description="Write an SSP 1.0 package: the scenario's FMUs, their parameters and "
+                    "connections, and the base step (as the Open Simulation Platform's "
+                    "FixedStepAlgorithm annotation). libcosim runs it with "
+                    "CosimExecution.from_ssp_file.")
+    p.add_argument("scenario", metavar="SCENARIO", help="scenario file (.toml)")
+    p.add_argument("--out", required=True, metavar="FILE.ssp", help="package to write")
+    p.add_argument("--fmu-dir", default="build/fmus", metavar="DIR",
+                   help="where the FMUs are (built there if missing; default build/fmus)")
+    p.add_argument("--force", action="store_true", help="overwrite an existing file")
+    p.set_defaults(func=_cmd_export_ssp)
     return parser
 
 
@@ -58,7 +170,11 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return 2
     try:
-        return args.func(args)
+        code = args.func(args)
+        if argv is None and getattr(args, "loaded_fmus", False):
+            from .fmi import exit_process
+            exit_process(code)      # skip the native teardown (see fmi.exit_process)
+        return code
     except ValueError as exc:   # bad input from the core: a message, not a traceback
         print(f"uvms-cosim: error: {exc}", file=sys.stderr)
         return 2

@@ -1,0 +1,119 @@
+"""Tracking and control metrics (CONTROL.md §5), accumulated over every base step.
+
+Fed in chunks of consecutive base steps (``update``), so a long run needs no full-rate
+record. Definitions (h the base step, samples m = 1..n after each step; the command
+recorded at t_m is the one held over the step that ended at t_m):
+
+* e = eta - eta_d with the angular entries (index >= 3: Euler angles, joints) wrapped to
+  (-pi, pi]; per DOF: ``rms`` = sqrt(mean e^2), ``iae`` = sum |e| h, ``max_abs`` = max |e|,
+  over the whole run and ``after_settling`` (t > settling_time);
+* grouped (position m, attitude rad, joints rad): the same of the Euclidean norm of the
+  group's error vector;
+* per input channel: ``effort`` = sum tau^2 h (N^2 s or (N m)^2 s), ``peak`` = max |tau|,
+  ``tv_per_s`` = sum |tau_m - tau_{m-1}| / duration (chattering), ``saturated`` = fraction
+  of steps with |tau_unsat| > tau_max;
+* for L1: ``x_tilde_inf`` = max ||x_hat - x||_inf; the design's lambda = L ||G||_L1 is added
+  by the caller when known;
+* ``wall_per_sim_s``: wall-clock seconds per simulated second (start-up excluded).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from uvms.conventions import wrap_angle
+
+GROUPS = {"position": slice(0, 3), "attitude": slice(3, 6), "joints": slice(6, None)}
+
+
+class _Window:
+    def __init__(self, n: int, ngroups: int):
+        self.count = 0
+        self.sq = np.zeros(n)
+        self.abs = np.zeros(n)
+        self.max = np.zeros(n)
+        self.gsq = np.zeros(ngroups)
+        self.gabs = np.zeros(ngroups)
+        self.gmax = np.zeros(ngroups)
+
+    def add(self, e: np.ndarray, g: np.ndarray, h: float) -> None:
+        if not len(e):
+            return
+        self.count += len(e)
+        self.sq += np.sum(e * e, axis=0)
+        a = np.abs(e)
+        self.abs += np.sum(a, axis=0) * h
+        self.max = np.maximum(self.max, a.max(axis=0))
+        self.gsq += np.sum(g * g, axis=0)
+        self.gabs += np.sum(g, axis=0) * h
+        self.gmax = np.maximum(self.gmax, g.max(axis=0))
+
+    def result(self, groups: list[str]) -> dict:
+        n = max(self.count, 1)
+        rms = np.sqrt(self.sq / n)
+        grms = np.sqrt(self.gsq / n)
+        return {"samples": self.count,
+                "per_dof": {"rms": rms.tolist(), "iae": self.abs.tolist(),
+                            "max_abs": self.max.tolist()},
+                "grouped": {g: {"rms": float(grms[k]), "iae": float(self.gabs[k]),
+                                "max_abs": float(self.gmax[k])}
+                            for k, g in enumerate(groups)}}
+
+
+class Metrics:
+    """Streaming accumulator. ``tau_max``: the actuator limits (N values)."""
+
+    def __init__(self, ndof: int, h: float, settling_time: float, tau_max, l1: bool):
+        self.ndof, self.h, self.settling = ndof, h, settling_time
+        self.tau_max = np.asarray(tau_max, dtype=float)
+        self.groups = [g for g, s in GROUPS.items() if len(range(ndof)[s])]
+        self.whole = _Window(ndof, len(self.groups))
+        self.settled = _Window(ndof, len(self.groups))
+        self.effort = np.zeros(ndof)
+        self.peak = np.zeros(ndof)
+        self.tv = np.zeros(ndof)
+        self.sat = np.zeros(ndof)
+        self.steps = 0
+        self.prev_tau = None
+        self.l1 = l1
+        self.x_tilde = 0.0
+
+    def update(self, t, eta, eta_d, tau, tau_unsat, x_tilde_norm=None) -> None:
+        """Add base-step samples: arrays of shape (k,) for t and (k, N) for the rest."""
+        if not len(t):
+            return
+        e = eta - eta_d
+        e[:, 3:] = wrap_angle(e[:, 3:])
+        g = np.stack([np.linalg.norm(e[:, GROUPS[name]], axis=1) for name in self.groups],
+                     axis=1)
+        self.whole.add(e, g, self.h)
+        after = t > self.settling + 1e-12
+        self.settled.add(e[after], g[after], self.h)
+        self.effort += np.sum(tau * tau, axis=0) * self.h
+        self.peak = np.maximum(self.peak, np.abs(tau).max(axis=0))
+        prev = tau[:1] if self.prev_tau is None else self.prev_tau[None, :]
+        self.tv += np.abs(np.diff(np.vstack([prev, tau]), axis=0)).sum(axis=0)
+        self.prev_tau = tau[-1].copy()
+        self.sat += np.sum(np.abs(tau_unsat) > self.tau_max * (1 + 1e-12), axis=0)
+        self.steps += len(t)
+        if self.l1 and x_tilde_norm is not None:
+            self.x_tilde = max(self.x_tilde, float(np.max(x_tilde_norm)))
+
+    def result(self, *, wall_time: float | None = None, extra: dict | None = None) -> dict:
+        duration = self.steps * self.h
+        out = {
+            "definitions": "see orchestrator/metrics.py; e = eta - eta_d, angles wrapped",
+            "simulated_time": duration,
+            "settling_time": self.settling,
+            "error": {"whole_run": self.whole.result(self.groups),
+                      "after_settling": self.settled.result(self.groups)},
+            "command": {"effort": self.effort.tolist(), "peak": self.peak.tolist(),
+                        "tv_per_s": (self.tv / duration if duration else self.tv).tolist(),
+                        "saturated_fraction": (self.sat / max(self.steps, 1)).tolist(),
+                        "tau_max": self.tau_max.tolist()},
+        }
+        if self.l1:
+            out["l1"] = {"x_tilde_inf": self.x_tilde, **(extra or {})}
+        if wall_time is not None and duration:
+            out["wall_per_sim_s"] = wall_time / duration
+        return out

@@ -1,0 +1,289 @@
+"""One run of a scenario: system -> master -> results folder.
+
+The folder gets ``run.json`` first (status ``running``), so even a killed process leaves a
+marked folder; at the end, whatever happened, every file is written from what was
+computed: ``completed``, ``failed`` (the instance, the time and its message) or
+``interrupted`` (SIGINT / SIGTERM: the run stops at the end of the current base step).
+"""
+
+from __future__ import annotations
+
+import math
+import platform
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+import uvms
+
+from . import system
+from .master import Master
+from .metrics import Metrics
+from .results import Recorder, write_json
+from .scenario import Scenario
+from .system import StepError
+
+ROOT = Path(__file__).resolve().parents[1]
+DEFAULT_FMU_DIR = Path("build/fmus")
+
+
+class RunError(ValueError):
+    """The run cannot start (output folder exists, FMUs missing ...): a clear message."""
+
+
+@dataclass
+class RunResult:
+    status: str
+    message: str | None
+    out: Path | None
+    steps: int
+    sim_time: float
+    wall_time: float
+    """Wall-clock seconds of the stepping loop (start-up excluded)."""
+    rtf: float
+    metrics: dict = field(default_factory=dict)
+    data: np.ndarray | None = None
+    columns: list = field(default_factory=list)
+    signals: dict = field(default_factory=dict)
+
+
+def versions() -> dict:
+    import importlib.metadata as md
+    out = {"python": platform.python_version(), "uvms": uvms.__version__}
+    for pkg in ("numpy", "scipy", "numba", "fmpy", "pythonfmu"):
+        try:
+            out[pkg] = md.version(pkg)
+        except md.PackageNotFoundError:
+            out[pkg] = None
+    return out
+
+
+def git_revision() -> str | None:
+    try:
+        rev = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True,
+                             text=True, timeout=5)
+        if rev.returncode:
+            return None
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
+                               cwd=ROOT, capture_output=True, text=True, timeout=5)
+        return rev.stdout.strip() + ("-dirty" if dirty.stdout.strip() else "")
+    except (OSError, subprocess.SubprocessError):
+        return None
+
+
+def prepare_output(out: Path, force: bool) -> Path:
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise RunError(f"output {out} exists and is not a folder")
+    if out.is_dir() and any(out.iterdir()):
+        if not force:
+            raise RunError(f"output folder {out} exists and is not empty; choose another "
+                           "--out or pass --force to overwrite it")
+        shutil.rmtree(out)
+    out.mkdir(parents=True, exist_ok=True)
+    return out
+
+
+def ensure_fmus(scenario: Scenario, fmu_dir: Path, log=print) -> None:
+    """Build the scenario's preset's FMUs into fmu_dir if any is missing."""
+    missing = [i.kind for i in scenario.instances
+               if not system.fmu_path(fmu_dir, scenario.preset, i.kind).is_file()]
+    if missing:
+        from .build import build
+        log(f"FMUs missing in {fmu_dir}/{scenario.preset} ({', '.join(missing)}): building "
+            "them (about 10 s)")
+        build(presets=(scenario.preset,), out=fmu_dir)
+
+
+class _Stop:
+    """SIGINT/SIGTERM handler: ask the master to stop after the current step."""
+
+    def __init__(self):
+        self.reason = None
+        self._old = {}
+
+    def __enter__(self):
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            try:
+                self._old[sig] = signal.signal(sig, self._handle)
+            except ValueError:      # not the main thread: no handlers
+                pass
+        return self
+
+    def _handle(self, signum, frame):
+        self.reason = signal.Signals(signum).name
+
+    def __exit__(self, *exc):
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
+
+
+class Progress:
+    """A one-line progress bar on stderr (simulated time, real-time factor, ETA); silent
+    when stderr is not a terminal."""
+
+    def __init__(self, total_steps: int, h: float, enabled: bool | None = None):
+        self.total, self.h = total_steps, h
+        self.enabled = sys.stderr.isatty() if enabled is None else enabled
+        self.t_start = time.perf_counter()
+        self.next = self.t_start + 0.5
+
+    def update(self, m: int) -> None:
+        now = time.perf_counter()
+        if not self.enabled or now < self.next:
+            return
+        self.next = now + 0.5
+        elapsed = now - self.t_start
+        rtf = m * self.h / elapsed if elapsed > 0 else 0.0
+        eta = (self.total - m) * self.h / rtf if rtf > 0 else math.inf
+        frac = m / self.total
+        bar = "#" * int(30 * frac)
+        sys.stderr.write(f"\r[{bar:<30}] t = {m * self.h:8.2f} / {self.total * self.h:.2f} s"
+                         f"  RTF {rtf:6.2f}x  ETA {eta:6.0f} s ")
+        sys.stderr.flush()
+
+    def close(self) -> None:
+        if self.enabled:
+            sys.stderr.write("\n")
+            sys.stderr.flush()
+
+
+def tau_max_of(scenario: Scenario) -> np.ndarray:
+    from uvms.presets import get_preset
+    ctrl = scenario.instance("controller")
+    if "tau_max" in ctrl.parameters:
+        return np.asarray(ctrl.parameters["tau_max"], dtype=float)
+    return np.asarray(get_preset(scenario.preset).tau_max, dtype=float)
+
+
+def run(scenario: Scenario, *, out: Path | None = None, backend: str = "fmu",
+        fmu_dir: Path = DEFAULT_FMU_DIR, force: bool = False, progress: bool | None = None,
+        figures: bool | None = None, log=None, keep_data: bool = False) -> RunResult:
+    """Run a scenario; write its folder when ``out`` is given. Returns the outcome (the
+    status is never raised: a failed or interrupted run still returns and writes)."""
+    log = log or (lambda msg: print(msg, file=sys.stderr))
+    if out is not None:
+        out = prepare_output(Path(out), force)
+    if backend == "fmu":
+        ensure_fmus(scenario, Path(fmu_dir), log)
+    started = time.time()
+    meta = {"scenario": scenario.resolved, "source": scenario.source, "backend": backend,
+            "fmu_dir": str(fmu_dir) if backend == "fmu" else None,
+            "versions": versions(), "git_revision": git_revision(),
+            "seeds": {"disturbance": int(scenario.instance("disturbance")
+                                         .parameters.get("seed", scenario.seed))},
+            "started": time.strftime("%Y-%m-%dT%H:%M:%S%z", time.localtime(started)),
+            "status": "running", "message": None}
+    if out is not None:
+        write_json(out / "run.json", meta)
+
+    links = system.wire(scenario)
+    t_setup = time.perf_counter()
+    master = None
+    status, message, error = "completed", None, None
+    steps, loop_wall, setup_wall = 0, 0.0, None
+    recorder = None
+    ctrl = scenario.instance("controller")
+    metrics = Metrics(len(tau_max_of(scenario)), scenario.step, scenario.settling_time,
+                      tau_max_of(scenario), l1=ctrl.kind == "controller_l1")
+    bar = Progress(scenario.steps(), scenario.step, progress)
+    try:
+        with _Stop() as stop:
+            try:
+                units = system.make_units(scenario, links, backend, fmu_dir)
+                master = Master(scenario, units, links)
+                master.initialize()
+                recorder = Recorder(master, metrics)
+                recorder(0)
+                setup_wall = time.perf_counter() - t_setup
+
+                def should_stop(m=None):
+                    if stop.reason:
+                        return True
+                    return False
+
+                def observe(m, rec=recorder, bar=bar):
+                    rec(m)
+                    if not m & 255:
+                        bar.update(m)
+
+                t0 = time.perf_counter()
+                try:
+                    steps = master.run(observe, should_stop=should_stop)
+                finally:
+                    loop_wall = time.perf_counter() - t0
+                if stop.reason:
+                    status = "interrupted"
+                    message = (f"interrupted by {stop.reason} at t = "
+                               f"{master.time(steps):.6g} s (after {steps} of "
+                               f"{scenario.steps()} steps)")
+            except StepError as exc:
+                status, message, error = "failed", str(exc), exc
+                steps = master.step_done if master else 0
+            except KeyboardInterrupt:
+                status = "interrupted"
+                steps = master.step_done if master else 0
+                message = f"interrupted at t = {steps * scenario.step:.6g} s"
+    finally:
+        bar.close()
+        if master is not None:
+            master.close()
+
+    if recorder is not None:
+        recorder.flush()            # the last partial chunk into the metrics
+    sim_time = steps * scenario.step
+    rtf = sim_time / loop_wall if loop_wall > 0 else 0.0
+    result_metrics = metrics.result(wall_time=loop_wall if steps else None,
+                                    extra=_l1_extra(scenario) if metrics.l1 else None)
+    data = recorder.data() if recorder is not None else np.zeros((0, 1))
+    meta.update(status=status, message=message,
+                error=None if error is None else {"instance": error.instance,
+                                                  "time": error.time,
+                                                  "status": error.status,
+                                                  "message": error.message},
+                steps_completed=steps, steps_planned=scenario.steps(),
+                simulated_time=sim_time, setup_wall_time=setup_wall,
+                loop_wall_time=loop_wall, real_time_factor=rtf,
+                wall_time=time.time() - started)
+    res = RunResult(status, message, out, steps, sim_time, loop_wall, rtf, result_metrics,
+                    data if keep_data else None,
+                    recorder.columns if recorder else [],
+                    dict(recorder.signals) if recorder else {})
+    if out is not None:
+        _write_folder(out, scenario, recorder, data, result_metrics, meta, figures, log)
+    return res
+
+
+def _l1_extra(scenario: Scenario) -> dict:
+    """lambda = L ||G||_L1 of the L1 design, when L is declared in the scenario (issue 7's
+    analysis estimates it; here it is not computed by default: it needs the state box)."""
+    return {"lambda": None, "lambda_note": "run `uvms-cosim l1-check` for the design's "
+                                           "lambda (needs the trajectory's state box)"}
+
+
+def _write_folder(out, scenario, recorder, data, metrics, meta, figures, log) -> None:
+    files = []
+    if recorder is not None:
+        recorder.write_csv(out / "results.csv", data)
+        recorder.write_mat(out / "results.mat", data,
+                           {"scenario": scenario.name, "status": meta["status"],
+                            "preset": scenario.preset})
+        files += ["results.csv", "results.mat"]
+    write_json(out / "metrics.json", metrics)
+    files.append("metrics.json")
+    if (scenario.figures if figures is None else figures) and recorder is not None:
+        from .plots import figures as draw
+        try:
+            files += draw(out, data, recorder.signals, tau_max_of(scenario),
+                          f"{scenario.name} ({meta['status']})")
+        except Exception as exc:  # noqa: BLE001 - a figure must not lose the results
+            log(f"warning: figures not written: {exc}")
+            meta["figures_error"] = str(exc)
+    meta["files"] = files + ["run.json"]
+    write_json(out / "run.json", meta)

@@ -1,0 +1,164 @@
+"""A scenario as an SSP 1.0 package (``.ssp``), for libcosim and other SSP importers.
+
+What is written (one zip):
+
+* ``resources/<kind>.fmu``: the scenario's FMUs, copied from ``<fmu_dir>/<preset>/``;
+* ``SystemStructure.ssd``: one ``ssd:Component`` per instance (named like the instance:
+  controller, plant, reference, disturbance); a connector for every scalar of every
+  connected signal and an ``ssd:Connection`` per scalar of every link of
+  ``system.wire(scenario)`` (``eta[1]`` .. ``eta[N]``); the instance's parameters (expanded
+  to scalars, ``ssv:Integer`` where the FMU declares an Integer, else ``ssv:Real``) and its
+  constant inputs (e.g. ``plant.current``) as one inline parameter set; a rate r != 1 as
+  the component's OSP ``StepSizeHint`` (r x step); the ``DefaultExperiment`` (start 0,
+  stop = duration) with the OSP ``FixedStepAlgorithm`` annotation (base step = step).
+
+libcosim facts this relies on (spec/FMI.md, measured with libcosimpy 0.0.6):
+
+* it matches the literal prefixes ``ssd:``, ``ssc:``, ``ssv:``, ``osp:`` (so the tags are
+  written with those prefixes, not by a namespace-aware serialiser), requires
+  ``version="1.0"``, a type child on every connector and declared connectors at both ends
+  of every connection; a failure is a bare AssertionError in libcosimpy
+  (``libcosimpy._internal.get_last_error_message()`` has the reason);
+* without the ``FixedStepAlgorithm`` annotation (or a ``step_size=`` argument) it
+  segfaults; inline parameter names are relative to the component; parameter sets may
+  give values to inputs as well as parameters; unknown names only log a warning, so every
+  name is checked against the FMU's modelDescription here;
+* times are integer nanoseconds: it converts ``baseStepSize`` and ``StepSizeHint`` (s)
+  by truncation, so the values written are the smallest doubles that truncate to the
+  intended nanoseconds;
+* multi-rate: a component's ``StepSizeHint`` becomes its decimation factor (hint / base
+  step). libcosim transfers a value between simulators of factors a and b only every
+  lcm(a, b) base steps, the orchestrator's Jacobi master at every step of the
+  destination: the two agree when, for every connection, one rate divides the other.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import tempfile
+import xml.etree.ElementTree as ET
+import zipfile
+from pathlib import Path
+
+import numpy as np
+from fmpy import read_model_description
+
+from .scenario import NS, Scenario
+from .system import fmu_path, signature, wire
+
+URIS = {"ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
+        "ssc": "http://ssp-standard.org/SSP1/SystemStructureCommon",
+        "ssv": "http://ssp-standard.org/SSP1/SystemStructureParameterValues",
+        "osp": "http://opensimulationplatform.com/SSP/OSPAnnotations"}
+OSP_TYPE = "com.opensimulationplatform"
+
+
+def _seconds(ns: int) -> str:
+    """A time in seconds that libcosim's truncating conversion turns back into ``ns``."""
+    x = ns / NS
+    while int(x * NS) < ns:
+        x = math.nextafter(x, math.inf)
+    return repr(x)
+
+
+def _scalars(variables: dict, fmu: Path, signal: str, n: int) -> list[str]:
+    """The FMU's scalar names of a signal or parameter of n values (checked)."""
+    names = [signal] if n == 1 and signal in variables else \
+        [f"{signal}[{k}]" for k in range(1, n + 1)]
+    missing = [s for s in names if s not in variables]
+    if missing:
+        raise ValueError(f"{fmu}: no variable {missing[0]!r}; the FMU does not match "
+                         "this version of the scenario's components (rebuild the FMUs)")
+    return names
+
+
+def _sub(parent: ET.Element, tag: str, **attrs) -> ET.Element:
+    return ET.SubElement(parent, tag, {k: str(v) for k, v in attrs.items()})
+
+
+def _annotation(parent: ET.Element) -> ET.Element:
+    return _sub(_sub(parent, "ssd:Annotations"), "ssc:Annotation", type=OSP_TYPE)
+
+
+def system_structure(scenario: Scenario, fmus: dict[str, Path]) -> ET.Element:
+    """The ``ssd:SystemStructureDescription`` of a scenario; ``fmus``: instance -> FMU."""
+    links = wire(scenario)
+    variables = {name: {v.name: v.type for v in read_model_description(str(p)).modelVariables}
+                 for name, p in fmus.items()}
+    h_ns = round(scenario.step * NS)
+
+    def scalars(inst: str, signal: str, n: int) -> list[str]:
+        return _scalars(variables[inst], fmus[inst], signal, n)
+
+    root = ET.Element("ssd:SystemStructureDescription",
+                      {"name": scenario.name, "version": "1.0",
+                       **{f"xmlns:{p}": u for p, u in URIS.items()}})
+    system = _sub(root, "ssd:System", name=scenario.name,
+                  description=scenario.description or f"uvms-cosim scenario {scenario.name}")
+    elements = _sub(system, "ssd:Elements")
+    for inst in scenario.instances:
+        ins, outs = signature(inst.kind, scenario.preset)
+        comp = _sub(elements, "ssd:Component", name=inst.name,
+                    type="application/x-fmu-sharedlibrary", source=f"resources/{inst.kind}.fmu")
+        ports = [(l.output, outs[l.output], "output") for l in links if l.src == inst.name]
+        ports += [(l.input, ins[l.input], "input") for l in links if l.dst == inst.name]
+        connectors = _sub(comp, "ssd:Connectors")
+        for signal, n, kind in dict.fromkeys(ports):    # each signal once, in link order
+            for s in scalars(inst.name, signal, n):
+                _sub(_sub(connectors, "ssd:Connector", name=s, kind=kind), "ssc:Real")
+        values = {**inst.parameters, **inst.inputs}
+        if values:
+            binding = _sub(_sub(comp, "ssd:ParameterBindings"), "ssd:ParameterBinding")
+            pset = _sub(_sub(binding, "ssd:ParameterValues"), "ssv:ParameterSet",
+                        version="1.0", name=f"{inst.name}_scenario")
+            params = _sub(pset, "ssv:Parameters")
+            for key, value in values.items():
+                flat = np.atleast_1d(np.asarray(value)).ravel()
+                for s, v in zip(scalars(inst.name, key, flat.size), flat):
+                    integer = variables[inst.name][s] == "Integer"
+                    _sub(_sub(params, "ssv:Parameter", name=s),
+                         "ssv:Integer" if integer else "ssv:Real",
+                         value=int(v) if integer else repr(float(v)))
+        if inst.rate != 1:
+            _sub(_annotation(comp), "osp:StepSizeHint", value=_seconds(inst.rate * h_ns))
+    connections = _sub(system, "ssd:Connections")
+    for l in links:
+        n = signature(scenario.instance(l.src).kind, scenario.preset)[1][l.output]
+        for a, b in zip(scalars(l.src, l.output, n), scalars(l.dst, l.input, n)):
+            _sub(connections, "ssd:Connection", startElement=l.src, startConnector=a,
+                 endElement=l.dst, endConnector=b)
+    experiment = _sub(root, "ssd:DefaultExperiment", startTime="0.0",
+                      stopTime=repr(float(scenario.duration)))
+    _sub(_sub(_annotation(experiment), "osp:Algorithm"), "osp:FixedStepAlgorithm",
+         baseStepSize=_seconds(h_ns))
+    ET.indent(root)
+    return root
+
+
+def export_ssp(scenario: Scenario, fmu_dir: str | Path, out_file: str | Path) -> Path:
+    """Write the scenario as an SSP 1.0 package (atomically); returns its path.
+
+    Raises FileNotFoundError naming a missing FMU, ValueError if an FMU lacks a variable
+    the scenario sets or connects."""
+    out = Path(out_file)
+    fmus = {i.name: fmu_path(fmu_dir, scenario.preset, i.kind) for i in scenario.instances}
+    for name, p in fmus.items():
+        if not p.is_file():
+            raise FileNotFoundError(f"FMU {p} (instance {name}) not found; build the FMUs "
+                                    f"with `uvms-cosim build --out {fmu_dir}`")
+    ssd = ET.tostring(system_structure(scenario, fmus), encoding="UTF-8",
+                      xml_declaration=True)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh, zipfile.ZipFile(fh, "w", zipfile.ZIP_DEFLATED) as z:
+            z.writestr("SystemStructure.ssd", ssd)
+            for kind, p in {i.kind: fmus[i.name] for i in scenario.instances}.items():
+                z.write(p, f"resources/{kind}.fmu")
+        os.chmod(tmp, 0o644)                     # mkstemp creates it private
+        os.replace(tmp, out)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return out

@@ -1,0 +1,344 @@
+"""A system: component instances, their parameters and rates, and the connections between
+them, plus the two backends that run it.
+
+Connections are wired by signal name from the one table ``uvms.signals.CONNECTIONS``
+(source output -> destination input); a scenario can replace the wiring of any input.
+Inputs left unconnected keep a constant value (the scenario's, or zero).
+
+Backends share one interface (``Unit``), so the master (``orchestrator.master``) does not
+know which one it drives:
+
+* ``direct``: the core components (uvms.components) called in-process: the arithmetic the
+  FMUs run, without FMI (for speed and debugging);
+* ``fmu``: the built FMUs through fmpy's FMI 2.0 C API (orchestrator.fmi).
+
+A unit moves all the signals of one direction in one call: ``write_inputs()`` copies its
+input buffer into the instance, ``read_outputs()`` refreshes its output buffer (one
+``fmi2SetReal`` / ``fmi2GetReal`` per step for the fmu backend).
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from uvms.components import COMPONENTS
+from uvms.signals import CONNECTIONS
+
+from .scenario import Scenario
+
+#: inputs that may stay unconnected (held at the scenario's constant, default zero)
+OPTIONAL_INPUTS = {"current", "tau_ext"}
+
+
+@dataclass(frozen=True)
+class Link:
+    src: str
+    output: str
+    dst: str
+    input: str
+
+
+@functools.lru_cache(maxsize=None)
+def signature(kind: str, preset: str) -> tuple[dict, dict]:
+    """(inputs, outputs) of a component kind: name -> number of values, in block order."""
+    c = COMPONENTS[kind](preset)
+    return ({n: a.size for n, a in c.inputs.items()},
+            {n: a.size for n, a in c.outputs.items()})
+
+
+def wire(scenario: Scenario) -> tuple[Link, ...]:
+    """The connections of a scenario: its overrides, then the rest by signal name.
+
+    Raises ValueError for a connection between unknown or incompatible signals, an input
+    wired twice, an ambiguous source, or a required input left unconnected.
+    """
+    sig = {i.name: signature(i.kind, scenario.preset) for i in scenario.instances}
+    links: dict[tuple[str, str], Link] = {}
+    for k, (src, out, dst, inp) in enumerate(scenario.connections):
+        where = f"scenario key connections[{k + 1}]"
+        if out not in sig[src][1]:
+            raise ValueError(f"{where}.from = '{src}.{out}': {src} has no output {out!r}; "
+                             f"its outputs: {', '.join(sig[src][1])}")
+        if inp not in sig[dst][0]:
+            raise ValueError(f"{where}.to = '{dst}.{inp}': {dst} has no input {inp!r}; "
+                             f"its inputs: {', '.join(sig[dst][0]) or 'none'}")
+        if sig[src][1][out] != sig[dst][0][inp]:
+            raise ValueError(f"{where}: {src}.{out} has {sig[src][1][out]} values, "
+                             f"{dst}.{inp} {sig[dst][0][inp]}")
+        if (dst, inp) in links:
+            raise ValueError(f"{where}.to = '{dst}.{inp}': that input is already connected")
+        links[(dst, inp)] = Link(src, out, dst, inp)
+    for inst in scenario.instances:
+        for inp in sig[inst.name][0]:
+            if (inst.name, inp) in links or inp in inst.inputs:
+                continue
+            sources = [(other.name, out) for other in scenario.instances
+                       if other.name != inst.name
+                       for out, dst_sig in CONNECTIONS if dst_sig == inp
+                       and out in sig[other.name][1]]
+            if len(sources) > 1:
+                raise ValueError(f"input {inst.name}.{inp} could come from "
+                                 + " or ".join(f"{a}.{b}" for a, b in sources)
+                                 + "; choose one with [[connections]]")
+            if sources:
+                links[(inst.name, inp)] = Link(sources[0][0], sources[0][1], inst.name, inp)
+            elif inp not in OPTIONAL_INPUTS:
+                raise ValueError(f"input {inst.name}.{inp} is not connected and has no "
+                                 "source; connect it with [[connections]]")
+    for inst in scenario.instances:
+        for inp in inst.inputs:
+            if (inst.name, inp) in links:
+                raise ValueError(f"scenario key {inst.name}.{inp} gives a constant value to "
+                                 f"an input that is connected to "
+                                 f"{links[(inst.name, inp)].src}."
+                                 f"{links[(inst.name, inp)].output}")
+    return tuple(links.values())
+
+
+class StepError(RuntimeError):
+    """An instance refused a call; carries the instance, the time and the message."""
+
+    def __init__(self, instance: str, time: float | None, message: str, status: str = "error"):
+        self.instance, self.time, self.message, self.status = instance, time, message, status
+        at = f" at t = {time:.6g} s" if time is not None else ""
+        super().__init__(f"{instance}{at}: {message}")
+
+
+class Unit:
+    """One instance in a backend. ``inputs``/``outputs``: preallocated float arrays holding
+    the instance's connected inputs and its outputs, in ``input_names``/``output_names``
+    order (each entry a whole vector signal)."""
+
+    name: str
+    input_names: tuple
+    output_names: tuple
+    inputs: np.ndarray
+    outputs: np.ndarray
+
+    def initialize(self, t0: float, parameters: dict, inputs: dict,
+                   before_exit=None) -> None:
+        """Set parameters and constant inputs, call ``before_exit(self)`` (to set the
+        connected inputs from already-initialised sources), then complete initialisation."""
+        raise NotImplementedError
+
+    def write_inputs(self) -> None:
+        raise NotImplementedError
+
+    def read_outputs(self) -> np.ndarray:
+        raise NotImplementedError
+
+    def do_step(self, t: float, h: float) -> None:
+        raise NotImplementedError
+
+    def close(self) -> None:
+        pass
+
+    def messages(self) -> list[str]:
+        return []
+
+
+def _layout(names, sizes):
+    offsets = np.concatenate([[0], np.cumsum([sizes[n] for n in names])]).astype(int)
+    return {n: slice(int(offsets[k]), int(offsets[k + 1])) for k, n in enumerate(names)}
+
+
+class DirectUnit(Unit):
+    """A core component called in-process."""
+
+    def __init__(self, name: str, kind: str, preset: str, input_names, output_names):
+        self.name, self.kind = name, kind
+        self.component = COMPONENTS[kind](preset)
+        c = self.component
+        self.input_names, self.output_names = tuple(input_names), tuple(output_names)
+        ins = {n: a.size for n, a in c.inputs.items()}
+        outs = {n: a.size for n, a in c.outputs.items()}
+        self.in_slices = _layout(self.input_names, ins)
+        self.out_slices = _layout(self.output_names, outs)
+        self.inputs = np.zeros(sum(ins[n] for n in self.input_names))
+        self.outputs = np.zeros(sum(outs[n] for n in self.output_names))
+        # index maps between the unit buffers and the component's signal block
+        blk = c.signal_block
+        base = blk.__array_interface__["data"][0]
+
+        def block_index(arr):
+            start = (arr.__array_interface__["data"][0] - base) // blk.itemsize
+            return np.arange(start, start + arr.size)
+
+        self._in_idx = (np.concatenate([block_index(c.inputs[n]) for n in self.input_names])
+                        if self.input_names else np.zeros(0, dtype=int))
+        self._out_idx = np.concatenate([block_index(c.outputs[n]) for n in self.output_names])
+        self._in_slice = _as_slice(self._in_idx)
+        self._out_slice = _as_slice(self._out_idx)
+        self.time = None
+
+    def initialize(self, t0, parameters, inputs, before_exit=None):
+        c = self.component
+        self.time = t0
+        try:
+            for k, v in parameters.items():
+                cur = c.parameters[k]
+                if isinstance(cur, np.ndarray):
+                    cur[:] = v
+                else:
+                    c.parameters[k] = v
+            for k, v in inputs.items():
+                c.inputs[k][:] = v
+            if before_exit is not None:
+                before_exit(self)
+            c.initialize(t0)
+        except (ValueError, ArithmeticError) as exc:
+            raise StepError(self.name, t0, f"initialisation failed: {exc}") from None
+
+    def write_inputs(self):
+        self.component.signal_block[self._in_slice] = self.inputs
+
+    def read_outputs(self):
+        self.outputs[:] = self.component.signal_block[self._out_slice]
+        return self.outputs
+
+    def do_step(self, t, h):
+        self.time = t
+        try:
+            self.component.do_step(t, h)
+        except (ValueError, ArithmeticError) as exc:
+            raise StepError(self.name, t, f"step from t = {t!r} s (h = {h!r} s) refused: "
+                            f"{exc}") from None
+
+
+def _as_slice(idx: np.ndarray):
+    """A slice when the indices are consecutive (cheaper copies), else the index array."""
+    if idx.size and np.array_equal(idx, np.arange(idx[0], idx[0] + idx.size)):
+        return slice(int(idx[0]), int(idx[0] + idx.size))
+    return idx
+
+
+class FMUUnit(Unit):
+    """A built FMU through orchestrator.fmi (raw fmi2SetReal/GetReal/DoStep calls)."""
+
+    def __init__(self, name: str, fmu_path: str | Path, input_names, output_names):
+        from .fmi import FMUError, Instance
+        self._FMUError = FMUError
+        self.name = name
+        self.input_names, self.output_names = tuple(input_names), tuple(output_names)
+        try:
+            self.instance = Instance(str(fmu_path), name)
+        except FMUError as exc:
+            raise StepError(name, None, str(exc)) from None
+        inst = self.instance
+        self._in_port = inst.port(*self.input_names) if self.input_names else None
+        self._out_port = inst.port(*self.output_names)
+        self.inputs = self._in_port.values if self._in_port else np.zeros(0)
+        self.outputs = self._out_port.values
+        sizes = {n: len(inst.names(n)) for n in self.input_names + self.output_names}
+        self.in_slices = _layout(self.input_names, sizes)
+        self.out_slices = _layout(self.output_names, sizes)
+
+    def _error(self, exc) -> StepError:
+        from .fmi import STATUS_NAMES, WARNING
+        # the messages logged with a non-ok status (the informational ones are left out)
+        logged = [m for st, _, m in _messages(self.name) if st > WARNING] or exc.messages
+        msg = "; ".join(logged) if logged else "no message logged"
+        return StepError(self.name, exc.time, f"{exc.call} returned "
+                         f"{STATUS_NAMES.get(exc.status, exc.status)}: {msg}",
+                         STATUS_NAMES.get(exc.status, "error"))
+
+    def initialize(self, t0, parameters, inputs, before_exit=None):
+        inst = self.instance
+        try:
+            from .fmi import ERROR
+            s = inst._slave
+            inst.time = t0
+            inst._check(s.fmi2SetupExperiment(inst._c, 0, 0.0, t0, 0, 0.0),
+                        "fmi2SetupExperiment")
+            inst._check(s.fmi2EnterInitializationMode(inst._c), "fmi2EnterInitializationMode")
+            for k, v in parameters.items():
+                inst.set(k, v)
+            for k, v in inputs.items():
+                inst.set(k, v)
+            if before_exit is not None:
+                before_exit(self)
+            inst._check(s.fmi2ExitInitializationMode(inst._c), "fmi2ExitInitializationMode")
+            # pythonfmu ignores exit_initialization_mode's status (spec/FMI.md): a rejected
+            # parameter is logged there; catch it now rather than at the first step.
+            errors = [m for st, _, m in _messages(inst.name) if st >= ERROR]
+            if errors:
+                inst.dead = True
+                raise self._FMUError(inst.name, "fmi2ExitInitializationMode", ERROR, t0,
+                                     errors)
+        except self._FMUError as exc:
+            raise self._error(exc) from None
+
+    def write_inputs(self):
+        p = self._in_port
+        inst = self.instance
+        status = inst._set_real(inst._c, p._vr, p.n, p._buf)
+        if status > 1:
+            try:
+                inst._check(status, "fmi2SetReal")
+            except self._FMUError as exc:
+                raise self._error(exc) from None
+
+    def read_outputs(self):
+        p = self._out_port
+        inst = self.instance
+        status = inst._get_real(inst._c, p._vr, p.n, p._buf)
+        if status > 1:
+            try:
+                inst._check(status, "fmi2GetReal")
+            except self._FMUError as exc:
+                raise self._error(exc) from None
+        return self.outputs
+
+    def do_step(self, t, h):
+        inst = self.instance
+        inst.time = t
+        status = inst._do_step(inst._c, t, h, 1)
+        if status > 1:
+            try:
+                inst._check(status, "fmi2DoStep")
+            except self._FMUError as exc:
+                raise self._error(exc) from None
+
+    def close(self):
+        self.instance.close()
+
+    def messages(self):
+        return self.instance.messages()
+
+
+def _messages(name):
+    from .fmi import MESSAGES
+    return MESSAGES.get(name, [])
+
+
+def fmu_path(fmu_dir: str | Path, preset: str, kind: str) -> Path:
+    return Path(fmu_dir) / preset / f"{kind}.fmu"
+
+
+def make_units(scenario: Scenario, links, backend: str, fmu_dir: str | Path | None = None):
+    """One unit per instance; each reads all its outputs and its connected inputs."""
+    units = {}
+    try:
+        for inst in scenario.instances:
+            ins = [l.input for l in links if l.dst == inst.name]
+            outs = list(signature(inst.kind, scenario.preset)[1])
+            if backend == "direct":
+                units[inst.name] = DirectUnit(inst.name, inst.kind, scenario.preset, ins, outs)
+            elif backend == "fmu":
+                path = fmu_path(fmu_dir, scenario.preset, inst.kind)
+                if not path.is_file():
+                    raise FileNotFoundError(
+                        f"FMU {path} not found; build it with `uvms-cosim build --out "
+                        f"{fmu_dir}`")
+                units[inst.name] = FMUUnit(inst.name, path, ins, outs)
+            else:
+                raise ValueError(f"backend {backend!r}: allowed values are 'fmu', 'direct'")
+    except BaseException:
+        for u in units.values():
+            u.close()
+        raise
+    return units
