@@ -70,6 +70,7 @@ class Master:
                 raise ValueError(f"duration {scenario.duration!r} s is {self.n_steps} base "
                                  f"steps, not a whole number of {name}'s steps (rate {r})")
         self.step_done = 0          # base steps completed
+        self.failed: StepError | None = None
         self._initialised: set[str] = set()
 
     # ---- helpers -------------------------------------------------------------------------
@@ -92,8 +93,13 @@ class Master:
         names = sorted(self.units, key=lambda n: self.specs[n].kind.startswith("controller"))
         for name in names:
             u, spec = self.units[name], self.specs[name]
-            u.initialize(0.0, spec.parameters, spec.inputs,
-                         before_exit=lambda unit: self._gather(unit, only_initialised=True))
+            try:
+                u.initialize(0.0, spec.parameters, spec.inputs,
+                             before_exit=lambda unit: self._gather(unit,
+                                                                   only_initialised=True))
+            except StepError as exc:
+                self.failed = exc
+                raise
             self._initialised.add(name)
             u.read_outputs()
         for u in self.units.values():
@@ -103,6 +109,15 @@ class Master:
         """Advance base steps until ``until`` (default: the scenario's end). ``observe(m)``
         is called after each base step m (outputs at t_m). ``should_stop()`` is polled
         every step (interruption). Returns the number of base steps completed."""
+        if self.failed is not None:     # never call the instances again after a failure
+            raise self.failed
+        try:
+            return self._run(observe, until, should_stop)
+        except StepError as exc:
+            self.failed = exc
+            raise
+
+    def _run(self, observe, until, should_stop) -> int:
         end = self.n_steps if until is None else min(until, self.n_steps)
         gauss_seidel = self.scenario.algorithm == "gauss-seidel"
         order = self.order

@@ -38,7 +38,9 @@ Every component section may also hold ``rate`` (int >= 1): the instance steps ev
     results.csv/.mat (metrics always use every base step); ``figures`` (bool, default true).
 ``[[connections]]``
     ``from = "controller.tau"``, ``to = "plant.tau"``: replaces the automatic wiring of that
-    destination input (by signal name, uvms.signals.CONNECTIONS).
+    destination input (by signal name, uvms.signals.CONNECTIONS). A constant given to an
+    input in its instance's section (``[plant] tau_ext = 0``) also replaces its automatic
+    wiring; a constant on an input named in [[connections]] is refused.
 ``order``
     Gauss-Seidel stepping order (list of instance names); default controller, plant,
     reference, disturbance (the controller reads the plant and reference at t, the plant

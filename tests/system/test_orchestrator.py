@@ -1,0 +1,274 @@
+"""The orchestrator end to end: both backends agree, multi-rate and coupling semantics,
+the run folder (formats, metadata), a failed run, an interrupted run, no overwrite without
+--force. FMU runs go through the CLI in a subprocess (the process that loads FMUs ends
+with orchestrator.fmi.exit_process)."""
+
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.io import loadmat
+
+from orchestrator import scenario as scn
+from orchestrator.runner import run
+
+ROOT = Path(__file__).resolve().parents[2]
+
+CLOSED_LOOP = {
+    # the most demanding loop of each preset: uncertainty, disturbance, current
+    "mares": """
+preset = "mares"
+duration = 1.0
+seed = 3
+[controller]
+type = "smc"
+[uncertainty]
+delta_rho = 0.1
+delta_M = 0.25
+[plant]
+eta0 = [0.2, -0.1, 0.3, 0.05, -0.05, 0.1]
+current = [0.1, 0.05, 0.0]
+[disturbance]
+mode = "filtered"
+[outputs]
+interval = 0.001
+""",
+    "jason_puma": """
+preset = "jason_puma"
+duration = 1.0
+seed = 4
+[controller]
+type = "l1"
+[uncertainty]
+delta_rho = 0.1
+delta_M = 1.0
+[plant]
+eta0 = [0.2, -0.1, 0.3, 0.05, -0.05, 0.1, 0.1, -0.3, -0.9]
+current = [0.1, 0.0, 0.0]
+[disturbance]
+mode = "filtered"
+[outputs]
+interval = 0.001
+""",
+}
+
+
+def cli(*args, timeout=300, **kw):
+    return subprocess.run([sys.executable, "-m", "orchestrator.cli", *map(str, args)],
+                          capture_output=True, text=True, timeout=timeout, cwd=ROOT, **kw)
+
+
+def _write(tmp_path, text, name="s.toml"):
+    p = tmp_path / name
+    p.write_text(text)
+    return p
+
+
+@pytest.mark.parametrize("preset", ["mares", "jason_puma"])
+def test_fmu_and_direct_backends_agree(preset, fmu_dir, tmp_path):
+    """Same components, same order, same arithmetic: the FMUs (through fmpy) and the
+    in-process components agree to 1e-9 on every recorded value at every step (measured:
+    identical). 1e-9 allows for the FMUs' generic-CPU numba code against host-CPU code."""
+    p = _write(tmp_path, CLOSED_LOOP[preset])
+    r = cli("run", p, "--backend", "fmu", "--fmu-dir", fmu_dir, "--out", tmp_path / "fmu",
+            "--quiet", "--no-figures")
+    assert r.returncode == 0, r.stderr
+    direct = run(scn.load(p), out=tmp_path / "direct", backend="direct", progress=False,
+                 figures=False, keep_data=True)
+    assert direct.status == "completed"
+    fmu = loadmat(tmp_path / "fmu" / "results.mat")
+    cols = [str(np.ravel(c)[0]) for c in fmu["columns"].ravel()]
+    assert cols == direct.columns
+    n = direct.data.shape[0]
+    assert n == 1001
+    worst = 0.0
+    for name, sl in direct.signals.items():
+        worst = max(worst, float(np.abs(fmu[name] - direct.data[:, sl]).max()))
+    print(f"\n[{preset}: fmu vs direct backend, 1000 steps] max |diff| = {worst:.1e}")
+    assert worst <= 1e-9
+    # and the loop did something: the vehicle moved and the command is not trivial
+    assert np.abs(direct.data[:, direct.signals["tau"]]).max() > 1.0
+
+
+def _direct(text, tmp_path=None, **over):
+    sc = scn.from_dict({**_toml(text), **over})
+    return run(sc, backend="direct", progress=False, figures=False, keep_data=True)
+
+
+def _toml(text):
+    import tomllib
+    return tomllib.loads(text)
+
+
+def test_multi_rate_controller_equals_sampled_controller():
+    """A controller stepping every 5 ms (rate 5) and one stepping every 1 ms that samples
+    every 5 ms (Ts = 5 ms) are the same sampled-data system: identical trajectories."""
+    base = _toml(CLOSED_LOOP["mares"])
+    a = dict(base, controller={**base["controller"], "rate": 5})
+    b = dict(base, controller={**base["controller"], "Ts": 0.005})
+    ra = run(scn.from_dict(a), backend="direct", progress=False, figures=False,
+             keep_data=True)
+    rb = run(scn.from_dict(b), backend="direct", progress=False, figures=False,
+             keep_data=True)
+    sl = ra.signals["eta"]
+    np.testing.assert_array_equal(ra.data[:, sl], rb.data[:, sl])
+    assert ra.metrics["command"]["peak"] == rb.metrics["command"]["peak"]
+
+
+def test_jacobi_differs_from_gauss_seidel_by_the_one_step_delay():
+    """Jacobi feeds the plant the command of the previous step: a 1 ms delay in loops of
+    about 1 rad/s bandwidth changes the state by O(h) relative: distinct, within 1e-3."""
+    base = _toml(CLOSED_LOOP["jason_puma"])
+    gs = run(scn.from_dict(base), backend="direct", progress=False, figures=False,
+             keep_data=True)
+    ja = run(scn.from_dict({**base, "algorithm": "jacobi"}), backend="direct",
+             progress=False, figures=False, keep_data=True)
+    sl = gs.signals["eta"]
+    d = np.abs(gs.data[:, sl] - ja.data[:, sl]).max()
+    print(f"\n[jacobi vs gauss-seidel, jason L1, 1 s] max |d eta| = {d:.2e}")
+    assert 0 < d < 1e-3
+
+
+def test_run_folder_contents(tmp_path):
+    p = _write(tmp_path, CLOSED_LOOP["jason_puma"].replace("interval = 0.001",
+                                                           "interval = 0.01"))
+    out = tmp_path / "run"
+    r = subprocess.run([sys.executable, "-m", "orchestrator.cli", "run", str(p), "--backend",
+                        "direct", "--out", str(out)], capture_output=True, text=True,
+                       cwd=ROOT, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert "completed" in r.stdout and "real-time factor" in r.stdout
+    assert "\r[" not in r.stderr                    # no progress bar when not a terminal
+    files = {f.name for f in out.iterdir()}
+    assert {"results.csv", "results.mat", "metrics.json", "run.json", "path.png",
+            "errors.png", "commands.png", "l1_estimates.png"} <= files
+    assert not [f for f in files if f.endswith(".tmp")]
+    for png in ("path.png", "errors.png", "commands.png", "l1_estimates.png"):
+        assert (out / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    csv = np.genfromtxt(out / "results.csv", delimiter=",", names=True)
+    header = (out / "results.csv").read_text().splitlines()[0].split(",")
+    assert header[0] == "time" and "eta[9]" in header and "sigma_hat[1]" in header
+    mat = loadmat(out / "results.mat")
+    assert len(csv) == 101 and mat["time"].shape == (101, 1)
+    np.testing.assert_allclose(csv["time"], np.arange(101) * 0.01, rtol=0, atol=1e-15)
+    # csv carries 12 significant digits of the full-precision mat data
+    np.testing.assert_allclose(np.column_stack([csv[f"eta{i}"] for i in range(1, 10)]),
+                               mat["eta"], rtol=1e-11, atol=1e-300)
+    meta = json.loads((out / "run.json").read_text())
+    assert meta["status"] == "completed" and meta["steps_completed"] == 1000
+    assert meta["scenario"]["uncertainty"] == {"delta_rho": 0.1, "delta_M": 1.0}
+    assert meta["scenario"]["plant"]["mass_scale"] == 2.0
+    assert meta["seeds"] == {"disturbance": 4}
+    assert meta["real_time_factor"] > 0 and meta["versions"]["numpy"]
+    assert "git_revision" in meta and meta["backend"] == "direct"
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert set(metrics["error"]["whole_run"]["grouped"]) == {"position", "attitude", "joints"}
+    assert len(metrics["command"]["effort"]) == 9 and metrics["l1"]["x_tilde_inf"] > 0
+    # an existing folder is kept unless --force
+    r = cli("run", p, "--backend", "direct", "--out", out, "--no-figures")
+    assert r.returncode == 2 and "exists and is not empty" in r.stderr
+    assert "Traceback" not in r.stderr
+    assert json.loads((out / "run.json").read_text())["started"] == meta["started"]
+    r = cli("run", p, "--backend", "direct", "--out", out, "--no-figures", "--force",
+            "--duration", "0.5")
+    assert r.returncode == 0, r.stderr
+    assert json.loads((out / "run.json").read_text())["steps_completed"] == 500
+    assert not (out / "path.png").exists()          # the old folder was replaced
+
+
+FAILING = """
+# a pitch moment far beyond the thrusters' 2000 N m turns the vehicle to 90 deg pitch
+preset = "jason_puma"
+duration = 5.0
+[controller]
+type = "fbl"
+[disturbance]
+mode = "constant"
+mean = 20000.0
+gain = [0, 0, 0, 0, 1, 0, 0, 0, 0]
+[outputs]
+interval = 0.1
+"""
+
+
+def test_failed_run_keeps_what_it_computed(fmu_dir, tmp_path):
+    p = _write(tmp_path, FAILING)
+    out = tmp_path / "run"
+    r = cli("run", p, "--fmu-dir", fmu_dir, "--out", out, "--quiet")
+    assert r.returncode == 1, r.stderr
+    assert "failed" in r.stdout and "plant at t = 0.393 s" in r.stdout
+    meta = json.loads((out / "run.json").read_text())
+    assert meta["status"] == "failed"
+    err = meta["error"]
+    assert err["instance"] == "plant" and err["time"] == pytest.approx(0.393)
+    assert err["status"] == "discard" and "Euler-angle singularity" in err["message"]
+    assert "uvms 0.1.0 from" not in err["message"]     # only the non-ok messages
+    csv = np.genfromtxt(out / "results.csv", delimiter=",", names=True)
+    # the output grid (0.1 s) up to the failure, plus the last state computed
+    np.testing.assert_allclose(csv["time"], [0, 0.1, 0.2, 0.3, 0.393], atol=1e-12)
+    assert abs(csv["eta5"][-1]) > 1.5                   # pitch near 90 deg
+    assert json.loads((out / "metrics.json").read_text())["simulated_time"] == \
+        pytest.approx(0.393)
+    assert (out / "errors.png").exists()
+
+
+@pytest.mark.parametrize("sig,backend", [(signal.SIGINT, "direct"),
+                                         (signal.SIGTERM, "fmu")])
+def test_interrupted_run_keeps_what_it_computed(sig, backend, fmu_dir, tmp_path):
+    p = _write(tmp_path, CLOSED_LOOP["mares"].replace("duration = 1.0", "duration = 600.0")
+               .replace("interval = 0.001", "interval = 0.01"))
+    out = tmp_path / "run"
+    proc = subprocess.Popen([sys.executable, "-m", "orchestrator.cli", "run", str(p),
+                             "--backend", backend, "--fmu-dir", str(fmu_dir), "--out",
+                             str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, cwd=ROOT)
+    deadline = time.time() + 120
+    while time.time() < deadline:        # wait until it is stepping
+        try:
+            if json.loads((out / "run.json").read_text())["status"] == "running":
+                break
+        except (OSError, ValueError):
+            pass
+        time.sleep(0.1)
+    time.sleep(2.0)
+    proc.send_signal(sig)
+    stdout, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == 130, stderr
+    meta = json.loads((out / "run.json").read_text())
+    assert meta["status"] == "interrupted"
+    assert f"interrupted by {signal.Signals(sig).name}" in meta["message"]
+    n = meta["steps_completed"]
+    assert 0 < n < 600_000
+    csv = np.genfromtxt(out / "results.csv", delimiter=",", names=True)
+    assert csv["time"][-1] == pytest.approx(n * 1e-3, abs=1e-12)
+    assert len(csv) == n // 10 + 1 + (1 if n % 10 else 0)
+    assert json.loads((out / "metrics.json").read_text())["simulated_time"] == \
+        pytest.approx(n * 1e-3)
+    assert "interrupted" in stdout
+
+
+def test_help_reads_like_a_manual():
+    r = cli("--help")
+    assert r.returncode == 0
+    for word in ("run", "build", "export-ssp"):
+        assert word in r.stdout
+    r = cli("run", "--help")
+    assert r.returncode == 0
+    for word in ("--backend", "--algorithm", "--duration", "--force", "Exit codes",
+                 "interrupted"):
+        assert word in r.stdout
+
+
+def test_progress_bar_reports_time_rtf_and_eta(capsys):
+    from orchestrator.runner import Progress
+    p = Progress(1000, 1e-3, enabled=True)
+    p.next = 0.0
+    p.update(500)
+    p.close()
+    err = capsys.readouterr().err
+    assert "t =     0.50 / 1.00 s" in err and "RTF" in err and "ETA" in err

@@ -1,0 +1,145 @@
+"""The master's coupling logic with scripted fake units (no physics): which instance steps
+when, with which step size and which input values; drift-free times; the first error stops
+the run and the failed instance is never called again."""
+
+import numpy as np
+import pytest
+
+from orchestrator import scenario as scn
+from orchestrator.master import Master
+from orchestrator.system import StepError, Unit, wire
+
+
+class Fake(Unit):
+    """Output = [number of steps taken, last input seen]; records every call."""
+
+    def __init__(self, name, input_names, output_names, sizes, log, fail_at=None):
+        self.name = name
+        self.input_names, self.output_names = tuple(input_names), tuple(output_names)
+        off, self.in_slices = 0, {}
+        for n in self.input_names:
+            self.in_slices[n] = slice(off, off + sizes[n])
+            off += sizes[n]
+        self.inputs = np.zeros(off)
+        off, self.out_slices = 0, {}
+        for n in self.output_names:
+            self.out_slices[n] = slice(off, off + sizes[n])
+            off += sizes[n]
+        self.outputs = np.zeros(off)
+        self._state = np.zeros(off)
+        self.log, self.fail_at, self.steps, self.seen = log, fail_at, 0, []
+
+    def initialize(self, t0, parameters, inputs, before_exit=None):
+        self.log.append(("init", self.name))
+        if before_exit:
+            before_exit(self)
+
+    def write_inputs(self):
+        self.seen.append(self.inputs.copy())
+
+    def read_outputs(self):
+        self.outputs[:] = self._state
+        return self.outputs
+
+    def do_step(self, t, h):
+        self.log.append(("step", self.name, t, h))
+        if self.fail_at is not None and self.steps == self.fail_at:
+            raise StepError(self.name, t, "scripted failure")
+        self.steps += 1
+        self._state[:] = self.steps
+
+
+def _system(algorithm="gauss-seidel", duration=0.01, rates=None, fail=None):
+    data = {"preset": "mares", "duration": duration, "step": 1e-3, "algorithm": algorithm,
+            "controller": {"type": "fbl"}}
+    for name, r in (rates or {}).items():
+        data.setdefault(name, {})["rate"] = r
+    if rates and "controller" in rates:
+        data["controller"]["Ts"] = 1e-3 * rates["controller"]
+    sc = scn.from_dict(data)
+    links = wire(sc)
+    from orchestrator.system import signature
+    log = []
+    units = {}
+    for inst in sc.instances:
+        ins, outs = signature(inst.kind, sc.preset)
+        used = [l.input for l in links if l.dst == inst.name]
+        units[inst.name] = Fake(inst.name, used, list(outs), {**ins, **outs}, log,
+                                fail_at=(fail or {}).get(inst.name))
+    return sc, Master(sc, units, links), units, log
+
+
+def test_gauss_seidel_order_and_inputs():
+    """Default order: controller, plant, reference, disturbance. The plant sees the
+    controller's output of the same base step (k + 1 steps at its k-th step), the
+    controller the plant's of the previous one (k)."""
+    sc, m, u, log = _system()
+    m.initialize()
+    assert [e[1] for e in log if e[0] == "init"][-1] == "controller"   # controller last
+    m.run()
+    steps = [e for e in log if e[0] == "step"]
+    assert [e[1] for e in steps[:4]] == ["controller", "plant", "reference", "disturbance"]
+    tau = u["plant"].in_slices["tau"]
+    eta = u["controller"].in_slices["eta"]
+    plant_seen = [s[tau][0] for s in u["plant"].seen[-10:]]
+    ctrl_seen = [s[eta][0] for s in u["controller"].seen[-10:]]
+    assert plant_seen == list(range(1, 11))
+    assert ctrl_seen == list(range(0, 10))
+
+
+def test_jacobi_uses_outputs_of_the_previous_step():
+    sc, m, u, log = _system("jacobi")
+    m.initialize()
+    m.run()
+    tau = u["plant"].in_slices["tau"]
+    # at its k-th step (k = 0..9) the plant has the controller's output after k steps
+    steps_seen = [s[tau][0] for s in u["plant"].seen]
+    # seen[0]: before exit of init, [1]: the transfer after init, then one per step
+    assert steps_seen[1:11] == list(range(0, 10))
+
+
+def test_communication_points_are_drift_free():
+    """t_m = m h_ns / 1e9 exactly (never accumulated): after 10^5 steps of 1 ms the
+    communication point is 100.0 exactly, where summing 0.001 drifts by ~1e-12."""
+    sc, m, u, log = _system(duration=100.0)
+    m.initialize()
+    m.run()
+    t_last = [e for e in log if e[0] == "step"][-1][2]
+    assert t_last == 99.999
+    assert m.time(100_000) == 100.0
+    acc = 0.0
+    for _ in range(100_000):
+        acc += 0.001
+    assert acc != 100.0            # what the master avoids
+
+
+def test_multi_rate_steps_and_sizes():
+    """A controller of rate 5 steps at t = 0, 5 ms, ... with h = 5 ms; the others every
+    1 ms."""
+    sc, m, u, log = _system(duration=0.02, rates={"controller": 5})
+    m.initialize()
+    m.run()
+    ctrl = [e for e in log if e[0] == "step" and e[1] == "controller"]
+    plant = [e for e in log if e[0] == "step" and e[1] == "plant"]
+    assert [round(e[2], 9) for e in ctrl] == [0.0, 0.005, 0.01, 0.015]
+    assert all(e[3] == 0.005 for e in ctrl)
+    assert len(plant) == 20 and all(e[3] == 0.001 for e in plant)
+
+
+def test_duration_must_be_whole_number_of_slow_steps():
+    with pytest.raises(ValueError, match="rate 5"):
+        _system(duration=0.012, rates={"controller": 5})
+
+
+def test_first_error_stops_and_failed_instance_is_not_called_again():
+    sc, m, u, log = _system(duration=0.01, fail={"plant": 3})
+    m.initialize()
+    with pytest.raises(StepError, match=r"plant at t = 0.003 s: scripted failure"):
+        m.run()
+    steps = [e for e in log if e[0] == "step"]
+    assert steps[-1][1] == "plant" and steps[-1][2] == 0.003
+    assert m.step_done == 3
+    n = len(log)
+    with pytest.raises(StepError, match="scripted failure"):   # a retry gets the refusal
+        m.run()
+    assert log[n:] == []                                       # and calls nobody

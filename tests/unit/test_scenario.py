@@ -1,0 +1,168 @@
+"""Scenario files: the examples load; every kind of mistake is refused before anything
+runs, with a message naming the key path, the value and what is allowed; the CLI turns
+it into exit code 2 without a traceback."""
+
+import copy
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from orchestrator import cli
+from orchestrator import scenario as scn
+
+ROOT = Path(__file__).resolve().parents[2]
+EXAMPLES = sorted((ROOT / "scenarios" / "examples").glob("*.toml"))
+BASE = {"preset": "mares", "duration": 1.0, "controller": {"type": "fbl"}}
+
+
+@pytest.mark.parametrize("path", EXAMPLES, ids=lambda p: p.stem)
+def test_examples_load(path):
+    sc = scn.load(path)
+    assert sc.preset in ("mares", "jason_puma") and sc.duration > 0
+    assert sc.resolved["controller"]["kind"] == sc.instance("controller").kind
+
+
+def test_examples_exist():
+    assert len(EXAMPLES) >= 3
+
+
+def test_resolution_of_uncertainty_and_defaults():
+    sc = scn.from_dict({**BASE, "nominal": {"rho": 1000.0, "mass_scale": 1.1},
+                        "uncertainty": {"delta_rho": 0.25, "delta_M": 1.0}, "seed": 7,
+                        "controller": {"type": "smc", "Kp": 2.0}})
+    plant, ctrl = sc.instance("plant").parameters, sc.instance("controller").parameters
+    assert plant["rho"] == 1000.0 and plant["rho_scale"] == 1.25
+    assert plant["mass_scale"] == pytest.approx(2.2)
+    assert ctrl["rho"] == 1000.0 and ctrl["mass_scale"] == 1.1
+    np.testing.assert_array_equal(ctrl["Kp"], np.full(6, 2.0))    # broadcast
+    assert sc.instance("disturbance").parameters["seed"] == 7
+    assert ctrl["Ts"] == 1e-3                                      # = the step
+    assert sc.resolved["controller"]["Lambda"]                     # defaults filled in
+    assert sc.algorithm == "gauss-seidel"
+
+
+def _with(path, value):
+    d = copy.deepcopy(BASE)
+    keys = path.split(".")
+    cur = d
+    for k in keys[:-1]:
+        cur = cur.setdefault(k, {})
+    if value is _DELETE:
+        del cur[keys[-1]]
+    else:
+        cur[keys[-1]] = value
+    return d
+
+
+_DELETE = object()
+
+BAD = [
+    ("durration", 1.0, "unknown scenario key durration; allowed keys: algorithm"),
+    ("preset", "remus", "scenario key preset = 'remus': allowed values are 'mares', "
+                        "'jason_puma'"),
+    ("duration", _DELETE, "missing scenario key duration"),
+    ("duration", "ten", "scenario key duration = 'ten' (str): a number is required"),
+    ("duration", -1.0, "scenario key duration = -1.0: must be > 0"),
+    ("duration", 1.0005, "must be a whole multiple of step"),
+    ("step", 1.5e-10, "whole number of nanoseconds"),
+    ("algorithm", "newton", "scenario key algorithm = 'newton': allowed values are "
+                            "'gauss-seidel', 'jacobi'"),
+    ("seed", -3, "scenario key seed = -3: must be >= 0"),
+    ("seed", 1.5, "scenario key seed = 1.5: an integer is required"),
+    ("controller.type", "pid", "scenario key controller.type = 'pid': allowed values"),
+    ("controller.Kp", [1.0, 2.0], "scenario key controller.Kp has 2 values; 6 are required"),
+    ("controller.Kp", -1.0, "in [controller]: "),
+    ("controller.Kp", True, "scenario key controller.Kp = True (bool): a number"),
+    ("controller.gain", 1.0, "unknown scenario key controller.gain; allowed keys in "
+                             "[controller]:"),
+    ("controller.rho", 1000.0, "scenario key controller.rho cannot be set directly"),
+    ("controller.Ts", 0.0025, "whole multiple of the controller's communication step"),
+    ("controller.rate", 0, "scenario key controller.rate = 0: must be an integer >= 1"),
+    ("plant.mass_scale", 2.0, "scenario key plant.mass_scale cannot be set directly"),
+    ("plant.current", [0.1, 0.0], "scenario key plant.current has 2 values; 3 are required"),
+    ("plant.current", [float("nan"), 0.0, 0.0], "plant.current[1] = nan: a finite number"),
+    ("plant.h_max", 0.0, "in [plant]: parameter h_max"),
+    ("plant.eta0", [0, 0, 0, 0, 1.5705, 0], "in [plant]:"),
+    ("uncertainty.delta_rho", -1.0, "scenario key uncertainty.delta_rho = -1.0: must be > -1"),
+    ("uncertainty.delta_m", 0.1, "unknown scenario key uncertainty.delta_m; allowed keys in "
+                                 "[uncertainty]: delta_M, delta_rho"),
+    ("nominal.rho", -5.0, "scenario key nominal.rho = -5.0: must be >= 0"),
+    ("reference.vehicle_path", "circle", "scenario key reference.vehicle_path = 'circle': "
+                                         "allowed values are 'hold' (0), 'helix' (1)"),
+    ("reference.v_z", 5.0, "in [reference]: parameters v_z = 5.0"),
+    ("disturbance.mode", 7, "in [disturbance]: parameter mode = 7 is not allowed"),
+    ("disturbance.cutoff", 80.0, "in [disturbance]: parameter cutoff = 80.0 Hz"),
+    ("outputs.interval", 0.0015, "scenario key outputs.interval = 0.0015: must be a whole "
+                                 "multiple of step"),
+    ("outputs.figures", "yes", "scenario key outputs.figures = 'yes': true or false"),
+    ("outputs.format", "csv", "unknown scenario key outputs.format"),
+    ("order", ["plant", "controller"], "scenario key order"),
+    ("controller", 3, "scenario key controller = 3: a table ([controller]) is required"),
+]
+
+
+@pytest.mark.parametrize("path,value,message", BAD, ids=[b[0] for b in BAD])
+def test_bad_scenarios_are_refused_with_the_key_path(path, value, message):
+    with pytest.raises(scn.ScenarioError) as err:
+        scn.from_dict(_with(path, value))
+    assert message in str(err.value)
+
+
+def test_bad_connections():
+    cases = [
+        ({"from": "plant.speed", "to": "controller.eta"}, "plant has no output 'speed'"),
+        ({"from": "plant.eta", "to": "controller.tau"}, "controller has no input 'tau'"),
+        ({"from": "plant.energy", "to": "controller.eta"}, "plant.energy has 1 values, "
+                                                           "controller.eta 6"),
+        ({"from": "pump.eta", "to": "controller.eta"}, "must be '<instance>.<signal>'"),
+        ({"from": "plant.zeta", "to": "plant.current", "x": 1}, "unknown scenario key "
+                                                                "connections[1].x"),
+    ]
+    for conn, message in cases:
+        with pytest.raises(scn.ScenarioError) as err:
+            scn.from_dict({**BASE, "connections": [conn]})
+        assert message in str(err.value), (conn, str(err.value))
+    with pytest.raises(scn.ScenarioError) as err:     # a constant on a connected input
+        scn.from_dict({**BASE, "plant": {"tau_ext": 0.0},
+                       "connections": [{"from": "disturbance.d", "to": "plant.tau_ext"}]})
+    assert ("scenario key plant.tau_ext gives a constant value to an input that is "
+            "connected to disturbance.d") in str(err.value)
+
+
+def test_a_constant_input_replaces_the_automatic_wiring():
+    from orchestrator.system import wire
+    sc = scn.from_dict({**BASE, "plant": {"tau_ext": [0, 0, 5.0, 0, 0, 0]}})
+    assert ("plant", "tau_ext") not in {(l.dst, l.input) for l in wire(sc)}
+    np.testing.assert_array_equal(sc.instance("plant").inputs["tau_ext"], [0, 0, 5, 0, 0, 0])
+
+
+def test_override_connection_replaces_the_default():
+    sc = scn.from_dict({**BASE, "connections": [{"from": "reference.eta_d_dot",
+                                                 "to": "controller.eta_dot"}]})
+    from orchestrator.system import wire
+    links = {(l.dst, l.input): (l.src, l.output) for l in wire(sc)}
+    assert links[("controller", "eta_dot")] == ("reference", "eta_d_dot")
+    assert links[("controller", "eta")] == ("plant", "eta")
+
+
+def test_toml_syntax_error_and_missing_file(tmp_path):
+    p = tmp_path / "bad.toml"
+    p.write_text("preset = 'mares'\nduration = \n")
+    with pytest.raises(scn.ScenarioError, match="not valid TOML"):
+        scn.load(p)
+    with pytest.raises(scn.ScenarioError, match="cannot read scenario file"):
+        scn.load(tmp_path / "missing.toml")
+
+
+def test_cli_bad_scenario_exit_2_without_traceback(tmp_path, capsys):
+    p = tmp_path / "s.toml"
+    p.write_text('preset = "mares"\nduration = 1.0\n[controller]\ntype = "fbl"\nKd = -2.0\n')
+    code = cli.main(["run", str(p), "--out", str(tmp_path / "out")])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert "in [controller]: Kd = [-2.0" in err and "Traceback" not in err
+    assert not (tmp_path / "out").exists()          # nothing ran, nothing written
+    p.write_text('preset = "mares"\nduration = 1.0\n[controller]\ntype = "fbl"\n')
+    code = cli.main(["run", str(p), "--duration", "-3"])
+    assert code == 2 and "--duration = -3.0: must be > 0" in capsys.readouterr().err
