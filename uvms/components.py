@@ -88,6 +88,8 @@ class Component:
         raise KeyError(name)
 
     def _check_inputs(self) -> None:
+        if np.isfinite(self.signal_block[:self.n_input_values]).all():   # one call: fast path
+            return
         for name, a in self.inputs.items():
             if not np.all(np.isfinite(a)):
                 i = int(np.flatnonzero(~np.isfinite(a))[0])
@@ -306,9 +308,15 @@ class Controller(Component):
         return Model(preset, m.environment, m.scaling)
 
     def _inputs(self):
-        from .control.shared import Inputs
-        i = self.inputs
-        return Inputs(i["eta"], i["eta_dot"], i["eta_d"], i["eta_d_dot"], i["eta_d_ddot"])
+        """The controller's view of its inputs (one object over the input arrays, which
+        are updated in place)."""
+        u = self.__dict__.get("_inputs_view")
+        if u is None:
+            from .control.shared import Inputs
+            i = self.inputs
+            u = self._inputs_view = Inputs(i["eta"], i["eta_dot"], i["eta_d"],
+                                           i["eta_d_dot"], i["eta_d_ddot"])
+        return u
 
     def initialize(self, t0: float = 0.0) -> None:
         self.Ts = self._scalar_param("Ts", positive=True)
