@@ -92,6 +92,49 @@ def _cmd_export_ssp(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_l1_check(args: argparse.Namespace) -> int:
+    import json
+    import math
+    from . import l1
+    from . import scenario as scenario_mod
+    sc = scenario_mod.load(args.scenario)
+    if args.samples < 1:
+        raise ValueError(f"--samples = {args.samples}: must be >= 1")
+    r = l1.scenario_check(sc, samples=args.samples, seed=args.seed)
+    if args.json:
+        def plain(v):
+            if isinstance(v, dict):
+                return {k: plain(x) for k, x in v.items()}
+            if isinstance(v, (list, tuple)):
+                return [plain(x) for x in v]
+            if hasattr(v, "tolist"):
+                return v.tolist()
+            if isinstance(v, float) and not math.isfinite(v):
+                return str(v)
+            return v
+        print(json.dumps(plain(r), indent=2))
+    else:
+        verdict = "HOLDS" if r["holds"] else "FAILS"
+        cmp_ = "<" if r["holds"] else ">="
+        which = ("omega_c of the piecewise-constant law" if r["law"] == "pwc"
+                 else "omega_lower k of the projection law")
+        w_min = r["min_bandwidth"]
+        lines = [
+            f"L1-norm condition for {r['scenario']}: {verdict}: lambda = L ||G||_L1 = "
+            f"{r['lambda']:.4g} {cmp_} 1 (margin 1 - lambda = {r['margin']:.3g})",
+            f"  L = {r['L']:.4g}: the largest of {r['samples']} sampled Jacobians of the "
+            "model mismatch over the reference's state range widened by "
+            + ", ".join(f"{k} {v:g}" for k, v in r["box_margin"].items()),
+            f"  filter bandwidth {r['bandwidth']:.4g} rad/s ({which}); the condition needs "
+            + (f">= {w_min:.4g} rad/s" if math.isfinite(w_min) else "more than any bandwidth "
+               "(the reference system cannot dominate L)")
+            + f" (worst DOF {r['worst_dof'] + 1})",
+            f"  time-delay margin {1e3 * r['time_delay_margin']:.4g} ms",
+        ]
+        print("\n".join(lines))
+    return 0 if r["holds"] else 1
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="uvms-cosim",
@@ -160,6 +203,23 @@ def build_parser() -> argparse.ArgumentParser:
                    help="where the FMUs are (built there if missing; default build/fmus)")
     p.add_argument("--force", action="store_true", help="overwrite an existing file")
     p.set_defaults(func=_cmd_export_ssp)
+
+    p = sub.add_parser(
+        "l1-check", help="check the L1-norm condition of a scenario's L1 design",
+        description="Check lambda = L ||G||_L1 < 1 for the scenario's L1 controller "
+                    "(CONTROL.md §4): L from sampled Jacobians of the mismatch between the "
+                    "plant (true) and controller (nominal) models over the state range of "
+                    "the scenario's reference (widened by fixed margins), ||G||_L1 "
+                    "certified. Reports the verdict, the smallest filter bandwidth that "
+                    "satisfies the condition and the time-delay margin. Exit codes: 0 the "
+                    "condition holds, 1 it does not, 2 bad input.")
+    p.add_argument("scenario", metavar="SCENARIO", help="scenario file (.toml) with "
+                   "controller.type = 'l1'")
+    p.add_argument("--json", action="store_true", help="print the full report as JSON")
+    p.add_argument("--samples", type=int, default=200, metavar="N",
+                   help="states sampled for L (default 200)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the sampling (default 0)")
+    p.set_defaults(func=_cmd_l1_check)
     return parser
 
 

@@ -180,7 +180,8 @@ def time_delay_margin(kp: float, kd: float, k: float, theta_bound: float,
     """Time-delay margin of the L1 loop [Cao & Hovakimyan, IEEE TAC 2010]: the loop at the
     plant input ``L_o(s) = (C / (1 - C)) (1 + theta^T Hbar(s))``, ``C = w k / (s + w k)`` (so
     C/(1-C) = w k / s), ``Hbar = (sI - A_m - b theta^T)^-1 b``; margin = min over the
-    corners of the theta box and the omega bounds of (phase margin / crossover frequency)."""
+    corners of the theta box and the omega bounds of (phase margin / crossover frequency).
+    0 when the loop has no positive phase margin at some corner (no delay is tolerated)."""
     Am = np.array([[0.0, 1.0], [-kp, -kd]])
     b = np.array([[0.0], [1.0]])
     best = math.inf
@@ -194,7 +195,7 @@ def time_delay_margin(kp: float, kd: float, k: float, theta_bound: float,
                 if not (np.isfinite(pm) and np.isfinite(wcp) and wcp > 0):
                     continue
                 best = min(best, math.radians(pm) / wcp)
-    return best
+    return max(best, 0.0)
 
 
 def uncertainty(plant, nominal, eta, eta_dot) -> np.ndarray:
@@ -265,3 +266,78 @@ def design_check(params, L: float) -> dict:
     return {"lambda": lam_up, "lambda_lower": lam_lo, "holds": lam_up < 1.0,
             "bandwidth": bandwidth, "min_bandwidth": w_min, "margin": 1.0 - lam_up,
             "time_delay_margin": tdm, "worst_dof": worst, "L": L}
+
+
+# ---- the check of a scenario ---------------------------------------------------------------
+#: margins added around the reference's range to make the state box of a scenario (assumed:
+#: tracking errors of the order seen in the closed-loop runs): position m, angles rad,
+#: joints rad; linear velocity m/s, angular and joint rates rad/s
+BOX_MARGIN = {"position": 1.0, "angle": 0.2, "joint": 0.2, "velocity": 0.2, "rate": 0.2}
+
+
+def scenario_box(scenario, dt: float = 0.1):
+    """(eta_lo, eta_hi, eta_dot_lo, eta_dot_hi): the range of the scenario's reference over
+    its duration (sampled every ``dt``) and the plant's initial state, widened by
+    ``BOX_MARGIN``."""
+    from uvms.components import Plant, Reference
+    ref = Reference(scenario.preset)
+    for k, v in scenario.instance("reference").parameters.items():
+        _assign(ref.parameters, k, v)
+    ref.initialize(0.0)
+    pts, vel = [], []
+    for t in np.arange(0.0, scenario.duration + 0.5 * dt, dt):
+        ref.time = float(t)
+        ref._update_outputs()
+        pts.append(ref.outputs["eta_d"].copy())
+        vel.append(ref.outputs["eta_d_dot"].copy())
+    plant = Plant(scenario.preset)
+    for k, v in scenario.instance("plant").parameters.items():
+        _assign(plant.parameters, k, v)
+    pts.append(np.asarray(plant.parameters["eta0"], dtype=float))
+    pts, vel = np.array(pts), np.array(vel)
+    n = pts.shape[1]
+    m_eta = np.r_[[BOX_MARGIN["position"]] * 3, [BOX_MARGIN["angle"]] * 3,
+                  [BOX_MARGIN["joint"]] * (n - 6)]
+    m_vel = np.r_[[BOX_MARGIN["velocity"]] * 3, [BOX_MARGIN["rate"]] * (n - 3)]
+    return (pts.min(0) - m_eta, pts.max(0) + m_eta, vel.min(0) - m_vel, vel.max(0) + m_vel)
+
+
+def _assign(params: dict, k, v) -> None:
+    cur = params[k]
+    if isinstance(cur, np.ndarray):
+        cur[:] = v
+    else:
+        params[k] = v
+
+
+def scenario_check(scenario, *, samples: int = 200, seed: int = 0) -> dict:
+    """The L1-norm condition of a scenario's L1 controller: L estimated from the scenario's
+    true (plant) and nominal (controller) models over ``scenario_box``, then
+    ``design_check``. Raises ValueError for a scenario without an L1 controller."""
+    from uvms.components import ControllerL1
+    from uvms.model import Model
+    if scenario.controller_law != "l1":
+        raise ValueError(f"scenario {scenario.name!r} has controller.type = "
+                         f"{scenario.controller_law!r}; l1-check needs 'l1'")
+    ctrl = ControllerL1(scenario.preset)
+    for k, v in scenario.instance("controller").parameters.items():
+        _assign(ctrl.parameters, k, v)
+    ctrl.initialize(0.0)
+    params = ctrl.law_params
+    pp = scenario.instance("plant").parameters
+    plant = Model.from_preset(scenario.preset, rho=pp["rho"], g=pp.get("g", 9.81),
+                              mass_scale=pp["mass_scale"], rho_scale=pp["rho_scale"],
+                              drag_scale=pp.get("drag_scale", 1.0))
+    current = scenario.instance("plant").inputs.get("current")
+    if current is not None:
+        plant.set_current(current)
+    box = scenario_box(scenario)
+    est = estimate_L(plant, params.model, *box, samples=samples, seed=seed)
+    out = design_check(params, est["L"])
+    out.update(scenario=scenario.name, law=params.law, samples=samples, seed=seed,
+               L_method=est["method"], box={"eta_lo": box[0].tolist(),
+                                             "eta_hi": box[1].tolist(),
+                                             "eta_dot_lo": box[2].tolist(),
+                                             "eta_dot_hi": box[3].tolist()},
+               box_margin=BOX_MARGIN)
+    return out

@@ -27,9 +27,10 @@ libcosim facts this relies on (spec/FMI.md, measured with libcosimpy 0.0.6):
   by truncation, so the values written are the smallest doubles that truncate to the
   intended nanoseconds;
 * multi-rate: a component's ``StepSizeHint`` becomes its decimation factor (hint / base
-  step). libcosim transfers a value between simulators of factors a and b only every
-  lcm(a, b) base steps, the orchestrator's Jacobi master at every step of the
-  destination: the two agree when, for every connection, one rate divides the other.
+  step); a simulator's outputs are transferred when its step has finished, and between
+  simulators of factors a and b only every lcm(a, b) base steps. The orchestrator
+  transfers at every step of the destination, so a connection between rates that do not
+  divide each other is refused.
 """
 
 from __future__ import annotations
@@ -84,6 +85,14 @@ def _annotation(parent: ET.Element) -> ET.Element:
 def system_structure(scenario: Scenario, fmus: dict[str, Path]) -> ET.Element:
     """The ``ssd:SystemStructureDescription`` of a scenario; ``fmus``: instance -> FMU."""
     links = wire(scenario)
+    rates = {i.name: i.rate for i in scenario.instances}
+    for l in links:
+        a, b = sorted((rates[l.src], rates[l.dst]))
+        if b % a:
+            raise ValueError(f"{l.src}.{l.output} -> {l.dst}.{l.input} connects rates {a} and "
+                             f"{b}: libcosim would transfer it only every {math.lcm(a, b)} "
+                             "base steps, unlike the orchestrator; use rates that divide "
+                             "each other")
     variables = {name: {v.name: v.type for v in read_model_description(str(p)).modelVariables}
                  for name, p in fmus.items()}
     h_ns = round(scenario.step * NS)
@@ -140,7 +149,7 @@ def export_ssp(scenario: Scenario, fmu_dir: str | Path, out_file: str | Path) ->
     """Write the scenario as an SSP 1.0 package (atomically); returns its path.
 
     Raises FileNotFoundError naming a missing FMU, ValueError if an FMU lacks a variable
-    the scenario sets or connects."""
+    the scenario sets or connects or if connected rates do not divide each other."""
     out = Path(out_file)
     fmus = {i.name: fmu_path(fmu_dir, scenario.preset, i.kind) for i in scenario.instances}
     for name, p in fmus.items():

@@ -1,0 +1,240 @@
+"""SSP export (orchestrator.ssp): the package's contents, libcosim running it against the
+orchestrator's Jacobi master on the same FMUs, and bad input.
+
+libcosim and the orchestrator each run in a fresh subprocess (libcosim in one that never
+imports the orchestrator); processes that load these FMUs end with ``os._exit``
+(orchestrator.fmi.exit_process: an at-exit heap abort is dodged).
+"""
+
+import json
+import shutil
+import subprocess
+import sys
+import xml.etree.ElementTree as ET
+import zipfile
+
+import numpy as np
+import pytest
+
+from orchestrator.scenario import from_dict
+from orchestrator.ssp import URIS, export_ssp
+from orchestrator.system import signature, wire
+
+SSD, SSV, OSP = (f"{{{URIS[p]}}}" for p in ("ssd", "ssv", "osp"))
+JASON_ETA0 = [0.0] * 6 + [0.0, -0.2, -1.0]
+CASES = {
+    "mares": {"preset": "mares", "duration": 0.5, "algorithm": "jacobi",
+              "controller": {"type": "fbl"}, "disturbance": {"mode": "filtered"},
+              "plant": {"current": [0.2, -0.1, 0.0]}},
+    "jason_puma": {"preset": "jason_puma", "duration": 0.5, "algorithm": "jacobi",
+                   "controller": {"type": "l1", "law": "projection"},
+                   "disturbance": {"mode": "filtered"}, "plant": {"eta0": JASON_ETA0}},
+}
+NDOF = {"mares": 6, "jason_puma": 9}
+
+
+def _ssd(path):
+    with zipfile.ZipFile(path) as z:
+        return z.namelist(), z.read("SystemStructure.ssd")
+
+
+def _parameters(component) -> dict:
+    """name -> (type tag, value) of a component's inline parameter set."""
+    out = {}
+    for p in component.iter(f"{SSV}Parameter"):
+        (v,) = list(p)
+        out[p.get("name")] = (v.tag.removeprefix(SSV), v.get("value"))
+    return out
+
+
+# ---- (a) the package ------------------------------------------------------------------------
+def test_export_writes_the_system(fmu_dir, tmp_path):
+    d = json.loads(json.dumps(CASES["jason_puma"]))
+    d["controller"]["Kp"] = [float(k) for k in range(1, 10)]
+    d["plant"]["current"] = [0.1, 0.0, -0.05]
+    sc = from_dict(d, name="jason_check")
+    out = export_ssp(sc, fmu_dir, tmp_path / "pkg" / "jason.ssp")
+    assert out == tmp_path / "pkg" / "jason.ssp"
+    assert [p.name for p in out.parent.iterdir()] == ["jason.ssp"]     # no temp file left
+    names, raw = _ssd(out)
+    kinds = {"controller": "controller_l1", "plant": "plant", "reference": "reference",
+             "disturbance": "disturbance"}
+    assert sorted(names) == sorted(["SystemStructure.ssd"]
+                                   + [f"resources/{k}.fmu" for k in kinds.values()])
+    with zipfile.ZipFile(out) as z:                      # the FMUs, byte for byte
+        assert z.read("resources/plant.fmu") == (fmu_dir / "jason_puma" / "plant.fmu").read_bytes()
+    # libcosim matches literal prefixes and needs version 1.0
+    assert raw.lstrip().startswith(b"<?xml")
+    assert b"<ssd:SystemStructureDescription" in raw and b'version="1.0"' in raw
+    root = ET.fromstring(raw)
+    comps = {c.get("name"): c for c in root.iter(f"{SSD}Component")}
+    assert {n: c.get("source") for n, c in comps.items()} == \
+        {n: f"resources/{k}.fmu" for n, k in kinds.items()}
+
+    # every connection: declared connectors of the right kind, with a type child
+    connectors = {(n, c.get("name")): c for n, comp in comps.items()
+                  for c in comp.iter(f"{SSD}Connector")}
+    assert all(len(list(c)) == 1 for c in connectors.values())
+    conns = [(c.get("startElement"), c.get("startConnector"), c.get("endElement"),
+              c.get("endConnector")) for c in root.iter(f"{SSD}Connection")]
+    for a, ca, b, cb in conns:
+        assert connectors[(a, ca)].get("kind") == "output"
+        assert connectors[(b, cb)].get("kind") == "input"
+    expected = sum(signature(sc.instance(l.src).kind, "jason_puma")[1][l.output]
+                   for l in wire(sc))
+    assert len(conns) == len(set(conns)) == expected
+    assert ("plant", "eta[9]", "controller", "eta[9]") in conns
+    assert ("controller", "tau[1]", "plant", "tau[1]") in conns
+    assert ("disturbance", "d[4]", "plant", "tau_ext[4]") in conns
+
+    # parameters (scalar names relative to the component, Integer where the FMU says so)
+    # and the constant input plant.current
+    ctrl, plant = _parameters(comps["controller"]), _parameters(comps["plant"])
+    assert ctrl["Kp[1]"] == ("Real", "1.0") and ctrl["Kp[9]"] == ("Real", "9.0")
+    assert ctrl["law"] == ("Integer", "1") and ctrl["Ts"] == ("Real", "0.001")
+    assert plant["eta0[8]"] == ("Real", "-0.2") and plant["eta0[9]"] == ("Real", "-1.0")
+    assert [plant[f"current[{k}]"] for k in (1, 2, 3)] == \
+        [("Real", "0.1"), ("Real", "0.0"), ("Real", "-0.05")]
+    assert _parameters(comps["disturbance"])["mode"] == ("Integer", "1")
+    assert not any(k.startswith(("plant.", "controller.")) for k in {**ctrl, **plant})
+
+    exp = root.find(f"{SSD}DefaultExperiment")
+    assert float(exp.get("startTime")) == 0.0 and float(exp.get("stopTime")) == 0.5
+    fixed = exp.find(f"{SSD}Annotations/*/{OSP}Algorithm/{OSP}FixedStepAlgorithm")
+    assert float(fixed.get("baseStepSize")) == 1e-3
+    assert not list(root.iter(f"{OSP}StepSizeHint"))          # single rate
+
+
+def test_export_writes_rates_as_step_size_hints(fmu_dir, tmp_path):
+    """A rate r becomes the component's OSP StepSizeHint r x step (libcosim's decimation
+    factor). libcosim converts seconds to nanoseconds by truncation: 260 us and 520 us
+    written as the nearest doubles would truncate to 259999 and 519999 ns, so the values
+    written must be the smallest doubles that truncate to the intended nanoseconds."""
+    assert int(260e-6 * 1e9) == 259_999 and int(520e-6 * 1e9) == 519_999
+    d = {**CASES["mares"], "step": 260e-6, "duration": 50 * 260e-6,
+         "outputs": {"interval": 10 * 260e-6},
+         "controller": {"type": "fbl", "rate": 2}, "disturbance": {"rate": 5}}
+    _, raw = _ssd(export_ssp(from_dict(d), fmu_dir, tmp_path / "mr.ssp"))
+    root = ET.fromstring(raw)
+    hints = {c.get("name"): c.find(f"{SSD}Annotations/*/{OSP}StepSizeHint")
+             for c in root.iter(f"{SSD}Component")}
+    assert hints["plant"] is None and hints["reference"] is None
+    assert int(float(hints["controller"].get("value")) * 1e9) == 520_000
+    assert int(float(hints["disturbance"].get("value")) * 1e9) == 1_300_000
+    base = root.find(f".//{OSP}FixedStepAlgorithm").get("baseStepSize")
+    assert int(float(base) * 1e9) == 260_000
+
+
+# ---- (b) libcosim runs the package; the orchestrator runs the scenario ------------------------
+LIBCOSIM = r"""
+import os, sys
+import numpy as np
+from libcosimpy import _internal
+from libcosimpy.CosimExecution import CosimExecution
+from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
+from libcosimpy.CosimObserver import CosimObserver
+ssp, n, h_ns, steps, out = sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), int(sys.argv[4]), sys.argv[5]
+log_output_level(CosimLogLevel.ERROR)
+try:
+    exe = CosimExecution.from_ssp_file(ssp)
+except AssertionError:
+    sys.exit(f"libcosim: {_internal.get_last_error_message()}")
+obs = CosimObserver.create_last_value()
+exe.add_observer(obs)
+plant = exe.slave_index_from_instance_name("plant")
+vr = {v.name.decode(): v.reference for v in exe.slave_variables(plant)}
+refs = [vr[f"eta[{k}]"] for k in range(1, n + 1)]
+rows = []
+for m in range(1, steps + 1):
+    if not exe.simulate_until(target_time=m * h_ns):
+        sys.exit(f"libcosim at step {m}: {_internal.get_last_error_message()}")
+    rows.append(obs.last_real_values(plant, refs))
+np.save(out, np.array(rows))
+sys.stdout.flush()
+os._exit(0)
+"""
+
+ORCHESTRATOR = r"""
+import json, sys
+import numpy as np
+from orchestrator.fmi import exit_process
+from orchestrator.master import Master
+from orchestrator.scenario import from_dict
+from orchestrator.system import make_units, wire
+sc = from_dict(json.loads(sys.argv[1]))
+links = wire(sc)
+master = Master(sc, make_units(sc, links, "fmu", sys.argv[2]), links)
+plant = master.units["plant"]
+rows = []
+master.initialize()
+master.run(lambda m: rows.append(plant.outputs[plant.out_slices["eta"]].copy()))
+master.close()
+np.save(sys.argv[3], np.array(rows))
+exit_process(0)
+"""
+
+
+def _run(tmp_path, name, script, *args):
+    (tmp_path / f"{name}.py").write_text(script)
+    r = subprocess.run([sys.executable, "-P", str(tmp_path / f"{name}.py"), *map(str, args)],
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, f"{name} exited {r.returncode}:\n{r.stderr[-3000:]}"
+    return np.load(tmp_path / f"{name}.npy")
+
+
+@pytest.mark.parametrize("preset", [
+    "mares",
+    pytest.param("jason_puma", marks=pytest.mark.xfail(strict=True, reason=(
+        "initialisation semantics: libcosim propagates outputs between FMUs while they are "
+        "in initialisation mode, where the slaves' outputs are still zero (they are "
+        "computed in exit_initialization_mode), so the controller's first command comes "
+        "from zero inputs; the orchestrator sets the controller's inputs from the "
+        "initialised plant and reference first. Differs here (reference and arm not at "
+        "zero) by ~3e-7 m in eta after 0.5 s. Remove this mark when the slaves compute "
+        "their outputs in initialisation mode."))),
+])
+def test_libcosim_runs_the_package_like_the_orchestrator(fmu_dir, tmp_path, preset):
+    """libcosim (CosimExecution.from_ssp_file, its fixed-step algorithm: every slave
+    steps, then values are transferred) and the orchestrator's Jacobi master give the same
+    plant trajectory over 0.5 s at 1 ms, to 1e-12 on eta.
+
+    Tolerance: both run the same FMU binaries and bundled core, with the same coupling
+    and the same communication points t_m = m h_ns / 1e9; the one difference is the step
+    size passed to fmi2DoStep, libcosim's t_{m+1} - t_m against the master's constant
+    h_ns / 1e9, a few ulp (~1e-19 s) apart; measured, that gives <= 1.1e-16 on eta. 1e-12
+    leaves room for that round-off to grow and is far below any modelling difference (the
+    initialisation difference above is 3e-7)."""
+    sc = from_dict(CASES[preset], name=f"{preset}_ssp")
+    ssp = export_ssp(sc, fmu_dir, tmp_path / f"{preset}.ssp")
+    h_ns = round(sc.step * 1e9)
+    lc = _run(tmp_path, "libcosim", LIBCOSIM, ssp, NDOF[preset], h_ns, sc.steps(),
+              tmp_path / "libcosim.npy")
+    orch = _run(tmp_path, "orchestrator", ORCHESTRATOR, json.dumps(CASES[preset]), fmu_dir,
+                tmp_path / "orchestrator.npy")
+    assert lc.shape == orch.shape == (sc.steps(), NDOF[preset])
+    diff = np.abs(lc - orch).max()
+    print(f"\n[{preset} SSP: libcosim vs orchestrator, jacobi, {sc.steps()} steps] "
+          f"max |eta diff| = {diff:.2e}")
+    assert np.abs(orch[-1] - orch[0]).max() > 1e-4            # the plant moved
+    np.testing.assert_allclose(lc, orch, rtol=0, atol=1e-12)
+
+
+# ---- (c) bad input ----------------------------------------------------------------------------
+def test_export_names_a_missing_fmu(fmu_dir, tmp_path):
+    partial = tmp_path / "fmus"
+    shutil.copytree(fmu_dir / "mares", partial / "mares",
+                    ignore=shutil.ignore_patterns("disturbance.fmu"))
+    out = tmp_path / "out" / "x.ssp"
+    with pytest.raises(FileNotFoundError, match=r"mares/disturbance\.fmu.*instance "
+                                                r"disturbance.*not found"):
+        export_ssp(from_dict(CASES["mares"]), partial, out)
+    assert not out.exists() and not out.parent.exists()
+
+
+def test_export_refuses_rates_libcosim_would_couple_differently(fmu_dir, tmp_path):
+    d = {**CASES["mares"], "duration": 0.006, "controller": {"type": "fbl", "rate": 2},
+         "reference": {"rate": 3}}
+    with pytest.raises(ValueError, match=r"reference\.eta_d -> controller\.eta_d connects "
+                                         r"rates 2 and 3.*every 6 base steps"):
+        export_ssp(from_dict(d), fmu_dir, tmp_path / "x.ssp")
+    assert not (tmp_path / "x.ssp").exists()
