@@ -56,8 +56,9 @@ exit_process(0)
 def main(fmu_dir: str | None = None, chunk: int = 1000, repeats: int = 7) -> list[str]:
     if fmu_dir is None:
         from orchestrator.build import build
-        fmu_dir = tempfile.mkdtemp(prefix="bench-fmus-")
-        build(out=fmu_dir, log=lambda *a: None)
+        with tempfile.TemporaryDirectory() as d:
+            build(out=d, log=lambda *a: None)
+            return main(d, chunk, repeats)
     lines = ["## Orchestrator: fmu vs direct backend, real-time factor", "",
              f"Closed loop of 4 instances (controller, plant, reference, disturbance), "
              f"Gauss-Seidel, 1 ms base step, recording every step; {repeats} interleaved "

@@ -18,8 +18,10 @@ sys.path.insert(0, HERE)
 import bench_controllers  # noqa: E402
 import bench_core  # noqa: E402
 import bench_fmu  # noqa: E402
+import bench_l1  # noqa: E402
+import bench_orchestrator  # noqa: E402
 
-SECTIONS = [bench_core, bench_fmu, bench_controllers]
+SECTIONS = [bench_core, bench_fmu, bench_controllers, bench_orchestrator, bench_l1]
 
 
 def main() -> int:

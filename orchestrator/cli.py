@@ -93,15 +93,30 @@ def _cmd_export_ssp(args: argparse.Namespace) -> int:
 
 
 def _cmd_l1_check(args: argparse.Namespace) -> int:
-    import json
-    import math
     from . import l1
     from . import scenario as scenario_mod
-    sc = scenario_mod.load(args.scenario)
     if args.samples < 1:
         raise ValueError(f"--samples = {args.samples}: must be >= 1")
-    r = l1.scenario_check(sc, samples=args.samples, seed=args.seed)
-    if args.json:
+    reports, codes = [], []
+    for path in args.scenario:
+        sc = scenario_mod.load(path)
+        reports.append(l1.scenario_check(sc, samples=args.samples, seed=args.seed))
+    for r in reports:
+        codes.append(_print_l1(r, args.json))
+    if args.figure:
+        import numpy as np
+        ws = np.logspace(0, 3.5, 36)     # 1 rad/s .. 3.2e3 rad/s
+        curves = [l1.lambda_curve(l1.scenario_l1_params(scenario_mod.load(p)), r["L"], ws)
+                  for p, r in zip(args.scenario, reports)]
+        l1.lambda_figure(reports, curves, ws, Path(args.figure))
+        print(f"wrote {args.figure}")
+    return max(codes)
+
+
+def _print_l1(r: dict, as_json: bool) -> int:
+    import json
+    import math
+    if as_json:
         def plain(v):
             if isinstance(v, dict):
                 return {k: plain(x) for k, x in v.items()}
@@ -213,9 +228,11 @@ def build_parser() -> argparse.ArgumentParser:
                     "certified. Reports the verdict, the smallest filter bandwidth that "
                     "satisfies the condition and the time-delay margin. Exit codes: 0 the "
                     "condition holds, 1 it does not, 2 bad input.")
-    p.add_argument("scenario", metavar="SCENARIO", help="scenario file (.toml) with "
-                   "controller.type = 'l1'")
+    p.add_argument("scenario", metavar="SCENARIO", nargs="+",
+                   help="scenario file(s) (.toml) with controller.type = 'l1'")
     p.add_argument("--json", action="store_true", help="print the full report as JSON")
+    p.add_argument("--figure", metavar="FILE.png",
+                   help="also plot lambda against filter bandwidth for the scenario(s)")
     p.add_argument("--samples", type=int, default=200, metavar="N",
                    help="states sampled for L (default 200)")
     p.add_argument("--seed", type=int, default=0, help="seed of the sampling (default 0)")
@@ -241,6 +258,9 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("uvms-cosim: interrupted", file=sys.stderr)
         return 130
+    except RuntimeError as exc:  # a computation that could not finish: say why, no traceback
+        print(f"uvms-cosim: failed: {exc}", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

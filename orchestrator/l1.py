@@ -13,7 +13,9 @@ response drops the ``D delta(t)`` term, so it is computed here:
   ``W(h) = int_0^h e^{A^T s} c^T c e^{A s} ds`` (Van Loan), and a Lyapunov tail bound
   ``int_T^inf |g| <= sqrt(x_T^T W_a x_T / a)``, ``(A + a/2 I)^T W_a + W_a (A + a/2 I) =
   -c^T c``, a = the stability margin;
-* h is halved until the relative gap ``(upper - lower) / upper`` is below ``rtol``.
+* h is halved until the relative gap ``(upper - lower) / upper`` is below ``rtol``;
+* structurally independent parts of a MIMO system (e.g. one loop per DOF) are bracketed
+  separately, each on its own time scale.
 """
 
 from __future__ import annotations
@@ -98,24 +100,57 @@ def l1_norm(sys, rtol: float = 1e-4, max_points: int = 2_000_000):
         raise ValueError(f"rtol = {rtol!r} is not allowed: 0 < rtol < 1")
     A, B, C, D = _as_state_space(sys)
     absD = np.abs(D)
-    if A.size == 0:                                     # static gain
-        v = float(absD.sum(axis=1).max())
-        return v, v, v
+    lo_all, up_all = np.zeros_like(absD), np.zeros_like(absD)
+    for states, ins, outs in _decoupled_parts(A, B, C):
+        lo, up = _refined(A[np.ix_(states, states)], B[np.ix_(states, ins)],
+                          C[np.ix_(outs, states)], absD[np.ix_(outs, ins)], rtol, max_points)
+        lo_all[np.ix_(outs, ins)] = lo
+        up_all[np.ix_(outs, ins)] = up
+    lower = float((lo_all + absD).sum(axis=1).max())
+    upper = float((up_all + absD).sum(axis=1).max())
+    return 0.5 * (lower + upper), lower, upper
+
+
+def _decoupled_parts(A, B, C):
+    """Independent subsystems: the connected components of the graph whose nodes are the
+    states and whose edges are the nonzeros of A (either direction); each with the inputs
+    that drive its states and the outputs that read them. Exact (structural zeros only):
+    g_ij = 0 for an input and an output of different parts. A block-diagonal MIMO design
+    (one loop per DOF) then costs one small problem per DOF instead of one large one."""
+    from scipy.sparse import csr_matrix
+    from scipy.sparse.csgraph import connected_components
+    n = A.shape[0]
+    if n == 0:
+        return []
+    adj = csr_matrix((np.abs(A) + np.abs(A).T) > 0)
+    count, label = connected_components(adj, directed=False)
+    parts = []
+    for c in range(count):
+        states = np.flatnonzero(label == c)
+        ins = np.flatnonzero(np.any(B[states] != 0, axis=0))
+        outs = np.flatnonzero(np.any(C[:, states] != 0, axis=1))
+        if ins.size and outs.size:
+            parts.append((states, ins, outs))
+    return parts
+
+
+def _refined(A, B, C, absD, rtol, max_points):
+    """Per-pair brackets of one part, the grid halved until its rows' gap <= rtol."""
     margin = -np.max(np.linalg.eigvals(A).real)
     T = 40.0 / margin                                   # e^{-40}: the tail is negligible
     fastest = np.max(np.abs(np.linalg.eigvals(A)))
     h = min(T / 64, 0.5 / fastest)
     while True:
         lo, up = _brackets(A, B, C, h, T)
-        lower = float((lo + absD).sum(axis=1).max())
-        upper = float((up + absD).sum(axis=1).max())
-        if (upper - lower) <= rtol * upper or T / h > max_points:
-            break
+        rows_lo = (lo + absD).sum(axis=1)
+        rows_up = (up + absD).sum(axis=1)
+        gap = float(np.max((rows_up - rows_lo) / np.maximum(rows_up, 1e-300)))
+        if gap <= rtol:
+            return lo, up
+        if T / h > max_points:
+            raise RuntimeError(f"l1_norm: gap {gap:.2e} after {int(T / h)} points; raise "
+                               "max_points")
         h *= 0.5
-    if (upper - lower) > rtol * upper:
-        raise RuntimeError(f"l1_norm: gap {(upper - lower) / upper:.2e} after "
-                           f"{int(T / h)} points; raise max_points")
-    return 0.5 * (lower + upper), lower, upper
 
 
 # ---- the L1 design check (CONTROL.md §4) ---------------------------------------------------
@@ -310,12 +345,9 @@ def _assign(params: dict, k, v) -> None:
         params[k] = v
 
 
-def scenario_check(scenario, *, samples: int = 200, seed: int = 0) -> dict:
-    """The L1-norm condition of a scenario's L1 controller: L estimated from the scenario's
-    true (plant) and nominal (controller) models over ``scenario_box``, then
-    ``design_check``. Raises ValueError for a scenario without an L1 controller."""
+def scenario_l1_params(scenario):
+    """The L1Params the scenario's controller (component or FMU) would use."""
     from uvms.components import ControllerL1
-    from uvms.model import Model
     if scenario.controller_law != "l1":
         raise ValueError(f"scenario {scenario.name!r} has controller.type = "
                          f"{scenario.controller_law!r}; l1-check needs 'l1'")
@@ -323,7 +355,15 @@ def scenario_check(scenario, *, samples: int = 200, seed: int = 0) -> dict:
     for k, v in scenario.instance("controller").parameters.items():
         _assign(ctrl.parameters, k, v)
     ctrl.initialize(0.0)
-    params = ctrl.law_params
+    return ctrl.law_params
+
+
+def scenario_check(scenario, *, samples: int = 200, seed: int = 0) -> dict:
+    """The L1-norm condition of a scenario's L1 controller: L estimated from the scenario's
+    true (plant) and nominal (controller) models over ``scenario_box``, then
+    ``design_check``. Raises ValueError for a scenario without an L1 controller."""
+    from uvms.model import Model
+    params = scenario_l1_params(scenario)
     pp = scenario.instance("plant").parameters
     plant = Model.from_preset(scenario.preset, rho=pp["rho"], g=pp.get("g", 9.81),
                               mass_scale=pp["mass_scale"], rho_scale=pp["rho_scale"],
@@ -341,3 +381,35 @@ def scenario_check(scenario, *, samples: int = 200, seed: int = 0) -> dict:
                                              "eta_dot_hi": box[3].tolist()},
                box_margin=BOX_MARGIN)
     return out
+
+
+def lambda_curve(params, L: float, bandwidths, rtol: float = 1e-3) -> np.ndarray:
+    """lambda(w) = L max_i ||G_i||_L1 (certified upper bound, relative gap ``rtol``: enough
+    for a figure) for each filter bandwidth w of ``bandwidths``, over the DOFs of an L1
+    design (each distinct gain pair once)."""
+    pairs = sorted({(float(p), float(d)) for p, d in zip(params.Kp, params.Kd)})
+    return np.array([L * max(l1_norm(design_G(p, d, float(w)), rtol=rtol)[2]
+                             for p, d in pairs) for w in bandwidths])
+
+
+def lambda_figure(reports: list[dict], curves: list[np.ndarray], bandwidths, path) -> None:
+    """Plot lambda against filter bandwidth for several checked designs (PNG)."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from .results import atomic_write
+    fig, ax = plt.subplots(figsize=(7, 4.2))
+    for k, (r, lam) in enumerate(zip(reports, curves)):
+        line, = ax.loglog(bandwidths, lam, lw=1.5,
+                          label=f"{r['scenario']} (L = {r['L']:.3g})")
+        ax.plot([r["bandwidth"]], [r["lambda"]], "o", color=line.get_color())
+    ax.axhline(1.0, color="k", ls="--", lw=1)
+    ax.text(bandwidths[0], 1.08, "lambda = 1", fontsize=8)
+    ax.set_xlabel("filter bandwidth (rad/s): omega_c (pwc) or omega_l k (projection)")
+    ax.set_ylabel("lambda = L ||G||_L1 (upper bound)")
+    ax.set_title("L1-norm condition: lambda < 1 needed (dots: the designs)")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
+    plt.close(fig)
