@@ -164,3 +164,29 @@ def test_design_check_verdicts():
     from orchestrator.l1 import condition
     lam, _ = condition(kp, kd, pwc["min_bandwidth"], 12.0)
     assert lam < 1.0 <= condition(kp, kd, 0.99 * pwc["min_bandwidth"], 12.0)[0]
+
+
+def test_independent_parts_are_bracketed_separately():
+    """A block-diagonal system (two loops with very different time scales, as the DOFs of
+    an L1 design) has the norm of its worst block: the parts are found structurally
+    (exact zeros) and each bracketed on its own time scale. Known answers: 1/(s + 0.5)
+    -> 2, 1/(s+1)^2 -> 1; block 2 also has a second output 3/(s+1)^2 -> 3, so the worst
+    row is 3 (relative gap 1e-4 as for every norm)."""
+    import control
+    from orchestrator.l1 import _decoupled_parts, l1_norm
+    g1 = control.ss(control.tf([1.0], [1.0, 0.5]))
+    g2 = control.ss(control.tf([1.0], [1.0, 2.0, 1.0]))
+    A = np.block([[g1.A, np.zeros((1, 2))], [np.zeros((2, 1)), g2.A]])
+    B = np.block([[g1.B, np.zeros((1, 1))], [np.zeros((2, 1)), g2.B]])
+    C = np.block([[g1.C, np.zeros((1, 2))], [np.zeros((1, 1)), g2.C],
+                  [np.zeros((1, 1)), 3 * g2.C]])
+    G = control.ss(A, B, C, np.zeros((3, 2)))
+    assert len(_decoupled_parts(A, B, C)) == 2
+    est, lo, up = l1_norm(G)
+    assert lo <= 3.0 <= up and (up - lo) <= 1e-4 * up
+    # coupling the inputs (B of part 1 also drives part 2) joins the rows' sums: row 3 is
+    # then ||3/(s+1)^2|| + ||3/(s+1)^2|| = 6 (input 1 now reaches part 2 as well)
+    B2 = B.copy()
+    B2[1:, 0] = g2.B[:, 0]
+    est2, lo2, up2 = l1_norm(control.ss(A, B2, C, np.zeros((3, 2))))
+    assert lo2 <= 6.0 <= up2
