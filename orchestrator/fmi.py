@@ -228,6 +228,14 @@ class Instance:
         self._check(self._get_real(self._c, p._vr, p.n, p._buf), "fmi2GetReal")
         return p.values
 
+    def reset(self) -> None:
+        """fmi2Reset: back to the state after instantiation (parameters at their defaults).
+        Not allowed after an error or fatal status (the instance may only be freed)."""
+        self._alive("fmi2Reset")
+        MESSAGES.pop(self.name, None)
+        self.time = None
+        self._check(self._slave.fmi2Reset(self._c), "fmi2Reset")
+
     def do_step(self, t: float, h: float) -> None:
         self.time = t
         self._check(self._do_step(self._c, t, h, 1), "fmi2DoStep")

@@ -164,9 +164,15 @@ def tau_max_of(scenario: Scenario) -> np.ndarray:
 
 def run(scenario: Scenario, *, out: Path | None = None, backend: str = "fmu",
         fmu_dir: Path = DEFAULT_FMU_DIR, force: bool = False, progress: bool | None = None,
-        figures: bool | None = None, log=None, keep_data: bool = False) -> RunResult:
+        figures: bool | None = None, log=None, keep_data: bool = False,
+        units: dict | None = None) -> RunResult:
     """Run a scenario; write its folder when ``out`` is given. Returns the outcome (the
-    status is never raised: a failed or interrupted run still returns and writes)."""
+    status is never raised: a failed or interrupted run still returns and writes).
+
+    ``units``: instances made earlier by ``system.make_units`` for a scenario of the same
+    structure (preset, controller type, connections), to be reset and reused instead of
+    instantiated (campaign workers); the caller keeps them (they are not closed here, and a
+    unit that cannot be reset is replaced in the dict by a new one)."""
     log = log or (lambda msg: print(msg, file=sys.stderr))
     if out is not None:
         out = prepare_output(Path(out), force)
@@ -196,8 +202,12 @@ def run(scenario: Scenario, *, out: Path | None = None, backend: str = "fmu",
     try:
         with _Stop() as stop:
             try:
-                units = system.make_units(scenario, links, backend, fmu_dir)
-                master = Master(scenario, units, links)
+                if units is None:
+                    own = system.make_units(scenario, links, backend, fmu_dir)
+                else:
+                    own = None
+                    _reuse(units, scenario, links, backend, fmu_dir)
+                master = Master(scenario, own or units, links)
                 master.initialize()
                 recorder = Recorder(master, metrics)
                 recorder(0)
@@ -232,7 +242,7 @@ def run(scenario: Scenario, *, out: Path | None = None, backend: str = "fmu",
                 message = f"interrupted at t = {steps * scenario.step:.6g} s"
     finally:
         bar.close()
-        if master is not None:
+        if master is not None and units is None:
             master.close()
 
     if recorder is not None:
@@ -258,6 +268,21 @@ def run(scenario: Scenario, *, out: Path | None = None, backend: str = "fmu",
     if out is not None:
         _write_folder(out, scenario, recorder, data, result_metrics, meta, figures, log)
     return res
+
+
+def _reuse(units: dict, scenario: Scenario, links, backend, fmu_dir) -> None:
+    """Reset every unit for a new run; replace the ones that cannot be reset."""
+    for name in list(units):
+        if not units[name].reset():
+            units[name].close()
+            units[name] = _one_unit(scenario, links, backend, fmu_dir, name)
+
+
+def _one_unit(scenario, links, backend, fmu_dir, name):
+    import dataclasses
+    only = dataclasses.replace(scenario, instances=tuple(i for i in scenario.instances
+                                                         if i.name == name))
+    return system.make_units(only, links, backend, fmu_dir)[name]
 
 
 def _l1_extra(scenario: Scenario) -> dict:

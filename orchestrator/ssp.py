@@ -164,7 +164,7 @@ def export_ssp(scenario: Scenario, fmu_dir: str | Path, out_file: str | Path) ->
         with os.fdopen(fd, "wb") as fh, zipfile.ZipFile(fh, "w", zipfile.ZIP_DEFLATED) as z:
             z.writestr("SystemStructure.ssd", ssd)
             for kind, p in {i.kind: fmus[i.name] for i in scenario.instances}.items():
-                z.write(p, f"resources/{kind}.fmu")
+                z.write(p, f"resources/{kind}.fmu", compress_type=zipfile.ZIP_STORED)
         os.chmod(tmp, 0o644)                     # mkstemp creates it private
         os.replace(tmp, out)
     except BaseException:

@@ -134,6 +134,12 @@ class Unit:
     def do_step(self, t: float, h: float) -> None:
         raise NotImplementedError
 
+    def reset(self) -> bool:
+        """Back to a fresh, uninitialised instance (parameters at their defaults), to run
+        another case without instantiating again. False if that is not possible (a failed
+        FMU instance): make a new unit."""
+        raise NotImplementedError
+
     def close(self) -> None:
         pass
 
@@ -150,10 +156,17 @@ class DirectUnit(Unit):
     """A core component called in-process."""
 
     def __init__(self, name: str, kind: str, preset: str, input_names, output_names):
-        self.name, self.kind = name, kind
-        self.component = COMPONENTS[kind](preset)
-        c = self.component
+        self.name, self.kind, self.preset = name, kind, preset
         self.input_names, self.output_names = tuple(input_names), tuple(output_names)
+        self._bind(COMPONENTS[kind](preset))
+
+    def reset(self) -> bool:
+        self._bind(COMPONENTS[self.kind](self.preset))
+        return True
+
+    def _bind(self, component) -> None:
+        self.component = component
+        c = self.component
         ins = {n: a.size for n, a in c.inputs.items()}
         outs = {n: a.size for n, a in c.outputs.items()}
         self.in_slices = _layout(self.input_names, ins)
@@ -302,6 +315,15 @@ class FMUUnit(Unit):
                 inst._check(status, "fmi2DoStep")
             except self._FMUError as exc:
                 raise self._error(exc) from None
+
+    def reset(self) -> bool:
+        if self.instance.dead:
+            return False
+        try:
+            self.instance.reset()
+        except self._FMUError:
+            return False
+        return True
 
     def close(self):
         self.instance.close()

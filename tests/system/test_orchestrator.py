@@ -272,3 +272,44 @@ def test_progress_bar_reports_time_rtf_and_eta(capsys):
     p.close()
     err = capsys.readouterr().err
     assert "t =     0.50 / 1.00 s" in err and "RTF" in err and "ETA" in err
+
+
+_REUSE = r"""
+import json, sys
+import numpy as np
+from orchestrator import scenario as scn, system
+from orchestrator.runner import run
+from orchestrator.fmi import exit_process
+fmu_dir, backend = sys.argv[1], sys.argv[2]
+base = {"preset": "mares", "duration": 0.3, "controller": {"type": "smc"},
+        "outputs": {"interval": 0.001}, "disturbance": {"mode": "filtered"}}
+a = scn.from_dict({**base, "seed": 1, "uncertainty": {"delta_rho": 0.1}})
+b = scn.from_dict({**base, "seed": 2, "uncertainty": {"delta_M": 0.5},
+                   "controller": {"type": "smc", "Kp": 1.0}})
+units = system.make_units(a, system.wire(a), backend, fmu_dir)
+kw = dict(backend=backend, fmu_dir=fmu_dir, progress=False, figures=False, keep_data=True)
+ra1 = run(a, units=units, **kw)
+rb = run(b, units=units, **kw)
+ra2 = run(a, units=units, **kw)
+rb_fresh = run(b, **kw)
+out = {"a": float(np.abs(ra1.data - ra2.data).max()),
+       "b": float(np.abs(rb.data - rb_fresh.data).max()),
+       "ab": float(np.abs(ra1.data - rb.data).max())}
+for u in units.values():
+    u.close()
+print(json.dumps(out))
+exit_process(0)
+"""
+
+
+@pytest.mark.parametrize("backend", ["fmu", "direct"])
+def test_units_are_reset_and_reused_between_runs(backend, fmu_dir):
+    """A campaign worker keeps its instances: after fmi2Reset (or a fresh component) a run
+    with other parameters, then the first run again, give exactly the results of fresh
+    instances (every parameter not set by a scenario is back at its default)."""
+    r = subprocess.run([sys.executable, "-c", _REUSE, str(fmu_dir), backend],
+                       capture_output=True, text=True, cwd=ROOT, timeout=300)
+    assert r.returncode == 0, r.stderr
+    d = json.loads(r.stdout.strip().splitlines()[-1])
+    assert d["a"] == 0.0 and d["b"] == 0.0
+    assert d["ab"] > 1e-3                  # the two cases really differ
