@@ -87,7 +87,11 @@ def _cmd_export_ssp(args: argparse.Namespace) -> int:
               file=sys.stderr)
         return 2
     ensure_fmus(sc, Path(args.fmu_dir), lambda msg: print(msg, file=sys.stderr))
-    path = export_ssp(sc, Path(args.fmu_dir), out)
+    try:
+        path = export_ssp(sc, Path(args.fmu_dir), out)
+    except (FileNotFoundError, ValueError) as exc:
+        print(f"uvms-cosim export-ssp: error: {exc}", file=sys.stderr)
+        return 2
     print(f"wrote {path}")
     return 0
 
@@ -148,6 +152,21 @@ def _print_l1(r: dict, as_json: bool) -> int:
         ]
         print("\n".join(lines))
     return 0 if r["holds"] else 1
+
+
+def _cmd_grid(args: argparse.Namespace) -> int:
+    from . import grid as grid_mod
+    g = grid_mod.load(args.spec)
+    if args.jobs is not None and args.jobs < 1:
+        raise ValueError(f"--jobs = {args.jobs}: must be >= 1")
+    out = Path(args.out) if args.out else Path("results") / g.name
+    rows = grid_mod.run_grid(g, out=out, jobs=args.jobs, force=args.force,
+                             fmu_dir=Path(args.fmu_dir),
+                             log=lambda msg: print(msg, file=sys.stderr))
+    print(grid_mod.markdown(g, rows))
+    print(f"comparison in {out}/comparison.md, .csv and comparison_*.png; runs in "
+          f"{out}/cells/")
+    return 0 if all(r["status"] in ("completed", "failed") for r in rows) else 1
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -218,6 +237,25 @@ def build_parser() -> argparse.ArgumentParser:
                    help="where the FMUs are (built there if missing; default build/fmus)")
     p.add_argument("--force", action="store_true", help="overwrite an existing file")
     p.set_defaults(func=_cmd_export_ssp)
+
+    p = sub.add_parser(
+        "grid", help="run a comparison grid (controllers x conditions x presets) in parallel",
+        description="Run every cell of a grid spec (every controller x every condition x "
+                    "every preset, same references and seeds), each in its own process, "
+                    "then write comparison.csv, comparison.md (the table, also printed) and "
+                    "comparison_*.png. Cells already finished for the same resolved "
+                    "scenario are skipped unless --force. Exit codes: 0 every cell ran "
+                    "(a cell may have failed: see its status), 1 a cell could not run, 2 "
+                    "bad input.")
+    p.add_argument("spec", metavar="SPEC", help="grid spec (.toml), e.g. "
+                   "scenarios/fair_grid.toml")
+    p.add_argument("--out", metavar="DIR", help="output folder (default: results/<name>)")
+    p.add_argument("--jobs", type=int, metavar="N",
+                   help="parallel processes (default: the number of cores)")
+    p.add_argument("--force", action="store_true", help="rerun finished cells too")
+    p.add_argument("--fmu-dir", default="build/fmus", metavar="DIR",
+                   help="where the FMUs are (built there if missing; default build/fmus)")
+    p.set_defaults(func=_cmd_grid)
 
     p = sub.add_parser(
         "l1-check", help="check the L1-norm condition of a scenario's L1 design",

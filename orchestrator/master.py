@@ -6,8 +6,8 @@ per instance step; connections are precomputed (slice -> slice copies between th
 buffers).
 
 Time: the base step h is a whole number of nanoseconds and communication points are
-``t_m = m h_ns / 1e9`` (never accumulated, no drift), with steps of ``rate h`` for an
-instance of rate ``rate``: the same rounding as libcosim (integer nanosecond clock).
+``t_m = m h_ns / 1e9`` (never accumulated, no drift); an instance of rate r steps from t_m
+with the step ``t_{m+r} - t_m``: libcosim's integer nanosecond clock, bit for bit.
 
 Initialisation: instances are initialised with the controller last; before each one
 leaves initialisation mode its connected inputs are set from the instances already
@@ -21,8 +21,9 @@ Coupling within a base step m (at t_m), among the instances due (m divisible by 
   step), steps, and publishes its outputs. With the default order (controller, plant,
   reference, disturbance) the controller samples the plant at t_m and the plant applies
   that command over [t_m, t_{m+1}].
-* Jacobi: every due instance steps from inputs set at t_m; then the outputs are read and
-  the inputs of the instances due next are set (libcosim's fixed-step algorithm).
+* Jacobi: every due instance steps from inputs set at t_m; the outputs of the instances
+  whose step ends at t_{m+1} are read, and the inputs of the instances due next are set
+  (libcosim's fixed-step algorithm: a slower instance publishes when its step is done).
 
 Errors: the first discard, error or fatal status (or a refused direct call) stops the run;
 ``StepError`` names the instance, the time and its logged message. A failed instance is
@@ -122,15 +123,14 @@ class Master:
         gauss_seidel = self.scenario.algorithm == "gauss-seidel"
         order = self.order
         rates = [self.rates[u.name] for u in order]
-        h_of = {r: (r * self.h_ns) / NS for r in set(rates)}
         gather = self._gather
         h_ns = self.h_ns
         single_rate = all(r == 1 for r in rates)
-        h1 = h_of[1] if 1 in h_of else None
         m = self.step_done
         while m < end:
             t = (m * h_ns) / NS
             if single_rate:
+                h1 = ((m + 1) * h_ns) / NS - t     # libcosim's step: t_{m+1} - t_m
                 if gauss_seidel:
                     for u in order:
                         gather(u)
@@ -145,6 +145,7 @@ class Master:
                         gather(u)
             else:
                 due = [(u, r) for u, r in zip(order, rates) if m % r == 0]
+                h_of = {r: ((m + r) * h_ns) / NS - t for _, r in due}
                 if gauss_seidel:
                     for u, r in due:
                         gather(u)
@@ -153,11 +154,13 @@ class Master:
                 else:
                     for u, r in due:
                         u.do_step(t, h_of[r])
-                    for u, _ in due:
+                    # an instance's outputs are published when its step ends (at t_{m+1});
+                    # the instances due next take their inputs then (libcosim's transfer)
+                    done = [u for u, r in zip(order, rates) if (m + 1) % r == 0]
+                    for u in done:
                         u.read_outputs()
-                    for u, r in zip(order, rates):
-                        if (m + 1) % r == 0:
-                            gather(u)
+                    for u in done:
+                        gather(u)
             m += 1
             self.step_done = m
             if observe is not None:

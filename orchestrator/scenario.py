@@ -281,12 +281,21 @@ def _check_by_component(section: str, kind: str, preset: str, spec: InstanceSpec
 
 # ---- loading ------------------------------------------------------------------------------
 def load(path: str | Path) -> Scenario:
-    """Read and validate a scenario file."""
+    """Read and validate a scenario file (TOML; ``.json`` with the same structure)."""
     path = Path(path)
     try:
         text = path.read_text()
     except OSError as exc:
         raise ScenarioError(f"cannot read scenario file {str(path)!r}: {exc.strerror}") from None
+    if path.suffix == ".json":          # a scenario written by a program (grid cells)
+        import json
+        try:
+            data = json.loads(text)
+        except ValueError as exc:
+            raise ScenarioError(f"{path}: not valid JSON: {exc}") from None
+        if not isinstance(data, dict):
+            raise ScenarioError(f"{path}: a JSON object is required")
+        return from_dict(data, name=path.stem, source=str(path))
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:

@@ -82,6 +82,7 @@ class ComponentSlave(Fmi2Slave):
         self._failed: str | None = None
         self._start_time = 0.0
         self._initialized = False
+        self._in_init = self._stale = False
         bundled = _bundled_version(self.resources)
         if bundled is not None and bundled != uvms.__version__:
             # another FMU's core was imported first in this process: refuse to step
@@ -140,7 +141,23 @@ class ComponentSlave(Fmi2Slave):
     def setup_experiment(self, start_time, stop_time=None, tolerance=None):
         self._start_time = float(start_time)
 
+    def enter_initialization_mode(self):
+        self._in_init, self._stale = True, True
+
+    def _refresh_in_init(self) -> None:
+        """In initialisation mode, compute the outputs from the parameters and inputs set so
+        far, so an importer that reads outputs there (libcosim propagates values between
+        FMUs before leaving initialisation mode) sees the initial outputs, not zeros. A
+        failure is left to exit_initialization_mode to report."""
+        self._stale = False
+        if self._failed is None:
+            try:
+                self.component.initialize(self._start_time)
+            except Exception:  # noqa: BLE001 - reported when leaving initialisation mode
+                pass
+
     def exit_initialization_mode(self):
+        self._in_init = False
         if self._failed is not None:
             return True
         try:
@@ -181,12 +198,15 @@ class ComponentSlave(Fmi2Slave):
         return idx
 
     def get_real(self, vrs):
+        if self._in_init and self._stale:
+            self._refresh_in_init()
         idx = self._block_index(vrs, self._block.size)
         if idx is None:                             # parameters (beyond the block)
             return [float(self._getters[vr]()) for vr in vrs]
         return self._block[idx].tolist()
 
     def set_real(self, vrs, values):
+        self._stale = True
         idx = self._block_index(vrs, self._n_in)
         if idx is None:                             # parameters, or a bad reference
             self._set_each(vrs, values)
@@ -194,6 +214,7 @@ class ComponentSlave(Fmi2Slave):
         self._block[idx] = values                   # inputs: one vectorised copy
 
     def set_integer(self, vrs, values):
+        self._stale = True
         self._set_each(vrs, values)
 
     def _set_each(self, vrs, values):

@@ -30,9 +30,14 @@ def main(job_file, out_json, out_npz):
     try:
         for name, path in job["fmus"].items():
             insts[name] = Instance(path, name)
-        for name, inst in insts.items():
+        for name, inst in insts.items():   # like libcosim: all enter initialisation mode
             params = {k: np.asarray(v) for k, v in job.get("params", {}).get(name, {}).items()}
-            inst.initialize(t0, params)
+            inst._check(inst._slave.fmi2SetupExperiment(inst._c, 0, 0.0, t0, 0, 0.0),
+                        "fmi2SetupExperiment")
+            inst._check(inst._slave.fmi2EnterInitializationMode(inst._c),
+                        "fmi2EnterInitializationMode")
+            for k, v in params.items():
+                inst.set(k, v)
         ports = {n: insts[n].port(*sigs) for n, sigs in job["record"].items()}
         in_ports = {}
         for n, sigs in job.get("inputs", {}).items():
@@ -56,6 +61,11 @@ def main(job_file, out_json, out_npz):
                     dst_port.values[:] = src.get_port(src_port)
                     dst.set_port(dst_port)
 
+        for _ in insts:                      # propagate initial outputs, then leave
+            transfer()
+        for inst in insts.values():
+            inst._check(inst._slave.fmi2ExitInitializationMode(inst._c),
+                        "fmi2ExitInitializationMode")
         transfer()
         gauss_seidel = job.get("algorithm", "jacobi") == "gauss-seidel"
         order = job.get("order", list(insts))

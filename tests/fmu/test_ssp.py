@@ -3,7 +3,10 @@ orchestrator's Jacobi master on the same FMUs, and bad input.
 
 libcosim and the orchestrator each run in a fresh subprocess (libcosim in one that never
 imports the orchestrator); processes that load these FMUs end with ``os._exit``
-(orchestrator.fmi.exit_process: an at-exit heap abort is dodged).
+(orchestrator.fmi.exit_process: an at-exit heap abort is dodged). The orchestrator's
+process imports the repository's core before the FMUs, libcosim's uses the copy bundled in
+the FMUs: the comparison needs FMUs built from the current core (the session fixture's;
+beware UVMS_TEST_FMU_DIR pointing at an older build).
 """
 
 import json
@@ -29,10 +32,12 @@ CASES = {
     "jason_puma": {"preset": "jason_puma", "duration": 0.5, "algorithm": "jacobi",
                    "controller": {"type": "l1", "law": "projection"},
                    "disturbance": {"mode": "filtered"}, "plant": {"eta0": JASON_ETA0}},
+    "jason_puma_multirate": {"preset": "jason_puma", "duration": 0.5, "algorithm": "jacobi",
+                             "controller": {"type": "l1", "rate": 2},
+                             "disturbance": {"mode": "filtered", "rate": 5},
+                             "plant": {"eta0": JASON_ETA0, "current": [0.1, 0.05, 0.0]}},
 }
 NDOF = {"mares": 6, "jason_puma": 9}
-
-
 def _ssd(path):
     with zipfile.ZipFile(path) as z:
         return z.namelist(), z.read("SystemStructure.ssd")
@@ -64,6 +69,8 @@ def test_export_writes_the_system(fmu_dir, tmp_path):
     with zipfile.ZipFile(out) as z:                      # the FMUs, byte for byte
         assert z.read("resources/plant.fmu") == (fmu_dir / "jason_puma" / "plant.fmu").read_bytes()
     # libcosim matches literal prefixes and needs version 1.0
+    from fmpy.ssp.ssd import read_ssd                  # valid against the SSP 1.0 schema
+    assert [e.name for e in read_ssd(str(out), validate=True).system.elements] == list(kinds)
     assert raw.lstrip().startswith(b"<?xml")
     assert b"<ssd:SystemStructureDescription" in raw and b'version="1.0"' in raw
     root = ET.fromstring(raw)
@@ -182,38 +189,30 @@ def _run(tmp_path, name, script, *args):
     return np.load(tmp_path / f"{name}.npy")
 
 
-@pytest.mark.parametrize("preset", [
-    "mares",
-    pytest.param("jason_puma", marks=pytest.mark.xfail(strict=True, reason=(
-        "initialisation semantics: libcosim propagates outputs between FMUs while they are "
-        "in initialisation mode, where the slaves' outputs are still zero (they are "
-        "computed in exit_initialization_mode), so the controller's first command comes "
-        "from zero inputs; the orchestrator sets the controller's inputs from the "
-        "initialised plant and reference first. Differs here (reference and arm not at "
-        "zero) by ~3e-7 m in eta after 0.5 s. Remove this mark when the slaves compute "
-        "their outputs in initialisation mode."))),
-])
-def test_libcosim_runs_the_package_like_the_orchestrator(fmu_dir, tmp_path, preset):
-    """libcosim (CosimExecution.from_ssp_file, its fixed-step algorithm: every slave
+@pytest.mark.parametrize("case", ["mares", "jason_puma", "jason_puma_multirate"])
+def test_libcosim_runs_the_package_like_the_orchestrator(fmu_dir, tmp_path, case):
+    """libcosim (CosimExecution.from_ssp_file, its fixed-step algorithm: every due slave
     steps, then values are transferred) and the orchestrator's Jacobi master give the same
     plant trajectory over 0.5 s at 1 ms, to 1e-12 on eta.
 
-    Tolerance: both run the same FMU binaries and bundled core, with the same coupling
-    and the same communication points t_m = m h_ns / 1e9; the one difference is the step
-    size passed to fmi2DoStep, libcosim's t_{m+1} - t_m against the master's constant
-    h_ns / 1e9, a few ulp (~1e-19 s) apart; measured, that gives <= 1.1e-16 on eta. 1e-12
-    leaves room for that round-off to grow and is far below any modelling difference (the
-    initialisation difference above is 3e-7)."""
-    sc = from_dict(CASES[preset], name=f"{preset}_ssp")
-    ssp = export_ssp(sc, fmu_dir, tmp_path / f"{preset}.ssp")
+    Tolerance: both run the same FMU binaries (the orchestrator's process imports the same
+    core first), with the same coupling and communication points t_m = m h_ns / 1e9; the
+    one difference left is the step size passed to fmi2DoStep: libcosim's t_{m+1} - t_m,
+    the master's constant h_ns / 1e9, up to a few ulp (1e-18 s) apart from t_8 on.
+    Measured, that gives 2.2e-16 on eta (0 when the master passes t_{m+1} - t_m too).
+    1e-12 leaves room for that round-off to grow and stays far below any difference in
+    coupling or initialisation (9e-7 and 1.5e-4 above)."""
+    sc = from_dict(CASES[case], name=f"{case}_ssp")
+    preset = sc.preset
+    ssp = export_ssp(sc, fmu_dir, tmp_path / f"{case}.ssp")
     h_ns = round(sc.step * 1e9)
     lc = _run(tmp_path, "libcosim", LIBCOSIM, ssp, NDOF[preset], h_ns, sc.steps(),
               tmp_path / "libcosim.npy")
-    orch = _run(tmp_path, "orchestrator", ORCHESTRATOR, json.dumps(CASES[preset]), fmu_dir,
+    orch = _run(tmp_path, "orchestrator", ORCHESTRATOR, json.dumps(CASES[case]), fmu_dir,
                 tmp_path / "orchestrator.npy")
     assert lc.shape == orch.shape == (sc.steps(), NDOF[preset])
     diff = np.abs(lc - orch).max()
-    print(f"\n[{preset} SSP: libcosim vs orchestrator, jacobi, {sc.steps()} steps] "
+    print(f"\n[{case} SSP: libcosim vs orchestrator, jacobi, {sc.steps()} steps] "
           f"max |eta diff| = {diff:.2e}")
     assert np.abs(orch[-1] - orch[0]).max() > 1e-4            # the plant moved
     np.testing.assert_allclose(lc, orch, rtol=0, atol=1e-12)

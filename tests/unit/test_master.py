@@ -122,8 +122,10 @@ def test_multi_rate_steps_and_sizes():
     ctrl = [e for e in log if e[0] == "step" and e[1] == "controller"]
     plant = [e for e in log if e[0] == "step" and e[1] == "plant"]
     assert [round(e[2], 9) for e in ctrl] == [0.0, 0.005, 0.01, 0.015]
-    assert all(e[3] == 0.005 for e in ctrl)
-    assert len(plant) == 20 and all(e[3] == 0.001 for e in plant)
+    # step sizes are differences of the ns clock, t_{m+r} - t_m (libcosim's), so equal to
+    # r h up to the rounding of the times (1e-18 s here)
+    assert all(abs(e[3] - 0.005) < 1e-15 for e in ctrl)
+    assert len(plant) == 20 and all(abs(e[3] - 0.001) < 1e-15 for e in plant)
 
 
 def test_duration_must_be_whole_number_of_slow_steps():
