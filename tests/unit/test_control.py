@@ -195,3 +195,34 @@ def test_controllers_reject_bad_parameters():
 def test_wrap_is_in_half_open_interval():
     a = wrap_angle(np.array([math.pi, -math.pi, 3 * math.pi, 0.1]))
     np.testing.assert_allclose(a, [math.pi, math.pi, math.pi, 0.1])
+
+
+@pytest.mark.parametrize("preset,scalar", [("mares", 1), ("jason_puma", 0),
+                                           ("jason_puma", 1)])
+def test_compiled_projection_laws_match_the_array_reference(preset, scalar):
+    """The compiled projection substeps (uvms.control.l1._projection_substeps) against the
+    readable array version (_projection_reference), thesis gains (Gamma = 1e4, k = 1000,
+    10 substeps), 300 samples of random inputs: the same arithmetic in the same order,
+    so equal to round-off (measured 0.0; 1e-12 relative allows a different summation
+    order of the scalar omega's regressor)."""
+    from uvms.control import l1
+    c = ControllerL1(preset)
+    c.parameters.update(law=1, gamma=1e4, k=1000.0, substeps=10, scalar_omega=scalar)
+    c.initialize(0.0)
+    p, u, x = c.law_params, c._inputs(), c.state
+    rng = np.random.default_rng(1)
+    n = p.model.ndof
+    for k in range(300):
+        for a in (u.eta, u.eta_dot, u.eta_d, u.eta_d_dot, u.eta_d_ddot):
+            a[:] = 0.05 * rng.standard_normal(n)
+        fast = l1.update(k * 1e-3, x, u, p)
+        xs, u_n = l1.baseline(u, p)
+        ref = l1._projection_reference(
+            l1.L1State(**{f: (v.copy() if isinstance(v, np.ndarray) else v)
+                          for f, v in vars(x).items()}), xs, u_n, p)
+        for f in ("x_hat", "omega_hat", "theta_hat", "sigma_hat", "u_ad"):
+            np.testing.assert_allclose(getattr(fast, f), getattr(ref, f), rtol=1e-12,
+                                       atol=1e-14 * (1 + np.abs(getattr(ref, f)).max()))
+        x = fast
+    assert np.ptp(x.omega_hat) > 0 or scalar    # the estimates moved
+    assert np.abs(x.sigma_hat).max() > 0

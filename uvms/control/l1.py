@@ -38,6 +38,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.linalg import expm
 
+from .._jit import njit
 from ..model import Model
 from .shared import (Command, Inputs, body_command, check_positive_vector, check_sample_time,
                      lyapunov_2x2, project, tracking_error)
@@ -168,6 +169,67 @@ def update(t: float, x: L1State, u: Inputs, p: L1Params) -> L1State:
         F[:, 1] += s.u_ad
         s.x_hat = xs + d["eT"] * x_tilde + (1.0 - d["eT"]) / p.a_s * F
         return s
+    lo, hi = p.omega_bounds
+    s.x_hat = np.ascontiguousarray(s.x_hat)
+    _projection_substeps(s.x_hat, np.ascontiguousarray(xs), s.omega_hat, s.theta_hat,
+                         s.sigma_hat, s.u_ad, np.ascontiguousarray(u_n),
+                         float(np.abs(xs).max()), d["Ad"], d["Bd"], d["Pb"], d["h"],
+                         float(p.gamma), float(p.k), float(lo), float(hi),
+                         float(p.theta_max), float(p.sigma_max), float(p.eps),
+                         bool(p.scalar_omega), int(p.substeps))
+    return s
+
+
+@njit
+def _proj1(theta, y, centre, half_width, eps):
+    """shared.project for one scalar parameter."""
+    dd = theta - centre
+    w2 = half_width * half_width
+    f = ((eps + 1.0) * dd * dd - w2) / (eps * w2)
+    if f > 0.0 and y * dd > 0.0:
+        return y * (1.0 - min(f, 1.0))
+    return y
+
+
+@njit
+def _projection_substeps(x_hat, xs, omega, theta, sigma, u_ad, u_n, norm_x, Ad, Bd, Pb,
+                         h, G, k, lo, hi, theta_max, sigma_max, eps, scalar_omega,
+                         substeps):
+    """The projection laws over one sample: ``substeps`` steps of h, in place on x_hat,
+    omega, theta, sigma, u_ad (compiled: one call instead of ~20 array operations per
+    substep). The same arithmetic as ``_projection_reference`` (a test checks)."""
+    n = x_hat.shape[0]
+    c_w, w_w = 0.5 * (lo + hi), 0.5 * (hi - lo)
+    xPb = np.empty(n)
+    y_w = np.empty(n)
+    for _ in range(substeps):
+        total = 0.0
+        for i in range(n):
+            xPb[i] = (x_hat[i, 0] - xs[i, 0]) * Pb[i, 0] + (x_hat[i, 1] - xs[i, 1]) * Pb[i, 1]
+            y_w[i] = -xPb[i] * (u_n[i] + u_ad[i])
+            total += y_w[i]
+        for i in range(n):
+            yw = total if scalar_omega else y_w[i]
+            om = min(max(omega[i] + h * G * _proj1(omega[i], yw, c_w, w_w, eps), lo), hi)
+            th = min(max(theta[i] + h * G * _proj1(theta[i], -xPb[i] * norm_x, 0.0,
+                                                   theta_max, eps), -theta_max), theta_max)
+            sg = min(max(sigma[i] + h * G * _proj1(sigma[i], -xPb[i], 0.0, sigma_max, eps),
+                         -sigma_max), sigma_max)
+            omega[i], theta[i], sigma[i] = om, th, sg
+            rest = th * norm_x + sg + (om - 1.0) * u_n[i]
+            a = math.exp(-k * om * h)
+            u_ad[i] = a * u_ad[i] + (1.0 - a) * (-rest / om)
+            drive = om * (u_n[i] + u_ad[i]) - u_n[i] + th * norm_x + sg
+            x0 = Ad[i, 0, 0] * x_hat[i, 0] + Ad[i, 0, 1] * x_hat[i, 1] + Bd[i, 0] * drive
+            x1 = Ad[i, 1, 0] * x_hat[i, 0] + Ad[i, 1, 1] * x_hat[i, 1] + Bd[i, 1] * drive
+            x_hat[i, 0], x_hat[i, 1] = x0, x1
+
+
+def _projection_reference(s: "L1State", xs, u_n, p: "L1Params") -> "L1State":
+    """The projection laws written with array operations (readable reference of
+    ``_projection_substeps``; used by the tests)."""
+    d = p.derived
+    Ad, Bd = d["Ad"], d["Bd"]
     G, Pb, h = p.gamma, d["Pb"], d["h"]
     norm_x = float(np.abs(xs).max())
     lo, hi = p.omega_bounds
