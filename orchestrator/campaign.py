@@ -1,0 +1,1319 @@
+"""Robustness campaigns: one base scenario, sampled or gridded factors, every sample a task
+on Dask (a local cluster of worker processes by default, an existing scheduler when given).
+
+Campaign file (TOML)
+    ``name`` (default: the file name), ``description``;
+    ``base = "path/to/scenario.toml"`` (relative to the campaign file) and/or an inline
+    ``[scenario]`` table: the scenario every sample starts from (``[scenario]`` is merged
+    over the base, table by table);
+    ``duration`` (s): replaces the scenario's duration;
+    ``samples`` (int >= 1, default 1): random draws per grid point;
+    ``seed`` (int >= 0, default 0): the campaign seed; the sample list is a function of the
+    file alone (draw d of factor F uses the stream ``(seed, d, crc32(F))``: adding a
+    factor or more samples leaves the other draws unchanged, and every grid point sees the
+    same draws, common random numbers for paired comparisons);
+    ``timeout`` (wall seconds per sample, > 0, optional): a sample still stepping after it
+    is stopped at the next base step and recorded as failed ("timeout ...").
+``[factors]``
+    One entry per scenario key, by dotted path (``uncertainty.delta_rho``,
+    ``plant.drag_scale``, ``plant.current``, ``disturbance.seed``, ``controller.type``,
+    ``controller.Kp``, top-level ``seed`` ...), written as a TOML dotted key or a quoted
+    one. Each is a table with one of:
+    ``uniform = [low, high]``, ``normal = [mean, std]`` (optionally ``clip = [low,
+    high]``), ``integers = [low, high]`` (inclusive), ``choice = [v1, v2, ...]`` (sampled;
+    the bounds may be lists for vector keys: ``plant.current = {uniform = [[0, 0, 0],
+    [0.2, 0.2, 0]]}``) or ``grid = [v1, v2, ...]`` (every value: the campaign is the full
+    product of the grids, times ``samples`` draws of the sampled factors).
+Samples are ``<draw>-<grid point>`` (``0003-02``); every one is validated as a scenario
+before anything runs. The *controller* of a sample is its controller type; its
+*condition* the values of the gridded factors other than ``controller.type`` (``all``
+when there are none): the summary groups by controller x condition.
+
+Outputs (``out``)
+    ``campaign.json`` (the campaign as resolved, versions, status, counts, one entry per
+    session); ``samples.csv`` (the plan); ``runs.csv``, one row appended and flushed as
+    each sample finishes (sample id, factors, key metrics, status, message, wall time,
+    worker); ``metrics.jsonl`` (each sample's full metrics.json, one JSON line);
+    ``summary.csv`` (per controller x condition and metric: count, failures, mean,
+    median, p95, max over the completed samples); ``worst.csv`` (the worst samples per
+    metric, every failed one); ``box_<metric>.png``. Running the same campaign into the
+    same folder resumes: only the samples not in runs.csv run. Results recorded for a
+    different sample definition are never mixed in (``CampaignError``) unless ``force``
+    (the folder's campaign files are deleted and everything runs again).
+
+Execution (spec/FMI.md "Dask with FMU workloads")
+    Worker processes with one thread (the FMUs hold the GIL); a ``WorkerPlugin`` per
+    campaign enables faulthandler, points the worker's temporary files (fmpy's extraction
+    folders) into its local directory, lays out the FMU files (paths on a local cluster;
+    the bytes, shipped inside the plugin, for a remote scheduler) and keeps one set of
+    units per system structure (backend, preset, instance kinds, links), reset and reused
+    across that worker's tasks (``runner.run(units=...)``). A worker killed mid-task is
+    restarted by its nanny and its task rerun elsewhere; a task that kills
+    ``ALLOWED_FAILURES + 1`` workers comes back as ``KilledWorker`` and is recorded as
+    failed. Each result is written when it arrives, then its future is released.
+"""
+
+from __future__ import annotations
+
+import atexit
+import copy
+import csv
+import hashlib
+import io
+import itertools
+import json
+import math
+import os
+import sys
+import time
+import tomllib
+import zlib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from . import scenario as scn
+from .scenario import Scenario, ScenarioError
+
+#: a task that kills this many workers + 1 is given up (KilledWorker; FMI.md: default 3)
+ALLOWED_FAILURES = 1
+DIST_KINDS = ("uniform", "normal", "integers", "choice", "grid")
+TOP_KEYS = {"name", "description", "base", "scenario", "factors", "samples", "seed",
+            "timeout", "duration"}
+#: scenario keys that cannot be factors (the campaign sets duration; names are per sample)
+NOT_FACTORS = {"name", "description", "duration", "connections", "order", "outputs"}
+SECTIONS = {"controller", "nominal", "uncertainty", "plant", "reference", "disturbance"}
+
+RUNS, METRICS_JSONL, CAMPAIGN_JSON = "runs.csv", "metrics.jsonl", "campaign.json"
+SAMPLES_CSV, SUMMARY_CSV, WORST_CSV = "samples.csv", "summary.csv", "worst.csv"
+
+#: runs.csv metric columns: name -> description (unit). Errors after settling_time.
+METRICS = {
+    "rms_position": "RMS of the position error norm after settling (m)",
+    "max_position": "max position error norm after settling (m)",
+    "rms_attitude": "RMS of the attitude error norm after settling (rad)",
+    "max_attitude": "max attitude error norm after settling (rad)",
+    "rms_joints": "RMS of the joint error norm after settling (rad)",
+    "max_joints": "max joint error norm after settling (rad)",
+    "effort": "sum over channels of sum tau^2 h (N^2 s, (N m)^2 s)",
+    "peak_tau": "max |tau| over channels (N or N m)",
+    "saturated": "fraction of steps saturated, worst channel",
+    "chattering": "total variation of tau per second, worst channel (N/s or N m/s)",
+    "x_tilde_inf": "L1 only: max ||x_hat - x||_inf",
+    "sim_time": "simulated time reached (s)",
+    "rtf": "real-time factor of the stepping loop",
+    "wall_time": "wall seconds of the task (set-up included)",
+}
+#: the metrics summarised and plotted (the rest are bookkeeping)
+SUMMARY_METRICS = ("rms_position", "max_position", "rms_attitude", "max_attitude",
+                   "rms_joints", "max_joints", "effort", "peak_tau", "saturated",
+                   "chattering", "x_tilde_inf", "rtf")
+#: the ones where larger is worse, listed in worst.csv
+WORST_METRICS = ("rms_position", "max_position", "rms_attitude", "max_attitude",
+                 "rms_joints", "max_joints", "peak_tau", "saturated", "chattering")
+WORST_COUNT = 3
+
+
+class CampaignError(ScenarioError):
+    """A campaign file is invalid, or the output folder holds results of a different
+    campaign: the message names the key path (or the sample), the value, what is allowed.
+    A ValueError: the CLI exits with code 2."""
+
+
+class CampaignRunError(RuntimeError):
+    """The campaign could not run (scheduler unreachable, workers missing the package)."""
+
+
+# ---- the campaign file ---------------------------------------------------------------------
+@dataclass(frozen=True)
+class Factor:
+    path: str
+    """Scenario key, dotted (``uncertainty.delta_rho``)."""
+    kind: str
+    """One of DIST_KINDS."""
+    args: tuple
+    """uniform/normal/integers: (a, b); choice/grid: the values."""
+    clip: tuple | None = None
+    """normal only: (low, high)."""
+
+    @property
+    def gridded(self) -> bool:
+        return self.kind == "grid"
+
+    def draw(self, rng: np.random.Generator):
+        """One sampled value (plain Python: float, int, list or a choice's value)."""
+        if self.kind == "choice":
+            return copy.deepcopy(self.args[int(rng.integers(len(self.args)))])
+        if self.kind == "integers":
+            return int(rng.integers(self.args[0], self.args[1], endpoint=True))
+        a, b = (np.asarray(x, dtype=float) for x in self.args)
+        x = rng.uniform(a, b) if self.kind == "uniform" else rng.normal(a, b)
+        if self.clip is not None:
+            x = np.clip(x, self.clip[0], self.clip[1])
+        return x.tolist() if np.ndim(x) else float(x)
+
+    def spec(self) -> dict:
+        d = {self.kind: list(self.args)}
+        if self.clip is not None:
+            d["clip"] = list(self.clip)
+        return d
+
+
+@dataclass(frozen=True)
+class Sample:
+    id: str
+    """``<draw>-<grid point>``, e.g. ``0003-02``."""
+    draw: int
+    grid_point: int
+    factors: dict
+    """Factor path -> value of this sample."""
+    scenario: Scenario
+    controller: str
+    condition: str
+    hash: str
+    """Of the resolved scenario (name excluded) and the timeout: identifies the sample in
+    runs.csv across sessions."""
+
+
+@dataclass(frozen=True)
+class Campaign:
+    name: str
+    description: str
+    source: str
+    base: str | None
+    scenario: dict
+    """The scenario every sample starts from (base merged with [scenario])."""
+    factors: tuple
+    samples: int
+    seed: int
+    timeout: float | None
+    duration: float | None
+    plan: tuple
+    """Every Sample, in running order (draw-major: early results cover every grid point)."""
+    grid_points: int
+    resolved: dict = field(default_factory=dict)
+
+    @property
+    def factor_paths(self) -> list[str]:
+        return [f.path for f in self.factors]
+
+    def sample(self, sample_id: str) -> Sample:
+        for s in self.plan:
+            if s.id == sample_id:
+                return s
+        raise KeyError(sample_id)
+
+
+def _where(path: str) -> str:
+    return f"campaign key {path}"
+
+
+def _num(path: str, v, *, integer: bool = False):
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise CampaignError(f"{_where(path)} = {v!r}: {'an integer' if integer else 'a number'}"
+                            " is required")
+    if integer:
+        if isinstance(v, float) and not v.is_integer():
+            raise CampaignError(f"{_where(path)} = {v!r}: an integer is required")
+        return int(v)
+    if not math.isfinite(v):
+        raise CampaignError(f"{_where(path)} = {v!r}: a finite number is required")
+    return float(v)
+
+
+def _bound(path: str, v):
+    """A number or a list of numbers (vector keys)."""
+    if isinstance(v, list):
+        if not v:
+            raise CampaignError(f"{_where(path)} = []: a number or a non-empty list of numbers")
+        return [_num(f"{path}[{i + 1}]", x) for i, x in enumerate(v)]
+    return _num(path, v)
+
+
+def _pair(path: str, v, what: str) -> tuple:
+    if not isinstance(v, list) or len(v) != 2:
+        raise CampaignError(f"{_where(path)} = {v!r}: a list of two values [{what}] is "
+                            "required")
+    a, b = _bound(f"{path}[1]", v[0]), _bound(f"{path}[2]", v[1])
+    la = len(a) if isinstance(a, list) else None
+    lb = len(b) if isinstance(b, list) else None
+    if la is not None and lb is not None and la != lb:
+        raise CampaignError(f"{_where(path)} = {v!r}: both bounds must have the same length "
+                            f"({la} and {lb} values)")
+    return a, b
+
+
+def _factor(path: str, spec: dict) -> Factor:
+    where = f"factors.{path}"
+    kinds = [k for k in spec if k in DIST_KINDS]
+    extra = [k for k in spec if k not in DIST_KINDS and k != "clip"]
+    if len(kinds) != 1 or extra:
+        raise CampaignError(f"{_where(where)} = {spec!r}: a factor is a table with exactly one "
+                            "of " + ", ".join(DIST_KINDS) + " (and clip = [low, high] with "
+                            "normal), e.g. {uniform = [0.0, 0.25]}")
+    kind = kinds[0]
+    if "clip" in spec and kind != "normal":
+        raise CampaignError(f"{_where(where + '.clip')}: clip is allowed with normal only")
+    parts = path.split(".")
+    top = parts[0]
+    if top in NOT_FACTORS or top not in scn.TOP_KEYS:
+        allowed = sorted((scn.TOP_KEYS - NOT_FACTORS))
+        raise CampaignError(f"{_where(where)}: {top!r} is not a scenario key that a factor "
+                            "can vary; allowed: " + ", ".join(allowed)
+                            + (" (the campaign's own duration key sets the duration)"
+                               if top == "duration" else ""))
+    if (top in SECTIONS) != (len(parts) == 2) or len(parts) > 2 or not all(parts):
+        raise CampaignError(f"{_where(where)}: a factor names one scenario key: "
+                            "'<section>.<key>' (sections " + ", ".join(sorted(SECTIONS))
+                            + ") or a top-level key (seed, settling_time, ...)")
+    v = spec[kind]
+    p = f"{where}.{kind}"
+    if kind in ("choice", "grid"):
+        if not isinstance(v, list) or not v:
+            raise CampaignError(f"{_where(p)} = {v!r}: a non-empty list of values is required")
+        return Factor(path, kind, tuple(v))
+    if kind == "integers":
+        if not isinstance(v, list) or len(v) != 2:
+            raise CampaignError(f"{_where(p)} = {v!r}: [low, high] (integers, inclusive) is "
+                                "required")
+        a, b = _num(f"{p}[1]", v[0], integer=True), _num(f"{p}[2]", v[1], integer=True)
+        if a > b:
+            raise CampaignError(f"{_where(p)} = {v!r}: low must be <= high")
+        return Factor(path, kind, (a, b))
+    a, b = _pair(p, v, "low, high" if kind == "uniform" else "mean, std")
+    if kind == "uniform" and np.any(np.asarray(a) > np.asarray(b)):
+        raise CampaignError(f"{_where(p)} = {v!r}: low must be <= high")
+    if kind == "normal" and np.any(np.asarray(b) < 0):
+        raise CampaignError(f"{_where(p)} = {v!r}: std must be >= 0")
+    clip = None
+    if "clip" in spec:
+        clip = _pair(f"{where}.clip", spec["clip"], "low, high")
+        if np.any(np.asarray(clip[0]) > np.asarray(clip[1])):
+            raise CampaignError(f"{_where(where + '.clip')} = {spec['clip']!r}: low must be "
+                                "<= high")
+    return Factor(path, kind, (a, b), clip)
+
+
+def _flatten_factors(table, prefix: str = "") -> list[Factor]:
+    out = []
+    for k, v in table.items():
+        path = f"{prefix}.{k}" if prefix else k
+        if not isinstance(v, dict):
+            raise CampaignError(f"{_where('factors.' + path)} = {v!r}: a factor is a table, "
+                                "e.g. {uniform = [0.0, 0.25]} or {grid = ['fbl', 'smc']}")
+        if any(kind in v for kind in DIST_KINDS):
+            out.append(_factor(path, v))
+        elif not v:
+            raise CampaignError(f"{_where('factors.' + path)} is an empty table")
+        else:
+            out += _flatten_factors(v, path)
+    return out
+
+
+def _merge(base: dict, over: dict) -> dict:
+    """``over`` merged into a copy of ``base``: tables recursively, other values replaced."""
+    out = copy.deepcopy(base)
+    for k, v in over.items():
+        if isinstance(v, dict) and isinstance(out.get(k), dict):
+            out[k] = _merge(out[k], v)
+        else:
+            out[k] = copy.deepcopy(v)
+    return out
+
+
+def _set_path(d: dict, path: str, value) -> None:
+    parts = path.split(".")
+    for p in parts[:-1]:
+        nxt = d.setdefault(p, {})
+        if not isinstance(nxt, dict):
+            raise CampaignError(f"factor {path}: scenario key {p} is {nxt!r}, not a table")
+        d = nxt
+    d[parts[-1]] = copy.deepcopy(value)
+
+
+def fmt(v) -> str:
+    """A factor value as written in the CSV files and condition labels (exact: floats as
+    their shortest round-trip repr, lists as JSON)."""
+    if isinstance(v, str):
+        return v
+    if isinstance(v, (list, tuple, dict)):
+        return json.dumps(v)
+    return repr(v)
+
+
+def _hash(resolved: dict, timeout: float | None) -> str:
+    d = {k: v for k, v in resolved.items() if k not in ("name", "description")}
+    text = json.dumps({"scenario": d, "timeout": timeout}, sort_keys=True, default=str)
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def load(path: str | Path) -> Campaign:
+    """Read and validate a campaign file (and its base scenario); expand and validate every
+    sample. Raises CampaignError (a ValueError) naming the key path or the sample."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise CampaignError(f"cannot read campaign file {str(path)!r}: {exc.strerror}") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise CampaignError(f"{path}: not valid TOML: {exc}") from None
+    return from_dict(data, name=path.stem, source=str(path), root=path.parent)
+
+
+def from_dict(data: dict, *, name: str = "campaign", source: str = "",
+              root: str | Path = ".") -> Campaign:
+    """Validate a campaign given as a (TOML-like) dict; ``root``: the folder ``base`` is
+    relative to."""
+    for k in data:
+        if k not in TOP_KEYS:
+            raise CampaignError(f"unknown {_where(k)}; allowed keys: "
+                                + ", ".join(sorted(TOP_KEYS)))
+    name = data.get("name", name)
+    description = data.get("description", "")
+    for key, v in (("name", name), ("description", description)):
+        if not isinstance(v, str):
+            raise CampaignError(f"{_where(key)} = {v!r}: a string is required")
+    base_path, scenario = data.get("base"), {}
+    if base_path is not None:
+        if not isinstance(base_path, str):
+            raise CampaignError(f"{_where('base')} = {base_path!r}: a path (string) to a "
+                                "scenario file, relative to the campaign file")
+        full = Path(root) / base_path
+        try:
+            scenario = tomllib.loads(full.read_text())
+        except OSError as exc:
+            raise CampaignError(f"{_where('base')} = {base_path!r}: cannot read {full}: "
+                                f"{exc.strerror}") from None
+        except tomllib.TOMLDecodeError as exc:
+            raise CampaignError(f"{_where('base')} = {base_path!r}: {full} is not valid TOML: "
+                                f"{exc}") from None
+    inline = data.get("scenario", {})
+    if not isinstance(inline, dict):
+        raise CampaignError(f"{_where('scenario')} = {inline!r}: a table ([scenario]) is "
+                            "required")
+    if base_path is None and not inline:
+        raise CampaignError("missing campaign key base (a scenario file) or [scenario] (an "
+                            "inline scenario): the samples need a scenario to start from")
+    scenario = _merge(scenario, inline)
+    duration = data.get("duration")
+    if duration is not None:
+        duration = _num("duration", duration)
+        if not duration > 0:
+            raise CampaignError(f"{_where('duration')} = {duration!r}: must be > 0 (s)")
+        scenario["duration"] = duration
+    samples = _num("samples", data.get("samples", 1), integer=True)
+    if samples < 1:
+        raise CampaignError(f"{_where('samples')} = {samples!r}: must be >= 1")
+    seed = _num("seed", data.get("seed", 0), integer=True)
+    if seed < 0:
+        raise CampaignError(f"{_where('seed')} = {seed!r}: must be >= 0")
+    timeout = data.get("timeout")
+    if timeout is not None:
+        timeout = _num("timeout", timeout)
+        if not timeout > 0:
+            raise CampaignError(f"{_where('timeout')} = {timeout!r}: must be > 0 (wall "
+                                "seconds per sample)")
+    ftable = data.get("factors", {})
+    if not isinstance(ftable, dict):
+        raise CampaignError(f"{_where('factors')} = {ftable!r}: a table ([factors]) is "
+                            "required")
+    factors = _flatten_factors(ftable)
+    seen = set()
+    for f in factors:
+        if f.path in seen:
+            raise CampaignError(f"{_where('factors.' + f.path)} is given twice")
+        seen.add(f.path)
+
+    grid = [f for f in factors if f.gridded]
+    sampled = [f for f in factors if not f.gridded]
+    points = list(itertools.product(*[f.args for f in grid]))
+    plan = []
+    for d in range(samples):
+        draws = {f.path: f.draw(np.random.default_rng([seed, d, zlib.crc32(f.path.encode())]))
+                 for f in sampled}
+        for g, point in enumerate(points):
+            values = {f.path: copy.deepcopy(v) for f, v in zip(grid, point)}
+            values.update(draws)
+            values = {f.path: values[f.path] for f in factors}      # declaration order
+            sid = f"{d:04d}-{g:02d}"
+            data_s = copy.deepcopy(scenario)
+            for p, v in values.items():
+                _set_path(data_s, p, v)
+            desc = ", ".join(f"{p} = {fmt(v)}" for p, v in values.items())
+            try:
+                sc = scn.from_dict(data_s, name=f"{name}-{sid}", source=source)
+            except ScenarioError as exc:
+                raise CampaignError(f"campaign {name}: sample {sid}"
+                                    + (f" ({desc})" if desc else "")
+                                    + f" is not a valid scenario: {exc}") from None
+            if sc.settling_time >= sc.duration:
+                raise CampaignError(
+                    f"campaign {name}: sample {sid}: scenario key settling_time = "
+                    f"{sc.settling_time:g} s >= duration = {sc.duration:g} s: the errors "
+                    "after settling (the campaign's metrics) would be empty; set "
+                    "settling_time (in [scenario]) below the duration")
+            cond = ", ".join(f"{f.path}={fmt(values[f.path])}" for f in grid
+                             if f.path != "controller.type") or "all"
+            plan.append(Sample(sid, d, g, values, sc, sc.controller_law, cond,
+                               _hash(sc.resolved, timeout)))
+    resolved = {"name": name, "description": description, "source": source,
+                "base": base_path, "samples": samples, "seed": seed, "timeout": timeout,
+                "duration": duration,
+                "factors": {f.path: f.spec() for f in factors},
+                "scenario": scenario, "grid_points": len(points), "planned": len(plan),
+                "fingerprint": hashlib.sha256("".join(s.id + s.hash for s in plan)
+                                              .encode()).hexdigest()[:16]}
+    return Campaign(name, description, source, base_path, scenario, tuple(factors),
+                    samples, seed, timeout, duration, tuple(plan), len(points), resolved)
+
+
+# ---- worker side ---------------------------------------------------------------------------
+_EXIT_HOOKED = False
+
+
+def _exit_without_native_teardown() -> None:
+    """Last atexit hook of a worker process that ran FMUs: fmi.exit_process (see there:
+    an intermittent native abort in _dl_fini after everything was written)."""
+    import logging
+    logging.shutdown()
+    from .fmi import exit_process
+    exit_process(0)
+
+
+class _WorkerState:
+    """What a worker keeps between the tasks of one campaign."""
+
+    def __init__(self, fmu_dir: str | None):
+        self.fmu_dir = fmu_dir
+        self.units: dict = {}
+
+    def close(self) -> None:
+        for units in self.units.values():
+            for u in units.values():
+                try:
+                    u.close()
+                except Exception:  # noqa: BLE001 - free the others
+                    pass
+        self.units.clear()
+
+
+try:
+    from distributed.diagnostics.plugin import WorkerPlugin as _WorkerPluginBase
+except ImportError:          # distributed is a dependency; this keeps load() importable
+    _WorkerPluginBase = object
+
+
+class CampaignPlugin(_WorkerPluginBase):
+    """Per-worker set-up of a campaign (registered once, run on every worker, also on
+    workers that join or are restarted later).
+
+    ``fmu_dir``: the FMU folder as the workers see it (a local cluster), or ``fmu_files``:
+    {``<preset>/<kind>.fmu``: bytes}, written once per worker process into a folder named
+    by their hash under the worker's local directory (a remote cluster)."""
+
+    idempotent = False
+
+    def __init__(self, name: str, *, fmu_dir: str | None = None,
+                 fmu_files: dict | None = None):
+        self.name = name
+        self.fmu_dir = fmu_dir
+        self.fmu_files = fmu_files
+        self.state = None
+
+    def setup(self, worker):
+        global _EXIT_HOOKED
+        import faulthandler
+        import tempfile
+        faulthandler.enable(all_threads=True)       # a segfault leaves a trace on stderr
+        local = Path(worker.local_directory)
+        # fmpy extracts every FMU into a new temporary folder and never deletes it after
+        # a kill: inside the worker's directory, dask removes it with the worker
+        tempfile.tempdir = str(local)
+        fmu_dir = self.fmu_dir
+        if self.fmu_files:
+            digest = hashlib.sha256()
+            for k in sorted(self.fmu_files):
+                digest.update(k.encode())
+                digest.update(self.fmu_files[k])
+            # one folder per content, per process: the extraction of an FMU path is cached
+            # for the process's life (orchestrator.fmi), so it must stay the same path
+            folder = local / f"uvms-fmus-{digest.hexdigest()[:12]}"
+            for k, data in self.fmu_files.items():
+                p = folder / k
+                if not p.is_file():
+                    p.parent.mkdir(parents=True, exist_ok=True)
+                    tmp = p.with_suffix(".tmp")
+                    tmp.write_bytes(data)
+                    os.replace(tmp, p)
+            fmu_dir = str(folder)
+        self.state = _WorkerState(fmu_dir)
+        if not _EXIT_HOOKED:
+            atexit.register(_exit_without_native_teardown)
+            _EXIT_HOOKED = True
+
+    def teardown(self, worker):
+        if self.state is not None:
+            self.state.close()
+            self.state = None
+
+
+class _TimedUnit:
+    """A unit that refuses its next step once the sample's wall-clock deadline has passed
+    (a StepError: the master stops there and the runner records what was computed). The
+    wrapped instance is never interrupted inside a call, so it stays reusable."""
+
+    def __init__(self, unit, deadline: float, timeout: float):
+        self.unit, self.deadline, self.timeout = unit, deadline, timeout
+        self.name = unit.name
+        self.input_names, self.output_names = unit.input_names, unit.output_names
+        self.fired = False
+
+    # the buffers are re-made by some backends' reset(): always read them from the unit
+    inputs = property(lambda self: self.unit.inputs)
+    outputs = property(lambda self: self.unit.outputs)
+    in_slices = property(lambda self: self.unit.in_slices)
+    out_slices = property(lambda self: self.unit.out_slices)
+
+    def initialize(self, t0, parameters, inputs, before_exit=None):
+        self.unit.initialize(t0, parameters, inputs,
+                             None if before_exit is None else lambda u: before_exit(self))
+
+    def write_inputs(self):
+        self.unit.write_inputs()
+
+    def read_outputs(self):
+        return self.unit.read_outputs()
+
+    def do_step(self, t, h):
+        if time.monotonic() > self.deadline:
+            from .system import StepError
+            self.fired = True
+            raise StepError(self.name, t, f"timeout: still running after {self.timeout:g} s "
+                                          "of wall time")
+        self.unit.do_step(t, h)
+
+    def reset(self):
+        return self.unit.reset()
+
+    def close(self):
+        self.unit.close()
+
+    def messages(self):
+        return self.unit.messages()
+
+
+def key_metrics(metrics: dict) -> dict:
+    """The runs.csv metric columns from a run's metrics.json content (NaN when absent)."""
+    nan = math.nan
+    out = dict.fromkeys(METRICS, nan)
+    if not metrics.get("simulated_time"):
+        return out
+    err = metrics["error"]["after_settling"]
+    if err["samples"]:
+        for g, v in err["grouped"].items():
+            out[f"rms_{g}"], out[f"max_{g}"] = v["rms"], v["max_abs"]
+    c = metrics["command"]
+    out.update(effort=float(sum(c["effort"])), peak_tau=float(max(c["peak"])),
+               saturated=float(max(c["saturated_fraction"])),
+               chattering=float(max(c["tv_per_s"])),
+               sim_time=metrics["simulated_time"])
+    if "l1" in metrics:
+        out["x_tilde_inf"] = metrics["l1"]["x_tilde_inf"]
+    return out
+
+
+def run_sample(task: dict) -> dict:
+    """The Dask task: run one sample on this worker, reusing its units. Never raises for a
+    failed run (the outcome is in the returned row)."""
+    from . import runner, system
+    t0 = time.perf_counter()
+    state = None
+    where = f"pid {os.getpid()}"
+    try:
+        from distributed import get_worker
+        worker = get_worker()
+        plugin = worker.plugins.get(task["plugin"])
+        state = plugin.state if plugin is not None else None
+        where = f"{worker.address} (pid {os.getpid()})"
+    except (ImportError, ValueError):       # not in a Dask worker: serial use
+        pass
+    if state is None:
+        state = _LOCAL.setdefault(task["fmu_dir"], _WorkerState(task["fmu_dir"]))
+    sc: Scenario = task["scenario"]
+    backend, timeout = task["backend"], task["timeout"]
+    links = system.wire(sc)
+    key = (backend, sc.preset, tuple((i.name, i.kind) for i in sc.instances), links)
+    row = {"status": "failed", "message": None, "metrics": {}, "rtf": math.nan,
+           "worker": where}
+    try:
+        units = state.units.get(key)
+        if units is None:
+            units = system.make_units(sc, links, backend, state.fmu_dir)
+            state.units[key] = units
+        run_units = units
+        if timeout is not None:
+            deadline = time.monotonic() + timeout - (time.perf_counter() - t0)
+            run_units = {n: _TimedUnit(u, deadline, timeout) for n, u in units.items()}
+        res = runner.run(sc, backend=backend, fmu_dir=state.fmu_dir, progress=False,
+                         figures=False, units=run_units, log=lambda msg: None)
+        if run_units is not units:          # a unit that could not be reset was replaced
+            for n, u in run_units.items():
+                units[n] = u.unit if isinstance(u, _TimedUnit) else u
+        fired = any(isinstance(u, _TimedUnit) and u.fired for u in run_units.values())
+        row.update(status="completed" if res.status == "completed" else "failed",
+                   message=res.message, metrics=res.metrics, rtf=res.rtf)
+        if fired:
+            row["message"] = (f"timeout: stopped after {timeout:g} s of wall time at t = "
+                              f"{res.sim_time:.6g} s of {sc.duration:g} s")
+        elif res.status == "interrupted":
+            row["message"] = f"interrupted: {res.message}"
+    except Exception as exc:  # noqa: BLE001 - an instance that cannot start: a failed sample
+        row["message"] = f"{type(exc).__name__}: {exc}"
+        dead = state.units.pop(key, None)
+        for u in (dead or {}).values():
+            try:
+                u.close()
+            except Exception:  # noqa: BLE001
+                pass
+    row["wall_time"] = time.perf_counter() - t0
+    return row
+
+
+_LOCAL: dict = {}
+
+
+def _probe() -> dict:
+    """Run on the scheduler and on each worker: can they import this package, which
+    versions do they have."""
+    from .runner import versions
+    import distributed
+    return {**versions(), "distributed": distributed.__version__,
+            "python_executable": sys.executable}
+
+
+# ---- the output folder ---------------------------------------------------------------------
+def _columns(campaign: Campaign) -> list[str]:
+    return (["sample_id", "draw", "grid_point", "controller", "condition"]
+            + campaign.factor_paths + ["status"] + list(METRICS)
+            + ["worker", "message", "sample_hash"])
+
+
+def _cell(v) -> str:
+    if v is None:
+        return ""
+    if isinstance(v, float):
+        return "" if math.isnan(v) else f"{v:.12g}"
+    return str(v)
+
+
+def _repair_tail(path: Path) -> bool:
+    """Drop an incomplete last line (a process killed mid-write). True if one was dropped."""
+    if not path.is_file():
+        return False
+    data = path.read_bytes()
+    if not data or data.endswith(b"\n"):
+        return False
+    with open(path, "r+b") as fh:
+        fh.truncate(data.rfind(b"\n") + 1)
+    return True
+
+
+def read_runs(path: str | Path) -> list[dict]:
+    """The rows of a runs.csv (strings; an incomplete last line is ignored)."""
+    path = Path(path)
+    if not path.is_file():
+        return []
+    text = path.read_text()
+    if text and not text.endswith("\n"):
+        text = text[:text.rfind("\n") + 1]
+    return list(csv.DictReader(io.StringIO(text)))
+
+
+class _Appender:
+    """runs.csv and metrics.jsonl, appended row by row, flushed and fsynced."""
+
+    def __init__(self, out: Path, columns: list[str]):
+        self.columns = columns
+        new = not (out / RUNS).is_file() or (out / RUNS).stat().st_size == 0
+        self.csv_fh = open(out / RUNS, "a", newline="")
+        self.writer = csv.writer(self.csv_fh)
+        if new:
+            self.writer.writerow(columns)
+            self._sync(self.csv_fh)
+        self.jsonl = open(out / METRICS_JSONL, "a")
+
+    @staticmethod
+    def _sync(fh):
+        fh.flush()
+        os.fsync(fh.fileno())
+
+    def add(self, row: dict, metrics: dict) -> None:
+        # metrics first: runs.csv is the record (a metrics line without its row is dropped
+        # on resume; a row is never without its metrics line)
+        self.jsonl.write(json.dumps({"sample_id": row["sample_id"], "metrics": metrics})
+                         + "\n")
+        self._sync(self.jsonl)
+        self.writer.writerow([_cell(row.get(c)) for c in self.columns])
+        self._sync(self.csv_fh)
+
+    def close(self):
+        self.csv_fh.close()
+        self.jsonl.close()
+
+
+def _filter_jsonl(out: Path, keep: set) -> None:
+    """Keep one metrics line per recorded sample (drop orphans of a killed session)."""
+    from .results import atomic_write
+    path = out / METRICS_JSONL
+    if not path.is_file():
+        return
+    lines, seen = [], set()
+    for line in path.read_text().splitlines():
+        try:
+            sid = json.loads(line)["sample_id"]
+        except (ValueError, KeyError, TypeError):
+            continue                                  # an incomplete line
+        if sid in keep and sid not in seen:
+            seen.add(sid)
+            lines.append(line)
+
+    def w(tmp):
+        with open(tmp, "w") as fh:
+            fh.write("".join(x + "\n" for x in lines))
+    atomic_write(path, w)
+
+
+def _rewrite_runs(out: Path, columns: list[str], rows: list[dict]) -> None:
+    from .results import atomic_write
+
+    def w(tmp):
+        with open(tmp, "w", newline="") as fh:
+            wr = csv.writer(fh)
+            wr.writerow(columns)
+            for r in rows:
+                wr.writerow([r.get(c, "") for c in columns])
+    atomic_write(out / RUNS, w)
+
+
+_OWN_FILES = (RUNS, METRICS_JSONL, CAMPAIGN_JSON, SAMPLES_CSV, SUMMARY_CSV, WORST_CSV)
+
+
+def _prepare(campaign: Campaign, out: Path, backend: str, force: bool, retry_failed: bool,
+             log) -> list[dict]:
+    """Check the folder against the campaign; returns the rows already recorded."""
+    if out.exists() and not out.is_dir():
+        raise CampaignError(f"output {out} exists and is not a folder")
+    out.mkdir(parents=True, exist_ok=True)
+    columns = _columns(campaign)
+    if force:
+        for f in _OWN_FILES:
+            (out / f).unlink(missing_ok=True)
+        for f in out.glob("box_*.png"):
+            f.unlink()
+        return []
+    meta_path = out / CAMPAIGN_JSON
+    if not meta_path.is_file():
+        if any(out.iterdir()):
+            raise CampaignError(f"output folder {out} is not empty and holds no "
+                                f"{CAMPAIGN_JSON}: choose another --out (or --force to "
+                                "start a campaign there)")
+        return []
+    try:
+        meta = json.loads(meta_path.read_text())
+    except ValueError:
+        meta = {}
+    if meta.get("backend") not in (None, backend):
+        raise CampaignError(f"{out} holds results of the {meta['backend']!r} backend; this "
+                            f"run uses {backend!r}: choose another --out, the same "
+                            "--backend, or --force to discard them")
+    if _repair_tail(out / RUNS):
+        log(f"{out / RUNS}: dropped an incomplete last line (a process was killed while "
+            "writing it); that sample runs again")
+    _repair_tail(out / METRICS_JSONL)
+    if (out / RUNS).is_file():
+        with open(out / RUNS, newline="") as fh:
+            header = next(csv.reader(fh), None)
+        if header is not None and header != columns:
+            raise CampaignError(
+                f"{out / RUNS} has other columns than this campaign's (its factors "
+                f"changed; now {', '.join(campaign.factor_paths) or 'none'}): results are "
+                "not mixed: choose another --out or --force to discard them")
+    rows = read_runs(out / RUNS)
+    plan = {s.id: s for s in campaign.plan}
+    seen = set()
+    for r in rows:
+        sid = r["sample_id"]
+        if sid not in plan:
+            raise CampaignError(
+                f"{out} holds sample {sid}, which is not in campaign {campaign.name} any "
+                f"more (it has {len(plan)} samples): the campaign file changed; results "
+                "are not mixed: choose another --out or --force to discard them")
+        if r["sample_hash"] != plan[sid].hash:
+            raise CampaignError(
+                f"{out} holds sample {sid} run with another definition (hash "
+                f"{r['sample_hash']}, now {plan[sid].hash}): the campaign file, its base "
+                "scenario or the timeout changed since; results are not mixed: choose "
+                "another --out or --force to discard them")
+        if sid in seen:
+            raise CampaignError(f"{out / RUNS} records sample {sid} twice")
+        seen.add(sid)
+    if retry_failed:
+        failed = [r for r in rows if r["status"] != "completed"]
+        if failed:
+            rows = [r for r in rows if r["status"] == "completed"]
+            _rewrite_runs(out, columns, rows)
+            log(f"retrying {len(failed)} failed samples")
+    _filter_jsonl(out, {r["sample_id"] for r in rows})
+    return rows
+
+
+def _write_samples_csv(campaign: Campaign, out: Path) -> None:
+    from .results import atomic_write
+
+    def w(tmp):
+        with open(tmp, "w", newline="") as fh:
+            wr = csv.writer(fh)
+            wr.writerow(["sample_id", "draw", "grid_point", "controller", "condition"]
+                        + campaign.factor_paths + ["sample_hash"])
+            for s in campaign.plan:
+                wr.writerow([s.id, s.draw, s.grid_point, s.controller, s.condition]
+                            + [fmt(s.factors[p]) for p in campaign.factor_paths] + [s.hash])
+    atomic_write(out / SAMPLES_CSV, w)
+
+
+def _counts(campaign: Campaign, rows: list[dict]) -> dict:
+    done = {r["sample_id"]: r["status"] for r in rows}
+    completed = sum(1 for s in done.values() if s == "completed")
+    return {"planned": len(campaign.plan), "recorded": len(done), "completed": completed,
+            "failed": len(done) - completed, "missing": len(campaign.plan) - len(done)}
+
+
+# ---- running --------------------------------------------------------------------------------
+class _Bar:
+    """One line on stderr: samples recorded / planned, failures, ETA; silent when stderr is
+    not a terminal."""
+
+    def __init__(self, total: int, already: int, enabled: bool | None):
+        self.total, self.already = total, already
+        self.enabled = sys.stderr.isatty() if enabled is None else enabled
+        self.t0 = time.perf_counter()
+
+    def update(self, done: int, failed: int) -> None:
+        if not self.enabled:
+            return
+        elapsed = time.perf_counter() - self.t0
+        now = done - self.already
+        left = self.total - done
+        eta = f"{elapsed / now * left:5.0f} s" if now else "    ?"
+        frac = done / self.total if self.total else 1.0
+        sys.stderr.write(f"\r[{'#' * int(30 * frac):<30}] {done}/{self.total} samples, "
+                         f"{failed} failed, {elapsed:5.0f} s, ETA {eta} ")
+        sys.stderr.flush()
+
+    def close(self) -> None:
+        if self.enabled:
+            sys.stderr.write("\n")
+            sys.stderr.flush()
+
+
+def _fmu_files(campaign: Campaign, fmu_dir: Path) -> dict:
+    from .system import fmu_path
+    need = {(s.scenario.preset, i.kind) for s in campaign.plan for i in s.scenario.instances}
+    return {f"{p}/{k}.fmu": fmu_path(fmu_dir, p, k).read_bytes() for p, k in sorted(need)}
+
+
+def _versions() -> dict:
+    from .runner import versions
+    import dask
+    import distributed
+    return {**versions(), "dask": dask.__version__, "distributed": distributed.__version__}
+
+
+def _row(sample: Sample, result: dict) -> dict:
+    row = {"sample_id": sample.id, "draw": sample.draw, "grid_point": sample.grid_point,
+           "controller": sample.controller, "condition": sample.condition,
+           **{p: fmt(v) for p, v in sample.factors.items()},
+           "status": result["status"], "worker": result.get("worker", ""),
+           "message": result.get("message") or "", "sample_hash": sample.hash}
+    row.update(key_metrics(result.get("metrics") or {}))
+    row["rtf"] = result.get("rtf", math.nan)
+    row["wall_time"] = result.get("wall_time", math.nan)
+    return row
+
+
+def run_campaign(campaign: Campaign, *, out: str | Path, workers: int = 2,
+                 scheduler: str | None = None, fmu_dir: str | Path = "build/fmus",
+                 backend: str = "fmu", progress: bool | None = None, log=print,
+                 force: bool = False, retry_failed: bool = False,
+                 ship_fmus: bool | None = None) -> dict:
+    """Run the campaign's missing samples on Dask, record each as it finishes, summarise.
+
+    ``workers``: worker processes of the local cluster (ignored with ``scheduler``, the
+    address of an existing Dask scheduler, e.g. ``tcp://10.0.0.5:8786``). ``fmu_dir``: the
+    FMUs (built there if missing); ``ship_fmus``: send their bytes to the workers (default:
+    when ``scheduler`` is given; a local cluster reads the paths). ``force``: discard the
+    folder's recorded results first; ``retry_failed``: run the failed samples again.
+    ``log``: one-line messages (start, failures, the summary).
+
+    Returns the summary: {"status": "completed" | "incomplete" | "interrupted", "out",
+    counts ("planned", "recorded", "completed", "failed", "missing"), "ran" (samples run in
+    this session), "wall_time", "groups" (summary.csv rows), "worst" (worst.csv rows)}.
+    Raises CampaignError (a ValueError: bad input, exit 2) when the folder holds results of
+    another campaign definition, CampaignRunError (a RuntimeError) when the cluster cannot
+    run the tasks; KeyboardInterrupt after the summary of what was recorded is written.
+    """
+    if backend not in ("fmu", "direct"):
+        raise CampaignError(f"backend = {backend!r}: allowed values are 'fmu', 'direct'")
+    if scheduler is None and (isinstance(workers, bool) or not isinstance(workers, int)
+                              or workers < 1):
+        raise CampaignError(f"--workers = {workers!r}: an integer >= 1 is required")
+    out = Path(out)
+    fmu_dir = Path(fmu_dir).resolve()
+    t_start = time.time()
+    rows = _prepare(campaign, out, backend, force, retry_failed, log)
+    _write_samples_csv(campaign, out)
+    recorded = {r["sample_id"] for r in rows}
+    todo = [s for s in campaign.plan if s.id not in recorded]
+    meta_path = out / CAMPAIGN_JSON
+    try:
+        old = json.loads(meta_path.read_text()) if meta_path.is_file() else {}
+    except ValueError:
+        old = {}
+    session = {"started": time.strftime("%Y-%m-%dT%H:%M:%S%z", time.localtime(t_start)),
+               "to_run": len(todo), "scheduler": scheduler or "local",
+               "workers": None if scheduler else workers, "versions": _versions()}
+    from .results import write_json
+    from .runner import git_revision
+    meta = {"campaign": campaign.resolved, "backend": backend,
+            "fmu_dir": str(fmu_dir) if backend == "fmu" else None,
+            "git_revision": git_revision(), "status": "running",
+            "counts": _counts(campaign, rows), "metrics": METRICS,
+            "sessions": old.get("sessions", []) + [session]}
+    write_json(meta_path, meta)
+    ran, status = 0, "incomplete"
+    try:
+        if not todo:
+            log(f"campaign {campaign.name}: all {len(campaign.plan)} samples are recorded "
+                f"in {out / RUNS}; nothing to run")
+            status = "completed"
+        else:
+            log(f"campaign {campaign.name}: {len(todo)} of {len(campaign.plan)} samples to "
+                "run" + (f" ({len(recorded)} already recorded)" if recorded else "")
+                + (f" on the Dask scheduler {scheduler}" if scheduler
+                   else f" on {workers} local worker process{'es' if workers > 1 else ''}"))
+            if backend == "fmu":
+                from .runner import ensure_fmus
+                for preset in sorted({s.scenario.preset for s in todo}):
+                    first = next(s for s in todo if s.scenario.preset == preset)
+                    ensure_fmus(first.scenario, fmu_dir, log)
+            ship = (scheduler is not None) if ship_fmus is None else ship_fmus
+            status = _execute(campaign, todo, out, rows, workers=workers,
+                              scheduler=scheduler, fmu_dir=fmu_dir, backend=backend,
+                              progress=progress, log=log, ship=ship, session=session)
+    except KeyboardInterrupt:
+        status = "interrupted"
+        raise
+    finally:
+        rows = read_runs(out / RUNS)
+        counts = _counts(campaign, rows)
+        ran = counts["recorded"] - len(recorded)
+        if status == "completed" and counts["missing"]:
+            status = "incomplete"
+        session.update(finished=time.strftime("%Y-%m-%dT%H:%M:%S%z"), ran=ran,
+                       wall_time=time.time() - t_start, status=status)
+        meta.update(status=status, counts=counts)
+        write_json(meta_path, meta)
+        summary = summarise(campaign, out, rows)
+        result = {"status": status, "out": str(out), **counts, "ran": ran,
+                  "wall_time": time.time() - t_start, **summary}
+        for line in report(campaign, result):
+            log(line)
+        if status == "interrupted":
+            log(f"campaign {campaign.name}: interrupted; rerun the same command to resume")
+    return result
+
+
+def _execute(campaign, todo, out, rows, *, workers, scheduler, fmu_dir, backend, progress,
+             log, ship, session) -> str:
+    """Start or join the cluster, run the samples, append each result as it arrives.
+    Returns "completed" or "incomplete" (the scheduler lost tasks)."""
+    import contextlib
+    import logging
+
+    import dask
+    from distributed import Client, LocalCluster, as_completed
+    from distributed.scheduler import KilledWorker
+
+    plan = {s.id: s for s in todo}
+    failed_before = sum(1 for r in rows if r["status"] != "completed")
+    done_before = len(rows)
+    appender = _Appender(out, _columns(campaign))
+    bar = _Bar(len(campaign.plan), done_before, progress)
+    config = {"distributed.scheduler.allowed-failures": ALLOWED_FAILURES,
+              "distributed.scheduler.worker-saturation": 1.0}
+    plugin_name = f"uvms-campaign-{campaign.resolved['fingerprint']}-{os.getpid()}"
+    ran, failed, status = 0, failed_before, "completed"
+    with contextlib.ExitStack() as stack:
+        stack.callback(appender.close)
+        stack.callback(bar.close)
+        stack.enter_context(dask.config.set(config))
+        if scheduler is None:
+            cluster = stack.enter_context(LocalCluster(
+                n_workers=workers, threads_per_worker=1, processes=True,
+                dashboard_address=":0", silence_logs=logging.ERROR))
+            client = stack.enter_context(Client(cluster))
+        else:
+            try:
+                client = stack.enter_context(Client(scheduler, timeout="15s"))
+            except (OSError, TimeoutError) as exc:
+                raise CampaignRunError(f"cannot connect to the Dask scheduler {scheduler}: "
+                                       f"{exc}") from None
+            _check_cluster(client, log)
+        session["dashboard"] = client.dashboard_link if scheduler is None else None
+        if ship and backend == "fmu":
+            plugin = CampaignPlugin(plugin_name, fmu_files=_fmu_files(campaign, fmu_dir))
+        else:
+            plugin = CampaignPlugin(plugin_name, fmu_dir=str(fmu_dir))
+        client.register_plugin(plugin, name=plugin_name)
+        if scheduler is not None:
+            stack.callback(_unregister, client, plugin_name)
+        ac = as_completed(with_results=True, raise_errors=False)
+        keys = {}
+        for s in todo:
+            task = {"scenario": s.scenario, "backend": backend, "timeout": campaign.timeout,
+                    "plugin": plugin_name, "fmu_dir": str(fmu_dir)}
+            key = f"uvms-sample-{campaign.resolved['fingerprint']}-{s.id}"
+            keys[key] = s.id
+            ac.add(client.submit(run_sample, task, key=key, retries=0))
+        bar.update(done_before, failed)
+        recorded = set()
+        for fut, result in ac:
+            sid = keys[fut.key]
+            st = fut.status
+            if st == "cancelled":     # the scheduler lost it (e.g. it went away)
+                status = "incomplete"
+                log(f"sample {sid}: cancelled by the scheduler; not recorded (runs on "
+                    "resume)")
+                continue
+            if st == "error":
+                exc = result[1] if isinstance(result, tuple) else result
+                if isinstance(exc, KilledWorker):
+                    msg = (f"KilledWorker: the sample killed {ALLOWED_FAILURES + 1} worker "
+                           "processes (a crash in native code? faulthandler's trace is on "
+                           "the workers' stderr)")
+                else:
+                    msg = f"task raised {type(exc).__name__}: {exc}"
+                result = {"status": "failed", "message": msg}
+            del fut
+            if sid in recorded:                   # never twice (as_completed: once a key)
+                continue
+            recorded.add(sid)
+            row = _row(plan[sid], result)
+            appender.add(row, result.get("metrics") or {})
+            ran += 1
+            if row["status"] != "completed":
+                failed += 1
+                if bar.enabled:
+                    sys.stderr.write("\n")
+                log(f"sample {sid} ({plan[sid].controller}, {plan[sid].condition}) failed: "
+                    f"{row['message']}")
+            bar.update(done_before + ran, failed)
+    return status
+
+
+def _check_cluster(client, log) -> None:
+    try:
+        client.wait_for_workers(1, timeout=60)
+    except TimeoutError:
+        raise CampaignRunError("the Dask scheduler has no worker (waited 60 s); start some "
+                               "with `dask worker ADDRESS --nthreads 1`") from None
+    try:
+        sched = client.run_on_scheduler(_probe)
+        workers = client.run(_probe)
+    except Exception as exc:  # noqa: BLE001 - e.g. ModuleNotFoundError on the other side
+        raise CampaignRunError(
+            "the Dask scheduler or a worker cannot import this package "
+            f"({type(exc).__name__}: {exc}); install the same uvms-cosim, Python, dask, "
+            "distributed, cloudpickle, numpy and fmpy there") from None
+    mine = _probe()
+    for where, v in [("scheduler", sched)] + list(workers.items()):
+        for k in ("python", "uvms", "numpy", "fmpy", "distributed"):
+            if v.get(k) != mine.get(k):
+                log(f"warning: {where} has {k} {v.get(k)}, this process {mine.get(k)}")
+    cfg = client.run_on_scheduler(_scheduler_config)
+    if cfg["allowed-failures"] != ALLOWED_FAILURES or cfg["worker-saturation"] != 1.0:
+        log(f"note: the scheduler has allowed-failures = {cfg['allowed-failures']}, "
+            f"worker-saturation = {cfg['worker-saturation']}; recommended {ALLOWED_FAILURES} "
+            "and 1.0 (start it with DASK_DISTRIBUTED__SCHEDULER__ALLOWED_FAILURES="
+            f"{ALLOWED_FAILURES} DASK_DISTRIBUTED__SCHEDULER__WORKER_SATURATION=1.0)")
+
+
+def _scheduler_config(dask_scheduler=None) -> dict:
+    import dask
+    return {k: dask.config.get(f"distributed.scheduler.{k}")
+            for k in ("allowed-failures", "worker-saturation")}
+
+
+def _unregister(client, name) -> None:
+    try:
+        client.unregister_worker_plugin(name)
+    except Exception:  # noqa: BLE001 - the workers close their units at exit anyway
+        pass
+
+
+# ---- summary ---------------------------------------------------------------------------------
+def _float(x: str) -> float:
+    try:
+        return float(x) if x != "" else math.nan
+    except ValueError:
+        return math.nan
+
+
+def summarise(campaign: Campaign, out: str | Path, rows: list[dict] | None = None) -> dict:
+    """Write summary.csv, worst.csv and box_<metric>.png from runs.csv; returns
+    {"groups": [...], "worst": [...], "figures": [...]}."""
+    out = Path(out)
+    rows = read_runs(out / RUNS) if rows is None else rows
+    order = {s.id: k for k, s in enumerate(campaign.plan)}
+    rows = sorted(rows, key=lambda r: order.get(r["sample_id"], len(order)))
+    groups: dict = {}
+    for s in campaign.plan:                       # plan order: controllers as planned
+        groups.setdefault((s.controller, s.condition), [])
+    for r in rows:
+        groups.setdefault((r["controller"], r["condition"]), []).append(r)
+    summary = []
+    for (ctrl, cond), rs in groups.items():
+        ok = [r for r in rs if r["status"] == "completed"]
+        for m in SUMMARY_METRICS:
+            vals = np.array([_float(r[m]) for r in ok])
+            vals = vals[np.isfinite(vals)]
+            stats = ({"mean": float(vals.mean()), "median": float(np.median(vals)),
+                      "p95": float(np.percentile(vals, 95)), "max": float(vals.max())}
+                     if len(vals) else dict.fromkeys(("mean", "median", "p95", "max"),
+                                                     math.nan))
+            summary.append({"controller": ctrl, "condition": cond, "metric": m,
+                            "samples": len(rs), "failed": len(rs) - len(ok),
+                            "n": len(vals), **stats})
+    summary = [s for s in summary
+               if s["n"] or not all(x["n"] == 0 for x in summary if x["metric"] == s["metric"])]
+    from .results import atomic_write
+
+    def w(tmp):
+        with open(tmp, "w", newline="") as fh:
+            wr = csv.writer(fh)
+            cols = ["controller", "condition", "metric", "samples", "failed", "n", "mean",
+                    "median", "p95", "max"]
+            wr.writerow(cols)
+            for s in summary:
+                wr.writerow([_cell(s[c]) for c in cols])
+    atomic_write(out / SUMMARY_CSV, w)
+
+    worst = []
+    ok = [r for r in rows if r["status"] == "completed"]
+    for m in WORST_METRICS:
+        ranked = sorted((r for r in ok if math.isfinite(_float(r[m]))),
+                        key=lambda r: -_float(r[m]))[:WORST_COUNT]
+        for k, r in enumerate(ranked):
+            worst.append({"metric": m, "rank": k + 1, "sample_id": r["sample_id"],
+                          "controller": r["controller"], "condition": r["condition"],
+                          "value": _float(r[m]), "status": r["status"], "message": "",
+                          "factors": "; ".join(f"{p} = {r[p]}" for p in
+                                               campaign.factor_paths)})
+    for r in rows:
+        if r["status"] != "completed":
+            worst.append({"metric": "failed", "rank": "", "sample_id": r["sample_id"],
+                          "controller": r["controller"], "condition": r["condition"],
+                          "value": _float(r["sim_time"]), "status": r["status"],
+                          "message": r["message"],
+                          "factors": "; ".join(f"{p} = {r[p]}" for p in
+                                               campaign.factor_paths)})
+
+    def ww(tmp):
+        with open(tmp, "w", newline="") as fh:
+            cols = ["metric", "rank", "sample_id", "controller", "condition", "value",
+                    "status", "factors", "message"]
+            wr = csv.writer(fh)
+            wr.writerow(cols)
+            for x in worst:
+                wr.writerow([_cell(x[c]) for c in cols])
+    atomic_write(out / WORST_CSV, ww)
+    figures = _box_plots(campaign, out, groups)
+    return {"groups": summary, "worst": worst, "figures": figures}
+
+
+def _box_plots(campaign: Campaign, out: Path, groups: dict) -> list[str]:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from .plots import _save
+    controllers = list(dict.fromkeys(c for c, _ in groups))
+    written = []
+    for m in SUMMARY_METRICS:
+        data, labels, colours = [], [], []
+        for (ctrl, cond), rs in groups.items():
+            vals = np.array([_float(r[m]) for r in rs if r["status"] == "completed"])
+            data.append(vals[np.isfinite(vals)])
+            labels.append(f"{ctrl}\n{cond}" if cond != "all" else ctrl)
+            colours.append(f"C{controllers.index(ctrl) % 10}")
+        if not any(len(d) for d in data):
+            (out / f"box_{m}.png").unlink(missing_ok=True)
+            continue
+        fig, ax = plt.subplots(figsize=(max(5.0, 0.9 * len(data) + 2), 4.2))
+        parts = ax.boxplot([d if len(d) else [np.nan] for d in data], showfliers=True,
+                           patch_artist=True)
+        for patch, c in zip(parts["boxes"], colours):
+            patch.set_facecolor(c)
+            patch.set_alpha(0.45)
+        ax.set_xticks(range(1, len(labels) + 1), labels, fontsize=7,
+                      rotation=30 if len(labels) > 6 else 0)
+        ax.set_ylabel(f"{m}\n({METRICS[m]})", fontsize=8)
+        n = sum(len(d) for d in data)
+        ax.set_title(f"campaign {campaign.name}: {m} ({n} completed samples)", fontsize=9)
+        ax.grid(axis="y", alpha=0.3)
+        fig.tight_layout()
+        _save(fig, out / f"box_{m}.png")
+        plt.close(fig)
+        written.append(f"box_{m}.png")
+    return written
+
+
+def report(campaign: Campaign, result: dict) -> list[str]:
+    """The end-of-campaign lines: counts, a per-controller x condition table, the worst
+    cases and the failures."""
+    lines = [f"campaign {campaign.name}: {result['status']}: {result['recorded']} of "
+             f"{result['planned']} samples recorded ({result['completed']} completed, "
+             f"{result['failed']} failed); {result['ran']} run in this session, "
+             f"{result['wall_time']:.1f} s; results in {result['out']}/"]
+    by = {}
+    for g in result["groups"]:
+        by.setdefault((g["controller"], g["condition"]), {})[g["metric"]] = g
+    cols = [m for m in ("rms_position", "rms_attitude", "rms_joints", "peak_tau",
+                        "saturated") if any(g["metric"] == m and g["n"]
+                                            for g in result["groups"])]
+    width = max([len(f"{c} {d}") for c, d in by] + [20])
+    lines.append(f"  {'controller, condition':<{width + 1}} {'n':>3} {'fail':>4}  "
+                 + "  ".join(f"{m + ' med/max':>22}" for m in cols))
+    for (c, d), ms in by.items():
+        any_m = next(iter(ms.values()))
+        cells = []
+        for m in cols:
+            g = ms.get(m)
+            cells.append(f"{g['median']:10.4g} /{g['max']:10.4g}" if g and g["n"]
+                         else f"{'-':>22}")
+        lines.append(f"  {c + ', ' + d:<{width + 1}} {any_m['samples']:>3} "
+                     f"{any_m['failed']:>4}  " + "  ".join(f"{x:>22}" for x in cells))
+    firsts = [w for w in result["worst"] if w["rank"] == 1]
+    for w in firsts:
+        lines.append(f"  worst {w['metric']}: {w['value']:.4g} in sample {w['sample_id']} "
+                     f"({w['controller']}, {w['condition']}; {w['factors']})")
+    fails = [w for w in result["worst"] if w["metric"] == "failed"]
+    for w in fails[:10]:
+        lines.append(f"  failed {w['sample_id']} ({w['controller']}, {w['condition']}): "
+                     f"{w['message']}")
+    if len(fails) > 10:
+        lines.append(f"  ... {len(fails) - 10} more failures in {WORST_CSV}")
+    return lines
