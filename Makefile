@@ -15,7 +15,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 demo: $(STAMP)
-	$(PY) -m orchestrator.demo
+	$(PY) -m orchestrator.cli demo
 
 test: $(STAMP)
 	$(PY) -m pytest

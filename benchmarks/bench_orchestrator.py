@@ -16,7 +16,7 @@ import statistics
 import sys
 import tempfile
 
-from common import run_json
+from common import ROOT, run_json
 
 _BACKENDS = r"""
 import json, sys, time
@@ -53,6 +53,76 @@ exit_process(0)
 """
 
 
+_LIBCOSIM = r"""
+import json, os, sys, time
+from libcosimpy.CosimExecution import CosimExecution
+from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
+from libcosimpy.CosimObserver import CosimObserver
+ssp, h_ns, steps = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
+log_output_level(CosimLogLevel.ERROR)
+exe = CosimExecution.from_ssp_file(ssp)
+exe.add_observer(CosimObserver.create_last_value())
+exe.simulate_until(target_time=h_ns)           # initialisation and the first step
+t0 = time.perf_counter()
+exe.simulate_until(target_time=(steps + 1) * h_ns)
+print(json.dumps({"us_per_step": (time.perf_counter() - t0) / steps * 1e6}))
+sys.stdout.flush()
+os._exit(0)
+"""
+
+_ORCH = r"""
+import json, sys, time
+from orchestrator import scenario as S, system
+from orchestrator.master import Master
+from orchestrator.metrics import Metrics
+from orchestrator.results import Recorder
+from orchestrator.runner import tau_max_of
+from orchestrator.fmi import exit_process
+sc = S.from_dict(json.loads(sys.argv[1]))
+links = system.wire(sc)
+m = Master(sc, system.make_units(sc, links, "fmu", sys.argv[2]), links)
+m.initialize()
+rec = Recorder(m, Metrics(len(tau_max_of(sc)), sc.step, 10.0, tau_max_of(sc), l1=True))
+m.run(rec, until=1)
+t0 = time.perf_counter()
+m.run(rec)
+print(json.dumps({"us_per_step": (time.perf_counter() - t0) / (m.n_steps - 1) * 1e6}))
+m.close()
+exit_process(0)
+"""
+
+
+def libcosim_lines(fmu_dir: str, steps: int = 3000, repeats: int = 3) -> list[str]:
+    """The orchestrator against libcosim on the same FMUs and steps (Jacobi: libcosim's
+    algorithm), each run in its own process, alternated."""
+    import json
+    import tomllib
+    from orchestrator import scenario as S
+    from orchestrator.ssp import export_ssp
+    data = tomllib.loads(open(os.path.join(ROOT, "scenarios/examples/jason_l1_helix.toml"))
+                         .read())
+    data.update(algorithm="jacobi", duration=(steps + 1) * 1e-3)
+    sc = S.from_dict(data)
+    with tempfile.TemporaryDirectory() as d:
+        ssp = export_ssp(sc, fmu_dir, os.path.join(d, "jason.ssp"))
+        lc, orch = [], []
+        for _ in range(repeats):
+            lc.append(run_json(_LIBCOSIM, ssp, 1_000_000, steps)["us_per_step"])
+            orch.append(run_json(_ORCH, json.dumps(data), fmu_dir)["us_per_step"])
+    ratios = [o / c for o, c in zip(orch, lc)]
+    return ["", "### The orchestrator vs libcosim, same FMUs and steps", "",
+            f"jason_l1_helix with algorithm = jacobi (libcosim's fixed-step algorithm), "
+            f"{steps} steps of 1 ms after initialisation and a first step; libcosim from "
+            "the scenario's SSP export (`uvms-cosim export-ssp`) with a last-value "
+            "observer, the orchestrator's fmu backend recording every output; each in "
+            f"its own process, {repeats} alternated runs.", "",
+            "| libcosim µs/step | orchestrator µs/step | orchestrator/libcosim | target |",
+            "|---|---|---|---|",
+            f"| {statistics.median(lc):.0f} | {statistics.median(orch):.0f} | "
+            f"**{statistics.median(ratios):.2f}×** ({min(ratios):.2f}-{max(ratios):.2f}) | "
+            "≤ 1.0× |"]
+
+
 def main(fmu_dir: str | None = None, chunk: int = 1000, repeats: int = 7) -> list[str]:
     if fmu_dir is None:
         from orchestrator.build import build
@@ -76,6 +146,7 @@ def main(fmu_dir: str | None = None, chunk: int = 1000, repeats: int = 7) -> lis
             f"| {name} | {statistics.median(d):.0f} | {statistics.median(f):.0f} | "
             f"**{statistics.median(ratios):.2f}×** ({min(ratios):.2f}-{max(ratios):.2f}) | "
             f"**{rtf:.1f}×** | fmu/direct ≤ 1.5×, RTF ≥ 20× |")
+    lines += libcosim_lines(os.path.abspath(fmu_dir))
     return lines
 
 

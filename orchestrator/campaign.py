@@ -471,7 +471,7 @@ def from_dict(data: dict, *, name: str = "campaign", source: str = "",
 
 
 # ---- worker side ---------------------------------------------------------------------------
-_EXIT_HOOKED = False
+_EXIT_HOOKED = True  # EXPERIMENT
 
 
 def _exit_without_native_teardown() -> None:

@@ -10,9 +10,15 @@ import sys
 from pathlib import Path
 
 
+ROOT = Path(__file__).resolve().parents[1]
+
+
 def _cmd_demo(args: argparse.Namespace) -> int:
-    from . import demo
-    return demo.main()
+    """The main job: the MARES comparison of scenarios/demo_grid.toml through the FMUs."""
+    ns = argparse.Namespace(spec=str(ROOT / "scenarios" / "demo_grid.toml"),
+                            out=args.out, jobs=args.jobs, force=args.force,
+                            fmu_dir=args.fmu_dir)
+    return _cmd_grid(ns)
 
 
 def _cmd_build(args: argparse.Namespace) -> int:
@@ -175,9 +181,20 @@ def build_parser() -> argparse.ArgumentParser:
         description="FMI co-simulation components for underwater vehicle-manipulator "
                     "systems: plant and controller FMUs, an orchestrator, analyses.")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    p = sub.add_parser("demo", help="run the demo (interim: open-loop core simulation)",
-                       description="Run a short open-loop simulation of both presets and "
-                                   "print energy and final state.")
+    p = sub.add_parser(
+        "demo", help="the main job: FBL, SMC and L1 on MARES under the thesis's L1 "
+                     "condition, through the FMUs; prints the comparison table",
+        description="Build the FMUs if needed, then run scenarios/demo_grid.toml (the "
+                    "thesis's chapter-6 comparison: MARES on the helix, 25 % error in "
+                    "rho, 100 % in M, filtered-noise disturbance; FBL, SMC and L1, 120 s "
+                    "each, in parallel processes) and print the comparison table. Same as "
+                    "`uvms-cosim grid scenarios/demo_grid.toml --out results/demo`.")
+    p.add_argument("--out", default="results/demo", metavar="DIR",
+                   help="output folder (default results/demo)")
+    p.add_argument("--jobs", type=int, metavar="N", help="parallel processes")
+    p.add_argument("--force", action="store_true", help="rerun finished cells too")
+    p.add_argument("--fmu-dir", default="build/fmus", metavar="DIR",
+                   help="where the FMUs are (built there if missing)")
     p.set_defaults(func=_cmd_demo)
 
     p = sub.add_parser(
