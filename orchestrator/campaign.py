@@ -398,11 +398,11 @@ def from_dict(data: dict, *, name: str = "campaign", source: str = "",
         raise CampaignError("missing campaign key base (a scenario file) or [scenario] (an "
                             "inline scenario): the samples need a scenario to start from")
     scenario = _merge(scenario, inline)
-    duration = data.get("duration")
+    duration = raw = data.get("duration")
     if duration is not None:
         duration = _num("duration", duration)
         if not duration > 0:
-            raise CampaignError(f"{_where('duration')} = {duration!r}: must be > 0 (s)")
+            raise CampaignError(f"{_where('duration')} = {raw!r}: must be > 0 (s)")
         scenario["duration"] = duration
     samples = _num("samples", data.get("samples", 1), integer=True)
     if samples < 1:
@@ -410,11 +410,11 @@ def from_dict(data: dict, *, name: str = "campaign", source: str = "",
     seed = _num("seed", data.get("seed", 0), integer=True)
     if seed < 0:
         raise CampaignError(f"{_where('seed')} = {seed!r}: must be >= 0")
-    timeout = data.get("timeout")
+    timeout = raw = data.get("timeout")
     if timeout is not None:
         timeout = _num("timeout", timeout)
         if not timeout > 0:
-            raise CampaignError(f"{_where('timeout')} = {timeout!r}: must be > 0 (wall "
+            raise CampaignError(f"{_where('timeout')} = {raw!r}: must be > 0 (wall "
                                 "seconds per sample)")
     ftable = data.get("factors", {})
     if not isinstance(ftable, dict):
@@ -471,7 +471,7 @@ def from_dict(data: dict, *, name: str = "campaign", source: str = "",
 
 
 # ---- worker side ---------------------------------------------------------------------------
-_EXIT_HOOKED = True  # EXPERIMENT
+_EXIT_HOOKED = False
 
 
 def _exit_without_native_teardown() -> None:
@@ -484,13 +484,28 @@ def _exit_without_native_teardown() -> None:
 
 
 class _WorkerState:
-    """What a worker keeps between the tasks of one campaign."""
+    """What a worker keeps between the tasks of one campaign: the FMU folder and the units
+    by system structure. ``lock`` is held by the task using the units."""
 
     def __init__(self, fmu_dir: str | None):
+        import threading
         self.fmu_dir = fmu_dir
         self.units: dict = {}
+        self.lock = threading.Lock()
+        self.closed = False
 
     def close(self) -> None:
+        """Free the units, unless a task is using them (the worker closes while a sample
+        runs, e.g. after Ctrl-C: freeing them under it crashed the worker, measured); that
+        task frees them when it ends, or the process exits first."""
+        self.closed = True
+        if self.lock.acquire(blocking=False):
+            try:
+                self.free()
+            finally:
+                self.lock.release()
+
+    def free(self) -> None:
         for units in self.units.values():
             for u in units.values():
                 try:
@@ -512,22 +527,30 @@ class CampaignPlugin(_WorkerPluginBase):
 
     ``fmu_dir``: the FMU folder as the workers see it (a local cluster), or ``fmu_files``:
     {``<preset>/<kind>.fmu``: bytes}, written once per worker process into a folder named
-    by their hash under the worker's local directory (a remote cluster)."""
+    by their hash under the worker's local directory (a remote cluster). ``local``: the
+    workers are this campaign's own (a local cluster): they ignore SIGINT, so a Ctrl-C in
+    the terminal stops the client (which records, summarises and closes the cluster)
+    instead of printing a traceback per worker."""
 
     idempotent = False
 
     def __init__(self, name: str, *, fmu_dir: str | None = None,
-                 fmu_files: dict | None = None):
+                 fmu_files: dict | None = None, local: bool = False):
         self.name = name
         self.fmu_dir = fmu_dir
         self.fmu_files = fmu_files
+        self.local = local
         self.state = None
 
     def setup(self, worker):
         global _EXIT_HOOKED
         import faulthandler
+        import signal
         import tempfile
+        import threading
         faulthandler.enable(all_threads=True)       # a segfault leaves a trace on stderr
+        if self.local and threading.current_thread() is threading.main_thread():
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
         local = Path(worker.local_directory)
         # fmpy extracts every FMU into a new temporary folder and never deletes it after
         # a kill: inside the worker's directory, dask removes it with the worker
@@ -557,7 +580,6 @@ class CampaignPlugin(_WorkerPluginBase):
     def teardown(self, worker):
         if self.state is not None:
             self.state.close()
-            self.state = None
 
 
 class _TimedUnit:
@@ -628,20 +650,32 @@ def key_metrics(metrics: dict) -> dict:
 def run_sample(task: dict) -> dict:
     """The Dask task: run one sample on this worker, reusing its units. Never raises for a
     failed run (the outcome is in the returned row)."""
-    from . import runner, system
     t0 = time.perf_counter()
-    state = None
     where = f"pid {os.getpid()}"
     try:
         from distributed import get_worker
         worker = get_worker()
-        plugin = worker.plugins.get(task["plugin"])
-        state = plugin.state if plugin is not None else None
-        where = f"{worker.address} (pid {os.getpid()})"
     except (ImportError, ValueError):       # not in a Dask worker: serial use
-        pass
-    if state is None:
         state = _LOCAL.setdefault(task["fmu_dir"], _WorkerState(task["fmu_dir"]))
+    else:
+        plugin = worker.plugins.get(task["plugin"])
+        state = getattr(plugin, "state", None)
+        where = f"{worker.address} (pid {os.getpid()})"
+        if state is None:
+            raise RuntimeError(f"the campaign's worker plugin {task['plugin']} is not set "
+                               f"up on {where}")
+    with state.lock:
+        if state.closed:
+            raise RuntimeError(f"the campaign's worker plugin was torn down on {where}")
+        try:
+            return _run_sample(task, state, where, t0)
+        finally:
+            if state.closed:             # torn down while this sample ran
+                state.free()
+
+
+def _run_sample(task: dict, state: _WorkerState, where: str, t0: float) -> dict:
+    from . import runner, system
     sc: Scenario = task["scenario"]
     backend, timeout = task["backend"], task["timeout"]
     links = system.wire(sc)
@@ -1056,6 +1090,7 @@ def _execute(campaign, todo, out, rows, *, workers, scheduler, fmu_dir, backend,
               "distributed.scheduler.worker-saturation": 1.0}
     plugin_name = f"uvms-campaign-{campaign.resolved['fingerprint']}-{os.getpid()}"
     ran, failed, status = 0, failed_before, "completed"
+    t0 = time.perf_counter()
     with contextlib.ExitStack() as stack:
         stack.callback(appender.close)
         stack.callback(bar.close)
@@ -1073,13 +1108,17 @@ def _execute(campaign, todo, out, rows, *, workers, scheduler, fmu_dir, backend,
                                        f"{exc}") from None
             _check_cluster(client, log)
         session["dashboard"] = client.dashboard_link if scheduler is None else None
+        local = scheduler is None
         if ship and backend == "fmu":
-            plugin = CampaignPlugin(plugin_name, fmu_files=_fmu_files(campaign, fmu_dir))
+            plugin = CampaignPlugin(plugin_name, fmu_files=_fmu_files(campaign, fmu_dir),
+                                    local=local)
         else:
-            plugin = CampaignPlugin(plugin_name, fmu_dir=str(fmu_dir))
+            plugin = CampaignPlugin(plugin_name, fmu_dir=str(fmu_dir), local=local)
         client.register_plugin(plugin, name=plugin_name)
         if scheduler is not None:
             stack.callback(_unregister, client, plugin_name)
+        session["start_up_s"] = time.perf_counter() - t0      # cluster, plugin set-up
+        t_tasks = time.perf_counter()
         ac = as_completed(with_results=True, raise_errors=False)
         keys = {}
         for s in todo:
@@ -1088,6 +1127,7 @@ def _execute(campaign, todo, out, rows, *, workers, scheduler, fmu_dir, backend,
             key = f"uvms-sample-{campaign.resolved['fingerprint']}-{s.id}"
             keys[key] = s.id
             ac.add(client.submit(run_sample, task, key=key, retries=0))
+        bar.t0 = time.perf_counter()          # the ETA counts from the first submission
         bar.update(done_before, failed)
         recorded = set()
         for fut, result in ac:
@@ -1121,6 +1161,7 @@ def _execute(campaign, todo, out, rows, *, workers, scheduler, fmu_dir, backend,
                 log(f"sample {sid} ({plan[sid].controller}, {plan[sid].condition}) failed: "
                     f"{row['message']}")
             bar.update(done_before + ran, failed)
+            session["tasks_s"] = time.perf_counter() - t_tasks   # submit to last result
     return status
 
 
@@ -1172,6 +1213,15 @@ def _float(x: str) -> float:
         return math.nan
 
 
+def applicable_metrics(campaign: Campaign) -> list[str]:
+    """SUMMARY_METRICS less the joint errors when no sample has an arm and x_tilde_inf
+    when none uses L1."""
+    arm = any(len(s.scenario.resolved["plant"]["eta0"]) > 6 for s in campaign.plan)
+    l1 = any(s.controller == "l1" for s in campaign.plan)
+    return [m for m in SUMMARY_METRICS
+            if (arm or not m.endswith("_joints")) and (l1 or m != "x_tilde_inf")]
+
+
 def summarise(campaign: Campaign, out: str | Path, rows: list[dict] | None = None) -> dict:
     """Write summary.csv, worst.csv and box_<metric>.png from runs.csv; returns
     {"groups": [...], "worst": [...], "figures": [...]}."""
@@ -1184,10 +1234,11 @@ def summarise(campaign: Campaign, out: str | Path, rows: list[dict] | None = Non
         groups.setdefault((s.controller, s.condition), [])
     for r in rows:
         groups.setdefault((r["controller"], r["condition"]), []).append(r)
+    metrics = applicable_metrics(campaign)
     summary = []
     for (ctrl, cond), rs in groups.items():
         ok = [r for r in rs if r["status"] == "completed"]
-        for m in SUMMARY_METRICS:
+        for m in metrics:
             vals = np.array([_float(r[m]) for r in ok])
             vals = vals[np.isfinite(vals)]
             stats = ({"mean": float(vals.mean()), "median": float(np.median(vals)),
@@ -1197,8 +1248,6 @@ def summarise(campaign: Campaign, out: str | Path, rows: list[dict] | None = Non
             summary.append({"controller": ctrl, "condition": cond, "metric": m,
                             "samples": len(rs), "failed": len(rs) - len(ok),
                             "n": len(vals), **stats})
-    summary = [s for s in summary
-               if s["n"] or not all(x["n"] == 0 for x in summary if x["metric"] == s["metric"])]
     from .results import atomic_write
 
     def w(tmp):
@@ -1252,12 +1301,14 @@ def _box_plots(campaign: Campaign, out: Path, groups: dict) -> list[str]:
     from .plots import _save
     controllers = list(dict.fromkeys(c for c, _ in groups))
     written = []
-    for m in SUMMARY_METRICS:
+    for m in applicable_metrics(campaign):
         data, labels, colours = [], [], []
         for (ctrl, cond), rs in groups.items():
             vals = np.array([_float(r[m]) for r in rs if r["status"] == "completed"])
             data.append(vals[np.isfinite(vals)])
-            labels.append(f"{ctrl}\n{cond}" if cond != "all" else ctrl)
+            short = "\n".join(part.split(".")[-1] if "=" in part.split(".")[-1] else part
+                              for part in cond.split(", "))
+            labels.append(f"{ctrl}\n{short}" if cond != "all" else ctrl)
             colours.append(f"C{controllers.index(ctrl) % 10}")
         if not any(len(d) for d in data):
             (out / f"box_{m}.png").unlink(missing_ok=True)
@@ -1279,6 +1330,14 @@ def _box_plots(campaign: Campaign, out: Path, groups: dict) -> list[str]:
         plt.close(fig)
         written.append(f"box_{m}.png")
     return written
+
+
+def _short(v) -> str:
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    if isinstance(v, list):
+        return "[" + ", ".join(_short(x) for x in v) + "]"
+    return fmt(v)
 
 
 def report(campaign: Campaign, result: dict) -> list[str]:
@@ -1306,10 +1365,16 @@ def report(campaign: Campaign, result: dict) -> list[str]:
                          else f"{'-':>22}")
         lines.append(f"  {c + ', ' + d:<{width + 1}} {any_m['samples']:>3} "
                      f"{any_m['failed']:>4}  " + "  ".join(f"{x:>22}" for x in cells))
-    firsts = [w for w in result["worst"] if w["rank"] == 1]
-    for w in firsts:
+    sampled = [f.path for f in campaign.factors if not f.gridded]
+    by_id = {s.id: s for s in campaign.plan}
+    for w in result["worst"]:
+        if w["rank"] != 1 or not w["value"] > 0:
+            continue
+        s = by_id.get(w["sample_id"])
+        draws = ", ".join(f"{p} = {_short(s.factors[p])}" for p in sampled) if s else ""
         lines.append(f"  worst {w['metric']}: {w['value']:.4g} in sample {w['sample_id']} "
-                     f"({w['controller']}, {w['condition']}; {w['factors']})")
+                     f"({w['controller']}, {w['condition']}" + (f"; {draws}" if draws else "")
+                     + ")")
     fails = [w for w in result["worst"] if w["metric"] == "failed"]
     for w in fails[:10]:
         lines.append(f"  failed {w['sample_id']} ({w['controller']}, {w['condition']}): "

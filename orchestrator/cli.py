@@ -186,7 +186,7 @@ def build_parser() -> argparse.ArgumentParser:
                      "condition, through the FMUs; prints the comparison table",
         description="Build the FMUs if needed, then run scenarios/demo_grid.toml (the "
                     "thesis's chapter-6 comparison: MARES on the helix, 25 % error in "
-                    "rho, 100 % in M, filtered-noise disturbance; FBL, SMC and L1, 120 s "
+                    "rho, 100 % in M, filtered-noise disturbance; FBL, SMC and L1, 60 s "
                     "each, in parallel processes) and print the comparison table. Same as "
                     "`uvms-cosim grid scenarios/demo_grid.toml --out results/demo`.")
     p.add_argument("--out", default="results/demo", metavar="DIR",
