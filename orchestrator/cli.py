@@ -175,6 +175,11 @@ def _cmd_grid(args: argparse.Namespace) -> int:
     return 0 if all(r["status"] in ("completed", "failed") for r in rows) else 1
 
 
+def _add_fmu_dir(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--fmu-dir", default="build/fmus", metavar="DIR",
+                   help="where the FMUs are (built there if missing; default build/fmus)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="uvms-cosim",
@@ -193,8 +198,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="output folder (default results/demo)")
     p.add_argument("--jobs", type=int, metavar="N", help="parallel processes")
     p.add_argument("--force", action="store_true", help="rerun finished cells too")
-    p.add_argument("--fmu-dir", default="build/fmus", metavar="DIR",
-                   help="where the FMUs are (built there if missing)")
+    _add_fmu_dir(p)
     p.set_defaults(func=_cmd_demo)
 
     p = sub.add_parser(
@@ -236,8 +240,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="simulated seconds (default: the scenario's)")
     p.add_argument("--force", action="store_true",
                    help="overwrite a non-empty run folder")
-    p.add_argument("--fmu-dir", default="build/fmus", metavar="DIR",
-                   help="where the FMUs are (built there if missing; default build/fmus)")
+    _add_fmu_dir(p)
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_run)
@@ -250,8 +253,7 @@ def build_parser() -> argparse.ArgumentParser:
                     "CosimExecution.from_ssp_file.")
     p.add_argument("scenario", metavar="SCENARIO", help="scenario file (.toml)")
     p.add_argument("--out", required=True, metavar="FILE.ssp", help="package to write")
-    p.add_argument("--fmu-dir", default="build/fmus", metavar="DIR",
-                   help="where the FMUs are (built there if missing; default build/fmus)")
+    _add_fmu_dir(p)
     p.add_argument("--force", action="store_true", help="overwrite an existing file")
     p.set_defaults(func=_cmd_export_ssp)
 
@@ -270,8 +272,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--jobs", type=int, metavar="N",
                    help="parallel processes (default: the number of cores)")
     p.add_argument("--force", action="store_true", help="rerun finished cells too")
-    p.add_argument("--fmu-dir", default="build/fmus", metavar="DIR",
-                   help="where the FMUs are (built there if missing; default build/fmus)")
+    _add_fmu_dir(p)
     p.set_defaults(func=_cmd_grid)
 
     p = sub.add_parser(

@@ -285,25 +285,26 @@ class FMUUnit(Unit):
         except self._FMUError as exc:
             raise self._error(exc) from None
 
+    def _fail(self, status: int, call: str):
+        """Raise the StepError of a discard/error/fatal status (the instance is marked)."""
+        try:
+            self.instance._check(status, call)
+        except self._FMUError as exc:
+            raise self._error(exc) from None
+
     def write_inputs(self):
         p = self._in_port
         inst = self.instance
         status = inst._set_real(inst._c, p._vr, p.n, p._buf)
         if status > 1:
-            try:
-                inst._check(status, "fmi2SetReal")
-            except self._FMUError as exc:
-                raise self._error(exc) from None
+            self._fail(status, "fmi2SetReal")
 
     def read_outputs(self):
         p = self._out_port
         inst = self.instance
         status = inst._get_real(inst._c, p._vr, p.n, p._buf)
         if status > 1:
-            try:
-                inst._check(status, "fmi2GetReal")
-            except self._FMUError as exc:
-                raise self._error(exc) from None
+            self._fail(status, "fmi2GetReal")
         return self.outputs
 
     def do_step(self, t, h):
@@ -311,10 +312,7 @@ class FMUUnit(Unit):
         inst.time = t
         status = inst._do_step(inst._c, t, h, 1)
         if status > 1:
-            try:
-                inst._check(status, "fmi2DoStep")
-            except self._FMUError as exc:
-                raise self._error(exc) from None
+            self._fail(status, "fmi2DoStep")
 
     def reset(self) -> bool:
         if self.instance.dead:
