@@ -15,13 +15,15 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
 sys.path.insert(0, HERE)
 
+import bench_campaign  # noqa: E402
 import bench_controllers  # noqa: E402
 import bench_core  # noqa: E402
 import bench_fmu  # noqa: E402
 import bench_l1  # noqa: E402
 import bench_orchestrator  # noqa: E402
 
-SECTIONS = [bench_core, bench_fmu, bench_controllers, bench_orchestrator, bench_l1]
+SECTIONS = [bench_core, bench_fmu, bench_controllers, bench_orchestrator, bench_l1,
+            bench_campaign]
 
 
 def main() -> int:

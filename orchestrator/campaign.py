@@ -12,8 +12,9 @@ Campaign file (TOML)
     file alone (draw d of factor F uses the stream ``(seed, d, crc32(F))``: adding a
     factor or more samples leaves the other draws unchanged, and every grid point sees the
     same draws, common random numbers for paired comparisons);
-    ``timeout`` (wall seconds per sample, > 0, optional): a sample still stepping after it
-    is stopped at the next base step and recorded as failed ("timeout ...").
+    ``timeout`` (wall seconds per sample, > 0, optional): a sample still running after it
+    (initialisation and stepping; a worker's one-off instantiation of the FMUs is not
+    counted) is stopped at its next step and recorded as failed ("timeout ...").
 ``[factors]``
     One entry per scenario key, by dotted path (``uncertainty.delta_rho``,
     ``plant.drag_scale``, ``plant.current``, ``disturbance.seed``, ``controller.type``,
@@ -50,7 +51,11 @@ Execution (spec/FMI.md "Dask with FMU workloads")
     across that worker's tasks (``runner.run(units=...)``). A worker killed mid-task is
     restarted by its nanny and its task rerun elsewhere; a task that kills
     ``ALLOWED_FAILURES + 1`` workers comes back as ``KilledWorker`` and is recorded as
-    failed. Each result is written when it arrives, then its future is released.
+    failed. Each result is written when it arrives, then its future is released. A
+    timeout is checked before every instance step (the units are wrapped): a sample that
+    hangs inside one FMU call is not stopped. Worker processes end with
+    ``fmi.exit_process`` (an atexit hook), and the units are never freed under a running
+    task (a worker closed mid-sample after Ctrl-C segfaulted otherwise).
 """
 
 from __future__ import annotations
@@ -72,6 +77,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from distributed.diagnostics.plugin import WorkerPlugin
 
 from . import scenario as scn
 from .scenario import Scenario, ScenarioError
@@ -198,12 +204,6 @@ class Campaign:
     def factor_paths(self) -> list[str]:
         return [f.path for f in self.factors]
 
-    def sample(self, sample_id: str) -> Sample:
-        for s in self.plan:
-            if s.id == sample_id:
-                return s
-        raise KeyError(sample_id)
-
 
 def _where(path: str) -> str:
     return f"campaign key {path}"
@@ -311,17 +311,6 @@ def _flatten_factors(table, prefix: str = "") -> list[Factor]:
     return out
 
 
-def _merge(base: dict, over: dict) -> dict:
-    """``over`` merged into a copy of ``base``: tables recursively, other values replaced."""
-    out = copy.deepcopy(base)
-    for k, v in over.items():
-        if isinstance(v, dict) and isinstance(out.get(k), dict):
-            out[k] = _merge(out[k], v)
-        else:
-            out[k] = copy.deepcopy(v)
-    return out
-
-
 def _set_path(d: dict, path: str, value) -> None:
     parts = path.split(".")
     for p in parts[:-1]:
@@ -397,7 +386,7 @@ def from_dict(data: dict, *, name: str = "campaign", source: str = "",
     if base_path is None and not inline:
         raise CampaignError("missing campaign key base (a scenario file) or [scenario] (an "
                             "inline scenario): the samples need a scenario to start from")
-    scenario = _merge(scenario, inline)
+    scenario = scn.merge(scenario, inline)
     duration = raw = data.get("duration")
     if duration is not None:
         duration = _num("duration", duration)
@@ -440,6 +429,7 @@ def from_dict(data: dict, *, name: str = "campaign", source: str = "",
             values = {f.path: values[f.path] for f in factors}      # declaration order
             sid = f"{d:04d}-{g:02d}"
             data_s = copy.deepcopy(scenario)
+            data_s.pop("name", None)                     # samples are <campaign>-<id>
             for p, v in values.items():
                 _set_path(data_s, p, v)
             desc = ", ".join(f"{p} = {fmt(v)}" for p, v in values.items())
@@ -476,7 +466,10 @@ _EXIT_HOOKED = False
 
 def _exit_without_native_teardown() -> None:
     """Last atexit hook of a worker process that ran FMUs: fmi.exit_process (see there:
-    an intermittent native abort in _dl_fini after everything was written)."""
+    an intermittent native abort in _dl_fini after everything was written). Measured
+    without it: 14 of 16 worker processes printed glibc's "corrupted double-linked list"
+    when the local cluster closed (8 smoke campaigns; results and exit code unaffected);
+    with it, none in the runs since."""
     import logging
     logging.shutdown()
     from .fmi import exit_process
@@ -515,13 +508,7 @@ class _WorkerState:
         self.units.clear()
 
 
-try:
-    from distributed.diagnostics.plugin import WorkerPlugin as _WorkerPluginBase
-except ImportError:          # distributed is a dependency; this keeps load() importable
-    _WorkerPluginBase = object
-
-
-class CampaignPlugin(_WorkerPluginBase):
+class CampaignPlugin(WorkerPlugin):
     """Per-worker set-up of a campaign (registered once, run on every worker, also on
     workers that join or are restarted later).
 
@@ -551,10 +538,10 @@ class CampaignPlugin(_WorkerPluginBase):
         faulthandler.enable(all_threads=True)       # a segfault leaves a trace on stderr
         if self.local and threading.current_thread() is threading.main_thread():
             signal.signal(signal.SIGINT, signal.SIG_IGN)
-        local = Path(worker.local_directory)
+        scratch = Path(worker.local_directory)
         # fmpy extracts every FMU into a new temporary folder and never deletes it after
         # a kill: inside the worker's directory, dask removes it with the worker
-        tempfile.tempdir = str(local)
+        tempfile.tempdir = str(scratch)
         fmu_dir = self.fmu_dir
         if self.fmu_files:
             digest = hashlib.sha256()
@@ -563,7 +550,7 @@ class CampaignPlugin(_WorkerPluginBase):
                 digest.update(self.fmu_files[k])
             # one folder per content, per process: the extraction of an FMU path is cached
             # for the process's life (orchestrator.fmi), so it must stay the same path
-            folder = local / f"uvms-fmus-{digest.hexdigest()[:12]}"
+            folder = scratch / f"uvms-fmus-{digest.hexdigest()[:12]}"
             for k, data in self.fmu_files.items():
                 p = folder / k
                 if not p.is_file():
@@ -684,12 +671,12 @@ def _run_sample(task: dict, state: _WorkerState, where: str, t0: float) -> dict:
            "worker": where}
     try:
         units = state.units.get(key)
-        if units is None:
+        if units is None:               # once per worker and structure: not the sample's
             units = system.make_units(sc, links, backend, state.fmu_dir)
             state.units[key] = units
         run_units = units
         if timeout is not None:
-            deadline = time.monotonic() + timeout - (time.perf_counter() - t0)
+            deadline = time.monotonic() + timeout
             run_units = {n: _TimedUnit(u, deadline, timeout) for n, u in units.items()}
         res = runner.run(sc, backend=backend, fmu_dir=state.fmu_dir, progress=False,
                          figures=False, units=run_units, log=lambda msg: None)
@@ -1119,14 +1106,17 @@ def _execute(campaign, todo, out, rows, *, workers, scheduler, fmu_dir, backend,
             stack.callback(_unregister, client, plugin_name)
         session["start_up_s"] = time.perf_counter() - t0      # cluster, plugin set-up
         t_tasks = time.perf_counter()
-        ac = as_completed(with_results=True, raise_errors=False)
-        keys = {}
-        for s in todo:
-            task = {"scenario": s.scenario, "backend": backend, "timeout": campaign.timeout,
-                    "plugin": plugin_name, "fmu_dir": str(fmu_dir)}
-            key = f"uvms-sample-{campaign.resolved['fingerprint']}-{s.id}"
-            keys[key] = s.id
-            ac.add(client.submit(run_sample, task, key=key, retries=0))
+        # keys name the sample's definition: a scheduler never mixes two definitions
+        keys = {f"uvms-sample-{backend}-{s.hash}-{s.id}": s.id for s in todo}
+        tasks = [{"scenario": s.scenario, "backend": backend, "timeout": campaign.timeout,
+                  "plugin": plugin_name, "fmu_dir": str(fmu_dir)} for s in todo]
+        # one graph: the scheduler sees a group larger than the cluster ("root-ish"), so
+        # it queues the tasks and hands each worker one at a time (worker-saturation 1.0):
+        # a worker that dies takes only its running sample with it (submitted one by one,
+        # the first 2 x threads tasks went straight to the workers, 2 per worker: measured)
+        futures = client.map(run_sample, tasks, key=list(keys), retries=0)
+        ac = as_completed(futures, with_results=True, raise_errors=False)
+        del futures, tasks                  # each future is released once recorded
         bar.t0 = time.perf_counter()          # the ETA counts from the first submission
         bar.update(done_before, failed)
         recorded = set()
@@ -1306,8 +1296,8 @@ def _box_plots(campaign: Campaign, out: Path, groups: dict) -> list[str]:
         for (ctrl, cond), rs in groups.items():
             vals = np.array([_float(r[m]) for r in rs if r["status"] == "completed"])
             data.append(vals[np.isfinite(vals)])
-            short = "\n".join(part.split(".")[-1] if "=" in part.split(".")[-1] else part
-                              for part in cond.split(", "))
+            short = "\n".join(key.split(".")[-1] + "=" + value for key, _, value in
+                              (part.partition("=") for part in cond.split(", ")))
             labels.append(f"{ctrl}\n{short}" if cond != "all" else ctrl)
             colours.append(f"C{controllers.index(ctrl) % 10}")
         if not any(len(d) for d in data):

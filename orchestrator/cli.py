@@ -180,6 +180,20 @@ def _add_fmu_dir(p: argparse.ArgumentParser) -> None:
                    help="where the FMUs are (built there if missing; default build/fmus)")
 
 
+def _cmd_campaign(args: argparse.Namespace) -> int:
+    from . import campaign as campaign_mod
+    if args.workers < 1:
+        raise ValueError(f"--workers = {args.workers}: must be >= 1")
+    c = campaign_mod.load(args.spec)
+    out = Path(args.out) if args.out else Path("results") / c.name
+    res = campaign_mod.run_campaign(
+        c, out=out, workers=args.workers, scheduler=args.scheduler,
+        fmu_dir=Path(args.fmu_dir), backend=args.backend,
+        progress=False if args.quiet else None, force=args.force,
+        retry_failed=args.retry_failed)
+    return 0 if res["status"] == "completed" else 1
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="uvms-cosim",
@@ -274,6 +288,45 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--force", action="store_true", help="rerun finished cells too")
     _add_fmu_dir(p)
     p.set_defaults(func=_cmd_grid)
+
+    p = sub.add_parser(
+        "campaign", help="run a robustness campaign (sampled/gridded factors) on Dask",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        description="Run every sample of a campaign file (TOML: a base scenario, sampled "
+                    "or gridded factors,\nsamples, seed; schema in the README and in "
+                    "orchestrator/campaign.py) as one task\non Dask: a local cluster of "
+                    "--workers processes (1 thread each) or an existing\nscheduler "
+                    "(--scheduler; the FMUs are shipped to its workers).\n\n"
+                    "The campaign is validated first (every sample as a scenario): a "
+                    "problem stops\nhere with exit code 2 and a message naming the key "
+                    "or the sample.\n\nThe folder (--out, default results/<name>) gets "
+                    "runs.csv (one row appended as each\nsample finishes), metrics.jsonl, "
+                    "campaign.json, samples.csv, summary.csv,\nworst.csv and box_<metric>"
+                    ".png. A failed sample (FMU error, divergence, timeout)\nis recorded "
+                    "and the campaign goes on; a killed worker's sample is retried.\n"
+                    "Rerunning the same command resumes: only the samples missing from "
+                    "runs.csv run;\nresults of a changed campaign are refused, not "
+                    "mixed (--force discards them).\n\nExit codes: 0 every sample "
+                    "recorded (some may have failed: see the summary),\n1 samples "
+                    "missing (cluster lost) or the cluster cannot run them, 2 bad input, "
+                    "130\ninterrupted (rerun to resume).",
+        epilog="example: uvms-cosim campaign campaigns/smoke.toml --workers 2")
+    p.add_argument("spec", metavar="SPEC", help="campaign file (.toml)")
+    p.add_argument("--workers", type=int, default=2, metavar="N",
+                   help="local worker processes (default 2; ignored with --scheduler)")
+    p.add_argument("--scheduler", metavar="ADDRESS",
+                   help="an existing Dask scheduler, e.g. tcp://10.0.0.5:8786")
+    p.add_argument("--out", metavar="DIR", help="campaign folder (default: results/<name>)")
+    p.add_argument("--backend", choices=["fmu", "direct"], default="fmu",
+                   help="fmu: the built FMUs (default); direct: the same components "
+                        "in-process, without FMI")
+    _add_fmu_dir(p)
+    p.add_argument("--force", action="store_true",
+                   help="discard the folder's recorded results and run every sample")
+    p.add_argument("--retry-failed", action="store_true",
+                   help="run the samples recorded as failed again")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_cmd_campaign)
 
     p = sub.add_parser(
         "l1-check", help="check the L1-norm condition of a scenario's L1 design",

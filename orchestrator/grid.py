@@ -23,7 +23,6 @@ resolved scenario is not run again (``--force`` reruns everything).
 
 from __future__ import annotations
 
-import copy
 import csv
 import io
 import json
@@ -68,16 +67,6 @@ class Grid:
     """condition name -> its description."""
     backend: str
     source: str
-
-
-def _merge(base: dict, over: dict) -> dict:
-    out = copy.deepcopy(base)
-    for k, v in over.items():
-        if isinstance(v, dict) and isinstance(out.get(k), dict):
-            out[k] = _merge(out[k], v)
-        else:
-            out[k] = copy.deepcopy(v)
-    return out
 
 
 def load(path: str | Path) -> Grid:
@@ -131,7 +120,7 @@ def load(path: str | Path) -> Grid:
                 except OSError as exc:
                     raise ScenarioError(f"grid key base: cell {preset}/{ctrl}: cannot read "
                                         f"{base_path}: {exc.strerror}") from None
-                cell_data = _merge(base, over)
+                cell_data = scn.merge(base, over)
                 for key in ("duration", "seed", "settling_time"):
                     if key in data:
                         cell_data[key] = data[key]

@@ -34,7 +34,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numpy as np
 
 from .scenario import NS, Scenario
 from .system import StepError, Unit

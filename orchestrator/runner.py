@@ -181,7 +181,9 @@ def run(scenario: Scenario, *, out: Path | None = None, backend: str = "fmu",
     started = time.time()
     meta = {"scenario": scenario.resolved, "source": scenario.source, "backend": backend,
             "fmu_dir": str(fmu_dir) if backend == "fmu" else None,
-            "versions": versions(), "git_revision": git_revision(),
+            # only for run.json (about 18 ms: campaign samples without a folder skip them)
+            "versions": versions() if out is not None else None,
+            "git_revision": git_revision() if out is not None else None,
             "seeds": {"disturbance": int(scenario.instance("disturbance")
                                          .parameters.get("seed", scenario.seed))},
             "started": time.strftime("%Y-%m-%dT%H:%M:%S%z", time.localtime(started)),

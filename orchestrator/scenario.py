@@ -428,6 +428,19 @@ def from_dict(data: dict, *, name: str = "scenario", source: str = "") -> Scenar
     return dataclasses.replace(scenario, resolved=resolved)
 
 
+def merge(base: dict, over: dict) -> dict:
+    """``over`` merged into a copy of ``base``: tables recursively, other values replaced
+    (a grid condition or a campaign's inline scenario over a base scenario)."""
+    import copy
+    out = copy.deepcopy(base)
+    for k, v in over.items():
+        if isinstance(v, dict) and isinstance(out.get(k), dict):
+            out[k] = merge(out[k], v)
+        else:
+            out[k] = copy.deepcopy(v)
+    return out
+
+
 def _plain(v):
     """A JSON-ready copy of a value."""
     if isinstance(v, np.ndarray):

@@ -157,7 +157,6 @@ def update(t: float, x: L1State, u: Inputs, p: L1Params) -> L1State:
                    for k, v in vars(x).items()})
     x_tilde = s.x_hat - xs
     s.x_tilde_norm = float(np.abs(x_tilde).max())
-    Ad, Bd = d["Ad"], d["Bd"]
     if p.law == "pwc":
         sig = -d["mu"] * x_tilde                            # (n, 2): [unmatched, matched]
         sig[:, 1] = np.clip(sig[:, 1], -p.sigma_max, p.sigma_max)
