@@ -1,5 +1,5 @@
-"""Campaign scaling on Dask: the same campaign (12 samples of Jason + PUMA, the three
-controllers under random uncertainty, 2 s simulated, about 1 s of wall time each) on a local
+"""Campaign scaling on Dask: the same campaign (24 samples of Jason + PUMA, the three
+controllers under random uncertainty, 4 s simulated, about 1.5 s of wall time each) on a local
 cluster of 1 and of 2 worker processes, alternated over repeats (1, 2, then 2, 1, ...) in
 one run, each campaign into a fresh folder with a fresh cluster.
 
@@ -11,6 +11,11 @@ and the box plots, done once in the client); the median real-time factor of the 
 the ratio of the task phases within each (1, 2) pair. As the machine's own reference, each
 repeat also times a plain CPU loop alone and as two processes at once: its "speed-up" (2 x
 time alone / time of two at once) is what two cores give any process at that moment.
+
+The size is chosen so that the fixed costs a worker pays once (its FMU instances, about
+0.3-1 s per controller type, paid by every worker: they do not divide) weigh as little as
+in a real campaign of hundreds of samples; with 12 samples of 2 s the same machine gave
+1.67x.
 
 The campaigns run in a child process (``benchmarks/run.py`` is not re-imported by the
 spawned workers); this process never loads an FMU.
@@ -27,8 +32,8 @@ from common import run_json
 
 CAMPAIGN = """
 name = "bench"
-duration = 2.0
-samples = 4
+duration = 4.0
+samples = 8
 seed = 7
 [scenario]
 preset = "jason_puma"
@@ -100,8 +105,8 @@ def main(fmu_dir: str | None = None, repeats: int = 3) -> list[str]:
     speed_total = [a["total"] / b["total"] for a, b in zip(one, two)]
     ok = all(x["completed"] == n for x in one + two)
     lines = ["## Campaigns on Dask: 1 vs 2 worker processes", "",
-             f"The same campaign of {n} samples (Jason + PUMA, FBL/SMC/L1 x 4 random "
-             "uncertainty draws, 2 s simulated each, fmu backend) on a local cluster of 1 "
+             f"The same campaign of {n} samples (Jason + PUMA, FBL/SMC/L1 x {n // 3} random "
+             "uncertainty draws, 4 s simulated each, fmu backend) on a local cluster of 1 "
              "and of 2 worker processes (1 thread each), alternated over "
              f"{repeats} repeats, fresh cluster and folder each time; median (min-max). "
              "Task phase: first submission to last result; start-up: cluster + worker "
