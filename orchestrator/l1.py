@@ -286,10 +286,11 @@ def design_check(params, L: float) -> dict:
     """
     kp, kd = np.asarray(params.Kp), np.asarray(params.Kd)
     lo_w, hi_w = params.omega_bounds
+    bandwidth = design_bandwidth(params)
     if params.law == "projection":
-        bandwidth, k, omegas = lo_w * params.k, params.k, (lo_w, hi_w)
+        k, omegas = params.k, (lo_w, hi_w)
     else:                       # C/(1 - C) = w_c / s: the loop of omega k = w_c, omega = 1
-        bandwidth, k, omegas = params.omega_c, params.omega_c, (1.0, 1.0)
+        k, omegas = params.omega_c, (1.0, 1.0)
     norms = [l1_norm(design_G(float(p), float(d), bandwidth)) for p, d in zip(kp, kd)]
     worst = int(np.argmax([u for _, _, u in norms]))
     lam_up, lam_lo = L * norms[worst][2], L * max(lo for _, lo, _ in norms)
@@ -358,10 +359,8 @@ def scenario_l1_params(scenario):
     return ctrl.law_params
 
 
-def scenario_check(scenario, *, samples: int = 200, seed: int = 0) -> dict:
-    """The L1-norm condition of a scenario's L1 controller: L estimated from the scenario's
-    true (plant) and nominal (controller) models over ``scenario_box``, then
-    ``design_check``. Raises ValueError for a scenario without an L1 controller."""
+def _scenario_L(scenario, samples: int, seed: int):
+    """(L1Params, the L estimate, the box) of a scenario's L1 controller."""
     from uvms.model import Model
     params = scenario_l1_params(scenario)
     pp = scenario.instance("plant").parameters
@@ -372,7 +371,29 @@ def scenario_check(scenario, *, samples: int = 200, seed: int = 0) -> dict:
     if current is not None:
         plant.set_current(current)
     box = scenario_box(scenario)
-    est = estimate_L(plant, params.model, *box, samples=samples, seed=seed)
+    return params, estimate_L(plant, params.model, *box, samples=samples, seed=seed), box
+
+
+def design_bandwidth(params) -> float:
+    """The filter bandwidth that counts for the condition (see design_check)."""
+    return (params.omega_bounds[0] * params.k if params.law == "projection"
+            else params.omega_c)
+
+
+def scenario_lambda(scenario, *, samples: int = 50, seed: int = 0) -> dict:
+    """lambda = L ||G||_L1 of a scenario's L1 design alone (no bandwidth search, no margin:
+    about 0.5 s), for a run's metrics."""
+    params, est, _ = _scenario_L(scenario, samples, seed)
+    lam, lam_lower = condition(params.Kp, params.Kd, design_bandwidth(params), est["L"])
+    return {"lambda": lam, "lambda_lower": lam_lower, "holds": lam < 1.0, "L": est["L"],
+            "L_samples": samples, "bandwidth": design_bandwidth(params)}
+
+
+def scenario_check(scenario, *, samples: int = 200, seed: int = 0) -> dict:
+    """The L1-norm condition of a scenario's L1 controller: L estimated from the scenario's
+    true (plant) and nominal (controller) models over ``scenario_box``, then
+    ``design_check``. Raises ValueError for a scenario without an L1 controller."""
+    params, est, box = _scenario_L(scenario, samples, seed)
     out = design_check(params, est["L"])
     out.update(scenario=scenario.name, law=params.law, samples=samples, seed=seed,
                L_method=est["method"], box={"eta_lo": box[0].tolist(),

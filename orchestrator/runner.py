@@ -251,8 +251,8 @@ def run(scenario: Scenario, *, out: Path | None = None, backend: str = "fmu",
         recorder.flush()            # the last partial chunk into the metrics
     sim_time = steps * scenario.step
     rtf = sim_time / loop_wall if loop_wall > 0 else 0.0
-    result_metrics = metrics.result(wall_time=loop_wall if steps else None,
-                                    extra=_l1_extra(scenario) if metrics.l1 else None)
+    extra = _l1_extra(scenario, out is not None) if metrics.l1 else None
+    result_metrics = metrics.result(wall_time=loop_wall if steps else None, extra=extra)
     data = recorder.data() if recorder is not None else np.zeros((0, 1))
     meta.update(status=status, message=message,
                 error=None if error is None else {"instance": error.instance,
@@ -287,11 +287,17 @@ def _one_unit(scenario, links, backend, fmu_dir, name):
     return system.make_units(only, links, backend, fmu_dir)[name]
 
 
-def _l1_extra(scenario: Scenario) -> dict:
-    """lambda = L ||G||_L1 of the L1 design, when L is declared in the scenario (issue 7's
-    analysis estimates it; here it is not computed by default: it needs the state box)."""
-    return {"lambda": None, "lambda_note": "run `uvms-cosim l1-check` for the design's "
-                                           "lambda (needs the trajectory's state box)"}
+def _l1_extra(scenario: Scenario, with_lambda: bool) -> dict:
+    """The L1 design's lambda = L ||G||_L1 for the metrics (CONTROL.md §5), when a run
+    folder is written: L from 50 sampled Jacobians over the scenario's state box
+    (orchestrator.l1; `uvms-cosim l1-check` gives the full report with 200)."""
+    if not with_lambda:
+        return {"lambda": None, "lambda_note": "not computed without a run folder"}
+    try:
+        from .l1 import scenario_lambda
+        return scenario_lambda(scenario)
+    except Exception as exc:  # noqa: BLE001 - a metric must not lose the run
+        return {"lambda": None, "lambda_error": str(exc)}
 
 
 def _write_folder(out, scenario, recorder, data, metrics, meta, figures, log) -> None:

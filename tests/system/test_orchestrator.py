@@ -169,6 +169,8 @@ def test_run_folder_contents(tmp_path):
     metrics = json.loads((out / "metrics.json").read_text())
     assert set(metrics["error"]["whole_run"]["grouped"]) == {"position", "attitude", "joints"}
     assert len(metrics["command"]["effort"]) == 9 and metrics["l1"]["x_tilde_inf"] > 0
+    # the design's lambda = L ||G||_L1 (orchestrator.l1.scenario_lambda, 50 samples)
+    assert metrics["l1"]["lambda"] > 0 and metrics["l1"]["L_samples"] == 50
     # an existing folder is kept unless --force
     r = cli("run", p, "--backend", "direct", "--out", out, "--no-figures")
     assert r.returncode == 2 and "exists and is not empty" in r.stderr
