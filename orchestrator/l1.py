@@ -317,8 +317,7 @@ def scenario_box(scenario, dt: float = 0.1):
     ``BOX_MARGIN``."""
     from uvms.components import Plant, Reference
     ref = Reference(scenario.preset)
-    for k, v in scenario.instance("reference").parameters.items():
-        _assign(ref.parameters, k, v)
+    ref.set_parameters(scenario.instance("reference").parameters)
     ref.initialize(0.0)
     pts, vel = [], []
     for t in np.arange(0.0, scenario.duration + 0.5 * dt, dt):
@@ -327,8 +326,7 @@ def scenario_box(scenario, dt: float = 0.1):
         pts.append(ref.outputs["eta_d"].copy())
         vel.append(ref.outputs["eta_d_dot"].copy())
     plant = Plant(scenario.preset)
-    for k, v in scenario.instance("plant").parameters.items():
-        _assign(plant.parameters, k, v)
+    plant.set_parameters(scenario.instance("plant").parameters)
     pts.append(np.asarray(plant.parameters["eta0"], dtype=float))
     pts, vel = np.array(pts), np.array(vel)
     n = pts.shape[1]
@@ -338,14 +336,6 @@ def scenario_box(scenario, dt: float = 0.1):
     return (pts.min(0) - m_eta, pts.max(0) + m_eta, vel.min(0) - m_vel, vel.max(0) + m_vel)
 
 
-def _assign(params: dict, k, v) -> None:
-    cur = params[k]
-    if isinstance(cur, np.ndarray):
-        cur[:] = v
-    else:
-        params[k] = v
-
-
 def scenario_l1_params(scenario):
     """The L1Params the scenario's controller (component or FMU) would use."""
     from uvms.components import ControllerL1
@@ -353,8 +343,7 @@ def scenario_l1_params(scenario):
         raise ValueError(f"scenario {scenario.name!r} has controller.type = "
                          f"{scenario.controller_law!r}; l1-check needs 'l1'")
     ctrl = ControllerL1(scenario.preset)
-    for k, v in scenario.instance("controller").parameters.items():
-        _assign(ctrl.parameters, k, v)
+    ctrl.set_parameters(scenario.instance("controller").parameters)
     ctrl.initialize(0.0)
     return ctrl.law_params
 

@@ -260,12 +260,7 @@ def _check_by_component(section: str, kind: str, preset: str, spec: InstanceSpec
     """Let the core component validate the values (ranges, consistency) now; returns every
     parameter value (defaults included)."""
     comp = COMPONENTS[kind](preset)
-    for k, v in spec.parameters.items():
-        cur = comp.parameters[k]
-        if isinstance(cur, np.ndarray):
-            cur[:] = v
-        else:
-            comp.parameters[k] = v
+    comp.set_parameters(spec.parameters)
     try:
         comp.initialize(0.0)
         if kind.startswith("controller"):

@@ -192,12 +192,7 @@ class DirectUnit(Unit):
         c = self.component
         self.time = t0
         try:
-            for k, v in parameters.items():
-                cur = c.parameters[k]
-                if isinstance(cur, np.ndarray):
-                    cur[:] = v
-                else:
-                    c.parameters[k] = v
+            c.set_parameters(parameters)
             for k, v in inputs.items():
                 c.inputs[k][:] = v
             if before_exit is not None:

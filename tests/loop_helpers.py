@@ -16,12 +16,7 @@ def run_loop(preset, controller_cls, *, T, h=1e-3, plant=None, controller=None,
     comps["dist"].parameters["mode"] = 0
     for name, over in (("plant", plant), ("ctrl", controller), ("ref", reference),
                        ("dist", disturbance)):
-        for k, v in (over or {}).items():
-            cur = comps[name].parameters[k]
-            if isinstance(cur, np.ndarray):
-                cur[:] = v
-            else:
-                comps[name].parameters[k] = v
+        comps[name].set_parameters(over or {})
     ref, ctrl, pl, dist = comps["ref"], comps["ctrl"], comps["plant"], comps["dist"]
     ref.initialize(0.0)
     pl.initialize(0.0)

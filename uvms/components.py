@@ -81,6 +81,17 @@ class Component:
         self.parameters = {p.name: _default_value(p, self.ndof) for p in self.PARAMETERS}
         self.time = 0.0
 
+    def set_parameters(self, values: dict) -> None:
+        """Set parameters by name; vector parameters are written in place (an FMU's setters
+        hold those arrays). Unknown names raise KeyError; values are checked by
+        ``initialize``."""
+        for k, v in values.items():
+            cur = self.parameters[k]
+            if isinstance(cur, np.ndarray):
+                cur[:] = v
+            else:
+                self.parameters[k] = v
+
     def parameter(self, name: str) -> Parameter:
         for p in self.PARAMETERS:
             if p.name == name:
