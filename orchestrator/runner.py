@@ -242,6 +242,15 @@ def run(scenario: Scenario, *, out: Path | None = None, backend: str = "fmu",
                 status = "interrupted"
                 steps = master.step_done if master else 0
                 message = f"interrupted at t = {steps * scenario.step:.6g} s"
+            except (ValueError, RuntimeError, ArithmeticError, OSError) as exc:
+                # not an FMU's refusal but a failure of this host (a bug, a full disk):
+                # still write what was computed, with the reason and where it happened
+                import traceback
+                status = "failed"
+                steps = master.step_done if master else 0
+                message = (f"internal error at t = {steps * scenario.step:.6g} s: "
+                           f"{type(exc).__name__}: {exc}")
+                meta["traceback"] = traceback.format_exc()
     finally:
         bar.close()
         if master is not None and units is None:

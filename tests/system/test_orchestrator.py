@@ -315,3 +315,31 @@ def test_units_are_reset_and_reused_between_runs(backend, fmu_dir):
     d = json.loads(r.stdout.strip().splitlines()[-1])
     assert d["a"] == 0.0 and d["b"] == 0.0
     assert d["ab"] > 1e-3                  # the two cases really differ
+
+
+def test_an_internal_error_still_writes_the_folder(tmp_path, monkeypatch):
+    """A failure of the host itself (here: an observer that raises mid-run, standing for
+    a bug or a full disk) ends the run as failed with the reason, and the folder keeps
+    what was computed."""
+    from orchestrator import results
+
+    calls = {"n": 0}
+    original = results.Recorder.__call__
+
+    def flaky(self, m):
+        calls["n"] += 1
+        if m == 250:
+            raise OSError("No space left on device (simulated)")
+        original(self, m)
+
+    monkeypatch.setattr(results.Recorder, "__call__", flaky)
+    sc = scn.from_dict({"preset": "mares", "duration": 1.0, "controller": {"type": "fbl"},
+                        "outputs": {"interval": 0.01}})
+    r = run(sc, out=tmp_path / "run", backend="direct", progress=False, figures=False)
+    assert r.status == "failed" and "internal error at t = 0.25 s: OSError" in r.message
+    meta = json.loads((tmp_path / "run" / "run.json").read_text())
+    assert meta["status"] == "failed" and "Traceback" in meta["traceback"]
+    csv = np.genfromtxt(tmp_path / "run" / "results.csv", delimiter=",", names=True)
+    # the grid rows and the last row recorded before the failure (the step to 0.25 s was
+    # computed, its recording failed)
+    assert csv["time"][-2] == pytest.approx(0.24) and csv["time"][-1] == pytest.approx(0.249)
