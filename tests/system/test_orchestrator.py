@@ -323,11 +323,9 @@ def test_an_internal_error_still_writes_the_folder(tmp_path, monkeypatch):
     what was computed."""
     from orchestrator import results
 
-    calls = {"n": 0}
     original = results.Recorder.__call__
 
     def flaky(self, m):
-        calls["n"] += 1
         if m == 250:
             raise OSError("No space left on device (simulated)")
         original(self, m)
