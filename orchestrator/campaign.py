@@ -914,30 +914,26 @@ def _counts(campaign: Campaign, rows: list[dict]) -> dict:
 
 # ---- running --------------------------------------------------------------------------------
 class _Bar:
-    """One line on stderr: samples recorded / planned, failures, ETA; silent when stderr is
-    not a terminal."""
+    """The campaign's line on stderr: samples recorded / planned, failures, ETA."""
 
     def __init__(self, total: int, already: int, enabled: bool | None):
+        from .runner import ProgressLine
         self.total, self.already = total, already
-        self.enabled = sys.stderr.isatty() if enabled is None else enabled
-        self.t0 = time.perf_counter()
+        self.line = ProgressLine(enabled)
 
     def update(self, done: int, failed: int) -> None:
-        if not self.enabled:
+        if not self.line.enabled:
             return
-        elapsed = time.perf_counter() - self.t0
+        elapsed = time.perf_counter() - self.line.t_start
         now = done - self.already
         left = self.total - done
         eta = f"{elapsed / now * left:5.0f} s" if now else "    ?"
         frac = done / self.total if self.total else 1.0
-        sys.stderr.write(f"\r[{'#' * int(30 * frac):<30}] {done}/{self.total} samples, "
-                         f"{failed} failed, {elapsed:5.0f} s, ETA {eta} ")
-        sys.stderr.flush()
+        self.line.show(frac, f"{done}/{self.total} samples, {failed} failed, "
+                             f"{elapsed:5.0f} s, ETA {eta}")
 
     def close(self) -> None:
-        if self.enabled:
-            sys.stderr.write("\n")
-            sys.stderr.flush()
+        self.line.close()
 
 
 def _fmu_files(campaign: Campaign, fmu_dir: Path) -> dict:
@@ -1146,7 +1142,7 @@ def _execute(campaign, todo, out, rows, *, workers, scheduler, fmu_dir, backend,
             ran += 1
             if row["status"] != "completed":
                 failed += 1
-                if bar.enabled:
+                if bar.line.enabled:
                     sys.stderr.write("\n")
                 log(f"sample {sid} ({plan[sid].controller}, {plan[sid].condition}) failed: "
                     f"{row['message']}")
