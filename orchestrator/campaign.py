@@ -80,6 +80,7 @@ import numpy as np
 from distributed.diagnostics.plugin import WorkerPlugin
 
 from . import scenario as scn
+from .metrics import HEADLINE, headline
 from .scenario import Scenario, ScenarioError
 
 #: a task that kills this many workers + 1 is given up (KilledWorker; FMI.md: default 3)
@@ -94,23 +95,11 @@ SECTIONS = {"controller", "nominal", "uncertainty", "plant", "reference", "distu
 RUNS, METRICS_JSONL, CAMPAIGN_JSON = "runs.csv", "metrics.jsonl", "campaign.json"
 SAMPLES_CSV, SUMMARY_CSV, WORST_CSV = "samples.csv", "summary.csv", "worst.csv"
 
-#: runs.csv metric columns: name -> description (unit). Errors after settling_time.
-METRICS = {
-    "rms_position": "RMS of the position error norm after settling (m)",
-    "max_position": "max position error norm after settling (m)",
-    "rms_attitude": "RMS of the attitude error norm after settling (rad)",
-    "max_attitude": "max attitude error norm after settling (rad)",
-    "rms_joints": "RMS of the joint error norm after settling (rad)",
-    "max_joints": "max joint error norm after settling (rad)",
-    "effort": "sum over channels of sum tau^2 h (N^2 s, (N m)^2 s)",
-    "peak_tau": "max |tau| over channels (N or N m)",
-    "saturated": "fraction of steps saturated, worst channel",
-    "chattering": "total variation of tau per second, worst channel (N/s or N m/s)",
-    "x_tilde_inf": "L1 only: max ||x_hat - x||_inf",
-    "sim_time": "simulated time reached (s)",
-    "rtf": "real-time factor of the stepping loop",
-    "wall_time": "wall seconds of the task (set-up included)",
-}
+#: runs.csv metric columns: name -> description (unit): a run's headline numbers
+#: (orchestrator.metrics.HEADLINE) and the task's speed
+METRICS = {**HEADLINE,
+           "rtf": "real-time factor of the stepping loop",
+           "wall_time": "wall seconds of the task (set-up included)"}
 #: the metrics summarised and plotted (the rest are bookkeeping)
 SUMMARY_METRICS = ("rms_position", "max_position", "rms_attitude", "max_attitude",
                    "rms_joints", "max_joints", "effort", "peak_tau", "saturated",
@@ -614,26 +603,6 @@ class _TimedUnit:
         return self.unit.messages()
 
 
-def key_metrics(metrics: dict) -> dict:
-    """The runs.csv metric columns from a run's metrics.json content (NaN when absent)."""
-    nan = math.nan
-    out = dict.fromkeys(METRICS, nan)
-    if not metrics.get("simulated_time"):
-        return out
-    err = metrics["error"]["after_settling"]
-    if err["samples"]:
-        for g, v in err["grouped"].items():
-            out[f"rms_{g}"], out[f"max_{g}"] = v["rms"], v["max_abs"]
-    c = metrics["command"]
-    out.update(effort=float(sum(c["effort"])), peak_tau=float(max(c["peak"])),
-               saturated=float(max(c["saturated_fraction"])),
-               chattering=float(max(c["tv_per_s"])),
-               sim_time=metrics["simulated_time"])
-    if "l1" in metrics:
-        out["x_tilde_inf"] = metrics["l1"]["x_tilde_inf"]
-    return out
-
-
 def run_sample(task: dict) -> dict:
     """The Dask task: run one sample on this worker, reusing its units. Never raises for a
     failed run (the outcome is in the returned row)."""
@@ -955,7 +924,7 @@ def _row(sample: Sample, result: dict) -> dict:
            **{p: fmt(v) for p, v in sample.factors.items()},
            "status": result["status"], "worker": result.get("worker", ""),
            "message": result.get("message") or "", "sample_hash": sample.hash}
-    row.update(key_metrics(result.get("metrics") or {}))
+    row.update(headline(result.get("metrics") or {}))
     row["rtf"] = result.get("rtf", math.nan)
     row["wall_time"] = result.get("wall_time", math.nan)
     return row

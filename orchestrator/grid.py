@@ -26,6 +26,7 @@ from __future__ import annotations
 import csv
 import io
 import json
+import math
 import os
 import subprocess
 import sys
@@ -36,6 +37,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from . import scenario as scn
+from .metrics import headline
 from .results import atomic_write, write_json
 from .scenario import ScenarioError
 
@@ -201,15 +203,17 @@ def run_grid(grid: Grid, *, out: Path, jobs: int | None = None, force: bool = Fa
 
 
 # ---- the comparison --------------------------------------------------------------------
+#: the table: (row key, title, unit, display scale); the metrics are
+#: orchestrator.metrics.headline of each cell
 COLUMNS = [
-    ("vehicle", "vehicle", ""), ("condition", "condition", ""),
-    ("controller", "controller", ""), ("status", "status", ""),
-    ("pos_rms", "position RMS", "m"), ("pos_max", "position max", "m"),
-    ("att_rms", "attitude RMS", "rad"), ("att_max", "attitude max", "rad"),
-    ("joint_rms", "joints RMS", "rad"), ("joint_max", "joints max", "rad"),
-    ("effort", "effort ∫τ²dt", "N²s"), ("peak", "peak |τ|", "N"),
-    ("chattering", "chattering", "N/s"), ("saturated", "time saturated", "%"),
-    ("wall", "wall", "s"), ("rtf", "RTF", "×"),
+    ("vehicle", "vehicle", "", None), ("condition", "condition", "", None),
+    ("controller", "controller", "", None), ("status", "status", "", None),
+    ("rms_position", "position RMS", "m", 1), ("max_position", "position max", "m", 1),
+    ("rms_attitude", "attitude RMS", "rad", 1), ("max_attitude", "attitude max", "rad", 1),
+    ("rms_joints", "joints RMS", "rad", 1), ("max_joints", "joints max", "rad", 1),
+    ("effort", "effort ∫τ²dt", "N²s", 1), ("peak_force", "peak |τ| (forces)", "N", 1),
+    ("chattering", "chattering", "N/s", 1), ("saturated", "time saturated", "%", 100),
+    ("wall", "wall", "s", 1), ("rtf", "RTF", "×", 1),
 ]
 
 
@@ -226,35 +230,22 @@ def table_rows(grid: Grid, out: Path) -> list[dict]:
             row["status"] = "missing"
             rows.append(row)
             continue
-        row["status"] = meta["status"]
-        row["message"] = meta.get("message")
-        err = m["error"]["after_settling"]
-        if not err["samples"]:
-            err = m["error"]["whole_run"]
-        g = err["grouped"]
-        row.update(pos_rms=g["position"]["rms"], pos_max=g["position"]["max_abs"],
-                   att_rms=g["attitude"]["rms"], att_max=g["attitude"]["max_abs"])
-        if "joints" in g:
-            row.update(joint_rms=g["joints"]["rms"], joint_max=g["joints"]["max_abs"])
-        c = m["command"]
-        row.update(effort=sum(c["effort"]), peak=max(c["peak"][:3]),
-                   chattering=max(c["tv_per_s"]),
-                   saturated=100.0 * max(c["saturated_fraction"]),
+        row.update(headline(m), status=meta["status"], message=meta.get("message"),
                    wall=meta.get("loop_wall_time"), rtf=meta.get("real_time_factor"))
         rows.append(row)
     return rows
 
 
-def _fmt(v) -> str:
-    if v is None:
+def _fmt(v, scale=None) -> str:
+    if v is None or (isinstance(v, float) and math.isnan(v)):
         return ""
     if isinstance(v, float):
-        return f"{v:.3g}"
+        return f"{v * (scale or 1):.3g}"
     return str(v)
 
 
 def write_comparison(grid: Grid, rows: list[dict], out: Path) -> None:
-    keys = [k for k, _, _ in COLUMNS]
+    keys = [k for k, *_ in COLUMNS]
 
     def csv_text(tmp):
         with open(tmp, "w", newline="") as fh:
@@ -277,20 +268,20 @@ def markdown(grid: Grid, rows: list[dict]) -> str:
     if grid.description:
         buf.write(grid.description + "\n\n")
     buf.write("Errors after the settling time (the reference's 10 s blend): RMS and max of "
-              "the Euclidean norm of each group's error; effort summed over the channels; "
-              "peak |τ| over the force channels (N); chattering = the largest total "
-              "variation of τ per second; time saturated = the channel saturated longest; "
+              "the Euclidean norm of each group's error (orchestrator.metrics.headline); "
+              "effort summed over the channels; peak |τ| over the force channels (N); "
+              "chattering = the largest total variation of τ per second; time saturated = the channel saturated longest; "
               "wall = stepping time.\n\n")
     for cond, text in grid.conditions.items():
         if text:
             buf.write(f"- **{cond}**: {text}\n")
     buf.write("\n")
-    have_joints = any("joint_rms" in r for r in rows)
-    cols = [c for c in COLUMNS if have_joints or not c[0].startswith("joint")]
-    buf.write("| " + " | ".join(f"{t} ({u})" if u else t for _, t, u in cols) + " |\n")
+    have_joints = any(math.isfinite(r.get("rms_joints", math.nan)) for r in rows)
+    cols = [c for c in COLUMNS if have_joints or not c[0].endswith("_joints")]
+    buf.write("| " + " | ".join(f"{t} ({u})" if u else t for _, t, u, _ in cols) + " |\n")
     buf.write("|" + "---|" * len(cols) + "\n")
     for r in rows:
-        buf.write("| " + " | ".join(_fmt(r.get(k)) for k, _, _ in cols) + " |\n")
+        buf.write("| " + " | ".join(_fmt(r.get(k), sc) for k, _, _, sc in cols) + " |\n")
     return buf.getvalue()
 
 
@@ -304,7 +295,7 @@ def figures(grid: Grid, rows: list[dict], out: Path) -> None:
     vehicles = list(dict.fromkeys(r["vehicle"] for r in rows))
     conds = list(grid.conditions)
     ctrls = list(dict.fromkeys(r["controller"] for r in rows))
-    for metric, label in (("pos_rms", "position RMS error (m)"),
+    for metric, label in (("rms_position", "position RMS error (m)"),
                           ("effort", "control effort (N² s)"),
                           ("chattering", "chattering (N/s)")):
         fig, axes = plt.subplots(1, len(vehicles), figsize=(5.5 * len(vehicles), 3.8),
@@ -316,7 +307,7 @@ def figures(grid: Grid, rows: list[dict], out: Path) -> None:
                 for cond in conds:
                     r = next((r for r in rows if r["vehicle"] == v and r["controller"] == c
                               and r["condition"] == cond), {})
-                    vals.append(r.get(metric) or np.nan)
+                    vals.append(r.get(metric, np.nan))
                 ax.bar(np.arange(len(conds)) + (k - (len(ctrls) - 1) / 2) * width, vals,
                        width, label=c.upper())
             ax.set_xticks(np.arange(len(conds)), conds, rotation=15, fontsize=8)

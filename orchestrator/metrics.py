@@ -19,6 +19,8 @@ recorded at t_m is the one held over the step that ended at t_m):
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from uvms.conventions import wrap_angle
@@ -117,3 +119,42 @@ class Metrics:
         if wall_time is not None and duration:
             out["wall_per_sim_s"] = wall_time / duration
         return out
+
+
+#: the headline numbers of a run (a comparison table's row, a campaign's runs.csv columns):
+#: name -> description (unit). Errors after settling_time.
+HEADLINE = {
+    "rms_position": "RMS of the position error norm after settling (m)",
+    "max_position": "max position error norm after settling (m)",
+    "rms_attitude": "RMS of the attitude error norm after settling (rad)",
+    "max_attitude": "max attitude error norm after settling (rad)",
+    "rms_joints": "RMS of the joint error norm after settling (rad)",
+    "max_joints": "max joint error norm after settling (rad)",
+    "effort": "sum over channels of sum tau^2 h (N^2 s, (N m)^2 s)",
+    "peak_tau": "max |tau| over channels (N or N m)",
+    "peak_force": "max |tau| over the force channels 1-3 (N)",
+    "saturated": "fraction of steps saturated, worst channel",
+    "chattering": "total variation of tau per second, worst channel (N/s or N m/s)",
+    "x_tilde_inf": "L1 only: max ||x_hat - x||_inf",
+    "sim_time": "simulated time reached (s)",
+}
+
+
+def headline(metrics: dict) -> dict:
+    """The HEADLINE numbers of a run from its metrics (``Metrics.result``, metrics.json);
+    NaN where absent (no joints, not L1, nothing after the settling time)."""
+    out = dict.fromkeys(HEADLINE, math.nan)
+    if not metrics.get("simulated_time"):
+        return out
+    err = metrics["error"]["after_settling"]
+    if err["samples"]:
+        for g, v in err["grouped"].items():
+            out[f"rms_{g}"], out[f"max_{g}"] = v["rms"], v["max_abs"]
+    c = metrics["command"]
+    out.update(effort=float(sum(c["effort"])), peak_tau=float(max(c["peak"])),
+               peak_force=float(max(c["peak"][:3])),
+               saturated=float(max(c["saturated_fraction"])),
+               chattering=float(max(c["tv_per_s"])), sim_time=metrics["simulated_time"])
+    if "l1" in metrics:
+        out["x_tilde_inf"] = metrics["l1"]["x_tilde_inf"]
+    return out

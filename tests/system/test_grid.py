@@ -78,6 +78,7 @@ presets = ["mares"]
 controllers = ["fbl", "smc"]
 base = "thesis/{vehicle}_{controller}_nominal.toml"
 duration = 0.2
+settling_time = 0.05
 seed = 5
 backend = "direct"
 [conditions.nominal]
@@ -113,12 +114,12 @@ def test_tiny_grid_expands_runs_skips_and_tabulates(tmp_path):
         assert [t["cell"] for t in table] == [c.name for c in g.cells]
         by = {t["cell"]: t for t in table}
         # started 0.5 m off the path, the heavy cells have a position error, nominal none
-        assert float(by["mares_fbl_heavy"]["pos_max"]) > 0.1
-        assert float(by["mares_fbl_nominal"]["pos_max"]) < 1e-6
+        assert float(by["mares_fbl_heavy"]["max_position"]) > 0.1
+        assert float(by["mares_fbl_nominal"]["max_position"]) < 1e-6
         md = (tmp_path / "out" / "comparison.md").read_text()
         assert "| vehicle | condition | controller | status | position RMS (m)" in md
         assert "**heavy**: heavier" in md
-        assert (tmp_path / "out" / "comparison_pos_rms.png").exists()
+        assert (tmp_path / "out" / "comparison_rms_position.png").exists()
         # a rerun skips the finished cells; a changed cell and --force run again
         logs.clear()
         grid_mod.run_grid(g, out=tmp_path / "out", jobs=2, log=logs.append)

@@ -66,3 +66,20 @@ def test_mares_has_no_joint_group():
     r = m.result()
     assert set(r["error"]["whole_run"]["grouped"]) == {"position", "attitude"}
     assert r["l1"]["x_tilde_inf"] == 0.7
+
+
+def test_headline_numbers_of_a_run():
+    """The table row of a run (grids and campaigns): after-settling grouped errors, NaN for
+    what a run does not have (x_tilde without L1, anything without samples)."""
+    from orchestrator.metrics import HEADLINE, headline
+    t, eta, eta_d, tau, tau_unsat = _case()
+    tau[:, 4] = 7.0                                  # a moment larger than every force
+    m = Metrics(9, H, settling_time=1.0, tau_max=[10.0] * 9, l1=False)
+    m.update(t, eta.copy(), eta_d, tau, tau_unsat)
+    h = headline(m.result())
+    assert set(h) == set(HEADLINE)
+    assert h["rms_position"] == pytest.approx(0.5, rel=1e-12)
+    assert h["peak_tau"] == 7.0 and h["peak_force"] == 2.0
+    assert h["saturated"] == 0.25
+    assert h["max_joints"] == 0.0 and math.isnan(h["x_tilde_inf"])
+    assert all(math.isnan(v) for v in headline({}).values())
