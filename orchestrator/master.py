@@ -32,6 +32,7 @@ never called again except to be freed (orchestrator.fmi).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 
@@ -124,42 +125,31 @@ class Master:
         rates = [self.rates[u.name] for u in order]
         gather = self._gather
         h_ns = self.h_ns
-        single_rate = all(r == 1 for r in rates)
+        # who steps at base step m, and whose step ends at m + 1, depend only on m modulo
+        # the least common multiple of the rates (built once, not per step; one entry when
+        # every instance steps every base step)
+        period = math.lcm(*rates)
+        schedule = [([(u, r) for u, r in zip(order, rates) if p % r == 0],
+                     [u for u, r in zip(order, rates) if (p + 1) % r == 0])
+                    for p in range(period)]
         m = self.step_done
         while m < end:
             t = (m * h_ns) / NS
-            if single_rate:
-                h1 = ((m + 1) * h_ns) / NS - t     # libcosim's step: t_{m+1} - t_m
-                if gauss_seidel:
-                    for u in order:
-                        gather(u)
-                        u.do_step(t, h1)
-                        u.read_outputs()
-                else:
-                    for u in order:
-                        u.do_step(t, h1)
-                    for u in order:
-                        u.read_outputs()
-                    for u in order:
-                        gather(u)
+            due, done = schedule[m % period]
+            if gauss_seidel:
+                for u, r in due:
+                    gather(u)
+                    u.do_step(t, ((m + r) * h_ns) / NS - t)   # libcosim's t_{m+r} - t_m
+                    u.read_outputs()
             else:
-                due = [(u, r) for u, r in zip(order, rates) if m % r == 0]
-                h_of = {r: ((m + r) * h_ns) / NS - t for _, r in due}
-                if gauss_seidel:
-                    for u, r in due:
-                        gather(u)
-                        u.do_step(t, h_of[r])
-                        u.read_outputs()
-                else:
-                    for u, r in due:
-                        u.do_step(t, h_of[r])
-                    # an instance's outputs are published when its step ends (at t_{m+1});
-                    # the instances due next take their inputs then (libcosim's transfer)
-                    done = [u for u, r in zip(order, rates) if (m + 1) % r == 0]
-                    for u in done:
-                        u.read_outputs()
-                    for u in done:
-                        gather(u)
+                for u, r in due:
+                    u.do_step(t, ((m + r) * h_ns) / NS - t)
+                # an instance's outputs are published when its step ends (at t_{m+1}); the
+                # instances due next take their inputs then (libcosim's transfer)
+                for u in done:
+                    u.read_outputs()
+                for u in done:
+                    gather(u)
             m += 1
             self.step_done = m
             if observe is not None:
