@@ -295,14 +295,8 @@ def _reuse(units: dict, scenario: Scenario, links, backend, fmu_dir) -> None:
     for name in list(units):
         if not units[name].reset():
             units[name].close()
-            units[name] = _one_unit(scenario, links, backend, fmu_dir, name)
-
-
-def _one_unit(scenario, links, backend, fmu_dir, name):
-    import dataclasses
-    only = dataclasses.replace(scenario, instances=tuple(i for i in scenario.instances
-                                                         if i.name == name))
-    return system.make_units(only, links, backend, fmu_dir)[name]
+            units[name] = system.make_units(scenario, links, backend, fmu_dir,
+                                            names=(name,))[name]
 
 
 def _l1_extra(scenario: Scenario, with_lambda: bool) -> dict:

@@ -334,11 +334,15 @@ def fmu_path(fmu_dir: str | Path, preset: str, kind: str) -> Path:
     return Path(fmu_dir) / preset / f"{kind}.fmu"
 
 
-def make_units(scenario: Scenario, links, backend: str, fmu_dir: str | Path | None = None):
-    """One unit per instance; each reads all its outputs and its connected inputs."""
+def make_units(scenario: Scenario, links, backend: str, fmu_dir: str | Path | None = None,
+               names=None):
+    """One unit per instance (or per instance of ``names``); each reads all its outputs
+    and its connected inputs."""
     units = {}
     try:
         for inst in scenario.instances:
+            if names is not None and inst.name not in names:
+                continue
             ins = [l.input for l in links if l.dst == inst.name]
             outs = list(signature(inst.kind, scenario.preset)[1])
             if backend == "direct":

@@ -38,14 +38,11 @@ class AttitudeSingularityError(ValueError):
 
 def wrap_angle(a):
     """Wrap angle(s) to (-pi, pi]. Works on floats and arrays."""
-    if isinstance(a, np.ndarray) and a.ndim:
-        w = np.mod(a + np.pi, 2.0 * np.pi)      # the same arithmetic as the scalar path
-        w -= np.pi
-        w[w == -np.pi] = np.pi
-        return w
-    w = np.mod(np.asarray(a, dtype=float) + np.pi, 2.0 * np.pi) - np.pi
-    w = np.where(w == -np.pi, np.pi, w)
-    return float(w) if np.ndim(w) == 0 else w
+    a = np.asarray(a, dtype=float)
+    w = np.mod(np.atleast_1d(a) + np.pi, 2.0 * np.pi)
+    w -= np.pi
+    w[w == -np.pi] = np.pi
+    return float(w[0]) if a.ndim == 0 else w
 
 
 def Rzyx(phi: float, theta: float, psi: float) -> np.ndarray:
