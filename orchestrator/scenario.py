@@ -140,6 +140,7 @@ class Scenario:
         d = dict(self.resolved)
         if duration is not None:
             d["duration"] = _positive_time("--duration", duration, self.step)
+            _check_rates("--duration", d["duration"], self.step, self.instances)
         if algorithm is not None:
             d["algorithm"] = _choice("--algorithm", algorithm, ALGORITHMS)
         return dataclasses.replace(self, duration=d["duration"], algorithm=d["algorithm"],
@@ -147,6 +148,18 @@ class Scenario:
 
 
 # ---- checking helpers -------------------------------------------------------------------
+def _check_rates(key: str, duration: float, step: float, instances) -> None:
+    """Every instance must end on the last base step: duration / step a multiple of each
+    rate."""
+    n = round(duration * NS) // round(step * NS)
+    for inst in instances:
+        if n % inst.rate:
+            raise ScenarioError(f"{_where(key)} = {duration!r} s is {n} base steps, not a "
+                                f"whole number of {inst.name}'s steps ({inst.name}.rate = "
+                                f"{inst.rate}); make it a multiple of {inst.rate * step!r} s")
+
+
+
 def _where(path: str) -> str:
     return f"scenario key {path}"
 
@@ -371,6 +384,7 @@ def from_dict(data: dict, *, name: str = "scenario", source: str = "") -> Scenar
                                   **{k: _plain(v) for k, v in every.items()},
                                   **{k: _plain(v) for k, v in inputs.items()}}
 
+    _check_rates("duration", duration, step, instances)
     connections = []
     for i, c in enumerate(data.get("connections", [])):
         path = f"connections[{i + 1}]"

@@ -129,7 +129,8 @@ def test_multi_rate_steps_and_sizes():
 
 
 def test_duration_must_be_whole_number_of_slow_steps():
-    with pytest.raises(ValueError, match="rate 5"):
+    """Refused when the scenario is read (exit 2 from the CLI), before anything runs."""
+    with pytest.raises(scn.ScenarioError, match=r"controller.rate = 5"):
         _system(duration=0.012, rates={"controller": 5})
 
 

@@ -79,6 +79,8 @@ BAD = [
     ("controller.rho", 1000.0, "scenario key controller.rho cannot be set directly"),
     ("controller.Ts", 0.0025, "whole multiple of the controller's communication step"),
     ("controller.rate", 0, "scenario key controller.rate = 0: must be an integer >= 1"),
+    ("plant.rate", 3, "scenario key duration = 1.0 s is 1000 base steps, not a whole number "
+                      "of plant's steps (plant.rate = 3)"),
     ("plant.mass_scale", 2.0, "scenario key plant.mass_scale cannot be set directly"),
     ("plant.current", [0.1, 0.0], "scenario key plant.current has 2 values; 3 are required"),
     ("plant.current", [float("nan"), 0.0, 0.0], "plant.current[1] = nan: a finite number"),
