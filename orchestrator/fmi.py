@@ -185,8 +185,13 @@ class Instance:
 
     # ---- life cycle --------------------------------------------------------------------
     def initialize(self, start_time: float = 0.0, parameters: dict | None = None,
-                   stop_time: float | None = None) -> None:
-        """setupExperiment, enterInitializationMode, set parameters, exit."""
+                   stop_time: float | None = None, before_exit=None) -> None:
+        """setupExperiment, enterInitializationMode, set parameters (and inputs: any
+        variable by name), call ``before_exit()`` if given, exitInitializationMode.
+
+        pythonfmu ignores the status a slave returns when leaving initialisation mode
+        (spec/FMI.md), so a value the slave rejected there only shows as a logged error:
+        that is raised here as FMUError rather than left to the first doStep."""
         s = self._slave
         self._alive("initialize")
         self.time = start_time
@@ -196,7 +201,13 @@ class Instance:
         self._check(s.fmi2EnterInitializationMode(self._c), "fmi2EnterInitializationMode")
         for name, value in (parameters or {}).items():
             self.set(name, value)
+        if before_exit is not None:
+            before_exit()
         self._check(s.fmi2ExitInitializationMode(self._c), "fmi2ExitInitializationMode")
+        errors = [m for st, _, m in MESSAGES.get(self.name, []) if st >= ERROR]
+        if errors:
+            self.dead = True
+            raise FMUError(self.name, "fmi2ExitInitializationMode", ERROR, start_time, errors)
 
     def set(self, name: str, value) -> None:
         """Set a scalar or a whole vector signal/parameter by name (Real or Integer)."""

@@ -255,28 +255,10 @@ class FMUUnit(Unit):
                          STATUS_NAMES.get(exc.status, "error"))
 
     def initialize(self, t0, parameters, inputs, before_exit=None):
-        inst = self.instance
         try:
-            from .fmi import ERROR
-            s = inst._slave
-            inst.time = t0
-            inst._check(s.fmi2SetupExperiment(inst._c, 0, 0.0, t0, 0, 0.0),
-                        "fmi2SetupExperiment")
-            inst._check(s.fmi2EnterInitializationMode(inst._c), "fmi2EnterInitializationMode")
-            for k, v in parameters.items():
-                inst.set(k, v)
-            for k, v in inputs.items():
-                inst.set(k, v)
-            if before_exit is not None:
-                before_exit(self)
-            inst._check(s.fmi2ExitInitializationMode(inst._c), "fmi2ExitInitializationMode")
-            # pythonfmu ignores exit_initialization_mode's status (spec/FMI.md): a rejected
-            # parameter is logged there; catch it now rather than at the first step.
-            errors = [m for st, _, m in _messages(inst.name) if st >= ERROR]
-            if errors:
-                inst.dead = True
-                raise self._FMUError(inst.name, "fmi2ExitInitializationMode", ERROR, t0,
-                                     errors)
+            self.instance.initialize(
+                t0, {**parameters, **inputs},
+                before_exit=None if before_exit is None else (lambda: before_exit(self)))
         except self._FMUError as exc:
             raise self._error(exc) from None
 

@@ -341,3 +341,34 @@ def test_an_internal_error_still_writes_the_folder(tmp_path, monkeypatch):
     # the grid rows and the last row recorded before the failure (the step to 0.25 s was
     # computed, its recording failed)
     assert csv["time"][-2] == pytest.approx(0.24) and csv["time"][-1] == pytest.approx(0.249)
+
+
+_BAD_INIT = r"""
+import json, sys
+from orchestrator import scenario as scn, system
+from orchestrator.fmi import exit_process
+sc = scn.from_dict({"preset": "mares", "duration": 0.1, "controller": {"type": "fbl"}})
+units = system.make_units(sc, system.wire(sc), "fmu", sys.argv[1], names=("plant",))
+try:
+    units["plant"].initialize(0.0, {"h_max": -1.0}, {})
+    out = {"raised": False}
+except system.StepError as exc:
+    out = {"raised": True, "message": str(exc), "dead": units["plant"].instance.dead}
+units["plant"].close()
+print(json.dumps(out))
+exit_process(0)
+"""
+
+
+def test_a_parameter_the_fmu_rejects_fails_at_initialisation(fmu_dir):
+    """pythonfmu ignores the slave's status when it leaves initialisation mode; the host
+    (orchestrator.fmi.Instance.initialize) turns the slave's logged error into the failure
+    of that call, naming the instance and the parameter, and the instance is then only
+    freed."""
+    r = subprocess.run([sys.executable, "-c", _BAD_INIT, str(fmu_dir)], capture_output=True,
+                       text=True, cwd=ROOT, timeout=120)
+    assert r.returncode == 0, r.stderr
+    d = json.loads(r.stdout.strip().splitlines()[-1])
+    assert d["raised"] and d["dead"]
+    assert "plant at t = 0 s: fmi2ExitInitializationMode returned error" in d["message"]
+    assert "h_max" in d["message"]
