@@ -37,7 +37,31 @@ def run_fmu(k0):
         inst.set_port(tin)
         inst.do_step(k * h, h)
         y = inst.get_port(out)
-res = interleave({"direct": run_direct, "fmu": run_fmu}, steps, repeats)
+# The FMU's own slave object (in this process: pythonfmu runs it in our interpreter),
+# called from Python with the lists pythonfmu passes: the slave's code without the C++ layer.
+import gc
+from uvms_fmi.slave import ComponentSlave
+slave = [o for o in gc.get_objects() if isinstance(o, ComponentSlave)]
+assert len(slave) == 1, len(slave)
+slave = slave[0]
+vr_in, vr_out, tau_l = list(tin._vr), list(out._vr), tau.tolist()
+def run_slave(k0):
+    for k in range(k0, k0 + steps):
+        slave.set_real(vr_in, tau_l)
+        slave.do_step(k * h, h)
+        y = slave.get_real(vr_out)
+fns = {"direct": run_direct, "slave": run_slave, "fmu": run_fmu}
+res = interleave(fns, steps, repeats)
+# The floor: the same loops with the plant's work removed (both plant components, the
+# direct one and the one inside the FMU, get a no-op do_step), i.e. what the FMI layer and
+# the slave cost by themselves.
+from uvms.components import Component
+comps = [o for o in gc.get_objects() if isinstance(o, Component)]
+assert len(comps) == 2, len(comps)
+for o in comps:
+    o.do_step = lambda t, h: None
+floor = interleave(fns, steps, repeats)
+res.update({k + "_floor": v for k, v in floor.items()})
 inst.close()
 print(json.dumps(res))
 exit_process(0)
@@ -66,6 +90,10 @@ def main() -> list[str]:
         build(out=d, log=lambda *a: None)
         res = run_json(INTERLEAVE + _OVERHEAD, os.path.join(d, "jason_puma", "plant.fmu"), 2000, 9)
         ratios = [f / g for f, g in zip(res["fmu"], res["direct"])]
+        med = {k: statistics.median(v) for k, v in res.items()}
+        over = med["fmu"] - med["direct"]
+        fixed = med["fmu_floor"] - med["direct_floor"]
+        ctx = (med["fmu"] - med["slave"]) - (med["fmu_floor"] - med["slave_floor"])
         starts = {}
         for preset in ("mares", "jason_puma"):
             for kind in ("plant", "reference", "disturbance"):
@@ -83,6 +111,28 @@ def main() -> list[str]:
         f"{statistics.median(res['fmu']):.1f} µs/step",
         f"- **FMI overhead ratio = {statistics.median(ratios):.2f}x** (min {min(ratios):.2f}, "
         f"max {max(ratios):.2f}; target <= 1.3x)",
+        "",
+        f"Where the {over:.1f} µs/step of overhead go, from two more loops timed in the "
+        "same run: (a) the FMU's own slave object (pythonfmu runs it in this interpreter) "
+        "called from Python with the lists pythonfmu passes, so without the C++ layer; (b) "
+        "all three loops again with the plant's work removed (both plant components get a "
+        "no-op `do_step`):",
+        "",
+        "| loop | with the plant | plant removed |",
+        "|---|---|---|",
+        f"| direct | {med['direct']:.1f} | {med['direct_floor']:.1f} |",
+        f"| slave from Python | {med['slave']:.1f} | {med['slave_floor']:.1f} |",
+        f"| through fmpy and pythonfmu's C++ layer | {med['fmu']:.1f} | "
+        f"{med['fmu_floor']:.1f} |",
+        "",
+        f"- the slave's Python code: {med['slave'] - med['direct']:.1f} µs/step",
+        f"- pythonfmu's C++ layer and ctypes, three calls: "
+        f"{med['fmu_floor'] - med['slave_floor']:.1f} µs/step with nothing to step",
+        f"- the plant's own code run from that layer instead of from Python: "
+        f"{ctx:.1f} µs/step slower (the same code, the same object; measured separately "
+        "at about 0.03-0.4 µs more per call into numpy or numba)",
+        f"- 1.3x allows {0.3 * med['direct']:.1f} µs/step of overhead for this plant; the "
+        f"fixed cost alone (plant removed) is {fixed:.1f} µs/step.",
         "",
         "Start-up of each FMU in a fresh process (median of 3; instantiate includes "
         "extraction and importing the bundled core; initialise includes loading the "

@@ -28,7 +28,7 @@ from orchestrator.results import Recorder
 from orchestrator.runner import tau_max_of
 from orchestrator.fmi import exit_process
 path, fmu_dir, chunk, repeats = sys.argv[1], sys.argv[2], int(sys.argv[3]), int(sys.argv[4])
-sc = S.load(path).with_overrides(duration=chunk * 1e-3 * (repeats + 1))
+sc = S.load(path).with_overrides(duration=chunk * 1e-3 * (2 * repeats + 1))
 links = system.wire(sc)
 masters = {}
 for backend in ("direct", "fmu"):
@@ -46,6 +46,22 @@ for r in range(1, repeats + 1):
         t0 = time.perf_counter()
         m.run(rec, until=(r + 1) * chunk)
         res[b].append((time.perf_counter() - t0) / chunk * 1e6)
+# The floor: the same two systems with every component's work removed (each component,
+# direct or inside an FMU, gets a no-op do_step): what the master, the recording and (fmu
+# backend) the FMI calls and slaves cost by themselves.
+import gc
+from uvms.components import Component
+comps = [o for o in gc.get_objects() if isinstance(o, Component)]
+assert len(comps) == 8, len(comps)
+for o in comps:
+    o.do_step = lambda t, h: None
+for b in masters:
+    res[b + "_floor"] = []
+for r in range(repeats + 1, 2 * repeats + 1):
+    for b, (m, rec) in masters.items():
+        t0 = time.perf_counter()
+        m.run(rec, until=(r + 1) * chunk)
+        res[b + "_floor"].append((time.perf_counter() - t0) / chunk * 1e6)
 for m, _ in masters.values():
     m.close()
 print(json.dumps(res))
@@ -136,6 +152,7 @@ def main(fmu_dir: str | None = None, chunk: int = 1000, repeats: int = 7) -> lis
              "step (median, min-max).", "",
              "| scenario | direct µs/step | fmu µs/step | fmu/direct | fmu RTF | target |",
              "|---|---|---|---|---|---|"]
+    floors = []
     for name in ("jason_l1_helix", "mares_l1_helix"):
         res = run_json(_BACKENDS, f"scenarios/examples/{name}.toml",
                        os.path.abspath(fmu_dir), chunk, repeats)
@@ -146,6 +163,19 @@ def main(fmu_dir: str | None = None, chunk: int = 1000, repeats: int = 7) -> lis
             f"| {name} | {statistics.median(d):.0f} | {statistics.median(f):.0f} | "
             f"**{statistics.median(ratios):.2f}×** ({min(ratios):.2f}-{max(ratios):.2f}) | "
             f"**{rtf:.1f}×** | fmu/direct ≤ 1.5×, RTF ≥ 20× |")
+        floors.append((name, statistics.median(res["direct_floor"]),
+                       statistics.median(res["fmu_floor"])))
+    lines += ["", "### The floor: the same loops with every component's work removed", "",
+              "Each component (directly, and inside each FMU) gets a no-op `do_step`; the "
+              "master, the recording and, in the fmu backend, the 10 FMI calls per step "
+              "(set, doStep and get for the controller and the plant; doStep and get for "
+              "the reference and the disturbance) and the slaves' code remain. The "
+              "real-time factor through these FMUs cannot exceed the floor's, however fast "
+              "the components are made; RTF ≥ 20× needs ≤ 50 µs per step in all.", "",
+              "| scenario | direct floor µs/step | fmu floor µs/step | fmu RTF ceiling |",
+              "|---|---|---|---|"]
+    for name, d_fl, f_fl in floors:
+        lines.append(f"| {name} | {d_fl:.0f} | {f_fl:.0f} | **{1e3 / f_fl:.1f}×** |")
     lines += libcosim_lines(os.path.abspath(fmu_dir))
     return lines
 

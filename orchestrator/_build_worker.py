@@ -29,6 +29,17 @@ def warm_up(presets) -> None:
         m.energy(x, x)
         m.earth_frame(x, x)
         m.body_frames(x, x)
+        # the controllers' kernels, with the argument types their FMUs pass (signal-block
+        # views, the model's read-only limits); both L1 adaptation laws
+        from uvms.components import COMPONENTS
+        for kind, params in (("controller_fbl", {}), ("controller_smc", {}),
+                             ("controller_l1", {"law": 0}), ("controller_l1", {"law": 1})):
+            c = COMPONENTS[kind](name)
+            c.set_parameters(params)
+            for a in c.inputs.values():
+                a[:] = 0.1
+            c.initialize(0.0)
+            c.do_step(0.0, 1e-3)
 
 
 def main(stage: str) -> int:

@@ -175,8 +175,9 @@ def build(presets=("mares", "jason_puma"), out: str | Path = "build/fmus",
         if r.returncode != 0:
             raise BuildError(f"pythonfmu build failed:\n{r.stdout}\n{r.stderr}")
         info = json.loads((stage / "built.json").read_text())
-        cache = sorted((stage / "uvms" / "__pycache__").glob("*.nb[ic]"))
-        extra = [(f"resources/uvms/__pycache__/{f.name}", f) for f in cache]
+        # every package folder's cache (the core's kernels and the L1 law's, in control/)
+        cache = sorted((stage / "uvms").glob("**/__pycache__/*.nb[ic]"))
+        extra = [(f"resources/{f.relative_to(stage).as_posix()}", f) for f in cache]
         import numba
         tool = (f"uvms-cosim build: uvms {uvms.__version__}, numba {numba.__version__}, "
                 f"{len(cache)} compile-cache files for NUMBA_CPU_NAME=generic")

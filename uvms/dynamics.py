@@ -491,6 +491,51 @@ def kinematics(eta, zeta, out):
 
 
 @njit
+def tracking_error(eta, eta_dot, eta_d, eta_d_dot, e, e_dot):
+    """e = eta - eta_d with the angular entries (index >= 3) wrapped to (-pi, pi], and
+    e_dot = eta_dot - eta_d_dot, into ``e`` and ``e_dot``. The wrap is the arithmetic of
+    ``conventions.wrap_angle`` (floored modulo, -pi mapped to pi): the same bits."""
+    two_pi = 2.0 * math.pi
+    for i in range(eta.shape[0]):
+        d = eta[i] - eta_d[i]
+        if i >= 3:
+            d = (d + math.pi) % two_pi - math.pi
+            if d == -math.pi:
+                d = math.pi
+        e[i] = d
+        e_dot[i] = eta_dot[i] - eta_d_dot[i]
+
+
+@njit
+def body_command(eta, tau_e, tau_max, tau_unsat, tau):
+    """tau_unsat = J(eta)^T tau_e (J = blockdiag(R, T, I), MODEL.md §1) and tau = tau_unsat
+    clipped to [-tau_max, tau_max] (a NaN stays NaN). Returns a status (singular
+    attitude)."""
+    cf, sf = math.cos(eta[3]), math.sin(eta[3])
+    ct, st = math.cos(eta[4]), math.sin(eta[4])
+    cp, sp = math.cos(eta[5]), math.sin(eta[5])
+    if abs(ct) < COS_THETA_MIN:
+        return STATUS_SINGULAR_ATTITUDE
+    tt = math.tan(eta[4])
+    x, y, z = tau_e[0], tau_e[1], tau_e[2]
+    # R^T [x, y, z] with R = Rz(psi) Ry(theta) Rx(phi) (conventions.Rzyx)
+    tau_unsat[0] = cp * ct * x + sp * ct * y - st * z
+    tau_unsat[1] = (-sp * cf + cp * st * sf) * x + (cp * cf + sf * st * sp) * y + ct * sf * z
+    tau_unsat[2] = (sp * sf + cp * cf * st) * x + (-cp * sf + st * sp * cf) * y + ct * cf * z
+    # T^T [a, b, c] with T the Euler-rate transform (conventions.Tzyx)
+    a, b, c = tau_e[3], tau_e[4], tau_e[5]
+    tau_unsat[3] = a
+    tau_unsat[4] = sf * tt * a + cf * b + sf / ct * c
+    tau_unsat[5] = cf * tt * a - sf * b + cf / ct * c
+    for i in range(6, eta.shape[0]):
+        tau_unsat[i] = tau_e[i]
+    for i in range(eta.shape[0]):
+        v, m = tau_unsat[i], tau_max[i]
+        tau[i] = v if v != v else min(max(v, -m), m)
+    return STATUS_OK
+
+
+@njit
 def rk4_steps(P, eta, zeta, tau, tau_ext, h, nsteps, ws, eta_out, zeta_out):
     """Advance (eta, zeta) by ``nsteps`` classical RK4 steps of size h, inputs held constant.
 

@@ -88,6 +88,52 @@ def test_plant_shipped_compile_cache(fmu_dir):
     assert any(n.endswith(".nbi") for n in cache) and any(n.endswith(".nbc") for n in cache)
 
 
+CACHE_SCRIPT = r"""
+import json, sys
+from orchestrator.fmi import Instance, exit_process
+res = {}
+for kind, params in (("plant", {}), ("controller_fbl", {}), ("controller_smc", {}),
+                     ("controller_l1", {"law": 0}), ("controller_l1", {"law": 1})):
+    with Instance(f"{sys.argv[1]}/{kind}.fmu", f"{kind}{params}") as inst:
+        inst.initialize(0.0, params)
+        for k in range(3):
+            inst.do_step(k * 1e-3, 1e-3)
+import numba
+from numba.core.registry import CPUDispatcher
+stats = {}
+for name, mod in list(sys.modules.items()):
+    if name.startswith("uvms"):
+        for attr, f in vars(mod).items():
+            if isinstance(f, CPUDispatcher) and f.signatures:
+                stats[f"{name}.{attr}"] = [sum(f.stats.cache_hits.values()), {str(k): v for k, v in f.stats.cache_misses.items()}]
+res["uvms_file"] = sys.modules["uvms"].__file__
+res["stats"] = stats
+json.dump(res, open(sys.argv[2], "w"))
+exit_process(0)
+"""
+
+
+def test_every_kernel_the_fmus_call_comes_from_the_shipped_cache(fmu_dir, tmp_path):
+    """In a fresh host that does not import numba itself, the plant and all controller FMUs
+    (both L1 laws) run a few steps; every compiled kernel they called was loaded from the
+    cache shipped inside the FMU (numba's dispatcher counts a hit per signature, and
+    records any signature it had to compile as a miss). A kernel the build's warm-up does
+    not call (the L1 projection law before this test) compiles at the first step: about
+    1 s of start-up inside the FMU."""
+    script = tmp_path / "cache.py"
+    script.write_text(CACHE_SCRIPT)
+    r = subprocess.run([sys.executable, "-P", str(script), str(fmu_dir / "jason_puma"),
+                        str(tmp_path / "c.json")], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-3000:]
+    res = json.loads((tmp_path / "c.json").read_text())
+    assert "resources" in res["uvms_file"]        # the FMU's bundled core, not this checkout
+    stats = res["stats"]
+    assert "uvms.control.l1._projection_substeps" in stats
+    assert "uvms.dynamics.body_command" in stats and "uvms.dynamics.rk4_steps" in stats
+    missed = {k: v for k, v in stats.items() if v[1] or not v[0]}
+    assert not missed, f"kernels compiled inside the FMU instead of loaded: {missed}"
+
+
 # ---- 2. the plant through fmpy against the direct core ------------------------------------
 def _direct_plant(preset, params, tau, h, steps, tau_ext=None):
     p = Plant(preset)

@@ -197,6 +197,63 @@ def test_wrap_is_in_half_open_interval():
     np.testing.assert_allclose(a, [math.pi, math.pi, math.pi, 0.1])
 
 
+def _random_inputs(rng, n, scale):
+    return Inputs(*(rng.uniform(-scale, scale, n) for _ in range(5)))
+
+
+def test_compiled_tracking_error_is_the_array_formula_bit_for_bit():
+    """shared.tracking_error (one compiled call) against the array formula it replaced:
+    e = eta - eta_d with wrap_angle on index >= 3, e_dot = eta_dot - eta_d_dot. The same
+    floored modulo, so exactly equal: 2000 random 9-DOF cases with angles up to +-20 rad,
+    plus the edges where the wrap lands on -pi or pi (both must give +pi)."""
+    from uvms.control.shared import tracking_error
+    rng = np.random.default_rng(7)
+    cases = [_random_inputs(rng, 9, 20.0) for _ in range(2000)]
+    for eta_d3 in (math.pi, -math.pi, 3 * math.pi, -3 * math.pi, 0.0):
+        u = _random_inputs(rng, 9, 1.0)
+        u.eta[3:], u.eta_d[3:] = 0.0, -eta_d3
+        cases.append(u)
+    for u in cases:
+        e, e_dot = tracking_error(u)
+        ref = u.eta - u.eta_d
+        ref[3:] = wrap_angle(ref[3:])
+        np.testing.assert_array_equal(e, ref)
+        np.testing.assert_array_equal(e_dot, u.eta_dot - u.eta_d_dot)
+    assert tracking_error(cases[-2])[0][3] == math.pi
+
+
+def test_compiled_body_command_matches_J_transpose_and_saturates():
+    """shared.body_command (one compiled call) against saturate(J(eta)^T tau_e, tau_max)
+    with J from conventions.J_matrix: 2000 random attitudes (|theta| < 1.4 rad) and
+    commands up to 3x the limits. Equal to round-off: the products are the same, only the
+    summation order may differ (bound 1e-13 of the largest |tau_e|, i.e. a few ulp of
+    sums of 3 terms of up to ~1/cos(1.4) = 6 times it). Saturation is exact, a NaN command
+    stays NaN (never becomes a limit), and a singular attitude raises."""
+    from uvms.control.shared import body_command, saturate
+    from uvms.conventions import AttitudeSingularityError, J_matrix
+    m = Model.from_preset("jason_puma")
+    rng = np.random.default_rng(8)
+    worst = 0.0
+    for _ in range(2000):
+        eta = rng.uniform(-3.0, 3.0, 9)
+        eta[4] = rng.uniform(-1.4, 1.4)
+        tau_e = rng.uniform(-3.0, 3.0, 9) * m.tau_max
+        cmd = body_command(m, eta, tau_e)
+        ref = J_matrix(eta).T @ tau_e
+        worst = max(worst, float(np.abs(cmd.tau_unsat - ref).max() / np.abs(tau_e).max()))
+        np.testing.assert_array_equal(cmd.tau, saturate(cmd.tau_unsat, m.tau_max))
+    print(f"\n[body_command] max |compiled - J^T tau_e| / max|tau_e| = {worst:.1e}")
+    assert worst < 1e-13
+    tau_e = np.zeros(9)
+    tau_e[6] = np.nan
+    cmd = body_command(m, np.zeros(9), tau_e)
+    assert np.isnan(cmd.tau[6]) and np.isnan(cmd.tau_unsat[6])
+    eta = np.zeros(9)
+    eta[4] = math.pi / 2
+    with pytest.raises(AttitudeSingularityError, match="theta"):
+        body_command(m, eta, np.ones(9))
+
+
 @pytest.mark.parametrize("preset,scalar", [("mares", 1), ("jason_puma", 0),
                                            ("jason_puma", 1)])
 def test_compiled_projection_laws_match_the_array_reference(preset, scalar):

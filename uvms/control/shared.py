@@ -14,7 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..conventions import J_matrix, wrap_angle
+from .. import dynamics as dyn
+from ..conventions import check_attitude
 from ..model import Model
 
 
@@ -39,10 +40,11 @@ class Command:
 
 
 def tracking_error(u: Inputs) -> tuple[np.ndarray, np.ndarray]:
-    """(e, e_dot); angular entries of e (index >= 3) wrapped."""
-    e = u.eta - u.eta_d
-    e[3:] = wrap_angle(e[3:])
-    return e, u.eta_dot - u.eta_d_dot
+    """(e, e_dot); angular entries of e (index >= 3) wrapped (``wrap_angle``; one compiled
+    call: this runs at every sample of every controller)."""
+    e, e_dot = np.empty(u.eta.shape[0]), np.empty(u.eta.shape[0])
+    dyn.tracking_error(u.eta, u.eta_dot, u.eta_d, u.eta_d_dot, e, e_dot)
+    return e, e_dot
 
 
 def saturate(tau: np.ndarray, tau_max: np.ndarray) -> np.ndarray:
@@ -50,9 +52,14 @@ def saturate(tau: np.ndarray, tau_max: np.ndarray) -> np.ndarray:
 
 
 def body_command(model: Model, eta: np.ndarray, tau_e: np.ndarray) -> Command:
-    """tau = J^T tau_e, saturated to the model's actuator limits."""
-    tau_unsat = J_matrix(eta).T @ tau_e
-    return Command(saturate(tau_unsat, model.tau_max), tau_unsat, tau_e)
+    """tau = J^T tau_e, saturated to the model's actuator limits (one compiled call, the
+    same as ``saturate(J_matrix(eta).T @ tau_e, model.tau_max)`` up to rounding)."""
+    n = eta.shape[0]
+    tau_unsat, tau = np.empty(n), np.empty(n)
+    tau_e = np.ascontiguousarray(tau_e, dtype=np.float64)
+    if dyn.body_command(eta, tau_e, model.tau_max, tau_unsat, tau):
+        check_attitude(float(eta[4]))       # raises AttitudeSingularityError
+    return Command(tau, tau_unsat, tau_e)
 
 
 def project(theta: np.ndarray, y: np.ndarray, centre: np.ndarray, half_width: np.ndarray,
