@@ -19,7 +19,7 @@ import json, sys, time
 import numpy as np
 from orchestrator.fmi import Instance, exit_process
 from uvms.components import Plant
-fmu, steps, repeats = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
+fmu, ref_fmu, steps, repeats = sys.argv[1], sys.argv[2], int(sys.argv[3]), int(sys.argv[4])
 h = 1e-3
 tau = np.linspace(-20, 20, 9)
 direct = Plant("jason_puma"); direct.initialize(0.0)
@@ -50,19 +50,35 @@ def run_slave(k0):
         slave.set_real(vr_in, tau_l)
         slave.do_step(k * h, h)
         y = slave.get_real(vr_out)
+# Interference: the direct plant alternated with another FMU's calls (the reference FMU's
+# doStep and getReal), against the two loops run separately.
+ref = Instance(ref_fmu, "reference"); ref.initialize(0.0)
+ref_out = ref.port("eta_d")
+def run_ref(k0):
+    for k in range(k0, k0 + steps):
+        ref.do_step(k * h, h)
+        ref.get_port(ref_out)
+def run_direct_and_ref(k0):
+    for k in range(k0, k0 + steps):
+        ref.do_step(k * h, h)
+        ref.get_port(ref_out)
+        d_in[:] = tau
+        direct.do_step(k * h, h)
+        y = np.concatenate([d_eta, d_etad])
+res = interleave({"direct": run_direct, "slave": run_slave, "fmu": run_fmu, "ref": run_ref,
+                  "direct_and_ref": run_direct_and_ref}, steps, repeats)
 fns = {"direct": run_direct, "slave": run_slave, "fmu": run_fmu}
-res = interleave(fns, steps, repeats)
 # The floor: the same loops with the plant's work removed (both plant components, the
 # direct one and the one inside the FMU, get a no-op do_step), i.e. what the FMI layer and
 # the slave cost by themselves.
-from uvms.components import Component
-comps = [o for o in gc.get_objects() if isinstance(o, Component)]
+comps = [o for o in gc.get_objects() if isinstance(o, Plant)]
 assert len(comps) == 2, len(comps)
 for o in comps:
     o.do_step = lambda t, h: None
 floor = interleave(fns, steps, repeats)
 res.update({k + "_floor": v for k, v in floor.items()})
 inst.close()
+ref.close()
 print(json.dumps(res))
 exit_process(0)
 """
@@ -88,12 +104,14 @@ def main() -> list[str]:
     from orchestrator.build import build
     with tempfile.TemporaryDirectory() as d:
         build(out=d, log=lambda *a: None)
-        res = run_json(INTERLEAVE + _OVERHEAD, os.path.join(d, "jason_puma", "plant.fmu"), 2000, 9)
+        res = run_json(INTERLEAVE + _OVERHEAD, os.path.join(d, "jason_puma", "plant.fmu"),
+                       os.path.join(d, "jason_puma", "reference.fmu"), 2000, 9)
         ratios = [f / g for f, g in zip(res["fmu"], res["direct"])]
         med = {k: statistics.median(v) for k, v in res.items()}
         over = med["fmu"] - med["direct"]
         fixed = med["fmu_floor"] - med["direct_floor"]
         ctx = (med["fmu"] - med["slave"]) - (med["fmu_floor"] - med["slave_floor"])
+        interference = med["direct_and_ref"] - med["direct"] - med["ref"]
         starts = {}
         for preset in ("mares", "jason_puma"):
             for kind in ("plant", "reference", "disturbance"):
@@ -128,11 +146,18 @@ def main() -> list[str]:
         f"- the slave's Python code: {med['slave'] - med['direct']:.1f} µs/step",
         f"- pythonfmu's C++ layer and ctypes, three calls: "
         f"{med['fmu_floor'] - med['slave_floor']:.1f} µs/step with nothing to step",
-        f"- the plant's own code run from that layer instead of from Python: "
-        f"{ctx:.1f} µs/step slower (the same code, the same object; measured separately "
-        "at about 0.03-0.4 µs more per call into numpy or numba)",
+        f"- the plant's own code between FMI calls instead of in a tight Python loop: "
+        f"{ctx:.1f} µs/step slower (the same code and object). This is interference in the "
+        "CPU (caches, branch predictors) between two workloads, not a cost of the calls: "
+        "the direct plant alternated with another FMU's calls (the reference FMU's doStep "
+        f"and getReal, {med['ref']:.1f} µs/step "
+        f"alone) takes {med['direct_and_ref']:.1f} µs/step, {interference:.1f} µs more than "
+        "the two loops run separately.",
         f"- 1.3x allows {0.3 * med['direct']:.1f} µs/step of overhead for this plant; the "
-        f"fixed cost alone (plant removed) is {fixed:.1f} µs/step.",
+        f"calls alone (plant removed) cost {fixed:.1f} µs/step, and the interference comes "
+        "on top. Both are set by pythonfmu 0.7.0's C++ layer (its per-call work and its "
+        "footprint), not by the plant; a cheaper plant step raises the ratio, a costlier "
+        "one lowers it.",
         "",
         "Start-up of each FMU in a fresh process (median of 3; instantiate includes "
         "extraction and importing the bundled core; initialise includes loading the "

@@ -102,6 +102,26 @@ def exit_process(code: int = 0) -> None:
     os._exit(code)
 
 
+def _hot_calls(dll, python_fmu: bool):
+    """(fmi2SetReal, fmi2GetReal, fmi2DoStep) of a loaded FMU library, for the per-step calls.
+
+    fmpy loads the library with ``ctypes.CDLL``, which releases the GIL around every call;
+    a pythonfmu FMU's first act is to take it back (``PyGILState_Ensure``), so each call
+    pays a GIL hand-over for nothing. For such an FMU (``resources/slavemodule.txt``) the
+    three per-step functions are taken from the same library opened with ``ctypes.PyDLL``,
+    which keeps the GIL (measured about 0.5 µs less per call here; pythonfmu clears any
+    Python error before it returns, so PyDLL's error check finds none). Any other FMU keeps
+    fmpy's CDLL functions: its native code then runs without the GIL.
+    """
+    lib = ctypes.PyDLL(dll._name) if python_fmu else dll
+    out = []
+    for name in ("fmi2SetReal", "fmi2GetReal", "fmi2DoStep"):
+        f, ref = getattr(lib, name), getattr(dll, name)
+        f.argtypes, f.restype = ref.argtypes, ref.restype
+        out.append(f)
+    return tuple(out)
+
+
 class FMUError(RuntimeError):
     """An FMU call returned discard, error or fatal (or a pending the master cannot use)."""
 
@@ -138,9 +158,9 @@ class Instance:
         self._slave = FMU2Slave(guid=self.md.guid, unzipDirectory=self.unzip_dir,
                                 modelIdentifier=self.md.coSimulation.modelIdentifier,
                                 instanceName=name)
-        dll = self._slave.dll
-        self._set_real, self._get_real = dll.fmi2SetReal, dll.fmi2GetReal
-        self._do_step = dll.fmi2DoStep
+        self._set_real, self._get_real, self._do_step = _hot_calls(
+            self._slave.dll, python_fmu=os.path.isfile(
+                os.path.join(self.unzip_dir, "resources", "slavemodule.txt")))
         self.dead = False      # True after error/fatal: only free from then on
         self.time: float | None = None
         MESSAGES.pop(name, None)

@@ -491,18 +491,20 @@ def kinematics(eta, zeta, out):
 
 
 @njit
+def wrap_pi(a):
+    """One angle wrapped to (-pi, pi]: the arithmetic of ``conventions.wrap_angle``
+    (floored modulo, -pi mapped to pi), so the same bits."""
+    w = (a + math.pi) % (2.0 * math.pi) - math.pi
+    return math.pi if w == -math.pi else w
+
+
+@njit
 def tracking_error(eta, eta_dot, eta_d, eta_d_dot, e, e_dot):
     """e = eta - eta_d with the angular entries (index >= 3) wrapped to (-pi, pi], and
-    e_dot = eta_dot - eta_d_dot, into ``e`` and ``e_dot``. The wrap is the arithmetic of
-    ``conventions.wrap_angle`` (floored modulo, -pi mapped to pi): the same bits."""
-    two_pi = 2.0 * math.pi
+    e_dot = eta_dot - eta_d_dot, into ``e`` and ``e_dot``."""
     for i in range(eta.shape[0]):
         d = eta[i] - eta_d[i]
-        if i >= 3:
-            d = (d + math.pi) % two_pi - math.pi
-            if d == -math.pi:
-                d = math.pi
-        e[i] = d
+        e[i] = wrap_pi(d) if i >= 3 else d
         e_dot[i] = eta_dot[i] - eta_d_dot[i]
 
 

@@ -167,14 +167,16 @@ def path_parameter(p: ReferenceParams, t: float) -> tuple[float, float, float, f
 
 def evaluate(p: ReferenceParams, t: float, eta_d: np.ndarray, eta_d_dot: np.ndarray,
              eta_d_ddot: np.ndarray) -> None:
-    """Write eta_d(t) and its first two time derivatives into the given (N,) arrays."""
-    eta_d[:] = 0.0
-    eta_d_dot[:] = 0.0
-    eta_d_ddot[:] = 0.0
+    """Write eta_d(t) and its first two time derivatives into the given (N,) arrays.
+
+    Computed in Python floats and written with one assignment per array (element-wise
+    writes into numpy arrays cost more than the arithmetic)."""
+    n = len(p.q0)
+    pos, vel, acc = [0.0] * (6 + n), [0.0] * (6 + n), [0.0] * (6 + n)
     ch, sh = math.cos(p.heading), math.sin(p.heading)
     if p.vehicle_path == 0:
-        eta_d[0:3] = (p.x0, p.y0, p.z0)
-        eta_d[5] = p.heading
+        pos[0], pos[1], pos[2] = p.x0, p.y0, p.z0
+        pos[5] = p.heading
     else:
         R, W, vz = p.radius, p.omega, p.v_z
         s, sd, sdd, sddd = path_parameter(p, t)
@@ -182,29 +184,31 @@ def evaluate(p: ReferenceParams, t: float, eta_d: np.ndarray, eta_d_dot: np.ndar
         P = (R * sn, R * (1.0 - c), vz * s)
         dP = (R * W * c, R * W * sn, vz)
         ddP = (-R * W * W * sn, R * W * W * c, 0.0)
-        vel = [dP[k] * sd for k in range(3)]
-        acc = [ddP[k] * sd * sd + dP[k] * sdd for k in range(3)]
-        for arr, v in ((eta_d, P), (eta_d_dot, vel), (eta_d_ddot, acc)):
+        V = [dP[k] * sd for k in range(3)]
+        A = [ddP[k] * sd * sd + dP[k] * sdd for k in range(3)]
+        for arr, v in ((pos, P), (vel, V), (acc, A)):
             arr[0] = ch * v[0] - sh * v[1]
             arr[1] = sh * v[0] + ch * v[1]
             arr[2] = v[2]
-        eta_d[0] += p.x0
-        eta_d[1] += p.y0
-        eta_d[2] += p.z0
+        pos[0] += p.x0
+        pos[1] += p.y0
+        pos[2] += p.z0
         climb = -math.atan(vz / (R * W))
-        eta_d[4] = climb * sd
-        eta_d_dot[4] = climb * sdd
-        eta_d_ddot[4] = climb * sddd
-        eta_d[5] = p.heading + W * s
-        eta_d_dot[5] = W * sd
-        eta_d_ddot[5] = W * sdd
-    n = len(p.q0)
+        pos[4] = climb * sd
+        vel[4] = climb * sdd
+        acc[4] = climb * sddd
+        pos[5] = p.heading + W * s
+        vel[5] = W * sd
+        acc[5] = W * sdd
     for i in range(n):
         q0, A, T = p.q0[i], p.amplitude[i], p.period[i]
         if p.joint_path == 1:
             w = 2.0 * math.pi / T
-            eta_d[6 + i] = q0 + 0.5 * A * (1.0 - math.cos(w * t))
-            eta_d_dot[6 + i] = 0.5 * A * w * math.sin(w * t)
-            eta_d_ddot[6 + i] = 0.5 * A * w * w * math.cos(w * t)
+            pos[6 + i] = q0 + 0.5 * A * (1.0 - math.cos(w * t))
+            vel[6 + i] = 0.5 * A * w * math.sin(w * t)
+            acc[6 + i] = 0.5 * A * w * w * math.cos(w * t)
         else:
-            eta_d[6 + i] = q0
+            pos[6 + i] = q0
+    eta_d[:] = pos
+    eta_d_dot[:] = vel
+    eta_d_ddot[:] = acc

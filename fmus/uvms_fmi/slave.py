@@ -99,7 +99,8 @@ class ComponentSlave(Fmi2Slave):
         for var in variables(self.component):
             self._register(var)
         self._getters = [v.getter for v in self.vars.values()]
-        self._index_cache: dict = {}
+        self._get_index: dict = {}
+        self._set_index: dict = {}
 
     # ---- registration ------------------------------------------------------------------
     def _register(self, var) -> None:
@@ -185,32 +186,37 @@ class ComponentSlave(Fmi2Slave):
 
     # ---- vectorised access ----------------------------------------------------------
     # A host repeats the same value-reference lists every step: each list is mapped once to
-    # a slice (contiguous) or an index array into the signal block, then reused.
-    def _block_index(self, vrs, limit: int):
+    # a slice (contiguous) or an index array into the signal block, then reused. The fast
+    # paths (two per step) are one dict lookup and one vectorised copy.
+    def _block_index(self, vrs, limit: int, cache: dict):
         key = tuple(vrs)
-        idx = self._index_cache.get(key)
+        idx = cache.get(key)
         if idx is None:
             if not key or max(key) >= limit or min(key) < 0:
                 return None
             a, b = key[0], key[-1] + 1
             idx = slice(a, b) if key == tuple(range(a, b)) else np.array(key, dtype=np.intp)
-            self._index_cache[key] = idx
+            cache[key] = idx
         return idx
 
     def get_real(self, vrs):
-        if self._in_init and self._stale:
-            self._refresh_in_init()
-        idx = self._block_index(vrs, self._block.size)
-        if idx is None:                             # parameters (beyond the block)
-            return [float(self._getters[vr]()) for vr in vrs]
+        idx = self._get_index.get(tuple(vrs))
+        if idx is None or self._in_init:
+            if self._in_init and self._stale:
+                self._refresh_in_init()
+            idx = self._block_index(vrs, self._block.size, self._get_index)
+            if idx is None:                         # parameters (beyond the block)
+                return [float(self._getters[vr]()) for vr in vrs]
         return self._block[idx].tolist()
 
     def set_real(self, vrs, values):
         self._stale = True
-        idx = self._block_index(vrs, self._n_in)
-        if idx is None:                             # parameters, or a bad reference
-            self._set_each(vrs, values)
-            return
+        idx = self._set_index.get(tuple(vrs))
+        if idx is None:
+            idx = self._block_index(vrs, self._n_in, self._set_index)
+            if idx is None:                         # parameters, or a bad reference
+                self._set_each(vrs, values)
+                return
         self._block[idx] = values                   # inputs: one vectorised copy
 
     def set_integer(self, vrs, values):

@@ -283,3 +283,35 @@ def test_compiled_projection_laws_match_the_array_reference(preset, scalar):
         x = fast
     assert np.ptp(x.omega_hat) > 0 or scalar    # the estimates moved
     assert np.abs(x.sigma_hat).max() > 0
+
+
+@pytest.mark.parametrize("preset", ["mares", "jason_puma"])
+def test_compiled_pwc_law_and_baseline_are_the_array_forms_bit_for_bit(preset):
+    """The compiled piecewise-constant law (l1._pwc_update via l1.update) and baseline
+    (l1._baseline) against their array forms (_pwc_reference, _baseline_reference), project
+    defaults, 300 samples of random inputs with angles beyond +-pi: elementwise arithmetic
+    in the same order, so exactly equal (no tolerance); sigma_max is made small enough
+    that the clip acts."""
+    c = ControllerL1(preset)
+    c.parameters.update(law=0, sigma_max=0.5)
+    c.initialize(0.0)
+    p, u, x = c.law_params, c._inputs(), c.state
+    rng = np.random.default_rng(2)
+    n = p.model.ndof
+    clipped = 0
+    for k in range(300):
+        for a in (u.eta, u.eta_dot, u.eta_d, u.eta_d_dot, u.eta_d_ddot):
+            a[:] = rng.uniform(-5.0, 5.0, n)
+        xs, u_n = l1.baseline(u, p)
+        xs_ref, u_n_ref = l1._baseline_reference(u, p)
+        np.testing.assert_array_equal(xs, xs_ref)
+        np.testing.assert_array_equal(u_n, u_n_ref)
+        fast = l1.update(k * 1e-3, x, u, p)
+        ref = l1._pwc_reference(
+            l1.L1State(**{f: (v.copy() if isinstance(v, np.ndarray) else v)
+                          for f, v in vars(x).items()}), xs, p)
+        for f in ("x_hat", "sigma_um", "sigma_hat", "u_ad", "x_tilde_norm"):
+            np.testing.assert_array_equal(getattr(fast, f), getattr(ref, f))
+        clipped += int(np.sum(np.abs(fast.sigma_hat) == 0.5))
+        x = fast
+    assert clipped > 0 and np.abs(x.u_ad).max() > 0

@@ -38,6 +38,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.linalg import expm
 
+from .. import dynamics as dyn
 from .._jit import njit
 from ..model import Model
 from .shared import (Command, Inputs, body_command, check_positive_vector, check_sample_time,
@@ -138,7 +139,27 @@ def initial_state(u: Inputs, p: L1Params) -> L1State:
 
 
 def baseline(u: Inputs, p: L1Params) -> tuple[np.ndarray, np.ndarray]:
-    """(x (n, 2), u_n) from the measurements."""
+    """(x (n, 2), u_n) from the measurements (one compiled call; ``_baseline_reference``
+    is the array form)."""
+    n = u.eta.shape[0]
+    x, u_n = np.empty((n, 2)), np.empty(n)
+    _baseline(u.eta, u.eta_dot, u.eta_d, u.eta_d_dot, u.eta_d_ddot, p.Kp, p.Kd, x, u_n)
+    return x, u_n
+
+
+@njit
+def _baseline(eta, eta_dot, eta_d, eta_d_dot, eta_d_ddot, Kp, Kd, x, u_n):
+    for i in range(eta.shape[0]):
+        e = eta[i] - eta_d[i]
+        if i >= 3:
+            e = dyn.wrap_pi(e)
+        e_dot = eta_dot[i] - eta_d_dot[i]
+        x[i, 0], x[i, 1] = e, e_dot
+        u_n[i] = eta_d_ddot[i] - Kp[i] * e - Kd[i] * e_dot
+
+
+def _baseline_reference(u: Inputs, p: L1Params) -> tuple[np.ndarray, np.ndarray]:
+    """``baseline`` with array operations (the tests compare)."""
     e, e_dot = tracking_error(u)
     return np.column_stack([e, e_dot]), u.eta_d_ddot - p.Kp * e - p.Kd * e_dot
 
@@ -153,29 +174,76 @@ def update(t: float, x: L1State, u: Inputs, p: L1Params) -> L1State:
     """Advance the adaptive states over one sample T_s (inputs held over it)."""
     d = p.derived
     xs, u_n = baseline(u, p)
-    s = L1State(**{k: (v.copy() if isinstance(v, np.ndarray) else v)
-                   for k, v in vars(x).items()})
-    x_tilde = s.x_hat - xs
-    s.x_tilde_norm = float(np.abs(x_tilde).max())
+    s = L1State(x.x_hat.copy(), x.omega_hat.copy(), x.theta_hat.copy(), x.sigma_hat.copy(),
+                x.sigma_um.copy(), x.u_ad.copy(), x.x_tilde_norm)
     if p.law == "pwc":
-        sig = -d["mu"] * x_tilde                            # (n, 2): [unmatched, matched]
-        sig[:, 1] = np.clip(sig[:, 1], -p.sigma_max, p.sigma_max)
-        s.sigma_um, s.sigma_hat = sig[:, 0].copy(), sig[:, 1].copy()
-        s.u_ad = d["filt"] * s.u_ad - (1.0 - d["filt"]) * s.sigma_hat
-        # predictor over the next sample with the measured x held: z = x_hat - x obeys
-        # z' = A_s z + F, F = A_m x + b u_ad + sigma_hat, solved exactly (A_s = -a I)
-        F = np.einsum("nij,nj->ni", d["Am"], xs) + sig
-        F[:, 1] += s.u_ad
-        s.x_hat = xs + d["eT"] * x_tilde + (1.0 - d["eT"]) / p.a_s * F
+        s.x_tilde_norm = _pwc_update(s.x_hat, xs, s.u_ad, s.sigma_um, s.sigma_hat, d["Am"],
+                                     d["mu"], float(p.sigma_max), d["filt"], d["eT"],
+                                     float(p.a_s))
         return s
+    s.x_tilde_norm, norm_x = _max_abs(s.x_hat, xs)
     lo, hi = p.omega_bounds
-    s.x_hat = np.ascontiguousarray(s.x_hat)
-    _projection_substeps(s.x_hat, np.ascontiguousarray(xs), s.omega_hat, s.theta_hat,
-                         s.sigma_hat, s.u_ad, np.ascontiguousarray(u_n),
-                         float(np.abs(xs).max()), d["Ad"], d["Bd"], d["Pb"], d["h"],
+    _projection_substeps(s.x_hat, xs, s.omega_hat, s.theta_hat, s.sigma_hat, s.u_ad, u_n,
+                         norm_x, d["Ad"], d["Bd"], d["Pb"], d["h"],
                          float(p.gamma), float(p.k), float(lo), float(hi),
                          float(p.theta_max), float(p.sigma_max), float(p.eps),
                          bool(p.scalar_omega), int(p.substeps))
+    return s
+
+
+@njit
+def _nanmax(a, v):
+    """max(a, v) that keeps a NaN (as numpy's max does)."""
+    return v if (v > a or v != v) else a
+
+
+@njit
+def _max_abs(x_hat, xs):
+    """(max |x_hat - xs|, max |xs|) of two (n, 2) arrays (NaN if any entry is)."""
+    a = b = 0.0
+    for i in range(xs.shape[0]):
+        for j in range(2):
+            a = _nanmax(a, abs(x_hat[i, j] - xs[i, j]))
+            b = _nanmax(b, abs(xs[i, j]))
+    return a, b
+
+
+@njit
+def _pwc_update(x_hat, xs, u_ad, sigma_um, sigma_hat, Am, mu, sigma_max, filt, eT, a_s):
+    """The piecewise-constant law over one sample, in place on x_hat, u_ad, sigma_um,
+    sigma_hat; returns max |x_tilde| (compiled: one call instead of ~15 array operations;
+    ``_pwc_reference`` is the array form, a test checks they agree bit for bit)."""
+    norm = 0.0
+    for i in range(x_hat.shape[0]):
+        xt0, xt1 = x_hat[i, 0] - xs[i, 0], x_hat[i, 1] - xs[i, 1]
+        norm = _nanmax(_nanmax(norm, abs(xt0)), abs(xt1))
+        s0 = -mu * xt0                                   # unmatched
+        s1 = -mu * xt1                                   # matched, clipped
+        s1 = s1 if s1 != s1 else min(max(s1, -sigma_max), sigma_max)
+        sigma_um[i], sigma_hat[i] = s0, s1
+        u_ad[i] = filt * u_ad[i] - (1.0 - filt) * s1
+        # predictor over the next sample with the measured x held: z = x_hat - x obeys
+        # z' = A_s z + F, F = A_m x + b u_ad + sigma_hat, solved exactly (A_s = -a I)
+        f0 = (Am[i, 0, 0] * xs[i, 0] + Am[i, 0, 1] * xs[i, 1]) + s0
+        f1 = (Am[i, 1, 0] * xs[i, 0] + Am[i, 1, 1] * xs[i, 1]) + s1 + u_ad[i]
+        x_hat[i, 0] = xs[i, 0] + eT * xt0 + (1.0 - eT) / a_s * f0
+        x_hat[i, 1] = xs[i, 1] + eT * xt1 + (1.0 - eT) / a_s * f1
+    return norm
+
+
+def _pwc_reference(s: "L1State", xs, p: "L1Params") -> "L1State":
+    """The piecewise-constant law with array operations (readable reference of
+    ``_pwc_update``; used by the tests)."""
+    d = p.derived
+    x_tilde = s.x_hat - xs
+    s.x_tilde_norm = float(np.abs(x_tilde).max())
+    sig = -d["mu"] * x_tilde                            # (n, 2): [unmatched, matched]
+    sig[:, 1] = np.clip(sig[:, 1], -p.sigma_max, p.sigma_max)
+    s.sigma_um, s.sigma_hat = sig[:, 0].copy(), sig[:, 1].copy()
+    s.u_ad = d["filt"] * s.u_ad - (1.0 - d["filt"]) * s.sigma_hat
+    F = np.einsum("nij,nj->ni", d["Am"], xs) + sig
+    F[:, 1] += s.u_ad
+    s.x_hat = xs + d["eT"] * x_tilde + (1.0 - d["eT"]) / p.a_s * F
     return s
 
 
