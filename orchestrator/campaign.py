@@ -52,7 +52,7 @@ Execution (spec/FMI.md "Dask with FMU workloads")
     restarted by its nanny and its task rerun elsewhere; a task that kills
     ``ALLOWED_FAILURES + 1`` workers comes back as ``KilledWorker`` and is recorded as
     failed. Each result is written when it arrives, then its future is released. A
-    timeout is checked before every instance step (the units are wrapped): a sample that
+    timeout is checked after every base step (``runner.run(timeout=...)``): a sample that
     hangs inside one FMU call is not stopped. Worker processes end with
     ``fmi.exit_process`` (an atexit hook), and the units are never freed under a running
     task (a worker closed mid-sample after Ctrl-C segfaulted otherwise).
@@ -81,6 +81,7 @@ from distributed.diagnostics.plugin import WorkerPlugin
 
 from . import scenario as scn
 from .metrics import HEADLINE, headline
+from .results import atomic_write
 from .scenario import Scenario, ScenarioError
 
 #: a task that kills this many workers + 1 is given up (KilledWorker; FMI.md: default 3)
@@ -199,16 +200,7 @@ def _where(path: str) -> str:
 
 
 def _num(path: str, v, *, integer: bool = False):
-    if isinstance(v, bool) or not isinstance(v, (int, float)):
-        raise CampaignError(f"{_where(path)} = {v!r}: {'an integer' if integer else 'a number'}"
-                            " is required")
-    if integer:
-        if isinstance(v, float) and not v.is_integer():
-            raise CampaignError(f"{_where(path)} = {v!r}: an integer is required")
-        return int(v)
-    if not math.isfinite(v):
-        raise CampaignError(f"{_where(path)} = {v!r}: a finite number is required")
-    return float(v)
+    return scn.check_number(_where(path), v, integer=integer, error=CampaignError)
 
 
 def _bound(path: str, v):
@@ -542,11 +534,9 @@ class CampaignPlugin(WorkerPlugin):
             folder = scratch / f"uvms-fmus-{digest.hexdigest()[:12]}"
             for k, data in self.fmu_files.items():
                 p = folder / k
-                if not p.is_file():
+                if not p.is_file():     # workers on one host may lay it out at once
                     p.parent.mkdir(parents=True, exist_ok=True)
-                    tmp = p.with_suffix(".tmp")
-                    tmp.write_bytes(data)
-                    os.replace(tmp, p)
+                    atomic_write(p, lambda tmp, data=data: Path(tmp).write_bytes(data))
             fmu_dir = str(folder)
         self.state = _WorkerState(fmu_dir)
         if not _EXIT_HOOKED:
@@ -556,51 +546,6 @@ class CampaignPlugin(WorkerPlugin):
     def teardown(self, worker):
         if self.state is not None:
             self.state.close()
-
-
-class _TimedUnit:
-    """A unit that refuses its next step once the sample's wall-clock deadline has passed
-    (a StepError: the master stops there and the runner records what was computed). The
-    wrapped instance is never interrupted inside a call, so it stays reusable."""
-
-    def __init__(self, unit, deadline: float, timeout: float):
-        self.unit, self.deadline, self.timeout = unit, deadline, timeout
-        self.name = unit.name
-        self.input_names, self.output_names = unit.input_names, unit.output_names
-        self.fired = False
-
-    # the buffers are re-made by some backends' reset(): always read them from the unit
-    inputs = property(lambda self: self.unit.inputs)
-    outputs = property(lambda self: self.unit.outputs)
-    in_slices = property(lambda self: self.unit.in_slices)
-    out_slices = property(lambda self: self.unit.out_slices)
-
-    def initialize(self, t0, parameters, inputs, before_exit=None):
-        self.unit.initialize(t0, parameters, inputs,
-                             None if before_exit is None else lambda u: before_exit(self))
-
-    def write_inputs(self):
-        self.unit.write_inputs()
-
-    def read_outputs(self):
-        return self.unit.read_outputs()
-
-    def do_step(self, t, h):
-        if time.monotonic() > self.deadline:
-            from .system import StepError
-            self.fired = True
-            raise StepError(self.name, t, f"timeout: still running after {self.timeout:g} s "
-                                          "of wall time")
-        self.unit.do_step(t, h)
-
-    def reset(self):
-        return self.unit.reset()
-
-    def close(self):
-        self.unit.close()
-
-    def messages(self):
-        return self.unit.messages()
 
 
 def run_sample(task: dict) -> dict:
@@ -643,22 +588,11 @@ def _run_sample(task: dict, state: _WorkerState, where: str, t0: float) -> dict:
         if units is None:               # once per worker and structure: not the sample's
             units = system.make_units(sc, links, backend, state.fmu_dir)
             state.units[key] = units
-        run_units = units
-        if timeout is not None:
-            deadline = time.monotonic() + timeout
-            run_units = {n: _TimedUnit(u, deadline, timeout) for n, u in units.items()}
         res = runner.run(sc, backend=backend, fmu_dir=state.fmu_dir, progress=False,
-                         figures=False, units=run_units, log=lambda msg: None)
-        if run_units is not units:          # a unit that could not be reset was replaced
-            for n, u in run_units.items():
-                units[n] = u.unit if isinstance(u, _TimedUnit) else u
-        fired = any(isinstance(u, _TimedUnit) and u.fired for u in run_units.values())
+                         figures=False, units=units, log=lambda msg: None, timeout=timeout)
         row.update(status="completed" if res.status == "completed" else "failed",
                    message=res.message, metrics=res.metrics, rtf=res.rtf)
-        if fired:
-            row["message"] = (f"timeout: stopped after {timeout:g} s of wall time at t = "
-                              f"{res.sim_time:.6g} s of {sc.duration:g} s")
-        elif res.status == "interrupted":
+        if res.status == "interrupted":
             row["message"] = f"interrupted: {res.message}"
     except Exception as exc:  # noqa: BLE001 - an instance that cannot start: a failed sample
         row["message"] = f"{type(exc).__name__}: {exc}"
@@ -756,7 +690,6 @@ class _Appender:
 
 def _filter_jsonl(out: Path, keep: set) -> None:
     """Keep one metrics line per recorded sample (drop orphans of a killed session)."""
-    from .results import atomic_write
     path = out / METRICS_JSONL
     if not path.is_file():
         return
@@ -777,7 +710,6 @@ def _filter_jsonl(out: Path, keep: set) -> None:
 
 
 def _rewrite_runs(out: Path, columns: list[str], rows: list[dict]) -> None:
-    from .results import atomic_write
 
     def w(tmp):
         with open(tmp, "w", newline="") as fh:
@@ -861,7 +793,6 @@ def _prepare(campaign: Campaign, out: Path, backend: str, force: bool, retry_fai
 
 
 def _write_samples_csv(campaign: Campaign, out: Path) -> None:
-    from .results import atomic_write
 
     def w(tmp):
         with open(tmp, "w", newline="") as fh:
@@ -1203,7 +1134,6 @@ def summarise(campaign: Campaign, out: str | Path, rows: list[dict] | None = Non
             summary.append({"controller": ctrl, "condition": cond, "metric": m,
                             "samples": len(rs), "failed": len(rs) - len(ok),
                             "n": len(vals), **stats})
-    from .results import atomic_write
 
     def w(tmp):
         with open(tmp, "w", newline="") as fh:

@@ -4,6 +4,8 @@ The folder gets ``run.json`` first (status ``running``), so even a killed proces
 marked folder; at the end, whatever happened, every file is written from what was
 computed: ``completed``, ``failed`` (the instance, the time and its message) or
 ``interrupted`` (SIGINT / SIGTERM: the run stops at the end of the current base step).
+A run given a wall-clock ``timeout`` stops the same way once it has passed and is
+``failed`` with a "timeout: ..." message.
 """
 
 from __future__ import annotations
@@ -174,14 +176,19 @@ def tau_max_of(scenario: Scenario) -> np.ndarray:
 def run(scenario: Scenario, *, out: Path | None = None, backend: str = "fmu",
         fmu_dir: Path = DEFAULT_FMU_DIR, force: bool = False, progress: bool | None = None,
         figures: bool | None = None, log=None, keep_data: bool = False,
-        units: dict | None = None) -> RunResult:
+        units: dict | None = None, timeout: float | None = None) -> RunResult:
     """Run a scenario; write its folder when ``out`` is given. Returns the outcome (the
     status is never raised: a failed or interrupted run still returns and writes).
 
     ``units``: instances made earlier by ``system.make_units`` for a scenario of the same
     structure (preset, controller type, connections), to be reset and reused instead of
     instantiated (campaign workers); the caller keeps them (they are not closed here, and a
-    unit that cannot be reset is replaced in the dict by a new one)."""
+    unit that cannot be reset is replaced in the dict by a new one).
+
+    ``timeout``: wall seconds from this call (set-up included) after which the run stops at
+    the end of the current base step, checked where the interruption is (campaign
+    samples); it is then ``failed`` with a "timeout: ..." message."""
+    deadline = None if timeout is None else time.monotonic() + timeout
     log = log or (lambda msg: print(msg, file=sys.stderr))
     if out is not None:
         out = prepare_output(Path(out), force)
@@ -204,6 +211,7 @@ def run(scenario: Scenario, *, out: Path | None = None, backend: str = "fmu",
     t_setup = time.perf_counter()
     master = None
     status, message, error = "completed", None, None
+    timed_out = False
     steps, loop_wall, setup_wall = 0, 0.0, None
     recorder = None
     ctrl = scenario.instance("controller")
@@ -224,10 +232,12 @@ def run(scenario: Scenario, *, out: Path | None = None, backend: str = "fmu",
                 recorder(0)
                 setup_wall = time.perf_counter() - t_setup
 
-                def should_stop(m=None):
+                def should_stop():
+                    nonlocal timed_out
                     if stop.reason:
                         return True
-                    return False
+                    timed_out = deadline is not None and time.monotonic() > deadline
+                    return timed_out
 
                 def observe(m, rec=recorder, bar=bar):
                     rec(m)
@@ -244,6 +254,10 @@ def run(scenario: Scenario, *, out: Path | None = None, backend: str = "fmu",
                     message = (f"interrupted by {stop.reason} at t = "
                                f"{master.time(steps):.6g} s (after {steps} of "
                                f"{scenario.steps()} steps)")
+                elif timed_out and steps < scenario.steps():
+                    status = "failed"
+                    message = (f"timeout: stopped after {timeout:g} s of wall time at "
+                               f"t = {master.time(steps):.6g} s of {scenario.duration:g} s")
             except StepError as exc:
                 status, message, error = "failed", str(exc), exc
                 steps = master.step_done if master else 0

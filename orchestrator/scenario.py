@@ -164,17 +164,25 @@ def _where(path: str) -> str:
     return f"scenario key {path}"
 
 
-def _number(path: str, v, *, integer: bool = False) -> float | int:
+def check_number(where: str, v, *, integer: bool = False, error=None) -> float | int:
+    """``v`` as a finite float (or an int with ``integer``), else ``error`` (default
+    ScenarioError) naming ``where`` (e.g. "scenario key plant.rho"), the value and what is
+    required. Shared by the scenario and campaign readers."""
+    error = error or ScenarioError
     if isinstance(v, bool) or not isinstance(v, (int, float)):
         kind = "an integer" if integer else "a number"
-        raise ScenarioError(f"{_where(path)} = {v!r} ({type(v).__name__}): {kind} is required")
+        raise error(f"{where} = {v!r} ({type(v).__name__}): {kind} is required")
     if integer:
         if isinstance(v, float) and not v.is_integer():
-            raise ScenarioError(f"{_where(path)} = {v!r}: an integer is required")
+            raise error(f"{where} = {v!r}: an integer is required")
         return int(v)
     if not math.isfinite(v):
-        raise ScenarioError(f"{_where(path)} = {v!r}: a finite number is required")
+        raise error(f"{where} = {v!r}: a finite number is required")
     return float(v)
+
+
+def _number(path: str, v, *, integer: bool = False) -> float | int:
+    return check_number(_where(path), v, integer=integer)
 
 
 def _choice(path: str, v, allowed) -> str:

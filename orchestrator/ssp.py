@@ -36,8 +36,6 @@ libcosim facts this relies on (spec/FMI.md, measured with libcosimpy 0.0.6):
 from __future__ import annotations
 
 import math
-import os
-import tempfile
 import xml.etree.ElementTree as ET
 import zipfile
 from pathlib import Path
@@ -45,6 +43,7 @@ from pathlib import Path
 import numpy as np
 from fmpy import read_model_description
 
+from .results import atomic_write
 from .scenario import NS, Scenario
 from .system import fmu_path, signature, wire
 
@@ -159,15 +158,11 @@ def export_ssp(scenario: Scenario, fmu_dir: str | Path, out_file: str | Path) ->
     ssd = ET.tostring(system_structure(scenario, fmus), encoding="UTF-8",
                       xml_declaration=True)
     out.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh, zipfile.ZipFile(fh, "w", zipfile.ZIP_DEFLATED) as z:
+
+    def write(tmp):
+        with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as z:
             z.writestr("SystemStructure.ssd", ssd)
             for kind, p in {i.kind: fmus[i.name] for i in scenario.instances}.items():
                 z.write(p, f"resources/{kind}.fmu", compress_type=zipfile.ZIP_STORED)
-        os.chmod(tmp, 0o644)                     # mkstemp creates it private
-        os.replace(tmp, out)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    atomic_write(out, write)
     return out

@@ -95,25 +95,28 @@ def _check_state(eta, zeta):
 
 
 @njit
+def _rotation(eta):
+    """R = Rz(psi) Ry(theta) Rx(phi), body -> NED (conventions.Rzyx), row-major as a
+    9-tuple, from the Euler angles eta[3:6]. The one place the kernels write it out."""
+    cf, sf = math.cos(eta[3]), math.sin(eta[3])
+    ct, st = math.cos(eta[4]), math.sin(eta[4])
+    cp, sp = math.cos(eta[5]), math.sin(eta[5])
+    return (cp * ct, -sp * cf + cp * st * sf, sp * sf + cp * cf * st,
+            sp * ct, cp * cf + sf * st * sp, -cp * sf + st * sp * cf,
+            -st, ct * sf, ct * cf)
+
+
+@njit
 def _forward_pass(P, eta, zeta, ws, N):
     """Kinematics, velocities, velocity-product accelerations and Jacobians of all bodies."""
     nb = int(P[H_NB])
     stride = W_JAC + 6 * N
-    # vehicle: rotation body -> NED, R = Rz(psi) Ry(theta) Rx(phi)
-    cf, sf = math.cos(eta[3]), math.sin(eta[3])
-    ct, st = math.cos(eta[4]), math.sin(eta[4])
-    cp, sp = math.cos(eta[5]), math.sin(eta[5])
+    # vehicle: rotation body -> NED
     b = ws[0:stride]
     Rn = b[W_RN:W_RN + 9]
-    Rn[0] = cp * ct
-    Rn[1] = -sp * cf + cp * st * sf
-    Rn[2] = sp * sf + cp * cf * st
-    Rn[3] = sp * ct
-    Rn[4] = cp * cf + sf * st * sp
-    Rn[5] = -cp * sf + st * sp * cf
-    Rn[6] = -st
-    Rn[7] = ct * sf
-    Rn[8] = ct * cf
+    R = _rotation(eta)
+    for k in range(9):
+        Rn[k] = R[k]
     for k in range(3):
         b[W_PN + k] = eta[k]
     for k in range(6):
@@ -466,13 +469,13 @@ def _kinematics(eta, zeta, out):
     """eta_dot = blockdiag(R, T, I) zeta into ``out``. Returns a status (singular attitude)."""
     cf, sf = math.cos(eta[3]), math.sin(eta[3])
     ct, st = math.cos(eta[4]), math.sin(eta[4])
-    cp, sp = math.cos(eta[5]), math.sin(eta[5])
     if abs(ct) < COS_THETA_MIN:
         return STATUS_SINGULAR_ATTITUDE
+    R = _rotation(eta)
     u, v, w, p, q, r = zeta[0], zeta[1], zeta[2], zeta[3], zeta[4], zeta[5]
-    out[0] = cp * ct * u + (-sp * cf + cp * st * sf) * v + (sp * sf + cp * cf * st) * w
-    out[1] = sp * ct * u + (cp * cf + sf * st * sp) * v + (-cp * sf + st * sp * cf) * w
-    out[2] = -st * u + ct * sf * v + ct * cf * w
+    out[0] = R[0] * u + R[1] * v + R[2] * w
+    out[1] = R[3] * u + R[4] * v + R[5] * w
+    out[2] = R[6] * u + R[7] * v + R[8] * w
     out[3] = p + (sf * q + cf * r) * st / ct
     out[4] = cf * q - sf * r
     out[5] = (sf * q + cf * r) / ct
@@ -514,16 +517,15 @@ def body_command(eta, tau_e, tau_max, tau_unsat, tau):
     clipped to [-tau_max, tau_max] (a NaN stays NaN). Returns a status (singular
     attitude)."""
     cf, sf = math.cos(eta[3]), math.sin(eta[3])
-    ct, st = math.cos(eta[4]), math.sin(eta[4])
-    cp, sp = math.cos(eta[5]), math.sin(eta[5])
+    ct = math.cos(eta[4])
     if abs(ct) < COS_THETA_MIN:
         return STATUS_SINGULAR_ATTITUDE
     tt = math.tan(eta[4])
+    R = _rotation(eta)
     x, y, z = tau_e[0], tau_e[1], tau_e[2]
-    # R^T [x, y, z] with R = Rz(psi) Ry(theta) Rx(phi) (conventions.Rzyx)
-    tau_unsat[0] = cp * ct * x + sp * ct * y - st * z
-    tau_unsat[1] = (-sp * cf + cp * st * sf) * x + (cp * cf + sf * st * sp) * y + ct * sf * z
-    tau_unsat[2] = (sp * sf + cp * cf * st) * x + (-cp * sf + st * sp * cf) * y + ct * cf * z
+    tau_unsat[0] = R[0] * x + R[3] * y + R[6] * z           # R^T [x, y, z]
+    tau_unsat[1] = R[1] * x + R[4] * y + R[7] * z
+    tau_unsat[2] = R[2] * x + R[5] * y + R[8] * z
     # T^T [a, b, c] with T the Euler-rate transform (conventions.Tzyx)
     a, b, c = tau_e[3], tau_e[4], tau_e[5]
     tau_unsat[3] = a
@@ -661,7 +663,6 @@ def earth_frame(P, eta, eta_dot, ws, Me_out, ne_out):
         return st
     cf, sf = math.cos(eta[3]), math.sin(eta[3])
     ct, st = math.cos(eta[4]), math.sin(eta[4])
-    cp, sp = math.cos(eta[5]), math.sin(eta[5])
     if abs(ct) < COS_THETA_MIN:
         return STATUS_SINGULAR_ATTITUDE
     nb = int(P[H_NB])
@@ -674,9 +675,7 @@ def earth_frame(P, eta, eta_dot, ws, Me_out, ne_out):
     tmp = spare[N * N + N:N * N + 2 * N]
     for k in range(N * N):
         Ji[k] = 0.0
-    R = (cp * ct, -sp * cf + cp * st * sf, sp * sf + cp * cf * st,
-         sp * ct, cp * cf + sf * st * sp, -cp * sf + st * sp * cf,
-         -st, ct * sf, ct * cf)
+    R = _rotation(eta)
     for r in range(3):
         for c in range(3):
             Ji[r * N + c] = R[3 * c + r]

@@ -343,6 +343,28 @@ def test_an_internal_error_still_writes_the_folder(tmp_path, monkeypatch):
     assert csv["time"][-2] == pytest.approx(0.24) and csv["time"][-1] == pytest.approx(0.249)
 
 
+def test_a_run_past_its_timeout_stops_failed_and_keeps_what_it_computed(tmp_path):
+    """runner.run(timeout=...) (what a campaign's per-sample timeout uses): a 600 s MARES
+    scenario (about 80 s of wall time in-process) with a 0.5 s timeout stops after the base
+    step where the deadline passed, as failed with the timeout message, and the folder
+    holds the steps computed until then. A run that finishes within its timeout is
+    completed (the 0.5 s run of the same scenario, 30 s timeout)."""
+    sc = scn.from_dict({"preset": "mares", "duration": 600.0, "controller": {"type": "fbl"},
+                        "outputs": {"interval": 0.01}})
+    r = run(sc, out=tmp_path / "run", backend="direct", progress=False, figures=False,
+            timeout=0.5)
+    assert r.status == "failed", r.message
+    assert r.message.startswith("timeout: stopped after 0.5 s of wall time at t = ")
+    assert r.message.endswith(" s of 600 s")
+    meta = json.loads((tmp_path / "run" / "run.json").read_text())
+    assert meta["status"] == "failed" and 0 < meta["steps_completed"] < meta["steps_planned"]
+    csv = np.genfromtxt(tmp_path / "run" / "results.csv", delimiter=",", names=True)
+    assert csv["time"][-1] == pytest.approx(meta["steps_completed"] * 1e-3)
+    short = run(sc.with_overrides(duration=0.5), backend="direct", progress=False,
+                figures=False, timeout=30.0)
+    assert short.status == "completed" and short.message is None
+
+
 _BAD_INIT = r"""
 import json, sys
 from orchestrator import scenario as scn, system
