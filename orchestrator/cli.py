@@ -45,8 +45,12 @@ def _cmd_run(args: argparse.Namespace) -> int:
     except RunError as exc:
         print(f"uvms-cosim run: error: {exc}", file=sys.stderr)
         return 2
-    print(summary(sc, res))
     args.loaded_fmus = args.backend == "fmu"
+    if res.write_error:         # full disk, read-only folder: one line, exit 1
+        print(f"uvms-cosim run: failed: {res.write_error} ({res.out}/run.json says "
+              "failed where it could be written)", file=sys.stderr)
+        return 1
+    print(summary(sc, res))
     return {"completed": 0, "failed": 1, "interrupted": 130}[res.status]
 
 

@@ -1,21 +1,33 @@
-"""Recording a run and writing its folder, every file atomically.
+"""Recording a run and writing its folder: results streamed to disk, every other file
+written atomically.
 
 ``Recorder`` is the master's observer: after every base step it copies each unit's output
-buffer into a preallocated chunk (one row per base step); a full chunk feeds the metrics
-(every base step counts) and keeps the rows on the output grid (every ``interval``).
+buffer into a preallocated chunk (one row per base step); a full chunk (or one that has
+waited ``FLUSH_WALL`` seconds) feeds the metrics (every base step counts) and hands the rows
+on the output grid (every ``interval``) to a ``Stream``, which appends them to
+``results.partial.csv`` and ``results.partial.f64`` in the run folder as they are computed.
+Nothing grows in memory with the duration, and a process killed at any point leaves its
+results on disk up to the last chunk (at most a few seconds of wall time old).
 
-Files of a run folder (each written to a temporary name in the folder, then renamed):
-``results.csv`` (``time`` and every output signal, one column per scalar, named as in the
-FMUs: ``eta[1]`` .., ``energy``; 12 significant digits), ``results.mat`` (the same at full
-precision: ``time`` and one matrix per signal, plus ``columns``), ``metrics.json``,
-``run.json`` and the figures.
+Files of a run folder: ``results.csv`` (``time`` and every output signal, one column per
+scalar, named as in the FMUs: ``eta[1]`` .., ``energy``; 12 significant digits: the
+streamed CSV, renamed when the run ends), ``results.mat`` (the same at full precision:
+``time`` and one matrix per signal, plus ``columns``; made from the raw stream, which is
+then deleted), ``metrics.json``, ``run.json`` and the figures. A folder whose run was
+killed keeps ``results.partial.csv`` (complete lines) and ``results.partial.f64`` (raw
+little-endian float64 rows of ``run.json``'s ``columns``).
+
+A write that fails (full disk, read-only or vanished folder) raises ``OutputError`` naming
+the path and the cause; a failed stream write is cut back to its last complete chunk.
 """
 
 from __future__ import annotations
 
+import io
 import json
 import os
 import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
@@ -25,24 +37,46 @@ from uvms.signals import SIGNALS
 from .metrics import Metrics
 
 CHUNK = 1024
+#: the streams reach the operating system at least this often (wall seconds), so a killed
+#: process loses at most this much of its results
+FLUSH_WALL = 2.0
+PARTIAL_CSV, PARTIAL_RAW = "results.partial.csv", "results.partial.f64"
+#: results.mat is made in memory from the raw stream; above this size it is not written
+#: (results.csv still has every row) rather than exhausting the memory
+MAT_MAX_BYTES = 2 << 30
 _UMASK = os.umask(0)
 os.umask(_UMASK)
 
 
+class OutputError(RuntimeError):
+    """A file of an output folder could not be written (full disk, read-only folder ...):
+    the message names the path and the cause. The run or campaign is then ``failed``."""
+
+    def __init__(self, path, exc: OSError):
+        self.path, self.cause = Path(path), exc.strerror or str(exc)
+        super().__init__(f"cannot write {self.path}: {self.cause}")
+
+
 def atomic_write(path: Path, write) -> None:
-    """Call ``write(tmp_path)`` then rename tmp -> path (same folder: atomic on POSIX)."""
+    """Call ``write(tmp_path)`` then rename tmp -> path (same folder: atomic on POSIX).
+    The file is complete or absent; an OSError becomes ``OutputError`` (the temporary file
+    is removed, so a full disk gets its space back)."""
     path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
+    tmp = None
     try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+        os.close(fd)
         write(tmp)
         os.chmod(tmp, 0o666 & ~_UMASK)        # mkstemp makes it private
         os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
+    except BaseException as exc:
+        if tmp is not None:
+            try:
+                os.unlink(tmp)
+            except OSError:
+                pass
+        if isinstance(exc, OSError):
+            raise OutputError(path, exc) from None
         raise
 
 
@@ -58,10 +92,93 @@ def scalar_names(signal: str, n: int) -> list[str]:
     return [signal] if SIGNALS[signal].size == 1 else [f"{signal}[{i + 1}]" for i in range(n)]
 
 
-class Recorder:
-    """Observer of a ``Master``: rows at every base step, kept on the output grid."""
+class Stream:
+    """The results of a running run, appended to ``results.partial.csv`` (text) and
+    ``results.partial.f64`` (raw float64 rows) in its folder."""
 
-    def __init__(self, master, metrics: Metrics | None = None):
+    def __init__(self, folder: Path, columns: list[str]):
+        self.folder = Path(folder)
+        self.ncols = len(columns)
+        self.rows = 0
+        self._fds = {}
+        self._good = {}
+        for name in (PARTIAL_CSV, PARTIAL_RAW):
+            path = self.folder / name
+            try:
+                self._fds[name] = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o666)
+            except OSError as exc:
+                self.close()
+                raise OutputError(path, exc) from None
+            self._good[name] = 0
+        self._write({PARTIAL_CSV: (",".join(columns) + "\n").encode()})
+
+    def _write(self, parts: dict) -> None:
+        done = {}
+        try:
+            for name, data in parts.items():
+                fd, view = self._fds[name], memoryview(data)
+                self._current = name
+                while view:
+                    n = os.write(fd, view)
+                    view = view[n:]
+                done[name] = self._good[name] + len(data)
+        except OSError as exc:
+            for name, fd in self._fds.items():       # back to the last complete chunk
+                try:
+                    os.ftruncate(fd, self._good[name])
+                    os.lseek(fd, self._good[name], os.SEEK_SET)
+                except OSError:
+                    pass
+            raise OutputError(self.folder / self._current, exc) from None
+        self._good.update(done)
+
+    def append(self, rows: np.ndarray) -> None:
+        buf = io.BytesIO()
+        np.savetxt(buf, rows, delimiter=",", fmt="%.12g")
+        self._write({PARTIAL_CSV: buf.getvalue(),
+                     PARTIAL_RAW: np.ascontiguousarray(rows, dtype="<f8").tobytes()})
+        self.rows += len(rows)
+
+    @property
+    def open(self) -> bool:
+        return bool(self._fds)
+
+    def sync(self) -> None:
+        for name, fd in self._fds.items():
+            try:
+                os.fsync(fd)
+            except OSError as exc:
+                raise OutputError(self.folder / name, exc) from None
+
+    def close(self) -> None:
+        for fd in self._fds.values():
+            try:
+                os.close(fd)
+            except OSError:
+                pass
+        self._fds = {}
+
+    def data(self) -> np.ndarray:
+        """Every row written (read back from the raw stream)."""
+        if not self.rows:
+            return np.zeros((0, self.ncols))
+        path = self.folder / PARTIAL_RAW
+        try:        # mapped, not read: a long run's rows need not fit in memory
+            return np.memmap(path, dtype="<f8", mode="r", shape=(self.rows, self.ncols))
+        except (OSError, ValueError) as exc:
+            raise OutputError(path, exc if isinstance(exc, OSError)
+                              else OSError(str(exc))) from None
+
+
+class Recorder:
+    """Observer of a ``Master``: rows at every base step, kept on the output grid.
+
+    ``folder``: the run folder, where the kept rows are streamed (``Stream``); without it
+    the rows are kept in memory only if ``keep`` (a run without a folder that returns its
+    data), else only the metrics are updated."""
+
+    def __init__(self, master, metrics: Metrics | None = None, *, folder: Path | None = None,
+                 keep: bool = True):
         sc = master.scenario
         self.master = master
         self.units = list(master.units.values())
@@ -86,9 +203,12 @@ class Recorder:
         self.chunk_m = np.empty(CHUNK, dtype=np.int64)
         self.fill = 0
         self.kept: list[np.ndarray] = []
+        self.keep = keep
+        self.stream = Stream(folder, self.columns) if folder is not None else None
         self.metrics = metrics
         self.last_m = -1
         self.last_row = None
+        self._t_flush = time.monotonic()
 
     def __call__(self, m: int) -> None:
         row = self.chunk[self.fill]
@@ -98,23 +218,29 @@ class Recorder:
         self.chunk_m[self.fill] = m
         self.fill += 1
         self.last_m = m
-        if self.fill == CHUNK:
+        if self.fill == CHUNK or (not self.fill & 63
+                                  and time.monotonic() - self._t_flush > FLUSH_WALL):
             self.flush()
 
     def flush(self) -> None:
+        """Rows of the chunk into the metrics and onto the stream (or memory)."""
+        self._t_flush = time.monotonic()
         k = self.fill
         if not k:
             return
         rows, ms = self.chunk[:k], self.chunk_m[:k]
+        self.fill = 0
         if self.metrics is not None:
             sample = ms > 0
             if np.any(sample):
                 self.metrics.update(*self._metric_columns(rows[sample]))
         keep = (ms % self.every == 0)
-        if np.any(keep):
-            self.kept.append(rows[keep].copy())
         self.last_row = None if keep[-1] else rows[-1].copy()
-        self.fill = 0
+        if np.any(keep):
+            if self.stream is not None:
+                self.stream.append(rows[keep])
+            elif self.keep:
+                self.kept.append(rows[keep].copy())
 
     def _metric_columns(self, rows):
         s = self.signals
@@ -122,14 +248,44 @@ class Recorder:
         return (rows[:, 0], rows[:, s["eta"]], rows[:, s["eta_d"]], rows[:, s["tau"]],
                 rows[:, s["tau_unsat"]], x)
 
+    def finish(self) -> None:
+        """The last rows (and the last computed row, if it is off the output grid: the end
+        of a failed or interrupted run) onto the stream, synced and closed."""
+        self.flush()
+        if self.stream is not None and self.stream.open:
+            try:
+                if self.last_row is not None:
+                    self.stream.append(self.last_row[None, :])
+                    self.last_row = None
+                self.stream.sync()
+            finally:
+                self.stream.close()
+
     def data(self) -> np.ndarray:
         """The rows on the output grid, plus the last computed row if it is off the grid
         (the end of a failed or interrupted run)."""
+        if self.stream is not None:
+            self.finish()
+            return self.stream.data()
         self.flush()
         parts = self.kept + ([self.last_row[None, :]] if self.last_row is not None else [])
         return np.vstack(parts) if parts else np.zeros((0, self.ncols))
 
     # ---- files ---------------------------------------------------------------------------
+    def publish_csv(self, path: Path) -> None:
+        """The finished stream becomes ``path`` (results.csv): one rename."""
+        src = self.stream.folder / PARTIAL_CSV
+        try:
+            os.replace(src, path)
+        except OSError as exc:
+            raise OutputError(path, exc) from None
+
+    def discard_raw(self) -> None:
+        try:
+            os.unlink(self.stream.folder / PARTIAL_RAW)
+        except OSError:
+            pass
+
     def write_csv(self, path: Path, data: np.ndarray) -> None:
         def w(tmp):
             np.savetxt(tmp, data, delimiter=",", header=",".join(self.columns), comments="",

@@ -1,16 +1,24 @@
 """One run of a scenario: system -> master -> results folder.
 
-The folder gets ``run.json`` first (status ``running``), so even a killed process leaves a
-marked folder; at the end, whatever happened, every file is written from what was
-computed: ``completed``, ``failed`` (the instance, the time and its message) or
-``interrupted`` (SIGINT / SIGTERM: the run stops at the end of the current base step).
-A run given a wall-clock ``timeout`` stops the same way once it has passed and is
-``failed`` with a "timeout: ..." message.
+Before anything else the folder is claimed (``orchestrator.folders``: created or checked,
+marked, locked against a second writer; ``--force`` replaces only a run folder uvms-cosim
+wrote) and the space its results will need is checked against the disk's free space.
+Then ``run.json`` is written (status ``running``, with pid and host, so a killed process
+leaves a folder every reader recognises as killed), and the results stream into the
+folder as they are computed (``results.Recorder``). At the end, whatever happened, every
+file is written from what was computed, small ones first (results.csv by a rename,
+metrics.json, run.json, then results.mat and the figures): ``completed``, ``failed`` (the
+instance, the time and its message; or a file that could not be written: full disk,
+read-only folder) or ``interrupted`` (SIGINT / SIGTERM / SIGHUP: the run stops at the end
+of the current base step). Signals that arrive while the folder is written are noted and
+the writing finishes. A run given a wall-clock ``timeout`` stops the same way once it has
+passed and is ``failed`` with a "timeout: ..." message.
 """
 
 from __future__ import annotations
 
 import math
+import os
 import platform
 import shutil
 import signal
@@ -24,10 +32,10 @@ import numpy as np
 
 import uvms
 
-from . import system
+from . import folders, system
 from .master import Master
 from .metrics import Metrics
-from .results import Recorder, write_json
+from .results import MAT_MAX_BYTES, OutputError, Recorder, write_json
 from .scenario import Scenario
 from .system import StepError
 
@@ -53,6 +61,8 @@ class RunResult:
     data: np.ndarray | None = None
     columns: list = field(default_factory=list)
     signals: dict = field(default_factory=dict)
+    write_error: str | None = None
+    """Set when a file of the folder could not be written ("cannot write PATH: cause")."""
 
 
 def versions() -> dict:
@@ -79,17 +89,47 @@ def git_revision() -> str | None:
         return None
 
 
-def prepare_output(out: Path, force: bool) -> Path:
-    out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise RunError(f"output {out} exists and is not a folder")
-    if out.is_dir() and any(out.iterdir()):
-        if not force:
-            raise RunError(f"output folder {out} exists and is not empty; choose another "
-                           "--out or pass --force to overwrite it")
-        shutil.rmtree(out)
-    out.mkdir(parents=True, exist_ok=True)
-    return out
+def prepare_output(out: Path, force: bool) -> folders.Claim:
+    """Claim ``out`` as this process's run folder (folders.claim: refused with a
+    FolderError, exit 2, when it is another process's, not uvms-cosim's, or an existing run
+    without ``force``)."""
+    return folders.claim(out, "run", force=force, what="run folder",
+                         command=" ".join(sys.argv[:1] + sys.argv[1:3]))
+
+
+#: bytes per value of the results on disk: raw float64 stream 8 + CSV text (12 significant
+#: digits, sign, exponent, comma) <= 20 + results.mat 8 (zlib never grows it by much)
+_BYTES_PER_VALUE = 36
+#: head room left free on the disk (figures, json, the file system's own needs)
+_DISK_MARGIN = 16 << 20
+
+
+def output_size(scenario: Scenario) -> tuple[int, int, int]:
+    """(rows, columns, bytes) the run folder of ``scenario`` will need at most."""
+    cols = 1 + sum(sum(system.signature(i.kind, scenario.preset)[1].values())
+                   for i in scenario.instances)
+    every = round(scenario.output_interval / scenario.step)
+    rows = scenario.steps() // every + 2
+    per_value = _BYTES_PER_VALUE - (8 if rows * cols * 8 > MAT_MAX_BYTES else 0)
+    return rows, cols, rows * cols * per_value + _DISK_MARGIN
+
+
+def _check_space(scenario: Scenario, out: Path) -> None:
+    rows, cols, need = output_size(scenario)
+    free = shutil.disk_usage(out).free
+    if need > free:
+        raise RunError(f"the results of {scenario.name} would take about {_size(need)} "
+                       f"({rows} rows x {cols} columns, outputs.interval = "
+                       f"{scenario.output_interval:g} s over {scenario.duration:g} s) and "
+                       f"{out} has {_size(free)} free: raise outputs.interval, shorten the "
+                       "duration or free some space")
+
+
+def _size(n: float) -> str:
+    for unit in ("B", "kB", "MB", "GB", "TB"):
+        if n < 1000 or unit == "TB":
+            return f"{n:.3g} {unit}"
+        n /= 1000
 
 
 def ensure_fmus(scenario: Scenario, fmu_dir: Path, log=print) -> None:
@@ -104,14 +144,19 @@ def ensure_fmus(scenario: Scenario, fmu_dir: Path, log=print) -> None:
 
 
 class _Stop:
-    """SIGINT/SIGTERM handler: ask the master to stop after the current step."""
+    """SIGINT/SIGTERM/SIGHUP handler: ask the master to stop after the current step. It
+    stays installed while the folder is written, so a second signal cannot cut a file
+    short: it is noted and the writing finishes."""
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 
     def __init__(self):
         self.reason = None
+        self.writing: Path | None = None
         self._old = {}
 
     def __enter__(self):
-        for sig in (signal.SIGINT, signal.SIGTERM):
+        for sig in self.SIGNALS:
             try:
                 self._old[sig] = signal.signal(sig, self._handle)
             except ValueError:      # not the main thread: no handlers
@@ -119,7 +164,14 @@ class _Stop:
         return self
 
     def _handle(self, signum, frame):
-        self.reason = signal.Signals(signum).name
+        self.reason = self.reason or signal.Signals(signum).name
+        if self.writing is not None:
+            try:
+                os.write(2, f"uvms-cosim: {signal.Signals(signum).name} received while "
+                            f"the results are written to {self.writing}; finishing them "
+                            "first\n".encode())
+            except OSError:
+                pass
 
     def __exit__(self, *exc):
         for sig, old in self._old.items():
@@ -180,6 +232,11 @@ def run(scenario: Scenario, *, out: Path | None = None, backend: str = "fmu",
     """Run a scenario; write its folder when ``out`` is given. Returns the outcome (the
     status is never raised: a failed or interrupted run still returns and writes).
 
+    ``out`` is claimed first (``prepare_output``): a folder that is not uvms-cosim's, an
+    existing run without ``force``, or one another process is writing raises FolderError
+    (a ValueError); a folder that cannot be created raises OutputError; results that
+    would not fit the disk raise RunError. Nothing has run then.
+
     ``units``: instances made earlier by ``system.make_units`` for a scenario of the same
     structure (preset, controller type, connections), to be reset and reused instead of
     instantiated (campaign workers); the caller keeps them (they are not closed here, and a
@@ -190,19 +247,33 @@ def run(scenario: Scenario, *, out: Path | None = None, backend: str = "fmu",
     samples); it is then ``failed`` with a "timeout: ..." message."""
     deadline = None if timeout is None else time.monotonic() + timeout
     log = log or (lambda msg: print(msg, file=sys.stderr))
-    if out is not None:
-        out = prepare_output(Path(out), force)
-    if backend == "fmu":
-        ensure_fmus(scenario, Path(fmu_dir), log)
+    claim = prepare_output(Path(out), force) if out is not None else None
+    try:
+        if claim is not None:
+            out = claim.path
+            _check_space(scenario, out)
+        if backend == "fmu":
+            ensure_fmus(scenario, Path(fmu_dir), log)
+        with _Stop() as stop:
+            return _run(scenario, out, backend, Path(fmu_dir), progress, figures, log,
+                        keep_data, units, timeout, deadline, stop)
+    finally:
+        if claim is not None:
+            claim.release()
+
+
+def _run(scenario, out, backend, fmu_dir, progress, figures, log, keep_data, units,
+         timeout, deadline, stop) -> RunResult:
     started = time.time()
     meta = {"scenario": scenario.resolved, "source": scenario.source, "backend": backend,
-            "fmu_dir": str(fmu_dir) if backend == "fmu" else None,
+            "fmu_dir": str(fmu_dir.resolve()) if backend == "fmu" else None,
             # only for run.json (about 18 ms: campaign samples without a folder skip them)
             "versions": versions() if out is not None else None,
             "git_revision": git_revision() if out is not None else None,
             "seeds": {"disturbance": int(scenario.instance("disturbance")
                                          .parameters.get("seed", scenario.seed))},
             "started": time.strftime("%Y-%m-%dT%H:%M:%S%z", time.localtime(started)),
+            "pid": os.getpid(), "host": folders.host(),
             "status": "running", "message": None}
     if out is not None:
         write_json(out / "run.json", meta)
@@ -210,7 +281,7 @@ def run(scenario: Scenario, *, out: Path | None = None, backend: str = "fmu",
     links = system.wire(scenario)
     t_setup = time.perf_counter()
     master = None
-    status, message, error = "completed", None, None
+    status, message, error, write_error = "completed", None, None, None
     timed_out = False
     steps, loop_wall, setup_wall = 0, 0.0, None
     recorder = None
@@ -219,73 +290,79 @@ def run(scenario: Scenario, *, out: Path | None = None, backend: str = "fmu",
                       tau_max_of(scenario), l1=ctrl.kind == "controller_l1")
     bar = Progress(scenario.steps(), scenario.step, progress)
     try:
-        with _Stop() as stop:
-            try:
-                if units is None:
-                    own = system.make_units(scenario, links, backend, fmu_dir)
-                else:
-                    own = None
-                    _reuse(units, scenario, links, backend, fmu_dir)
-                master = Master(scenario, own or units, links)
-                master.initialize()
-                recorder = Recorder(master, metrics)
-                recorder(0)
-                setup_wall = time.perf_counter() - t_setup
+        try:
+            if units is None:
+                own = system.make_units(scenario, links, backend, fmu_dir)
+            else:
+                own = None
+                _reuse(units, scenario, links, backend, fmu_dir)
+            master = Master(scenario, own or units, links)
+            master.initialize()
+            recorder = Recorder(master, metrics, folder=out, keep=keep_data)
+            if out is not None:
+                meta["columns"] = recorder.columns    # what results.partial.f64 holds
+                write_json(out / "run.json", meta)
+            recorder(0)
+            setup_wall = time.perf_counter() - t_setup
 
-                def should_stop():
-                    nonlocal timed_out
-                    if stop.reason:
-                        return True
-                    timed_out = deadline is not None and time.monotonic() > deadline
-                    return timed_out
-
-                def observe(m, rec=recorder, bar=bar):
-                    rec(m)
-                    if not m & 255:
-                        bar.update(m)
-
-                t0 = time.perf_counter()
-                try:
-                    steps = master.run(observe, should_stop=should_stop)
-                finally:
-                    loop_wall = time.perf_counter() - t0
+            def should_stop():
+                nonlocal timed_out
                 if stop.reason:
-                    status = "interrupted"
-                    message = (f"interrupted by {stop.reason} at t = "
-                               f"{master.time(steps):.6g} s (after {steps} of "
-                               f"{scenario.steps()} steps)")
-                elif timed_out and steps < scenario.steps():
-                    status = "failed"
-                    message = (f"timeout: stopped after {timeout:g} s of wall time at "
-                               f"t = {master.time(steps):.6g} s of {scenario.duration:g} s")
-            except StepError as exc:
-                status, message, error = "failed", str(exc), exc
-                steps = master.step_done if master else 0
-            except KeyboardInterrupt:
+                    return True
+                timed_out = deadline is not None and time.monotonic() > deadline
+                return timed_out
+
+            def observe(m, rec=recorder, bar=bar):
+                rec(m)
+                if not m & 255:
+                    bar.update(m)
+
+            t0 = time.perf_counter()
+            try:
+                steps = master.run(observe, should_stop=should_stop)
+            finally:
+                loop_wall = time.perf_counter() - t0
+            if stop.reason:
                 status = "interrupted"
-                steps = master.step_done if master else 0
-                message = f"interrupted at t = {steps * scenario.step:.6g} s"
-            except (ValueError, RuntimeError, ArithmeticError, OSError) as exc:
-                # not an FMU's refusal but a failure of this host (a bug, a full disk):
-                # still write what was computed, with the reason and where it happened
-                import traceback
+                message = (f"interrupted by {stop.reason} at t = "
+                           f"{master.time(steps):.6g} s (after {steps} of "
+                           f"{scenario.steps()} steps)")
+            elif timed_out and steps < scenario.steps():
                 status = "failed"
-                steps = master.step_done if master else 0
-                message = (f"internal error at t = {steps * scenario.step:.6g} s: "
-                           f"{type(exc).__name__}: {exc}")
-                meta["traceback"] = traceback.format_exc()
+                message = (f"timeout: stopped after {timeout:g} s of wall time at "
+                           f"t = {master.time(steps):.6g} s of {scenario.duration:g} s")
+        except StepError as exc:
+            status, message, error = "failed", str(exc), exc
+            steps = master.step_done if master else 0
+        except KeyboardInterrupt:
+            status = "interrupted"
+            steps = master.step_done if master else 0
+            message = f"interrupted at t = {steps * scenario.step:.6g} s"
+        except OutputError as exc:          # the folder cannot take the results any more
+            status, write_error = "failed", str(exc)
+            steps = master.step_done if master else 0
+            message = f"{exc} (at t = {steps * scenario.step:.6g} s)"
+        except (ValueError, RuntimeError, ArithmeticError, OSError) as exc:
+            # not an FMU's refusal but a failure of this host (a bug): still write what
+            # was computed, with the reason and where it happened
+            import traceback
+            status = "failed"
+            steps = master.step_done if master else 0
+            message = (f"internal error at t = {steps * scenario.step:.6g} s: "
+                       f"{type(exc).__name__}: {exc}")
+            meta["traceback"] = traceback.format_exc()
     finally:
         bar.close()
         if master is not None and units is None:
             master.close()
 
+    stop.writing = out
     if recorder is not None:
         recorder.flush()            # the last partial chunk into the metrics
     sim_time = steps * scenario.step
     rtf = sim_time / loop_wall if loop_wall > 0 else 0.0
     extra = _l1_extra(scenario, out is not None) if metrics.l1 else None
     result_metrics = metrics.result(wall_time=loop_wall if steps else None, extra=extra)
-    data = recorder.data() if recorder is not None else np.zeros((0, 1))
     meta.update(status=status, message=message,
                 error=None if error is None else {"instance": error.instance,
                                                   "time": error.time,
@@ -295,13 +372,17 @@ def run(scenario: Scenario, *, out: Path | None = None, backend: str = "fmu",
                 simulated_time=sim_time, setup_wall_time=setup_wall,
                 loop_wall_time=loop_wall, real_time_factor=rtf,
                 wall_time=time.time() - started)
-    res = RunResult(status, message, out, steps, sim_time, loop_wall, rtf, result_metrics,
-                    data if keep_data else None,
-                    recorder.columns if recorder else [],
-                    dict(recorder.signals) if recorder else {})
+    data = None
     if out is not None:
-        _write_folder(out, scenario, recorder, data, result_metrics, meta, figures, log)
-    return res
+        data, write_error = _write_folder(out, scenario, recorder, result_metrics, meta,
+                                          figures, log, keep_data, write_error)
+        status, message = meta["status"], meta["message"]
+    elif recorder is not None and keep_data:
+        data = recorder.data()
+    return RunResult(status, message, out, steps, sim_time, loop_wall, rtf, result_metrics,
+                     data if keep_data else None,
+                     recorder.columns if recorder else [],
+                     dict(recorder.signals) if recorder else {}, write_error)
 
 
 def _reuse(units: dict, scenario: Scenario, links, backend, fmu_dir) -> None:
@@ -326,23 +407,81 @@ def _l1_extra(scenario: Scenario, with_lambda: bool) -> dict:
         return {"lambda": None, "lambda_error": str(exc)}
 
 
-def _write_folder(out, scenario, recorder, data, metrics, meta, figures, log) -> None:
-    files = []
-    if recorder is not None:
-        recorder.write_csv(out / "results.csv", data)
-        recorder.write_mat(out / "results.mat", data,
-                           {"scenario": scenario.name, "status": meta["status"],
-                            "preset": scenario.preset})
-        files += ["results.csv", "results.mat"]
-    write_json(out / "metrics.json", metrics)
-    files.append("metrics.json")
-    if (scenario.figures if figures is None else figures) and recorder is not None:
-        from .plots import figures as draw
+def _write_folder(out, scenario, recorder, metrics, meta, figures, log, keep_data,
+                  write_error):
+    """Every file of a finished run, small ones first: results.csv (the stream, renamed),
+    metrics.json, run.json (the final status, so a failure after it still leaves the folder
+    described), then results.mat and the figures, then run.json with the file list.
+    A file that cannot be written fails the run (``write_error``), and writing goes on
+    with the others. Returns (the data if ``keep_data``, write_error)."""
+    files, errors = [], [write_error] if write_error else []
+
+    def attempt(name, write) -> bool:
         try:
-            files += draw(out, data, recorder.signals, tau_max_of(scenario),
-                          f"{scenario.name} ({meta['status']})")
+            write()
+        except OutputError as exc:
+            errors.append(str(exc))
+            return False
+        files.append(name)
+        return True
+
+    def describe(pending):
+        if errors:
+            meta["status"] = "failed"
+            first = errors[0]
+            if meta["message"] is None:
+                meta["message"] = first
+            elif first not in meta["message"]:
+                meta["message"] += f"; then {first}"
+            meta["write_errors"] = errors
+        meta["files"] = files + ["run.json"]
+        meta["pending"] = pending
+
+    data = None
+    if recorder is not None:
+        streamed = attempt("results.csv", lambda: (recorder.finish(),
+                                                   recorder.publish_csv(out / "results.csv")))
+        if not streamed:
+            files.append("results.partial.csv")
+    attempt("metrics.json", lambda: write_json(out / "metrics.json", metrics))
+    draw = (scenario.figures if figures is None else figures) and recorder is not None
+    describe(["results.mat"] * (recorder is not None) + ["figures"] * draw)
+    attempt("run.json", lambda: write_json(out / "run.json", meta))
+    files = [f for f in files if f != "run.json"]
+    if recorder is not None:
+        try:
+            data = recorder.data()
+        except OutputError as exc:
+            errors.append(str(exc))
+        if data is not None and data.nbytes > MAT_MAX_BYTES:
+            meta["mat_note"] = (f"results.mat not written: {data.nbytes / 1e9:.3g} GB of "
+                                "results is more than it is made for in memory; "
+                                "results.csv has every row")
+            recorder.discard_raw()
+        elif data is not None and attempt("results.mat", lambda: recorder.write_mat(
+                out / "results.mat", data,
+                {"scenario": scenario.name, "status": meta["status"],
+                 "preset": scenario.preset})):
+            recorder.discard_raw()
+        else:
+            files.append("results.partial.f64")     # kept: the full-precision rows
+    if draw and data is not None:
+        from .plots import figures as plot
+        step = max(1, len(data) // 200_000)     # a figure needs no more points
+        try:
+            files += plot(out, np.asarray(data[::step]), recorder.signals,
+                          tau_max_of(scenario), f"{scenario.name} ({meta['status']})")
+        except OutputError as exc:
+            errors.append(str(exc))
         except Exception as exc:  # noqa: BLE001 - a figure must not lose the results
             log(f"warning: figures not written: {exc}")
             meta["figures_error"] = str(exc)
-    meta["files"] = files + ["run.json"]
-    write_json(out / "run.json", meta)
+    describe([])
+    del meta["pending"]
+    try:
+        write_json(out / "run.json", meta)
+    except OutputError as exc:
+        errors.append(str(exc))
+    if keep_data and data is not None:
+        data = np.array(data)
+    return data, (errors[0] if errors else None)

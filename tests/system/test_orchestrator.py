@@ -173,7 +173,7 @@ def test_run_folder_contents(tmp_path):
     assert metrics["l1"]["lambda"] > 0 and metrics["l1"]["L_samples"] == 50
     # an existing folder is kept unless --force
     r = cli("run", p, "--backend", "direct", "--out", out, "--no-figures")
-    assert r.returncode == 2 and "exists and is not empty" in r.stderr
+    assert r.returncode == 2 and "holds a uvms-cosim run (status completed)" in r.stderr
     assert "Traceback" not in r.stderr
     assert json.loads((out / "run.json").read_text())["started"] == meta["started"]
     r = cli("run", p, "--backend", "direct", "--out", out, "--no-figures", "--force",
