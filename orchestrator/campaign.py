@@ -79,9 +79,10 @@ from pathlib import Path
 import numpy as np
 from distributed.diagnostics.plugin import WorkerPlugin
 
+from . import folders
 from . import scenario as scn
 from .metrics import HEADLINE, headline
-from .results import atomic_write
+from .results import OutputError, atomic_write
 from .scenario import Scenario, ScenarioError
 
 #: a task that kills this many workers + 1 is given up (KilledWorker; FMI.md: default 3)
@@ -94,6 +95,9 @@ NOT_FACTORS = {"name", "description", "duration", "connections", "order", "outpu
 SECTIONS = {"controller", "nominal", "uncertainty", "plant", "reference", "disturbance"}
 
 RUNS, METRICS_JSONL, CAMPAIGN_JSON = "runs.csv", "metrics.jsonl", "campaign.json"
+#: rows of runs.csv that do not parse (a disk or an editor damaged them) are moved here,
+#: byte for byte, with their line number; their samples run again
+REJECTED = "runs.rejected.csv"
 SAMPLES_CSV, SUMMARY_CSV, WORST_CSV = "samples.csv", "summary.csv", "worst.csv"
 
 #: runs.csv metric columns: name -> description (unit): a run's headline numbers
@@ -346,6 +350,7 @@ def from_dict(data: dict, *, name: str = "campaign", source: str = "",
     for key, v in (("name", name), ("description", description)):
         if not isinstance(v, str):
             raise CampaignError(f"{_where(key)} = {v!r}: a string is required")
+    folders.check_name(_where("name"), name, CampaignError)
     base_path, scenario = data.get("base"), {}
     if base_path is not None:
         if not isinstance(base_path, str):
@@ -633,27 +638,86 @@ def _cell(v) -> str:
     return str(v)
 
 
-def _repair_tail(path: Path) -> bool:
-    """Drop an incomplete last line (a process killed mid-write). True if one was dropped."""
+def _repair_tail(path: Path) -> bytes | None:
+    """Cut an incomplete last line (a process killed mid-write); returns it (None if the
+    file ends with a complete line)."""
     if not path.is_file():
-        return False
+        return None
     data = path.read_bytes()
     if not data or data.endswith(b"\n"):
-        return False
+        return None
+    cut = data.rfind(b"\n") + 1
     with open(path, "r+b") as fh:
-        fh.truncate(data.rfind(b"\n") + 1)
-    return True
+        fh.truncate(cut)
+    return data[cut:]
 
 
 def read_runs(path: str | Path) -> list[dict]:
-    """The rows of a runs.csv (strings; an incomplete last line is ignored)."""
+    """The rows of a runs.csv that parse (strings; see ``parse_runs``)."""
+    return parse_runs(path)[0]
+
+
+#: the statuses a recorded sample can have
+ROW_STATUSES = ("completed", "failed")
+
+
+def parse_runs(path: str | Path, columns: list[str] | None = None
+               ) -> tuple[list[dict], list[tuple[int, bytes, str]]]:
+    """(rows, rejected) of a runs.csv. A line is rejected (line number, its bytes, why)
+    when it is not valid UTF-8, has another number of fields than the header, an unknown
+    status, or a metric that is not a number; an incomplete last line (a process killed
+    while writing it) is left out. ``columns``: the expected header (checked by the
+    caller); default the file's own."""
     path = Path(path)
-    if not path.is_file():
-        return []
-    text = path.read_text()
-    if text and not text.endswith("\n"):
-        text = text[:text.rfind("\n") + 1]
-    return list(csv.DictReader(io.StringIO(text)))
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError:
+        return [], []
+    except OSError as exc:
+        raise CampaignError(f"cannot read {path}: {exc.strerror}") from None
+    lines = data.split(b"\n")
+    lines.pop()                           # after the last newline: empty or incomplete
+    if not lines:
+        return [], []
+    try:
+        header = next(csv.reader([lines[0].decode()]))
+    except (UnicodeDecodeError, StopIteration, csv.Error):
+        raise CampaignError(f"{path} line 1: the header is not a readable CSV line of "
+                            "UTF-8 text; move the file away (or --force to discard it)")
+    names = columns or header
+    numeric = [c for c in METRICS if c in names]
+    rows, rejected = [], []
+    for no, raw in enumerate(lines[1:], start=2):
+        try:
+            text = raw.decode()
+        except UnicodeDecodeError as exc:
+            rejected.append((no, raw, f"not valid UTF-8 ({exc.reason} at byte {exc.start})"))
+            continue
+        try:
+            fields = next(csv.reader([text]), [])
+        except csv.Error as exc:
+            rejected.append((no, raw, f"not a CSV line ({exc})"))
+            continue
+        if len(fields) != len(names):
+            rejected.append((no, raw, f"{len(fields)} fields, the header has {len(names)}"))
+            continue
+        row = dict(zip(names, fields))
+        why = None
+        if row.get("status") not in ROW_STATUSES:
+            why = (f"status {row.get('status')!r} is not one of "
+                   + ", ".join(ROW_STATUSES))
+        for c in numeric:
+            v = row[c]
+            if v != "" and why is None:
+                try:
+                    float(v)
+                except ValueError:
+                    why = f"{c} = {v!r} is not a number"
+        if why:
+            rejected.append((no, raw, why))
+            continue
+        rows.append(row)
+    return rows, rejected
 
 
 class _Appender:
@@ -661,31 +725,55 @@ class _Appender:
 
     def __init__(self, out: Path, columns: list[str]):
         self.columns = columns
-        new = not (out / RUNS).is_file() or (out / RUNS).stat().st_size == 0
-        self.csv_fh = open(out / RUNS, "a", newline="")
-        self.writer = csv.writer(self.csv_fh)
+        self.out = out
+        self.csv_fh = self.jsonl = None
+        try:
+            new = not (out / RUNS).is_file() or (out / RUNS).stat().st_size == 0
+            self.csv_fh = open(out / RUNS, "ab")
+            self.jsonl = open(out / METRICS_JSONL, "ab")
+        except OSError as exc:
+            self.close()
+            raise OutputError(out / RUNS, exc) from None
         if new:
-            self.writer.writerow(columns)
-            self._sync(self.csv_fh)
-        self.jsonl = open(out / METRICS_JSONL, "a")
+            self._append(self.csv_fh, RUNS, self._csv_line(columns))
 
     @staticmethod
-    def _sync(fh):
-        fh.flush()
-        os.fsync(fh.fileno())
+    def _csv_line(values) -> bytes:
+        buf = io.StringIO()
+        csv.writer(buf, lineterminator="\n").writerow(values)
+        return buf.getvalue().encode()
+
+    def _append(self, fh, name: str, data: bytes) -> None:
+        """One whole line, flushed and synced; on failure (full disk) the file is cut back
+        to its last whole line and OutputError names it."""
+        start = fh.tell()
+        try:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        except OSError as exc:
+            try:
+                fh.truncate(start)
+            except OSError:
+                pass
+            raise OutputError(self.out / name, exc) from None
 
     def add(self, row: dict, metrics: dict) -> None:
         # metrics first: runs.csv is the record (a metrics line without its row is dropped
         # on resume; a row is never without its metrics line)
-        self.jsonl.write(json.dumps({"sample_id": row["sample_id"], "metrics": metrics})
-                         + "\n")
-        self._sync(self.jsonl)
-        self.writer.writerow([_cell(row.get(c)) for c in self.columns])
-        self._sync(self.csv_fh)
+        self._append(self.jsonl, METRICS_JSONL,
+                     (json.dumps({"sample_id": row["sample_id"], "metrics": metrics})
+                      + "\n").encode())
+        self._append(self.csv_fh, RUNS,
+                     self._csv_line([_cell(row.get(c)) for c in self.columns]))
 
     def close(self):
-        self.csv_fh.close()
-        self.jsonl.close()
+        for fh in (self.csv_fh, self.jsonl):
+            if fh is not None:
+                try:
+                    fh.close()
+                except OSError:
+                    pass
 
 
 def _filter_jsonl(out: Path, keep: set) -> None:
@@ -694,11 +782,12 @@ def _filter_jsonl(out: Path, keep: set) -> None:
     if not path.is_file():
         return
     lines, seen = [], set()
-    for line in path.read_text().splitlines():
+    for raw in path.read_bytes().splitlines():
         try:
+            line = raw.decode()
             sid = json.loads(line)["sample_id"]
         except (ValueError, KeyError, TypeError):
-            continue                                  # an incomplete line
+            continue                          # an incomplete or damaged line (rerun)
         if sid in keep and sid not in seen:
             seen.add(sid)
             lines.append(line)
@@ -713,57 +802,70 @@ def _rewrite_runs(out: Path, columns: list[str], rows: list[dict]) -> None:
 
     def w(tmp):
         with open(tmp, "w", newline="") as fh:
-            wr = csv.writer(fh)
+            wr = csv.writer(fh, lineterminator="\n")
             wr.writerow(columns)
             for r in rows:
                 wr.writerow([r.get(c, "") for c in columns])
     atomic_write(out / RUNS, w)
 
 
-_OWN_FILES = (RUNS, METRICS_JSONL, CAMPAIGN_JSON, SAMPLES_CSV, SUMMARY_CSV, WORST_CSV)
+def _set_aside(out: Path, rejected, log) -> None:
+    """Append rejected runs.csv lines to runs.rejected.csv (nothing is lost) and say so."""
+    with open(out / REJECTED, "ab") as fh:
+        for no, raw, why in rejected:
+            fh.write(f"# {RUNS} line {no}: {why}\n".encode() + raw + b"\n")
+        fh.flush()
+        os.fsync(fh.fileno())
+    for no, _, why in rejected[:10]:
+        log(f"{out / RUNS} line {no}: {why}; the line is kept in {out / REJECTED} and its "
+            "sample runs again")
+    if len(rejected) > 10:
+        log(f"... {len(rejected) - 10} more such lines in {out / REJECTED}")
 
 
 def _prepare(campaign: Campaign, out: Path, backend: str, force: bool, retry_failed: bool,
-             log) -> list[dict]:
-    """Check the folder against the campaign; returns the rows already recorded."""
-    if out.exists() and not out.is_dir():
-        raise CampaignError(f"output {out} exists and is not a folder")
-    out.mkdir(parents=True, exist_ok=True)
+             log, previous: folders.State) -> list[dict]:
+    """Check the claimed folder against the campaign; returns the rows already recorded.
+    ``force`` (done by the claim): the folder's campaign files are already deleted."""
     columns = _columns(campaign)
-    if force:
-        for f in _OWN_FILES:
-            (out / f).unlink(missing_ok=True)
-        for f in out.glob("box_*.png"):
-            f.unlink()
-        return []
     meta_path = out / CAMPAIGN_JSON
-    if not meta_path.is_file():
-        if any(out.iterdir()):
-            raise CampaignError(f"output folder {out} is not empty and holds no "
-                                f"{CAMPAIGN_JSON}: choose another --out (or --force to "
-                                "start a campaign there)")
+    if force:
         return []
+    if previous.status == "killed":
+        log(f"campaign folder {out} was {previous.describe()}; resuming")
     try:
         meta = json.loads(meta_path.read_text())
-    except ValueError:
+    except (OSError, ValueError, UnicodeDecodeError):
+        meta = {}
+    if not isinstance(meta, dict):
         meta = {}
     if meta.get("backend") not in (None, backend):
         raise CampaignError(f"{out} holds results of the {meta['backend']!r} backend; this "
                             f"run uses {backend!r}: choose another --out, the same "
                             "--backend, or --force to discard them")
-    if _repair_tail(out / RUNS):
-        log(f"{out / RUNS}: dropped an incomplete last line (a process was killed while "
-            "writing it); that sample runs again")
+    tail = _repair_tail(out / RUNS)
+    if tail is not None:
+        n_lines = (out / RUNS).read_bytes().count(b"\n") + 1
+        _set_aside(out, [(n_lines, tail, "incomplete last line (a process was killed while "
+                                        "writing it)")], log)
     _repair_tail(out / METRICS_JSONL)
     if (out / RUNS).is_file():
-        with open(out / RUNS, newline="") as fh:
-            header = next(csv.reader(fh), None)
+        first = (out / RUNS).read_bytes().partition(b"\n")[0]
+        try:
+            header = next(csv.reader([first.decode()]), None) if first else None
+        except (UnicodeDecodeError, csv.Error):
+            raise CampaignError(f"{out / RUNS} line 1: the header is not a readable CSV "
+                                "line of UTF-8 text; move the file away or --force to "
+                                "discard the folder's results") from None
         if header is not None and header != columns:
             raise CampaignError(
                 f"{out / RUNS} has other columns than this campaign's (its factors "
                 f"changed; now {', '.join(campaign.factor_paths) or 'none'}): results are "
                 "not mixed: choose another --out or --force to discard them")
-    rows = read_runs(out / RUNS)
+    rows, rejected = parse_runs(out / RUNS, columns)
+    if rejected:
+        _set_aside(out, rejected, log)
+        _rewrite_runs(out, columns, rows)
     plan = {s.id: s for s in campaign.plan}
     seen = set()
     for r in rows:
@@ -887,17 +989,33 @@ def run_campaign(campaign: Campaign, *, out: str | Path, workers: int = 2,
     if scheduler is None and (isinstance(workers, bool) or not isinstance(workers, int)
                               or workers < 1):
         raise CampaignError(f"--workers = {workers!r}: an integer >= 1 is required")
-    out = Path(out)
+    claim = folders.claim(out, "campaign", force=force, resume=True,
+                          what="campaign folder",
+                          command=f"uvms-cosim campaign {campaign.source}")
+    try:
+        return _run_campaign(campaign, claim, workers=workers, scheduler=scheduler,
+                             fmu_dir=fmu_dir, backend=backend, progress=progress, log=log,
+                             force=force, retry_failed=retry_failed, ship_fmus=ship_fmus)
+    finally:
+        claim.release()
+
+
+def _run_campaign(campaign: Campaign, claim: folders.Claim, *, workers, scheduler, fmu_dir,
+                  backend, progress, log, force, retry_failed, ship_fmus) -> dict:
+    """run_campaign in its claimed folder. A file that cannot be written (full disk) ends
+    the campaign ``failed`` with ``write_error``; what was recorded stays, and the same
+    command resumes once there is space."""
+    out = claim.path
     fmu_dir = Path(fmu_dir).resolve()
     t_start = time.time()
-    rows = _prepare(campaign, out, backend, force, retry_failed, log)
+    rows = _prepare(campaign, out, backend, force, retry_failed, log, claim.previous)
     _write_samples_csv(campaign, out)
     recorded = {r["sample_id"] for r in rows}
     todo = [s for s in campaign.plan if s.id not in recorded]
     meta_path = out / CAMPAIGN_JSON
     try:
         old = json.loads(meta_path.read_text()) if meta_path.is_file() else {}
-    except ValueError:
+    except (OSError, ValueError, UnicodeDecodeError):
         old = {}
     session = {"started": time.strftime("%Y-%m-%dT%H:%M:%S%z", time.localtime(t_start)),
                "to_run": len(todo), "scheduler": scheduler or "local",
@@ -910,7 +1028,7 @@ def run_campaign(campaign: Campaign, *, out: str | Path, workers: int = 2,
             "counts": _counts(campaign, rows), "metrics": METRICS,
             "sessions": old.get("sessions", []) + [session]}
     write_json(meta_path, meta)
-    ran, status = 0, "incomplete"
+    ran, status, write_error = 0, "incomplete", None
     try:
         if not todo:
             log(f"campaign {campaign.name}: all {len(campaign.plan)} samples are recorded "
@@ -933,6 +1051,8 @@ def run_campaign(campaign: Campaign, *, out: str | Path, workers: int = 2,
     except KeyboardInterrupt:
         status = "interrupted"
         raise
+    except OutputError as exc:
+        status, write_error = "failed", str(exc)
     finally:
         rows = read_runs(out / RUNS)
         counts = _counts(campaign, rows)
@@ -942,10 +1062,19 @@ def run_campaign(campaign: Campaign, *, out: str | Path, workers: int = 2,
         session.update(finished=time.strftime("%Y-%m-%dT%H:%M:%S%z"), ran=ran,
                        wall_time=time.time() - t_start, status=status)
         meta.update(status=status, counts=counts)
-        write_json(meta_path, meta)
-        summary = summarise(campaign, out, rows)
+        if write_error:
+            meta["message"] = session["message"] = (f"{write_error}; the samples recorded "
+                                                    "stay, rerun to resume")
+        summary = {"groups": [], "worst": [], "figures": []}
+        try:                      # small first: campaign.json, then the summary files
+            write_json(meta_path, meta)
+            summary = summarise(campaign, out, rows)
+        except OutputError as exc:
+            write_error = write_error or str(exc)
+            status = "failed"
         result = {"status": status, "out": str(out), **counts, "ran": ran,
-                  "wall_time": time.time() - t_start, **summary}
+                  "wall_time": time.time() - t_start, "write_error": write_error,
+                  **summary}
         for line in report(campaign, result):
             log(line)
         if status == "interrupted":

@@ -195,6 +195,9 @@ def _cmd_campaign(args: argparse.Namespace) -> int:
         fmu_dir=Path(args.fmu_dir), backend=args.backend,
         progress=False if args.quiet else None, force=args.force,
         retry_failed=args.retry_failed)
+    if res.get("write_error"):
+        print(f"uvms-cosim campaign: failed: {res['write_error']} ({out}/campaign.json "
+              "says failed where it could be written; rerun to resume)", file=sys.stderr)
     return 0 if res["status"] == "completed" else 1
 
 

@@ -41,10 +41,59 @@ _CALLBACKS = None
 _EXTRACTED: dict[str, str] = {}
 
 
+#: extraction folders are ``<tmp>/uvms-fmu-<pid>-<random>``: the pid tells whether the
+#: process that made one still runs
+_PREFIX = "uvms-fmu-"
+#: a folder of the old unnamed form (``uvms-fmu-<random>``) is removed once this old (s)
+_LEGACY_AGE = 24 * 3600.0
+_SWEPT = False
+
+
+def remove_stale_extractions(tmp: str | None = None) -> list[str]:
+    """Delete the extraction folders of processes that no longer run (a killed run leaves
+    one of ~9 MB); returns the folders removed. Done once per process, at the first
+    extraction. A folder whose pid is alive (maybe reused by another program) is kept."""
+    import time
+    tmp = tmp or tempfile.gettempdir()
+    removed = []
+    try:
+        entries = list(os.scandir(tmp))
+    except OSError:
+        return removed
+    for e in entries:
+        if not e.name.startswith(_PREFIX) or not e.is_dir(follow_symlinks=False):
+            continue
+        pid_text = e.name[len(_PREFIX):].partition("-")[0]
+        try:
+            if pid_text.isdigit():
+                pid = int(pid_text)
+                if pid == os.getpid():
+                    continue
+                try:
+                    os.kill(pid, 0)
+                    continue                 # alive (or another user's): keep
+                except ProcessLookupError:
+                    pass
+                except PermissionError:
+                    continue
+            elif time.time() - e.stat(follow_symlinks=False).st_mtime < _LEGACY_AGE:
+                continue
+            shutil.rmtree(e.path)
+            removed.append(e.path)
+        except OSError:
+            pass
+    return removed
+
+
 def extracted(path: str) -> str:
+    global _SWEPT
     key = os.path.abspath(path)
     if key not in _EXTRACTED:
-        _EXTRACTED[key] = extract(key, unzipdir=tempfile.mkdtemp(prefix="uvms-fmu-"))
+        if not _SWEPT:
+            _SWEPT = True
+            remove_stale_extractions()
+        _EXTRACTED[key] = extract(
+            key, unzipdir=tempfile.mkdtemp(prefix=f"{_PREFIX}{os.getpid()}-"))
     return _EXTRACTED[key]
 
 

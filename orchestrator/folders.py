@@ -253,3 +253,36 @@ def _remove_own(path: Path, kind: str) -> None:
             shutil.rmtree(e.path)
         else:
             os.unlink(e.path)
+
+
+#: longest name of a run, grid cell or campaign (it becomes a folder name; file systems
+#: allow 255 bytes, and a cell name adds the preset, controller and condition)
+NAME_MAX = 100
+
+
+def check_name(where: str, value, error=FolderError) -> str:
+    """``value`` as a plain file name (a run, grid or campaign name is the default folder
+    ``results/<name>``), else ``error`` naming ``where``, the value and what is allowed:
+    1-NAME_MAX characters, no path separator, no control character, not ``.`` or ``..``,
+    not starting with ``.`` (hidden) or ``-`` (read as an option)."""
+    if not isinstance(value, str):
+        raise error(f"{where} = {value!r} ({type(value).__name__}): a string is required")
+    bad = None
+    if not value:
+        bad = "is empty"
+    elif len(value) > NAME_MAX:
+        bad = f"has {len(value)} characters, more than {NAME_MAX}"
+    elif "/" in value or "\\" in value:
+        bad = "contains a path separator"
+    elif any(ord(c) < 32 or ord(c) == 127 for c in value):
+        bad = "contains a control character"
+    elif value[0] in ".-":
+        bad = f"starts with {value[0]!r}"
+    elif value != value.strip():
+        bad = "starts or ends with white space"
+    if bad:
+        shown = value if len(value) <= 40 else value[:37] + "..."
+        raise error(f"{where} = {shown!r} {bad}: a name must be a plain file name of 1 to "
+                    f"{NAME_MAX} characters (no path separator or control character, not "
+                    "starting with '.' or '-')")
+    return value

@@ -18,7 +18,11 @@ Grid spec (TOML)::
 A cell ``<preset>_<controller>_<condition>`` is the base scenario with the condition's
 tables merged in (key by key), validated like any scenario. Its run folder is
 ``<out>/cells/<cell>/``; a cell whose run.json says completed or failed for the same
-resolved scenario is not run again (``--force`` reruns everything).
+resolved scenario is not run again (``--force`` reruns everything); a cell left
+``running`` by a process that died (orchestrator.folders) runs again.
+
+The grid folder is claimed like a run folder (orchestrator.folders, kind ``grid``): one
+grid process at a time, and never a folder uvms-cosim did not write.
 """
 
 from __future__ import annotations
@@ -36,9 +40,10 @@ from concurrent.futures import ThreadPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
 
+from . import folders
 from . import scenario as scn
 from .metrics import headline
-from .results import atomic_write, write_json
+from .results import OutputError, atomic_write, write_json
 from .scenario import ScenarioError
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -102,8 +107,10 @@ def load(path: str | Path) -> Grid:
         raise ScenarioError("grid key conditions: at least one [conditions.<name>] table")
     if not isinstance(data["base"], str):
         raise ScenarioError(f"grid key base = {data['base']!r}: a path pattern (string)")
+    name = folders.check_name("grid key name", data.get("name", path.stem), ScenarioError)
     cells, descriptions = [], {}
     for cname, cond in conditions.items():
+        folders.check_name(f"grid key conditions.{cname}", cname, ScenarioError)
         if not isinstance(cond, dict):
             raise ScenarioError(f"grid key conditions.{cname}: a table is required")
         for k in cond:
@@ -140,16 +147,20 @@ def load(path: str | Path) -> Grid:
                     raise ScenarioError(f"grid cell {name} (base {rel} + condition "
                                         f"{cname}): {exc}") from None
                 cells.append(Cell(name, preset, ctrl, cname, sc, cell_data))
-    return Grid(data.get("name", path.stem), data.get("description", ""), tuple(cells),
+    return Grid(name, data.get("description", ""), tuple(cells),
                 descriptions, backend, str(path))
 
 
-def _finished(cell: Cell, folder: Path) -> bool:
+def _finished(cell: Cell, folder: Path, log) -> bool:
+    state = folders.inspect(folder)
+    if state.status == "killed":
+        log(f"cell {cell.name}: {folder} was {state.describe()}; running it again")
+        return False
     try:
         meta = json.loads((folder / "run.json").read_text())
-    except (OSError, ValueError):
+    except (OSError, ValueError, UnicodeDecodeError):
         return False
-    return (meta.get("status") in ("completed", "failed")
+    return (state.status in ("completed", "failed") and isinstance(meta, dict)
             and meta.get("scenario") == json.loads(json.dumps(cell.scenario.resolved)))
 
 
@@ -157,9 +168,20 @@ def run_grid(grid: Grid, *, out: Path, jobs: int | None = None, force: bool = Fa
              fmu_dir: Path = Path("build/fmus"), log=print) -> list[dict]:
     """Run every cell not yet finished (each in its own process, ``jobs`` at a time), then
     write comparison.csv, comparison.md and the figures. Returns the table rows."""
-    out = Path(out)
-    (out / "cells").mkdir(parents=True, exist_ok=True)
-    (out / "specs").mkdir(exist_ok=True)
+    claim = folders.claim(out, "grid", resume=True, what="grid folder",
+                          command=f"uvms-cosim grid {grid.source}")
+    try:
+        return _run_grid(grid, claim.path, jobs, force, fmu_dir, log)
+    finally:
+        claim.release()
+
+
+def _run_grid(grid: Grid, out: Path, jobs, force, fmu_dir, log) -> list[dict]:
+    try:
+        (out / "cells").mkdir(exist_ok=True)
+        (out / "specs").mkdir(exist_ok=True)
+    except OSError as exc:
+        raise OutputError(out, exc) from None
     if grid.backend == "fmu":
         from .runner import ensure_fmus
         for preset in sorted({c.preset for c in grid.cells}):
@@ -168,7 +190,7 @@ def run_grid(grid: Grid, *, out: Path, jobs: int | None = None, force: bool = Fa
     todo = []
     for cell in grid.cells:
         folder = out / "cells" / cell.name
-        if not force and _finished(cell, folder):
+        if not force and _finished(cell, folder, log):
             continue
         spec = out / "specs" / f"{cell.name}.json"
         write_json(spec, cell.data)

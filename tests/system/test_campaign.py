@@ -175,8 +175,13 @@ def test_smoke_campaign_completes_then_resumes(fmu_dir, tmp_path):
         cmp.run_campaign(c, out=out, fmu_dir=fmu_dir, backend="direct", progress=False,
                          log=log)
     assert (out / "runs.csv").read_text().count("\n") == 13
-    with pytest.raises(CampaignError, match="not empty and holds no campaign.json"):
-        cmp.run_campaign(c, out=tmp_path, fmu_dir=fmu_dir, progress=False, log=log)
+    # a folder uvms-cosim did not write (this test's own files): refused, even with force
+    from orchestrator.folders import FolderError
+    for force in (False, True):
+        with pytest.raises(FolderError, match="not empty and was not written by uvms-cosim"):
+            cmp.run_campaign(c, out=tmp_path, fmu_dir=fmu_dir, progress=False, log=log,
+                             force=force)
+    assert (tmp_path / "changed.toml").is_file()
 
 
 FAILING = """
