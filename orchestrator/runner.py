@@ -101,7 +101,7 @@ def prepare_output(out: Path, force: bool) -> folders.Claim:
 #: digits, sign, exponent, comma) <= 20 + results.mat 8 (zlib never grows it by much)
 _BYTES_PER_VALUE = 36
 #: head room left free on the disk (figures, json, the file system's own needs)
-_DISK_MARGIN = 16 << 20
+_DISK_MARGIN = 1 << 20
 
 
 def output_size(scenario: Scenario) -> tuple[int, int, int]:
