@@ -82,7 +82,7 @@ from distributed.diagnostics.plugin import WorkerPlugin
 from . import folders
 from . import scenario as scn
 from .metrics import HEADLINE, headline
-from .results import OutputError, atomic_write
+from .results import OutputError, atomic_write, signals_held
 from .scenario import Scenario, ScenarioError
 
 #: a task that kills this many workers + 1 is given up (KilledWorker; FMI.md: default 3)
@@ -1028,7 +1028,7 @@ def _run_campaign(campaign: Campaign, claim: folders.Claim, *, workers, schedule
             "counts": _counts(campaign, rows), "metrics": METRICS,
             "sessions": old.get("sessions", []) + [session]}
     write_json(meta_path, meta)
-    ran, status, write_error = 0, "incomplete", None
+    status, write_error = "incomplete", None
     try:
         if not todo:
             log(f"campaign {campaign.name}: all {len(campaign.plan)} samples are recorded "
@@ -1054,31 +1054,42 @@ def _run_campaign(campaign: Campaign, claim: folders.Claim, *, workers, schedule
     except OutputError as exc:
         status, write_error = "failed", str(exc)
     finally:
-        rows = read_runs(out / RUNS)
-        counts = _counts(campaign, rows)
-        ran = counts["recorded"] - len(recorded)
-        if status == "completed" and counts["missing"]:
-            status = "incomplete"
-        session.update(finished=time.strftime("%Y-%m-%dT%H:%M:%S%z"), ran=ran,
-                       wall_time=time.time() - t_start, status=status)
-        meta.update(status=status, counts=counts)
-        if write_error:
-            meta["message"] = session["message"] = (f"{write_error}; the samples recorded "
-                                                    "stay, rerun to resume")
-        summary = {"groups": [], "worst": [], "figures": []}
-        try:                      # small first: campaign.json, then the summary files
-            write_json(meta_path, meta)
-            summary = summarise(campaign, out, rows)
-        except OutputError as exc:
-            write_error = write_error or str(exc)
-            status = "failed"
-        result = {"status": status, "out": str(out), **counts, "ran": ran,
-                  "wall_time": time.time() - t_start, "write_error": write_error,
-                  **summary}
-        for line in report(campaign, result):
-            log(line)
-        if status == "interrupted":
-            log(f"campaign {campaign.name}: interrupted; rerun the same command to resume")
+        with signals_held(f"the campaign's record in {out}"):
+            result = _close_session(campaign, out, meta, session, recorded, status,
+                                    write_error, t_start, log)
+    return result
+
+
+def _close_session(campaign, out, meta, session, recorded, status, write_error, t_start,
+                   log) -> dict:
+    """campaign.json, the summary files and the report at the end of a session."""
+    from .results import write_json
+    meta_path = out / CAMPAIGN_JSON
+    rows = read_runs(out / RUNS)
+    counts = _counts(campaign, rows)
+    ran = counts["recorded"] - len(recorded)
+    if status == "completed" and counts["missing"]:
+        status = "incomplete"
+    session.update(finished=time.strftime("%Y-%m-%dT%H:%M:%S%z"), ran=ran,
+                   wall_time=time.time() - t_start, status=status)
+    meta.update(status=status, counts=counts)
+    if write_error:
+        meta["message"] = session["message"] = (f"{write_error}; the samples recorded "
+                                                "stay, rerun to resume")
+    summary = {"groups": [], "worst": [], "figures": []}
+    try:                      # small first: campaign.json, then the summary files
+        write_json(meta_path, meta)
+        summary = summarise(campaign, out, rows)
+    except OutputError as exc:
+        write_error = write_error or str(exc)
+        status = "failed"
+    result = {"status": status, "out": str(out), **counts, "ran": ran,
+              "wall_time": time.time() - t_start, "write_error": write_error,
+              **summary}
+    for line in report(campaign, result):
+        log(line)
+    if status == "interrupted":
+        log(f"campaign {campaign.name}: interrupted; rerun the same command to resume")
     return result
 
 

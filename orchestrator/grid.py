@@ -43,7 +43,7 @@ from pathlib import Path
 from . import folders
 from . import scenario as scn
 from .metrics import headline
-from .results import OutputError, atomic_write, write_json
+from .results import OutputError, atomic_write, signals_held, write_json
 from .scenario import ScenarioError
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -220,7 +220,8 @@ def _run_grid(grid: Grid, out: Path, jobs, force, fmu_dir, log) -> list[dict]:
                    and r.stderr.strip() else ""))
     log(f"grid {grid.name}: ran {len(todo)} cells in {time.perf_counter() - t0:.0f} s")
     rows = table_rows(grid, out)
-    write_comparison(grid, rows, out)
+    with signals_held(f"the comparison in {out}"):
+        write_comparison(grid, rows, out)
     return rows
 
 
