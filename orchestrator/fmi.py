@@ -9,6 +9,8 @@
   ``FMUError`` carrying the instance, the time, the status and the FMU's logged messages.
 * After ``fmi2Error`` or ``fmi2Fatal`` an instance is never called again except to be
   freed (spec/FMI.md: a second call after fatal crashed hosts).
+* No file is extracted before ``fmu_file.check_fmu`` has read it: a corrupt or foreign
+  FMU is an ``FMUFileError`` (a ValueError naming the file), not a zip or XML traceback.
 """
 
 from __future__ import annotations
@@ -18,15 +20,19 @@ import ctypes
 import os
 import shutil
 import tempfile
+import zipfile
+import zlib
 from collections import defaultdict
 
 import numpy as np
-from fmpy import extract, read_model_description
+from fmpy import extract
 from fmpy.fmi1 import calloc, free
 from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
                        fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, fmi2Real,
                        fmi2ValueReference)
 from fmpy.logging import addLoggerProxy
+
+from .fmu_file import FMUFileError, check_fmu
 
 OK, WARNING, DISCARD, ERROR, FATAL, PENDING = range(6)
 STATUS_NAMES = {OK: "ok", WARNING: "warning", DISCARD: "discard", ERROR: "error",
@@ -200,8 +206,11 @@ class Instance:
     def __init__(self, fmu_path: str, name: str, *, logging_on: bool = True):
         self.name = name
         self.path = str(fmu_path)
-        self.md = read_model_description(self.path)
-        self.unzip_dir = extracted(self.path)
+        self.md = check_fmu(self.path).model_description    # FMUFileError if unusable
+        try:
+            self.unzip_dir = extracted(self.path)
+        except (zipfile.BadZipFile, zlib.error, EOFError) as exc:   # a damaged entry
+            raise FMUFileError(self.path, f"cannot extract it: {exc}") from None
         self.vr = {v.name: v.valueReference for v in self.md.modelVariables}
         self.types = {v.name: v.type for v in self.md.modelVariables}
         self._slave = FMU2Slave(guid=self.md.guid, unzipDirectory=self.unzip_dir,

@@ -41,8 +41,8 @@ import zipfile
 from pathlib import Path
 
 import numpy as np
-from fmpy import read_model_description
 
+from .fmu_file import check_fmu
 from .results import atomic_write
 from .scenario import NS, Scenario
 from .system import fmu_path, signature, wire
@@ -92,7 +92,7 @@ def system_structure(scenario: Scenario, fmus: dict[str, Path]) -> ET.Element:
                              f"{b}: libcosim would transfer it only every {math.lcm(a, b)} "
                              "base steps, unlike the orchestrator; use rates that divide "
                              "each other")
-    variables = {name: {v.name: v.type for v in read_model_description(str(p)).modelVariables}
+    variables = {name: {v.name: v.type for v in check_fmu(p).model_description.modelVariables}
                  for name, p in fmus.items()}
     h_ns = round(scenario.step * NS)
 
@@ -147,7 +147,8 @@ def system_structure(scenario: Scenario, fmus: dict[str, Path]) -> ET.Element:
 def export_ssp(scenario: Scenario, fmu_dir: str | Path, out_file: str | Path) -> Path:
     """Write the scenario as an SSP 1.0 package (atomically); returns its path.
 
-    Raises FileNotFoundError naming a missing FMU, ValueError if an FMU lacks a variable
+    Raises FileNotFoundError naming a missing FMU, FMUFileError (a ValueError) for a
+    corrupt FMU or one of another kind or preset, ValueError if an FMU lacks a variable
     the scenario sets or connects or if connected rates do not divide each other."""
     out = Path(out_file)
     fmus = {i.name: fmu_path(fmu_dir, scenario.preset, i.kind) for i in scenario.instances}
@@ -155,6 +156,7 @@ def export_ssp(scenario: Scenario, fmu_dir: str | Path, out_file: str | Path) ->
         if not p.is_file():
             raise FileNotFoundError(f"FMU {p} (instance {name}) not found; build the FMUs "
                                     f"with `uvms-cosim build --out {fmu_dir}`")
+        check_fmu(p, scenario.instance(name).kind, scenario.preset)   # FMUFileError
     ssd = ET.tostring(system_structure(scenario, fmus), encoding="UTF-8",
                       xml_declaration=True)
     out.parent.mkdir(parents=True, exist_ok=True)

@@ -335,6 +335,8 @@ def make_units(scenario: Scenario, links, backend: str, fmu_dir: str | Path | No
                     raise FileNotFoundError(
                         f"FMU {path} not found; build it with `uvms-cosim build --out "
                         f"{fmu_dir}`")
+                from .fmu_file import check_fmu
+                check_fmu(path, inst.kind, scenario.preset)   # FMUFileError: not this FMU
                 units[inst.name] = FMUUnit(inst.name, path, ins, outs)
             else:
                 raise ValueError(f"backend {backend!r}: allowed values are 'fmu', 'direct'")

@@ -1,0 +1,248 @@
+"""Is this file the FMU the host expects? One check before any FMU is extracted or loaded.
+
+``check_fmu(path, kind, preset)`` reads the archive's directory and its
+``modelDescription.xml`` (never the binaries) and raises ``FMUFileError`` (a ValueError:
+the CLI exits with code 2, without a traceback) naming the file, what is wrong and how to
+fix it, when the file is
+
+* not a readable zip: empty, truncated (a copy or download cut short), not a zip at all;
+* not an FMI 2.0 co-simulation FMU: no ``modelDescription.xml``, XML that does not parse
+  or is not a model description, another FMI version, model exchange only, no binary for
+  this platform;
+* another FMU than the one expected: another kind or preset (read from the FMI model
+  identifier ``uvms_<kind>_<preset>_<version>`` that ``uvms-cosim build`` gives every FMU),
+  or variables other than those the component declares for the preset (``tau[1..N]`` with
+  N its DOF count ...: an FMU built from another version of the components).
+
+The core version an FMU bundles is not required to be the host's: the FMU runs its own
+copy, and the variables are what the host relies on. A passing check is cached per process
+by (path, size, modification time, inode); the returned ``FMUFile`` carries the file's
+sha256, recorded in run.json and campaign.json. A damaged entry behind an intact zip
+directory (a flipped bit) is found when the file is extracted (``fmi.Instance``, the same
+error): reading every entry here would cost ~15 ms for the plant FMU (measured).
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import io
+import os
+import re
+import xml.etree.ElementTree as ET
+import zipfile
+from dataclasses import dataclass
+from pathlib import Path
+
+REBUILD = "rebuild with `uvms-cosim build`"
+
+
+class FMUFileError(ValueError):
+    """An FMU file is unreadable, not an FMI 2.0 co-simulation FMU, or not the FMU the
+    scenario needs. ``path``: the file; ``reason``: what is wrong with it."""
+
+    def __init__(self, path: str | Path, reason: str, *, invalid: bool = True,
+                 layout: bool = False):
+        self.path, self.reason = str(path), reason
+        what = f"is not a valid FMU ({reason})" if invalid else reason
+        hint = _out_hint(path) if layout else ""
+        super().__init__(f"FMU {path} {what}; {REBUILD}{hint}")
+
+
+def _out_hint(path) -> str:
+    """`` (--out DIR)`` for a file of the build layout ``DIR/<preset>/<kind>.fmu`` when DIR
+    is not the default ``build/fmus``."""
+    root = Path(os.path.abspath(path)).parent.parent
+    return "" if root == Path(os.path.abspath("build/fmus")) else f" (--out {root})"
+
+
+@dataclass(frozen=True)
+class FMUFile:
+    """A file that passed the structural check (and the identity check if one was asked)."""
+
+    path: str
+    """Absolute path."""
+    size: int
+    """Bytes."""
+    sha256: str
+    """Hex digest of the file's bytes."""
+    model_description: object
+    """fmpy's ModelDescription."""
+    model_identifier: str
+
+    def identity(self) -> tuple[str, str, str] | None:
+        """(kind, preset, core version) read from the model identifier; None for a file
+        that is not a uvms-cosim FMU. (Imports the core: not part of the structural check,
+        which must leave a host that has not imported it yet to the FMU's bundled copy.)"""
+        m = _identifier_pattern().fullmatch(self.model_identifier)
+        return (m["kind"], m["preset"], m["version"].replace("_", ".")) if m else None
+
+    def record(self) -> dict:
+        """What run.json and campaign.json keep of it."""
+        return {"path": self.path, "sha256": self.sha256}
+
+
+#: (absolute path, size, mtime_ns, inode) -> FMUFile of a file that passed the structural
+#: check
+_CHECKED: dict[tuple, FMUFile] = {}
+#: (key above, kind, preset) of files that passed the identity check too
+_MATCHED: set[tuple] = set()
+
+
+def check_fmu(path: str | Path, kind: str | None = None,
+              preset: str | None = None) -> FMUFile:
+    """Check an FMU file before it is used; with ``kind`` and ``preset`` also that it is
+    that component's FMU for that preset. Returns the FMUFile; raises FMUFileError.
+
+    Without ``kind`` (``fmi.Instance``) only the structure is checked, which imports
+    nothing of the core: a host that has not imported ``uvms`` leaves the FMU its own
+    bundled copy."""
+    path = os.path.abspath(path)
+    try:
+        st = os.stat(path)
+    except OSError as exc:
+        raise FMUFileError(path, f"cannot read it: {exc.strerror}",
+                           layout=kind is not None) from None
+    key = (path, st.st_size, st.st_mtime_ns, st.st_ino)    # a replaced file: a new inode
+    f = _CHECKED.get(key)
+    if f is None:
+        try:
+            f = _structure(path, st.st_size)
+        except FMUFileError as exc:
+            if kind is None:
+                raise
+            raise FMUFileError(path, exc.reason, layout=True) from None
+        _CHECKED[key] = f
+    if kind is not None and (key, kind, preset) not in _MATCHED:
+        _identity(f, kind, preset)
+        _MATCHED.add((key, kind, preset))
+    return f
+
+
+def _structure(path: str, size: int) -> FMUFile:
+    from fmpy import platform, sharedLibraryExtension
+    from fmpy.model_description import read_model_description
+    if size == 0:
+        raise FMUFileError(path, "empty file: 0 bytes")
+    with open(path, "rb") as fh:
+        data = fh.read()
+    sha = hashlib.sha256(data).hexdigest()
+    try:
+        z = zipfile.ZipFile(io.BytesIO(data))
+    except (zipfile.BadZipFile, OSError, ValueError, EOFError) as exc:
+        if data[:4] == b"PK\x03\x04":
+            raise FMUFileError(path, f"truncated zip: {size} bytes that start like a zip "
+                               f"archive but end before its directory: {exc}") from None
+        raise FMUFileError(path, f"not a zip archive: {size} bytes starting with "
+                           f"{data[:8]!r}") from None
+    with z:
+        names = set(z.namelist())
+        if "modelDescription.xml" not in names:
+            raise FMUFileError(path, f"no modelDescription.xml in the archive ({len(names)} "
+                               "entries)")
+        try:
+            xml = z.read("modelDescription.xml")
+        except (zipfile.BadZipFile, OSError, ValueError, EOFError) as exc:
+            raise FMUFileError(path, f"modelDescription.xml cannot be read: {exc}") from None
+    try:
+        root = ET.fromstring(xml)
+    except ET.ParseError as exc:
+        raise FMUFileError(path, f"modelDescription.xml does not parse: {exc}") from None
+    if root.tag != "fmiModelDescription":
+        raise FMUFileError(path, f"modelDescription.xml is not a model description (root "
+                           f"element <{root.tag}>)")
+    if root.get("fmiVersion") != "2.0":
+        raise FMUFileError(path, f"FMI version {root.get('fmiVersion')}; FMI 2.0 is "
+                           "required")
+    try:
+        md = read_model_description(io.BytesIO(data))
+    except Exception as exc:  # noqa: BLE001 - fmpy's schema check and its own errors
+        text = str(exc).strip() or type(exc).__name__
+        raise FMUFileError(path, "modelDescription.xml is not a valid FMI 2.0 model "
+                           f"description: {text[:300]}") from None
+    if md.coSimulation is None:
+        raise FMUFileError(path, "no co-simulation interface (model exchange only)")
+    mid = md.coSimulation.modelIdentifier
+    binary = f"binaries/{platform}/{mid}{sharedLibraryExtension}"
+    if binary not in names:
+        have = sorted({n.split("/")[1] for n in names
+                       if n.startswith("binaries/") and n.count("/") >= 2})
+        raise FMUFileError(path, f"no binary for this platform ({binary}); it has "
+                           + (", ".join(have) if have else "no binaries"))
+    return FMUFile(path, size, sha, md, mid)
+
+
+@functools.lru_cache(maxsize=None)
+def _identifier_pattern() -> re.Pattern:
+    """``uvms_<kind>_<preset>_<version>`` (orchestrator.build.model_identifier)."""
+    from uvms.components import COMPONENTS
+    from uvms.presets import PRESETS
+
+    def alt(names) -> str:          # longest first: no name is cut at a shorter one
+        return "|".join(sorted(map(re.escape, names), key=len, reverse=True))
+    return re.compile(rf"uvms_(?P<kind>{alt(COMPONENTS)})_(?P<preset>{alt(PRESETS)})_"
+                      r"(?P<version>\d+(?:_\d+)*)")
+
+
+@functools.lru_cache(maxsize=None)
+def expected_variables(kind: str, preset: str) -> dict[str, str]:
+    """Scalar name -> causality of the FMU of a component kind and preset (the table the
+    slaves register their variables from)."""
+    from uvms.components import COMPONENTS
+    from uvms_fmi.table import variables
+    return {v.name: v.causality for v in variables(COMPONENTS[kind](preset))}
+
+
+def _sizes(names, kind: str) -> str:
+    """The first few vector signals of a component kind, with the sizes found in
+    ``names``: ``tau[1..6], tau_ext[1..6]`` (``tau[1..9]`` in a 9-DOF FMU)."""
+    from uvms.components import COMPONENTS
+    from uvms.signals import SIGNALS
+    c = COMPONENTS[kind]
+    out = []
+    for s in c.INPUTS + c.OUTPUTS:
+        if SIGNALS[s].size == "N":
+            n = 0
+            while f"{s}[{n + 1}]" in names:
+                n += 1
+            out.append(f"{s}[1..{n}]" if n else f"no {s}")
+        if len(out) == 2:
+            break
+    return ", ".join(out)
+
+
+def _describe(kind: str, preset: str, names, note: str = "") -> str:
+    from uvms.presets import get_preset
+    return (f"the {kind} FMU of preset {preset} ({get_preset(preset).ndof} DOF: "
+            f"{_sizes(names, kind)}{note})")
+
+
+def _identity(f: FMUFile, kind: str, preset: str) -> None:
+    md = f.model_description
+    found = {v.name: v.causality for v in md.modelVariables}
+    want = expected_variables(kind, preset)
+    expected = _describe(kind, preset, want)
+    ident = f.identity()
+    if ident is None:
+        raise FMUFileError(f.path, f"is not a uvms-cosim FMU (model identifier "
+                           f"{f.model_identifier!r}, generated by {md.generationTool!r}); "
+                           f"this scenario needs {expected}", invalid=False, layout=True)
+    found_kind, found_preset, version = ident
+    if (found_kind, found_preset) != (kind, preset):
+        found_text = _describe(found_kind, found_preset, found, f"; uvms {version}")
+        raise FMUFileError(f.path, f"is {found_text}, not {expected} that this scenario "
+                           "needs", invalid=False, layout=True)
+    missing = [n for n in want if n not in found]
+    extra = [n for n in found if n not in want]
+    other = [n for n in want if n in found and found[n] != want[n]]
+    if missing or extra or other:
+        parts = []
+        for label, names in (("missing", missing), ("unexpected", extra)):
+            if names:
+                parts.append(f"{label} {', '.join(names[:4])}"
+                             + (f" and {len(names) - 4} more" if len(names) > 4 else ""))
+        parts += [f"{n} has causality {found[n]}, {want[n]} expected" for n in other[:2]]
+        raise FMUFileError(f.path, f"has other variables than this version's {kind} "
+                           f"component for preset {preset} ({'; '.join(parts)}; found "
+                           f"{_sizes(found, kind)}): built by uvms {version} from other "
+                           "components?", invalid=False, layout=True)
