@@ -31,15 +31,16 @@ before anything runs. The *controller* of a sample is its controller type; its
 when there are none): the summary groups by controller x condition.
 
 Outputs (``out``)
-    ``campaign.json`` (the campaign as resolved, versions, status, counts, one entry per
-    session); ``samples.csv`` (the plan); ``runs.csv``, one row appended and flushed as
+    ``campaign.json`` (the campaign as resolved, the path and sha256 of every FMU the plan
+    uses, versions, status, counts, one entry per session); ``samples.csv`` (the plan); ``runs.csv``, one row appended and flushed as
     each sample finishes (sample id, factors, key metrics, status, message, wall time,
     worker); ``metrics.jsonl`` (each sample's full metrics.json, one JSON line);
     ``summary.csv`` (per controller x condition and metric: count, failures, mean,
     median, p95, max over the completed samples); ``worst.csv`` (the worst samples per
     metric, every failed one); ``box_<metric>.png``. Running the same campaign into the
     same folder resumes: only the samples not in runs.csv run. Results recorded for a
-    different sample definition are never mixed in (``CampaignError``) unless ``force``
+    different sample definition or other FMU files are never mixed in (``CampaignError``;
+    a worker also refuses FMU files changed since the campaign started) unless ``force``
     (the folder's campaign files are deleted and everything runs again).
 
 Execution (spec/FMI.md "Dask with FMU workloads")
@@ -591,6 +592,8 @@ def _run_sample(task: dict, state: _WorkerState, where: str, t0: float) -> dict:
     try:
         units = state.units.get(key)
         if units is None:               # once per worker and structure: not the sample's
+            if backend == "fmu":
+                _same_fmus(sc, state.fmu_dir, task.get("fmus") or {})
             units = system.make_units(sc, links, backend, state.fmu_dir)
             state.units[key] = units
         res = runner.run(sc, backend=backend, fmu_dir=state.fmu_dir, progress=False,
@@ -609,6 +612,20 @@ def _run_sample(task: dict, state: _WorkerState, where: str, t0: float) -> dict:
                 pass
     row["wall_time"] = time.perf_counter() - t0
     return row
+
+
+def _same_fmus(sc: Scenario, fmu_dir: str, expected: dict) -> None:
+    """The sample's FMU files are the ones the campaign recorded when it started (not a
+    rebuild made while it runs): ValueError otherwise (a failed sample)."""
+    from .fmu_file import check_fmu
+    from .system import fmu_path
+    for i in sc.instances:
+        key = f"{sc.preset}/{i.kind}.fmu"
+        f = check_fmu(fmu_path(fmu_dir, sc.preset, i.kind), i.kind, sc.preset)
+        if key in expected and f.sha256 != expected[key]:
+            raise ValueError(f"FMU {f.path} changed since the campaign started (sha256 "
+                             f"{f.sha256[:12]}, recorded {expected[key][:12]}); samples are "
+                             "not run with another FMU set: restore it and rerun to resume")
 
 
 _LOCAL: dict = {}
@@ -938,10 +955,59 @@ class _Bar:
         self.line.close()
 
 
+def _fmu_needed(campaign: Campaign) -> list[tuple[str, str]]:
+    """(preset, kind) of every FMU the plan uses."""
+    return sorted({(s.scenario.preset, i.kind) for s in campaign.plan
+                   for i in s.scenario.instances})
+
+
 def _fmu_files(campaign: Campaign, fmu_dir: Path) -> dict:
+    from .fmu_file import check_fmu
     from .system import fmu_path
-    need = {(s.scenario.preset, i.kind) for s in campaign.plan for i in s.scenario.instances}
-    return {f"{p}/{k}.fmu": fmu_path(fmu_dir, p, k).read_bytes() for p, k in sorted(need)}
+    out = {}
+    for p, k in _fmu_needed(campaign):
+        check_fmu(fmu_path(fmu_dir, p, k), k, p)          # FMUFileError before shipping
+        out[f"{p}/{k}.fmu"] = fmu_path(fmu_dir, p, k).read_bytes()
+    return out
+
+
+def _fmu_set(campaign: Campaign, fmu_dir: Path, log) -> dict:
+    """``<preset>/<kind>.fmu`` -> {"path", "sha256"} of every FMU the plan uses, built
+    first if missing and checked (FMUFileError for a corrupt or foreign one): recorded in
+    campaign.json, compared on resume, checked by the workers."""
+    from .fmu_file import check_fmu
+    from .system import fmu_path
+    need = _fmu_needed(campaign)
+    missing = sorted({p for p, k in need if not fmu_path(fmu_dir, p, k).is_file()})
+    if missing:
+        from .build import build
+        log(f"FMUs missing in {fmu_dir} for preset {', '.join(missing)}: building them "
+            "(about 10 s a preset)")
+        build(presets=tuple(missing), out=fmu_dir)
+    return {f"{p}/{k}.fmu": check_fmu(fmu_path(fmu_dir, p, k), k, p).record()
+            for p, k in need}
+
+
+def _check_fmu_set(out: Path, fmus: dict) -> None:
+    """Refuse to add samples run with other FMUs than those campaign.json records (a
+    folder without recorded samples, or from before FMU digests were recorded, passes)."""
+    try:
+        recorded = json.loads((out / CAMPAIGN_JSON).read_text()).get("fmus")
+    except (OSError, ValueError, AttributeError):
+        return
+    if not isinstance(recorded, dict) or not recorded or not read_runs(out / RUNS):
+        return
+    changed = [k for k in sorted(set(recorded) | set(fmus))
+               if (recorded.get(k) or {}).get("sha256") != (fmus.get(k) or {}).get("sha256")]
+    if changed:
+        k = changed[0]
+        was, now = ((d.get(k) or {}).get("sha256") for d in (recorded, fmus))
+        more = f" (and {len(changed) - 1} more)" if len(changed) > 1 else ""
+        raise CampaignError(
+            f"{out} holds samples run with other FMUs: {k}{more} changed (sha256 "
+            f"{(was or 'none')[:12]} recorded in {CAMPAIGN_JSON}, now {(now or 'none')[:12]}"
+            f" in {(fmus.get(k) or recorded[k])['path']}); results are not mixed: choose "
+            "another --out, rebuild or restore the same FMUs, or --force to discard them")
 
 
 def _versions() -> dict:
@@ -1007,6 +1073,9 @@ def _run_campaign(campaign: Campaign, claim: folders.Claim, *, workers, schedule
     command resumes once there is space."""
     out = claim.path
     fmu_dir = Path(fmu_dir).resolve()
+    fmus = _fmu_set(campaign, fmu_dir, log) if backend == "fmu" else None
+    if fmus is not None and not force:
+        _check_fmu_set(out, fmus)       # before _prepare changes anything there
     t_start = time.time()
     rows = _prepare(campaign, out, backend, force, retry_failed, log, claim.previous)
     _write_samples_csv(campaign, out)
@@ -1024,6 +1093,7 @@ def _run_campaign(campaign: Campaign, claim: folders.Claim, *, workers, schedule
     from .runner import git_revision
     meta = {"campaign": campaign.resolved, "backend": backend,
             "fmu_dir": str(fmu_dir) if backend == "fmu" else None,
+            "fmus": fmus,       # <preset>/<kind>.fmu -> path and sha256 (fmu backend)
             "git_revision": git_revision(), "status": "running",
             "counts": _counts(campaign, rows), "metrics": METRICS,
             "sessions": old.get("sessions", []) + [session]}
@@ -1047,7 +1117,8 @@ def _run_campaign(campaign: Campaign, claim: folders.Claim, *, workers, schedule
             ship = (scheduler is not None) if ship_fmus is None else ship_fmus
             status = _execute(campaign, todo, out, rows, workers=workers,
                               scheduler=scheduler, fmu_dir=fmu_dir, backend=backend,
-                              progress=progress, log=log, ship=ship, session=session)
+                              progress=progress, log=log, ship=ship, session=session,
+                              fmus=fmus)
     except KeyboardInterrupt:
         status = "interrupted"
         raise
@@ -1094,7 +1165,7 @@ def _close_session(campaign, out, meta, session, recorded, status, write_error, 
 
 
 def _execute(campaign, todo, out, rows, *, workers, scheduler, fmu_dir, backend, progress,
-             log, ship, session) -> str:
+             log, ship, session, fmus=None) -> str:
     """Start or join the cluster, run the samples, append each result as it arrives.
     Returns "completed" or "incomplete" (the scheduler lost tasks)."""
     import contextlib
@@ -1145,7 +1216,8 @@ def _execute(campaign, todo, out, rows, *, workers, scheduler, fmu_dir, backend,
         # keys name the sample's definition: a scheduler never mixes two definitions
         keys = {f"uvms-sample-{backend}-{s.hash}-{s.id}": s.id for s in todo}
         tasks = [{"scenario": s.scenario, "backend": backend, "timeout": campaign.timeout,
-                  "plugin": plugin_name, "fmu_dir": str(fmu_dir)} for s in todo]
+                  "plugin": plugin_name, "fmu_dir": str(fmu_dir),
+                  "fmus": {k: v["sha256"] for k, v in (fmus or {}).items()}} for s in todo]
         # one graph: the scheduler sees a group larger than the cluster ("root-ish"), so
         # it queues the tasks and hands each worker one at a time (worker-saturation 1.0):
         # a worker that dies takes only its running sample with it (submitted one by one,

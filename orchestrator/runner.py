@@ -132,8 +132,11 @@ def _size(n: float) -> str:
         n /= 1000
 
 
-def ensure_fmus(scenario: Scenario, fmu_dir: Path, log=print) -> None:
-    """Build the scenario's preset's FMUs into fmu_dir if any is missing."""
+def ensure_fmus(scenario: Scenario, fmu_dir: Path, log=print) -> dict:
+    """Build the scenario's preset's FMUs into fmu_dir if any is missing, then check each
+    (``fmu_file.check_fmu``: FMUFileError, a ValueError, for a corrupt FMU or one of another
+    kind or preset). Returns instance name -> {"path", "sha256"} (run.json's ``fmus``)."""
+    from .fmu_file import check_fmu
     missing = [i.kind for i in scenario.instances
                if not system.fmu_path(fmu_dir, scenario.preset, i.kind).is_file()]
     if missing:
@@ -141,6 +144,8 @@ def ensure_fmus(scenario: Scenario, fmu_dir: Path, log=print) -> None:
         log(f"FMUs missing in {fmu_dir}/{scenario.preset} ({', '.join(missing)}): building "
             "them (about 10 s)")
         build(presets=(scenario.preset,), out=fmu_dir)
+    return {i.name: check_fmu(system.fmu_path(fmu_dir, scenario.preset, i.kind), i.kind,
+                              scenario.preset).record() for i in scenario.instances}
 
 
 class _Stop:
@@ -232,9 +237,10 @@ def run(scenario: Scenario, *, out: Path | None = None, backend: str = "fmu",
     """Run a scenario; write its folder when ``out`` is given. Returns the outcome (the
     status is never raised: a failed or interrupted run still returns and writes).
 
-    ``out`` is claimed first (``prepare_output``): a folder that is not uvms-cosim's, an
-    existing run without ``force``, or one another process is writing raises FolderError
-    (a ValueError); a folder that cannot be created raises OutputError; results that
+    The FMUs are checked first (``ensure_fmus``: FMUFileError, a ValueError, for a corrupt
+    or foreign one), then ``out`` is claimed (``prepare_output``): a folder that is not
+    uvms-cosim's, an existing run without ``force``, or one another process is writing
+    raises FolderError (a ValueError); a folder that cannot be created raises OutputError; results that
     would not fit the disk raise RunError. Nothing has run then.
 
     ``units``: instances made earlier by ``system.make_units`` for a scenario of the same
@@ -247,26 +253,27 @@ def run(scenario: Scenario, *, out: Path | None = None, backend: str = "fmu",
     samples); it is then ``failed`` with a "timeout: ..." message."""
     deadline = None if timeout is None else time.monotonic() + timeout
     log = log or (lambda msg: print(msg, file=sys.stderr))
+    # the FMUs are checked (FMUFileError) before the folder is claimed
+    fmus = ensure_fmus(scenario, Path(fmu_dir), log) if backend == "fmu" else None
     claim = prepare_output(Path(out), force) if out is not None else None
     try:
         if claim is not None:
             out = claim.path
             _check_space(scenario, out)
-        if backend == "fmu":
-            ensure_fmus(scenario, Path(fmu_dir), log)
         with _Stop() as stop:
             return _run(scenario, out, backend, Path(fmu_dir), progress, figures, log,
-                        keep_data, units, timeout, deadline, stop)
+                        keep_data, units, timeout, deadline, stop, fmus)
     finally:
         if claim is not None:
             claim.release()
 
 
 def _run(scenario, out, backend, fmu_dir, progress, figures, log, keep_data, units,
-         timeout, deadline, stop) -> RunResult:
+         timeout, deadline, stop, fmus) -> RunResult:
     started = time.time()
     meta = {"scenario": scenario.resolved, "source": scenario.source, "backend": backend,
             "fmu_dir": str(fmu_dir.resolve()) if backend == "fmu" else None,
+            "fmus": fmus,       # instance -> path and sha256 of its FMU (fmu backend)
             # only for run.json (about 18 ms: campaign samples without a folder skip them)
             "versions": versions() if out is not None else None,
             "git_revision": git_revision() if out is not None else None,
