@@ -1062,6 +1062,9 @@ def run_campaign(campaign: Campaign, *, out: str | Path, workers: int = 2,
         return _run_campaign(campaign, claim, workers=workers, scheduler=scheduler,
                              fmu_dir=fmu_dir, backend=backend, progress=progress, log=log,
                              force=force, retry_failed=retry_failed, ship_fmus=ship_fmus)
+    except BaseException:
+        claim.abandon()         # refused before anything was written: leave no folder
+        raise
     finally:
         claim.release()
 

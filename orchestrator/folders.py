@@ -145,8 +145,23 @@ class Claim:
     """An output folder held by this process: its marker is locked until ``release``
     (or until the process ends, when the kernel drops the lock)."""
 
-    def __init__(self, path: Path, kind: str, fd: int, previous: State):
+    def __init__(self, path: Path, kind: str, fd: int, previous: State, created: bool):
         self.path, self.kind, self._fd, self.previous = path, kind, fd, previous
+        self.created = created
+        """The folder did not exist, or was empty, before this claim."""
+
+    def abandon(self) -> None:
+        """Release, and remove what the claim made if nothing else was written there (the
+        command was refused after the claim: bad FMUs, no disk space)."""
+        self.release()
+        if not self.created:
+            return
+        try:
+            if [e.name for e in os.scandir(self.path)] == [MARKER]:
+                os.unlink(self.path / MARKER)
+                os.rmdir(self.path)
+        except OSError:
+            pass
 
     def release(self) -> None:
         if self._fd is not None:
@@ -191,8 +206,10 @@ def claim(path: str | Path, kind: str, *, force: bool = False, resume: bool = Fa
         raise ValueError(f"kind {kind!r}: one of {', '.join(KINDS)}")
     path = Path(path)
     _check_path(path, what)
+    created = not path.is_dir()
     if path.is_dir():
         entries = [e.name for e in os.scandir(path)]
+        created = entries in ([], [MARKER]) and inspect(path).status is None
         state = inspect(path)
         if entries and state.kind is None:
             raise FolderError(
@@ -242,7 +259,7 @@ def claim(path: str | Path, kind: str, *, force: bool = False, resume: bool = Fa
         if isinstance(exc, OSError):
             raise OutputError(path, exc) from None
         raise
-    return Claim(path, kind, fd, state)
+    return Claim(path, kind, fd, state, created)
 
 
 def _remove_own(path: Path, kind: str) -> None:

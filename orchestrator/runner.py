@@ -253,13 +253,19 @@ def run(scenario: Scenario, *, out: Path | None = None, backend: str = "fmu",
     samples); it is then ``failed`` with a "timeout: ..." message."""
     deadline = None if timeout is None else time.monotonic() + timeout
     log = log or (lambda msg: print(msg, file=sys.stderr))
-    # the FMUs are checked (FMUFileError) before the folder is claimed
-    fmus = ensure_fmus(scenario, Path(fmu_dir), log) if backend == "fmu" else None
+    # the folder is claimed first (one writer: a second run is refused before it builds
+    # or reads anything); if the FMUs or the disk refuse the run, the claim is undone
     claim = prepare_output(Path(out), force) if out is not None else None
     try:
-        if claim is not None:
-            out = claim.path
-            _check_space(scenario, out)
+        try:
+            fmus = ensure_fmus(scenario, Path(fmu_dir), log) if backend == "fmu" else None
+            if claim is not None:
+                out = claim.path
+                _check_space(scenario, out)
+        except BaseException:
+            if claim is not None:
+                claim.abandon()
+            raise
         with _Stop() as stop:
             return _run(scenario, out, backend, Path(fmu_dir), progress, figures, log,
                         keep_data, units, timeout, deadline, stop, fmus)

@@ -487,3 +487,21 @@ def test_runs_csv_lines_that_do_not_parse_are_set_aside_and_rerun(tmp_path):
     assert len(rows) == 12 and len({r["sample_id"] for r in rows}) == 12
     summary = list(csv.DictReader(open(out / "summary.csv")))
     assert sum(int(s["samples"]) for s in summary if s["metric"] == "rms_position") == 12
+
+
+def test_a_run_refused_after_its_claim_leaves_no_folder(tmp_path, fmu_dir):
+    """A broken FMU is found after the folder is claimed (the lock comes first): the claim
+    is undone, so no empty run folder is left behind; an existing folder stays as it was."""
+    import shutil
+    bad = tmp_path / "fmus"
+    shutil.copytree(fmu_dir / "mares", bad / "mares")
+    (bad / "mares" / "plant.fmu").write_bytes(b"")
+    out = tmp_path / "new" / "run"
+    r = cli("run", MARES, "--duration", "0.01", "--out", out, "--fmu-dir", bad)
+    assert r.returncode == 2 and "plant.fmu" in r.stderr and "uvms-cosim build" in r.stderr
+    assert not out.exists()
+    c = cmp.load(SMOKE)
+    with pytest.raises(ValueError, match="plant.fmu"):
+        cmp.run_campaign(c, out=tmp_path / "camp", fmu_dir=bad, progress=False,
+                         log=lambda m: None)
+    assert not (tmp_path / "camp").exists()
