@@ -12,11 +12,15 @@ import sys
 from pathlib import Path
 
 
-def warm_up(presets) -> None:
-    """Call every compiled kernel the components use, for each preset."""
+def warm_up(presets, core: str) -> None:
+    """Call every compiled kernel the components use, for each preset (``core``: the
+    bundled core package's name)."""
+    import importlib
+
     import numpy as np
 
-    from uvms import Model
+    Model = importlib.import_module(core).Model
+    COMPONENTS = importlib.import_module(f"{core}.components").COMPONENTS
     for name in presets:
         m = Model.from_preset(name, current=(0.1, 0.0, 0.0))
         n = m.ndof
@@ -31,7 +35,6 @@ def warm_up(presets) -> None:
         m.body_frames(x, x)
         # the controllers' kernels, with the argument types their FMUs pass (signal-block
         # views, the model's read-only limits); both L1 adaptation laws
-        from uvms.components import COMPONENTS
         for kind, params in (("controller_fbl", {}), ("controller_smc", {}),
                              ("controller_l1", {"law": 0}), ("controller_l1", {"law": 1})):
             c = COMPONENTS[kind](name)
@@ -50,14 +53,19 @@ def main(stage: str) -> int:
     for job in spec["jobs"]:
         FmuBuilder.build_FMU(
             stage_path / job["script"], dest=job["dest"],
-            project_files=[stage_path / "uvms", stage_path / "uvms_fmi"],
+            project_files=[stage_path / spec["core"], stage_path / spec["layer"]],
             needsExecutionTool=False, canGetAndSetFMUstate=True, canSerializeFMUstate=True)
-    import uvms
-    if not Path(uvms.__file__).resolve().is_relative_to(stage_path.resolve()):
-        print(f"the build imported uvms from {uvms.__file__}, not the staged copy",
+    import importlib
+    core = importlib.import_module(spec["core"])
+    if not Path(core.__file__).resolve().is_relative_to(stage_path.resolve()):
+        print(f"the build imported {spec['core']} from {core.__file__}, not the staged copy",
               file=sys.stderr)
         return 1
-    warm_up(spec["presets"])
+    if "uvms" in sys.modules:
+        print("the build imported the unbundled uvms: a bundled file still imports it by "
+              "that name", file=sys.stderr)
+        return 1
+    warm_up(spec["presets"], spec["core"])
     # which FMU kinds call compiled kernels (and so need the cache shipped)
     uses = {"plant": True, "reference": False, "disturbance": False,
             "controller_fbl": True, "controller_smc": True, "controller_l1": True}

@@ -1,11 +1,20 @@
 """Build the FMUs: stage -> pythonfmu build -> warm numba cache -> XML post-processing ->
-ship the cache -> validate.
+ship the cache and the runtime -> validate.
 
 ``<out>/<preset>/<kind>.fmu`` for every preset and FMU kind. Each FMU bundles the core
-package ``uvms`` and the FMI layer ``uvms_fmi`` as resources; its slave class is named
-``uvms_<kind>_<preset>_<version>`` (the FMI model identifier; the module adds ``_slave``), unique across
-presets, kinds and versions, so any mix can be instantiated in one process
-(spec/FMI.md: modules are imported by name into the one interpreter of the host).
+package and the FMI layer as resources, under names unique to the bundled code
+(``uvms_<version>_<digest>`` and ``uvms_fmi_<version>_<digest>``, the digest of their
+sources): an FMU runs the code bundled in it, never a host's installed ``uvms``, and FMUs
+of different builds run side by side in one process, each its own code. Its slave class
+is named ``uvms_<kind>_<preset>_<version>`` (the FMI model identifier; the module adds
+``_slave``), unique across presets, kinds and versions (spec/FMI.md: modules are imported
+by name into the one interpreter of the host).
+
+The native binary (``binaries/linux64/<modelIdentifier>.so``) is, by default, the
+project's own FMI runtime (``fmus/runtime/``, compiled here with the system's C compiler
+and cached in ``build/runtime``), with its manifest ``resources/uvms_runtime.txt`` (the
+Python it was built with) and ``resources/requirements.txt``; ``runtime="pythonfmu"``
+keeps pythonfmu's prebuilt binary.
 
 Post-processing of modelDescription.xml (pythonfmu 0.7.0 writes none of these):
 ``UnitDefinitions`` and a ``unit`` on every Real, ``dependencies=""`` on every output (all
@@ -34,6 +43,10 @@ from uvms.signals import UNITS
 
 ROOT = Path(__file__).resolve().parents[1]
 FMU_SOURCES = ROOT / "fmus"
+RUNTIME_SOURCES = FMU_SOURCES / "runtime"
+RUNTIMES = ("uvms", "pythonfmu")
+#: the packages each FMU's Python needs, and from which version (pyproject's bounds)
+REQUIREMENTS = {"numpy": "2.0", "numba": "0.68", "scipy": "1.11"}
 
 #: FMU kind -> (template slave, its class name)
 KINDS = {
@@ -75,6 +88,83 @@ def _slave_source(kind: str, preset: str) -> str:
         if text.count(old) != 1:
             raise BuildError(f"template {template}: expected exactly one {old!r}")
         text = text.replace(old, new)
+    return text
+
+
+def compile_runtime(cache: Path | None = None) -> Path:
+    """The runtime's shared library for this Python, compiled once per source digest
+    (``build/runtime/uvms_fmi2-<digest>.so``). Raises BuildError with the compiler's
+    output when it cannot be built."""
+    import hashlib
+    import sysconfig
+    sources = sorted(RUNTIME_SOURCES.glob("*.[ch]"))
+    include = sysconfig.get_paths()["include"]
+    cc = os.environ.get("CC", "cc")
+    h = hashlib.sha256(f"{sys.version}|{include}|{cc}".encode())
+    for f in sources:
+        h.update(f.read_bytes())
+    cache = Path(cache) if cache else ROOT / "build" / "runtime"
+    lib = cache / f"uvms_fmi2-{h.hexdigest()[:16]}.so"
+    if lib.is_file():
+        return lib
+    cache.mkdir(parents=True, exist_ok=True)
+    tmp = lib.with_suffix(f".{os.getpid()}.tmp")
+    cmd = [cc, "-shared", "-fPIC", "-O2", "-fvisibility=hidden", "-Wall",
+           "-Wno-format-truncation", f"-I{include}", str(RUNTIME_SOURCES / "uvms_fmi2.c"),
+           "-o", str(tmp), "-ldl", "-lpthread", "-lm"]
+    try:
+        r = subprocess.run(cmd, capture_output=True, text=True)
+    except OSError as exc:
+        raise BuildError(f"cannot run the C compiler {cc!r} for the FMU runtime: {exc}; "
+                         "install gcc, or build with --runtime pythonfmu") from None
+    if r.returncode:
+        raise BuildError(f"compiling the FMU runtime failed ({' '.join(cmd)}):\n"
+                         f"{r.stderr}")
+    os.replace(tmp, lib)
+    return lib
+
+
+def _python_manifest() -> dict:
+    """Where this Python is, for a runtime that has to start one (uvms_runtime.txt)."""
+    import sysconfig
+    libdir, name = sysconfig.get_config_var("LIBDIR"), sysconfig.get_config_var("INSTSONAME")
+    lib = Path(libdir or "", name or "")
+    return {"python_version": f"{sys.version_info.major}.{sys.version_info.minor}",
+            "executable": sys.executable, "libpython": str(lib)}
+
+
+def _requirements() -> str:
+    import importlib.metadata as md
+    lines = [f"# what the Python that runs this FMU needs (Python "
+             f"{sys.version_info.major}.{sys.version_info.minor}, built with the versions "
+             "in the comments); point UVMS_FMU_PYTHON at it on another machine"]
+    for pkg, low in REQUIREMENTS.items():
+        try:
+            have = md.version(pkg)
+        except md.PackageNotFoundError:
+            have = "?"
+        lines.append(f"{pkg}>={low}    # built with {have}")
+    return "\n".join(lines) + "\n"
+
+
+def bundle_tag(stage: Path) -> str:
+    """``<version>_<digest>``: the digest of the staged core and FMI layer sources."""
+    import hashlib
+    h = hashlib.sha256()
+    for d in ("uvms", "uvms_fmi"):
+        for f in sorted((stage / d).rglob("*.py")):
+            h.update(f.relative_to(stage).as_posix().encode() + b"\0" + f.read_bytes())
+    return f"{uvms.__version__.replace('.', '_')}_{h.hexdigest()[:10]}"
+
+
+def _rename_imports(text: str, core: str, layer: str) -> str:
+    """The absolute imports of ``uvms`` and ``uvms_fmi`` in a bundled file, renamed to the
+    bundle's packages (``import uvms`` keeps the local name ``uvms``)."""
+    import re
+    text = re.sub(r"^(\s*)import uvms\s*$", rf"\1import {core} as uvms", text,
+                  flags=re.M)
+    text = re.sub(r"^(\s*)from uvms(\.|\s)", rf"\1from {core}\2", text, flags=re.M)
+    text = re.sub(r"^(\s*)from uvms_fmi(\.|\s)", rf"\1from {layer}\2", text, flags=re.M)
     return text
 
 
@@ -128,12 +218,20 @@ def postprocess_model_description(xml: bytes, units: dict[str, str | None],
     return ET.tostring(root, encoding="UTF-8", xml_declaration=True)
 
 
-def _rewrite(fmu: Path, model_description: bytes, extra: list[tuple[str, Path]]) -> None:
+def _rewrite(fmu: Path, model_description: bytes, extra: list[tuple[str, Path]],
+             replace: dict | None = None) -> None:
+    """The FMU with a new modelDescription.xml, ``extra`` files added and the entries of
+    ``replace`` (archive name -> file) swapped."""
+    replace = dict(replace or {})
     tmp = fmu.with_suffix(".fmu.tmp")
     with zipfile.ZipFile(fmu) as zin, zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as zout:
         for info in zin.infolist():
-            if info.filename != "modelDescription.xml":
+            if info.filename in replace:
+                zout.write(replace.pop(info.filename), arcname=info.filename)
+            elif info.filename != "modelDescription.xml":
                 zout.writestr(info.filename, zin.read(info), compress_type=zipfile.ZIP_DEFLATED)
+        if replace:
+            raise BuildError(f"{fmu.name}: pythonfmu wrote no {', '.join(replace)}")
         zout.writestr("modelDescription.xml", model_description)
         for arcname, src in extra:
             zout.write(src, arcname=arcname)
@@ -141,8 +239,14 @@ def _rewrite(fmu: Path, model_description: bytes, extra: list[tuple[str, Path]])
 
 
 def build(presets=("mares", "jason_puma"), out: str | Path = "build/fmus",
-          kinds=tuple(KINDS), log=print) -> list[BuiltFMU]:
-    """Build every (preset, kind) FMU into ``out/<preset>/<kind>.fmu``; validate each."""
+          kinds=tuple(KINDS), log=print, runtime: str = "uvms") -> list[BuiltFMU]:
+    """Build every (preset, kind) FMU into ``out/<preset>/<kind>.fmu``; validate each.
+    ``runtime``: "uvms" (the project's native layer, default) or "pythonfmu" (pythonfmu's
+    prebuilt binary: also win64, but see the README's known issues)."""
+    if runtime not in RUNTIMES:
+        raise ValueError(f"runtime = {runtime!r}: allowed values are "
+                         + ", ".join(repr(r) for r in RUNTIMES))
+    runtime_lib = compile_runtime() if runtime == "uvms" else None
     for p in presets:
         if p not in PRESETS:
             raise ValueError(f"preset = {p!r} is unknown; allowed: {sorted(PRESETS)}")
@@ -156,18 +260,26 @@ def build(presets=("mares", "jason_puma"), out: str | Path = "build/fmus",
         ignore = shutil.ignore_patterns("__pycache__", "*.pyc")
         shutil.copytree(ROOT / "uvms", stage / "uvms", ignore=ignore)
         shutil.copytree(FMU_SOURCES / "uvms_fmi", stage / "uvms_fmi", ignore=ignore)
+        tag = bundle_tag(stage)
+        core, layer = f"uvms_{tag}", f"uvms_fmi_{tag}"
+        os.rename(stage / "uvms", stage / core)
+        os.rename(stage / "uvms_fmi", stage / layer)
+        for f in (stage / layer).glob("*.py"):
+            f.write_text(_rename_imports(f.read_text(), core, layer))
         jobs = []
         for preset in presets:
             for kind in kinds:
                 mid = model_identifier(kind, preset)
                 # module name != class name: with equal names a second instance of the FMU
                 # in one process fails to find its class (pythonfmu 0.7.0, measured)
-                (stage / f"{mid}_slave.py").write_text(_slave_source(kind, preset))
+                (stage / f"{mid}_slave.py").write_text(
+                    _rename_imports(_slave_source(kind, preset), core, layer))
                 dest = stage / "out" / preset / f"{kind}.fmu"
                 dest.parent.mkdir(parents=True, exist_ok=True)
                 jobs.append({"script": f"{mid}_slave.py", "dest": str(dest), "kind": kind,
                              "preset": preset, "mid": mid})
-        (stage / "jobs.json").write_text(json.dumps({"jobs": jobs, "presets": list(presets)}))
+        (stage / "jobs.json").write_text(json.dumps({"jobs": jobs, "presets": list(presets),
+                                                     "core": core, "layer": layer}))
         env = {k: v for k, v in os.environ.items() if not k.startswith("NUMBA_")}
         env.update(PYTHONPATH=str(stage), NUMBA_CPU_NAME="generic", PYTHONDONTWRITEBYTECODE="1")
         r = subprocess.run([sys.executable, "-P", "-m", "orchestrator._build_worker",
@@ -176,11 +288,13 @@ def build(presets=("mares", "jason_puma"), out: str | Path = "build/fmus",
             raise BuildError(f"pythonfmu build failed:\n{r.stdout}\n{r.stderr}")
         info = json.loads((stage / "built.json").read_text())
         # every package folder's cache (the core's kernels and the L1 law's, in control/)
-        cache = sorted((stage / "uvms").glob("**/__pycache__/*.nb[ic]"))
+        cache = sorted((stage / core).glob("**/__pycache__/*.nb[ic]"))
         extra = [(f"resources/{f.relative_to(stage).as_posix()}", f) for f in cache]
         import numba
-        tool = (f"uvms-cosim build: uvms {uvms.__version__}, numba {numba.__version__}, "
-                f"{len(cache)} compile-cache files for NUMBA_CPU_NAME=generic")
+        tool = (f"uvms-cosim build: uvms {uvms.__version__} as {core}, numba "
+                f"{numba.__version__}, {len(cache)} compile-cache files for "
+                f"NUMBA_CPU_NAME=generic, runtime {runtime}")
+        (stage / "requirements.txt").write_text(_requirements())
         from fmpy.validation import validate_fmu
         built = []
         for job in jobs:
@@ -189,7 +303,18 @@ def build(presets=("mares", "jason_puma"), out: str | Path = "build/fmus",
                 md = z.read("modelDescription.xml")
             md = postprocess_model_description(
                 md, _units_and_descriptions(job["kind"], job["preset"]), tool)
-            _rewrite(fmu, md, extra if info["uses_numba"][job["kind"]] else [])
+            files = (extra if info["uses_numba"][job["kind"]] else []) + [
+                ("resources/requirements.txt", stage / "requirements.txt")]
+            replace = {}
+            if runtime_lib is not None:
+                manifest = stage / f"{job['mid']}_runtime.txt"
+                manifest.write_text("".join(f"{k}={v}\n" for k, v in {
+                    **_python_manifest(), "adapter": f"{layer}.native",
+                    "module": job["script"].removesuffix(".py"),
+                    "class": job["mid"]}.items()))
+                files.append(("resources/uvms_runtime.txt", manifest))
+                replace[f"binaries/linux64/{job['mid']}.so"] = runtime_lib
+            _rewrite(fmu, md, files, replace)
             problems = validate_fmu(str(fmu))
             if problems:
                 raise BuildError(f"{fmu.name} ({job['preset']}): fmpy validate: {problems}")

@@ -17,7 +17,6 @@ from __future__ import annotations
 import copy
 import os
 import pickle
-import re
 import sys
 
 # Compile numba code for a generic CPU so that the compile cache shipped inside the FMU
@@ -36,17 +35,6 @@ from uvms.components import COMPONENTS
 
 from .table import variables
 
-
-
-def _bundled_version(resources: str | None) -> str | None:
-    """The uvms version bundled in this FMU (read from the file, not imported)."""
-    if not resources:
-        return None
-    try:
-        with open(os.path.join(resources, "uvms", "__init__.py")) as fh:
-            return re.search(r'__version__\s*=\s*"([^"]+)"', fh.read()).group(1)
-    except (OSError, AttributeError):
-        return None
 
 
 #: Extra references to the slave module's namespace: one when the FMU class is defined
@@ -83,16 +71,10 @@ class ComponentSlave(Fmi2Slave):
         self._start_time = 0.0
         self._initialized = False
         self._in_init = self._stale = False
-        bundled = _bundled_version(self.resources)
-        if bundled is not None and bundled != uvms.__version__:
-            # another FMU's core was imported first in this process: refuse to step
-            self._failed = (f"this FMU bundles uvms {bundled} but uvms {uvms.__version__} "
-                            f"was already imported from {os.path.dirname(uvms.__file__)}; "
-                            "instantiate FMUs of one build only in one process")
-            self._log(self._failed)
-        else:
-            self._log(f"uvms {uvms.__version__} from {os.path.dirname(uvms.__file__)}",
-                      Fmi2Status.ok)
+        # the build bundles the core under a name unique to its sources (orchestrator.build):
+        # this is the FMU's own code, or an identical copy from another FMU of its build
+        self._log(f"core {uvms.__name__} (uvms {uvms.__version__}) from "
+                  f"{os.path.dirname(uvms.__file__)}", Fmi2Status.ok)
         self._block = self.component.signal_block
         self._n_in = self.component.n_input_values
         self._setters = []
@@ -135,8 +117,13 @@ class ComponentSlave(Fmi2Slave):
         self._setters.append(setter)
 
     # ---- messages ----------------------------------------------------------------------
+    #: pythonfmu's own C++ layer uses the text as a printf format; uvms-cosim's runtime
+    #: (uvms_fmi.native) passes it through "%s" and sets this False
+    _printf_escape = True
+
     def _log(self, msg: str, status=Fmi2Status.error) -> None:
-        self.log(str(msg).replace("%", "%%"), status)
+        msg = str(msg)
+        self.log(msg.replace("%", "%%") if self._printf_escape else msg, status)
 
     # ---- life cycle --------------------------------------------------------------------
     def setup_experiment(self, start_time, stop_time=None, tolerance=None):

@@ -1,0 +1,167 @@
+"""The Python side of uvms-cosim's native FMI runtime (``fmus/runtime/uvms_fmi2.c``).
+
+The runtime imports this module from the FMU's resources and calls ``instantiate``; the
+``Bridge`` it returns hands the runtime what it needs to do the per-step work in C:
+
+* ``block_address``, ``n_block``, ``n_inputs``: the slave's signal block (float64, inputs
+  then outputs, in value-reference order), which fmi2SetReal/fmi2GetReal copy in C in
+  step mode;
+* ``kinds``: one byte per value reference (``i`` input, ``o`` output, ``r`` Real
+  parameter, ``n`` Integer parameter), for the type and causality checks in C;
+* ``pending_address``: an int32 counter of the messages the slave has logged and the
+  runtime has not yet forwarded (it calls ``pop_messages`` only when it is non-zero);
+* bound methods for everything else (initialisation, parameters, state, reset).
+
+Only the standard library is imported at the top: a missing package (numpy, numba) is
+reported by ``instantiate`` with the FMU's requirements file, not as an import error of
+this module.
+"""
+
+from __future__ import annotations
+
+import importlib
+import pickle
+import sys
+
+#: the slave's modes as the runtime's fmi2SetFMUstate needs them
+INSTANTIATED, INITIALIZATION, STEP = 0, 1, 2
+
+
+class _Queue(list):
+    """The slave's log queue; every message also counts in the runtime's counter."""
+
+    def __init__(self, counter, items=()):
+        super().__init__(items)
+        self.counter = counter
+        counter[0] = len(self)
+
+    def append(self, item) -> None:
+        super().append(item)
+        self.counter[0] += 1
+
+
+def instantiate(module: str, cls: str, instance_name: str, resources: str, guid: str,
+                visible: int) -> "Bridge":
+    """Import the FMU's slave module and make one instance (raises with a message)."""
+    try:
+        mod = importlib.import_module(module)
+    except ModuleNotFoundError as exc:
+        raise RuntimeError(
+            f"this FMU needs the Python package {exc.name!r}, which {sys.executable} "
+            f"(Python {sys.version.split()[0]}) cannot import: install the packages listed "
+            f"in {resources}/requirements.txt for it, or set UVMS_FMU_PYTHON to a Python "
+            "executable that has them") from None
+    klass = getattr(mod, cls, None)
+    if klass is None:
+        raise RuntimeError(f"{module} (from {getattr(mod, '__file__', '?')}) has no class "
+                           f"{cls}: the FMU's resources are not the ones it was built with")
+    return Bridge(klass, dict(instance_name=instance_name, resources=resources,
+                              visible=bool(visible)))
+
+
+class Bridge:
+    """One slave instance as the native runtime sees it."""
+
+    def __init__(self, klass, kwargs: dict):
+        import numpy as np
+        self._np = np
+        self._klass, self._kwargs = klass, kwargs
+        self._pending = np.zeros(1, dtype=np.int32)
+        self.pending_address = self._pending.ctypes.data
+        self._make()
+        kinds = []
+        for vr in range(len(self.slave.vars)):
+            var = self.slave.vars[vr]
+            causality = var.causality.name
+            if causality in ("input", "output"):
+                kinds.append(causality[0])
+            else:
+                kinds.append("n" if type(var).__name__ == "Integer" else "r")
+        self.kinds = "".join(kinds).encode()
+        self.n_vars = len(kinds)
+
+    def _make(self) -> None:
+        slave = self._klass(**self._kwargs)
+        slave._printf_escape = False          # messages reach the logger through "%s"
+        slave.log_queue = _Queue(self._pending, slave.log_queue)
+        block = slave._block
+        if block.dtype != self._np.float64 or not block.flags.c_contiguous:
+            raise RuntimeError("the slave's signal block is not contiguous float64")
+        self.slave = slave
+        self.block_address = block.ctypes.data
+        self.n_block = block.size
+        self.n_inputs = slave._n_in
+        self.do_step = slave.do_step           # the one Python call of fmi2DoStep
+        self.mode = INSTANTIATED
+
+    # ---- life cycle ------------------------------------------------------------------
+    def setup_experiment(self, start: float, stop: float, tolerance: float) -> bool:
+        self.slave.setup_experiment(start, None if stop != stop else stop,
+                                    None if tolerance != tolerance else tolerance)
+        return True
+
+    def enter_initialization_mode(self) -> bool:
+        self.slave.enter_initialization_mode()
+        self.mode = INITIALIZATION
+        return True
+
+    def exit_initialization_mode(self) -> bool:
+        self.slave.exit_initialization_mode()
+        self.mode = STEP
+        return self.slave._failed is None
+
+    def terminate(self) -> bool:
+        self.slave.terminate()
+        return True
+
+    def reset(self) -> bool:
+        """A fresh slave (parameters at their defaults); the runtime then reads the new
+        block and do_step."""
+        self._make()
+        return True
+
+    # ---- values (the runtime's slow path: parameters, initialisation mode) ----------
+    def get_real(self, vrs) -> list:
+        return self.slave.get_real(list(vrs))
+
+    def set_real(self, vrs, values) -> bool:
+        self.slave.set_real(list(vrs), list(values))
+        return True
+
+    def get_integer(self, vrs) -> list:
+        return self.slave.get_integer(list(vrs))
+
+    def set_integer(self, vrs, values) -> bool:
+        self.slave.set_integer(list(vrs), list(values))
+        return True
+
+    # ---- state -----------------------------------------------------------------------
+    def get_state(self):
+        return (self.mode, self.slave._get_fmu_state())
+
+    def set_state(self, state) -> bool:
+        mode, slave_state = state
+        self.slave._set_fmu_state(slave_state)
+        self.mode = mode
+        return self.slave._failed is None or mode != STEP
+
+    def serialize(self, state) -> bytes:
+        return pickle.dumps(("uvms-fmu-state", 1, state), protocol=pickle.HIGHEST_PROTOCOL)
+
+    def deserialize(self, data: bytes):
+        try:
+            tag, version, state = pickle.loads(data)
+            ok = tag == "uvms-fmu-state" and version == 1 and len(state) == 2
+        except Exception:  # noqa: BLE001 - anything that is not our state
+            ok = False
+        if not ok:
+            raise ValueError(f"{len(data)} bytes that are not a state serialised by this FMU")
+        return state
+
+    # ---- messages --------------------------------------------------------------------
+    def pop_messages(self) -> list:
+        q = self.slave.log_queue
+        out = [(int(m.status), str(m.category), str(m.msg)) for m in q]
+        q.clear()
+        self._pending[0] = 0
+        return out
