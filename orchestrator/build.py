@@ -282,8 +282,11 @@ def build(presets=("mares", "jason_puma"), out: str | Path = "build/fmus",
                                                      "core": core, "layer": layer}))
         env = {k: v for k, v in os.environ.items() if not k.startswith("NUMBA_")}
         env.update(PYTHONPATH=str(stage), NUMBA_CPU_NAME="generic", PYTHONDONTWRITEBYTECODE="1")
-        r = subprocess.run([sys.executable, "-P", "-m", "orchestrator._build_worker",
-                            str(stage)], cwd=stage, env=env, capture_output=True, text=True)
+        # the worker by its path (this checkout's, whatever package is installed), -P: its
+        # folder is not put on sys.path (only the stage is)
+        r = subprocess.run([sys.executable, "-P", str(Path(__file__).with_name(
+            "_build_worker.py")), str(stage)], cwd=stage, env=env, capture_output=True,
+            text=True)
         if r.returncode != 0:
             raise BuildError(f"pythonfmu build failed:\n{r.stdout}\n{r.stderr}")
         info = json.loads((stage / "built.json").read_text())

@@ -270,7 +270,7 @@ class Instance:
         pythonfmu ignores the status a slave returns when leaving initialisation mode
         (spec/FMI.md), so a value the slave rejected there only shows as a logged error:
         that is raised here as FMUError rather than left to the first doStep."""
-        s = self._slave
+        s = self._slave.dll           # the raw calls: statuses are checked here
         self._alive("initialize")
         self.time = start_time
         self._check(s.fmi2SetupExperiment(self._c, 0, 0.0, start_time,
@@ -298,7 +298,7 @@ class Instance:
         if self.types[names[0]] == "Integer":
             vr = (fmi2ValueReference * len(names))(*[self.vr[n] for n in names])
             buf = (ctypes.c_int * len(names))(*[int(v) for v in values])
-            self._check(self._slave.fmi2SetInteger(self._c, vr, len(names), buf),
+            self._check(self._slave.dll.fmi2SetInteger(self._c, vr, len(names), buf),
                         "fmi2SetInteger")
         else:
             p = Port([self.vr[n] for n in names])
@@ -323,33 +323,42 @@ class Instance:
         self._alive("fmi2Reset")
         MESSAGES.pop(self.name, None)
         self.time = None
-        self._check(self._slave.fmi2Reset(self._c), "fmi2Reset")
+        self._check(self._slave.dll.fmi2Reset(self._c), "fmi2Reset")
 
     def do_step(self, t: float, h: float) -> None:
         self.time = t
         self._check(self._do_step(self._c, t, h, 1), "fmi2DoStep")
 
     # ---- state -------------------------------------------------------------------------
+    def _state_call(self, call: str, fn, *args):
+        from fmpy.fmi1 import FMICallException
+        try:
+            return fn(*args)
+        except FMICallException as exc:
+            self._check(exc.status, call)
+
     def get_state(self):
         self._alive("fmi2GetFMUstate")
-        return self._slave.getFMUstate()
+        return self._state_call("fmi2GetFMUstate", self._slave.getFMUstate)
 
     def set_state(self, state) -> None:
         self._alive("fmi2SetFMUstate")
-        self._slave.setFMUstate(state)
+        self._state_call("fmi2SetFMUstate", self._slave.setFMUstate, state)
 
     def serialize_state(self, state) -> bytes:
-        return bytes(self._slave.serializeFMUstate(state))
+        return bytes(self._state_call("fmi2SerializeFMUstate",
+                                      self._slave.serializeFMUstate, state))
 
     def deserialize_state(self, data: bytes):
-        return self._slave.deSerializeFMUstate(data)
+        return self._state_call("fmi2DeSerializeFMUstate",
+                                self._slave.deSerializeFMUstate, data)
 
     def free_state(self, state) -> None:
-        self._slave.freeFMUstate(state)
+        self._state_call("fmi2FreeFMUstate", self._slave.freeFMUstate, state)
 
     def close(self) -> None:
         """Terminate (if still healthy) and free the instance."""
-        s = self._slave
+        s = self._slave.dll
         try:
             if not self.dead:
                 s.fmi2Terminate(self._c)

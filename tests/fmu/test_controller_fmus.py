@@ -140,7 +140,11 @@ def test_controller_bad_input_gives_discard(fmu_dir, tmp_path, kind, params, bad
     if bad_input:
         job["bad_input_at"] = [3, "ctrl", bad_input[1], bad_input[2], bad_input[3]]
     res, _, proc = run_host(tmp_path, job)
-    assert res["status"] == "failed" and res["error_status"] == 2, res
+    # a refused input: fmi2Discard at doStep; a refused parameter: fmi2Error at
+    # fmi2ExitInitializationMode (never fatal)
+    # (Ts is checked against the step size, known only at fmi2DoStep: discard there)
+    assert res["status"] == "failed" and res["error_status"] == (
+        2 if bad_input or "Ts" in params else 3), res
     assert re.search(expect, res["error"]), res["error"]
     assert proc.returncode == 0
 

@@ -8,6 +8,7 @@ subprocess that never imports ``uvms``.
 
 import json
 import math
+import re
 import pathlib
 import subprocess
 import sys
@@ -84,7 +85,8 @@ def test_plant_units_are_per_element(fmu_dir):
 
 def test_plant_shipped_compile_cache(fmu_dir):
     with zipfile.ZipFile(fmu_dir / "mares" / "plant.fmu") as z:
-        cache = [n for n in z.namelist() if n.startswith("resources/uvms/__pycache__/")]
+        cache = [n for n in z.namelist()
+                 if re.match(r"resources/uvms_\d[\w]*/__pycache__/", n)]
     assert any(n.endswith(".nbi") for n in cache) and any(n.endswith(".nbc") for n in cache)
 
 
@@ -100,13 +102,18 @@ for kind, params in (("plant", {}), ("controller_fbl", {}), ("controller_smc", {
             inst.do_step(k * 1e-3, 1e-3)
 import numba
 from numba.core.registry import CPUDispatcher
+import re
 stats = {}
+core = [n for n in sys.modules if re.fullmatch(r"uvms_\d\w*", n) and not n.startswith("uvms_fmi")]
 for name, mod in list(sys.modules.items()):
-    if name.startswith("uvms"):
+    if name.split(".")[0] in core:
+        short = "uvms" + name[len(name.split(".")[0]):]      # the bundle's name -> uvms
         for attr, f in vars(mod).items():
             if isinstance(f, CPUDispatcher) and f.signatures:
-                stats[f"{name}.{attr}"] = [sum(f.stats.cache_hits.values()), {str(k): v for k, v in f.stats.cache_misses.items()}]
-res["uvms_file"] = sys.modules["uvms"].__file__
+                stats[f"{short}.{attr}"] = [sum(f.stats.cache_hits.values()), {str(k): v for k, v in f.stats.cache_misses.items()}]
+res["uvms_file"] = sys.modules[core[0]].__file__
+res["core"] = core
+res["host_uvms"] = "uvms" in sys.modules
 res["stats"] = stats
 json.dump(res, open(sys.argv[2], "w"))
 exit_process(0)
@@ -127,6 +134,7 @@ def test_every_kernel_the_fmus_call_comes_from_the_shipped_cache(fmu_dir, tmp_pa
     assert r.returncode == 0, r.stderr[-3000:]
     res = json.loads((tmp_path / "c.json").read_text())
     assert "resources" in res["uvms_file"]        # the FMU's bundled core, not this checkout
+    assert len(res["core"]) == 1 and not res["host_uvms"]   # one bundle, under its own name
     stats = res["stats"]
     assert "uvms.control.l1._projection_substeps" in stats
     assert "uvms.dynamics.body_command" in stats and "uvms.dynamics.rk4_steps" in stats
@@ -170,7 +178,7 @@ def test_plant_fmu_reproduces_direct_core(fmu_dir, tmp_path, preset, h):
         "record": {"plant": ["eta", "zeta"]}, "inputs": {"plant": {"tau": tau.tolist()}},
         "h": h, "steps": steps})
     assert res["status"] == "completed", res
-    assert any("uvms 0.1.0 from" in m and "resources" in m for m in res["messages"]["plant"])
+    assert any("(uvms 0.1.0) from" in m and "resources" in m for m in res["messages"]["plant"])
     ref = _direct_plant(preset, params, tau, h, steps)
     np.testing.assert_allclose(arr["plant"][0, :n], eta0, rtol=0, atol=0)  # outputs at t=0
     err = np.abs(arr["plant"] - ref).max()
@@ -317,7 +325,10 @@ def test_bad_input_gives_discard_with_message(fmu_dir, tmp_path, case, params, b
         job["bad_input_at"] = bad_input
     res, _, proc = run_host(tmp_path, job)
     assert res["status"] == "failed", res          # the run stopped ...
-    assert res["error_status"] == 2                # ... with fmi2Discard, never fatal
+    # ... never fatal: a refused step is fmi2Discard; a parameter refused when leaving
+    # initialisation mode is fmi2Error there (the instance cannot run with it)
+    assert res["error_status"] == (2 if bad_input or case == "reaching the singularity"
+                                   else 3), res
     assert re.search(expect, res["error"]), res["error"]   # naming variable and value
     assert proc.returncode == 0                    # and the host exited normally
 
