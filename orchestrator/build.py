@@ -207,9 +207,24 @@ def postprocess_model_description(xml: bytes, units: dict[str, str | None],
     outputs = root.find("ModelStructure/Outputs")
     for unknown in (outputs if outputs is not None else []):
         unknown.set("dependencies", "")       # computed in doStep: no direct feedthrough
-    initial = root.find("ModelStructure/InitialUnknowns")
-    for unknown in (initial if initial is not None else []):
-        unknown.set("dependencies", "")
+    structure = root.find("ModelStructure")
+    initial = structure.find("InitialUnknowns")
+    if initial is not None:
+        structure.remove(initial)
+    # the outputs are initial="calculated" (from parameters and initial inputs): every one
+    # is an initial unknown; no dependencies attribute = it may depend on every known
+    initial = ET.Element("InitialUnknowns")
+    for unknown in (outputs if outputs is not None else []):
+        ET.SubElement(initial, "Unknown", index=unknown.get("index"))
+    if len(initial):
+        kids = list(structure)
+        structure.insert(kids.index(outputs) + 1, initial)
+    # start 0, the default communication step (importers use it: fmpy, FMU Container)
+    if root.find("DefaultExperiment") is None:
+        from uvms.conventions import DEFAULT_STEP
+        de = ET.Element("DefaultExperiment", startTime="0.0", stepSize=repr(DEFAULT_STEP))
+        kids = list(root)
+        root.insert(kids.index(root.find("ModelVariables")), de)
     root.set("generationTool", f"{root.get('generationTool')}; {tool}")
     tags = [c.tag for c in root]
     if tags != sorted(tags, key=_MD_ORDER.index):

@@ -59,6 +59,7 @@ from pathlib import Path
 import numpy as np
 
 from uvms.components import COMPONENTS
+from uvms.conventions import DEFAULT_STEP
 from uvms.presets import PRESETS
 
 INSTANCE_NAMES = ("controller", "plant", "reference", "disturbance")
@@ -284,7 +285,7 @@ def _check_by_component(section: str, kind: str, preset: str, spec: InstanceSpec
     comp.set_parameters(spec.parameters)
     try:
         comp.initialize(0.0)
-        if kind.startswith("controller"):
+        if kind.startswith("controller") and spec.parameters.get("Ts"):
             ratio = comp.Ts / (step * rate)
             if abs(ratio - round(ratio)) > 1e-6 * ratio or round(ratio) < 1:
                 raise ValueError(f"parameter Ts = {comp.Ts!r} s must be a whole multiple "
@@ -327,7 +328,7 @@ def from_dict(data: dict, *, name: str = "scenario", source: str = "") -> Scenar
     preset = _choice("preset", data["preset"], tuple(PRESETS))
     if "duration" not in data:
         raise ScenarioError("missing scenario key duration (simulated seconds, > 0)")
-    step = _positive_time("step", data.get("step", 1e-3))
+    step = _positive_time("step", data.get("step", DEFAULT_STEP))
     if abs(step * NS - round(step * NS)) > 1e-6:
         raise ScenarioError(f"{_where('step')} = {step!r}: must be a whole number of "
                             "nanoseconds")

@@ -296,8 +296,9 @@ class Controller(Component):
             Parameter("mass_scale", 1, "1", 1.0, "nominal inertia of the controller's model "
                       "relative to the preset (> 0)"),
             Parameter("tau_max", "N", "force", preset.tau_max, "actuator limits (> 0)"),
-            Parameter("Ts", 1, "s", 1e-3, "sample time (> 0, a whole multiple of the "
-                      "communication step)"),
+            Parameter("Ts", 1, "s", 0.0, "sample time: 0 (default) samples at every "
+                      "communication step (Ts is then the first step's size); > 0 must be "
+                      "a whole multiple of the communication step"),
         )
 
     def __init__(self, preset: str):
@@ -329,9 +330,17 @@ class Controller(Component):
                                            i["eta_d_dot"], i["eta_d_ddot"])
         return u
 
+    #: the sample time used for the initial command when Ts = 0 (every communication
+    #: step) and no step has been taken yet; the first step's size replaces it
+    TS_BEFORE_FIRST_STEP = 1e-3
+
     def initialize(self, t0: float = 0.0) -> None:
-        self.Ts = self._scalar_param("Ts", positive=True)
-        self.law_params = self._make_params(self._nominal_model())
+        ts = self._scalar_param("Ts", nonnegative=True)
+        self._Ts_auto = ts == 0.0
+        self.Ts = self.TS_BEFORE_FIRST_STEP if self._Ts_auto else ts
+        self._Ts_fixed = not self._Ts_auto
+        self._model = self._nominal_model()
+        self.law_params = self._make_params(self._model)
         self.time = float(t0)
         self._check_inputs()
         self.state = self._initial_state()
@@ -347,6 +356,11 @@ class Controller(Component):
         self.outputs["tau_unsat"][:] = cmd.tau_unsat
 
     def do_step(self, t: float, h: float) -> None:
+        if not self._Ts_fixed:                    # Ts = 0: the first step's size
+            if self.Ts != h:
+                self.Ts = float(h)
+                self.law_params = self._make_params(self._model)
+            self._Ts_fixed = True
         ratio = self.Ts / h
         if abs(ratio - round(ratio)) > 1e-6 * ratio:
             raise ValueError(f"communication step h = {h!r} s is not allowed with Ts = "
@@ -369,10 +383,13 @@ class Controller(Component):
         return self.state
 
     def _state(self):
-        return (self.time, self.next_sample, self.state)
+        return (self.time, self.next_sample, self.state, self.Ts, self._Ts_fixed)
 
     def _restore(self, state) -> None:
-        self.time, self.next_sample, self.state = state
+        self.time, self.next_sample, self.state, Ts, self._Ts_fixed = state
+        if Ts != self.Ts:
+            self.Ts = Ts
+            self.law_params = self._make_params(self._model)
         self._command()
 
 

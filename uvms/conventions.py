@@ -29,6 +29,9 @@ import numpy as np
 #: Smallest accepted |cos(theta)|. 1e-2 keeps theta at least ~0.57 deg away from +-90 deg,
 #: where T(Theta) has entries up to 100 (assumed margin: large enough that RK4 steps of a
 #: few ms cannot jump across the singularity at the angular rates of these vehicles).
+#: the default communication step (s): a scenario's base step and the FMUs'
+#: DefaultExperiment stepSize
+DEFAULT_STEP = 1e-3
 COS_THETA_MIN = 1e-2
 
 

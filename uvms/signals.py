@@ -61,8 +61,23 @@ _ELEMENT = {
 }
 
 
+#: time derivatives of eta are earth-frame rates (NED velocity, Euler-angle rates), not
+#: the body-frame velocities of zeta
+_EARTH_RATES = {
+    "eta_dot": ["north velocity x_dot", "east velocity y_dot", "down velocity z_dot",
+                "roll angle rate phi_dot", "pitch angle rate theta_dot",
+                "yaw angle rate psi_dot"],
+    "eta_d_ddot": ["north acceleration x_ddot", "east acceleration y_ddot",
+                   "down acceleration z_ddot", "roll angle acceleration phi_ddot",
+                   "pitch angle acceleration theta_ddot", "yaw angle acceleration psi_ddot"],
+}
+_EARTH_RATES["eta_d_dot"] = _EARTH_RATES["eta_dot"]
+
+
 def element_label(signal: Signal, i: int) -> str:
     """Human description of element i (0-based) of a generalised vector."""
+    if signal.name in _EARTH_RATES and signal.size == "N":
+        return _EARTH_RATES[signal.name][i] if i < 6 else f"joint {i - 5} rate"
     family = {"acceleration": "velocity"}.get(signal.unit, signal.unit)
     names = _ELEMENT.get(family)
     if names is None or signal.size != "N":

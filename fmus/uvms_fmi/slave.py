@@ -100,8 +100,11 @@ class ComponentSlave(Fmi2Slave):
             getter = (lambda a=arr, i=var.index: float(a[i]))
             setter = (lambda v, a=arr, i=var.index: a.__setitem__(i, v))
         if var.causality == "output":
+            # every output depends on parameters (eta0 ...) or initial inputs: calculated
+            # at initialisation (listed in InitialUnknowns by the build)
             fmi_var = Real(var.name, causality=Fmi2Causality.output,
-                           variability=Fmi2Variability.continuous, initial=Fmi2Initial.exact,
+                           variability=Fmi2Variability.continuous,
+                           initial=Fmi2Initial.calculated,
                            description=var.description, getter=getter)
             setter = None
         elif var.causality == "input":

@@ -59,7 +59,7 @@ def test_fmu_validates_and_declares_structure(fmu_dir, preset, kind):
         if real is not None:
             assert real.get("unit") in units, sv.get("name")
         if sv.get("causality") == "output":
-            assert sv.get("initial") == "exact"
+            assert sv.get("initial") == "calculated" and sv.find("Real").get("start") is None
     for unknown in root.find("ModelStructure/Outputs"):
         assert unknown.get("dependencies") == ""       # no direct feedthrough anywhere
     cs = root.find("CoSimulation")
