@@ -7,7 +7,7 @@ package and the FMI layer as resources, under names unique to the bundled code
 sources): an FMU runs the code bundled in it, never a host's installed ``uvms``, and FMUs
 of different builds run side by side in one process, each its own code. Its slave class
 is named ``uvms_<kind>_<preset>_<version>`` (the FMI model identifier; the module adds
-``_slave``), unique across presets, kinds and versions (spec/FMI.md: modules are imported
+``_slave_<digest>``), unique across presets, kinds and versions (spec/FMI.md: modules are imported
 by name into the one interpreter of the host).
 
 The native binary (``binaries/linux64/<modelIdentifier>.so``) is, by default, the
@@ -254,10 +254,12 @@ def _rewrite(fmu: Path, model_description: bytes, extra: list[tuple[str, Path]],
 
 
 def build(presets=("mares", "jason_puma"), out: str | Path = "build/fmus",
-          kinds=tuple(KINDS), log=print, runtime: str = "uvms") -> list[BuiltFMU]:
+          kinds=tuple(KINDS), log=print, runtime: str = "uvms",
+          core_source: str | Path | None = None) -> list[BuiltFMU]:
     """Build every (preset, kind) FMU into ``out/<preset>/<kind>.fmu``; validate each.
     ``runtime``: "uvms" (the project's native layer, default) or "pythonfmu" (pythonfmu's
-    prebuilt binary: also win64, but see the README's known issues)."""
+    prebuilt binary: also win64, but see the README's known issues). ``core_source``: the
+    core package to bundle (default: this checkout's ``uvms``; e.g. an edited copy)."""
     if runtime not in RUNTIMES:
         raise ValueError(f"runtime = {runtime!r}: allowed values are "
                          + ", ".join(repr(r) for r in RUNTIMES))
@@ -273,7 +275,8 @@ def build(presets=("mares", "jason_puma"), out: str | Path = "build/fmus",
     with tempfile.TemporaryDirectory(prefix="uvms-build-") as tmp:
         stage = Path(tmp)
         ignore = shutil.ignore_patterns("__pycache__", "*.pyc")
-        shutil.copytree(ROOT / "uvms", stage / "uvms", ignore=ignore)
+        shutil.copytree(Path(core_source) if core_source else ROOT / "uvms", stage / "uvms",
+                        ignore=ignore)
         shutil.copytree(FMU_SOURCES / "uvms_fmi", stage / "uvms_fmi", ignore=ignore)
         tag = bundle_tag(stage)
         core, layer = f"uvms_{tag}", f"uvms_fmi_{tag}"
@@ -286,12 +289,14 @@ def build(presets=("mares", "jason_puma"), out: str | Path = "build/fmus",
             for kind in kinds:
                 mid = model_identifier(kind, preset)
                 # module name != class name: with equal names a second instance of the FMU
-                # in one process fails to find its class (pythonfmu 0.7.0, measured)
-                (stage / f"{mid}_slave.py").write_text(
+                # in one process fails to find its class (pythonfmu 0.7.0, measured); the
+                # bundle's digest in it: FMUs of two builds import their own slave modules
+                script = f"{mid}_slave_{tag.rsplit('_', 1)[1]}.py"
+                (stage / script).write_text(
                     _rename_imports(_slave_source(kind, preset), core, layer))
                 dest = stage / "out" / preset / f"{kind}.fmu"
                 dest.parent.mkdir(parents=True, exist_ok=True)
-                jobs.append({"script": f"{mid}_slave.py", "dest": str(dest), "kind": kind,
+                jobs.append({"script": script, "dest": str(dest), "kind": kind,
                              "preset": preset, "mid": mid})
         (stage / "jobs.json").write_text(json.dumps({"jobs": jobs, "presets": list(presets),
                                                      "core": core, "layer": layer}))

@@ -145,7 +145,7 @@ static void say(Instance *c, fmi2Status status, const char *category, const char
     va_start(ap, fmt);
     vsnprintf(buf, sizeof buf, fmt, ap);
     va_end(ap);
-    logger(c ? c->env : last_env, c ? c->name : "(no instance)", status, category, "%s",
+    logger(c ? c->env : last_env, c ? c->name : "(none)", status, category, "%s",
            buf);
 }
 
@@ -184,7 +184,9 @@ static int live(Instance *c) {
     } while (0)
 
 static fmi2Status wrong_state(Instance *c, const char *fn, const char *allowed) {
-    say(c, fmi2Error, "logStatusError", "%s is not allowed %s (allowed %s)", fn,
+    say(c, fmi2Error, "logStatusError", "%s is not allowed %s%s (allowed %s)", fn,
+        c->state == ST_INSTANTIATED || c->state == ST_TERMINATED || c->state == ST_ERROR
+            ? "" : "in ",
         c->state == ST_INSTANTIATED ? "before initialisation" :
         c->state == ST_TERMINATED ? "after fmi2Terminate" :
         c->state == ST_ERROR ? "after an error (only fmi2Reset, fmi2SetFMUstate, "
@@ -505,6 +507,8 @@ static int uri_to_path(const char *uri, char *out, size_t size) {
         }
     } else if (!strncmp(p, "file:", 5)) {
         p += 5;
+    } else if (*p != '/') {
+        return 0;                                 /* another scheme, or a relative path */
     }
     size_t n = 0;
     while (*p && n + 1 < size) {

@@ -1,0 +1,369 @@
+"""The native FMI runtime (fmus/runtime/uvms_fmi2.c) as other tools meet it: a C host that
+dlopens the binary under `env -i`, wrong calls that must never crash the host, clean exits
+in every importer, and the FMU running its own bundled code.
+
+The C host (tests/fmu/c_host/host.c) is compiled with `cc` once per session."""
+
+import json
+import os
+import re
+import shutil
+import subprocess
+import sys
+import xml.etree.ElementTree as ET
+import zipfile
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+HOST_C = Path(__file__).with_name("c_host") / "host.c"
+
+
+@pytest.fixture(scope="session")
+def c_host(tmp_path_factory):
+    exe = tmp_path_factory.mktemp("c_host") / "host"
+    r = subprocess.run(["cc", "-O1", "-Wall", "-o", str(exe), str(HOST_C), "-ldl", "-lm"],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    return exe
+
+
+@pytest.fixture(scope="session")
+def unzipped(fmu_dir, tmp_path_factory):
+    """The jason_puma plant and L1 controller FMUs extracted (what a C tool does)."""
+    root = tmp_path_factory.mktemp("unzipped")
+    out = {}
+    for kind in ("plant", "controller_l1", "disturbance"):
+        d = root / kind
+        with zipfile.ZipFile(fmu_dir / "jason_puma" / f"{kind}.fmu") as z:
+            z.extractall(d)
+        md = ET.parse(d / "modelDescription.xml").getroot()
+        out[kind] = (d, md.find("CoSimulation").get("modelIdentifier"), md)
+    return out
+
+
+def vrs(md, signal):
+    return [int(sv.get("valueReference")) for sv in md.iter("ScalarVariable")
+            if re.fullmatch(rf"{re.escape(signal)}(\[\d+\])?", sv.get("name"))]
+
+
+def vr_list(md, signal):
+    return ",".join(map(str, vrs(md, signal)))
+
+
+def loop_args(unzipped, steps=1000):
+    (pd, pid, pmd), (cd, cid, cmd) = unzipped["plant"], unzipped["controller_l1"]
+    return ["loop", str(pd), pid, str(cd), cid, str(steps),
+            vr_list(pmd, "eta"), vr_list(pmd, "eta_dot"), vr_list(pmd, "tau"),
+            vr_list(cmd, "eta"), vr_list(cmd, "eta_dot"), vr_list(cmd, "tau"),
+            vr_list(cmd, "eta_d")]
+
+
+def test_the_binary_needs_no_python_symbol_at_load(fmu_dir):
+    """No undefined Python symbol (the runtime looks every one up at run time), and the
+    whole FMI 2.0 co-simulation API exported."""
+    with zipfile.ZipFile(fmu_dir / "mares" / "plant.fmu") as z:
+        name = next(n for n in z.namelist() if n.startswith("binaries/linux64/"))
+        data = z.read(name)
+    lib = Path(os.environ.get("TMPDIR", "/tmp")) / f"uvms-runtime-check-{os.getpid()}.so"
+    lib.write_bytes(data)
+    try:
+        und = subprocess.run(["nm", "-D", "--undefined-only", str(lib)], capture_output=True,
+                             text=True, check=True).stdout
+        dfn = subprocess.run(["nm", "-D", "--defined-only", str(lib)], capture_output=True,
+                             text=True, check=True).stdout
+    finally:
+        lib.unlink()
+    assert not re.findall(r"\b_?Py\w+", und), und
+    exported = set(re.findall(r"\bT (fmi2\w+)", dfn))
+    assert len(exported) == 34 and {"fmi2Instantiate", "fmi2DoStep", "fmi2GetReal",
+                                    "fmi2DeSerializeFMUstate"} <= exported
+
+
+LOOP_IN_PYTHON = r"""
+import json, sys
+import numpy as np
+from orchestrator.fmi import Instance
+plant_fmu, ctrl_fmu, steps = sys.argv[1], sys.argv[2], int(sys.argv[3])
+p, c = Instance(plant_fmu, "plant"), Instance(ctrl_fmu, "ctrl")
+n = 9
+def init_ctrl():
+    c.set("eta_d", np.full(n, 0.1))
+    c.set("eta", p.get("eta")); c.set("eta_dot", p.get("eta_dot"))
+p.initialize(0.0)
+c.initialize(0.0, before_exit=init_ctrl)
+h = 1e-3
+for m in range(steps):
+    c.set("eta", p.get("eta")); c.set("eta_dot", p.get("eta_dot"))
+    c.do_step(m * h, h)
+    p.set("tau", c.get("tau"))
+    p.do_step(m * h, h)
+print(json.dumps({"eta": p.get("eta").tolist(), "tau": c.get("tau").tolist()}))
+p.close(); c.close()
+"""
+
+
+def test_a_c_host_under_env_i_runs_the_plant_and_l1_fmus(c_host, unzipped, fmu_dir,
+                                                         tmp_path):
+    """No PATH, no PYTHONPATH, no venv: the runtime starts the Python named in the FMU's
+    manifest; the closed loop steps, a NaN input is refused with fmi2Discard and a
+    message, and the host exits 0. Oracle: the same loop through fmpy in a Python process
+    gives the same numbers (same binary, same bundled code: bound 1e-12)."""
+    r = subprocess.run(["env", "-i", str(c_host), *loop_args(unzipped)], capture_output=True,
+                       text=True, timeout=120)
+    print("\n[C host under env -i]\n" + r.stdout)
+    assert r.returncode == 0, r.stdout + r.stderr
+    eta = np.array(re.search(r"^steps 1000 t 1.000 eta (.*)$", r.stdout, re.M).group(1)
+                   .split(), dtype=float)
+    tau = np.array(re.search(r"^tau (.*)$", r.stdout, re.M).group(1).split(), dtype=float)
+    assert np.all(eta[:3] > 0.005)                 # moving towards eta_d = 0.1
+    assert "nan input: doStep status 2" in r.stdout
+    assert re.search(r"log plant 3 \S+: .*input tau\[1\] = nan is not finite", r.stdout)
+    script = tmp_path / "loop.py"
+    script.write_text(LOOP_IN_PYTHON)
+    py = subprocess.run([sys.executable, "-P", str(script), str(fmu_dir / "jason_puma" /
+                                                                "plant.fmu"),
+                         str(fmu_dir / "jason_puma" / "controller_l1.fmu"), "1000"],
+                        capture_output=True, text=True, timeout=120)
+    assert py.returncode == 0, py.stderr
+    ref = json.loads(py.stdout.strip().splitlines()[-1])
+    diff = max(np.abs(eta - ref["eta"]).max(), np.abs(tau - ref["tau"]).max())
+    print(f"[C host vs fmpy host, 1000 steps] max |diff| = {diff:.2e}")
+    np.testing.assert_allclose(eta, ref["eta"], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(tau, ref["tau"], rtol=0, atol=1e-12)
+
+
+def test_no_python_for_the_fmu_is_a_logged_refusal(c_host, unzipped, tmp_path):
+    """UVMS_FMU_PYTHON pointing nowhere: instantiation returns NULL, the reason is logged
+    (loggingOn is off), the host goes on and exits 0."""
+    env = ["env", "-i", "UVMS_FMU_PYTHON=/nonexistent/bin/python3"]
+    r = subprocess.run([*env, str(c_host), *loop_args(unzipped, 1)], capture_output=True,
+                       text=True, timeout=60)
+    assert "instantiate plant: NULL" in r.stdout
+    assert re.search(r"log plant 3 \S+: fmi2Instantiate: UVMS_FMU_PYTHON = "
+                     r"/nonexistent/bin/python3: not an executable", r.stdout), r.stdout
+    assert "Traceback" not in r.stdout + r.stderr and r.returncode == 1
+
+
+def test_a_python_without_the_requirements_is_named(c_host, unzipped, tmp_path):
+    """A Python without numpy (a bare venv): the refusal names the missing package and the
+    FMU's requirements file."""
+    venv = tmp_path / "bare"
+    subprocess.run([sys.executable, "-m", "venv", "--without-pip", str(venv)], check=True)
+    r = subprocess.run(["env", "-i", f"UVMS_FMU_PYTHON={venv}/bin/python", str(c_host),
+                        *loop_args(unzipped, 1)], capture_output=True, text=True, timeout=60)
+    assert "instantiate plant: NULL" in r.stdout
+    assert re.search(r"needs the Python package 'numpy'.*requirements\.txt", r.stdout), \
+        r.stdout
+    req = (unzipped["plant"][0] / "resources" / "requirements.txt").read_text()
+    assert re.search(r"^numpy>=2\.0", req, re.M) and re.search(r"^numba>=", req, re.M)
+
+
+# ---- wrong calls never crash the host --------------------------------------------------
+#: case -> (expected status, a phrase of the logged message); each runs in its own process
+MISUSE = {
+    "get_before_init": (3, "fmi2GetReal is not allowed before initialisation"),
+    "step_before_init": (3, "fmi2DoStep is not allowed before initialisation"),
+    "exit_without_enter": (3, "fmi2ExitInitializationMode is not allowed"),
+    "enter_twice": (3, "fmi2EnterInitializationMode is not allowed"),
+    "step_in_init": (3, "fmi2DoStep is not allowed in initialisation mode"),
+    "terminate_before_init": (3, "fmi2Terminate is not allowed before initialisation"),
+    "get_unknown_vr": (3, "value reference 999999 (element 0) is unknown"),
+    "set_unknown_vr": (3, "value reference 999999 (element 0) is unknown"),
+    "get_integer_of_real": (3, "is a Real output, not an Integer"),
+    "get_real_of_integer": (3, "is an Integer parameter, not a Real"),
+    "set_integer_of_real": (3, "is a Real input, not an Integer parameter"),
+    "set_output": (3, "is a Real output, not a Real input"),
+    "set_parameter_after_init": (3, "parameters are fixed after initialisation"),
+    "set_integer_after_init": (3, "fmi2SetInteger is not allowed in step mode"),
+    "setup_after_init": (3, "fmi2SetupExperiment is not allowed in step mode"),
+    "get_null_vr_array": (3, "the value reference array is NULL with nvr = 2"),
+    "get_null_value_array": (3, "the value array is NULL with nvr = 2"),
+    "get_boolean": (3, "this FMU has no Boolean variables"),
+    "step_nan_time": (3, "both must be finite and the step > 0"),
+    "step_nan_size": (3, "both must be finite and the step > 0"),
+    "step_negative": (3, "both must be finite and the step > 0"),
+    "step_zero": (3, "both must be finite and the step > 0"),
+    "step_inf": (3, "both must be finite and the step > 0"),
+    "step_backward": (3, "is before the end of the last step"),
+    "set_null_state": (3, "is not an FMU state of this instance"),
+    "set_garbage_state": (3, "is not an FMU state of this instance"),
+    "free_garbage_state": (3, "is not an FMU state of this instance"),
+    "deserialize_garbage": (3, "not a state serialised by this FMU"),
+    "deserialize_short": (3, "not a state serialised by this FMU"),
+    "serialize_small_buffer": (3, "the buffer has 4 bytes"),
+    "state_from_other_instance": (3, "is not an FMU state of this instance"),
+    "step_after_terminate": (3, "fmi2DoStep is not allowed after fmi2Terminate"),
+    "set_after_terminate": (3, "fmi2SetReal is not allowed after fmi2Terminate"),
+    "step_after_discard": (3, "again only after fmi2SetFMUstate or fmi2Reset"),
+    "cancel_step": (3, "there is no step to cancel"),
+    "directional_derivative": (3, "providesDirectionalDerivative is false"),
+    "status_unsupported_kind": (2, "only fmi2DoStepStatus is provided"),
+    "null_instance_step": (3, "fmi2DoStep: the instance is NULL"),
+    "null_instance_get": (3, "fmi2GetReal: the instance is NULL"),
+    "use_after_free": (3, "is not a live instance of this FMU"),
+    "free_twice": (-1, "is not a live instance of this FMU (freed already?)"),
+    "model_exchange": (3, "supports only co-simulation"),
+    "bad_resource_uri": (3, "is not a file: URI"),
+}
+
+
+def test_misuse_table_has_at_least_30_cases():
+    assert len(MISUSE) >= 30
+
+
+@pytest.fixture(scope="session")
+def misuse_results(c_host, unzipped):
+    d, mid, md = unzipped["disturbance"]
+    par = vrs(md, "gain")[0]                           # a Real parameter
+    ivr = vrs(md, "seed")[0]                           # an Integer parameter
+    out, inp = vrs(md, "d")[0], None
+    pd, pmid, pmd = unzipped["plant"]
+
+    def one(case):
+        # the plant for the cases that need an input; the disturbance (no inputs) else
+        use_plant = case in ("set_integer_of_real", "step_after_discard",
+                             "set_after_terminate", "directional_derivative",
+                             "get_null_value_array", "get_boolean")
+        fd, fid, fmd = (pd, pmid, pmd) if use_plant else (d, mid, md)
+        i_vr = vrs(fmd, "tau")[0] if use_plant else out
+        o_vr = vrs(fmd, "eta")[0] if use_plant else out
+        p_vr = vrs(fmd, "rho")[0] if use_plant else par
+        n_vr = vrs(pmd, "substeps")[0] if use_plant and vrs(pmd, "substeps") else ivr
+        r = subprocess.run(["env", "-i", str(c_host), "misuse", case, str(fd), fid,
+                            str(p_vr), str(n_vr), str(o_vr), str(i_vr)],
+                           capture_output=True, text=True, timeout=60)
+        return case, r
+    with ThreadPoolExecutor(2) as pool:
+        return dict(pool.map(one, MISUSE))
+
+
+@pytest.mark.parametrize("case", list(MISUSE))
+def test_a_wrong_call_is_refused_with_a_message_and_the_host_lives(case, misuse_results):
+    status, phrase = MISUSE[case]
+    r = misuse_results[case]
+    assert r.returncode == 0, f"the host died: {r.returncode}\n{r.stdout}\n{r.stderr}"
+    m = re.search(rf"^case {case}: status (-?\d+), (\d+) messages$", r.stdout, re.M)
+    assert m, r.stdout
+    assert int(m.group(1)) == status, r.stdout
+    logs = [line for line in r.stdout.splitlines() if line.startswith("log ")]
+    assert any(re.match(r"log \S+ [23] ", x) and phrase in x for x in logs), r.stdout
+
+
+# ---- clean exit ---------------------------------------------------------------------------
+RUNS = 20
+
+
+def _count(cmds, env=None):
+    def one(cmd):
+        return subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=env,
+                              cwd=ROOT).returncode
+    with ThreadPoolExecutor(2) as pool:
+        return list(pool.map(one, cmds))
+
+
+@pytest.mark.slow
+def test_twenty_runs_of_each_host_exit_cleanly(c_host, unzipped, fmu_dir, tmp_path):
+    """Zero aborts: 20 runs each of the C host, of fmpy.simulate_fmu for every one of the
+    12 FMUs (in this venv, where uvms is importable) and of the libcosim closed loop."""
+    counts = {}
+    codes = _count([["env", "-i", str(c_host), *loop_args(unzipped, 200)]] * RUNS)
+    counts["C host (env -i)"] = codes
+    cmds = []
+    for p in ("mares", "jason_puma"):
+        for k in ("plant", "reference", "disturbance", "controller_fbl", "controller_smc",
+                  "controller_l1"):
+            f = fmu_dir / p / f"{k}.fmu"
+            cmds += [[sys.executable, "-c", "import fmpy; r = fmpy.simulate_fmu("
+                      f"{str(f)!r}, stop_time=0.2); assert len(r) == 201"]] * RUNS
+    codes = _count(cmds)
+    counts["fmpy.simulate_fmu x 12 FMUs"] = codes
+    from test_fmus import LIBCOSIM_SCRIPT  # noqa: F401 - the same closed loop as there
+    script = tmp_path / "lc.py"
+    script.write_text(LIBCOSIM_LOOP)
+    codes = _count([[sys.executable, "-P", str(script), str(fmu_dir / "jason_puma")]] * RUNS)
+    counts["libcosim closed loop"] = codes
+    print("\n[clean exits]")
+    for name, c in counts.items():
+        aborts = sum(1 for x in c if x != 0)
+        print(f"  {name}: {len(c)} runs, {aborts} non-zero exits {sorted(set(c))}")
+    assert all(x == 0 for c in counts.values() for x in c), counts
+
+
+LIBCOSIM_LOOP = r"""
+import sys
+from libcosimpy.CosimExecution import CosimExecution
+from libcosimpy.CosimSlave import CosimLocalSlave
+d = sys.argv[1]
+ex = CosimExecution.from_step_size(step_size=int(1e6))
+ids = {k: ex.add_local_slave(CosimLocalSlave(fmu_path=f"{d}/{k}.fmu", instance_name=k))
+       for k in ("plant", "reference", "controller_fbl")}
+info = {k: {v.name.decode(): v.reference for v in ex.slave_variables(i)} for k, i in ids.items()}
+def link(a, b, sig, n=9):
+    for j in range(1, n + 1):
+        ex.connect_variables(ids[a], info[a][f"{sig[0]}[{j}]"], ids[b], info[b][f"{sig[1]}[{j}]"])
+for sig in (("eta", "eta"), ("eta_dot", "eta_dot")):
+    link("plant", "controller_fbl", sig)
+for sig in (("eta_d", "eta_d"), ("eta_d_dot", "eta_d_dot"), ("eta_d_ddot", "eta_d_ddot")):
+    link("reference", "controller_fbl", sig)
+link("controller_fbl", "plant", ("tau", "tau"))
+assert ex.simulate_until(target_time=int(0.2e9))
+"""
+
+
+# ---- the FMU runs its own code ------------------------------------------------------------
+def test_an_fmu_runs_the_code_bundled_in_it(tmp_path, fmu_dir):
+    """A plant FMU built from an edited core (MARES 20 % heavier in the preset) gives its
+    own trajectory under the orchestrator's fmu backend, where the host's uvms is imported
+    (direct backend) and the unedited FMU too; both FMUs in one process each run their own
+    bundle."""
+    from orchestrator.build import build
+    src = tmp_path / "src"
+    shutil.copytree(ROOT / "uvms", src / "uvms",
+                    ignore=shutil.ignore_patterns("__pycache__"))
+    presets = src / "uvms" / "presets.py"
+    text = presets.read_text()
+    m = re.search(r"(mass=)([0-9.]+)", text)           # the first preset: MARES, 32 kg
+    assert m, "the MARES preset's mass line"
+    presets.write_text(text[:m.start(2)] + repr(float(m.group(2)) * 1.2) + text[m.end(2):])
+    edited = tmp_path / "edited"
+    build(presets=("mares",), kinds=("plant",), out=edited, log=lambda *a: None,
+          core_source=src / "uvms")
+    script = tmp_path / "two.py"
+    script.write_text(r"""
+import json, sys
+import numpy as np
+from orchestrator.fmi import Instance
+from uvms.components import Plant
+out = {}
+for name, path in (("own", sys.argv[1]), ("edited", sys.argv[2])):
+    inst = Instance(path, name)
+    inst.initialize(0.0)
+    for k in range(500):
+        inst.set("tau", np.array([20.0, 0, 5.0, 0, 0, 0]))
+        inst.do_step(k * 1e-3, 1e-3)
+    out[name] = inst.get("eta").tolist()
+    out[name + "_messages"] = inst.messages()
+p = Plant("mares"); p.initialize(0.0)
+for k in range(500):
+    p.inputs["tau"][:] = [20.0, 0, 5.0, 0, 0, 0]
+    p.do_step(k * 1e-3, 1e-3)
+out["host"] = p.outputs["eta"].tolist()
+out["modules"] = sorted(n for n in sys.modules if n.startswith("uvms_0") and "." not in n)
+print(json.dumps(out))
+""")
+    r = subprocess.run([sys.executable, "-P", str(script), str(fmu_dir / "mares" / "plant.fmu"),
+                        str(edited / "mares" / "plant.fmu")], capture_output=True, text=True,
+                       timeout=300, cwd=ROOT)
+    assert r.returncode == 0, r.stderr[-3000:]
+    res = json.loads(r.stdout.strip().splitlines()[-1])
+    own, ed, host = (np.array(res[k]) for k in ("own", "edited", "host"))
+    # the unedited FMU and the host's core: the same code (bound 1e-12: generic-CPU cache)
+    np.testing.assert_allclose(own, host, rtol=0, atol=1e-12)
+    # the edited FMU: its own, heavier vehicle (20 N over 0.5 s moves it visibly less)
+    assert abs(ed[0] - own[0]) > 1e-4 and ed[0] < own[0]
+    assert len(res["modules"]) == 2                   # two bundles, side by side
+    assert res["modules"][0] != res["modules"][1]
