@@ -15,7 +15,7 @@ from common import INTERLEAVE, run_json
 _SCRIPT = r"""
 import json, sys, time
 import numpy as np
-from orchestrator.fmi import Instance, exit_process
+from orchestrator.fmi import Instance
 from uvms.components import COMPONENTS
 folder, steps, repeats = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
 h = 1e-3
@@ -43,7 +43,6 @@ for kind in ("controller_fbl", "controller_smc", "controller_l1"):
     out[kind] = interleave({"direct": run_direct, "fmu": run_fmu}, steps, repeats)
     inst.close()
 print(json.dumps(out))
-exit_process(0)
 """
 
 

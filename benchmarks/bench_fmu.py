@@ -12,12 +12,12 @@ import os
 import statistics
 import tempfile
 
-from common import INTERLEAVE, run_json
+from common import INTERLEAVE, ROOT, run_json
 
 _OVERHEAD = r"""
 import json, sys, time
 import numpy as np
-from orchestrator.fmi import Instance, exit_process
+from orchestrator.fmi import Instance
 from uvms.components import Plant
 fmu, ref_fmu, steps, repeats = sys.argv[1], sys.argv[2], int(sys.argv[3]), int(sys.argv[4])
 h = 1e-3
@@ -37,11 +37,10 @@ def run_fmu(k0):
         inst.set_port(tin)
         inst.do_step(k * h, h)
         y = inst.get_port(out)
-# The FMU's own slave object (in this process: pythonfmu runs it in our interpreter),
-# called from Python with the lists pythonfmu passes: the slave's code without the C++ layer.
+# The FMU's own slave object (in this process: the FMU runs it in our interpreter),
+# called from Python with lists: the slave's code without the native layer.
 import gc
-from uvms_fmi.slave import ComponentSlave
-slave = [o for o in gc.get_objects() if isinstance(o, ComponentSlave)]
+slave = [o for o in gc.get_objects() if any(c.__name__ == "ComponentSlave" for c in type(o).__mro__)]
 assert len(slave) == 1, len(slave)
 slave = slave[0]
 vr_in, vr_out, tau_l = list(tin._vr), list(out._vr), tau.tolist()
@@ -71,7 +70,7 @@ fns = {"direct": run_direct, "slave": run_slave, "fmu": run_fmu}
 # The floor: the same loops with the plant's work removed (both plant components, the
 # direct one and the one inside the FMU, get a no-op do_step), i.e. what the FMI layer and
 # the slave cost by themselves.
-comps = [o for o in gc.get_objects() if isinstance(o, Plant)]
+comps = [o for o in gc.get_objects() if isinstance(o, type) is False and type(o).__name__ == "Plant"]
 assert len(comps) == 2, len(comps)
 for o in comps:
     o.do_step = lambda t, h: None
@@ -80,13 +79,12 @@ res.update({k + "_floor": v for k, v in floor.items()})
 inst.close()
 ref.close()
 print(json.dumps(res))
-exit_process(0)
 """
 
 _STARTUP = r"""
 import json, sys, time
 t0 = time.perf_counter()
-from orchestrator.fmi import Instance, exit_process
+from orchestrator.fmi import Instance
 t1 = time.perf_counter()
 inst = Instance(sys.argv[1], "x")
 t2 = time.perf_counter()
@@ -96,14 +94,42 @@ inst.do_step(0.0, 1e-3)
 t4 = time.perf_counter()
 inst.close()
 print(json.dumps({"instantiate": t2 - t1, "initialize": t3 - t2, "first_step": t4 - t3}))
-exit_process(0)
 """
+
+
+def runtime_calls(fmu: str, tmp: str, calls: int = 1_000_000) -> dict:
+    """fmi2SetReal of every input and fmi2GetReal of every output of an FMU, timed inside
+    a C host (tests/fmu/c_host/host.c, compiled here): the runtime's own cost per call,
+    without a Python host's ctypes overhead."""
+    import re
+    import subprocess
+    import xml.etree.ElementTree as ET
+    import zipfile
+    exe = os.path.join(tmp, "c_host")
+    subprocess.run(["cc", "-O1", "-o", exe, os.path.join(ROOT, "tests", "fmu", "c_host",
+                                                          "host.c"), "-ldl", "-lm"],
+                   check=True)
+    d = os.path.join(tmp, "unzipped")
+    with zipfile.ZipFile(fmu) as z:
+        z.extractall(d)
+    md = ET.parse(os.path.join(d, "modelDescription.xml")).getroot()
+    by = {c: [sv.get("valueReference") for sv in md.iter("ScalarVariable")
+              if sv.get("causality") == c] for c in ("input", "output")}
+    r = subprocess.run([exe, "bench", d, md.find("CoSimulation").get("modelIdentifier"),
+                        ",".join(by["input"]), ",".join(by["output"]), str(calls)],
+                       capture_output=True, text=True, check=True)
+    out = {}
+    for what, n, ns in re.findall(r"^(set|get) (\d+) values: ([0-9.]+) ns/call$", r.stdout,
+                                  re.M):
+        out[what] = (int(n), float(ns))
+    return out
 
 
 def main() -> list[str]:
     from orchestrator.build import build
     with tempfile.TemporaryDirectory() as d:
         build(out=d, log=lambda *a: None)
+        calls = runtime_calls(os.path.join(d, "jason_puma", "controller_l1.fmu"), d)
         res = run_json(INTERLEAVE + _OVERHEAD, os.path.join(d, "jason_puma", "plant.fmu"),
                        os.path.join(d, "jason_puma", "reference.fmu"), 2000, 9)
         ratios = [f / g for f, g in zip(res["fmu"], res["direct"])]
@@ -128,11 +154,18 @@ def main() -> list[str]:
         f"- through fmpy (raw FMI calls, preallocated buffers): "
         f"{statistics.median(res['fmu']):.1f} µs/step",
         f"- **FMI overhead ratio = {statistics.median(ratios):.2f}x** (min {min(ratios):.2f}, "
-        f"max {max(ratios):.2f}; target <= 1.3x)",
+        f"max {max(ratios):.2f}; target <= 1.15x)",
+        "",
+        "The runtime's own cost per call (C host, `tests/fmu/c_host/host.c`, 10^6 calls, "
+        "the jason_puma L1 controller FMU in step mode, every input set / every output "
+        "read; target <= 1 µs each):",
+        "",
+        f"- fmi2SetReal of {calls['set'][0]} values: **{calls['set'][1] / 1e3:.3f} µs**",
+        f"- fmi2GetReal of {calls['get'][0]} values: **{calls['get'][1] / 1e3:.3f} µs**",
         "",
         f"Where the {over:.1f} µs/step of overhead go, from two more loops timed in the "
-        "same run: (a) the FMU's own slave object (pythonfmu runs it in this interpreter) "
-        "called from Python with the lists pythonfmu passes, so without the C++ layer; (b) "
+        "same run: (a) the FMU's own slave object (the FMU runs it in this interpreter) "
+        "called from Python with lists, so without the native layer; (b) "
         "all three loops again with the plant's work removed (both plant components get a "
         "no-op `do_step`):",
         "",
@@ -140,11 +173,11 @@ def main() -> list[str]:
         "|---|---|---|",
         f"| direct | {med['direct']:.1f} | {med['direct_floor']:.1f} |",
         f"| slave from Python | {med['slave']:.1f} | {med['slave_floor']:.1f} |",
-        f"| through fmpy and pythonfmu's C++ layer | {med['fmu']:.1f} | "
+        f"| through fmpy and the FMU's native runtime | {med['fmu']:.1f} | "
         f"{med['fmu_floor']:.1f} |",
         "",
         f"- the slave's Python code: {med['slave'] - med['direct']:.1f} µs/step",
-        f"- pythonfmu's C++ layer and ctypes, three calls: "
+        f"- the native runtime and ctypes, three calls: "
         f"{med['fmu_floor'] - med['slave_floor']:.1f} µs/step with nothing to step",
         f"- the plant's own code between FMI calls instead of in a tight Python loop: "
         f"{ctx:.1f} µs/step slower (the same code and object). This is interference in the "
@@ -153,11 +186,9 @@ def main() -> list[str]:
         f"and getReal, {med['ref']:.1f} µs/step "
         f"alone) takes {med['direct_and_ref']:.1f} µs/step, {interference:.1f} µs more than "
         "the two loops run separately.",
-        f"- 1.3x allows {0.3 * med['direct']:.1f} µs/step of overhead for this plant; the "
-        f"calls alone (plant removed) cost {fixed:.1f} µs/step, and the interference comes "
-        "on top. Both are set by pythonfmu 0.7.0's C++ layer (its per-call work and its "
-        "footprint), not by the plant; a cheaper plant step raises the ratio, a costlier "
-        "one lowers it.",
+        f"- 1.15x allows {0.15 * med['direct']:.1f} µs/step of overhead for this plant; the "
+        f"calls alone (plant removed) cost {fixed:.1f} µs/step (set and get in C, doStep "
+        "one Python call of the slave), and the interference comes on top.",
         "",
         "Start-up of each FMU in a fresh process (median of 3; instantiate includes "
         "extraction and importing the bundled core; initialise includes loading the "

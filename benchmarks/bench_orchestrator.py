@@ -26,7 +26,6 @@ from orchestrator.master import Master
 from orchestrator.metrics import Metrics
 from orchestrator.results import Recorder
 from orchestrator.runner import tau_max_of
-from orchestrator.fmi import exit_process
 path, fmu_dir, chunk, repeats = sys.argv[1], sys.argv[2], int(sys.argv[3]), int(sys.argv[4])
 sc = S.load(path).with_overrides(duration=chunk * 1e-3 * (2 * repeats + 1))
 links = system.wire(sc)
@@ -51,7 +50,7 @@ for r in range(1, repeats + 1):
 # backend) the FMI calls and slaves cost by themselves.
 import gc
 from uvms.components import Component
-comps = [o for o in gc.get_objects() if isinstance(o, Component)]
+comps = [o for o in gc.get_objects() if any(c.__name__ == "Component" and c.__module__.endswith(".components") for c in type(o).__mro__[1:])]
 assert len(comps) == 8, len(comps)
 for o in comps:
     o.do_step = lambda t, h: None
@@ -65,7 +64,6 @@ for r in range(repeats + 1, 2 * repeats + 1):
 for m, _ in masters.values():
     m.close()
 print(json.dumps(res))
-exit_process(0)
 """
 
 
@@ -93,7 +91,6 @@ from orchestrator.master import Master
 from orchestrator.metrics import Metrics
 from orchestrator.results import Recorder
 from orchestrator.runner import tau_max_of
-from orchestrator.fmi import exit_process
 sc = S.from_dict(json.loads(sys.argv[1]))
 links = system.wire(sc)
 m = Master(sc, system.make_units(sc, links, "fmu", sys.argv[2]), links)
@@ -104,7 +101,6 @@ t0 = time.perf_counter()
 m.run(rec)
 print(json.dumps({"us_per_step": (time.perf_counter() - t0) / (m.n_steps - 1) * 1e6}))
 m.close()
-exit_process(0)
 """
 
 

@@ -45,9 +45,12 @@ def warm_up(presets, core: str) -> None:
             c.do_step(0.0, 1e-3)
 
 
-def main(stage: str) -> int:
+def main(stage: str, warm_only: bool = False) -> int:
     stage_path = Path(stage)
     spec = json.loads((stage_path / "jobs.json").read_text())
+    if warm_only:       # a second pass: the same kernels for this process's CPU target
+        warm_up(spec["presets"], spec["core"])
+        return 0
     from pythonfmu.builder import FmuBuilder
 
     for job in spec["jobs"]:
@@ -74,4 +77,4 @@ def main(stage: str) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main(sys.argv[1]))
+    raise SystemExit(main(sys.argv[1], "--warm-only" in sys.argv[2:]))

@@ -309,6 +309,15 @@ def build(presets=("mares", "jason_puma"), out: str | Path = "build/fmus",
             text=True)
         if r.returncode != 0:
             raise BuildError(f"pythonfmu build failed:\n{r.stdout}\n{r.stderr}")
+        # the same cache for this machine's CPU: a host that imported numba before the FMU
+        # (a Dask worker, this orchestrator) compiles for its own CPU, not the generic one;
+        # numba keeps both entries in each index (other CPUs compile at the first step)
+        env_host = {k: v for k, v in env.items() if k != "NUMBA_CPU_NAME"}
+        r = subprocess.run([sys.executable, "-P", str(Path(__file__).with_name(
+            "_build_worker.py")), str(stage), "--warm-only"], cwd=stage, env=env_host,
+            capture_output=True, text=True)
+        if r.returncode != 0:
+            raise BuildError(f"warming the compile cache failed:\n{r.stdout}\n{r.stderr}")
         info = json.loads((stage / "built.json").read_text())
         # every package folder's cache (the core's kernels and the L1 law's, in control/)
         cache = sorted((stage / core).glob("**/__pycache__/*.nb[ic]"))
@@ -316,7 +325,7 @@ def build(presets=("mares", "jason_puma"), out: str | Path = "build/fmus",
         import numba
         tool = (f"uvms-cosim build: uvms {uvms.__version__} as {core}, numba "
                 f"{numba.__version__}, {len(cache)} compile-cache files for "
-                f"NUMBA_CPU_NAME=generic, runtime {runtime}")
+                f"NUMBA_CPU_NAME=generic and the build machine's CPU, runtime {runtime}")
         (stage / "requirements.txt").write_text(_requirements())
         from fmpy.validation import validate_fmu
         built = []

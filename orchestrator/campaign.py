@@ -54,14 +54,12 @@ Execution (spec/FMI.md "Dask with FMU workloads")
     ``ALLOWED_FAILURES + 1`` workers comes back as ``KilledWorker`` and is recorded as
     failed. Each result is written when it arrives, then its future is released. A
     timeout is checked after every base step (``runner.run(timeout=...)``): a sample that
-    hangs inside one FMU call is not stopped. Worker processes end with
-    ``fmi.exit_process`` (an atexit hook), and the units are never freed under a running
+    hangs inside one FMU call is not stopped. The units are never freed under a running
     task (a worker closed mid-sample after Ctrl-C segfaulted otherwise).
 """
 
 from __future__ import annotations
 
-import atexit
 import copy
 import csv
 import hashlib
@@ -448,21 +446,6 @@ def from_dict(data: dict, *, name: str = "campaign", source: str = "",
 
 
 # ---- worker side ---------------------------------------------------------------------------
-_EXIT_HOOKED = False
-
-
-def _exit_without_native_teardown() -> None:
-    """Last atexit hook of a worker process that ran FMUs: fmi.exit_process (see there:
-    an intermittent native abort in _dl_fini after everything was written). Measured
-    without it: 14 of 16 worker processes printed glibc's "corrupted double-linked list"
-    when the local cluster closed (8 smoke campaigns; results and exit code unaffected);
-    with it, none in the runs since."""
-    import logging
-    logging.shutdown()
-    from .fmi import exit_process
-    exit_process(0)
-
-
 class _WorkerState:
     """What a worker keeps between the tasks of one campaign: the FMU folder and the units
     by system structure. ``lock`` is held by the task using the units."""
@@ -517,7 +500,6 @@ class CampaignPlugin(WorkerPlugin):
         self.state = None
 
     def setup(self, worker):
-        global _EXIT_HOOKED
         import faulthandler
         import signal
         import tempfile
@@ -545,9 +527,6 @@ class CampaignPlugin(WorkerPlugin):
                     atomic_write(p, lambda tmp, data=data: Path(tmp).write_bytes(data))
             fmu_dir = str(folder)
         self.state = _WorkerState(fmu_dir)
-        if not _EXIT_HOOKED:
-            atexit.register(_exit_without_native_teardown)
-            _EXIT_HOOKED = True
 
     def teardown(self, worker):
         if self.state is not None:

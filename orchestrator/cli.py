@@ -25,7 +25,7 @@ def _cmd_build(args: argparse.Namespace) -> int:
     from .build import BuildError, build
     presets = ("mares", "jason_puma") if args.preset == "all" else (args.preset,)
     try:
-        build(presets=presets, out=args.out)
+        build(presets=presets, out=args.out, runtime=args.runtime)
     except BuildError as exc:
         print(f"uvms-cosim build: failed: {exc}", file=sys.stderr)
         return 1
@@ -45,7 +45,6 @@ def _cmd_run(args: argparse.Namespace) -> int:
     except RunError as exc:
         print(f"uvms-cosim run: error: {exc}", file=sys.stderr)
         return 2
-    args.loaded_fmus = args.backend == "fmu"
     if res.write_error:         # full disk, read-only folder: one line, exit 1
         print(f"uvms-cosim run: failed: {res.write_error} ({res.out}/run.json says "
               "failed where it could be written)", file=sys.stderr)
@@ -224,15 +223,24 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser(
         "build", help="build the FMUs (FMI 2.0 co-simulation) of one or all presets",
-        description="Build <out>/<preset>/plant.fmu, reference.fmu and disturbance.fmu "
+        description="Build <out>/<preset>/<kind>.fmu for the six kinds (plant, reference, "
+                    "disturbance, controller_fbl, controller_smc, controller_l1) "
                     "with pythonfmu from the thin slaves under fmus/, bundling the core "
                     "package and a warm numba compile cache; post-process each "
-                    "modelDescription.xml (units, dependencies, core version) and validate "
-                    "it with fmpy. Takes about 20 s for all presets.")
+                    "modelDescription.xml (units, dependencies, initial unknowns, default "
+                    "experiment) and validate it with fmpy; the native binary is the "
+                    "project's runtime (fmus/runtime/) unless --runtime pythonfmu. Takes "
+                    "about 30 s for all presets.")
     p.add_argument("--preset", choices=["mares", "jason_puma", "all"], default="all",
                    help="which preset to build (default: all)")
     p.add_argument("--out", default="build/fmus", metavar="DIR",
                    help="output folder (default: build/fmus)")
+    from .build import RUNTIMES
+    p.add_argument("--runtime", choices=RUNTIMES, default=RUNTIMES[0],
+                   help="the FMUs' native binary: uvms (default: the project's runtime, "
+                        "compiled here with cc; loads in any FMI host, linux64) or "
+                        "pythonfmu (pythonfmu's prebuilt binary, linux64 and win64: needs "
+                        "a Python host set up like this one, may abort at exit)")
     p.set_defaults(func=_cmd_build)
 
     p = sub.add_parser(
@@ -363,11 +371,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return 2
     try:
-        code = args.func(args)
-        if argv is None and getattr(args, "loaded_fmus", False):
-            from .fmi import exit_process
-            exit_process(code)      # skip the native teardown (see fmi.exit_process)
-        return code
+        return args.func(args)
     except ValueError as exc:   # bad input from the core: a message, not a traceback
         print(f"uvms-cosim: error: {exc}", file=sys.stderr)
         return 2

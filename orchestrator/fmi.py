@@ -35,6 +35,8 @@ from fmpy.logging import addLoggerProxy
 from .fmu_file import FMUFileError, check_fmu
 
 OK, WARNING, DISCARD, ERROR, FATAL, PENDING = range(6)
+#: fmi2Integer is a C int (32 bits on every FMI platform)
+INT32_MIN, INT32_MAX = -2**31, 2**31 - 1
 STATUS_NAMES = {OK: "ok", WARNING: "warning", DISCARD: "discard", ERROR: "error",
                 FATAL: "fatal", PENDING: "pending"}
 
@@ -134,27 +136,6 @@ def callbacks() -> fmi2CallbackFunctions:
         addLoggerProxy(ctypes.byref(cb))
         _CALLBACKS = cb
     return _CALLBACKS
-
-
-def exit_process(code: int = 0) -> None:
-    """Flush and leave the process at once, skipping native finalisers.
-
-    Measured here: a process that has run pythonfmu FMUs executing numba-compiled code
-    aborts *at exit*, intermittently (0-9 runs in 10, varying from run to run), with glibc's
-    "corrupted double-linked list" raised inside another library's finaliser (libgfortran
-    closing its units in ``_dl_fini``), after every result was written. It was not
-    reproduced under valgrind or gdb and its origin is not found. Hosts of this project
-    that load FMUs therefore end with ``os._exit`` once their outputs are flushed and
-    closed, so the exit status reflects the work done, not the teardown.
-    """
-    import sys
-    remove_extracted()
-    for stream in (sys.stdout, sys.stderr):
-        try:
-            stream.flush()
-        except Exception:  # noqa: BLE001
-            pass
-    os._exit(code)
 
 
 def _hot_calls(dll, python_fmu: bool):
@@ -296,6 +277,11 @@ class Instance:
             raise ValueError(f"{self.name}.{name}: {values.size} values given, "
                              f"{len(names)} required")
         if self.types[names[0]] == "Integer":
+            for n, v in zip(names, values):
+                if not INT32_MIN <= int(v) <= INT32_MAX:
+                    raise ValueError(f"{self.name}.{n} = {int(v)}: outside the range of an "
+                                     f"FMI Integer ({INT32_MIN} to {INT32_MAX}); it would "
+                                     "be wrapped, not refused, by the C call")
             vr = (fmi2ValueReference * len(names))(*[self.vr[n] for n in names])
             buf = (ctypes.c_int * len(names))(*[int(v) for v in values])
             self._check(self._slave.dll.fmi2SetInteger(self._c, vr, len(names), buf),

@@ -16,7 +16,7 @@ import sys
 
 import numpy as np
 
-from orchestrator.fmi import FMUError, Instance, exit_process
+from orchestrator.fmi import FMUError, Instance
 
 
 def main(job_file, out_json, out_npz):
@@ -103,4 +103,4 @@ def main(job_file, out_json, out_npz):
 
 
 if __name__ == "__main__":
-    exit_process(main(*sys.argv[1:4]))   # see exit_process: native teardown is skipped
+    raise SystemExit(main(*sys.argv[1:4]))

@@ -100,7 +100,6 @@ for k in range(1, job["steps"] + 1):
     rows.append(obs.last_real_values(idx["plant"], refs))
 np.save(sys.argv[2], np.array(rows))
 sys.stdout.flush()
-os._exit(0)
 """
 
 
@@ -152,7 +151,7 @@ def test_controller_bad_input_gives_discard(fmu_dir, tmp_path, kind, params, bad
 STATE_SCRIPT = r"""
 import json, sys
 import numpy as np
-from orchestrator.fmi import Instance, exit_process
+from orchestrator.fmi import Instance
 path, out = sys.argv[1], sys.argv[2]
 rng = np.random.default_rng(1)
 with Instance(path, "a") as a, Instance(path, "b") as b:
@@ -177,7 +176,6 @@ with Instance(path, "a") as a, Instance(path, "b") as b:
     b.set_state(b.deserialize_state(blob))
     r3 = drive(b, 300, 300)
 json.dump({"r1": r1, "r2": r2, "r3": r3}, open(out, "w"))
-exit_process(0)
 """
 
 

@@ -92,7 +92,7 @@ def test_plant_shipped_compile_cache(fmu_dir):
 
 CACHE_SCRIPT = r"""
 import json, sys
-from orchestrator.fmi import Instance, exit_process
+from orchestrator.fmi import Instance
 res = {}
 for kind, params in (("plant", {}), ("controller_fbl", {}), ("controller_smc", {}),
                      ("controller_l1", {"law": 0}), ("controller_l1", {"law": 1})):
@@ -116,7 +116,6 @@ res["core"] = core
 res["host_uvms"] = "uvms" in sys.modules
 res["stats"] = stats
 json.dump(res, open(sys.argv[2], "w"))
-exit_process(0)
 """
 
 
@@ -190,7 +189,7 @@ def test_plant_fmu_reproduces_direct_core(fmu_dir, tmp_path, preset, h):
 STATE_SCRIPT = r"""
 import json, sys
 import numpy as np
-from orchestrator.fmi import Instance, exit_process
+from orchestrator.fmi import Instance
 path, out = sys.argv[1], sys.argv[2]
 eta0 = np.array([1.0, 2.0, 3.0, 0.1, -0.2, 0.3, 0.4, -0.5, 0.6])
 res = {}
@@ -220,7 +219,6 @@ with Instance(path, "a") as a, Instance(path, "b") as b:
     a.free_state(state)
 res.update(runs)
 json.dump(res, open(out, "w"))
-exit_process(0)
 """
 
 
@@ -384,9 +382,6 @@ for k in range(1, job["steps"] + 1):
     rows.append(obs.last_real_values(idx["plant"], refs))
     drows.append(obs.last_real_values(idx["dist"], dref))
 np.savez(sys.argv[2], plant=np.array(rows), dist=np.array(drows))
-import os
-sys.stdout.flush()
-os._exit(0)    # skip native teardown (see orchestrator.fmi.exit_process)
 """
 
 

@@ -281,7 +281,6 @@ def test_twenty_runs_of_each_host_exit_cleanly(c_host, unzipped, fmu_dir, tmp_pa
                       f"{str(f)!r}, stop_time=0.2); assert len(r) == 201"]] * RUNS
     codes = _count(cmds)
     counts["fmpy.simulate_fmu x 12 FMUs"] = codes
-    from test_fmus import LIBCOSIM_SCRIPT  # noqa: F401 - the same closed loop as there
     script = tmp_path / "lc.py"
     script.write_text(LIBCOSIM_LOOP)
     codes = _count([[sys.executable, "-P", str(script), str(fmu_dir / "jason_puma")]] * RUNS)
@@ -296,7 +295,9 @@ def test_twenty_runs_of_each_host_exit_cleanly(c_host, unzipped, fmu_dir, tmp_pa
 LIBCOSIM_LOOP = r"""
 import sys
 from libcosimpy.CosimExecution import CosimExecution
+from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
 from libcosimpy.CosimSlave import CosimLocalSlave
+log_output_level(CosimLogLevel.ERROR)
 d = sys.argv[1]
 ex = CosimExecution.from_step_size(step_size=int(1e6))
 ids = {k: ex.add_local_slave(CosimLocalSlave(fmu_path=f"{d}/{k}.fmu", instance_name=k))
@@ -304,7 +305,8 @@ ids = {k: ex.add_local_slave(CosimLocalSlave(fmu_path=f"{d}/{k}.fmu", instance_n
 info = {k: {v.name.decode(): v.reference for v in ex.slave_variables(i)} for k, i in ids.items()}
 def link(a, b, sig, n=9):
     for j in range(1, n + 1):
-        ex.connect_variables(ids[a], info[a][f"{sig[0]}[{j}]"], ids[b], info[b][f"{sig[1]}[{j}]"])
+        ex.connect_real_variables(ids[a], info[a][f"{sig[0]}[{j}]"], ids[b],
+                                  info[b][f"{sig[1]}[{j}]"])
 for sig in (("eta", "eta"), ("eta_dot", "eta_dot")):
     link("plant", "controller_fbl", sig)
 for sig in (("eta_d", "eta_d"), ("eta_d_dot", "eta_d_dot"), ("eta_d_ddot", "eta_d_ddot")):
@@ -367,3 +369,13 @@ print(json.dumps(out))
     assert abs(ed[0] - own[0]) > 1e-4 and ed[0] < own[0]
     assert len(res["modules"]) == 2                   # two bundles, side by side
     assert res["modules"][0] != res["modules"][1]
+
+
+def test_integers_outside_int32_are_refused_not_wrapped(fmu_dir):
+    """A disturbance seed of 2**32 ran as seed 0 (ctypes wraps a C int): the host layer
+    refuses it, naming the variable and the range."""
+    from orchestrator.fmi import Instance
+    with Instance(str(fmu_dir / "mares" / "disturbance.fmu"), "d") as inst:
+        with pytest.raises(ValueError, match=r"d\.seed = 4294967296: outside the range of "
+                                             r"an FMI Integer \(-2147483648 to 2147483647\)"):
+            inst.initialize(0.0, {"seed": 2**32})

@@ -2,8 +2,8 @@
 orchestrator's Jacobi master on the same FMUs, and bad input.
 
 libcosim and the orchestrator each run in a fresh subprocess (libcosim in one that never
-imports the orchestrator); processes that load these FMUs end with ``os._exit``
-(orchestrator.fmi.exit_process: an at-exit heap abort is dodged). The orchestrator's
+imports the orchestrator); they end normally (the FMUs' runtime leaves no teardown to
+crash). The orchestrator's
 process imports the repository's core before the FMUs, libcosim's uses the copy bundled in
 the FMUs: the comparison needs FMUs built from the current core (the session fixture's;
 beware UVMS_TEST_FMU_DIR pointing at an older build).
@@ -158,13 +158,11 @@ for m in range(1, steps + 1):
     rows.append(obs.last_real_values(plant, refs))
 np.save(out, np.array(rows))
 sys.stdout.flush()
-os._exit(0)
 """
 
 ORCHESTRATOR = r"""
 import json, sys
 import numpy as np
-from orchestrator.fmi import exit_process
 from orchestrator.master import Master
 from orchestrator.scenario import from_dict
 from orchestrator.system import make_units, wire
@@ -177,7 +175,6 @@ master.initialize()
 master.run(lambda m: rows.append(plant.outputs[plant.out_slices["eta"]].copy()))
 master.close()
 np.save(sys.argv[3], np.array(rows))
-exit_process(0)
 """
 
 

@@ -1,7 +1,6 @@
 """The orchestrator end to end: both backends agree, multi-rate and coupling semantics,
 the run folder (formats, metadata), a failed run, an interrupted run, no overwrite without
---force. FMU runs go through the CLI in a subprocess (the process that loads FMUs ends
-with orchestrator.fmi.exit_process)."""
+--force. FMU runs go through the CLI in a subprocess, as a user's would."""
 
 import json
 import signal
@@ -281,7 +280,6 @@ import json, sys
 import numpy as np
 from orchestrator import scenario as scn, system
 from orchestrator.runner import run
-from orchestrator.fmi import exit_process
 fmu_dir, backend = sys.argv[1], sys.argv[2]
 base = {"preset": "mares", "duration": 0.3, "controller": {"type": "smc"},
         "outputs": {"interval": 0.001}, "disturbance": {"mode": "filtered"}}
@@ -300,7 +298,6 @@ out = {"a": float(np.abs(ra1.data - ra2.data).max()),
 for u in units.values():
     u.close()
 print(json.dumps(out))
-exit_process(0)
 """
 
 
@@ -368,7 +365,6 @@ def test_a_run_past_its_timeout_stops_failed_and_keeps_what_it_computed(tmp_path
 _BAD_INIT = r"""
 import json, sys
 from orchestrator import scenario as scn, system
-from orchestrator.fmi import exit_process
 sc = scn.from_dict({"preset": "mares", "duration": 0.1, "controller": {"type": "fbl"}})
 units = system.make_units(sc, system.wire(sc), "fmu", sys.argv[1], names=("plant",))
 try:
@@ -378,7 +374,6 @@ except system.StepError as exc:
     out = {"raised": True, "message": str(exc), "dead": units["plant"].instance.dead}
 units["plant"].close()
 print(json.dumps(out))
-exit_process(0)
 """
 
 

@@ -11,6 +11,10 @@
  *   host misuse CASE DIR ID PARAM_VR INT_VR OUTPUT_VR INPUT_VR
  *       one wrong call (see `cases` below) on a fresh instance: prints its status and
  *       every logged message, then frees what it can and exits 0.
+ *   host bench DIR ID SET_VRS GET_VRS N
+ *       the cost of fmi2SetReal and fmi2GetReal in the runtime itself: N calls each in
+ *       step mode with the given value references, timed with the monotonic clock;
+ *       prints "set <n> values: <ns> ns/call" and the same for get (used by make bench).
  * Every logged message is printed as "log <instance> <status> <category>: <text>".
  */
 #include <dlfcn.h>
@@ -19,6 +23,7 @@
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <time.h>
 
 typedef void *fmi2Component;
 typedef unsigned int fmi2ValueReference;
@@ -298,7 +303,38 @@ static int misuse(Api *a, const char *dir, const char *which, fmi2ValueReference
     return 97;
 }
 
+static double now(void) {
+    struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts);
+    return ts.tv_sec + 1e-9 * ts.tv_nsec;
+}
+
+static int bench(char **argv) {
+    Api a;
+    load(&a, argv[2], argv[3]);
+    fmi2ValueReference sv[128], gv[128];
+    size_t ns = parse_vrs(argv[4], sv), ng = parse_vrs(argv[5], gv);
+    long n = atol(argv[6]);
+    fmi2Component c = make(&a, argv[2], "bench", 1);
+    if (!c || init(&a, c)) return 1;
+    double x[128] = {0};
+    for (int rep = 0; rep < 3; rep++) {          /* the last of 3 repeats (warm) */
+        double t0 = now();
+        for (long i = 0; i < n; i++) a.set_real(c, sv, ns, x);
+        double t1 = now();
+        for (long i = 0; i < n; i++) a.get_real(c, gv, ng, x);
+        double t2 = now();
+        if (rep == 2) {
+            printf("set %zu values: %.1f ns/call\n", ns, (t1 - t0) / n * 1e9);
+            printf("get %zu values: %.1f ns/call\n", ng, (t2 - t1) / n * 1e9);
+        }
+    }
+    a.free_(c);
+    return 0;
+}
+
 int main(int argc, char **argv) {
+    if (argc >= 7 && !strcmp(argv[1], "bench")) return bench(argv);
     if (argc >= 14 && !strcmp(argv[1], "loop")) return loop(argv);
     if (argc >= 9 && !strcmp(argv[1], "misuse")) {
         Api a;
