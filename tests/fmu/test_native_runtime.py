@@ -379,3 +379,52 @@ def test_integers_outside_int32_are_refused_not_wrapped(fmu_dir):
         with pytest.raises(ValueError, match=r"d\.seed = 4294967296: outside the range of "
                                              r"an FMI Integer \(-2147483648 to 2147483647\)"):
             inst.initialize(0.0, {"seed": 2**32})
+
+
+RUNTIME_SCRIPT = r"""
+import json, sys
+import numpy as np
+from orchestrator.fmi import Instance
+inst = Instance(sys.argv[1], "p")
+inst.initialize(0.0, {"eta0": [0.1, 0.2, 0.3, 0.01, 0.02, 0.03]})
+for k in range(300):
+    inst.set("tau", np.array([20.0, -3.0, 5.0, 0.1, 0.2, -0.1]))
+    inst.do_step(k * 1e-3, 1e-3)
+open(sys.argv[2], "w").write(json.dumps(inst.get("eta").tolist()))
+inst.close()
+"""
+
+
+def test_the_pythonfmu_runtime_still_builds_and_runs_the_same(fmu_dir, tmp_path):
+    """`--runtime pythonfmu`: pythonfmu's prebuilt binary (Python symbols left to the host),
+    no runtime manifest, and the same trajectory as the default runtime's FMU (the same
+    bundled code: bound 1e-12). Its host may abort at exit (the known pythonfmu issue), so
+    only the result written before the exit is checked."""
+    from orchestrator.build import build
+    out = tmp_path / "pf"
+    build(presets=("mares",), kinds=("plant",), out=out, log=lambda *a: None,
+          runtime="pythonfmu")
+    with zipfile.ZipFile(out / "mares" / "plant.fmu") as z:
+        names = z.namelist()
+        binary = z.read(next(n for n in names if n.startswith("binaries/linux64/")))
+    assert "resources/uvms_runtime.txt" not in names
+    assert any(n.startswith("binaries/win64/") for n in names)
+    lib = tmp_path / "pf.so"
+    lib.write_bytes(binary)
+    und = subprocess.run(["nm", "-D", "--undefined-only", str(lib)], capture_output=True,
+                         text=True, check=True).stdout
+    assert "_Py_NoneStruct" in und            # pythonfmu's layer needs the host's Python
+    script = tmp_path / "run.py"
+    script.write_text(RUNTIME_SCRIPT)
+    res = {}
+    for name, fmu in (("pythonfmu", out / "mares" / "plant.fmu"),
+                      ("uvms", fmu_dir / "mares" / "plant.fmu")):
+        r = subprocess.run([sys.executable, "-P", str(script), str(fmu),
+                            str(tmp_path / f"{name}.json")], capture_output=True, text=True,
+                           timeout=300, cwd=ROOT)
+        assert (tmp_path / f"{name}.json").is_file(), r.stderr[-2000:]
+        if name == "uvms":
+            assert r.returncode == 0, r.stderr[-2000:]
+        res[name] = np.array(json.loads((tmp_path / f"{name}.json").read_text()))
+    np.testing.assert_allclose(res["pythonfmu"], res["uvms"], rtol=0, atol=1e-12)
+    assert abs(res["uvms"][0] - 0.1) > 1e-4           # it moved
