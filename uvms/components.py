@@ -12,6 +12,9 @@ drives the same objects in-process. The protocol:
   ``initialize``; ``PARAMETERS`` describes each (size, unit, default, description).
 * ``initialize(t0)`` validates the parameters (``ValueError`` naming the parameter, the
   value and what is allowed), builds the internal objects and computes the outputs at t0.
+* ``check_step(h)`` (after ``initialize``) raises ``ValueError`` if the communication step
+  h is not allowed with the parameters (a controller's ``Ts`` not a multiple of h, more
+  plant substeps or noise samples per step than bounded); ``do_step`` checks the same.
 * ``do_step(t, h)`` advances from t to t + h and updates the outputs; it raises
   ``ValueError`` (bad input) or ``FloatingPointError`` / ``AttitudeSingularityError``
   (the state cannot be continued). After an exception the component is unchanged.
@@ -32,6 +35,12 @@ from .model import Model
 from .params import check_scalar
 from .presets import get_preset
 from .signals import SIGNALS
+
+#: most RK4 substeps per plant communication step (ceil(h / h_max)): one substep costs
+#: ~2-10 us (MARES, 9-DOF Jason), so a step stays under ~10 ms of wall time; h_max = 2 ms
+#: already keeps the models stable, and RK4's error falls as h_max^4, so a thousandth of the
+#: step is below float precision anyway. A smaller h_max is a typo, not more accuracy.
+MAX_SUBSTEPS = 1000
 
 
 @dataclass(frozen=True)
@@ -128,6 +137,10 @@ class Component:
                              f"{sorted(allowed)}")
         return int(v)
 
+    def check_step(self, h: float) -> None:
+        """Raise ValueError if the communication step ``h`` (s) is not allowed with the
+        parameters (call after ``initialize``). Any step > 0 by default."""
+
     def get_state(self):
         return copy.deepcopy(self._state())
 
@@ -145,8 +158,15 @@ class Plant(Component):
     """The vehicle (or vehicle-manipulator) plant: RK4 integration of the core model.
 
     A communication step h is split into n = ceil(h / h_max) equal RK4 substeps (never a
-    sliver of a last step); inputs are held constant over the step (zero-order hold).
+    sliver of a last step, at most MAX_SUBSTEPS); inputs are held constant over the step
+    (zero-order hold).
     """
+
+    #: largest |initial state| by element unit (uvms.signals: eta is m / rad, zeta m/s /
+    #: rad/s): far beyond any underwater vehicle (MARES and work-class ROVs move at ~2-3
+    #: m/s and well under 1 rad/s) and small enough that the quadratic terms of the model
+    #: (drag u|u|, Coriolis) stay far from overflow; 100 rad is ~16 turns of an angle
+    INITIAL_LIMITS = {"m": 1e5, "rad": 100.0, "m/s": 100.0, "rad/s": 100.0}
 
     kind = "plant"
     INPUTS = ("tau", "tau_ext", "current")
@@ -166,7 +186,7 @@ class Plant(Component):
 
     def initialize(self, t0: float = 0.0) -> None:
         p = self.parameters
-        eta0, zeta0 = self._vector_param("eta0"), self._vector_param("zeta0")
+        eta0, zeta0 = self._initial("eta0", "eta"), self._initial("zeta0", "zeta")
         self.h_max = self._scalar_param("h_max", positive=True)
         self.model = Model.from_preset(
             self.preset_name, rho=self._scalar_param("rho", nonnegative=True),
@@ -177,6 +197,29 @@ class Plant(Component):
         self.time = float(t0)
         self._update_outputs()
 
+    def _initial(self, name: str, signal: str) -> np.ndarray:
+        """An initial-state vector, each element within INITIAL_LIMITS of its unit."""
+        v = self._vector_param(name)
+        sig = SIGNALS[signal]
+        for i, x in enumerate(v):
+            unit = sig.element_unit(i)
+            limit = self.INITIAL_LIMITS[unit]
+            if not abs(x) <= limit:
+                raise ValueError(f"parameter {name}[{i + 1}] = {float(x)!r} {unit} is out of "
+                                 f"range: |{name}[{i + 1}]| <= {limit:g} {unit} is allowed")
+        return v
+
+    def check_step(self, h: float) -> None:
+        n = self._substeps(h)
+        if n > MAX_SUBSTEPS:
+            raise ValueError(f"parameter h_max = {self.h_max!r} s would split the "
+                             f"communication step h = {h!r} s into {n} RK4 substeps; at "
+                             f"most {MAX_SUBSTEPS} are allowed: h_max >= {h / MAX_SUBSTEPS!r}"
+                             " s is required")
+
+    def _substeps(self, h: float) -> int:
+        return max(1, math.ceil(h / self.h_max - 1e-9))
+
     def _update_outputs(self) -> None:
         o = self.outputs
         o["eta"][:] = self.eta
@@ -186,7 +229,9 @@ class Plant(Component):
 
     def do_step(self, t: float, h: float) -> None:
         self._check_inputs()
-        n = max(1, math.ceil(h / self.h_max - 1e-9))
+        n = self._substeps(h)
+        if n > MAX_SUBSTEPS:
+            self.check_step(h)
         self.model.set_current(self.inputs["current"])
         try:
             eta, zeta = self.model.step(self.eta, self.zeta, self.inputs["tau"], h / n,
@@ -257,10 +302,17 @@ class Disturbance(Component):
     def initialize(self, t0: float = 0.0) -> None:
         params = DisturbanceParams.from_mapping(self.parameters, self.ndof)
         self.generator = DisturbanceGenerator(params, self.ndof)
+        self._h_checked = None
         self.time = float(t0)
         self.generator.value(self.time, self.outputs["d"])
 
+    def check_step(self, h: float) -> None:
+        self.generator.p.check_step(h)
+
     def do_step(self, t: float, h: float) -> None:
+        if h != self._h_checked:          # a new step size (the host's is usually fixed)
+            self.check_step(h)
+            self._h_checked = h
         self.time = t + h
         self.generator.value(self.time, self.outputs["d"])
 
@@ -346,11 +398,15 @@ class Controller(Component):
         self.outputs["tau"][:] = cmd.tau
         self.outputs["tau_unsat"][:] = cmd.tau_unsat
 
-    def do_step(self, t: float, h: float) -> None:
+    def check_step(self, h: float) -> None:
         ratio = self.Ts / h
-        if abs(ratio - round(ratio)) > 1e-6 * ratio:
-            raise ValueError(f"communication step h = {h!r} s is not allowed with Ts = "
-                             f"{self.Ts!r} s: Ts must be a whole multiple of h")
+        if abs(ratio - round(ratio)) > 1e-6 * ratio or round(ratio) < 1:
+            raise ValueError(f"parameter Ts = {self.Ts!r} s is not allowed with the "
+                             f"communication step h = {h!r} s: Ts must be a whole multiple "
+                             "of h")
+
+    def do_step(self, t: float, h: float) -> None:
+        self.check_step(h)
         if t >= self.next_sample - 1e-9 * self.Ts:
             self._check_inputs()
             state = self._advance(t)

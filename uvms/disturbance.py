@@ -24,6 +24,16 @@ import numpy as np
 from .params import check_scalar, fields_from_mapping
 
 MODES = {0: "off", 1: "filtered noise", 2: "held sample", 3: "constant"}
+#: largest sample_rate / cutoff: the stationary-covariance solve's condition number grows as
+#: (sample_rate / cutoff)^3 (3e10 at 1e4); beyond, the unit-variance scaling loses digits
+#: (0.3 % at 1e5, a factor 100 off at 1e7, "Singular matrix" at 1e10). The default is 1e3.
+MAX_RATE_RATIO = 1e4
+#: most noise samples drawn per communication step (sample_rate * h in mode 1, h /
+#: hold_time in mode 2): each is a Python-level draw (~2 us), and samples between two
+#: communication points are never seen, so more only cost time
+MAX_SAMPLES_PER_STEP = 1000
+#: largest seed: an FMI 2.0 Integer is a 32-bit signed int
+MAX_SEED = 2**31 - 1
 _GRID_EPS = 1e-6   # fraction of a sample: t within 1e-8 s of a grid point counts as on it
 
 
@@ -36,13 +46,13 @@ class DisturbanceParams:
     variance: float = 0.3
     """sigma_d^2, N^2 or (N m)^2 (>= 0)."""
     cutoff: float = 0.1
-    """Butterworth cut-off, Hz (0 < cutoff < sample_rate / 2)."""
+    """Butterworth cut-off, Hz (sample_rate / MAX_RATE_RATIO <= cutoff < sample_rate / 2)."""
     sample_rate: float = 100.0
-    """White-noise sample rate, Hz (> 0)."""
+    """White-noise sample rate, Hz (> 0; at most MAX_SAMPLES_PER_STEP per step)."""
     hold_time: float = 10.0
-    """Hold time of mode 2, s (> 0)."""
+    """Hold time of mode 2, s (> 0; at least step / MAX_SAMPLES_PER_STEP)."""
     seed: int = 0
-    """Seed of the PCG64 stream (>= 0)."""
+    """Seed of the PCG64 stream (0 <= seed <= MAX_SEED)."""
     gain: tuple = ()
     """Per-channel gain (1 = on, 0 = off)."""
 
@@ -57,11 +67,32 @@ class DisturbanceParams:
         if not fc < 0.5 * self.sample_rate:
             raise ValueError(f"parameter cutoff = {fc!r} Hz is not allowed: it must be below "
                              f"half the sample rate ({0.5 * self.sample_rate} Hz)")
-        if int(self.seed) != self.seed or self.seed < 0:
+        if not fc * MAX_RATE_RATIO >= self.sample_rate:
+            raise ValueError(f"parameters sample_rate = {self.sample_rate!r} Hz and cutoff = "
+                             f"{fc!r} Hz are not allowed: sample_rate / cutoff <= "
+                             f"{MAX_RATE_RATIO:g} is required (sample_rate <= "
+                             f"{fc * MAX_RATE_RATIO:g} Hz or cutoff >= "
+                             f"{self.sample_rate / MAX_RATE_RATIO:g} Hz: beyond, the filter's "
+                             "variance cannot be computed accurately)")
+        if int(self.seed) != self.seed or not 0 <= self.seed <= MAX_SEED:
             raise ValueError(f"parameter seed = {self.seed!r} is not allowed: a whole "
-                             "number >= 0")
+                             f"number from 0 to {MAX_SEED} (32-bit) is required")
         if not np.all(np.isfinite(np.asarray(self.gain, dtype=float))):
             raise ValueError(f"parameter gain = {list(self.gain)} has non-finite entries")
+
+    def check_step(self, h: float) -> None:
+        """Raise ValueError if the communication step ``h`` (s) would draw more than
+        MAX_SAMPLES_PER_STEP noise samples per step in the current mode."""
+        name, rate, unit = (("sample_rate", self.sample_rate, "Hz") if self.mode == 1 else
+                            ("hold_time", 1.0 / self.hold_time, "s") if self.mode == 2 else
+                            (None, 0.0, ""))
+        if name and not rate * h <= MAX_SAMPLES_PER_STEP:
+            limit = (MAX_SAMPLES_PER_STEP / h if name == "sample_rate"
+                     else h / MAX_SAMPLES_PER_STEP)
+            raise ValueError(f"parameter {name} = {getattr(self, name)!r} {unit} is not "
+                             f"allowed with the communication step h = {h!r} s: at most "
+                             f"{MAX_SAMPLES_PER_STEP} noise samples per step ({name} "
+                             f"{'<=' if name == 'sample_rate' else '>='} {limit:g} {unit})")
 
     @classmethod
     def from_mapping(cls, values: dict, ndof: int) -> "DisturbanceParams":
@@ -76,10 +107,13 @@ class DisturbanceParams:
             "mode": "0 off, 1 filtered noise, 2 held sample (thesis), 3 constant (thesis ch. 7)",
             "mean": "mean mu (N on forces, N m on moments and joints)",
             "variance": "variance sigma_d^2 (N^2 or (N m)^2, >= 0)",
-            "cutoff": "Butterworth low-pass cut-off (0 < cutoff < sample_rate / 2)",
-            "sample_rate": "white-noise sample rate (> 0)",
-            "hold_time": "hold time of a sample in mode 2 (> 0)",
-            "seed": "seed of the random stream (>= 0)",
+            "cutoff": f"Butterworth low-pass cut-off (sample_rate / {MAX_RATE_RATIO:g} <= "
+                      "cutoff < sample_rate / 2)",
+            "sample_rate": f"white-noise sample rate (> 0, at most {MAX_SAMPLES_PER_STEP} "
+                           "samples per step)",
+            "hold_time": f"hold time of a sample in mode 2 (> 0, at least step / "
+                         f"{MAX_SAMPLES_PER_STEP})",
+            "seed": f"seed of the random stream (0 to {MAX_SEED})",
             "gain": "per-channel gain (1 on, 0 off)",
         }
         out = []

@@ -182,8 +182,9 @@ def test_smoke_campaign_completes_then_resumes(fmu_dir, tmp_path):
 FAILING = """
 # Jason + PUMA, FBL: a constant pitch moment of 20 kN m (10x the thrusters) turns the
 # vehicle to 90 deg pitch at t = 0.393 s (the plant refuses the step; test_orchestrator's
-# failed run); h_max = 0.1 us makes 10^4 RK4 substeps per step: far slower than real
-# time, stopped by the timeout (4 s: a first run on a busy host takes about 1 s)
+# failed run); a 1 us base step (the smallest allowed; the controller samples at it) makes
+# 1000x the steps: far slower than real time, stopped by the timeout (4 s: a first run on
+# a busy host takes about 1 s)
 duration = 0.5
 samples = 2
 timeout = 4.0
@@ -196,7 +197,7 @@ disturbance.gain = [0, 0, 0, 0, 1, 0, 0, 0, 0]
 outputs.interval = 0.1
 [factors]
 disturbance.mean = {grid = [0.0, 20000.0]}
-plant.h_max = {grid = [0.002, 1e-7]}
+step = {grid = [0.001, 1e-6]}
 """
 
 

@@ -44,6 +44,10 @@ from ..model import Model
 from .shared import (Command, Inputs, body_command, check_positive_vector, check_sample_time,
                      lyapunov_2x2, project, tracking_error)
 
+#: most internal steps per sample of the projection law: each is a compiled step of the
+#: predictor and the adaptation laws (~1 us); 1000 keep a sample under a few ms
+MAX_SUBSTEPS = 1000
+
 
 @dataclass(frozen=True)
 class L1Params:
@@ -94,8 +98,9 @@ class L1Params:
         if not (0 < lo < 1 < hi):
             raise ValueError(f"omega_bounds = {self.omega_bounds!r} is not allowed: "
                              "0 < lower < 1 < upper")
-        if int(self.substeps) != self.substeps or self.substeps < 1:
-            raise ValueError(f"substeps = {self.substeps!r} is not allowed: a whole number >= 1")
+        if int(self.substeps) != self.substeps or not 1 <= self.substeps <= MAX_SUBSTEPS:
+            raise ValueError(f"substeps = {self.substeps!r} is not allowed: a whole number "
+                             f"from 1 to {MAX_SUBSTEPS}")
         self.derived.update(_discretise(self))
 
 
