@@ -109,6 +109,9 @@ SUMMARY_METRICS = ("rms_position", "max_position", "rms_attitude", "max_attitude
 WORST_METRICS = ("rms_position", "max_position", "rms_attitude", "max_attitude",
                  "rms_joints", "max_joints", "peak_tau", "saturated", "chattering")
 WORST_COUNT = 3
+#: most samples per campaign (samples x grid points): each is validated as a scenario
+#: before anything runs (~4 ms each, so 40 s at most) and is a row of runs.csv
+MAX_SAMPLES = 10_000
 
 
 class CampaignError(ScenarioError):
@@ -261,6 +264,8 @@ def _factor(path: str, spec: dict) -> Factor:
         a, b = _num(f"{p}[1]", v[0], integer=True), _num(f"{p}[2]", v[1], integer=True)
         if a > b:
             raise CampaignError(f"{_where(p)} = {v!r}: low must be <= high")
+        if not -2**63 <= a <= b < 2**63:         # numpy draws 64-bit integers
+            raise CampaignError(f"{_where(p)} = {v!r}: 64-bit integers are required")
         return Factor(path, kind, (a, b))
     a, b = _pair(p, v, "low, high" if kind == "uniform" else "mean, std")
     if kind == "uniform" and np.any(np.asarray(a) > np.asarray(b)):
@@ -322,10 +327,7 @@ def load(path: str | Path) -> Campaign:
     """Read and validate a campaign file (and its base scenario); expand and validate every
     sample. Raises CampaignError (a ValueError) naming the key path or the sample."""
     path = Path(path)
-    try:
-        text = path.read_text()
-    except OSError as exc:
-        raise CampaignError(f"cannot read campaign file {str(path)!r}: {exc.strerror}") from None
+    text = scn.read_text(path, "campaign file", CampaignError)
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
@@ -346,6 +348,9 @@ def from_dict(data: dict, *, name: str = "campaign", source: str = "",
     for key, v in (("name", name), ("description", description)):
         if not isinstance(v, str):
             raise CampaignError(f"{_where(key)} = {v!r}: a string is required")
+    # the default campaign folder results/<name>; samples are <name>-<draw>-<grid point>
+    scn.check_name(_where("name"), name, max_length=scn.MAX_NAME - len("-00000-0000"),
+                   error=CampaignError)
     base_path, scenario = data.get("base"), {}
     if base_path is not None:
         if not isinstance(base_path, str):
@@ -353,10 +358,9 @@ def from_dict(data: dict, *, name: str = "campaign", source: str = "",
                                 "scenario file, relative to the campaign file")
         full = Path(root) / base_path
         try:
-            scenario = tomllib.loads(full.read_text())
-        except OSError as exc:
-            raise CampaignError(f"{_where('base')} = {base_path!r}: cannot read {full}: "
-                                f"{exc.strerror}") from None
+            scenario = tomllib.loads(scn.read_text(full, "scenario file", CampaignError))
+        except CampaignError as exc:
+            raise CampaignError(f"{_where('base')} = {base_path!r}: {exc}") from None
         except tomllib.TOMLDecodeError as exc:
             raise CampaignError(f"{_where('base')} = {base_path!r}: {full} is not valid TOML: "
                                 f"{exc}") from None
@@ -399,6 +403,11 @@ def from_dict(data: dict, *, name: str = "campaign", source: str = "",
 
     grid = [f for f in factors if f.gridded]
     sampled = [f for f in factors if not f.gridded]
+    planned = samples * math.prod(len(f.args) for f in grid)
+    if planned > MAX_SAMPLES:
+        raise CampaignError(f"{_where('samples')} = {samples!r} x "
+                            f"{math.prod(len(f.args) for f in grid)} grid points = {planned} "
+                            f"samples; at most {MAX_SAMPLES} are allowed per campaign")
     points = list(itertools.product(*[f.args for f in grid]))
     plan = []
     for d in range(samples):

@@ -75,9 +75,7 @@ def load(path: str | Path) -> Grid:
     """Read and validate a grid spec; every cell is validated as a scenario."""
     path = Path(path)
     try:
-        data = tomllib.loads(path.read_text())
-    except OSError as exc:
-        raise ScenarioError(f"cannot read grid spec {str(path)!r}: {exc.strerror}") from None
+        data = tomllib.loads(scn.read_text(path, "grid spec"))
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{path}: not valid TOML: {exc}") from None
     for k in data:
@@ -102,6 +100,10 @@ def load(path: str | Path) -> Grid:
         raise ScenarioError("grid key conditions: at least one [conditions.<name>] table")
     if not isinstance(data["base"], str):
         raise ScenarioError(f"grid key base = {data['base']!r}: a path pattern (string)")
+    name = scn.check_name("grid key name", data.get("name", path.stem))
+    if not isinstance(data.get("description", ""), str):
+        raise ScenarioError(f"grid key description = {data['description']!r}: a string is "
+                            "required")
     cells, descriptions = [], {}
     for cname, cond in conditions.items():
         if not isinstance(cond, dict):
@@ -111,17 +113,25 @@ def load(path: str | Path) -> Grid:
                 raise ScenarioError(f"unknown grid key conditions.{cname}.{k}; allowed "
                                     "keys: " + ", ".join(sorted(CONDITION_KEYS)))
         descriptions[cname] = cond.get("description", "")
+        if not isinstance(descriptions[cname], str):
+            raise ScenarioError(f"grid key conditions.{cname}.description = "
+                                f"{descriptions[cname]!r}: a string is required")
         over = {k: v for k, v in cond.items() if k != "description"}
         for preset in presets:
             for ctrl in controllers:
-                rel = data["base"].format(preset=preset, vehicle=VEHICLE[preset],
-                                          controller=ctrl)
+                try:
+                    rel = data["base"].format(preset=preset, vehicle=VEHICLE[preset],
+                                              controller=ctrl)
+                except (KeyError, IndexError, ValueError) as exc:
+                    raise ScenarioError(f"grid key base = {data['base']!r}: {exc!r} in the "
+                                        "pattern; allowed fields: {preset}, {vehicle}, "
+                                        "{controller}") from None
                 base_path = (path.parent / rel)
                 try:
-                    base = tomllib.loads(base_path.read_text())
-                except OSError as exc:
-                    raise ScenarioError(f"grid key base: cell {preset}/{ctrl}: cannot read "
-                                        f"{base_path}: {exc.strerror}") from None
+                    base = tomllib.loads(scn.read_text(base_path, "scenario file"))
+                except (ScenarioError, tomllib.TOMLDecodeError) as exc:
+                    raise ScenarioError(f"grid key base: cell {preset}/{ctrl}: {base_path}: "
+                                        f"{exc}") from None
                 cell_data = scn.merge(base, over)
                 for key in ("duration", "seed", "settling_time"):
                     if key in data:
@@ -140,7 +150,7 @@ def load(path: str | Path) -> Grid:
                     raise ScenarioError(f"grid cell {name} (base {rel} + condition "
                                         f"{cname}): {exc}") from None
                 cells.append(Cell(name, preset, ctrl, cname, sc, cell_data))
-    return Grid(data.get("name", path.stem), data.get("description", ""), tuple(cells),
+    return Grid(name, data.get("description", ""), tuple(cells),
                 descriptions, backend, str(path))
 
 

@@ -8,12 +8,15 @@ Schema (the README has the full table; every component parameter is documented b
 ``uvms-cosim run --list-parameters``):
 
 Top level
-    ``name`` (str, default: the file name), ``description`` (str), ``preset``
-    (``"mares"`` | ``"jason_puma"``, required), ``duration`` (s, > 0, required), ``step``
-    (base communication step, s, > 0, a whole number of nanoseconds; default 1e-3),
-    ``algorithm`` (``"gauss-seidel"`` default | ``"jacobi"``), ``seed`` (int >= 0: the
-    disturbance seed unless ``disturbance.seed`` is given; default 0), ``settling_time``
-    (s, >= 0: metrics "after settling" start here; default 10, the reference blend time).
+    ``name`` (str, default: the file name; a plain file name, the default run folder
+    ``results/<name>``: not empty, ``.`` or ``..``, no ``/``, ``\\``, NUL or control
+    characters, at most MAX_NAME characters), ``description`` (str), ``preset``
+    (``"mares"`` | ``"jason_puma"``, required), ``duration`` (s, > 0, at most MAX_STEPS
+    base steps, required), ``step`` (base communication step, s, MIN_STEP to MAX_STEP, a
+    whole number of nanoseconds; default 1e-3), ``algorithm`` (``"gauss-seidel"`` default
+    | ``"jacobi"``), ``seed`` (int, 0 to 2^31 - 1: the disturbance seed unless
+    ``disturbance.seed`` is given; default 0), ``settling_time`` (s, >= 0: metrics "after
+    settling" start here; default 10, the reference blend time).
 ``[controller]``
     ``type`` (``"fbl"`` | ``"smc"`` | ``"l1"``, required) and the controller's parameters
     (gains ``Kp``, ``Kd``, ..., ``Ts``, ``tau_max``, and for L1 ``law`` = ``"pwc"`` |
@@ -32,27 +35,36 @@ Top level
     Their component parameters. Enumerations may be given by name: ``vehicle_path =
     "helix"``, ``mode = "filtered"``, ``law = "projection"``.
 Every component section may also hold ``rate`` (int >= 1): the instance steps every
-``rate`` base steps (multi-rate), default 1.
+``rate`` base steps (multi-rate), default 1. Each instance's communication step (``step``
+x ``rate``) is checked by its component (``check_step``): a controller's ``Ts`` a whole
+multiple of it, at most 1000 plant RK4 substeps (``h_max``) and 1000 disturbance noise
+samples (``sample_rate``, ``hold_time``) per step.
 ``[outputs]``
-    ``interval`` (s, a whole multiple of ``step``; default 0.01): the sampling of
-    results.csv/.mat (metrics always use every base step); ``figures`` (bool, default true).
+    ``interval`` (s, a whole multiple of ``step``; default 0.01; at most MAX_OUTPUT_ROWS
+    rows per run): the sampling of results.csv/.mat (metrics always use every base step);
+    ``figures`` (bool, default true).
 ``[[connections]]``
     ``from = "controller.tau"``, ``to = "plant.tau"``: replaces the automatic wiring of that
-    destination input (by signal name, uvms.signals.CONNECTIONS). A constant given to an
-    input in its instance's section (``[plant] tau_ext = 0``) also replaces its automatic
-    wiring; a constant on an input named in [[connections]] is refused.
+    destination input (by signal name, uvms.signals.CONNECTIONS). Both ends must have the
+    same size and the same unit element by element (uvms.signals: metres never feed an m/s
+    input); an instance feeding itself (an algebraic loop) needs ``self = true`` in that
+    entry. A constant given to an input in its instance's section (``[plant] tau_ext =
+    0``) also replaces its automatic wiring; a constant on an input named in
+    [[connections]] is refused.
 ``order``
     Gauss-Seidel stepping order (list of instance names); default controller, plant,
     reference, disturbance (the controller reads the plant and reference at t, the plant
     then uses the command computed at t).
 
 Vectors of N values (N = the preset's DOF count) may be given as one number (broadcast).
+Integer parameters are 32-bit (FMI 2.0 Integer). Files must be UTF-8 text.
 """
 
 from __future__ import annotations
 
 import math
 import tomllib
+import unicodedata
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -78,6 +90,23 @@ TOP_KEYS = {"name", "description", "preset", "duration", "step", "algorithm", "s
             "settling_time", "order", "controller", "nominal", "uncertainty", "plant",
             "reference", "disturbance", "outputs", "connections"}
 NS = 1_000_000_000
+#: bounds of time, each with its reason:
+MIN_STEP = 1e-6
+"""Smallest base step, s: 1000x below the default, far below any time constant of these
+models (the plant's own RK4 substep is 2 ms); smaller only costs time."""
+MAX_STEP = 1.0
+"""Largest base step, s: longer cannot resolve the closed loops (bandwidths of 1-100
+rad/s) and the plant would need more than its 1000 substeps."""
+MAX_STEPS = 10**8
+"""Most base steps per run: at ~100-300 us per step (BENCHMARKS.md) that is 3-8 hours of
+wall time; more is a typo (duration = 1e300), and step indices stay exact integers."""
+MAX_OUTPUT_ROWS = 10**6
+"""Most rows of results.csv/.mat per run (duration / outputs.interval): they are kept in
+memory, ~110 columns x 8 bytes for the widest system, so about 1 GB at most."""
+MAX_NAME = 100
+"""Longest scenario name (characters): it is the default run folder's name."""
+INT32 = (-2**31, 2**31 - 1)
+"""Range of an integer parameter: an FMI 2.0 Integer is a 32-bit signed int."""
 
 
 class ScenarioError(ValueError):
@@ -112,7 +141,8 @@ class Scenario:
     settling_time: float
     instances: tuple
     connections: tuple
-    """Overrides: ((src, output, dst, input), ...); the rest is wired by signal name."""
+    """Overrides: ((src, output, dst, input, self), ...), ``self`` True when the entry
+    allows an instance to feed itself; the rest is wired by signal name."""
     order: tuple
     output_interval: float
     figures: bool
@@ -139,8 +169,9 @@ class Scenario:
         import dataclasses
         d = dict(self.resolved)
         if duration is not None:
-            d["duration"] = _positive_time("--duration", duration, self.step)
+            d["duration"] = _duration("--duration", duration, self.step)
             _check_rates("--duration", d["duration"], self.step, self.instances)
+            _check_rows("--duration", d["duration"], self.output_interval)
         if algorithm is not None:
             d["algorithm"] = _choice("--algorithm", algorithm, ALGORITHMS)
         return dataclasses.replace(self, duration=d["duration"], algorithm=d["algorithm"],
@@ -160,8 +191,71 @@ def _check_rates(key: str, duration: float, step: float, instances) -> None:
 
 
 
+def _duration(path: str, v, step: float) -> float:
+    """A duration: > 0, a whole multiple of step, at most MAX_STEPS base steps."""
+    x = _number(path, v)
+    if x > 0 and x / step > MAX_STEPS:
+        raise ScenarioError(f"{_where(path)} = {v!r}: at most {MAX_STEPS} base steps of "
+                            f"step = {step!r} s are allowed per run (duration <= "
+                            f"{MAX_STEPS * step:g} s)")
+    return _positive_time(path, v, step)
+
+
+def _check_rows(key: str, duration: float, interval: float) -> None:
+    """At most MAX_OUTPUT_ROWS rows on the output grid."""
+    if duration / interval > MAX_OUTPUT_ROWS:
+        raise ScenarioError(f"{_where(key)} = {duration!r} s with outputs.interval = "
+                            f"{interval!r} s gives {duration / interval:.3g} result rows; at "
+                            f"most {MAX_OUTPUT_ROWS} are allowed (outputs.interval >= "
+                            f"{duration / MAX_OUTPUT_ROWS:g} s)")
+
+
 def _where(path: str) -> str:
     return f"scenario key {path}"
+
+
+def read_text(path: str | Path, what: str, error=None) -> str:
+    """The text of a UTF-8 file, else ``error`` (default ScenarioError) naming ``what``
+    ("scenario file") and the path: cannot read, not a text file (a NUL byte), not valid
+    UTF-8. Shared by the scenario, grid and campaign readers."""
+    error = error or ScenarioError
+    try:
+        data = Path(path).read_bytes()
+    except OSError as exc:
+        raise error(f"cannot read {what} {str(path)!r}: {exc.strerror or exc}") from None
+    nul = data.find(b"\0")
+    if nul >= 0:
+        raise error(f"{what} {str(path)!r} is not a text file (a NUL byte at offset {nul}); "
+                    "a UTF-8 text file is required")
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise error(f"{what} {str(path)!r} is not valid UTF-8 (byte 0x{data[exc.start]:02x} "
+                    f"at offset {exc.start}); a UTF-8 text file is required") from None
+
+
+#: characters refused in names: control, format (bidi overrides), surrogate, line separators
+_BAD_NAME_CATEGORIES = {"Cc", "Cf", "Cs", "Zl", "Zp"}
+
+
+def check_name(where: str, v, *, max_length: int = MAX_NAME, error=None) -> str:
+    """``v`` if it is a plain file name (it names a folder), else ``error`` (default
+    ScenarioError) naming ``where``, the value and what is allowed."""
+    error = error or ScenarioError
+    if not isinstance(v, str):
+        raise error(f"{where} = {v!r} ({type(v).__name__}): a string is required")
+    rule = (f"a plain file name (it is the default run folder results/<name>) is required: "
+            f"1 to {max_length} characters, not '.' or '..', no '/', '\\', NUL or control "
+            "characters")
+    bad = next((c for c in v if c in "/\\" or unicodedata.category(c) in
+                _BAD_NAME_CATEGORIES), None)
+    if bad is not None:
+        raise error(f"{where} = {v!r} contains {bad!r}: {rule}")
+    if v in ("", ".", "..") or len(v) > max_length:
+        shown = v if len(v) <= 2 * max_length else v[:max_length] + "..."
+        what = f" has {len(v)} characters" if len(v) > max_length else ""
+        raise error(f"{where} = {shown!r}{what}: {rule}")
+    return v
 
 
 def check_number(where: str, v, *, integer: bool = False, error=None) -> float | int:
@@ -176,9 +270,22 @@ def check_number(where: str, v, *, integer: bool = False, error=None) -> float |
         if isinstance(v, float) and not v.is_integer():
             raise error(f"{where} = {v!r}: an integer is required")
         return int(v)
-    if not math.isfinite(v):
+    try:
+        x = float(v)
+    except OverflowError:                 # an int beyond the float range
+        x = math.inf
+    if not math.isfinite(x):
         raise error(f"{where} = {v!r}: a finite number is required")
-    return float(v)
+    return x
+
+
+def _integer(path: str, v, low: int, high: int, why: str = "") -> int:
+    """An integer from low to high (inclusive)."""
+    x = _number(path, v, integer=True)
+    if not low <= x <= high:
+        raise ScenarioError(f"{_where(path)} = {v!r}: an integer from {low} to {high} is "
+                            f"required{why}")
+    return x
 
 
 def _number(path: str, v, *, integer: bool = False) -> float | int:
@@ -240,7 +347,9 @@ def _value(path: str, v, size: int, integer: bool, enum: dict | None):
             raise ScenarioError(f"{_where(path)} has {len(v)} values; {size} are required "
                                 "(or one number for all)")
         return np.array([_number(f"{path}[{i + 1}]", x) for i, x in enumerate(v)])
-    x = _number(path, v, integer=integer)
+    if integer:
+        return _integer(path, v, *INT32, " (a 32-bit FMI Integer)")
+    x = _number(path, v)
     if size == 1:
         return x
     return np.full(size, float(x))
@@ -284,12 +393,11 @@ def _check_by_component(section: str, kind: str, preset: str, spec: InstanceSpec
     comp.set_parameters(spec.parameters)
     try:
         comp.initialize(0.0)
-        if kind.startswith("controller"):
-            ratio = comp.Ts / (step * rate)
-            if abs(ratio - round(ratio)) > 1e-6 * ratio or round(ratio) < 1:
-                raise ValueError(f"parameter Ts = {comp.Ts!r} s must be a whole multiple "
-                                 f"of the controller's communication step {step * rate!r} s "
-                                 "(step x rate)")
+        try:
+            comp.check_step(step * rate)
+        except ValueError as exc:
+            raise ValueError(f"{exc} (the {section}'s communication step is step x rate = "
+                             f"{step!r} s x {rate})") from None
     except ValueError as exc:
         raise ScenarioError(f"in [{section}]: {exc}") from None
     return dict(comp.parameters)
@@ -299,10 +407,7 @@ def _check_by_component(section: str, kind: str, preset: str, spec: InstanceSpec
 def load(path: str | Path) -> Scenario:
     """Read and validate a scenario file (TOML; ``.json`` with the same structure)."""
     path = Path(path)
-    try:
-        text = path.read_text()
-    except OSError as exc:
-        raise ScenarioError(f"cannot read scenario file {str(path)!r}: {exc.strerror}") from None
+    text = read_text(path, "scenario file")
     if path.suffix == ".json":          # a scenario written by a program (grid cells)
         import json
         try:
@@ -328,18 +433,25 @@ def from_dict(data: dict, *, name: str = "scenario", source: str = "") -> Scenar
     if "duration" not in data:
         raise ScenarioError("missing scenario key duration (simulated seconds, > 0)")
     step = _positive_time("step", data.get("step", 1e-3))
+    if step > MAX_STEP:
+        raise ScenarioError(f"{_where('step')} = {step!r}: at most {MAX_STEP:g} s is allowed")
     if abs(step * NS - round(step * NS)) > 1e-6:
         raise ScenarioError(f"{_where('step')} = {step!r}: must be a whole number of "
                             "nanoseconds")
-    duration = _positive_time("duration", data["duration"], step)
+    if step < MIN_STEP:
+        raise ScenarioError(f"{_where('step')} = {step!r}: at least {MIN_STEP:g} s is "
+                            "required")
+    duration = _duration("duration", data["duration"], step)
     algorithm = _choice("algorithm", data.get("algorithm", "gauss-seidel"), ALGORITHMS)
     seed = _number("seed", data.get("seed", 0), integer=True)
     if seed < 0:
         raise ScenarioError(f"{_where('seed')} = {seed!r}: must be >= 0")
+    seed = _integer("seed", seed, 0, INT32[1], " (the disturbance seed, a 32-bit FMI "
+                                               "Integer)")
     settling = _number("settling_time", data.get("settling_time", 10.0))
     if settling < 0:
         raise ScenarioError(f"{_where('settling_time')} = {settling!r}: must be >= 0 (s)")
-    name = _string("name", data.get("name", name))
+    name = check_name(_where("name"), data.get("name", name))
     description = _string("description", data.get("description", ""))
 
     ctrl = dict(_table("controller", data.get("controller", {})))
@@ -377,6 +489,9 @@ def from_dict(data: dict, *, name: str = "scenario", source: str = "") -> Scenar
         rate = _number(f"{sec}.rate", table.get("rate", 1), integer=True)
         if rate < 1:
             raise ScenarioError(f"{_where(sec + '.rate')} = {rate!r}: must be an integer >= 1")
+        if rate > MAX_STEPS:
+            raise ScenarioError(f"{_where(sec + '.rate')} = {rate!r}: at most {MAX_STEPS}"
+                                " (the most base steps of a run)")
         params, inputs = _component_values(sec, table, kind, preset, reserved)
         if sec == "controller":
             params.setdefault("Ts", step * rate)
@@ -394,10 +509,19 @@ def from_dict(data: dict, *, name: str = "scenario", source: str = "") -> Scenar
 
     _check_rates("duration", duration, step, instances)
     connections = []
-    for i, c in enumerate(data.get("connections", [])):
+    entries = data.get("connections", [])
+    if not isinstance(entries, list):
+        raise ScenarioError(f"{_where('connections')} = {entries!r}: a list of tables "
+                            "([[connections]] entries with from, to and optionally self) is "
+                            "required")
+    for i, c in enumerate(entries):
         path = f"connections[{i + 1}]"
         c = _table(path, c)
-        _unknown(path, c, {"from", "to"})
+        _unknown(path, c, {"from", "to", "self"})
+        loop = c.get("self", False)
+        if not isinstance(loop, bool):
+            raise ScenarioError(f"{_where(path + '.self')} = {loop!r}: true or false (true "
+                                "allows an instance to feed its own input)")
         ends = []
         for key in ("from", "to"):
             s = _string(f"{path}.{key}", c.get(key))
@@ -407,10 +531,11 @@ def from_dict(data: dict, *, name: str = "scenario", source: str = "") -> Scenar
                                     "'<instance>.<signal>' with instance one of "
                                     + ", ".join(INSTANCE_NAMES))
             ends.append((inst, sig))
-        connections.append((ends[0][0], ends[0][1], ends[1][0], ends[1][1]))
+        connections.append((ends[0][0], ends[0][1], ends[1][0], ends[1][1], loop))
 
     order = data.get("order", ["controller", "plant", "reference", "disturbance"])
-    if not isinstance(order, list) or sorted(order) != sorted(INSTANCE_NAMES):
+    if not isinstance(order, list) or not all(isinstance(o, str) for o in order) \
+            or sorted(order) != sorted(INSTANCE_NAMES):
         raise ScenarioError(f"{_where('order')} = {order!r}: a list of each of "
                             + ", ".join(INSTANCE_NAMES) + " once")
 
@@ -418,6 +543,10 @@ def from_dict(data: dict, *, name: str = "scenario", source: str = "") -> Scenar
     _unknown("outputs", outputs, {"interval", "figures"})
     interval = _positive_time("outputs.interval", outputs.get("interval", max(step, 0.01)),
                               step)
+    if interval / step > MAX_STEPS:
+        raise ScenarioError(f"{_where('outputs.interval')} = {interval!r}: at most "
+                            f"{MAX_STEPS} base steps ({MAX_STEPS * step:g} s)")
+    _check_rows("duration", duration, interval)
     figures = outputs.get("figures", True)
     if not isinstance(figures, bool):
         raise ScenarioError(f"{_where('outputs.figures')} = {figures!r}: true or false")
@@ -438,8 +567,9 @@ def from_dict(data: dict, *, name: str = "scenario", source: str = "") -> Scenar
                 "nominal": {"rho": rho_hat, "mass_scale": m_hat},
                 "uncertainty": {"delta_rho": d_rho, "delta_M": d_M},
                 **resolved_sections,
-                "connections": [{"from": f"{a}.{b}", "to": f"{c}.{d}"}
-                                for a, b, c, d in connections],
+                "connections": [{"from": f"{a}.{b}", "to": f"{c}.{d}", **({"self": True}
+                                                                          if e else {})}
+                                for a, b, c, d, e in connections],
                 "outputs": {"interval": interval, "figures": figures}}
     import dataclasses
     return dataclasses.replace(scenario, resolved=resolved)

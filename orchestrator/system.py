@@ -58,7 +58,7 @@ def wire(scenario: Scenario) -> tuple[Link, ...]:
     """
     sig = {i.name: signature(i.kind, scenario.preset) for i in scenario.instances}
     links: dict[tuple[str, str], Link] = {}
-    for k, (src, out, dst, inp) in enumerate(scenario.connections):
+    for k, (src, out, dst, inp, _loop) in enumerate(scenario.connections):
         where = f"scenario key connections[{k + 1}]"
         if out not in sig[src][1]:
             raise ValueError(f"{where}.from = '{src}.{out}': {src} has no output {out!r}; "

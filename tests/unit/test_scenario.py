@@ -77,7 +77,10 @@ BAD = [
     ("controller.gain", 1.0, "unknown scenario key controller.gain; allowed keys in "
                              "[controller]:"),
     ("controller.rho", 1000.0, "scenario key controller.rho cannot be set directly"),
-    ("controller.Ts", 0.0025, "whole multiple of the controller's communication step"),
+    ("controller.Ts", 0.0025, "in [controller]: parameter Ts = 0.0025 s is not allowed with "
+                              "the communication step h = 0.001 s: Ts must be a whole "
+                              "multiple of h (the controller's communication step is step x "
+                              "rate"),
     ("controller.rate", 0, "scenario key controller.rate = 0: must be an integer >= 1"),
     ("plant.rate", 3, "scenario key duration = 1.0 s is 1000 base steps, not a whole number "
                       "of plant's steps (plant.rate = 3)"),
