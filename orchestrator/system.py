@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from uvms.components import COMPONENTS
-from uvms.signals import CONNECTIONS
+from uvms.signals import CONNECTIONS, SIGNALS
 
 from .scenario import Scenario
 
@@ -53,12 +53,14 @@ def signature(kind: str, preset: str) -> tuple[dict, dict]:
 def wire(scenario: Scenario) -> tuple[Link, ...]:
     """The connections of a scenario: its overrides, then the rest by signal name.
 
-    Raises ValueError for a connection between unknown or incompatible signals, an input
-    wired twice, an ambiguous source, or a required input left unconnected.
+    Raises ValueError for a connection between unknown signals, of different sizes or of
+    different units (element by element), from an instance to itself without ``self =
+    true``, an input wired twice, an ambiguous source, or a required input left
+    unconnected.
     """
     sig = {i.name: signature(i.kind, scenario.preset) for i in scenario.instances}
     links: dict[tuple[str, str], Link] = {}
-    for k, (src, out, dst, inp, _loop) in enumerate(scenario.connections):
+    for k, (src, out, dst, inp, loop) in enumerate(scenario.connections):
         where = f"scenario key connections[{k + 1}]"
         if out not in sig[src][1]:
             raise ValueError(f"{where}.from = '{src}.{out}': {src} has no output {out!r}; "
@@ -66,9 +68,15 @@ def wire(scenario: Scenario) -> tuple[Link, ...]:
         if inp not in sig[dst][0]:
             raise ValueError(f"{where}.to = '{dst}.{inp}': {dst} has no input {inp!r}; "
                              f"its inputs: {', '.join(sig[dst][0]) or 'none'}")
+        if src == dst and not loop:
+            raise ValueError(f"{where}: from = '{src}.{out}', to = '{dst}.{inp}' connects "
+                             f"{src} to itself (an algebraic loop, bypassing the rest of the "
+                             "system); set self = true in this [[connections]] entry if that "
+                             "is intended")
         if sig[src][1][out] != sig[dst][0][inp]:
             raise ValueError(f"{where}: {src}.{out} has {sig[src][1][out]} values, "
                              f"{dst}.{inp} {sig[dst][0][inp]}")
+        _check_units(where, src, out, dst, inp, sig[src][1][out])
         if (dst, inp) in links:
             raise ValueError(f"{where}.to = '{dst}.{inp}': that input is already connected")
         links[(dst, inp)] = Link(src, out, dst, inp)
@@ -97,6 +105,18 @@ def wire(scenario: Scenario) -> tuple[Link, ...]:
                                  f"{links[(inst.name, inp)].src}."
                                  f"{links[(inst.name, inp)].output}")
     return tuple(links.values())
+
+
+def _check_units(where: str, src: str, out: str, dst: str, inp: str, n: int) -> None:
+    """Source and destination signals carry the same unit element by element
+    (uvms.signals.Signal.element_unit), else ValueError naming the first mismatch."""
+    a, b = SIGNALS[out], SIGNALS[inp]
+    for i in range(n):
+        ua, ub = a.element_unit(i), b.element_unit(i)
+        if ua != ub:
+            raise ValueError(f"{where}: from = '{src}.{out}' to '{dst}.{inp}': {out}[{i + 1}] "
+                             f"is in {ua}, {inp}[{i + 1}] in {ub}; only signals of the same "
+                             f"units connect ({out}: {a.unit}, {inp}: {b.unit})")
 
 
 class StepError(RuntimeError):
