@@ -210,15 +210,12 @@ class Plant(Component):
         return v
 
     def check_step(self, h: float) -> None:
-        n = self._substeps(h)
-        if n > MAX_SUBSTEPS:
+        ratio = h / self.h_max
+        if not ratio - 1e-9 <= MAX_SUBSTEPS:
             raise ValueError(f"parameter h_max = {self.h_max!r} s would split the "
-                             f"communication step h = {h!r} s into {n} RK4 substeps; at "
-                             f"most {MAX_SUBSTEPS} are allowed: h_max >= {h / MAX_SUBSTEPS!r}"
-                             " s is required")
-
-    def _substeps(self, h: float) -> int:
-        return max(1, math.ceil(h / self.h_max - 1e-9))
+                             f"communication step h = {h!r} s into {ratio:.4g} RK4 substeps; "
+                             f"at most {MAX_SUBSTEPS} are allowed: h_max >= "
+                             f"{h / MAX_SUBSTEPS!r} s is required")
 
     def _update_outputs(self) -> None:
         o = self.outputs
@@ -229,9 +226,10 @@ class Plant(Component):
 
     def do_step(self, t: float, h: float) -> None:
         self._check_inputs()
-        n = self._substeps(h)
-        if n > MAX_SUBSTEPS:
+        ratio = h / self.h_max
+        if not ratio - 1e-9 <= MAX_SUBSTEPS:
             self.check_step(h)
+        n = max(1, math.ceil(ratio - 1e-9))
         self.model.set_current(self.inputs["current"])
         try:
             eta, zeta = self.model.step(self.eta, self.zeta, self.inputs["tau"], h / n,
@@ -400,7 +398,8 @@ class Controller(Component):
 
     def check_step(self, h: float) -> None:
         ratio = self.Ts / h
-        if abs(ratio - round(ratio)) > 1e-6 * ratio or round(ratio) < 1:
+        if not math.isfinite(ratio) or abs(ratio - round(ratio)) > 1e-6 * ratio \
+                or round(ratio) < 1:
             raise ValueError(f"parameter Ts = {self.Ts!r} s is not allowed with the "
                              f"communication step h = {h!r} s: Ts must be a whole multiple "
                              "of h")

@@ -29,6 +29,15 @@ from .presets import get_preset
 VEHICLE_PATHS = {0: "hold", 1: "helix", 2: "semicircle"}
 JOINT_PATHS = {0: "hold", 1: "raised cosine"}
 THETA_D_MAX = math.radians(60.0)   # keep clear of the Euler singularity (CONTROL.md §5)
+#: physically meaningful ranges (low, high, unit): positions within the plant's initial-state
+#: bounds (uvms.components.Plant.INITIAL_LIMITS: 100 km, 100 rad), a helix from 1 mm to
+#: 100 km radius turning at most 100 rad/s, times from 1 ms to 1e6 s (11 days): beyond
+#: them the path's products and quotients under- or overflow
+RANGES = {"radius": (1e-3, 1e5, "m"), "omega": (1e-6, 1e2, "rad/s"),
+          "v_z": (-1e2, 1e2, "m/s"), "x0": (-1e5, 1e5, "m"), "y0": (-1e5, 1e5, "m"),
+          "z0": (-1e5, 1e5, "m"), "heading": (-1e2, 1e2, "rad"), "blend": (1e-3, 1e6, "s"),
+          "q0": (-1e2, 1e2, "rad"), "amplitude": (-1e2, 1e2, "rad"),
+          "period": (1e-3, 1e6, "s")}
 
 
 @dataclass(frozen=True)
@@ -71,6 +80,19 @@ class ReferenceParams:
             check_scalar(f"parameter {name}", getattr(self, name), positive=True)
         for name in ("v_z", "x0", "y0", "z0", "heading"):
             check_scalar(f"parameter {name}", getattr(self, name))
+        for name in ("q0", "amplitude", "period"):
+            a = np.asarray(getattr(self, name), dtype=float)
+            if not np.all(np.isfinite(a)):
+                raise ValueError(f"parameter {name} = {a.tolist()} has non-finite entries")
+        if np.any(np.asarray(self.period, dtype=float) <= 0):
+            raise ValueError(f"parameter period = {list(self.period)} must be > 0 everywhere")
+        for name, (low, high, unit) in RANGES.items():
+            value = getattr(self, name)
+            for i, v in enumerate(np.atleast_1d(np.asarray(value, dtype=float))):
+                if not low <= v <= high:
+                    label = f"{name}[{i + 1}]" if np.ndim(value) else name
+                    raise ValueError(f"parameter {label} = {float(v)!r} {unit} is out of "
+                                     f"range: {low:g} to {high:g} {unit} is allowed")
         theta = math.atan(self.v_z / (self.radius * self.omega))
         if abs(theta) >= THETA_D_MAX:
             raise ValueError(
@@ -81,12 +103,6 @@ class ReferenceParams:
             raise ValueError(f"semicircle: half a turn takes pi/omega = "
                              f"{math.pi / self.omega:.3g} s, less than blend = {self.blend!r} "
                              "s; lower omega or blend")
-        for name in ("q0", "amplitude", "period"):
-            a = np.asarray(getattr(self, name), dtype=float)
-            if not np.all(np.isfinite(a)):
-                raise ValueError(f"parameter {name} = {a.tolist()} has non-finite entries")
-        if np.any(np.asarray(self.period, dtype=float) <= 0):
-            raise ValueError(f"parameter period = {list(self.period)} must be > 0 everywhere")
 
     @classmethod
     def from_mapping(cls, values: dict, ndof: int) -> "ReferenceParams":

@@ -47,6 +47,14 @@ from .shared import (Command, Inputs, body_command, check_positive_vector, check
 #: most internal steps per sample of the projection law: each is a compiled step of the
 #: predictor and the adaptation laws (~1 us); 1000 keep a sample under a few ms
 MAX_SUBSTEPS = 1000
+#: allowed ranges of the law's positive scalars. Rates (1/s: a_s, omega_c, k) from 1e-3 (a
+#: time constant of 17 min) to 1e6 (far beyond any sample rate here): below, the pwc law's
+#: 1 - exp(-a_s Ts) underflows (division by zero). The adaptation gain (the thesis: 1e4)
+#: and the projection bounds and tolerance from 1e-6 to 1e12: the projection divides by
+#: eps x bound^2, which must not underflow.
+RANGES = {"omega_c": (1e-3, 1e6), "a_s": (1e-3, 1e6), "k": (1e-3, 1e6),
+          "gamma": (1e-6, 1e12), "theta_max": (1e-6, 1e12), "sigma_max": (1e-6, 1e12),
+          "eps": (1e-6, 1e12)}
 
 
 @dataclass(frozen=True)
@@ -90,10 +98,11 @@ class L1Params:
         check_sample_time(self.Ts)
         if self.law not in ("pwc", "projection"):
             raise ValueError(f"law = {self.law!r} is not allowed; allowed: 'pwc', 'projection'")
-        for name in ("omega_c", "a_s", "k", "gamma", "theta_max", "sigma_max", "eps"):
+        for name, (low, high) in RANGES.items():
             v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise ValueError(f"{name} = {v!r} is not allowed: a finite value > 0")
+            if not (isinstance(v, (int, float)) and low <= v <= high):
+                raise ValueError(f"{name} = {v!r} is not allowed: a value from {low:g} to "
+                                 f"{high:g} is required")
         lo, hi = self.omega_bounds
         if not (0 < lo < 1 < hi):
             raise ValueError(f"omega_bounds = {self.omega_bounds!r} is not allowed: "

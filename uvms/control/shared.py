@@ -113,7 +113,16 @@ def check_positive_vector(name: str, v, n: int) -> np.ndarray:
     return a
 
 
+#: allowed sample times, s: from 1 us (the smallest base step of a scenario; the
+#: discretisations divide by Ts) to 1000 s (a controller sampling less often than every
+#: 17 minutes controls nothing in these models)
+TS_RANGE = (1e-6, 1e3)
+
+
 def check_sample_time(Ts: float) -> float:
     if not (isinstance(Ts, (int, float)) and math.isfinite(Ts) and Ts > 0):
         raise ValueError(f"Ts = {Ts!r} is not allowed: the sample time must be > 0 s")
+    if not TS_RANGE[0] <= Ts <= TS_RANGE[1]:
+        raise ValueError(f"Ts = {Ts!r} is not allowed: a sample time from {TS_RANGE[0]:g} "
+                         f"to {TS_RANGE[1]:g} s is required")
     return float(Ts)
