@@ -284,6 +284,7 @@ def _factor(path: str, spec: dict) -> Factor:
 def _flatten_factors(table, prefix: str = "") -> list[Factor]:
     out = []
     for k, v in table.items():
+        k = scn.show_key(k)      # a quoted key with odd characters is no scenario key anyway
         path = f"{prefix}.{k}" if prefix else k
         if not isinstance(v, dict):
             raise CampaignError(f"{_where('factors.' + path)} = {v!r}: a factor is a table, "
@@ -341,7 +342,7 @@ def from_dict(data: dict, *, name: str = "campaign", source: str = "",
     relative to."""
     for k in data:
         if k not in TOP_KEYS:
-            raise CampaignError(f"unknown {_where(k)}; allowed keys: "
+            raise CampaignError(f"unknown {_where(scn.show_key(k))}; allowed keys: "
                                 + ", ".join(sorted(TOP_KEYS)))
     name = data.get("name", name)
     description = data.get("description", "")

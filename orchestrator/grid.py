@@ -80,7 +80,7 @@ def load(path: str | Path) -> Grid:
         raise ScenarioError(f"{path}: not valid TOML: {exc}") from None
     for k in data:
         if k not in TOP_KEYS:
-            raise ScenarioError(f"unknown grid key {k}; allowed keys: "
+            raise ScenarioError(f"unknown grid key {scn.show_key(k)}; allowed keys: "
                                 + ", ".join(sorted(TOP_KEYS)))
     for key in ("presets", "controllers", "base", "conditions"):
         if key not in data:
@@ -100,18 +100,22 @@ def load(path: str | Path) -> Grid:
         raise ScenarioError("grid key conditions: at least one [conditions.<name>] table")
     if not isinstance(data["base"], str):
         raise ScenarioError(f"grid key base = {data['base']!r}: a path pattern (string)")
-    name = scn.check_name("grid key name", data.get("name", path.stem))
+    grid_name = scn.check_name("grid key name", data.get("name", path.stem))
     if not isinstance(data.get("description", ""), str):
         raise ScenarioError(f"grid key description = {data['description']!r}: a string is "
                             "required")
     cells, descriptions = [], {}
     for cname, cond in conditions.items():
+        if scn.show_key(cname) != cname:
+            raise ScenarioError(f"grid key conditions.{scn.show_key(cname)}: a condition name "
+                                "of letters, digits, '_' and '-' is required (it is part of "
+                                "the cell names)")
         if not isinstance(cond, dict):
             raise ScenarioError(f"grid key conditions.{cname}: a table is required")
         for k in cond:
             if k not in CONDITION_KEYS:
-                raise ScenarioError(f"unknown grid key conditions.{cname}.{k}; allowed "
-                                    "keys: " + ", ".join(sorted(CONDITION_KEYS)))
+                raise ScenarioError(f"unknown grid key conditions.{cname}.{scn.show_key(k)}; "
+                                    "allowed keys: " + ", ".join(sorted(CONDITION_KEYS)))
         descriptions[cname] = cond.get("description", "")
         if not isinstance(descriptions[cname], str):
             raise ScenarioError(f"grid key conditions.{cname}.description = "
@@ -150,7 +154,7 @@ def load(path: str | Path) -> Grid:
                     raise ScenarioError(f"grid cell {name} (base {rel} + condition "
                                         f"{cname}): {exc}") from None
                 cells.append(Cell(name, preset, ctrl, cname, sc, cell_data))
-    return Grid(name, data.get("description", ""), tuple(cells),
+    return Grid(grid_name, data.get("description", ""), tuple(cells),
                 descriptions, backend, str(path))
 
 

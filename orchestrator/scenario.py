@@ -63,6 +63,7 @@ Integer parameters are 32-bit (FMI 2.0 Integer). Files must be UTF-8 text.
 from __future__ import annotations
 
 import math
+import re
 import tomllib
 import unicodedata
 from dataclasses import dataclass, field
@@ -323,10 +324,16 @@ def _table(path: str, v) -> dict:
     return v
 
 
+def show_key(k: str) -> str:
+    """A key as written in messages: plain keys as they are, any other quoted (repr), so
+    spaces, control characters or line breaks in a key cannot hide in or break a message."""
+    return k if re.fullmatch(r"[A-Za-z0-9_-]+", k) else repr(k)
+
+
 def _unknown(path: str, table: dict, allowed) -> None:
     for k in table:
         if k not in allowed:
-            where = f"{path}.{k}" if path else k
+            where = f"{path}.{show_key(k)}" if path else show_key(k)
             raise ScenarioError(f"unknown {_where(where)}; allowed keys"
                                 f"{' in [' + path + ']' if path else ''}: "
                                 + ", ".join(sorted(allowed)))
