@@ -1,6 +1,8 @@
 """``uvms-cosim``: the command-line entry point (one parser per subcommand).
 
 Exit codes: 0 success, 1 a check failed, 2 bad input (with a message, no traceback).
+An unexpected exception (a bug) prints one line, ``uvms-cosim: internal error: ...``, with
+the traceback written to a file, and exits with 1: never a traceback on the terminal.
 """
 
 from __future__ import annotations
@@ -32,6 +34,19 @@ def _cmd_build(args: argparse.Namespace) -> int:
     return 0
 
 
+def _folder_error(command: str, what: str, out, exc: OSError) -> int:
+    """An output folder that cannot be made or written (a dangling symlink, a file in the
+    way, no permission): one line naming the path, exit code 2."""
+    import os
+    where = f" ({exc.filename})" if exc.filename and str(exc.filename) != str(out) else ""
+    reason = exc.strerror or str(exc)
+    if os.path.islink(out) and not os.path.exists(out):
+        reason = f"a symbolic link to {os.readlink(out)!r}, which does not exist"
+    print(f"uvms-cosim {command}: error: cannot use {what} {str(out)!r}{where}: {reason}; "
+          "a folder (new or existing) is required", file=sys.stderr)
+    return 2
+
+
 def _cmd_run(args: argparse.Namespace) -> int:
     from . import scenario as scenario_mod
     from .runner import RunError, run
@@ -45,6 +60,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
     except RunError as exc:
         print(f"uvms-cosim run: error: {exc}", file=sys.stderr)
         return 2
+    except OSError as exc:
+        return _folder_error("run", "the run folder --out", out, exc)
     print(summary(sc, res))
     args.loaded_fmus = args.backend == "fmu"
     return {"completed": 0, "failed": 1, "interrupted": 130}[res.status]
@@ -98,6 +115,8 @@ def _cmd_export_ssp(args: argparse.Namespace) -> int:
     except (FileNotFoundError, ValueError) as exc:
         print(f"uvms-cosim export-ssp: error: {exc}", file=sys.stderr)
         return 2
+    except OSError as exc:
+        return _folder_error("export-ssp", "--out", out, exc)
     print(f"wrote {path}")
     return 0
 
@@ -166,9 +185,12 @@ def _cmd_grid(args: argparse.Namespace) -> int:
     if args.jobs is not None and args.jobs < 1:
         raise ValueError(f"--jobs = {args.jobs}: must be >= 1")
     out = Path(args.out) if args.out else Path("results") / g.name
-    rows = grid_mod.run_grid(g, out=out, jobs=args.jobs, force=args.force,
-                             fmu_dir=Path(args.fmu_dir),
-                             log=lambda msg: print(msg, file=sys.stderr))
+    try:
+        rows = grid_mod.run_grid(g, out=out, jobs=args.jobs, force=args.force,
+                                 fmu_dir=Path(args.fmu_dir),
+                                 log=lambda msg: print(msg, file=sys.stderr))
+    except OSError as exc:
+        return _folder_error("grid", "the output folder --out", out, exc)
     print(grid_mod.markdown(g, rows))
     print(f"comparison in {out}/comparison.md, .csv and comparison_*.png; runs in "
           f"{out}/cells/")
@@ -186,12 +208,68 @@ def _cmd_campaign(args: argparse.Namespace) -> int:
         raise ValueError(f"--workers = {args.workers}: must be >= 1")
     c = campaign_mod.load(args.spec)
     out = Path(args.out) if args.out else Path("results") / c.name
-    res = campaign_mod.run_campaign(
-        c, out=out, workers=args.workers, scheduler=args.scheduler,
-        fmu_dir=Path(args.fmu_dir), backend=args.backend,
-        progress=False if args.quiet else None, force=args.force,
-        retry_failed=args.retry_failed)
+    try:
+        res = campaign_mod.run_campaign(
+            c, out=out, workers=args.workers, scheduler=args.scheduler,
+            fmu_dir=Path(args.fmu_dir), backend=args.backend,
+            progress=False if args.quiet else None, force=args.force,
+            retry_failed=args.retry_failed)
+    except OSError as exc:
+        return _folder_error("campaign", "the campaign folder --out", out, exc)
     return 0 if res["status"] == "completed" else 1
+
+
+#: top-level keys that only a grid spec / a campaign file has (the rest is a scenario)
+_GRID_KEYS = {"presets", "controllers", "conditions"}
+_CAMPAIGN_KEYS = {"factors", "samples", "scenario", "timeout"}
+
+
+def file_kind(path: str) -> str:
+    """"scenario", "grid" or "campaign", from a file's top-level keys (a grid spec has
+    presets/controllers/conditions; a campaign factors/samples/[scenario]/timeout, or a
+    base without a preset); "scenario" when the text is not TOML (the scenario reader then
+    says what is wrong). A file that is not UTF-8 text raises ScenarioError naming it."""
+    import tomllib
+    from .scenario import read_text
+    if Path(path).suffix == ".json":
+        return "scenario"
+    text = read_text(path, "file")
+    try:
+        keys = set(tomllib.loads(text))
+    except ValueError:
+        return "scenario"
+    if keys & _GRID_KEYS:
+        return "grid"
+    if keys & _CAMPAIGN_KEYS or ("base" in keys and "preset" not in keys):
+        return "campaign"
+    return "scenario"
+
+
+def _check_one(kind: str, path: str) -> str:
+    if kind == "grid":
+        from . import grid as grid_mod
+        g = grid_mod.load(path)
+        return f"{path}: valid grid spec {g.name} ({len(g.cells)} cells)"
+    if kind == "campaign":
+        from . import campaign as campaign_mod
+        c = campaign_mod.load(path)
+        return (f"{path}: valid campaign {c.name} ({len(c.plan)} samples, "
+                f"{c.grid_points} grid points)")
+    from . import scenario as scenario_mod
+    sc = scenario_mod.load(path)
+    return (f"{path}: valid scenario {sc.name} ({sc.preset}, {sc.controller_law}, "
+            f"{sc.duration:g} s = {sc.steps()} steps of {sc.step:g} s)")
+
+
+def _cmd_check(args: argparse.Namespace) -> int:
+    code = 0
+    for path in args.files:
+        try:
+            print(_check_one(args.kind or file_kind(path), path))
+        except ValueError as exc:
+            print(f"uvms-cosim check: error: {_one_line(exc)}", file=sys.stderr)
+            code = 2
+    return code
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -346,7 +424,45 @@ def build_parser() -> argparse.ArgumentParser:
                    help="states sampled for L (default 200)")
     p.add_argument("--seed", type=int, default=0, help="seed of the sampling (default 0)")
     p.set_defaults(func=_cmd_l1_check)
+
+    p = sub.add_parser(
+        "check", help="validate scenario, grid spec or campaign files without running them",
+        description="Validate each FILE as `run`, `grid` or `campaign` would before "
+                    "running anything (every key, type, range and connection; a grid's "
+                    "cells and a campaign's samples as scenarios) and print one line per "
+                    "valid file. The kind is told from the top-level keys (a grid spec has "
+                    "presets/controllers/conditions; a campaign factors, samples, "
+                    "[scenario], timeout, or base without preset) unless --kind is given. "
+                    "Exit codes: 0 every file is valid, 2 one is not (its message names "
+                    "the file or the key, the value and what is allowed).",
+        epilog="example: uvms-cosim check scenarios/examples/*.toml campaigns/smoke.toml")
+    p.add_argument("files", metavar="FILE", nargs="+",
+                   help="scenario (.toml, .json), grid spec or campaign file")
+    p.add_argument("--kind", choices=["scenario", "grid", "campaign"],
+                   help="what the files are (default: told from their keys)")
+    p.set_defaults(func=_cmd_check)
     return parser
+
+
+def _one_line(exc: BaseException) -> str:
+    """An exception's message on one line (a message never spans lines on the terminal)."""
+    return " ".join(str(exc).splitlines())
+
+
+def _internal_error(exc: BaseException) -> int:
+    """A bug: one line for the user, the traceback in a file; exit code 1."""
+    import tempfile
+    import traceback
+    text = "".join(traceback.format_exception(exc))
+    try:
+        fd, where = tempfile.mkstemp(prefix="uvms-cosim-internal-error-", suffix=".txt")
+        with open(fd, "w") as fh:
+            fh.write(f"uvms-cosim {' '.join(sys.argv[1:])}\n{text}")
+    except OSError:
+        where = "(could not be written)"
+    print(f"uvms-cosim: internal error: {type(exc).__name__}: {_one_line(exc)} (a bug: "
+          f"please report it; traceback in {where})", file=sys.stderr)
+    return 1
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -362,14 +478,16 @@ def main(argv: list[str] | None = None) -> int:
             exit_process(code)      # skip the native teardown (see fmi.exit_process)
         return code
     except ValueError as exc:   # bad input from the core: a message, not a traceback
-        print(f"uvms-cosim: error: {exc}", file=sys.stderr)
+        print(f"uvms-cosim: error: {_one_line(exc)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("uvms-cosim: interrupted", file=sys.stderr)
         return 130
     except RuntimeError as exc:  # a computation that could not finish: say why, no traceback
-        print(f"uvms-cosim: failed: {exc}", file=sys.stderr)
+        print(f"uvms-cosim: failed: {_one_line(exc)}", file=sys.stderr)
         return 1
+    except Exception as exc:     # noqa: BLE001 - a bug: never a traceback on the terminal
+        return _internal_error(exc)
 
 
 if __name__ == "__main__":
