@@ -284,7 +284,7 @@ def _factor(path: str, spec: dict) -> Factor:
 def _flatten_factors(table, prefix: str = "") -> list[Factor]:
     out = []
     for k, v in table.items():
-        k = scn.show_key(k)      # a quoted key with odd characters is no scenario key anyway
+        k = scn.show_key(k, dotted=True)   # a key with odd characters is no scenario key
         path = f"{prefix}.{k}" if prefix else k
         if not isinstance(v, dict):
             raise CampaignError(f"{_where('factors.' + path)} = {v!r}: a factor is a table, "

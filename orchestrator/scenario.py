@@ -324,10 +324,12 @@ def _table(path: str, v) -> dict:
     return v
 
 
-def show_key(k: str) -> str:
-    """A key as written in messages: plain keys as they are, any other quoted (repr), so
-    spaces, control characters or line breaks in a key cannot hide in or break a message."""
-    return k if re.fullmatch(r"[A-Za-z0-9_-]+", k) else repr(k)
+def show_key(k: str, *, dotted: bool = False) -> str:
+    """A key as written in messages: plain keys (``dotted``: also with dots) as they are,
+    any other quoted (repr), so spaces, control characters or line breaks in a key cannot
+    hide in or break a message."""
+    return k if re.fullmatch(r"[A-Za-z0-9_.-]+" if dotted else r"[A-Za-z0-9_-]+", k) \
+        else repr(k)
 
 
 def _unknown(path: str, table: dict, allowed) -> None:
