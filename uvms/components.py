@@ -380,7 +380,8 @@ class Controller(Component):
         return u
 
     def initialize(self, t0: float = 0.0) -> None:
-        self.Ts = self._scalar_param("Ts", positive=True)
+        from .control.shared import check_sample_time
+        self.Ts = check_sample_time(self._scalar_param("Ts", positive=True))
         self.law_params = self._make_params(self._nominal_model())
         self.time = float(t0)
         self._check_inputs()

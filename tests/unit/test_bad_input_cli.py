@@ -84,6 +84,16 @@ CASES = [
     ("outputs.interval rows", _set("outputs.interval", 1e-3) | {"duration": 2000.0},
      ["scenario key duration = 2000.0 s with outputs.interval = 0.001 s gives 2e+06 result "
       "rows; at most 1000000 are allowed"]),
+    # found by the fuzz test (they raised ZeroDivisionError / OverflowError before)
+    ("controller.Ts 1e308", _set("controller.Ts", 1e308),
+     ["in [controller]: Ts = 1e+308 is not allowed: a sample time from 1e-06 to 1000 s"]),
+    ("reference.radius 5e-324", _set("reference.radius", 5e-324),
+     ["in [reference]: parameter radius = 5e-324 m is out of range: 0.001 to 100000 m"]),
+    ("L1 a_s 1e-308", _set("controller", {"type": "l1", "a_s": 1e-308}),
+     ["in [controller]: a_s = 1e-308 is not allowed: a value from 0.001 to 1e+06"]),
+    ("plant.h_max 5e-324", _set("plant.h_max", 5e-324),
+     ["in [plant]: parameter h_max = 5e-324 s would split the communication step h = 0.001 s "
+      "into inf RK4 substeps; at most 1000 are allowed"]),
     # issue 13 §8: connections are checked for meaning
     ("plant.eta -> plant.tau", _conn("plant.eta", "plant.tau"),
      ["scenario key connections[1]: from = 'plant.eta', to = 'plant.tau' connects plant to "
