@@ -69,6 +69,7 @@ from pathlib import Path
 import numpy as np
 
 from uvms.components import COMPONENTS
+from uvms.params import RHO_MAX, SCALE_RANGE
 from uvms.presets import PRESETS
 
 # the shared checks, re-exported: grid and campaign readers use them as scenario.<name>
@@ -405,6 +406,18 @@ def from_dict(data: dict, *, name: str = "scenario", source: str = "") -> Scenar
         raise ScenarioError(f"{_where('nominal.rho')} = {rho_hat!r}: must be >= 0 (kg/m3)")
     if not m_hat > 0:
         raise ScenarioError(f"{_where('nominal.mass_scale')} = {m_hat!r}: must be > 0")
+    lo, hi = SCALE_RANGE                        # the core's ranges (uvms.params), with names
+    if rho_hat > RHO_MAX:
+        raise ScenarioError(f"{_where('nominal.rho')} = {rho_hat!r}: at most {RHO_MAX:g} "
+                            "kg/m3 is allowed")
+    for key, raw, v, what in (
+            ("nominal.mass_scale", m_hat, m_hat, "mass_scale"),
+            ("uncertainty.delta_rho", d_rho, 1.0 + d_rho, "1 + delta_rho"),
+            ("uncertainty.delta_M", d_M, m_hat * (1.0 + d_M),
+             "the plant's inertia scale (1 + delta_M) x nominal.mass_scale")):
+        if not lo <= v <= hi:
+            raise ScenarioError(f"{_where(key)} = {raw!r} gives {what} = {v:.6g}; from "
+                                f"{lo:g} to {hi:g} is allowed")
 
     sections = {
         "controller": (LAWS[ctype], ctrl, {"type": None, "rate": None}),

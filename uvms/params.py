@@ -24,8 +24,10 @@ def _unit(unit: str, default=None):
     return field(default=default, metadata={"unit": unit})
 
 
-def check_scalar(name: str, value, *, positive: bool = False, nonnegative: bool = False) -> float:
-    """Return ``value`` as float; raise ``ValueError`` naming ``name`` if it is not allowed."""
+def check_scalar(name: str, value, *, positive: bool = False, nonnegative: bool = False,
+                 within: tuple | None = None) -> float:
+    """Return ``value`` as float; raise ``ValueError`` naming ``name`` if it is not allowed
+    (``within``: (low, high), inclusive, checked after the sign)."""
     try:
         v = float(value)
     except (TypeError, ValueError):
@@ -36,7 +38,18 @@ def check_scalar(name: str, value, *, positive: bool = False, nonnegative: bool 
         raise ValueError(f"{name} = {value!r} is not allowed: it must be > 0")
     if nonnegative and not v >= 0.0:
         raise ValueError(f"{name} = {value!r} is not allowed: it must be >= 0")
+    if within is not None and not within[0] <= v <= within[1]:
+        raise ValueError(f"{name} = {value!r} is not allowed: it must be from {within[0]:g} "
+                         f"to {within[1]:g}")
     return v
+
+
+#: physically meaningful ranges of the environment and the scaling of a model: water
+#: density up to 2e4 kg/m3 (mercury is 13.5e3), gravity up to 100 m/s2 (Jupiter: 25), and
+#: true/nominal scales within a factor 1000 (an uncertainty study, not another vehicle):
+#: beyond them the added mass and drag overflow or the model is no longer this vehicle
+RHO_MAX, G_MAX = 2e4, 100.0
+SCALE_RANGE = (1e-3, 1e3)
 
 
 def check_array(name: str, value, shape: tuple[int, ...]) -> np.ndarray:
@@ -107,8 +120,10 @@ class Environment:
     """Whether vehicle and link drag are evaluated."""
 
     def __post_init__(self):
-        object.__setattr__(self, "rho", check_scalar("rho", self.rho, nonnegative=True))
-        object.__setattr__(self, "g", check_scalar("g", self.g, nonnegative=True))
+        object.__setattr__(self, "rho", check_scalar("rho", self.rho, nonnegative=True,
+                                                     within=(0.0, RHO_MAX)))
+        object.__setattr__(self, "g", check_scalar("g", self.g, nonnegative=True,
+                                                   within=(0.0, G_MAX)))
         object.__setattr__(self, "current", _tuple(check_array("current", self.current, (3,))))
         if not isinstance(self.drag, (bool, np.bool_)):
             raise ValueError(f"drag = {self.drag!r} is not allowed: it must be True or False")
@@ -134,9 +149,12 @@ class Scaling:
     """Drag multiplier, >= 0."""
 
     def __post_init__(self):
-        object.__setattr__(self, "mass", check_scalar("mass_scale", self.mass, positive=True))
-        object.__setattr__(self, "rho", check_scalar("rho_scale", self.rho, positive=True))
-        object.__setattr__(self, "drag", check_scalar("drag_scale", self.drag, nonnegative=True))
+        object.__setattr__(self, "mass", check_scalar("mass_scale", self.mass, positive=True,
+                                                      within=SCALE_RANGE))
+        object.__setattr__(self, "rho", check_scalar("rho_scale", self.rho, positive=True,
+                                                     within=SCALE_RANGE))
+        object.__setattr__(self, "drag", check_scalar("drag_scale", self.drag, nonnegative=True,
+                                                      within=(0.0, SCALE_RANGE[1])))
 
 
 @dataclass(frozen=True)

@@ -94,6 +94,13 @@ CASES = [
     ("plant.h_max 5e-324", _set("plant.h_max", 5e-324),
      ["in [plant]: parameter h_max = 5e-324 s would split the communication step h = 0.001 s "
       "into inf RK4 substeps; at most 1000 are allowed"]),
+    ("uncertainty.delta_M 1e300", _set("uncertainty.delta_M", 1e300),
+     ["scenario key uncertainty.delta_M = 1e+300 gives the plant's inertia scale (1 + "
+      "delta_M) x nominal.mass_scale = 1e+300; from 0.001 to 1000 is allowed"]),
+    ("nominal.rho 1e308", _set("nominal.rho", 1e308),
+     ["scenario key nominal.rho = 1e+308: at most 20000 kg/m3 is allowed"]),
+    ("controller.Kp 5e-324", _set("controller.Kp", 5e-324),
+     ["in [controller]: Kp = [5e-324, ", "6 values from 1e-09 to 1e+12 are required"]),
     # issue 13 §8: connections are checked for meaning
     ("plant.eta -> plant.tau", _conn("plant.eta", "plant.tau"),
      ["scenario key connections[1]: from = 'plant.eta', to = 'plant.tau' connects plant to "

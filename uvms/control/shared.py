@@ -103,6 +103,11 @@ def default_gains(ndof: int, zeta: float = 1.0, wn_vehicle: float = 0.5,
     return wn * wn, 2.0 * zeta * wn
 
 
+#: range of a positive gain vector (Kp, Kd, Lambda, kD, Phi): the laws divide by them and
+#: square them (the Lyapunov solution has 1 / (2 Kp)); the thesis's gains are 1e-2..1e3
+GAIN_RANGE = (1e-9, 1e12)
+
+
 def check_positive_vector(name: str, v, n: int) -> np.ndarray:
     a = np.asarray(v, dtype=float).reshape(-1)
     if a.size == 1:
@@ -110,6 +115,9 @@ def check_positive_vector(name: str, v, n: int) -> np.ndarray:
     if a.shape != (n,) or not np.all(np.isfinite(a)) or np.any(a <= 0):
         raise ValueError(f"{name} = {np.asarray(v).tolist()} is not allowed: {n} finite "
                          "values > 0 are required")
+    if np.any(a < GAIN_RANGE[0]) or np.any(a > GAIN_RANGE[1]):
+        raise ValueError(f"{name} = {a.tolist()} is not allowed: {n} values from "
+                         f"{GAIN_RANGE[0]:g} to {GAIN_RANGE[1]:g} are required")
     return a
 
 
