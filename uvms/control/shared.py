@@ -103,6 +103,11 @@ def default_gains(ndof: int, zeta: float = 1.0, wn_vehicle: float = 0.5,
     return wn * wn, 2.0 * zeta * wn
 
 
+#: range of a positive gain vector (Kp, Kd, Lambda, kD, Phi): the laws divide by them and
+#: square them (the Lyapunov solution has 1 / (2 Kp)); the thesis's gains are 1e-2..1e3
+GAIN_RANGE = (1e-9, 1e12)
+
+
 def check_positive_vector(name: str, v, n: int) -> np.ndarray:
     a = np.asarray(v, dtype=float).reshape(-1)
     if a.size == 1:
@@ -110,10 +115,22 @@ def check_positive_vector(name: str, v, n: int) -> np.ndarray:
     if a.shape != (n,) or not np.all(np.isfinite(a)) or np.any(a <= 0):
         raise ValueError(f"{name} = {np.asarray(v).tolist()} is not allowed: {n} finite "
                          "values > 0 are required")
+    if np.any(a < GAIN_RANGE[0]) or np.any(a > GAIN_RANGE[1]):
+        raise ValueError(f"{name} = {a.tolist()} is not allowed: {n} values from "
+                         f"{GAIN_RANGE[0]:g} to {GAIN_RANGE[1]:g} are required")
     return a
+
+
+#: allowed sample times, s: from 1 us (the smallest base step of a scenario; the
+#: discretisations divide by Ts) to 1000 s (a controller sampling less often than every
+#: 17 minutes controls nothing in these models)
+TS_RANGE = (1e-6, 1e3)
 
 
 def check_sample_time(Ts: float) -> float:
     if not (isinstance(Ts, (int, float)) and math.isfinite(Ts) and Ts > 0):
         raise ValueError(f"Ts = {Ts!r} is not allowed: the sample time must be > 0 s")
+    if not TS_RANGE[0] <= Ts <= TS_RANGE[1]:
+        raise ValueError(f"Ts = {Ts!r} is not allowed: a sample time from {TS_RANGE[0]:g} "
+                         f"to {TS_RANGE[1]:g} s is required")
     return float(Ts)
