@@ -171,9 +171,10 @@ def test_a_dangling_symlink_as_out_is_named(tmp_path):
     code, out, err = _cli(["run", str(path), "--backend", "direct", "--no-figures",
                            "--quiet", "--out", str(link)])
     assert code == 2, (out, err)
-    assert err.startswith(f"uvms-cosim run: error: cannot use the run folder --out "
-                          f"'{link}': a symbolic link to '{tmp_path / 'missing' / 'folder'}'"
-                          ", which does not exist"), err
+    # orchestrator.folders refuses it before anything is created
+    assert err.startswith(f"uvms-cosim: error: run folder {link} is a symbolic link to "
+                          f"'{tmp_path / 'missing' / 'folder'}', which does not exist"), err
+    assert not (tmp_path / "missing").exists()
     assert len(err.splitlines()) == 1 and "Traceback" not in err
 
 
