@@ -209,7 +209,9 @@ def claim(path: str | Path, kind: str, *, force: bool = False, resume: bool = Fa
     created = not path.is_dir()
     if path.is_dir():
         entries = [e.name for e in os.scandir(path)]
-        created = entries in ([], [MARKER]) and inspect(path).status is None
+        # only a folder this code made (its marker alone) may be removed again by
+        # abandon(); an empty folder the user made stays
+        created = entries == [MARKER] and inspect(path).status is None
         state = inspect(path)
         if entries and state.kind is None:
             raise FolderError(
