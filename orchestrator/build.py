@@ -325,7 +325,7 @@ def build(presets=("mares", "jason_puma"), out: str | Path = "build/fmus",
         import numba
         tool = (f"uvms-cosim build: uvms {uvms.__version__} as {core}, numba "
                 f"{numba.__version__}, {len(cache)} compile-cache files for "
-                f"NUMBA_CPU_NAME=generic and the build machine's CPU, runtime {runtime}")
+                f"NUMBA_CPU_NAME=generic and the build host CPU, runtime {runtime}")
         (stage / "requirements.txt").write_text(_requirements())
         from fmpy.validation import validate_fmu
         built = []
