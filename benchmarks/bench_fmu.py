@@ -57,10 +57,12 @@ def run_ref(k0):
     for k in range(k0, k0 + steps):
         ref.do_step(k * h, h)
         ref.get_port(ref_out)
+ref2 = Instance(ref_fmu, "reference2"); ref2.initialize(0.0)   # time runs forward per
+ref2_out = ref2.port("eta_d")                                   # instance: its own one
 def run_direct_and_ref(k0):
     for k in range(k0, k0 + steps):
-        ref.do_step(k * h, h)
-        ref.get_port(ref_out)
+        ref2.do_step(k * h, h)
+        ref2.get_port(ref2_out)
         d_in[:] = tau
         direct.do_step(k * h, h)
         y = np.concatenate([d_eta, d_etad])
@@ -74,10 +76,11 @@ comps = [o for o in gc.get_objects() if isinstance(o, type) is False and type(o)
 assert len(comps) == 2, len(comps)
 for o in comps:
     o.do_step = lambda t, h: None
-floor = interleave(fns, steps, repeats)
+floor = interleave(fns, steps, repeats, k_start=(repeats + 1) * steps)
 res.update({k + "_floor": v for k, v in floor.items()})
 inst.close()
 ref.close()
+ref2.close()
 print(json.dumps(res))
 """
 

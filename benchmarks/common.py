@@ -21,12 +21,14 @@ def run_json(script: str, *args) -> dict:
 #: Source of an ``interleave(fns, steps, repeats)`` function for the benchmark snippets:
 #: each repeat runs every named function once on the next ``steps`` steps, timed per step.
 INTERLEAVE = r"""
-def interleave(fns, steps, repeats):
+def interleave(fns, steps, repeats, k_start=0):
+    # k_start: where the steps begin (an FMU's time only runs forward: a second
+    # interleave over the same instances starts after the first's last step)
     import time
     for fn in fns.values():
-        fn(0)
+        fn(k_start)
     res = {name: [] for name in fns}
-    k0 = steps
+    k0 = k_start + steps
     for _ in range(repeats):
         for name, fn in fns.items():
             t0 = time.perf_counter()

@@ -129,8 +129,10 @@ def _python_manifest() -> dict:
     import sysconfig
     libdir, name = sysconfig.get_config_var("LIBDIR"), sysconfig.get_config_var("INSTSONAME")
     lib = Path(libdir or "", name or "")
+    # the build's sys.path: entries the runtime's Python lacks are appended (native.py)
+    path = os.pathsep.join(p for p in sys.path if p and os.path.isabs(p) and os.path.isdir(p))
     return {"python_version": f"{sys.version_info.major}.{sys.version_info.minor}",
-            "executable": sys.executable, "libpython": str(lib)}
+            "executable": sys.executable, "libpython": str(lib), "sys_path": path}
 
 
 def _requirements() -> str:

@@ -43,6 +43,7 @@ class _Queue(list):
 def instantiate(module: str, cls: str, instance_name: str, resources: str, guid: str,
                 visible: int) -> "Bridge":
     """Import the FMU's slave module and make one instance (raises with a message)."""
+    _extend_path(resources)
     try:
         mod = importlib.import_module(module)
     except ModuleNotFoundError as exc:
@@ -57,6 +58,21 @@ def instantiate(module: str, cls: str, instance_name: str, resources: str, guid:
                            f"{cls}: the FMU's resources are not the ones it was built with")
     return Bridge(klass, dict(instance_name=instance_name, resources=resources,
                               visible=bool(visible)))
+
+
+def _extend_path(resources: str) -> None:
+    """Append the build environment's sys.path entries (uvms_runtime.txt) that exist here
+    and this interpreter lacks: a Python started by the runtime finds what the build saw.
+    Appended, so the host's own entries come first."""
+    import os
+    try:
+        with open(os.path.join(resources, "uvms_runtime.txt")) as fh:
+            lines = dict(line.rstrip("\n").split("=", 1) for line in fh if "=" in line)
+    except OSError:
+        return
+    for p in lines.get("sys_path", "").split(os.pathsep):
+        if p and p not in sys.path and os.path.isdir(p):
+            sys.path.append(p)
 
 
 class Bridge:
