@@ -428,3 +428,31 @@ def test_the_pythonfmu_runtime_still_builds_and_runs_the_same(fmu_dir, tmp_path)
         res[name] = np.array(json.loads((tmp_path / f"{name}.json").read_text()))
     np.testing.assert_allclose(res["pythonfmu"], res["uvms"], rtol=0, atol=1e-12)
     assert abs(res["uvms"][0] - 0.1) > 1e-4           # it moved
+
+
+DEFAULTS_SCRIPT = r"""
+import json, sys
+import fmpy
+out = {}
+for path in sys.argv[1:]:
+    r = fmpy.simulate_fmu(path)            # every default: the DefaultExperiment's step
+    out[path] = [len(r), float(r["time"][-1]), float(r["time"][1] - r["time"][0])]
+print(json.dumps(out))
+"""
+
+
+def test_fmpy_simulate_fmu_with_its_defaults_runs_every_fmu(fmu_dir, tmp_path):
+    """DefaultExperiment (start 0, step 1 ms) and controllers that sample at every
+    communication step: `fmpy.simulate_fmu(fmu)` with no argument runs the full default
+    horizon (fmpy's 1 s) for each of the 12 FMUs."""
+    paths = [str(fmu_dir / p / f"{k}.fmu") for p in ("mares", "jason_puma")
+             for k in ("plant", "reference", "disturbance", "controller_fbl",
+                       "controller_smc", "controller_l1")]
+    script = tmp_path / "defaults.py"
+    script.write_text(DEFAULTS_SCRIPT)
+    r = subprocess.run([sys.executable, "-P", str(script), *paths], capture_output=True,
+                       text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-3000:]
+    res = json.loads(r.stdout.strip().splitlines()[-1])
+    for path, (rows, t_end, h) in res.items():
+        assert rows == 1001 and t_end == 1.0 and abs(h - 1e-3) < 1e-12, (path, rows, t_end)

@@ -315,3 +315,22 @@ def test_compiled_pwc_law_and_baseline_are_the_array_forms_bit_for_bit(preset):
         clipped += int(np.sum(np.abs(fast.sigma_hat) == 0.5))
         x = fast
     assert clipped > 0 and np.abs(x.u_ad).max() > 0
+
+
+def test_controllers_sample_every_communication_step_unless_ts_is_given():
+    """Ts = 0 (the default): the controller samples at every communication step, whatever
+    its size (the first step's size becomes Ts); an explicit Ts must be a whole multiple
+    of the step."""
+    from uvms.components import COMPONENTS
+    for kind in ("controller_fbl", "controller_smc", "controller_l1"):
+        c = COMPONENTS[kind]("mares")
+        assert c.parameters["Ts"] == 0.0
+        c.initialize(0.0)
+        c.do_step(0.0, 4e-3)                 # any step works
+        assert c.Ts == 4e-3 and c.next_sample == pytest.approx(4e-3, abs=1e-15)
+        c.do_step(4e-3, 4e-3)
+        c = COMPONENTS[kind]("mares")
+        c.parameters["Ts"] = 2.5e-3
+        c.initialize(0.0)
+        with pytest.raises(ValueError, match="Ts must be a whole multiple of h"):
+            c.do_step(0.0, 1e-3)
