@@ -44,6 +44,7 @@ def instantiate(module: str, cls: str, instance_name: str, resources: str, guid:
                 visible: int) -> "Bridge":
     """Import the FMU's slave module and make one instance (raises with a message)."""
     _extend_path(resources)
+    _share_bundle(resources)
     try:
         mod = importlib.import_module(module)
     except ModuleNotFoundError as exc:
@@ -73,6 +74,25 @@ def _extend_path(resources: str) -> None:
     for p in lines.get("sys_path", "").split(os.pathsep):
         if p and p not in sys.path and os.path.isdir(p):
             sys.path.append(p)
+
+
+def _share_bundle(resources: str) -> None:
+    """Let the bundle's packages already imported (by an earlier FMU of the same build,
+    whose extraction folder a host such as fmpy.simulate_fmu may have deleted since) find
+    their not-yet-imported modules in this FMU's copy too: the same sources (the bundle's
+    name is their digest), so any copy is the FMU's own code."""
+    import os
+    layer = __name__.rpartition(".")[0]                  # uvms_fmi_<tag>
+    core = "uvms_" + layer[len("uvms_fmi_"):]            # uvms_<tag>
+    for name, mod in list(sys.modules.items()):
+        if name.split(".")[0] not in (core, layer):
+            continue
+        paths = getattr(mod, "__path__", None)
+        if paths is None:
+            continue
+        d = os.path.join(resources, *name.split("."))
+        if os.path.isdir(d) and d not in paths:
+            paths.append(d)
 
 
 class Bridge:
