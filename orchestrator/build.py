@@ -107,7 +107,12 @@ def compile_runtime(cache: Path | None = None) -> Path:
     lib = cache / f"uvms_fmi2-{h.hexdigest()[:16]}.so"
     if lib.is_file():
         return lib
-    cache.mkdir(parents=True, exist_ok=True)
+    try:
+        cache.mkdir(parents=True, exist_ok=True)
+    except OSError:                     # an installed, read-only package: a temp cache
+        cache = Path(tempfile.gettempdir()) / "uvms-runtime"
+        cache.mkdir(parents=True, exist_ok=True)
+        lib = cache / lib.name
     tmp = lib.with_suffix(f".{os.getpid()}.tmp")
     cmd = [cc, "-shared", "-fPIC", "-O2", "-fvisibility=hidden", "-Wall",
            "-Wno-format-truncation", f"-I{include}", str(RUNTIME_SOURCES / "uvms_fmi2.c"),
