@@ -63,13 +63,16 @@ def instantiate(module: str, cls: str, instance_name: str, resources: str, guid:
 
 def _extend_path(resources: str) -> None:
     """Append the build environment's sys.path entries (uvms_runtime.txt) that exist here
-    and this interpreter lacks: a Python started by the runtime finds what the build saw.
-    Appended, so the host's own entries come first."""
+    and this interpreter lacks, when this is the Python the FMU was built with: it then
+    finds what the build saw. Appended, so the host's own entries come first; another
+    Python (UVMS_FMU_PYTHON, a foreign host) keeps its own packages only."""
     import os
     try:
         with open(os.path.join(resources, "uvms_runtime.txt")) as fh:
             lines = dict(line.rstrip("\n").split("=", 1) for line in fh if "=" in line)
     except OSError:
+        return
+    if os.path.realpath(lines.get("executable", "")) != os.path.realpath(sys.executable):
         return
     for p in lines.get("sys_path", "").split(os.pathsep):
         if p and p not in sys.path and os.path.isdir(p):
