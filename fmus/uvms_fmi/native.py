@@ -72,7 +72,8 @@ def _extend_path(resources: str) -> None:
             lines = dict(line.rstrip("\n").split("=", 1) for line in fh if "=" in line)
     except OSError:
         return
-    if os.path.realpath(lines.get("executable", "")) != os.path.realpath(sys.executable):
+    # not realpath: two venvs of one base Python differ only by their (symlinked) path
+    if os.path.abspath(lines.get("executable", "")) != os.path.abspath(sys.executable):
         return
     for p in lines.get("sys_path", "").split(os.pathsep):
         if p and p not in sys.path and os.path.isdir(p):
