@@ -109,9 +109,8 @@ def compile_runtime(cache: Path | None = None) -> Path:
         return lib
     try:
         cache.mkdir(parents=True, exist_ok=True)
-    except OSError:                     # an installed, read-only package: a temp cache
-        cache = Path(tempfile.gettempdir()) / "uvms-runtime"
-        cache.mkdir(parents=True, exist_ok=True)
+    except OSError:                     # an installed, read-only package: compile into a
+        cache = Path(tempfile.mkdtemp(prefix="uvms-runtime-"))   # private folder
         lib = cache / lib.name
     tmp = lib.with_suffix(f".{os.getpid()}.tmp")
     cmd = [cc, "-shared", "-fPIC", "-O2", "-fvisibility=hidden", "-Wall",
@@ -155,12 +154,15 @@ def _requirements() -> str:
 
 
 def bundle_tag(stage: Path) -> str:
-    """``<version>_<digest>``: the digest of the staged core and FMI layer sources."""
+    """``<version>_<digest>``: the digest of the staged core and FMI layer sources and of
+    the slave templates (any change of the code an FMU runs changes its names)."""
     import hashlib
     h = hashlib.sha256()
     for d in ("uvms", "uvms_fmi"):
         for f in sorted((stage / d).rglob("*.py")):
             h.update(f.relative_to(stage).as_posix().encode() + b"\0" + f.read_bytes())
+    for template, _ in sorted(KINDS.values()):
+        h.update(template.encode() + b"\0" + (FMU_SOURCES / template).read_bytes())
     return f"{uvms.__version__.replace('.', '_')}_{h.hexdigest()[:10]}"
 
 

@@ -636,11 +636,13 @@ def _columns(campaign: Campaign) -> list[str]:
 
 
 def _cell(v) -> str:
+    """A CSV field: one line of runs.csv is one record (a message's line breaks become
+    " | ": parse_runs reads the file line by line, to name a bad line)."""
     if v is None:
         return ""
     if isinstance(v, float):
         return "" if math.isnan(v) else f"{v:.12g}"
-    return str(v)
+    return " | ".join(str(v).splitlines()) if isinstance(v, str) else str(v)
 
 
 def _repair_tail(path: Path) -> bytes | None:
@@ -829,13 +831,15 @@ def _set_aside(out: Path, rejected, log) -> None:
 
 
 def _prepare(campaign: Campaign, out: Path, backend: str, force: bool, retry_failed: bool,
-             log, previous: folders.State) -> list[dict]:
+             log, claim: folders.Claim) -> list[dict]:
     """Check the claimed folder against the campaign; returns the rows already recorded.
-    ``force`` (done by the claim): the folder's campaign files are already deleted."""
+    ``force``: the folder's campaign files are deleted here (every check has passed)."""
     columns = _columns(campaign)
     meta_path = out / CAMPAIGN_JSON
-    if force:
+    if force:                   # every check passed: the recorded results go now
+        claim.replace()
         return []
+    previous = claim.previous
     if previous.status == "killed":
         log(f"campaign folder {out} was {previous.describe()}; resuming")
     try:
@@ -1068,7 +1072,7 @@ def _run_campaign(campaign: Campaign, claim: folders.Claim, *, workers, schedule
     if fmus is not None and not force:
         _check_fmu_set(out, fmus)       # before _prepare changes anything there
     t_start = time.time()
-    rows = _prepare(campaign, out, backend, force, retry_failed, log, claim.previous)
+    rows = _prepare(campaign, out, backend, force, retry_failed, log, claim)
     _write_samples_csv(campaign, out)
     recorded = {r["sample_id"] for r in rows}
     todo = [s for s in campaign.plan if s.id not in recorded]

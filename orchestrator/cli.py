@@ -38,6 +38,12 @@ def _folder_error(command: str, what: str, out, exc: OSError) -> int:
     """An output folder that cannot be made or written (a dangling symlink, a file in the
     way, no permission): one line naming the path, exit code 2."""
     import os
+    if exc.filename and not os.path.abspath(str(exc.filename)).startswith(
+            os.path.abspath(str(out))):
+        # not the output folder (the FMU folder, the build ...): say what it was
+        print(f"uvms-cosim {command}: failed: {exc.filename}: {exc.strerror or exc}",
+              file=sys.stderr)
+        return 1
     where = f" ({exc.filename})" if exc.filename and str(exc.filename) != str(out) else ""
     reason = exc.strerror or str(exc)
     if os.path.islink(out) and not os.path.exists(out):

@@ -49,20 +49,28 @@ _CALLBACKS = None
 _EXTRACTED: dict[str, str] = {}
 
 
-#: extraction folders are ``<tmp>/uvms-fmu-<pid>-<random>``: the pid tells whether the
-#: process that made one still runs
+#: extraction folders are ``<tmp>/uvms-fmu-<host>-<pid>-<random>``: the host and pid
+#: tell whether the process that made one still runs (a TMPDIR shared between machines
+#: holds other hosts' folders, which are never touched)
 _PREFIX = "uvms-fmu-"
-#: a folder of the old unnamed form (``uvms-fmu-<random>``) is removed once this old (s)
+#: a folder of an older form (no host) is removed once this old (s)
 _LEGACY_AGE = 24 * 3600.0
 _SWEPT = False
 
 
+def _host() -> str:
+    import socket
+    return socket.gethostname().replace(os.sep, "_").replace("-", "_") or "host"
+
+
 def remove_stale_extractions(tmp: str | None = None) -> list[str]:
-    """Delete the extraction folders of processes that no longer run (a killed run leaves
-    one of ~9 MB); returns the folders removed. Done once per process, at the first
-    extraction. A folder whose pid is alive (maybe reused by another program) is kept."""
+    """Delete the extraction folders of this host's processes that no longer run (a
+    killed run leaves one of ~9 MB); returns the folders removed. Done once per process,
+    at the first extraction. A folder whose pid is alive (maybe reused by another
+    program) is kept, and so is every other host's."""
     import time
     tmp = tmp or tempfile.gettempdir()
+    host = _host()
     removed = []
     try:
         entries = list(os.scandir(tmp))
@@ -71,11 +79,11 @@ def remove_stale_extractions(tmp: str | None = None) -> list[str]:
     for e in entries:
         if not e.name.startswith(_PREFIX) or not e.is_dir(follow_symlinks=False):
             continue
-        pid_text = e.name[len(_PREFIX):].partition("-")[0]
+        parts = e.name[len(_PREFIX):].rsplit("-", 2)
         try:
-            if pid_text.isdigit():
-                pid = int(pid_text)
-                if pid == os.getpid():
+            if len(parts) == 3 and parts[1].isdigit():
+                pid = int(parts[1])
+                if parts[0] != host or pid == os.getpid():
                     continue
                 try:
                     os.kill(pid, 0)
@@ -100,8 +108,12 @@ def extracted(path: str) -> str:
         if not _SWEPT:
             _SWEPT = True
             remove_stale_extractions()
-        _EXTRACTED[key] = extract(
-            key, unzipdir=tempfile.mkdtemp(prefix=f"{_PREFIX}{os.getpid()}-"))
+        d = tempfile.mkdtemp(prefix=f"{_PREFIX}{_host()}-{os.getpid()}-")
+        try:
+            _EXTRACTED[key] = extract(key, unzipdir=d)
+        except BaseException:
+            shutil.rmtree(d, ignore_errors=True)
+            raise
     return _EXTRACTED[key]
 
 
@@ -142,12 +154,13 @@ def _hot_calls(dll, python_fmu: bool):
     """(fmi2SetReal, fmi2GetReal, fmi2DoStep) of a loaded FMU library, for the per-step calls.
 
     fmpy loads the library with ``ctypes.CDLL``, which releases the GIL around every call;
-    a pythonfmu FMU's first act is to take it back (``PyGILState_Ensure``), so each call
-    pays a GIL hand-over for nothing. For such an FMU (``resources/slavemodule.txt``) the
-    three per-step functions are taken from the same library opened with ``ctypes.PyDLL``,
-    which keeps the GIL (measured about 0.5 µs less per call here; pythonfmu clears any
-    Python error before it returns, so PyDLL's error check finds none). Any other FMU keeps
-    fmpy's CDLL functions: its native code then runs without the GIL.
+    an FMU with a Python slave (``resources/slavemodule.txt``: the project's runtime and
+    pythonfmu's both) takes it back first (``PyGILState_Ensure``), so each call pays a GIL
+    hand-over for nothing. For such an FMU the three per-step functions are taken from the
+    same library opened with ``ctypes.PyDLL``, which keeps the GIL (measured about 0.5 µs
+    less per call here; both layers clear any Python error before they return, so PyDLL's
+    error check finds none). Any other FMU keeps fmpy's CDLL functions: its native code
+    then runs without the GIL.
     """
     lib = ctypes.PyDLL(dll._name) if python_fmu else dll
     out = []
@@ -248,9 +261,10 @@ class Instance:
         """setupExperiment, enterInitializationMode, set parameters (and inputs: any
         variable by name), call ``before_exit()`` if given, exitInitializationMode.
 
-        pythonfmu ignores the status a slave returns when leaving initialisation mode
-        (spec/FMI.md), so a value the slave rejected there only shows as a logged error:
-        that is raised here as FMUError rather than left to the first doStep."""
+        A value the slave rejects when leaving initialisation mode is fmi2Error from the
+        project's runtime; pythonfmu's prebuilt layer ignores that status, so there it only
+        shows as a logged error: either way it is raised here as FMUError rather than left
+        to the first doStep."""
         s = self._slave.dll           # the raw calls: statuses are checked here
         self._alive("initialize")
         self.time = start_time

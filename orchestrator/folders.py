@@ -150,6 +150,12 @@ class Claim:
         self.created = created
         """The folder did not exist, or was empty, before this claim."""
 
+    def replace(self) -> None:
+        """Delete uvms-cosim's own entries of the folder (``--force``: only after every
+        check of the new run or campaign passed, so a refused command loses nothing)."""
+        if self.previous.kind == self.kind:
+            _remove_own(self.path, self.kind)
+
     def abandon(self) -> None:
         """Release, and remove what the claim made if nothing else was written there (the
         command was refused after the claim: bad FMUs, no disk space)."""
@@ -194,8 +200,9 @@ def claim(path: str | Path, kind: str, *, force: bool = False, resume: bool = Fa
 
     * absent or empty: created, marked and locked;
     * marked with the same kind and not live: with ``resume`` (grids and campaigns: the
-      caller decides what to keep), taken as it is; with ``force``, uvms-cosim's own
-      entries are deleted first (``OWN``; anything else stays); otherwise refused;
+      caller decides what to keep) or ``force`` taken as it is (with ``force`` the caller
+      calls ``Claim.replace`` once its checks passed: uvms-cosim's own entries, ``OWN``,
+      are deleted, anything else stays); otherwise refused;
     * live (another process holds the lock), marked with another kind, or not empty and
       unmarked (not ours): refused, with or without ``force``.
 
@@ -247,8 +254,6 @@ def claim(path: str | Path, kind: str, *, force: bool = False, resume: bool = Fa
                               "folder a moment ago); choose another folder") from None
         raise
     try:
-        if force and state.kind == kind:
-            _remove_own(path, kind)
         record = {"kind": kind, "pid": os.getpid(), "host": host(),
                   "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "command": command,
                   "note": "written by uvms-cosim: this folder's writer holds a lock on "

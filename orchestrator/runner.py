@@ -262,6 +262,8 @@ def run(scenario: Scenario, *, out: Path | None = None, backend: str = "fmu",
             if claim is not None:
                 out = claim.path
                 _check_space(scenario, out)
+                if force:
+                    claim.replace()     # the checks passed: the old run's files go now
         except BaseException:
             if claim is not None:
                 claim.abandon()

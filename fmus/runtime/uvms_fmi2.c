@@ -76,6 +76,7 @@ static struct {
     int (*TupleSetItem)(PyObject *, Py_ssize_t, PyObject *);
     PyObject *(*SequenceGetItem)(PyObject *, Py_ssize_t);
     Py_ssize_t (*SequenceSize)(PyObject *);
+    int (*SequenceContains)(PyObject *, PyObject *);
     int (*IsTrue)(PyObject *);
     PyObject *(*ErrOccurred)(void);
     void (*ErrFetch)(PyObject **, PyObject **, PyObject **);
@@ -398,6 +399,7 @@ static int resolve(void *h, char *err, size_t esize) {
     LOOK(TupleSetItem, "PyTuple_SetItem");
     LOOK(SequenceGetItem, "PySequence_GetItem");
     LOOK(SequenceSize, "PySequence_Size");
+    LOOK(SequenceContains, "PySequence_Contains");
     LOOK(IsTrue, "PyObject_IsTrue");
     LOOK(ErrOccurred, "PyErr_Occurred");
     LOOK(ErrFetch, "PyErr_Fetch");
@@ -572,15 +574,26 @@ static long long long_attr(Instance *c, const char *name, int *ok, char *err, si
 /* Set up the Python side of a new instance (GIL held); 1 or 0 with err. */
 static int connect(Instance *c, const Manifest *m, const char *resources, const char *guid,
                    int visible, char *err, size_t esize) {
+    /* the resources folder first on sys.path (once: not again for every instance) */
     PyObject *sys = P.ImportModule("sys");
     PyObject *path = sys ? P.GetAttrString(sys, "path") : NULL;
-    PyObject *insert = path ? P.GetAttrString(path, "insert") : NULL;
-    PyObject *r = insert ? P.CallObject(insert, tuple_of(2, P.LongFromLong(0),
-                                                        P.UnicodeFromString(resources)))
-                         : NULL;
+    PyObject *where = P.UnicodeFromString(resources);
+    int present = path && where ? P.SequenceContains(path, where) : -1;
+    PyObject *r = NULL;
+    if (present == 0) {
+        PyObject *insert = P.GetAttrString(path, "insert");
+        PyObject *args = insert ? tuple_of(2, P.LongFromLong(0), where) : NULL;
+        where = NULL;                                   /* the tuple holds it now */
+        r = args ? P.CallObject(insert, args) : NULL;
+        if (args) P.DecRef(args);
+        if (insert) P.DecRef(insert);
+    } else if (present == 1) {
+        r = P.none;
+        P.IncRef(r);
+    }
+    if (where) P.DecRef(where);
     if (sys) P.DecRef(sys);
     if (path) P.DecRef(path);
-    if (insert) P.DecRef(insert);
     if (!r) { exception_text(err, esize); return 0; }
     P.DecRef(r);
     PyObject *adapter = P.ImportModule(m->adapter);
@@ -632,6 +645,11 @@ static int connect(Instance *c, const Manifest *m, const char *resources, const 
         return 0;
     }
     c->kinds = malloc((size_t)n + 1);
+    if (!c->kinds) {
+        P.DecRef(kinds);
+        snprintf(err, esize, "out of memory");
+        return 0;
+    }
     memcpy(c->kinds, data, (size_t)n);
     P.DecRef(kinds);
     return 1;
@@ -651,6 +669,10 @@ EXPORT fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType,
     Instance *c = calloc(1, sizeof *c);
     if (!c) return NULL;
     c->name = strdup(instanceName && instanceName[0] ? instanceName : "(unnamed)");
+    if (!c->name) {
+        free(c);
+        return NULL;
+    }
     c->logger = functions->logger;
     c->env = functions->componentEnvironment;
     c->logging_on = loggingOn ? 1 : 0;
@@ -706,6 +728,14 @@ EXPORT void fmi2FreeInstance(fmi2Component comp) {
             "instance of this FMU (freed already?); nothing done", comp);
         return;
     }
+    /* the fallback logger: a live instance's, or this one's if its environment pointer is
+     * NULL (nothing that can dangle once the instance is gone) */
+    pthread_mutex_lock(&registry_lock);
+    if (last_logger == c->logger && last_env == c->env && (instances || c->env)) {
+        last_logger = instances ? instances->logger : NULL;
+        last_env = instances ? instances->env : NULL;
+    }
+    pthread_mutex_unlock(&registry_lock);
     PyGILState_STATE g = P.GILEnsure();
     release_python(c);
     P.GILRelease(g);
@@ -781,12 +811,9 @@ EXPORT fmi2Status fmi2ExitInitializationMode(fmi2Component comp) {
 EXPORT fmi2Status fmi2Terminate(fmi2Component comp) {
     Instance *c = comp;
     CHECK_INSTANCE(c, "fmi2Terminate");
-    if (c->state != ST_STEP && c->state != ST_STEP_FAILED && c->state != ST_ERROR)
-        return wrong_state(c, "fmi2Terminate", "in step mode");
-    State before = c->state;
-    fmi2Status s = simple(c, "fmi2Terminate", c->terminate, ST_TERMINATED, fmi2Error);
-    if (before == ST_ERROR) c->state = ST_ERROR;
-    return s;
+    if (c->state != ST_STEP && c->state != ST_STEP_FAILED)
+        return wrong_state(c, "fmi2Terminate", "in step mode or after a discarded step");
+    return simple(c, "fmi2Terminate", c->terminate, ST_TERMINATED, fmi2Error);
 }
 
 EXPORT fmi2Status fmi2Reset(fmi2Component comp) {
@@ -1177,6 +1204,11 @@ static FmuState *find_state(Instance *c, fmi2FMUstate s) {
 
 static FmuState *new_state(Instance *c, PyObject *obj) {
     FmuState *s = calloc(1, sizeof *s);
+    if (!s) {
+        P.DecRef(obj);
+        say(c, fmi2Error, "logStatusError", "out of memory for an FMU state");
+        return NULL;
+    }
     s->magic = STATE_MAGIC;
     s->state = obj;
     s->next = c->states;
@@ -1198,8 +1230,8 @@ EXPORT fmi2Status fmi2GetFMUstate(fmi2Component comp, fmi2FMUstate *FMUstate) {
         if (old) {                          /* "update the given state" (FMI 2.0) */
             P.DecRef(old->state);
             old->state = obj;
-        } else {
-            *FMUstate = new_state(c, obj);
+        } else if (!(*FMUstate = new_state(c, obj))) {
+            obj = NULL;
         }
     }
     P.GILRelease(g);
@@ -1332,7 +1364,7 @@ EXPORT fmi2Status fmi2DeSerializeFMUstate(fmi2Component comp,
     PyObject *obj = call(c, "fmi2DeSerializeFMUstate", c->deserialize,
                          tuple_of(1, P.BytesFromStringAndSize(serializedState + 8,
                                                               (Py_ssize_t)len)));
-    if (obj) *FMUstate = new_state(c, obj);
+    if (obj && !(*FMUstate = new_state(c, obj))) obj = NULL;
     P.GILRelease(g);
     return obj ? fmi2OK : fmi2Error;
 }

@@ -2,12 +2,16 @@
 
 Thin by design: it registers the component's variables (``uvms_fmi.table``), moves values
 between FMI and the component's arrays, and turns every failure into a logged message
-plus ``fmi2Discard`` (``do_step`` returning False), never an exception: an exception in a
-pythonfmu callback is ``fmi2Fatal``, after which the host may crash (spec/FMI.md).
-Measured pythonfmu 0.7.0 behaviour this relies on:
+plus a refusal (``do_step`` returning False: fmi2Discard; a parameter refused at
+``exit_initialization_mode``: fmi2Error from the project's runtime), never an exception
+(an exception in a pythonfmu callback is ``fmi2Fatal``, after which pythonfmu's layer may
+crash the host). The native layer is normally the project's runtime (``native.py``,
+``fmus/runtime/``); with pythonfmu's prebuilt one (``--runtime pythonfmu``) this relies
+on its measured 0.7.0 behaviour:
 * the return value of ``exit_initialization_mode`` is ignored, so a bad parameter is
   logged there and reported by the next ``do_step``;
-* log text is used as a printf format by the C++ layer: ``%`` is escaped;
+* log text is used as a printf format by its C++ layer: ``%`` is escaped
+  (``_printf_escape``; the project's runtime passes it through "%s");
 * ``get_real`` must return a list; ``_fmu_state_to_bytes``/``_from_bytes`` are called on
   the class (static methods).
 """
@@ -37,6 +41,7 @@ from .table import variables
 
 
 
+#: (pythonfmu's prebuilt layer only; with the project's runtime they just stay unused.)
 #: Extra references to the slave module's namespace: one when the FMU class is defined
 #: (the module is being imported) and one per instance. pythonfmu 0.7.0's instantiation
 #: (its class lookup) releases one reference to the module's ``__dict__`` that it does not

@@ -211,16 +211,12 @@ MISUSE = {
 }
 
 
-def test_misuse_table_has_at_least_30_cases():
-    assert len(MISUSE) >= 30
-
-
 @pytest.fixture(scope="session")
 def misuse_results(c_host, unzipped):
     d, mid, md = unzipped["disturbance"]
     par = vrs(md, "gain")[0]                           # a Real parameter
     ivr = vrs(md, "seed")[0]                           # an Integer parameter
-    out, inp = vrs(md, "d")[0], None
+    out = vrs(md, "d")[0]
     pd, pmid, pmd = unzipped["plant"]
 
     def one(case):

@@ -277,12 +277,14 @@ def test_stale_extraction_folders_of_dead_processes_are_removed(tmp_path, fmu_di
                           capture_output=True, text=True).stdout.strip()
     sleeper = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
     try:
-        for name in (f"uvms-fmu-{dead}-abc", f"uvms-fmu-{sleeper.pid}-def", "unrelated"):
+        host = fmi._host()
+        names = (f"uvms-fmu-{host}-{dead}-abc", f"uvms-fmu-{host}-{sleeper.pid}-def",
+                 f"uvms-fmu-otherhost-{dead}-ghi", "unrelated")
+        for name in names:
             (tmp_path / name / "resources").mkdir(parents=True)
         removed = fmi.remove_stale_extractions(str(tmp_path))
-        assert removed == [str(tmp_path / f"uvms-fmu-{dead}-abc")]
-        assert (tmp_path / f"uvms-fmu-{sleeper.pid}-def").is_dir()
-        assert (tmp_path / "unrelated").is_dir()
+        assert removed == [str(tmp_path / names[0])]
+        assert all((tmp_path / n).is_dir() for n in names[1:])  # alive, other host, not ours
     finally:
         sleeper.kill()
         sleeper.wait()
@@ -293,7 +295,7 @@ def test_stale_extraction_folders_of_dead_processes_are_removed(tmp_path, fmu_di
     p = start("run", MARES, "--duration", "600", "--out", out, "--fmu-dir", fmu_dir,
               "--quiet", env=env)
     wait_for(lambda: running(out), what="the FMU run to start")
-    left = list((tmp_path / "t").glob(f"uvms-fmu-{p.pid}-*"))
+    left = list((tmp_path / "t").glob(f"uvms-fmu-*-{p.pid}-*"))
     assert left
     p.kill()
     p.communicate(timeout=30)
@@ -507,3 +509,26 @@ def test_a_run_refused_after_its_claim_leaves_no_folder(tmp_path, fmu_dir):
         cmp.run_campaign(c, out=tmp_path / "camp", fmu_dir=bad, progress=False,
                          log=lambda m: None)
     assert not (tmp_path / "camp").exists()
+
+
+def test_force_with_a_refused_run_keeps_the_old_results(tmp_path, fmu_dir):
+    """--force deletes the old run's files only once the new run passed its checks: a
+    broken FMU refuses the run (exit 2) and the old results stay."""
+    import shutil
+    out = tmp_path / "run"
+    r = cli("run", MARES, "--duration", "0.02", "--out", out, "--fmu-dir", fmu_dir,
+            "--quiet", "--no-figures")
+    assert r.returncode == 0, r.stderr
+    before = {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()}
+    bad = tmp_path / "fmus"
+    shutil.copytree(fmu_dir / "mares", bad / "mares")
+    (bad / "mares" / "plant.fmu").write_bytes(b"not a zip")
+    r = cli("run", MARES, "--duration", "0.02", "--out", out, "--fmu-dir", bad, "--force")
+    assert r.returncode == 2 and "plant.fmu" in r.stderr
+    after = {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()}
+    assert {k: v for k, v in after.items() if k != ".uvms-cosim"} == \
+        {k: v for k, v in before.items() if k != ".uvms-cosim"}
+
+
+def test_a_multi_line_message_stays_one_runs_csv_record():
+    assert cmp._cell("first line\nsecond line\r\nthird") == "first line | second line | third"
