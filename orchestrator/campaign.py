@@ -736,8 +736,9 @@ class _Appender:
         self.csv_fh = self.jsonl = None
         try:
             new = not (out / RUNS).is_file() or (out / RUNS).stat().st_size == 0
-            self.csv_fh = open(out / RUNS, "ab")
-            self.jsonl = open(out / METRICS_JSONL, "ab")
+            # unbuffered: a failed write leaves nothing behind to be flushed at close
+            self.csv_fh = open(out / RUNS, "ab", buffering=0)
+            self.jsonl = open(out / METRICS_JSONL, "ab", buffering=0)
         except OSError as exc:
             self.close()
             raise OutputError(out / RUNS, exc) from None
@@ -755,8 +756,9 @@ class _Appender:
         to its last whole line and OutputError names it."""
         start = fh.tell()
         try:
-            fh.write(data)
-            fh.flush()
+            view = memoryview(data)
+            while view:                 # a raw file may take part of it
+                view = view[fh.write(view):]
             os.fsync(fh.fileno())
         except OSError as exc:
             try:
