@@ -357,11 +357,20 @@ static int libpython_of(const char *exe, const char *ver, char *out, size_t size
         *s = 0;
         snprintf(base, sizeof base, "%s/..", real);
     }
+    /* <base>/lib, then Debian's multiarch folder (a distribution's /usr/bin/python3) */
+#if defined(__x86_64__)
+    const char *dirs[] = {"lib", "lib/x86_64-linux-gnu"};
+#elif defined(__aarch64__)
+    const char *dirs[] = {"lib", "lib/aarch64-linux-gnu"};
+#else
+    const char *dirs[] = {"lib", "lib"};
+#endif
     const char *suffixes[] = {".so.1.0", ".so"};
-    for (int i = 0; i < 2; i++) {
-        snprintf(out, size, "%s/lib/libpython%s%s", base, ver, suffixes[i]);
-        if (access(out, R_OK) == 0) return 1;
-    }
+    for (int d = 0; d < 2; d++)
+        for (int i = 0; i < 2; i++) {
+            snprintf(out, size, "%s/%s/libpython%s%s", base, dirs[d], ver, suffixes[i]);
+            if (access(out, R_OK) == 0) return 1;
+        }
     return 0;
 }
 

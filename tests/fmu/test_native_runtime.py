@@ -158,6 +158,16 @@ def test_a_python_without_the_requirements_is_named(c_host, unzipped, tmp_path):
     assert "instantiate plant: NULL" in r.stdout
     assert re.search(r"needs the Python package 'numpy'.*requirements\.txt", r.stdout), \
         r.stdout
+    # a distribution's Python (libpython in Debian's multiarch folder), where there is one
+    system = Path("/usr/bin/python3.11")
+    if sys.version_info[:2] == (3, 11) and system.is_file():
+        probe = subprocess.run([str(system), "-c", "import numpy"], capture_output=True)
+        r = subprocess.run(["env", "-i", f"UVMS_FMU_PYTHON={system}", str(c_host),
+                            *loop_args(unzipped, 1)], capture_output=True, text=True,
+                           timeout=60)
+        assert "no libpython" not in r.stdout, r.stdout
+        if probe.returncode:        # no numpy there: the package is named
+            assert re.search(r"needs the Python package 'numpy'", r.stdout), r.stdout
     req = (unzipped["plant"][0] / "resources" / "requirements.txt").read_text()
     assert re.search(r"^numpy>=2\.0", req, re.M) and re.search(r"^numba>=", req, re.M)
 
