@@ -45,8 +45,8 @@ ROOT = Path(__file__).resolve().parents[1]
 FMU_SOURCES = ROOT / "fmus"
 RUNTIME_SOURCES = FMU_SOURCES / "runtime"
 RUNTIMES = ("uvms", "pythonfmu")
-#: the packages each FMU's Python needs, and from which version (pyproject's bounds)
-REQUIREMENTS = {"numpy": "2.0", "numba": "0.68", "scipy": "1.11"}
+#: the packages each FMU's Python needs (their bounds: pyproject.toml's dependencies)
+FMU_PACKAGES = ("numpy", "numba", "scipy")
 
 #: FMU kind -> (template slave, its class name)
 KINDS = {
@@ -144,12 +144,16 @@ def _requirements() -> str:
     lines = [f"# what the Python that runs this FMU needs (Python "
              f"{sys.version_info.major}.{sys.version_info.minor}, built with the versions "
              "in the comments); point UVMS_FMU_PYTHON at it on another machine"]
-    for pkg, low in REQUIREMENTS.items():
+    import re
+    import tomllib
+    deps = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["dependencies"]
+    bounds = {re.match(r"[A-Za-z0-9_.-]+", d).group(0).lower(): d for d in deps}
+    for pkg in FMU_PACKAGES:
         try:
             have = md.version(pkg)
         except md.PackageNotFoundError:
             have = "?"
-        lines.append(f"{pkg}>={low}    # built with {have}")
+        lines.append(f"{bounds.get(pkg, pkg)}    # built with {have}")
     return "\n".join(lines) + "\n"
 
 
@@ -291,7 +295,7 @@ def build(presets=("mares", "jason_puma"), out: str | Path = "build/fmus",
         core, layer = f"uvms_{tag}", f"uvms_fmi_{tag}"
         os.rename(stage / "uvms", stage / core)
         os.rename(stage / "uvms_fmi", stage / layer)
-        for f in (stage / layer).glob("*.py"):
+        for f in [*(stage / core).rglob("*.py"), *(stage / layer).glob("*.py")]:
             f.write_text(_rename_imports(f.read_text(), core, layer))
         jobs = []
         for preset in presets:

@@ -43,9 +43,6 @@ CHUNK = 1024
 #: process loses at most this much of its results
 FLUSH_WALL = 2.0
 PARTIAL_CSV, PARTIAL_RAW = "results.partial.csv", "results.partial.f64"
-#: results.mat is made in memory from the raw stream; above this size it is not written
-#: (results.csv still has every row) rather than exhausting the memory
-MAT_MAX_BYTES = 2 << 30
 _UMASK = os.umask(0)
 os.umask(_UMASK)
 

@@ -35,7 +35,7 @@ import uvms
 from . import folders, system
 from .master import Master
 from .metrics import Metrics
-from .results import MAT_MAX_BYTES, OutputError, Recorder, write_json
+from .results import OutputError, Recorder, write_json
 from .scenario import Scenario
 from .system import StepError
 
@@ -110,8 +110,7 @@ def output_size(scenario: Scenario) -> tuple[int, int, int]:
                    for i in scenario.instances)
     every = round(scenario.output_interval / scenario.step)
     rows = scenario.steps() // every + 2
-    per_value = _BYTES_PER_VALUE - (8 if rows * cols * 8 > MAT_MAX_BYTES else 0)
-    return rows, cols, rows * cols * per_value + _DISK_MARGIN
+    return rows, cols, rows * cols * _BYTES_PER_VALUE + _DISK_MARGIN
 
 
 def _check_space(scenario: Scenario, out: Path) -> None:
@@ -468,12 +467,8 @@ def _write_folder(out, scenario, recorder, metrics, meta, figures, log, keep_dat
             data = recorder.data()
         except OutputError as exc:
             errors.append(str(exc))
-        if data is not None and data.nbytes > MAT_MAX_BYTES:
-            meta["mat_note"] = (f"results.mat not written: {data.nbytes / 1e9:.3g} GB of "
-                                "results is more than it is made for in memory; "
-                                "results.csv has every row")
-            recorder.discard_raw()
-        elif data is not None and attempt("results.mat", lambda: recorder.write_mat(
+        # (scenario.MAX_OUTPUT_ROWS bounds the rows, so results.mat fits in memory)
+        if data is not None and attempt("results.mat", lambda: recorder.write_mat(
                 out / "results.mat", data,
                 {"scenario": scenario.name, "status": meta["status"],
                  "preset": scenario.preset})):

@@ -105,8 +105,9 @@ MAX_STEPS = 10**8
 """Most base steps per run: at ~100-300 us per step (BENCHMARKS.md) that is 3-8 hours of
 wall time; more is a typo (duration = 1e300), and step indices stay exact integers."""
 MAX_OUTPUT_ROWS = 10**6
-"""Most rows of results.csv/.mat per run (duration / outputs.interval): they are kept in
-memory, ~110 columns x 8 bytes for the widest system, so about 1 GB at most."""
+"""Most rows of results.csv/.mat per run (duration / outputs.interval): they stream to
+disk, but results.mat is made in memory from them at the end, ~110 columns x 8 bytes for
+the widest system, so about 1 GB at most."""
 INT32 = (-2**31, 2**31 - 1)
 """Range of an integer parameter: an FMI 2.0 Integer is a 32-bit signed int."""
 
