@@ -41,7 +41,7 @@ from uvms.components import COMPONENTS
 from uvms.presets import PRESETS
 from uvms.signals import UNITS
 
-ROOT = Path(__file__).resolve().parents[1]
+from .defaults import DEFAULT_FMU_DIR, PRESET_NAMES, PROJECT_ROOT as ROOT
 FMU_SOURCES = ROOT / "fmus"
 RUNTIME_SOURCES = FMU_SOURCES / "runtime"
 RUNTIMES = ("uvms", "pythonfmu")
@@ -266,7 +266,7 @@ def _rewrite(fmu: Path, model_description: bytes, extra: list[tuple[str, Path]],
     os.replace(tmp, fmu)
 
 
-def build(presets=("mares", "jason_puma"), out: str | Path = "build/fmus",
+def build(presets=PRESET_NAMES, out: str | Path = DEFAULT_FMU_DIR,
           kinds=tuple(KINDS), log=print, runtime: str = "uvms",
           core_source: str | Path | None = None) -> list[BuiltFMU]:
     """Build every (preset, kind) FMU into ``out/<preset>/<kind>.fmu``; validate each.

@@ -82,6 +82,7 @@ from . import folders
 from . import scenario as scn
 from .metrics import HEADLINE, headline
 from .results import OutputError, atomic_write, signals_held
+from .defaults import BACKENDS, DEFAULT_FMU_DIR
 from .scenario import Scenario, ScenarioError
 
 #: a task that kills this many workers + 1 is given up (KilledWorker; FMI.md: default 3)
@@ -1024,7 +1025,7 @@ def _row(sample: Sample, result: dict) -> dict:
 
 
 def run_campaign(campaign: Campaign, *, out: str | Path, workers: int = 2,
-                 scheduler: str | None = None, fmu_dir: str | Path = "build/fmus",
+                 scheduler: str | None = None, fmu_dir: str | Path = DEFAULT_FMU_DIR,
                  backend: str = "fmu", progress: bool | None = None, log=print,
                  force: bool = False, retry_failed: bool = False,
                  ship_fmus: bool | None = None) -> dict:
@@ -1044,8 +1045,9 @@ def run_campaign(campaign: Campaign, *, out: str | Path, workers: int = 2,
     another campaign definition, CampaignRunError (a RuntimeError) when the cluster cannot
     run the tasks; KeyboardInterrupt after the summary of what was recorded is written.
     """
-    if backend not in ("fmu", "direct"):
-        raise CampaignError(f"backend = {backend!r}: allowed values are 'fmu', 'direct'")
+    if backend not in BACKENDS:
+        raise CampaignError(f"backend = {backend!r}: allowed values are "
+                            f"{', '.join(map(repr, BACKENDS))}")
     if scheduler is None and (isinstance(workers, bool) or not isinstance(workers, int)
                               or workers < 1):
         raise CampaignError(f"--workers = {workers!r}: an integer >= 1 is required")

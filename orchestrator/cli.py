@@ -12,7 +12,17 @@ import sys
 from pathlib import Path
 
 
-ROOT = Path(__file__).resolve().parents[1]
+from .defaults import BACKENDS, DEFAULT_BACKEND, DEFAULT_FMU_DIR, PRESET_NAMES, PROJECT_ROOT
+
+ROOT = PROJECT_ROOT
+
+
+def _shown(path: Path) -> str:
+    """A project path as the help shows it (relative to the project, not this machine's)."""
+    try:
+        return str(Path(path).relative_to(PROJECT_ROOT))
+    except ValueError:
+        return str(path)
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
@@ -25,7 +35,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 
 def _cmd_build(args: argparse.Namespace) -> int:
     from .build import BuildError, build
-    presets = ("mares", "jason_puma") if args.preset == "all" else (args.preset,)
+    presets = PRESET_NAMES if args.preset == "all" else (args.preset,)
     try:
         build(presets=presets, out=args.out, runtime=args.runtime)
     except BuildError as exc:
@@ -207,8 +217,9 @@ def _cmd_grid(args: argparse.Namespace) -> int:
 
 
 def _add_fmu_dir(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--fmu-dir", default="build/fmus", metavar="DIR",
-                   help="where the FMUs are (built there if missing; default build/fmus)")
+    p.add_argument("--fmu-dir", type=Path, default=DEFAULT_FMU_DIR, metavar="DIR",
+                   help="where the FMUs are (built there if missing; default: the "
+                        f"project's {_shown(DEFAULT_FMU_DIR)})")
 
 
 def _cmd_campaign(args: argparse.Namespace) -> int:
@@ -305,21 +316,21 @@ def build_parser() -> argparse.ArgumentParser:
     _add_fmu_dir(p)
     p.set_defaults(func=_cmd_demo)
 
+    from .build import KINDS, RUNTIMES
     p = sub.add_parser(
         "build", help="build the FMUs (FMI 2.0 co-simulation) of one or all presets",
-        description="Build <out>/<preset>/<kind>.fmu for the six kinds (plant, reference, "
-                    "disturbance, controller_fbl, controller_smc, controller_l1) "
+        description=f"Build <out>/<preset>/<kind>.fmu for the {len(KINDS)} kinds "
+                    f"({', '.join(KINDS)}) "
                     "with pythonfmu from the thin slaves under fmus/, bundling the core "
                     "package and a warm numba compile cache; post-process each "
                     "modelDescription.xml (units, dependencies, initial unknowns, default "
                     "experiment) and validate it with fmpy; the native binary is the "
                     "project's runtime (fmus/runtime/) unless --runtime pythonfmu. Takes "
-                    "about 30 s for all presets.")
-    p.add_argument("--preset", choices=["mares", "jason_puma", "all"], default="all",
+                    "about a minute per preset (36-62 s measured on 2 cores).")
+    p.add_argument("--preset", choices=[*PRESET_NAMES, "all"], default="all",
                    help="which preset to build (default: all)")
-    p.add_argument("--out", default="build/fmus", metavar="DIR",
-                   help="output folder (default: build/fmus)")
-    from .build import RUNTIMES
+    p.add_argument("--out", type=Path, default=DEFAULT_FMU_DIR, metavar="DIR",
+                   help=f"output folder (default: the project's {_shown(DEFAULT_FMU_DIR)})")
     p.add_argument("--runtime", choices=RUNTIMES, default=RUNTIMES[0],
                    help="the FMUs' native binary: uvms (default: the project's runtime, "
                         "compiled here with cc; loads in any FMI host, linux64) or "
@@ -344,7 +355,7 @@ def build_parser() -> argparse.ArgumentParser:
                "--duration 20")
     p.add_argument("scenario", metavar="SCENARIO", help="scenario file (.toml)")
     p.add_argument("--out", metavar="DIR", help="run folder (default: results/<name>)")
-    p.add_argument("--backend", choices=["fmu", "direct"], default="fmu",
+    p.add_argument("--backend", choices=BACKENDS, default=DEFAULT_BACKEND,
                    help="fmu: the built FMUs through fmpy (default); direct: the same "
                         "components in-process, without FMI")
     p.add_argument("--algorithm", choices=["gauss-seidel", "jacobi"],
@@ -416,7 +427,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scheduler", metavar="ADDRESS",
                    help="an existing Dask scheduler, e.g. tcp://10.0.0.5:8786")
     p.add_argument("--out", metavar="DIR", help="campaign folder (default: results/<name>)")
-    p.add_argument("--backend", choices=["fmu", "direct"], default="fmu",
+    p.add_argument("--backend", choices=BACKENDS, default=DEFAULT_BACKEND,
                    help="fmu: the built FMUs (default); direct: the same components "
                         "in-process, without FMI")
     _add_fmu_dir(p)

@@ -46,7 +46,7 @@ from .metrics import headline
 from .results import OutputError, atomic_write, signals_held, write_json
 from .scenario import ScenarioError
 
-ROOT = Path(__file__).resolve().parents[1]
+from .defaults import BACKENDS, DEFAULT_FMU_DIR, PROJECT_ROOT as ROOT
 TOP_KEYS = {"name", "description", "presets", "controllers", "base", "duration", "seed",
             "backend", "conditions", "settling_time"}
 CONDITION_KEYS = {"uncertainty", "disturbance", "plant", "reference", "nominal",
@@ -97,9 +97,9 @@ def load(path: str | Path) -> Grid:
             raise ScenarioError(f"grid key {key} = {values!r}: a non-empty list of "
                                 + ", ".join(repr(a) for a in allowed))
     backend = data.get("backend", "fmu")
-    if backend not in ("fmu", "direct"):
-        raise ScenarioError(f"grid key backend = {backend!r}: allowed values are 'fmu', "
-                            "'direct'")
+    if backend not in BACKENDS:
+        raise ScenarioError(f"grid key backend = {backend!r}: allowed values are "
+                            f"{', '.join(map(repr, BACKENDS))}")
     conditions = data["conditions"]
     if not isinstance(conditions, dict) or not conditions:
         raise ScenarioError("grid key conditions: at least one [conditions.<name>] table")
@@ -177,7 +177,7 @@ def _finished(cell: Cell, folder: Path, log) -> bool:
 
 
 def run_grid(grid: Grid, *, out: Path, jobs: int | None = None, force: bool = False,
-             fmu_dir: Path = Path("build/fmus"), log=print) -> list[dict]:
+             fmu_dir: Path = DEFAULT_FMU_DIR, log=print) -> list[dict]:
     """Run every cell not yet finished (each in its own process, ``jobs`` at a time), then
     write comparison.csv, comparison.md and the figures. Returns the table rows."""
     claim = folders.claim(out, "grid", resume=True, what="grid folder",

@@ -33,14 +33,13 @@ import numpy as np
 import uvms
 
 from . import folders, system
+from .defaults import DEFAULT_FMU_DIR, PROJECT_ROOT
 from .master import Master
 from .metrics import Metrics
 from .results import OutputError, Recorder, write_json
 from .scenario import Scenario
 from .system import StepError
 
-ROOT = Path(__file__).resolve().parents[1]
-DEFAULT_FMU_DIR = Path("build/fmus")
 
 
 class RunError(ValueError):
@@ -78,12 +77,12 @@ def versions() -> dict:
 
 def git_revision() -> str | None:
     try:
-        rev = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True,
+        rev = subprocess.run(["git", "rev-parse", "HEAD"], cwd=PROJECT_ROOT, capture_output=True,
                              text=True, timeout=5)
         if rev.returncode:
             return None
         dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
-                               cwd=ROOT, capture_output=True, text=True, timeout=5)
+                               cwd=PROJECT_ROOT, capture_output=True, text=True, timeout=5)
         return rev.stdout.strip() + ("-dirty" if dirty.stdout.strip() else "")
     except (OSError, subprocess.SubprocessError):
         return None
