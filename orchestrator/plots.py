@@ -22,9 +22,30 @@ def _dof_names(n: int) -> list[str]:
     return _DOF[:min(n, 6)] + [f"q{i + 1}" for i in range(n - 6)]
 
 
-def _save(fig, path: Path) -> None:
+#: the figure file formats every command offers (``--format``); the first is the default
+FORMATS = ("png", "pdf", "svg")
+DEFAULT_FORMAT = FORMATS[0]
+
+
+def save(fig, path: Path, fmt: str = DEFAULT_FORMAT) -> str:
+    """Write ``fig`` atomically as ``path`` with the suffix of ``fmt`` (one of FORMATS) and
+    close it; returns the file name written. Every figure of the project is saved here."""
+    import matplotlib.pyplot as plt
+
     from .results import atomic_write
-    atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
+    if fmt not in FORMATS:
+        raise ValueError(f"figure format {fmt!r} is not allowed; allowed: {', '.join(FORMATS)}")
+    path = Path(path).with_suffix("." + fmt)
+    try:
+        atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=150, format=fmt,
+                                                   bbox_inches="tight"))
+    finally:
+        plt.close(fig)
+    return path.name
+
+
+def _save(fig, path: Path) -> None:
+    save(fig, path)
 
 
 def figures(out: Path, data: np.ndarray, signals: dict, tau_max, title: str) -> list[str]:
