@@ -15,7 +15,7 @@ import control
 
 
 def design():
-    from orchestrator.l1 import design_G
+    from analysis.l1_norm import design_G
     from uvms.control.shared import default_gains
     kp, kd = default_gains(9)
     return control.append(*[control.ss(design_G(float(p), float(d), 20.0))
@@ -32,7 +32,7 @@ def naive(G, n_points: int) -> float:
 
 
 def main(repeats: int = 3, rtol: float = 1e-4) -> list[str]:
-    from orchestrator.l1 import l1_norm
+    from analysis.l1_norm import l1_norm
     G = design()
     est, lo, up = l1_norm(G, rtol=rtol)
     n = 1000                                            # grid needed by the naive method

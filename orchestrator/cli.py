@@ -69,10 +69,11 @@ def _cmd_run(args: argparse.Namespace) -> int:
     sc = scenario_mod.load(args.scenario).with_overrides(duration=args.duration,
                                                          algorithm=args.algorithm)
     out = Path(args.out) if args.out else Path("results") / sc.name
+    from analysis.l1_check import design_metrics    # offline, ~0.5 s: None unless L1
     try:
         res = run(sc, out=out, backend=args.backend, fmu_dir=Path(args.fmu_dir),
                   force=args.force, progress=False if args.quiet else None,
-                  figures=False if args.no_figures else None)
+                  figures=False if args.no_figures else None, l1_design=design_metrics(sc))
     except RunError as exc:
         print(f"uvms-cosim run: error: {exc}", file=sys.stderr)
         return 2
@@ -141,7 +142,8 @@ def _cmd_export_ssp(args: argparse.Namespace) -> int:
 
 
 def _cmd_l1_check(args: argparse.Namespace) -> int:
-    from . import l1
+    from analysis import l1_check as l1
+
     from . import scenario as scenario_mod
     if args.samples < 1:
         raise ValueError(f"--samples = {args.samples}: must be >= 1")

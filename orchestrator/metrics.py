@@ -13,7 +13,7 @@ recorded at t_m is the one held over the step that ended at t_m):
   ``tv_per_s`` = sum |tau_m - tau_{m-1}| / duration (chattering), ``saturated`` = fraction
   of steps with |tau_unsat| > tau_max;
 * for L1: ``x_tilde_inf`` = max ||x_hat - x||_inf; the design's lambda = L ||G||_L1 is added
-  by the caller (orchestrator.runner: orchestrator.l1.scenario_lambda);
+  by the caller (``runner.run(l1_design=...)``, from analysis.l1_check.design_metrics);
 * ``wall_per_sim_s``: wall-clock seconds per simulated second (start-up excluded).
 """
 

@@ -231,7 +231,8 @@ def tau_max_of(scenario: Scenario) -> np.ndarray:
 def run(scenario: Scenario, *, out: Path | None = None, backend: str = "fmu",
         fmu_dir: Path = DEFAULT_FMU_DIR, force: bool = False, progress: bool | None = None,
         figures: bool | None = None, log=None, keep_data: bool = False,
-        units: dict | None = None, timeout: float | None = None) -> RunResult:
+        units: dict | None = None, timeout: float | None = None,
+        l1_design: dict | None = None) -> RunResult:
     """Run a scenario; write its folder when ``out`` is given. Returns the outcome (the
     status is never raised: a failed or interrupted run still returns and writes).
 
@@ -248,7 +249,11 @@ def run(scenario: Scenario, *, out: Path | None = None, backend: str = "fmu",
 
     ``timeout``: wall seconds from this call (set-up included) after which the run stops at
     the end of the current base step, checked where the interruption is (campaign
-    samples); it is then ``failed`` with a "timeout: ..." message."""
+    samples); it is then ``failed`` with a "timeout: ..." message.
+
+    ``l1_design``: for an L1 controller, the design's figures for metrics.json's ``l1``
+    section (lambda = L ||G||_L1 ...), computed offline by the caller
+    (``analysis.l1_check.design_metrics``: the runner never imports the analysis)."""
     deadline = None if timeout is None else time.monotonic() + timeout
     log = log or (lambda msg: print(msg, file=sys.stderr))
     # the folder is claimed first (one writer: a second run is refused before it builds
@@ -268,14 +273,14 @@ def run(scenario: Scenario, *, out: Path | None = None, backend: str = "fmu",
             raise
         with _Stop() as stop:
             return _run(scenario, out, backend, Path(fmu_dir), progress, figures, log,
-                        keep_data, units, timeout, deadline, stop, fmus)
+                        keep_data, units, timeout, deadline, stop, fmus, l1_design)
     finally:
         if claim is not None:
             claim.release()
 
 
 def _run(scenario, out, backend, fmu_dir, progress, figures, log, keep_data, units,
-         timeout, deadline, stop, fmus) -> RunResult:
+         timeout, deadline, stop, fmus, l1_design) -> RunResult:
     started = time.time()
     meta = {"scenario": scenario.resolved, "source": scenario.source, "backend": backend,
             "fmu_dir": str(fmu_dir.resolve()) if backend == "fmu" else None,
@@ -374,7 +379,8 @@ def _run(scenario, out, backend, fmu_dir, progress, figures, log, keep_data, uni
         recorder.flush()            # the last partial chunk into the metrics
     sim_time = steps * scenario.step
     rtf = sim_time / loop_wall if loop_wall > 0 else 0.0
-    extra = _l1_extra(scenario, out is not None) if metrics.l1 else None
+    extra = (l1_design or {"lambda": None, "lambda_note": "not computed (the caller passes "
+                           "analysis.l1_check.design_metrics)"}) if metrics.l1 else None
     result_metrics = metrics.result(wall_time=loop_wall if steps else None, extra=extra)
     meta.update(status=status, message=message,
                 error=None if error is None else {"instance": error.instance,
@@ -405,19 +411,6 @@ def _reuse(units: dict, scenario: Scenario, links, backend, fmu_dir) -> None:
             units[name].close()
             units[name] = system.make_units(scenario, links, backend, fmu_dir,
                                             names=(name,))[name]
-
-
-def _l1_extra(scenario: Scenario, with_lambda: bool) -> dict:
-    """The L1 design's lambda = L ||G||_L1 for the metrics (CONTROL.md §5), when a run
-    folder is written: L from 50 sampled Jacobians over the scenario's state box
-    (orchestrator.l1; `uvms-cosim l1-check` gives the full report with 200)."""
-    if not with_lambda:
-        return {"lambda": None, "lambda_note": "not computed without a run folder"}
-    try:
-        from .l1 import scenario_lambda
-        return scenario_lambda(scenario)
-    except Exception as exc:  # noqa: BLE001 - a metric must not lose the run
-        return {"lambda": None, "lambda_error": str(exc)}
 
 
 def _write_folder(out, scenario, recorder, metrics, meta, figures, log, keep_data,

@@ -8,7 +8,7 @@ import pytest
 
 from orchestrator import cli
 from orchestrator import scenario as scn
-from orchestrator.l1 import BOX_MARGIN, scenario_box
+from analysis.l1_check import BOX_MARGIN, scenario_box
 
 MARES_PROJECTION = """
 preset = "mares"
@@ -69,3 +69,46 @@ def test_state_box_covers_the_reference_with_margins():
     assert hi[1] == pytest.approx(y_max + BOX_MARGIN["position"], abs=1e-9)
     assert np.all(hi > lo) and np.all(vhi > vlo)
     assert hi[5] > np.pi / 2           # the course angle turns half a circle in 60 s
+
+
+def test_scenario_models_are_the_runs_models():
+    """The L1 check's true and nominal models are the ones the run's plant and controller
+    components build: [nominal] mass_scale 2 with delta_M = 0.5 gives a true inertia 3x the
+    preset's (not 1.5x), delta_rho = 0.2 a true density 1.2 x the nominal 1000 kg/m3, and the
+    plant's current input reaches the model. Checked on the inertia matrix and on the
+    restoring and drag terms the Jacobians see."""
+    from analysis.l1_check import scenario_models
+    from uvms import Model
+    sc = scn.from_dict({"preset": "mares", "duration": 1.0,
+                        "controller": {"type": "l1"},
+                        "nominal": {"rho": 1000.0, "mass_scale": 2.0},
+                        "uncertainty": {"delta_rho": 0.2, "delta_M": 0.5},
+                        "plant": {"current": [0.3, -0.1, 0.0]}})
+    true, nominal = scenario_models(sc)
+    preset = Model.from_preset("mares", rho=1000.0)
+    eta, zeta = np.r_[1.0, 2.0, 3.0, 0.1, -0.2, 0.3], np.r_[0.5, 0.1, -0.2, 0.05, 0.0, 0.1]
+    # rtol 1e-12: the same arithmetic up to the order of the scalings
+    np.testing.assert_allclose(nominal.mass_matrix(eta), 2.0 * preset.mass_matrix(eta),
+                               rtol=1e-12)
+    # the added mass also follows the density: the true model is the preset's at 1.2 x
+    # 1000 kg/m3 with 3 x the inertia
+    expect = Model.from_preset("mares", rho=1000.0, mass_scale=3.0, rho_scale=1.2)
+    expect.set_current(np.r_[0.3, -0.1, 0.0])
+    np.testing.assert_allclose(true.mass_matrix(eta), expect.mass_matrix(eta), rtol=1e-12)
+    assert not np.allclose(true.mass_matrix(eta), 3.0 * preset.mass_matrix(eta), rtol=1e-3)
+    np.testing.assert_allclose(true.earth_frame(eta, true.kinematics(eta, zeta))[1],
+                               expect.earth_frame(eta, expect.kinematics(eta, zeta))[1],
+                               rtol=1e-12)
+
+
+def test_runner_does_not_import_the_analysis():
+    """The run path never imports the offline analysis (nor python-control): the CLI passes
+    the L1 design's figures in. A fresh interpreter imports the runner and the master
+    and finds neither module loaded."""
+    import subprocess
+    import sys
+    code = ("import sys, orchestrator.runner, orchestrator.master, orchestrator.system; "
+            "bad = sorted(m for m in sys.modules if m.split('.')[0] in ('analysis', 'control'));"
+            "print(bad); raise SystemExit(1 if bad else 0)")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert r.returncode == 0, r.stdout + r.stderr

@@ -1,4 +1,4 @@
-"""The certified L1 norm (orchestrator.l1.l1_norm): known answers of CONTROL.md §4,
+"""The certified L1 norm (analysis.l1_norm.l1_norm): known answers of CONTROL.md §4,
 random MIMO systems against a dense impulse-response reference, norm inequalities, and
 clear errors."""
 
@@ -9,7 +9,7 @@ import pytest
 
 control = pytest.importorskip("control")
 
-from orchestrator.l1 import l1_norm  # noqa: E402
+from analysis.l1_norm import l1_norm  # noqa: E402
 
 s = control.tf("s")
 
@@ -39,10 +39,16 @@ def test_known_answers(name, G, ref):
     assert lo * (1 - 5e-6) <= ref <= up * (1 + 5e-6)
 
 
-def test_coth_formula_reproduces_the_spec_values():
-    for z, quoted in ((0.1, 6.38682), (0.3, 2.18637), (0.7, 1.09641)):
-        value = 1 / math.tanh(math.pi * z / (2 * math.sqrt(1 - z * z)))
-        assert value == pytest.approx(quoted, rel=5e-6)
+@pytest.mark.parametrize("z", [0.02, 0.05, 0.2, 0.5, 0.9, 0.98])
+def test_underdamped_second_order_matches_the_closed_form(z):
+    """||1/(s^2 + 2 z s + 1)||_L1 = coth(pi z / (2 sqrt(1 - z^2))) for 0 < z < 1 (the impulse
+    response's lobes form a geometric series; CONTROL.md §4 quotes it at z = 0.1, 0.3, 0.7).
+    At z = 0.02 the response rings for ~50 periods: a case the grid refinement must reach.
+    The certified bracket must contain the exact value (float round-off, 1e-9 relative)."""
+    exact = 1 / math.tanh(math.pi * z / (2 * math.sqrt(1 - z * z)))
+    est, lo, up = l1_norm(_second_order(z))
+    assert lo * (1 - 1e-9) <= exact <= up * (1 + 1e-9)
+    assert (up - lo) <= 1e-4 * up
 
 
 def _dense_reference(A, B, C, D, T, n=400_001):
@@ -107,7 +113,7 @@ def test_bad_systems_are_refused():
 def test_minimum_bandwidth_reference_cases():
     """CONTROL.md §4: k_p = k_d = 4, L = 5 -> w_c,min ~ 5.23 rad/s; scalar a_m = 1, L = 10 ->
     16.7 rad/s (quoted to 3 figures: rel 2e-3)."""
-    from orchestrator.l1 import design_G, lowpass, min_bandwidth
+    from analysis.l1_norm import design_G, lowpass, min_bandwidth
     w1 = min_bandwidth(lambda w: design_G(4.0, 4.0, w), 5.0)
     w2 = min_bandwidth(lambda w: control.tf([1], [1, 1]) * (1 - lowpass(w)), 10.0)
     print(f"\n[l1 design] min bandwidth: {w1:.4f} rad/s (ref 5.23), {w2:.4f} rad/s (ref 16.7)")
@@ -118,7 +124,7 @@ def test_minimum_bandwidth_reference_cases():
 @pytest.mark.parametrize("k, ref", [(1000.0, 0.785e-3), (50.0, 15.7e-3), (5.0, 150e-3)])
 def test_time_delay_margin_reference_cases(k, ref):
     """CONTROL.md §4: k_p = 1, k_d = 2, theta in +-0.5, omega in [0.5, 2] (3 figures)."""
-    from orchestrator.l1 import time_delay_margin
+    from analysis.l1_norm import time_delay_margin
     tdm = time_delay_margin(1.0, 2.0, k, 0.5)
     print(f"\n[l1 design] time-delay margin k = {k:g}: {tdm * 1e3:.3f} ms (ref {ref * 1e3:g} ms)")
     assert tdm == pytest.approx(ref, rel=5e-3)
@@ -128,7 +134,7 @@ def test_estimate_L_of_the_model_mismatch():
     """Identical plant and nominal models leave no uncertainty (L = 0 to round-off); a
     density mismatch gives L > 0 that grows with the mismatch."""
     from uvms import Model
-    from orchestrator.l1 import estimate_L
+    from analysis.l1_check import estimate_L
     nom = Model.from_preset("mares")
     box = (np.r_[-5, -1, -1, -0.3, -0.5, -3.0], np.r_[5, 10, 5, 0.3, 0.5, 3.0],
            -0.5 * np.ones(6), 0.5 * np.ones(6))
@@ -148,7 +154,7 @@ def test_design_check_verdicts():
     from uvms import Model
     from uvms.control.l1 import L1Params
     from uvms.control.shared import default_gains
-    from orchestrator.l1 import design_check
+    from analysis.l1_check import design_check
     nom = Model.from_preset("mares")
     kp, kd = default_gains(6)
     pwc = design_check(L1Params(nom, kp, kd, law="pwc"), 12.0)
@@ -161,7 +167,7 @@ def test_design_check_verdicts():
     assert proj["holds"] and proj["lambda"] < 0.1
     assert 0.5e-3 < proj["time_delay_margin"] < 1.0e-3
     # the certified minimum bandwidth does satisfy the condition, just
-    from orchestrator.l1 import condition
+    from analysis.l1_norm import condition
     lam, _ = condition(kp, kd, pwc["min_bandwidth"], 12.0)
     assert lam < 1.0 <= condition(kp, kd, 0.99 * pwc["min_bandwidth"], 12.0)[0]
 
@@ -173,7 +179,7 @@ def test_independent_parts_are_bracketed_separately():
     -> 2, 1/(s+1)^2 -> 1; block 2 also has a second output 3/(s+1)^2 -> 3, so the worst
     row is 3 (relative gap 1e-4 as for every norm)."""
     import control
-    from orchestrator.l1 import _decoupled_parts, l1_norm
+    from analysis.l1_norm import _decoupled_parts, l1_norm
     g1 = control.ss(control.tf([1.0], [1.0, 0.5]))
     g2 = control.ss(control.tf([1.0], [1.0, 2.0, 1.0]))
     A = np.block([[g1.A, np.zeros((1, 2))], [np.zeros((2, 1)), g2.A]])

@@ -1,0 +1,3 @@
+"""Offline analysis: no FMU is touched here, and this is the only package that imports
+python-control. ``l1_norm``: the certified L1 norm of an LTI system and the LTI pieces of the
+L1 design condition; ``l1_check``: the condition of a parameter set or a scenario."""
