@@ -48,20 +48,45 @@ class RunError(ValueError):
 
 @dataclass
 class RunResult:
+    """The outcome of a run (``orchestrator.run`` and ``runner.run`` return it; a failed or
+    interrupted run returns one too, its status is never raised)."""
+
     status: str
+    """``completed``, ``failed`` or ``interrupted``."""
     message: str | None
+    """Why it failed or stopped (the instance, the time and its message), else None."""
     out: Path | None
+    """The run folder written, or None."""
     steps: int
+    """Base steps completed."""
     sim_time: float
+    """Simulated seconds (steps x the base step)."""
     wall_time: float
     """Wall-clock seconds of the stepping loop (start-up excluded)."""
     rtf: float
+    """Real-time factor of the stepping loop: sim_time / wall_time."""
     metrics: dict = field(default_factory=dict)
+    """What metrics.json holds (orchestrator.metrics)."""
     data: np.ndarray | None = None
+    """The recorded rows (time first, then ``columns``) when asked for (``keep_data``)."""
     columns: list = field(default_factory=list)
+    """The column names of ``data`` (``time``, ``eta[1]`` ...)."""
     signals: dict = field(default_factory=dict)
+    """Signal name (``eta``, ``tau`` ...) -> its column indices in ``data``."""
     write_error: str | None = None
     """Set when a file of the folder could not be written ("cannot write PATH: cause")."""
+
+    def signal(self, name: str) -> np.ndarray:
+        """The recorded values of one signal, shape (rows, its length); ``"time"`` gives
+        the sample times. Needs ``keep_data``."""
+        if self.data is None:
+            raise ValueError("the run kept no data: pass keep_data=True")
+        if name == "time":
+            return self.data[:, 0]
+        if name not in self.signals:
+            raise KeyError(f"signal {name!r} was not recorded; recorded: "
+                           f"{', '.join(sorted(self.signals))}")
+        return self.data[:, self.signals[name]]
 
 
 def versions() -> dict:
