@@ -304,10 +304,17 @@ def run(scenario: Scenario, *, out: Path | None = None, backend: str = "fmu",
             claim.release()
 
 
+def _absolute(source: str) -> str:
+    """A scenario's source as run.json stores it: an absolute path when it names a file (a
+    folder's record must not depend on where the command was started), else as given."""
+    return str(Path(source).resolve()) if source and Path(source).is_file() else source
+
+
 def _run(scenario, out, backend, fmu_dir, progress, figures, log, keep_data, units,
          timeout, deadline, stop, fmus, l1_design) -> RunResult:
     started = time.time()
-    meta = {"scenario": scenario.resolved, "source": scenario.source, "backend": backend,
+    meta = {"scenario": scenario.resolved, "source": _absolute(scenario.source),
+            "out": None if out is None else str(Path(out).resolve()), "backend": backend,
             "fmu_dir": str(fmu_dir.resolve()) if backend == "fmu" else None,
             "fmus": fmus,       # instance -> path and sha256 of its FMU (fmu backend)
             # only for run.json (about 18 ms: campaign samples without a folder skip them)

@@ -49,3 +49,40 @@ def test_errors_name_what_is_wrong():
                          keep_data=True, l1_design=False)
     with pytest.raises(KeyError, match="'nope' was not recorded"):
         r.signal("nope")
+
+
+def test_any_working_directory_uses_the_project_and_records_absolute_paths(tmp_path):
+    """From a folder outside the project, with relative paths: the FMU folder defaults to the
+    project's (never ./build where the command stands; UVMS_COSIM_FMU_DIR moves it), and
+    run.json records the scenario file, the run folder and the FMU folder absolutely."""
+    import os
+    import shutil
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from orchestrator.defaults import DEFAULT_FMU_DIR, PROJECT_ROOT
+    (tmp_path / "sc").mkdir()
+    shutil.copy(FILE, tmp_path / "sc" / "s.toml")
+    env = {k: v for k, v in os.environ.items() if k != "UVMS_COSIM_FMU_DIR"}
+    probe = ("from orchestrator.defaults import DEFAULT_FMU_DIR as d; "
+             "from orchestrator.cli import build_parser as b; "
+             "print(d); print(b().parse_args(['run', 'x']).fmu_dir)")
+    r = subprocess.run([sys.executable, "-c", probe], cwd=tmp_path, env=env,
+                       capture_output=True, text=True, check=True)
+    assert r.stdout.split() == [str(PROJECT_ROOT / "build" / "fmus")] * 2
+    assert DEFAULT_FMU_DIR.is_absolute()
+    r = subprocess.run([sys.executable, "-c", probe], cwd=tmp_path,
+                       env={**env, "UVMS_COSIM_FMU_DIR": str(tmp_path / "f")},
+                       capture_output=True, text=True, check=True)
+    assert r.stdout.split() == [str(tmp_path / "f")] * 2
+    r = subprocess.run([sys.executable, "-m", "orchestrator.cli", "run", "sc/s.toml",
+                        "--backend", "direct", "--duration", "0.05", "--out", "r",
+                        "--no-figures", "--quiet"], cwd=tmp_path, env=env,
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    meta = json.loads((tmp_path / "r" / "run.json").read_text())
+    assert meta["source"] == str((tmp_path / "sc" / "s.toml").resolve())
+    assert meta["out"] == str((tmp_path / "r").resolve())
+    assert not (tmp_path / "build").exists()
+    assert Path(meta["source"]).is_absolute()
