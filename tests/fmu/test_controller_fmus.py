@@ -10,7 +10,7 @@ import sys
 import numpy as np
 import pytest
 
-from loop_helpers import run_loop
+from closed_loop import run_loop
 from test_fmus import run_host
 from uvms.components import ControllerFBL, ControllerL1, ControllerSMC, Reference
 from uvms.conventions import wrap_angle
@@ -53,8 +53,7 @@ def test_closed_loop_through_fmus_tracks_the_helix(fmu_dir, tmp_path, preset, ki
     more than 2 m, so that the tracking is not trivial."""
     res, arr, _ = run_host(tmp_path, loop_job(fmu_dir, preset, kind, T[preset]))
     assert res["status"] == "completed", res
-    direct = run_loop(preset, CONTROLLERS[kind], T=T[preset],
-                      plant={"eta0": start_pose(preset)})
+    direct = run_loop(preset, kind, T=T[preset], plant={"eta0": start_pose(preset)})
     np.testing.assert_allclose(arr["plant"], direct["eta"], rtol=1e-9, atol=1e-9)
     e = arr["plant"] - arr["ref"]
     e[:, 3:] = wrap_angle(e[:, 3:])

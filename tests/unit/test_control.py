@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from loop_helpers import run_loop
+from closed_loop import run_loop
 from uvms import Model
 from uvms.components import ControllerFBL, ControllerL1, ControllerSMC
 from uvms.control import l1
@@ -22,9 +22,9 @@ def test_fbl_exact_model_error_obeys_the_linear_ode():
     the zero-order hold of the 1 ms sampled command: O(Ts w) ~ 1e-3 relative; bound 2e-3 of
     |e0| per DOF. No command saturates (checked), else the ODE would not apply."""
     eta0 = np.array([0.5, -0.3, 0.2, 0.05, -0.05, 0.1, 0.1, -0.1, 0.1])
-    r = run_loop("jason_puma", ControllerFBL, T=10.0, plant={"eta0": eta0},
-                 reference={"vehicle_path": 0, "joint_path": 0, "q0": [0.0, 0.0, 0.0]},
-                 record=("tau", "tau_unsat"))
+    r = run_loop("jason_puma", "controller_fbl", T=10.0, plant={"eta0": eta0.tolist()},
+                 reference={"vehicle_path": "hold", "joint_path": "hold",
+                            "q0": [0.0, 0.0, 0.0]})
     wn = np.array([0.5] * 6 + [2.0] * 3)
     t = r["t"][:, None]
     analytic = eta0 * (1 + wn * t) * np.exp(-wn * t)
@@ -41,8 +41,8 @@ def smc_runs():
     density x1.10), boundary layer and pure sgn."""
     runs = {}
     for sw in (0, 1):
-        runs[sw] = run_loop("mares", ControllerSMC, T=20.0,
-                            plant={"mass_scale": 1.25, "rho_scale": 1.10},
+        runs[sw] = run_loop("mares", "controller_smc", T=20.0,
+                            uncertainty={"delta_M": 0.25, "delta_rho": 0.10},
                             controller={"switching": sw})
     return runs
 
@@ -168,9 +168,9 @@ def test_l1_with_zero_uncertainty_is_close_to_the_baseline():
     same baseline gains; the tracking errors differ by < 2 % of the FBL error (what remains
     is the predictor's response to the 1 ms sampling)."""
     eta0 = np.array([0.3, -0.2, 0.1, 0.05, -0.05, 0.1])
-    kw = dict(T=6.0, plant={"eta0": eta0}, reference={"vehicle_path": 0})
-    fbl = run_loop("mares", ControllerFBL, **kw)
-    l1r = run_loop("mares", ControllerL1, record=("tau", "sigma_hat"), **kw)
+    kw = dict(T=6.0, plant={"eta0": eta0.tolist()}, reference={"vehicle_path": "hold"})
+    fbl = run_loop("mares", "controller_fbl", **kw)
+    l1r = run_loop("mares", "controller_l1", **kw)
     diff = np.abs(l1r["e"] - fbl["e"]).max()
     print(f"\n[l1 vs fbl, no uncertainty] max |e_L1 - e_FBL| = {diff:.2e}")
     assert diff < 0.02 * np.abs(fbl["e"]).max()
