@@ -4,7 +4,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test bench venv clean
+.PHONY: demo test test-fast bench venv clean
 
 venv: $(STAMP)
 
@@ -19,6 +19,11 @@ demo: $(STAMP)
 
 test: $(STAMP)
 	$(PY) -m pytest
+
+# the fast subset (one to three minutes on 2 cores): the core, the scenario, CLI and analysis checks; no FMU
+# is built and no closed loop longer than a few seconds runs. `make test` runs everything.
+test-fast: $(STAMP)
+	$(PY) -m pytest -m "not system and not fmu and not slow"
 
 bench: $(STAMP)
 	$(PY) benchmarks/run.py

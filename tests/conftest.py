@@ -19,3 +19,15 @@ def fmu_dir(tmp_path_factory):
     out = tmp_path_factory.mktemp("fmus")
     build(out=out, log=lambda *a: None)
     return out
+
+
+#: the folder a test lives in gives its marker: ``-m "not system and not fmu"`` is the fast
+#: subset (the core's math and the scenario, CLI and analysis checks: no FMU is built)
+FOLDER_MARKERS = {"system": "system", "fmu": "fmu"}
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        folder = pathlib.Path(str(item.path)).parent.name
+        if folder in FOLDER_MARKERS:
+            item.add_marker(FOLDER_MARKERS[folder])

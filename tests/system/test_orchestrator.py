@@ -253,18 +253,6 @@ def test_interrupted_run_keeps_what_it_computed(sig, backend, fmu_dir, tmp_path)
     assert "interrupted" in stdout
 
 
-def test_help_reads_like_a_manual():
-    r = cli("--help")
-    assert r.returncode == 0
-    for word in ("run", "build", "export-ssp"):
-        assert word in r.stdout
-    r = cli("run", "--help")
-    assert r.returncode == 0
-    for word in ("--backend", "--algorithm", "--duration", "--force", "Exit codes",
-                 "interrupted"):
-        assert word in r.stdout
-
-
 def test_progress_bar_reports_time_rtf_and_eta(capsys):
     from orchestrator.runner import Progress
     p = Progress(1000, 1e-3, enabled=True)

@@ -10,12 +10,52 @@ def _run(*args):
                           capture_output=True, text=True, timeout=120)
 
 
-def test_help_lists_the_commands():
+def _subcommands():
+    from orchestrator.cli import build_parser
+    parser = build_parser()
+    sub = next(a for a in parser._actions if a.__class__.__name__ == "_SubParsersAction")
+    return parser, sub.choices
+
+
+def test_help_lists_every_command_and_every_option():
+    """``uvms-cosim --help`` names every subcommand the parser has, with its one-line help;
+    each ``uvms-cosim CMD --help`` exits 0 and shows every option that command accepts (the
+    parser's own list, so an option added without help text or a command left out of the
+    overview fails here)."""
+    parser, commands = _subcommands()
     r = _run("--help")
     assert r.returncode == 0
-    assert "build" in r.stdout and "demo" in r.stdout
-    r = _run("build", "--help")
-    assert r.returncode == 0 and "--preset" in r.stdout and "validate" in r.stdout
+    listed = {line.split()[0] for line in r.stdout.splitlines()
+              if line.startswith("    ") and line.split()}
+    assert set(commands) <= listed, set(commands) - listed
+    for name, sub in commands.items():
+        r = _run(name, "--help")
+        assert r.returncode == 0, name
+        for action in sub._actions:
+            for flag in action.option_strings:
+                assert flag in r.stdout, (name, flag)
+            if action.option_strings and action.help is None:
+                raise AssertionError(f"{name} {action.option_strings[0]} has no help text")
+
+
+def test_choices_and_defaults_come_from_the_one_place():
+    """The backends, the presets and the FMU folder every command offers are the ones in
+    orchestrator.defaults (written once): a command that types its own list fails here."""
+    from orchestrator.defaults import BACKENDS, DEFAULT_FMU_DIR, PRESET_NAMES
+    _, commands = _subcommands()
+    seen = set()
+    for name, sub in commands.items():
+        for action in sub._actions:
+            if "--backend" in action.option_strings:
+                assert tuple(action.choices) == BACKENDS and action.default == BACKENDS[0]
+                seen.add("backend")
+            if "--fmu-dir" in action.option_strings:
+                assert action.default == DEFAULT_FMU_DIR and DEFAULT_FMU_DIR.is_absolute()
+                seen.add("fmu-dir")
+            if name == "build" and "--preset" in action.option_strings:
+                assert tuple(action.choices) == (*PRESET_NAMES, "all")
+                seen.add("preset")
+    assert seen == {"backend", "fmu-dir", "preset"}
 
 
 def test_bad_arguments_exit_2_without_traceback():
