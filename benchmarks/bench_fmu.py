@@ -43,7 +43,7 @@ import gc
 slave = [o for o in gc.get_objects() if any(c.__name__ == "ComponentSlave" for c in type(o).__mro__)]
 assert len(slave) == 1, len(slave)
 slave = slave[0]
-vr_in, vr_out, tau_l = list(tin._vr), list(out._vr), tau.tolist()
+vr_in, vr_out, tau_l = list(tin.refs), list(out.refs), tau.tolist()
 def run_slave(k0):
     for k in range(k0, k0 + steps):
         slave.set_real(vr_in, tau_l)

@@ -4,9 +4,12 @@
   keeps a single C global: a second registration redirects every instance's messages, and
   a garbage-collected one crashes the host). Messages are kept per instance name.
 * ``Instance`` wraps one FMU instance: named vector signals, preallocated value-reference
-  and value buffers (``Port``), raw ``fmi2SetReal``/``fmi2GetReal``/``fmi2DoStep`` calls
-  (fmpy's own wrappers add a Python call and a status check per call), and
-  ``FMUError`` carrying the instance, the time, the status and the FMU's logged messages.
+  and value buffers (``Port``: ``port(*signals)``, then ``set_port``/``get_port``, or the
+  bound ``writer(port)``/``reader(port)``/``stepper()`` of a hot loop), raw
+  ``fmi2SetReal``/``fmi2GetReal``/``fmi2DoStep`` calls (fmpy's own wrappers add a Python
+  call and a status check per call), and ``FMUError`` carrying the instance, the time,
+  the status and the FMU's logged messages. Nothing outside this module touches an
+  instance's private parts (tests/unit/test_layers.py checks).
 * After ``fmi2Error`` or ``fmi2Fatal`` an instance is never called again except to be
   freed (spec/FMI.md: a second call after fatal crashed hosts).
 * No file is extracted before ``fmu_file.check_fmu`` has read it: a corrupt or foreign
@@ -58,7 +61,8 @@ _LEGACY_AGE = 24 * 3600.0
 _SWEPT = False
 
 
-def _host() -> str:
+def host_name() -> str:
+    """This host's name as it appears in extraction folder names."""
     import socket
     return socket.gethostname().replace(os.sep, "_").replace("-", "_") or "host"
 
@@ -70,7 +74,7 @@ def remove_stale_extractions(tmp: str | None = None) -> list[str]:
     program) is kept, and so is every other host's."""
     import time
     tmp = tmp or tempfile.gettempdir()
-    host = _host()
+    host = host_name()
     removed = []
     try:
         entries = list(os.scandir(tmp))
@@ -108,7 +112,7 @@ def extracted(path: str) -> str:
         if not _SWEPT:
             _SWEPT = True
             remove_stale_extractions()
-        d = tempfile.mkdtemp(prefix=f"{_PREFIX}{_host()}-{os.getpid()}-")
+        d = tempfile.mkdtemp(prefix=f"{_PREFIX}{host_name()}-{os.getpid()}-")
         try:
             _EXTRACTED[key] = extract(key, unzipdir=d)
         except BaseException:
@@ -189,6 +193,7 @@ class Port:
 
     def __init__(self, vrs: list[int]):
         self.n = len(vrs)
+        self.refs = tuple(vrs)
         self._vr = (fmi2ValueReference * self.n)(*vrs)
         self._buf = (fmi2Real * self.n)()
         self.values = np.ctypeslib.as_array(self._buf) if self.n else np.zeros(0)
@@ -259,12 +264,17 @@ class Instance:
     def initialize(self, start_time: float = 0.0, parameters: dict | None = None,
                    stop_time: float | None = None, before_exit=None) -> None:
         """setupExperiment, enterInitializationMode, set parameters (and inputs: any
-        variable by name), call ``before_exit()`` if given, exitInitializationMode.
+        variable by name), call ``before_exit()`` if given, exitInitializationMode."""
+        self.enter_initialization(start_time, stop_time)
+        for name, value in (parameters or {}).items():
+            self.set(name, value)
+        if before_exit is not None:
+            before_exit()
+        self.exit_initialization()
 
-        A value the slave rejects when leaving initialisation mode is fmi2Error from the
-        project's runtime; pythonfmu's prebuilt layer ignores that status, so there it only
-        shows as a logged error: either way it is raised here as FMUError rather than left
-        to the first doStep."""
+    def enter_initialization(self, start_time: float = 0.0,
+                             stop_time: float | None = None) -> None:
+        """fmi2SetupExperiment and fmi2EnterInitializationMode (then set values by name)."""
         s = self._slave.dll           # the raw calls: statuses are checked here
         self._alive("initialize")
         self.time = start_time
@@ -272,15 +282,18 @@ class Instance:
                                           1 if stop_time is not None else 0,
                                           stop_time or 0.0), "fmi2SetupExperiment")
         self._check(s.fmi2EnterInitializationMode(self._c), "fmi2EnterInitializationMode")
-        for name, value in (parameters or {}).items():
-            self.set(name, value)
-        if before_exit is not None:
-            before_exit()
-        self._check(s.fmi2ExitInitializationMode(self._c), "fmi2ExitInitializationMode")
+
+    def exit_initialization(self) -> None:
+        """fmi2ExitInitializationMode. A value the slave rejects when leaving
+        initialisation mode is fmi2Error from the project's runtime; pythonfmu's prebuilt
+        layer ignores that status, so there it only shows as a logged error: either way it
+        is raised here as FMUError rather than left to the first doStep."""
+        self._check(self._slave.dll.fmi2ExitInitializationMode(self._c),
+                    "fmi2ExitInitializationMode")
         errors = [m for st, _, m in MESSAGES.get(self.name, []) if st >= ERROR]
         if errors:
             self.dead = True
-            raise FMUError(self.name, "fmi2ExitInitializationMode", ERROR, start_time, errors)
+            raise FMUError(self.name, "fmi2ExitInitializationMode", ERROR, self.time, errors)
 
     def set(self, name: str, value) -> None:
         """Set a scalar or a whole vector signal/parameter by name (Real or Integer)."""
@@ -310,12 +323,51 @@ class Instance:
         return self.get_port(p).copy()
 
     def set_port(self, p: Port) -> None:
-        self._check(self._set_real(self._c, p._vr, p.n, p._buf), "fmi2SetReal")
+        """Send ``p.values`` (fmi2SetReal)."""
+        status = self._set_real(self._c, p._vr, p.n, p._buf)
+        if status > WARNING:
+            self._check(status, "fmi2SetReal")
 
     def get_port(self, p: Port) -> np.ndarray:
         """Read into ``p.values`` (a view, overwritten by the next read) and return it."""
-        self._check(self._get_real(self._c, p._vr, p.n, p._buf), "fmi2GetReal")
+        status = self._get_real(self._c, p._vr, p.n, p._buf)
+        if status > WARNING:
+            self._check(status, "fmi2GetReal")
         return p.values
+
+    # ---- the per-step calls, bound once (a co-simulation master's hot loop) -------------
+    def writer(self, p: Port):
+        """``write()``: ``set_port(p)`` with the call and its arguments bound once."""
+        f, c, vr, n, buf, check = self._set_real, self._c, p._vr, p.n, p._buf, self._check
+
+        def write() -> None:
+            status = f(c, vr, n, buf)
+            if status > WARNING:
+                check(status, "fmi2SetReal")
+        return write
+
+    def reader(self, p: Port):
+        """``read() -> p.values``: ``get_port(p)`` with the call and its arguments bound."""
+        f, c, vr, n, buf, check = self._get_real, self._c, p._vr, p.n, p._buf, self._check
+        values = p.values
+
+        def read() -> np.ndarray:
+            status = f(c, vr, n, buf)
+            if status > WARNING:
+                check(status, "fmi2GetReal")
+            return values
+        return read
+
+    def stepper(self):
+        """``step(t, h)``: ``do_step`` with the call bound once."""
+        f, c, check, inst = self._do_step, self._c, self._check, self
+
+        def step(t: float, h: float) -> None:
+            inst.time = t
+            status = f(c, t, h, 1)
+            if status > WARNING:
+                check(status, "fmi2DoStep")
+        return step
 
     def reset(self) -> None:
         """fmi2Reset: back to the state after instantiation (parameters at their defaults).
@@ -326,8 +378,11 @@ class Instance:
         self._check(self._slave.dll.fmi2Reset(self._c), "fmi2Reset")
 
     def do_step(self, t: float, h: float) -> None:
+        """fmi2DoStep from t over h (a whole step, no rollback)."""
         self.time = t
-        self._check(self._do_step(self._c, t, h, 1), "fmi2DoStep")
+        status = self._do_step(self._c, t, h, 1)
+        if status > WARNING:
+            self._check(status, "fmi2DoStep")
 
     # ---- state -------------------------------------------------------------------------
     def _state_call(self, call: str, fn, *args):

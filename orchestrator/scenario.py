@@ -45,7 +45,7 @@ samples (``sample_rate``, ``hold_time``) per step.
     ``figures`` (bool, default true).
 ``[[connections]]``
     ``from = "controller.tau"``, ``to = "plant.tau"``: replaces the automatic wiring of that
-    destination input (by signal name, uvms.signals.CONNECTIONS). Both ends must have the
+    destination input (by signal name, orchestrator.wiring.CONNECTIONS). Both ends must have the
     same size and the same unit element by element (uvms.signals: metres never feed an m/s
     input); an instance feeding itself (an algebraic loop) needs ``self = true`` in that
     entry. A constant given to an input in its instance's section (``[plant] tau_ext =
@@ -76,6 +76,7 @@ from uvms.presets import PRESETS
 # the shared checks, re-exported: grid and campaign readers use them as scenario.<name>
 from .inputs import (MAX_NAME, ScenarioError, check_name, check_number,  # noqa: F401
                      read_text, show_key)
+from .wiring import wire
 
 INSTANCE_NAMES = ("controller", "plant", "reference", "disturbance")
 LAWS = {"fbl": "controller_fbl", "smc": "controller_smc", "l1": "controller_l1"}
@@ -501,7 +502,6 @@ def from_dict(data: dict, *, name: str = "scenario", source: str = "") -> Scenar
         algorithm=algorithm, seed=seed, settling_time=settling, instances=tuple(instances),
         connections=tuple(connections), order=tuple(order), output_interval=interval,
         figures=figures, source=source)
-    from .system import wire               # checks the connections now
     try:
         wire(scenario)
     except ValueError as exc:

@@ -1,9 +1,8 @@
 """A system: component instances, their parameters and rates, and the connections between
 them, plus the two backends that run it.
 
-Connections are wired by signal name from the one table ``uvms.signals.CONNECTIONS``
-(source output -> destination input); a scenario can replace the wiring of any input.
-Inputs left unconnected keep a constant value (the scenario's, or zero).
+Connections come from ``orchestrator.wiring`` (``wire``: links by signal name, a
+scenario's overrides; ``signature``: a component kind's inputs and outputs).
 
 Backends share one interface (``Unit``), so the master (``orchestrator.master``) does not
 know which one it drives:
@@ -19,104 +18,14 @@ input buffer into the instance, ``read_outputs()`` refreshes its output buffer (
 
 from __future__ import annotations
 
-import functools
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from uvms.components import COMPONENTS
-from uvms.signals import CONNECTIONS, SIGNALS
 
 from .scenario import Scenario
-
-#: inputs that may stay unconnected (held at the scenario's constant, default zero)
-OPTIONAL_INPUTS = {"current", "tau_ext"}
-
-
-@dataclass(frozen=True)
-class Link:
-    src: str
-    output: str
-    dst: str
-    input: str
-
-
-@functools.lru_cache(maxsize=None)
-def signature(kind: str, preset: str) -> tuple[dict, dict]:
-    """(inputs, outputs) of a component kind: name -> number of values, in block order."""
-    c = COMPONENTS[kind](preset)
-    return ({n: a.size for n, a in c.inputs.items()},
-            {n: a.size for n, a in c.outputs.items()})
-
-
-def wire(scenario: Scenario) -> tuple[Link, ...]:
-    """The connections of a scenario: its overrides, then the rest by signal name.
-
-    Raises ValueError for a connection between unknown signals, of different sizes or of
-    different units (element by element), from an instance to itself without ``self =
-    true``, an input wired twice, an ambiguous source, or a required input left
-    unconnected.
-    """
-    sig = {i.name: signature(i.kind, scenario.preset) for i in scenario.instances}
-    links: dict[tuple[str, str], Link] = {}
-    for k, (src, out, dst, inp, loop) in enumerate(scenario.connections):
-        where = f"scenario key connections[{k + 1}]"
-        if out not in sig[src][1]:
-            raise ValueError(f"{where}.from = '{src}.{out}': {src} has no output {out!r}; "
-                             f"its outputs: {', '.join(sig[src][1])}")
-        if inp not in sig[dst][0]:
-            raise ValueError(f"{where}.to = '{dst}.{inp}': {dst} has no input {inp!r}; "
-                             f"its inputs: {', '.join(sig[dst][0]) or 'none'}")
-        if src == dst and not loop:
-            raise ValueError(f"{where}: from = '{src}.{out}', to = '{dst}.{inp}' connects "
-                             f"{src} to itself (an algebraic loop, bypassing the rest of the "
-                             "system); set self = true in this [[connections]] entry if that "
-                             "is intended")
-        if sig[src][1][out] != sig[dst][0][inp]:
-            raise ValueError(f"{where}: {src}.{out} has {sig[src][1][out]} values, "
-                             f"{dst}.{inp} {sig[dst][0][inp]}")
-        _check_units(where, src, out, dst, inp, sig[src][1][out])
-        if (dst, inp) in links:
-            raise ValueError(f"{where}.to = '{dst}.{inp}': that input is already connected")
-        links[(dst, inp)] = Link(src, out, dst, inp)
-    for inst in scenario.instances:
-        for inp in sig[inst.name][0]:
-            if (inst.name, inp) in links or inp in inst.inputs:
-                continue
-            sources = [(other.name, out) for other in scenario.instances
-                       if other.name != inst.name
-                       for out, dst_sig in CONNECTIONS if dst_sig == inp
-                       and out in sig[other.name][1]]
-            if len(sources) > 1:
-                raise ValueError(f"input {inst.name}.{inp} could come from "
-                                 + " or ".join(f"{a}.{b}" for a, b in sources)
-                                 + "; choose one with [[connections]]")
-            if sources:
-                links[(inst.name, inp)] = Link(sources[0][0], sources[0][1], inst.name, inp)
-            elif inp not in OPTIONAL_INPUTS:
-                raise ValueError(f"input {inst.name}.{inp} is not connected and has no "
-                                 "source; connect it with [[connections]]")
-    for inst in scenario.instances:
-        for inp in inst.inputs:
-            if (inst.name, inp) in links:
-                raise ValueError(f"scenario key {inst.name}.{inp} gives a constant value to "
-                                 f"an input that is connected to "
-                                 f"{links[(inst.name, inp)].src}."
-                                 f"{links[(inst.name, inp)].output}")
-    return tuple(links.values())
-
-
-def _check_units(where: str, src: str, out: str, dst: str, inp: str, n: int) -> None:
-    """Source and destination signals carry the same unit element by element
-    (uvms.signals.Signal.element_unit), else ValueError naming the first mismatch."""
-    a, b = SIGNALS[out], SIGNALS[inp]
-    for i in range(n):
-        ua, ub = a.element_unit(i), b.element_unit(i)
-        if ua != ub:
-            raise ValueError(f"{where}: from = '{src}.{out}' to '{dst}.{inp}': {out}[{i + 1}] "
-                             f"is in {ua}, {inp}[{i + 1}] in {ub}; only signals of the same "
-                             f"units connect ({out}: {a.unit}, {inp}: {b.unit})")
+from .wiring import Link, signature, wire  # noqa: F401  (system.wire etc.: the callers' names)
 
 
 class StepError(RuntimeError):
@@ -245,7 +154,8 @@ def _as_slice(idx: np.ndarray):
 
 
 class FMUUnit(Unit):
-    """A built FMU through orchestrator.fmi (raw fmi2SetReal/GetReal/DoStep calls)."""
+    """A built FMU through orchestrator.fmi (its bound fmi2SetReal/GetReal/DoStep calls:
+    one C call and one status test per call, every check in fmi)."""
 
     def __init__(self, name: str, fmu_path: str | Path, input_names, output_names):
         from .fmi import FMUError, Instance
@@ -257,18 +167,22 @@ class FMUUnit(Unit):
         except FMUError as exc:
             raise StepError(name, None, str(exc)) from None
         inst = self.instance
-        self._in_port = inst.port(*self.input_names) if self.input_names else None
-        self._out_port = inst.port(*self.output_names)
-        self.inputs = self._in_port.values if self._in_port else np.zeros(0)
-        self.outputs = self._out_port.values
+        in_port = inst.port(*self.input_names) if self.input_names else None
+        out_port = inst.port(*self.output_names)
+        self.inputs = in_port.values if in_port else np.zeros(0)
+        self.outputs = out_port.values
+        self._write = inst.writer(in_port) if in_port else (lambda: None)
+        self._read = inst.reader(out_port)
+        self._step = inst.stepper()
         sizes = {n: len(inst.names(n)) for n in self.input_names + self.output_names}
         self.in_slices = _layout(self.input_names, sizes)
         self.out_slices = _layout(self.output_names, sizes)
 
     def _error(self, exc) -> StepError:
-        from .fmi import STATUS_NAMES, WARNING
+        from .fmi import MESSAGES, STATUS_NAMES, WARNING
         # the messages logged with a non-ok status (the informational ones are left out)
-        logged = [m for st, _, m in _messages(self.name) if st > WARNING] or exc.messages
+        logged = [m for st, _, m in MESSAGES.get(self.name, []) if st > WARNING] \
+            or exc.messages
         msg = "; ".join(logged) if logged else "no message logged"
         return StepError(self.name, exc.time, f"{exc.call} returned "
                          f"{STATUS_NAMES.get(exc.status, exc.status)}: {msg}",
@@ -282,34 +196,23 @@ class FMUUnit(Unit):
         except self._FMUError as exc:
             raise self._error(exc) from None
 
-    def _fail(self, status: int, call: str):
-        """Raise the StepError of a discard/error/fatal status (the instance is marked)."""
+    def write_inputs(self):
         try:
-            self.instance._check(status, call)
+            self._write()
         except self._FMUError as exc:
             raise self._error(exc) from None
 
-    def write_inputs(self):
-        p = self._in_port
-        inst = self.instance
-        status = inst._set_real(inst._c, p._vr, p.n, p._buf)
-        if status > 1:
-            self._fail(status, "fmi2SetReal")
-
     def read_outputs(self):
-        p = self._out_port
-        inst = self.instance
-        status = inst._get_real(inst._c, p._vr, p.n, p._buf)
-        if status > 1:
-            self._fail(status, "fmi2GetReal")
-        return self.outputs
+        try:
+            return self._read()
+        except self._FMUError as exc:
+            raise self._error(exc) from None
 
     def do_step(self, t, h):
-        inst = self.instance
-        inst.time = t
-        status = inst._do_step(inst._c, t, h, 1)
-        if status > 1:
-            self._fail(status, "fmi2DoStep")
+        try:
+            self._step(t, h)
+        except self._FMUError as exc:
+            raise self._error(exc) from None
 
     def reset(self) -> bool:
         if self.instance.dead:
@@ -325,11 +228,6 @@ class FMUUnit(Unit):
 
     def messages(self):
         return self.instance.messages()
-
-
-def _messages(name):
-    from .fmi import MESSAGES
-    return MESSAGES.get(name, [])
 
 
 def fmu_path(fmu_dir: str | Path, preset: str, kind: str) -> Path:

@@ -1,8 +1,8 @@
 """THE signal table: every vector signal exchanged between components, declared once.
 
 FMU slaves register ``name[1]..name[n]`` from it (with per-element units and
-descriptions); the orchestrator wires connections from it. Sizes are ``"N"`` (the preset's
-number of DOF), or a fixed integer.
+descriptions); the orchestrator wires connections over it (orchestrator.wiring). Sizes
+are ``"N"`` (the preset's number of DOF), or a fixed integer.
 
 Unit families give the unit of each element: a generalised vector of N = 6 + n entries has
 3 linear entries, 3 angular entries and n joint (angular) entries.
@@ -107,9 +107,3 @@ SIGNALS = {s.name: s for s in [
     Signal("sigma_hat", "N", "acceleration", "L1 estimate sigma of the matched uncertainty"),
     Signal("x_tilde_norm", 1, "1", "L1 prediction error ||x_hat - x||_inf (mixed units)"),
 ]}
-
-#: Default connections (source output -> destination input), wired by name.
-CONNECTIONS = [
-    ("eta", "eta"), ("eta_dot", "eta_dot"), ("eta_d", "eta_d"), ("eta_d_dot", "eta_d_dot"),
-    ("eta_d_ddot", "eta_d_ddot"), ("tau", "tau"), ("d", "tau_ext"),
-]

@@ -32,10 +32,7 @@ def main(job_file, out_json, out_npz):
             insts[name] = Instance(path, name)
         for name, inst in insts.items():   # like libcosim: all enter initialisation mode
             params = {k: np.asarray(v) for k, v in job.get("params", {}).get(name, {}).items()}
-            inst._check(inst._slave.dll.fmi2SetupExperiment(inst._c, 0, 0.0, t0, 0, 0.0),
-                        "fmi2SetupExperiment")
-            inst._check(inst._slave.dll.fmi2EnterInitializationMode(inst._c),
-                        "fmi2EnterInitializationMode")
+            inst.enter_initialization(t0)
             for k, v in params.items():
                 inst.set(k, v)
         ports = {n: insts[n].port(*sigs) for n, sigs in job["record"].items()}
@@ -64,8 +61,7 @@ def main(job_file, out_json, out_npz):
         for _ in insts:                      # propagate initial outputs, then leave
             transfer()
         for inst in insts.values():
-            inst._check(inst._slave.dll.fmi2ExitInitializationMode(inst._c),
-                        "fmi2ExitInitializationMode")
+            inst.exit_initialization()
         transfer()
         gauss_seidel = job.get("algorithm", "jacobi") == "gauss-seidel"
         order = job.get("order", list(insts))

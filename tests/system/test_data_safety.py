@@ -277,7 +277,7 @@ def test_stale_extraction_folders_of_dead_processes_are_removed(tmp_path, fmu_di
                           capture_output=True, text=True).stdout.strip()
     sleeper = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
     try:
-        host = fmi._host()
+        host = fmi.host_name()
         names = (f"uvms-fmu-{host}-{dead}-abc", f"uvms-fmu-{host}-{sleeper.pid}-def",
                  f"uvms-fmu-otherhost-{dead}-ghi", "unrelated")
         for name in names:

@@ -1,0 +1,172 @@
+"""The layering, read from the source with ``ast`` (nothing is imported):
+
+(a) no import cycle among the ``orchestrator.*`` modules (module-level imports: what runs
+    when a module is imported; an import inside a function is a deliberate late binding);
+(b) nothing outside orchestrator/fmi.py uses a private (``_underscore``) name that fmi
+    defines (its module's or its objects'): the FMI host layer owns every status check and buffer;
+(c) the core (uvms/) imports no fmpy, pythonfmu or python-control.
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _modules(package: str) -> dict[str, Path]:
+    out = {}
+    for path in sorted((ROOT / package).rglob("*.py")):
+        parts = path.relative_to(ROOT).with_suffix("").parts
+        name = ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+        out[name] = path
+    return out
+
+
+def _tree(path: Path) -> ast.Module:
+    return ast.parse(path.read_text(encoding="utf-8"), filename=str(path))
+
+
+def _resolve(module: str, node: ast.ImportFrom, is_package: bool) -> str:
+    if not node.level:
+        return node.module or ""
+    base = module.split(".")
+    base = base if is_package else base[:-1]
+    base = base[:len(base) - (node.level - 1)]
+    return ".".join(base + ([node.module] if node.module else []))
+
+
+def module_imports(module: str, path: Path, known: set[str], *, top_level: bool) -> set[str]:
+    """The modules of ``known`` that ``module`` imports (``top_level``: only the
+    statements run at import time, i.e. not inside a function)."""
+    tree = _tree(path)
+    nodes = (_top_level_nodes(tree) if top_level else ast.walk(tree))
+    out = set()
+    for node in nodes:
+        if isinstance(node, ast.Import):
+            names = [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            base = _resolve(module, node, path.name == "__init__.py")
+            names = [base] + [f"{base}.{a.name}" for a in node.names]
+        else:
+            continue
+        out |= {n for n in names if n in known and n != module}
+    return out
+
+
+def _top_level_nodes(tree: ast.Module):
+    """Statements outside any function (class bodies, if/try blocks included)."""
+    stack = list(tree.body)
+    while stack:
+        node = stack.pop()
+        if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.Lambda)):
+            continue
+        yield node
+        stack.extend(ast.iter_child_nodes(node))
+
+
+def find_cycle(graph: dict[str, set[str]]) -> list[str] | None:
+    """One import cycle of ``graph`` (module -> imported modules), or None."""
+    state: dict[str, int] = {}
+    path: list[str] = []
+
+    def visit(n):
+        state[n] = 1
+        path.append(n)
+        for m in sorted(graph.get(n, ())):
+            if state.get(m) == 1:
+                return path[path.index(m):] + [m]
+            if m not in state:
+                found = visit(m)
+                if found:
+                    return found
+        state[n] = 2
+        path.pop()
+        return None
+
+    for n in sorted(graph):
+        if n not in state:
+            found = visit(n)
+            if found:
+                return found
+    return None
+
+
+def test_no_import_cycle_in_the_orchestrator():
+    mods = _modules("orchestrator")
+    graph = {m: module_imports(m, p, set(mods), top_level=True) for m, p in mods.items()}
+    cycle = find_cycle(graph)
+    assert cycle is None, "import cycle: " + " -> ".join(cycle)
+
+
+def test_the_cycle_finder_finds_one():
+    assert find_cycle({"a": {"b"}, "b": {"c"}, "c": {"a"}}) == ["a", "b", "c", "a"]
+    assert find_cycle({"a": {"b"}, "b": set()}) is None
+
+
+def fmi_private_names() -> set[str]:
+    """The private names fmi.py defines: module-level ones and every ``self._x`` its
+    classes set or define."""
+    tree = _tree(ROOT / "orchestrator" / "fmi.py")
+    names = set()
+    for node in ast.walk(tree):
+        if isinstance(node, (ast.FunctionDef, ast.ClassDef)):
+            names.add(node.name)
+        elif isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name) \
+                and node.value.id == "self":
+            names.add(node.attr)
+        elif isinstance(node, ast.Name) and isinstance(node.ctx, ast.Store):
+            names.add(node.id)
+    return {n for n in names if n.startswith("_") and not n.startswith("__")}
+
+
+def private_fmi_uses(path: Path, private: set[str]) -> list[str]:
+    """Uses of fmi's private names in a module: ``x._name`` (x not ``self``: a module's
+    own private parts are its business) and ``from ...fmi import _name``."""
+    out = []
+    for node in ast.walk(_tree(path)):
+        if isinstance(node, ast.Attribute) and node.attr in private and not (
+                isinstance(node.value, ast.Name) and node.value.id == "self"):
+            out.append(f"{path.name}:{node.lineno}: .{node.attr}")
+        elif isinstance(node, ast.ImportFrom) and (node.module or "").endswith("fmi"):
+            out += [f"{path.name}:{node.lineno}: import {a.name}" for a in node.names
+                    if a.name.startswith("_")]
+    return out
+
+
+def test_nothing_outside_fmi_touches_its_private_parts():
+    private = fmi_private_names()
+    assert {"_check", "_set_real", "_c", "_vr", "_buf", "_slave"} <= private
+    files = {**_modules("orchestrator"), **_modules("tests"), **_modules("benchmarks")}
+    found = []
+    for module, path in files.items():
+        if module != "orchestrator.fmi":
+            found += private_fmi_uses(path, private)
+    assert not found, "private fmi names used outside orchestrator/fmi.py:\n" + "\n".join(found)
+
+
+def test_the_private_use_check_can_fail(tmp_path):
+    bad = tmp_path / "bad.py"
+    bad.write_text("from orchestrator.fmi import _hot_calls\n"
+                   "def f(i):\n    self._c = 1\n    return i._set_real(i._c)\n")
+    assert [u.split(": ")[1] for u in private_fmi_uses(bad, fmi_private_names())] == \
+        ["import _hot_calls", "._set_real", "._c"]
+
+
+@pytest.mark.parametrize("banned", ["fmpy", "pythonfmu", "control"])
+def test_core_imports_no_fmi_or_python_control(banned):
+    mods = _modules("uvms")
+    found = []
+    for module, path in mods.items():
+        for node in ast.walk(_tree(path)):
+            if isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom) and not node.level:
+                names = [node.module or ""]
+            else:
+                continue
+            found += [f"{module}: {n}" for n in names if n.split(".")[0] == banned]
+    assert not found, f"the core imports {banned}: {found}"
