@@ -353,8 +353,8 @@ def _scenario_L(scenario, samples: int, seed: int):
     from uvms.model import Model
     params = scenario_l1_params(scenario)
     pp = scenario.instance("plant").parameters
-    plant = Model.from_preset(scenario.preset, rho=pp["rho"], g=pp.get("g", 9.81),
-                              mass_scale=pp["mass_scale"], rho_scale=pp["rho_scale"],
+    plant = Model.from_preset(scenario.preset, rho=pp["rho_true"], g=pp.get("g", 9.81),
+                              mass_scale=pp["mass_scale_true"],
                               drag_scale=pp.get("drag_scale", 1.0))
     current = scenario.instance("plant").inputs.get("current")
     if current is not None:

@@ -4,8 +4,9 @@ Everything is checked before anything runs. A problem raises ``ScenarioError`` (
 ``ValueError``) whose message names the key path (``controller.Kp``), the value and what is
 allowed; the CLI prints it and exits with code 2.
 
-Schema (the README has the full table; every component parameter is documented by
-``uvms-cosim run --list-parameters``):
+Schema (docs/scenarios.md has it all, generated from this docstring and the parameter
+table by ``python -m orchestrator.scenario_docs``; every component parameter, its unit,
+default and allowed values: ``uvms-cosim parameters [KIND] [--preset P]``):
 
 Top level
     ``name`` (str, default: the file name; a plain file name, the default run folder
@@ -20,20 +21,24 @@ Top level
 ``[controller]``
     ``type`` (``"fbl"`` | ``"smc"`` | ``"l1"``, required) and the controller's parameters
     (gains ``Kp``, ``Kd``, ..., ``Ts``, ``tau_max``, and for L1 ``law`` = ``"pwc"`` |
-    ``"projection"``; see uvms.components), except ``rho`` and ``mass_scale``, which come
-    from [nominal]. ``Ts`` defaults to the controller's communication step.
+    ``"projection"``), except ``rho_nominal`` and ``mass_scale_nominal``, which come from
+    [nominal]. ``Ts`` defaults to the controller's communication step (step x rate).
 ``[nominal]``
-    The controller's model: ``rho`` (kg/m3, default 1025), ``mass_scale`` (default 1).
+    The controller's model: ``rho`` (kg/m3, default 1025), ``mass_scale`` (default 1):
+    its ``rho_nominal`` and ``mass_scale_nominal``.
 ``[uncertainty]``
     True vs nominal (CONTROL.md §5): ``delta_rho`` (rho_true = (1 + delta_rho) rho_hat),
     ``delta_M`` (M_true = (1 + delta_M) M_hat, rigid and added mass); both > -1, default 0.
+    The plant holds the true values: ``rho_true = (1 + delta_rho) rho``, ``mass_scale_true
+    = (1 + delta_M) mass_scale`` (of [nominal]).
 ``[plant]``
-    Plant parameters except the ones derived from [nominal]/[uncertainty] (``eta0``,
+    Plant parameters except the true ones derived from [nominal]/[uncertainty] (``eta0``,
     ``zeta0``, ``g``, ``drag_scale``, ``h_max``) and ``current`` (NED current, m/s, 3 values,
     held constant: the plant's unconnected input).
 ``[reference]``, ``[disturbance]``
-    Their component parameters. Enumerations may be given by name: ``vehicle_path =
-    "helix"``, ``mode = "filtered"``, ``law = "projection"``.
+    Their component parameters. Enumerations are given by name (or code): ``vehicle_path =
+    "helix"``, ``mode = "filtered"``, ``law = "projection"``; another spelling is an error
+    naming the allowed ones.
 Every component section may also hold ``rate`` (int >= 1): the instance steps every
 ``rate`` base steps (multi-rate), default 1. Each instance's communication step (``step``
 x ``rate``) is checked by its component (``check_step``): a controller's ``Ts`` a whole
@@ -81,16 +86,18 @@ from .wiring import wire
 INSTANCE_NAMES = ("controller", "plant", "reference", "disturbance")
 LAWS = {"fbl": "controller_fbl", "smc": "controller_smc", "l1": "controller_l1"}
 ALGORITHMS = ("gauss-seidel", "jacobi")
-#: enumerations that may be given by name: (section, key) -> {name: value}
-ENUMS = {
-    ("reference", "vehicle_path"): {"hold": 0, "helix": 1, "semicircle": 2},
-    ("reference", "joint_path"): {"hold": 0, "raised_cosine": 1},
-    ("disturbance", "mode"): {"off": 0, "filtered": 1, "held": 2, "constant": 3},
-    ("controller", "law"): {"pwc": 0, "projection": 1},   # the L1 adaptation law
-    ("controller", "switching"): {"boundary_layer": 0, "sign": 1},
-}
-#: parameters set from [nominal] and [uncertainty], not directly
-DERIVED = {"plant": ("rho", "mass_scale", "rho_scale"), "controller": ("rho", "mass_scale")}
+#: any preset: the parameter names, sizes and vocabularies do not depend on it
+PRESET_FOR_TABLES = "mares"
+#: parameters set from [nominal] and [uncertainty], not directly: the plant holds the true
+#: values, the controller the nominal ones (spec/CONTROL.md §5)
+DERIVED = {"plant": ("rho_true", "mass_scale_true"),
+           "controller": ("rho_nominal", "mass_scale_nominal")}
+#: their names before they said which (true or nominal): refused with the same message
+OLD_DERIVED = ("rho", "mass_scale", "rho_scale")
+#: [nominal] key -> the controller parameter whose default it takes
+NOMINAL = {"rho": "rho_nominal", "mass_scale": "mass_scale_nominal"}
+
+
 TOP_KEYS = {"name", "description", "preset", "duration", "step", "algorithm", "seed",
             "settling_time", "order", "controller", "nominal", "uncertainty", "plant",
             "reference", "disturbance", "outputs", "connections"}
@@ -296,7 +303,7 @@ def _component_values(section: str, table: dict, kind: str, preset: str,
     params = {p.name: p for p in comp.PARAMETERS}
     inputs = {n: a.size for n, a in comp.inputs.items()}
     allowed = set(params) | set(inputs) | set(reserved)
-    for k in DERIVED.get(section, ()):
+    for k in DERIVED.get(section, ()) + (OLD_DERIVED if section in DERIVED else ()):
         allowed.discard(k)
         if k in table:
             raise ScenarioError(
@@ -312,7 +319,7 @@ def _component_values(section: str, table: dict, kind: str, preset: str,
         if k in params:
             p = params[k]
             out_p[k] = _value(path, v, p.length(comp.ndof), p.kind == "integer",
-                              ENUMS.get((section, k)))
+                              {c: i for i, c in enumerate(p.choices)})
         else:
             val = _value(path, v, inputs[k], False, None)
             out_i[k] = np.atleast_1d(np.asarray(val, dtype=float))
@@ -394,9 +401,10 @@ def from_dict(data: dict, *, name: str = "scenario", source: str = "") -> Scenar
                             + ", ".join(repr(k) for k in LAWS))
     ctype = _choice("controller.type", ctrl.get("type"), tuple(LAWS))
     nominal = _table("nominal", data.get("nominal", {}))
-    _unknown("nominal", nominal, {"rho", "mass_scale"})
-    rho_hat = _number("nominal.rho", nominal.get("rho", 1025.0))
-    m_hat = _number("nominal.mass_scale", nominal.get("mass_scale", 1.0))
+    _unknown("nominal", nominal, set(NOMINAL))
+    defaults = nominal_defaults()
+    rho_hat = _number("nominal.rho", nominal.get("rho", defaults["rho"]))
+    m_hat = _number("nominal.mass_scale", nominal.get("mass_scale", defaults["mass_scale"]))
     unc = _table("uncertainty", data.get("uncertainty", {}))
     _unknown("uncertainty", unc, {"delta_rho", "delta_M"})
     d_rho = _number("uncertainty.delta_rho", unc.get("delta_rho", 0.0))
@@ -421,6 +429,11 @@ def from_dict(data: dict, *, name: str = "scenario", source: str = "") -> Scenar
         if not lo <= v <= hi:
             raise ScenarioError(f"{_where(key)} = {raw!r} gives {what} = {v:.6g}; from "
                                 f"{lo:g} to {hi:g} is allowed")
+    rho_true = rho_hat * (1.0 + d_rho)
+    if rho_true > RHO_MAX:
+        raise ScenarioError(f"{_where('uncertainty.delta_rho')} = {d_rho!r} gives the true "
+                            f"water density (1 + delta_rho) x nominal.rho = {rho_true:.6g} "
+                            f"kg/m3; at most {RHO_MAX:g} is allowed")
 
     sections = {
         "controller": (LAWS[ctype], ctrl, {"type": None, "rate": None}),
@@ -441,9 +454,9 @@ def from_dict(data: dict, *, name: str = "scenario", source: str = "") -> Scenar
         params, inputs = _component_values(sec, table, kind, preset, reserved)
         if sec == "controller":
             params.setdefault("Ts", step * rate)
-            params["rho"], params["mass_scale"] = rho_hat, m_hat
+            params.update(rho_nominal=rho_hat, mass_scale_nominal=m_hat)
         elif sec == "plant":
-            params.update(rho=rho_hat, mass_scale=m_hat * (1.0 + d_M), rho_scale=1.0 + d_rho)
+            params.update(rho_true=rho_true, mass_scale_true=m_hat * (1.0 + d_M))
         elif sec == "disturbance":
             params.setdefault("seed", seed)
         spec = InstanceSpec(sec, kind, params, inputs, rate)
@@ -518,6 +531,12 @@ def from_dict(data: dict, *, name: str = "scenario", source: str = "") -> Scenar
                 "outputs": {"interval": interval, "figures": figures}}
     import dataclasses
     return dataclasses.replace(scenario, resolved=resolved)
+
+
+def nominal_defaults() -> dict:
+    """[nominal] defaults: the controller's (uvms.control.shared.ControllerSettings)."""
+    comp = COMPONENTS["controller_fbl"](PRESET_FOR_TABLES)
+    return {key: comp.parameter(name).default for key, name in NOMINAL.items()}
 
 
 def merge(base: dict, over: dict) -> dict:

@@ -32,6 +32,7 @@ import numpy as np
 from . import reference as ref_mod
 from .disturbance import DisturbanceGenerator, DisturbanceParams
 from .model import Model
+from .parameters import Parameter, param, table  # noqa: F401  (components.Parameter)
 from .params import check_scalar
 from .presets import get_preset
 from .signals import SIGNALS
@@ -44,19 +45,21 @@ MAX_SUBSTEPS = 1000
 
 
 @dataclass(frozen=True)
-class Parameter:
-    """A component parameter: name, size (int or "N"), unit, default, description.
-    ``kind`` is "real" or "integer"; ``unit`` may be a unit family (signals.UNIT_FAMILIES)."""
+class PlantSettings:
+    """The plant component's parameters (the table of uvms.parameters): the *true* system
+    of a study; the controllers hold the nominal one (spec/CONTROL.md §5)."""
 
-    name: str
-    size: int | str
-    unit: str
-    default: object
-    description: str
-    kind: str = "real"
-
-    def length(self, ndof: int) -> int:
-        return ndof if self.size == "N" else int(self.size)
+    eta0: tuple = param("initial eta", "pose", size="N", value=0.0)
+    zeta0: tuple = param("initial zeta", "velocity", size="N", value=0.0)
+    rho_true: float = param("true water density (>= 0; a scenario sets it to (1 + "
+                            "uncertainty.delta_rho) x nominal.rho)", "kg/m3", default=1025.0)
+    g: float = param("gravitational acceleration (>= 0)", "m/s2", default=9.81)
+    mass_scale_true: float = param(
+        "true inertia (rigid + added mass) relative to the preset's (> 0; a scenario sets it "
+        "to (1 + uncertainty.delta_M) x nominal.mass_scale)", default=1.0)
+    drag_scale: float = param("multiplier of every drag coefficient (>= 0)", default=1.0)
+    h_max: float = param("largest internal RK4 substep (> 0; <= 2 ms keeps the 9-DOF model "
+                         "stable)", "s", default=2e-3)
 
 
 def _default_value(p: Parameter, ndof: int):
@@ -130,11 +133,16 @@ class Component:
     def _scalar_param(self, name: str, **rule) -> float:
         return check_scalar(f"parameter {name}", self.parameters[name], **rule)
 
+    def _choice(self, name: str) -> str:
+        """The name of an enumeration parameter's code (Parameter.choices)."""
+        choices = self.parameter(name).choices
+        return choices[self._int_param(name, range(len(choices)))]
+
     def _int_param(self, name: str, allowed) -> int:
         v = self.parameters[name]
         if int(v) != v or int(v) not in allowed:
             raise ValueError(f"parameter {name} = {v!r} is not allowed; allowed: "
-                             f"{sorted(allowed)}")
+                             f"{list(allowed)}")
         return int(v)
 
     def check_step(self, h: float) -> None:
@@ -171,27 +179,19 @@ class Plant(Component):
     kind = "plant"
     INPUTS = ("tau", "tau_ext", "current")
     OUTPUTS = ("eta", "zeta", "eta_dot", "energy")
-    PARAMETERS = (
-        Parameter("eta0", "N", "pose", 0.0, "initial eta"),
-        Parameter("zeta0", "N", "velocity", 0.0, "initial zeta"),
-        Parameter("rho", 1, "kg/m3", 1025.0, "nominal water density (>= 0)"),
-        Parameter("g", 1, "m/s2", 9.81, "gravitational acceleration (>= 0)"),
-        Parameter("mass_scale", 1, "1", 1.0,
-                  "true/nominal inertia (rigid + added mass) of an uncertainty study (> 0)"),
-        Parameter("rho_scale", 1, "1", 1.0, "true/nominal water density (> 0)"),
-        Parameter("drag_scale", 1, "1", 1.0, "multiplier of every drag coefficient (>= 0)"),
-        Parameter("h_max", 1, "s", 2e-3,
-                  "largest internal RK4 substep (> 0; <= 2 ms keeps the 9-DOF model stable)"),
-    )
+
+    def __init__(self, preset: str):
+        self.PARAMETERS = table(PlantSettings, preset)
+        super().__init__(preset)
 
     def initialize(self, t0: float = 0.0) -> None:
         p = self.parameters
         eta0, zeta0 = self._initial("eta0", "eta"), self._initial("zeta0", "zeta")
         self.h_max = self._scalar_param("h_max", positive=True)
         self.model = Model.from_preset(
-            self.preset_name, rho=self._scalar_param("rho", nonnegative=True),
+            self.preset_name, rho=self._scalar_param("rho_true", nonnegative=True),
             g=self._scalar_param("g", nonnegative=True),
-            mass_scale=p["mass_scale"], rho_scale=p["rho_scale"], drag_scale=p["drag_scale"])
+            mass_scale=p["mass_scale_true"], drag_scale=p["drag_scale"])
         self.model.kinematics(eta0, zeta0)    # refuses a singular initial attitude
         self.eta, self.zeta = eta0.copy(), zeta0.copy()
         self.time = float(t0)
@@ -265,8 +265,7 @@ class Reference(Component):
     OUTPUTS = ("eta_d", "eta_d_dot", "eta_d_ddot")
 
     def __init__(self, preset: str):
-        defaults = ref_mod.defaults_for(preset)
-        self.PARAMETERS = ref_mod.parameter_table(defaults, Parameter)
+        self.PARAMETERS = table(ref_mod.ReferenceParams, preset)
         super().__init__(preset)
 
     def initialize(self, t0: float = 0.0) -> None:
@@ -295,7 +294,10 @@ class Disturbance(Component):
 
     kind = "disturbance"
     OUTPUTS = ("d",)
-    PARAMETERS = DisturbanceParams.parameter_table(Parameter)
+
+    def __init__(self, preset: str):
+        self.PARAMETERS = table(DisturbanceParams, preset)
+        super().__init__(preset)
 
     def initialize(self, t0: float = 0.0) -> None:
         params = DisturbanceParams.from_mapping(self.parameters, self.ndof)
@@ -333,36 +335,20 @@ class Controller(Component):
     INPUTS = ("eta", "eta_dot", "eta_d", "eta_d_dot", "eta_d_ddot")
     OUTPUTS = ("tau", "tau_unsat")
     LAW = None
-
-    def _common_parameters(self, preset_name: str):
-        from .control.shared import default_gains
-        preset = get_preset(preset_name)
-        kp, kd = default_gains(preset.ndof)
-        return (
-            Parameter("Kp", "N", "1/s2", kp, "proportional gains K_p (> 0)"),
-            Parameter("Kd", "N", "1/s", kd, "derivative gains K_d (> 0)"),
-            Parameter("rho", 1, "kg/m3", 1025.0, "nominal water density of the controller's "
-                      "model (>= 0)"),
-            Parameter("mass_scale", 1, "1", 1.0, "nominal inertia of the controller's model "
-                      "relative to the preset (> 0)"),
-            Parameter("tau_max", "N", "force", preset.tau_max, "actuator limits (> 0)"),
-            Parameter("Ts", 1, "s", 0.0, "sample time: 0 (default) samples at every "
-                      "communication step (Ts is then the first step's size); > 0 must be "
-                      "a whole multiple of the communication step"),
-        )
+    #: the law's parameter dataclass whose param() fields are component parameters
+    LAW_PARAMS = None
 
     def __init__(self, preset: str):
-        self.PARAMETERS = self._common_parameters(preset) + self._law_parameters(preset)
+        from .control.shared import ControllerSettings
+        self.PARAMETERS = table(ControllerSettings, preset) + (
+            table(self.LAW_PARAMS, preset) if self.LAW_PARAMS else ())
         super().__init__(preset)
-
-    def _law_parameters(self, preset_name: str):
-        return ()
 
     def _nominal_model(self) -> Model:
         import dataclasses
         m = Model.from_preset(self.preset_name,
-                              rho=self._scalar_param("rho", nonnegative=True),
-                              mass_scale=self.parameters["mass_scale"])
+                              rho=self._scalar_param("rho_nominal", nonnegative=True),
+                              mass_scale=self.parameters["mass_scale_nominal"])
         tau_max = self._vector_param("tau_max")
         if np.any(tau_max <= 0):
             raise ValueError(f"parameter tau_max = {tau_max.tolist()}: every limit must be > 0")
@@ -473,31 +459,15 @@ class ControllerSMC(Controller):
 
     def __init__(self, preset: str):
         from .control import smc
-        self.LAW = smc
+        self.LAW, self.LAW_PARAMS = smc, smc.SMCParams
         super().__init__(preset)
-
-    def _law_parameters(self, preset_name: str):
-        from .control.shared import default_gains
-        kp, kd = default_gains(get_preset(preset_name).ndof)
-        lam = np.sqrt(kp)
-        return (
-            Parameter("Lambda", "N", "1/s", lam, "sliding-surface slopes (> 0)"),
-            Parameter("kD", "N", "1/s", lam, "linear gain on s relative to diag(M_e) (> 0)"),
-            Parameter("Phi", "N", "velocity", 0.05, "boundary-layer widths (> 0)"),
-            Parameter("beta_M", 1, "1", 0.25, "assumed relative inertia error bound (>= 0)"),
-            Parameter("beta_rho", 1, "1", 0.10, "assumed relative density error bound (>= 0)"),
-            Parameter("gamma", 1, "N", 0.0, "extra switching margin (>= 0)"),
-            Parameter("switching", 1, "1", 0, "0 boundary layer sat(s/Phi), 1 pure sgn(s)",
-                      "integer"),
-        )
 
     def _make_params(self, model):
         p = self.parameters
-        sw = self._int_param("switching", {0, 1})
         return self.LAW.SMCParams(model, self._vector_param("Lambda"), self._vector_param("kD"),
                                   self._vector_param("Phi"), beta_M=float(p["beta_M"]),
                                   beta_rho=float(p["beta_rho"]), gamma=float(p["gamma"]),
-                                  switching=("sat", "sign")[sw])
+                                  switching=self._choice("switching"))
 
 
 class ControllerL1(Controller):
@@ -508,33 +478,14 @@ class ControllerL1(Controller):
 
     def __init__(self, preset: str):
         from .control import l1
-        self.LAW = l1
+        self.LAW, self.LAW_PARAMS = l1, l1.L1Params
         super().__init__(preset)
-
-    def _law_parameters(self, preset_name: str):
-        return (
-            Parameter("law", 1, "1", 0, "adaptation law: 0 piecewise constant, 1 projection",
-                      "integer"),
-            Parameter("omega_c", 1, "1/s", 20.0, "C(s) bandwidth of the pwc law (> 0)"),
-            Parameter("a_s", 1, "1/s", 10.0, "predictor pole of the pwc law (> 0)"),
-            Parameter("k", 1, "1/s", 20.0, "filter gain k of the projection law (> 0)"),
-            Parameter("gamma", 1, "1", 100.0, "adaptation gain of the projection law (> 0)"),
-            Parameter("substeps", 1, "1", 1, "internal steps per sample (projection law)",
-                      "integer"),
-            Parameter("omega_lower", 1, "1", 0.4, "lower bound of omega_hat (0 < . < 1)"),
-            Parameter("omega_upper", 1, "1", 2.0, "upper bound of omega_hat (> 1)"),
-            Parameter("theta_max", 1, "1/s2", 10.0, "bound of |theta_hat| (> 0)"),
-            Parameter("sigma_max", 1, "m/s2", 50.0, "bound of |sigma_hat| (> 0)"),
-            Parameter("eps", 1, "1", 0.1, "projection tolerance (> 0)"),
-            Parameter("scalar_omega", 1, "1", 0, "1: one omega_hat shared by all DOFs "
-                      "(thesis), 0: one per DOF", "integer"),
-        )
 
     def _make_params(self, model):
         p = self.parameters
         return self.LAW.L1Params(
             model, self._vector_param("Kp"), self._vector_param("Kd"), Ts=self.Ts,
-            law=("pwc", "projection")[self._int_param("law", {0, 1})],
+            law=self._choice("law"),
             omega_c=float(p["omega_c"]), a_s=float(p["a_s"]), k=float(p["k"]),
             gamma=float(p["gamma"]), substeps=int(p["substeps"]),
             omega_bounds=(float(p["omega_lower"]), float(p["omega_upper"])),

@@ -1,12 +1,12 @@
 """Seeded, reproducible disturbance on the generalised forces (CONTROL.md §5).
 
-``d_i(t) = gain_i (mu + sigma_d w_i(t))``, with, by ``mode``:
+``d_i(t) = gain_i (mu + sigma_d w_i(t))``, with, by ``mode`` (code: name, MODES):
   0 off: d = 0;
-  1 filtered noise (default): w_i is Gaussian white noise sampled at ``sample_rate``
+  1 filtered (default): w_i is Gaussian white noise sampled at ``sample_rate``
     (100 Hz) through a 2nd-order Butterworth low-pass at ``cutoff`` (0.1 Hz), rescaled to
     unit variance. The filter starts in its stationary distribution, so the variance is
     the same from t = 0 on;
-  2 held sample (thesis-faithful): w_i is a standard Gaussian sample held for
+  2 held (thesis-faithful): w_i is a standard Gaussian sample held for
     ``hold_time`` (10 s);
   3 constant (thesis chapter 7): d_i = gain_i mu.
 Samples live on a fixed grid (k = floor(t * sample_rate)) and are drawn from one seeded
@@ -17,13 +17,15 @@ whatever the communication step.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 
 import numpy as np
 
-from .params import check_scalar, fields_from_mapping
+from .parameters import param
+from .params import check_code, check_scalar, fields_from_mapping
 
-MODES = {0: "off", 1: "filtered noise", 2: "held sample", 3: "constant"}
+#: the mode's names, in code order (mode = 1 is filtered)
+MODES = ("off", "filtered", "held", "constant")
 #: largest sample_rate / cutoff: the stationary-covariance solve's condition number grows as
 #: (sample_rate / cutoff)^3 (3e10 at 1e4); beyond, the unit-variance scaling loses digits
 #: (0.3 % at 1e5, a factor 100 off at 1e7, "Singular matrix" at 1e10). The default is 1e3.
@@ -39,26 +41,23 @@ _GRID_EPS = 1e-6   # fraction of a sample: t within 1e-8 s of a grid point count
 
 @dataclass(frozen=True)
 class DisturbanceParams:
-    mode: int = 1
-    """0 off, 1 filtered noise, 2 held sample, 3 constant."""
-    mean: float = 1.0
-    """mu, N or N m."""
-    variance: float = 0.3
-    """sigma_d^2, N^2 or (N m)^2 (>= 0)."""
-    cutoff: float = 0.1
-    """Butterworth cut-off, Hz (sample_rate / MAX_RATE_RATIO <= cutoff < sample_rate / 2)."""
-    sample_rate: float = 100.0
-    """White-noise sample rate, Hz (> 0; at most MAX_SAMPLES_PER_STEP per step)."""
-    hold_time: float = 10.0
-    """Hold time of mode 2, s (> 0; at least step / MAX_SAMPLES_PER_STEP)."""
-    seed: int = 0
-    """Seed of the PCG64 stream (0 <= seed <= MAX_SEED)."""
-    gain: tuple = ()
-    """Per-channel gain (1 = on, 0 = off)."""
+    mode: int = param("disturbance mode (held: the thesis's, constant: thesis ch. 7)",
+                      default=1, integer=True, choices=MODES)
+    mean: float = param("mean mu (N on forces, N m on moments and joints)", "N", default=1.0)
+    variance: float = param("variance sigma_d^2 (N^2 or (N m)^2, >= 0)", default=0.3)
+    cutoff: float = param(f"Butterworth low-pass cut-off (sample_rate / {MAX_RATE_RATIO:g} "
+                          "<= cutoff < sample_rate / 2)", "Hz", default=0.1)
+    sample_rate: float = param(f"white-noise sample rate (> 0, at most "
+                               f"{MAX_SAMPLES_PER_STEP} samples per step)", "Hz",
+                               default=100.0)
+    hold_time: float = param(f"hold time of a sample in mode held (> 0, at least step / "
+                             f"{MAX_SAMPLES_PER_STEP})", "s", default=10.0)
+    seed: int = param(f"seed of the PCG64 random stream (0 to {MAX_SEED})", default=0,
+                      integer=True)
+    gain: tuple = param("per-channel gain (1 on, 0 off)", default=(), size="N", value=1.0)
 
     def __post_init__(self):
-        if self.mode not in MODES:
-            raise ValueError(f"parameter mode = {self.mode!r} is not allowed; allowed: {MODES}")
+        check_code("mode", self.mode, MODES)
         check_scalar("parameter mean", self.mean)
         check_scalar("parameter variance", self.variance, nonnegative=True)
         check_scalar("parameter sample_rate", self.sample_rate, positive=True)
@@ -98,32 +97,6 @@ class DisturbanceParams:
     def from_mapping(cls, values: dict, ndof: int) -> "DisturbanceParams":
         return fields_from_mapping(cls, values, vectors={"gain": ndof},
                                    integers={"mode", "seed"})
-
-    @classmethod
-    def parameter_table(cls, Parameter) -> tuple:
-        units = {"mode": "1", "mean": "N", "variance": "1", "cutoff": "Hz",
-                 "sample_rate": "Hz", "hold_time": "s", "seed": "1", "gain": "1"}
-        docs = {
-            "mode": "0 off, 1 filtered noise, 2 held sample (thesis), 3 constant (thesis ch. 7)",
-            "mean": "mean mu (N on forces, N m on moments and joints)",
-            "variance": "variance sigma_d^2 (N^2 or (N m)^2, >= 0)",
-            "cutoff": f"Butterworth low-pass cut-off (sample_rate / {MAX_RATE_RATIO:g} <= "
-                      "cutoff < sample_rate / 2)",
-            "sample_rate": f"white-noise sample rate (> 0, at most {MAX_SAMPLES_PER_STEP} "
-                           "samples per step)",
-            "hold_time": f"hold time of a sample in mode 2 (> 0, at least step / "
-                         f"{MAX_SAMPLES_PER_STEP})",
-            "seed": f"seed of the random stream (0 to {MAX_SEED})",
-            "gain": "per-channel gain (1 on, 0 off)",
-        }
-        out = []
-        for f in fields(cls):
-            integer = f.name in ("mode", "seed")
-            size = "N" if f.name == "gain" else 1
-            default = 1.0 if f.name == "gain" else f.default
-            out.append(Parameter(f.name, size, units[f.name], default, docs[f.name],
-                                 "integer" if integer else "real"))
-        return tuple(out)
 
 
 def butterworth2_state_space(cutoff: float, sample_rate: float):

@@ -44,6 +44,16 @@ def check_scalar(name: str, value, *, positive: bool = False, nonnegative: bool 
     return v
 
 
+def check_code(name: str, value, names: tuple) -> int:
+    """An enumeration's integer code (0 .. len(names) - 1); ValueError naming the allowed
+    codes and their names otherwise."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) \
+            or not 0 <= value < len(names):
+        raise ValueError(f"parameter {name} = {value!r} is not allowed; allowed: "
+                         + ", ".join(f"{i} ({n})" for i, n in enumerate(names)))
+    return int(value)
+
+
 #: physically meaningful ranges of the environment and the scaling of a model: water
 #: density up to 2e4 kg/m3 (mercury is 13.5e3), gravity up to 100 m/s2 (Jupiter: 25), and
 #: true/nominal scales within a factor 1000 (an uncertainty study, not another vehicle):

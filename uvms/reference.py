@@ -1,6 +1,6 @@
 """Reference trajectories with analytic derivatives (CONTROL.md §5).
 
-Vehicle paths (NED), selected by ``vehicle_path``:
+Vehicle paths (NED), selected by ``vehicle_path`` (the code's names: VEHICLE_PATHS):
   0 hold: constant pose [x0, y0, z0, 0, 0, heading];
   1 helix: ``P(s) = [R sin(W s), R (1 - cos(W s)), v_z s]`` rotated by ``heading`` about z
     and offset by (x0, y0, z0);
@@ -19,15 +19,16 @@ Time is the simulation time (t = 0 at the start of the path).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 
 import numpy as np
 
-from .params import check_scalar, fields_from_mapping
-from .presets import get_preset
+from .parameters import param, table
+from .params import check_code, check_scalar, fields_from_mapping
 
-VEHICLE_PATHS = {0: "hold", 1: "helix", 2: "semicircle"}
-JOINT_PATHS = {0: "hold", 1: "raised cosine"}
+#: the enumerations' names, in code order (vehicle_path = 1 is the helix)
+VEHICLE_PATHS = ("hold", "helix", "semicircle")
+JOINT_PATHS = ("hold", "raised_cosine")
 THETA_D_MAX = math.radians(60.0)   # keep clear of the Euler singularity (CONTROL.md §5)
 #: physically meaningful ranges (low, high, unit): positions within the plant's initial-state
 #: bounds (uvms.components.Plant.INITIAL_LIMITS: 100 km, 100 rad), a helix from 1 mm to
@@ -40,42 +41,41 @@ RANGES = {"radius": (1e-3, 1e5, "m"), "omega": (1e-6, 1e2, "rad/s"),
           "period": (1e-3, 1e6, "s")}
 
 
+def _vehicle(preset, mares: float, jason: float) -> float:
+    """A helix default: Jason's speed R W = 0.2 m/s (CONTROL.md §5)."""
+    return jason if preset.name == "jason_puma" else mares
+
+
 @dataclass(frozen=True)
 class ReferenceParams:
-    vehicle_path: int = 1
-    """0 hold, 1 helix, 2 semicircle."""
-    joint_path: int = 1
-    """0 hold, 1 raised cosine (arm presets only)."""
-    radius: float = 5.0
-    """Helix radius R, m (> 0)."""
-    omega: float = 2 * math.pi / 120
-    """Angular rate W along the helix, rad/s (> 0)."""
-    v_z: float = 0.02
-    """Descent rate along the helix, m/s (NED z down: > 0 dives)."""
-    x0: float = 0.0
-    """Start north position, m."""
-    y0: float = 0.0
-    """Start east position, m."""
-    z0: float = 0.0
-    """Start depth, m."""
-    heading: float = 0.0
-    """Initial course (and hold yaw), rad."""
-    blend: float = 10.0
-    """Smooth-start (and stop) time, s (> 0)."""
-    q0: tuple = ()
-    """Joint offsets, rad."""
-    amplitude: tuple = ()
-    """Joint amplitudes A, rad."""
-    period: tuple = ()
-    """Joint periods T, s (> 0)."""
+    vehicle_path: int = param("vehicle path", default=1, integer=True,
+                              choices=VEHICLE_PATHS)
+    joint_path: int = param("joint trajectory (hold keeps q0)", default=1, integer=True,
+                            choices=JOINT_PATHS)
+    radius: float = param("helix radius R (> 0)", "m", default=5.0,
+                          value=lambda p: _vehicle(p, 5.0, 10.0))
+    omega: float = param("angular rate along the helix W (> 0)", "rad/s",
+                         default=2 * math.pi / 120,
+                         value=lambda p: _vehicle(p, 2 * math.pi / 120, 0.02))
+    v_z: float = param("descent rate along the helix (NED z down: > 0 dives)", "m/s",
+                       default=0.02)
+    x0: float = param("start north position", "m", default=0.0)
+    y0: float = param("start east position", "m", default=0.0)
+    z0: float = param("start depth", "m", default=0.0)
+    heading: float = param("initial course / hold yaw", "rad", default=0.0)
+    blend: float = param("smooth start (and stop) time of the quintic blend (> 0)", "s",
+                         default=10.0)
+    # joints (thesis figs. 7.4, 7.14 ranges): A = [0.8, 1.0, 1.0], q0 = [0, -0.2, -1.0], T = 60
+    q0: tuple = param("joint offsets", "rad", default=(), size="joints",
+                      value=lambda p: (0.0, -0.2, -1.0)[:p.ndof - 6])
+    amplitude: tuple = param("joint amplitudes A", "rad", default=(), size="joints",
+                             value=lambda p: (0.8, 1.0, 1.0)[:p.ndof - 6])
+    period: tuple = param("joint periods T (> 0)", "s", default=(), size="joints",
+                          value=lambda p: (60.0,) * (p.ndof - 6))
 
     def __post_init__(self):
-        if self.vehicle_path not in VEHICLE_PATHS:
-            raise ValueError(f"parameter vehicle_path = {self.vehicle_path!r} is not allowed; "
-                             f"allowed: {VEHICLE_PATHS}")
-        if self.joint_path not in JOINT_PATHS:
-            raise ValueError(f"parameter joint_path = {self.joint_path!r} is not allowed; "
-                             f"allowed: {JOINT_PATHS}")
+        for name, names in (("vehicle_path", VEHICLE_PATHS), ("joint_path", JOINT_PATHS)):
+            check_code(name, getattr(self, name), names)
         for name in ("radius", "omega", "blend"):
             check_scalar(f"parameter {name}", getattr(self, name), positive=True)
         for name in ("v_z", "x0", "y0", "z0", "heading"):
@@ -112,42 +112,8 @@ class ReferenceParams:
 
 
 def defaults_for(preset: str) -> dict:
-    """Default reference parameters of a preset (CONTROL.md §5)."""
-    n = get_preset(preset).ndof - 6
-    d = {f.name: f.default for f in fields(ReferenceParams)}
-    if preset == "jason_puma":
-        d.update(radius=10.0, omega=0.02)   # speed R W = 0.2 m/s (CONTROL.md §5)
-    # joints (thesis figs. 7.4, 7.14 ranges): A = [0.8, 1.0, 1.0], q0 = [0, -0.2, -1.0], T = 60
-    d.update(q0=tuple([0.0, -0.2, -1.0][:n]), amplitude=tuple([0.8, 1.0, 1.0][:n]),
-             period=tuple([60.0] * n))
-    return d
-
-
-_UNITS = {"vehicle_path": "1", "joint_path": "1", "radius": "m", "omega": "rad/s",
-          "v_z": "m/s", "x0": "m", "y0": "m", "z0": "m", "heading": "rad", "blend": "s",
-          "q0": "rad", "amplitude": "rad", "period": "s"}
-
-
-def parameter_table(defaults: dict, Parameter) -> tuple:
-    """The component parameter descriptions (the Parameter class is passed in)."""
-    out = []
-    for f in fields(ReferenceParams):
-        integer = f.name in ("vehicle_path", "joint_path")
-        size = len(defaults[f.name]) if f.name in ("q0", "amplitude", "period") else 1
-        out.append(Parameter(f.name, size, _UNITS[f.name], defaults[f.name], _DOCS[f.name],
-                             "integer" if integer else "real"))
-    return tuple(out)
-
-
-_DOCS = {
-    "vehicle_path": "vehicle path: 0 hold, 1 helix, 2 semicircle",
-    "joint_path": "joint trajectory: 0 hold q0, 1 raised cosine",
-    "radius": "helix radius R (> 0)", "omega": "angular rate along the helix W (> 0)",
-    "v_z": "descent rate (NED z down)", "x0": "start north position",
-    "y0": "start east position", "z0": "start depth", "heading": "initial course / hold yaw",
-    "blend": "smooth start (quintic) time (> 0)", "q0": "joint offsets",
-    "amplitude": "joint amplitudes", "period": "joint periods (> 0)",
-}
+    """Default reference parameters of a preset (CONTROL.md §5), from the table."""
+    return {p.name: p.default for p in table(ReferenceParams, preset)}
 
 
 def _smoothstep(u: float) -> tuple[float, float, float, float]:

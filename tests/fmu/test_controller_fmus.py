@@ -130,7 +130,7 @@ def test_fbl_loop_under_libcosim(fmu_dir, tmp_path):
     ("controller_smc", {"Phi": [0.0] * 6}, None, r"Phi = .* values > 0 are required"),
     ("controller_l1", {"omega_lower": 1.5}, None, r"0 < lower < 1 < upper"),
     ("controller_l1", {"Ts": 0.0025}, None, r"Ts must be a whole multiple of h"),
-    ("controller_fbl", {"rho": -1.0}, None, r"rho = -1.0 is not allowed"),
+    ("controller_fbl", {"rho_nominal": -1.0}, None, r"rho_nominal = -1.0 is not allowed"),
 ])
 def test_controller_bad_input_gives_discard(fmu_dir, tmp_path, kind, params, bad_input, expect):
     job = {"fmus": {"ctrl": str(fmu_dir / "mares" / f"{kind}.fmu")},

@@ -80,7 +80,7 @@ def test_plant_units_are_per_element(fmu_dir):
     unit = {n: sv.find("Real").get("unit") for n, sv in svs.items() if sv.find("Real") is not None}
     assert [unit[f"eta[{i}]"] for i in (1, 4, 7)] == ["m", "rad", "rad"]
     assert [unit[f"tau[{i}]"] for i in (3, 6, 9)] == ["N", "N.m", "N.m"]
-    assert unit["energy"] == "J" and unit["current[1]"] == "m/s" and unit["rho"] == "kg/m3"
+    assert unit["energy"] == "J" and unit["current[1]"] == "m/s" and unit["rho_true"] == "kg/m3"
 
 
 def test_plant_shipped_compile_cache(fmu_dir):
@@ -169,7 +169,7 @@ def test_plant_fmu_reproduces_direct_core(fmu_dir, tmp_path, preset, h):
     eta0 = np.concatenate([rng.uniform(-1, 1, 3), rng.uniform(-0.4, 0.4, 3),
                            rng.uniform(-1, 1, n - 6)])
     params = {"eta0": eta0.tolist(), "zeta0": rng.uniform(-0.3, 0.3, n).tolist(),
-              "rho_scale": 1.1, "mass_scale": 1.25, "drag_scale": 0.9}
+              "rho_true": 1025.0 * 1.1, "mass_scale_true": 1.25, "drag_scale": 0.9}
     tau = rng.uniform(-20, 20, n)
     steps = int(round(1.0 / h))
     res, arr, _ = run_host(tmp_path, {
@@ -302,10 +302,12 @@ SINGULAR = [0, 0, 0, 0, math.pi / 2, 0, 0, 0, 0]
     ("nan input", {}, [5, "plant", "tau", 2, float("nan")], r"input tau\[3\] = nan is not finite"),
     ("inf input", {}, [5, "plant", "current", 0, float("inf")],
      r"input current\[1\] = inf is not finite"),
-    ("negative rho", {"rho": -5.0}, None, r"rho = -5.0 is not allowed: it must be >= 0"),
+    ("negative rho", {"rho_true": -5.0}, None,
+     r"rho_true = -5.0 is not allowed: it must be >= 0"),
     ("zero h_max", {"h_max": 0.0}, None, r"h_max = 0.0 is not allowed: it must be > 0"),
-    ("zero mass_scale", {"mass_scale": 0.0}, None, r"mass_scale = 0.0 is not allowed"),
-    ("negative mass_scale", {"mass_scale": -1.0}, None, r"mass_scale = -1.0 is not allowed"),
+    ("zero mass_scale", {"mass_scale_true": 0.0}, None, r"mass_scale = 0.0 is not allowed"),
+    ("negative mass_scale", {"mass_scale_true": -1.0}, None,
+     r"mass_scale = -1.0 is not allowed"),
     ("nan eta0", {"eta0": [0, 0, float("nan"), 0, 0, 0, 0, 0, 0]}, None,
      r"eta0\[3\] = nan is not finite"),
     ("singular attitude", {"eta0": SINGULAR}, None, r"theta = 1.5707963.* Euler-angle singularity"),

@@ -237,7 +237,7 @@ def misuse_results(c_host, unzipped):
         fd, fid, fmd = (pd, pmid, pmd) if use_plant else (d, mid, md)
         i_vr = vrs(fmd, "tau")[0] if use_plant else out
         o_vr = vrs(fmd, "eta")[0] if use_plant else out
-        p_vr = vrs(fmd, "rho")[0] if use_plant else par
+        p_vr = vrs(fmd, "rho_true")[0] if use_plant else par
         n_vr = vrs(pmd, "substeps")[0] if use_plant and vrs(pmd, "substeps") else ivr
         r = subprocess.run(["env", "-i", str(c_host), "misuse", case, str(fd), fid,
                             str(p_vr), str(n_vr), str(o_vr), str(i_vr)],

@@ -104,7 +104,7 @@ def test_tiny_grid_expands_runs_skips_and_tabulates(tmp_path):
         assert [c.name for c in g.cells] == ["mares_fbl_nominal", "mares_smc_nominal",
                                              "mares_fbl_heavy", "mares_smc_heavy"]
         heavy = g.cells[2].scenario
-        assert heavy.instance("plant").parameters["mass_scale"] == 1.5
+        assert heavy.instance("plant").parameters["mass_scale_true"] == 1.5
         assert heavy.seed == 5 and heavy.duration == 0.2
         logs = []
         rows = grid_mod.run_grid(g, out=tmp_path / "out", jobs=2, log=logs.append)

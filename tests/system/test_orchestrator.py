@@ -161,7 +161,7 @@ def test_run_folder_contents(tmp_path):
     meta = json.loads((out / "run.json").read_text())
     assert meta["status"] == "completed" and meta["steps_completed"] == 1000
     assert meta["scenario"]["uncertainty"] == {"delta_rho": 0.1, "delta_M": 1.0}
-    assert meta["scenario"]["plant"]["mass_scale"] == 2.0
+    assert meta["scenario"]["plant"]["mass_scale_true"] == 2.0
     assert meta["seeds"] == {"disturbance": 4}
     assert meta["real_time_factor"] > 0 and meta["versions"]["numpy"]
     assert "git_revision" in meta and meta["backend"] == "direct"

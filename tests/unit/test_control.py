@@ -42,7 +42,7 @@ def smc_runs():
     runs = {}
     for sw in (0, 1):
         runs[sw] = run_loop("mares", ControllerSMC, T=20.0,
-                            plant={"mass_scale": 1.25, "rho_scale": 1.10},
+                            plant={"mass_scale_true": 1.25, "rho_true": 1025.0 * 1.10},
                             controller={"switching": sw})
     return runs
 

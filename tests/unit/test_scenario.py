@@ -32,9 +32,9 @@ def test_resolution_of_uncertainty_and_defaults():
                         "uncertainty": {"delta_rho": 0.25, "delta_M": 1.0}, "seed": 7,
                         "controller": {"type": "smc", "Kp": 2.0}})
     plant, ctrl = sc.instance("plant").parameters, sc.instance("controller").parameters
-    assert plant["rho"] == 1000.0 and plant["rho_scale"] == 1.25
-    assert plant["mass_scale"] == pytest.approx(2.2)
-    assert ctrl["rho"] == 1000.0 and ctrl["mass_scale"] == 1.1
+    assert plant["rho_true"] == 1000.0 * 1.25 and "rho_nominal" not in plant
+    assert plant["mass_scale_true"] == pytest.approx(2.2)
+    assert ctrl["rho_nominal"] == 1000.0 and ctrl["mass_scale_nominal"] == 1.1
     np.testing.assert_array_equal(ctrl["Kp"], np.full(6, 2.0))    # broadcast
     assert sc.instance("disturbance").parameters["seed"] == 7
     assert ctrl["Ts"] == 1e-3                                      # = the step
@@ -84,7 +84,8 @@ BAD = [
     ("controller.rate", 0, "scenario key controller.rate = 0: must be an integer >= 1"),
     ("plant.rate", 3, "scenario key duration = 1.0 s is 1000 base steps, not a whole number "
                       "of plant's steps (plant.rate = 3)"),
-    ("plant.mass_scale", 2.0, "scenario key plant.mass_scale cannot be set directly"),
+    ("plant.mass_scale_true", 2.0, "scenario key plant.mass_scale_true cannot be set "
+     "directly"),
     ("plant.current", [0.1, 0.0], "scenario key plant.current has 2 values; 3 are required"),
     ("plant.current", [float("nan"), 0.0, 0.0], "plant.current[1] = nan: a finite number"),
     ("plant.h_max", 0.0, "in [plant]: parameter h_max"),

@@ -41,9 +41,12 @@ from scipy.linalg import expm
 from .. import dynamics as dyn
 from .._jit import njit
 from ..model import Model
+from ..parameters import param
 from .shared import (Command, Inputs, body_command, check_positive_vector, check_sample_time,
                      lyapunov_2x2, project, tracking_error)
 
+#: the adaptation laws' names, in code order
+LAWS = ("pwc", "projection")
 #: most internal steps per sample of the projection law: each is a compiled step of the
 #: predictor and the adaptation laws (~1 us); 1000 keep a sample under a few ms
 MAX_SUBSTEPS = 1000
@@ -67,28 +70,24 @@ class L1Params:
     """Baseline derivative gains, 1/s (per DOF, > 0)."""
     Ts: float = 1e-3
     """Sample (and discretisation) time, s."""
-    law: str = "pwc"
-    """"pwc" (piecewise constant, default) or "projection"."""
-    omega_c: float = 20.0
-    """Low-pass bandwidth of C(s) for the pwc law, rad/s."""
-    a_s: float = 10.0
-    """Predictor pole of the pwc law: A_s = -a_s I, 1/s."""
-    k: float = 20.0
-    """Filter gain of the projection law: C(s) = omega k / (s + omega k), 1/s."""
-    gamma: float = 100.0
-    """Adaptation gain of the projection law."""
-    substeps: int = 1
-    """Internal steps per sample for the projection law (thesis gains need T_s/n <= 1e-4 s)."""
-    omega_bounds: tuple = (0.4, 2.0)
-    """Set of omega_hat (1 = nominal)."""
-    theta_max: float = 10.0
-    """|theta_hat| bound, 1/s^2."""
-    sigma_max: float = 50.0
-    """|sigma_hat| bound, m/s^2 or rad/s^2."""
-    eps: float = 0.1
-    """Projection tolerance."""
-    scalar_omega: bool = False
-    """Share one omega_hat across DOFs (thesis-faithful)."""
+    law: str = param("adaptation law (pwc: piecewise constant, projection: the thesis's)",
+                     default="pwc", choices=LAWS)
+    omega_c: float = param("C(s) bandwidth of the pwc law (> 0)", "1/s", default=20.0)
+    a_s: float = param("predictor pole of the pwc law: A_s = -a_s I (> 0)", "1/s",
+                       default=10.0)
+    k: float = param("filter gain k of the projection law: C(s) = omega k / (s + omega k) "
+                     "(> 0)", "1/s", default=20.0)
+    gamma: float = param("adaptation gain of the projection law (> 0)", default=100.0)
+    substeps: int = param("internal steps per sample (projection law; thesis gains need "
+                          "Ts / substeps <= 1e-4 s)", default=1, integer=True)
+    omega_bounds: tuple = param("the set of omega_hat (1 = nominal)", default=(0.4, 2.0),
+                                split=(("omega_lower", "lower bound of omega_hat (0 < . < 1)"),
+                                       ("omega_upper", "upper bound of omega_hat (> 1)")))
+    theta_max: float = param("bound of |theta_hat| (> 0)", "1/s2", default=10.0)
+    sigma_max: float = param("bound of |sigma_hat| (> 0)", "m/s2", default=50.0)
+    eps: float = param("projection tolerance (> 0)", default=0.1)
+    scalar_omega: bool = param("1: one omega_hat shared by all DOFs (thesis), 0: one per DOF",
+                               default=False, integer=True)
     derived: dict = field(default_factory=dict, compare=False, repr=False)
 
     def __post_init__(self):
@@ -96,8 +95,9 @@ class L1Params:
         object.__setattr__(self, "Kp", check_positive_vector("Kp", self.Kp, n))
         object.__setattr__(self, "Kd", check_positive_vector("Kd", self.Kd, n))
         check_sample_time(self.Ts)
-        if self.law not in ("pwc", "projection"):
-            raise ValueError(f"law = {self.law!r} is not allowed; allowed: 'pwc', 'projection'")
+        if self.law not in LAWS:
+            raise ValueError(f"law = {self.law!r} is not allowed; allowed: "
+                             + ", ".join(map(repr, LAWS)))
         for name, (low, high) in RANGES.items():
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and low <= v <= high):

@@ -17,6 +17,7 @@ import numpy as np
 from .. import dynamics as dyn
 from ..conventions import check_attitude
 from ..model import Model
+from ..parameters import param
 
 
 @dataclass
@@ -134,3 +135,25 @@ def check_sample_time(Ts: float) -> float:
         raise ValueError(f"Ts = {Ts!r} is not allowed: a sample time from {TS_RANGE[0]:g} "
                          f"to {TS_RANGE[1]:g} s is required")
     return float(Ts)
+
+
+@dataclass(frozen=True)
+class ControllerSettings:
+    """The parameters every controller component has besides its law's own (the table of
+    uvms.parameters; the component checks the values): the baseline error dynamics, the
+    controller's *nominal* model (the plant holds the true one), the actuator limits and
+    the sampling."""
+
+    Kp: tuple = param("proportional gains K_p (> 0)", "1/s2", size="N", default=(),
+                      value=lambda preset: tuple(default_gains(preset.ndof)[0]))
+    Kd: tuple = param("derivative gains K_d (> 0)", "1/s", size="N", default=(),
+                      value=lambda preset: tuple(default_gains(preset.ndof)[1]))
+    rho_nominal: float = param("nominal water density rho_hat of the controller's model "
+                               "(>= 0)", "kg/m3", default=1025.0)
+    mass_scale_nominal: float = param("nominal inertia of the controller's model relative "
+                                      "to the preset's (> 0)", default=1.0)
+    tau_max: tuple = param("actuator limits (> 0)", "force", size="N", default=(),
+                           value=lambda preset: preset.tau_max)
+    Ts: float = param("sample time: 0 (default) samples at every communication step (Ts is "
+                      "then that step, step x rate); > 0 must be a whole multiple of it",
+                      "s", default=0.0)

@@ -24,27 +24,35 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..model import Model
-from .shared import Command, Inputs, body_command, check_positive_vector, tracking_error
+from ..parameters import param
+from .shared import (Command, Inputs, body_command, check_positive_vector, default_gains,
+                     tracking_error)
+
+#: the switching term's names, in code order
+SWITCHING = ("boundary_layer", "sign")
+
+
+def _sqrt_kp(preset) -> tuple:
+    """Lambda = kD = sqrt(K_p) of the default gains: the surface's pole at the baseline's."""
+    return tuple(np.sqrt(default_gains(preset.ndof)[0]))
 
 
 @dataclass(frozen=True)
 class SMCParams:
     model: Model
     """The controller's nominal model."""
-    Lambda: np.ndarray
-    """Sliding-surface slopes, 1/s (per DOF, > 0)."""
-    kD: np.ndarray
-    """Linear gain on s relative to diag(M_e_hat), 1/s (per DOF, > 0)."""
-    Phi: np.ndarray
-    """Boundary-layer widths, m/s or rad/s (per DOF, > 0)."""
-    beta_M: float = 0.25
-    """Assumed bound on the relative inertia error (thesis: 25 % of M)."""
-    beta_rho: float = 0.10
-    """Assumed bound on the relative density error (thesis: 10 % of rho)."""
-    gamma: float = 0.0
-    """Extra switching margin, N or N m (>= 0)."""
-    switching: str = "sat"
-    """"sat" (boundary layer) or "sign" (pure switching)."""
+    Lambda: np.ndarray = param("sliding-surface slopes (> 0)", "1/s", size="N",
+                               value=lambda preset: _sqrt_kp(preset))
+    kD: np.ndarray = param("linear gain on s relative to diag(M_e_hat) (> 0)", "1/s",
+                           size="N", value=lambda preset: _sqrt_kp(preset))
+    Phi: np.ndarray = param("boundary-layer widths (> 0)", "velocity", size="N", value=0.05)
+    beta_M: float = param("assumed relative inertia error bound (>= 0; thesis: 25 % of M)",
+                          default=0.25)
+    beta_rho: float = param("assumed relative density error bound (>= 0; thesis: 10 % of "
+                            "rho)", default=0.10)
+    gamma: float = param("extra switching margin (>= 0)", "N", default=0.0)
+    switching: str = param("switching term: boundary_layer sat(s/Phi), sign pure sgn(s)",
+                           default="boundary_layer", choices=SWITCHING)
     rigid_model: Model = field(init=False, repr=False, compare=False)
     """Derived: the nominal model at rho = 0 (its bias is the non-hydrodynamic part)."""
 
@@ -56,9 +64,9 @@ class SMCParams:
             v = getattr(self, name)
             if not (np.isfinite(v) and v >= 0):
                 raise ValueError(f"{name} = {v!r} is not allowed: a finite value >= 0")
-        if self.switching not in ("sat", "sign"):
+        if self.switching not in SWITCHING:
             raise ValueError(f"switching = {self.switching!r} is not allowed; allowed: "
-                             "'sat', 'sign'")
+                             + ", ".join(map(repr, SWITCHING)))
         m = self.model
         rigid = Model(m.preset, dataclasses.replace(m.environment, rho=0.0), m.scaling)
         object.__setattr__(self, "rigid_model", rigid)
@@ -77,6 +85,6 @@ def output(t: float, x, u: Inputs, p: SMCParams) -> Command:
     inertial = M_e @ eta_r_ddot
     _, n_rigid = p.rigid_model.earth_frame(u.eta, u.eta_dot)
     K = p.gamma + p.beta_M * np.abs(inertial) + p.beta_rho * np.abs(n_e - n_rigid)
-    switch = np.clip(s / p.Phi, -1.0, 1.0) if p.switching == "sat" else np.sign(s)
+    switch = np.clip(s / p.Phi, -1.0, 1.0) if p.switching == "boundary_layer" else np.sign(s)
     tau_e = inertial + n_e - p.kD * np.diag(M_e) * s - K * switch
     return body_command(p.model, u.eta, tau_e)
