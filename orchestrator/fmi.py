@@ -248,7 +248,9 @@ class Instance:
         return [m for _, _, m in MESSAGES.get(self.name, [])]
 
     # ---- status ------------------------------------------------------------------------
-    def _check(self, status: int, call: str) -> int:
+    def check(self, status: int, call: str) -> int:
+        """The status of ``call``: returned if ok or warning, else FMUError (after error or
+        fatal the instance is marked dead: it may only be freed)."""
         if status <= WARNING:
             return status
         if status >= ERROR:
@@ -278,17 +280,17 @@ class Instance:
         s = self._slave.dll           # the raw calls: statuses are checked here
         self._alive("initialize")
         self.time = start_time
-        self._check(s.fmi2SetupExperiment(self._c, 0, 0.0, start_time,
+        self.check(s.fmi2SetupExperiment(self._c, 0, 0.0, start_time,
                                           1 if stop_time is not None else 0,
                                           stop_time or 0.0), "fmi2SetupExperiment")
-        self._check(s.fmi2EnterInitializationMode(self._c), "fmi2EnterInitializationMode")
+        self.check(s.fmi2EnterInitializationMode(self._c), "fmi2EnterInitializationMode")
 
     def exit_initialization(self) -> None:
         """fmi2ExitInitializationMode. A value the slave rejects when leaving
         initialisation mode is fmi2Error from the project's runtime; pythonfmu's prebuilt
         layer ignores that status, so there it only shows as a logged error: either way it
         is raised here as FMUError rather than left to the first doStep."""
-        self._check(self._slave.dll.fmi2ExitInitializationMode(self._c),
+        self.check(self._slave.dll.fmi2ExitInitializationMode(self._c),
                     "fmi2ExitInitializationMode")
         errors = [m for st, _, m in MESSAGES.get(self.name, []) if st >= ERROR]
         if errors:
@@ -311,7 +313,7 @@ class Instance:
                                      "be wrapped, not refused, by the C call")
             vr = (fmi2ValueReference * len(names))(*[self.vr[n] for n in names])
             buf = (ctypes.c_int * len(names))(*[int(v) for v in values])
-            self._check(self._slave.dll.fmi2SetInteger(self._c, vr, len(names), buf),
+            self.check(self._slave.dll.fmi2SetInteger(self._c, vr, len(names), buf),
                         "fmi2SetInteger")
         else:
             p = Port([self.vr[n] for n in names])
@@ -326,47 +328,52 @@ class Instance:
         """Send ``p.values`` (fmi2SetReal)."""
         status = self._set_real(self._c, p._vr, p.n, p._buf)
         if status > WARNING:
-            self._check(status, "fmi2SetReal")
+            self.check(status, "fmi2SetReal")
 
     def get_port(self, p: Port) -> np.ndarray:
         """Read into ``p.values`` (a view, overwritten by the next read) and return it."""
         status = self._get_real(self._c, p._vr, p.n, p._buf)
         if status > WARNING:
-            self._check(status, "fmi2GetReal")
+            self.check(status, "fmi2GetReal")
         return p.values
 
     # ---- the per-step calls, bound once (a co-simulation master's hot loop) -------------
-    def writer(self, p: Port):
+    # Each is one C call and one status test. A status above warning goes to
+    # ``fail(status, call)``, by default ``check`` (FMUError); a host that reports errors
+    # its own way passes a function that calls ``check`` and translates the FMUError.
+    def writer(self, p: Port, fail=None):
         """``write()``: ``set_port(p)`` with the call and its arguments bound once."""
-        f, c, vr, n, buf, check = self._set_real, self._c, p._vr, p.n, p._buf, self._check
+        f, c, vr, n, buf = self._set_real, self._c, p._vr, p.n, p._buf
+        fail = fail or self.check
 
         def write() -> None:
             status = f(c, vr, n, buf)
             if status > WARNING:
-                check(status, "fmi2SetReal")
+                fail(status, "fmi2SetReal")
         return write
 
-    def reader(self, p: Port):
+    def reader(self, p: Port, fail=None):
         """``read() -> p.values``: ``get_port(p)`` with the call and its arguments bound."""
-        f, c, vr, n, buf, check = self._get_real, self._c, p._vr, p.n, p._buf, self._check
-        values = p.values
+        f, c, vr, n, buf, values = self._get_real, self._c, p._vr, p.n, p._buf, p.values
+        fail = fail or self.check
 
         def read() -> np.ndarray:
             status = f(c, vr, n, buf)
             if status > WARNING:
-                check(status, "fmi2GetReal")
+                fail(status, "fmi2GetReal")
             return values
         return read
 
-    def stepper(self):
+    def stepper(self, fail=None):
         """``step(t, h)``: ``do_step`` with the call bound once."""
-        f, c, check, inst = self._do_step, self._c, self._check, self
+        f, c, inst = self._do_step, self._c, self
+        fail = fail or self.check
 
         def step(t: float, h: float) -> None:
             inst.time = t
             status = f(c, t, h, 1)
             if status > WARNING:
-                check(status, "fmi2DoStep")
+                fail(status, "fmi2DoStep")
         return step
 
     def reset(self) -> None:
@@ -375,14 +382,14 @@ class Instance:
         self._alive("fmi2Reset")
         MESSAGES.pop(self.name, None)
         self.time = None
-        self._check(self._slave.dll.fmi2Reset(self._c), "fmi2Reset")
+        self.check(self._slave.dll.fmi2Reset(self._c), "fmi2Reset")
 
     def do_step(self, t: float, h: float) -> None:
         """fmi2DoStep from t over h (a whole step, no rollback)."""
         self.time = t
         status = self._do_step(self._c, t, h, 1)
         if status > WARNING:
-            self._check(status, "fmi2DoStep")
+            self.check(status, "fmi2DoStep")
 
     # ---- state -------------------------------------------------------------------------
     def _state_call(self, call: str, fn, *args):
@@ -390,7 +397,7 @@ class Instance:
         try:
             return fn(*args)
         except FMICallException as exc:
-            self._check(exc.status, call)
+            self.check(exc.status, call)
 
     def get_state(self):
         self._alive("fmi2GetFMUstate")

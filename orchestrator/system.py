@@ -171,9 +171,10 @@ class FMUUnit(Unit):
         out_port = inst.port(*self.output_names)
         self.inputs = in_port.values if in_port else np.zeros(0)
         self.outputs = out_port.values
-        self._write = inst.writer(in_port) if in_port else (lambda: None)
-        self._read = inst.reader(out_port)
-        self._step = inst.stepper()
+        # the per-step calls, bound once (no Python frame of this class in the hot loop)
+        self.write_inputs = inst.writer(in_port, self._fail) if in_port else (lambda: None)
+        self.read_outputs = inst.reader(out_port, self._fail)
+        self.do_step = inst.stepper(self._fail)
         sizes = {n: len(inst.names(n)) for n in self.input_names + self.output_names}
         self.in_slices = _layout(self.input_names, sizes)
         self.out_slices = _layout(self.output_names, sizes)
@@ -196,21 +197,10 @@ class FMUUnit(Unit):
         except self._FMUError as exc:
             raise self._error(exc) from None
 
-    def write_inputs(self):
+    def _fail(self, status: int, call: str):
+        """Raise the StepError of a discard/error/fatal status (the instance is marked)."""
         try:
-            self._write()
-        except self._FMUError as exc:
-            raise self._error(exc) from None
-
-    def read_outputs(self):
-        try:
-            return self._read()
-        except self._FMUError as exc:
-            raise self._error(exc) from None
-
-    def do_step(self, t, h):
-        try:
-            self._step(t, h)
+            self.instance.check(status, call)
         except self._FMUError as exc:
             raise self._error(exc) from None
 

@@ -139,7 +139,7 @@ def private_fmi_uses(path: Path, private: set[str]) -> list[str]:
 
 def test_nothing_outside_fmi_touches_its_private_parts():
     private = fmi_private_names()
-    assert {"_check", "_set_real", "_c", "_vr", "_buf", "_slave"} <= private
+    assert {"_alive", "_set_real", "_c", "_vr", "_buf", "_slave"} <= private
     files = {**_modules("orchestrator"), **_modules("tests"), **_modules("benchmarks")}
     found = []
     for module, path in files.items():

@@ -172,3 +172,16 @@ def test_cli_bad_scenario_exit_2_without_traceback(tmp_path, capsys):
     p.write_text('preset = "mares"\nduration = 1.0\n[controller]\ntype = "fbl"\n')
     code = cli.main(["run", str(p), "--duration", "-3"])
     assert code == 2 and "--duration = -3.0: must be > 0" in capsys.readouterr().err
+
+
+def test_the_scenario_reference_is_generated_and_current():
+    """docs/scenarios.md is made from the schema and the parameter table; regenerate it
+    with `python -m orchestrator.scenario_docs` after changing either."""
+    from orchestrator import scenario_docs
+    assert scenario_docs.DOC.read_text(encoding="utf-8") == scenario_docs.markdown() + "\n"
+
+
+def test_old_enumeration_spellings_are_refused_naming_the_allowed():
+    with pytest.raises(scn.ScenarioError, match=r"disturbance.mode = 'filtered noise': "
+                       r"allowed values are 'off' \(0\), 'filtered' \(1\), 'held' \(2\)"):
+        scn.from_dict({**BASE, "disturbance": {"mode": "filtered noise"}})
