@@ -480,18 +480,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="what the files are (default: told from their keys)")
     p.set_defaults(func=_cmd_check)
 
-    from uvms.components import COMPONENTS
-    p = sub.add_parser(
-        "parameters", help="list the component parameters a scenario may set",
-        description="Print each component parameter of KIND (default: every kind): its "
-                    "size (N: the preset's DOF), unit, default (per preset), allowed "
-                    "values and description, from the parameter table; docs/scenarios.md "
-                    "holds the same tables and the scenario file's keys.",
-        epilog="example: uvms-cosim parameters controller_l1 --preset jason_puma")
-    p.add_argument("kind", metavar="KIND", nargs="?", choices=list(COMPONENTS),
-                   help="component kind: " + ", ".join(COMPONENTS))
-    p.add_argument("--preset", choices=PRESET_NAMES, help="defaults of this preset only")
-    p.set_defaults(func=_cmd_parameters)
+    from .scenario_docs import add_parser
+    add_parser(sub).set_defaults(func=_cmd_parameters)
     return parser
 
 

@@ -122,6 +122,23 @@ def text(kind: str | None = None, preset: str | None = None) -> str:
     return "\n".join(out).rstrip() + "\n"
 
 
+def add_parser(sub):
+    """The ``uvms-cosim parameters`` subcommand's parser (its help from the same table)."""
+    kinds = list(COMPONENTS)
+    parser = sub.add_parser(
+        "parameters", help="list the component parameters a scenario may set",
+        description="Print each component parameter of KIND (default: every kind): its "
+                    "size (N: the preset's DOF), unit, default (per preset), allowed "
+                    "values and description, from the parameter table; docs/scenarios.md "
+                    "holds the same tables and the scenario file's keys.",
+        epilog="example: uvms-cosim parameters controller_l1 --preset jason_puma")
+    parser.add_argument("kind", metavar="KIND", nargs="?", choices=kinds,
+                        help="component kind: " + ", ".join(kinds))
+    parser.add_argument("--preset", choices=tuple(PRESETS),
+                        help="defaults of this preset only")
+    return parser
+
+
 def write(path: Path = DOC) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
