@@ -297,6 +297,12 @@ def _cmd_check(args: argparse.Namespace) -> int:
     return code
 
 
+def _cmd_parameters(args: argparse.Namespace) -> int:
+    from .scenario_docs import text
+    print(text(args.kind, args.preset), end="")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="uvms-cosim",
@@ -475,6 +481,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--kind", choices=["scenario", "grid", "campaign"],
                    help="what the files are (default: told from their keys)")
     p.set_defaults(func=_cmd_check)
+
+    from .scenario_docs import add_parser
+    add_parser(sub).set_defaults(func=_cmd_parameters)
     return parser
 
 

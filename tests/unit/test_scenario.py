@@ -32,9 +32,9 @@ def test_resolution_of_uncertainty_and_defaults():
                         "uncertainty": {"delta_rho": 0.25, "delta_M": 1.0}, "seed": 7,
                         "controller": {"type": "smc", "Kp": 2.0}})
     plant, ctrl = sc.instance("plant").parameters, sc.instance("controller").parameters
-    assert plant["rho"] == 1000.0 and plant["rho_scale"] == 1.25
-    assert plant["mass_scale"] == pytest.approx(2.2)
-    assert ctrl["rho"] == 1000.0 and ctrl["mass_scale"] == 1.1
+    assert plant["rho_true"] == 1000.0 * 1.25 and "rho_nominal" not in plant
+    assert plant["mass_scale_true"] == pytest.approx(2.2)
+    assert ctrl["rho_nominal"] == 1000.0 and ctrl["mass_scale_nominal"] == 1.1
     np.testing.assert_array_equal(ctrl["Kp"], np.full(6, 2.0))    # broadcast
     assert sc.instance("disturbance").parameters["seed"] == 7
     assert ctrl["Ts"] == 1e-3                                      # = the step
@@ -84,7 +84,8 @@ BAD = [
     ("controller.rate", 0, "scenario key controller.rate = 0: must be an integer >= 1"),
     ("plant.rate", 3, "scenario key duration = 1.0 s is 1000 base steps, not a whole number "
                       "of plant's steps (plant.rate = 3)"),
-    ("plant.mass_scale", 2.0, "scenario key plant.mass_scale cannot be set directly"),
+    ("plant.mass_scale_true", 2.0, "scenario key plant.mass_scale_true cannot be set "
+     "directly"),
     ("plant.current", [0.1, 0.0], "scenario key plant.current has 2 values; 3 are required"),
     ("plant.current", [float("nan"), 0.0, 0.0], "plant.current[1] = nan: a finite number"),
     ("plant.h_max", 0.0, "in [plant]: parameter h_max"),
@@ -171,3 +172,16 @@ def test_cli_bad_scenario_exit_2_without_traceback(tmp_path, capsys):
     p.write_text('preset = "mares"\nduration = 1.0\n[controller]\ntype = "fbl"\n')
     code = cli.main(["run", str(p), "--duration", "-3"])
     assert code == 2 and "--duration = -3.0: must be > 0" in capsys.readouterr().err
+
+
+def test_the_scenario_reference_is_generated_and_current():
+    """docs/scenarios.md is made from the schema and the parameter table; regenerate it
+    with `python -m orchestrator.scenario_docs` after changing either."""
+    from orchestrator import scenario_docs
+    assert scenario_docs.DOC.read_text(encoding="utf-8") == scenario_docs.markdown() + "\n"
+
+
+def test_old_enumeration_spellings_are_refused_naming_the_allowed():
+    with pytest.raises(scn.ScenarioError, match=r"disturbance.mode = 'filtered noise': "
+                       r"allowed values are 'off' \(0\), 'filtered' \(1\), 'held' \(2\)"):
+        scn.from_dict({**BASE, "disturbance": {"mode": "filtered noise"}})
