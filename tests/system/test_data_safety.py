@@ -157,7 +157,7 @@ def test_grid_and_campaign_folders_are_claimed(tmp_path):
 # ---- 5. one writer per folder ------------------------------------------------------------
 def test_a_second_writer_of_the_same_folder_is_refused(tmp_path):
     out = tmp_path / "run"
-    first = start("run", MARES, "--backend", "direct", "--duration", "60", "--out", out,
+    first = start("run", MARES, "--backend", "direct", "--duration", "600", "--out", out,
                   "--quiet", "--no-figures")
     try:
         wait_for(lambda: running(out), what="the first run to start")
@@ -219,7 +219,7 @@ def test_a_storm_of_signals_from_outside_leaves_a_consistent_folder(tmp_path):
     """SIGINT and SIGTERM every 20 ms from another process, from the start of stepping
     until the run has exited: every file is complete or absent, run.json interrupted."""
     out = tmp_path / "run"
-    p = start("run", MARES, "--backend", "direct", "--duration", "60", "--out", out,
+    p = start("run", MARES, "--backend", "direct", "--duration", "600", "--out", out,
               "--quiet")
     wait_for(lambda: running(out), what="the run to start")
     sent = 0
