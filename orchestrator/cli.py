@@ -13,6 +13,7 @@ from pathlib import Path
 
 
 from .defaults import BACKENDS, DEFAULT_BACKEND, DEFAULT_FMU_DIR, PRESET_NAMES, PROJECT_ROOT
+from .plots import DEFAULT_FORMAT
 
 ROOT = PROJECT_ROOT
 
@@ -63,16 +64,28 @@ def _folder_error(command: str, what: str, out, exc: OSError) -> int:
     return 2
 
 
+def _bad_format(command: str, fmt: str) -> int | None:
+    """Exit code 2 with one line if ``--format`` is not one of plots.FORMATS, else None."""
+    from .plots import FORMATS
+    if fmt in FORMATS:
+        return None
+    print(f"uvms-cosim {command}: error: --format {fmt!r} is not allowed; allowed: "
+          f"{', '.join(FORMATS)}", file=sys.stderr)
+    return 2
+
+
 def _cmd_run(args: argparse.Namespace) -> int:
     from . import scenario as scenario_mod
     from .runner import RunError, run
+    if (code := _bad_format("run", args.format)) is not None:
+        return code
     sc = scenario_mod.load(args.scenario).with_overrides(duration=args.duration,
                                                          algorithm=args.algorithm)
     out = Path(args.out) if args.out else Path("results") / sc.name
     try:
         res = run(sc, out=out, backend=args.backend, fmu_dir=Path(args.fmu_dir),
                   force=args.force, progress=False if args.quiet else None,
-                  figures=False if args.no_figures else None)
+                  figures=False if args.no_figures else None, figure_format=args.format)
     except RunError as exc:
         print(f"uvms-cosim run: error: {exc}", file=sys.stderr)
         return 2
@@ -84,6 +97,41 @@ def _cmd_run(args: argparse.Namespace) -> int:
         return 1
     print(summary(sc, res))
     return {"completed": 0, "failed": 1, "interrupted": 130}[res.status]
+
+
+def _cmd_plot(args: argparse.Namespace) -> int:
+    """Redraw a run folder's figures from its results.mat (plots.redraw)."""
+    from . import folders
+    from .plots import redraw
+    from .results import OutputError, ResultsError
+    run_dir = Path(args.run_dir)
+    if not run_dir.is_dir():
+        why = "does not exist" if not run_dir.exists() else "is not a folder"
+        print(f"uvms-cosim plot: error: run folder {str(run_dir)!r} {why}", file=sys.stderr)
+        return 2
+    state = folders.inspect(run_dir)
+    if state.live:
+        print(f"uvms-cosim plot: error: run folder {str(run_dir)!r} is "
+              f"{state.describe()}; plot it when the run has ended", file=sys.stderr)
+        return 2
+    if args.format is not None and (code := _bad_format("plot", args.format)) is not None:
+        return code
+    out = Path(args.out) if args.out else run_dir
+    try:
+        written, warnings = redraw(run_dir, out, args.format)
+    except ResultsError as exc:
+        print(f"uvms-cosim plot: error: {_one_line(exc)}", file=sys.stderr)
+        return 2
+    except OutputError as exc:
+        print(f"uvms-cosim plot: failed: {exc}", file=sys.stderr)
+        return 1
+    except OSError as exc:
+        return _folder_error("plot", "the figure folder --out", out, exc)
+    for w in warnings:
+        print(f"uvms-cosim plot: warning: {w}", file=sys.stderr)
+    print(f"wrote {', '.join(written)} in {out}/" if written else
+          f"no figures: {run_dir}/results.mat has fewer than 2 rows")
+    return 0
 
 
 def summary(sc, res) -> str:
@@ -222,6 +270,12 @@ def _add_fmu_dir(p: argparse.ArgumentParser) -> None:
                         f"project's {_shown(DEFAULT_FMU_DIR)})")
 
 
+def _add_format(p: argparse.ArgumentParser, text: str, default: str | None = DEFAULT_FORMAT):
+    from .plots import FORMATS
+    p.add_argument("--format", default=default, metavar="|".join(FORMATS),
+                   help=f"{text.format(default=DEFAULT_FORMAT)}: {', '.join(FORMATS)}")
+
+
 def _cmd_campaign(args: argparse.Namespace) -> int:
     from . import campaign as campaign_mod
     if args.workers < 1:
@@ -348,7 +402,7 @@ def build_parser() -> argparse.ArgumentParser:
                     "the key.\n\nThe run folder (--out, default results/<name>) gets "
                     "results.csv, results.mat,\nmetrics.json, run.json (scenario as "
                     "resolved, versions, git revision, seeds, wall\ntime, real-time factor, "
-                    "status) and PNG figures. A failed or interrupted run\n(Ctrl-C, "
+                    "status) and figures (--format). A failed or interrupted run\n(Ctrl-C, "
                     "SIGTERM) keeps what it computed, with status failed or interrupted.\n\n"
                     "Exit codes: 0 completed, 1 failed, 2 bad input, 130 interrupted.",
         epilog="example: uvms-cosim run scenarios/examples/mares_fbl_helix.toml "
@@ -365,9 +419,25 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--force", action="store_true",
                    help="overwrite a non-empty run folder")
     _add_fmu_dir(p)
-    p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    p.add_argument("--no-figures", action="store_true", help="skip the figures")
+    _add_format(p, "the figures' file format (default: {default})")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_run)
+
+    p = sub.add_parser(
+        "plot", help="redraw a run folder's figures from its results.mat",
+        description="Draw every figure of a run (path, errors, commands, l1_estimates for "
+                    "L1; docs/results.md) again from RUN_DIR/results.mat alone, into "
+                    "RUN_DIR or --out. Only the figure files are written (atomically): "
+                    "nothing else in either folder is changed. Exit codes: 0 drawn, 1 a "
+                    "figure could not be written, 2 bad input (no such folder, no or a "
+                    "damaged results.mat, an unknown format).",
+        epilog="example: uvms-cosim plot results/jason_l1_helix --format pdf")
+    p.add_argument("run_dir", metavar="RUN_DIR", help="a run folder (uvms-cosim run --out)")
+    _add_format(p, "file format (default: the one the run used, else {default})", None)
+    p.add_argument("--out", metavar="DIR",
+                   help="write the figures here (created if needed) instead of RUN_DIR")
+    p.set_defaults(func=_cmd_plot)
 
     p = sub.add_parser(
         "export-ssp", help="write a scenario as an SSP 1.0 package (for libcosim etc.)",

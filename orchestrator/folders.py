@@ -31,16 +31,17 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from .results import OutputError
+from .plots import FIGURES, FORMATS
+from .results import COLUMNS_CSV, OutputError
 
 MARKER = ".uvms-cosim"
 KINDS = ("run", "grid", "campaign")
 #: what a folder of each kind may hold that uvms-cosim wrote (names or fnmatch patterns;
 #: ``.<name>.*.tmp`` are the temporary files of atomic writes)
 OWN = {
-    "run": ("run.json", "metrics.json", "results.csv", "results.mat",
-            "results.partial.csv", "results.partial.f64", "path.png", "errors.png",
-            "commands.png", "l1_estimates.png", "traceback.txt"),
+    "run": ("run.json", "metrics.json", "results.csv", "results.mat", COLUMNS_CSV,
+            "results.partial.csv", "results.partial.f64", "traceback.txt",
+            *(f"{name}.{fmt}" for name in FIGURES for fmt in FORMATS)),
     "grid": ("comparison.csv", "comparison.md", "comparison_*.png", "specs", "cells"),
     "campaign": ("runs.csv", "runs.rejected.csv", "metrics.jsonl", "campaign.json",
                  "samples.csv", "summary.csv", "worst.csv", "box_*.png"),

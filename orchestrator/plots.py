@@ -1,10 +1,10 @@
-"""Figures of a run (PNG, matplotlib's non-interactive Agg backend).
+"""Figures of a run, drawn with matplotlib's non-interactive Agg backend (docs/results.md
+shows each): ``path``, ``errors``, ``commands`` and, for the L1 controller,
+``l1_estimates``, each as ``<name>.<format>`` (``FORMATS``). Axis units and element names
+come from the signal table (``uvms.signals``); legends sit outside the axes.
 
-* ``path.png``: 3-D path vs reference (NED: x north, y east, z down; the z axis is
-  inverted so that depth increases downward);
-* ``errors.png``: e = eta - eta_d per DOF (angles wrapped), grouped by unit;
-* ``commands.png``: tau per input channel with the saturation limits +-tau_max;
-* ``l1_estimates.png`` (L1 only): omega_hat, theta_hat, sigma_hat and ||x_tilde||_inf.
+``figures`` draws them from a run's series (signal name -> rows x columns, plus ``time``);
+``redraw`` draws them again from a run folder's ``results.mat`` alone (``uvms-cosim plot``).
 """
 
 from __future__ import annotations
@@ -14,17 +14,21 @@ from pathlib import Path
 import numpy as np
 
 from uvms.conventions import wrap_angle
+from uvms.signals import SIGNALS, element_label
 
-_DOF = ["x", "y", "z", "phi", "theta", "psi"]
-
-
-def _dof_names(n: int) -> list[str]:
-    return _DOF[:min(n, 6)] + [f"q{i + 1}" for i in range(n - 6)]
-
+from .metrics import GROUPS
 
 #: the figure file formats every command offers (``--format``); the first is the default
 FORMATS = ("png", "pdf", "svg")
 DEFAULT_FORMAT = FORMATS[0]
+#: the figures of a run (file stems), in the order they are drawn
+FIGURES = ("path", "errors", "commands", "l1_estimates")
+#: the saturation limits +-tau_max are drawn when they are within this factor of the
+#: command's peak; beyond it they would flatten the curve, so they are only named
+LIMIT_FACTOR = 3.0
+TIME_LABEL = "t (s)"
+_LEGEND_RIGHT = dict(loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0,
+                     fontsize=8, frameon=False)
 
 
 def save(fig, path: Path, fmt: str = DEFAULT_FORMAT) -> str:
@@ -45,93 +49,218 @@ def save(fig, path: Path, fmt: str = DEFAULT_FORMAT) -> str:
 
 
 def _save(fig, path: Path) -> None:
+    """PNG through ``save`` (campaign.py's box plots still call this)."""
     save(fig, path)
 
 
-def figures(out: Path, data: np.ndarray, signals: dict, tau_max, title: str) -> list[str]:
-    """Write the figures of a run into ``out``; returns the file names written."""
+def unit_text(unit: str) -> str:
+    """A unit of ``uvms.signals.UNITS`` as a figure prints it: N.m -> N·m, m/s2 -> m/s²,
+    the dimensionless 1 -> –."""
+    return "–" if unit == "1" else unit.replace(".", "·").replace("s2", "s²")
+
+
+def unit_of(signal: str, i: int = 0) -> str:
+    """The printed unit of element ``i`` of ``signal`` (from the signal table)."""
+    return unit_text(SIGNALS[signal].element_unit(i))
+
+
+def _groups(n: int) -> list[tuple[str, range]]:
+    """The DOF groups of a generalised vector of ``n`` entries that exist (metrics.GROUPS:
+    vehicle position, vehicle attitude, joints): each has one unit."""
+    out = []
+    for name, sl in GROUPS.items():
+        idx = range(*sl.indices(n))
+        if len(idx):
+            out.append((name, idx))
+    return out
+
+
+def _colour(i: int) -> str:
+    return f"C{i % 10}"        # DOF i has the same colour in every figure
+
+
+def figures(out: Path, series: dict, tau_max, title: str,
+            fmt: str = DEFAULT_FORMAT) -> list[str]:
+    """Write the figures of a run into ``out`` as ``fmt``; returns the file names written.
+
+    ``series``: ``time`` (rows) and signal name -> rows x elements (at least ``eta``,
+    ``eta_d`` and ``tau``; ``l1_estimates`` when ``omega_hat`` is there); ``tau_max``:
+    the saturation limits per channel, or None (then none are drawn)."""
     import matplotlib
     matplotlib.use("Agg")
+
+    t = np.ravel(series["time"])
+    if len(t) < 2:
+        return []
+    written = [save(_path_figure(series, title), out / "path", fmt),
+               save(_errors_figure(t, series, title), out / "errors", fmt),
+               save(_commands_figure(t, series, tau_max, title), out / "commands", fmt)]
+    if "omega_hat" in series:
+        written.append(save(_l1_figure(t, series, title), out / "l1_estimates", fmt))
+    return written
+
+
+def _path_figure(series: dict, title: str):
+    """3-D path (equal scale on x, y, z; NED, depth increasing downward) and the top view
+    (north-east plane, equal scale)."""
     import matplotlib.pyplot as plt
 
-    written = []
-    if len(data) < 2:
-        return written
-    t = data[:, 0]
-    eta, eta_d = data[:, signals["eta"]], data[:, signals["eta_d"]]
-    n = eta.shape[1]
-    names = _dof_names(n)
-
-    fig = plt.figure(figsize=(7, 6))
-    ax = fig.add_subplot(projection="3d")
-    ax.plot(eta_d[:, 0], eta_d[:, 1], eta_d[:, 2], "k--", lw=1, label="reference")
-    ax.plot(eta[:, 0], eta[:, 1], eta[:, 2], "C0", lw=1.5, label="vehicle")
-    ax.set_xlabel("x north (m)")
-    ax.set_ylabel("y east (m)")
-    ax.set_zlabel("z down (m)")
+    eta, eta_d = series["eta"][:, :3], series["eta_d"][:, :3]
+    u = [unit_of("eta", i) for i in range(3)]
+    from matplotlib.ticker import MaxNLocator
+    fig = plt.figure(figsize=(12, 5.2))
+    ax = fig.add_subplot(1, 2, 1, projection="3d")
+    ax.plot(*eta_d.T, "k--", lw=1, label="reference")
+    ax.plot(*eta.T, color="C0", lw=1.5, label="vehicle")
+    ax.plot(*eta[0], "o", color="C0", ms=4, label="vehicle start")
+    ax.set_xlabel(f"x north ({u[0]})")
+    ax.set_ylabel(f"y east ({u[1]})")
+    ax.set_zlabel(f"z down ({u[2]})")
+    for axis in (ax.xaxis, ax.yaxis, ax.zaxis):
+        axis.set_major_locator(MaxNLocator(4))
+    ax.tick_params(labelsize=8)
+    equal_3d(ax, np.vstack([eta, eta_d]))
     ax.invert_zaxis()
-    ax.legend()
-    ax.set_title(title)
-    _save(fig, out / "path.png")
-    plt.close(fig)
-    written.append("path.png")
+    ax.set_title("3-D path (equal scale)", fontsize=10)
 
-    e = eta - eta_d
+    top = fig.add_subplot(1, 2, 2)
+    top.plot(eta_d[:, 1], eta_d[:, 0], "k--", lw=1)
+    top.plot(eta[:, 1], eta[:, 0], color="C0", lw=1.5)
+    top.plot(eta[0, 1], eta[0, 0], "o", color="C0", ms=4)
+    top.set_xlabel(f"y east ({u[1]})")
+    top.set_ylabel(f"x north ({u[0]})")
+    top.set_aspect("equal", adjustable="datalim")
+    top.grid(alpha=0.3)
+    top.set_title("top view (north up)", fontsize=10)
+    fig.legend(*ax.get_legend_handles_labels(), loc="lower center", ncol=3, frameon=False,
+               bbox_to_anchor=(0.5, 0.0), fontsize=9)
+    fig.suptitle(f"{title}: path")
+    fig.subplots_adjust(bottom=0.14, wspace=0.45)
+    return fig
+
+
+def equal_3d(ax, points: np.ndarray) -> None:
+    """Limits and box of a 3-D axes so that one unit is as long on x, y and z: each axis
+    spans its data (at least a quarter of the largest span, so a flat path keeps a
+    visible box) and the box's sides are in proportion to the spans."""
+    lo, hi = np.nanmin(points, axis=0), np.nanmax(points, axis=0)
+    span = hi - lo
+    side = max(float(span.max()), 1e-9) * 1.05
+    span = np.maximum(span * 1.05, side / 4)
+    mid = (lo + hi) / 2
+    ax.set_xlim(mid[0] - span[0] / 2, mid[0] + span[0] / 2)
+    ax.set_ylim(mid[1] - span[1] / 2, mid[1] + span[1] / 2)
+    ax.set_zlim(mid[2] - span[2] / 2, mid[2] + span[2] / 2)
+    ax.set_box_aspect(tuple(span / span.max()))
+
+
+def _errors_figure(t, series: dict, title: str):
+    """e = eta - eta_d (angles wrapped), one axes per DOF group (one unit each)."""
+    import matplotlib.pyplot as plt
+
+    e = series["eta"] - series["eta_d"]
     e[:, 3:] = wrap_angle(e[:, 3:])
-    groups = [("position error (m)", range(0, 3)), ("attitude error (rad)", range(3, 6))]
-    if n > 6:
-        groups.append(("joint error (rad)", range(6, n)))
-    fig, axes = plt.subplots(len(groups), 1, figsize=(8, 2.4 * len(groups)), sharex=True)
-    for ax, (label, idx) in zip(np.atleast_1d(axes), groups):
+    groups = _groups(e.shape[1])
+    fig, axes = plt.subplots(len(groups), 1, figsize=(8, 2.2 * len(groups)), sharex=True,
+                             squeeze=False, layout="constrained")
+    for ax, (name, idx) in zip(axes[:, 0], groups):
         for i in idx:
-            ax.plot(t, e[:, i], lw=1, label=names[i])
-        ax.set_ylabel(label)
+            ax.plot(t, e[:, i], lw=1, color=_colour(i), label=element_label(SIGNALS["eta"], i))
+        ax.set_ylabel(f"{name} error ({unit_of('eta', idx[0])})")
         ax.grid(alpha=0.3)
-        ax.legend(loc="upper right", fontsize=8, ncol=3)
-    np.atleast_1d(axes)[-1].set_xlabel("t (s)")
-    fig.suptitle(f"{title}: tracking errors")
-    fig.tight_layout()
-    _save(fig, out / "errors.png")
-    plt.close(fig)
-    written.append("errors.png")
+        ax.legend(**_LEGEND_RIGHT)
+    axes[-1, 0].set_xlabel(TIME_LABEL)
+    fig.suptitle(f"{title}: tracking errors e = eta - eta_d")
+    return fig
 
-    tau = data[:, signals["tau"]]
-    tau_max = np.asarray(tau_max, dtype=float)
+
+def _commands_figure(t, series: dict, tau_max, title: str):
+    """tau per channel, each on its own y-range (set by the signal, see ``limit_lines``)."""
+    import matplotlib.pyplot as plt
+
+    tau = series["tau"]
+    n = tau.shape[1]
     cols = 3
-    rows = int(np.ceil(n / cols))
-    fig, axes = plt.subplots(rows, cols, figsize=(10, 2.2 * rows), sharex=True)
-    for i, ax in enumerate(np.ravel(axes)):
+    rows = -(-n // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(11, 2.1 * rows), sharex=True, squeeze=False)
+    for i, ax in enumerate(axes.flat):
         if i >= n:
             ax.set_visible(False)
             continue
-        ax.plot(t, tau[:, i], lw=0.8)
-        ax.axhline(tau_max[i], color="r", ls=":", lw=1)
-        ax.axhline(-tau_max[i], color="r", ls=":", lw=1)
-        unit = "N" if i < 3 else "N m"
-        ax.set_title(f"tau {names[i]} ({unit})", fontsize=9)
+        unit = unit_of("tau", i)
+        ax.plot(t, tau[:, i], lw=0.9, color=_colour(i))
+        note = limit_lines(ax, tau[:, i], None if tau_max is None else tau_max[i], unit)
+        ax.set_title(element_label(SIGNALS["tau"], i) + (f"\n{note}" if note else ""),
+                     fontsize=9)
+        ax.set_ylabel(f"tau ({unit})", fontsize=9)
+        ax.tick_params(labelsize=8)
         ax.grid(alpha=0.3)
-    fig.suptitle(f"{title}: commands (dotted: saturation limits)")
+        if i + cols >= n:
+            ax.set_xlabel(TIME_LABEL)
+            ax.xaxis.set_tick_params(labelbottom=True)
+    fig.suptitle(f"{title}: commands (red dotted: saturation limits ±tau_max)")
     fig.tight_layout()
-    _save(fig, out / "commands.png")
-    plt.close(fig)
-    written.append("commands.png")
+    return fig
 
-    if "omega_hat" in signals:
-        fig, axes = plt.subplots(4, 1, figsize=(8, 9), sharex=True)
-        for ax, (sig, label) in zip(axes, [("omega_hat", "omega_hat"),
-                                           ("theta_hat", "theta_hat (1/s2)"),
-                                           ("sigma_hat", "sigma_hat"),
-                                           ("x_tilde_norm", "||x_tilde||_inf")]):
-            v = data[:, signals[sig]]
-            for i in range(v.shape[1]):
-                ax.plot(t, v[:, i], lw=0.8, label=names[i] if v.shape[1] == n else None)
-            ax.set_ylabel(label)
-            ax.grid(alpha=0.3)
-        axes[0].legend(loc="upper right", fontsize=7, ncol=5)
-        axes[-1].set_xlabel("t (s)")
-        fig.suptitle(f"{title}: L1 estimates")
-        fig.tight_layout()
-        _save(fig, out / "l1_estimates.png")
-        plt.close(fig)
-        written.append("l1_estimates.png")
-    return written
+
+def limit_lines(ax, y: np.ndarray, limit: float | None, unit: str) -> str:
+    """Draw +-``limit`` on ``ax`` when it is within ``LIMIT_FACTOR`` of the peak of ``y``;
+    otherwise leave the y-range to ``y`` and return the note that names the limit."""
+    if limit is None or not np.isfinite(limit):
+        return ""
+    peak = float(np.nanmax(np.abs(y))) if len(y) else 0.0
+    if limit <= LIMIT_FACTOR * peak:
+        for s in (1, -1):
+            ax.axhline(s * limit, color="r", ls=":", lw=1)
+        return ""
+    return f"limit ±{limit:g} {unit}, off scale"
+
+
+def _l1_figure(t, series: dict, title: str):
+    """The L1 adaptive estimates, one axes per signal and unit; one legend of the DOFs
+    (named as the entries of eta)."""
+    import matplotlib.pyplot as plt
+
+    panels = []
+    for sig in ("omega_hat", "theta_hat", "sigma_hat", "x_tilde_norm"):
+        v = series[sig]
+        units = [SIGNALS[sig].element_unit(i) for i in range(v.shape[1])]
+        for unit in dict.fromkeys(units):          # one axes per unit, in order
+            idx = [i for i, u in enumerate(units) if u == unit]
+            panels.append((sig, idx, unit))
+    fig, axes = plt.subplots(len(panels), 1, figsize=(8, 1.7 * len(panels)), sharex=True,
+                             layout="constrained")
+    n = series["omega_hat"].shape[1]
+    for ax, (sig, idx, unit) in zip(axes, panels):
+        v = series[sig]
+        per_dof = v.shape[1] == n
+        for i in idx:
+            ax.plot(t, v[:, i], lw=0.9, color=_colour(i) if per_dof else "k",
+                    label=element_label(SIGNALS["eta"], i) if per_dof else None)
+        name = "||x_tilde||_inf" if sig == "x_tilde_norm" else sig
+        ax.set_ylabel(f"{name}\n({unit_text(unit)})", fontsize=9)
+        ax.tick_params(labelsize=8)
+        ax.grid(alpha=0.3)
+    axes[0].legend(**_LEGEND_RIGHT)
+    axes[-1].set_xlabel(TIME_LABEL)
+    fig.suptitle(f"{title}: L1 estimates")
+    return fig
+
+
+def redraw(run_dir: Path, out: Path, fmt: str | None = None) -> tuple[list[str], list[str]]:
+    """Draw every figure of the run folder ``run_dir`` again from its results.mat alone,
+    into ``out`` (created if needed; only the figure files are written), as ``fmt`` (None:
+    the format the run used, else DEFAULT_FORMAT). Returns (file names, warnings);
+    ``results.ResultsError`` (a ValueError) when results.mat is missing or unreadable."""
+    from .results import read_mat
+    series, tau_max, meta = read_mat(Path(run_dir) / "results.mat")
+    warnings = []
+    if tau_max is None:
+        warnings.append(f"{run_dir}/results.mat has no tau_max (written by an older "
+                        "uvms-cosim): the commands are drawn without the saturation limits")
+    if fmt is None:
+        fmt = meta.get("figure_format")
+        fmt = fmt if fmt in FORMATS else DEFAULT_FORMAT
+    title = f"{meta.get('scenario', Path(run_dir).name)} ({meta.get('status', '?')})"
+    Path(out).mkdir(parents=True, exist_ok=True)
+    return figures(Path(out), series, tau_max, title, fmt), warnings

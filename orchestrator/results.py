@@ -1,5 +1,6 @@
 """Recording a run and writing its folder: results streamed to disk, every other file
-written atomically.
+written atomically. What a run folder holds (every file, its columns and units) is in
+docs/results.md.
 
 ``Recorder`` is the master's observer: after every base step it copies each unit's output
 buffer into a preallocated chunk (one row per base step); a full chunk (or one that has
@@ -7,15 +8,10 @@ waited ``FLUSH_WALL`` seconds) feeds the metrics (every base step counts) and ha
 on the output grid (every ``interval``) to a ``Stream``, which appends them to
 ``results.partial.csv`` and ``results.partial.f64`` in the run folder as they are computed.
 Nothing grows in memory with the duration, and a process killed at any point leaves its
-results on disk up to the last chunk (at most a few seconds of wall time old).
-
-Files of a run folder: ``results.csv`` (``time`` and every output signal, one column per
-scalar, named as in the FMUs: ``eta[1]`` .., ``energy``; 12 significant digits: the
-streamed CSV, renamed when the run ends), ``results.mat`` (the same at full precision:
-``time`` and one matrix per signal, plus ``columns``; made from the raw stream, which is
-then deleted), ``metrics.json``, ``run.json`` and the figures. A folder whose run was
-killed keeps ``results.partial.csv`` (complete lines) and ``results.partial.f64`` (raw
-little-endian float64 rows of ``run.json``'s ``columns``).
+results on disk up to the last chunk (at most a few seconds of wall time old). At the end
+the CSV stream becomes ``results.csv`` (a rename) and the raw one ``results.mat``;
+``results.columns.csv`` gives each column's unit (``column_table``), ``read_mat`` reads
+``results.mat`` back.
 
 A write that fails (full disk, read-only or vanished folder) raises ``OutputError`` naming
 the path and the cause; a failed stream write is cut back to its last complete chunk.
@@ -34,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from uvms.signals import SIGNALS
+from uvms.signals import SIGNALS, element_label
 
 from .metrics import Metrics
 
@@ -43,6 +39,7 @@ CHUNK = 1024
 #: process loses at most this much of its results
 FLUSH_WALL = 2.0
 PARTIAL_CSV, PARTIAL_RAW = "results.partial.csv", "results.partial.f64"
+COLUMNS_CSV = "results.columns.csv"
 _UMASK = os.umask(0)
 os.umask(_UMASK)
 
@@ -118,6 +115,75 @@ def write_json(path: Path, data: dict) -> None:
 
 def scalar_names(signal: str, n: int) -> list[str]:
     return [signal] if SIGNALS[signal].size == 1 else [f"{signal}[{i + 1}]" for i in range(n)]
+
+
+def column_table(signals: dict) -> list[tuple[str, str, str]]:
+    """(column, unit, element, description) of every column of results.csv, ``time``
+    first, from the signal table; ``signals``: signal name -> its columns (a slice)."""
+    rows = [("time", "s", "", "simulated time")]
+    for name, sl in signals.items():
+        sig, n = SIGNALS[name], sl.stop - sl.start
+        for i, col in enumerate(scalar_names(name, n)):
+            rows.append((col, sig.element_unit(i), element_label(sig, i) if n > 1 else "",
+                         sig.description))
+    return rows
+
+
+def write_columns(path: Path, signals: dict) -> None:
+    """``results.columns.csv``: ``column,unit,element,description``, one row per column
+    of results.csv, in its order."""
+    import csv
+
+    def w(tmp):
+        with open(tmp, "w", newline="") as fh:
+            out = csv.writer(fh, lineterminator="\n")
+            out.writerow(("column", "unit", "element", "description"))
+            out.writerows(column_table(signals))
+    atomic_write(path, w)
+
+
+def by_signal(data: np.ndarray, signals: dict) -> dict:
+    """Rows of the recorded columns as ``time`` and signal name -> rows x elements."""
+    return {"time": data[:, 0].copy(), **{n: data[:, sl].copy() for n, sl in signals.items()}}
+
+
+class ResultsError(ValueError):
+    """results.mat is missing, unreadable or lacks what a figure needs: the message names
+    the file and what is wrong."""
+
+
+def read_mat(path: Path) -> tuple[dict, np.ndarray | None, dict]:
+    """A run's results.mat: (series as ``by_signal`` gives them, tau_max or None when the
+    file predates it, meta: scenario, status, preset, figure_format where written)."""
+    from scipy.io import loadmat
+    path = Path(path)
+    if not path.is_file():
+        raise ResultsError(f"{path} does not exist" if not path.exists() else
+                           f"{path} is not a file")
+    try:
+        mat = loadmat(path, squeeze_me=False, chars_as_strings=True)
+    except Exception as exc:  # noqa: BLE001 - scipy raises many kinds for a damaged file
+        reason = " ".join(str(exc).split()) or type(exc).__name__
+        raise ResultsError(f"cannot read {path}: damaged or not a MAT file ({reason})") \
+            from None
+    series = {k: np.asarray(v, dtype=float) for k, v in mat.items() if k in SIGNALS}
+    for need in ("time", "eta", "eta_d", "tau"):
+        if need not in mat:
+            raise ResultsError(f"{path} has no {need!r}: not the results.mat of a run")
+    series["time"] = np.ravel(np.asarray(mat["time"], dtype=float))
+    rows = len(series["time"])
+    for name, v in series.items():
+        if v.shape[0] != rows:
+            raise ResultsError(f"{path}: {name!r} has {v.shape[0]} rows, time has {rows}")
+    meta = {}
+    if "meta" in mat and mat["meta"].dtype.names:
+        rec = mat["meta"][0, 0]
+        meta = {k: str(np.ravel(rec[k])[0]) if np.size(rec[k]) else "" for k in rec.dtype.names}
+    tau_max = np.ravel(mat["tau_max"]).astype(float) if "tau_max" in mat else None
+    if tau_max is not None and len(tau_max) != series["tau"].shape[1]:
+        raise ResultsError(f"{path}: tau_max has {len(tau_max)} entries, tau "
+                           f"{series['tau'].shape[1]} columns")
+    return series, tau_max, meta
 
 
 class Stream:
@@ -320,12 +386,15 @@ class Recorder:
                        fmt="%.12g")
         atomic_write(path, w)
 
-    def write_mat(self, path: Path, data: np.ndarray, meta: dict) -> None:
+    def write_mat(self, path: Path, data: np.ndarray, meta: dict, tau_max) -> None:
+        """``time``, one matrix per signal, ``columns`` and their ``units``, ``tau_max``
+        and ``meta`` (scalars and strings; anything else as JSON)."""
         from scipy.io import savemat
-        content = {"time": data[:, 0].copy(),
-                   "columns": np.array(self.columns, dtype=object)}
-        for name, sl in self.signals.items():
-            content[name] = data[:, sl].copy()
+        content = by_signal(data, self.signals)
+        content.update(columns=np.array(self.columns, dtype=object),
+                       units=np.array([row[1] for row in column_table(self.signals)],
+                                      dtype=object),
+                       tau_max=np.asarray(tau_max, dtype=float))
         content["meta"] = {k: (v if isinstance(v, (int, float, str)) else json.dumps(v))
                            for k, v in meta.items()}
 

@@ -12,7 +12,8 @@ instance, the time and its message; or a file that could not be written: full di
 read-only folder) or ``interrupted`` (SIGINT / SIGTERM / SIGHUP: the run stops at the end
 of the current base step). Signals that arrive while the folder is written are noted and
 the writing finishes. A run given a wall-clock ``timeout`` stops the same way once it has
-passed and is ``failed`` with a "timeout: ..." message.
+passed and is ``failed`` with a "timeout: ..." message. docs/results.md describes the
+folder's files.
 """
 
 from __future__ import annotations
@@ -36,7 +37,8 @@ from . import folders, system
 from .defaults import DEFAULT_FMU_DIR, PROJECT_ROOT
 from .master import Master
 from .metrics import Metrics
-from .results import OutputError, Recorder, write_json
+from .plots import DEFAULT_FORMAT
+from .results import COLUMNS_CSV, OutputError, Recorder, by_signal, write_columns, write_json
 from .scenario import Scenario
 from .system import StepError
 
@@ -231,7 +233,8 @@ def tau_max_of(scenario: Scenario) -> np.ndarray:
 def run(scenario: Scenario, *, out: Path | None = None, backend: str = "fmu",
         fmu_dir: Path = DEFAULT_FMU_DIR, force: bool = False, progress: bool | None = None,
         figures: bool | None = None, log=None, keep_data: bool = False,
-        units: dict | None = None, timeout: float | None = None) -> RunResult:
+        units: dict | None = None, timeout: float | None = None,
+        figure_format: str = DEFAULT_FORMAT) -> RunResult:
     """Run a scenario; write its folder when ``out`` is given. Returns the outcome (the
     status is never raised: a failed or interrupted run still returns and writes).
 
@@ -248,7 +251,10 @@ def run(scenario: Scenario, *, out: Path | None = None, backend: str = "fmu",
 
     ``timeout``: wall seconds from this call (set-up included) after which the run stops at
     the end of the current base step, checked where the interruption is (campaign
-    samples); it is then ``failed`` with a "timeout: ..." message."""
+    samples); it is then ``failed`` with a "timeout: ..." message.
+
+    ``figure_format``: the figures' file format (``plots.FORMATS``), recorded in run.json
+    and results.mat."""
     deadline = None if timeout is None else time.monotonic() + timeout
     log = log or (lambda msg: print(msg, file=sys.stderr))
     # the folder is claimed first (one writer: a second run is refused before it builds
@@ -268,14 +274,14 @@ def run(scenario: Scenario, *, out: Path | None = None, backend: str = "fmu",
             raise
         with _Stop() as stop:
             return _run(scenario, out, backend, Path(fmu_dir), progress, figures, log,
-                        keep_data, units, timeout, deadline, stop, fmus)
+                        keep_data, units, timeout, deadline, stop, fmus, figure_format)
     finally:
         if claim is not None:
             claim.release()
 
 
 def _run(scenario, out, backend, fmu_dir, progress, figures, log, keep_data, units,
-         timeout, deadline, stop, fmus) -> RunResult:
+         timeout, deadline, stop, fmus, figure_format) -> RunResult:
     started = time.time()
     meta = {"scenario": scenario.resolved, "source": scenario.source, "backend": backend,
             "fmu_dir": str(fmu_dir.resolve()) if backend == "fmu" else None,
@@ -287,6 +293,7 @@ def _run(scenario, out, backend, fmu_dir, progress, figures, log, keep_data, uni
                                          .parameters.get("seed", scenario.seed))},
             "started": time.strftime("%Y-%m-%dT%H:%M:%S%z", time.localtime(started)),
             "pid": os.getpid(), "host": folders.host(),
+            "figure_format": figure_format,
             "status": "running", "message": None}
     if out is not None:
         write_json(out / "run.json", meta)
@@ -456,6 +463,7 @@ def _write_folder(out, scenario, recorder, metrics, meta, figures, log, keep_dat
                                                    recorder.publish_csv(out / "results.csv")))
         if not streamed:
             files.append("results.partial.csv")
+        attempt(COLUMNS_CSV, lambda: write_columns(out / COLUMNS_CSV, recorder.signals))
     attempt("metrics.json", lambda: write_json(out / "metrics.json", metrics))
     draw = (scenario.figures if figures is None else figures) and recorder is not None
     describe(["results.mat"] * (recorder is not None) + ["figures"] * draw)
@@ -470,7 +478,8 @@ def _write_folder(out, scenario, recorder, metrics, meta, figures, log, keep_dat
         if data is not None and attempt("results.mat", lambda: recorder.write_mat(
                 out / "results.mat", data,
                 {"scenario": scenario.name, "status": meta["status"],
-                 "preset": scenario.preset})):
+                 "preset": scenario.preset, "figure_format": meta["figure_format"]},
+                tau_max_of(scenario))):
             recorder.discard_raw()
         else:
             files.append("results.partial.f64")     # kept: the full-precision rows
@@ -478,8 +487,9 @@ def _write_folder(out, scenario, recorder, metrics, meta, figures, log, keep_dat
         from .plots import figures as plot
         step = max(1, len(data) // 200_000)     # a figure needs no more points
         try:
-            files += plot(out, np.asarray(data[::step]), recorder.signals,
-                          tau_max_of(scenario), f"{scenario.name} ({meta['status']})")
+            files += plot(out, by_signal(np.asarray(data[::step]), recorder.signals),
+                          tau_max_of(scenario), f"{scenario.name} ({meta['status']})",
+                          meta["figure_format"])
         except OutputError as exc:
             errors.append(str(exc))
         except Exception as exc:  # noqa: BLE001 - a figure must not lose the results
