@@ -81,23 +81,29 @@ def _colour(i: int) -> str:
 
 def figures(out: Path, series: dict, tau_max, title: str,
             fmt: str = DEFAULT_FORMAT) -> list[str]:
-    """Write the figures of a run into ``out`` as ``fmt``; returns the file names written.
+    """Write the figures of a run (``draw``) into ``out`` as ``fmt``; returns the file
+    names written."""
+    return [save(fig, Path(out) / name, fmt) for name, fig in draw(series, tau_max, title)]
+
+
+def draw(series: dict, tau_max, title: str):
+    """The figures of a run, one at a time: (name, matplotlib Figure) of ``FIGURES``.
 
     ``series``: ``time`` (rows) and signal name -> rows x elements (at least ``eta``,
     ``eta_d`` and ``tau``; ``l1_estimates`` when ``omega_hat`` is there); ``tau_max``:
-    the saturation limits per channel, or None (then none are drawn)."""
+    the saturation limits per channel, or None (then none are drawn). Nothing for fewer
+    than 2 rows."""
     import matplotlib
     matplotlib.use("Agg")
 
     t = np.ravel(series["time"])
     if len(t) < 2:
-        return []
-    written = [save(_path_figure(series, title), out / "path", fmt),
-               save(_errors_figure(t, series, title), out / "errors", fmt),
-               save(_commands_figure(t, series, tau_max, title), out / "commands", fmt)]
+        return
+    yield "path", _path_figure(series, title)
+    yield "errors", _errors_figure(t, series, title)
+    yield "commands", _commands_figure(t, series, tau_max, title)
     if "omega_hat" in series:
-        written.append(save(_l1_figure(t, series, title), out / "l1_estimates", fmt))
-    return written
+        yield "l1_estimates", _l1_figure(t, series, title)
 
 
 def _path_figure(series: dict, title: str):
