@@ -273,7 +273,7 @@ def _add_fmu_dir(p: argparse.ArgumentParser) -> None:
 def _add_format(p: argparse.ArgumentParser, text: str, default: str | None = DEFAULT_FORMAT):
     from .plots import FORMATS
     p.add_argument("--format", default=default, metavar="|".join(FORMATS),
-                   help=f"{text.format(default=DEFAULT_FORMAT)}: {', '.join(FORMATS)}")
+                   help=text.format(default=DEFAULT_FORMAT))
 
 
 def _cmd_campaign(args: argparse.Namespace) -> int:

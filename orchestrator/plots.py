@@ -26,6 +26,8 @@ FIGURES = ("path", "errors", "commands", "l1_estimates")
 #: the saturation limits +-tau_max are drawn when they are within this factor of the
 #: command's peak; beyond it they would flatten the curve, so they are only named
 LIMIT_FACTOR = 3.0
+#: most rows a figure draws: a longer run is thinned evenly to this many
+MAX_POINTS = 200_000
 TIME_LABEL = "t (s)"
 _LEGEND_RIGHT = dict(loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0,
                      fontsize=8, frameon=False)
@@ -92,13 +94,17 @@ def draw(series: dict, tau_max, title: str):
     ``series``: ``time`` (rows) and signal name -> rows x elements (at least ``eta``,
     ``eta_d`` and ``tau``; ``l1_estimates`` when ``omega_hat`` is there); ``tau_max``:
     the saturation limits per channel, or None (then none are drawn). Nothing for fewer
-    than 2 rows."""
+    than 2 rows; at most ``MAX_POINTS`` rows are drawn."""
     import matplotlib
     matplotlib.use("Agg")
 
     t = np.ravel(series["time"])
     if len(t) < 2:
         return
+    step = -(-len(t) // MAX_POINTS)
+    if step > 1:
+        series = {k: v[::step] for k, v in series.items()}
+        t = t[::step]
     yield "path", _path_figure(series, title)
     yield "errors", _errors_figure(t, series, title)
     yield "commands", _commands_figure(t, series, tau_max, title)

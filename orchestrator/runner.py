@@ -484,8 +484,8 @@ def _write_folder(out, scenario, recorder, metrics, meta, figures, log, keep_dat
         else:
             files.append("results.partial.f64")     # kept: the full-precision rows
     if draw and data is not None:
-        from .plots import figures as plot
-        step = max(1, len(data) // 200_000)     # a figure needs no more points
+        from .plots import MAX_POINTS, figures as plot
+        step = -(-len(data) // MAX_POINTS)      # a figure needs no more points
         try:
             files += plot(out, by_signal(np.asarray(data[::step]), recorder.signals),
                           tau_max_of(scenario), f"{scenario.name} ({meta['status']})",

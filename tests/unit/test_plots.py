@@ -225,3 +225,13 @@ def test_run_rejects_an_unknown_format_before_running(tmp_path):
                            str(tmp_path / "o")])
     assert code == 2 and err.startswith("uvms-cosim run: error: --format 'jpeg'"), err
     assert len(err.splitlines()) == 1 and not (tmp_path / "o").exists()
+
+
+def test_a_long_run_is_thinned_to_max_points(monkeypatch):
+    monkeypatch.setattr(plots, "MAX_POINTS", 50)
+    figs = dict(plots.draw(series(rows=201), TAU_MAX, "t"))
+    lengths = {len(ln.get_xdata()) for fig in figs.values() for ax in fig.axes
+               for ln in ax.lines if len(ln.get_xdata()) > 2}
+    assert lengths and max(lengths) <= 50
+    import matplotlib.pyplot as plt
+    plt.close("all")
