@@ -235,3 +235,12 @@ def test_a_long_run_is_thinned_to_max_points(monkeypatch):
     assert lengths and max(lengths) <= 50
     import matplotlib.pyplot as plt
     plt.close("all")
+
+
+def test_plot_refuses_a_run_folder_still_being_written(tmp_path):
+    from orchestrator import folders
+    claim = folders.claim(tmp_path / "live", "run", what="run folder", command="test")
+    try:
+        _bad(tmp_path, [str(tmp_path / "live")], "is being written by process")
+    finally:
+        claim.release()
