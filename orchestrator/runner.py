@@ -12,7 +12,8 @@ instance, the time and its message; or a file that could not be written: full di
 read-only folder) or ``interrupted`` (SIGINT / SIGTERM / SIGHUP: the run stops at the end
 of the current base step). Signals that arrive while the folder is written are noted and
 the writing finishes. A run given a wall-clock ``timeout`` stops the same way once it has
-passed and is ``failed`` with a "timeout: ..." message.
+passed and is ``failed`` with a "timeout: ..." message. docs/results.md describes the
+folder's files.
 """
 
 from __future__ import annotations
@@ -36,7 +37,8 @@ from . import folders, system
 from .defaults import DEFAULT_FMU_DIR, PROJECT_ROOT
 from .master import Master
 from .metrics import Metrics
-from .results import OutputError, Recorder, write_json
+from .plots import DEFAULT_FORMAT
+from .results import COLUMNS_CSV, OutputError, Recorder, by_signal, write_columns, write_json
 from .scenario import Scenario
 from .system import StepError
 
@@ -257,7 +259,7 @@ def run(scenario: Scenario, *, out: Path | None = None, backend: str = "fmu",
         fmu_dir: Path = DEFAULT_FMU_DIR, force: bool = False, progress: bool | None = None,
         figures: bool | None = None, log=None, keep_data: bool = False,
         units: dict | None = None, timeout: float | None = None,
-        l1_design: dict | None = None) -> RunResult:
+        l1_design: dict | None = None, figure_format: str = DEFAULT_FORMAT) -> RunResult:
     """Run a scenario; write its folder when ``out`` is given. Returns the outcome (the
     status is never raised: a failed or interrupted run still returns and writes).
 
@@ -278,7 +280,10 @@ def run(scenario: Scenario, *, out: Path | None = None, backend: str = "fmu",
 
     ``l1_design``: for an L1 controller, the design's figures for metrics.json's ``l1``
     section (lambda = L ||G||_L1 ...), computed offline by the caller
-    (``analysis.l1_check.design_metrics``: the runner never imports the analysis)."""
+    (``analysis.l1_check.design_metrics``: the runner never imports the analysis).
+
+    ``figure_format``: the figures' file format (``plots.FORMATS``), recorded in run.json
+    and results.mat."""
     deadline = None if timeout is None else time.monotonic() + timeout
     log = log or (lambda msg: print(msg, file=sys.stderr))
     # the folder is claimed first (one writer: a second run is refused before it builds
@@ -298,7 +303,8 @@ def run(scenario: Scenario, *, out: Path | None = None, backend: str = "fmu",
             raise
         with _Stop() as stop:
             return _run(scenario, out, backend, Path(fmu_dir), progress, figures, log,
-                        keep_data, units, timeout, deadline, stop, fmus, l1_design)
+                        keep_data, units, timeout, deadline, stop, fmus, l1_design,
+                        figure_format)
     finally:
         if claim is not None:
             claim.release()
@@ -311,7 +317,7 @@ def _absolute(source: str) -> str:
 
 
 def _run(scenario, out, backend, fmu_dir, progress, figures, log, keep_data, units,
-         timeout, deadline, stop, fmus, l1_design) -> RunResult:
+         timeout, deadline, stop, fmus, l1_design, figure_format) -> RunResult:
     started = time.time()
     meta = {"scenario": scenario.resolved, "source": _absolute(scenario.source),
             "out": None if out is None else str(Path(out).resolve()), "backend": backend,
@@ -324,6 +330,7 @@ def _run(scenario, out, backend, fmu_dir, progress, figures, log, keep_data, uni
                                          .parameters.get("seed", scenario.seed))},
             "started": time.strftime("%Y-%m-%dT%H:%M:%S%z", time.localtime(started)),
             "pid": os.getpid(), "host": folders.host(),
+            "figure_format": figure_format,
             "status": "running", "message": None}
     if out is not None:
         write_json(out / "run.json", meta)
@@ -481,6 +488,7 @@ def _write_folder(out, scenario, recorder, metrics, meta, figures, log, keep_dat
                                                    recorder.publish_csv(out / "results.csv")))
         if not streamed:
             files.append("results.partial.csv")
+        attempt(COLUMNS_CSV, lambda: write_columns(out / COLUMNS_CSV, recorder.signals))
     attempt("metrics.json", lambda: write_json(out / "metrics.json", metrics))
     draw = (scenario.figures if figures is None else figures) and recorder is not None
     describe(["results.mat"] * (recorder is not None) + ["figures"] * draw)
@@ -495,16 +503,18 @@ def _write_folder(out, scenario, recorder, metrics, meta, figures, log, keep_dat
         if data is not None and attempt("results.mat", lambda: recorder.write_mat(
                 out / "results.mat", data,
                 {"scenario": scenario.name, "status": meta["status"],
-                 "preset": scenario.preset})):
+                 "preset": scenario.preset, "figure_format": meta["figure_format"]},
+                tau_max_of(scenario))):
             recorder.discard_raw()
         else:
             files.append("results.partial.f64")     # kept: the full-precision rows
     if draw and data is not None:
-        from .plots import figures as plot
-        step = max(1, len(data) // 200_000)     # a figure needs no more points
+        from .plots import MAX_POINTS, figures as plot
+        step = -(-len(data) // MAX_POINTS)      # a figure needs no more points
         try:
-            files += plot(out, np.asarray(data[::step]), recorder.signals,
-                          tau_max_of(scenario), f"{scenario.name} ({meta['status']})")
+            files += plot(out, by_signal(np.asarray(data[::step]), recorder.signals),
+                          tau_max_of(scenario), f"{scenario.name} ({meta['status']})",
+                          meta["figure_format"])
         except OutputError as exc:
             errors.append(str(exc))
         except Exception as exc:  # noqa: BLE001 - a figure must not lose the results
