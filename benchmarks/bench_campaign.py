@@ -5,7 +5,7 @@ one run, each campaign into a fresh folder with a fresh cluster.
 
 Reported per worker count (median, min-max over the repeats): the task phase (first
 submission to last result: what more workers divide), the start-up (cluster and per-worker
-plugin set-up) and the end-to-end ``run_campaign`` wall time (plus validation, the summary
+plugin set-up) and the end-to-end ``run_batch`` wall time (plus validation, the summary
 and the box plots, done once in the client); the median real-time factor of the samples
 (if the host throttles when both cores are busy, it falls with 2 workers). The speed-up is
 the ratio of the task phases within each (1, 2) pair. As the machine's own reference, each
@@ -51,7 +51,7 @@ disturbance.seed = {integers = [0, 1000000]}
 _SCRIPT = r"""
 import json, statistics, subprocess, sys, tempfile, time
 from pathlib import Path
-from orchestrator.campaign import load, read_runs, run_campaign
+from orchestrator.batch import load_campaign, read_runs, run_batch
 BURN = "x = 0\nfor i in range(10_000_000):\n    x += i"
 
 def burn(n):
@@ -63,7 +63,7 @@ def burn(n):
 
 if __name__ == "__main__":
     spec, fmu_dir, repeats = sys.argv[1], sys.argv[2], int(sys.argv[3])
-    c = load(spec)
+    c = load_campaign(spec)
     res = {"1": [], "2": [], "burn": []}
     with tempfile.TemporaryDirectory() as d:
         for r in range(repeats):
@@ -71,14 +71,14 @@ if __name__ == "__main__":
             for n in ((1, 2) if r % 2 == 0 else (2, 1)):
                 out = Path(d) / f"r{r}-w{n}"
                 t0 = time.perf_counter()
-                s = run_campaign(c, out=out, workers=n, fmu_dir=fmu_dir, progress=False,
+                s = run_batch(c, out=out, workers=n, fmu_dir=fmu_dir, progress=False,
                                  log=lambda msg: None)
                 total = time.perf_counter() - t0
                 sess = json.loads((out / "campaign.json").read_text())["sessions"][-1]
                 rows = read_runs(out / "runs.csv")
                 res[str(n)].append({
                     "total": total, "tasks": sess["tasks_s"], "start": sess["start_up_s"],
-                    "completed": s["completed"], "samples": len(c.plan),
+                    "completed": s["completed"], "samples": len(c.tasks),
                     "rtf": statistics.median(float(x["rtf"]) for x in rows)})
     print(json.dumps(res))
 """
@@ -110,7 +110,7 @@ def main(fmu_dir: str | None = None, repeats: int = 3) -> list[str]:
              "and of 2 worker processes (1 thread each), alternated over "
              f"{repeats} repeats, fresh cluster and folder each time; median (min-max). "
              "Task phase: first submission to last result; start-up: cluster + worker "
-             "plugin set-up; end-to-end: `run_campaign` (with validation, summary and box "
+             "plugin set-up; end-to-end: `run_batch` (with validation, summary and box "
              f"plots).{'' if ok else ' **Some samples did not complete.**'}", "",
              "| workers | task phase | start-up | end-to-end | samples/s (task phase) | "
              "median sample RTF |",

@@ -29,7 +29,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     """The main job: the MARES comparison of scenarios/demo_grid.toml through the FMUs."""
     ns = argparse.Namespace(spec=str(ROOT / "scenarios" / "demo_grid.toml"),
                             out=args.out, jobs=args.jobs, force=args.force,
-                            fmu_dir=args.fmu_dir)
+                            fmu_dir=args.fmu_dir, format=args.format, quiet=False)
     return _cmd_grid(ns)
 
 
@@ -199,21 +199,24 @@ def _print_l1(r: dict, as_json: bool) -> int:
 
 
 def _cmd_grid(args: argparse.Namespace) -> int:
-    from . import grid as grid_mod
-    g = grid_mod.load(args.spec)
+    import os
+    from .batch import load_grid, run_batch
+    g = load_grid(args.spec)
     if args.jobs is not None and args.jobs < 1:
         raise ValueError(f"--jobs = {args.jobs}: must be >= 1")
     out = Path(args.out) if args.out else Path("results") / g.name
     try:
-        rows = grid_mod.run_grid(g, out=out, jobs=args.jobs, force=args.force,
-                                 fmu_dir=Path(args.fmu_dir),
-                                 log=lambda msg: print(msg, file=sys.stderr))
+        res = run_batch(g, out=out, workers=args.jobs or os.cpu_count() or 1,
+                        force=args.force, fmu_dir=Path(args.fmu_dir), fmt=args.format,
+                        progress=False if args.quiet else None,
+                        log=lambda msg: print(msg, file=sys.stderr))
     except OSError as exc:
         return _folder_error("grid", "the output folder --out", out, exc)
-    print(grid_mod.markdown(g, rows))
-    print(f"comparison in {out}/comparison.md, .csv and comparison_*.png; runs in "
-          f"{out}/cells/")
-    return 0 if all(r["status"] in ("completed", "failed") for r in rows) else 1
+    if res.get("markdown"):
+        print(res["markdown"])
+    print(f"comparison in {out}/comparison.md, .csv and comparison_*.{args.format}; runs "
+          f"in {out}/cells/")
+    return 0 if res["status"] == "completed" else 1
 
 
 def _add_fmu_dir(p: argparse.ArgumentParser) -> None:
@@ -222,16 +225,22 @@ def _add_fmu_dir(p: argparse.ArgumentParser) -> None:
                         f"project's {_shown(DEFAULT_FMU_DIR)})")
 
 
+def _add_format(p: argparse.ArgumentParser) -> None:
+    from .plots import DEFAULT_FORMAT, FORMATS
+    p.add_argument("--format", choices=FORMATS, default=DEFAULT_FORMAT,
+                   help=f"file format of the figures (default {DEFAULT_FORMAT})")
+
+
 def _cmd_campaign(args: argparse.Namespace) -> int:
-    from . import campaign as campaign_mod
+    from .batch import load_campaign, run_batch
     if args.workers < 1:
         raise ValueError(f"--workers = {args.workers}: must be >= 1")
-    c = campaign_mod.load(args.spec)
+    c = load_campaign(args.spec)
     out = Path(args.out) if args.out else Path("results") / c.name
     try:
-        res = campaign_mod.run_campaign(
+        res = run_batch(
             c, out=out, workers=args.workers, scheduler=args.scheduler,
-            fmu_dir=Path(args.fmu_dir), backend=args.backend,
+            fmu_dir=Path(args.fmu_dir), backend=args.backend, fmt=args.format,
             progress=False if args.quiet else None, force=args.force,
             retry_failed=args.retry_failed)
     except OSError as exc:
@@ -270,13 +279,13 @@ def file_kind(path: str) -> str:
 
 def _check_one(kind: str, path: str) -> str:
     if kind == "grid":
-        from . import grid as grid_mod
-        g = grid_mod.load(path)
-        return f"{path}: valid grid spec {g.name} ({len(g.cells)} cells)"
+        from .batch import load_grid
+        g = load_grid(path)
+        return f"{path}: valid grid spec {g.name} ({len(g.tasks)} cells)"
     if kind == "campaign":
-        from . import campaign as campaign_mod
-        c = campaign_mod.load(path)
-        return (f"{path}: valid campaign {c.name} ({len(c.plan)} samples, "
+        from .batch import load_campaign
+        c = load_campaign(path)
+        return (f"{path}: valid campaign {c.name} ({len(c.tasks)} samples, "
                 f"{c.grid_points} grid points)")
     from . import scenario as scenario_mod
     sc = scenario_mod.load(path)
@@ -314,6 +323,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--jobs", type=int, metavar="N", help="parallel processes")
     p.add_argument("--force", action="store_true", help="rerun finished cells too")
     _add_fmu_dir(p)
+    _add_format(p)
     p.set_defaults(func=_cmd_demo)
 
     from .build import KINDS, RUNTIMES
@@ -384,27 +394,32 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser(
         "grid", help="run a comparison grid (controllers x conditions x presets) in parallel",
         description="Run every cell of a grid spec (every controller x every condition x "
-                    "every preset, same references and seeds), each in its own process, "
-                    "then write comparison.csv, comparison.md (the table, also printed) and "
-                    "comparison_*.png. Cells already finished for the same resolved "
-                    "scenario are skipped unless --force. Exit codes: 0 every cell ran "
-                    "(a cell may have failed: see its status), 1 a cell could not run, 2 "
-                    "bad input.")
+                    "every preset, same references and seeds) on local worker processes "
+                    "(the batch engine: docs/batch.md), each cell into its run folder "
+                    "cells/<cell>/, then write comparison.csv, comparison.md (the table, "
+                    "also printed) and the comparison_* figures. Cells recorded for the "
+                    "same definition are not rerun; results of a changed spec are "
+                    "refused unless --force (which reruns everything). Exit codes: 0 "
+                    "every cell ran (a cell may have failed: see its status), 1 a cell "
+                    "could not run, 2 bad input.")
     p.add_argument("spec", metavar="SPEC", help="grid spec (.toml), e.g. "
                    "scenarios/fair_grid.toml")
     p.add_argument("--out", metavar="DIR", help="output folder (default: results/<name>)")
     p.add_argument("--jobs", type=int, metavar="N",
-                   help="parallel processes (default: the number of cores)")
-    p.add_argument("--force", action="store_true", help="rerun finished cells too")
+                   help="parallel worker processes (default: the number of cores)")
+    p.add_argument("--force", action="store_true",
+                   help="discard the folder's recorded cells and run every cell")
     _add_fmu_dir(p)
+    _add_format(p)
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_grid)
 
     p = sub.add_parser(
         "campaign", help="run a robustness campaign (sampled/gridded factors) on Dask",
         formatter_class=argparse.RawDescriptionHelpFormatter,
         description="Run every sample of a campaign file (TOML: a base scenario, sampled "
-                    "or gridded factors,\nsamples, seed; schema in the README and in "
-                    "orchestrator/campaign.py) as one task\non Dask: a local cluster of "
+                    "or gridded factors,\nsamples, seed; schema in docs/batch.md) as "
+                    "one task\non Dask: a local cluster of "
                     "--workers processes (1 thread each) or an existing\nscheduler "
                     "(--scheduler; the FMUs are shipped to its workers).\n\n"
                     "The campaign is validated first (every sample as a scenario): a "
@@ -412,7 +427,7 @@ def build_parser() -> argparse.ArgumentParser:
                     "or the sample.\n\nThe folder (--out, default results/<name>) gets "
                     "runs.csv (one row appended as each\nsample finishes), metrics.jsonl, "
                     "campaign.json, samples.csv, summary.csv,\nworst.csv and box_<metric>"
-                    ".png. A failed sample (FMU error, divergence, timeout)\nis recorded "
+                    " figures. A failed sample (FMU error, divergence, timeout)\nis recorded "
                     "and the campaign goes on; a killed worker's sample is retried.\n"
                     "Rerunning the same command resumes: only the samples missing from "
                     "runs.csv run;\nresults of a changed campaign are refused, not "
@@ -435,6 +450,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="discard the folder's recorded results and run every sample")
     p.add_argument("--retry-failed", action="store_true",
                    help="run the samples recorded as failed again")
+    _add_format(p)
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_campaign)
 

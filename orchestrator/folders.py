@@ -41,12 +41,14 @@ OWN = {
     "run": ("run.json", "metrics.json", "results.csv", "results.mat",
             "results.partial.csv", "results.partial.f64", "path.png", "errors.png",
             "commands.png", "l1_estimates.png", "traceback.txt"),
-    "grid": ("comparison.csv", "comparison.md", "comparison_*.png", "specs", "cells"),
+    "grid": ("comparison.csv", "comparison.md", "comparison_*", "specs", "cells",
+             "runs.csv", "runs.rejected.csv", "metrics.jsonl", "campaign.json",
+             "samples.csv"),
     "campaign": ("runs.csv", "runs.rejected.csv", "metrics.jsonl", "campaign.json",
-                 "samples.csv", "summary.csv", "worst.csv", "box_*.png"),
+                 "samples.csv", "summary.csv", "worst.csv", "box_*"),
 }
 #: the status file of each kind (its "status" says running while a writer works)
-STATUS_FILE = {"run": "run.json", "grid": None, "campaign": "campaign.json"}
+STATUS_FILE = {"run": "run.json", "grid": "campaign.json", "campaign": "campaign.json"}
 
 
 class FolderError(ValueError):

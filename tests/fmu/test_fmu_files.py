@@ -19,7 +19,8 @@ from pathlib import Path
 
 import pytest
 
-from orchestrator import campaign as cmp
+from orchestrator import batch
+from orchestrator.batch import fmus as batch_fmus
 from orchestrator.cli import main
 from orchestrator.fmi import Instance
 from orchestrator.fmu_file import FMUFileError, check_fmu
@@ -300,11 +301,11 @@ def test_resumed_campaign_refuses_another_fmu_set(fmus, tmp_path, capsys):
 def test_worker_refuses_fmus_changed_during_a_campaign(fmus):
     """A worker making units checks the files against the digests the campaign recorded
     at its start (a rebuild while it runs): ValueError, a failed sample."""
-    c = cmp.load(_campaign_file(fmus.parent))
-    sc = c.plan[0].scenario
-    digests = {k: v["sha256"] for k, v in cmp._fmu_set(c, fmus, print).items()}
-    cmp._same_fmus(sc, str(fmus), digests)                   # the same files: accepted
+    c = batch.load_campaign(_campaign_file(fmus.parent))
+    sc = c.tasks[0].scenario
+    digests = {k: v["sha256"] for k, v in batch_fmus.fmu_set(c, fmus, print).items()}
+    batch_fmus.same_fmus(sc, str(fmus), digests)                   # the same files: accepted
     digests["mares/reference.fmu"] = "0" * 64
     with pytest.raises(ValueError, match=r"reference\.fmu changed since the campaign "
                                          r"started \(sha256 [0-9a-f]{12}, recorded 0{12}\)"):
-        cmp._same_fmus(sc, str(fmus), digests)
+        batch_fmus.same_fmus(sc, str(fmus), digests)

@@ -1,4 +1,4 @@
-"""Robustness campaigns on Dask (orchestrator.campaign): validation before anything runs,
+"""Robustness campaigns on Dask (orchestrator.batch): validation before anything runs,
 the smoke campaign on 2 local worker processes, resume, failed and timed-out samples, and a
 worker SIGKILLed mid-campaign. The FMUs are loaded only in the worker processes; this
 process hosts the client and the local cluster's scheduler."""
@@ -15,8 +15,8 @@ from pathlib import Path
 import psutil
 import pytest
 
-from orchestrator import campaign as cmp
-from orchestrator.campaign import CampaignError
+from orchestrator import batch
+from orchestrator.batch import BatchError
 
 ROOT = Path(__file__).resolve().parents[2]
 SMOKE = ROOT / "campaigns" / "smoke.toml"
@@ -47,11 +47,11 @@ BAD = [
     ({"factors": {"uncertainty.delta_rho": {"uniform": [0.3, 0.1]}}},
      "campaign key factors.uncertainty.delta_rho.uniform = [0.3, 0.1]: low must be <= high"),
     ({"factors": {"plant": {"drag_scale": {"uniform": [1, 2], "grid": [1, 2]}}}},
-     "campaign key factors.plant.drag_scale = "),
+     "campaign key factors.taskst.drag_scale = "),
     ({"factors": {"plant": {"drag_scale": {"normal": [1.0, -0.1]}}}},
-     "factors.plant.drag_scale.normal = [1.0, -0.1]: std must be >= 0"),
+     "factors.taskst.drag_scale.normal = [1.0, -0.1]: std must be >= 0"),
     ({"factors": {"plant": {"current": {"uniform": [[0, 0], [0.1, 0.1, 0]]}}}},
-     "factors.plant.current.uniform = [[0, 0], [0.1, 0.1, 0]]: both bounds must have the "
+     "factors.taskst.current.uniform = [[0, 0], [0.1, 0.1, 0]]: both bounds must have the "
      "same length"),
     ({"factors": {"controller": {"type": {"grid": []}}}},
      "campaign key factors.controller.type.grid = []: a non-empty list"),
@@ -72,8 +72,8 @@ BAD = [
 
 @pytest.mark.parametrize("over,message", BAD, ids=[m[:40] for _, m in BAD])
 def test_invalid_campaigns_name_the_key(over, message):
-    with pytest.raises(CampaignError) as exc:
-        cmp.from_dict(_base(**over), name="bad")
+    with pytest.raises(BatchError) as exc:
+        batch.campaign_from_dict(_base(**over), name="bad")
     assert message in str(exc.value)
     assert isinstance(exc.value, ValueError)          # the CLI's exit code 2
 
@@ -81,26 +81,26 @@ def test_invalid_campaigns_name_the_key(over, message):
 def test_file_errors_and_reproducible_plan(tmp_path):
     p = tmp_path / "c.toml"
     p.write_text("samples = [")
-    with pytest.raises(CampaignError, match="not valid TOML"):
-        cmp.load(p)
-    with pytest.raises(CampaignError, match="cannot read campaign file"):
-        cmp.load(tmp_path / "missing.toml")
-    a = cmp.load(SMOKE)
-    assert len(a.plan) == 12 and a.grid_points == 6
-    assert len({s.id for s in a.plan}) == 12
-    assert [s.hash for s in a.plan] == [s.hash for s in cmp.load(SMOKE).plan]
+    with pytest.raises(BatchError, match="not valid TOML"):
+        batch.load_campaign(p)
+    with pytest.raises(BatchError, match="cannot read campaign file"):
+        batch.load_campaign(tmp_path / "missing.toml")
+    a = batch.load_campaign(SMOKE)
+    assert len(a.tasks) == 12 and a.grid_points == 6
+    assert len({s.id for s in a.tasks}) == 12
+    assert [s.hash for s in a.tasks] == [s.hash for s in batch.load_campaign(SMOKE).tasks]
     # common random numbers: every grid point of a draw sees the same sampled values
-    d0 = [s for s in a.plan if s.draw == 0]
+    d0 = [s for s in a.tasks if s.draw == 0]
     assert len({s.factors["uncertainty.delta_rho"] for s in d0}) == 1
     assert {s.controller for s in d0} == {"fbl", "smc", "l1"}
     # a factor added or more samples: the existing draws stay the same
-    more = cmp.from_dict(_base(samples=3, factors={
+    more = batch.campaign_from_dict(_base(samples=3, factors={
         "uncertainty": {"delta_rho": {"uniform": [0.0, 0.2]}},
         "plant": {"current": {"uniform": [[0, 0, 0], [0.2, 0.1, 0]]}}}))
-    base = cmp.from_dict(_base())
-    assert [s.factors["uncertainty.delta_rho"] for s in more.plan[:2]] == \
-        [s.factors["uncertainty.delta_rho"] for s in base.plan]
-    assert len(more.plan[0].factors["plant.current"]) == 3
+    base = batch.campaign_from_dict(_base())
+    assert [s.factors["uncertainty.delta_rho"] for s in more.tasks[:2]] == \
+        [s.factors["uncertainty.delta_rho"] for s in base.tasks]
+    assert len(more.tasks[0].factors["plant.current"]) == 3
 
 
 def test_smoke_campaign_completes_then_resumes(fmu_dir, tmp_path):
@@ -108,7 +108,7 @@ def test_smoke_campaign_completes_then_resumes(fmu_dir, tmp_path):
     metrics; rerunning runs nothing; a campaign whose rows are partly lost runs only the
     missing ones; a changed campaign is refused instead of mixed."""
     out = tmp_path / "smoke"
-    c = cmp.load(SMOKE)
+    c = batch.load_campaign(SMOKE)
     lines = []
 
     def log(msg):
@@ -116,11 +116,11 @@ def test_smoke_campaign_completes_then_resumes(fmu_dir, tmp_path):
         print(msg)
 
     t0 = time.perf_counter()
-    r = cmp.run_campaign(c, out=out, workers=2, fmu_dir=fmu_dir, progress=False, log=log)
-    print(f"[smoke: {len(c.plan)} samples on 2 workers in {time.perf_counter() - t0:.1f} s]")
+    r = batch.run_batch(c, out=out, workers=2, fmu_dir=fmu_dir, progress=False, log=log)
+    print(f"[smoke: {len(c.tasks)} samples on 2 workers in {time.perf_counter() - t0:.1f} s]")
     assert r["status"] == "completed" and r["ran"] == 12 and r["completed"] == 12
     rows = _rows(out)
-    assert sorted(x["sample_id"] for x in rows) == sorted(s.id for s in c.plan)
+    assert sorted(x["sample_id"] for x in rows) == sorted(s.id for s in c.tasks)
     assert all(x["status"] == "completed" for x in rows)
     assert all(float(x["rms_position"]) > 0 and float(x["peak_tau"]) > 0 for x in rows)
     assert all(x["x_tilde_inf"] != "" for x in rows if x["controller"] == "l1")
@@ -145,7 +145,7 @@ def test_smoke_campaign_completes_then_resumes(fmu_dir, tmp_path):
 
     # resume: nothing to run, nothing written twice
     before = (out / "runs.csv").read_bytes()
-    r2 = cmp.run_campaign(cmp.load(SMOKE), out=out, fmu_dir=fmu_dir, progress=False,
+    r2 = batch.run_batch(batch.load_campaign(SMOKE), out=out, fmu_dir=fmu_dir, progress=False,
                           log=log)
     assert r2["ran"] == 0 and r2["recorded"] == 12 and r2["status"] == "completed"
     assert (out / "runs.csv").read_bytes() == before
@@ -155,11 +155,11 @@ def test_smoke_campaign_completes_then_resumes(fmu_dir, tmp_path):
     # a session killed after 10 rows, the last one half written: only the rest runs
     text = before.decode().splitlines(keepends=True)
     (out / "runs.csv").write_text("".join(text[:11]) + text[11][:30])
-    r3 = cmp.run_campaign(cmp.load(SMOKE), out=out, fmu_dir=fmu_dir, progress=False,
+    r3 = batch.run_batch(batch.load_campaign(SMOKE), out=out, fmu_dir=fmu_dir, progress=False,
                           log=log)
     assert r3["ran"] == 2 and r3["recorded"] == 12
     rows = _rows(out)
-    assert sorted(x["sample_id"] for x in rows) == sorted(s.id for s in c.plan)
+    assert sorted(x["sample_id"] for x in rows) == sorted(s.id for s in c.tasks)
     assert any("incomplete last line" in x for x in lines)
     assert len((out / "metrics.jsonl").read_text().splitlines()) == 12
 
@@ -168,18 +168,18 @@ def test_smoke_campaign_completes_then_resumes(fmu_dir, tmp_path):
     changed.write_text(SMOKE.read_text().replace("uniform = [0.0, 0.15]",
                                                  "uniform = [0.0, 0.3]")
                        .replace('"../scenarios/', f'"{ROOT}/scenarios/'))
-    with pytest.raises(CampaignError, match="run with another definition"):
-        cmp.run_campaign(cmp.load(changed), out=out, fmu_dir=fmu_dir, progress=False,
+    with pytest.raises(BatchError, match="run with another definition"):
+        batch.run_batch(batch.load_campaign(changed), out=out, fmu_dir=fmu_dir, progress=False,
                          log=log)
-    with pytest.raises(CampaignError, match="backend"):
-        cmp.run_campaign(c, out=out, fmu_dir=fmu_dir, backend="direct", progress=False,
+    with pytest.raises(BatchError, match="backend"):
+        batch.run_batch(c, out=out, fmu_dir=fmu_dir, backend="direct", progress=False,
                          log=log)
     assert (out / "runs.csv").read_text().count("\n") == 13
     # a folder uvms-cosim did not write (this test's own files): refused, even with force
     from orchestrator.folders import FolderError
     for force in (False, True):
         with pytest.raises(FolderError, match="not empty and was not written by uvms-cosim"):
-            cmp.run_campaign(c, out=tmp_path, fmu_dir=fmu_dir, progress=False, log=log,
+            batch.run_batch(c, out=tmp_path, fmu_dir=fmu_dir, progress=False, log=log,
                              force=force)
     assert (tmp_path / "changed.toml").is_file()
 
@@ -212,9 +212,9 @@ def test_failed_and_timed_out_samples_are_recorded(fmu_dir, tmp_path):
     like their first run."""
     p = tmp_path / "failing.toml"
     p.write_text(FAILING)
-    c = cmp.load(p)
-    assert len(c.plan) == 8
-    r = cmp.run_campaign(c, out=tmp_path / "out", workers=2, fmu_dir=fmu_dir,
+    c = batch.load_campaign(p)
+    assert len(c.tasks) == 8
+    r = batch.run_batch(c, out=tmp_path / "out", workers=2, fmu_dir=fmu_dir,
                          progress=False, log=print)
     assert r["status"] == "completed" and r["recorded"] == 8
     assert r["completed"] == 2 and r["failed"] == 6
@@ -233,7 +233,7 @@ def test_failed_and_timed_out_samples_are_recorded(fmu_dir, tmp_path):
             assert slow["message"].startswith("timeout: stopped after 4 s of wall time")
             assert 0 < float(slow["sim_time"]) < 0.393
     # identical samples, possibly on a worker whose units had failed or timed out before
-    metrics = [k for k in cmp.METRICS if k not in ("rtf", "wall_time")]
+    metrics = [k for k in batch.METRICS if k not in ("rtf", "wall_time")]
     assert [rows["0000-00"][k] for k in metrics] == [rows["0001-00"][k] for k in metrics]
     worst = list(csv.DictReader(open(tmp_path / "out" / "worst.csv")))
     assert sum(1 for w in worst if w["metric"] == "failed") == 6
@@ -241,7 +241,7 @@ def test_failed_and_timed_out_samples_are_recorded(fmu_dir, tmp_path):
 
 _KILL = r"""
 import json, sys
-from orchestrator.campaign import load, run_campaign
+from orchestrator.batch import load_campaign as load, run_batch as run_campaign
 if __name__ == "__main__":
     c = load(sys.argv[1])
     r = run_campaign(c, out=sys.argv[2], workers=2, fmu_dir=sys.argv[3], progress=False)

@@ -21,7 +21,8 @@ import numpy as np
 import pytest
 from scipy.io import loadmat
 
-from orchestrator import campaign as cmp
+from orchestrator import batch
+from orchestrator.batch import store
 from orchestrator import folders
 from orchestrator import scenario as scn
 from orchestrator.results import OutputError, Stream
@@ -146,10 +147,9 @@ def test_names_must_be_plain_file_names(name):
 
 def test_grid_and_campaign_folders_are_claimed(tmp_path):
     (tmp_path / "precious.txt").write_text("x")
-    from orchestrator import grid
-    g = grid.load(ROOT / "scenarios" / "demo_grid.toml")
+    g = batch.load_grid(ROOT / "scenarios" / "demo_grid.toml")
     with pytest.raises(folders.FolderError, match="not written by uvms-cosim"):
-        grid.run_grid(g, out=tmp_path, force=True, log=lambda m: None)
+        batch.run_batch(g, out=tmp_path, force=True, log=lambda m: None)
     assert (tmp_path / "precious.txt").read_text() == "x"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["precious.txt"]
 
@@ -410,8 +410,8 @@ sys.exit(main(sys.argv[1:]))
 def test_a_full_disk_fails_a_campaign_which_resumes_once_space_frees(tmpfs, monkeypatch):
     mnt = tmpfs()
     out = mnt / "c"
-    c = cmp.load(SMOKE)
-    add = cmp._Appender.add
+    c = batch.load_campaign(SMOKE)
+    add = store.Appender.add
     n = [0]
 
     def add_then_fill(self, row, metrics):
@@ -419,22 +419,22 @@ def test_a_full_disk_fails_a_campaign_which_resumes_once_space_frees(tmpfs, monk
         n[0] += 1
         if n[0] == 3:
             fill(mnt, 0)
-    monkeypatch.setattr(cmp._Appender, "add", add_then_fill)
+    monkeypatch.setattr(store.Appender, "add", add_then_fill)
     lines = []
-    res = cmp.run_campaign(c, out=out, workers=1, backend="direct", progress=False,
+    res = batch.run_batch(c, out=out, workers=1, backend="direct", progress=False,
                            log=lines.append)
     assert res["status"] == "failed" and "No space left on device" in res["write_error"]
     assert str(out) in res["write_error"]
     assert res["recorded"] == 3
     (mnt / "filler.bin").unlink()
-    monkeypatch.setattr(cmp._Appender, "add", add)
+    monkeypatch.setattr(store.Appender, "add", add)
     meta = json.loads((out / "campaign.json").read_text())
     assert meta["status"] in ("failed", "running")    # "failed" where it could be written
-    res = cmp.run_campaign(cmp.load(SMOKE), out=out, workers=1, backend="direct",
+    res = batch.run_batch(batch.load_campaign(SMOKE), out=out, workers=1, backend="direct",
                            progress=False, log=lines.append)
     assert res["status"] == "completed" and res["recorded"] == 12 and res["ran"] == 9
-    rows = cmp.read_runs(out / "runs.csv")
-    assert sorted(r["sample_id"] for r in rows) == sorted(s.id for s in c.plan)
+    rows = batch.read_runs(out / "runs.csv")
+    assert sorted(r["sample_id"] for r in rows) == sorted(s.id for s in c.tasks)
 
 
 def test_a_failed_stream_write_is_cut_back_to_its_last_whole_chunk(tmp_path, monkeypatch):
@@ -463,9 +463,9 @@ def test_a_failed_stream_write_is_cut_back_to_its_last_whole_chunk(tmp_path, mon
 # ---- 9. campaign records that do not parse ------------------------------------------------
 def test_runs_csv_lines_that_do_not_parse_are_set_aside_and_rerun(tmp_path):
     out = tmp_path / "c"
-    c = cmp.load(SMOKE)
+    c = batch.load_campaign(SMOKE)
     log = []
-    res = cmp.run_campaign(c, out=out, workers=1, backend="direct", progress=False,
+    res = batch.run_batch(c, out=out, workers=1, backend="direct", progress=False,
                            log=log.append)
     assert res["status"] == "completed"
     lines = (out / "runs.csv").read_bytes().split(b"\n")
@@ -478,7 +478,7 @@ def test_runs_csv_lines_that_do_not_parse_are_set_aside_and_rerun(tmp_path):
     lines[7] = lines[7][:40]                                    # too few fields
     (out / "runs.csv").write_bytes(b"\n".join(lines))
     log.clear()
-    res = cmp.run_campaign(cmp.load(SMOKE), out=out, workers=1, backend="direct",
+    res = batch.run_batch(batch.load_campaign(SMOKE), out=out, workers=1, backend="direct",
                            progress=False, log=log.append)
     assert res["ran"] == 3 and res["recorded"] == 12 and res["completed"] == 12
     said = "\n".join(log)
@@ -487,7 +487,7 @@ def test_runs_csv_lines_that_do_not_parse_are_set_aside_and_rerun(tmp_path):
     assert "line 8:" in said and "fields, the header has" in said
     rejected = (out / "runs.rejected.csv").read_bytes()
     assert bad_utf8 in rejected and b"1.2.3" in rejected     # nothing is lost
-    rows = cmp.read_runs(out / "runs.csv")
+    rows = batch.read_runs(out / "runs.csv")
     assert len(rows) == 12 and len({r["sample_id"] for r in rows}) == 12
     summary = list(csv.DictReader(open(out / "summary.csv")))
     assert sum(int(s["samples"]) for s in summary if s["metric"] == "rms_position") == 12
@@ -504,9 +504,9 @@ def test_a_run_refused_after_its_claim_leaves_no_folder(tmp_path, fmu_dir):
     r = cli("run", MARES, "--duration", "0.01", "--out", out, "--fmu-dir", bad)
     assert r.returncode == 2 and "plant.fmu" in r.stderr and "uvms-cosim build" in r.stderr
     assert not out.exists()
-    c = cmp.load(SMOKE)
+    c = batch.load_campaign(SMOKE)
     with pytest.raises(ValueError, match="plant.fmu"):
-        cmp.run_campaign(c, out=tmp_path / "camp", fmu_dir=bad, progress=False,
+        batch.run_batch(c, out=tmp_path / "camp", fmu_dir=bad, progress=False,
                          log=lambda m: None)
     assert not (tmp_path / "camp").exists()
 
@@ -531,4 +531,4 @@ def test_force_with_a_refused_run_keeps_the_old_results(tmp_path, fmu_dir):
 
 
 def test_a_multi_line_message_stays_one_runs_csv_record():
-    assert cmp._cell("first line\nsecond line\r\nthird") == "first line | second line | third"
+    assert store.csv_field("first line\nsecond line\r\nthird") == "first line | second line | third"

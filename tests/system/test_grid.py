@@ -1,6 +1,7 @@
 """The thesis scenarios and grid specs validate; a thesis scenario per preset runs through
-the FMUs with every artefact; the grid machinery on a tiny grid: cell expansion, the table,
-skipping finished cells, --force, bad specs."""
+the FMUs with every artefact; grids on the batch engine (orchestrator.batch) on a tiny
+grid: cell expansion, the table, the shared resume rule, --force, in-process cells, the
+Markdown escaping, bad specs."""
 
 import csv
 import json
@@ -10,7 +11,9 @@ from pathlib import Path
 
 import pytest
 
-from orchestrator import grid as grid_mod
+from orchestrator import batch
+from orchestrator import runner
+from orchestrator.batch import compare, worker
 from orchestrator import scenario as scn
 from orchestrator.scenario import ScenarioError
 
@@ -43,13 +46,14 @@ def test_thesis_scenarios_validate_and_cite_their_figures(path):
 
 @pytest.mark.parametrize("spec", ["fair_grid.toml", "demo_grid.toml"])
 def test_grid_specs_validate(spec):
-    g = grid_mod.load(ROOT / "scenarios" / spec)
-    presets = {c.preset for c in g.cells}
-    ctrls = {c.controller for c in g.cells}
-    assert len(g.cells) == len(presets) * len(ctrls) * len(g.conditions)
+    g = batch.load_grid(ROOT / "scenarios" / spec)
+    presets = {c.scenario.preset for c in g.tasks}
+    ctrls = {c.controller for c in g.tasks}
+    assert len(g.tasks) == len(presets) * len(ctrls) * len(g.conditions)
+    assert all(f.gridded for f in g.factors) and g.samples == 1
     # the same reference and seed in every cell of a vehicle
     for p in presets:
-        cells = [c for c in g.cells if c.preset == p]
+        cells = [c for c in g.tasks if c.scenario.preset == p]
         assert len({json.dumps(c.scenario.resolved["reference"]) for c in cells}) == 1
         assert len({c.scenario.seed for c in cells}) == 1
         assert len({c.scenario.duration for c in cells}) == 1
@@ -97,44 +101,133 @@ def _spec(tmp_path, text=TINY):
     return p
 
 
-def test_tiny_grid_expands_runs_skips_and_tabulates(tmp_path):
+def test_tiny_grid_expands_runs_resumes_and_tabulates(tmp_path):
     spec = _spec(tmp_path)
+    out = tmp_path / "out"
     try:
-        g = grid_mod.load(spec)
-        assert [c.name for c in g.cells] == ["mares_fbl_nominal", "mares_smc_nominal",
-                                             "mares_fbl_heavy", "mares_smc_heavy"]
-        heavy = g.cells[2].scenario
+        g = batch.load_grid(spec)
+        assert [c.id for c in g.tasks] == ["mares_fbl_nominal", "mares_smc_nominal",
+                                           "mares_fbl_heavy", "mares_smc_heavy"]
+        heavy = g.tasks[2].scenario
         assert heavy.instance("plant").parameters["mass_scale"] == 1.5
         assert heavy.seed == 5 and heavy.duration == 0.2
         logs = []
-        rows = grid_mod.run_grid(g, out=tmp_path / "out", jobs=2, log=logs.append)
-        assert "4 to run" in logs[0]
-        assert [r["status"] for r in rows] == ["completed"] * 4
-        table = list(csv.DictReader(open(tmp_path / "out" / "comparison.csv")))
-        assert [t["cell"] for t in table] == [c.name for c in g.cells]
+        res = batch.run_batch(g, out=out, workers=2, progress=False, log=logs.append)
+        assert "4 of 4 cells to run" in logs[0]
+        assert res["status"] == "completed" and res["ran"] == 4
+        assert [r["status"] for r in res["rows"]] == ["completed"] * 4
+        table = list(csv.DictReader(open(out / "comparison.csv")))
+        assert [t["cell"] for t in table] == [c.id for c in g.tasks]
         by = {t["cell"]: t for t in table}
         # started 0.5 m off the path, the heavy cells have a position error, nominal none
         assert float(by["mares_fbl_heavy"]["max_position"]) > 0.1
         assert float(by["mares_fbl_nominal"]["max_position"]) < 1e-6
-        md = (tmp_path / "out" / "comparison.md").read_text()
+        md = (out / "comparison.md").read_text()
         assert "| vehicle | condition | controller | status | position RMS (m)" in md
         assert "**heavy**: heavier" in md
-        assert (tmp_path / "out" / "comparison_rms_position.png").exists()
-        # a rerun skips the finished cells; a changed cell and --force run again
+        for m in ("rms_position", "effort", "chattering"):
+            assert (out / f"comparison_{m}.png").read_bytes()[:4] == b"\x89PNG"
+        # every cell has its own run folder, with the same numbers as the table
+        for c in g.tasks:
+            cell = out / "cells" / c.id
+            assert json.loads((cell / "run.json").read_text())["status"] == "completed"
+            assert {"results.csv", "metrics.json", "errors.png"} <= \
+                {f.name for f in cell.iterdir()}
+        # a rerun runs nothing; a changed cell is refused, not mixed; --force reruns all
         logs.clear()
-        grid_mod.run_grid(g, out=tmp_path / "out", jobs=2, log=logs.append)
-        assert "4 already finished, 0 to run" in logs[0]
+        res = batch.run_batch(batch.load_grid(spec), out=out, workers=2, progress=False,
+                              log=logs.append)
+        assert res["ran"] == 0 and "all 4 cells are recorded" in logs[0]
         spec.write_text(TINY.replace("delta_M = 0.5", "delta_M = 0.6"))
+        with pytest.raises(batch.BatchError, match="mares_fbl_heavy run with another "
+                                                   "definition"):
+            batch.run_batch(batch.load_grid(spec), out=out, workers=2, progress=False,
+                            log=logs.append)
         logs.clear()
-        grid_mod.run_grid(grid_mod.load(spec), out=tmp_path / "out", jobs=2,
-                          log=logs.append)
-        assert "2 already finished, 2 to run" in logs[0]
-        logs.clear()
-        grid_mod.run_grid(grid_mod.load(spec), out=tmp_path / "out", jobs=2, force=True,
-                          log=logs.append)
-        assert "0 already finished, 4 to run" in logs[0]
+        res = batch.run_batch(batch.load_grid(spec), out=out, workers=2, force=True,
+                              progress=False, log=logs.append)
+        assert "4 of 4 cells to run" in logs[0] and res["ran"] == 4
     finally:
         spec.unlink()
+
+
+def test_grid_and_campaign_resume_by_the_same_rule(tmp_path):
+    """The one resume rule: a sample recorded for the same definition is not rerun; one
+    whose row is lost (a process killed while it ran) runs again; the same for a grid's
+    cells and a campaign's samples."""
+    spec = _spec(tmp_path, TINY.replace('controllers = ["fbl", "smc"]',
+                                        'controllers = ["fbl"]'))
+    try:
+        plans = {"grid": batch.load_grid(spec),
+                 "campaign": batch.campaign_from_dict(
+                     {"base": str(ROOT / "scenarios" / "thesis" / "mares_fbl_nominal.toml"),
+                      "duration": 0.2, "scenario": {"settling_time": 0.05},
+                      "factors": {"uncertainty": {"delta_M": {"grid": [0.0, 0.5]}}}},
+                     name="pair")}
+        for kind, plan in plans.items():
+            out = tmp_path / kind
+            first = batch.run_batch(plan, out=out, workers=1, backend="direct",
+                                    progress=False, log=lambda m: None)
+            assert first["ran"] == 2 and first["completed"] == 2, kind
+            again = batch.run_batch(plan, out=out, workers=1, backend="direct",
+                                    progress=False, log=lambda m: None)
+            assert again["ran"] == 0 and again["recorded"] == 2, kind
+            lines = (out / "runs.csv").read_text().splitlines(keepends=True)
+            (out / "runs.csv").write_text("".join(lines[:2]))       # the last row lost
+            third = batch.run_batch(plan, out=out, workers=1, backend="direct",
+                                    progress=False, log=lambda m: None)
+            assert third["ran"] == 1 and third["recorded"] == 2, kind
+            rows = batch.read_runs(out / "runs.csv")
+            assert sorted(r["sample_id"] for r in rows) == sorted(s.id for s in plan.tasks)
+            assert json.loads((out / "campaign.json").read_text())["kind"] == kind
+    finally:
+        spec.unlink()
+
+
+def test_a_grid_cell_runs_in_process_like_runner_run(tmp_path, monkeypatch):
+    """A cell is runner.run in the worker's process (no CLI subprocess): run here through
+    the worker's task function, its run folder holds the same metrics as a direct
+    runner.run of the same scenario."""
+    import subprocess as sp
+
+    def refuse(*a, **k):
+        raise AssertionError(f"a subprocess was started: {a}")
+    monkeypatch.setattr(sp, "run", refuse)
+    monkeypatch.setattr(sp, "Popen", refuse)
+    spec = _spec(tmp_path)
+    try:
+        cell = batch.load_grid(spec).tasks[2]
+    finally:
+        spec.unlink()
+    folder = tmp_path / "cells" / cell.id
+    row = worker.run_sample({"scenario": cell.scenario, "backend": "direct", "timeout": None,
+                             "plugin": "none", "fmu_dir": str(tmp_path), "fmus": {},
+                             "out": str(folder)})
+    assert row["status"] == "completed", row["message"]
+    direct = runner.run(cell.scenario, backend="direct", progress=False, figures=False,
+                        log=lambda m: None)
+    assert json.loads((folder / "metrics.json").read_text())["error"] == \
+        json.loads(json.dumps(direct.metrics["error"]))         # bit for bit: same steps
+    assert row["metrics"]["command"] == direct.metrics["command"]
+
+
+def test_comparison_markdown_escapes_the_pipe(tmp_path):
+    spec = _spec(tmp_path)
+    try:
+        g = batch.load_grid(spec)
+    finally:
+        spec.unlink()
+    rows = [{"vehicle": "mares", "condition": "nominal", "controller": "fbl",
+             "cell": "x", "status": "failed", "rms_position": 0.5,
+             "message": "plant refused | the step\nsecond line"}]
+    md = compare.markdown(g, rows)
+    line = next(x for x in md.splitlines() if x.startswith("| mares"))
+    assert line.endswith("| plant refused \\| the step second line |")
+    header = next(x for x in md.splitlines() if x.startswith("| vehicle"))
+    # every row has as many unescaped cell separators as the header
+    unescaped = lambda x: len(x.replace("\\|", "")) - len(x.replace("\\|", "").replace("|", ""))
+    assert unescaped(line) == unescaped(header)
+    assert "peak \\|τ\\| (forces) (N)" in header
 
 
 @pytest.mark.parametrize("edit,message", [
@@ -154,7 +247,7 @@ def test_bad_grid_specs(tmp_path, edit, message):
     spec = _spec(tmp_path, edit(TINY))
     try:
         with pytest.raises(ScenarioError) as err:
-            grid_mod.load(spec)
+            batch.load_grid(spec)
         assert message in str(err.value)
     finally:
         spec.unlink()

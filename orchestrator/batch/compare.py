@@ -1,0 +1,116 @@
+"""A grid's comparison: one row per cell from runs.csv (orchestrator.metrics.headline of
+each run), written as comparison.csv and comparison.md (a Markdown table) with the
+comparison_<metric> bar charts. Column definitions: docs/batch.md."""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+from pathlib import Path
+
+from ..results import atomic_write
+from .figures import bars, unit
+from .grid_spec import VEHICLE
+from .store import number
+
+#: the table: (runs.csv column, title, display scale); units from the metric's description
+COLUMNS = [
+    ("vehicle", "vehicle", None), ("condition", "condition", None),
+    ("controller", "controller", None), ("status", "status", None),
+    ("rms_position", "position RMS", 1), ("max_position", "position max", 1),
+    ("rms_attitude", "attitude RMS", 1), ("max_attitude", "attitude max", 1),
+    ("rms_joints", "joints RMS", 1), ("max_joints", "joints max", 1),
+    ("effort", "effort ∫τ²dt", 1), ("peak_force", "peak |τ| (forces)", 1),
+    ("chattering", "chattering", 1), ("saturated", "time saturated", 100),
+    ("wall_time", "wall", 1), ("rtf", "RTF", 1),
+]
+TEXT = {"vehicle", "condition", "controller", "status"}
+
+
+def _unit(key: str, scale) -> str:
+    if key in TEXT:
+        return ""
+    return "%" if scale == 100 else unit(key)
+
+
+def table_rows(plan, rows: list[dict]) -> list[dict]:
+    """One row per cell, in plan order; a cell not recorded has status ``missing``."""
+    by_id = {r["sample_id"]: r for r in rows}
+    out = []
+    for s in plan.tasks:
+        row = {"vehicle": VEHICLE[s.factors["preset"]], "condition": s.factors["conditions"],
+               "controller": s.controller, "cell": s.id}
+        r = by_id.get(s.id)
+        if r is None:
+            row["status"] = "missing"
+        else:
+            row.update({k: number(r[k]) for k, _, _ in COLUMNS if k not in TEXT},
+                       status=r["status"], message=r["message"])
+        out.append(row)
+    return out
+
+
+def _fmt(v, scale=None) -> str:
+    if v is None or (isinstance(v, float) and math.isnan(v)):
+        return ""
+    if isinstance(v, float):
+        return f"{v * (scale or 1):.3g}"
+    return str(v)
+
+
+def md_cell(text: str) -> str:
+    """Text safe inside a Markdown table cell: ``|`` escaped, one line."""
+    return " ".join(str(text).splitlines()).replace("|", "\\|")
+
+
+def markdown(plan, rows: list[dict]) -> str:
+    buf = io.StringIO()
+    buf.write(f"# {plan.name}: comparison\n\n")
+    if plan.description:
+        buf.write(plan.description + "\n\n")
+    buf.write("Errors after the settling time (the reference's 10 s blend): RMS and max of "
+              "the Euclidean norm of each group's error (orchestrator.metrics.headline); "
+              "effort summed over the channels; peak |τ| over the force channels (N); "
+              "chattering = the largest total variation of τ per second; time saturated = "
+              "the channel saturated longest; wall = the cell's wall time, set-up "
+              "included.\n\n")
+    for cond, text in plan.conditions.items():
+        if text:
+            buf.write(f"- **{cond}**: {text}\n")
+    buf.write("\n")
+    have_joints = any(math.isfinite(r.get("rms_joints", math.nan)) for r in rows)
+    cols = [c for c in COLUMNS if have_joints or not c[0].endswith("_joints")]
+    titles = [f"{t} ({_unit(k, sc)})" if _unit(k, sc) else t for k, t, sc in cols]
+    buf.write("| " + " | ".join(md_cell(t) for t in titles + ["message"]) + " |\n")
+    buf.write("|" + "---|" * (len(cols) + 1) + "\n")
+    for r in rows:
+        cells = [_fmt(r.get(k), sc) for k, _, sc in cols] + [r.get("message") or ""]
+        buf.write("| " + " | ".join(md_cell(c) for c in cells) + " |\n")
+    return buf.getvalue()
+
+
+def write_comparison(plan, rows: list[dict], out: Path, fmt: str) -> dict:
+    """comparison.csv, comparison.md and the bar charts; returns the summary dict."""
+    table = table_rows(plan, rows)
+    keys = [k for k, *_ in COLUMNS]
+
+    def csv_text(tmp):
+        with open(tmp, "w", newline="") as fh:
+            w = csv.writer(fh)
+            w.writerow(keys + ["cell", "message"])
+            for r in table:
+                w.writerow([_fmt_csv(r.get(k)) for k in keys]
+                           + [r["cell"], r.get("message") or ""])
+    atomic_write(out / "comparison.csv", csv_text)
+    md = markdown(plan, table)
+    atomic_write(out / "comparison.md", lambda tmp: Path(tmp).write_text(md))
+    figures = bars(plan, table, out, fmt) if any(r["status"] != "missing"
+                                                 for r in table) else []
+    return {"groups": [], "worst": [], "figures": figures, "rows": table, "markdown": md}
+
+
+def _fmt_csv(v) -> str:
+    if v is None or (isinstance(v, float) and math.isnan(v)):
+        return ""
+    return repr(v) if isinstance(v, float) else str(v)

@@ -1,0 +1,191 @@
+"""The factors of a plan: a scenario key sampled (uniform, normal, integers, choice) or
+gridded (grid), and a grid's named cases (scenario tables merged in). The file formats are
+in docs/batch.md."""
+
+from __future__ import annotations
+
+import copy
+import json
+from dataclasses import dataclass
+
+import numpy as np
+
+from .. import scenario as scn
+from ..scenario import ScenarioError
+
+DIST_KINDS = ("uniform", "normal", "integers", "choice", "grid")
+#: scenario keys that cannot be factors (the campaign sets duration; names are per sample)
+NOT_FACTORS = {"name", "description", "duration", "connections", "order", "outputs"}
+SECTIONS = {"controller", "nominal", "uncertainty", "plant", "reference", "disturbance"}
+
+
+class BatchError(ScenarioError):
+    """A grid spec or campaign file is invalid, or the output folder holds results of a
+    different plan: the message names the key path (or the sample), the value, what is
+    allowed. A ValueError: the CLI exits with code 2."""
+
+
+@dataclass(frozen=True)
+class Factor:
+    path: str
+    """Scenario key, dotted (``uncertainty.delta_rho``)."""
+    kind: str
+    """One of DIST_KINDS."""
+    args: tuple
+    """uniform/normal/integers: (a, b); choice/grid: the values."""
+    clip: tuple | None = None
+    """normal only: (low, high)."""
+    tables: tuple | None = None
+    """cases only: the scenario tables merged in for each name of ``args``."""
+
+    @property
+    def gridded(self) -> bool:
+        return self.kind in ("grid", "cases")
+
+    def apply(self, data: dict, value) -> None:
+        """Put this factor's ``value`` into the scenario dict ``data``."""
+        if self.kind == "cases":
+            data.update(scn.merge(data, self.tables[self.args.index(value)]))
+        else:
+            _set_path(data, self.path, value)
+
+    def draw(self, rng: np.random.Generator):
+        """One sampled value (plain Python: float, int, list or a choice's value)."""
+        if self.kind == "choice":
+            return copy.deepcopy(self.args[int(rng.integers(len(self.args)))])
+        if self.kind == "integers":
+            return int(rng.integers(self.args[0], self.args[1], endpoint=True))
+        a, b = (np.asarray(x, dtype=float) for x in self.args)
+        x = rng.uniform(a, b) if self.kind == "uniform" else rng.normal(a, b)
+        if self.clip is not None:
+            x = np.clip(x, self.clip[0], self.clip[1])
+        return x.tolist() if np.ndim(x) else float(x)
+
+    def spec(self) -> dict:
+        if self.kind == "cases":
+            return {"cases": dict(zip(self.args, self.tables))}
+        d = {self.kind: list(self.args)}
+        if self.clip is not None:
+            d["clip"] = list(self.clip)
+        return d
+
+
+def _where(path: str) -> str:
+    return f"campaign key {path}"
+
+
+def _num(path: str, v, *, integer: bool = False):
+    return scn.check_number(_where(path), v, integer=integer, error=BatchError)
+
+
+def _bound(path: str, v):
+    """A number or a list of numbers (vector keys)."""
+    if isinstance(v, list):
+        if not v:
+            raise BatchError(f"{_where(path)} = []: a number or a non-empty list of numbers")
+        return [_num(f"{path}[{i + 1}]", x) for i, x in enumerate(v)]
+    return _num(path, v)
+
+
+def _pair(path: str, v, what: str) -> tuple:
+    if not isinstance(v, list) or len(v) != 2:
+        raise BatchError(f"{_where(path)} = {v!r}: a list of two values [{what}] is "
+                            "required")
+    a, b = _bound(f"{path}[1]", v[0]), _bound(f"{path}[2]", v[1])
+    la = len(a) if isinstance(a, list) else None
+    lb = len(b) if isinstance(b, list) else None
+    if la is not None and lb is not None and la != lb:
+        raise BatchError(f"{_where(path)} = {v!r}: both bounds must have the same length "
+                            f"({la} and {lb} values)")
+    return a, b
+
+
+def _factor(path: str, spec: dict) -> Factor:
+    where = f"factors.{path}"
+    kinds = [k for k in spec if k in DIST_KINDS]
+    extra = [k for k in spec if k not in DIST_KINDS and k != "clip"]
+    if len(kinds) != 1 or extra:
+        raise BatchError(f"{_where(where)} = {spec!r}: a factor is a table with exactly one "
+                            "of " + ", ".join(DIST_KINDS) + " (and clip = [low, high] with "
+                            "normal), e.g. {uniform = [0.0, 0.25]}")
+    kind = kinds[0]
+    if "clip" in spec and kind != "normal":
+        raise BatchError(f"{_where(where + '.clip')}: clip is allowed with normal only")
+    parts = path.split(".")
+    top = parts[0]
+    if top in NOT_FACTORS or top not in scn.TOP_KEYS:
+        allowed = sorted((scn.TOP_KEYS - NOT_FACTORS))
+        raise BatchError(f"{_where(where)}: {top!r} is not a scenario key that a factor "
+                            "can vary; allowed: " + ", ".join(allowed)
+                            + (" (the campaign's own duration key sets the duration)"
+                               if top == "duration" else ""))
+    if (top in SECTIONS) != (len(parts) == 2) or len(parts) > 2 or not all(parts):
+        raise BatchError(f"{_where(where)}: a factor names one scenario key: "
+                            "'<section>.<key>' (sections " + ", ".join(sorted(SECTIONS))
+                            + ") or a top-level key (seed, settling_time, ...)")
+    v = spec[kind]
+    p = f"{where}.{kind}"
+    if kind in ("choice", "grid"):
+        if not isinstance(v, list) or not v:
+            raise BatchError(f"{_where(p)} = {v!r}: a non-empty list of values is required")
+        return Factor(path, kind, tuple(v))
+    if kind == "integers":
+        if not isinstance(v, list) or len(v) != 2:
+            raise BatchError(f"{_where(p)} = {v!r}: [low, high] (integers, inclusive) is "
+                                "required")
+        a, b = _num(f"{p}[1]", v[0], integer=True), _num(f"{p}[2]", v[1], integer=True)
+        if a > b:
+            raise BatchError(f"{_where(p)} = {v!r}: low must be <= high")
+        if not -2**63 <= a <= b < 2**63:         # numpy draws 64-bit integers
+            raise BatchError(f"{_where(p)} = {v!r}: 64-bit integers are required")
+        return Factor(path, kind, (a, b))
+    a, b = _pair(p, v, "low, high" if kind == "uniform" else "mean, std")
+    if kind == "uniform" and np.any(np.asarray(a) > np.asarray(b)):
+        raise BatchError(f"{_where(p)} = {v!r}: low must be <= high")
+    if kind == "normal" and np.any(np.asarray(b) < 0):
+        raise BatchError(f"{_where(p)} = {v!r}: std must be >= 0")
+    clip = None
+    if "clip" in spec:
+        clip = _pair(f"{where}.clip", spec["clip"], "low, high")
+        if np.any(np.asarray(clip[0]) > np.asarray(clip[1])):
+            raise BatchError(f"{_where(where + '.clip')} = {spec['clip']!r}: low must be "
+                                "<= high")
+    return Factor(path, kind, (a, b), clip)
+
+
+def _flatten_factors(table, prefix: str = "") -> list[Factor]:
+    out = []
+    for k, v in table.items():
+        k = scn.show_key(k, dotted=True)   # a key with odd characters is no scenario key
+        path = f"{prefix}.{k}" if prefix else k
+        if not isinstance(v, dict):
+            raise BatchError(f"{_where('factors.' + path)} = {v!r}: a factor is a table, "
+                                "e.g. {uniform = [0.0, 0.25]} or {grid = ['fbl', 'smc']}")
+        if any(kind in v for kind in DIST_KINDS):
+            out.append(_factor(path, v))
+        elif not v:
+            raise BatchError(f"{_where('factors.' + path)} is an empty table")
+        else:
+            out += _flatten_factors(v, path)
+    return out
+
+
+def _set_path(d: dict, path: str, value) -> None:
+    parts = path.split(".")
+    for p in parts[:-1]:
+        nxt = d.setdefault(p, {})
+        if not isinstance(nxt, dict):
+            raise BatchError(f"factor {path}: scenario key {p} is {nxt!r}, not a table")
+        d = nxt
+    d[parts[-1]] = copy.deepcopy(value)
+
+
+def fmt(v) -> str:
+    """A factor value as written in the CSV files and condition labels (exact: floats as
+    their shortest round-trip repr, lists as JSON)."""
+    if isinstance(v, str):
+        return v
+    if isinstance(v, (list, tuple, dict)):
+        return json.dumps(v)
+    return repr(v)
+

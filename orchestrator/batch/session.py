@@ -1,0 +1,171 @@
+"""A batch session: claim the folder, check it against the plan (the resume rule,
+orchestrator.batch.store), run what is missing (orchestrator.batch.execute), then
+campaign.json, the summary and the figures. Behaviour and outputs: docs/batch.md."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+from .. import folders
+from ..defaults import BACKENDS, DEFAULT_BACKEND, DEFAULT_FMU_DIR
+from ..plots import DEFAULT_FORMAT
+from ..results import OutputError, signals_held, write_json
+from .execute import execute
+from .factors import BatchError
+from .fmus import check_recorded, fmu_set
+from .plan import Plan
+from .store import CAMPAIGN_JSON, METRICS, RUNS, counts, prepare, read_runs, write_samples_csv
+from .summary import report, summarise
+
+
+def _versions() -> dict:
+    from ..runner import versions
+    import dask
+    import distributed
+    return {**versions(), "dask": dask.__version__, "distributed": distributed.__version__}
+
+
+def run_batch(plan: Plan, *, out: str | Path, workers: int = 2,
+              scheduler: str | None = None, fmu_dir: str | Path = DEFAULT_FMU_DIR,
+              backend: str | None = None, progress: bool | None = None, log=print,
+              force: bool = False, retry_failed: bool = False,
+              ship_fmus: bool | None = None, fmt: str = DEFAULT_FORMAT) -> dict:
+    """Run the plan's missing samples on Dask, record each as it finishes, summarise.
+
+    ``workers``: worker processes of the local cluster (ignored with ``scheduler``, the
+    address of an existing Dask scheduler, e.g. ``tcp://10.0.0.5:8786``). ``fmu_dir``: the
+    FMUs (built there if missing); ``ship_fmus``: send their bytes to the workers (default:
+    when ``scheduler`` is given; a local cluster reads the paths). ``force``: discard the
+    folder's recorded results first; ``retry_failed``: run the failed samples again.
+    ``log``: one-line messages (start, failures, the summary). ``fmt``: the figures'
+    format (orchestrator.plots.FORMATS). A grid's cells also write their run folders
+    ``<out>/cells/<cell>/``; ``backend`` defaults to the plan's (a grid spec's) or fmu.
+
+    Returns the summary: {"status": "completed" | "incomplete" | "interrupted", "out",
+    counts ("planned", "recorded", "completed", "failed", "missing"), "ran" (samples run in
+    this session), "wall_time", "groups" (summary.csv rows), "worst" (worst.csv rows)}.
+    Raises BatchError (a ValueError: bad input, exit 2) when the folder holds results of
+    another definition, BatchRunError (a RuntimeError) when the cluster cannot
+    run the tasks; KeyboardInterrupt after the summary of what was recorded is written.
+    """
+    backend = backend or plan.backend or DEFAULT_BACKEND
+    if backend not in BACKENDS:
+        raise BatchError(f"backend = {backend!r}: allowed values are "
+                         f"{', '.join(map(repr, BACKENDS))}")
+    if scheduler is None and (isinstance(workers, bool) or not isinstance(workers, int)
+                              or workers < 1):
+        raise BatchError(f"--workers = {workers!r}: an integer >= 1 is required")
+    claim = folders.claim(out, plan.kind, force=force, resume=True,
+                          what=f"{plan.kind} folder",
+                          command=f"uvms-cosim {plan.kind} {plan.source}")
+    try:
+        return _run_batch(plan, claim, workers=workers, scheduler=scheduler,
+                          fmu_dir=fmu_dir, backend=backend, progress=progress, log=log,
+                          force=force, retry_failed=retry_failed, ship_fmus=ship_fmus,
+                          fmt=fmt)
+    except BaseException:
+        claim.abandon()         # refused before anything was written: leave no folder
+        raise
+    finally:
+        claim.release()
+
+
+def _run_batch(plan: Plan, claim: folders.Claim, *, workers, scheduler, fmu_dir,
+               backend, progress, log, force, retry_failed, ship_fmus, fmt) -> dict:
+    """run_batch in its claimed folder. A file that cannot be written (full disk) ends
+    the batch ``failed`` with ``write_error``; what was recorded stays, and the same
+    command resumes once there is space."""
+    out = claim.path
+    fmu_dir = Path(fmu_dir).resolve()
+    fmus = fmu_set(plan, fmu_dir, log) if backend == "fmu" else None
+    if fmus is not None and not force:
+        check_recorded(out, fmus)       # before prepare changes anything there
+    t_start = time.time()
+    rows = prepare(plan, out, backend, force, retry_failed, log, claim)
+    write_samples_csv(plan, out)
+    recorded = {r["sample_id"] for r in rows}
+    todo = [s for s in plan.tasks if s.id not in recorded]
+    meta_path = out / CAMPAIGN_JSON
+    try:
+        old = json.loads(meta_path.read_text()) if meta_path.is_file() else {}
+    except (OSError, ValueError, UnicodeDecodeError):
+        old = {}
+    session = {"started": time.strftime("%Y-%m-%dT%H:%M:%S%z", time.localtime(t_start)),
+               "to_run": len(todo), "scheduler": scheduler or "local",
+               "workers": None if scheduler else workers, "versions": _versions()}
+    from ..runner import git_revision
+    meta = {"kind": plan.kind, "campaign": plan.resolved, "backend": backend,
+            "fmu_dir": str(fmu_dir) if backend == "fmu" else None,
+            "fmus": fmus,       # <preset>/<kind>.fmu -> path and sha256 (fmu backend)
+            "git_revision": git_revision(), "status": "running",
+            "counts": counts(plan, rows), "metrics": METRICS,
+            "sessions": old.get("sessions", []) + [session]}
+    write_json(meta_path, meta)
+    status, write_error = "incomplete", None
+    try:
+        if not todo:
+            log(f"{plan.kind} {plan.name}: all {len(plan.tasks)} {plan.unit} are recorded "
+                f"in {out / RUNS}; nothing to run")
+            status = "completed"
+        else:
+            log(f"{plan.kind} {plan.name}: {len(todo)} of {len(plan.tasks)} {plan.unit} to "
+                "run" + (f" ({len(recorded)} already recorded)" if recorded else "")
+                + (f" on the Dask scheduler {scheduler}" if scheduler
+                   else f" on {min(workers, len(todo))} local worker process"
+                   + ("es" if min(workers, len(todo)) > 1 else "")))
+            if backend == "fmu":
+                from ..runner import ensure_fmus
+                for preset in sorted({s.scenario.preset for s in todo}):
+                    first = next(s for s in todo if s.scenario.preset == preset)
+                    ensure_fmus(first.scenario, fmu_dir, log)
+            ship = (scheduler is not None) if ship_fmus is None else ship_fmus
+            status = execute(plan, todo, out, rows, workers=min(workers, len(todo)),
+                             scheduler=scheduler, fmu_dir=fmu_dir, backend=backend,
+                             progress=progress, log=log, ship=ship, session=session,
+                             fmus=fmus)
+    except KeyboardInterrupt:
+        status = "interrupted"
+        raise
+    except OutputError as exc:
+        status, write_error = "failed", str(exc)
+    finally:
+        with signals_held(f"the {plan.kind}'s record in {out}"):
+            result = _close_session(plan, out, meta, session, recorded, status,
+                                    write_error, t_start, log, fmt)
+    return result
+
+
+def _close_session(plan, out, meta, session, recorded, status, write_error, t_start,
+                   log, fmt) -> dict:
+    """campaign.json, the summary files and the report at the end of a session."""
+    meta_path = out / CAMPAIGN_JSON
+    rows = read_runs(out / RUNS)
+    done = counts(plan, rows)
+    ran = done["recorded"] - len(recorded)
+    if status == "completed" and done["missing"]:
+        status = "incomplete"
+    session.update(finished=time.strftime("%Y-%m-%dT%H:%M:%S%z"), ran=ran,
+                   wall_time=time.time() - t_start, status=status)
+    meta.update(status=status, counts=done)
+    if write_error:
+        meta["message"] = session["message"] = (f"{write_error}; the samples recorded "
+                                                "stay, rerun to resume")
+    summary = {"groups": [], "worst": [], "figures": []}
+    try:                      # small first: campaign.json, then the summary files
+        write_json(meta_path, meta)
+        summary = summarise(plan, out, rows, fmt)
+    except OutputError as exc:
+        write_error = write_error or str(exc)
+        status = "failed"
+    result = {"status": status, "out": str(out), **done, "ran": ran,
+              "wall_time": time.time() - t_start, "write_error": write_error,
+              **summary}
+    for line in report(plan, result):
+        log(line)
+    if status == "interrupted":
+        log(f"{plan.kind} {plan.name}: interrupted; rerun the same command to resume")
+    return result
+
+
