@@ -189,11 +189,13 @@ def test_a_grid_cell_runs_in_process_like_runner_run(tmp_path, monkeypatch):
     the worker's task function, its run folder holds the same metrics as a direct
     runner.run of the same scenario."""
     import subprocess as sp
+    started = []
+    real = sp.Popen.__init__
 
-    def refuse(*a, **k):
-        raise AssertionError(f"a subprocess was started: {a}")
-    monkeypatch.setattr(sp, "run", refuse)
-    monkeypatch.setattr(sp, "Popen", refuse)
+    def record(self, args, *a, **k):
+        started.append(args)
+        real(self, args, *a, **k)
+    monkeypatch.setattr(sp.Popen, "__init__", record)
     spec = _spec(tmp_path)
     try:
         cell = batch.load_grid(spec).tasks[2]
@@ -204,6 +206,8 @@ def test_a_grid_cell_runs_in_process_like_runner_run(tmp_path, monkeypatch):
                              "plugin": "none", "fmu_dir": str(tmp_path), "fmus": {},
                              "out": str(folder)})
     assert row["status"] == "completed", row["message"]
+    # the run record's git revision is the only process started, no Python one
+    assert not [a for a in started if sys.executable in a or "orchestrator.cli" in a]
     direct = runner.run(cell.scenario, backend="direct", progress=False, figures=False,
                         log=lambda m: None)
     assert json.loads((folder / "metrics.json").read_text())["error"] == \
