@@ -137,8 +137,9 @@ def report(plan, result: dict) -> list[str]:
                         "saturated") if any(g["metric"] == m and g["n"]
                                             for g in result["groups"])]
     width = max([len(f"{c} {d}") for c, d in by] + [20])
-    lines.append(f"  {'controller, condition':<{width + 1}} {'n':>3} {'fail':>4}  "
-                 + "  ".join(f"{m + ' med/max':>22}" for m in cols))
+    if by:                          # a grid's table is its comparison, printed apart
+        lines.append(f"  {'controller, condition':<{width + 1}} {'n':>3} {'fail':>4}  "
+                     + "  ".join(f"{m + ' med/max':>22}" for m in cols))
     for (c, d), ms in by.items():
         any_m = next(iter(ms.values()))
         cells = []

@@ -47,11 +47,11 @@ BAD = [
     ({"factors": {"uncertainty.delta_rho": {"uniform": [0.3, 0.1]}}},
      "campaign key factors.uncertainty.delta_rho.uniform = [0.3, 0.1]: low must be <= high"),
     ({"factors": {"plant": {"drag_scale": {"uniform": [1, 2], "grid": [1, 2]}}}},
-     "campaign key factors.taskst.drag_scale = "),
+     "campaign key factors.plant.drag_scale = "),
     ({"factors": {"plant": {"drag_scale": {"normal": [1.0, -0.1]}}}},
-     "factors.taskst.drag_scale.normal = [1.0, -0.1]: std must be >= 0"),
+     "factors.plant.drag_scale.normal = [1.0, -0.1]: std must be >= 0"),
     ({"factors": {"plant": {"current": {"uniform": [[0, 0], [0.1, 0.1, 0]]}}}},
-     "factors.taskst.current.uniform = [[0, 0], [0.1, 0.1, 0]]: both bounds must have the "
+     "factors.plant.current.uniform = [[0, 0], [0.1, 0.1, 0]]: both bounds must have the "
      "same length"),
     ({"factors": {"controller": {"type": {"grid": []}}}},
      "campaign key factors.controller.type.grid = []: a non-empty list"),

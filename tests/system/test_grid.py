@@ -139,7 +139,8 @@ def test_tiny_grid_expands_runs_resumes_and_tabulates(tmp_path):
                               log=logs.append)
         assert res["ran"] == 0 and "all 4 cells are recorded" in logs[0]
         spec.write_text(TINY.replace("delta_M = 0.5", "delta_M = 0.6"))
-        with pytest.raises(batch.BatchError, match="mares_fbl_heavy run with another "
+        # (the first heavy cell in runs.csv, which is completion order)
+        with pytest.raises(batch.BatchError, match="mares_(fbl|smc)_heavy run with another "
                                                    "definition"):
             batch.run_batch(batch.load_grid(spec), out=out, workers=2, progress=False,
                             log=logs.append)
