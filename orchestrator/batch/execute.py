@@ -14,7 +14,7 @@ from .factors import fmt
 from .fmus import files
 from .plan import Sample
 from .store import Appender, columns
-from .worker import BatchPlugin, _probe, run_sample
+from .worker import BatchPlugin, probe, run_sample
 
 #: a task that kills this many workers + 1 is given up (KilledWorker; FMI.md: default 3)
 ALLOWED_FAILURES = 1
@@ -167,14 +167,14 @@ def _check_cluster(client, log) -> None:
         raise BatchRunError("the Dask scheduler has no worker (waited 60 s); start some "
                                "with `dask worker ADDRESS --nthreads 1`") from None
     try:
-        sched = client.run_on_scheduler(_probe)
-        workers = client.run(_probe)
+        sched = client.run_on_scheduler(probe)
+        workers = client.run(probe)
     except Exception as exc:  # noqa: BLE001 - e.g. ModuleNotFoundError on the other side
         raise BatchRunError(
             "the Dask scheduler or a worker cannot import this package "
             f"({type(exc).__name__}: {exc}); install the same uvms-cosim, Python, dask, "
             "distributed, cloudpickle, numpy and fmpy there") from None
-    mine = _probe()
+    mine = probe()
     for where, v in [("scheduler", sched)] + list(workers.items()):
         for k in ("python", "uvms", "numpy", "fmpy", "distributed"):
             if v.get(k) != mine.get(k):

@@ -173,7 +173,7 @@ def _run_sample(task: dict, state: _WorkerState, where: str, t0: float) -> dict:
 _LOCAL: dict = {}
 
 
-def _probe() -> dict:
+def probe() -> dict:
     """Run on the scheduler and on each worker: can they import this package, which
     versions do they have."""
     from ..runner import versions

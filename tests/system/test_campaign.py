@@ -241,10 +241,10 @@ def test_failed_and_timed_out_samples_are_recorded(fmu_dir, tmp_path):
 
 _KILL = r"""
 import json, sys
-from orchestrator.batch import load_campaign as load, run_batch as run_campaign
+from orchestrator.batch import load_campaign, run_batch
 if __name__ == "__main__":
-    c = load(sys.argv[1])
-    r = run_campaign(c, out=sys.argv[2], workers=2, fmu_dir=sys.argv[3], progress=False)
+    c = load_campaign(sys.argv[1])
+    r = run_batch(c, out=sys.argv[2], workers=2, fmu_dir=sys.argv[3], progress=False)
     print(json.dumps({k: r[k] for k in ("status", "ran", "recorded", "completed",
                                         "failed")}))
 """

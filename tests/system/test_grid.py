@@ -168,8 +168,11 @@ def test_grid_and_campaign_resume_by_the_same_rule(tmp_path):
         for kind, plan in plans.items():
             out = tmp_path / kind
             first = batch.run_batch(plan, out=out, workers=1, backend="direct",
-                                    progress=False, log=lambda m: None)
+                                    progress=False, log=lambda m: None, fmt="svg")
             assert first["ran"] == 2 and first["completed"] == 2, kind
+            figure = out / ("comparison_rms_position.svg" if kind == "grid"
+                            else "box_rms_position.svg")
+            assert "<svg" in figure.read_text()[:400], kind           # --format svg
             again = batch.run_batch(plan, out=out, workers=1, backend="direct",
                                     progress=False, log=lambda m: None)
             assert again["ran"] == 0 and again["recorded"] == 2, kind
@@ -267,3 +270,10 @@ def test_grid_cli_bad_spec_exit_2(tmp_path):
         spec.unlink()
     assert r.returncode == 2 and "seed = -5: must be >= 0" in r.stderr
     assert "Traceback" not in r.stderr
+
+
+def test_figure_units_come_from_the_metric_descriptions():
+    from orchestrator.batch.figures import label, unit
+    assert unit("rms_position") == "m" and unit("effort") == "N^2 s, (N m)^2 s"
+    assert unit("saturated") == "dimensionless" and unit("wall_time") == "s"
+    assert label("chattering") == "chattering (N/s or N m/s)"
