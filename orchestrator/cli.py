@@ -267,6 +267,8 @@ def _cmd_grid(args: argparse.Namespace) -> int:
         return _folder_error("grid", "the output folder --out", out, exc)
     if res.get("markdown"):
         print(res["markdown"])
+    for line in res.get("takeaway", []):
+        print("What it shows: " + line)
     print(f"comparison in {out}/comparison.md, .csv and comparison_*.{args.format}; runs "
           f"in {out}/cells/")
     return 0 if res["status"] == "completed" else 1

@@ -90,6 +90,40 @@ def markdown(plan, rows: list[dict]) -> str:
     return buf.getvalue()
 
 
+def takeaway(rows: list[dict]) -> list[str]:
+    """One line per vehicle x condition on what the table shows, computed from it: which
+    cells did not complete, the ranking by position RMS after settling, and what the best
+    tracker pays for it in chattering and saturation against the smoothest command."""
+    groups: dict = {}
+    for r in rows:
+        groups.setdefault((r["vehicle"], r["condition"]), []).append(r)
+    lines = []
+    for (vehicle, cond), group in groups.items():
+        done = [r for r in group if r["status"] == "completed"
+                and math.isfinite(r.get("rms_position", math.nan))]
+        head = f"{vehicle} under {cond}: "
+        if len(done) < len(group):
+            bad = ", ".join(f"{r['controller']} {r['status']}" for r in group
+                            if r not in done)
+            lines.append(head + f"not every cell completed ({bad}: see the message "
+                         "column)")
+            continue
+        done.sort(key=lambda r: r["rms_position"])
+        best = done[0]
+        order = " < ".join(f"{r['controller']} {r['rms_position']:.3g} m" for r in done)
+        calm = min(done, key=lambda r: r.get("chattering", math.inf))
+        line = head + f"every controller completed; position RMS after settling {order}"
+        if len(done) > 1 and calm is not best and calm.get("chattering", 0) > 0:
+            line += (f"; {best['controller']} tracks best at "
+                     f"{best['chattering'] / calm['chattering']:.3g}x the chattering of "
+                     f"{calm['controller']}")
+        sat = best.get("saturated", 0.0)
+        if sat > 0:
+            line += f", saturated {100 * sat:.3g} % of the time"
+        lines.append(line + ".")
+    return lines
+
+
 def write_comparison(plan, rows: list[dict], out: Path, fmt: str) -> dict:
     """comparison.csv, comparison.md and the bar charts; returns the summary dict."""
     table = table_rows(plan, rows)
@@ -107,7 +141,8 @@ def write_comparison(plan, rows: list[dict], out: Path, fmt: str) -> dict:
     atomic_write(out / "comparison.md", lambda tmp: Path(tmp).write_text(md))
     figures = bars(plan, table, out, fmt) if any(r["status"] != "missing"
                                                  for r in table) else []
-    return {"groups": [], "worst": [], "figures": figures, "rows": table, "markdown": md}
+    return {"groups": [], "worst": [], "figures": figures, "rows": table, "markdown": md,
+            "takeaway": takeaway(table)}
 
 
 def _fmt_csv(v) -> str:

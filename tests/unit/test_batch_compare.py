@@ -1,0 +1,35 @@
+"""The grid comparison's one-line reading (orchestrator.batch.compare.takeaway), computed
+from the table: the ranking, the price of the best tracker, cells that did not complete."""
+
+import math
+
+from orchestrator.batch.compare import md_cell, takeaway
+
+
+def _row(ctrl, rms, chat, sat=0.0, status="completed", cond="c1"):
+    return {"vehicle": "mares", "condition": cond, "controller": ctrl, "status": status,
+            "rms_position": rms, "chattering": chat, "saturated": sat}
+
+
+def test_ranking_and_price_of_the_best():
+    rows = [_row("fbl", 0.434, 0.629), _row("smc", 0.045, 0.594),
+            _row("l1", 2.67e-6, 20.1, sat=0.00235)]
+    (line,) = takeaway(rows)
+    assert line == ("mares under c1: every controller completed; position RMS after settling "
+                    "l1 2.67e-06 m < smc 0.045 m < fbl 0.434 m; l1 tracks best at 33.8x the "
+                    "chattering of smc, saturated 0.235 % of the time.")
+
+
+def test_one_line_per_condition_and_incomplete_cells_named():
+    rows = [_row("fbl", 1.0, 1.0, cond="a"), _row("l1", 0.5, 0.5, cond="a"),
+            _row("fbl", math.nan, math.nan, status="failed", cond="b"),
+            _row("l1", 0.1, 2.0, cond="b")]
+    a, b = takeaway(rows)
+    # the best tracker is also the calmest: no price to report
+    assert a == ("mares under a: every controller completed; position RMS after settling "
+                 "l1 0.5 m < fbl 1 m.")
+    assert b == "mares under b: not every cell completed (fbl failed: see the message column)"
+
+
+def test_markdown_cells_are_escaped():
+    assert md_cell("a | b\nc") == "a \\| b c"
