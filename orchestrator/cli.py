@@ -1,4 +1,5 @@
-"""``uvms-cosim``: the command-line entry point (one parser per subcommand).
+"""``uvms-cosim``: the command-line entry point, one parser per subcommand (the commands
+themselves are orchestrator.commands).
 
 Exit codes: 0 success, 1 a check failed, 2 bad input (with a message, no traceback).
 An unexpected exception (a bug) prints one line, ``uvms-cosim: internal error: ...``, with
@@ -11,11 +12,10 @@ import argparse
 import sys
 from pathlib import Path
 
-
+from . import commands
+from .commands import one_line
 from .defaults import BACKENDS, DEFAULT_BACKEND, DEFAULT_FMU_DIR, PRESET_NAMES, PROJECT_ROOT
 from .plots import DEFAULT_FORMAT
-
-ROOT = PROJECT_ROOT
 
 
 def _shown(path: Path) -> str:
@@ -24,254 +24,6 @@ def _shown(path: Path) -> str:
         return str(Path(path).relative_to(PROJECT_ROOT))
     except ValueError:
         return str(path)
-
-
-def _cmd_demo(args: argparse.Namespace) -> int:
-    """The main job: the MARES comparison of scenarios/demo_grid.toml through the FMUs."""
-    ns = argparse.Namespace(spec=str(ROOT / "scenarios" / "demo_grid.toml"),
-                            out=args.out, jobs=args.jobs, force=args.force,
-                            fmu_dir=args.fmu_dir, format=args.format, quiet=False)
-    return _cmd_grid(ns)
-
-
-def _cmd_build(args: argparse.Namespace) -> int:
-    from .build import BuildError, build
-    presets = PRESET_NAMES if args.preset == "all" else (args.preset,)
-    try:
-        build(presets=presets, out=args.out, runtime=args.runtime)
-    except BuildError as exc:
-        print(f"uvms-cosim build: failed: {exc}", file=sys.stderr)
-        return 1
-    return 0
-
-
-def _folder_error(command: str, what: str, out, exc: OSError) -> int:
-    """An output folder that cannot be made or written (a dangling symlink, a file in the
-    way, no permission): one line naming the path, exit code 2."""
-    import os
-    if exc.filename and not os.path.abspath(str(exc.filename)).startswith(
-            os.path.abspath(str(out))):
-        # not the output folder (the FMU folder, the build ...): say what it was
-        print(f"uvms-cosim {command}: failed: {exc.filename}: {exc.strerror or exc}",
-              file=sys.stderr)
-        return 1
-    where = f" ({exc.filename})" if exc.filename and str(exc.filename) != str(out) else ""
-    reason = exc.strerror or str(exc)
-    if os.path.islink(out) and not os.path.exists(out):
-        reason = f"a symbolic link to {os.readlink(out)!r}, which does not exist"
-    print(f"uvms-cosim {command}: error: cannot use {what} {str(out)!r}{where}: {reason}; "
-          "a folder (new or existing) is required", file=sys.stderr)
-    return 2
-
-
-def _bad_format(command: str, fmt: str) -> int | None:
-    """Exit code 2 with one line if ``--format`` is not one of plots.FORMATS, else None."""
-    from .plots import FORMATS
-    if fmt in FORMATS:
-        return None
-    print(f"uvms-cosim {command}: error: --format {fmt!r} is not allowed; allowed: "
-          f"{', '.join(FORMATS)}", file=sys.stderr)
-    return 2
-
-
-def _cmd_run(args: argparse.Namespace) -> int:
-    from . import scenario as scenario_mod
-    from .runner import RunError, run
-    if (code := _bad_format("run", args.format)) is not None:
-        return code
-    sc = scenario_mod.load(args.scenario).with_overrides(duration=args.duration,
-                                                         algorithm=args.algorithm)
-    out = Path(args.out) if args.out else Path("results") / sc.name
-    from analysis.l1_check import design_metrics    # offline, ~0.5 s: None unless L1
-    try:
-        res = run(sc, out=out, backend=args.backend, fmu_dir=Path(args.fmu_dir),
-                  force=args.force, progress=False if args.quiet else None,
-                  figures=False if args.no_figures else None, l1_design=design_metrics(sc),
-                  figure_format=args.format)
-    except RunError as exc:
-        print(f"uvms-cosim run: error: {exc}", file=sys.stderr)
-        return 2
-    except OSError as exc:
-        return _folder_error("run", "the run folder --out", out, exc)
-    if res.write_error:         # full disk, read-only folder: one line, exit 1
-        print(f"uvms-cosim run: failed: {res.write_error} ({res.out}/run.json says "
-              "failed where it could be written)", file=sys.stderr)
-        return 1
-    print(summary(sc, res))
-    return {"completed": 0, "failed": 1, "interrupted": 130}[res.status]
-
-
-def _cmd_plot(args: argparse.Namespace) -> int:
-    """Redraw a run folder's figures from its results.mat (plots.redraw)."""
-    from . import folders
-    from .plots import redraw
-    from .results import OutputError, ResultsError
-    run_dir = Path(args.run_dir)
-    if not run_dir.is_dir():
-        why = "does not exist" if not run_dir.exists() else "is not a folder"
-        print(f"uvms-cosim plot: error: run folder {str(run_dir)!r} {why}", file=sys.stderr)
-        return 2
-    state = folders.inspect(run_dir)
-    if state.live:
-        print(f"uvms-cosim plot: error: run folder {str(run_dir)!r} is "
-              f"{state.describe()}; plot it when the run has ended", file=sys.stderr)
-        return 2
-    if args.format is not None and (code := _bad_format("plot", args.format)) is not None:
-        return code
-    out = Path(args.out) if args.out else run_dir
-    try:
-        written, warnings = redraw(run_dir, out, args.format)
-    except ResultsError as exc:
-        print(f"uvms-cosim plot: error: {_one_line(exc)}", file=sys.stderr)
-        return 2
-    except OutputError as exc:
-        print(f"uvms-cosim plot: failed: {exc}", file=sys.stderr)
-        return 1
-    except OSError as exc:
-        return _folder_error("plot", "the figure folder --out", out, exc)
-    for w in warnings:
-        print(f"uvms-cosim plot: warning: {w}", file=sys.stderr)
-    print(f"wrote {', '.join(written)} in {out}/" if written else
-          f"no figures: {run_dir}/results.mat has fewer than 2 rows")
-    return 0
-
-
-def summary(sc, res) -> str:
-    """The one-screen end-of-run summary."""
-    m = res.metrics
-    lines = [f"{sc.name}: {res.status} ({sc.preset}, {sc.controller_law}, "
-             f"{sc.algorithm}, {res.steps} steps of {sc.step:g} s)"]
-    if res.message:
-        lines.append(f"  {res.message}")
-    lines.append(f"  simulated {res.sim_time:.3f} s in {res.wall_time:.2f} s: real-time "
-                 f"factor {res.rtf:.2f}x")
-    if m.get("simulated_time"):
-        err = m["error"]["after_settling"]
-        if not err["samples"]:
-            err, which = m["error"]["whole_run"], "whole run"
-        else:
-            which = f"after t = {m['settling_time']:g} s"
-        lines.append(f"  tracking error ({which}):        RMS          max |e|")
-        units = {"position": "m", "attitude": "rad", "joints": "rad"}
-        for g, v in err["grouped"].items():
-            lines.append(f"    {g:<10} ({units[g]:>3})              {v['rms']:10.4g}  "
-                         f"{v['max_abs']:10.4g}")
-        c = m["command"]
-        sat = max(c["saturated_fraction"])
-        lines.append(f"  command: peak |tau| {max(c['peak']):.4g}, total effort "
-                     f"{sum(c['effort']):.4g}, max chattering {max(c['tv_per_s']):.4g} /s, "
-                     f"saturated {100 * sat:.1f} % of steps (worst channel)")
-        if "l1" in m:
-            lines.append(f"  L1: max ||x_tilde||_inf = {m['l1']['x_tilde_inf']:.4g}")
-    if res.out is not None:
-        lines.append(f"  results in {res.out}/")
-    return "\n".join(lines)
-
-
-def _cmd_export_ssp(args: argparse.Namespace) -> int:
-    from . import scenario as scenario_mod
-    from .runner import ensure_fmus
-    from .ssp import export_ssp
-    sc = scenario_mod.load(args.scenario)
-    out = Path(args.out)
-    if out.exists() and not args.force:
-        print(f"uvms-cosim export-ssp: error: {out} exists; pass --force to overwrite it",
-              file=sys.stderr)
-        return 2
-    ensure_fmus(sc, Path(args.fmu_dir), lambda msg: print(msg, file=sys.stderr))
-    try:
-        path = export_ssp(sc, Path(args.fmu_dir), out)
-    except (FileNotFoundError, ValueError) as exc:
-        print(f"uvms-cosim export-ssp: error: {exc}", file=sys.stderr)
-        return 2
-    except OSError as exc:
-        return _folder_error("export-ssp", "--out", out, exc)
-    print(f"wrote {path}")
-    return 0
-
-
-def _cmd_l1_check(args: argparse.Namespace) -> int:
-    from analysis import l1_check as l1
-
-    from . import scenario as scenario_mod
-    if args.samples < 1:
-        raise ValueError(f"--samples = {args.samples}: must be >= 1")
-    reports, codes = [], []
-    for path in args.scenario:
-        sc = scenario_mod.load(path)
-        reports.append(l1.scenario_check(sc, samples=args.samples, seed=args.seed))
-    for r in reports:
-        codes.append(_print_l1(r, args.json))
-    if args.figure:
-        import numpy as np
-        ws = np.logspace(0, 3.5, 36)     # 1 rad/s .. 3.2e3 rad/s
-        curves = [l1.lambda_curve(l1.scenario_l1_params(scenario_mod.load(p)), r["L"], ws)
-                  for p, r in zip(args.scenario, reports)]
-        l1.lambda_figure(reports, curves, ws, Path(args.figure))
-        print(f"wrote {args.figure}")
-    return max(codes)
-
-
-def _print_l1(r: dict, as_json: bool) -> int:
-    import json
-    import math
-    if as_json:
-        def plain(v):
-            if isinstance(v, dict):
-                return {k: plain(x) for k, x in v.items()}
-            if isinstance(v, (list, tuple)):
-                return [plain(x) for x in v]
-            if hasattr(v, "tolist"):
-                return v.tolist()
-            if isinstance(v, float) and not math.isfinite(v):
-                return str(v)
-            return v
-        print(json.dumps(plain(r), indent=2))
-    else:
-        verdict = "HOLDS" if r["holds"] else "FAILS"
-        cmp_ = "<" if r["holds"] else ">="
-        which = ("omega_c of the piecewise-constant law" if r["law"] == "pwc"
-                 else "omega_lower k of the projection law")
-        w_min = r["min_bandwidth"]
-        lines = [
-            f"L1-norm condition for {r['scenario']}: {verdict}: lambda = L ||G||_L1 = "
-            f"{r['lambda']:.4g} {cmp_} 1 (margin 1 - lambda = {r['margin']:.3g})",
-            f"  L = {r['L']:.4g}: the largest of {r['samples']} sampled Jacobians of the "
-            "model mismatch over the reference's state range widened by "
-            + ", ".join(f"{k} {v:g}" for k, v in r["box_margin"].items()),
-            f"  filter bandwidth {r['bandwidth']:.4g} rad/s ({which}); the condition needs "
-            + (f">= {w_min:.4g} rad/s" if math.isfinite(w_min) else "more than any bandwidth "
-               "(the reference system cannot dominate L)")
-            + f" (worst DOF {r['worst_dof'] + 1})",
-            f"  time-delay margin {1e3 * r['time_delay_margin']:.4g} ms",
-        ]
-        print("\n".join(lines))
-    return 0 if r["holds"] else 1
-
-
-def _cmd_grid(args: argparse.Namespace) -> int:
-    import os
-    from .batch import load_grid, run_batch
-    if (code := _bad_format("grid", args.format)) is not None:
-        return code
-    g = load_grid(args.spec)
-    if args.jobs is not None and args.jobs < 1:
-        raise ValueError(f"--jobs = {args.jobs}: must be >= 1")
-    out = Path(args.out) if args.out else Path("results") / g.name
-    try:
-        res = run_batch(g, out=out, workers=args.jobs or os.cpu_count() or 1,
-                        force=args.force, fmu_dir=Path(args.fmu_dir), fmt=args.format,
-                        progress=False if args.quiet else None,
-                        log=lambda msg: print(msg, file=sys.stderr))
-    except OSError as exc:
-        return _folder_error("grid", "the output folder --out", out, exc)
-    if res.get("markdown"):
-        print(res["markdown"])
-    for line in res.get("takeaway", []):
-        print("What it shows: " + line)
-    print(f"comparison in {out}/comparison.md, .csv and comparison_*.{args.format}; runs "
-          f"in {out}/cells/")
-    return 0 if res["status"] == "completed" else 1
 
 
 def _add_fmu_dir(p: argparse.ArgumentParser) -> None:
@@ -286,87 +38,6 @@ def _add_format(p: argparse.ArgumentParser,
     from .plots import FORMATS
     p.add_argument("--format", default=default, metavar="|".join(FORMATS),
                    help=text.format(default=DEFAULT_FORMAT))
-
-
-def _cmd_campaign(args: argparse.Namespace) -> int:
-    from .batch import load_campaign, run_batch
-    if (code := _bad_format("campaign", args.format)) is not None:
-        return code
-    if args.workers < 1:
-        raise ValueError(f"--workers = {args.workers}: must be >= 1")
-    c = load_campaign(args.spec)
-    out = Path(args.out) if args.out else Path("results") / c.name
-    try:
-        res = run_batch(
-            c, out=out, workers=args.workers, scheduler=args.scheduler,
-            fmu_dir=Path(args.fmu_dir), backend=args.backend, fmt=args.format,
-            progress=False if args.quiet else None, force=args.force,
-            retry_failed=args.retry_failed)
-    except OSError as exc:
-        return _folder_error("campaign", "the campaign folder --out", out, exc)
-    if res.get("write_error"):
-        print(f"uvms-cosim campaign: failed: {res['write_error']} ({out}/campaign.json "
-              "says failed where it could be written; rerun to resume)", file=sys.stderr)
-    return 0 if res["status"] == "completed" else 1
-
-
-#: top-level keys that only a grid spec / a campaign file has (the rest is a scenario)
-_GRID_KEYS = {"presets", "controllers", "conditions"}
-_CAMPAIGN_KEYS = {"factors", "samples", "scenario", "timeout"}
-
-
-def file_kind(path: str) -> str:
-    """"scenario", "grid" or "campaign", from a file's top-level keys (a grid spec has
-    presets/controllers/conditions; a campaign factors/samples/[scenario]/timeout, or a
-    base without a preset); "scenario" when the text is not TOML (the scenario reader then
-    says what is wrong). A file that is not UTF-8 text raises ScenarioError naming it."""
-    import tomllib
-    from .scenario import read_text
-    if Path(path).suffix == ".json":
-        return "scenario"
-    text = read_text(path, "file")
-    try:
-        keys = set(tomllib.loads(text))
-    except ValueError:
-        return "scenario"
-    if keys & _GRID_KEYS:
-        return "grid"
-    if keys & _CAMPAIGN_KEYS or ("base" in keys and "preset" not in keys):
-        return "campaign"
-    return "scenario"
-
-
-def _check_one(kind: str, path: str) -> str:
-    if kind == "grid":
-        from .batch import load_grid
-        g = load_grid(path)
-        return f"{path}: valid grid spec {g.name} ({len(g.tasks)} cells)"
-    if kind == "campaign":
-        from .batch import load_campaign
-        c = load_campaign(path)
-        return (f"{path}: valid campaign {c.name} ({len(c.tasks)} samples, "
-                f"{c.grid_points} grid points)")
-    from . import scenario as scenario_mod
-    sc = scenario_mod.load(path)
-    return (f"{path}: valid scenario {sc.name} ({sc.preset}, {sc.controller_law}, "
-            f"{sc.duration:g} s = {sc.steps()} steps of {sc.step:g} s)")
-
-
-def _cmd_check(args: argparse.Namespace) -> int:
-    code = 0
-    for path in args.files:
-        try:
-            print(_check_one(args.kind or file_kind(path), path))
-        except ValueError as exc:
-            print(f"uvms-cosim check: error: {_one_line(exc)}", file=sys.stderr)
-            code = 2
-    return code
-
-
-def _cmd_parameters(args: argparse.Namespace) -> int:
-    from .scenario_docs import text
-    print(text(args.kind, args.preset), end="")
-    return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -389,7 +60,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--force", action="store_true", help="rerun finished cells too")
     _add_fmu_dir(p)
     _add_format(p)
-    p.set_defaults(func=_cmd_demo)
+    p.set_defaults(func=commands.cmd_demo)
 
     from .build import KINDS, RUNTIMES
     p = sub.add_parser(
@@ -411,7 +82,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "compiled here with cc; loads in any FMI host, linux64) or "
                         "pythonfmu (pythonfmu's prebuilt binary, linux64 and win64: needs "
                         "a Python host set up like this one, may abort at exit)")
-    p.set_defaults(func=_cmd_build)
+    p.set_defaults(func=commands.cmd_build)
 
     p = sub.add_parser(
         "run", help="run a scenario file (co-simulation of the FMUs) and write its results",
@@ -443,7 +114,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-figures", action="store_true", help="skip the figures")
     _add_format(p, "the figures' file format (default: {default})")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
-    p.set_defaults(func=_cmd_run)
+    p.set_defaults(func=commands.cmd_run)
 
     p = sub.add_parser(
         "plot", help="redraw a run folder's figures from its results.mat",
@@ -458,7 +129,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_format(p, "file format (default: the one the run used, else {default})", None)
     p.add_argument("--out", metavar="DIR",
                    help="write the figures here (created if needed) instead of RUN_DIR")
-    p.set_defaults(func=_cmd_plot)
+    p.set_defaults(func=commands.cmd_plot)
 
     p = sub.add_parser(
         "export-ssp", help="write a scenario as an SSP 1.0 package (for libcosim etc.)",
@@ -470,7 +141,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, metavar="FILE.ssp", help="package to write")
     _add_fmu_dir(p)
     p.add_argument("--force", action="store_true", help="overwrite an existing file")
-    p.set_defaults(func=_cmd_export_ssp)
+    p.set_defaults(func=commands.cmd_export_ssp)
 
     p = sub.add_parser(
         "grid", help="run a comparison grid (controllers x conditions x presets) in parallel",
@@ -493,7 +164,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_fmu_dir(p)
     _add_format(p)
     p.add_argument("--quiet", action="store_true", help="no progress bar")
-    p.set_defaults(func=_cmd_grid)
+    p.set_defaults(func=commands.cmd_grid)
 
     p = sub.add_parser(
         "campaign", help="run a robustness campaign (sampled/gridded factors) on Dask",
@@ -533,7 +204,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="run the samples recorded as failed again")
     _add_format(p)
     p.add_argument("--quiet", action="store_true", help="no progress bar")
-    p.set_defaults(func=_cmd_campaign)
+    p.set_defaults(func=commands.cmd_campaign)
 
     p = sub.add_parser(
         "l1-check", help="check the L1-norm condition of a scenario's L1 design",
@@ -552,7 +223,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--samples", type=int, default=200, metavar="N",
                    help="states sampled for L (default 200)")
     p.add_argument("--seed", type=int, default=0, help="seed of the sampling (default 0)")
-    p.set_defaults(func=_cmd_l1_check)
+    p.set_defaults(func=commands.cmd_l1_check)
 
     p = sub.add_parser(
         "check", help="validate scenario, grid spec or campaign files without running them",
@@ -569,16 +240,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="scenario (.toml, .json), grid spec or campaign file")
     p.add_argument("--kind", choices=["scenario", "grid", "campaign"],
                    help="what the files are (default: told from their keys)")
-    p.set_defaults(func=_cmd_check)
+    p.set_defaults(func=commands.cmd_check)
 
     from .scenario_docs import add_parser
-    add_parser(sub).set_defaults(func=_cmd_parameters)
+    add_parser(sub).set_defaults(func=commands.cmd_parameters)
     return parser
-
-
-def _one_line(exc: BaseException) -> str:
-    """An exception's message on one line (a message never spans lines on the terminal)."""
-    return " ".join(str(exc).splitlines())
 
 
 def _internal_error(exc: BaseException) -> int:
@@ -592,7 +258,7 @@ def _internal_error(exc: BaseException) -> int:
             fh.write(f"uvms-cosim {' '.join(sys.argv[1:])}\n{text}")
     except OSError:
         where = "(could not be written)"
-    print(f"uvms-cosim: internal error: {type(exc).__name__}: {_one_line(exc)} (a bug: "
+    print(f"uvms-cosim: internal error: {type(exc).__name__}: {one_line(exc)} (a bug: "
           f"please report it; traceback in {where})", file=sys.stderr)
     return 1
 
@@ -606,13 +272,13 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return args.func(args)
     except ValueError as exc:   # bad input from the core: a message, not a traceback
-        print(f"uvms-cosim: error: {_one_line(exc)}", file=sys.stderr)
+        print(f"uvms-cosim: error: {one_line(exc)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("uvms-cosim: interrupted", file=sys.stderr)
         return 130
     except RuntimeError as exc:  # a computation that could not finish: say why, no traceback
-        print(f"uvms-cosim: failed: {_one_line(exc)}", file=sys.stderr)
+        print(f"uvms-cosim: failed: {one_line(exc)}", file=sys.stderr)
         return 1
     except Exception as exc:     # noqa: BLE001 - a bug: never a traceback on the terminal
         return _internal_error(exc)

@@ -203,7 +203,8 @@ def test_an_unexpected_exception_is_one_line_and_a_traceback_file(monkeypatch, c
     def broken(args):
         raise TypeError("simulated bug")
 
-    monkeypatch.setattr(cli, "_cmd_check", broken)
+    from orchestrator import commands
+    monkeypatch.setattr(commands, "cmd_check", broken)
     code = cli.main(["check", "anything.toml"])
     err = capsys.readouterr().err
     assert code == 1
