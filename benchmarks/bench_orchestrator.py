@@ -21,14 +21,14 @@ from common import ROOT, run_json
 _BACKENDS = r"""
 import json, sys, time
 import numpy as np
-from orchestrator import scenario as S, system
+from orchestrator import scenario as S, system, wiring
 from orchestrator.master import Master
 from orchestrator.metrics import Metrics
 from orchestrator.results import Recorder
 from orchestrator.runner import tau_max_of
 path, fmu_dir, chunk, repeats = sys.argv[1], sys.argv[2], int(sys.argv[3]), int(sys.argv[4])
 sc = S.load(path).with_overrides(duration=chunk * 1e-3 * (2 * repeats + 1))
-links = system.wire(sc)
+links = wiring.wire(sc)
 masters = {}
 for backend in ("direct", "fmu"):
     units = system.make_units(sc, links, backend, fmu_dir)
@@ -86,13 +86,13 @@ os._exit(0)
 
 _ORCH = r"""
 import json, sys, time
-from orchestrator import scenario as S, system
+from orchestrator import scenario as S, system, wiring
 from orchestrator.master import Master
 from orchestrator.metrics import Metrics
 from orchestrator.results import Recorder
 from orchestrator.runner import tau_max_of
 sc = S.from_dict(json.loads(sys.argv[1]))
-links = system.wire(sc)
+links = wiring.wire(sc)
 m = Master(sc, system.make_units(sc, links, "fmu", sys.argv[2]), links)
 m.initialize()
 rec = Recorder(m, Metrics(len(tau_max_of(sc)), sc.step, 10.0, tau_max_of(sc), l1=True))

@@ -19,11 +19,9 @@ the path and the cause; a failed stream write is cut back to its last complete c
 
 from __future__ import annotations
 
-import contextlib
 import io
 import json
 import os
-import signal
 import tempfile
 import time
 from pathlib import Path
@@ -74,35 +72,6 @@ def atomic_write(path: Path, write) -> None:
         if isinstance(exc, OSError):
             raise OutputError(path, exc) from None
         raise
-
-
-@contextlib.contextmanager
-def signals_held(what: str):
-    """While the block writes files, SIGINT/SIGTERM/SIGHUP are noted, not acted on (so no
-    file is cut short); the first one is raised as KeyboardInterrupt when the block ends.
-    Outside the main thread (no handlers can be set) the block runs as it is."""
-    got = []
-
-    def note(signum, frame):
-        got.append(signum)
-        try:
-            os.write(2, f"uvms-cosim: {signal.Signals(signum).name} received while "
-                        f"{what} is written; finishing it first\n".encode())
-        except OSError:
-            pass
-    old = {}
-    try:
-        for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
-            old[sig] = signal.signal(sig, note)
-    except ValueError:              # not the main thread
-        pass
-    try:
-        yield
-    finally:
-        for sig, h in old.items():
-            signal.signal(sig, h)
-    if got:
-        raise KeyboardInterrupt
 
 
 def write_json(path: Path, data: dict) -> None:

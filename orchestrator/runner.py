@@ -18,12 +18,7 @@ folder's files.
 
 from __future__ import annotations
 
-import math
 import os
-import platform
-import shutil
-import signal
-import subprocess
 import sys
 import time
 from dataclasses import dataclass, field
@@ -31,21 +26,20 @@ from pathlib import Path
 
 import numpy as np
 
-import uvms
-
 from . import folders, system
-from .defaults import DEFAULT_FMU_DIR, PROJECT_ROOT
+from .defaults import DEFAULT_FMU_DIR
+from .interrupts import Interrupts
 from .master import Master
 from .metrics import Metrics
 from .plots import DEFAULT_FORMAT
+from .preflight import RunError, check_space, ensure_fmus, prepare_output  # noqa: F401
+from .progress import Progress
+from .provenance import git_revision, versions
 from .results import COLUMNS_CSV, OutputError, Recorder, by_signal, write_columns, write_json
 from .scenario import Scenario
 from .system import StepError
+from .wiring import wire
 
-
-
-class RunError(ValueError):
-    """The run cannot start (output folder exists, FMUs missing ...): a clear message."""
 
 
 @dataclass
@@ -89,162 +83,6 @@ class RunResult:
             raise KeyError(f"signal {name!r} was not recorded; recorded: "
                            f"{', '.join(sorted(self.signals))}")
         return self.data[:, self.signals[name]]
-
-
-def versions() -> dict:
-    import importlib.metadata as md
-    out = {"python": platform.python_version(), "uvms": uvms.__version__}
-    for pkg in ("numpy", "scipy", "numba", "fmpy", "pythonfmu"):
-        try:
-            out[pkg] = md.version(pkg)
-        except md.PackageNotFoundError:
-            out[pkg] = None
-    return out
-
-
-def git_revision() -> str | None:
-    try:
-        rev = subprocess.run(["git", "rev-parse", "HEAD"], cwd=PROJECT_ROOT, capture_output=True,
-                             text=True, timeout=5)
-        if rev.returncode:
-            return None
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
-                               cwd=PROJECT_ROOT, capture_output=True, text=True, timeout=5)
-        return rev.stdout.strip() + ("-dirty" if dirty.stdout.strip() else "")
-    except (OSError, subprocess.SubprocessError):
-        return None
-
-
-def prepare_output(out: Path, force: bool) -> folders.Claim:
-    """Claim ``out`` as this process's run folder (folders.claim: refused with a
-    FolderError, exit 2, when it is another process's, not uvms-cosim's, or an existing run
-    without ``force``)."""
-    return folders.claim(out, "run", force=force, what="run folder",
-                         command=" ".join(sys.argv[:1] + sys.argv[1:3]))
-
-
-#: bytes per value of the results on disk: raw float64 stream 8 + CSV text (12 significant
-#: digits, sign, exponent, comma) <= 20 + results.mat 8 (zlib never grows it by much)
-_BYTES_PER_VALUE = 36
-#: head room left free on the disk (figures, json, the file system's own needs)
-_DISK_MARGIN = 1 << 20
-
-
-def output_size(scenario: Scenario) -> tuple[int, int, int]:
-    """(rows, columns, bytes) the run folder of ``scenario`` will need at most."""
-    cols = 1 + sum(sum(system.signature(i.kind, scenario.preset)[1].values())
-                   for i in scenario.instances)
-    every = round(scenario.output_interval / scenario.step)
-    rows = scenario.steps() // every + 2
-    return rows, cols, rows * cols * _BYTES_PER_VALUE + _DISK_MARGIN
-
-
-def _check_space(scenario: Scenario, out: Path) -> None:
-    rows, cols, need = output_size(scenario)
-    free = shutil.disk_usage(out).free
-    if need > free:
-        raise RunError(f"the results of {scenario.name} would take about {_size(need)} "
-                       f"({rows} rows x {cols} columns, outputs.interval = "
-                       f"{scenario.output_interval:g} s over {scenario.duration:g} s) and "
-                       f"{out} has {_size(free)} free: raise outputs.interval, shorten the "
-                       "duration or free some space")
-
-
-def _size(n: float) -> str:
-    for unit in ("B", "kB", "MB", "GB", "TB"):
-        if n < 1000 or unit == "TB":
-            return f"{n:.3g} {unit}"
-        n /= 1000
-
-
-def ensure_fmus(scenario: Scenario, fmu_dir: Path, log=print) -> dict:
-    """Build the scenario's preset's FMUs into fmu_dir if any is missing, then check each
-    (``fmu_file.check_fmu``: FMUFileError, a ValueError, for a corrupt FMU or one of another
-    kind or preset). Returns instance name -> {"path", "sha256"} (run.json's ``fmus``)."""
-    from .fmu_file import check_fmu
-    missing = [i.kind for i in scenario.instances
-               if not system.fmu_path(fmu_dir, scenario.preset, i.kind).is_file()]
-    if missing:
-        from .build import build
-        log(f"FMUs missing in {fmu_dir}/{scenario.preset} ({', '.join(missing)}): building "
-            "them (about 10 s)")
-        build(presets=(scenario.preset,), out=fmu_dir)
-    return {i.name: check_fmu(system.fmu_path(fmu_dir, scenario.preset, i.kind), i.kind,
-                              scenario.preset).record() for i in scenario.instances}
-
-
-class _Stop:
-    """SIGINT/SIGTERM/SIGHUP handler: ask the master to stop after the current step. It
-    stays installed while the folder is written, so a second signal cannot cut a file
-    short: it is noted and the writing finishes."""
-
-    SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
-
-    def __init__(self):
-        self.reason = None
-        self.writing: Path | None = None
-        self._old = {}
-
-    def __enter__(self):
-        for sig in self.SIGNALS:
-            try:
-                self._old[sig] = signal.signal(sig, self._handle)
-            except ValueError:      # not the main thread: no handlers
-                pass
-        return self
-
-    def _handle(self, signum, frame):
-        self.reason = self.reason or signal.Signals(signum).name
-        if self.writing is not None:
-            try:
-                os.write(2, f"uvms-cosim: {signal.Signals(signum).name} received while "
-                            f"the results are written to {self.writing}; finishing them "
-                            "first\n".encode())
-            except OSError:
-                pass
-
-    def __exit__(self, *exc):
-        for sig, old in self._old.items():
-            signal.signal(sig, old)
-
-
-class ProgressLine:
-    """One line on stderr, rewritten in place: ``[#####     ] text``; silent when stderr is
-    not a terminal (or ``enabled=False``)."""
-
-    def __init__(self, enabled: bool | None = None):
-        self.enabled = sys.stderr.isatty() if enabled is None else enabled
-        self.t_start = time.perf_counter()
-
-    def show(self, fraction: float, text: str) -> None:
-        if self.enabled:
-            sys.stderr.write(f"\r[{'#' * int(30 * fraction):<30}] {text} ")
-            sys.stderr.flush()
-
-    def close(self) -> None:
-        if self.enabled:
-            sys.stderr.write("\n")
-            sys.stderr.flush()
-
-
-class Progress(ProgressLine):
-    """A run's progress: simulated time, real-time factor, ETA (at most twice a second)."""
-
-    def __init__(self, total_steps: int, h: float, enabled: bool | None = None):
-        super().__init__(enabled)
-        self.total, self.h = total_steps, h
-        self.next = self.t_start + 0.5
-
-    def update(self, m: int) -> None:
-        now = time.perf_counter()
-        if not self.enabled or now < self.next:
-            return
-        self.next = now + 0.5
-        elapsed = now - self.t_start
-        rtf = m * self.h / elapsed if elapsed > 0 else 0.0
-        eta = (self.total - m) * self.h / rtf if rtf > 0 else math.inf
-        self.show(m / self.total, f"t = {m * self.h:8.2f} / {self.total * self.h:.2f} s  "
-                                  f"RTF {rtf:6.2f}x  ETA {eta:6.0f} s")
 
 
 def tau_max_of(scenario: Scenario) -> np.ndarray:
@@ -294,14 +132,14 @@ def run(scenario: Scenario, *, out: Path | None = None, backend: str = "fmu",
             fmus = ensure_fmus(scenario, Path(fmu_dir), log) if backend == "fmu" else None
             if claim is not None:
                 out = claim.path
-                _check_space(scenario, out)
+                check_space(scenario, out)
                 if force:
                     claim.replace()     # the checks passed: the old run's files go now
         except BaseException:
             if claim is not None:
                 claim.abandon()
             raise
-        with _Stop() as stop:
+        with Interrupts() as stop:
             return _run(scenario, out, backend, Path(fmu_dir), progress, figures, log,
                         keep_data, units, timeout, deadline, stop, fmus, l1_design,
                         figure_format)
@@ -335,7 +173,7 @@ def _run(scenario, out, backend, fmu_dir, progress, figures, log, keep_data, uni
     if out is not None:
         write_json(out / "run.json", meta)
 
-    links = system.wire(scenario)
+    links = wire(scenario)
     t_setup = time.perf_counter()
     master = None
     status, message, error, write_error = "completed", None, None, None
@@ -413,7 +251,7 @@ def _run(scenario, out, backend, fmu_dir, progress, figures, log, keep_data, uni
         if master is not None and units is None:
             master.close()
 
-    stop.writing = out
+    stop.writing = f"the run folder {out}"
     if recorder is not None:
         recorder.flush()            # the last partial chunk into the metrics
     sim_time = steps * scenario.step

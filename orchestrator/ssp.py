@@ -6,7 +6,7 @@ What is written (one zip):
 * ``SystemStructure.ssd``: one ``ssd:Component`` per instance (named like the instance:
   controller, plant, reference, disturbance); a connector for every scalar of every
   connected signal and an ``ssd:Connection`` per scalar of every link of
-  ``system.wire(scenario)`` (``eta[1]`` .. ``eta[N]``); the instance's parameters (expanded
+  ``wiring.wire(scenario)`` (``eta[1]`` .. ``eta[N]``); the instance's parameters (expanded
   to scalars, ``ssv:Integer`` where the FMU declares an Integer, else ``ssv:Real``) and its
   constant inputs (e.g. ``plant.current``) as one inline parameter set; a rate r != 1 as
   the component's OSP ``StepSizeHint`` (r x step); the ``DefaultExperiment`` (start 0,
@@ -45,7 +45,8 @@ import numpy as np
 from .fmu_file import check_fmu
 from .results import atomic_write
 from .scenario import NS, Scenario
-from .system import fmu_path, signature, wire
+from .system import fmu_path
+from .wiring import signature, wire
 
 URIS = {"ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
         "ssc": "http://ssp-standard.org/SSP1/SystemStructureCommon",

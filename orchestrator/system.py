@@ -25,7 +25,7 @@ import numpy as np
 from uvms.components import COMPONENTS
 
 from .scenario import Scenario
-from .wiring import Link, signature, wire  # noqa: F401  (system.wire etc.: the callers' names)
+from .wiring import signature
 
 
 class StepError(RuntimeError):

@@ -29,7 +29,7 @@ class _Bar:
     """The batch's line on stderr: samples recorded / planned, failures, ETA."""
 
     def __init__(self, total: int, already: int, enabled: bool | None, unit: str):
-        from ..runner import ProgressLine
+        from ..progress import ProgressLine
         self.total, self.already, self.unit = total, already, unit
         self.line = ProgressLine(enabled)
 

@@ -11,7 +11,8 @@ from pathlib import Path
 from .. import folders
 from ..defaults import BACKENDS, DEFAULT_BACKEND, DEFAULT_FMU_DIR
 from ..plots import DEFAULT_FORMAT
-from ..results import OutputError, signals_held, write_json
+from ..interrupts import signals_held
+from ..results import OutputError, write_json
 from .execute import execute
 from .factors import BatchError
 from .fmus import check_recorded, fmu_set
@@ -21,7 +22,7 @@ from .summary import report, summarise
 
 
 def _versions() -> dict:
-    from ..runner import versions
+    from ..provenance import versions
     import dask
     import distributed
     return {**versions(), "dask": dask.__version__, "distributed": distributed.__version__}
@@ -95,7 +96,7 @@ def _run_batch(plan: Plan, claim: folders.Claim, *, workers, scheduler, fmu_dir,
     session = {"started": time.strftime("%Y-%m-%dT%H:%M:%S%z", time.localtime(t_start)),
                "to_run": len(todo), "scheduler": scheduler or "local",
                "workers": None if scheduler else workers, "versions": _versions()}
-    from ..runner import git_revision
+    from ..provenance import git_revision
     meta = {"kind": plan.kind, "campaign": plan.resolved, "backend": backend,
             "fmu_dir": str(fmu_dir) if backend == "fmu" else None,
             "fmus": fmus,       # <preset>/<kind>.fmu -> path and sha256 (fmu backend)

@@ -134,10 +134,10 @@ def run_sample(task: dict) -> dict:
 
 
 def _run_sample(task: dict, state: _WorkerState, where: str, t0: float) -> dict:
-    from .. import runner, system
+    from .. import runner, system, wiring
     sc: Scenario = task["scenario"]
     backend, timeout = task["backend"], task["timeout"]
-    links = system.wire(sc)
+    links = wiring.wire(sc)
     key = (backend, sc.preset, tuple((i.name, i.kind) for i in sc.instances), links)
     row = {"status": "failed", "message": None, "metrics": {}, "rtf": math.nan,
            "worker": where}
@@ -182,7 +182,7 @@ _LOCAL: dict = {}
 def probe() -> dict:
     """Run on the scheduler and on each worker: can they import this package, which
     versions do they have."""
-    from ..runner import versions
+    from ..provenance import versions
     import distributed
     return {**versions(), "distributed": distributed.__version__,
             "python_executable": sys.executable}

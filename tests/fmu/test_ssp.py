@@ -21,7 +21,7 @@ import pytest
 
 from orchestrator.scenario import from_dict
 from orchestrator.ssp import URIS, export_ssp
-from orchestrator.system import signature, wire
+from orchestrator.wiring import signature, wire
 
 SSD, SSV, OSP = (f"{{{URIS[p]}}}" for p in ("ssd", "ssv", "osp"))
 JASON_ETA0 = [0.0] * 6 + [0.0, -0.2, -1.0]
@@ -165,7 +165,8 @@ import json, sys
 import numpy as np
 from orchestrator.master import Master
 from orchestrator.scenario import from_dict
-from orchestrator.system import make_units, wire
+from orchestrator.system import make_units
+from orchestrator.wiring import wire
 sc = from_dict(json.loads(sys.argv[1]))
 links = wire(sc)
 master = Master(sc, make_units(sc, links, "fmu", sys.argv[2]), links)

@@ -23,7 +23,7 @@ from scipy.io import loadmat
 
 from orchestrator import batch
 from orchestrator.batch import store
-from orchestrator import folders
+from orchestrator import folders, preflight
 from orchestrator import scenario as scn
 from orchestrator.results import OutputError, Stream
 from orchestrator.runner import run
@@ -207,7 +207,7 @@ def test_signals_during_the_final_write_do_not_cut_it_short(tmp_path):
                         "--duration", "30", "--out", out, "--quiet"],
                        capture_output=True, text=True, timeout=300, cwd=ROOT)
     assert r.returncode == 130, r.stderr
-    assert "finishing them first" in r.stderr and "Traceback" not in r.stderr
+    assert f"while the run folder {out} is written; finishing it first" in r.stderr and "Traceback" not in r.stderr
     meta = check_consistent(out)
     assert meta["status"] == "interrupted" and "SIGINT" in meta["message"]
     assert set(meta["files"]) >= {"results.csv", "results.mat", "metrics.json",
@@ -310,7 +310,7 @@ def test_stale_extraction_folders_of_dead_processes_are_removed(tmp_path, fmu_di
 def test_a_run_that_would_not_fit_the_disk_is_refused_before_it_starts(tmp_path):
     from orchestrator import runner
     sc = scn.load(MARES).with_overrides(duration=600.0)
-    rows, cols, need = runner.output_size(sc)
+    rows, cols, need = preflight.output_size(sc)
     assert rows == 60002 and cols == 56     # time + tau, tau_unsat, eta, zeta, eta_dot, energy, eta_d, eta_d_dot, eta_d_ddot, d
     # 36 bytes a value (raw 8 + CSV <= 20 + MAT 8) and 1 MB of head room
     assert need == rows * cols * 36 + (1 << 20)
@@ -320,7 +320,7 @@ def test_a_run_that_would_not_fit_the_disk_is_refused_before_it_starts(tmp_path)
     run(short, out=out, backend="direct", progress=False)
     written = sum(p.stat().st_size for p in out.iterdir()
                   if p.name.startswith("results"))
-    assert written < runner.output_size(short)[2] - (1 << 20)
+    assert written < preflight.output_size(short)[2] - (1 << 20)
 
 
 # ---- 3. a full or read-only disk ----------------------------------------------------------

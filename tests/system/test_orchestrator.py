@@ -266,7 +266,7 @@ def test_progress_bar_reports_time_rtf_and_eta(capsys):
 _REUSE = r"""
 import json, sys
 import numpy as np
-from orchestrator import scenario as scn, system
+from orchestrator import scenario as scn, system, wiring
 from orchestrator.runner import run
 fmu_dir, backend = sys.argv[1], sys.argv[2]
 base = {"preset": "mares", "duration": 0.3, "controller": {"type": "smc"},
@@ -274,7 +274,7 @@ base = {"preset": "mares", "duration": 0.3, "controller": {"type": "smc"},
 a = scn.from_dict({**base, "seed": 1, "uncertainty": {"delta_rho": 0.1}})
 b = scn.from_dict({**base, "seed": 2, "uncertainty": {"delta_M": 0.5},
                    "controller": {"type": "smc", "Kp": 1.0}})
-units = system.make_units(a, system.wire(a), backend, fmu_dir)
+units = system.make_units(a, wiring.wire(a), backend, fmu_dir)
 kw = dict(backend=backend, fmu_dir=fmu_dir, progress=False, figures=False, keep_data=True)
 ra1 = run(a, units=units, **kw)
 rb = run(b, units=units, **kw)
@@ -352,9 +352,9 @@ def test_a_run_past_its_timeout_stops_failed_and_keeps_what_it_computed(tmp_path
 
 _BAD_INIT = r"""
 import json, sys
-from orchestrator import scenario as scn, system
+from orchestrator import scenario as scn, system, wiring
 sc = scn.from_dict({"preset": "mares", "duration": 0.1, "controller": {"type": "fbl"}})
-units = system.make_units(sc, system.wire(sc), "fmu", sys.argv[1], names=("plant",))
+units = system.make_units(sc, wiring.wire(sc), "fmu", sys.argv[1], names=("plant",))
 try:
     units["plant"].initialize(0.0, {"h_max": -1.0}, {})
     out = {"raised": False}

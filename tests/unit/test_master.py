@@ -7,7 +7,8 @@ import pytest
 
 from orchestrator import scenario as scn
 from orchestrator.master import Master
-from orchestrator.system import StepError, Unit, wire
+from orchestrator.system import StepError, Unit
+from orchestrator.wiring import wire
 
 
 class Fake(Unit):
@@ -58,7 +59,7 @@ def _system(algorithm="gauss-seidel", duration=0.01, rates=None, fail=None):
         data["controller"]["Ts"] = 1e-3 * rates["controller"]
     sc = scn.from_dict(data)
     links = wire(sc)
-    from orchestrator.system import signature
+    from orchestrator.wiring import signature
     log = []
     units = {}
     for inst in sc.instances:

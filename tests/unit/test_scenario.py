@@ -137,7 +137,7 @@ def test_bad_connections():
 
 
 def test_a_constant_input_replaces_the_automatic_wiring():
-    from orchestrator.system import wire
+    from orchestrator.wiring import wire
     sc = scn.from_dict({**BASE, "plant": {"tau_ext": [0, 0, 5.0, 0, 0, 0]}})
     assert ("plant", "tau_ext") not in {(l.dst, l.input) for l in wire(sc)}
     np.testing.assert_array_equal(sc.instance("plant").inputs["tau_ext"], [0, 0, 5, 0, 0, 0])
@@ -146,7 +146,7 @@ def test_a_constant_input_replaces_the_automatic_wiring():
 def test_override_connection_replaces_the_default():
     sc = scn.from_dict({**BASE, "connections": [{"from": "reference.eta_d_dot",
                                                  "to": "controller.eta_dot"}]})
-    from orchestrator.system import wire
+    from orchestrator.wiring import wire
     links = {(l.dst, l.input): (l.src, l.output) for l in wire(sc)}
     assert links[("controller", "eta_dot")] == ("reference", "eta_d_dot")
     assert links[("controller", "eta")] == ("plant", "eta")

@@ -1,0 +1,75 @@
+"""The checks before a run steps: the folder claim (orchestrator.folders), the disk space its
+results will need, and the FMUs (built if missing, then checked). Each refuses with a
+ValueError naming what is wrong (exit 2 from the CLI); nothing has run then."""
+
+from __future__ import annotations
+
+import shutil
+import sys
+from pathlib import Path
+
+from . import folders, system
+from .scenario import Scenario
+from .wiring import signature
+
+
+class RunError(ValueError):
+    """The run cannot start (output folder exists, FMUs missing ...): a clear message."""
+
+
+def prepare_output(out: Path, force: bool) -> folders.Claim:
+    """Claim ``out`` as this process's run folder (folders.claim: refused with a
+    FolderError, exit 2, when it is another process's, not uvms-cosim's, or an existing run
+    without ``force``)."""
+    return folders.claim(out, "run", force=force, what="run folder",
+                         command=" ".join(sys.argv[:1] + sys.argv[1:3]))
+
+
+#: bytes per value of the results on disk: raw float64 stream 8 + CSV text (12 significant
+#: digits, sign, exponent, comma) <= 20 + results.mat 8 (zlib never grows it by much)
+_BYTES_PER_VALUE = 36
+#: head room left free on the disk (figures, json, the file system's own needs)
+_DISK_MARGIN = 1 << 20
+
+
+def output_size(scenario: Scenario) -> tuple[int, int, int]:
+    """(rows, columns, bytes) the run folder of ``scenario`` will need at most."""
+    cols = 1 + sum(sum(signature(i.kind, scenario.preset)[1].values())
+                   for i in scenario.instances)
+    every = round(scenario.output_interval / scenario.step)
+    rows = scenario.steps() // every + 2
+    return rows, cols, rows * cols * _BYTES_PER_VALUE + _DISK_MARGIN
+
+
+def check_space(scenario: Scenario, out: Path) -> None:
+    rows, cols, need = output_size(scenario)
+    free = shutil.disk_usage(out).free
+    if need > free:
+        raise RunError(f"the results of {scenario.name} would take about {_size(need)} "
+                       f"({rows} rows x {cols} columns, outputs.interval = "
+                       f"{scenario.output_interval:g} s over {scenario.duration:g} s) and "
+                       f"{out} has {_size(free)} free: raise outputs.interval, shorten the "
+                       "duration or free some space")
+
+
+def _size(n: float) -> str:
+    for unit in ("B", "kB", "MB", "GB", "TB"):
+        if n < 1000 or unit == "TB":
+            return f"{n:.3g} {unit}"
+        n /= 1000
+
+
+def ensure_fmus(scenario: Scenario, fmu_dir: Path, log=print) -> dict:
+    """Build the scenario's preset's FMUs into fmu_dir if any is missing, then check each
+    (``fmu_file.check_fmu``: FMUFileError, a ValueError, for a corrupt FMU or one of another
+    kind or preset). Returns instance name -> {"path", "sha256"} (run.json's ``fmus``)."""
+    from .fmu_file import check_fmu
+    missing = [i.kind for i in scenario.instances
+               if not system.fmu_path(fmu_dir, scenario.preset, i.kind).is_file()]
+    if missing:
+        from .build import build
+        log(f"FMUs missing in {fmu_dir}/{scenario.preset} ({', '.join(missing)}): building "
+            "them (about a minute)")
+        build(presets=(scenario.preset,), out=fmu_dir)
+    return {i.name: check_fmu(system.fmu_path(fmu_dir, scenario.preset, i.kind), i.kind,
+                              scenario.preset).record() for i in scenario.instances}
