@@ -1,5 +1,10 @@
 """``ComponentSlave``: a pythonfmu FMI 2.0 co-simulation slave around one core component.
 
+Each FMU kind is a template ``fmus/<kind>/<kind>.py``: a subclass naming its ``COMPONENT``
+(``uvms.components.COMPONENTS``) and a ``PRESET``. ``uvms-cosim build`` copies it once per
+preset under a unique module and class name (the FMI model identifier, e.g.
+``uvms_controller_fbl_mares_0_1_0``) with ``PRESET`` set; all the work is the component's.
+
 Thin by design: it registers the component's variables (``uvms_fmi.table``), moves values
 between FMI and the component's arrays, and turns every failure into a logged message
 plus a refusal (``do_step`` returning False: fmi2Discard; a parameter refused at
