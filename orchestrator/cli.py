@@ -32,6 +32,22 @@ def _add_fmu_dir(p: argparse.ArgumentParser) -> None:
                         f"project's {_shown(DEFAULT_FMU_DIR)})")
 
 
+def _add_outputs(p: argparse.ArgumentParser, folder: str, force: str, *,
+                 backend: bool = True, fmt: str = "file format of the figures "
+                                                  "(default {default})") -> None:
+    """The options every command that runs and writes a folder shares: --out, --force,
+    --backend (unless a command has one fixed), --fmu-dir, --format and --quiet."""
+    p.add_argument("--out", metavar="DIR", help=f"{folder} (default: results/<name>)")
+    p.add_argument("--force", action="store_true", help=force)
+    if backend:
+        p.add_argument("--backend", choices=BACKENDS, default=DEFAULT_BACKEND,
+                       help="fmu: the built FMUs through fmpy (default); direct: the same "
+                            "components in-process, without FMI")
+    _add_fmu_dir(p)
+    _add_format(p, fmt)
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
 def _add_format(p: argparse.ArgumentParser,
                 text: str = "file format of the figures (default {default})",
                 default: str | None = DEFAULT_FORMAT):
@@ -47,13 +63,14 @@ def build_parser() -> argparse.ArgumentParser:
                     "systems: plant and controller FMUs, an orchestrator, analyses.")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     p = sub.add_parser(
-        "demo", help="the main job: FBL, SMC and L1 on MARES under the thesis's L1 "
+        "demo", help="the main job: FBL, SMC and L1 on MARES under the thesis's FBL/SMC "
                      "condition, through the FMUs; prints the comparison table",
-        description="Build the FMUs if needed, then run scenarios/demo_grid.toml (the "
-                    "thesis's chapter-6 comparison: MARES on the helix, 25 % error in "
-                    "rho, 100 % in M, filtered-noise disturbance; FBL, SMC and L1, 60 s "
-                    "each, in parallel processes) and print the comparison table. Same as "
-                    "`uvms-cosim grid scenarios/demo_grid.toml --out results/demo`.")
+        description="Build the FMUs if needed, then run scenarios/demo_grid.toml (MARES on "
+                    "the helix with 10 % error in rho and 25 % in M, the condition of the "
+                    "thesis's FBL and SMC experiments, which every controller can hold; "
+                    "FBL, SMC and L1, 60 s each, in parallel processes) and print the "
+                    "comparison table and a line on what it shows. Same as `uvms-cosim "
+                    "grid scenarios/demo_grid.toml --out results/demo`.")
     p.add_argument("--out", default="results/demo", metavar="DIR",
                    help="output folder (default results/demo)")
     p.add_argument("--jobs", type=int, metavar="N", help="parallel processes")
@@ -87,8 +104,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser(
         "run", help="run a scenario file (co-simulation of the FMUs) and write its results",
         formatter_class=argparse.RawDescriptionHelpFormatter,
-        description="Run a scenario (TOML; schema in the README and in "
-                    "orchestrator/scenario.py).\n\n"
+        description="Run a scenario (TOML; every key in docs/scenarios.md, every "
+                    "parameter also\nin `uvms-cosim parameters`).\n\n"
                     "The scenario is validated first: an unknown key, a wrong type or an "
                     "out-of-range\nvalue stops here with exit code 2 and a message naming "
                     "the key.\n\nThe run folder (--out, default results/<name>) gets "
@@ -100,20 +117,13 @@ def build_parser() -> argparse.ArgumentParser:
         epilog="example: uvms-cosim run scenarios/examples/mares_fbl_helix.toml "
                "--duration 20")
     p.add_argument("scenario", metavar="SCENARIO", help="scenario file (.toml)")
-    p.add_argument("--out", metavar="DIR", help="run folder (default: results/<name>)")
-    p.add_argument("--backend", choices=BACKENDS, default=DEFAULT_BACKEND,
-                   help="fmu: the built FMUs through fmpy (default); direct: the same "
-                        "components in-process, without FMI")
+    _add_outputs(p, "run folder", "replace a run folder uvms-cosim wrote (only its own "
+                 "files are deleted)", fmt="the figures' file format (default: {default})")
     p.add_argument("--algorithm", choices=["gauss-seidel", "jacobi"],
                    help="coupling algorithm (default: the scenario's, else gauss-seidel)")
     p.add_argument("--duration", type=float, metavar="S",
                    help="simulated seconds (default: the scenario's)")
-    p.add_argument("--force", action="store_true",
-                   help="overwrite a non-empty run folder")
-    _add_fmu_dir(p)
     p.add_argument("--no-figures", action="store_true", help="skip the figures")
-    _add_format(p, "the figures' file format (default: {default})")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=commands.cmd_run)
 
     p = sub.add_parser(
@@ -156,14 +166,10 @@ def build_parser() -> argparse.ArgumentParser:
                     "could not run, 2 bad input.")
     p.add_argument("spec", metavar="SPEC", help="grid spec (.toml), e.g. "
                    "scenarios/fair_grid.toml")
-    p.add_argument("--out", metavar="DIR", help="output folder (default: results/<name>)")
     p.add_argument("--jobs", type=int, metavar="N",
                    help="parallel worker processes (default: the number of cores)")
-    p.add_argument("--force", action="store_true",
-                   help="discard the folder's recorded cells and run every cell")
-    _add_fmu_dir(p)
-    _add_format(p)
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    _add_outputs(p, "output folder", "discard the folder's recorded cells and run every "
+                 "cell", backend=False)
     p.set_defaults(func=commands.cmd_grid)
 
     p = sub.add_parser(
@@ -193,23 +199,16 @@ def build_parser() -> argparse.ArgumentParser:
                    help="local worker processes (default 2; ignored with --scheduler)")
     p.add_argument("--scheduler", metavar="ADDRESS",
                    help="an existing Dask scheduler, e.g. tcp://10.0.0.5:8786")
-    p.add_argument("--out", metavar="DIR", help="campaign folder (default: results/<name>)")
-    p.add_argument("--backend", choices=BACKENDS, default=DEFAULT_BACKEND,
-                   help="fmu: the built FMUs (default); direct: the same components "
-                        "in-process, without FMI")
-    _add_fmu_dir(p)
-    p.add_argument("--force", action="store_true",
-                   help="discard the folder's recorded results and run every sample")
+    _add_outputs(p, "campaign folder", "discard the folder's recorded results and run "
+                 "every sample")
     p.add_argument("--retry-failed", action="store_true",
                    help="run the samples recorded as failed again")
-    _add_format(p)
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=commands.cmd_campaign)
 
     p = sub.add_parser(
         "l1-check", help="check the L1-norm condition of a scenario's L1 design",
         description="Check lambda = L ||G||_L1 < 1 for the scenario's L1 controller "
-                    "(CONTROL.md §4): L from sampled Jacobians of the mismatch between the "
+                    "(docs/l1-analysis.md): L from sampled Jacobians of the mismatch between the "
                     "plant (true) and controller (nominal) models over the state range of "
                     "the scenario's reference (widened by fixed margins), ||G||_L1 "
                     "certified. Reports the verdict, the smallest filter bandwidth that "
