@@ -92,7 +92,8 @@ BAR_METRICS = ("rms_position", "effort", "chattering")
 
 def bars(plan, rows: list[dict], out: Path, fmt: str) -> list[str]:
     """comparison_<metric>.<fmt>: per vehicle a panel, per condition a group, per
-    controller a bar; linear axes from zero (a missing or failed cell has no bar)."""
+    controller a bar, labelled with its value; linear axes from zero (a missing or failed
+    cell has no bar)."""
     plt = _pyplot()
     vehicles = list(dict.fromkeys(r["vehicle"] for r in rows))
     conds = list(plan.conditions)
@@ -108,11 +109,17 @@ def bars(plan, rows: list[dict], out: Path, fmt: str) -> list[str]:
                 vals = [next((number(r.get(metric, "")) for r in rows if r["vehicle"] == v
                               and r["controller"] == c and r["condition"] == cond), np.nan)
                         for cond in conds]
-                handles.append(ax.bar(np.arange(len(conds)) + (k - (len(ctrls) - 1) / 2)
-                                      * width, vals, width, color=f"C{k % 10}"))
+                bar = ax.bar(np.arange(len(conds)) + (k - (len(ctrls) - 1) / 2) * width,
+                             vals, width, color=f"C{k % 10}")
+                # each bar's value on it: a bar too small to see on the linear axis is
+                # still read (e.g. 2.7e-06 m next to 0.43 m)
+                ax.bar_label(bar, labels=["" if not np.isfinite(x) else f"{x:.2g}"
+                                          for x in vals], fontsize=7, padding=1)
+                handles.append(bar)
             ax.set_xticks(np.arange(len(conds)), conds, rotation=15, fontsize=8)
             ax.set_xlabel("condition")
             ax.set_ylim(bottom=0.0)
+            ax.margins(y=0.12)                  # room for the value labels
             ax.set_title(v)
             ax.set_ylabel(label(metric))
             ax.grid(alpha=0.3, axis="y")

@@ -277,3 +277,25 @@ def test_figure_units_come_from_the_metric_descriptions():
     assert unit("rms_position") == "m" and unit("effort") == "N^2 s, (N m)^2 s"
     assert unit("saturated") == "dimensionless" and unit("wall_time") == "s"
     assert label("chattering") == "chattering (N/s or N m/s)"
+
+
+def test_bar_charts_start_at_zero_and_label_every_bar(tmp_path, monkeypatch):
+    """The comparison bars: a linear axis from zero, and each bar labelled with its value,
+    so a value a million times smaller than its neighbour (L1's 2.7e-06 m next to FBL's
+    0.43 m) is still read; a cell without a value has no bar and no label."""
+    from types import SimpleNamespace
+
+    from orchestrator.batch import figures
+    seen = []
+    monkeypatch.setattr(figures, "save", lambda fig, path, fmt: seen.append(fig) or "x")
+    plan = SimpleNamespace(name="t", conditions={"c1": ""})
+    rows = [{"vehicle": "mares", "condition": "c1", "controller": c, "status": "completed",
+             "rms_position": v, "effort": v, "chattering": v, "peak_force": v}
+            for c, v in (("fbl", 0.434), ("smc", 0.045), ("l1", 2.67e-6))]
+    rows.append({"vehicle": "mares", "condition": "c1", "controller": "x",
+                 "status": "failed"})
+    figures.bars(plan, rows, tmp_path, "png")
+    ax = seen[0].axes[0]
+    assert ax.get_ylim()[0] == 0.0 and ax.get_yscale() == "linear"
+    labels = [t.get_text() for t in ax.texts]
+    assert labels[:3] == ["0.43", "0.045", "2.7e-06"] and set(labels[3:]) <= {""}
