@@ -50,7 +50,7 @@ for r in range(1, repeats + 1):
 # backend) the FMI calls and slaves cost by themselves.
 import gc
 from uvms.components import Component
-comps = [o for o in gc.get_objects() if any(c.__name__ == "Component" and c.__module__.endswith(".components") for c in type(o).__mro__[1:])]
+comps = [o for o in gc.get_objects() if any(c.__name__ == "Component" and c.__module__.endswith(".component") for c in type(o).__mro__[1:])]
 assert len(comps) == 8, len(comps)
 for o in comps:
     o.do_step = lambda t, h: None

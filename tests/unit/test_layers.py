@@ -1,7 +1,8 @@
 """The layering, read from the source with ``ast`` (nothing is imported):
 
-(a) no import cycle among the ``orchestrator.*`` modules (module-level imports: what runs
-    when a module is imported; an import inside a function is a deliberate late binding);
+(a) no import cycle among the ``orchestrator.*`` modules, nor among the core's ``uvms.*``
+    (module-level imports: what runs when a module is imported; an import inside a function
+    is a deliberate late binding);
 (b) nothing outside orchestrator/fmi.py uses a private (``_underscore``) name that fmi
     defines (its module's or its objects'): the FMI host layer owns every status check and buffer;
 (c) the core (uvms/) imports no fmpy, pythonfmu or python-control.
@@ -50,7 +51,11 @@ def module_imports(module: str, path: Path, known: set[str], *, top_level: bool)
             names = [a.name for a in node.names]
         elif isinstance(node, ast.ImportFrom):
             base = _resolve(module, node, path.name == "__init__.py")
-            names = [base] + [f"{base}.{a.name}" for a in node.names]
+            names = [f"{base}.{a.name}" for a in node.names]
+            # ``from . import sibling`` needs no more of an enclosing package than that it
+            # is being imported (it always is, before its modules): no edge to it
+            if not (module.startswith(base + ".") and all(n in known for n in names)):
+                names.append(base)
         else:
             continue
         out |= {n for n in names if n in known and n != module}
@@ -95,8 +100,9 @@ def find_cycle(graph: dict[str, set[str]]) -> list[str] | None:
     return None
 
 
-def test_no_import_cycle_in_the_orchestrator():
-    mods = _modules("orchestrator")
+@pytest.mark.parametrize("package", ["orchestrator", "uvms"])
+def test_no_import_cycle(package):
+    mods = _modules(package)
     graph = {m: module_imports(m, p, set(mods), top_level=True) for m, p in mods.items()}
     cycle = find_cycle(graph)
     assert cycle is None, "import cycle: " + " -> ".join(cycle)
