@@ -90,3 +90,67 @@ def show_key(k: str, *, dotted: bool = False) -> str:
     hide in or break a message."""
     return k if re.fullmatch(r"[A-Za-z0-9_.-]+" if dotted else r"[A-Za-z0-9_-]+", k) \
         else repr(k)
+
+
+class Keys:
+    """The key checks of one kind of file: each message starts ``{what} {path}``
+    ("scenario key controller.Kp", "campaign key samples") and each error is ``error``."""
+
+    def __init__(self, what: str = "scenario key", error=ScenarioError):
+        self.what, self.error = what, error
+
+    def where(self, path: str) -> str:
+        return f"{self.what} {path}"
+
+    def fail(self, path: str, v, rule: str):
+        """Raise: ``<what> <path> = <v!r>: <rule>``."""
+        raise self.error(f"{self.where(path)} = {v!r}: {rule}")
+
+    def number(self, path: str, v, *, integer: bool = False) -> float | int:
+        return check_number(self.where(path), v, integer=integer, error=self.error)
+
+    def integer(self, path: str, v, low: int, high: int, why: str = "") -> int:
+        """An integer from low to high (inclusive); ``why`` ends the message."""
+        x = self.number(path, v, integer=True)
+        if not low <= x <= high:
+            self.fail(path, v, f"an integer from {low} to {high} is required{why}")
+        return x
+
+    def positive(self, path: str, v, unit: str = "seconds") -> float:
+        x = self.number(path, v)
+        if not x > 0:
+            self.fail(path, v, f"must be > 0 ({unit})")
+        return x
+
+    def positive_time(self, path: str, v, step: float | None = None) -> float:
+        """Seconds, > 0; with ``step``, a whole multiple of it."""
+        x = self.positive(path, v)
+        if step is not None:
+            n = x / step
+            if abs(n - round(n)) > 1e-9 * max(1.0, n) or round(n) < 1:
+                self.fail(path, v, f"must be a whole multiple of step = {step!r} s")
+        return x
+
+    def choice(self, path: str, v, allowed):
+        if v not in allowed:
+            self.fail(path, v, "allowed values are " + ", ".join(repr(a) for a in allowed))
+        return v
+
+    def string(self, path: str, v) -> str:
+        if not isinstance(v, str):
+            self.fail(path, v, "a string is required")
+        return v
+
+    def table(self, path: str, v) -> dict:
+        if not isinstance(v, dict):
+            self.fail(path, v, f"a table ([{path}]) is required")
+        return v
+
+    def unknown(self, path: str, table: dict, allowed) -> None:
+        """Every key of ``table`` (at ``path``, "" the top level) is one of ``allowed``."""
+        for k in table:
+            if k not in allowed:
+                where = f"{path}.{show_key(k)}" if path else show_key(k)
+                raise self.error(f"unknown {self.where(where)}; allowed keys"
+                                 f"{' in [' + path + ']' if path else ''}: "
+                                 + ", ".join(sorted(allowed)))
