@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import scenario as scn
-from ..scenario import ScenarioError
+from ..inputs import Keys, ScenarioError
 
 DIST_KINDS = ("uniform", "normal", "integers", "choice", "grid")
 #: scenario keys that cannot be factors (the campaign sets duration; names are per sample)
@@ -23,6 +23,9 @@ class BatchError(ScenarioError):
     """A grid spec or campaign file is invalid, or the output folder holds results of a
     different plan: the message names the key path (or the sample), the value, what is
     allowed. A ValueError: the CLI exits with code 2."""
+
+
+KEY = Keys("campaign key", BatchError)
 
 
 @dataclass(frozen=True)
@@ -70,33 +73,23 @@ class Factor:
         return d
 
 
-def _where(path: str) -> str:
-    return f"campaign key {path}"
-
-
-def _num(path: str, v, *, integer: bool = False):
-    return scn.check_number(_where(path), v, integer=integer, error=BatchError)
-
-
 def _bound(path: str, v):
     """A number or a list of numbers (vector keys)."""
     if isinstance(v, list):
         if not v:
-            raise BatchError(f"{_where(path)} = []: a number or a non-empty list of numbers")
-        return [_num(f"{path}[{i + 1}]", x) for i, x in enumerate(v)]
-    return _num(path, v)
+            KEY.fail(path, v, "a number or a non-empty list of numbers")
+        return [KEY.number(f"{path}[{i + 1}]", x) for i, x in enumerate(v)]
+    return KEY.number(path, v)
 
 
 def _pair(path: str, v, what: str) -> tuple:
     if not isinstance(v, list) or len(v) != 2:
-        raise BatchError(f"{_where(path)} = {v!r}: a list of two values [{what}] is "
-                            "required")
+        KEY.fail(path, v, f"a list of two values [{what}] is required")
     a, b = _bound(f"{path}[1]", v[0]), _bound(f"{path}[2]", v[1])
     la = len(a) if isinstance(a, list) else None
     lb = len(b) if isinstance(b, list) else None
     if la is not None and lb is not None and la != lb:
-        raise BatchError(f"{_where(path)} = {v!r}: both bounds must have the same length "
-                            f"({la} and {lb} values)")
+        KEY.fail(path, v, f"both bounds must have the same length ({la} and {lb} values)")
     return a, b
 
 
@@ -105,51 +98,50 @@ def _factor(path: str, spec: dict) -> Factor:
     kinds = [k for k in spec if k in DIST_KINDS]
     extra = [k for k in spec if k not in DIST_KINDS and k != "clip"]
     if len(kinds) != 1 or extra:
-        raise BatchError(f"{_where(where)} = {spec!r}: a factor is a table with exactly one "
-                            "of " + ", ".join(DIST_KINDS) + " (and clip = [low, high] with "
-                            "normal), e.g. {uniform = [0.0, 0.25]}")
+        KEY.fail(where, spec, "a factor is a table with exactly one of "
+                 + ", ".join(DIST_KINDS) + " (and clip = [low, high] with normal), e.g. "
+                 "{uniform = [0.0, 0.25]}")
     kind = kinds[0]
     if "clip" in spec and kind != "normal":
-        raise BatchError(f"{_where(where + '.clip')}: clip is allowed with normal only")
+        raise BatchError(f"{KEY.where(where + '.clip')}: clip is allowed with normal only")
     parts = path.split(".")
     top = parts[0]
     if top in NOT_FACTORS or top not in scn.TOP_KEYS:
         allowed = sorted((scn.TOP_KEYS - NOT_FACTORS))
-        raise BatchError(f"{_where(where)}: {top!r} is not a scenario key that a factor "
+        raise BatchError(f"{KEY.where(where)}: {top!r} is not a scenario key that a factor "
                             "can vary; allowed: " + ", ".join(allowed)
                             + (" (the campaign's own duration key sets the duration)"
                                if top == "duration" else ""))
     if (top in SECTIONS) != (len(parts) == 2) or len(parts) > 2 or not all(parts):
-        raise BatchError(f"{_where(where)}: a factor names one scenario key: "
+        raise BatchError(f"{KEY.where(where)}: a factor names one scenario key: "
                             "'<section>.<key>' (sections " + ", ".join(sorted(SECTIONS))
                             + ") or a top-level key (seed, settling_time, ...)")
     v = spec[kind]
     p = f"{where}.{kind}"
     if kind in ("choice", "grid"):
         if not isinstance(v, list) or not v:
-            raise BatchError(f"{_where(p)} = {v!r}: a non-empty list of values is required")
+            KEY.fail(p, v, "a non-empty list of values is required")
         return Factor(path, kind, tuple(v))
     if kind == "integers":
         if not isinstance(v, list) or len(v) != 2:
-            raise BatchError(f"{_where(p)} = {v!r}: [low, high] (integers, inclusive) is "
-                                "required")
-        a, b = _num(f"{p}[1]", v[0], integer=True), _num(f"{p}[2]", v[1], integer=True)
+            KEY.fail(p, v, "[low, high] (integers, inclusive) is required")
+        a = KEY.number(f"{p}[1]", v[0], integer=True)
+        b = KEY.number(f"{p}[2]", v[1], integer=True)
         if a > b:
-            raise BatchError(f"{_where(p)} = {v!r}: low must be <= high")
+            KEY.fail(p, v, "low must be <= high")
         if not -2**63 <= a <= b < 2**63:         # numpy draws 64-bit integers
-            raise BatchError(f"{_where(p)} = {v!r}: 64-bit integers are required")
+            KEY.fail(p, v, "64-bit integers are required")
         return Factor(path, kind, (a, b))
     a, b = _pair(p, v, "low, high" if kind == "uniform" else "mean, std")
     if kind == "uniform" and np.any(np.asarray(a) > np.asarray(b)):
-        raise BatchError(f"{_where(p)} = {v!r}: low must be <= high")
+        KEY.fail(p, v, "low must be <= high")
     if kind == "normal" and np.any(np.asarray(b) < 0):
-        raise BatchError(f"{_where(p)} = {v!r}: std must be >= 0")
+        KEY.fail(p, v, "std must be >= 0")
     clip = None
     if "clip" in spec:
         clip = _pair(f"{where}.clip", spec["clip"], "low, high")
         if np.any(np.asarray(clip[0]) > np.asarray(clip[1])):
-            raise BatchError(f"{_where(where + '.clip')} = {spec['clip']!r}: low must be "
-                                "<= high")
+            KEY.fail(where + ".clip", spec["clip"], "low must be <= high")
     return Factor(path, kind, (a, b), clip)
 
 
@@ -159,12 +151,12 @@ def _flatten_factors(table, prefix: str = "") -> list[Factor]:
         k = scn.show_key(k, dotted=True)   # a key with odd characters is no scenario key
         path = f"{prefix}.{k}" if prefix else k
         if not isinstance(v, dict):
-            raise BatchError(f"{_where('factors.' + path)} = {v!r}: a factor is a table, "
-                                "e.g. {uniform = [0.0, 0.25]} or {grid = ['fbl', 'smc']}")
+            KEY.fail("factors." + path, v, "a factor is a table, e.g. {uniform = [0.0, 0.25]} "
+                     "or {grid = ['fbl', 'smc']}")
         if any(kind in v for kind in DIST_KINDS):
             out.append(_factor(path, v))
         elif not v:
-            raise BatchError(f"{_where('factors.' + path)} is an empty table")
+            raise BatchError(f"{KEY.where('factors.' + path)} is an empty table")
         else:
             out += _flatten_factors(v, path)
     return out

@@ -10,7 +10,7 @@ from pathlib import Path
 
 from .. import scenario as scn
 from ..defaults import BACKENDS, DEFAULT_BACKEND, PRESET_NAMES
-from ..scenario import ScenarioError
+from ..inputs import Keys, ScenarioError
 from .factors import BatchError, Factor
 from .plan import Plan, expand, fingerprint, read_toml
 
@@ -24,6 +24,7 @@ VEHICLE = {"mares": "mares", "jason_puma": "jason"}
 assert set(VEHICLE) == set(PRESET_NAMES), "every preset needs a short name"
 #: the spec keys copied into every cell's scenario
 CELL_KEYS = ("duration", "seed", "settling_time")
+KEY = Keys("grid key", BatchError)
 
 
 def _fail(text: str):
@@ -31,27 +32,20 @@ def _fail(text: str):
 
 
 def _check_top(data: dict) -> None:
-    for k in data:
-        if k not in TOP_KEYS:
-            _fail(f"unknown grid key {scn.show_key(k)}; allowed keys: "
-                  + ", ".join(sorted(TOP_KEYS)))
+    KEY.unknown("", data, TOP_KEYS)
     for key in ("presets", "controllers", "base", "conditions"):
         if key not in data:
             _fail(f"missing grid key {key}")
     for key, allowed in (("presets", tuple(VEHICLE)), ("controllers", tuple(scn.LAWS))):
         values = data[key]
         if not isinstance(values, list) or not values or any(v not in allowed for v in values):
-            _fail(f"grid key {key} = {values!r}: a non-empty list of "
-                  + ", ".join(repr(a) for a in allowed))
-    if data.get("backend", DEFAULT_BACKEND) not in BACKENDS:
-        _fail(f"grid key backend = {data['backend']!r}: allowed values are "
-              f"{', '.join(map(repr, BACKENDS))}")
+            KEY.fail(key, values, "a non-empty list of " + ", ".join(repr(a) for a in allowed))
+    KEY.choice("backend", data.get("backend", DEFAULT_BACKEND), BACKENDS)
     if not isinstance(data["conditions"], dict) or not data["conditions"]:
         _fail("grid key conditions: at least one [conditions.<name>] table")
     if not isinstance(data["base"], str):
-        _fail(f"grid key base = {data['base']!r}: a path pattern (string)")
-    if not isinstance(data.get("description", ""), str):
-        _fail(f"grid key description = {data['description']!r}: a string is required")
+        KEY.fail("base", data["base"], "a path pattern (string)")
+    KEY.string("description", data.get("description", ""))
 
 
 def _conditions(table: dict) -> tuple[Factor, dict]:
@@ -66,10 +60,8 @@ def _conditions(table: dict) -> tuple[Factor, dict]:
             if k not in CONDITION_KEYS:
                 _fail(f"unknown grid key conditions.{cname}.{scn.show_key(k)}; allowed "
                       "keys: " + ", ".join(sorted(CONDITION_KEYS)))
-        descriptions[cname] = cond.get("description", "")
-        if not isinstance(descriptions[cname], str):
-            _fail(f"grid key conditions.{cname}.description = {descriptions[cname]!r}: a "
-                  "string is required")
+        descriptions[cname] = KEY.string(f"conditions.{cname}.description",
+                                         cond.get("description", ""))
         names.append(cname)
         tables.append({k: v for k, v in cond.items() if k != "description"})
     return Factor("conditions", "cases", tuple(names), tables=tuple(tables)), descriptions
@@ -81,7 +73,7 @@ def load(path: str | Path) -> Plan:
     path = Path(path)
     data = read_toml(path, "grid spec")
     _check_top(data)
-    grid_name = scn.check_name("grid key name", data.get("name", path.stem))
+    grid_name = scn.check_name(KEY.where("name"), data.get("name", path.stem))
     conditions, descriptions = _conditions(data["conditions"])
     factors = [conditions, Factor("preset", "grid", tuple(data["presets"])),
                Factor("controller.type", "grid", tuple(data["controllers"]))]

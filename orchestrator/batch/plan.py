@@ -18,7 +18,7 @@ import numpy as np
 
 from .. import scenario as scn
 from ..scenario import Scenario, ScenarioError
-from .factors import BatchError, _flatten_factors, _num, _where, fmt
+from .factors import KEY, BatchError, _flatten_factors, fmt
 
 TOP_KEYS = {"name", "description", "base", "scenario", "factors", "samples", "seed",
             "timeout", "duration"}
@@ -147,78 +147,56 @@ def load(path: str | Path) -> Plan:
                      root=path.parent)
 
 
-def _text(key: str, v) -> str:
-    if not isinstance(v, str):
-        raise BatchError(f"{_where(key)} = {v!r}: a string is required")
-    return v
-
-
 def _base(data: dict, root) -> dict:
     base_path, scenario = data.get("base"), {}
     if base_path is not None:
         if not isinstance(base_path, str):
-            raise BatchError(f"{_where('base')} = {base_path!r}: a path (string) to a "
-                             "scenario file, relative to the campaign file")
+            KEY.fail("base", base_path, "a path (string) to a scenario file, relative to the "
+                     "campaign file")
         full = Path(root) / base_path
         try:
             scenario = tomllib.loads(scn.read_text(full, "scenario file", BatchError))
         except BatchError as exc:
-            raise BatchError(f"{_where('base')} = {base_path!r}: {exc}") from None
+            raise BatchError(f"{KEY.where('base')} = {base_path!r}: {exc}") from None
         except tomllib.TOMLDecodeError as exc:
-            raise BatchError(f"{_where('base')} = {base_path!r}: {full} is not valid TOML: "
+            raise BatchError(f"{KEY.where('base')} = {base_path!r}: {full} is not valid TOML: "
                              f"{exc}") from None
-    inline = data.get("scenario", {})
-    if not isinstance(inline, dict):
-        raise BatchError(f"{_where('scenario')} = {inline!r}: a table ([scenario]) is "
-                         "required")
+    inline = KEY.table("scenario", data.get("scenario", {}))
     if base_path is None and not inline:
         raise BatchError("missing campaign key base (a scenario file) or [scenario] (an "
                          "inline scenario): the samples need a scenario to start from")
     return scn.merge(scenario, inline)
 
 
-def _positive(key: str, raw, what: str):
-    if raw is None:
-        return None
-    v = _num(key, raw)
-    if not v > 0:
-        raise BatchError(f"{_where(key)} = {raw!r}: must be > 0 ({what})")
-    return v
-
-
 def from_dict(data: dict, *, name: str = "campaign", source: str = "",
               root: str | Path = ".") -> Plan:
     """Validate a campaign given as a (TOML-like) dict; ``root``: the folder ``base`` is
     relative to."""
-    for k in data:
-        if k not in TOP_KEYS:
-            raise BatchError(f"unknown {_where(scn.show_key(k))}; allowed keys: "
-                             + ", ".join(sorted(TOP_KEYS)))
-    name = _text("name", data.get("name", name))
-    description = _text("description", data.get("description", ""))
+    KEY.unknown("", data, TOP_KEYS)
+    name = KEY.string("name", data.get("name", name))
+    description = KEY.string("description", data.get("description", ""))
     # the default campaign folder results/<name>; samples are <name>-<draw>-<grid point>
-    scn.check_name(_where("name"), name, max_length=scn.MAX_NAME - len("-00000-0000"),
+    scn.check_name(KEY.where("name"), name, max_length=scn.MAX_NAME - len("-00000-0000"),
                    error=BatchError)
     scenario = _base(data, root)
-    duration = _positive("duration", data.get("duration"), "s")
+    duration = data.get("duration")
     if duration is not None:
+        duration = KEY.positive("duration", duration, "s")
         scenario["duration"] = duration
-    samples = _num("samples", data.get("samples", 1), integer=True)
+    samples = KEY.number("samples", data.get("samples", 1), integer=True)
     if samples < 1:
-        raise BatchError(f"{_where('samples')} = {samples!r}: must be >= 1")
-    seed = _num("seed", data.get("seed", 0), integer=True)
+        KEY.fail("samples", samples, "must be >= 1")
+    seed = KEY.number("seed", data.get("seed", 0), integer=True)
     if seed < 0:
-        raise BatchError(f"{_where('seed')} = {seed!r}: must be >= 0")
-    timeout = _positive("timeout", data.get("timeout"), "wall seconds per sample")
-    ftable = data.get("factors", {})
-    if not isinstance(ftable, dict):
-        raise BatchError(f"{_where('factors')} = {ftable!r}: a table ([factors]) is "
-                         "required")
-    factors = _flatten_factors(ftable)
+        KEY.fail("seed", seed, "must be >= 0")
+    timeout = data.get("timeout")
+    if timeout is not None:
+        timeout = KEY.positive("timeout", timeout, "wall seconds per sample")
+    factors = _flatten_factors(KEY.table("factors", data.get("factors", {})))
     seen = set()
     for f in factors:
         if f.path in seen:
-            raise BatchError(f"{_where('factors.' + f.path)} is given twice")
+            raise BatchError(f"{KEY.where('factors.' + f.path)} is given twice")
         seen.add(f.path)
 
     def where(sid, values):
