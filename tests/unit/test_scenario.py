@@ -23,8 +23,18 @@ def test_examples_load(path):
     assert sc.resolved["controller"]["kind"] == sc.instance("controller").kind
 
 
-def test_examples_exist():
-    assert len(EXAMPLES) >= 3
+def test_examples_cover_every_controller_and_preset(capsys):
+    """The shipped examples, read by the project's loader, give a user a starting point
+    for every controller type and every preset, and `uvms-cosim check` accepts them all
+    (exit 0, one "valid" line each)."""
+    from orchestrator.cli import main
+    from orchestrator.defaults import PRESET_NAMES
+    loaded = [scn.load(p) for p in EXAMPLES]
+    assert {s.controller_law for s in loaded} == set(scn.LAWS)
+    assert {s.preset for s in loaded} == set(PRESET_NAMES)
+    assert main(["check", *map(str, EXAMPLES)]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert len(out) == len(EXAMPLES) and all("valid scenario" in line for line in out)
 
 
 def test_resolution_of_uncertainty_and_defaults():
