@@ -176,3 +176,30 @@ def test_core_imports_no_fmi_or_python_control(banned):
                 continue
             found += [f"{module}: {n}" for n in names if n.split(".")[0] == banned]
     assert not found, f"the core imports {banned}: {found}"
+
+
+def _imported_names(path: Path) -> list[str]:
+    """Every absolute module name a file imports, at any depth (lazy imports included)."""
+    names = []
+    for node in ast.walk(_tree(path)):
+        if isinstance(node, ast.Import):
+            names += [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom) and not node.level:
+            names.append(node.module or "")
+    return names
+
+
+def test_python_control_only_in_the_analysis():
+    """Only analysis/ imports python-control; the host reaches the analysis from three
+    callers that pass its figures in (the CLI's commands, the Python API, a grid cell's
+    worker), never from the runner, the master or the FMU layer."""
+    users, callers = [], set()
+    for package in ("uvms", "orchestrator", "analysis"):
+        for module, path in _modules(package).items():
+            names = _imported_names(path)
+            if any(n.split(".")[0] == "control" for n in names):
+                users.append(module)
+            if package != "analysis" and any(n.split(".")[0] == "analysis" for n in names):
+                callers.add(module)
+    assert users and all(m.startswith("analysis.") for m in users), users
+    assert callers == {"orchestrator.commands", "orchestrator", "orchestrator.batch.worker"}
