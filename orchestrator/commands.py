@@ -13,7 +13,14 @@ from .defaults import PRESET_NAMES, SCENARIOS_DIR
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
-    """The main job: the MARES comparison of scenarios/demo_grid.toml through the FMUs."""
+    """the main job: FBL, SMC and L1 on MARES under the thesis's FBL/SMC condition, through the FMUs; prints the comparison table
+
+    Build the FMUs if needed, then run scenarios/demo_grid.toml: MARES on the helix
+    with 10 % error in rho and 25 % in M (the condition of the thesis's FBL and SMC
+    experiments, which every controller can hold), FBL, SMC and L1, 60 s each, in
+    parallel processes; print the comparison table and a line on what it shows.
+    Same as `uvms-cosim grid scenarios/demo_grid.toml --out results/demo`.
+    """
     ns = argparse.Namespace(spec=str(SCENARIOS_DIR / "demo_grid.toml"),
                             out=args.out, jobs=args.jobs, force=args.force,
                             fmu_dir=args.fmu_dir, format=args.format, quiet=False)
@@ -21,6 +28,16 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 
 def cmd_build(args: argparse.Namespace) -> int:
+    """build the FMUs (FMI 2.0 co-simulation) of one or all presets
+
+    Build <out>/<preset>/<kind>.fmu for the {n_kinds} kinds:
+    {kinds};
+    with pythonfmu from the thin slaves under fmus/, bundling the core package and a
+    warm numba compile cache; post-process each modelDescription.xml (units,
+    dependencies, initial unknowns, default experiment) and validate it with fmpy.
+    The native binary is the project's runtime (fmus/runtime/) unless --runtime
+    pythonfmu. Takes up to about a minute per preset.
+    """
     from .build import BuildError, build
     presets = PRESET_NAMES if args.preset == "all" else (args.preset,)
     try:
@@ -60,6 +77,24 @@ def _bad_format(command: str, fmt: str) -> int | None:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
+    """run a scenario file (co-simulation of the FMUs) and write its results
+
+    Run a scenario (TOML; every key in docs/scenarios.md, every parameter also in
+    `uvms-cosim parameters`).
+
+    The scenario is validated first: an unknown key, a wrong type or an out-of-range
+    value stops here with exit code 2 and a message naming the key.
+
+    The run folder (--out, default results/<name>) gets results.csv (units in
+    results.columns.csv), results.mat, metrics.json, run.json (the scenario as
+    resolved, versions, git revision, seeds, wall time, real-time factor, status)
+    and figures (--format; docs/results.md). A failed or interrupted run (Ctrl-C,
+    SIGTERM) keeps what it computed, with status failed or interrupted.
+
+    Exit codes: 0 completed, 1 failed, 2 bad input, 130 interrupted.
+
+    example: uvms-cosim run scenarios/examples/mares_fbl_helix.toml --duration 20
+    """
     from . import scenario as scenario_mod
     from .runner import RunError, run
     if (code := _bad_format("run", args.format)) is not None:
@@ -87,7 +122,18 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 def cmd_plot(args: argparse.Namespace) -> int:
-    """Redraw a run folder's figures from its results.mat (plots.redraw)."""
+    """redraw a run folder's figures from its results.mat
+
+    Draw every figure of a run (path, errors, commands, l1_estimates for L1;
+    docs/results.md) again from RUN_DIR/results.mat alone, into RUN_DIR or --out.
+    Only the figure files are written (atomically): nothing else in either folder
+    is changed.
+
+    Exit codes: 0 drawn, 1 a figure could not be written, 2 bad input (no such
+    folder, no or a damaged results.mat, an unknown format).
+
+    example: uvms-cosim plot results/jason_l1_helix --format pdf
+    """
     from . import folders
     from .plots import redraw
     from .results import OutputError, ResultsError
@@ -154,6 +200,13 @@ def summary(sc, res) -> str:
 
 
 def cmd_export_ssp(args: argparse.Namespace) -> int:
+    """write a scenario as an SSP 1.0 package (for libcosim etc.)
+
+    Write an SSP 1.0 package: the scenario's FMUs, their parameters and
+    connections, and the base step (as the Open Simulation Platform's
+    FixedStepAlgorithm annotation). libcosim runs it with
+    CosimExecution.from_ssp_file.
+    """
     from . import scenario as scenario_mod
     from .runner import ensure_fmus
     from .ssp import export_ssp
@@ -176,6 +229,17 @@ def cmd_export_ssp(args: argparse.Namespace) -> int:
 
 
 def cmd_l1_check(args: argparse.Namespace) -> int:
+    """check the L1-norm condition of a scenario's L1 design
+
+    Check lambda = L ||G||_L1 < 1 for the scenario's L1 controller
+    (docs/l1-analysis.md): L from sampled Jacobians of the mismatch between the
+    plant (true) and controller (nominal) models over the state range of the
+    scenario's reference (widened by fixed margins), ||G||_L1 certified. Reports the
+    verdict, the smallest filter bandwidth that satisfies the condition and the
+    time-delay margin.
+
+    Exit codes: 0 the condition holds, 1 it does not, 2 bad input.
+    """
     from analysis import l1_check as l1
 
     from . import scenario as scenario_mod
@@ -235,6 +299,21 @@ def _print_l1(r: dict, as_json: bool) -> int:
 
 
 def cmd_grid(args: argparse.Namespace) -> int:
+    """run a comparison grid (controllers x conditions x presets) in parallel
+
+    Run every cell of a grid spec (every controller x every condition x every
+    preset, same references and seeds) on local worker processes (the batch engine:
+    docs/batch.md), each cell into its run folder cells/<cell>/, then write
+    comparison.csv, comparison.md (the table, also printed, with a line per vehicle
+    and condition on what it shows) and the comparison_* figures. Cells recorded
+    for the same definition are not rerun; results of a changed spec are refused
+    unless --force (which reruns everything).
+
+    Exit codes: 0 every cell ran (a cell may have failed: see its status), 1 a cell
+    could not run, 2 bad input.
+
+    example: uvms-cosim grid scenarios/fair_grid.toml --out results/fair_grid
+    """
     from .batch import load_grid, run_batch
     if (code := _bad_format("grid", args.format)) is not None:
         return code
@@ -259,6 +338,30 @@ def cmd_grid(args: argparse.Namespace) -> int:
 
 
 def cmd_campaign(args: argparse.Namespace) -> int:
+    """run a robustness campaign (sampled/gridded factors) on Dask
+
+    Run every sample of a campaign file (TOML: a base scenario, sampled or gridded
+    factors, samples, seed; docs/batch.md) as one task on Dask: a local cluster of
+    --workers processes (1 thread each) or an existing scheduler (--scheduler; the
+    FMUs are shipped to its workers).
+
+    The campaign is validated first (every sample as a scenario): a problem stops
+    here with exit code 2 and a message naming the key or the sample.
+
+    The folder (--out, default results/<name>) gets runs.csv (one row appended as
+    each sample finishes), metrics.jsonl, campaign.json, samples.csv, summary.csv,
+    worst.csv and box_<metric> figures. A failed sample (FMU error, divergence,
+    timeout) is recorded and the campaign goes on; a killed worker's sample is
+    retried. Rerunning the same command resumes: only the samples missing from
+    runs.csv run; results of a changed campaign are refused, not mixed (--force
+    discards them).
+
+    Exit codes: 0 every sample recorded (some may have failed: see the summary),
+    1 samples missing (cluster lost) or the cluster cannot run them, 2 bad input,
+    130 interrupted (rerun to resume).
+
+    example: uvms-cosim campaign campaigns/smoke.toml --workers 2
+    """
     from .batch import load_campaign, run_batch
     if (code := _bad_format("campaign", args.format)) is not None:
         return code
@@ -323,6 +426,20 @@ def _check_one(kind: str, path: str) -> str:
 
 
 def cmd_check(args: argparse.Namespace) -> int:
+    """validate scenario, grid spec or campaign files without running them
+
+    Validate each FILE as `run`, `grid` or `campaign` would before running anything
+    (every key, type, range and connection; a grid's cells and a campaign's samples
+    as scenarios) and print one line per valid file. The kind is told from the
+    top-level keys (a grid spec has presets/controllers/conditions; a campaign
+    factors, samples, [scenario], timeout, or base without preset) unless --kind is
+    given.
+
+    Exit codes: 0 every file is valid, 2 one is not (its message names the file or
+    the key, the value and what is allowed).
+
+    example: uvms-cosim check scenarios/examples/*.toml campaigns/smoke.toml
+    """
     code = 0
     for path in args.files:
         try:

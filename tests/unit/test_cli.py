@@ -65,3 +65,21 @@ def test_bad_arguments_exit_2_without_traceback():
         assert "Traceback" not in r.stderr
     r = _run("build", "--preset", "remus")
     assert "invalid choice: 'remus'" in r.stderr and "mares" in r.stderr
+
+
+def test_each_command_documents_itself_once():
+    """A subcommand's one-line help and its --help description are its function's
+    docstring (orchestrator.commands), written once: the parser holds no second copy."""
+    import inspect
+    _, commands = _subcommands()
+    parser, _ = _subcommands()
+    sub = next(a for a in parser._actions if a.__class__.__name__ == "_SubParsersAction")
+    helps = {a.dest: a.help for a in sub._choices_actions}
+    for name, p in commands.items():
+        doc = inspect.getdoc(p.get_default("func")) or ""
+        if name == "parameters":          # its parser lives with its table (scenario_docs)
+            continue
+        first = " ".join(doc.split("\n\n")[0].split())
+        assert helps[name] == first, name
+        last = p.description.splitlines()[-1]          # after any {placeholder} line
+        assert p.description and last in doc, name
