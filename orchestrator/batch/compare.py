@@ -113,10 +113,11 @@ def takeaway(rows: list[dict]) -> list[str]:
         order = " < ".join(f"{r['controller']} {r['rms_position']:.3g} m" for r in done)
         calm = min(done, key=lambda r: r.get("chattering", math.inf))
         line = head + f"every controller completed; position RMS after settling {order}"
-        if len(done) > 1 and calm is not best and calm.get("chattering", 0) > 0:
-            line += (f"; {best['controller']} tracks best at "
-                     f"{best['chattering'] / calm['chattering']:.3g}x the chattering of "
-                     f"{calm['controller']}")
+        price = (best["chattering"] / calm["chattering"]
+                 if calm is not best and calm.get("chattering", 0) > 0 else 1.0)
+        if price >= 1.05:                 # a price worth a word (5 %)
+            line += (f"; {best['controller']} tracks best at {price:.3g}x the chattering "
+                     f"of {calm['controller']}")
         sat = best.get("saturated", 0.0)
         if sat > 0:
             line += f", saturated {100 * sat:.3g} % of the time"

@@ -114,12 +114,14 @@ def bars(plan, rows: list[dict], out: Path, fmt: str) -> list[str]:
                 # each bar's value on it: a bar too small to see on the linear axis is
                 # still read (e.g. 2.7e-06 m next to 0.43 m)
                 ax.bar_label(bar, labels=["" if not np.isfinite(x) else f"{x:.2g}"
-                                          for x in vals], fontsize=7, padding=1)
+                                          for x in vals], fontsize=6.5, padding=2,
+                             rotation=90)
                 handles.append(bar)
             ax.set_xticks(np.arange(len(conds)), conds, rotation=15, fontsize=8)
             ax.set_xlabel("condition")
-            ax.set_ylim(bottom=0.0)
-            ax.margins(y=0.12)                  # room for the value labels
+            top = max((b.get_height() for h in handles for b in h
+                       if np.isfinite(b.get_height())), default=0.0)
+            ax.set_ylim(0.0, 1.2 * top if top > 0 else 1.0)   # room for the labels
             ax.set_title(v)
             ax.set_ylabel(label(metric))
             ax.grid(alpha=0.3, axis="y")

@@ -33,3 +33,10 @@ def test_one_line_per_condition_and_incomplete_cells_named():
 
 def test_markdown_cells_are_escaped():
     assert md_cell("a | b\nc") == "a \\| b c"
+
+
+def test_no_price_named_when_the_commands_are_alike():
+    """Chattering within 5 % of the calmest command is not called a price."""
+    (line,) = takeaway([_row("fbl", 3.1e-7, 0.031), _row("l1", 1.9e-10, 0.0312)])
+    assert line == ("mares under c1: every controller completed; position RMS after settling "
+                    "l1 1.9e-10 m < fbl 3.1e-07 m.")
