@@ -227,3 +227,42 @@ def lambda_figure(reports: list[dict], curves: list[np.ndarray], bandwidths, pat
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0)
     return save(fig, path, fmt)
+
+
+def report_json(r: dict) -> str:
+    """A check's report (scenario_check) as JSON: arrays as lists, inf/nan as strings."""
+    import json
+
+    def plain(v):
+        if isinstance(v, dict):
+            return {k: plain(x) for k, x in v.items()}
+        if isinstance(v, (list, tuple)):
+            return [plain(x) for x in v]
+        if hasattr(v, "tolist"):
+            return v.tolist()
+        if isinstance(v, float) and not math.isfinite(v):
+            return str(v)
+        return v
+    return json.dumps(plain(r), indent=2)
+
+
+def report_text(r: dict) -> str:
+    """A check's report (scenario_check) for a reader: the verdict, L and where it comes
+    from, the bandwidth the condition needs, the time-delay margin."""
+    verdict = "HOLDS" if r["holds"] else "FAILS"
+    cmp_ = "<" if r["holds"] else ">="
+    which = ("omega_c of the piecewise-constant law" if r["law"] == "pwc"
+             else "omega_lower k of the projection law")
+    w_min = r["min_bandwidth"]
+    return "\n".join([
+        f"L1-norm condition for {r['scenario']}: {verdict}: lambda = L ||G||_L1 = "
+        f"{r['lambda']:.4g} {cmp_} 1 (margin 1 - lambda = {r['margin']:.3g})",
+        f"  L = {r['L']:.4g}: the largest of {r['samples']} sampled Jacobians of the "
+        "model mismatch over the reference's state range widened by "
+        + ", ".join(f"{k} {v:g}" for k, v in r["box_margin"].items()),
+        f"  filter bandwidth {r['bandwidth']:.4g} rad/s ({which}); the condition needs "
+        + (f">= {w_min:.4g} rad/s" if math.isfinite(w_min) else "more than any bandwidth "
+           "(the reference system cannot dominate L)")
+        + f" (worst DOF {r['worst_dof'] + 1})",
+        f"  time-delay margin {1e3 * r['time_delay_margin']:.4g} ms",
+    ])

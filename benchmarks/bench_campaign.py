@@ -130,8 +130,8 @@ def main(fmu_dir: str | None = None, repeats: int = 3) -> list[str]:
               f"{min(speed_total):.2f}, max {max(speed_total):.2f}): the client's fixed "
               "costs (validation, summary, plots) do not divide",
               "- a per-sample RTF lower on 2 workers than on 1 is the host throttling two "
-              "busy cores (spec/FMI.md: a plain 2-process CPU burn alternated between 1x "
-              "and 2x per-process time), not Dask"]
+              "busy cores (measured on this machine before: a plain 2-process CPU burn alternated "
+              "between 1x and 2x per-process time), not Dask"]
     return lines
 
 

@@ -14,6 +14,7 @@ import sys
 from pathlib import Path
 
 from . import commands
+from .batch import commands as batch_commands
 from .commands import one_line
 from .defaults import BACKENDS, DEFAULT_BACKEND, DEFAULT_FMU_DIR, PRESET_NAMES, PROJECT_ROOT
 from .plots import DEFAULT_FORMAT
@@ -121,7 +122,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_fmu_dir(p)
     p.add_argument("--force", action="store_true", help="overwrite an existing file")
 
-    p = _command(sub, "grid", commands.cmd_grid)
+    p = _command(sub, "grid", batch_commands.cmd_grid)
     p.add_argument("spec", metavar="SPEC", help="grid spec (.toml), e.g. "
                    "scenarios/fair_grid.toml")
     p.add_argument("--jobs", type=int, metavar="N",
@@ -129,7 +130,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_outputs(p, "output folder", "discard the folder's recorded cells and run every "
                  "cell", backend=False)
 
-    p = _command(sub, "campaign", commands.cmd_campaign)
+    p = _command(sub, "campaign", batch_commands.cmd_campaign)
     p.add_argument("spec", metavar="SPEC", help="campaign file (.toml)")
     p.add_argument("--workers", type=int, default=2, metavar="N",
                    help="local worker processes (default 2; ignored with --scheduler)")

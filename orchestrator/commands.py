@@ -24,6 +24,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     ns = argparse.Namespace(spec=str(SCENARIOS_DIR / "demo_grid.toml"),
                             out=args.out, jobs=args.jobs, force=args.force,
                             fmu_dir=args.fmu_dir, format=args.format, quiet=False)
+    from .batch.commands import cmd_grid
     return cmd_grid(ns)
 
 
@@ -48,7 +49,7 @@ def cmd_build(args: argparse.Namespace) -> int:
     return 0
 
 
-def _folder_error(command: str, what: str, out, exc: OSError) -> int:
+def folder_error(command: str, what: str, out, exc: OSError) -> int:
     """An output folder that cannot be made or written (a dangling symlink, a file in the
     way, no permission): one line naming the path, exit code 2."""
     if exc.filename and not os.path.abspath(str(exc.filename)).startswith(
@@ -66,7 +67,7 @@ def _folder_error(command: str, what: str, out, exc: OSError) -> int:
     return 2
 
 
-def _bad_format(command: str, fmt: str) -> int | None:
+def bad_format(command: str, fmt: str) -> int | None:
     """Exit code 2 with one line if ``--format`` is not one of plots.FORMATS, else None."""
     from .plots import FORMATS
     if fmt in FORMATS:
@@ -97,7 +98,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     """
     from . import scenario as scenario_mod
     from .runner import RunError, run
-    if (code := _bad_format("run", args.format)) is not None:
+    if (code := bad_format("run", args.format)) is not None:
         return code
     sc = scenario_mod.load(args.scenario).with_overrides(duration=args.duration,
                                                          algorithm=args.algorithm)
@@ -112,7 +113,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         print(f"uvms-cosim run: error: {exc}", file=sys.stderr)
         return 2
     except OSError as exc:
-        return _folder_error("run", "the run folder --out", out, exc)
+        return folder_error("run", "the run folder --out", out, exc)
     if res.write_error:         # full disk, read-only folder: one line, exit 1
         print(f"uvms-cosim run: failed: {res.write_error} ({res.out}/run.json says "
               "failed where it could be written)", file=sys.stderr)
@@ -147,7 +148,7 @@ def cmd_plot(args: argparse.Namespace) -> int:
         print(f"uvms-cosim plot: error: run folder {str(run_dir)!r} is "
               f"{state.describe()}; plot it when the run has ended", file=sys.stderr)
         return 2
-    if args.format is not None and (code := _bad_format("plot", args.format)) is not None:
+    if args.format is not None and (code := bad_format("plot", args.format)) is not None:
         return code
     out = Path(args.out) if args.out else run_dir
     try:
@@ -159,7 +160,7 @@ def cmd_plot(args: argparse.Namespace) -> int:
         print(f"uvms-cosim plot: failed: {exc}", file=sys.stderr)
         return 1
     except OSError as exc:
-        return _folder_error("plot", "the figure folder --out", out, exc)
+        return folder_error("plot", "the figure folder --out", out, exc)
     for w in warnings:
         print(f"uvms-cosim plot: warning: {w}", file=sys.stderr)
     print(f"wrote {', '.join(written)} in {out}/" if written else
@@ -223,7 +224,7 @@ def cmd_export_ssp(args: argparse.Namespace) -> int:
         print(f"uvms-cosim export-ssp: error: {exc}", file=sys.stderr)
         return 2
     except OSError as exc:
-        return _folder_error("export-ssp", "--out", out, exc)
+        return folder_error("export-ssp", "--out", out, exc)
     print(f"wrote {path}")
     return 0
 
@@ -262,128 +263,11 @@ def cmd_l1_check(args: argparse.Namespace) -> int:
 
 
 def _print_l1(r: dict, as_json: bool) -> int:
-    import json
-    import math
-    if as_json:
-        def plain(v):
-            if isinstance(v, dict):
-                return {k: plain(x) for k, x in v.items()}
-            if isinstance(v, (list, tuple)):
-                return [plain(x) for x in v]
-            if hasattr(v, "tolist"):
-                return v.tolist()
-            if isinstance(v, float) and not math.isfinite(v):
-                return str(v)
-            return v
-        print(json.dumps(plain(r), indent=2))
-    else:
-        verdict = "HOLDS" if r["holds"] else "FAILS"
-        cmp_ = "<" if r["holds"] else ">="
-        which = ("omega_c of the piecewise-constant law" if r["law"] == "pwc"
-                 else "omega_lower k of the projection law")
-        w_min = r["min_bandwidth"]
-        lines = [
-            f"L1-norm condition for {r['scenario']}: {verdict}: lambda = L ||G||_L1 = "
-            f"{r['lambda']:.4g} {cmp_} 1 (margin 1 - lambda = {r['margin']:.3g})",
-            f"  L = {r['L']:.4g}: the largest of {r['samples']} sampled Jacobians of the "
-            "model mismatch over the reference's state range widened by "
-            + ", ".join(f"{k} {v:g}" for k, v in r["box_margin"].items()),
-            f"  filter bandwidth {r['bandwidth']:.4g} rad/s ({which}); the condition needs "
-            + (f">= {w_min:.4g} rad/s" if math.isfinite(w_min) else "more than any bandwidth "
-               "(the reference system cannot dominate L)")
-            + f" (worst DOF {r['worst_dof'] + 1})",
-            f"  time-delay margin {1e3 * r['time_delay_margin']:.4g} ms",
-        ]
-        print("\n".join(lines))
+    from analysis.l1_check import report_json, report_text
+    print(report_json(r) if as_json else report_text(r))
     return 0 if r["holds"] else 1
 
 
-def cmd_grid(args: argparse.Namespace) -> int:
-    """run a comparison grid (controllers x conditions x presets) in parallel
-
-    Run every cell of a grid spec (every controller x every condition x every
-    preset, same references and seeds) on local worker processes (the batch engine:
-    docs/batch.md), each cell into its run folder cells/<cell>/, then write
-    comparison.csv, comparison.md (the table, also printed, with a line per vehicle
-    and condition on what it shows) and the comparison_* figures. Cells recorded
-    for the same definition are not rerun; results of a changed spec are refused
-    unless --force (which reruns everything).
-
-    Exit codes: 0 every cell ran (a cell may have failed: see its status), 1 a cell
-    could not run, 2 bad input.
-
-    example: uvms-cosim grid scenarios/fair_grid.toml --out results/fair_grid
-    """
-    from .batch import load_grid, run_batch
-    if (code := _bad_format("grid", args.format)) is not None:
-        return code
-    g = load_grid(args.spec)
-    if args.jobs is not None and args.jobs < 1:
-        raise ValueError(f"--jobs = {args.jobs}: must be >= 1")
-    out = Path(args.out) if args.out else Path("results") / g.name
-    try:
-        res = run_batch(g, out=out, workers=args.jobs or os.cpu_count() or 1,
-                        force=args.force, fmu_dir=Path(args.fmu_dir), fmt=args.format,
-                        progress=False if args.quiet else None,
-                        log=lambda msg: print(msg, file=sys.stderr))
-    except OSError as exc:
-        return _folder_error("grid", "the output folder --out", out, exc)
-    if res.get("markdown"):
-        print(res["markdown"])
-    for line in res.get("takeaway", []):
-        print("What it shows: " + line)
-    print(f"comparison in {out}/comparison.md, .csv and comparison_*.{args.format}; runs "
-          f"in {out}/cells/")
-    return 0 if res["status"] == "completed" else 1
-
-
-def cmd_campaign(args: argparse.Namespace) -> int:
-    """run a robustness campaign (sampled/gridded factors) on Dask
-
-    Run every sample of a campaign file (TOML: a base scenario, sampled or gridded
-    factors, samples, seed; docs/batch.md) as one task on Dask: a local cluster of
-    --workers processes (1 thread each) or an existing scheduler (--scheduler; the
-    FMUs are shipped to its workers).
-
-    The campaign is validated first (every sample as a scenario): a problem stops
-    here with exit code 2 and a message naming the key or the sample.
-
-    The folder (--out, default results/<name>) gets runs.csv (one row appended as
-    each sample finishes), metrics.jsonl, campaign.json, samples.csv, summary.csv,
-    worst.csv and box_<metric> figures. A failed sample (FMU error, divergence,
-    timeout) is recorded and the campaign goes on; a killed worker's sample is
-    retried. Rerunning the same command resumes: only the samples missing from
-    runs.csv run; results of a changed campaign are refused, not mixed (--force
-    discards them).
-
-    Exit codes: 0 every sample recorded (some may have failed: see the summary),
-    1 samples missing (cluster lost) or the cluster cannot run them, 2 bad input,
-    130 interrupted (rerun to resume).
-
-    example: uvms-cosim campaign campaigns/smoke.toml --workers 2
-    """
-    from .batch import load_campaign, run_batch
-    if (code := _bad_format("campaign", args.format)) is not None:
-        return code
-    if args.workers < 1:
-        raise ValueError(f"--workers = {args.workers}: must be >= 1")
-    c = load_campaign(args.spec)
-    out = Path(args.out) if args.out else Path("results") / c.name
-    try:
-        res = run_batch(
-            c, out=out, workers=args.workers, scheduler=args.scheduler,
-            fmu_dir=Path(args.fmu_dir), backend=args.backend, fmt=args.format,
-            progress=False if args.quiet else None, force=args.force,
-            retry_failed=args.retry_failed)
-    except OSError as exc:
-        return _folder_error("campaign", "the campaign folder --out", out, exc)
-    if res.get("write_error"):
-        print(f"uvms-cosim campaign: failed: {res['write_error']} ({out}/campaign.json "
-              "says failed where it could be written; rerun to resume)", file=sys.stderr)
-    return 0 if res["status"] == "completed" else 1
-
-
-#: top-level keys that only a grid spec / a campaign file has (the rest is a scenario)
 _GRID_KEYS = {"presets", "controllers", "conditions"}
 _CAMPAIGN_KEYS = {"factors", "samples", "scenario", "timeout"}
 

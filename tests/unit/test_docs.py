@@ -29,7 +29,7 @@ def test_links_resolve_inside_the_repository(page):
         assert path.exists(), f"{page.name}: {target} does not exist"
 
 
-@pytest.mark.parametrize("page", PAGES, ids=lambda p: p.name)
+@pytest.mark.parametrize("page", PAGES + [ROOT / "BENCHMARKS.md"], ids=lambda p: p.name)
 def test_no_reference_outside_the_repository(page):
     """The design notes the project was built from (spec/*.md, shared/) are not shipped:
     the manual says things in its own words. No machine path either."""

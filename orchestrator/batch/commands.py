@@ -1,0 +1,99 @@
+"""The ``uvms-cosim grid`` and ``campaign`` commands (their parsers are in orchestrator.cli,
+the shared checks and messages in orchestrator.commands)."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+
+from ..commands import bad_format, folder_error
+
+
+def cmd_grid(args: argparse.Namespace) -> int:
+    """run a comparison grid (controllers x conditions x presets) in parallel
+
+    Run every cell of a grid spec (every controller x every condition x every
+    preset, same references and seeds) on local worker processes (the batch engine:
+    docs/batch.md), each cell into its run folder cells/<cell>/, then write
+    comparison.csv, comparison.md (the table, also printed, with a line per vehicle
+    and condition on what it shows) and the comparison_* figures. Cells recorded
+    for the same definition are not rerun; results of a changed spec are refused
+    unless --force (which reruns everything).
+
+    Exit codes: 0 every cell ran (a cell may have failed: see its status), 1 a cell
+    could not run, 2 bad input.
+
+    example: uvms-cosim grid scenarios/fair_grid.toml --out results/fair_grid
+    """
+    from . import load_grid, run_batch
+    if (code := bad_format("grid", args.format)) is not None:
+        return code
+    g = load_grid(args.spec)
+    if args.jobs is not None and args.jobs < 1:
+        raise ValueError(f"--jobs = {args.jobs}: must be >= 1")
+    out = Path(args.out) if args.out else Path("results") / g.name
+    try:
+        res = run_batch(g, out=out, workers=args.jobs or os.cpu_count() or 1,
+                        force=args.force, fmu_dir=Path(args.fmu_dir), fmt=args.format,
+                        progress=False if args.quiet else None,
+                        log=lambda msg: print(msg, file=sys.stderr))
+    except OSError as exc:
+        return folder_error("grid", "the output folder --out", out, exc)
+    if res.get("markdown"):
+        print(res["markdown"])
+    for line in res.get("takeaway", []):
+        print("What it shows: " + line)
+    print(f"comparison in {out}/comparison.md, .csv and comparison_*.{args.format}; runs "
+          f"in {out}/cells/")
+    return 0 if res["status"] == "completed" else 1
+
+
+def cmd_campaign(args: argparse.Namespace) -> int:
+    """run a robustness campaign (sampled/gridded factors) on Dask
+
+    Run every sample of a campaign file (TOML: a base scenario, sampled or gridded
+    factors, samples, seed; docs/batch.md) as one task on Dask: a local cluster of
+    --workers processes (1 thread each) or an existing scheduler (--scheduler; the
+    FMUs are shipped to its workers).
+
+    The campaign is validated first (every sample as a scenario): a problem stops
+    here with exit code 2 and a message naming the key or the sample.
+
+    The folder (--out, default results/<name>) gets runs.csv (one row appended as
+    each sample finishes), metrics.jsonl, campaign.json, samples.csv, summary.csv,
+    worst.csv and box_<metric> figures. A failed sample (FMU error, divergence,
+    timeout) is recorded and the campaign goes on; a killed worker's sample is
+    retried. Rerunning the same command resumes: only the samples missing from
+    runs.csv run; results of a changed campaign are refused, not mixed (--force
+    discards them).
+
+    Exit codes: 0 every sample recorded (some may have failed: see the summary),
+    1 samples missing (cluster lost) or the cluster cannot run them, 2 bad input,
+    130 interrupted (rerun to resume).
+
+    example: uvms-cosim campaign campaigns/smoke.toml --workers 2
+    """
+    from . import load_campaign, run_batch
+    if (code := bad_format("campaign", args.format)) is not None:
+        return code
+    if args.workers < 1:
+        raise ValueError(f"--workers = {args.workers}: must be >= 1")
+    c = load_campaign(args.spec)
+    out = Path(args.out) if args.out else Path("results") / c.name
+    try:
+        res = run_batch(
+            c, out=out, workers=args.workers, scheduler=args.scheduler,
+            fmu_dir=Path(args.fmu_dir), backend=args.backend, fmt=args.format,
+            progress=False if args.quiet else None, force=args.force,
+            retry_failed=args.retry_failed)
+    except OSError as exc:
+        return folder_error("campaign", "the campaign folder --out", out, exc)
+    if res.get("write_error"):
+        print(f"uvms-cosim campaign: failed: {res['write_error']} ({out}/campaign.json "
+              "says failed where it could be written; rerun to resume)", file=sys.stderr)
+    return 0 if res["status"] == "completed" else 1
+
+
+#: top-level keys that only a grid spec / a campaign file has (the rest is a scenario)
