@@ -15,9 +15,11 @@ from pathlib import Path
 
 from . import commands
 from .batch import commands as batch_commands
+from .batch.session import DEFAULT_WORKERS
 from .commands import one_line
 from .defaults import BACKENDS, DEFAULT_BACKEND, DEFAULT_FMU_DIR, PRESET_NAMES, PROJECT_ROOT
 from .plots import DEFAULT_FORMAT
+from .scenario import ALGORITHMS
 
 
 def _shown(path: Path) -> str:
@@ -104,7 +106,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("scenario", metavar="SCENARIO", help="scenario file (.toml)")
     _add_outputs(p, "run folder", "replace a run folder uvms-cosim wrote (only its own "
                  "files are deleted)", fmt="the figures' file format (default: {default})")
-    p.add_argument("--algorithm", choices=["gauss-seidel", "jacobi"],
+    p.add_argument("--algorithm", choices=ALGORITHMS,
                    help="coupling algorithm (default: the scenario's, else gauss-seidel)")
     p.add_argument("--duration", type=float, metavar="S",
                    help="simulated seconds (default: the scenario's)")
@@ -132,8 +134,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = _command(sub, "campaign", batch_commands.cmd_campaign)
     p.add_argument("spec", metavar="SPEC", help="campaign file (.toml)")
-    p.add_argument("--workers", type=int, default=2, metavar="N",
-                   help="local worker processes (default 2; ignored with --scheduler)")
+    p.add_argument("--workers", type=int, default=DEFAULT_WORKERS, metavar="N",
+                   help=f"local worker processes (default {DEFAULT_WORKERS}; ignored with "
+                        "--scheduler)")
     p.add_argument("--scheduler", metavar="ADDRESS",
                    help="an existing Dask scheduler, e.g. tcp://10.0.0.5:8786")
     _add_outputs(p, "campaign folder", "discard the folder's recorded results and run "

@@ -257,8 +257,8 @@ def cmd_l1_check(args: argparse.Namespace) -> int:
         ws = np.logspace(0, 3.5, 36)     # 1 rad/s .. 3.2e3 rad/s
         curves = [l1.lambda_curve(l1.scenario_l1_params(scenario_mod.load(p)), r["L"], ws)
                   for p, r in zip(args.scenario, reports)]
-        l1.lambda_figure(reports, curves, ws, Path(args.figure))
-        print(f"wrote {args.figure}")
+        name = l1.lambda_figure(reports, curves, ws, Path(args.figure))
+        print(f"wrote {Path(args.figure).with_name(name)}")
     return max(codes)
 
 

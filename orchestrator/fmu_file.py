@@ -51,9 +51,10 @@ class FMUFileError(ValueError):
 
 def _out_hint(path) -> str:
     """`` (--out DIR)`` for a file of the build layout ``DIR/<preset>/<kind>.fmu`` when DIR
-    is not the default ``build/fmus``."""
+    is not the default FMU folder (orchestrator.defaults)."""
+    from .defaults import DEFAULT_FMU_DIR
     root = Path(os.path.abspath(path)).parent.parent
-    return "" if root == Path(os.path.abspath("build/fmus")) else f" (--out {root})"
+    return "" if root == Path(os.path.abspath(DEFAULT_FMU_DIR)) else f" (--out {root})"
 
 
 @dataclass(frozen=True)

@@ -50,9 +50,6 @@ def save(fig, path: Path, fmt: str = DEFAULT_FORMAT) -> str:
     return path.name
 
 
-def _save(fig, path: Path) -> None:
-    """PNG through ``save`` (campaign.py's box plots still call this)."""
-    save(fig, path)
 
 
 def unit_text(unit: str) -> str:

@@ -192,4 +192,8 @@ def write(path: Path = DOC) -> Path:
 
 
 if __name__ == "__main__":
-    print(write(Path(sys.argv[1]) if len(sys.argv) > 1 else DOC))
+    args = sys.argv[1:]
+    if len(args) > 1 or (args and args[0].startswith("-")):
+        sys.exit("usage: python -m orchestrator.scenario_docs [FILE.md]  (default: "
+                 "docs/scenarios.md)")
+    print(write(Path(args[0]) if args else DOC))

@@ -20,6 +20,7 @@ from .control.components import Controller, ControllerFBL, ControllerL1, Control
 from .disturbance import DisturbanceGenerator, DisturbanceParams
 from .model import Model
 from .parameters import Parameter, param, table
+from .params import RHO_SEAWATER
 from .signals import SIGNALS
 
 __all__ = ["COMPONENTS", "MAX_SUBSTEPS", "Component", "Controller", "ControllerFBL",
@@ -41,7 +42,8 @@ class PlantSettings:
     eta0: tuple = param("initial eta", "pose", size="N", value=0.0)
     zeta0: tuple = param("initial zeta", "velocity", size="N", value=0.0)
     rho_true: float = param("true water density (>= 0; a scenario sets it to (1 + "
-                            "uncertainty.delta_rho) x nominal.rho)", "kg/m3", default=1025.0)
+                            "uncertainty.delta_rho) x nominal.rho)", "kg/m3",
+                            default=RHO_SEAWATER)
     g: float = param("gravitational acceleration (>= 0)", "m/s2", default=9.81)
     mass_scale_true: float = param(
         "true inertia (rigid + added mass) relative to the preset's (> 0; a scenario sets it "

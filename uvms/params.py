@@ -18,6 +18,11 @@ from typing import Mapping
 import numpy as np
 
 
+#: sea water, kg/m^3 [S]: the density the vehicles' coefficients are tabulated at, and the
+#: default density of every model (true and nominal)
+RHO_SEAWATER = 1025.0
+
+
 def _unit(unit: str, default=None):
     if default is None:
         return field(metadata={"unit": unit})
@@ -120,7 +125,7 @@ def _check_inertia(name: str, value, size: int = 3, *, strictly: bool = True) ->
 class Environment:
     """Water and gravity. Hydrodynamic forces (added mass, buoyancy, drag) scale with rho."""
 
-    rho: float = _unit("kg/m^3", 1025.0)
+    rho: float = _unit("kg/m^3", RHO_SEAWATER)
     """Water density; 0 removes added mass, buoyancy and drag (rigid bodies in vacuum)."""
     g: float = _unit("m/s^2", 9.81)
     """Gravitational acceleration, along +z of NED."""
@@ -188,7 +193,7 @@ class Vehicle:
     """Linear damping coefficients (diagonal) at rho_ref."""
     d_quad: tuple = _unit("N s^2/m^2, N m s^2/rad^2")
     """Quadratic damping coefficients (diagonal) at rho_ref."""
-    rho_ref: float = _unit("kg/m^3", 1025.0)
+    rho_ref: float = _unit("kg/m^3", RHO_SEAWATER)
     """Density at which the hydrodynamic coefficients above hold."""
     provenance: Mapping[str, str] = field(default_factory=dict, compare=False)
     """Field name -> "[S] source" or "[A] assumption"."""

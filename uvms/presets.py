@@ -17,9 +17,9 @@ import math
 import numpy as np
 
 from .hydro import spheroid_added_mass
-from .params import Arm, Environment, Link, Preset, Vehicle
+from .params import RHO_SEAWATER, Arm, Environment, Link, Preset, Vehicle
 
-RHO_REF = 1025.0  # kg/m^3 [S] MODEL.md §3 (sea water)
+RHO_REF = RHO_SEAWATER  # kg/m^3 [S] sea water
 G = 9.81  # m/s^2 [S] MODEL.md §3
 
 

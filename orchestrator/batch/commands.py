@@ -23,7 +23,7 @@ def cmd_grid(args: argparse.Namespace) -> int:
     unless --force (which reruns everything).
 
     Exit codes: 0 every cell ran (a cell may have failed: see its status), 1 a cell
-    could not run, 2 bad input.
+    could not run, 2 bad input, 130 interrupted (rerun to resume).
 
     example: uvms-cosim grid scenarios/fair_grid.toml --out results/fair_grid
     """

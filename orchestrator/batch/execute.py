@@ -32,11 +32,12 @@ class _Bar:
         from ..progress import ProgressLine
         self.total, self.already, self.unit = total, already, unit
         self.line = ProgressLine(enabled)
+        self.t0 = self.line.t_start       # reset at the first submission (the ETA's origin)
 
     def update(self, done: int, failed: int) -> None:
         if not self.line.enabled:
             return
-        elapsed = time.perf_counter() - self.line.t_start
+        elapsed = time.perf_counter() - self.t0
         now = done - self.already
         left = self.total - done
         eta = f"{elapsed / now * left:5.0f} s" if now else "    ?"

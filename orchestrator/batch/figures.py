@@ -92,8 +92,8 @@ BAR_METRICS = ("rms_position", "effort", "chattering")
 
 def bars(plan, rows: list[dict], out: Path, fmt: str) -> list[str]:
     """comparison_<metric>.<fmt>: per vehicle a panel, per condition a group, per
-    controller a bar, labelled with its value; linear axes from zero (a missing or failed
-    cell has no bar)."""
+    controller a bar, labelled with its value; linear axes from zero (a cell without the
+    metric, not recorded or failed before it had one, has no bar)."""
     plt = _pyplot()
     vehicles = list(dict.fromkeys(r["vehicle"] for r in rows))
     conds = list(plan.conditions)

@@ -28,7 +28,11 @@ def _versions() -> dict:
     return {**versions(), "dask": dask.__version__, "distributed": distributed.__version__}
 
 
-def run_batch(plan: Plan, *, out: str | Path, workers: int = 2,
+#: local worker processes of a campaign unless told (``--workers``); a grid uses the cores
+DEFAULT_WORKERS = 2
+
+
+def run_batch(plan: Plan, *, out: str | Path, workers: int = DEFAULT_WORKERS,
               scheduler: str | None = None, fmu_dir: str | Path = DEFAULT_FMU_DIR,
               backend: str | None = None, progress: bool | None = None, log=print,
               force: bool = False, retry_failed: bool = False,

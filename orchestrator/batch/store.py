@@ -254,6 +254,12 @@ def prepare(plan, out: Path, backend: str, force: bool, retry_failed: bool,
     previous = claim.previous
     if previous.status == "killed":
         log(f"{plan.kind} folder {out} was {previous.describe()}; resuming")
+    if plan.kind == "grid" and (out / "cells").is_dir() and not (out / RUNS).exists():
+        # the migration of a grid folder written before the batch engine: its cells were
+        # recorded only in cells/*/run.json, which the resume rule does not read
+        log(f"grid folder {out} was written by an earlier uvms-cosim (cells/ without "
+            f"{RUNS}): every cell runs again into its folder under cells/, and the "
+            "comparison is made from those runs; specs/ is no longer used")
     try:
         meta = json.loads(meta_path.read_text())
     except (OSError, ValueError, UnicodeDecodeError):

@@ -299,3 +299,25 @@ def test_bar_charts_start_at_zero_and_label_every_bar(tmp_path, monkeypatch):
     assert ax.get_ylim()[0] == 0.0 and ax.get_yscale() == "linear"
     labels = [t.get_text() for t in ax.texts]
     assert labels[:3] == ["0.43", "0.045", "2.7e-06"] and set(labels[3:]) <= {""}
+
+
+def test_a_grid_folder_of_the_earlier_layout_is_migrated_with_a_message(tmp_path):
+    """A grid folder from before the batch engine (cells/ and specs/, no runs.csv): the
+    grid says what happens to it and runs every cell again; nothing else is touched."""
+    from orchestrator import batch, folders
+    spec = _spec(tmp_path, TINY.replace('controllers = ["fbl", "smc"]',
+                                        'controllers = ["fbl"]'))
+    out = tmp_path / "out"
+    folders.claim(out, "grid").release()         # an earlier grid process made the marker
+    (out / "cells" / "old_cell").mkdir(parents=True)
+    (out / "specs").mkdir()
+    log = []
+    try:
+        res = batch.run_batch(batch.load_grid(spec), out=out, workers=1, log=log.append,
+                              progress=False)
+    finally:
+        spec.unlink()
+    assert res["status"] == "completed" and res["ran"] == 2
+    assert any("written by an earlier uvms-cosim (cells/ without runs.csv)" in m
+               for m in log), log
+    assert (out / "specs").is_dir() and (out / "cells" / "old_cell").is_dir()

@@ -52,10 +52,20 @@ def test_choices_and_defaults_come_from_the_one_place():
             if "--fmu-dir" in action.option_strings:
                 assert action.default == DEFAULT_FMU_DIR and DEFAULT_FMU_DIR.is_absolute()
                 seen.add("fmu-dir")
+            if "--algorithm" in action.option_strings:
+                from orchestrator.scenario import ALGORITHMS
+                assert tuple(action.choices) == ALGORITHMS
+                seen.add("algorithm")
+            if "--workers" in action.option_strings:
+                from orchestrator.batch.session import DEFAULT_WORKERS, run_batch
+                import inspect
+                assert action.default == DEFAULT_WORKERS == \
+                    inspect.signature(run_batch).parameters["workers"].default
+                seen.add("workers")
             if name == "build" and "--preset" in action.option_strings:
                 assert tuple(action.choices) == (*PRESET_NAMES, "all")
                 seen.add("preset")
-    assert seen == {"backend", "fmu-dir", "preset"}
+    assert seen == {"backend", "fmu-dir", "preset", "algorithm", "workers"}
 
 
 def test_bad_arguments_exit_2_without_traceback():

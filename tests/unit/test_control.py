@@ -1,5 +1,5 @@
 """The control laws work, not just run (spec/CONTROL.md §1-3): closed loops of core
-components (tests/loop_helpers.py) with the plant model as the truth and the controllers'
+components (tests/closed_loop.py) with the plant model as the truth and the controllers'
 nominal models."""
 
 import math

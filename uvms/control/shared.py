@@ -18,6 +18,7 @@ from .. import dynamics as dyn
 from ..conventions import check_attitude
 from ..model import Model
 from ..parameters import param
+from ..params import RHO_SEAWATER
 
 
 @dataclass
@@ -149,7 +150,7 @@ class ControllerSettings:
     Kd: tuple = param("derivative gains K_d (> 0)", "1/s", size="N", default=(),
                       value=lambda preset: tuple(default_gains(preset.ndof)[1]))
     rho_nominal: float = param("nominal water density rho_hat of the controller's model "
-                               "(>= 0)", "kg/m3", default=1025.0)
+                               "(>= 0)", "kg/m3", default=RHO_SEAWATER)
     mass_scale_nominal: float = param("nominal inertia of the controller's model relative "
                                       "to the preset's (> 0)", default=1.0)
     tau_max: tuple = param("actuator limits (> 0)", "force", size="N", default=(),
