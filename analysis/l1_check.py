@@ -97,15 +97,16 @@ def scenario_box(scenario, dt: float = 0.1):
     its duration (sampled every ``dt``) and the plant's initial state, widened by
     ``BOX_MARGIN``."""
     from uvms.components import Plant, Reference
+    from uvms.reference import evaluate
     ref = Reference(scenario.preset)
     ref.set_parameters(scenario.instance("reference").parameters)
-    ref.initialize(0.0)
+    ref.initialize(0.0)                 # its checked parameters: ref.params
+    o = ref.outputs
     pts, vel = [], []
     for t in np.arange(0.0, scenario.duration + 0.5 * dt, dt):
-        ref.time = float(t)
-        ref._update_outputs()
-        pts.append(ref.outputs["eta_d"].copy())
-        vel.append(ref.outputs["eta_d_dot"].copy())
+        evaluate(ref.params, float(t), o["eta_d"], o["eta_d_dot"], o["eta_d_ddot"])
+        pts.append(o["eta_d"].copy())
+        vel.append(o["eta_d_dot"].copy())
     plant = Plant(scenario.preset)
     plant.set_parameters(scenario.instance("plant").parameters)
     pts.append(np.asarray(plant.parameters["eta0"], dtype=float))
