@@ -12,7 +12,10 @@ from pathlib import Path
 from ..results import atomic_write
 from .figures import bars, unit
 from .grid_spec import VEHICLE
-from .store import number
+from .store import METRICS, number
+
+#: the sidecar of comparison.csv: each column's unit and meaning (as results.columns.csv)
+COLUMNS_CSV = "comparison.columns.csv"
 
 #: the table: (runs.csv column, title, display scale); units from the metric's description
 COLUMNS = [
@@ -138,6 +141,17 @@ def write_comparison(plan, rows: list[dict], out: Path, fmt: str) -> dict:
                 w.writerow([_fmt_csv(r.get(k)) for k in keys]
                            + [r["cell"], r.get("message") or ""])
     atomic_write(out / "comparison.csv", csv_text)
+
+    def units_text(tmp):           # the units of comparison.csv, one row per column
+        with open(tmp, "w", newline="") as fh:
+            w = csv.writer(fh)
+            w.writerow(["column", "unit", "description"])
+            for k, _, scale in COLUMNS:
+                w.writerow([k, "" if k in TEXT else ("1" if scale == 100 else unit(k)),
+                            "" if k in TEXT else METRICS[k]])
+            w.writerow(["cell", "", "the cell's id: its run folder is cells/<cell>/"])
+            w.writerow(["message", "", "why the cell failed, if it did"])
+    atomic_write(out / COLUMNS_CSV, units_text)
     md = markdown(plan, table)
     atomic_write(out / "comparison.md", lambda tmp: Path(tmp).write_text(md))
     figures = bars(plan, table, out, fmt) if any(r["status"] != "missing"

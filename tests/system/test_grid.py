@@ -117,6 +117,10 @@ def test_tiny_grid_expands_runs_resumes_and_tabulates(tmp_path):
         assert res["status"] == "completed" and res["ran"] == 4
         assert [r["status"] for r in res["rows"]] == ["completed"] * 4
         table = list(csv.DictReader(open(out / "comparison.csv")))
+        # the sidecar names every column of comparison.csv, in order, with its unit
+        units = list(csv.DictReader(open(out / "comparison.columns.csv")))
+        assert [u["column"] for u in units] == list(table[0])
+        assert {u["column"]: u["unit"] for u in units}["rms_position"] == "m"
         assert [t["cell"] for t in table] == [c.id for c in g.tasks]
         by = {t["cell"]: t for t in table}
         # started 0.5 m off the path, the heavy cells have a position error, nominal none
