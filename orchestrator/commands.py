@@ -37,7 +37,7 @@ def cmd_build(args: argparse.Namespace) -> int:
     warm numba compile cache; post-process each modelDescription.xml (units,
     dependencies, initial unknowns, default experiment) and validate it with fmpy.
     The native binary is the project's runtime (fmus/runtime/) unless --runtime
-    pythonfmu. Takes up to about a minute per preset.
+    pythonfmu. Takes under a minute per preset.
     """
     from .build import BuildError, build
     presets = PRESET_NAMES if args.preset == "all" else (args.preset,)

@@ -38,7 +38,7 @@ def fmu_set(plan, fmu_dir: Path, log) -> dict:
     if missing:
         from ..build import build
         log(f"FMUs missing in {fmu_dir} for preset {', '.join(missing)}: building them "
-            "(about a minute a preset)")
+            "(under a minute a preset)")
         build(presets=tuple(missing), out=fmu_dir)
     return {f"{p}/{k}.fmu": check_fmu(fmu_path(fmu_dir, p, k), k, p).record()
             for p, k in need}
