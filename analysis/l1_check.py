@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
+from . import L_SAMPLES
 from .l1_norm import condition, design_G, l1_norm, min_bandwidth, time_delay_margin
 
 
@@ -24,7 +25,7 @@ def uncertainty(plant, nominal, eta, eta_dot) -> np.ndarray:
     return np.linalg.solve(M_e, n_hat - n_e)
 
 
-def estimate_L(plant, nominal, eta_lo, eta_hi, eta_dot_lo, eta_dot_hi, *, samples: int = 200,
+def estimate_L(plant, nominal, eta_lo, eta_hi, eta_dot_lo, eta_dot_hi, *, samples: int = L_SAMPLES,
                seed: int = 0, step: float = 1e-6) -> dict:
     """Lipschitz bound L of the uncertainty f over a box of states, from sampled Jacobians.
 
@@ -180,7 +181,7 @@ def design_metrics(scenario) -> dict | None:
         return {"lambda": None, "lambda_error": str(exc)}
 
 
-def scenario_check(scenario, *, samples: int = 200, seed: int = 0) -> dict:
+def scenario_check(scenario, *, samples: int = L_SAMPLES, seed: int = 0) -> dict:
     """The L1-norm condition of a scenario's L1 controller: L estimated from the scenario's
     true (plant) and nominal (controller) models over ``scenario_box``, then
     ``design_check``. Raises ValueError for a scenario without an L1 controller."""

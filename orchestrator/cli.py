@@ -13,6 +13,8 @@ import inspect
 import sys
 from pathlib import Path
 
+from analysis import L_SAMPLES    # the package only: python-control stays unloaded
+
 from . import commands
 from .batch import commands as batch_commands
 from .batch.session import DEFAULT_WORKERS
@@ -150,8 +152,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print the full report as JSON")
     p.add_argument("--figure", metavar="FILE.png",
                    help="also plot lambda against filter bandwidth for the scenario(s)")
-    p.add_argument("--samples", type=int, default=200, metavar="N",
-                   help="states sampled for L (default 200)")
+    p.add_argument("--samples", type=int, default=L_SAMPLES, metavar="N",
+                   help=f"states sampled for L (default {L_SAMPLES})")
     p.add_argument("--seed", type=int, default=0, help="seed of the sampling (default 0)")
 
     p = _command(sub, "check", commands.cmd_check)

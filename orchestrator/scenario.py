@@ -14,17 +14,17 @@ Top level
     characters, at most MAX_NAME characters), ``description`` (str), ``preset``
     (``"mares"`` | ``"jason_puma"``, required), ``duration`` (s, > 0, at most MAX_STEPS
     base steps, required), ``step`` (base communication step, s, MIN_STEP to MAX_STEP, a
-    whole number of nanoseconds; default 1e-3), ``algorithm`` (``"gauss-seidel"`` default
+    whole number of nanoseconds; default DEFAULT_STEP), ``algorithm`` (``"gauss-seidel"`` default
     | ``"jacobi"``), ``seed`` (int, 0 to 2^31 - 1: the disturbance seed unless
     ``disturbance.seed`` is given; default 0), ``settling_time`` (s, >= 0: metrics "after
-    settling" start here; default 10, the reference blend time).
+    settling" start here; default DEFAULT_SETTLING_TIME, the reference blend time).
 ``[controller]``
     ``type`` (``"fbl"`` | ``"smc"`` | ``"l1"``, required) and the controller's parameters
     (gains ``Kp``, ``Kd``, ..., ``Ts``, ``tau_max``, and for L1 ``law`` = ``"pwc"`` |
     ``"projection"``), except ``rho_nominal`` and ``mass_scale_nominal``, which come from
     [nominal]. ``Ts`` defaults to the controller's communication step (step x rate).
 ``[nominal]``
-    The controller's model: ``rho`` (kg/m3, default 1025), ``mass_scale`` (default 1):
+    The controller's model: ``rho`` (kg/m3, default RHO_SEAWATER), ``mass_scale`` (default 1):
     its ``rho_nominal`` and ``mass_scale_nominal``.
 ``[uncertainty]``
     True vs nominal (CONTROL.md §5): ``delta_rho`` (rho_true = (1 + delta_rho) rho_hat),
@@ -45,7 +45,7 @@ x ``rate``) is checked by its component (``check_step``): a controller's ``Ts`` 
 multiple of it, at most 1000 plant RK4 substeps (``h_max``) and 1000 disturbance noise
 samples (``sample_rate``, ``hold_time``) per step.
 ``[outputs]``
-    ``interval`` (s, a whole multiple of ``step``; default 0.01; at most MAX_OUTPUT_ROWS
+    ``interval`` (s, a whole multiple of ``step``; default DEFAULT_OUTPUT_INTERVAL; at most MAX_OUTPUT_ROWS
     rows per run): the sampling of results.csv/.mat (metrics always use every base step);
     ``figures`` (bool, default true).
 ``[[connections]]``
@@ -73,6 +73,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from uvms.conventions import DEFAULT_STEP
+from uvms.params import RHO_SEAWATER  # noqa: F401  (the schema text names it)
 from uvms.presets import PRESETS
 
 from . import sections
@@ -94,6 +95,10 @@ TOP_KEYS = {"name", "description", "preset", "duration", "step", "algorithm", "s
             "reference", "disturbance", "outputs", "connections"}
 NS = 1_000_000_000
 #: bounds of time, each with its reason:
+#: s: metrics "after settling" start here unless the scenario says (the reference's blend)
+DEFAULT_SETTLING_TIME = 10.0
+#: s: the results' sampling unless [outputs] interval says (never finer than the step)
+DEFAULT_OUTPUT_INTERVAL = 0.01
 MIN_STEP = 1e-6
 """Smallest base step, s: 1000x below the default, far below any time constant of these
 models (the plant's own RK4 substep is 2 ms); smaller only costs time."""
@@ -266,7 +271,7 @@ def _top_level(data: dict, name: str) -> dict:
         KEY.fail("seed", seed, "must be >= 0")
     seed = KEY.integer("seed", seed, 0, INT32[1], " (the disturbance seed, a 32-bit FMI "
                                                   "Integer)")
-    settling = KEY.number("settling_time", data.get("settling_time", 10.0))
+    settling = KEY.number("settling_time", data.get("settling_time", DEFAULT_SETTLING_TIME))
     if settling < 0:
         KEY.fail("settling_time", settling, "must be >= 0 (s)")
     name = check_name(KEY.where("name"), data.get("name", name))
@@ -323,7 +328,7 @@ def _outputs(data: dict, step: float, duration: float) -> tuple[float, bool]:
     outputs = KEY.table("outputs", data.get("outputs", {}))
     KEY.unknown("outputs", outputs, {"interval", "figures"})
     interval = KEY.positive_time("outputs.interval",
-                                 outputs.get("interval", max(step, 0.01)), step)
+                                 outputs.get("interval", max(step, DEFAULT_OUTPUT_INTERVAL)), step)
     if interval / step > MAX_STEPS:
         KEY.fail("outputs.interval", interval, f"at most {MAX_STEPS} base steps "
                  f"({MAX_STEPS * step:g} s)")

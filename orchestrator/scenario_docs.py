@@ -81,8 +81,9 @@ def _size(r) -> str:
     return {1: "1", "N": "N"}.get(r["size"], str(r["size"]))
 
 
-#: the scenario limits the schema text names, with their values (written once, in scenario.py)
-LIMITS = ("MAX_NAME", "MIN_STEP", "MAX_STEP", "MAX_STEPS", "MAX_OUTPUT_ROWS")
+#: the limits and defaults the schema text names, with their values (written once in code)
+LIMITS = ("MAX_NAME", "MIN_STEP", "MAX_STEP", "MAX_STEPS", "MAX_OUTPUT_ROWS", "DEFAULT_STEP",
+          "DEFAULT_SETTLING_TIME", "DEFAULT_OUTPUT_INTERVAL", "RHO_SEAWATER")
 
 
 def schema_markdown() -> list[str]:

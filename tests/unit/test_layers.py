@@ -202,4 +202,5 @@ def test_python_control_only_in_the_analysis():
             if package != "analysis" and any(n.split(".")[0] == "analysis" for n in names):
                 callers.add(module)
     assert users and all(m.startswith("analysis.") for m in users), users
-    assert callers == {"orchestrator.commands", "orchestrator", "orchestrator.batch.worker"}
+    assert callers == {"orchestrator.commands", "orchestrator", "orchestrator.batch.worker",
+                       "orchestrator.cli"}   # the CLI: analysis.L_SAMPLES, a default
