@@ -189,6 +189,10 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
+    # --format is checked here, once, for every command that has it (before any work)
+    if getattr(args, "format", None) is not None and \
+            (code := commands.bad_format(args.command, args.format)) is not None:
+        return code
     try:
         return args.func(args)
     except ValueError as exc:   # bad input from the core: a message, not a traceback

@@ -98,8 +98,6 @@ def cmd_run(args: argparse.Namespace) -> int:
     """
     from . import scenario as scenario_mod
     from .runner import RunError, run
-    if (code := bad_format("run", args.format)) is not None:
-        return code
     sc = scenario_mod.load(args.scenario).with_overrides(duration=args.duration,
                                                          algorithm=args.algorithm)
     out = Path(args.out) if args.out else Path("results") / sc.name
@@ -148,8 +146,6 @@ def cmd_plot(args: argparse.Namespace) -> int:
         print(f"uvms-cosim plot: error: run folder {str(run_dir)!r} is "
               f"{state.describe()}; plot it when the run has ended", file=sys.stderr)
         return 2
-    if args.format is not None and (code := bad_format("plot", args.format)) is not None:
-        return code
     out = Path(args.out) if args.out else run_dir
     try:
         written, warnings = redraw(run_dir, out, args.format)

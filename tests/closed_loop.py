@@ -6,6 +6,7 @@ computes."""
 import numpy as np
 
 import orchestrator
+from orchestrator.results import by_signal
 from uvms.conventions import wrap_angle
 
 LAWS = {"controller_fbl": "fbl", "controller_smc": "smc", "controller_l1": "l1"}
@@ -27,8 +28,8 @@ def run_loop(preset: str, kind: str, *, T: float, h: float = 1e-3, plant=None,
     r = orchestrator.run(sc, backend="direct", keep_data=True, progress=False,
                          l1_design=False)
     assert r.status == "completed", r.message
-    res = {name: r.signal(name) for name in r.signals}
-    res["t"] = r.signal("time")
+    res = by_signal(r.data, r.signals)          # the recorder's own split: time, eta, ...
+    res["t"] = res.pop("time")
     e = res["eta"] - res["eta_d"]
     e[:, 3:] = wrap_angle(e[:, 3:])
     res["e"] = e

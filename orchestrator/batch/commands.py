@@ -8,7 +8,7 @@ import os
 import sys
 from pathlib import Path
 
-from ..commands import bad_format, folder_error
+from ..commands import folder_error
 
 
 def cmd_grid(args: argparse.Namespace) -> int:
@@ -28,8 +28,6 @@ def cmd_grid(args: argparse.Namespace) -> int:
     example: uvms-cosim grid scenarios/fair_grid.toml --out results/fair_grid
     """
     from . import load_grid, run_batch
-    if (code := bad_format("grid", args.format)) is not None:
-        return code
     g = load_grid(args.spec)
     if args.jobs is not None and args.jobs < 1:
         raise ValueError(f"--jobs = {args.jobs}: must be >= 1")
@@ -76,8 +74,6 @@ def cmd_campaign(args: argparse.Namespace) -> int:
     example: uvms-cosim campaign campaigns/smoke.toml --workers 2
     """
     from . import load_campaign, run_batch
-    if (code := bad_format("campaign", args.format)) is not None:
-        return code
     if args.workers < 1:
         raise ValueError(f"--workers = {args.workers}: must be >= 1")
     c = load_campaign(args.spec)
