@@ -33,9 +33,11 @@ def warm_up(presets, core: str) -> None:
         m.energy(x, x)
         m.earth_frame(x, x)
         m.body_frames(x, x)
-        # the controllers' kernels, with the argument types their FMUs pass (signal-block
+        # every component's compiled step (the Python call and the C entry point the
+        # native runtime calls), with the argument types their FMUs pass (signal-block
         # views, the model's read-only limits); both L1 adaptation laws
-        for kind, params in (("controller_fbl", {}), ("controller_smc", {}),
+        for kind, params in (("plant", {}), ("reference", {}), ("disturbance", {}),
+                             ("controller_fbl", {}), ("controller_smc", {}),
                              ("controller_l1", {"law": 0}), ("controller_l1", {"law": 1})):
             c = COMPONENTS[kind](name)
             c.set_parameters(params)
@@ -43,6 +45,8 @@ def warm_up(presets, core: str) -> None:
                 a[:] = 0.1
             c.initialize(0.0)
             c.do_step(0.0, 1e-3)
+            if not c.step_address:
+                raise RuntimeError(f"{kind} has no compiled step")
 
 
 def main(stage: str, warm_only: bool = False) -> int:
@@ -69,9 +73,10 @@ def main(stage: str, warm_only: bool = False) -> int:
               "that name", file=sys.stderr)
         return 1
     warm_up(spec["presets"], spec["core"])
-    # which FMU kinds call compiled kernels (and so need the cache shipped)
-    uses = {"plant": True, "reference": False, "disturbance": False,
-            "controller_fbl": True, "controller_smc": True, "controller_l1": True}
+    # which FMU kinds call compiled kernels (and so need the cache shipped): every kind's
+    # step is compiled (uvms.steps)
+    uses = {kind: True for kind in importlib.import_module(
+        f"{spec['core']}.components").COMPONENTS}
     (stage_path / "built.json").write_text(json.dumps({"uses_numba": uses}))
     return 0
 

@@ -42,21 +42,37 @@ def _seed_temporary_cache() -> str:
     return _fallback_dir
 
 
+#: numba options of every kernel: IEEE arithmetic (a division by zero gives inf or NaN,
+#: which the kernels report as a status; never a Python exception, so a kernel can run
+#: inside a C entry point without the GIL), no fast-math (the results are reproducible)
+OPTIONS = {"fastmath": False, "error_model": "numpy"}
+
+
 def njit(func):
     """Compile ``func`` with numba, caching where the file system allows it."""
+    return _cached(lambda cache: numba.njit(cache=cache, **OPTIONS)(func))
+
+
+def cfunc(signature):
+    """``numba.cfunc(signature)`` (a C entry point), cached like ``njit``."""
+    return lambda func: _cached(lambda cache: numba.cfunc(signature, cache=cache,
+                                                          **OPTIONS)(func))
+
+
+def _cached(compile_):
     global cache_mode
     try:
-        return numba.njit(cache=True, fastmath=False)(func)
+        return compile_(True)
     except RuntimeError:
         pass
     old = numba.config.CACHE_DIR
     try:
         numba.config.CACHE_DIR = _seed_temporary_cache()
-        compiled = numba.njit(cache=True, fastmath=False)(func)
+        compiled = compile_(True)
         cache_mode = "temporary"
         return compiled
     except (RuntimeError, OSError):
         cache_mode = "none"
-        return numba.njit(cache=False, fastmath=False)(func)
+        return compile_(False)
     finally:
         numba.config.CACHE_DIR = old

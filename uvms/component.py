@@ -19,6 +19,14 @@ drives the same objects in-process. The protocol:
   ``ValueError`` (bad input) or ``FloatingPointError`` / ``AttitudeSingularityError``
   (the state cannot be continued). After an exception the component is unchanged.
 * ``get_state()`` / ``set_state(s)``: a deep copy of everything that evolves.
+
+Compiled steps (uvms.steps): after ``initialize`` a component of a kind with a compiled
+step has ``kernel_args`` (its argument table, an int64 array whose address never changes)
+and ``step_address`` (the C entry point); ``do_step`` makes that one compiled call and
+falls back to the Python step (``_python_step``) only when the compiled one defers (the
+Python step then succeeds or raises the error). Everything that evolves lives in arrays
+the table points at, updated in place (never replaced), so Python and compiled steps can
+alternate and an FMU's native runtime or a compiled master can call the step directly.
 """
 
 from __future__ import annotations
@@ -27,6 +35,7 @@ import copy
 
 import numpy as np
 
+from . import steps
 from .parameters import Parameter
 from .params import check_scalar
 from .presets import get_preset
@@ -62,7 +71,55 @@ class Component:
         self.outputs = {n: views[n] for n in self.OUTPUTS}
         self.n_input_values = int(offsets[len(self.INPUTS)])
         self.parameters = {p.name: _default_value(p, self.ndof) for p in self.PARAMETERS}
+        self._clock = np.zeros(steps.CLOCK_SIZE)
+        self.kernel_args = np.zeros(steps.ARGS_SIZE, dtype=np.int64)
+        self._step_fn = None           # the compiled step, once initialised
+        self._kernel_refs = ()
         self.time = 0.0
+
+    # ---- time and the compiled step ------------------------------------------------------
+    @property
+    def time(self) -> float:
+        """The end of the last step (or the start time), s."""
+        return float(self._clock[steps.TIME])
+
+    @time.setter
+    def time(self, value: float) -> None:
+        self._clock[steps.TIME] = value
+
+    @property
+    def step_address(self) -> int:
+        """The address of this kind's compiled step (C ABI, uvms.steps), 0 if it has none
+        or the component is not initialised."""
+        return steps.address(self.kind) if self._step_fn is not None else 0
+
+    def _kernel_arrays(self):
+        """The arrays of this kind's compiled step, in uvms.steps' order; None: no
+        compiled step."""
+        return None
+
+    #: False: every step in Python (the readable reference; the tests and the benchmarks
+    #: compare the two)
+    COMPILED = True
+
+    def _bind_kernel(self) -> None:
+        """(Re)fill the argument table after the arrays it points at were made."""
+        arrays = self._kernel_arrays() if self.COMPILED else None
+        if arrays is None:
+            self._step_fn = None
+            return
+        steps.pack(self.kernel_args, arrays)
+        self._kernel_refs = tuple(arrays)          # kept alive while the table is in use
+        self._step_fn = steps.FUNCTIONS[self.kind]
+
+    def do_step(self, t: float, h: float) -> None:
+        """Advance from t over h: the compiled step, or the Python one where it defers."""
+        fn = self._step_fn
+        if fn is None or fn(self.kernel_args, t, h):
+            self._python_step(t, h)
+
+    def _python_step(self, t: float, h: float) -> None:
+        raise NotImplementedError
 
     def set_parameters(self, values: dict) -> None:
         """Set parameters by name; vector parameters are written in place (an FMU's setters

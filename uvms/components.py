@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import reference as ref_mod
+from . import steps
 from .component import Component
 from .control.components import Controller, ControllerFBL, ControllerL1, ControllerSMC
 from .disturbance import DisturbanceGenerator, DisturbanceParams
@@ -87,6 +88,13 @@ class Plant(Component):
         self.eta, self.zeta = eta0.copy(), zeta0.copy()
         self.time = float(t0)
         self._update_outputs()
+        self._work = np.zeros(steps.plant_work_size(self.ndof))
+        self._work[-2:] = self.h_max, MAX_SUBSTEPS
+        self._bind_kernel()
+
+    def _kernel_arrays(self):
+        P, ws = self.model.kernel_data()
+        return (self.signal_block, self._clock, P, ws, self.eta, self.zeta, self._work)
 
     def _initial(self, name: str, signal: str) -> np.ndarray:
         """An initial-state vector, each element within INITIAL_LIMITS of its unit."""
@@ -115,7 +123,7 @@ class Plant(Component):
         o["eta_dot"][:] = self.model.kinematics(self.eta, self.zeta)
         o["energy"][0] = self.model.energy(self.eta, self.zeta)
 
-    def do_step(self, t: float, h: float) -> None:
+    def _python_step(self, t: float, h: float) -> None:
         self._check_inputs()
         ratio = h / self.h_max
         if not ratio - 1e-9 <= MAX_SUBSTEPS:
@@ -128,7 +136,7 @@ class Plant(Component):
         except FloatingPointError as exc:
             raise FloatingPointError(f"{exc} during the step from t = {t!r} s; "
                                      f"{self._largest()}") from None
-        self.eta, self.zeta, self.time = eta, zeta, t + h
+        self.eta[:], self.zeta[:], self.time = eta, zeta, t + h     # in place: the kernel's
         self._update_outputs()
 
     def _largest(self) -> str:
@@ -144,7 +152,8 @@ class Plant(Component):
         return (self.time, self.eta, self.zeta)
 
     def _restore(self, state) -> None:
-        self.time, self.eta, self.zeta = state
+        self.time, eta, zeta = state
+        self.eta[:], self.zeta[:] = eta, zeta
         self._update_outputs()
 
 
@@ -161,14 +170,20 @@ class Reference(Component):
 
     def initialize(self, t0: float = 0.0) -> None:
         self.params = ref_mod.ReferenceParams.from_mapping(self.parameters, self.ndof)
+        self._packed = steps.pack_reference(self.params)
         self.time = float(t0)
         self._update_outputs()
+        self._bind_kernel()
+
+    def _kernel_arrays(self):
+        return (self.signal_block, self._clock, self._packed)
 
     def _update_outputs(self) -> None:
-        o = self.outputs
-        ref_mod.evaluate(self.params, self.time, o["eta_d"], o["eta_d_dot"], o["eta_d_ddot"])
+        # the compiled evaluation (uvms.reference.evaluate is its readable form; a test
+        # compares them), so the outputs at t0 and after every step are the same code's
+        steps.reference_evaluate(self._packed, self.time, self.signal_block, self.ndof)
 
-    def do_step(self, t: float, h: float) -> None:
+    def _python_step(self, t: float, h: float) -> None:
         self.time = t + h
         self._update_outputs()
 
@@ -193,17 +208,22 @@ class Disturbance(Component):
     def initialize(self, t0: float = 0.0) -> None:
         params = DisturbanceParams.from_mapping(self.parameters, self.ndof)
         self.generator = DisturbanceGenerator(params, self.ndof)
-        self._h_checked = None
+        self._clock[steps.H_CHECKED] = math.nan      # no step size checked yet
         self.time = float(t0)
         self.generator.value(self.time, self.outputs["d"])
+        self._bind_kernel()
+
+    def _kernel_arrays(self):
+        g = self.generator
+        return (self.signal_block, self._clock, g.packed, g.state, g.noise)
 
     def check_step(self, h: float) -> None:
         self.generator.p.check_step(h)
 
-    def do_step(self, t: float, h: float) -> None:
-        if h != self._h_checked:          # a new step size (the host's is usually fixed)
+    def _python_step(self, t: float, h: float) -> None:
+        if h != self._clock[steps.H_CHECKED]:   # a new step size (a host's is usually fixed)
             self.check_step(h)
-            self._h_checked = h
+            self._clock[steps.H_CHECKED] = h
         self.time = t + h
         self.generator.value(self.time, self.outputs["d"])
 

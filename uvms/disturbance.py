@@ -127,63 +127,105 @@ def stationary_covariance(A: np.ndarray, B: np.ndarray) -> np.ndarray:
     return 0.5 * (P + P.T)
 
 
+#: rows of unit normals drawn ahead (one row per noise sample): more than the most
+#: samples one step may take (MAX_SAMPLES_PER_STEP), so a compiled step never needs more
+#: than one refill; a refill (Python) comes every NOISE_ROWS samples (~20 s at 100 Hz)
+NOISE_ROWS = 2 * MAX_SAMPLES_PER_STEP
+
+
 class DisturbanceGenerator:
-    """Evaluates d(t) for non-decreasing t; state save/restore via get_state/set_state."""
+    """Evaluates d(t) for non-decreasing t; state save/restore via get_state/set_state.
+
+    Everything that evolves is in fixed arrays the compiled step (uvms.steps) shares:
+    ``state`` (sample index, next unread noise row, rows drawn, w, filter state x) and
+    ``noise`` (unit normals drawn ahead from the seeded PCG64 stream, one row of N per
+    sample: the same numbers, in the same order, as one draw per sample); ``packed``
+    holds the parameters. The sample arithmetic is uvms.steps' (``disturbance_advance``)
+    on both paths; ``_advance_reference`` is its readable array form (tests compare)."""
 
     def __init__(self, params: DisturbanceParams, ndof: int):
+        from . import steps
+        self._steps = steps
         self.p = params
         self.n = ndof
         self.gain = np.asarray(params.gain, dtype=float)
         self.sigma = math.sqrt(params.variance)
         self.rng = np.random.Generator(np.random.PCG64(params.seed))
-        self.k = -1                        # index of the current sample (-1: none yet)
-        self.w = np.zeros(ndof)            # unit-variance noise of the current sample
+        self.state = np.zeros(steps.S_W + 3 * ndof)
+        self.state[steps.S_K] = -1.0          # index of the current sample (-1: none yet)
+        self.noise = np.zeros(NOISE_ROWS * ndof)
+        A, B, C, D = np.zeros((2, 2)), np.zeros(2), np.zeros(2), 0.0     # no filter
         if params.mode == 1:
             A, B, C, D = butterworth2_state_space(params.cutoff, params.sample_rate)
             P = stationary_covariance(A, B)
             var = float(C @ P @ C + D * D)
-            self.A, self.B = A, B
-            self.C, self.D = C / math.sqrt(var), D / math.sqrt(var)
+            C, D = C / math.sqrt(var), D / math.sqrt(var)
             L = np.linalg.cholesky(P)
-            self.x = L @ self.rng.standard_normal((2, ndof))   # (2, N), stationary
+            self.x[:] = L @ self.rng.standard_normal((2, ndof))   # (2, N), stationary
+        rate = (params.sample_rate if params.mode == 1 else
+                1.0 / params.hold_time if params.mode == 2 else 0.0)
+        self.packed = np.concatenate([[params.mode, params.mean, self.sigma, rate, _GRID_EPS],
+                                      np.ravel(A), B, C, [D], self.gain])
+
+    @property
+    def k(self) -> int:
+        return int(self.state[self._steps.S_K])
+
+    @property
+    def w(self) -> np.ndarray:
+        """Unit-variance noise of the current sample (N,)."""
+        return self.state[self._steps.S_W:self._steps.S_W + self.n]
+
+    @property
+    def x(self) -> np.ndarray:
+        """The filter state (2, N) (mode filtered)."""
+        S_W, n = self._steps.S_W, self.n
+        return self.state[S_W + n:S_W + 3 * n].reshape(2, n)
+
+    def _refill(self) -> None:
+        """Keep the unread rows, draw the rest of the buffer."""
+        st, n = self._steps, self.n
+        row, rows = int(self.state[st.S_ROW]), int(self.state[st.S_ROWS])
+        left = rows - row
+        self.noise[:left * n] = self.noise[row * n:rows * n]
+        self.noise[left * n:] = self.rng.standard_normal((NOISE_ROWS - left) * n)
+        self.state[st.S_ROW], self.state[st.S_ROWS] = 0.0, NOISE_ROWS
 
     def _advance_to(self, k: int) -> None:
-        p = self.p
-        while self.k < k:
-            self.k += 1
-            if p.mode == 1:
-                e = self.rng.standard_normal(self.n)
-                self.w = self.C @ self.x + self.D * e
-                self.x = self.A @ self.x + np.outer(self.B, e)
-            elif p.mode == 2:
-                self.w = self.rng.standard_normal(self.n)
+        st = self._steps
+        if k - self.k > self.state[st.S_ROWS] - self.state[st.S_ROW]:
+            self._refill()
+        st.disturbance_advance(self.packed, self.state, self.noise, k)
 
     def value(self, t: float, out: np.ndarray) -> None:
         """Write d(t) into ``out`` (N,)."""
         p = self.p
-        if p.mode == 0:
-            out[:] = 0.0
-            return
-        if p.mode == 3:
-            out[:] = self.gain * p.mean
-            return
-        rate = p.sample_rate if p.mode == 1 else 1.0 / p.hold_time
-        k = math.floor(t * rate + _GRID_EPS)
-        if k < self.k:
-            raise ValueError(f"disturbance asked for t = {t!r} s, before its current sample "
-                             f"(time only moves forward; restore a saved state to go back)")
-        self._advance_to(k)
-        out[:] = self.gain * (p.mean + self.sigma * self.w)
+        if p.mode in (1, 2):
+            rate = p.sample_rate if p.mode == 1 else 1.0 / p.hold_time
+            k = math.floor(t * rate + _GRID_EPS)
+            if k < self.k:
+                raise ValueError(f"disturbance asked for t = {t!r} s, before its current "
+                                 "sample (time only moves forward; restore a saved state to "
+                                 "go back)")
+            if k > self.k:
+                self._advance_to(k)
+        self._steps.disturbance_value(self.packed, self.state, out)
 
     def get_state(self):
-        s = {"k": self.k, "w": self.w.copy(), "rng": self.rng.bit_generator.state}
-        if self.p.mode == 1:
-            s["x"] = self.x.copy()
-        return s
+        return {"state": self.state.copy(), "noise": self.noise.copy(),
+                "rng": self.rng.bit_generator.state}
 
     def set_state(self, s) -> None:
-        self.k = s["k"]
-        self.w = s["w"].copy()
+        self.state[:] = s["state"]                  # in place: the compiled step's arrays
+        self.noise[:] = s["noise"]
         self.rng.bit_generator.state = s["rng"]
-        if self.p.mode == 1:
-            self.x = s["x"].copy()
+
+
+def _advance_reference(gen: "DisturbanceGenerator", x: np.ndarray, e: np.ndarray):
+    """One filtered sample with array operations (the readable form of
+    ``steps.disturbance_advance``): w = C x + D e, x' = A x + B e (x: (2, N))."""
+    A, B, C, D = butterworth2_state_space(gen.p.cutoff, gen.p.sample_rate)
+    P = stationary_covariance(A, B)
+    var = float(C @ P @ C + D * D)
+    C, D = C / math.sqrt(var), D / math.sqrt(var)
+    return C @ x + D * e, A @ x + np.outer(B, e)

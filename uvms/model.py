@@ -166,6 +166,12 @@ class Model:
                 f"drag={e.drag}, current={tuple(self.current)}, mass_scale={s.mass}, "
                 f"rho_scale={s.rho}, drag_scale={s.drag})")
 
+    def kernel_data(self) -> tuple[np.ndarray, np.ndarray]:
+        """(P, ws): the packed parameters and the workspace the compiled kernels take
+        (uvms.dynamics; the compiled component steps of uvms.steps hold them). P holds the
+        current (``set_current`` writes it in place); neither is ever replaced."""
+        return self._P, self._ws
+
     # ---- the current is an input, not a parameter ---------------------------------------
     @property
     def current(self) -> np.ndarray:

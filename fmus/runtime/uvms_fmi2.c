@@ -23,8 +23,14 @@
  *  - Cheap per-step calls: in step mode fmi2SetReal/fmi2GetReal copy between the host's
  *    arrays and the slave's signal block (a numpy array whose address the adapter hands
  *    over) in C, without Python; fmi2DoStep makes one Python call (vectorcall of the
- *    slave's bound do_step). Messages are fetched only when the slave's message counter
- *    (also shared memory) is non-zero.
+ *    slave's bound do_step) only when the slave has no compiled step. Messages are
+ *    fetched only when the slave's message counter (also shared memory) is non-zero.
+ *  - No Python on the per-step path: after initialisation (and after fmi2SetFMUstate or
+ *    fmi2Reset) the adapter hands over the component's compiled step (uvms.steps: a C
+ *    function int32_t step(int64_t *args, double t, double h) and its argument table),
+ *    and fmi2DoStep calls it directly, without the GIL. Only when it returns non-zero
+ *    (it did nothing: a first step, a refill, or a refusal) does fmi2DoStep call the
+ *    slave's Python do_step, which does the rare work or logs why it refuses.
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
@@ -123,6 +129,8 @@ typedef struct Instance {
     char *kinds;             /* per value reference: 'i' input, 'o' output, 'r' real
                                 parameter, 'n' integer parameter */
     volatile int32_t *pending;   /* messages waiting in the slave */
+    int32_t (*kernel)(int64_t *, double, double);   /* the compiled step, or NULL */
+    int64_t *kernel_args;
     FmuState *states;
 } Instance;
 
@@ -580,6 +588,19 @@ static long long long_attr(Instance *c, const char *name, int *ok, char *err, si
     return v;
 }
 
+/* The slave's compiled step as the adapter gives it now (GIL held): none before
+ * initialisation, after a failure, or for a slave without one. */
+static void read_kernel(Instance *c) {
+    char err[256];
+    int ok = 1;
+    long long fn = long_attr(c, "kernel_address", &ok, err, sizeof err);
+    long long args = ok ? long_attr(c, "kernel_args_address", &ok, err, sizeof err) : 0;
+    P.ErrClear();
+    c->kernel = ok && fn && args ? (int32_t (*)(int64_t *, double, double))(uintptr_t)fn
+                                 : NULL;
+    c->kernel_args = c->kernel ? (int64_t *)(uintptr_t)args : NULL;
+}
+
 /* Set up the Python side of a new instance (GIL held); 1 or 0 with err. */
 static int connect(Instance *c, const Manifest *m, const char *resources, const char *guid,
                    int visible, char *err, size_t esize) {
@@ -814,7 +835,11 @@ EXPORT fmi2Status fmi2ExitInitializationMode(fmi2Component comp) {
                            "only after fmi2EnterInitializationMode");
     /* a parameter the slave refuses here (out of range ...) is an error: the instance
      * cannot be used with it */
-    return simple(c, "fmi2ExitInitializationMode", c->exit_init, ST_STEP, fmi2Error);
+    fmi2Status s = simple(c, "fmi2ExitInitializationMode", c->exit_init, ST_STEP, fmi2Error);
+    PyGILState_STATE g = P.GILEnsure();
+    read_kernel(c);
+    P.GILRelease(g);
+    return s;
 }
 
 EXPORT fmi2Status fmi2Terminate(fmi2Component comp) {
@@ -835,6 +860,7 @@ EXPORT fmi2Status fmi2Reset(fmi2Component comp) {
         char err[MSG_MAX];
         int ok = 1;
         PyGILState_STATE g = P.GILEnsure();
+        read_kernel(c);                     /* none until it is initialised again */
         c->block = (double *)(uintptr_t)long_attr(c, "block_address", &ok, err, sizeof err);
         PyObject *step = ok ? attr(c, "do_step", err, sizeof err) : NULL;
         if (step) {
@@ -1070,6 +1096,12 @@ EXPORT fmi2Status fmi2DoStep(fmi2Component comp, fmi2Real currentCommunicationPo
             "earlier state with fmi2SetFMUstate to go back)", t, c->t_end);
         return fmi2Error;
     }
+    if (c->kernel && c->kernel(c->kernel_args, t, h) == 0) {    /* compiled, no Python */
+        c->t_end = t + h;
+        c->have_t = 1;
+        c->last_ok_time = t + h;
+        return fmi2OK;
+    }
     PyGILState_STATE g = P.GILEnsure();
     PyObject *args[2] = {P.FloatFromDouble(t), P.FloatFromDouble(h)};
     PyObject *r = P.Vectorcall(c->do_step, args, 2, NULL);
@@ -1265,6 +1297,7 @@ EXPORT fmi2Status fmi2SetFMUstate(fmi2Component comp, fmi2FMUstate FMUstate) {
     long long m = mode ? P.LongAsLongLong(mode) : -1;
     if (mode) P.DecRef(mode);
     P.ErrClear();
+    read_kernel(c);
     P.GILRelease(g);
     if (!ok) return fmi2Error;
     /* the slave says which mode the state was taken in: 0 instantiated, 1 init, 2 step */

@@ -10,6 +10,10 @@ The runtime imports this module from the FMU's resources and calls ``instantiate
   parameter, ``n`` Integer parameter), for the type and causality checks in C;
 * ``pending_address``: an int32 counter of the messages the slave has logged and the
   runtime has not yet forwarded (it calls ``pop_messages`` only when it is non-zero);
+* ``kernel_address``, ``kernel_args_address``: the component's compiled step (uvms.steps)
+  and its argument table, which fmi2DoStep calls without Python; 0 before initialisation
+  and after a failure (the runtime reads them after fmi2ExitInitializationMode,
+  fmi2SetFMUstate and fmi2Reset);
 * bound methods for everything else (initialisation, parameters, state, reset).
 
 Only the standard library is imported at the top: a missing package (numpy, numba) is
@@ -131,8 +135,16 @@ class Bridge:
         self.block_address = block.ctypes.data
         self.n_block = block.size
         self.n_inputs = slave._n_in
-        self.do_step = slave.do_step           # the one Python call of fmi2DoStep
+        self.do_step = slave.do_step           # fmi2DoStep's Python call (if no kernel)
         self.mode = INSTANTIATED
+        self._kernel()
+
+    def _kernel(self) -> None:
+        """Publish the component's compiled step, once it is initialised and sound."""
+        c = self.slave.component
+        fn = c.step_address if self.slave._failed is None and self.mode == STEP else 0
+        self.kernel_address = fn
+        self.kernel_args_address = c.kernel_args.ctypes.data if fn else 0
 
     # ---- life cycle ------------------------------------------------------------------
     def setup_experiment(self, start: float, stop: float, tolerance: float) -> bool:
@@ -148,6 +160,7 @@ class Bridge:
     def exit_initialization_mode(self) -> bool:
         self.slave.exit_initialization_mode()
         self.mode = STEP
+        self._kernel()
         return self.slave._failed is None
 
     def terminate(self) -> bool:
@@ -183,6 +196,7 @@ class Bridge:
         mode, slave_state = state
         self.slave._set_fmu_state(slave_state)
         self.mode = mode
+        self._kernel()
         return self.slave._failed is None or mode != STEP
 
     def serialize(self, state) -> bytes:

@@ -94,8 +94,11 @@ CACHE_SCRIPT = r"""
 import json, sys
 from orchestrator.fmi import Instance
 res = {}
-for kind, params in (("plant", {}), ("controller_fbl", {}), ("controller_smc", {}),
-                     ("controller_l1", {"law": 0}), ("controller_l1", {"law": 1})):
+# Ts given: with Ts = 0 (the default) a controller's first step takes its size in Python
+for kind, params in (("plant", {}), ("controller_fbl", {"Ts": 1e-3}),
+                     ("controller_smc", {"Ts": 1e-3}),
+                     ("controller_l1", {"law": 0, "Ts": 1e-3}),
+                     ("controller_l1", {"law": 1, "Ts": 1e-3})):
     with Instance(f"{sys.argv[1]}/{kind}.fmu", f"{kind}{params}") as inst:
         inst.initialize(0.0, params)
         for k in range(3):
@@ -111,6 +114,9 @@ for name, mod in list(sys.modules.items()):
         for attr, f in vars(mod).items():
             if isinstance(f, CPUDispatcher) and f.signatures:
                 stats[f"{short}.{attr}"] = [sum(f.stats.cache_hits.values()), {str(k): v for k, v in f.stats.cache_misses.items()}]
+        if short == "uvms._cfuncs":        # the C entry points the native runtime calls
+            for key, cf in getattr(mod, "_ENTRIES", {}).items():
+                stats[f"{short}.{key}"] = [cf.cache_hits, {}]
 res["uvms_file"] = sys.modules[core[0]].__file__
 res["core"] = core
 res["host_uvms"] = "uvms" in sys.modules
@@ -121,7 +127,8 @@ json.dump(res, open(sys.argv[2], "w"))
 
 def test_every_kernel_the_fmus_call_comes_from_the_shipped_cache(fmu_dir, tmp_path):
     """In a fresh host that does not import numba itself, the plant and all controller FMUs
-    (both L1 laws) run a few steps; every compiled kernel they called was loaded from the
+    (both L1 laws) run a few steps, each fmi2DoStep one call of the compiled step's C entry
+    point (no Python); every compiled kernel they called was loaded from the
     cache shipped inside the FMU (numba's dispatcher counts a hit per signature, and
     records any signature it had to compile as a miss). A kernel the build's warm-up does
     not call (the L1 projection law before this test) compiles at the first step: about
@@ -135,8 +142,14 @@ def test_every_kernel_the_fmus_call_comes_from_the_shipped_cache(fmu_dir, tmp_pa
     assert "resources" in res["uvms_file"]        # the FMU's bundled core, not this checkout
     assert len(res["core"]) == 1 and not res["host_uvms"]   # one bundle, under its own name
     stats = res["stats"]
-    assert "uvms.control.l1._projection_substeps" in stats
-    assert "uvms.dynamics.body_command" in stats and "uvms.dynamics.rk4_steps" in stats
+    # fmi2DoStep called the compiled steps' C entry points (loaded from the shipped cache)
+    # and never the slave's Python do_step: that would have called the steps' Python form
+    # (uvms.steps.*_step), which would then be loaded here
+    for kind in ("plant", "controller_fbl", "controller_smc", "controller_l1"):
+        assert f"uvms._cfuncs.{kind}" in stats
+    for kind in ("plant", "fbl", "smc", "l1"):
+        assert f"uvms.steps.{kind}_step" not in stats
+    assert "uvms.dynamics.kinematics" in stats   # called by the plant's initialisation
     missed = {k: v for k, v in stats.items() if v[1] or not v[0]}
     assert not missed, f"kernels compiled inside the FMU instead of loaded: {missed}"
 

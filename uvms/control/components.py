@@ -4,10 +4,12 @@ The protocol is uvms.component's; the registry of every component is uvms.compon
 
 from __future__ import annotations
 
+import copy
 import math
 
 import numpy as np
 
+from .. import steps
 from ..component import Component
 from ..model import Model
 from ..parameters import table
@@ -58,6 +60,20 @@ class Controller(Component):
     #: step) and no step has been taken yet; the first step's size replaces it
     TS_BEFORE_FIRST_STEP = 1e-3
 
+    # the sampling clock lives in the compiled step's clock array (uvms.steps)
+    Ts = property(lambda self: float(self._clock[steps.TS]),
+                  lambda self, v: self._clock.__setitem__(steps.TS, v),
+                  doc="the sample time, s")
+    next_sample = property(lambda self: float(self._clock[steps.NEXT_SAMPLE]),
+                           lambda self, v: self._clock.__setitem__(steps.NEXT_SAMPLE, v),
+                           doc="when the next sample is due, s")
+    _Ts_fixed = property(lambda self: bool(self._clock[steps.TS_FIXED]),
+                         lambda self, v: self._clock.__setitem__(steps.TS_FIXED, float(v)))
+
+    #: the law's own scratch in the compiled step's work array, in multiples of N and
+    #: of N x N
+    WORK_EXTRA = (0, 0)
+
     def initialize(self, t0: float = 0.0) -> None:
         from .shared import check_sample_time
         ts = self._scalar_param("Ts", nonnegative=True)
@@ -71,6 +87,19 @@ class Controller(Component):
         self.state = self._initial_state()
         self.next_sample = float(t0)
         self._command()
+        n = self.ndof
+        per_n, per_nn = self.WORK_EXTRA
+        self._work = np.zeros((1 + per_nn) * n * n + (8 + per_n) * n)
+        self._bind_kernel()
+
+    def _kernel_arrays(self):
+        P, ws = self._model.kernel_data()
+        p = self.law_params
+        # the baseline gains (SMC's law has none of its own: its step reads only N there)
+        Kp, Kd = (p.Kp, p.Kd) if hasattr(p, "Kp") else (self._vector_param("Kp"),
+                                                         self._vector_param("Kd"))
+        return (self.signal_block, self._clock, P, ws, self._model.tau_max, Kp, Kd,
+                self._work)
 
     def _initial_state(self):
         return None
@@ -90,19 +119,20 @@ class Controller(Component):
                              f"communication step h = {h!r} s: Ts must be a whole multiple "
                              "of h")
 
-    def do_step(self, t: float, h: float) -> None:
+    def _python_step(self, t: float, h: float) -> None:
         if not self._Ts_fixed:                    # Ts = 0: the first step's size
             from .shared import check_sample_time
             if self.Ts != h:
                 self.Ts = check_sample_time(float(h))
                 self.law_params = self._make_params(self._model)
+                self._bind_kernel()
             self._Ts_fixed = True
         self.check_step(h)
         if t >= self.next_sample - 1e-9 * self.Ts:
             self._check_inputs()
             state = self._advance(t)
             self.time = t
-            old = self.state
+            old = copy.deepcopy(self.state)
             self.state = state
             try:
                 self._command()
@@ -123,6 +153,7 @@ class Controller(Component):
         if Ts != self.Ts:
             self.Ts = Ts
             self.law_params = self._make_params(self._model)
+            self._bind_kernel()
         self._command()
 
 
@@ -150,12 +181,21 @@ class ControllerSMC(Controller):
         self.LAW, self.LAW_PARAMS = smc, smc.SMCParams
         super().__init__(preset)
 
+    WORK_EXTRA = (2, 1)        # s and the rigid model's n_e; its M_e
+
     def _make_params(self, model):
         p = self.parameters
         return self.LAW.SMCParams(model, self._vector_param("Lambda"), self._vector_param("kD"),
                                   self._vector_param("Phi"), beta_M=float(p["beta_M"]),
                                   beta_rho=float(p["beta_rho"]), gamma=float(p["gamma"]),
                                   switching=self._choice("switching"))
+
+    def _kernel_arrays(self):
+        p = self.law_params
+        P_r, ws_r = p.rigid_model.kernel_data()
+        gains = np.concatenate([p.Lambda, p.kD, p.Phi, [
+            p.beta_M, p.beta_rho, p.gamma, float(self.LAW.SWITCHING.index(p.switching))]])
+        return super()._kernel_arrays() + (P_r, ws_r, gains)
 
 
 class ControllerL1(Controller):
@@ -168,6 +208,7 @@ class ControllerL1(Controller):
         from . import l1
         self.LAW, self.LAW_PARAMS = l1, l1.L1Params
         super().__init__(preset)
+        self._allocate_state()
 
     def _make_params(self, model):
         p = self.parameters
@@ -179,6 +220,39 @@ class ControllerL1(Controller):
             omega_bounds=(float(p["omega_lower"]), float(p["omega_upper"])),
             theta_max=float(p["theta_max"]), sigma_max=float(p["sigma_max"]),
             eps=float(p["eps"]), scalar_omega=bool(self._int_param("scalar_omega", {0, 1})))
+
+    WORK_EXTRA = (5, 0)        # xs (2 N), u_n, the projection's two scratch vectors
+
+    def _allocate_state(self) -> None:
+        n = self.ndof
+        # the adaptive state, then a scratch copy the compiled step computes a sample in
+        # (layout: uvms.steps, L1_STATE); self.state is a view of the first half
+        self._state_array = np.zeros(2 * (steps.L1_STATE * n + 1))
+
+    @property
+    def state(self):
+        """The adaptive state (uvms.control.l1.L1State) over the fixed state array."""
+        n, a = self.ndof, self._state_array
+        return self.LAW.L1State(a[0:2 * n].reshape(n, 2), a[2 * n:3 * n], a[3 * n:4 * n],
+                                a[4 * n:5 * n], a[5 * n:6 * n], a[6 * n:7 * n],
+                                float(a[7 * n]))
+
+    @state.setter
+    def state(self, s) -> None:
+        n, a = self.ndof, self._state_array
+        a[0:2 * n] = np.asarray(s.x_hat).reshape(-1)
+        for k, v in enumerate((s.omega_hat, s.theta_hat, s.sigma_hat, s.sigma_um, s.u_ad)):
+            a[(2 + k) * n:(3 + k) * n] = v
+        a[7 * n] = s.x_tilde_norm
+
+    def _kernel_arrays(self):
+        p, d = self.law_params, self.law_params.derived
+        lo, hi = p.omega_bounds
+        scalars = np.array([self.LAW.LAWS.index(p.law), d["mu"], p.sigma_max, d["filt"],
+                            d["eT"], p.a_s, d["h"], p.gamma, p.k, lo, hi, p.theta_max, p.eps,
+                            float(bool(p.scalar_omega)), p.substeps], dtype=float)
+        return super()._kernel_arrays() + (scalars, d["Am"], d["Ad"], d["Bd"], d["Pb"],
+                                           self._state_array)
 
     def _initial_state(self):
         return self.LAW.initial_state(self._inputs(), self.law_params)

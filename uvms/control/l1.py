@@ -36,7 +36,6 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.linalg import expm
 
 from .. import dynamics as dyn
 from .._jit import njit
@@ -115,6 +114,7 @@ class L1Params:
 
 def _discretise(p: L1Params) -> dict:
     """Exact discretisations at h = Ts / substeps (per DOF)."""
+    from scipy.linalg import expm       # here: the compiled kernels of this module need no scipy
     n = p.model.ndof
     h = p.Ts / p.substeps
     Ad, Bd = np.zeros((n, 2, 2)), np.zeros((n, 2))
@@ -128,7 +128,7 @@ def _discretise(p: L1Params) -> dict:
     Am = np.zeros((n, 2, 2))
     Am[:, 0, 1] = 1.0
     Am[:, 1, 0], Am[:, 1, 1] = -p.Kp, -p.Kd
-    return {"h": h, "Am": Am, "Ad": Ad, "Bd": Bd, "Pb": lyapunov_2x2(p.Kp, p.Kd)[:, :, 1],
+    return {"h": h, "Am": Am, "Ad": Ad, "Bd": Bd, "Pb": np.ascontiguousarray(lyapunov_2x2(p.Kp, p.Kd)[:, :, 1]),
             "mu": p.a_s * eT / (1.0 - eT),        # Phi(T)^-1 e^{A_s T} for A_s = -a I
             "eT": eT, "filt": math.exp(-p.omega_c * p.Ts)}
 
@@ -280,9 +280,18 @@ def _projection_substeps(x_hat, xs, omega, theta, sigma, u_ad, u_n, norm_x, Ad, 
     omega, theta, sigma, u_ad (compiled: one call instead of ~20 array operations per
     substep). The same arithmetic as ``_projection_reference`` (a test checks)."""
     n = x_hat.shape[0]
+    _projection_steps(x_hat, xs, omega, theta, sigma, u_ad, u_n, norm_x, Ad, Bd, Pb, h, G, k,
+                      lo, hi, theta_max, sigma_max, eps, scalar_omega, substeps,
+                      np.empty(n), np.empty(n))
+
+
+@njit
+def _projection_steps(x_hat, xs, omega, theta, sigma, u_ad, u_n, norm_x, Ad, Bd, Pb, h, G,
+                      k, lo, hi, theta_max, sigma_max, eps, scalar_omega, substeps, xPb, y_w):
+    """``_projection_substeps`` with its scratch (xPb, y_w: (n,) each) passed in: no
+    allocation (the compiled controller step, uvms.steps, calls it without the GIL)."""
+    n = x_hat.shape[0]
     c_w, w_w = 0.5 * (lo + hi), 0.5 * (hi - lo)
-    xPb = np.empty(n)
-    y_w = np.empty(n)
     for _ in range(substeps):
         total = 0.0
         for i in range(n):

@@ -1,0 +1,256 @@
+"""The compiled component steps (uvms.steps) against the Python steps they replace.
+
+Tolerances: the compiled steps call the same kernels as the Python steps (uvms.dynamics,
+uvms.control.l1's); they differ only where the Python code uses numpy's BLAS for a
+matrix-vector product (``M_e @ acc``, ``C @ x``) and the compiled code a plain loop: a
+different summation order, so a few ulps per sample (measured: 1e-14 relative on a 9 x 9
+product). Over closed loops of a few seconds this stays below 1e-12 on the states (m, rad,
+m/s, rad/s; measured 3e-14) and below 1e-12 of each signal's scale (1 + its largest
+magnitude) on every recorded signal (measured 4e-13 on the thesis's high-gain L1 design,
+whose command chatters between +-1e4 N), the issue's bound; single steps are bounded at
+1e-13 relative.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import math
+
+import numpy as np
+import pytest
+
+from uvms import steps
+from uvms.component import Component
+from uvms.components import COMPONENTS
+from uvms.disturbance import NOISE_ROWS, DisturbanceGenerator, DisturbanceParams
+from uvms.reference import evaluate
+
+KINDS = ("plant", "reference", "disturbance", "controller_fbl", "controller_smc",
+         "controller_l1")
+PRESETS = ("mares", "jason_puma")
+#: single-step agreement, relative to 1 + |value| (see the module docstring)
+STEP_RTOL = 1e-13
+#: closed-loop agreement over a few seconds (the issue's bound)
+LOOP_RTOL = 1e-12
+
+
+def _close(a, b, rtol):
+    a, b = np.asarray(a), np.asarray(b)
+    return float(np.max(np.abs(a - b) / (1.0 + np.abs(a)), initial=0.0)) <= rtol
+
+
+def _pair(kind, preset, params=None, rng=None):
+    """Two identical initialised components: one stepped compiled, one in Python."""
+    out = []
+    for _ in range(2):
+        c = COMPONENTS[kind](preset)
+        c.set_parameters(params or {})
+        _inputs(c, np.random.default_rng(1))
+        c.initialize(0.0)
+        out.append(c)
+    return out
+
+
+def _inputs(c, rng):
+    n = c.ndof
+    for name, a in c.inputs.items():
+        a[:] = 0.3 * rng.standard_normal(a.size)
+        if name in ("eta", "eta_d"):
+            a[4] *= 0.5                    # well away from theta = +-90 deg
+    if "tau" in c.inputs:
+        c.inputs["tau"][:] *= 100.0
+    return n
+
+
+@pytest.mark.parametrize("preset", PRESETS)
+@pytest.mark.parametrize("kind,params", [
+    ("plant", {}), ("plant", {"h_max": 4e-4}), ("reference", {}),
+    ("reference", {"vehicle_path": 2, "joint_path": 0, "blend": 0.005, "omega": 100.0}),
+    ("disturbance", {}), ("disturbance", {"mode": 2, "hold_time": 0.003}),
+    ("disturbance", {"mode": 3}), ("controller_fbl", {"Ts": 2e-3}),
+    ("controller_smc", {"Ts": 1e-3}), ("controller_smc", {"Ts": 1e-3, "switching": 1}),
+    ("controller_l1", {"Ts": 1e-3}), ("controller_l1", {"Ts": 1e-3, "law": 1, "substeps": 10}),
+    ("controller_l1", {"Ts": 1e-3, "law": 1, "scalar_omega": 1})])
+def test_compiled_step_matches_the_python_step(kind, params, preset):
+    """40 steps of 1 ms with new random inputs at every step: the compiled step (which
+    must never defer here) and the Python step give the same outputs and state."""
+    a, b = _pair(kind, preset, params)
+    rng_a, rng_b = np.random.default_rng(7), np.random.default_rng(7)
+    h = 1e-3
+    for k in range(40):
+        _inputs(a, rng_a)
+        _inputs(b, rng_b)
+        assert a._step_fn(a.kernel_args, k * h, h) == steps.OK, f"deferred at step {k}"
+        b._python_step(k * h, h)
+        assert _close(a.signal_block, b.signal_block, STEP_RTOL), \
+            (k, np.max(np.abs(a.signal_block - b.signal_block)))
+        assert a.time == b.time
+    if kind == "plant":
+        assert np.array_equal(a.eta, b.eta) and np.array_equal(a.zeta, b.zeta)
+    if kind == "controller_l1":
+        sa, sb = a.state, b.state
+        assert _close(sa.x_hat, sb.x_hat, STEP_RTOL) and _close(sa.u_ad, sb.u_ad, STEP_RTOL)
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_the_c_entry_point_is_the_compiled_step(kind):
+    """The address fmi2DoStep and the compiled master call runs the same step as the
+    Python-callable one (bit for bit: the same compiled code)."""
+    a, b = _pair(kind, "jason_puma", {"Ts": 1e-3} if kind.startswith("controller") else {})
+    fn = ctypes.CFUNCTYPE(ctypes.c_int32, ctypes.c_void_p, ctypes.c_double,
+                          ctypes.c_double)(a.step_address)
+    for k in range(5):
+        assert fn(a.kernel_args.ctypes.data, k * 1e-3, 1e-3) == steps.OK
+        assert b._step_fn(b.kernel_args, k * 1e-3, 1e-3) == steps.OK
+        assert np.array_equal(a.signal_block, b.signal_block)
+
+
+def test_refused_steps_defer_to_python_which_raises_and_changes_nothing():
+    """A non-finite input: the compiled step returns DEFER without touching anything, and
+    do_step raises the Python step's message; the component is unchanged."""
+    for kind in ("plant", "controller_fbl", "controller_smc", "controller_l1"):
+        c = COMPONENTS[kind]("jason_puma")
+        if kind.startswith("controller"):
+            c.set_parameters({"Ts": 1e-3})
+        _inputs(c, np.random.default_rng(2))
+        c.initialize(0.0)
+        c.do_step(0.0, 1e-3)
+        c.inputs["eta_dot" if kind != "plant" else "tau"][2] = math.nan
+        evolving = [c.signal_block, c._clock] + (
+            [c.eta, c.zeta] if kind == "plant" else
+            [c._state_array] if kind == "controller_l1" else [])
+        before = [a.copy() for a in evolving]
+        assert c._step_fn(c.kernel_args, 1e-3, 1e-3) == steps.DEFER
+        with pytest.raises(ValueError, match=r"\[3\] = nan is not finite"):
+            c.do_step(1e-3, 1e-3)
+        for x, y in zip(evolving, before):
+            assert np.array_equal(x, y, equal_nan=True), kind
+
+
+def test_a_plant_step_the_parameters_refuse_defers_with_the_message():
+    c = COMPONENTS["plant"]("mares")
+    c.set_parameters({"h_max": 1e-6})
+    c.initialize(0.0)
+    assert c._step_fn(c.kernel_args, 0.0, 0.01) == steps.DEFER
+    with pytest.raises(ValueError, match="RK4 substeps; at most 1000 are allowed"):
+        c.do_step(0.0, 0.01)
+
+
+def test_auto_sample_time_first_step_in_python_then_compiled():
+    """Ts = 0 (sample every step): the first step takes its size in Python (the law is
+    discretised for it), every later one is compiled; the same commands as Python only."""
+    a, b = _pair("controller_l1", "mares", {"Ts": 0.0})
+    assert a._step_fn(a.kernel_args, 0.0, 2e-3) == steps.DEFER
+    a.do_step(0.0, 2e-3)
+    b._python_step(0.0, 2e-3)
+    assert a.Ts == 2e-3 and a._Ts_fixed
+    for k in range(1, 20):
+        assert a._step_fn(a.kernel_args, k * 2e-3, 2e-3) == steps.OK
+        b._python_step(k * 2e-3, 2e-3)
+        assert _close(a.signal_block, b.signal_block, STEP_RTOL)
+
+
+def test_state_restore_then_compiled_steps_repeat_bit_for_bit():
+    for kind in KINDS:
+        c = COMPONENTS[kind]("jason_puma")
+        if kind.startswith("controller"):
+            c.set_parameters({"Ts": 1e-3})
+        _inputs(c, np.random.default_rng(3))
+        c.initialize(0.0)
+        for k in range(10):
+            c.do_step(k * 1e-3, 1e-3)
+        saved = c.get_state()
+        for k in range(10, 30):
+            c.do_step(k * 1e-3, 1e-3)
+        first = c.signal_block.copy()
+        c.set_state(saved)
+        for k in range(10, 30):
+            c.do_step(k * 1e-3, 1e-3)
+        assert np.array_equal(c.signal_block, first), kind
+
+
+@pytest.mark.parametrize("preset", PRESETS)
+@pytest.mark.parametrize("path", [{"vehicle_path": 0}, {"vehicle_path": 1},
+                                  {"vehicle_path": 2, "omega": 0.05, "blend": 5.0},
+                                  {"joint_path": 0}])
+def test_compiled_reference_matches_the_python_evaluation(preset, path):
+    """uvms.reference.evaluate (Python floats) and the compiled evaluation, across the
+    blend, the helix and the semicircle's stop: rounding only (math functions of the
+    same C library; measured bit-identical)."""
+    c = COMPONENTS["reference"](preset)
+    c.set_parameters(path)
+    c.initialize(0.0)
+    n = c.ndof
+    out = np.empty(3 * n)
+    for t in np.linspace(0.0, 80.0, 321):
+        e, ed, edd = np.empty(n), np.empty(n), np.empty(n)
+        evaluate(c.params, float(t), e, ed, edd)
+        steps.reference_evaluate(c._packed, float(t), out, n)
+        assert _close(np.concatenate([e, ed, edd]), out, 1e-15)
+
+
+def test_disturbance_refills_and_matches_one_draw_per_sample():
+    """Held noise at 1 kHz for 5 s: 5000 samples, more than the rows drawn ahead
+    (NOISE_ROWS), so the compiled step defers to refill twice; every value equals the old
+    arithmetic's (one standard_normal(N) per sample from the seeded stream) bit for bit."""
+    c = COMPONENTS["disturbance"]("mares")
+    c.set_parameters({"mode": 2, "hold_time": 1e-3, "seed": 5})
+    c.initialize(0.0)
+    p = c.generator.p
+    rng = np.random.Generator(np.random.PCG64(5))
+    sigma, mean = math.sqrt(p.variance), p.mean
+    assert np.array_equal(c.outputs["d"], mean + sigma * rng.standard_normal(6))
+    defers = 0
+    for k in range(5000):
+        if c._step_fn(c.kernel_args, k * 1e-3, 1e-3) != steps.OK:
+            defers += 1
+            c._python_step(k * 1e-3, 1e-3)
+        assert np.array_equal(c.outputs["d"], mean + sigma * rng.standard_normal(6)), k
+    assert NOISE_ROWS == 2000 and defers == 2
+
+
+def test_filtered_disturbance_matches_the_array_form():
+    """The compiled filter step (steps.disturbance_advance) against the array form
+    (uvms.disturbance._advance_reference: C @ x + D e, A @ x + B e^T)."""
+    from uvms.disturbance import _advance_reference
+    p = DisturbanceParams(mode=1, gain=(1.0,) * 6, seed=3)
+    g = DisturbanceGenerator(p, 6)
+    x = g.x.copy()
+    out = np.empty(6)
+    g.value(0.0, out)                       # sample 0: one row of noise
+    e = g.noise[:6]
+    w_ref, x_ref = _advance_reference(g, x, e)
+    assert _close(g.w, w_ref, 1e-15) and _close(g.x, x_ref, 1e-15)
+
+
+def test_argument_tables_refuse_what_a_step_cannot_read():
+    table = np.zeros(steps.ARGS_SIZE, dtype=np.int64)
+    with pytest.raises(ValueError, match="C-contiguous float64"):
+        steps.pack(table, [np.zeros((4, 4))[:, 1]])
+    with pytest.raises(ValueError, match="C-contiguous float64"):
+        steps.pack(table, [np.zeros(3, dtype=np.float32)])
+    with pytest.raises(ValueError, match=f"at most {steps.MAX_ARGS}"):
+        steps.pack(table, [np.zeros(1)] * (steps.MAX_ARGS + 1))
+
+
+@pytest.mark.parametrize("scenario", ["jason_l1_helix", "mares_fbl_helix",
+                                      "jason_smc_current", "mares_l1_thesis"])
+def test_closed_loop_compiled_equals_python(scenario, monkeypatch):
+    """3 s of each example scenario, direct backend: compiled steps against Python steps
+    on every recorded signal (LOOP_RTOL), and the states (eta, zeta) to 1e-12 m / rad."""
+    import orchestrator
+    from orchestrator.defaults import SCENARIOS_DIR
+    path = SCENARIOS_DIR / "examples" / f"{scenario}.toml"
+    fast = orchestrator.run(path, duration=3.0, backend="direct", keep_data=True)
+    monkeypatch.setattr(Component, "COMPILED", False)
+    slow = orchestrator.run(path, duration=3.0, backend="direct", keep_data=True)
+    assert fast.status == slow.status == "completed"
+    a, b = np.asarray(fast.data), np.asarray(slow.data)
+    assert a.shape == b.shape
+    # relative to each column's scale: a command of the thesis's high-gain L1 design
+    # crosses zero between +-1e4 N, where an element-wise ratio means nothing
+    scale = 1.0 + np.max(np.abs(b), axis=0)
+    worst = np.max(np.abs(a - b) / scale)
+    assert worst <= LOOP_RTOL, worst
+    for sig in ("eta", "zeta"):
+        assert np.max(np.abs(fast.signal(sig) - slow.signal(sig))) <= 1e-12

@@ -1,0 +1,80 @@
+"""The C entry points of the compiled component steps (uvms.steps): ``int32_t
+step(int64_t *args, double t, double h)`` per kind, each compiled (or loaded from the
+compile cache) the first time its address is asked for (``steps.address``); importing
+uvms compiles none of them."""
+
+from __future__ import annotations
+
+from numba import carray, types
+
+from . import steps
+from ._jit import cfunc, njit
+
+SIGNATURE = types.int32(types.CPointer(types.int64), types.float64, types.float64)
+
+
+@njit
+def _table(args):
+    return carray(args, (1 + 2 * args[0],))
+
+
+def _plant():
+    @cfunc(SIGNATURE)
+    def plant(args, t, h):
+        return steps.plant_step(_table(args), t, h)
+    return plant
+
+
+def _reference():
+    @cfunc(SIGNATURE)
+    def reference(args, t, h):
+        return steps.reference_step(_table(args), t, h)
+    return reference
+
+
+def _disturbance():
+    @cfunc(SIGNATURE)
+    def disturbance(args, t, h):
+        return steps.disturbance_step(_table(args), t, h)
+    return disturbance
+
+
+def _fbl():
+    @cfunc(SIGNATURE)
+    def controller_fbl(args, t, h):
+        return steps.fbl_step(_table(args), t, h)
+    return controller_fbl
+
+
+def _smc():
+    @cfunc(SIGNATURE)
+    def controller_smc(args, t, h):
+        return steps.smc_step(_table(args), t, h)
+    return controller_smc
+
+
+def _l1():
+    @cfunc(SIGNATURE)
+    def controller_l1(args, t, h):
+        return steps.l1_step(_table(args), t, h)
+    return controller_l1
+
+
+_MAKERS = {"plant": _plant, "reference": _reference, "disturbance": _disturbance,
+           "controller_fbl": _fbl, "controller_smc": _smc, "controller_l1": _l1}
+
+
+#: the entry points made so far (kept alive for the process)
+_ENTRIES: dict = {}
+
+
+def entry(kind: str):
+    """The compiled ``numba.cfunc`` of a kind."""
+    cf = _ENTRIES.get(kind)
+    if cf is None:
+        cf = _ENTRIES[kind] = _MAKERS[kind]()
+    return cf
+
+
+def address(kind: str) -> int:
+    return entry(kind).address

@@ -1,0 +1,540 @@
+"""Compiled component steps: each component's ``do_step`` as one compiled call on the
+component's own preallocated arrays.
+
+One C ABI for every kind, so the same step runs from Python, from the orchestrator's
+compiled master loop (numba) and from an FMU's ``fmi2DoStep`` (our native runtime, C,
+without Python and without the GIL)::
+
+    int32_t step(int64_t *args, double t, double h)
+
+``args`` is the component's argument table (``Component.kernel_args``, an int64 array
+whose address is fixed for the component's life): ``[n, address_0, size_0, ...,
+address_{n-1}, size_{n-1}]``, the float64 C-contiguous arrays the kind's step reads and
+writes, in the order of its ``*_ARGS`` tuple below; ``pack`` fills it. The step returns
+``OK`` (0) when it stepped from t over h: its state and outputs (in the component's
+``signal_block``) are updated. It returns ``DEFER`` (1) when it did nothing at all: the
+caller then runs the component's Python step, which either succeeds (the rare cases the
+compiled step leaves to Python: a controller's first step when its sample time is taken
+from the step, a disturbance's refill of pre-drawn noise, a new step size to check) or
+raises the error with its message (a non-finite input, a diverged state, a step the
+parameters do not allow). So every error message is written once, in Python, and a
+compiled step never raises.
+
+The arithmetic is the Python components' (uvms.components, uvms.control), calling the
+same kernels of uvms.dynamics and uvms.control.l1; where the Python code uses numpy
+array expressions (``M_e @ acc``), the compiled step sums in a loop: trajectories agree to
+rounding (tests/unit/test_steps.py bounds the difference). The C entry points
+(``numba.cfunc``) are in uvms._cfuncs, compiled (or loaded from the compile cache) on
+first use: ``address(kind)``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import carray, types
+from numba.extending import intrinsic
+
+from . import dynamics as dyn
+from ._jit import njit
+from .control import l1 as l1_law
+from .disturbance import MAX_SAMPLES_PER_STEP
+
+OK, DEFER = 0, 1
+#: most arrays in one argument table
+MAX_ARGS = 16
+ARGS_SIZE = 1 + 2 * MAX_ARGS
+
+# the argument tables of each kind (what ``Component._kernel_arrays`` returns, in order)
+PLANT_ARGS = ("block", "clock", "P", "ws", "eta", "zeta", "work")
+REFERENCE_ARGS = ("block", "clock", "params")
+DISTURBANCE_ARGS = ("block", "clock", "params", "state", "noise")
+CONTROLLER_ARGS = ("block", "clock", "P", "ws", "tau_max", "Kp", "Kd", "work")
+FBL_ARGS = CONTROLLER_ARGS
+SMC_ARGS = CONTROLLER_ARGS + ("P_rigid", "ws_rigid", "gains")
+L1_ARGS = CONTROLLER_ARGS + ("scalars", "Am", "Ad", "Bd", "Pb", "state")
+
+#: clock slots (``Component._clock``): every component's time, and a controller's sampling
+TIME, NEXT_SAMPLE, TS, TS_FIXED, H_CHECKED = range(5)
+CLOCK_SIZE = 5
+
+
+def pack(table: np.ndarray, arrays) -> None:
+    """Fill an argument table with the addresses and sizes of ``arrays`` (each float64,
+    C-contiguous; the caller keeps them alive and never replaces them while the table is
+    in use)."""
+    if len(arrays) > MAX_ARGS:
+        raise ValueError(f"{len(arrays)} arrays: at most {MAX_ARGS} fit an argument table")
+    table[:] = 0
+    table[0] = len(arrays)
+    for k, a in enumerate(arrays):
+        if a.dtype != np.float64 or not a.flags.c_contiguous:
+            raise ValueError(f"argument {k}: a C-contiguous float64 array is required, "
+                             f"not {a.dtype} with flags {a.flags}")
+        table[1 + 2 * k] = a.ctypes.data
+        table[2 + 2 * k] = a.size
+
+
+def address(kind: str) -> int:
+    """The address of ``kind``'s C entry point (compiles or loads it on first use)."""
+    from . import _cfuncs
+    return _cfuncs.address(kind)
+
+
+# ---- reading an argument table inside compiled code ---------------------------------------
+@intrinsic
+def _as_pointer(typingctx, addr):
+    """An int64 address as a float64 pointer (no check: the table's owner vouches)."""
+    if not isinstance(addr, types.Integer):
+        return None
+    sig = types.CPointer(types.float64)(addr)
+
+    def codegen(context, builder, signature, args):
+        return builder.inttoptr(args[0], context.get_value_type(types.CPointer(types.float64)))
+    return sig, codegen
+
+
+@njit
+def arg(args, k):
+    """Array k of an argument table, 1-D."""
+    return carray(_as_pointer(args[1 + 2 * k]), (args[2 + 2 * k],))
+
+
+@njit
+def arg2(args, k, cols):
+    """Array k of an argument table as rows of ``cols``."""
+    return carray(_as_pointer(args[1 + 2 * k]), (args[2 + 2 * k] // cols, cols))
+
+
+@njit
+def arg3(args, k, rows, cols):
+    """Array k of an argument table as a stack of (rows, cols) matrices."""
+    n = args[2 + 2 * k] // (rows * cols)
+    return carray(_as_pointer(args[1 + 2 * k]), (n, rows, cols))
+
+
+@njit
+def _finite(a, n):
+    for i in range(n):
+        if not math.isfinite(a[i]):
+            return False
+    return True
+
+
+# ---- the plant ----------------------------------------------------------------------------
+#: the plant's work array: eta, zeta and eta_dot at the end of the step (N each, written
+#: before anything is committed), then h_max and MAX_SUBSTEPS
+def plant_work_size(N: int) -> int:
+    return 3 * N + 2
+
+
+@njit
+def plant_step(args, t, h):
+    """Plant.do_step: ceil(h / h_max) RK4 substeps of the model, inputs held; outputs
+    eta, zeta, eta_dot and the energy at the end of the step."""
+    blk, clock, P, ws = arg(args, 0), arg(args, 1), arg(args, 2), arg(args, 3)
+    eta, zeta, scratch = arg(args, 4), arg(args, 5), arg(args, 6)   # work: plant_work_size
+    N = eta.shape[0]
+    n_in = 2 * N + 3
+    if not _finite(blk, n_in):
+        return DEFER
+    h_max = scratch[3 * N]
+    ratio = h / h_max
+    if not ratio - 1e-9 <= scratch[3 * N + 1]:           # MAX_SUBSTEPS
+        return DEFER
+    n = max(1, math.ceil(ratio - 1e-9))
+    tau, tau_ext = blk[0:N], blk[N:2 * N]
+    P[dyn.H_CUR], P[dyn.H_CUR + 1], P[dyn.H_CUR + 2] = blk[2 * N], blk[2 * N + 1], blk[2 * N + 2]
+    eta_new, zeta_new, eta_dot = scratch[0:N], scratch[N:2 * N], scratch[2 * N:3 * N]
+    if dyn.rk4_steps(P, eta, zeta, tau, tau_ext, h / n, n, ws, eta_new, zeta_new):
+        return DEFER
+    if dyn.kinematics(eta_new, zeta_new, eta_dot):
+        return DEFER
+    E = dyn.energy(P, eta_new, zeta_new, ws)
+    if not math.isfinite(E):
+        return DEFER
+    o = n_in
+    for i in range(N):
+        eta[i], zeta[i] = eta_new[i], zeta_new[i]
+        blk[o + i], blk[o + N + i], blk[o + 2 * N + i] = eta_new[i], zeta_new[i], eta_dot[i]
+    blk[o + 3 * N] = E
+    clock[TIME] = t + h
+    return OK
+
+
+# ---- the reference ------------------------------------------------------------------------
+# params layout (Reference._kernel_arrays): vehicle_path, joint_path, radius, omega, v_z, x0,
+# y0, z0, heading, blend, then q0, amplitude and period of each joint
+R_VEHICLE, R_JOINT, R_RADIUS, R_OMEGA, R_VZ, R_X0, R_Y0, R_Z0, R_HEADING, R_BLEND = range(10)
+R_JOINTS = 10
+
+
+def pack_reference(p) -> np.ndarray:
+    """The params array of the reference's step from a uvms.reference.ReferenceParams."""
+    head = [p.vehicle_path, p.joint_path, p.radius, p.omega, p.v_z, p.x0, p.y0, p.z0,
+            p.heading, p.blend]
+    return np.array(head + list(p.q0) + list(p.amplitude) + list(p.period), dtype=float)
+
+
+@njit
+def _smoothstep(u):
+    u2 = u * u
+    b = u2 * u * (10.0 - 15.0 * u + 6.0 * u2)
+    db = 30.0 * u2 * (1.0 - 2.0 * u + u2)
+    ddb = 60.0 * u * (1.0 - 3.0 * u + 2.0 * u2)
+    B = u2 * u2 * (2.5 - 3.0 * u + u2)
+    return b, db, ddb, B
+
+
+@njit
+def _ramp_up(t, Tb):
+    if t <= 0.0:
+        return 0.0, 0.0, 0.0, 0.0
+    if t >= Tb:
+        return t - 0.5 * Tb, 1.0, 0.0, 0.0
+    b, db, ddb, B = _smoothstep(t / Tb)
+    return Tb * B, b, db / Tb, ddb / (Tb * Tb)
+
+
+@njit
+def _path_parameter(p, t):
+    omega, blend = p[R_OMEGA], p[R_BLEND]
+    if p[R_VEHICLE] == 2.0:
+        s_total = math.pi / omega
+        t_end = s_total + blend
+        if t >= t_end - blend:
+            s, sd, sdd, sddd = _ramp_up(t_end - t, blend)
+            return s_total - s, sd, -sdd, sddd
+    return _ramp_up(t, blend)
+
+
+@njit
+def reference_evaluate(p, t, out, N):
+    """uvms.reference.evaluate: eta_d, eta_d_dot, eta_d_ddot at t into out[0:3N]."""
+    pos, vel, acc = out[0:N], out[N:2 * N], out[2 * N:3 * N]
+    for i in range(3 * N):
+        out[i] = 0.0
+    heading = p[R_HEADING]
+    ch, sh = math.cos(heading), math.sin(heading)
+    if p[R_VEHICLE] == 0.0:
+        pos[0], pos[1], pos[2] = p[R_X0], p[R_Y0], p[R_Z0]
+        pos[5] = heading
+    else:
+        R, W, vz = p[R_RADIUS], p[R_OMEGA], p[R_VZ]
+        s, sd, sdd, sddd = _path_parameter(p, t)
+        c, sn = math.cos(W * s), math.sin(W * s)
+        P0, P1, P2 = R * sn, R * (1.0 - c), vz * s
+        dP0, dP1, dP2 = R * W * c, R * W * sn, vz
+        ddP0, ddP1 = -R * W * W * sn, R * W * W * c
+        V0, V1, V2 = dP0 * sd, dP1 * sd, dP2 * sd
+        A0 = ddP0 * sd * sd + dP0 * sdd
+        A1 = ddP1 * sd * sd + dP1 * sdd
+        A2 = 0.0 * sd * sd + dP2 * sdd
+        pos[0], pos[1], pos[2] = ch * P0 - sh * P1, sh * P0 + ch * P1, P2
+        vel[0], vel[1], vel[2] = ch * V0 - sh * V1, sh * V0 + ch * V1, V2
+        acc[0], acc[1], acc[2] = ch * A0 - sh * A1, sh * A0 + ch * A1, A2
+        pos[0] += p[R_X0]
+        pos[1] += p[R_Y0]
+        pos[2] += p[R_Z0]
+        climb = -math.atan(vz / (R * W))
+        pos[4] = climb * sd
+        vel[4] = climb * sdd
+        acc[4] = climb * sddd
+        pos[5] = heading + W * s
+        vel[5] = W * sd
+        acc[5] = W * sdd
+    n = N - 6
+    for i in range(n):
+        q0, A, T = p[R_JOINTS + i], p[R_JOINTS + n + i], p[R_JOINTS + 2 * n + i]
+        if p[R_JOINT] == 1.0:
+            w = 2.0 * math.pi / T
+            pos[6 + i] = q0 + 0.5 * A * (1.0 - math.cos(w * t))
+            vel[6 + i] = 0.5 * A * w * math.sin(w * t)
+            acc[6 + i] = 0.5 * A * w * w * math.cos(w * t)
+        else:
+            pos[6 + i] = q0
+
+
+@njit
+def reference_step(args, t, h):
+    blk, clock, p = arg(args, 0), arg(args, 1), arg(args, 2)
+    clock[TIME] = t + h
+    reference_evaluate(p, t + h, blk, blk.shape[0] // 3)
+    return OK
+
+
+# ---- the disturbance ----------------------------------------------------------------------
+# params layout (Disturbance._kernel_arrays): mode, mean, sigma, rate, grid_eps, then the
+# filter (A row-major (4), B (2), C (2), D) and the per-channel gain (N)
+D_MODE, D_MEAN, D_SIGMA, D_RATE, D_EPS, D_A, D_B, D_C, D_D, D_GAIN = 0, 1, 2, 3, 4, 5, 9, 11, 13, 14
+# state layout: the current sample index k, the next unread row of ``noise``, the rows
+# in it, then w (N) and the filter state x (2 N, row-major (2, N))
+S_K, S_ROW, S_ROWS, S_W = 0, 1, 2, 3
+
+
+@njit
+def disturbance_advance(p, state, noise, k):
+    """Advance the sample index to k (state[S_K] < k), consuming one row of pre-drawn
+    unit normals per sample (uvms.disturbance._advance_reference is the array form)."""
+    N = (state.shape[0] - S_W) // 3
+    w, x = state[S_W:S_W + N], state[S_W + N:S_W + 3 * N]
+    mode = p[D_MODE]
+    A00, A01, A10, A11 = p[D_A], p[D_A + 1], p[D_A + 2], p[D_A + 3]
+    B0, B1, C0, C1, D = p[D_B], p[D_B + 1], p[D_C], p[D_C + 1], p[D_D]
+    row = int(state[S_ROW])
+    while state[S_K] < k:
+        state[S_K] += 1.0
+        e = noise[row * N:(row + 1) * N]
+        row += 1
+        if mode == 1.0:
+            for i in range(N):
+                x0, x1 = x[i], x[N + i]
+                w[i] = (C0 * x0 + C1 * x1) + D * e[i]
+                x[i] = (A00 * x0 + A01 * x1) + B0 * e[i]
+                x[N + i] = (A10 * x0 + A11 * x1) + B1 * e[i]
+        else:
+            for i in range(N):
+                w[i] = e[i]
+    state[S_ROW] = row
+
+
+@njit
+def disturbance_value(p, state, out):
+    N = out.shape[0]
+    mode = p[D_MODE]
+    if mode == 0.0:
+        for i in range(N):
+            out[i] = 0.0
+    elif mode == 3.0:
+        for i in range(N):
+            out[i] = p[D_GAIN + i] * p[D_MEAN]
+    else:
+        for i in range(N):
+            out[i] = p[D_GAIN + i] * (p[D_MEAN] + p[D_SIGMA] * state[S_W + i])
+
+
+@njit
+def disturbance_step(args, t, h):
+    blk, clock, p, state, noise = (arg(args, 0), arg(args, 1), arg(args, 2), arg(args, 3),
+                                   arg(args, 4))
+    time = t + h
+    mode = p[D_MODE]
+    if mode == 1.0 or mode == 2.0:
+        if not p[D_RATE] * h <= MAX_SAMPLES_PER_STEP:    # DisturbanceParams.check_step
+            return DEFER
+        k = math.floor(time * p[D_RATE] + p[D_EPS])
+        if k < state[S_K]:
+            return DEFER
+        if k - state[S_K] > state[S_ROWS] - state[S_ROW]:   # not enough rows drawn
+            return DEFER
+        disturbance_advance(p, state, noise, k)
+    clock[TIME] = time
+    disturbance_value(p, state, blk)
+    return OK
+
+
+# ---- the controllers ----------------------------------------------------------------------
+# work layout (Controller._kernel_arrays): M_e (N N), n_e, tau_e, e, e_dot, acc, tau,
+# tau_unsat, then the law's own scratch (N each)
+W_NE, W_TAUE, W_E, W_EDOT, W_ACC, W_TAU, W_TAUU, W_LAW = 1, 2, 3, 4, 5, 6, 7, 8
+N_INPUTS = 5      # eta, eta_dot, eta_d, eta_d_dot, eta_d_ddot
+
+
+@njit
+def _due(clock, t, h):
+    """-1: leave this step to Python; 1: a sample instant; 0: hold the command."""
+    if clock[TS_FIXED] == 0.0:
+        return -1
+    Ts = clock[TS]
+    ratio = Ts / h
+    if not math.isfinite(ratio) or abs(ratio - math.floor(ratio + 0.5)) > 1e-6 * ratio \
+            or math.floor(ratio + 0.5) < 1:
+        return -1
+    return 1 if t >= clock[NEXT_SAMPLE] - 1e-9 * Ts else 0
+
+
+@njit
+def _matvec_plus(M, v, b, out, N):
+    """out = M v + b (M row-major N x N)."""
+    for i in range(N):
+        s = 0.0
+        for j in range(N):
+            s += M[i * N + j] * v[j]
+        out[i] = s + b[i]
+
+
+@njit
+def _views(work, N):
+    base = N * N
+    return (work[0:base], work[base:base + N], work[base + N:base + 2 * N],
+            work[base + 2 * N:base + 3 * N], work[base + 3 * N:base + 4 * N],
+            work[base + 4 * N:base + 5 * N], work[base + 5 * N:base + 6 * N],
+            work[base + 6 * N:base + 7 * N])
+
+
+@njit
+def _command(P, ws, blk, tau_max, work, N):
+    """The earth-frame command from work's acc (tau_e = M_e acc + n_e) into work's tau
+    and tau_unsat; False if a kernel refused."""
+    M, n_e, tau_e, e, e_dot, acc, tau, tau_u = _views(work, N)
+    eta, eta_dot = blk[0:N], blk[N:2 * N]
+    if dyn.earth_frame(P, eta, eta_dot, ws, M, n_e):
+        return False
+    _matvec_plus(M, acc, n_e, tau_e, N)
+    return dyn.body_command(eta, tau_e, tau_max, tau_u, tau) == 0
+
+
+@njit
+def _publish(blk, clock, work, N, t):
+    """The sample's command into the outputs; the next sample is due at t + Ts."""
+    M, n_e, tau_e, e, e_dot, acc, tau, tau_u = _views(work, N)
+    o = N_INPUTS * N
+    for i in range(N):
+        blk[o + i], blk[o + N + i] = tau[i], tau_u[i]
+    clock[NEXT_SAMPLE] = t + clock[TS]
+
+
+@njit
+def fbl_step(args, t, h):
+    """ControllerFBL.do_step: at a sample, acc = eta_d_ddot - K_d e_dot - K_p e and
+    tau = sat(J^T (M_e acc + n_e))."""
+    blk, clock, P, ws = arg(args, 0), arg(args, 1), arg(args, 2), arg(args, 3)
+    tau_max, Kp, Kd, work = arg(args, 4), arg(args, 5), arg(args, 6), arg(args, 7)
+    N = Kp.shape[0]
+    due = _due(clock, t, h)
+    if due < 0:
+        return DEFER
+    if due == 1:
+        if not _finite(blk, N_INPUTS * N):
+            return DEFER
+        M, n_e, tau_e, e, e_dot, acc, tau, tau_u = _views(work, N)
+        dyn.tracking_error(blk[0:N], blk[N:2 * N], blk[2 * N:3 * N], blk[3 * N:4 * N], e, e_dot)
+        dd = blk[4 * N:5 * N]
+        for i in range(N):
+            acc[i] = dd[i] - Kd[i] * e_dot[i] - Kp[i] * e[i]
+        if not _command(P, ws, blk, tau_max, work, N):
+            return DEFER
+        _publish(blk, clock, work, N, t)
+    clock[TIME] = t + h
+    return OK
+
+
+# SMC gains layout: Lambda (N), kD (N), Phi (N), beta_M, beta_rho, gamma, switching
+@njit
+def smc_step(args, t, h):
+    """ControllerSMC.do_step (uvms.control.smc.output at each sample)."""
+    blk, clock, P, ws = arg(args, 0), arg(args, 1), arg(args, 2), arg(args, 3)
+    tau_max, Kp, work = arg(args, 4), arg(args, 5), arg(args, 7)    # Kp: only its size
+    P_r, ws_r, g = arg(args, 8), arg(args, 9), arg(args, 10)
+    N = Kp.shape[0]
+    due = _due(clock, t, h)
+    if due < 0:
+        return DEFER
+    if due == 1:
+        if not _finite(blk, N_INPUTS * N):
+            return DEFER
+        M, n_e, tau_e, e, e_dot, acc, tau, tau_u = _views(work, N)
+        base = N * N + 8 * N
+        s, n_r, M_r = (work[base:base + N], work[base + N:base + 2 * N],
+                       work[base + 2 * N:base + 2 * N + N * N])
+        eta, eta_dot = blk[0:N], blk[N:2 * N]
+        dyn.tracking_error(eta, eta_dot, blk[2 * N:3 * N], blk[3 * N:4 * N], e, e_dot)
+        dd = blk[4 * N:5 * N]
+        Lam, kD, Phi = g[0:N], g[N:2 * N], g[2 * N:3 * N]
+        beta_M, beta_rho, gamma, sign = g[3 * N], g[3 * N + 1], g[3 * N + 2], g[3 * N + 3]
+        for i in range(N):
+            s[i] = e_dot[i] + Lam[i] * e[i]
+            acc[i] = dd[i] - Lam[i] * e_dot[i]              # eta_r_ddot
+        if dyn.earth_frame(P, eta, eta_dot, ws, M, n_e):
+            return DEFER
+        if dyn.earth_frame(P_r, eta, eta_dot, ws_r, M_r, n_r):
+            return DEFER
+        for i in range(N):
+            inertial = 0.0
+            for j in range(N):
+                inertial += M[i * N + j] * acc[j]
+            K = gamma + beta_M * abs(inertial) + beta_rho * abs(n_e[i] - n_r[i])
+            si = s[i]
+            if sign == 0.0:
+                sw = min(max(si / Phi[i], -1.0), 1.0)
+            else:
+                sw = 1.0 if si > 0.0 else (-1.0 if si < 0.0 else si)
+            tau_e[i] = inertial + n_e[i] - kD[i] * M[i * N + i] * si - K * sw
+        if dyn.body_command(eta, tau_e, tau_max, tau_u, tau):
+            return DEFER
+        _publish(blk, clock, work, N, t)
+    clock[TIME] = t + h
+    return OK
+
+
+# L1 scalars layout (ControllerL1._kernel_arrays)
+(L_LAW, L_MU, L_SIGMA_MAX, L_FILT, L_ET, L_AS, L_H, L_GAMMA, L_K, L_LO, L_HI, L_THETA_MAX,
+ L_EPS, L_SCALAR_OMEGA, L_SUBSTEPS) = range(15)
+# L1 state layout: x_hat (N x 2), omega_hat, theta_hat, sigma_hat, sigma_um, u_ad (N each),
+# x_tilde_norm; then the same again as scratch (a sample is computed there, committed if
+# the command succeeds)
+L1_STATE = 7       # per-DOF slots (x_hat counts 2)
+
+
+@njit
+def l1_step(args, t, h):
+    """ControllerL1.do_step: at a sample, advance the adaptive law (uvms.control.l1.update,
+    its compiled kernels), then the command (l1.output) and the estimates."""
+    blk, clock, P, ws = arg(args, 0), arg(args, 1), arg(args, 2), arg(args, 3)
+    tau_max, Kp, Kd, work = arg(args, 4), arg(args, 5), arg(args, 6), arg(args, 7)
+    sc = arg(args, 8)
+    Am, Ad, Bd, Pb = arg3(args, 9, 2, 2), arg3(args, 10, 2, 2), arg2(args, 11, 2), arg2(args, 12, 2)
+    state = arg(args, 13)
+    N = Kp.shape[0]
+    due = _due(clock, t, h)
+    if due < 0:
+        return DEFER
+    if due == 1:
+        if not _finite(blk, N_INPUTS * N):
+            return DEFER
+        size = L1_STATE * N + 1
+        cur, new = state[0:size], state[size:2 * size]
+        for i in range(size):
+            new[i] = cur[i]
+        x_hat = new[0:2 * N].reshape((N, 2))
+        omega, theta, sigma = new[2 * N:3 * N], new[3 * N:4 * N], new[4 * N:5 * N]
+        sigma_um, u_ad = new[5 * N:6 * N], new[6 * N:7 * N]
+        M, n_e, tau_e, e, e_dot, acc, tau, tau_u = _views(work, N)
+        base = N * N + 8 * N
+        xs = work[base:base + 2 * N].reshape((N, 2))
+        u_n = work[base + 2 * N:base + 3 * N]
+        scratch = work[base + 3 * N:base + 5 * N]
+        eta, eta_dot = blk[0:N], blk[N:2 * N]
+        l1_law._baseline(eta, eta_dot, blk[2 * N:3 * N], blk[3 * N:4 * N], blk[4 * N:5 * N],
+                         Kp, Kd, xs, u_n)
+        if sc[L_LAW] == 0.0:
+            new[7 * N] = l1_law._pwc_update(x_hat, xs, u_ad, sigma_um, sigma, Am, sc[L_MU],
+                                            sc[L_SIGMA_MAX], sc[L_FILT], sc[L_ET], sc[L_AS])
+        else:
+            xt, norm_x = l1_law._max_abs(x_hat, xs)
+            new[7 * N] = xt
+            l1_law._projection_steps(x_hat, xs, omega, theta, sigma, u_ad, u_n, norm_x, Ad, Bd,
+                                     Pb, sc[L_H], sc[L_GAMMA], sc[L_K], sc[L_LO], sc[L_HI],
+                                     sc[L_THETA_MAX], sc[L_SIGMA_MAX], sc[L_EPS],
+                                     sc[L_SCALAR_OMEGA] != 0.0, int(sc[L_SUBSTEPS]),
+                                     scratch[0:N], scratch[N:2 * N])
+        for i in range(N):
+            acc[i] = u_n[i] + u_ad[i]
+        if not _command(P, ws, blk, tau_max, work, N):
+            return DEFER
+        for i in range(size):
+            cur[i] = new[i]
+        _publish(blk, clock, work, N, t)
+        o = N_INPUTS * N + 2 * N
+        for i in range(N):
+            blk[o + i], blk[o + N + i], blk[o + 2 * N + i] = omega[i], theta[i], sigma[i]
+        blk[o + 3 * N] = new[7 * N]
+    clock[TIME] = t + h
+    return OK
+
+
+#: the compiled step of each kind, callable from Python as ``fn(kernel_args, t, h)``
+FUNCTIONS = {"plant": plant_step, "reference": reference_step,
+             "disturbance": disturbance_step, "controller_fbl": fbl_step,
+             "controller_smc": smc_step, "controller_l1": l1_step}
