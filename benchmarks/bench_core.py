@@ -94,7 +94,7 @@ def main() -> list[str]:
         f"- with a preallocated `out=`: {r['prealloc_us']:.2f} µs/call",
         f"- Pinocchio `aba` on the rigid model, same run: {r['pin_us']:.2f} µs/call",
         f"- **ratio ours / Pinocchio = {r['ratio_median']:.2f}x** "
-        f"(min {r['ratio_min']:.2f}, max {r['ratio_max']:.2f}; target <= 3x)",
+        f"(min {r['ratio_min']:.2f}, max {r['ratio_max']:.2f}; target <= 2x)",
         f"- first call in a fresh process, warm compile cache: import + build "
         f"{statistics.median(w[0] for w in warm):.2f} s, first call "
         f"{statistics.median(w[1] for w in warm) * 1e3:.0f} ms (median of 3)",

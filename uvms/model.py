@@ -17,6 +17,7 @@ import dataclasses
 import math
 
 import numpy as np
+from numba import types
 
 from . import dynamics as dyn
 from .conventions import COS_THETA_MIN, AttitudeSingularityError
@@ -102,6 +103,29 @@ def _pack_link(b: np.ndarray, link, p_fix: np.ndarray, g: float, rho: float,
     b[dyn.O_QUAD:dyn.O_QUAD + 4 * len(wts)] = np.column_stack([pts, coef]).ravel()
 
 
+# Model.forward_dynamics's entry points (dynamics.fd_packed*), compiled for one signature
+# only (contiguous float64 vectors) and then sealed: any other argument type raises
+# TypeError at the call instead of compiling a specialisation, and the call falls back to
+# the checked path. Until the first checked call compiles them (from the disk cache when
+# there is one) they are a stub that always takes that path.
+def _not_compiled_yet(*args):
+    raise TypeError("the packed kernels are compiled on the first checked call")
+
+
+_FD = _FD_EXT = _not_compiled_yet
+
+
+def _seal_packed_kernels() -> None:
+    global _FD, _FD_EXT
+    if _FD is not _not_compiled_yet:
+        return
+    vec = types.float64[::1]
+    for kernel, nvec in ((dyn.fd_packed, 5), (dyn.fd_packed_ext, 6)):
+        kernel.compile((vec,) * nvec)
+        kernel.disable_compile()
+    _FD, _FD_EXT = dyn.fd_packed, dyn.fd_packed_ext
+
+
 _STATUS_TEXT = {
     dyn.STATUS_NOT_SPD: "the mass matrix is not positive definite (a parameter is unphysical)",
     dyn.STATUS_NONFINITE_RESULT: "the result is not finite (the state diverged)",
@@ -123,8 +147,13 @@ class Model:
         self.scaling = scaling if scaling is not None else Scaling()
         self.ndof = preset.ndof
         self.nbodies = 1 + (len(preset.arm.links) if preset.arm is not None else 0)
-        self._P = pack_parameters(preset, self.environment, self.scaling)
-        self._ws = np.zeros(dyn.workspace_size(self.nbodies, self.ndof))
+        P = pack_parameters(preset, self.environment, self.scaling)
+        # parameters and workspace in one array (the packed kernels take it as one
+        # argument); _P and _ws are views of it
+        self._buf = np.zeros(P.size + dyn.workspace_size(self.nbodies, self.ndof))
+        self._buf[:P.size] = P
+        self._P = self._buf[:P.size]
+        self._ws = self._buf[P.size:]
         self._zeros = np.zeros(self.ndof)
         self._zeros.setflags(write=False)
         self._shape = (self.ndof,)
@@ -250,18 +279,34 @@ class Model:
 
         ``out`` (optional, float64 (N,)) receives the result instead of a new array.
         """
-        # fast path inlined (this is the hot call of every simulation): float64 vectors of
-        # the right length go straight to the kernel, anything else through _convert
-        shape = self._shape
-        if not (type(eta) is np.ndarray and eta.dtype is _F64 and eta.shape == shape):
-            eta = self._convert(eta, "eta")
-        if not (type(zeta) is np.ndarray and zeta.dtype is _F64 and zeta.shape == shape):
-            zeta = self._convert(zeta, "zeta")
-        if not (type(tau) is np.ndarray and tau.dtype is _F64 and tau.shape == shape):
-            tau = self._convert(tau, "tau")
-        tau_ext = self._zeros if tau_ext is None else self._vec(tau_ext, "tau_ext")
+        # the hot call of every simulation: the packed kernels are compiled for contiguous
+        # float64 vectors only and check the lengths, so valid input goes straight through
+        # and anything else (TypeError, STATUS_BAD_SHAPE) takes the checked path
         if out is None:
             out = np.empty(self.ndof)
+        try:
+            if tau_ext is None:
+                st = _FD(self._buf, eta, zeta, tau, out)
+            else:
+                st = _FD_EXT(self._buf, eta, zeta, tau, tau_ext, out)
+        except TypeError:
+            st = dyn.STATUS_BAD_SHAPE
+        if st:
+            if st == dyn.STATUS_BAD_SHAPE:
+                return self._forward_dynamics_checked(eta, zeta, tau, tau_ext, out)
+            self._raise(st, eta=eta, zeta=zeta, tau=tau, tau_ext=tau_ext)
+        return out
+
+    def _forward_dynamics_checked(self, eta, zeta, tau, tau_ext, out) -> np.ndarray:
+        eta, zeta = self._vec(eta, "eta"), self._vec(zeta, "zeta")
+        tau = self._vec(tau, "tau")
+        tau_ext = self._zeros if tau_ext is None else self._vec(tau_ext, "tau_ext")
+        if not (type(out) is np.ndarray and out.dtype is _F64 and out.shape == self._shape
+                and out.flags.writeable):
+            raise ValueError(f"out (a {type(out).__name__} of dtype {getattr(out, 'dtype', None)}"
+                             f", shape {getattr(out, 'shape', None)}) is not allowed: a "
+                             f"writeable float64 array of shape {self._shape} is required")
+        _seal_packed_kernels()
         st = dyn.forward_dynamics(self._P, eta, zeta, tau, tau_ext, self._ws, out)
         if st:
             self._raise(st, eta=eta, zeta=zeta, tau=tau, tau_ext=tau_ext)
@@ -300,7 +345,7 @@ class Model:
         st = dyn.forward_kinematics(self._P, eta, zeta, self._ws)
         if st:
             self._raise(st, eta=eta, zeta=zeta)
-        stride = dyn.W_JAC + 6 * self.ndof
+        stride = dyn.W_STRIDE
         blocks = self._ws[:self.nbodies * stride].reshape(self.nbodies, stride)
         return (blocks[:, dyn.W_RN:dyn.W_RN + 9].reshape(-1, 3, 3).copy(),
                 blocks[:, dyn.W_PN:dyn.W_PN + 3].copy(),

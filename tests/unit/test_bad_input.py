@@ -21,10 +21,26 @@ Z9 = np.zeros(9)
     (lambda: m9.forward_dynamics(Z9, Z9, "abc"), r"tau = 'abc' is not numeric"),
     (lambda: m9.forward_dynamics(Z9, Z9, Z9, np.zeros(3)), r"tau_ext has shape \(3,\)"),
     (lambda: m9.mass_matrix([0.0] * 8), r"eta has shape \(8,\)"),
+    (lambda: m9.forward_dynamics(Z9, Z9, Z9, out=np.zeros(8)), r"out .* shape \(9,\)"),
+    (lambda: m9.forward_dynamics(Z9, Z9, Z9, out=np.zeros(9, np.float32)), r"out .*float64"),
 ])
 def test_wrong_shapes_and_types(call, match):
     with pytest.raises(ValueError, match=match):
         call()
+
+
+def test_any_float_vector_gives_the_fast_path_result():
+    """Lists, read-only, strided and integer vectors take the checked path of
+    forward_dynamics (the fast one is compiled for contiguous float64 only): same numbers."""
+    eta = np.linspace(-0.5, 0.5, 9)
+    ref = m9.forward_dynamics(eta, Z9 + 0.1, Z9 + 1.0)
+    ro = eta.copy()
+    ro.setflags(write=False)
+    strided = np.repeat(eta, 2)[::2]
+    for e in (list(eta), ro, strided):
+        np.testing.assert_array_equal(m9.forward_dynamics(e, Z9 + 0.1, Z9 + 1.0), ref)
+    np.testing.assert_array_equal(m9.forward_dynamics(Z9, Z9, np.ones(9, dtype=int)),
+                                  m9.forward_dynamics(Z9, Z9, Z9 + 1.0))
 
 
 @pytest.mark.parametrize("arg", ["eta", "zeta", "tau", "tau_ext"])
