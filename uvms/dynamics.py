@@ -252,36 +252,43 @@ def _add_inertia_to_parent(ws, c, dst):
 
     With Ic = [[A, B], [B^T, C]] rotated into the parent's axes (A' = R A R^T etc.) and
     Pm = [ppc]x: X^T Ic X = [[A', B' - A' Pm], [., C' + Pm (B' - A' Pm) + (Pm B')^T]].
+    Only the upper triangles of the symmetric blocks are computed (and mirrored), so Ic
+    stays exactly symmetric.
     """
     oR = c + W_RPC
     oI = c + W_IC
     px, py, pz = ws[c + W_PPC], ws[c + W_PPC + 1], ws[c + W_PPC + 2]
-    # rotated blocks, row-major 3x3 tuples; T = R X (3x3) then X' = T R^T
-    Ar = _rot_block(ws, oR, oI)
-    Br = _rot_block(ws, oR, oI + 3)
-    Cr = _rot_block(ws, oR, oI + 21)
-    # B'' = B' - A' Pm ; row a of A' times Pm = a x p
+    Ar = _rot_block(ws, oR, oI, True)
+    Br = _rot_block(ws, oR, oI + 3, False)
+    Cr = _rot_block(ws, oR, oI + 21, True)
+    # B'' = B' - A' Pm ; row a of A' times Pm = a x p (A' symmetric: Ar[3] = Ar[1] etc.)
     B2 = (Br[0] - (Ar[1] * pz - Ar[2] * py), Br[1] - (Ar[2] * px - Ar[0] * pz),
           Br[2] - (Ar[0] * py - Ar[1] * px),
-          Br[3] - (Ar[4] * pz - Ar[5] * py), Br[4] - (Ar[5] * px - Ar[3] * pz),
-          Br[5] - (Ar[3] * py - Ar[4] * px),
-          Br[6] - (Ar[7] * pz - Ar[8] * py), Br[7] - (Ar[8] * px - Ar[6] * pz),
-          Br[8] - (Ar[6] * py - Ar[7] * px))
-    # Pm X for a 3x3 X (row-major): rows [ -pz x1 + py x2 ; pz x0 - px x2 ; -py x0 + px x1 ]
+          Br[3] - (Ar[4] * pz - Ar[5] * py), Br[4] - (Ar[5] * px - Ar[1] * pz),
+          Br[5] - (Ar[1] * py - Ar[4] * px),
+          Br[6] - (Ar[5] * pz - Ar[8] * py), Br[7] - (Ar[8] * px - Ar[2] * pz),
+          Br[8] - (Ar[2] * py - Ar[5] * px))
     H = _skew_times(px, py, pz, B2)
     G = _skew_times(px, py, pz, Br)
     for r in range(3):
         for s in range(3):
-            ws[dst + 6 * r + s] += Ar[3 * r + s]
             ws[dst + 6 * r + 3 + s] += B2[3 * r + s]
             ws[dst + 6 * (3 + s) + r] += B2[3 * r + s]
-            ws[dst + 6 * (3 + r) + 3 + s] += Cr[3 * r + s] + H[3 * r + s] + G[3 * s + r]
+        for s in range(r, 3):
+            a = Ar[3 * r + s]
+            x = Cr[3 * r + s] + H[3 * r + s] + G[3 * s + r]
+            ws[dst + 6 * r + s] += a
+            ws[dst + 6 * (3 + r) + 3 + s] += x
+            if s != r:
+                ws[dst + 6 * s + r] += a
+                ws[dst + 6 * (3 + s) + 3 + r] += x
 
 
 @njit
-def _rot_block(ws, oR, oX):
+def _rot_block(ws, oR, oX, symmetric):
     """R X R^T for the 3x3 block of a 6x6 row-major matrix starting at ws[oX], R =
-    ws[oR:oR+9] row-major; a row-major 9-tuple."""
+    ws[oR:oR+9] row-major; a row-major 9-tuple. With ``symmetric`` (X symmetric) only the
+    upper triangle is computed and the lower entries repeat it."""
     t00 = ws[oR] * ws[oX] + ws[oR + 1] * ws[oX + 6] + ws[oR + 2] * ws[oX + 12]
     t01 = ws[oR] * ws[oX + 1] + ws[oR + 1] * ws[oX + 7] + ws[oR + 2] * ws[oX + 13]
     t02 = ws[oR] * ws[oX + 2] + ws[oR + 1] * ws[oX + 8] + ws[oR + 2] * ws[oX + 14]
@@ -294,12 +301,16 @@ def _rot_block(ws, oR, oX):
     r00, r01, r02 = ws[oR], ws[oR + 1], ws[oR + 2]
     r10, r11, r12 = ws[oR + 3], ws[oR + 4], ws[oR + 5]
     r20, r21, r22 = ws[oR + 6], ws[oR + 7], ws[oR + 8]
-    return (t00 * r00 + t01 * r01 + t02 * r02, t00 * r10 + t01 * r11 + t02 * r12,
-            t00 * r20 + t01 * r21 + t02 * r22,
-            t10 * r00 + t11 * r01 + t12 * r02, t10 * r10 + t11 * r11 + t12 * r12,
-            t10 * r20 + t11 * r21 + t12 * r22,
-            t20 * r00 + t21 * r01 + t22 * r02, t20 * r10 + t21 * r11 + t22 * r12,
-            t20 * r20 + t21 * r21 + t22 * r22)
+    x00 = t00 * r00 + t01 * r01 + t02 * r02
+    x01 = t00 * r10 + t01 * r11 + t02 * r12
+    x02 = t00 * r20 + t01 * r21 + t02 * r22
+    x11 = t10 * r10 + t11 * r11 + t12 * r12
+    x12 = t10 * r20 + t11 * r21 + t12 * r22
+    x22 = t20 * r20 + t21 * r21 + t22 * r22
+    if symmetric:
+        return (x00, x01, x02, x01, x11, x12, x02, x12, x22)
+    return (x00, x01, x02, t10 * r00 + t11 * r01 + t12 * r02, x11, x12,
+            t20 * r00 + t21 * r01 + t22 * r02, t20 * r10 + t21 * r11 + t22 * r12, x22)
 
 
 @njit
