@@ -106,24 +106,31 @@ def _pack_link(b: np.ndarray, link, p_fix: np.ndarray, g: float, rho: float,
 # Model.forward_dynamics's entry points (dynamics.fd_packed*), compiled for one signature
 # only (contiguous float64 vectors) and then sealed: any other argument type raises
 # TypeError at the call instead of compiling a specialisation, and the call falls back to
-# the checked path. Until the first checked call compiles them (from the disk cache when
-# there is one) they are a stub that always takes that path.
+# the checked path. Until the first checked call compiles one (from the disk cache when
+# there is one) it is a stub that always takes that path.
 def _not_compiled_yet(*args):
-    raise TypeError("the packed kernels are compiled on the first checked call")
+    raise TypeError("the packed kernel is compiled on the first checked call")
 
 
 _FD = _FD_EXT = _not_compiled_yet
 
 
-def _seal_packed_kernels() -> None:
+def _sealed_kernel(with_ext: bool):
     global _FD, _FD_EXT
-    if _FD is not _not_compiled_yet:
-        return
-    vec = types.float64[::1]
-    for kernel, nvec in ((dyn.fd_packed, 5), (dyn.fd_packed_ext, 6)):
-        kernel.compile((vec,) * nvec)
+    kernel = dyn.fd_packed_ext if with_ext else dyn.fd_packed
+    if not kernel.signatures:
+        kernel.compile((types.float64[::1],) * (6 if with_ext else 5))
         kernel.disable_compile()
-    _FD, _FD_EXT = dyn.fd_packed, dyn.fd_packed_ext
+    if with_ext:
+        _FD_EXT = kernel
+    else:
+        _FD = kernel
+    return kernel
+
+
+def _plain(a: np.ndarray) -> np.ndarray:
+    """``a`` if C-contiguous and writeable, else a copy that is."""
+    return a if a.flags.c_contiguous and a.flags.writeable else a.copy()
 
 
 _STATUS_TEXT = {
@@ -300,16 +307,26 @@ class Model:
     def _forward_dynamics_checked(self, eta, zeta, tau, tau_ext, out) -> np.ndarray:
         eta, zeta = self._vec(eta, "eta"), self._vec(zeta, "zeta")
         tau = self._vec(tau, "tau")
-        tau_ext = self._zeros if tau_ext is None else self._vec(tau_ext, "tau_ext")
+        if tau_ext is not None:
+            tau_ext = self._vec(tau_ext, "tau_ext")
         if not (type(out) is np.ndarray and out.dtype is _F64 and out.shape == self._shape
                 and out.flags.writeable):
             raise ValueError(f"out (a {type(out).__name__} of dtype {getattr(out, 'dtype', None)}"
                              f", shape {getattr(out, 'shape', None)}) is not allowed: a "
                              f"writeable float64 array of shape {self._shape} is required")
-        _seal_packed_kernels()
-        st = dyn.forward_dynamics(self._P, eta, zeta, tau, tau_ext, self._ws, out)
+        # the packed kernel's one signature: contiguous, writeable (read-only and strided
+        # vectors are copied; out is written in place)
+        eta, zeta, tau = _plain(eta), _plain(zeta), _plain(tau)
+        result = out if out.flags.c_contiguous else np.empty(self.ndof)
+        if tau_ext is None:
+            st = _sealed_kernel(False)(self._buf, eta, zeta, tau, result)
+        else:
+            tau_ext = _plain(tau_ext)
+            st = _sealed_kernel(True)(self._buf, eta, zeta, tau, tau_ext, result)
         if st:
             self._raise(st, eta=eta, zeta=zeta, tau=tau, tau_ext=tau_ext)
+        if result is not out:
+            out[:] = result
         return out
 
     def kinematics(self, eta, zeta) -> np.ndarray:
