@@ -17,6 +17,7 @@ import dataclasses
 import math
 
 import numpy as np
+from numba import types
 
 from . import dynamics as dyn
 from .conventions import COS_THETA_MIN, AttitudeSingularityError
@@ -102,6 +103,36 @@ def _pack_link(b: np.ndarray, link, p_fix: np.ndarray, g: float, rho: float,
     b[dyn.O_QUAD:dyn.O_QUAD + 4 * len(wts)] = np.column_stack([pts, coef]).ravel()
 
 
+# Model.forward_dynamics's entry points (dynamics.fd_packed*), compiled for one signature
+# only (contiguous float64 vectors) and then sealed: any other argument type raises
+# TypeError at the call instead of compiling a specialisation, and the call falls back to
+# the checked path. Until the first checked call compiles one (from the disk cache when
+# there is one) it is a stub that always takes that path.
+def _not_compiled_yet(*args):
+    raise TypeError("the packed kernel is compiled on the first checked call")
+
+
+_FD = _FD_EXT = _not_compiled_yet
+
+
+def _sealed_kernel(with_ext: bool):
+    global _FD, _FD_EXT
+    kernel = dyn.fd_packed_ext if with_ext else dyn.fd_packed
+    if not kernel.signatures:
+        kernel.compile((types.float64[::1],) * (6 if with_ext else 5))
+        kernel.disable_compile()
+    if with_ext:
+        _FD_EXT = kernel
+    else:
+        _FD = kernel
+    return kernel
+
+
+def _plain(a: np.ndarray) -> np.ndarray:
+    """``a`` if C-contiguous and writeable, else a copy that is."""
+    return a if a.flags.c_contiguous and a.flags.writeable else a.copy()
+
+
 _STATUS_TEXT = {
     dyn.STATUS_NOT_SPD: "the mass matrix is not positive definite (a parameter is unphysical)",
     dyn.STATUS_NONFINITE_RESULT: "the result is not finite (the state diverged)",
@@ -123,8 +154,13 @@ class Model:
         self.scaling = scaling if scaling is not None else Scaling()
         self.ndof = preset.ndof
         self.nbodies = 1 + (len(preset.arm.links) if preset.arm is not None else 0)
-        self._P = pack_parameters(preset, self.environment, self.scaling)
-        self._ws = np.zeros(dyn.workspace_size(self.nbodies, self.ndof))
+        P = pack_parameters(preset, self.environment, self.scaling)
+        # parameters and workspace in one array (the packed kernels take it as one
+        # argument); _P and _ws are views of it
+        self._buf = np.zeros(P.size + dyn.workspace_size(self.nbodies, self.ndof))
+        self._buf[:P.size] = P
+        self._P = self._buf[:P.size]
+        self._ws = self._buf[P.size:]
         self._zeros = np.zeros(self.ndof)
         self._zeros.setflags(write=False)
         self._shape = (self.ndof,)
@@ -256,21 +292,47 @@ class Model:
 
         ``out`` (optional, float64 (N,)) receives the result instead of a new array.
         """
-        # fast path inlined (this is the hot call of every simulation): float64 vectors of
-        # the right length go straight to the kernel, anything else through _convert
-        shape = self._shape
-        if not (type(eta) is np.ndarray and eta.dtype is _F64 and eta.shape == shape):
-            eta = self._convert(eta, "eta")
-        if not (type(zeta) is np.ndarray and zeta.dtype is _F64 and zeta.shape == shape):
-            zeta = self._convert(zeta, "zeta")
-        if not (type(tau) is np.ndarray and tau.dtype is _F64 and tau.shape == shape):
-            tau = self._convert(tau, "tau")
-        tau_ext = self._zeros if tau_ext is None else self._vec(tau_ext, "tau_ext")
+        # the hot call of every simulation: the packed kernels are compiled for contiguous
+        # float64 vectors only and check the lengths, so valid input goes straight through
+        # and anything else (TypeError, STATUS_BAD_SHAPE) takes the checked path
         if out is None:
             out = np.empty(self.ndof)
-        st = dyn.forward_dynamics(self._P, eta, zeta, tau, tau_ext, self._ws, out)
+        try:
+            if tau_ext is None:
+                st = _FD(self._buf, eta, zeta, tau, out)
+            else:
+                st = _FD_EXT(self._buf, eta, zeta, tau, tau_ext, out)
+        except TypeError:
+            st = dyn.STATUS_BAD_SHAPE
+        if st:
+            if st == dyn.STATUS_BAD_SHAPE:
+                return self._forward_dynamics_checked(eta, zeta, tau, tau_ext, out)
+            self._raise(st, eta=eta, zeta=zeta, tau=tau, tau_ext=tau_ext)
+        return out
+
+    def _forward_dynamics_checked(self, eta, zeta, tau, tau_ext, out) -> np.ndarray:
+        eta, zeta = self._vec(eta, "eta"), self._vec(zeta, "zeta")
+        tau = self._vec(tau, "tau")
+        if tau_ext is not None:
+            tau_ext = self._vec(tau_ext, "tau_ext")
+        if not (type(out) is np.ndarray and out.dtype is _F64 and out.shape == self._shape
+                and out.flags.writeable):
+            raise ValueError(f"out (a {type(out).__name__} of dtype {getattr(out, 'dtype', None)}"
+                             f", shape {getattr(out, 'shape', None)}) is not allowed: a "
+                             f"writeable float64 array of shape {self._shape} is required")
+        # the packed kernel's one signature: contiguous, writeable (read-only and strided
+        # vectors are copied; out is written in place)
+        eta, zeta, tau = _plain(eta), _plain(zeta), _plain(tau)
+        result = out if out.flags.c_contiguous else np.empty(self.ndof)
+        if tau_ext is None:
+            st = _sealed_kernel(False)(self._buf, eta, zeta, tau, result)
+        else:
+            tau_ext = _plain(tau_ext)
+            st = _sealed_kernel(True)(self._buf, eta, zeta, tau, tau_ext, result)
         if st:
             self._raise(st, eta=eta, zeta=zeta, tau=tau, tau_ext=tau_ext)
+        if result is not out:
+            out[:] = result
         return out
 
     def kinematics(self, eta, zeta) -> np.ndarray:
@@ -306,7 +368,7 @@ class Model:
         st = dyn.forward_kinematics(self._P, eta, zeta, self._ws)
         if st:
             self._raise(st, eta=eta, zeta=zeta)
-        stride = dyn.W_JAC + 6 * self.ndof
+        stride = dyn.W_STRIDE
         blocks = self._ws[:self.nbodies * stride].reshape(self.nbodies, stride)
         return (blocks[:, dyn.W_RN:dyn.W_RN + 9].reshape(-1, 3, 3).copy(),
                 blocks[:, dyn.W_PN:dyn.W_PN + 3].copy(),
