@@ -198,6 +198,11 @@ class Port:
         self._buf = (fmi2Real * self.n)()
         self.values = np.ctypeslib.as_array(self._buf) if self.n else np.zeros(0)
 
+    def addresses(self) -> tuple[int, int]:
+        """(value references, values): the addresses of the two buffers, fixed for the
+        port's life (for a compiled host loop; ``values`` is the buffer ``values`` views)."""
+        return ctypes.addressof(self._vr), ctypes.addressof(self._buf)
+
 
 class Instance:
     """One FMU instance (co-simulation) with named vector signals."""
@@ -336,6 +341,19 @@ class Instance:
         if status > WARNING:
             self.check(status, "fmi2GetReal")
         return p.values
+
+    def native_calls(self) -> dict:
+        """The raw per-step entry points, for a host loop compiled outside Python:
+        ``component`` (the fmi2Component pointer) and the addresses of the ``fmi2SetReal``,
+        ``fmi2GetReal`` and ``fmi2DoStep`` functions this instance calls (the same
+        functions ``writer``/``reader``/``stepper`` call). A caller that uses them owns
+        the status checks it skips: it passes every status above warning to ``check``
+        (with ``time`` set to the communication point of the last doStep) and calls
+        nothing of a failed instance again."""
+        self._alive("native_calls")
+        addr = lambda f: ctypes.cast(f, ctypes.c_void_p).value       # noqa: E731
+        return {"component": int(self._c), "set_real": addr(self._set_real),
+                "get_real": addr(self._get_real), "do_step": addr(self._do_step)}
 
     # ---- the per-step calls, bound once (a co-simulation master's hot loop) -------------
     # Each is one C call and one status test. A status above warning goes to

@@ -28,13 +28,26 @@ Coupling within a base step m (at t_m), among the instances due (m divisible by 
 Errors: the first discard, error or fatal status (or a refused direct call) stops the run;
 ``StepError`` names the instance, the time and its logged message. A failed instance is
 never called again except to be freed (orchestrator.fmi).
+
+Two loops do the same steps with the same floats (recorded rows bit for bit equal):
+* the compiled loop (``orchestrator.compiled``, numba over C function addresses), taken
+  when every unit has native calls (``Unit.native()``: an FMU's fmi2SetReal/GetReal/DoStep,
+  a direct component's compiled step). Python calls it for a slice of base steps (up to
+  the recorder's free rows and about ``SLICE`` s of wall time), and between slices it
+  commits the rows to the recorder (``rows_written``: flush, metrics), updates the
+  progress and polls ``should_stop``, so an interruption lands within about ``SLICE`` s,
+  at the end of a base step. A status above warning ends the slice and Python raises the
+  unit's own StepError. A direct component's step that declines (non-zero) ends it too:
+  Python runs that unit's ``do_step`` (and, Gauss-Seidel, its output read) and the loop
+  resumes with the next unit of the same base step.
+* the Python loop (``_run``), for units without native calls (or ``loop="python"``).
 """
 
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass
-
 
 from .scenario import NS, Scenario
 from .system import StepError, Unit
@@ -48,8 +61,24 @@ class Route:
     parts: list
 
 
+#: the master's loops: ``auto`` (compiled when every unit has native calls), ``python``,
+#: ``compiled`` (ValueError when a unit has none)
+LOOPS = ("auto", "python", "compiled")
+#: wall seconds of stepping per call of the compiled loop (the interruption latency),
+#: and the most base steps per call
+SLICE = 0.02
+CHUNK_MAX = 4096
+
+
 class Master:
-    def __init__(self, scenario: Scenario, units: dict[str, Unit], links):
+    def __init__(self, scenario: Scenario, units: dict[str, Unit], links, *,
+                 loop: str = "auto"):
+        if loop not in LOOPS:
+            raise ValueError(f"loop {loop!r}: allowed values are "
+                             f"{', '.join(map(repr, LOOPS))}")
+        self.loop = loop
+        self.compiled: bool | None = None      # which loop runs: known at the first run
+        self._plan = None
         self.scenario = scenario
         self.units = units
         self.links = tuple(links)
@@ -106,19 +135,95 @@ class Master:
         for u in self.units.values():
             self._gather(u)
 
-    def run(self, observe=None, *, until: int | None = None, should_stop=None) -> int:
+    def run(self, observe=None, *, until: int | None = None, should_stop=None,
+            progress=None) -> int:
         """Advance base steps until ``until`` (default: the scenario's end). ``observe(m)``
-        is called after each base step m (outputs at t_m). ``should_stop()`` is polled
-        every step (interruption). Returns the number of base steps completed."""
+        is called after each base step m (outputs at t_m); an observer that takes rows
+        (``results.Recorder``: ``rows_written``) has them written by the compiled loop.
+        ``should_stop()`` is polled every step (Python loop) or every ``SLICE`` seconds
+        (compiled loop); ``progress(m)`` is called every 256 steps or so. Returns the
+        number of base steps completed."""
         if self.failed is not None:     # never call the instances again after a failure
             raise self.failed
         try:
-            return self._run(observe, until, should_stop)
+            plan = self._compiled_plan()
+            if plan is None:
+                return self._run(observe, until, should_stop, progress)
+            return self._run_compiled(plan, observe, until, should_stop, progress)
         except StepError as exc:
             self.failed = exc
             raise
 
-    def _run(self, observe, until, should_stop) -> int:
+    def _compiled_plan(self):
+        """The compiled loop's tables (built at the first run, after ``initialize``), or
+        None when the Python loop runs."""
+        if self.compiled is None:
+            natives = {} if self.loop == "python" else \
+                {n: u.native() for n, u in self.units.items()}
+            missing = [n for n, v in natives.items() if v is None]
+            if self.loop == "compiled" and missing:
+                raise ValueError(f"loop 'compiled': {', '.join(missing)} cannot be driven "
+                                 "by the compiled loop (no native calls)")
+            self.compiled = self.loop != "python" and not missing
+            if self.compiled:
+                from .compiled import Plan
+                units = list(self.units.values())
+                index = {u.name: i for i, u in enumerate(units)}
+                routes = [[(d.start, index[src.name], sl.start, sl.stop - sl.start)
+                           for d, src, sl in self.routes[u.name].parts] for u in units]
+                self._plan = Plan(units, [natives[u.name] for u in units],
+                                  [self.rates[u.name] for u in units],
+                                  [index[u.name] for u in self.order], routes, self.h_ns,
+                                  self.scenario.algorithm == "gauss-seidel")
+        return self._plan
+
+    def _run_compiled(self, plan, observe, until, should_stop, progress) -> int:
+        from .compiled import CALL, CALLS, DEFER, FAILED, M, POS, ROWS, STATUS, UNIT
+        end = self.n_steps if until is None else min(until, self.n_steps)
+        takes_rows = hasattr(observe, "rows_written")
+        records = plan.records(observe.unit_columns()) if takes_rows else plan.no_records
+        state, units, h_ns = plan.state, plan.units, self.h_ns
+        state[M], state[POS] = self.step_done, 0
+        batch = 16                      # base steps per call, then sized to SLICE
+        while state[M] < end:
+            if takes_rows:
+                chunk, chunk_m, fill = observe.chunk, observe.chunk_m, observe.fill
+                rows = min(observe.free_rows(), batch)
+            else:
+                chunk, chunk_m, fill = plan.scratch, plan.scratch_m, 0
+                rows = 1 if observe is not None else batch
+            t0 = time.perf_counter()
+            code = plan.call(records, chunk, chunk_m, end, fill, rows)
+            wall = time.perf_counter() - t0
+            m, rows = int(state[M]), int(state[ROWS])
+            self.step_done = m
+            for u, last in zip(units, plan.last_m):
+                if last >= 0:
+                    u.stepped((int(last) * h_ns) / NS)
+            if takes_rows:
+                observe.rows_written(rows)
+            elif observe is not None and rows:
+                observe(m)
+            if code == FAILED:          # the unit's own StepError (it raises)
+                plan.natives[state[UNIT]].fail(int(state[STATUS]), CALLS[state[CALL]])
+                raise RuntimeError(f"status {int(state[STATUS])} not raised")  # not reached
+            if code == DEFER:           # the unit's Python step, then on within step m
+                u = units[state[UNIT]]
+                t = (m * h_ns) / NS
+                u.do_step(t, ((m + plan.rates[state[UNIT]]) * h_ns) / NS - t)
+                if plan.gauss_seidel:
+                    u.read_outputs()
+                state[POS] += 1
+                continue
+            if progress is not None:
+                progress(m)
+            if should_stop is not None and should_stop():
+                break
+            if rows:
+                batch = max(1, min(CHUNK_MAX, int(SLICE * rows / max(wall, 1e-9))))
+        return self.step_done
+
+    def _run(self, observe, until, should_stop, progress) -> int:
         end = self.n_steps if until is None else min(until, self.n_steps)
         gauss_seidel = self.scenario.algorithm == "gauss-seidel"
         order = self.order
@@ -154,6 +259,8 @@ class Master:
             self.step_done = m
             if observe is not None:
                 observe(m)
+            if progress is not None and not m & 255:
+                progress(m)
             if should_stop is not None and should_stop():
                 break
         return m

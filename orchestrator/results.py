@@ -285,6 +285,25 @@ class Recorder:
                                   and time.monotonic() - self._t_flush > FLUSH_WALL):
             self.flush()
 
+    # ---- rows written by the master's compiled loop ------------------------------------
+    def unit_columns(self) -> list:
+        """(unit, slice of a row) of each unit's outputs; column 0 is the time."""
+        return list(self._unit_cols)
+
+    def free_rows(self) -> int:
+        """Rows of the chunk left before it is flushed."""
+        return CHUNK - self.fill
+
+    def rows_written(self, k: int) -> None:
+        """``k`` rows were written at ``chunk[fill:]`` (and their base steps at
+        ``chunk_m``), as ``k`` calls would have written them; flushed as those would be."""
+        if not k:
+            return
+        self.fill += k
+        self.last_m = int(self.chunk_m[self.fill - 1])
+        if self.fill == CHUNK or time.monotonic() - self._t_flush > FLUSH_WALL:
+            self.flush()
+
     def flush(self) -> None:
         """Rows of the chunk into the metrics and onto the stream (or memory)."""
         self._t_flush = time.monotonic()

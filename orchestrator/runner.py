@@ -207,14 +207,9 @@ def _run(scenario, out, backend, fmu_dir, progress, figures, log, keep_data, uni
                 timed_out = deadline is not None and time.monotonic() > deadline
                 return timed_out
 
-            def observe(m, rec=recorder, bar=bar):
-                rec(m)
-                if not m & 255:
-                    bar.update(m)
-
             t0 = time.perf_counter()
             try:
-                steps = master.run(observe, should_stop=should_stop)
+                steps = master.run(recorder, should_stop=should_stop, progress=bar.update)
             finally:
                 loop_wall = time.perf_counter() - t0
             if stop.reason:

@@ -75,6 +75,15 @@ class Unit:
     def messages(self) -> list[str]:
         return []
 
+    def native(self):
+        """The unit's C entry points for the master's compiled loop
+        (``orchestrator.compiled.Native``, valid after ``initialize``), or None: the
+        master then runs its Python loop."""
+        return None
+
+    def stepped(self, t: float) -> None:
+        """The compiled loop stepped this unit from ``t`` last (what ``do_step`` notes)."""
+
 
 def _layout(names, sizes):
     offsets = np.concatenate([[0], np.cumsum([sizes[n] for n in names])]).astype(int)
@@ -137,6 +146,30 @@ class DirectUnit(Unit):
         self.outputs[:] = self.component.signal_block[self._out_slice]
         return self.outputs
 
+    def native(self):
+        """The component's compiled step (``step_address``: ``int32_t step(int64_t *args,
+        double t, double h)`` over ``kernel_args``; 0 stepped, else not done: the master
+        calls ``do_step``), None when it has none."""
+        c = self.component
+        step = int(getattr(c, "step_address", 0) or 0)
+        if not step:
+            return None
+        from .compiled import DIRECT, Native, address
+        args = c.kernel_args
+        if not (isinstance(args, np.ndarray) and args.dtype == np.int64
+                and args.flags.c_contiguous):
+            raise TypeError(f"{self.name}: kernel_args must be a contiguous int64 array")
+        in_idx = np.ascontiguousarray(self._in_idx, dtype=np.int64)
+        out_idx = np.ascontiguousarray(self._out_idx, dtype=np.int64)
+        return Native(DIRECT, address(self.inputs), self.inputs.size, address(self.outputs),
+                      self.outputs.size, step=step, args=address(args),
+                      block=address(c.signal_block), in_idx=address(in_idx),
+                      out_idx=address(out_idx),
+                      keep=(args, c.signal_block, in_idx, out_idx, self.inputs, self.outputs))
+
+    def stepped(self, t):
+        self.time = t
+
     def do_step(self, t, h):
         self.time = t
         try:
@@ -178,6 +211,21 @@ class FMUUnit(Unit):
         sizes = {n: len(inst.names(n)) for n in self.input_names + self.output_names}
         self.in_slices = _layout(self.input_names, sizes)
         self.out_slices = _layout(self.output_names, sizes)
+        self._ports = (in_port, out_port)
+
+    def native(self):
+        from .compiled import FMU, Native
+        in_port, out_port = self._ports
+        calls = self.instance.native_calls()
+        in_vr, in_buf = in_port.addresses() if in_port else (0, 0)
+        out_vr, out_buf = out_port.addresses()
+        return Native(FMU, in_buf, in_port.n if in_port else 0, out_buf, out_port.n,
+                      component=calls["component"], set_real=calls["set_real"],
+                      get_real=calls["get_real"], do_step=calls["do_step"], in_vr=in_vr,
+                      out_vr=out_vr, fail=self._fail, keep=(in_port, out_port))
+
+    def stepped(self, t):
+        self.instance.time = t
 
     def _error(self, exc) -> StepError:
         from .fmi import MESSAGES, STATUS_NAMES, WARNING
