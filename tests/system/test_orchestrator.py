@@ -377,3 +377,73 @@ def test_a_parameter_the_fmu_rejects_fails_at_initialisation(fmu_dir):
     assert d["raised"] and d["dead"]
     assert "plant at t = 0 s: fmi2ExitInitializationMode returned error" in d["message"]
     assert "h_max" in d["message"]
+
+
+_LOOPS = r"""
+import json, sys, tomllib
+import numpy as np
+from orchestrator import scenario as scn, system, wiring
+from orchestrator.master import Master
+from orchestrator.results import Recorder
+fmu_dir, failing = sys.argv[1], sys.argv[2]
+helix = tomllib.loads(open("scenarios/examples/jason_l1_helix.toml").read())
+helix.update(duration=0.5, outputs={"interval": 0.001})
+slow = {**helix, "controller": {**helix["controller"], "rate": 10, "Ts": 0.01},
+        "reference": {"rate": 5}}
+fail = {**tomllib.loads(failing), "outputs": {"interval": 0.001}, "duration": 0.5}
+cases = {"gauss-seidel": helix, "jacobi": {**helix, "algorithm": "jacobi"},
+         "multi-rate": slow, "multi-rate jacobi": {**slow, "algorithm": "jacobi"},
+         "failing": fail, "interrupted": helix}
+out = {}
+for case, data in cases.items():
+    sc = scn.from_dict(data)
+    links = wiring.wire(sc)
+    runs = {}
+    # interrupted: the compiled loop stops after its third poll, the Python one runs to there
+    for loop in (("compiled", "python") if case == "interrupted" else ("python", "compiled")):
+        units = system.make_units(sc, links, "fmu", fmu_dir)
+        m = Master(sc, units, links, loop=loop)
+        m.initialize()
+        rec = Recorder(m, None)
+        rec(0)
+        polls, stop, until = [], None, None
+        if case == "interrupted" and loop == "compiled":
+            stop = lambda: polls.append(1) or len(polls) >= 3
+        elif case == "interrupted":
+            until = runs["compiled"]["steps"]
+        error = None
+        try:
+            m.run(rec, should_stop=stop, until=until)
+        except system.StepError as exc:
+            error = [str(exc), exc.status, exc.time, exc.instance]
+        runs[loop] = {"compiled": m.compiled, "steps": m.step_done, "error": error,
+                      "data": rec.data()}
+        m.close()
+    py, cc = runs["python"], runs["compiled"]
+    out[case] = {"loops": [py["compiled"], cc["compiled"]], "steps": [py["steps"], cc["steps"]],
+                 "errors": [py["error"], cc["error"]], "rows": len(cc["data"]),
+                 "equal": bool(np.array_equal(py["data"], cc["data"]))}
+print(json.dumps(out))
+"""
+
+
+def test_compiled_and_python_master_loops_agree_through_fmus(fmu_dir):
+    """The fmu backend under the compiled master loop and under the Python one, recording
+    every step of jason_l1_helix: identical rows (np.array_equal) under Gauss-Seidel,
+    Jacobi and multi-rate (controller rate 10, reference rate 5); the failing scenario
+    stops both with the same StepError (message, status, time) after the same steps; an
+    interrupted compiled run stops at the end of a base step with every step recorded."""
+    r = subprocess.run([sys.executable, "-c", _LOOPS, str(fmu_dir), FAILING],
+                       capture_output=True, text=True, cwd=ROOT, timeout=600)
+    assert r.returncode == 0, r.stderr
+    res = json.loads(r.stdout.strip().splitlines()[-1])
+    for case, d in res.items():
+        assert d["loops"] == [False, True], case
+        assert d["equal"] and d["steps"][0] == d["steps"][1], (case, d)
+        assert d["errors"][0] == d["errors"][1], case
+        assert d["rows"] == d["steps"][1] + 1, case
+    assert res["gauss-seidel"]["steps"][0] == 500 and res["multi-rate"]["steps"][0] == 500
+    message, status, t, instance = res["failing"]["errors"][0]
+    assert message.startswith("plant at t = 0.393 s: fmi2DoStep returned discard")
+    assert (status, instance, res["failing"]["steps"][0]) == ("discard", "plant", 393)
+    assert 0 < res["interrupted"]["steps"][1] < 500
