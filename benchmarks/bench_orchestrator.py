@@ -6,7 +6,10 @@ base step, every instance stepping every base step, results recorded):
 * the orchestrator vs libcosim on the same FMUs (Jacobi, libcosim's fixed-step algorithm),
   each in its own process (libcosim must not share the interpreter of the FMU host),
   alternated over repeats;
-* the real-time factor (simulated s per wall s, start-up excluded) of the fmu backend.
+* the real-time factor (simulated s per wall s, start-up excluded) of the fmu backend;
+* the fmu backend under the master's compiled loop (``orchestrator.compiled``, what a run
+  uses) and under its Python loop, in one process, alternated, with and without the
+  components' work.
 """
 
 from __future__ import annotations
@@ -30,15 +33,18 @@ path, fmu_dir, chunk, repeats = sys.argv[1], sys.argv[2], int(sys.argv[3]), int(
 sc = S.load(path).with_overrides(duration=chunk * 1e-3 * (2 * repeats + 1))
 links = wiring.wire(sc)
 masters = {}
-for backend in ("direct", "fmu"):
+# the fmu backend twice: under the compiled master loop (what a run takes) and under the
+# Python loop (loop="python"), stepped alternately with the direct backend
+for key, backend, loop in (("direct", "direct", "auto"), ("fmu", "fmu", "compiled"),
+                           ("fmu_python", "fmu", "python")):
     units = system.make_units(sc, links, backend, fmu_dir)
-    m = Master(sc, units, links)
+    m = Master(sc, units, links, loop=loop)
     m.initialize()
     rec = Recorder(m, Metrics(len(tau_max_of(sc)), sc.step, 10.0, tau_max_of(sc),
                               l1=sc.controller_law == "l1"))
-    masters[backend] = (m, rec)
+    masters[key] = (m, rec)
 res = {b: [] for b in masters}
-for b, (m, rec) in masters.items():          # warm-up chunk
+for b, (m, rec) in masters.items():          # warm-up chunk (and the loop's compile/load)
     m.run(rec, until=chunk)
 for r in range(1, repeats + 1):
     for b, (m, rec) in masters.items():
@@ -51,7 +57,7 @@ for r in range(1, repeats + 1):
 import gc
 from uvms.components import Component
 comps = [o for o in gc.get_objects() if any(c.__name__ == "Component" and c.__module__.endswith(".component") for c in type(o).__mro__[1:])]
-assert len(comps) == 8, len(comps)
+assert len(comps) == 4 * len(masters), len(comps)
 for o in comps:
     o.do_step = lambda t, h: None
 for b in masters:
@@ -143,12 +149,13 @@ def main(fmu_dir: str | None = None, chunk: int = 1000, repeats: int = 7) -> lis
             return main(d, chunk, repeats)
     lines = ["## Orchestrator: fmu vs direct backend, real-time factor", "",
              f"Closed loop of 4 instances (controller, plant, reference, disturbance), "
-             f"Gauss-Seidel, 1 ms base step, recording every step; {repeats} interleaved "
+             f"Gauss-Seidel, 1 ms base step, recording every step, the master's default "
+             f"loop (fmu: compiled); {repeats} interleaved "
              f"chunks of {chunk} steps per backend (after one warm-up chunk), µs per base "
              "step (median, min-max).", "",
              "| scenario | direct µs/step | fmu µs/step | fmu/direct | fmu RTF | target |",
              "|---|---|---|---|---|---|"]
-    floors = []
+    floors, loops = [], []
     for name in ("jason_l1_helix", "mares_l1_helix"):
         res = run_json(_BACKENDS, f"scenarios/examples/{name}.toml",
                        os.path.abspath(fmu_dir), chunk, repeats)
@@ -161,6 +168,22 @@ def main(fmu_dir: str | None = None, chunk: int = 1000, repeats: int = 7) -> lis
             f"**{rtf:.1f}×** | fmu/direct ≤ 1.5×, RTF ≥ 20× |")
         floors.append((name, statistics.median(res["direct_floor"]),
                        statistics.median(res["fmu_floor"])))
+        loops.append((name, res))
+    lines += ["", "### The master loop: compiled vs Python (fmu backend)", "",
+              "The same FMUs in one process under the master's compiled loop (numba over "
+              "the FMI C functions, rows written into the recorder's chunk; the table "
+              "above) and under its Python loop (ctypes calls from Python, `loop=\"python\"`), "
+              "chunks alternated; with the components' work and without it (the floor "
+              "below). µs per base step, median.", "",
+              "| scenario | Python loop | compiled loop | Python − compiled | floor, Python "
+              "loop | floor, compiled loop | RTF compiled |",
+              "|---|---|---|---|---|---|---|"]
+    for name, res in loops:
+        py, cc = statistics.median(res["fmu_python"]), statistics.median(res["fmu"])
+        fpy, fcc = (statistics.median(res["fmu_python_floor"]),
+                    statistics.median(res["fmu_floor"]))
+        lines.append(f"| {name} | {py:.0f} | {cc:.0f} | {py - cc:.0f} | {fpy:.0f} | "
+                     f"{fcc:.0f} | **{1e3 / cc:.1f}×** |")
     lines += ["", "### The floor: the same loops with every component's work removed", "",
               "Each component (directly, and inside each FMU) gets a no-op `do_step`; the "
               "master, the recording and, in the fmu backend, the 10 FMI calls per step "
