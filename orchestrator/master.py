@@ -154,6 +154,17 @@ class Master:
             self.failed = exc
             raise
 
+    def prepare(self) -> bool:
+        """Choose the loop (after ``initialize``) and load the compiled one (from numba's
+        cache, or compiled: about 4 s once per installation), so that the first ``run``
+        does not pay for it. True if the compiled loop runs."""
+        plan = self._compiled_plan()
+        if plan is not None:
+            from .compiled import M, POS
+            plan.state[M], plan.state[POS] = self.step_done, 0
+            plan.call(plan.no_records, plan.scratch, plan.scratch_m, self.step_done, 0, 0)
+        return bool(self.compiled)
+
     def _compiled_plan(self):
         """The compiled loop's tables (built at the first run, after ``initialize``), or
         None when the Python loop runs."""
@@ -166,7 +177,13 @@ class Master:
                                  "by the compiled loop (no native calls)")
             self.compiled = self.loop != "python" and not missing
             if self.compiled:
-                from .compiled import Plan
+                try:
+                    from .compiled import Plan
+                except ImportError:     # no numba/llvmlite here: the Python loop
+                    if self.loop == "compiled":
+                        raise
+                    self.compiled = False
+                    return None
                 units = list(self.units.values())
                 index = {u.name: i for i, u in enumerate(units)}
                 routes = [[(d.start, index[src.name], sl.start, sl.stop - sl.start)

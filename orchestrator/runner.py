@@ -193,6 +193,7 @@ def _run(scenario, out, backend, fmu_dir, progress, figures, log, keep_data, uni
                 _reuse(units, scenario, links, backend, fmu_dir)
             master = Master(scenario, own or units, links)
             master.initialize()
+            master.prepare()            # the compiled loop loaded before the clock starts
             recorder = Recorder(master, metrics, folder=out, keep=keep_data)
             if out is not None:
                 meta["columns"] = recorder.columns    # what results.partial.f64 holds

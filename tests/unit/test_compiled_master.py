@@ -237,9 +237,14 @@ def test_resume_after_until_and_a_plain_observer():
 
 
 def test_loop_choice():
-    """``auto`` takes the Python loop when a unit has no native calls; ``compiled`` then
+    """``auto`` takes the compiled loop when every unit has native calls (``prepare``
+    loads it without stepping), the Python loop when one has none; ``compiled`` then
     refuses; a bad name is refused."""
     sc = _scenario(duration=0.01)
+    units, links = _toys(sc)
+    m = Master(sc, units, links)
+    m.initialize()
+    assert m.prepare() is True and m.step_done == 0      # loaded, nothing stepped
     units, links = _toys(sc)
     units["plant"].native = lambda: None
     m = Master(sc, units, links)
