@@ -260,7 +260,7 @@ def test_loop_choice():
 
 @pytest.mark.parametrize("algorithm,rates", [("gauss-seidel", None),
                                              ("jacobi", {"controller": 10})])
-def test_real_components_declining_every_step(algorithm, rates):
+def test_real_components_declining_every_step(algorithm, rates, monkeypatch):
     """The direct backend's components, each given a compiled step that always declines:
     the compiled loop copies inputs and outputs, Python steps every unit, and the rows
     equal the Python loop's bit for bit."""
@@ -270,9 +270,9 @@ def test_real_components_declining_every_step(algorithm, rates):
     rows = {}
     for loop in ("python", "compiled"):
         units = make_units(sc, links, "direct")
-        for u in units.values():
-            u.component.step_address = always_decline.address
-            u.component.kernel_args = np.zeros(1, dtype=np.int64)
+        for u in units.values():      # the master's entry point declines; do_step works
+            monkeypatch.setattr(type(u.component), "step_address",
+                                property(lambda self: always_decline.address))
         m, rows[loop], error = _record(sc, units, links, loop)
         assert error is None and m.compiled == (loop == "compiled")
     assert np.array_equal(rows["python"], rows["compiled"])
