@@ -2,7 +2,8 @@
 fmi2SetReal/fmi2DoStep/fmi2GetReal with preallocated buffers) against the same plant
 component stepped directly in Python, at a 1 ms communication step, interleaved in one
 process. Each step moves what a closed loop needs: tau in (9 values), eta and eta_dot out
-(18 values). Also instantiate + initialise (+ first step) of every FMU, each in a fresh
+(18 values); and the FMU's slave object called from Python (without the native layer).
+Also instantiate + initialise (+ first step) of every FMU, each in a fresh
 process (what a new co-simulation pays).
 """
 
@@ -19,7 +20,7 @@ import json, sys, time
 import numpy as np
 from orchestrator.fmi import Instance
 from uvms.components import Plant
-fmu, ref_fmu, steps, repeats = sys.argv[1], sys.argv[2], int(sys.argv[3]), int(sys.argv[4])
+fmu, steps, repeats = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
 h = 1e-3
 tau = np.linspace(-20, 20, 9)
 direct = Plant("jason_puma"); direct.initialize(0.0)
@@ -49,38 +50,8 @@ def run_slave(k0):
         slave.set_real(vr_in, tau_l)
         slave.do_step(k * h, h)
         y = slave.get_real(vr_out)
-# Interference: the direct plant alternated with another FMU's calls (the reference FMU's
-# doStep and getReal), against the two loops run separately.
-ref = Instance(ref_fmu, "reference"); ref.initialize(0.0)
-ref_out = ref.port("eta_d")
-def run_ref(k0):
-    for k in range(k0, k0 + steps):
-        ref.do_step(k * h, h)
-        ref.get_port(ref_out)
-ref2 = Instance(ref_fmu, "reference2"); ref2.initialize(0.0)   # time runs forward per
-ref2_out = ref2.port("eta_d")                                   # instance: its own one
-def run_direct_and_ref(k0):
-    for k in range(k0, k0 + steps):
-        ref2.do_step(k * h, h)
-        ref2.get_port(ref2_out)
-        d_in[:] = tau
-        direct.do_step(k * h, h)
-        y = np.concatenate([d_eta, d_etad])
-res = interleave({"direct": run_direct, "slave": run_slave, "fmu": run_fmu, "ref": run_ref,
-                  "direct_and_ref": run_direct_and_ref}, steps, repeats)
-fns = {"direct": run_direct, "slave": run_slave, "fmu": run_fmu}
-# The floor: the same loops with the plant's work removed (both plant components, the
-# direct one and the one inside the FMU, get a no-op do_step), i.e. what the FMI layer and
-# the slave cost by themselves.
-comps = [o for o in gc.get_objects() if isinstance(o, type) is False and type(o).__name__ == "Plant"]
-assert len(comps) == 2, len(comps)
-for o in comps:
-    o.do_step = lambda t, h: None
-floor = interleave(fns, steps, repeats, k_start=(repeats + 1) * steps)
-res.update({k + "_floor": v for k, v in floor.items()})
+res = interleave({"direct": run_direct, "slave": run_slave, "fmu": run_fmu}, steps, repeats)
 inst.close()
-ref.close()
-ref2.close()
 print(json.dumps(res))
 """
 
@@ -134,13 +105,9 @@ def main() -> list[str]:
         build(out=d, log=lambda *a: None)
         calls = runtime_calls(os.path.join(d, "jason_puma", "controller_l1.fmu"), d)
         res = run_json(INTERLEAVE + _OVERHEAD, os.path.join(d, "jason_puma", "plant.fmu"),
-                       os.path.join(d, "jason_puma", "reference.fmu"), 2000, 9)
+                       2000, 9)
         ratios = [f / g for f, g in zip(res["fmu"], res["direct"])]
         med = {k: statistics.median(v) for k, v in res.items()}
-        over = med["fmu"] - med["direct"]
-        fixed = med["fmu_floor"] - med["direct_floor"]
-        ctx = (med["fmu"] - med["slave"]) - (med["fmu_floor"] - med["slave_floor"])
-        interference = med["direct_and_ref"] - med["direct"] - med["ref"]
         starts = {}
         for preset in ("mares", "jason_puma"):
             for kind in ("plant", "reference", "disturbance"):
@@ -153,7 +120,7 @@ def main() -> list[str]:
         "jason_puma, 1 ms communication step (one RK4 substep), per step: tau in (9), "
         "eta and eta_dot out (18); 9 interleaved repeats of 2000 steps in one process.",
         "",
-        f"- direct (core component in Python): {statistics.median(res['direct']):.1f} µs/step",
+        f"- direct (the core component's do_step from Python: one compiled call): {statistics.median(res['direct']):.1f} µs/step",
         f"- through fmpy (raw FMI calls, preallocated buffers): "
         f"{statistics.median(res['fmu']):.1f} µs/step",
         f"- **FMI overhead ratio = {statistics.median(ratios):.2f}x** (min {min(ratios):.2f}, "
@@ -166,32 +133,11 @@ def main() -> list[str]:
         f"- fmi2SetReal of {calls['set'][0]} values: **{calls['set'][1] / 1e3:.3f} µs**",
         f"- fmi2GetReal of {calls['get'][0]} values: **{calls['get'][1] / 1e3:.3f} µs**",
         "",
-        f"Where the {over:.1f} µs/step of overhead go, from two more loops timed in the "
-        "same run: (a) the FMU's own slave object (the FMU runs it in this interpreter) "
-        "called from Python with lists, so without the native layer; (b) "
-        "all three loops again with the plant's work removed (both plant components get a "
-        "no-op `do_step`):",
-        "",
-        "| loop | with the plant | plant removed |",
-        "|---|---|---|",
-        f"| direct | {med['direct']:.1f} | {med['direct_floor']:.1f} |",
-        f"| slave from Python | {med['slave']:.1f} | {med['slave_floor']:.1f} |",
-        f"| through fmpy and the FMU's native runtime | {med['fmu']:.1f} | "
-        f"{med['fmu_floor']:.1f} |",
-        "",
-        f"- the slave's Python code: {med['slave'] - med['direct']:.1f} µs/step",
-        f"- the native runtime and ctypes, three calls: "
-        f"{med['fmu_floor'] - med['slave_floor']:.1f} µs/step with nothing to step",
-        f"- the plant's own code between FMI calls instead of in a tight Python loop: "
-        f"{ctx:.1f} µs/step slower (the same code and object). This is interference in the "
-        "CPU (caches, branch predictors) between two workloads, not a cost of the calls: "
-        "the direct plant alternated with another FMU's calls (the reference FMU's doStep "
-        f"and getReal, {med['ref']:.1f} µs/step "
-        f"alone) takes {med['direct_and_ref']:.1f} µs/step, {interference:.1f} µs more than "
-        "the two loops run separately.",
-        f"- 1.15x allows {0.15 * med['direct']:.1f} µs/step of overhead for this plant; the "
-        f"calls alone (plant removed) cost {fixed:.1f} µs/step (set and get in C, doStep "
-        "one Python call of the slave), and the interference comes on top.",
+        "The same plant's FMU slave object (the FMU runs it in this interpreter) called "
+        "from Python with lists, i.e. without the native layer, in the same run: "
+        f"{med['slave']:.1f} µs/step. Through the runtime, fmi2DoStep calls the plant's "
+        "compiled step in C (no Python), so what the native layer adds is its three calls "
+        f"from a Python host: {med['fmu'] - med['direct']:.1f} µs/step here.",
         "",
         "Start-up of each FMU in a fresh process (median of 3; instantiate includes "
         "extraction and importing the bundled core; initialise includes loading the "

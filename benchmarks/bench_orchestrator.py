@@ -23,52 +23,100 @@ from common import ROOT, run_json
 
 _BACKENDS = r"""
 import json, sys, time
+import numba
 import numpy as np
 from orchestrator import scenario as S, system, wiring
 from orchestrator.master import Master
 from orchestrator.metrics import Metrics
 from orchestrator.results import Recorder
 from orchestrator.runner import tau_max_of
-path, fmu_dir, chunk, repeats = sys.argv[1], sys.argv[2], int(sys.argv[3]), int(sys.argv[4])
-sc = S.load(path).with_overrides(duration=chunk * 1e-3 * (2 * repeats + 1))
-links = wiring.wire(sc)
-masters = {}
-# the fmu backend twice: under the compiled master loop (what a run takes) and under the
-# Python loop (loop="python"), stepped alternately with the direct backend
-for key, backend, loop in (("direct", "direct", "auto"), ("fmu", "fmu", "compiled"),
-                           ("fmu_python", "fmu", "python")):
-    units = system.make_units(sc, links, backend, fmu_dir)
-    m = Master(sc, units, links, loop=loop)
-    m.initialize()
-    rec = Recorder(m, Metrics(len(tau_max_of(sc)), sc.step, 10.0, tau_max_of(sc),
-                              l1=sc.controller_law == "l1"))
-    masters[key] = (m, rec)
-res = {b: [] for b in masters}
-for b, (m, rec) in masters.items():          # warm-up chunk (and the loop's compile/load)
-    m.run(rec, until=chunk)
-for r in range(1, repeats + 1):
-    for b, (m, rec) in masters.items():
-        t0 = time.perf_counter()
-        m.run(rec, until=(r + 1) * chunk)
-        res[b].append((time.perf_counter() - t0) / chunk * 1e6)
-# The floor: the same two systems with every component's work removed (each component,
-# direct or inside an FMU, gets a no-op do_step): what the master, the recording and (fmu
-# backend) the FMI calls and slaves cost by themselves.
-import gc
-from uvms.components import Component
-comps = [o for o in gc.get_objects() if any(c.__name__ == "Component" and c.__module__.endswith(".component") for c in type(o).__mro__[1:])]
-assert len(comps) == 4 * len(masters), len(comps)
-for o in comps:
-    o.do_step = lambda t, h: None
-for b in masters:
-    res[b + "_floor"] = []
-for r in range(repeats + 1, 2 * repeats + 1):
-    for b, (m, rec) in masters.items():
-        t0 = time.perf_counter()
-        m.run(rec, until=(r + 1) * chunk)
-        res[b + "_floor"].append((time.perf_counter() - t0) / chunk * 1e6)
+fmu_dir, chunk, repeats = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
+paths = sys.argv[4:]
+# every scenario, each backend under the master's compiled loop (what a run takes) and
+# under its Python loop, stepped alternately over the same simulated-time chunks
+LOOPS = (("direct", "direct", "compiled"), ("fmu", "fmu", "compiled"),
+         ("direct_python", "direct", "python"), ("fmu_python", "fmu", "python"))
+
+
+def masters_for(tag):
+    out = {}
+    for path in paths:
+        name = S.load(path).name
+        sc = S.load(path).with_overrides(duration=chunk * 1e-3 * (repeats + 1))
+        links = wiring.wire(sc)
+        for key, backend, loop in LOOPS:
+            m = Master(sc, system.make_units(sc, links, backend, fmu_dir), links, loop=loop)
+            m.initialize()
+            m.prepare()
+            rec = Recorder(m, Metrics(len(tau_max_of(sc)), sc.step, 10.0, tau_max_of(sc),
+                                      l1=sc.controller_law == "l1"))
+            out[f"{name}/{key}{tag}"] = (m, rec)
+    return out
+
+
+def timed(masters):
+    res = {b: [] for b in masters}
+    for m, rec in masters.values():          # warm-up chunk
+        m.run(rec, until=chunk)
+    for r in range(1, repeats + 1):
+        for b, (m, rec) in masters.items():
+            t0 = time.perf_counter()
+            m.run(rec, until=(r + 1) * chunk)
+            res[b].append((time.perf_counter() - t0) / chunk * 1e6)
+    return res
+
+
+masters = masters_for("")
+res = timed(masters)
+
+# Where the time goes: each component's compiled step alone, in a compiled loop over the
+# same 1 ms steps from where the closed loop left it (inputs held), µs per call
+@numba.njit
+def alone(fn, args, t0, h, n):
+    bad = 0
+    for k in range(n):
+        bad += fn(args, t0 + k * h, h)
+    return bad
+
+
+parts = {}
+for key, (m, rec) in masters.items():
+    name, loop = key.split("/")
+    if loop != "direct":
+        continue
+    t_end = m.time(m.step_done)
+    for u in m.units.values():
+        c = u.component
+        fn = c._step_fn
+        alone(fn, c.kernel_args, t_end, 1e-3, 10)
+        best = []
+        for r in range(repeats):
+            t0 = time.perf_counter()
+            bad = alone(fn, c.kernel_args, t_end + (10 + r * chunk) * 1e-3, 1e-3, chunk)
+            best.append((time.perf_counter() - t0) / chunk * 1e6)
+        parts[f"{name}/{c.kind}"] = best
 for m, _ in masters.values():
     m.close()
+
+# The floor: the same loops with every component's work removed: each compiled step
+# (direct, and the one each FMU's runtime calls) is a no-op C function, each Python step
+# a no-op; the master, the recording and (fmu backend) the FMI calls remain.
+from numba import types
+@numba.cfunc(types.int32(types.CPointer(types.int64), types.float64, types.float64))
+def noop(args, t, h):
+    return 0
+from uvms.component import Component
+Component.step_address = property(lambda self: noop.address)
+Component.do_step = lambda self, t, h: None
+bridges = [m for n, m in list(sys.modules.items()) if n.startswith("uvms_fmi_") and n.endswith(".native")]
+def no_kernel(self):
+    self.kernel_address = noop.address
+    self.kernel_args_address = self.pending_address
+for mod in bridges:
+    mod.Bridge._kernel = no_kernel
+floors = timed(masters_for("_floor"))
+res.update(floors)
+res["parts"] = parts
 print(json.dumps(res))
 """
 
@@ -138,7 +186,13 @@ def libcosim_lines(fmu_dir: str, steps: int = 3000, repeats: int = 3) -> list[st
             "|---|---|---|---|",
             f"| {statistics.median(lc):.0f} | {statistics.median(orch):.0f} | "
             f"**{statistics.median(ratios):.2f}×** ({min(ratios):.2f}-{max(ratios):.2f}) | "
-            "≤ 1.0× |"]
+            "≤ 0.5× |"]
+
+
+SCENARIOS = ("jason_l1_helix", "mares_l1_helix", "jason_l1_thesis")
+KIND_LABELS = {"plant": "plant (RK4 substeps, kinematics, energy)",
+               "controller_l1": "L1 controller (adaptive law + command)",
+               "reference": "reference", "disturbance": "disturbance"}
 
 
 def main(fmu_dir: str | None = None, chunk: int = 1000, repeats: int = 7) -> list[str]:
@@ -147,54 +201,78 @@ def main(fmu_dir: str | None = None, chunk: int = 1000, repeats: int = 7) -> lis
         with tempfile.TemporaryDirectory() as d:
             build(out=d, log=lambda *a: None)
             return main(d, chunk, repeats)
+    med = statistics.median
+    res = run_json(_BACKENDS, os.path.abspath(fmu_dir), chunk, repeats,
+                   *[f"scenarios/examples/{n}.toml" for n in SCENARIOS])
     lines = ["## Orchestrator: fmu vs direct backend, real-time factor", "",
              f"Closed loop of 4 instances (controller, plant, reference, disturbance), "
-             f"Gauss-Seidel, 1 ms base step, recording every step, the master's default "
-             f"loop (fmu: compiled); {repeats} interleaved "
-             f"chunks of {chunk} steps per backend (after one warm-up chunk), µs per base "
-             "step (median, min-max).", "",
-             "| scenario | direct µs/step | fmu µs/step | fmu/direct | fmu RTF | target |",
-             "|---|---|---|---|---|---|"]
-    floors, loops = [], []
-    for name in ("jason_l1_helix", "mares_l1_helix"):
-        res = run_json(_BACKENDS, f"scenarios/examples/{name}.toml",
-                       os.path.abspath(fmu_dir), chunk, repeats)
-        d, f = res["direct"], res["fmu"]
+             f"Gauss-Seidel, 1 ms base step, recording every step, the master's compiled "
+             f"loop; all systems below in one process, {repeats} interleaved chunks of "
+             f"{chunk} steps each (after one warm-up chunk), µs per base step (median, "
+             "min-max of the per-chunk ratio).", "",
+             "| scenario | direct µs/step | fmu µs/step | fmu/direct | direct RTF | fmu RTF | "
+             "targets |", "|---|---|---|---|---|---|---|"]
+    for name in SCENARIOS:
+        d, f = res[f"{name}/direct"], res[f"{name}/fmu"]
         ratios = [b / a for a, b in zip(d, f)]
-        rtf = 1e3 / statistics.median(f)
         lines.append(
-            f"| {name} | {statistics.median(d):.0f} | {statistics.median(f):.0f} | "
-            f"**{statistics.median(ratios):.2f}×** ({min(ratios):.2f}-{max(ratios):.2f}) | "
-            f"**{rtf:.1f}×** | fmu/direct ≤ 1.5×, RTF ≥ 20× |")
-        floors.append((name, statistics.median(res["direct_floor"]),
-                       statistics.median(res["fmu_floor"])))
-        loops.append((name, res))
-    lines += ["", "### The master loop: compiled vs Python (fmu backend)", "",
-              "The same FMUs in one process under the master's compiled loop (numba over "
-              "the FMI C functions, rows written into the recorder's chunk; the table "
-              "above) and under its Python loop (ctypes calls from Python, `loop=\"python\"`), "
-              "chunks alternated; with the components' work and without it (the floor "
-              "below). µs per base step, median.", "",
-              "| scenario | Python loop | compiled loop | Python − compiled | floor, Python "
-              "loop | floor, compiled loop | RTF compiled |",
-              "|---|---|---|---|---|---|---|"]
-    for name, res in loops:
-        py, cc = statistics.median(res["fmu_python"]), statistics.median(res["fmu"])
-        fpy, fcc = (statistics.median(res["fmu_python_floor"]),
-                    statistics.median(res["fmu_floor"]))
-        lines.append(f"| {name} | {py:.0f} | {cc:.0f} | {py - cc:.0f} | {fpy:.0f} | "
-                     f"{fcc:.0f} | **{1e3 / cc:.1f}×** |")
+            f"| {name} | {med(d):.1f} | {med(f):.1f} | **{med(ratios):.2f}×** "
+            f"({min(ratios):.2f}-{max(ratios):.2f}) | **{1e3 / med(d):.1f}×** | "
+            f"**{1e3 / med(f):.1f}×** | fmu/direct ≤ 1.5×, RTF fmu ≥ 20×, direct ≥ 30× |")
+    th, pw = res["jason_l1_thesis/fmu"], res["jason_l1_helix/fmu"]
+    ratios = [a / b for a, b in zip(th, pw)]
+    lines += ["", f"- the thesis's L1 design (projection laws, 10 substeps per sample; "
+              f"jason_l1_thesis) against the pwc law (jason_l1_helix), fmu backend, same "
+              f"run: **{med(ratios):.2f}×** (min {min(ratios):.2f}, max {max(ratios):.2f}; "
+              "target ≤ 1.2×)"]
+    lines += ["", "### The master loop: compiled vs Python", "",
+              "The same systems under the master's compiled loop (numba over the units' C "
+              "entry points: the FMI functions, or a direct component's compiled step; rows "
+              "written into the recorder's chunk) and under its Python loop (`loop=\"python\"`: "
+              "ctypes calls, or the component's `do_step`, from Python), chunks alternated "
+              "with the above. µs per base step, median.", "",
+              "| scenario | backend | Python loop | compiled loop | Python/compiled |",
+              "|---|---|---|---|---|"]
+    for name in SCENARIOS:
+        for b in ("direct", "fmu"):
+            py, cc = res[f"{name}/{b}_python"], res[f"{name}/{b}"]
+            r = [x / y for x, y in zip(py, cc)]
+            lines.append(f"| {name} | {b} | {med(py):.1f} | {med(cc):.1f} | "
+                         f"{med(r):.2f}× |")
+    lines += ["", "### Where the time goes (jason_l1_helix, 1 ms)", "",
+              "Each component's compiled step alone (a compiled loop calling it over "
+              f"{chunk} steps from where the closed loop above left it, inputs held), "
+              "against the whole base step of each backend from the first table; the rest "
+              "is the glue: the master, the copies between units, the recording, and in the "
+              "fmu backend the 10 FMI calls (set, doStep and get for the controller and "
+              "the plant; doStep and get for the reference and the disturbance), plus the "
+              "pieces' interference in the CPU's caches.", "",
+              "| part | µs per base step | share of the fmu step |", "|---|---|---|"]
+    fmu = med(res["jason_l1_helix/fmu"])
+    direct = med(res["jason_l1_helix/direct"])
+    total = 0.0
+    for kind in ("plant", "controller_l1", "reference", "disturbance"):
+        v = med(res["parts"][f"jason_l1_helix/{kind}"])
+        total += v
+        lines.append(f"| {KIND_LABELS[kind]}, compiled | {v:.2f} | {v / fmu:.0%} |")
+    lines += [f"| **compiled component work** | **{total:.1f}** | {total / fmu:.0%} |",
+              f"| glue, direct backend ({direct:.1f} − {total:.1f}) | {direct - total:.1f} | |",
+              f"| glue, fmu backend ({fmu:.1f} − {total:.1f}) | {fmu - total:.1f} | "
+              f"{(fmu - total) / fmu:.0%} |"]
     lines += ["", "### The floor: the same loops with every component's work removed", "",
-              "Each component (directly, and inside each FMU) gets a no-op `do_step`; the "
-              "master, the recording and, in the fmu backend, the 10 FMI calls per step "
-              "(set, doStep and get for the controller and the plant; doStep and get for "
-              "the reference and the disturbance) and the slaves' code remain. The "
-              "real-time factor through these FMUs cannot exceed the floor's, however fast "
-              "the components are made; RTF ≥ 20× needs ≤ 50 µs per step in all.", "",
-              "| scenario | direct floor µs/step | fmu floor µs/step | fmu RTF ceiling |",
-              "|---|---|---|---|"]
-    for name, d_fl, f_fl in floors:
-        lines.append(f"| {name} | {d_fl:.0f} | {f_fl:.0f} | **{1e3 / f_fl:.1f}×** |")
+              "Every compiled step (direct, and the one each FMU's runtime calls) replaced "
+              "by a no-op C function and every Python step by a no-op: what remains is the "
+              "master, the recording and, in the fmu backend, the FMI calls. A real-time "
+              "factor through these FMUs cannot exceed the floor's, however fast the "
+              "components are made.", "",
+              "| scenario | loop | direct floor µs/step | fmu floor µs/step | fmu RTF ceiling |",
+              "|---|---|---|---|---|"]
+    for name in SCENARIOS[:2]:
+        for loop, suffix in (("compiled", ""), ("Python", "_python")):
+            d_fl = med(res[f"{name}/direct{suffix}_floor"])
+            f_fl = med(res[f"{name}/fmu{suffix}_floor"])
+            lines.append(f"| {name} | {loop} | {d_fl:.1f} | {f_fl:.1f} | "
+                         f"**{1e3 / f_fl:.0f}×** |")
     lines += libcosim_lines(os.path.abspath(fmu_dir))
     return lines
 

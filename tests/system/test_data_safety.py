@@ -33,6 +33,11 @@ MARES = ROOT / "scenarios" / "examples" / "mares_fbl_helix.toml"
 SMOKE = ROOT / "campaigns" / "smoke.toml"
 
 
+#: a run that outlasts every check made while it runs (each of these tests stops it):
+#: 100 minutes simulated, 20 s of wall time or more even at MARES's ~300x real time (the
+#: disk check before it starts asks for 1.2 GB of room)
+LONG = "6000"
+
 def cli(*args, timeout=300, **kw):
     return subprocess.run([sys.executable, "-m", "orchestrator.cli", *map(str, args)],
                           capture_output=True, text=True, timeout=timeout, cwd=ROOT, **kw)
@@ -157,7 +162,7 @@ def test_grid_and_campaign_folders_are_claimed(tmp_path):
 # ---- 5. one writer per folder ------------------------------------------------------------
 def test_a_second_writer_of_the_same_folder_is_refused(tmp_path):
     out = tmp_path / "run"
-    first = start("run", MARES, "--backend", "direct", "--duration", "600", "--out", out,
+    first = start("run", MARES, "--backend", "direct", "--duration", LONG, "--out", out,
                   "--quiet", "--no-figures")
     try:
         wait_for(lambda: running(out), what="the first run to start")
@@ -219,7 +224,7 @@ def test_a_storm_of_signals_from_outside_leaves_a_consistent_folder(tmp_path):
     """SIGINT and SIGTERM every 20 ms from another process, from the start of stepping
     until the run has exited: every file is complete or absent, run.json interrupted."""
     out = tmp_path / "run"
-    p = start("run", MARES, "--backend", "direct", "--duration", "600", "--out", out,
+    p = start("run", MARES, "--backend", "direct", "--duration", LONG, "--out", out,
               "--quiet")
     wait_for(lambda: running(out), what="the run to start")
     sent = 0
@@ -240,7 +245,7 @@ def test_a_storm_of_signals_from_outside_leaves_a_consistent_folder(tmp_path):
 # ---- 4. a killed run is recognisable and keeps its data ----------------------------------
 def test_a_killed_run_keeps_its_streamed_results_and_is_recognised(tmp_path):
     out = tmp_path / "run"
-    p = start("run", MARES, "--backend", "direct", "--duration", "600", "--out", out,
+    p = start("run", MARES, "--backend", "direct", "--duration", LONG, "--out", out,
               "--quiet")
     wait_for(lambda: running(out), what="the run to start")
     partial = out / "results.partial.csv"
@@ -292,7 +297,7 @@ def test_stale_extraction_folders_of_dead_processes_are_removed(tmp_path, fmu_di
     env = {**os.environ, "TMPDIR": str(tmp_path / "t")}
     (tmp_path / "t").mkdir()
     out = tmp_path / "run"
-    p = start("run", MARES, "--duration", "600", "--out", out, "--fmu-dir", fmu_dir,
+    p = start("run", MARES, "--duration", LONG, "--out", out, "--fmu-dir", fmu_dir,
               "--quiet", env=env)
     wait_for(lambda: running(out), what="the FMU run to start")
     left = list((tmp_path / "t").glob(f"uvms-fmu-*-{p.pid}-*"))

@@ -3,6 +3,7 @@ the run folder (formats, metadata), a failed run, an interrupted run, no overwri
 --force. FMU runs go through the CLI in a subprocess, as a user's would."""
 
 import json
+import re
 import signal
 import subprocess
 import sys
@@ -221,7 +222,8 @@ def test_failed_run_keeps_what_it_computed(fmu_dir, tmp_path):
 @pytest.mark.parametrize("sig,backend", [(signal.SIGINT, "direct"),
                                          (signal.SIGTERM, "fmu")])
 def test_interrupted_run_keeps_what_it_computed(sig, backend, fmu_dir, tmp_path):
-    p = _write(tmp_path, CLOSED_LOOP["mares"].replace("duration = 1.0", "duration = 600.0")
+    # 6000 s: still stepping 2 s after it started (MARES runs at ~300x real time)
+    p = _write(tmp_path, CLOSED_LOOP["mares"].replace("duration = 1.0", "duration = 6000.0")
                .replace("interval = 0.001", "interval = 0.01"))
     out = tmp_path / "run"
     proc = subprocess.Popen([sys.executable, "-m", "orchestrator.cli", "run", str(p),
@@ -244,7 +246,7 @@ def test_interrupted_run_keeps_what_it_computed(sig, backend, fmu_dir, tmp_path)
     assert meta["status"] == "interrupted"
     assert f"interrupted by {signal.Signals(sig).name}" in meta["message"]
     n = meta["steps_completed"]
-    assert 0 < n < 600_000
+    assert 0 < n < 6_000_000
     csv = np.genfromtxt(out / "results.csv", delimiter=",", names=True)
     assert csv["time"][-1] == pytest.approx(n * 1e-3, abs=1e-12)
     assert len(csv) == n // 10 + 1 + (1 if n % 10 else 0)
@@ -303,44 +305,46 @@ def test_units_are_reset_and_reused_between_runs(backend, fmu_dir):
 
 
 def test_an_internal_error_still_writes_the_folder(tmp_path, monkeypatch):
-    """A failure of the host itself (here: an observer that raises mid-run, standing for
-    a bug or a full disk) ends the run as failed with the reason, and the folder keeps
-    what was computed."""
+    """A failure of the host itself (here: the recorder raising when the master's compiled
+    loop hands it the rows of base step 250, standing for a bug or a full disk) ends the
+    run as failed with the reason, and the folder keeps what was recorded before."""
     from orchestrator import results
 
-    original = results.Recorder.__call__
+    original = results.Recorder.rows_written
 
-    def flaky(self, m):
-        if m == 250:
+    def flaky(self, k):
+        if k and self.chunk_m[self.fill + k - 1] >= 250:
             raise OSError("No space left on device (simulated)")
-        original(self, m)
+        original(self, k)
 
-    monkeypatch.setattr(results.Recorder, "__call__", flaky)
+    monkeypatch.setattr(results.Recorder, "rows_written", flaky)
     sc = scn.from_dict({"preset": "mares", "duration": 1.0, "controller": {"type": "fbl"},
                         "outputs": {"interval": 0.01}})
     r = run(sc, out=tmp_path / "run", backend="direct", progress=False, figures=False)
-    assert r.status == "failed" and "internal error at t = 0.25 s: OSError" in r.message
+    assert r.status == "failed" and re.search(r"internal error at t = [0-9.]+ s: OSError",
+                                              r.message), r.message
     meta = json.loads((tmp_path / "run" / "run.json").read_text())
     assert meta["status"] == "failed" and "Traceback" in meta["traceback"]
     csv = np.genfromtxt(tmp_path / "run" / "results.csv", delimiter=",", names=True)
-    # the grid rows and the last row recorded before the failure (the step to 0.25 s was
-    # computed, its recording failed)
-    assert csv["time"][-2] == pytest.approx(0.24) and csv["time"][-1] == pytest.approx(0.249)
+    # the rows handed over before the failing ones, on the output grid, then the last
+    # row recorded (off the grid: where the failed run ended)
+    assert 0.0 < csv["time"][-1] < 0.25
+    np.testing.assert_allclose(np.diff(csv["time"][:-1]), 0.01, atol=1e-12)
 
 
 def test_a_run_past_its_timeout_stops_failed_and_keeps_what_it_computed(tmp_path):
-    """runner.run(timeout=...) (what a campaign's per-sample timeout uses): a 600 s MARES
-    scenario (about 80 s of wall time in-process) with a 0.5 s timeout stops after the base
+    """runner.run(timeout=...) (what a campaign's per-sample timeout uses): a 6000 s MARES
+    scenario (20 s of wall time or more in-process) with a 0.5 s timeout stops after the base
     step where the deadline passed, as failed with the timeout message, and the folder
     holds the steps computed until then. A run that finishes within its timeout is
     completed (the 0.5 s run of the same scenario, 30 s timeout)."""
-    sc = scn.from_dict({"preset": "mares", "duration": 600.0, "controller": {"type": "fbl"},
+    sc = scn.from_dict({"preset": "mares", "duration": 6000.0, "controller": {"type": "fbl"},
                         "outputs": {"interval": 0.01}})
     r = run(sc, out=tmp_path / "run", backend="direct", progress=False, figures=False,
             timeout=0.5)
     assert r.status == "failed", r.message
     assert r.message.startswith("timeout: stopped after 0.5 s of wall time at t = ")
-    assert r.message.endswith(" s of 600 s")
+    assert r.message.endswith(" s of 6000 s")
     meta = json.loads((tmp_path / "run" / "run.json").read_text())
     assert meta["status"] == "failed" and 0 < meta["steps_completed"] < meta["steps_planned"]
     csv = np.genfromtxt(tmp_path / "run" / "results.csv", delimiter=",", names=True)
@@ -393,7 +397,7 @@ slow = {**helix, "controller": {**helix["controller"], "rate": 10, "Ts": 0.01},
 fail = {**tomllib.loads(failing), "outputs": {"interval": 0.001}, "duration": 0.5}
 cases = {"gauss-seidel": helix, "jacobi": {**helix, "algorithm": "jacobi"},
          "multi-rate": slow, "multi-rate jacobi": {**slow, "algorithm": "jacobi"},
-         "failing": fail, "interrupted": helix}
+         "failing": fail, "interrupted": {**helix, "duration": 5.0}}   # outlasts 3 polls
 out = {}
 for case, data in cases.items():
     sc = scn.from_dict(data)
@@ -446,4 +450,4 @@ def test_compiled_and_python_master_loops_agree_through_fmus(fmu_dir):
     message, status, t, instance = res["failing"]["errors"][0]
     assert message.startswith("plant at t = 0.393 s: fmi2DoStep returned discard")
     assert (status, instance, res["failing"]["steps"][0]) == ("discard", "plant", 393)
-    assert 0 < res["interrupted"]["steps"][1] < 500
+    assert 0 < res["interrupted"]["steps"][1] < 5000
