@@ -15,7 +15,7 @@ from .factors import fmt as show
 from .fmus import files
 from .plan import Sample
 from .store import Appender, columns
-from .worker import BatchPlugin, probe, run_sample
+from .worker import BatchPlugin, probe, run_sample, structure
 
 #: a task that kills this many workers + 1 is given up (KilledWorker; FMI.md: default 3)
 ALLOWED_FAILURES = 1
@@ -100,11 +100,15 @@ def execute(plan, todo, out, rows, *, workers, scheduler, fmu_dir, backend, prog
             _check_cluster(client, log)
         session["dashboard"] = client.dashboard_link if scheduler is None else None
         local = scheduler is None
+        # the units of every structure are made at each worker's set-up (start-up), not
+        # by its first samples
+        warm = {"warm": _structures(todo, backend), "backend": backend,
+                "fmus": {k: v["sha256"] for k, v in (fmus or {}).items()}}
         if ship and backend == "fmu":
             plugin = BatchPlugin(plugin_name, fmu_files=files(plan, fmu_dir),
-                                    local=local)
+                                 local=local, **warm)
         else:
-            plugin = BatchPlugin(plugin_name, fmu_dir=str(fmu_dir), local=local)
+            plugin = BatchPlugin(plugin_name, fmu_dir=str(fmu_dir), local=local, **warm)
         client.register_plugin(plugin, name=plugin_name)
         if scheduler is not None:
             stack.callback(_unregister, client, plugin_name)
@@ -161,6 +165,16 @@ def execute(plan, todo, out, rows, *, workers, scheduler, fmu_dir, backend, prog
             bar.update(done_before + ran, failed)
             session["tasks_s"] = time.perf_counter() - t_tasks   # submit to last result
     return status
+
+
+def _structures(todo, backend) -> tuple:
+    """The first scenario of each system structure (``worker.structure``) among the
+    samples to run."""
+    from ..wiring import wire
+    first = {}
+    for s in todo:
+        first.setdefault(structure(s.scenario, backend, wire(s.scenario)), s.scenario)
+    return tuple(first.values())
 
 
 def _check_cluster(client, log) -> None:

@@ -41,6 +41,41 @@ class _WorkerState:
             finally:
                 self.lock.release()
 
+    def prepare(self, scenarios, backend: str, expected: dict) -> None:
+        """Make the units of each scenario's structure before the first task, and take
+        them through initialisation and one base step: the imports, the FMU extraction and
+        instantiation and the FMUs' first calls (their compiled code loaded from its cache)
+        cost 0.1-0.6 s per structure on a fresh worker (measured), paid here at the
+        worker's set-up instead of by its first samples. Every sample resets them first
+        (``runner.run(units=...)``), so what ran here leaves no trace in its results. A
+        structure that cannot be prepared is left to its first sample, which reports why."""
+        from .. import runner, wiring  # noqa: F401 - imported for the tasks
+        from ..master import Master
+        for sc in scenarios:
+            links = wiring.wire(sc)
+            key = structure(sc, backend, links)
+            if key in self.units:
+                continue
+            try:
+                units = self.make(sc, links, backend, expected)
+            except Exception:  # noqa: BLE001 - the first sample of it reports the error
+                continue
+            try:
+                master = Master(sc, units, links)
+                master.initialize()
+                master.run(until=1)
+            except Exception:  # noqa: BLE001 - a failed unit is replaced when reused
+                pass
+            self.units[key] = units
+
+    def make(self, sc: Scenario, links, backend: str, expected: dict) -> dict:
+        """New units of the scenario's structure (its FMU files checked against the
+        digests the batch recorded)."""
+        from .. import system
+        if backend == "fmu":
+            same_fmus(sc, self.fmu_dir, expected or {})
+        return system.make_units(sc, links, backend, self.fmu_dir)
+
     def free(self) -> None:
         for units in self.units.values():
             for u in units.values():
@@ -60,16 +95,21 @@ class BatchPlugin(WorkerPlugin):
     by their hash under the worker's local directory (a remote cluster). ``local``: the
     workers are this batch's own (a local cluster): they ignore SIGINT, so a Ctrl-C in
     the terminal stops the client (which records, summarises and closes the cluster)
-    instead of printing a traceback per worker."""
+    instead of printing a traceback per worker. ``warm``: one scenario per system
+    structure of the batch, whose units every worker makes at set-up
+    (``_WorkerState.prepare``) with ``backend``, checking the FMU digests ``fmus``
+    ({``<preset>/<kind>.fmu``: sha256})."""
 
     idempotent = False
 
     def __init__(self, name: str, *, fmu_dir: str | None = None,
-                 fmu_files: dict | None = None, local: bool = False):
+                 fmu_files: dict | None = None, local: bool = False,
+                 warm: tuple = (), backend: str = "fmu", fmus: dict | None = None):
         self.name = name
         self.fmu_dir = fmu_dir
         self.fmu_files = fmu_files
         self.local = local
+        self.warm, self.backend, self.fmus = tuple(warm), backend, fmus or {}
         self.state = None
 
     def setup(self, worker):
@@ -100,10 +140,18 @@ class BatchPlugin(WorkerPlugin):
                     atomic_write(p, lambda tmp, data=data: Path(tmp).write_bytes(data))
             fmu_dir = str(folder)
         self.state = _WorkerState(fmu_dir)
+        with self.state.lock:
+            self.state.prepare(self.warm, self.backend, self.fmus)
 
     def teardown(self, worker):
         if self.state is not None:
             self.state.close()
+
+
+def structure(sc: Scenario, backend: str, links) -> tuple:
+    """What a set of units serves: samples of the same backend, preset, instances (name,
+    kind) and links reuse one set."""
+    return (backend, sc.preset, tuple((i.name, i.kind) for i in sc.instances), links)
 
 
 def run_sample(task: dict) -> dict:
@@ -134,19 +182,17 @@ def run_sample(task: dict) -> dict:
 
 
 def _run_sample(task: dict, state: _WorkerState, where: str, t0: float) -> dict:
-    from .. import runner, system, wiring
+    from .. import runner, wiring
     sc: Scenario = task["scenario"]
     backend, timeout = task["backend"], task["timeout"]
     links = wiring.wire(sc)
-    key = (backend, sc.preset, tuple((i.name, i.kind) for i in sc.instances), links)
+    key = structure(sc, backend, links)
     row = {"status": "failed", "message": None, "metrics": {}, "rtf": math.nan,
            "worker": where}
     try:
         units = state.units.get(key)
-        if units is None:               # once per worker and structure: not the sample's
-            if backend == "fmu":
-                same_fmus(sc, state.fmu_dir, task.get("fmus") or {})
-            units = system.make_units(sc, links, backend, state.fmu_dir)
+        if units is None:     # once per worker and structure (unless made at set-up)
+            units = state.make(sc, links, backend, task.get("fmus"))
             state.units[key] = units
         # a grid cell writes its own run folder (results, metrics, figures); a campaign
         # sample only its row

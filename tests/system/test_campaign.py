@@ -295,3 +295,53 @@ def test_worker_killed_mid_campaign(fmu_dir, tmp_path):
     assert result == {"status": "completed", "ran": 8, "recorded": 8, "completed": 8,
                       "failed": 0}
     assert "corrupted" not in stderr                 # workers end without the exit abort
+
+
+_WARM = r"""
+import json, sys, time
+from pathlib import Path
+from orchestrator import runner
+from orchestrator.batch import load_campaign, worker
+from orchestrator.batch.execute import _structures
+spec, fmu_dir, scratch = sys.argv[1:4]
+c = load_campaign(spec)
+plugin = worker.BatchPlugin("warm", fmu_dir=fmu_dir, warm=_structures(c.tasks, "fmu"),
+                            backend="fmu")
+plugin.setup(type("W", (), {"local_directory": scratch})())
+state = plugin.state
+made = {k: {n: (u, u.instance) for n, u in units.items()} for k, units in state.units.items()}
+out = {"structures": len(made), "kinds": sorted(kind for k in made for n, kind in k[2] if n == "controller"), "samples": []}
+for s in c.tasks:
+    task = {"scenario": s.scenario, "backend": "fmu", "timeout": None, "fmus": {},
+            "out": None}
+    row = worker._run_sample(task, state, "here", time.perf_counter())
+    fresh = runner.run(s.scenario, backend="fmu", fmu_dir=Path(fmu_dir), progress=False,
+                       figures=False, log=lambda m: None)
+    same = lambda m: {k: v for k, v in m.items() if k != "wall_per_sim_s"}
+    out["samples"].append({"status": row["status"], "message": row["message"],
+                           "same": same(row["metrics"]) == same(fresh.metrics)})
+out["reused"] = all(state.units[k][n] is u and u.instance is i
+                    for k, units in made.items() for n, (u, i) in units.items())
+out["same_set"] = sorted(map(repr, state.units)) == sorted(map(repr, made))
+plugin.teardown(None)
+print(json.dumps(out))
+"""
+
+
+def test_worker_makes_units_at_setup_and_reuses_them(fmu_dir, tmp_path):
+    """A batch worker makes the units of every structure of the batch at its set-up (one
+    set per controller here), then every sample resets and reuses those instances (no new
+    one), with the metrics of a run on fresh instances, bit for bit."""
+    spec = tmp_path / "warm.toml"
+    spec.write_text(f'base = "{BASE}"\nduration = 0.3\nsamples = 2\nseed = 4\n'
+                    "[scenario]\nsettling_time = 0.1\n[factors]\n"
+                    'controller.type = {grid = ["fbl", "l1"]}\n'
+                    "uncertainty.delta_M = {uniform = [0.0, 0.5]}\n")
+    r = subprocess.run([sys.executable, "-c", _WARM, str(spec), str(fmu_dir), str(tmp_path)],
+                       capture_output=True, text=True, cwd=ROOT, timeout=300)
+    assert r.returncode == 0, r.stderr
+    d = json.loads(r.stdout.strip().splitlines()[-1])
+    assert d["structures"] == 2 and d["kinds"] == ["controller_fbl", "controller_l1"]
+    assert [x["status"] for x in d["samples"]] == ["completed"] * 4, d["samples"]
+    assert all(x["same"] for x in d["samples"])
+    assert d["reused"] and d["same_set"]
