@@ -18,6 +18,7 @@ folder's files.
 
 from __future__ import annotations
 
+import functools
 import os
 import sys
 import time
@@ -86,11 +87,18 @@ class RunResult:
 
 
 def tau_max_of(scenario: Scenario) -> np.ndarray:
-    from uvms.presets import get_preset
     ctrl = scenario.instance("controller")
     if "tau_max" in ctrl.parameters:
         return np.asarray(ctrl.parameters["tau_max"], dtype=float)
-    return np.asarray(get_preset(scenario.preset).tau_max, dtype=float)
+    return np.array(_preset_tau_max(scenario.preset), dtype=float)
+
+
+@functools.lru_cache(maxsize=None)
+def _preset_tau_max(preset: str) -> tuple:
+    """A preset's actuator limits (building the preset takes about 0.7 ms: once a
+    process, not per campaign sample)."""
+    from uvms.presets import get_preset
+    return tuple(get_preset(preset).tau_max)
 
 
 def run(scenario: Scenario, *, out: Path | None = None, backend: str = "fmu",
@@ -181,8 +189,9 @@ def _run(scenario, out, backend, fmu_dir, progress, figures, log, keep_data, uni
     steps, loop_wall, setup_wall = 0, 0.0, None
     recorder = None
     ctrl = scenario.instance("controller")
-    metrics = Metrics(len(tau_max_of(scenario)), scenario.step, scenario.settling_time,
-                      tau_max_of(scenario), l1=ctrl.kind == "controller_l1")
+    tau_max = tau_max_of(scenario)
+    metrics = Metrics(len(tau_max), scenario.step, scenario.settling_time, tau_max,
+                      l1=ctrl.kind == "controller_l1")
     bar = Progress(scenario.steps(), scenario.step, progress)
     try:
         try:
