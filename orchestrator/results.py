@@ -294,9 +294,10 @@ class Recorder:
         rows, ms = self.chunk[:k], self.chunk_m[:k]
         self.fill = 0
         if self.metrics is not None:
-            sample = ms > 0
-            if np.any(sample):
-                self.metrics.update(*self._metric_columns(rows[sample]))
+            # the row at t0 (m = 0, the chunk's first) is not a sample; a view, not a copy
+            first = 1 if ms[0] == 0 else 0
+            if first < k:
+                self.metrics.update(*self._metric_columns(rows[first:]))
         keep = (ms % self.every == 0)
         self.last_row = None if keep[-1] else rows[-1].copy()
         if np.any(keep):
