@@ -45,10 +45,11 @@ class _WorkerState:
         """Make the units of each scenario's structure before the first task, and take
         them through initialisation and one base step: the imports, the FMU extraction and
         instantiation and the FMUs' first calls (their compiled code loaded from its cache)
-        cost 0.1-0.6 s per structure on a fresh worker (measured), paid here at the
-        worker's set-up instead of by its first samples. Every sample resets them first
-        (``runner.run(units=...)``), so what ran here leaves no trace in its results. A
-        structure that cannot be prepared is left to its first sample, which reports why."""
+        cost 0.05-0.3 s per structure on a fresh worker (0.45 s for three, measured), paid
+        at the worker's set-up instead of by its first samples. Every sample resets them
+        first (``runner.run(units=...)``), so what ran here leaves no trace in its results.
+        A structure that cannot be prepared is left to its first sample, which reports
+        why."""
         from .. import runner, wiring  # noqa: F401 - imported for the tasks
         from ..master import Master
         for sc in scenarios:
