@@ -135,9 +135,18 @@ def _jason_puma() -> Preset:
 PRESETS = {"mares": _mares, "jason_puma": _jason_puma}
 
 
+#: presets built so far: a preset is immutable (frozen dataclasses of tuples), and building
+#: one takes ~0.7 ms (the derivative tables, the links' geometry), which every component and
+#: every initialisation of a campaign sample asked for several times
+_BUILT: dict[str, Preset] = {}
+
+
 def get_preset(name: str) -> Preset:
     """Return the named preset; ``ValueError`` lists the allowed names otherwise."""
     try:
-        return PRESETS[name]()
+        preset = _BUILT.get(name)
+        if preset is None:
+            preset = _BUILT[name] = PRESETS[name]()
+        return preset
     except (KeyError, TypeError):
         raise ValueError(f"preset = {name!r} is unknown; allowed: {sorted(PRESETS)}") from None
