@@ -1,5 +1,5 @@
 """Campaign scaling on Dask: the same campaign (24 samples of Jason + PUMA, the three
-controllers under random uncertainty, 4 s simulated, about 1.5 s of wall time each) on a local
+controllers under random uncertainty, 4 s simulated, tens of ms of wall time each) on a local
 cluster of 1 and of 2 worker processes, alternated over repeats (1, 2, then 2, 1, ...) in
 one run, each campaign into a fresh folder with a fresh cluster.
 
@@ -12,10 +12,8 @@ the ratio of the task phases within each (1, 2) pair. As the machine's own refer
 repeat also times a plain CPU loop alone and as two processes at once: its "speed-up" (2 x
 time alone / time of two at once) is what two cores give any process at that moment.
 
-The size is chosen so that the fixed costs a worker pays once (its FMU instances, about
-0.3-1 s per controller type, paid by every worker: they do not divide) weigh as little as
-in a real campaign of hundreds of samples; with 12 samples of 2 s the same machine gave
-1.67x.
+A worker makes its FMU instances (0.3-1 s per controller type) once, at set-up (counted in
+the start-up, not in the task phase), and resets them for every sample.
 
 The campaigns run in a child process (``benchmarks/run.py`` is not re-imported by the
 spawned workers); this process never loads an FMU.
@@ -30,9 +28,11 @@ import tempfile
 
 from common import run_json
 
+#: simulated seconds per sample (the campaign's duration below)
+SAMPLE_TIME = 4.0
 CAMPAIGN = """
 name = "bench"
-duration = 4.0
+duration = SAMPLE_TIME
 samples = 8
 seed = 7
 [scenario]
@@ -46,7 +46,7 @@ controller.type = {grid = ["fbl", "smc", "l1"]}
 uncertainty.delta_rho = {uniform = [0.0, 0.2]}
 uncertainty.delta_M = {uniform = [0.0, 0.5]}
 disturbance.seed = {integers = [0, 1000000]}
-"""
+""".replace("SAMPLE_TIME", repr(SAMPLE_TIME))
 
 _SCRIPT = r"""
 import json, statistics, subprocess, sys, tempfile, time
@@ -132,6 +132,25 @@ def main(fmu_dir: str | None = None, repeats: int = 3) -> list[str]:
               "- a per-sample RTF lower on 2 workers than on 1 is the host throttling two "
               "busy cores (measured on this machine before: a plain 2-process CPU burn alternated "
               "between 1x and 2x per-process time), not Dask"]
+    # what a real-time factor means for a campaign: the task phase's time per sample is
+    # its simulated time / RTF plus a fixed cost per sample (reset, initialisation,
+    # metrics, records, Dask); both from this run, on 2 workers
+    rate2 = statistics.median(n / r["tasks"] for r in two)
+    rtf2 = statistics.median(r["rtf"] for r in two)
+    fixed = max(0.0, 2.0 / rate2 - SAMPLE_TIME / rtf2)
+    per_hour = {T: 2 * 3600.0 / (T / rtf2 + fixed) for T in (SAMPLE_TIME, 60.0, 120.0)}
+    lines += ["", "### Runs per hour on 2 cores", "",
+              f"From the 2-worker figures above: each worker spends {2.0 / rate2 * 1e3:.0f} ms "
+              f"of the task phase per {SAMPLE_TIME:g} s sample, of which "
+              f"{SAMPLE_TIME / rtf2 * 1e3:.0f} ms are the simulation at the median sample RTF "
+              f"({rtf2:.0f}x) and about {fixed * 1e3:.0f} ms the fixed cost per sample (reset, "
+              "initialisation, metrics, records, Dask). So a campaign of Jason + PUMA runs "
+              "of the length below does, on 2 local workers (the client's start-up, "
+              "validation, summary and plots, a few seconds once, not counted):", "",
+              "| simulated per run | wall per run (one worker) | runs per hour (2 workers) |",
+              "|---|---|---|"]
+    for T, rate in per_hour.items():
+        lines.append(f"| {T:g} s | {T / rtf2 + fixed:.2f} s | **{rate:,.0f}** |")
     return lines
 
 
