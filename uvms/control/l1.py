@@ -263,12 +263,16 @@ def _pwc_reference(s: "L1State", xs, p: "L1Params") -> "L1State":
 
 @njit
 def _proj1(theta, y, centre, half_width, eps):
-    """shared.project for one scalar parameter."""
+    """shared.project for one scalar parameter. The division only where the estimate is
+    near its bound (the numerator > 0; the denominator eps w^2 is > 0): the same f, the
+    same result, and most calls (an estimate inside its set) skip it."""
     dd = theta - centre
     w2 = half_width * half_width
-    f = ((eps + 1.0) * dd * dd - w2) / (eps * w2)
-    if f > 0.0 and y * dd > 0.0:
-        return y * (1.0 - min(f, 1.0))
+    num = (eps + 1.0) * dd * dd - w2
+    if num > 0.0 and y * dd > 0.0:
+        f = num / (eps * w2)
+        if f > 0.0:
+            return y * (1.0 - min(f, 1.0))
     return y
 
 
@@ -292,6 +296,7 @@ def _projection_steps(x_hat, xs, omega, theta, sigma, u_ad, u_n, norm_x, Ad, Bd,
     allocation (the compiled controller step, uvms.steps, calls it without the GIL)."""
     n = x_hat.shape[0]
     c_w, w_w = 0.5 * (lo + hi), 0.5 * (hi - lo)
+    om_last, a = math.nan, 1.0         # exp(-k omega_hat h) of the last omega_hat seen
     for _ in range(substeps):
         total = 0.0
         for i in range(n):
@@ -307,7 +312,8 @@ def _projection_steps(x_hat, xs, omega, theta, sigma, u_ad, u_n, norm_x, Ad, Bd,
                          -sigma_max), sigma_max)
             omega[i], theta[i], sigma[i] = om, th, sg
             rest = th * norm_x + sg + (om - 1.0) * u_n[i]
-            a = math.exp(-k * om * h)
+            if om != om_last:          # one shared omega_hat (scalar_omega): one exp
+                om_last, a = om, math.exp(-k * om * h)
             u_ad[i] = a * u_ad[i] + (1.0 - a) * (-rest / om)
             drive = om * (u_n[i] + u_ad[i]) - u_n[i] + th * norm_x + sg
             x0 = Ad[i, 0, 0] * x_hat[i, 0] + Ad[i, 0, 1] * x_hat[i, 1] + Bd[i, 0] * drive
