@@ -334,6 +334,10 @@ def build(presets=PRESET_NAMES, out: str | Path = DEFAULT_FMU_DIR,
         info = json.loads((stage / "built.json").read_text())
         # every package folder's cache (the core's kernels and the L1 law's, in control/)
         cache = sorted((stage / core).glob("**/__pycache__/*.nb[ic]"))
+        # with the digest of the sources it was made from (uvms._jit: a cache whose
+        # digest differs is dropped at import)
+        from uvms._jit import SOURCES_MARKER
+        cache += sorted((stage / core).glob(f"__pycache__/{SOURCES_MARKER}"))
         extra = [(f"resources/{f.relative_to(stage).as_posix()}", f) for f in cache]
         import numba
         tool = (f"uvms-cosim build: uvms {uvms.__version__} as {core}, numba "

@@ -141,7 +141,8 @@ class Master:
         is called after each base step m (outputs at t_m); an observer that takes rows
         (``results.Recorder``: ``rows_written``) has them written by the compiled loop.
         ``should_stop()`` is polled every step (Python loop) or every ``SLICE`` seconds
-        (compiled loop); ``progress(m)`` is called every 256 steps or so. Returns the
+        (compiled loop); ``progress(m)`` is called every 256 steps or so (Python loop) or once
+        per slice (compiled loop). Returns the
         number of base steps completed."""
         if self.failed is not None:     # never call the instances again after a failure
             raise self.failed

@@ -18,7 +18,6 @@ folder's files.
 
 from __future__ import annotations
 
-import functools
 import os
 import sys
 import time
@@ -90,15 +89,8 @@ def tau_max_of(scenario: Scenario) -> np.ndarray:
     ctrl = scenario.instance("controller")
     if "tau_max" in ctrl.parameters:
         return np.asarray(ctrl.parameters["tau_max"], dtype=float)
-    return np.array(_preset_tau_max(scenario.preset), dtype=float)
-
-
-@functools.lru_cache(maxsize=None)
-def _preset_tau_max(preset: str) -> tuple:
-    """A preset's actuator limits (building the preset takes about 0.7 ms: once a
-    process, not per campaign sample)."""
     from uvms.presets import get_preset
-    return tuple(get_preset(preset).tau_max)
+    return np.asarray(get_preset(scenario.preset).tau_max, dtype=float)
 
 
 def run(scenario: Scenario, *, out: Path | None = None, backend: str = "fmu",

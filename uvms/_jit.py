@@ -42,6 +42,60 @@ def _seed_temporary_cache() -> str:
     return _fallback_dir
 
 
+#: the digest of the package's sources the compile cache in its ``__pycache__`` folders was
+#: made from (written next to it; an FMU ships it with its cache)
+SOURCES_MARKER = "uvms-sources.sha256"
+
+
+def _sources_digest() -> str:
+    import hashlib
+    h = hashlib.sha256()
+    for root, dirs, files in sorted(os.walk(_HERE)):
+        dirs[:] = sorted(d for d in dirs if d != "__pycache__")
+        for name in sorted(files):
+            if name.endswith(".py"):
+                path = os.path.join(root, name)
+                h.update(os.path.relpath(path, _HERE).encode() + b"\0")
+                with open(path, "rb") as fh:
+                    h.update(fh.read())
+    return h.hexdigest()
+
+
+def _drop_stale_cache() -> None:
+    """numba keys a cached function by its own bytecode only: a kernel that calls another
+    module's kernel (a compiled step calling uvms.dynamics) would keep the callee it was
+    compiled with after that module changed. So the package's whole compile cache is
+    removed when any of its sources differs from the ones it was made from (or when that
+    is not recorded); numba then compiles afresh. Best effort: a read-only folder (an
+    installed package, an FMU's extraction) is left as it is."""
+    digest = _sources_digest()
+    marker = os.path.join(_HERE, "__pycache__", SOURCES_MARKER)
+    try:
+        with open(marker) as fh:
+            if fh.read().strip() == digest:
+                return
+    except OSError:
+        pass
+    for root, dirs, files in os.walk(_HERE):
+        if os.path.basename(root) == "__pycache__":
+            for name in files:
+                if name.endswith((".nbi", ".nbc")):
+                    try:
+                        os.remove(os.path.join(root, name))
+                    except OSError:
+                        pass
+    try:
+        os.makedirs(os.path.dirname(marker), exist_ok=True)
+        tmp = f"{marker}.{os.getpid()}"
+        with open(tmp, "w") as fh:
+            fh.write(digest + "\n")
+        os.replace(tmp, marker)
+    except OSError:
+        pass
+
+
+_drop_stale_cache()
+
 #: numba options of every kernel: IEEE arithmetic (a division by zero gives inf or NaN,
 #: which the kernels report as a status; never a Python exception, so a kernel can run
 #: inside a C entry point without the GIL), no fast-math (the results are reproducible)

@@ -108,6 +108,9 @@ class Component:
         if arrays is None:
             self._step_fn = None
             return
+        if len(arrays) != len(steps.ARGS[self.kind]):
+            raise RuntimeError(f"{self.kind}: {len(arrays)} arrays for a compiled step that "
+                               f"takes {len(steps.ARGS[self.kind])} ({steps.ARGS[self.kind]})")
         steps.pack(self.kernel_args, arrays)
         self._kernel_refs = tuple(arrays)          # kept alive while the table is in use
         self._step_fn = steps.FUNCTIONS[self.kind]

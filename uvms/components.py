@@ -77,6 +77,7 @@ class Plant(Component):
         super().__init__(preset)
 
     def initialize(self, t0: float = 0.0) -> None:
+        self._step_fn = None        # until the new arrays are bound (a refusal keeps it off)
         p = self.parameters
         eta0, zeta0 = self._initial("eta0", "eta"), self._initial("zeta0", "zeta")
         self.h_max = self._scalar_param("h_max", positive=True)
@@ -169,6 +170,7 @@ class Reference(Component):
         super().__init__(preset)
 
     def initialize(self, t0: float = 0.0) -> None:
+        self._step_fn = None        # until the new arrays are bound (a refusal keeps it off)
         self.params = ref_mod.ReferenceParams.from_mapping(self.parameters, self.ndof)
         self._packed = steps.pack_reference(self.params)
         self.time = float(t0)
@@ -206,6 +208,7 @@ class Disturbance(Component):
         super().__init__(preset)
 
     def initialize(self, t0: float = 0.0) -> None:
+        self._step_fn = None        # until the new arrays are bound (a refusal keeps it off)
         params = DisturbanceParams.from_mapping(self.parameters, self.ndof)
         self.generator = DisturbanceGenerator(params, self.ndof)
         self._clock[steps.H_CHECKED] = math.nan      # no step size checked yet

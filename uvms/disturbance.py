@@ -192,10 +192,16 @@ class DisturbanceGenerator:
         self.state[st.S_ROW], self.state[st.S_ROWS] = 0.0, NOISE_ROWS
 
     def _advance_to(self, k: int) -> None:
+        """To sample k, refilling as often as the gap needs (a late start time or a jump
+        forward can span more samples than the rows drawn ahead)."""
         st = self._steps
-        if k - self.k > self.state[st.S_ROWS] - self.state[st.S_ROW]:
+        while True:
+            left = int(self.state[st.S_ROWS] - self.state[st.S_ROW])
+            if k - self.k <= left:
+                st.disturbance_advance(self.packed, self.state, self.noise, k)
+                return
+            st.disturbance_advance(self.packed, self.state, self.noise, self.k + left)
             self._refill()
-        st.disturbance_advance(self.packed, self.state, self.noise, k)
 
     def value(self, t: float, out: np.ndarray) -> None:
         """Write d(t) into ``out`` (N,)."""

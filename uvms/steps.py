@@ -10,15 +10,16 @@ without Python and without the GIL)::
 ``args`` is the component's argument table (``Component.kernel_args``, an int64 array
 whose address is fixed for the component's life): ``[n, address_0, size_0, ...,
 address_{n-1}, size_{n-1}]``, the float64 C-contiguous arrays the kind's step reads and
-writes, in the order of its ``*_ARGS`` tuple below; ``pack`` fills it. The step returns
-``OK`` (0) when it stepped from t over h: its state and outputs (in the component's
-``signal_block``) are updated. It returns ``DEFER`` (1) when it did nothing at all: the
-caller then runs the component's Python step, which either succeeds (the rare cases the
-compiled step leaves to Python: a controller's first step when its sample time is taken
-from the step, a disturbance's refill of pre-drawn noise, a new step size to check) or
-raises the error with its message (a non-finite input, a diverged state, a step the
-parameters do not allow). So every error message is written once, in Python, and a
-compiled step never raises.
+writes, in the order ``ARGS[kind]`` names; ``pack`` fills it. The step returns ``OK`` (0)
+when it stepped from t over h: its state and outputs (in the component's
+``signal_block``) are updated. It returns ``DEFER`` (1) when it changed nothing that
+evolves (the plant may have written its current input into the model's parameters, as
+its Python step does first): the caller then runs the component's Python step, which
+either succeeds (the rare cases the compiled step leaves to Python: a controller's first
+step when its sample time is taken from the step, a disturbance's refill of pre-drawn
+noise) or raises the error with its message (a non-finite input, a diverged state, a
+step the parameters do not allow). So every error message is written once, in Python,
+and a compiled step never raises.
 
 The arithmetic is the Python components' (uvms.components, uvms.control), calling the
 same kernels of uvms.dynamics and uvms.control.l1; where the Python code uses numpy
@@ -39,25 +40,39 @@ from numba.extending import intrinsic
 from . import dynamics as dyn
 from ._jit import njit
 from .control import l1 as l1_law
-from .disturbance import MAX_SAMPLES_PER_STEP
+from .control.smc import SWITCHING
+from .disturbance import MAX_SAMPLES_PER_STEP, MODES
+from .reference import JOINT_PATHS, VEHICLE_PATHS
 
 OK, DEFER = 0, 1
 #: most arrays in one argument table
 MAX_ARGS = 16
 ARGS_SIZE = 1 + 2 * MAX_ARGS
 
-# the argument tables of each kind (what ``Component._kernel_arrays`` returns, in order)
-PLANT_ARGS = ("block", "clock", "P", "ws", "eta", "zeta", "work")
-REFERENCE_ARGS = ("block", "clock", "params")
-DISTURBANCE_ARGS = ("block", "clock", "params", "state", "noise")
-CONTROLLER_ARGS = ("block", "clock", "P", "ws", "tau_max", "Kp", "Kd", "work")
-FBL_ARGS = CONTROLLER_ARGS
-SMC_ARGS = CONTROLLER_ARGS + ("P_rigid", "ws_rigid", "gains")
-L1_ARGS = CONTROLLER_ARGS + ("scalars", "Am", "Ad", "Bd", "Pb", "state")
+_CONTROLLER = ("block", "clock", "P", "ws", "tau_max", "work")
+#: each kind's argument table, in order (what ``Component._kernel_arrays`` returns;
+#: ``Component._bind_kernel`` checks the count)
+ARGS = {"plant": ("block", "clock", "P", "ws", "eta", "zeta", "work"),
+        "reference": ("block", "clock", "params"),
+        "disturbance": ("block", "clock", "params", "state", "noise"),
+        "controller_fbl": _CONTROLLER + ("Kp", "Kd"),
+        "controller_smc": _CONTROLLER + ("P_rigid", "ws_rigid", "gains"),
+        "controller_l1": _CONTROLLER + ("Kp", "Kd", "scalars", "Am", "Ad", "Bd", "Pb",
+                                        "state")}
 
-#: clock slots (``Component._clock``): every component's time, and a controller's sampling
+#: clock slots (``Component._clock``): every component's time; a controller's sampling
+#: (next sample, Ts, whether Ts is fixed); the disturbance's last checked step (Python)
 TIME, NEXT_SAMPLE, TS, TS_FIXED, H_CHECKED = range(5)
 CLOCK_SIZE = 5
+
+# enumeration codes the steps compare with, from the tables that name them
+_HOLD_PATH = float(VEHICLE_PATHS.index("hold"))
+_SEMICIRCLE = float(VEHICLE_PATHS.index("semicircle"))
+_RAISED_COSINE = float(JOINT_PATHS.index("raised_cosine"))
+_OFF, _FILTERED, _HELD, _CONSTANT = (float(MODES.index(m)) for m in
+                                     ("off", "filtered", "held", "constant"))
+_SIGN = float(SWITCHING.index("sign"))
+_PWC = float(l1_law.LAWS.index("pwc"))
 
 
 def pack(table: np.ndarray, arrays) -> None:
@@ -200,7 +215,7 @@ def _ramp_up(t, Tb):
 @njit
 def _path_parameter(p, t):
     omega, blend = p[R_OMEGA], p[R_BLEND]
-    if p[R_VEHICLE] == 2.0:
+    if p[R_VEHICLE] == _SEMICIRCLE:
         s_total = math.pi / omega
         t_end = s_total + blend
         if t >= t_end - blend:
@@ -217,7 +232,7 @@ def reference_evaluate(p, t, out, N):
         out[i] = 0.0
     heading = p[R_HEADING]
     ch, sh = math.cos(heading), math.sin(heading)
-    if p[R_VEHICLE] == 0.0:
+    if p[R_VEHICLE] == _HOLD_PATH:
         pos[0], pos[1], pos[2] = p[R_X0], p[R_Y0], p[R_Z0]
         pos[5] = heading
     else:
@@ -247,7 +262,7 @@ def reference_evaluate(p, t, out, N):
     n = N - 6
     for i in range(n):
         q0, A, T = p[R_JOINTS + i], p[R_JOINTS + n + i], p[R_JOINTS + 2 * n + i]
-        if p[R_JOINT] == 1.0:
+        if p[R_JOINT] == _RAISED_COSINE:
             w = 2.0 * math.pi / T
             pos[6 + i] = q0 + 0.5 * A * (1.0 - math.cos(w * t))
             vel[6 + i] = 0.5 * A * w * math.sin(w * t)
@@ -275,19 +290,21 @@ S_K, S_ROW, S_ROWS, S_W = 0, 1, 2, 3
 
 @njit
 def disturbance_advance(p, state, noise, k):
-    """Advance the sample index to k (state[S_K] < k), consuming one row of pre-drawn
-    unit normals per sample (uvms.disturbance._advance_reference is the array form)."""
+    """Advance the sample index towards k, consuming one row of pre-drawn unit normals
+    per sample and stopping at the last row drawn (the callers check there are enough:
+    the compiled step defers, the generator refills; uvms.disturbance._advance_reference
+    is the array form)."""
     N = (state.shape[0] - S_W) // 3
     w, x = state[S_W:S_W + N], state[S_W + N:S_W + 3 * N]
     mode = p[D_MODE]
     A00, A01, A10, A11 = p[D_A], p[D_A + 1], p[D_A + 2], p[D_A + 3]
     B0, B1, C0, C1, D = p[D_B], p[D_B + 1], p[D_C], p[D_C + 1], p[D_D]
     row = int(state[S_ROW])
-    while state[S_K] < k:
+    while state[S_K] < k and row < state[S_ROWS]:      # never past the rows drawn
         state[S_K] += 1.0
         e = noise[row * N:(row + 1) * N]
         row += 1
-        if mode == 1.0:
+        if mode == _FILTERED:
             for i in range(N):
                 x0, x1 = x[i], x[N + i]
                 w[i] = (C0 * x0 + C1 * x1) + D * e[i]
@@ -303,10 +320,10 @@ def disturbance_advance(p, state, noise, k):
 def disturbance_value(p, state, out):
     N = out.shape[0]
     mode = p[D_MODE]
-    if mode == 0.0:
+    if mode == _OFF:
         for i in range(N):
             out[i] = 0.0
-    elif mode == 3.0:
+    elif mode == _CONSTANT:
         for i in range(N):
             out[i] = p[D_GAIN + i] * p[D_MEAN]
     else:
@@ -320,7 +337,7 @@ def disturbance_step(args, t, h):
                                    arg(args, 4))
     time = t + h
     mode = p[D_MODE]
-    if mode == 1.0 or mode == 2.0:
+    if mode == _FILTERED or mode == _HELD:
         if not p[D_RATE] * h <= MAX_SAMPLES_PER_STEP:    # DisturbanceParams.check_step
             return DEFER
         k = math.floor(time * p[D_RATE] + p[D_EPS])
@@ -335,9 +352,10 @@ def disturbance_step(args, t, h):
 
 
 # ---- the controllers ----------------------------------------------------------------------
-# work layout (Controller._kernel_arrays): M_e (N N), n_e, tau_e, e, e_dot, acc, tau,
-# tau_unsat, then the law's own scratch (N each)
-W_NE, W_TAUE, W_E, W_EDOT, W_ACC, W_TAU, W_TAUU, W_LAW = 1, 2, 3, 4, 5, 6, 7, 8
+# a controller's work array (Controller._kernel_arrays): M_e (N x N), then n_e, tau_e, e,
+# e_dot, acc, tau, tau_unsat (N each: WORK_N), then the law's own scratch from
+# WORK_N * N + N * N on (Controller.WORK_EXTRA)
+WORK_N = 7
 N_INPUTS = 5      # eta, eta_dot, eta_d, eta_d_dot, eta_d_ddot
 
 
@@ -366,7 +384,7 @@ def _matvec_plus(M, v, b, out, N):
 
 @njit
 def _views(work, N):
-    base = N * N
+    base = N * N                       # the 7 vectors after M_e (WORK_N)
     return (work[0:base], work[base:base + N], work[base + N:base + 2 * N],
             work[base + 2 * N:base + 3 * N], work[base + 3 * N:base + 4 * N],
             work[base + 4 * N:base + 5 * N], work[base + 5 * N:base + 6 * N],
@@ -400,8 +418,8 @@ def fbl_step(args, t, h):
     """ControllerFBL.do_step: at a sample, acc = eta_d_ddot - K_d e_dot - K_p e and
     tau = sat(J^T (M_e acc + n_e))."""
     blk, clock, P, ws = arg(args, 0), arg(args, 1), arg(args, 2), arg(args, 3)
-    tau_max, Kp, Kd, work = arg(args, 4), arg(args, 5), arg(args, 6), arg(args, 7)
-    N = Kp.shape[0]
+    tau_max, work, Kp, Kd = arg(args, 4), arg(args, 5), arg(args, 6), arg(args, 7)
+    N = tau_max.shape[0]
     due = _due(clock, t, h)
     if due < 0:
         return DEFER
@@ -425,9 +443,9 @@ def fbl_step(args, t, h):
 def smc_step(args, t, h):
     """ControllerSMC.do_step (uvms.control.smc.output at each sample)."""
     blk, clock, P, ws = arg(args, 0), arg(args, 1), arg(args, 2), arg(args, 3)
-    tau_max, Kp, work = arg(args, 4), arg(args, 5), arg(args, 7)    # Kp: only its size
-    P_r, ws_r, g = arg(args, 8), arg(args, 9), arg(args, 10)
-    N = Kp.shape[0]
+    tau_max, work = arg(args, 4), arg(args, 5)
+    P_r, ws_r, g = arg(args, 6), arg(args, 7), arg(args, 8)
+    N = tau_max.shape[0]
     due = _due(clock, t, h)
     if due < 0:
         return DEFER
@@ -435,7 +453,7 @@ def smc_step(args, t, h):
         if not _finite(blk, N_INPUTS * N):
             return DEFER
         M, n_e, tau_e, e, e_dot, acc, tau, tau_u = _views(work, N)
-        base = N * N + 8 * N
+        base = N * N + WORK_N * N
         s, n_r, M_r = (work[base:base + N], work[base + N:base + 2 * N],
                        work[base + 2 * N:base + 2 * N + N * N])
         eta, eta_dot = blk[0:N], blk[N:2 * N]
@@ -456,7 +474,7 @@ def smc_step(args, t, h):
                 inertial += M[i * N + j] * acc[j]
             K = gamma + beta_M * abs(inertial) + beta_rho * abs(n_e[i] - n_r[i])
             si = s[i]
-            if sign == 0.0:
+            if sign != _SIGN:                                  # boundary_layer
                 sw = min(max(si / Phi[i], -1.0), 1.0)
             else:
                 sw = 1.0 if si > 0.0 else (-1.0 if si < 0.0 else si)
@@ -482,11 +500,11 @@ def l1_step(args, t, h):
     """ControllerL1.do_step: at a sample, advance the adaptive law (uvms.control.l1.update,
     its compiled kernels), then the command (l1.output) and the estimates."""
     blk, clock, P, ws = arg(args, 0), arg(args, 1), arg(args, 2), arg(args, 3)
-    tau_max, Kp, Kd, work = arg(args, 4), arg(args, 5), arg(args, 6), arg(args, 7)
+    tau_max, work, Kp, Kd = arg(args, 4), arg(args, 5), arg(args, 6), arg(args, 7)
     sc = arg(args, 8)
     Am, Ad, Bd, Pb = arg3(args, 9, 2, 2), arg3(args, 10, 2, 2), arg2(args, 11, 2), arg2(args, 12, 2)
     state = arg(args, 13)
-    N = Kp.shape[0]
+    N = tau_max.shape[0]
     due = _due(clock, t, h)
     if due < 0:
         return DEFER
@@ -501,14 +519,14 @@ def l1_step(args, t, h):
         omega, theta, sigma = new[2 * N:3 * N], new[3 * N:4 * N], new[4 * N:5 * N]
         sigma_um, u_ad = new[5 * N:6 * N], new[6 * N:7 * N]
         M, n_e, tau_e, e, e_dot, acc, tau, tau_u = _views(work, N)
-        base = N * N + 8 * N
+        base = N * N + WORK_N * N
         xs = work[base:base + 2 * N].reshape((N, 2))
         u_n = work[base + 2 * N:base + 3 * N]
         scratch = work[base + 3 * N:base + 5 * N]
         eta, eta_dot = blk[0:N], blk[N:2 * N]
         l1_law._baseline(eta, eta_dot, blk[2 * N:3 * N], blk[3 * N:4 * N], blk[4 * N:5 * N],
                          Kp, Kd, xs, u_n)
-        if sc[L_LAW] == 0.0:
+        if sc[L_LAW] == _PWC:
             new[7 * N] = l1_law._pwc_update(x_hat, xs, u_ad, sigma_um, sigma, Am, sc[L_MU],
                                             sc[L_SIGMA_MAX], sc[L_FILT], sc[L_ET], sc[L_AS])
         else:

@@ -12,8 +12,9 @@ The runtime imports this module from the FMU's resources and calls ``instantiate
   runtime has not yet forwarded (it calls ``pop_messages`` only when it is non-zero);
 * ``kernel_address``, ``kernel_args_address``: the component's compiled step (uvms.steps)
   and its argument table, which fmi2DoStep calls without Python; 0 before initialisation
-  and after a failure (the runtime reads them after fmi2ExitInitializationMode,
-  fmi2SetFMUstate and fmi2Reset);
+  and after a failed initialisation or state restore (a refused step leaves them: the
+  runtime's state then blocks every further step; it reads them after
+  fmi2ExitInitializationMode, fmi2SetFMUstate and fmi2Reset);
 * bound methods for everything else (initialisation, parameters, state, reset).
 
 Only the standard library is imported at the top: a missing package (numpy, numba) is

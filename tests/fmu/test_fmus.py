@@ -95,7 +95,8 @@ import json, sys
 from orchestrator.fmi import Instance
 res = {}
 # Ts given: with Ts = 0 (the default) a controller's first step takes its size in Python
-for kind, params in (("plant", {}), ("controller_fbl", {"Ts": 1e-3}),
+for kind, params in (("plant", {}), ("reference", {}), ("disturbance", {}),
+                     ("controller_fbl", {"Ts": 1e-3}),
                      ("controller_smc", {"Ts": 1e-3}),
                      ("controller_l1", {"law": 0, "Ts": 1e-3}),
                      ("controller_l1", {"law": 1, "Ts": 1e-3})):
@@ -126,8 +127,8 @@ json.dump(res, open(sys.argv[2], "w"))
 
 
 def test_every_kernel_the_fmus_call_comes_from_the_shipped_cache(fmu_dir, tmp_path):
-    """In a fresh host that does not import numba itself, the plant and all controller FMUs
-    (both L1 laws) run a few steps, each fmi2DoStep one call of the compiled step's C entry
+    """In a fresh host that does not import numba itself, every kind of FMU (both L1 laws)
+    runs a few steps, each fmi2DoStep one call of the compiled step's C entry
     point (no Python); every compiled kernel they called was loaded from the
     cache shipped inside the FMU (numba's dispatcher counts a hit per signature, and
     records any signature it had to compile as a miss). A kernel the build's warm-up does
@@ -145,9 +146,10 @@ def test_every_kernel_the_fmus_call_comes_from_the_shipped_cache(fmu_dir, tmp_pa
     # fmi2DoStep called the compiled steps' C entry points (loaded from the shipped cache)
     # and never the slave's Python do_step: that would have called the steps' Python form
     # (uvms.steps.*_step), which would then be loaded here
-    for kind in ("plant", "controller_fbl", "controller_smc", "controller_l1"):
+    for kind in ("plant", "reference", "disturbance", "controller_fbl", "controller_smc",
+                 "controller_l1"):
         assert f"uvms._cfuncs.{kind}" in stats
-    for kind in ("plant", "fbl", "smc", "l1"):
+    for kind in ("plant", "reference", "disturbance", "fbl", "smc", "l1"):
         assert f"uvms.steps.{kind}_step" not in stats
     assert "uvms.dynamics.kinematics" in stats   # called by the plant's initialisation
     missed = {k: v for k, v in stats.items() if v[1] or not v[0]}

@@ -116,7 +116,7 @@ def _scenario(algorithm="gauss-seidel", duration=0.5, rates=None, **extra):
     return scn.from_dict(data)
 
 
-def _toys(sc, nan_at=None):
+def _toys(sc):
     links = wire(sc)
     units = {}
     for inst in sc.instances:

@@ -46,3 +46,35 @@ def test_unwritable_cache_locations_fall_back(tmp_path):
         np.full(9, 0.1), np.full(9, 0.2), np.full(9, 3.0))
     # same compiled arithmetic, same inputs: bit-identical
     np.testing.assert_array_equal(np.array([float(v) for v in values.split()]), ref)
+
+
+def test_a_change_to_any_source_drops_the_whole_compile_cache(tmp_path):
+    """numba keys a cached kernel by its own bytecode, not by the kernels it calls: a
+    compiled step cached before uvms/dynamics.py changed would keep running the old
+    dynamics. uvms._jit records the digest of the package's sources next to the cache and
+    drops every cache file (all __pycache__ folders of the package) when it differs; an
+    unchanged package keeps its cache (what an FMU's shipped cache relies on)."""
+    site = tmp_path / "site"
+    shutil.copytree(ROOT / "uvms", site / "uvms", ignore=shutil.ignore_patterns("__pycache__"))
+    env = {**os.environ, "PYTHONPATH": str(site)}
+
+    def import_uvms():
+        r = subprocess.run([sys.executable, "-c", "import uvms._jit, uvms; print(uvms.__file__)"],
+                           env=env, capture_output=True, text=True, cwd=tmp_path)
+        assert r.returncode == 0 and str(site) in r.stdout, r.stderr
+
+    import_uvms()
+    marker = site / "uvms" / "__pycache__" / "uvms-sources.sha256"
+    assert marker.is_file()
+    fakes = [site / "uvms" / "__pycache__" / "steps.plant_step-1.py311.nbi",
+             site / "uvms" / "control" / "__pycache__" / "l1._proj1-2.py311.1.nbc"]
+    for f in fakes:
+        f.parent.mkdir(exist_ok=True)
+        f.write_bytes(b"cached")
+    import_uvms()                                    # same sources: kept
+    assert all(f.exists() for f in fakes)
+    with open(site / "uvms" / "dynamics.py", "a") as fh:
+        fh.write("\n# an edit\n")
+    import_uvms()                                    # a callee changed: all dropped
+    assert not any(f.exists() for f in fakes)
+    assert marker.read_text().strip() != ""

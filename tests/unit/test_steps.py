@@ -254,3 +254,87 @@ def test_closed_loop_compiled_equals_python(scenario, monkeypatch):
     assert worst <= LOOP_RTOL, worst
     for sig in ("eta", "zeta"):
         assert np.max(np.abs(fast.signal(sig) - slow.signal(sig))) <= 1e-12
+
+
+@pytest.mark.parametrize("start,jump", [(100.0, None), (0.0, 50.0)])
+def test_disturbance_late_start_and_jumps_forward_draw_every_sample(start, jump):
+    """A start time or a jump forward spanning more samples than the rows drawn ahead
+    (100 s at 100 Hz: 10000 samples > NOISE_ROWS): the generator refills as often as it
+    needs, and every value is the old arithmetic's (one draw per sample, in order)."""
+    p = DisturbanceParams(mode=2, hold_time=0.01, gain=(1.0,) * 6, seed=9)
+    g = DisturbanceGenerator(p, 6)
+    out = np.empty(6)
+    rng = np.random.Generator(np.random.PCG64(9))
+    sigma = math.sqrt(p.variance)
+    g.value(start, out)
+    k0 = math.floor(start / 0.01 + 1e-6)
+    draws = rng.standard_normal((k0 + 1, 6))
+    assert np.array_equal(out, p.mean + sigma * draws[-1])
+    if jump is not None:
+        g.value(jump, out)
+        draws = rng.standard_normal((round(jump / 0.01) - k0, 6))
+        assert np.array_equal(out, p.mean + sigma * draws[-1])
+    assert 0 <= g.state[steps.S_ROW] <= g.state[steps.S_ROWS] == NOISE_ROWS
+
+
+def test_filtered_disturbance_recursion_matches_the_array_form():
+    """300 samples of the filter (w = C x + D e, x' = A x + B e) against the array form,
+    sample by sample from the same noise rows: rounding only (BLAS vs loop order)."""
+    from uvms.disturbance import _advance_reference
+    p = DisturbanceParams(mode=1, gain=(1.0,) * 6, seed=3)
+    g = DisturbanceGenerator(p, 6)
+    x = g.x.copy()
+    out = np.empty(6)
+    for k in range(300):
+        g.value(k / p.sample_rate, out)
+        e = g.noise[(int(g.state[steps.S_ROW]) - 1) * 6:int(g.state[steps.S_ROW]) * 6]
+        w, x = _advance_reference(g, x, e)
+        assert _close(g.w, w, 1e-13) and _close(g.x, x, 1e-13), k
+
+
+@pytest.mark.parametrize("kind", ["controller_fbl", "controller_smc", "controller_l1"])
+def test_a_controller_step_refused_after_its_work_began_changes_nothing(kind):
+    """An attitude at the Euler singularity: the compiled step has updated the law's
+    scratch (L1: the whole adaptive sample) before the earth-frame kernel refuses; it
+    defers with the committed state, the outputs and the clock unchanged, and do_step
+    raises the Python step's AttitudeSingularityError."""
+    from uvms import AttitudeSingularityError
+    c = COMPONENTS[kind]("jason_puma")
+    c.set_parameters({"Ts": 1e-3})
+    _inputs(c, np.random.default_rng(4))
+    c.initialize(0.0)
+    c.do_step(0.0, 1e-3)
+    c.inputs["eta"][4] = math.pi / 2
+    keep = [c.signal_block[N_IN * c.ndof:].copy(), c._clock.copy()] + (
+        [c._state_array[:len(c._state_array) // 2].copy()] if kind == "controller_l1" else [])
+    assert c._step_fn(c.kernel_args, 1e-3, 1e-3) == steps.DEFER
+    with pytest.raises(AttitudeSingularityError):
+        c.do_step(1e-3, 1e-3)
+    now = [c.signal_block[N_IN * c.ndof:], c._clock] + (
+        [c._state_array[:len(c._state_array) // 2]] if kind == "controller_l1" else [])
+    for a, b in zip(now, keep):
+        assert np.array_equal(a, b), kind
+
+
+N_IN = steps.N_INPUTS
+
+
+def test_a_restored_state_with_another_sample_time_rebinds_the_compiled_step():
+    """Ts = 0: a state saved before the first step (Ts not yet taken from the step) and
+    restored after it (Ts = 2 ms): the law is re-discretised and the compiled step rebound
+    to its new arrays; the steps after the restore repeat the first run's bit for bit."""
+    c = COMPONENTS["controller_l1"]("mares")
+    c.set_parameters({"Ts": 0.0, "law": 1, "substeps": 4})
+    _inputs(c, np.random.default_rng(6))
+    c.initialize(0.0)
+    saved = c.get_state()
+    rows = []
+    for k in range(10):
+        c.do_step(k * 2e-3, 2e-3)
+        rows.append(c.signal_block.copy())
+    assert c.Ts == 2e-3
+    c.set_state(saved)
+    assert c.Ts == c.TS_BEFORE_FIRST_STEP and not c._Ts_fixed
+    for k in range(10):
+        c.do_step(k * 2e-3, 2e-3)
+        assert np.array_equal(c.signal_block, rows[k]), k

@@ -75,6 +75,7 @@ class Controller(Component):
     WORK_EXTRA = (0, 0)
 
     def initialize(self, t0: float = 0.0) -> None:
+        self._step_fn = None        # until the new arrays are bound (a refusal keeps it off)
         from .shared import check_sample_time
         ts = self._scalar_param("Ts", nonnegative=True)
         self._Ts_auto = ts == 0.0
@@ -89,17 +90,12 @@ class Controller(Component):
         self._command()
         n = self.ndof
         per_n, per_nn = self.WORK_EXTRA
-        self._work = np.zeros((1 + per_nn) * n * n + (8 + per_n) * n)
+        self._work = np.zeros((1 + per_nn) * n * n + (steps.WORK_N + per_n) * n)
         self._bind_kernel()
 
     def _kernel_arrays(self):
         P, ws = self._model.kernel_data()
-        p = self.law_params
-        # the baseline gains (SMC's law has none of its own: its step reads only N there)
-        Kp, Kd = (p.Kp, p.Kd) if hasattr(p, "Kp") else (self._vector_param("Kp"),
-                                                         self._vector_param("Kd"))
-        return (self.signal_block, self._clock, P, ws, self._model.tau_max, Kp, Kd,
-                self._work)
+        return (self.signal_block, self._clock, P, ws, self._model.tau_max, self._work)
 
     def _initial_state(self):
         return None
@@ -169,6 +165,10 @@ class ControllerFBL(Controller):
 
     def _make_params(self, model):
         return self.LAW.FBLParams(model, self._vector_param("Kp"), self._vector_param("Kd"))
+
+    def _kernel_arrays(self):
+        p = self.law_params
+        return super()._kernel_arrays() + (p.Kp, p.Kd)
 
 
 class ControllerSMC(Controller):
@@ -251,8 +251,8 @@ class ControllerL1(Controller):
         scalars = np.array([self.LAW.LAWS.index(p.law), d["mu"], p.sigma_max, d["filt"],
                             d["eT"], p.a_s, d["h"], p.gamma, p.k, lo, hi, p.theta_max, p.eps,
                             float(bool(p.scalar_omega)), p.substeps], dtype=float)
-        return super()._kernel_arrays() + (scalars, d["Am"], d["Ad"], d["Bd"], d["Pb"],
-                                           self._state_array)
+        return super()._kernel_arrays() + (p.Kp, p.Kd, scalars, d["Am"], d["Ad"], d["Bd"],
+                                           d["Pb"], self._state_array)
 
     def _initial_state(self):
         return self.LAW.initial_state(self._inputs(), self.law_params)
