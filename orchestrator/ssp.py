@@ -3,14 +3,22 @@
 What is written (one zip):
 
 * ``resources/<kind>.fmu``: the scenario's FMUs, copied from ``<fmu_dir>/<preset>/``;
+* ``resources/<instance>.ssv``: the instance's parameters (expanded to scalars,
+  ``ssv:Integer`` where the FMU declares an Integer, else ``ssv:Real``) and its constant
+  inputs (e.g. ``plant.current``), one parameter set per instance;
 * ``SystemStructure.ssd``: one ``ssd:Component`` per instance (named like the instance:
-  controller, plant, reference, disturbance); a connector for every scalar of every
-  connected signal and an ``ssd:Connection`` per scalar of every link of
-  ``wiring.wire(scenario)`` (``eta[1]`` .. ``eta[N]``); the instance's parameters (expanded
-  to scalars, ``ssv:Integer`` where the FMU declares an Integer, else ``ssv:Real``) and its
-  constant inputs (e.g. ``plant.current``) as one inline parameter set; a rate r != 1 as
-  the component's OSP ``StepSizeHint`` (r x step); the ``DefaultExperiment`` (start 0,
-  stop = duration) with the OSP ``FixedStepAlgorithm`` annotation (base step = step).
+  plant, controller, reference, disturbance; the plant first), bound to its ``.ssv`` by
+  ``ssd:ParameterBinding source=``; a connector for every scalar of every connected signal
+  and an ``ssd:Connection`` per scalar of every link of ``wiring.wire(scenario)``
+  (``eta[1]`` .. ``eta[N]``); the system's own output connectors (SYSTEM_OUTPUTS: the
+  plant's outputs and the controller's ``tau``, named like them); a rate r != 1 as the
+  component's OSP ``StepSizeHint`` (r x step); the ``DefaultExperiment`` (start 0, stop =
+  duration) with the OSP ``FixedStepAlgorithm`` annotation (base step = step: SSP 1.0 has
+  no standard place for a step, only annotations);
+* ``WithOutputs.ssd`` (VARIANT, an SSP variant): the same plus the connections of the
+  system's connectors to the instances' outputs, which libcosim cannot read (it requires
+  ``startElement`` and ``endElement`` on every connection); ``container_description``
+  reads it.
 
 libcosim facts this relies on (spec/FMI.md, measured with libcosimpy 0.0.6):
 
@@ -20,9 +28,11 @@ libcosim facts this relies on (spec/FMI.md, measured with libcosimpy 0.0.6):
   of every connection; a failure is a bare AssertionError in libcosimpy
   (``libcosimpy._internal.get_last_error_message()`` has the reason);
 * without the ``FixedStepAlgorithm`` annotation (or a ``step_size=`` argument) it
-  segfaults; inline parameter names are relative to the component; parameter sets may
-  give values to inputs as well as parameters; unknown names only log a warning, so every
-  name is checked against the FMU's modelDescription here;
+  segfaults; ``.ssv`` paths are relative to the ``.ssd``; parameter names are relative to
+  the component; parameter sets may give values to inputs as well as parameters; unknown
+  names only log a warning, so every name is checked against the FMU's modelDescription
+  here; it reads only the components' connectors (the system's are ignored) and every
+  connection needs both ``startElement`` and ``endElement``;
 * times are integer nanoseconds: it converts ``baseStepSize`` and ``StepSizeHint`` (s)
   by truncation, so the values written are the smallest doubles that truncate to the
   intended nanoseconds;
@@ -53,6 +63,9 @@ URIS = {"ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
         "ssv": "http://ssp-standard.org/SSP1/SystemStructureParameterValues",
         "osp": "http://opensimulationplatform.com/SSP/OSPAnnotations"}
 OSP_TYPE = "com.opensimulationplatform"
+VARIANT = "WithOutputs.ssd"
+"""The package's second system structure (an SSP variant): the default one plus the
+connections of the system's output connectors."""
 
 
 def _seconds(ns: int) -> str:
@@ -82,8 +95,43 @@ def _annotation(parent: ET.Element) -> ET.Element:
     return _sub(_sub(parent, "ssd:Annotations"), "ssc:Annotation", type=OSP_TYPE)
 
 
-def system_structure(scenario: Scenario, fmus: dict[str, Path]) -> ET.Element:
-    """The ``ssd:SystemStructureDescription`` of a scenario; ``fmus``: instance -> FMU."""
+SYSTEM_OUTPUTS = {"plant": None, "controller": ("tau",)}
+"""Outputs the system exposes as its own connectors, by instance (None: all of them): the
+plant's state and the controller's command, so that an importer that builds one FMU from
+the package (FMU Manipulation Toolbox's container) has outputs."""
+
+
+def _ordered(scenario: Scenario) -> list:
+    """The instances in the order the SSD lists them: the plant first. An importer that
+    initialises along the links (the container) cuts the plant-controller loop before the
+    first listed of the two; cut before the plant, the controller's first command comes
+    from the plant's initial state (cut before the controller, it would see eta = 0)."""
+    return sorted(scenario.instances, key=lambda i: i.kind != "plant")
+
+
+def _parameter_set(name: str, values: dict, variables: dict, scalars) -> ET.Element:
+    """A standalone ``ssv:ParameterSet`` (an ``.ssv`` file's root) of ``values``, expanded
+    to the FMU's scalars: ``ssv:Integer`` where the FMU declares an Integer, else
+    ``ssv:Real``."""
+    pset = ET.Element("ssv:ParameterSet", {"version": "1.0", "name": name,
+                                           "xmlns:ssv": URIS["ssv"], "xmlns:ssc": URIS["ssc"]})
+    params = _sub(pset, "ssv:Parameters")
+    for key, value in values.items():
+        flat = np.atleast_1d(np.asarray(value)).ravel()
+        for s, v in zip(scalars(key, flat.size), flat):
+            integer = variables[s] == "Integer"
+            _sub(_sub(params, "ssv:Parameter", name=s), "ssv:Integer" if integer else "ssv:Real",
+                 value=int(v) if integer else repr(float(v)))
+    ET.indent(pset)
+    return pset
+
+
+def system_structure(scenario: Scenario, fmus: dict[str, Path], *, boundary: bool = False
+                     ) -> tuple[ET.Element, dict[str, ET.Element]]:
+    """The ``ssd:SystemStructureDescription`` of a scenario and its parameter sets (path in
+    the package -> ``ssv:ParameterSet``); ``fmus``: instance -> FMU. The system's
+    connectors are always declared; ``boundary``: also connect them to the instances'
+    outputs (connections without ``endElement``, which libcosim cannot read)."""
     links = wire(scenario)
     rates = {i.name: i.rate for i in scenario.instances}
     for l in links:
@@ -105,44 +153,52 @@ def system_structure(scenario: Scenario, fmus: dict[str, Path]) -> ET.Element:
                        **{f"xmlns:{p}": u for p, u in URIS.items()}})
     system = _sub(root, "ssd:System", name=scenario.name,
                   description=scenario.description or f"uvms-cosim scenario {scenario.name}")
+    system_connectors = _sub(system, "ssd:Connectors")      # filled below (schema order)
     elements = _sub(system, "ssd:Elements")
-    for inst in scenario.instances:
+    exposed, psets = [], {}          # (instance, scalar) of the system's outputs; .ssv files
+    for inst in _ordered(scenario):
         ins, outs = signature(inst.kind, scenario.preset)
         comp = _sub(elements, "ssd:Component", name=inst.name,
                     type="application/x-fmu-sharedlibrary", source=f"resources/{inst.kind}.fmu")
         ports = [(l.output, outs[l.output], "output") for l in links if l.src == inst.name]
         ports += [(l.input, ins[l.input], "input") for l in links if l.dst == inst.name]
+        if inst.name in SYSTEM_OUTPUTS:
+            shown = SYSTEM_OUTPUTS[inst.name] or tuple(outs)
+            ports += [(o, outs[o], "output") for o in shown]
+            exposed += [(inst.name, s) for o in shown for s in scalars(inst.name, o, outs[o])]
         connectors = _sub(comp, "ssd:Connectors")
         for signal, n, kind in dict.fromkeys(ports):    # each signal once, in link order
             for s in scalars(inst.name, signal, n):
                 _sub(_sub(connectors, "ssd:Connector", name=s, kind=kind), "ssc:Real")
         values = {**inst.parameters, **inst.inputs}
         if values:
-            binding = _sub(_sub(comp, "ssd:ParameterBindings"), "ssd:ParameterBinding")
-            pset = _sub(_sub(binding, "ssd:ParameterValues"), "ssv:ParameterSet",
-                        version="1.0", name=f"{inst.name}_scenario")
-            params = _sub(pset, "ssv:Parameters")
-            for key, value in values.items():
-                flat = np.atleast_1d(np.asarray(value)).ravel()
-                for s, v in zip(scalars(inst.name, key, flat.size), flat):
-                    integer = variables[inst.name][s] == "Integer"
-                    _sub(_sub(params, "ssv:Parameter", name=s),
-                         "ssv:Integer" if integer else "ssv:Real",
-                         value=int(v) if integer else repr(float(v)))
+            path = f"resources/{inst.name}.ssv"
+            psets[path] = _parameter_set(f"{inst.name}_scenario", values, variables[inst.name],
+                                         lambda key, n, i=inst.name: scalars(i, key, n))
+            _sub(_sub(comp, "ssd:ParameterBindings"), "ssd:ParameterBinding", source=path)
         if inst.rate != 1:
             _sub(_annotation(comp), "osp:StepSizeHint", value=_seconds(inst.rate * h_ns))
+    names = [s for _, s in exposed]
+    if len(set(names)) != len(names):
+        raise ValueError(f"the system's outputs {names} repeat a name")
+    for _, s in exposed:
+        _sub(_sub(system_connectors, "ssd:Connector", name=s, kind="output"), "ssc:Real")
     connections = _sub(system, "ssd:Connections")
     for l in links:
         n = signature(scenario.instance(l.src).kind, scenario.preset)[1][l.output]
         for a, b in zip(scalars(l.src, l.output, n), scalars(l.dst, l.input, n)):
             _sub(connections, "ssd:Connection", startElement=l.src, startConnector=a,
                  endElement=l.dst, endConnector=b)
+    if boundary:
+        for inst, s in exposed:
+            _sub(connections, "ssd:Connection", startElement=inst, startConnector=s,
+                 endConnector=s)
     experiment = _sub(root, "ssd:DefaultExperiment", startTime="0.0",
                       stopTime=repr(float(scenario.duration)))
     _sub(_sub(_annotation(experiment), "osp:Algorithm"), "osp:FixedStepAlgorithm",
          baseStepSize=_seconds(h_ns))
     ET.indent(root)
-    return root
+    return root, psets
 
 
 def export_ssp(scenario: Scenario, fmu_dir: str | Path, out_file: str | Path) -> Path:
@@ -158,14 +214,59 @@ def export_ssp(scenario: Scenario, fmu_dir: str | Path, out_file: str | Path) ->
             raise FileNotFoundError(f"FMU {p} (instance {name}) not found; build the FMUs "
                                     f"with `uvms-cosim build --out {fmu_dir}`")
         check_fmu(p, scenario.instance(name).kind, scenario.preset)   # FMUFileError
-    ssd = ET.tostring(system_structure(scenario, fmus), encoding="UTF-8",
-                      xml_declaration=True)
+    root, psets = system_structure(scenario, fmus)
+    variant, _ = system_structure(scenario, fmus, boundary=True)
+    files = {"SystemStructure.ssd": root, VARIANT: variant, **psets}
     out.parent.mkdir(parents=True, exist_ok=True)
 
     def write(tmp):
         with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as z:
-            z.writestr("SystemStructure.ssd", ssd)
+            for name, tree in files.items():
+                z.writestr(name, ET.tostring(tree, encoding="UTF-8", xml_declaration=True))
             for kind, p in {i.kind: fmus[i.name] for i in scenario.instances}.items():
                 z.write(p, f"resources/{kind}.fmu", compress_type=zipfile.ZIP_STORED)
     atomic_write(out, write)
     return out
+
+
+def container_description(ssp_file: str | Path, *, name: str = "container.fmu") -> dict:
+    """FMU Manipulation Toolbox's description of a container FMU (``fmucontainer -container
+    FILE.json``) made from an exported package: its FMUs (by file name: extract the
+    package's ``resources/*.fmu`` into ``-fmu-directory``) in the SSD's order, the links,
+    the system's outputs, every parameter value as a start value, the base step, Jacobi
+    (not ``sequential``) and nothing wired or exposed by name.
+
+    fmucontainer (2.0) reads an ``.ssp`` itself, but drops every parameter binding (inline
+    or ``.ssv``), ignores the DefaultExperiment and its annotations (the step comes from
+    its command line, ``FILE.ssp:STEP``, or the FMUs' own DefaultExperiment) and reads only
+    ``SystemStructure.ssd``, whose system outputs are not connected (libcosim could not
+    read the package otherwise): this reads the ``WithOutputs.ssd`` variant instead."""
+    ns = URIS
+    with zipfile.ZipFile(ssp_file) as z:
+        ssd = ET.fromstring(z.read(VARIANT))
+        system = ssd.find("ssd:System", ns)
+        components = list(system.iterfind("ssd:Elements/ssd:Component", ns))
+        fmu = {c.get("name"): Path(c.get("source")).name for c in components}
+        if len(set(fmu.values())) != len(fmu):
+            raise ValueError(f"{ssp_file}: components share an FMU file ({fmu}); "
+                             "a container description by file name cannot tell them apart")
+        start = []
+        for c in components:
+            for b in c.iterfind("ssd:ParameterBindings/ssd:ParameterBinding", ns):
+                pset = ET.fromstring(z.read(b.get("source")))
+                for p in pset.iterfind("ssv:Parameters/ssv:Parameter", ns):
+                    (v,) = list(p)
+                    start.append([fmu[c.get("name")], p.get("name"), v.get("value")])
+    links, outputs = [], []
+    for c in system.iterfind("ssd:Connections/ssd:Connection", ns):
+        a, b = c.get("startElement"), c.get("endElement")
+        if b is None:
+            outputs.append([fmu[a], c.get("startConnector"), c.get("endConnector")])
+        else:
+            links.append([fmu[a], c.get("startConnector"), fmu[b], c.get("endConnector")])
+    fixed = ssd.find("ssd:DefaultExperiment/ssd:Annotations/ssc:Annotation/osp:Algorithm/"
+                     "osp:FixedStepAlgorithm", ns)
+    return {"name": name, "step_size": round(float(fixed.get("baseStepSize")) * NS) / NS,
+            "mt": False, "sequential": False, "auto_link": False, "auto_input": False,
+            "auto_output": False, "auto_parameter": False, "auto_local": False,
+            "fmu": list(fmu.values()), "link": links, "output": outputs, "start": start}

@@ -1,28 +1,32 @@
-"""SSP export (orchestrator.ssp): the package's contents, libcosim running it against the
-orchestrator's Jacobi master on the same FMUs, and bad input.
+"""SSP export (orchestrator.ssp): the package's contents, libcosim running it and FMU
+Manipulation Toolbox's container built from it against the orchestrator's Jacobi master on
+the same FMUs, and bad input.
 
-libcosim and the orchestrator each run in a fresh subprocess (libcosim in one that never
-imports the orchestrator); they end normally (the FMUs' runtime leaves no teardown to
-crash). The orchestrator's
-process imports the repository's core before the FMUs, libcosim's uses the copy bundled in
+libcosim, the container (in fmpy) and the orchestrator each run in a fresh subprocess
+(libcosim and the container in ones that never import the orchestrator); they end normally
+(the FMUs' runtime leaves no teardown to crash). The orchestrator's process imports the repository's core before the FMUs, libcosim's uses the copy bundled in
 the FMUs: the comparison needs FMUs built from the current core (the session fixture's;
 beware UVMS_TEST_FMU_DIR pointing at an older build).
 """
 
 import json
+import pathlib
 import shutil
 import subprocess
 import sys
+import tomllib
 import xml.etree.ElementTree as ET
 import zipfile
 
+import lxml.etree
 import numpy as np
 import pytest
 
-from orchestrator.scenario import from_dict
-from orchestrator.ssp import URIS, export_ssp
+from orchestrator.scenario import from_dict, merge
+from orchestrator.ssp import URIS, VARIANT, container_description, export_ssp
 from orchestrator.wiring import signature, wire
 
+ROOT = pathlib.Path(__file__).resolve().parents[2]
 SSD, SSV, OSP = (f"{{{URIS[p]}}}" for p in ("ssd", "ssv", "osp"))
 JASON_ETA0 = [0.0] * 6 + [0.0, -0.2, -1.0]
 CASES = {
@@ -38,15 +42,21 @@ CASES = {
                              "plant": {"eta0": JASON_ETA0, "current": [0.1, 0.05, 0.0]}},
 }
 NDOF = {"mares": 6, "jason_puma": 9}
+
+
 def _ssd(path):
     with zipfile.ZipFile(path) as z:
         return z.namelist(), z.read("SystemStructure.ssd")
 
 
-def _parameters(component) -> dict:
-    """name -> (type tag, value) of a component's inline parameter set."""
+def _parameters(package, component) -> dict:
+    """name -> (type tag, value) of a component's parameter set (its bound .ssv file)."""
+    (binding,) = component.iter(f"{SSD}ParameterBinding")
+    with zipfile.ZipFile(package) as z:
+        pset = ET.fromstring(z.read(binding.get("source")))
+    assert pset.tag == f"{SSV}ParameterSet" and pset.get("version") == "1.0"
     out = {}
-    for p in component.iter(f"{SSV}Parameter"):
+    for p in pset.iter(f"{SSV}Parameter"):
         (v,) = list(p)
         out[p.get("name")] = (v.tag.removeprefix(SSV), v.get("value"))
     return out
@@ -62,15 +72,21 @@ def test_export_writes_the_system(fmu_dir, tmp_path):
     assert out == tmp_path / "pkg" / "jason.ssp"
     assert [p.name for p in out.parent.iterdir()] == ["jason.ssp"]     # no temp file left
     names, raw = _ssd(out)
-    kinds = {"controller": "controller_l1", "plant": "plant", "reference": "reference",
-             "disturbance": "disturbance"}
-    assert sorted(names) == sorted(["SystemStructure.ssd"]
+    kinds = {"plant": "plant", "controller": "controller_l1", "reference": "reference",
+             "disturbance": "disturbance"}                  # the plant first (see _ordered)
+    ssvs = [f"resources/{n}.ssv" for n in ("plant", "controller", "disturbance")]
+    assert sorted(names) == sorted(["SystemStructure.ssd", VARIANT, *ssvs]
                                    + [f"resources/{k}.fmu" for k in kinds.values()])
     with zipfile.ZipFile(out) as z:                      # the FMUs, byte for byte
         assert z.read("resources/plant.fmu") == (fmu_dir / "jason_puma" / "plant.fmu").read_bytes()
     # libcosim matches literal prefixes and needs version 1.0
-    from fmpy.ssp.ssd import read_ssd                  # valid against the SSP 1.0 schema
+    from fmpy.ssp.ssd import read_ssd, read_ssv, validate_tree     # the SSP 1.0 schemas
     assert [e.name for e in read_ssd(str(out), validate=True).system.elements] == list(kinds)
+    for ssv in ssvs:
+        read_ssv(str(out), resource=ssv, validate=True)
+    with zipfile.ZipFile(out) as z:
+        variant = z.read(VARIANT)
+        validate_tree(lxml.etree.fromstring(variant), "SystemStructureDescription.xsd")
     assert raw.lstrip().startswith(b"<?xml")
     assert b"<ssd:SystemStructureDescription" in raw and b'version="1.0"' in raw
     root = ET.fromstring(raw)
@@ -82,8 +98,21 @@ def test_export_writes_the_system(fmu_dir, tmp_path):
     connectors = {(n, c.get("name")): c for n, comp in comps.items()
                   for c in comp.iter(f"{SSD}Connector")}
     assert all(len(list(c)) == 1 for c in connectors.values())
+    system = root.find(f"{SSD}System")
+    outputs = {c.get("name"): c.get("kind")
+               for c in system.findall(f"{SSD}Connectors/{SSD}Connector")}
+    assert set(outputs.values()) == {"output"} and "eta[9]" in outputs and "tau[9]" in outputs
+    plant_outs = signature("plant", "jason_puma")[1]
+    assert len(outputs) == sum(plant_outs.values()) + 9          # all the plant's, tau
     conns = [(c.get("startElement"), c.get("startConnector"), c.get("endElement"),
               c.get("endConnector")) for c in root.iter(f"{SSD}Connection")]
+    # the variant connects the system's outputs (libcosim could not read that: no endElement)
+    boundary = [(c.get("startElement"), c.get("startConnector"), c.get("endConnector"))
+                for c in ET.fromstring(variant).iter(f"{SSD}Connection")
+                if c.get("endElement") is None]
+    assert sorted(n for _, _, n in boundary) == sorted(outputs)
+    assert ("plant", "eta[1]", "eta[1]") in boundary
+    assert ("controller", "tau[9]", "tau[9]") in boundary
     for a, ca, b, cb in conns:
         assert connectors[(a, ca)].get("kind") == "output"
         assert connectors[(b, cb)].get("kind") == "input"
@@ -96,13 +125,14 @@ def test_export_writes_the_system(fmu_dir, tmp_path):
 
     # parameters (scalar names relative to the component, Integer where the FMU says so)
     # and the constant input plant.current
-    ctrl, plant = _parameters(comps["controller"]), _parameters(comps["plant"])
+    assert not list(root.iter(f"{SSD}ParameterValues"))     # no inline set: all in .ssv files
+    ctrl, plant = _parameters(out, comps["controller"]), _parameters(out, comps["plant"])
     assert ctrl["Kp[1]"] == ("Real", "1.0") and ctrl["Kp[9]"] == ("Real", "9.0")
     assert ctrl["law"] == ("Integer", "1") and ctrl["Ts"] == ("Real", "0.001")
     assert plant["eta0[8]"] == ("Real", "-0.2") and plant["eta0[9]"] == ("Real", "-1.0")
     assert [plant[f"current[{k}]"] for k in (1, 2, 3)] == \
         [("Real", "0.1"), ("Real", "0.0"), ("Real", "-0.05")]
-    assert _parameters(comps["disturbance"])["mode"] == ("Integer", "1")
+    assert _parameters(out, comps["disturbance"])["mode"] == ("Integer", "1")
     assert not any(k.startswith(("plant.", "controller.")) for k in {**ctrl, **plant})
 
     exp = root.find(f"{SSD}DefaultExperiment")
@@ -170,10 +200,10 @@ from orchestrator.wiring import wire
 sc = from_dict(json.loads(sys.argv[1]))
 links = wire(sc)
 master = Master(sc, make_units(sc, links, "fmu", sys.argv[2]), links)
-plant = master.units["plant"]
+signals = [(master.units[i], s) for i, s in json.loads(sys.argv[4])]   # [[instance, signal]]
 rows = []
 master.initialize()
-master.run(lambda m: rows.append(plant.outputs[plant.out_slices["eta"]].copy()))
+master.run(lambda m: rows.append(np.concatenate([u.outputs[u.out_slices[s]] for u, s in signals])))
 master.close()
 np.save(sys.argv[3], np.array(rows))
 """
@@ -207,7 +237,7 @@ def test_libcosim_runs_the_package_like_the_orchestrator(fmu_dir, tmp_path, case
     lc = _run(tmp_path, "libcosim", LIBCOSIM, ssp, NDOF[preset], h_ns, sc.steps(),
               tmp_path / "libcosim.npy")
     orch = _run(tmp_path, "orchestrator", ORCHESTRATOR, json.dumps(CASES[case]), fmu_dir,
-                tmp_path / "orchestrator.npy")
+                tmp_path / "orchestrator.npy", json.dumps([["plant", "eta"]]))
     assert lc.shape == orch.shape == (sc.steps(), NDOF[preset])
     diff = np.abs(lc - orch).max()
     print(f"\n[{case} SSP: libcosim vs orchestrator, jacobi, {sc.steps()} steps] "
@@ -216,7 +246,82 @@ def test_libcosim_runs_the_package_like_the_orchestrator(fmu_dir, tmp_path, case
     np.testing.assert_allclose(lc, orch, rtol=0, atol=1e-12)
 
 
-# ---- (c) bad input ----------------------------------------------------------------------------
+# ---- (c) FMU Manipulation Toolbox's container built from the package ----------------------
+CONTAINER = r"""
+import json, sys
+import numpy as np
+import fmpy
+fmu, stop, h, out = sys.argv[1], float(sys.argv[2]), float(sys.argv[3]), sys.argv[5]
+names = json.loads(sys.argv[4])
+r = fmpy.simulate_fmu(fmu, stop_time=stop, step_size=h, output_interval=h, output=names)
+np.save(out, np.array([r[n] for n in names]).T[1:])     # t_1 .. t_N, as the master records
+"""
+EXAMPLES = ROOT / "scenarios" / "examples"
+CONTAINER_CASES = {      # a non-default nominal mass scale: a dropped binding would show
+    "mares_fbl": ("mares_fbl_helix.toml", {"nominal": {"mass_scale": 1.25}}),
+    "jason_l1": ("jason_l1_helix.toml", {"nominal": {"mass_scale": 1.25}}),
+}
+
+
+@pytest.mark.parametrize("case", list(CONTAINER_CASES))
+def test_fmucontainer_runs_the_package_like_the_orchestrator(fmu_dir, tmp_path, case):
+    """A container FMU built by fmucontainer from the description container_description()
+    derives from the exported package, run by fmpy, against the orchestrator's Jacobi master
+    (fmu backend) over 0.5 s at 1 ms: every output the container exposes (the plant's
+    outputs, the controller's tau) to 1e-9.
+
+    Tolerance: the same FMU binaries and coupling (the container steps them all from the
+    previous outputs, as the Jacobi master does); its step is the constant 1e-3 against the
+    master's nanosecond-clock differences, a few ulp apart (libcosim vs master, above:
+    2e-16 from that alone). 1e-9 leaves room for that round-off to grow through the loop and
+    is far below a dropped parameter (25 % mass), a wrong step or a first command computed
+    from eta = 0 (the controller listed first, Jason: 5 N on tau[3] at t = 0, 1.2e-4 rad on
+    eta[9] after 0.5 s; measured)."""
+    file, over = CONTAINER_CASES[case]
+    d = merge(tomllib.loads((EXAMPLES / file).read_text()),
+              {"duration": 0.5, "algorithm": "jacobi", **over})
+    sc = from_dict(d, name=case)
+    ssp = export_ssp(sc, fmu_dir, tmp_path / f"{case}.ssp")
+    work = tmp_path / "container"
+    work.mkdir()
+    with zipfile.ZipFile(ssp) as z:
+        for n in z.namelist():
+            if n.startswith("resources/") and n.endswith(".fmu"):
+                (work / n.removeprefix("resources/")).write_bytes(z.read(n))
+    desc = container_description(ssp)
+    m_true = sc.instance("plant").parameters["mass_scale_true"]      # 1.25 x (1 + delta_M)
+    assert m_true > 1.25
+    assert ["plant.fmu", "mass_scale_true", repr(m_true)] in desc["start"]
+    assert [f"controller_{sc.controller_law}.fmu", "mass_scale_nominal", "1.25"] \
+        in desc["start"]
+    assert desc["step_size"] == sc.step and desc["fmu"][0] == "plant.fmu"
+    (work / "container.json").write_text(json.dumps(desc, indent=1))
+    r = subprocess.run([sys.executable, "-m", "fmu_manipulation_toolbox.cli.fmucontainer",
+                        "-container", "container.json", "-fmu-directory", "."],
+                       cwd=work, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0 and (work / "container.fmu").is_file(), r.stdout + r.stderr
+
+    # the container's outputs, named like the instances' (the system's connectors)
+    fmus = {f"{i.kind}.fmu": i.name for i in sc.instances}
+    exposed = list(dict.fromkeys((fmus[f], port.split("[")[0]) for f, port, _ in desc["output"]))
+    names = [name for _, _, name in desc["output"]]
+    assert [s for _, s in exposed] == ["eta", "zeta", "eta_dot", "energy", "tau"]
+    cont = _run(tmp_path, "container", CONTAINER, work / "container.fmu", sc.duration, sc.step,
+                json.dumps(names), tmp_path / "container.npy")
+    orch = _run(tmp_path, "orchestrator", ORCHESTRATOR, json.dumps(d), fmu_dir,
+                tmp_path / "orchestrator.npy", json.dumps(exposed))
+    assert cont.shape == orch.shape == (sc.steps(), len(names))
+    eta = slice(0, NDOF[sc.preset])
+    diffs = {}
+    for n, col in zip(names, np.abs(cont - orch).T):
+        diffs[n.split("[")[0]] = max(diffs.get(n.split("[")[0], 0.0), col.max())
+    print(f"\n[{case} container vs orchestrator, jacobi, {sc.steps()} steps] max |diff| "
+          + ", ".join(f"{k} {v:.2e}" for k, v in diffs.items()))
+    assert np.abs(orch[-1, eta] - orch[0, eta]).max() > 1e-4            # the plant moved
+    np.testing.assert_allclose(cont, orch, rtol=0, atol=1e-9)
+
+
+# ---- (d) bad input ----------------------------------------------------------------------------
 def test_export_names_a_missing_fmu(fmu_dir, tmp_path):
     partial = tmp_path / "fmus"
     shutil.copytree(fmu_dir / "mares", partial / "mares",
