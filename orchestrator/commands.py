@@ -199,10 +199,12 @@ def summary(sc, res) -> str:
 def cmd_export_ssp(args: argparse.Namespace) -> int:
     """write a scenario as an SSP 1.0 package (for libcosim etc.)
 
-    Write an SSP 1.0 package: the scenario's FMUs, their parameters and
-    connections, and the base step (as the Open Simulation Platform's
-    FixedStepAlgorithm annotation). libcosim runs it with
-    CosimExecution.from_ssp_file.
+    Write an SSP 1.0 package: the scenario's FMUs, their parameters (one .ssv
+    file per instance), connections and outputs, start and stop times, and the
+    base step (as the Open Simulation Platform's FixedStepAlgorithm
+    annotation). libcosim runs it with CosimExecution.from_ssp_file; for FMU
+    Manipulation Toolbox's fmucontainer, orchestrator.ssp.container_description
+    derives its JSON description from the package (docs/orchestration.md).
     """
     from . import scenario as scenario_mod
     from .runner import ensure_fmus
