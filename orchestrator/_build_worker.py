@@ -38,7 +38,8 @@ def warm_up(presets, core: str) -> None:
         # views, the model's read-only limits); both L1 adaptation laws
         for kind, params in (("plant", {}), ("reference", {}), ("disturbance", {}),
                              ("controller_fbl", {}), ("controller_smc", {}),
-                             ("controller_l1", {"law": 0}), ("controller_l1", {"law": 1})):
+                             ("controller_l1", {"law": 0}), ("controller_l1", {"law": 1}),
+                             ("delay_sensor", {"steps": 2}), ("delay_actuator", {})):
             c = COMPONENTS[kind](name)
             c.set_parameters(params)
             for a in c.inputs.values():

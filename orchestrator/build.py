@@ -56,6 +56,8 @@ KINDS = {
     "controller_fbl": ("controller_fbl/controller_fbl.py", "ControllerFBL"),
     "controller_smc": ("controller_smc/controller_smc.py", "ControllerSMC"),
     "controller_l1": ("controller_l1/controller_l1.py", "ControllerL1"),
+    "delay_sensor": ("delay_sensor/delay_sensor.py", "DelaySensor"),
+    "delay_actuator": ("delay_actuator/delay_actuator.py", "DelayActuator"),
 }
 
 # children of fmiModelDescription, in the order of fmi2ModelDescription.xsd

@@ -60,8 +60,16 @@ def _l1():
     return controller_l1
 
 
+def _delay():
+    @cfunc(SIGNATURE)
+    def delay(args, t, h):
+        return steps.delay_step(_table(args), t, h)
+    return delay
+
+
 _MAKERS = {"plant": _plant, "reference": _reference, "disturbance": _disturbance,
-           "controller_fbl": _fbl, "controller_smc": _smc, "controller_l1": _l1}
+           "controller_fbl": _fbl, "controller_smc": _smc, "controller_l1": _l1,
+           "delay_sensor": _delay, "delay_actuator": _delay}
 
 
 #: the entry points made so far (kept alive for the process)
@@ -70,9 +78,10 @@ _ENTRIES: dict = {}
 
 def entry(kind: str):
     """The compiled ``numba.cfunc`` of a kind."""
-    cf = _ENTRIES.get(kind)
+    make = _MAKERS[kind]            # kinds sharing a step (the delays) share one entry
+    cf = _ENTRIES.get(make)
     if cf is None:
-        cf = _ENTRIES[kind] = _MAKERS[kind]()
+        cf = _ENTRIES[make] = make()
     return cf
 
 

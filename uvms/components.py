@@ -1,5 +1,6 @@
 """Co-simulation components: the plant, the reference, the disturbance and the registry
-``COMPONENTS`` of every FMU kind (the controllers are in uvms.control.components).
+``COMPONENTS`` of every FMU kind (the controllers are in uvms.control.components, the
+transport delays in uvms.delay).
 
 The protocol every component follows (inputs, outputs, parameters, ``initialize``,
 ``check_step``, ``do_step``, ``get_state`` / ``set_state``) is uvms.component's; this
@@ -18,15 +19,16 @@ from . import reference as ref_mod
 from . import steps
 from .component import Component
 from .control.components import Controller, ControllerFBL, ControllerL1, ControllerSMC
+from .delay import ActuatorDelay, SensorDelay
 from .disturbance import DisturbanceGenerator, DisturbanceParams
 from .model import Model
 from .parameters import Parameter, param, table
 from .params import RHO_SEAWATER
 from .signals import SIGNALS
 
-__all__ = ["COMPONENTS", "MAX_SUBSTEPS", "Component", "Controller", "ControllerFBL",
-           "ControllerL1", "ControllerSMC", "Disturbance", "Parameter", "Plant",
-           "PlantSettings", "Reference"]
+__all__ = ["COMPONENTS", "MAX_SUBSTEPS", "ActuatorDelay", "Component", "Controller",
+           "ControllerFBL", "ControllerL1", "ControllerSMC", "Disturbance", "Parameter",
+           "Plant", "PlantSettings", "Reference", "SensorDelay"]
 
 #: most RK4 substeps per plant communication step (ceil(h / h_max)): one substep costs
 #: ~2-10 us (MARES, 9-DOF Jason), so a step stays under ~10 ms of wall time; h_max = 2 ms
@@ -241,4 +243,5 @@ class Disturbance(Component):
 
 COMPONENTS = {"plant": Plant, "reference": Reference, "disturbance": Disturbance,
               "controller_fbl": ControllerFBL, "controller_smc": ControllerSMC,
-              "controller_l1": ControllerL1}
+              "controller_l1": ControllerL1, "delay_sensor": SensorDelay,
+              "delay_actuator": ActuatorDelay}

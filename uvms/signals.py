@@ -71,7 +71,7 @@ _EARTH_RATES = {
                    "down acceleration z_ddot", "roll angle acceleration phi_ddot",
                    "pitch angle acceleration theta_ddot", "yaw angle acceleration psi_ddot"],
 }
-_EARTH_RATES["eta_d_dot"] = _EARTH_RATES["eta_dot"]
+_EARTH_RATES["eta_d_dot"] = _EARTH_RATES["eta_dot_delayed"] = _EARTH_RATES["eta_dot"]
 
 
 def element_label(signal: Signal, i: int) -> str:
@@ -102,6 +102,12 @@ SIGNALS = {s.name: s for s in [
     Signal("eta_d", "N", "pose", "desired eta"),
     Signal("eta_d_dot", "N", "velocity", "time derivative of the desired eta"),
     Signal("eta_d_ddot", "N", "acceleration", "second time derivative of the desired eta"),
+    Signal("eta_delayed", "N", "pose", "eta as the controller measures it: the sensor "
+           "delay's (uvms.delay) copy, delay_sensor.steps base steps late"),
+    Signal("eta_dot_delayed", "N", "velocity", "eta_dot as the controller measures it, "
+           "delay_sensor.steps base steps late"),
+    Signal("tau_delayed", "N", "force", "the command as the plant receives it: the "
+           "actuator delay's copy of tau, delay_actuator.steps base steps late"),
     Signal("omega_hat", "N", "1", "L1 estimate of the input gain omega (1 = nominal)"),
     Signal("theta_hat", "N", "1/s2", "L1 estimate theta (gain on the state norm ||x||_inf)"),
     Signal("sigma_hat", "N", "acceleration", "L1 estimate sigma of the matched uncertainty"),

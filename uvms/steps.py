@@ -50,6 +50,7 @@ MAX_ARGS = 16
 ARGS_SIZE = 1 + 2 * MAX_ARGS
 
 _CONTROLLER = ("block", "clock", "P", "ws", "tau_max", "work")
+_DELAY = ("block", "clock", "params", "ring", "count")
 #: each kind's argument table, in order (what ``Component._kernel_arrays`` returns;
 #: ``Component._bind_kernel`` checks the count)
 ARGS = {"plant": ("block", "clock", "P", "ws", "eta", "zeta", "work"),
@@ -58,7 +59,8 @@ ARGS = {"plant": ("block", "clock", "P", "ws", "eta", "zeta", "work"),
         "controller_fbl": _CONTROLLER + ("Kp", "Kd"),
         "controller_smc": _CONTROLLER + ("P_rigid", "ws_rigid", "gains"),
         "controller_l1": _CONTROLLER + ("Kp", "Kd", "scalars", "Am", "Ad", "Bd", "Pb",
-                                        "state")}
+                                        "state"),
+        "delay_sensor": _DELAY, "delay_actuator": _DELAY}
 
 #: clock slots (``Component._clock``): every component's time; a controller's sampling
 #: (next sample, Ts, whether Ts is fixed); the disturbance's last checked step (Python)
@@ -552,7 +554,45 @@ def l1_step(args, t, h):
     return OK
 
 
+# ---- the delays ---------------------------------------------------------------------------
+# params layout (uvms.delay._Delay._kernel_arrays): steps k, input values per sample, fill
+# (1: the first sample, 0: zeros); count layout: steps taken, the fixed step h (nan before
+# the first); the ring: k + 1 samples of the inputs
+DELAY_K, DELAY_NIN, DELAY_FILL = range(3)
+DELAY_COUNT, DELAY_H = range(2)
+
+
+@njit
+def delay_step(args, t, h):
+    """uvms.delay._Delay._python_step: the input into the ring, sample m - k out."""
+    blk, clock, p, ring, count = (arg(args, 0), arg(args, 1), arg(args, 2), arg(args, 3),
+                                  arg(args, 4))
+    n_in, size = int(p[DELAY_NIN]), int(p[DELAY_K]) + 1
+    if not _finite(blk, n_in):
+        return DEFER
+    h0 = count[DELAY_H]
+    if math.isnan(h0):
+        if not h > 0.0:
+            return DEFER
+    elif abs(h - h0) > 1e-9 * h0:
+        return DEFER
+    m = int(count[DELAY_COUNT])
+    if m == 0 and p[DELAY_FILL] != 0.0:
+        for j in range(size):
+            for i in range(n_in):
+                ring[j * n_in + i] = blk[i]
+    w, r = (m % size) * n_in, ((m + 1) % size) * n_in
+    for i in range(n_in):
+        ring[w + i] = blk[i]
+    for i in range(n_in):
+        blk[n_in + i] = ring[r + i]
+    count[DELAY_COUNT], count[DELAY_H] = m + 1.0, h
+    clock[TIME] = t + h
+    return OK
+
+
 #: the compiled step of each kind, callable from Python as ``fn(kernel_args, t, h)``
 FUNCTIONS = {"plant": plant_step, "reference": reference_step,
              "disturbance": disturbance_step, "controller_fbl": fbl_step,
-             "controller_smc": smc_step, "controller_l1": l1_step}
+             "controller_smc": smc_step, "controller_l1": l1_step,
+             "delay_sensor": delay_step, "delay_actuator": delay_step}

@@ -26,7 +26,7 @@ from uvms.disturbance import NOISE_ROWS, DisturbanceGenerator, DisturbanceParams
 from uvms.reference import evaluate
 
 KINDS = ("plant", "reference", "disturbance", "controller_fbl", "controller_smc",
-         "controller_l1")
+         "controller_l1", "delay_sensor", "delay_actuator")
 PRESETS = ("mares", "jason_puma")
 #: single-step agreement, relative to 1 + |value| (see the module docstring)
 STEP_RTOL = 1e-13
@@ -70,7 +70,9 @@ def _inputs(c, rng):
     ("disturbance", {"mode": 3}), ("controller_fbl", {"Ts": 2e-3}),
     ("controller_smc", {"Ts": 1e-3}), ("controller_smc", {"Ts": 1e-3, "switching": 1}),
     ("controller_l1", {"Ts": 1e-3}), ("controller_l1", {"Ts": 1e-3, "law": 1, "substeps": 10}),
-    ("controller_l1", {"Ts": 1e-3, "law": 1, "scalar_omega": 1})])
+    ("controller_l1", {"Ts": 1e-3, "law": 1, "scalar_omega": 1}),
+    ("delay_sensor", {"steps": 3}), ("delay_actuator", {"steps": 0}),
+    ("delay_actuator", {"steps": 5})])
 def test_compiled_step_matches_the_python_step(kind, params, preset):
     """40 steps of 1 ms with new random inputs at every step: the compiled step (which
     must never defer here) and the Python step give the same outputs and state."""
