@@ -44,6 +44,17 @@ Every component section may also hold ``rate`` (int >= 1): the instance steps ev
 x ``rate``) is checked by its component (``check_step``): a controller's ``Ts`` a whole
 multiple of it, at most 1000 plant RK4 substeps (``h_max``) and 1000 disturbance noise
 samples (``sample_rate``, ``hold_time``) per step.
+``[delay]``
+    Transport delays, each a whole number of base steps (uvms.delay): ``sensor_steps``
+    (int, 0 to MAX_DELAY_STEPS, default 0: the controller's sample at t_m sees the plant's
+    eta and eta_dot of t_{m-k}, the initial state before t0) and ``actuator_steps`` (the
+    same bounds: the plant applies over [t_m, t_{m+1}] the command computed at t_{m-k},
+    zero before t0). The section inserts two instances stepped at the base step (rate 1):
+    ``sensor_delay`` (plant.eta, plant.eta_dot -> eta_delayed, eta_dot_delayed ->
+    controller) and ``actuator_delay`` (controller.tau -> tau_delayed -> plant); the
+    default order becomes sensor_delay, controller, actuator_delay, plant, reference,
+    disturbance. With Jacobi each delay adds one more step. Delays of 0 give the run
+    without the section, bit for bit.
 ``[outputs]``
     ``interval`` (s, a whole multiple of ``step``; default DEFAULT_OUTPUT_INTERVAL; at most MAX_OUTPUT_ROWS
     rows per run): the sampling of results.csv/.mat (metrics always use every base step);
@@ -59,7 +70,8 @@ samples (``sample_rate``, ``hold_time``) per step.
 ``order``
     Gauss-Seidel stepping order (list of instance names); default controller, plant,
     reference, disturbance (the controller reads the plant and reference at t, the plant
-    then uses the command computed at t).
+    then uses the command computed at t); with [delay] it also lists sensor_delay and
+    actuator_delay.
 
 Vectors of N values (N = the preset's DOF count) may be given as one number (broadcast).
 Integer parameters are 32-bit (FMI 2.0 Integer). Files must be UTF-8 text.
@@ -73,6 +85,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from uvms.conventions import DEFAULT_STEP
+from uvms.delay import MAX_DELAY_STEPS
 from uvms.params import RHO_SEAWATER  # noqa: F401  (the schema text names it)
 from uvms.presets import PRESETS
 
@@ -86,13 +99,18 @@ from .wiring import wire
 
 KEY = Keys("scenario key", ScenarioError)
 INSTANCE_NAMES = ("controller", "plant", "reference", "disturbance")
+#: [delay] key -> (instance, component kind), and the default order with the delays
+DELAYS = {"sensor_steps": ("sensor_delay", "delay_sensor"),
+          "actuator_steps": ("actuator_delay", "delay_actuator")}
+DELAY_ORDER = ("sensor_delay", "controller", "actuator_delay", "plant", "reference",
+               "disturbance")
 LAWS = {"fbl": "controller_fbl", "smc": "controller_smc", "l1": "controller_l1"}
 ALGORITHMS = ("gauss-seidel", "jacobi")
 
 
 TOP_KEYS = {"name", "description", "preset", "duration", "step", "algorithm", "seed",
             "settling_time", "order", "controller", "nominal", "uncertainty", "plant",
-            "reference", "disturbance", "outputs", "connections"}
+            "reference", "disturbance", "delay", "outputs", "connections"}
 NS = 1_000_000_000
 #: bounds of time, each with its reason:
 #: s: metrics "after settling" start here unless the scenario says (the reference's blend)
@@ -235,9 +253,14 @@ def from_dict(data: dict, *, name: str = "scenario", source: str = "") -> Scenar
                      "disturbance": "disturbance"},
         preset=top["preset"], step=top["step"], seed=top["seed"], derived=derived,
         max_rate=MAX_STEPS)
+    delay = _delay(data, top["preset"], top["step"])
+    if delay is not None:
+        instances += delay[0]
+        resolved_sections["delay"] = delay[1]
+    names = tuple(i.name for i in instances)
     _check_rates("duration", top["duration"], top["step"], instances)
-    connections = _connections(data.get("connections", []))
-    order = _order(data.get("order", list(INSTANCE_NAMES)))
+    connections = _connections(data.get("connections", []), names)
+    order = _order(data.get("order", list(DELAY_ORDER if delay else INSTANCE_NAMES)), names)
     interval, figures = _outputs(data, top["step"], top["duration"])
 
     scenario = Scenario(**top, instances=tuple(instances), connections=tuple(connections),
@@ -290,7 +313,28 @@ def _law(data: dict) -> str:
     return KEY.choice("controller.type", ctrl.get("type"), tuple(LAWS))
 
 
-def _connections(entries) -> list[tuple]:
+def _delay(data: dict, preset: str, step: float):
+    """[delay] -> (its two InstanceSpecs, the section as resolved), None without it."""
+    if "delay" not in data:
+        return None
+    table = KEY.table("delay", data["delay"])
+    if "rate" in table:
+        KEY.fail("delay.rate", table["rate"], "not allowed: the delays step at the base "
+                 "step (rate 1), their unit of time")
+    KEY.unknown("delay", table, set(DELAYS))
+    specs, resolved = [], {}
+    for key, (name, kind) in DELAYS.items():
+        k = KEY.integer(f"delay.{key}", table.get(key, 0), 0, MAX_DELAY_STEPS,
+                        f" (base steps of {step!r} s)")
+        spec = InstanceSpec(name, kind, {"steps": k}, {}, 1)
+        sections.check_by_component("delay", kind, preset, spec, step, 1)
+        specs.append(spec)
+        resolved[key] = k
+        resolved[key.replace("_steps", "_delay")] = k * step
+    return specs, resolved
+
+
+def _connections(entries, names=INSTANCE_NAMES) -> list[tuple]:
     """[[connections]] as (src, output, dst, input, self) tuples."""
     if not isinstance(entries, list):
         KEY.fail("connections", entries, "a list of tables ([[connections]] entries with "
@@ -308,18 +352,18 @@ def _connections(entries) -> list[tuple]:
         for key in ("from", "to"):
             s = KEY.string(f"{path}.{key}", c.get(key))
             inst, _, sig = s.partition(".")
-            if inst not in INSTANCE_NAMES or not sig:
+            if inst not in names or not sig:
                 KEY.fail(f"{path}.{key}", s, "must be '<instance>.<signal>' with instance "
-                         "one of " + ", ".join(INSTANCE_NAMES))
+                         "one of " + ", ".join(names))
             ends.append((inst, sig))
         out.append((ends[0][0], ends[0][1], ends[1][0], ends[1][1], loop))
     return out
 
 
-def _order(order) -> list[str]:
+def _order(order, names=INSTANCE_NAMES) -> list[str]:
     if not isinstance(order, list) or not all(isinstance(o, str) for o in order) \
-            or sorted(order) != sorted(INSTANCE_NAMES):
-        KEY.fail("order", order, "a list of each of " + ", ".join(INSTANCE_NAMES) + " once")
+            or sorted(order) != sorted(names):
+        KEY.fail("order", order, "a list of each of " + ", ".join(names) + " once")
     return order
 
 

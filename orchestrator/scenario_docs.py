@@ -25,7 +25,8 @@ from . import scenario as S
 DOC = Path(__file__).resolve().parents[1] / "docs" / "scenarios.md"
 #: component kind -> the scenario section that sets it
 SECTIONS = {"plant": "plant", "reference": "reference", "disturbance": "disturbance",
-            **{kind: f"controller (type = \"{law}\")" for law, kind in S.LAWS.items()}}
+            **{kind: f"controller (type = \"{law}\")" for law, kind in S.LAWS.items()},
+            **{kind: f"delay] {key} = [steps" for key, (_, kind) in S.DELAYS.items()}}
 
 
 def _value(v) -> str:
@@ -82,7 +83,7 @@ def _size(r) -> str:
 
 
 #: the limits and defaults the schema text names, with their values (written once in code)
-LIMITS = ("MAX_NAME", "MIN_STEP", "MAX_STEP", "MAX_STEPS", "MAX_OUTPUT_ROWS", "DEFAULT_STEP",
+LIMITS = ("MAX_NAME", "MAX_DELAY_STEPS", "MIN_STEP", "MAX_STEP", "MAX_STEPS", "MAX_OUTPUT_ROWS", "DEFAULT_STEP",
           "DEFAULT_SETTLING_TIME", "DEFAULT_OUTPUT_INTERVAL", "RHO_SEAWATER")
 
 

@@ -1,8 +1,8 @@
 """Links and signatures: which component output feeds which input.
 
 Connections are wired by signal name from the one table ``CONNECTIONS`` (source output ->
-destination input, over the signals of uvms.signals); a scenario can replace the wiring of
-any input. Inputs left unconnected keep a constant value (the scenario's, or zero).
+destination input, over the signals of uvms.signals; a transport delay's output comes
+before the direct source, ``INSERTED``); a scenario can replace the wiring of any input. Inputs left unconnected keep a constant value (the scenario's, or zero).
 
 Used by ``scenario`` (to check a file's connections) and ``system`` (to build the units);
 it imports neither, so neither imports the other for it.
@@ -16,11 +16,17 @@ from dataclasses import dataclass
 from uvms.components import COMPONENTS
 from uvms.signals import SIGNALS
 
+#: outputs of the transport delays (uvms.delay) -> the input they feed: where a delay
+#: instance is present its output is the source of that input, before the direct one
+#: (plant.eta -> sensor_delay.eta, sensor_delay.eta_delayed -> controller.eta; likewise
+#: controller.tau -> actuator_delay.tau, actuator_delay.tau_delayed -> plant.tau)
+INSERTED = {"eta_delayed": "eta", "eta_dot_delayed": "eta_dot", "tau_delayed": "tau"}
+
 #: Default connections (source output -> destination input), wired by name.
 CONNECTIONS = (
     ("eta", "eta"), ("eta_dot", "eta_dot"), ("eta_d", "eta_d"), ("eta_d_dot", "eta_d_dot"),
     ("eta_d_ddot", "eta_d_ddot"), ("tau", "tau"), ("d", "tau_ext"),
-)
+) + tuple(INSERTED.items())
 
 #: inputs that may stay unconnected (held at the scenario's constant, default zero)
 OPTIONAL_INPUTS = {"current", "tau_ext"}
@@ -80,6 +86,8 @@ def wire(scenario) -> tuple[Link, ...]:
                        if other.name != inst.name
                        for out, dst_sig in CONNECTIONS if dst_sig == inp
                        and out in sig[other.name][1]]
+            if len(sources) > 1 and any(out in INSERTED for _, out in sources):
+                sources = [(a, out) for a, out in sources if out in INSERTED]
             if len(sources) > 1:
                 raise ValueError(f"input {inst.name}.{inp} could come from "
                                  + " or ".join(f"{a}.{b}" for a, b in sources)

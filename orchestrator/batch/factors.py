@@ -16,7 +16,8 @@ from ..inputs import Keys, ScenarioError
 DIST_KINDS = ("uniform", "normal", "integers", "choice", "grid")
 #: scenario keys that cannot be factors (the campaign sets duration; names are per sample)
 NOT_FACTORS = {"name", "description", "duration", "connections", "order", "outputs"}
-SECTIONS = {"controller", "nominal", "uncertainty", "plant", "reference", "disturbance"}
+SECTIONS = {"controller", "nominal", "uncertainty", "plant", "reference", "disturbance",
+            "delay"}
 
 
 class BatchError(ScenarioError):

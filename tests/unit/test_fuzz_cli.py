@@ -124,11 +124,14 @@ JUNK = st.recursive(LEAF, lambda inner: st.one_of(
 def _known_keys() -> dict:
     """section -> the numeric keys a scenario may set there (the component parameter
     tables), for mutations that get past the structure checks into the ranges."""
-    from orchestrator.scenario import DERIVED
+    from orchestrator.scenario import DELAYS, DERIVED
     from uvms.components import COMPONENTS
     keys = {"": ["duration", "step", "seed", "settling_time"], "outputs": ["interval"],
-            "nominal": ["rho", "mass_scale"], "uncertainty": ["delta_rho", "delta_M"]}
+            "nominal": ["rho", "mass_scale"], "uncertainty": ["delta_rho", "delta_M"],
+            "delay": list(DELAYS)}          # the delay components' one section
     for kind, cls in COMPONENTS.items():
+        if kind.startswith("delay_"):
+            continue
         comp = cls("jason_puma")
         section = "controller" if kind.startswith("controller") else kind
         names = [p.name for p in comp.PARAMETERS] + list(comp.inputs) + ["rate"]
