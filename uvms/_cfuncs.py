@@ -78,10 +78,11 @@ _ENTRIES: dict = {}
 
 def entry(kind: str):
     """The compiled ``numba.cfunc`` of a kind."""
-    make = _MAKERS[kind]            # kinds sharing a step (the delays) share one entry
-    cf = _ENTRIES.get(make)
+    cf = _ENTRIES.get(kind)
     if cf is None:
-        cf = _ENTRIES[make] = make()
+        make = _MAKERS[kind]        # kinds sharing a step (the delays) share one entry
+        cf = next((c for k, c in _ENTRIES.items() if _MAKERS[k] is make), None) or make()
+        _ENTRIES[kind] = cf
     return cf
 
 

@@ -23,7 +23,7 @@ from uvms.components import Disturbance, Plant, Reference
 HOST = pathlib.Path(__file__).with_name("host.py")
 PRESETS = ["mares", "jason_puma"]
 KINDS = ["plant", "reference", "disturbance", "controller_fbl", "controller_smc",
-         "controller_l1"]
+         "controller_l1", "delay_sensor", "delay_actuator"]
 
 
 def run_host(tmp_path, job, timeout=300):
@@ -71,7 +71,7 @@ def test_fmu_validates_and_declares_structure(fmu_dir, preset, kind):
 def test_model_identifiers_unique(fmu_dir):
     ids = [_md(fmu_dir / p / f"{k}.fmu").find("CoSimulation").get("modelIdentifier")
            for p in PRESETS for k in KINDS]
-    assert len(set(ids)) == len(ids) == 12
+    assert len(set(ids)) == len(ids) == 2 * len(KINDS)
 
 
 def test_plant_units_are_per_element(fmu_dir):
@@ -99,7 +99,8 @@ for kind, params in (("plant", {}), ("reference", {}), ("disturbance", {}),
                      ("controller_fbl", {"Ts": 1e-3}),
                      ("controller_smc", {"Ts": 1e-3}),
                      ("controller_l1", {"law": 0, "Ts": 1e-3}),
-                     ("controller_l1", {"law": 1, "Ts": 1e-3})):
+                     ("controller_l1", {"law": 1, "Ts": 1e-3}),
+                     ("delay_sensor", {"steps": 2}), ("delay_actuator", {})):
     with Instance(f"{sys.argv[1]}/{kind}.fmu", f"{kind}{params}") as inst:
         inst.initialize(0.0, params)
         for k in range(3):
@@ -146,10 +147,9 @@ def test_every_kernel_the_fmus_call_comes_from_the_shipped_cache(fmu_dir, tmp_pa
     # fmi2DoStep called the compiled steps' C entry points (loaded from the shipped cache)
     # and never the slave's Python do_step: that would have called the steps' Python form
     # (uvms.steps.*_step), which would then be loaded here
-    for kind in ("plant", "reference", "disturbance", "controller_fbl", "controller_smc",
-                 "controller_l1"):
+    for kind in KINDS:
         assert f"uvms._cfuncs.{kind}" in stats
-    for kind in ("plant", "reference", "disturbance", "fbl", "smc", "l1"):
+    for kind in ("plant", "reference", "disturbance", "fbl", "smc", "l1", "delay"):
         assert f"uvms.steps.{kind}_step" not in stats
     assert "uvms.dynamics.kinematics" in stats   # called by the plant's initialisation
     missed = {k: v for k, v in stats.items() if v[1] or not v[0]}
@@ -353,10 +353,13 @@ def test_all_fmus_in_one_process(fmu_dir, tmp_path):
     host process."""
     fmus = {f"{k}_{p}": str(fmu_dir / p / f"{k}.fmu") for p in PRESETS for k in KINDS}
     record = {n: (["eta"] if n.startswith("plant") else ["d"] if n.startswith("dist")
-                  else ["tau"] if n.startswith("controller") else ["eta_d"]) for n in fmus}
+                  else ["tau"] if n.startswith("controller")
+                  else ["eta_delayed"] if n.startswith("delay_sensor")
+                  else ["tau_delayed"] if n.startswith("delay_actuator") else ["eta_d"])
+              for n in fmus}
     res, arr, _ = run_host(tmp_path, {"fmus": fmus, "record": record, "h": 1e-3, "steps": 50})
     assert res["status"] == "completed", res
-    assert len(arr) == 12
+    assert len(arr) == 2 * len(KINDS)
 
 
 # ---- 5. libcosim: a second, independent importer -------------------------------------------
