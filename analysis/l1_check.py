@@ -192,8 +192,23 @@ def scenario_check(scenario, *, samples: int = L_SAMPLES, seed: int = 0) -> dict
                                              "eta_hi": box[1].tolist(),
                                              "eta_dot_lo": box[2].tolist(),
                                              "eta_dot_hi": box[3].tolist()},
-               box_margin=BOX_MARGIN)
+               box_margin=BOX_MARGIN, loop_delay=scenario_delay(scenario))
     return out
+
+
+def scenario_delay(scenario) -> dict:
+    """The scenario's transport delays (its [delay] section, orchestrator.scenario) and
+    the controller's hold, s: ``sensor`` + ``actuator`` = ``transport``; ``hold`` = Ts/2,
+    the zero-order hold's equivalent delay (the command computed at a sample is held over
+    Ts), which the continuous-time margin does not count either."""
+    step = scenario.step
+    steps = {i.kind: int(i.parameters["steps"]) for i in scenario.instances
+             if i.kind.startswith("delay_")}
+    sensor = steps.get("delay_sensor", 0) * step
+    actuator = steps.get("delay_actuator", 0) * step
+    Ts = float(scenario.instance("controller").parameters["Ts"])
+    return {"sensor": sensor, "actuator": actuator, "transport": sensor + actuator,
+            "hold": 0.5 * Ts}
 
 
 def lambda_curve(params, L: float, bandwidths, rtol: float = 1e-3) -> np.ndarray:
@@ -266,5 +281,17 @@ def report_text(r: dict) -> str:
         + (f">= {w_min:.4g} rad/s" if math.isfinite(w_min) else "more than any bandwidth "
            "(the reference system cannot dominate L)")
         + f" (worst DOF {r['worst_dof'] + 1})",
-        f"  time-delay margin {1e3 * r['time_delay_margin']:.4g} ms",
+        f"  time-delay margin {1e3 * r['time_delay_margin']:.4g} ms" + _delay_text(r),
     ])
+
+
+def _delay_text(r: dict) -> str:
+    """The scenario's loop delay beside the margin (nothing for a report without it)."""
+    d = r.get("loop_delay")
+    if d is None:
+        return ""
+    total = d["transport"] + d["hold"]
+    side = "below" if total < r["time_delay_margin"] else "at or above"
+    return (f"; the scenario's loop delay {1e3 * total:.4g} ms is {side} it (transport "
+            f"{1e3 * d['sensor']:.4g} ms sensor + {1e3 * d['actuator']:.4g} ms actuator, "
+            f"+ Ts/2 = {1e3 * d['hold']:.4g} ms of the sample-and-hold)")
