@@ -188,11 +188,12 @@ FAILING = """
 # Jason + PUMA, FBL: a constant pitch moment of 20 kN m (10x the thrusters) turns the
 # vehicle to 90 deg pitch at t = 0.393 s (the plant refuses the step; test_orchestrator's
 # failed run); a 1 us base step (the smallest allowed; the controller samples at it) makes
-# 1000x the steps: far slower than real time, stopped by the timeout (4 s: a first run on
-# a busy host takes about 1 s)
+# 1000x the steps: slower than real time (about 8 us a step: 0.393 s would take 3 s),
+# stopped by the timeout first (1 s: about 0.12 s simulated; the 1 ms samples take a few
+# ms, their units made at the worker's set-up)
 duration = 0.5
 samples = 2
-timeout = 4.0
+timeout = 1.0
 [scenario]
 preset = "jason_puma"
 settling_time = 0.1
@@ -230,7 +231,7 @@ def test_failed_and_timed_out_samples_are_recorded(fmu_dir, tmp_path):
         for g in ("01", "03"):
             slow = rows[f"{d}-{g}"]
             assert slow["status"] == "failed"
-            assert slow["message"].startswith("timeout: stopped after 4 s of wall time")
+            assert slow["message"].startswith("timeout: stopped after 1 s of wall time")
             assert 0 < float(slow["sim_time"]) < 0.393
     # identical samples, possibly on a worker whose units had failed or timed out before
     metrics = [k for k in batch.METRICS if k not in ("rtf", "wall_time")]
