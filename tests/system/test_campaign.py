@@ -255,7 +255,9 @@ def test_worker_killed_mid_campaign(fmu_dir, tmp_path):
     """SIGKILL a worker process while it runs a sample: its nanny restarts it, the sample
     is retried elsewhere, and every sample is recorded exactly once, completed."""
     spec = tmp_path / "kill.toml"
-    spec.write_text(f'base = "{BASE}"\nduration = 1.5\nsamples = 8\nseed = 5\n'
+    # 200 s a sample: about 0.7 s of wall time (MARES runs at ~300x real time), so the
+    # worker that has just recorded a sample is still running the next one 0.3 s later
+    spec.write_text(f'base = "{BASE}"\nduration = 200.0\nsamples = 8\nseed = 5\n'
                     "[scenario]\nsettling_time = 0.5\n[factors]\n"
                     "uncertainty.delta_rho = {uniform = [0.0, 0.2]}\n")
     out = tmp_path / "out"
