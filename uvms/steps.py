@@ -362,8 +362,10 @@ N_INPUTS = 5      # eta, eta_dot, eta_d, eta_d_dot, eta_d_ddot
 
 
 @njit
-def _due(clock, t, h):
-    """-1: leave this step to Python; 1: a sample instant; 0: hold the command."""
+def _due(clock, blk, N, t, h):
+    """Every controller's step begins here. -1: leave this step to Python (Ts not yet
+    taken from the step, a step Ts is not a multiple of, or a non-finite input at a
+    sample); 1: a sample instant, the inputs finite; 0: hold the command."""
     if clock[TS_FIXED] == 0.0:
         return -1
     Ts = clock[TS]
@@ -371,7 +373,9 @@ def _due(clock, t, h):
     if not math.isfinite(ratio) or abs(ratio - math.floor(ratio + 0.5)) > 1e-6 * ratio \
             or math.floor(ratio + 0.5) < 1:
         return -1
-    return 1 if t >= clock[NEXT_SAMPLE] - 1e-9 * Ts else 0
+    if t < clock[NEXT_SAMPLE] - 1e-9 * Ts:
+        return 0
+    return 1 if _finite(blk, N_INPUTS * N) else -1
 
 
 @njit
@@ -422,12 +426,10 @@ def fbl_step(args, t, h):
     blk, clock, P, ws = arg(args, 0), arg(args, 1), arg(args, 2), arg(args, 3)
     tau_max, work, Kp, Kd = arg(args, 4), arg(args, 5), arg(args, 6), arg(args, 7)
     N = tau_max.shape[0]
-    due = _due(clock, t, h)
+    due = _due(clock, blk, N, t, h)
     if due < 0:
         return DEFER
     if due == 1:
-        if not _finite(blk, N_INPUTS * N):
-            return DEFER
         M, n_e, tau_e, e, e_dot, acc, tau, tau_u = _views(work, N)
         dyn.tracking_error(blk[0:N], blk[N:2 * N], blk[2 * N:3 * N], blk[3 * N:4 * N], e, e_dot)
         dd = blk[4 * N:5 * N]
@@ -448,12 +450,10 @@ def smc_step(args, t, h):
     tau_max, work = arg(args, 4), arg(args, 5)
     P_r, ws_r, g = arg(args, 6), arg(args, 7), arg(args, 8)
     N = tau_max.shape[0]
-    due = _due(clock, t, h)
+    due = _due(clock, blk, N, t, h)
     if due < 0:
         return DEFER
     if due == 1:
-        if not _finite(blk, N_INPUTS * N):
-            return DEFER
         M, n_e, tau_e, e, e_dot, acc, tau, tau_u = _views(work, N)
         base = N * N + WORK_N * N
         s, n_r, M_r = (work[base:base + N], work[base + N:base + 2 * N],
@@ -507,12 +507,10 @@ def l1_step(args, t, h):
     Am, Ad, Bd, Pb = arg3(args, 9, 2, 2), arg3(args, 10, 2, 2), arg2(args, 11, 2), arg2(args, 12, 2)
     state = arg(args, 13)
     N = tau_max.shape[0]
-    due = _due(clock, t, h)
+    due = _due(clock, blk, N, t, h)
     if due < 0:
         return DEFER
     if due == 1:
-        if not _finite(blk, N_INPUTS * N):
-            return DEFER
         size = L1_STATE * N + 1
         cur, new = state[0:size], state[size:2 * size]
         for i in range(size):
