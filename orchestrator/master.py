@@ -120,7 +120,8 @@ class Master:
 
     # ---- life cycle ----------------------------------------------------------------------
     def initialize(self) -> None:
-        names = sorted(self.units, key=lambda n: self.specs[n].kind.startswith("controller"))
+        names = sorted(self.units, key=lambda n: n == "controller"
+                       or self.specs[n].kind.startswith("controller"))
         for name in names:
             u, spec = self.units[name], self.specs[name]
             try:

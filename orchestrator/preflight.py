@@ -10,7 +10,7 @@ from pathlib import Path
 
 from . import folders, system
 from .scenario import Scenario
-from .wiring import signature
+from .wiring import signature_of
 
 
 class RunError(ValueError):
@@ -34,7 +34,7 @@ _DISK_MARGIN = 1 << 20
 
 def output_size(scenario: Scenario) -> tuple[int, int, int]:
     """(rows, columns, bytes) the run folder of ``scenario`` will need at most."""
-    cols = 1 + sum(sum(signature(i.kind, scenario.preset)[1].values())
+    cols = 1 + sum(sum(signature_of(i, scenario.preset)[1].values())
                    for i in scenario.instances)
     every = round(scenario.output_interval / scenario.step)
     rows = scenario.steps() // every + 2
@@ -64,12 +64,38 @@ def ensure_fmus(scenario: Scenario, fmu_dir: Path, log=print) -> dict:
     (``fmu_file.check_fmu``: FMUFileError, a ValueError, for a corrupt FMU or one of another
     kind or preset). Returns instance name -> {"path", "sha256"} (run.json's ``fmus``)."""
     from .fmu_file import check_fmu
-    missing = [i.kind for i in scenario.instances
+    ours = [i for i in scenario.instances if not i.source]
+    missing = [i.kind for i in ours
                if not system.fmu_path(fmu_dir, scenario.preset, i.kind).is_file()]
     if missing:
         from .build import build
         log(f"FMUs missing in {fmu_dir}/{scenario.preset} ({', '.join(missing)}): building "
             "them (under a minute a preset)")
         build(presets=(scenario.preset,), out=fmu_dir)
-    return {i.name: check_fmu(system.fmu_path(fmu_dir, scenario.preset, i.kind), i.kind,
-                              scenario.preset).record() for i in scenario.instances}
+    out = {i.name: check_fmu(system.fmu_path(fmu_dir, scenario.preset, i.kind), i.kind,
+                             scenario.preset).record() for i in ours}
+    out.update(user_fmus(scenario, fmu_dir))
+    return out
+
+
+def user_fmus(scenario: Scenario, fmu_dir: Path | None = None) -> dict:
+    """The user's FMUs of a scenario, checked (a readable FMI 2.0 co-simulation FMU for
+    this platform, the same file as when the scenario was read): instance -> {"path",
+    "sha256"}; RunError (a ValueError) otherwise."""
+    from .fmu_file import FMUFileError, check_fmu
+    out = {}
+    for i in scenario.instances:
+        if i.kind != "fmu":
+            continue
+        path = system.user_fmu_path(i, fmu_dir)
+        try:
+            f = check_fmu(path)
+        except FMUFileError as exc:
+            raise RunError(f"FMU {path} ({i.name}) is not a usable FMU: {exc.reason}") \
+                from None
+        if i.sha256 and f.sha256 != i.sha256:
+            raise RunError(f"FMU {f.path} ({i.name}) changed since the scenario was "
+                           f"read (sha256 {f.sha256[:12]}, then {i.sha256[:12]}): read the "
+                           "scenario again")
+        out[i.name] = f.record()
+    return out

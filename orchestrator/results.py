@@ -21,9 +21,11 @@ from __future__ import annotations
 
 import io
 import json
+import re
 import os
 import tempfile
 import time
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -31,6 +33,7 @@ import numpy as np
 from uvms.signals import SIGNALS, element_label
 
 from .metrics import Metrics
+from .wiring import public, units_of
 
 CHUNK = 1024
 #: the streams reach the operating system at least this often (wall seconds), so a killed
@@ -83,22 +86,34 @@ def write_json(path: Path, data: dict) -> None:
 
 
 def scalar_names(signal: str, n: int) -> list[str]:
-    return [signal] if SIGNALS[signal].size == 1 else [f"{signal}[{i + 1}]" for i in range(n)]
+    """The columns of a signal: its name if it is a scalar, else ``name[1]`` .. ``name[n]``
+    (a user's signal, not in our table, is a scalar when it has one element)."""
+    scalar = SIGNALS[signal].size == 1 if signal in SIGNALS else n == 1
+    return [signal] if scalar else [f"{signal}[{i + 1}]" for i in range(n)]
 
 
-def column_table(signals: dict) -> list[tuple[str, str, str]]:
+def column_table(signals: dict, info: dict | None = None) -> list[tuple[str, str, str]]:
     """(column, unit, element, description) of every column of results.csv, ``time``
-    first, from the signal table; ``signals``: signal name -> its columns (a slice)."""
+    first, from the signal table; ``signals``: signal name -> its columns (a slice);
+    ``info``: for signals not in our table (a user's unit), name -> (unit of each element,
+    description)."""
     rows = [("time", "s", "", "simulated time")]
     for name, sl in signals.items():
-        sig, n = SIGNALS[name], sl.stop - sl.start
+        n = sl.stop - sl.start
+        if name in (info or {}):
+            units, text = info[name]
+            sig = SIGNALS.get(name)           # mapped to one of ours: its element names
+            rows += [(col, units[i], element_label(sig, i) if sig and n > 1 else "", text)
+                     for i, col in enumerate(scalar_names(name, n))]
+            continue
+        sig = SIGNALS[name]
         for i, col in enumerate(scalar_names(name, n)):
             rows.append((col, sig.element_unit(i), element_label(sig, i) if n > 1 else "",
                          sig.description))
     return rows
 
 
-def write_columns(path: Path, signals: dict) -> None:
+def write_columns(path: Path, signals: dict, info: dict | None = None) -> None:
     """``results.columns.csv``: ``column,unit,element,description``, one row per column
     of results.csv, in its order."""
     import csv
@@ -107,8 +122,13 @@ def write_columns(path: Path, signals: dict) -> None:
         with open(tmp, "w", newline="") as fh:
             out = csv.writer(fh, lineterminator="\n")
             out.writerow(("column", "unit", "element", "description"))
-            out.writerows(column_table(signals))
+            out.writerows(column_table(signals, info))
     atomic_write(path, w)
+
+
+def mat_name(signal: str) -> str:
+    """A signal's variable name in results.mat (MATLAB's rules: letters, digits, '_')."""
+    return re.sub(r"[^A-Za-z0-9_]", "_", signal)
 
 
 def by_signal(data: np.ndarray, signals: dict) -> dict:
@@ -233,6 +253,45 @@ class Stream:
                               else OSError(str(exc))) from None
 
 
+def roles(scenario, links, at: dict) -> dict:
+    """Which recorded columns the metrics and the figures use, by our signal names:
+    ``eta`` (the plant's output of that name), ``eta_d`` (the reference's), ``tau`` (what
+    feeds the plant's ``tau``: the command, taken before an actuator delay), ``tau_unsat`` (that unit's output
+    of that name, else the command: a unit that reports no unsaturated command counts as
+    saturated only at the limit), ``x_tilde_norm`` (the controller's, L1). ``at``:
+    (instance, output) -> columns."""
+    specs = {i.name: i for i in scenario.instances}
+
+    def output(inst: str, name: str):
+        spec = specs.get(inst)
+        if spec is None:
+            return None
+        for (i, out), sl in at.items():
+            if i == inst and public(spec, out) == name:
+                return sl
+        return None
+
+    out = {"eta": output("plant", "eta"), "eta_d": output("reference", "eta_d")}
+    feed = next((l for l in links if l.dst == "plant" and public(specs["plant"], l.input)
+                 == "tau"), None)
+    if feed is not None and feed.src == "actuator_delay":   # the command, before its delay
+        feed = next((l for l in links if l.dst == "actuator_delay"), feed)
+    if feed is not None:
+        out["tau"] = at[(feed.src, feed.output)]
+        out["tau_unsat"] = output(feed.src, "tau_unsat")
+        if out["tau_unsat"] is None:
+            out["tau_unsat"] = out["tau"]
+    x = output("controller", "x_tilde_norm")
+    if x is not None:
+        out["x_tilde_norm"] = x
+    missing = [k for k in ("eta", "eta_d", "tau") if out.get(k) is None]
+    if missing:
+        raise ValueError(f"the metrics need {', '.join(missing)}: the plant's output eta, "
+                         "the reference's eta_d and the plant's input tau (map a user "
+                         "unit's own names to these with its signals table)")
+    return out
+
+
 class Recorder:
     """Observer of a ``Master``: rows at every base step, kept on the output grid.
 
@@ -248,20 +307,36 @@ class Recorder:
         self.every = round(sc.output_interval / sc.step)
         self.signals: dict[str, slice] = {}     # signal -> columns
         self.owner: dict[str, str] = {}         # signal -> instance
+        self.info: dict[str, tuple] = {}        # a user's signal -> (units, description)
         self.columns = ["time"]
         self._unit_cols = []
+        specs = {i.name: i for i in sc.instances}
+        # a signal is recorded by the name it goes by (a user unit's ``signals`` map),
+        # prefixed with its instance where two units have an output of that name
+        names = [(u, out, public(specs[u.name], out)) for u in self.units
+                 for out in u.output_names]
+        count = Counter(p for _, _, p in names)
+        at = {}                                 # (instance, output) -> columns
         col = 1
         for u in self.units:
             start = col
             for name in u.output_names:
+                pub = public(specs[u.name], name)
+                key = pub if count[pub] == 1 else f"{u.name}.{pub}"
                 sl = u.out_slices[name]
                 n = sl.stop - sl.start
-                self.signals[name] = slice(col, col + n)
-                self.owner[name] = u.name
-                self.columns += scalar_names(name, n)
+                self.signals[key] = slice(col, col + n)
+                at[(u.name, name)] = self.signals[key]
+                self.owner[key] = u.name
+                if key not in SIGNALS or specs[u.name].source:
+                    self.info[key] = (units_of(specs[u.name], name, sc.preset),
+                                      f"{u.name}.{name}" + (f" ({pub})" if pub != name
+                                                            else ""))
+                self.columns += scalar_names(key, n)
                 col += n
             self._unit_cols.append((u, slice(start, col)))
         self.ncols = col
+        self.roles = roles(sc, master.links, at)
         self.chunk = np.empty((CHUNK, col))
         self.chunk_m = np.empty(CHUNK, dtype=np.int64)
         self.fill = 0
@@ -326,10 +401,21 @@ class Recorder:
                 self.kept.append(rows[keep].copy())
 
     def _metric_columns(self, rows):
-        s = self.signals
-        x = rows[:, s["x_tilde_norm"]] if "x_tilde_norm" in s else None
-        return (rows[:, 0], rows[:, s["eta"]], rows[:, s["eta_d"]], rows[:, s["tau"]],
-                rows[:, s["tau_unsat"]], x)
+        r = self.roles
+        x = rows[:, r["x_tilde_norm"]] if "x_tilde_norm" in r else None
+        return (rows[:, 0], rows[:, r["eta"]], rows[:, r["eta_d"]], rows[:, r["tau"]],
+                rows[:, r["tau_unsat"]], x)
+
+    def series(self, data: np.ndarray) -> dict:
+        """``by_signal`` of the rows, plus our names for the roles (``roles``) where a
+        user's unit plays them under another name: what figures and results.mat show."""
+        out = by_signal(data, self.signals)
+        for role, sl in self.roles.items():
+            out.setdefault(role, data[:, sl].copy())
+        return out
+
+    def column_table(self) -> list:
+        return column_table(self.signals, self.info)
 
     def finish(self) -> None:
         """The last rows (and the last computed row, if it is off the output grid: the end
@@ -379,9 +465,9 @@ class Recorder:
         """``time``, one matrix per signal, ``columns`` and their ``units``, ``tau_max``
         and ``meta`` (scalars and strings; anything else as JSON)."""
         from scipy.io import savemat
-        content = by_signal(data, self.signals)
+        content = {mat_name(k): v for k, v in self.series(data).items()}
         content.update(columns=np.array(self.columns, dtype=object),
-                       units=np.array([row[1] for row in column_table(self.signals)],
+                       units=np.array([row[1] for row in self.column_table()],
                                       dtype=object),
                        tau_max=np.asarray(tau_max, dtype=float))
         content["meta"] = {k: (v if isinstance(v, (int, float, str)) else json.dumps(v))

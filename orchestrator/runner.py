@@ -32,10 +32,11 @@ from .interrupts import Interrupts
 from .master import Master
 from .metrics import Metrics
 from .plots import DEFAULT_FORMAT
-from .preflight import RunError, check_space, ensure_fmus, prepare_output  # noqa: F401
+from .preflight import (RunError, check_space, ensure_fmus, prepare_output,  # noqa: F401
+                        user_fmus)
 from .progress import Progress
 from .provenance import git_revision, versions
-from .results import COLUMNS_CSV, OutputError, Recorder, by_signal, write_columns, write_json
+from .results import COLUMNS_CSV, OutputError, Recorder, write_columns, write_json
 from .scenario import Scenario
 from .system import StepError
 from .wiring import wire
@@ -86,8 +87,10 @@ class RunResult:
 
 
 def tau_max_of(scenario: Scenario) -> np.ndarray:
+    """The actuator limits the metrics and figures use: our controller's ``tau_max``, else
+    (a user's controller) the preset's (the vehicle's actuators)."""
     ctrl = scenario.instance("controller")
-    if "tau_max" in ctrl.parameters:
+    if not ctrl.source and "tau_max" in ctrl.parameters:
         return np.asarray(ctrl.parameters["tau_max"], dtype=float)
     from uvms.presets import get_preset
     return np.asarray(get_preset(scenario.preset).tau_max, dtype=float)
@@ -129,7 +132,8 @@ def run(scenario: Scenario, *, out: Path | None = None, backend: str = "fmu",
     claim = prepare_output(Path(out), force) if out is not None else None
     try:
         try:
-            fmus = ensure_fmus(scenario, Path(fmu_dir), log) if backend == "fmu" else None
+            fmus = (ensure_fmus(scenario, Path(fmu_dir), log) if backend == "fmu"
+                    else user_fmus(scenario, Path(fmu_dir)) or None)
             if claim is not None:
                 out = claim.path
                 check_space(scenario, out)
@@ -323,7 +327,8 @@ def _write_folder(out, scenario, recorder, metrics, meta, figures, log, keep_dat
                                                    recorder.publish_csv(out / "results.csv")))
         if not streamed:
             files.append("results.partial.csv")
-        attempt(COLUMNS_CSV, lambda: write_columns(out / COLUMNS_CSV, recorder.signals))
+        attempt(COLUMNS_CSV, lambda: write_columns(out / COLUMNS_CSV, recorder.signals,
+                                                   recorder.info))
     attempt("metrics.json", lambda: write_json(out / "metrics.json", metrics))
     draw = (scenario.figures if figures is None else figures) and recorder is not None
     describe(["results.mat"] * (recorder is not None) + ["figures"] * draw)
@@ -347,7 +352,7 @@ def _write_folder(out, scenario, recorder, metrics, meta, figures, log, keep_dat
         from .plots import MAX_POINTS, figures as plot
         step = -(-len(data) // MAX_POINTS)      # a figure needs no more points
         try:
-            files += plot(out, by_signal(np.asarray(data[::step]), recorder.signals),
+            files += plot(out, recorder.series(np.asarray(data[::step])),
                           tau_max_of(scenario), f"{scenario.name} ({meta['status']})",
                           meta["figure_format"])
         except OutputError as exc:

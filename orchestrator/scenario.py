@@ -110,7 +110,8 @@ ALGORITHMS = ("gauss-seidel", "jacobi")
 
 TOP_KEYS = {"name", "description", "preset", "duration", "step", "algorithm", "seed",
             "settling_time", "order", "controller", "nominal", "uncertainty", "plant",
-            "reference", "disturbance", "delay", "outputs", "connections"}
+            "reference", "disturbance", "delay", "outputs", "connections", "controllers",
+            "units"}
 NS = 1_000_000_000
 #: bounds of time, each with its reason:
 #: s: metrics "after settling" start here unless the scenario says (the reference's blend)
@@ -155,7 +156,11 @@ class Scenario:
 
     @property
     def controller_law(self) -> str:
-        return self.instance("controller").kind.removeprefix("controller_")
+        """fbl, smc, l1 or the name of the user's controller ([controllers.<name>])."""
+        ctrl = self.instance("controller")
+        if ctrl.source:
+            return self.resolved.get("controller", {}).get("type", ctrl.kind)
+        return ctrl.kind.removeprefix("controller_")
 
     def instance(self, name: str) -> InstanceSpec:
         for i in self.instances:
@@ -242,17 +247,33 @@ def load(path: str | Path) -> Scenario:
     return from_dict(data, name=path.stem, source=str(path))
 
 
-def from_dict(data: dict, *, name: str = "scenario", source: str = "") -> Scenario:
-    """Validate a scenario given as a (TOML-like) dict."""
+def from_dict(data: dict, *, name: str = "scenario", source: str = "",
+              base_dir: str | Path | None = None) -> Scenario:
+    """Validate a scenario given as a (TOML-like) dict. ``base_dir``: where the paths of
+    user units ([controllers.*], [units.*]) are relative to (default: the folder of
+    ``source`` when it names a file, else the working directory)."""
     KEY.unknown("", data, TOP_KEYS)
+    if base_dir is None:
+        base_dir = Path(source).parent if source and Path(source).is_file() else Path(".")
     top = _top_level(data, name)
     law = _law(data)
+    user = _user_units(data, law, top["preset"], Path(base_dir))
     nominal, uncertainty, derived = sections.models(data)
+    kinds = {"controller": LAWS.get(law), "plant": "plant", "reference": "reference",
+             "disturbance": "disturbance"}
+    for sec in ("controller", "plant"):
+        if sec in user:
+            del kinds[sec]
     instances, resolved_sections = sections.instances(
-        data, kinds={"controller": LAWS[law], "plant": "plant", "reference": "reference",
-                     "disturbance": "disturbance"},
-        preset=top["preset"], step=top["step"], seed=top["seed"], derived=derived,
-        max_rate=MAX_STEPS)
+        data, kinds=kinds, preset=top["preset"], step=top["step"], seed=top["seed"],
+        derived=derived, max_rate=MAX_STEPS)
+    for uname, unit in user.items():
+        instances.append(InstanceSpec(uname, unit.kind, unit.parameters, unit.inputs,
+                                      unit.rate, unit.source, unit.alias, unit.sha256))
+        if uname == "controller":
+            resolved_sections["controller"] = {"type": law, **unit.resolved()}
+        else:
+            resolved_sections.setdefault("units", {})[uname] = unit.resolved()
     delay = _delay(data, top["preset"], top["step"])
     if delay is not None:
         instances += delay[0]
@@ -260,14 +281,19 @@ def from_dict(data: dict, *, name: str = "scenario", source: str = "") -> Scenar
     names = tuple(i.name for i in instances)
     _check_rates("duration", top["duration"], top["step"], instances)
     connections = _connections(data.get("connections", []), names)
-    order = _order(data.get("order", list(DELAY_ORDER if delay else INSTANCE_NAMES)), names)
+    default_order = list(DELAY_ORDER if delay else INSTANCE_NAMES)
+    added = [n for n in user if n not in INSTANCE_NAMES]
+    at = default_order.index("plant")       # added units step just before the plant
+    default_order[at:at] = added
+    order = _order(data.get("order", default_order), names)
     interval, figures = _outputs(data, top["step"], top["duration"])
 
     scenario = Scenario(**top, instances=tuple(instances), connections=tuple(connections),
                         order=tuple(order), output_interval=interval, figures=figures,
                         source=source)
     try:
-        wire(scenario)
+        links = wire(scenario)
+        _check_roles(scenario, links)
     except ValueError as exc:
         raise ScenarioError(str(exc)) from None
     resolved = {**top, "order": list(order), "nominal": nominal,
@@ -277,6 +303,16 @@ def from_dict(data: dict, *, name: str = "scenario", source: str = "") -> Scenar
                                 for a, b, c, d, e in connections],
                 "outputs": {"interval": interval, "figures": figures}}
     return dataclasses.replace(scenario, resolved=resolved)
+
+
+def _check_roles(scenario: Scenario, links) -> None:
+    """The metrics and figures find the plant's eta, the reference's eta_d and the command
+    feeding the plant (results.roles): ValueError naming what a user's unit lacks."""
+    from .results import roles
+    from .wiring import signature_of
+    at = {(i.name, o): slice(0, 0) for i in scenario.instances
+          for o in signature_of(i, scenario.preset)[1]}
+    roles(scenario, links, at)
 
 
 def _top_level(data: dict, name: str) -> dict:
@@ -305,12 +341,57 @@ def _top_level(data: dict, name: str) -> dict:
 
 
 def _law(data: dict) -> str:
-    """controller.type: a key of LAWS."""
+    """controller.type: a key of LAWS or of [controllers] (a user's controller)."""
     ctrl = KEY.table("controller", data.get("controller", {}))
+    own = tuple(KEY.table("controllers", data.get("controllers", {})))
+    for k in own:
+        if k in LAWS:
+            KEY.fail(f"controllers.{show_key(k)}", k, "a name other than "
+                     + ", ".join(repr(x) for x in LAWS) + " (ours) is required")
     if "type" not in ctrl:
         raise ScenarioError("missing scenario key controller.type; allowed: "
-                            + ", ".join(repr(k) for k in LAWS))
-    return KEY.choice("controller.type", ctrl.get("type"), tuple(LAWS))
+                            + ", ".join(repr(k) for k in tuple(LAWS) + own))
+    law = KEY.choice("controller.type", ctrl.get("type"), tuple(LAWS) + own)
+    if law in own:
+        extra = [k for k in ctrl if k != "type"]
+        if extra:
+            raise ScenarioError(
+                f"{KEY.where('controller.' + show_key(extra[0]))}: the controller is the "
+                f"user's {law!r} ([controllers.{law}]); its parameters, inputs and rate go "
+                f"in controllers.{law} (parameters = {{...}}, rate = ...)")
+    return law
+
+
+def _user_units(data: dict, law: str, preset: str, base_dir: Path) -> dict:
+    """The user's units of the scenario (orchestrator.user_units): instance name ->
+    UserUnit; ``controller`` when controller.type names a [controllers.<name>] table,
+    ``plant`` when [units.plant] replaces ours, and every other [units.<name>] added."""
+    from .user_units import read
+    out = {}
+    if law not in LAWS:
+        out["controller"] = read(f"controllers.{law}", data["controllers"][law], base_dir,
+                                 preset, MAX_STEPS)
+    units = KEY.table("units", data.get("units", {}))
+    taken = set(INSTANCE_NAMES) | {n for n, _ in DELAYS.values()}
+    for uname, table in units.items():
+        path = f"units.{show_key(uname)}"
+        check_name(KEY.where(path), uname)
+        if uname == "controller":
+            KEY.fail(path, "...", "not a unit name: a controller of your own goes in "
+                     "[controllers.<name>], selected by controller.type = \"<name>\"")
+        if uname in taken and uname != "plant":
+            KEY.fail(path, "...", "a name other than " + ", ".join(sorted(taken - {"plant"}))
+                     + " is required (units.plant replaces our plant; other names add a "
+                     "unit)")
+        if uname == "plant":
+            for sec in ("plant", "uncertainty"):
+                if sec in data:
+                    raise ScenarioError(
+                        f"scenario key units.plant replaces our plant, so [{sec}] (our "
+                        "plant's parameters and true model) cannot be given; set the "
+                        "user's plant's values in units.plant.parameters")
+        out[uname] = read(path, table, base_dir, preset, MAX_STEPS)
+    return out
 
 
 def _delay(data: dict, preset: str, step: float):

@@ -46,6 +46,13 @@ class InstanceSpec:
     """Constant values of unconnected inputs (name -> float array)."""
     rate: int = 1
     """Steps every ``rate`` base steps."""
+    source: str = ""
+    """A user's unit (kind ``fmu`` or ``python``, orchestrator.user_units): the FMU's
+    absolute path or the class; "" for ours."""
+    alias: tuple = ()
+    """A user's unit: ((its variable name, our signal name), ...) (``signals``)."""
+    sha256: str = ""
+    """A user's FMU: the file's digest when the scenario was read."""
 
 
 def nominal_defaults() -> dict:
@@ -98,11 +105,14 @@ def models(data: dict) -> tuple[dict, dict, dict]:
 
 def instances(data: dict, *, kinds: dict, preset: str, step: float, seed: int,
               derived: dict, max_rate: int) -> tuple[list[InstanceSpec], dict]:
-    """One InstanceSpec per component section (``kinds``: section -> component kind), each
-    checked by its component, and the sections as resolved (every parameter value)."""
+    """One InstanceSpec per component section (``kinds``: section -> component kind; a
+    section missing from ``kinds`` is a user's unit, made elsewhere), each checked by its
+    component, and the sections as resolved (every parameter value)."""
     tables = {sec: KEY.table(sec, data.get(sec, {})) for sec in RESERVED}
     out, resolved = [], {}
     for sec, reserved in RESERVED.items():
+        if sec not in kinds:
+            continue
         kind, table = kinds[sec], tables[sec]
         rate = KEY.number(f"{sec}.rate", table.get("rate", 1), integer=True)
         if rate < 1:

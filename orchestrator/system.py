@@ -25,7 +25,7 @@ import numpy as np
 from uvms.components import COMPONENTS
 
 from .scenario import Scenario
-from .wiring import signature
+from .wiring import signature_of, user_port_type
 
 
 class StepError(RuntimeError):
@@ -268,8 +268,97 @@ class FMUUnit(Unit):
         return self.instance.messages()
 
 
+class PythonUnit(Unit):
+    """A user's Python class (orchestrator.user_units: ``Class(preset)`` with ``inputs``,
+    ``outputs``, ``initialize``, ``do_step``) called in-process. Anything it raises is the
+    instance's refusal (a failed run naming it), never a crash of the host."""
+
+    def __init__(self, name: str, source: str, preset: str, input_names, output_names):
+        self.name, self.source, self.preset = name, source, preset
+        self.input_names, self.output_names = tuple(input_names), tuple(output_names)
+        self._bind()
+
+    def _bind(self) -> None:
+        from .user_units import make_python
+        try:
+            self.obj = make_python(self.source, self.preset)
+        except ValueError as exc:
+            raise StepError(self.name, None, str(exc)) from None
+        o = self.obj
+        sizes = {n: a.size for n, a in {**o.inputs, **o.outputs}.items()}
+        self.in_slices = _layout(self.input_names, sizes)
+        self.out_slices = _layout(self.output_names, sizes)
+        self.inputs = np.zeros(sum(sizes[n] for n in self.input_names))
+        self.outputs = np.zeros(sum(sizes[n] for n in self.output_names))
+        self._ins = [(o.inputs[n], self.in_slices[n]) for n in self.input_names]
+        self._outs = [(o.outputs[n], self.out_slices[n]) for n in self.output_names]
+
+    def reset(self) -> bool:
+        try:
+            self._bind()
+        except StepError:
+            return False
+        return True
+
+    def _refused(self, t, what: str, exc: BaseException) -> StepError:
+        return StepError(self.name, t, f"{what}: {type(exc).__name__}: {exc}")
+
+    def initialize(self, t0, parameters, inputs, before_exit=None):
+        o = self.obj
+        try:
+            if parameters:
+                if callable(getattr(o, "set_parameters", None)):
+                    o.set_parameters(parameters)
+                else:
+                    o.parameters.update(parameters)
+            for k, v in inputs.items():
+                o.inputs[k][:] = v
+            if before_exit is not None:
+                before_exit(self)
+            o.initialize(t0)
+        except StepError:
+            raise
+        except Exception as exc:  # noqa: BLE001 - the user's code refused or failed
+            raise self._refused(t0, "initialisation failed", exc) from None
+
+    def write_inputs(self):
+        for arr, sl in self._ins:
+            arr[:] = self.inputs[sl]
+
+    def read_outputs(self):
+        for arr, sl in self._outs:
+            self.outputs[sl] = arr
+        return self.outputs
+
+    def do_step(self, t, h):
+        try:
+            self.obj.do_step(t, h)
+        except Exception as exc:  # noqa: BLE001
+            raise self._refused(t, f"step from t = {t!r} s (h = {h!r} s) refused",
+                                exc) from None
+
+
 def fmu_path(fmu_dir: str | Path, preset: str, kind: str) -> Path:
     return Path(fmu_dir) / preset / f"{kind}.fmu"
+
+
+def user_fmu_path(inst, fmu_dir: str | Path | None) -> Path:
+    """A user's FMU: its file where the scenario named it, else (a campaign's worker on
+    another machine) the copy shipped into ``<fmu_dir>/user/<sha256>.fmu``."""
+    p = Path(inst.source)
+    if p.is_file() or fmu_dir is None:
+        return p
+    shipped = Path(fmu_dir) / "user" / f"{inst.sha256}.fmu"
+    return shipped if shipped.is_file() else p
+
+
+def unit_outputs(inst, preset: str) -> list[str]:
+    """The outputs a unit reads and the recorder keeps: all of ours; a user FMU's Real
+    ones (the master moves Real values)."""
+    outs = signature_of(inst, preset)[1]
+    if inst.kind == "fmu":
+        return [n for n in outs if user_port_type(inst, n, preset) == "Real"]
+    return list(outs)
 
 
 def make_units(scenario: Scenario, links, backend: str, fmu_dir: str | Path | None = None,
@@ -282,8 +371,16 @@ def make_units(scenario: Scenario, links, backend: str, fmu_dir: str | Path | No
             if names is not None and inst.name not in names:
                 continue
             ins = [l.input for l in links if l.dst == inst.name]
-            outs = list(signature(inst.kind, scenario.preset)[1])
-            if backend == "direct":
+            outs = unit_outputs(inst, scenario.preset)
+            if backend not in ("direct", "fmu"):
+                raise ValueError(f"backend {backend!r}: allowed values are 'fmu', 'direct'")
+            if inst.kind == "python":       # a user's class: in-process on either backend
+                units[inst.name] = PythonUnit(inst.name, inst.source, scenario.preset, ins,
+                                              outs)
+            elif inst.kind == "fmu":        # a user's FMU: through FMI on either backend
+                units[inst.name] = FMUUnit(inst.name, user_fmu_path(inst, fmu_dir), ins,
+                                           outs)
+            elif backend == "direct":
                 units[inst.name] = DirectUnit(inst.name, inst.kind, scenario.preset, ins, outs)
             elif backend == "fmu":
                 path = fmu_path(fmu_dir, scenario.preset, inst.kind)

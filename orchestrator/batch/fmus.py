@@ -12,9 +12,17 @@ from .store import CAMPAIGN_JSON, RUNS, read_runs
 
 
 def needed(plan) -> list[tuple[str, str]]:
-    """(preset, kind) of every FMU the plan uses."""
+    """(preset, kind) of every FMU of ours the plan uses."""
     return sorted({(s.scenario.preset, i.kind) for s in plan.tasks
-                   for i in s.scenario.instances})
+                   for i in s.scenario.instances if not i.source})
+
+
+def user_fmus(plan) -> dict:
+    """``user/<sha256>.fmu`` -> the instance of every user FMU the plan uses (the file
+    the scenarios were read from; a worker on another machine gets a copy at that key,
+    ``system.user_fmu_path``)."""
+    return {f"user/{i.sha256}.fmu": i for s in plan.tasks for i in s.scenario.instances
+            if i.kind == "fmu"}
 
 
 def files(plan, fmu_dir: Path) -> dict:
@@ -24,6 +32,8 @@ def files(plan, fmu_dir: Path) -> dict:
     for p, k in needed(plan):
         check_fmu(fmu_path(fmu_dir, p, k), k, p)          # FMUFileError before shipping
         out[f"{p}/{k}.fmu"] = fmu_path(fmu_dir, p, k).read_bytes()
+    for key, inst in user_fmus(plan).items():
+        out[key] = Path(inst.source).read_bytes()
     return out
 
 
@@ -40,8 +50,11 @@ def fmu_set(plan, fmu_dir: Path, log) -> dict:
         log(f"FMUs missing in {fmu_dir} for preset {', '.join(missing)}: building them "
             "(under a minute a preset)")
         build(presets=tuple(missing), out=fmu_dir)
-    return {f"{p}/{k}.fmu": check_fmu(fmu_path(fmu_dir, p, k), k, p).record()
-            for p, k in need}
+    out = {f"{p}/{k}.fmu": check_fmu(fmu_path(fmu_dir, p, k), k, p).record()
+           for p, k in need}
+    for key, inst in user_fmus(plan).items():
+        out[key] = check_fmu(inst.source).record()        # FMUFileError: not usable
+    return out
 
 
 def check_recorded(out: Path, fmus: dict) -> None:
@@ -73,6 +86,8 @@ def same_fmus(sc: Scenario, fmu_dir: str, expected: dict) -> None:
     from ..fmu_file import check_fmu
     from ..system import fmu_path
     for i in sc.instances:
+        if i.source:            # a user's unit: checked by the run (preflight.user_fmus)
+            continue
         key = f"{sc.preset}/{i.kind}.fmu"
         f = check_fmu(fmu_path(fmu_dir, sc.preset, i.kind), i.kind, sc.preset)
         if key in expected and f.sha256 != expected[key]:

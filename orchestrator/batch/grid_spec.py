@@ -11,11 +11,12 @@ from pathlib import Path
 from .. import scenario as scn
 from ..defaults import BACKENDS, DEFAULT_BACKEND, PRESET_NAMES
 from ..inputs import Keys, ScenarioError
+from ..user_units import absolute
 from .factors import BatchError, Factor
 from .plan import Plan, expand, fingerprint, read_toml
 
-TOP_KEYS = {"name", "description", "presets", "controllers", "base", "duration", "seed",
-            "backend", "conditions", "settling_time"}
+TOP_KEYS = {"name", "description", "presets", "controllers", "base", "bases", "duration",
+            "seed", "backend", "conditions", "settling_time"}
 CONDITION_KEYS = {"uncertainty", "disturbance", "plant", "reference", "nominal", "delay",
                   "description"}
 #: a preset's short name: the ``{vehicle}`` of a base pattern, the cells' names, the
@@ -36,13 +37,25 @@ def _check_top(data: dict) -> None:
     for key in ("presets", "controllers", "base", "conditions"):
         if key not in data:
             _fail(f"missing grid key {key}")
-    for key, allowed in (("presets", tuple(VEHICLE)), ("controllers", tuple(scn.LAWS))):
+    bases = KEY.table("bases", data.get("bases", {}))
+    for k, v in bases.items():
+        if k in scn.LAWS or scn.show_key(k) != k:
+            KEY.fail(f"bases.{scn.show_key(k)}", v, "a user controller's name (letters, "
+                     "digits, '_', '-'; not " + ", ".join(repr(x) for x in scn.LAWS) + ")")
+        if not isinstance(v, str):
+            KEY.fail(f"bases.{k}", v, "a path pattern (string) to the scenarios with that "
+                     "controller, relative to the grid spec")
+    for key, allowed in (("presets", tuple(VEHICLE)),
+                         ("controllers", tuple(scn.LAWS) + tuple(bases))):
         values = data[key]
         if not isinstance(values, list) or not values or any(v not in allowed for v in values):
-            KEY.fail(key, values, "a non-empty list of " + ", ".join(repr(a) for a in allowed))
+            KEY.fail(key, values, "a non-empty list of " + ", ".join(repr(a) for a in allowed)
+                     + (" (a controller of your own needs its scenarios in [bases])"
+                        if key == "controllers" else ""))
     KEY.choice("backend", data.get("backend", DEFAULT_BACKEND), BACKENDS)
-    if not isinstance(data["conditions"], dict) or not data["conditions"]:
-        _fail("grid key conditions: at least one [conditions.<name>] table")
+    if not isinstance(data["conditions"], (dict, str)) or not data["conditions"]:
+        _fail("grid key conditions: at least one [conditions.<name>] table, or the path of a "
+              "grid spec whose conditions to use")
     if not isinstance(data["base"], str):
         KEY.fail("base", data["base"], "a path pattern (string)")
     KEY.string("description", data.get("description", ""))
@@ -74,18 +87,26 @@ def load(path: str | Path) -> Plan:
     data = read_toml(path, "grid spec")
     _check_top(data)
     grid_name = scn.check_name(KEY.where("name"), data.get("name", path.stem))
-    conditions, descriptions = _conditions(data["conditions"])
+    table = data["conditions"]
+    if isinstance(table, str):      # another grid's conditions: the same cases, written once
+        other = read_toml(path.parent / table, "grid spec (conditions)")
+        table = other.get("conditions")
+        if not isinstance(table, dict) or not table:
+            KEY.fail("conditions", data["conditions"], "a grid spec with [conditions.<name>] "
+                     "tables is required")
+    conditions, descriptions = _conditions(table)
     factors = [conditions, Factor("preset", "grid", tuple(data["presets"])),
                Factor("controller.type", "grid", tuple(data["controllers"]))]
     bases: dict = {}
 
     def base_rel(values) -> str:
         preset, ctrl = values["preset"], values["controller.type"]
+        key = f"bases.{ctrl}" if ctrl in data.get("bases", {}) else "base"
+        pattern = data.get("bases", {}).get(ctrl, data["base"])
         try:
-            return data["base"].format(preset=preset, vehicle=VEHICLE[preset],
-                                       controller=ctrl)
+            return pattern.format(preset=preset, vehicle=VEHICLE[preset], controller=ctrl)
         except (KeyError, IndexError, ValueError) as exc:
-            raise BatchError(f"grid key base = {data['base']!r}: {exc!r} in the pattern; "
+            raise BatchError(f"grid key {key} = {pattern!r}: {exc!r} in the pattern; "
                              "allowed fields: {preset}, {vehicle}, {controller}") from None
 
     def base_for(values) -> dict:
@@ -93,7 +114,9 @@ def load(path: str | Path) -> Plan:
         rel = base_rel(values)
         if rel not in bases:
             try:
-                bases[rel] = tomllib.loads(scn.read_text(path.parent / rel, "scenario file"))
+                bases[rel] = absolute(tomllib.loads(scn.read_text(path.parent / rel,
+                                                                  "scenario file")),
+                                      (path.parent / rel).parent)
             except (ScenarioError, tomllib.TOMLDecodeError) as exc:
                 raise BatchError(f"grid key base: cell {preset}/{ctrl}: {path.parent / rel}:"
                                  f" {exc}") from None
@@ -120,7 +143,8 @@ def load(path: str | Path) -> Plan:
     description = data.get("description", "")
     backend = data.get("backend", DEFAULT_BACKEND)
     resolved = {"kind": "grid", "name": grid_name, "description": description,
-                "source": str(path), "base": data["base"], "backend": backend,
+                "source": str(path), "base": data["base"], "bases": data.get("bases", {}),
+                "backend": backend,
                 "cell_keys": {k: data[k] for k in CELL_KEYS if k in data},
                 "factors": {f.path: f.spec() for f in factors}, "grid_points": points,
                 "planned": len(plan), "fingerprint": fingerprint(plan)}

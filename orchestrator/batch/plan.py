@@ -18,6 +18,7 @@ import numpy as np
 
 from .. import scenario as scn
 from ..scenario import Scenario, ScenarioError
+from ..user_units import absolute
 from .factors import KEY, BatchError, _flatten_factors, fmt
 
 TOP_KEYS = {"name", "description", "base", "scenario", "factors", "samples", "seed",
@@ -155,7 +156,8 @@ def _base(data: dict, root) -> dict:
                      "campaign file")
         full = Path(root) / base_path
         try:
-            scenario = tomllib.loads(scn.read_text(full, "scenario file", BatchError))
+            scenario = absolute(tomllib.loads(scn.read_text(full, "scenario file",
+                                                            BatchError)), full.parent)
         except BatchError as exc:
             raise BatchError(f"{KEY.where('base')} = {base_path!r}: {exc}") from None
         except tomllib.TOMLDecodeError as exc:
@@ -165,7 +167,8 @@ def _base(data: dict, root) -> dict:
     if base_path is None and not inline:
         raise BatchError("missing campaign key base (a scenario file) or [scenario] (an "
                          "inline scenario): the samples need a scenario to start from")
-    return scn.merge(scenario, inline)
+    # a user unit's file is relative to the file that names it
+    return scn.merge(scenario, absolute(inline, root))
 
 
 def from_dict(data: dict, *, name: str = "campaign", source: str = "",

@@ -152,7 +152,8 @@ class BatchPlugin(WorkerPlugin):
 def structure(sc: Scenario, backend: str, links) -> tuple:
     """What a set of units serves: samples of the same backend, preset, instances (name,
     kind) and links reuse one set."""
-    return (backend, sc.preset, tuple((i.name, i.kind) for i in sc.instances), links)
+    return (backend, sc.preset, tuple((i.name, i.kind, i.source, i.sha256)
+                                      for i in sc.instances), links)
 
 
 def run_sample(task: dict) -> dict:

@@ -1,0 +1,138 @@
+"""The interface of any FMI 2.0 co-simulation FMU, read from its ``modelDescription.xml``,
+and the checks a connection between two FMUs must pass before anything runs.
+
+Variables are grouped into signals the way the orchestrator names its own: ``x[1]`` ..
+``x[n]`` (consecutive from 1, same causality and type) form the vector signal ``x``; any
+other name is a scalar signal of that name. A signal carries its causality, its type, the
+value references of its elements and the unit each element declares (its own ``unit`` or
+its declared type's; "" when it declares none).
+
+``check_link`` refuses, naming both ends, what is allowed and what they have: an unknown
+signal (listing the ones of the right causality), an output read from anything but an
+output or an input fed to anything but an input, different types, different sizes, and
+different units where both ends declare one.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+from pathlib import Path
+
+from .fmu_file import check_fmu
+
+_ELEMENT = re.compile(r"(?P<base>.+)\[(?P<index>[1-9][0-9]*)\]")
+
+
+@dataclass(frozen=True)
+class Signal:
+    """One signal of an FMU (a scalar variable or a vector of them)."""
+
+    name: str
+    causality: str
+    type: str
+    refs: tuple
+    units: tuple
+
+    @property
+    def size(self) -> int:
+        return len(self.refs)
+
+
+@dataclass(frozen=True)
+class Interface:
+    """An FMU's signals (name -> Signal, in the order of the model description)."""
+
+    path: str
+    model_identifier: str
+    signals: dict
+    step: float | None
+    """The FMU's DefaultExperiment step size, if it declares one (s)."""
+
+    @classmethod
+    def read(cls, path: str | Path) -> "Interface":
+        """From the file (``fmu_file.check_fmu``: FMUFileError for anything that is not a
+        readable FMI 2.0 co-simulation FMU for this platform)."""
+        f = check_fmu(path)
+        md = f.model_description
+        de = md.defaultExperiment
+        step = float(de.stepSize) if de is not None and de.stepSize is not None else None
+        return cls(f.path, f.model_identifier, group(md.modelVariables), step)
+
+    def of(self, causality: str) -> list[str]:
+        return [n for n, s in self.signals.items() if s.causality == causality]
+
+    def signal(self, name: str, causality: str, where: str, instance: str) -> Signal:
+        """The signal ``name`` of that causality; ValueError naming what is there."""
+        s = self.signals.get(name)
+        if s is None:
+            have = self.of(causality)
+            raise ValueError(f"{where}: {instance} ({Path(self.path).name}) has no {causality} "
+                             f"{name!r}; its {causality}s: "
+                             + (", ".join(have) if have else "none"))
+        if s.causality != causality:           # causality: "input" or "output"
+            article = "an" if s.causality[0] in "aeiou" else "a"
+            raise ValueError(f"{where}: {instance}.{name} is {article} {s.causality} "
+                             f"variable, not an {causality}")
+        return s
+
+
+def _unit(v) -> str:
+    if v.unit:
+        return v.unit
+    t = v.declaredType
+    return getattr(t, "unit", None) or "" if t is not None else ""
+
+
+def group(variables) -> dict:
+    """Signals from fmpy's ScalarVariables: ``x[1]..x[n]`` into ``x`` (consecutive from 1,
+    one causality and type), every other variable a scalar signal."""
+    parts: dict = {}
+    order: list = []
+    for v in variables:
+        m = _ELEMENT.fullmatch(v.name)
+        key = m["base"] if m else v.name
+        if key not in parts:
+            parts[key] = []
+            order.append(key)
+        parts[key].append((int(m["index"]) if m else 0, v))
+    out = {}
+    for key in order:
+        items = parts[key]
+        if len(items) == 1 and items[0][0] == 0:
+            v = items[0][1]
+            out[key] = Signal(key, v.causality, v.type, (v.valueReference,), (_unit(v),))
+            continue
+        idx = sorted(i for i, _ in items)
+        kinds = {(v.causality, v.type) for _, v in items}
+        if idx != list(range(1, len(items) + 1)) or len(kinds) != 1:
+            for i, v in items:                   # not one vector: every element its own
+                out[v.name] = Signal(v.name, v.causality, v.type, (v.valueReference,),
+                                     (_unit(v),))
+            continue
+        items.sort(key=lambda iv: iv[0])
+        causality, type_ = kinds.pop()
+        out[key] = Signal(key, causality, type_, tuple(v.valueReference for _, v in items),
+                          tuple(_unit(v) for _, v in items))
+    return out
+
+
+def check_link(where: str, src: str, src_iface: Interface, output: str, dst: str,
+               dst_iface: Interface, input_: str) -> tuple[Signal, Signal]:
+    """The two ends of a connection ``src.output -> dst.input``, checked; ValueError
+    naming the first problem."""
+    a = src_iface.signal(output, "output", where, src)
+    b = dst_iface.signal(input_, "input", where, dst)
+    if a.type != b.type:
+        raise ValueError(f"{where}: {src}.{output} is {a.type} and {dst}.{input_} is "
+                         f"{b.type}: a connection joins variables of one type")
+    if a.size != b.size:
+        raise ValueError(f"{where}: {src}.{output} has {a.size} element(s) and "
+                         f"{dst}.{input_} {b.size}: the sizes must match")
+    for k, (ua, ub) in enumerate(zip(a.units, b.units)):
+        if ua and ub and ua != ub:
+            at = f"[{k + 1}]" if a.size > 1 else ""
+            raise ValueError(f"{where}: {src}.{output}{at} is in {ua!r} and "
+                             f"{dst}.{input_}{at} in {ub!r}: where both declare a unit, "
+                             "it must be the same")
+    return a, b
