@@ -255,11 +255,12 @@ class Stream:
 
 def roles(scenario, links, at: dict) -> dict:
     """Which recorded columns the metrics and the figures use, by our signal names:
-    ``eta`` (the plant's output of that name), ``eta_d`` (the reference's), ``tau`` (what
-    feeds the plant's ``tau``: the command, taken before an actuator delay), ``tau_unsat`` (that unit's output
-    of that name, else the command: a unit that reports no unsaturated command counts as
-    saturated only at the limit), ``x_tilde_norm`` (the controller's, L1). ``at``:
-    (instance, output) -> columns."""
+    ``eta`` (the plant's output of that name), ``eta_d`` (the reference's), ``tau`` (the
+    command: the controller's output that goes by ``tau``, else what feeds the plant's
+    ``tau``, taken before an actuator delay), ``tau_unsat`` (that unit's output of that
+    name, else the command itself: a controller that reports no unsaturated command counts
+    as saturated only beyond the limits), ``x_tilde_norm`` (the controller's, L1).
+    ``at``: (instance, output) -> columns."""
     specs = {i.name: i for i in scenario.instances}
 
     def output(inst: str, name: str):
@@ -272,13 +273,18 @@ def roles(scenario, links, at: dict) -> dict:
         return None
 
     out = {"eta": output("plant", "eta"), "eta_d": output("reference", "eta_d")}
-    feed = next((l for l in links if l.dst == "plant" and public(specs["plant"], l.input)
-                 == "tau"), None)
-    if feed is not None and feed.src == "actuator_delay":   # the command, before its delay
-        feed = next((l for l in links if l.dst == "actuator_delay"), feed)
-    if feed is not None:
-        out["tau"] = at[(feed.src, feed.output)]
-        out["tau_unsat"] = output(feed.src, "tau_unsat")
+    src = "controller" if output("controller", "tau") is not None else None
+    if src is not None:
+        out["tau"] = output("controller", "tau")
+    else:                           # what feeds the plant's tau, before a transport delay
+        feed = next((l for l in links if l.dst == "plant" and public(specs["plant"], l.input)
+                     == "tau"), None)
+        if feed is not None and feed.src == "actuator_delay":
+            feed = next((l for l in links if l.dst == "actuator_delay"), feed)
+        if feed is not None:
+            src, out["tau"] = feed.src, at[(feed.src, feed.output)]
+    if src is not None:
+        out["tau_unsat"] = output(src, "tau_unsat")
         if out["tau_unsat"] is None:
             out["tau_unsat"] = out["tau"]
     x = output("controller", "x_tilde_norm")

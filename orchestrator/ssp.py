@@ -55,8 +55,8 @@ import numpy as np
 from .fmu_file import check_fmu
 from .results import atomic_write
 from .scenario import NS, Scenario
-from .system import fmu_path
-from .wiring import signature, wire
+from .system import fmu_path, unit_outputs, user_fmu_path
+from .wiring import public, signature_of, wire
 
 URIS = {"ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
         "ssc": "http://ssp-standard.org/SSP1/SystemStructureCommon",
@@ -106,7 +106,13 @@ def _ordered(scenario: Scenario) -> list:
     initialises along the links (the container) cuts the plant-controller loop before the
     first listed of the two; cut before the plant, the controller's first command comes
     from the plant's initial state (cut before the controller, it would see eta = 0)."""
-    return sorted(scenario.instances, key=lambda i: i.kind != "plant")
+    return sorted(scenario.instances, key=lambda i: i.name != "plant")
+
+
+def _package_path(inst) -> str:
+    """Where an instance's FMU goes in the package: ours by kind (one copy serves every
+    instance of a kind), a user's by instance."""
+    return f"resources/{inst.kind}.fmu" if not inst.source else f"resources/{inst.name}.fmu"
 
 
 def _parameter_set(name: str, values: dict, variables: dict, scalars) -> ET.Element:
@@ -157,13 +163,18 @@ def system_structure(scenario: Scenario, fmus: dict[str, Path], *, boundary: boo
     elements = _sub(system, "ssd:Elements")
     exposed, psets = [], {}          # (instance, scalar) of the system's outputs; .ssv files
     for inst in _ordered(scenario):
-        ins, outs = signature(inst.kind, scenario.preset)
+        ins, outs = signature_of(inst, scenario.preset)
         comp = _sub(elements, "ssd:Component", name=inst.name,
-                    type="application/x-fmu-sharedlibrary", source=f"resources/{inst.kind}.fmu")
+                    type="application/x-fmu-sharedlibrary", source=_package_path(inst))
         ports = [(l.output, outs[l.output], "output") for l in links if l.src == inst.name]
         ports += [(l.input, ins[l.input], "input") for l in links if l.dst == inst.name]
         if inst.name in SYSTEM_OUTPUTS:
             shown = SYSTEM_OUTPUTS[inst.name] or tuple(outs)
+            if inst.source:     # a user's unit: its outputs mapped to ours, else linked ones
+                shown = tuple(o for o in outs if public(inst, o) in shown) if \
+                    SYSTEM_OUTPUTS[inst.name] else tuple(unit_outputs(inst, scenario.preset))
+                shown = shown or tuple(dict.fromkeys(l.output for l in links
+                                                     if l.src == inst.name))
             ports += [(o, outs[o], "output") for o in shown]
             exposed += [(inst.name, s) for o in shown for s in scalars(inst.name, o, outs[o])]
         connectors = _sub(comp, "ssd:Connectors")
@@ -185,7 +196,7 @@ def system_structure(scenario: Scenario, fmus: dict[str, Path], *, boundary: boo
         _sub(_sub(system_connectors, "ssd:Connector", name=s, kind="output"), "ssc:Real")
     connections = _sub(system, "ssd:Connections")
     for l in links:
-        n = signature(scenario.instance(l.src).kind, scenario.preset)[1][l.output]
+        n = signature_of(scenario.instance(l.src), scenario.preset)[1][l.output]
         for a, b in zip(scalars(l.src, l.output, n), scalars(l.dst, l.input, n)):
             _sub(connections, "ssd:Connection", startElement=l.src, startConnector=a,
                  endElement=l.dst, endConnector=b)
@@ -208,12 +219,23 @@ def export_ssp(scenario: Scenario, fmu_dir: str | Path, out_file: str | Path) ->
     corrupt FMU or one of another kind or preset, ValueError if an FMU lacks a variable
     the scenario sets or connects or if connected rates do not divide each other."""
     out = Path(out_file)
-    fmus = {i.name: fmu_path(fmu_dir, scenario.preset, i.kind) for i in scenario.instances}
+    for i in scenario.instances:
+        if i.kind == "python":
+            raise ValueError(f"instance {i.name} is a Python class ({i.source}): an SSP "
+                             "package holds FMUs only; build it as an FMU (pythonfmu) and "
+                             "give fmu = \"...\" to export the scenario")
+    fmus = {i.name: (user_fmu_path(i, fmu_dir) if i.source
+                     else fmu_path(fmu_dir, scenario.preset, i.kind))
+            for i in scenario.instances}
     for name, p in fmus.items():
+        inst = scenario.instance(name)
         if not p.is_file():
             raise FileNotFoundError(f"FMU {p} (instance {name}) not found; build the FMUs "
                                     f"with `uvms-cosim build --out {fmu_dir}`")
-        check_fmu(p, scenario.instance(name).kind, scenario.preset)   # FMUFileError
+        if inst.source:
+            check_fmu(p)                                                # FMUFileError
+        else:
+            check_fmu(p, inst.kind, scenario.preset)                    # FMUFileError
     root, psets = system_structure(scenario, fmus)
     variant, _ = system_structure(scenario, fmus, boundary=True)
     files = {"SystemStructure.ssd": root, VARIANT: variant, **psets}
@@ -223,8 +245,9 @@ def export_ssp(scenario: Scenario, fmu_dir: str | Path, out_file: str | Path) ->
         with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as z:
             for name, tree in files.items():
                 z.writestr(name, ET.tostring(tree, encoding="UTF-8", xml_declaration=True))
-            for kind, p in {i.kind: fmus[i.name] for i in scenario.instances}.items():
-                z.write(p, f"resources/{kind}.fmu", compress_type=zipfile.ZIP_STORED)
+            for where, p in {_package_path(i): fmus[i.name]
+                             for i in scenario.instances}.items():
+                z.write(p, where, compress_type=zipfile.ZIP_STORED)
     atomic_write(out, write)
     return out
 

@@ -220,7 +220,7 @@ def read(path: str, table, base_dir: Path, preset: str, max_rate: int) -> UserUn
     if len(given) != 1:
         raise ScenarioError(f"{KEY.where(path)}: exactly one of fmu = \"file.fmu\" (any FMI "
                             "2.0 co-simulation FMU) or python = \"file.py:Class\" is required"
-                            + (f"; both are given" if len(given) > 1 else ""))
+                            + ("; both are given" if len(given) > 1 else ""))
     key = given[0]
     kind = KINDS[key]
     raw = KEY.string(f"{path}.{key}", table[key])
