@@ -266,7 +266,9 @@ def _print_l1(r: dict, as_json: bool) -> int:
     return 0 if r["holds"] else 1
 
 
-_GRID_KEYS = {"presets", "controllers", "conditions"}
+#: (``controllers`` alone is no sign: a scenario's [controllers.<name>] is a table, a grid
+#: spec's controllers a list)
+_GRID_KEYS = {"presets", "conditions", "bases"}
 _CAMPAIGN_KEYS = {"factors", "samples", "scenario", "timeout"}
 
 
@@ -281,10 +283,11 @@ def file_kind(path: str) -> str:
         return "scenario"
     text = read_text(path, "file")
     try:
-        keys = set(tomllib.loads(text))
+        data = tomllib.loads(text)
     except ValueError:
         return "scenario"
-    if keys & _GRID_KEYS:
+    keys = set(data)
+    if keys & _GRID_KEYS or isinstance(data.get("controllers"), list):
         return "grid"
     if keys & _CAMPAIGN_KEYS or ("base" in keys and "preset" not in keys):
         return "campaign"

@@ -274,6 +274,9 @@ def from_dict(data: dict, *, name: str = "scenario", source: str = "",
             resolved_sections["controller"] = {"type": law, **unit.resolved()}
         else:
             resolved_sections.setdefault("units", {})[uname] = unit.resolved()
+    # ours in their order (a user's controller or plant in its place), then added units
+    rank = {n: k for k, n in enumerate(INSTANCE_NAMES)}
+    instances.sort(key=lambda i: rank.get(i.name, len(rank)))
     delay = _delay(data, top["preset"], top["step"])
     if delay is not None:
         instances += delay[0]

@@ -334,7 +334,7 @@ class PythonUnit(Unit):
         try:
             self.obj.do_step(t, h)
         except Exception as exc:  # noqa: BLE001
-            raise self._refused(t, f"step from t = {t!r} s (h = {h!r} s) refused",
+            raise self._refused(t, f"step from t = {t:.9g} s (h = {h:.9g} s) refused",
                                 exc) from None
 
 

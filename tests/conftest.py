@@ -31,3 +31,25 @@ def pytest_collection_modifyitems(config, items):
         folder = pathlib.Path(str(item.path)).parent.name
         if folder in FOLDER_MARKERS:
             item.add_marker(FOLDER_MARKERS[folder])
+
+
+@pytest.fixture(scope="session")
+def own_example(tmp_path_factory):
+    """examples/own_controller copied as a user would have it (beside the project's
+    scenarios/, which its grid reads), with the user's PD controller built by pythonfmu
+    (``pythonfmu build --no-external-tool -f pd_controller.py pd_law.py``, as its
+    docstring says): the copy's
+    folder, holding PDController.fmu."""
+    import shutil
+    import subprocess
+    import sys
+    root = tmp_path_factory.mktemp("user")
+    (root / "scenarios").symlink_to(ROOT / "scenarios")
+    d = root / "examples" / "own_controller"
+    shutil.copytree(ROOT / "examples" / "own_controller", d,
+                    ignore=shutil.ignore_patterns("*.fmu", "__pycache__"))
+    r = subprocess.run([sys.executable, "-m", "pythonfmu", "build", "--no-external-tool",
+                        "-f", "pd_controller.py", "pd_law.py"], cwd=d, capture_output=True,
+                       text=True, timeout=300)
+    assert r.returncode == 0 and (d / "PDController.fmu").is_file(), r.stdout + r.stderr
+    return d

@@ -2,7 +2,7 @@
 user's own names (inputs ``pose``, ``pose_rate``, ``pose_ref``, ``pose_ref_rate``; output
 ``force``; parameters ``kp``, ``kd``), for MARES (6 DOF). The law is in pd_law.py. Build:
 
-    pythonfmu build -f pd_controller.py pd_law.py
+    pythonfmu build --no-external-tool -f pd_controller.py pd_law.py
 
 docs/own-controller.md walks through using it in a scenario and on the fair grid."""
 
