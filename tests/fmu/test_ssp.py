@@ -340,3 +340,29 @@ def test_export_refuses_rates_libcosim_would_couple_differently(fmu_dir, tmp_pat
                                          r"rates 2 and 3.*every 6 base steps"):
         export_ssp(from_dict(d), fmu_dir, tmp_path / "x.ssp")
     assert not (tmp_path / "x.ssp").exists()
+
+
+def test_libcosim_runs_a_package_with_the_users_fmu(own_example, fmu_dir, tmp_path):
+    """A scenario with a user's controller FMU (examples/own_controller, built by pythonfmu
+    with its own native layer) exports and libcosim runs it like the orchestrator's Jacobi
+    master, to 1e-12 on eta (the tolerance of the test above: the same binaries, the same
+    coupling; the user's FMU declares no units and takes no ParameterBinding of ours but its
+    own kp and kd)."""
+    d = merge(tomllib.loads((own_example / "mares_pd.toml").read_text()),
+              {"duration": 0.5, "algorithm": "jacobi"})
+    d["controllers"]["pd"]["fmu"] = str(own_example / "PDController.fmu")
+    d["controllers"]["pd"]["parameters"] = {"kp": 30.0, "kd": 45.0}
+    sc = from_dict(d, name="mares_pd_ssp")
+    ssp = export_ssp(sc, fmu_dir, tmp_path / "pd.ssp")
+    with zipfile.ZipFile(ssp) as z:
+        assert "resources/controller.fmu" in z.namelist()
+        assert b'name="kp"' in z.read("resources/controller.ssv")
+    lc = _run(tmp_path, "libcosim", LIBCOSIM, ssp, 6, round(sc.step * 1e9), sc.steps(),
+              tmp_path / "libcosim.npy")
+    orch = _run(tmp_path, "orchestrator", ORCHESTRATOR, json.dumps(d), fmu_dir,
+                tmp_path / "orchestrator.npy", json.dumps([["plant", "eta"]]))
+    diff = np.abs(lc - orch).max()
+    print(f"\n[user's PD FMU, SSP: libcosim vs orchestrator, jacobi, {sc.steps()} steps] "
+          f"max |eta diff| = {diff:.2e}")
+    assert np.abs(orch[-1] - orch[0]).max() > 1e-5
+    np.testing.assert_allclose(lc, orch, rtol=0, atol=1e-12)
