@@ -19,7 +19,8 @@ Top level
     ``disturbance.seed`` is given; default 0), ``settling_time`` (s, >= 0: metrics "after
     settling" start here; default DEFAULT_SETTLING_TIME, the reference blend time).
 ``[controller]``
-    ``type`` (``"fbl"`` | ``"smc"`` | ``"l1"``, required) and the controller's parameters
+    ``type`` (``"fbl"`` | ``"smc"`` | ``"l1"`` | the name of a ``[controllers.<name>]``
+    table, required) and, for ours, the controller's parameters
     (gains ``Kp``, ``Kd``, ..., ``Ts``, ``tau_max``, and for L1 ``law`` = ``"pwc"`` |
     ``"projection"``), except ``rho_nominal`` and ``mass_scale_nominal``, which come from
     [nominal]. ``Ts`` defaults to the controller's communication step (step x rate).
@@ -55,15 +56,35 @@ samples (``sample_rate``, ``hold_time``) per step.
     default order becomes sensor_delay, controller, actuator_delay, plant, reference,
     disturbance. With Jacobi each delay adds one more step. Delays of 0 give the run
     without the section, bit for bit.
+``[controllers.<name>]``, ``[units.<name>]``
+    A user's own units (orchestrator.user_units; docs/own-controller.md): ``fmu = "file.fmu"``
+    (any FMI 2.0 co-simulation FMU, the path relative to the scenario file) or ``python =
+    "file.py:Class"`` / ``"package.module:Class"`` (a class called in-process, on either
+    backend), and optionally ``parameters`` (its variable name -> value: Real or Integer,
+    a number or one per element), ``inputs`` (constant values of unconnected inputs),
+    ``signals`` (its variable name -> one of our signal names: wired by that name,
+    recorded, measured and drawn under it), ``rate`` (default 1) and ``description``.
+    ``controller.type = "<name>"`` makes ``[controllers.<name>]`` the controller (then
+    [controller] holds only ``type``); ``[units.plant]`` replaces our plant ([plant] and
+    [uncertainty] are then refused); any other ``[units.<name>]`` adds a unit, stepped just
+    before the plant unless ``order`` says otherwise. The interface is read from the FMU's
+    model description (``x[1]`` .. ``x[n]`` form the signal ``x``) or from the class's
+    ``inputs`` and ``outputs``; every name, causality, type and size, and the units where
+    both ends declare one, are checked before anything runs. The metrics need the plant's
+    ``eta``, the reference's ``eta_d`` and the plant's input ``tau`` under those names; the
+    command they measure is the controller's ``tau`` (else what feeds the plant's ``tau``)
+    and, when the controller has no ``tau_unsat``, the limits are those of the preset.
 ``[outputs]``
     ``interval`` (s, a whole multiple of ``step``; default DEFAULT_OUTPUT_INTERVAL; at most MAX_OUTPUT_ROWS
     rows per run): the sampling of results.csv/.mat (metrics always use every base step);
     ``figures`` (bool, default true).
 ``[[connections]]``
     ``from = "controller.tau"``, ``to = "plant.tau"``: replaces the automatic wiring of that
-    destination input (by signal name, orchestrator.wiring.CONNECTIONS). Both ends must have the
-    same size and the same unit element by element (uvms.signals: metres never feed an m/s
-    input); an instance feeding itself (an algebraic loop) needs ``self = true`` in that
+    destination input (by signal name, orchestrator.wiring.CONNECTIONS); a user's unit's
+    ends are named ``instance.variable`` (its own name, or the one ``signals`` maps it to).
+    Both ends must have the same size and the same unit element by element (uvms.signals:
+    metres never feed an m/s input; a user's unit where it declares one); an instance
+    feeding itself (an algebraic loop) needs ``self = true`` in that
     entry. A constant given to an input in its instance's section (``[plant] tau_ext =
     0``) also replaces its automatic wiring; a constant on an input named in
     [[connections]] is refused.

@@ -20,7 +20,7 @@ class PDController(Fmi2Slave):
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
-        self.kp, self.kd = 20.0, 40.0
+        self.kp, self.kd = 60.0, 80.0
         self.values = {name: [0.0] * N for name in INPUTS + ("force",)}
         for name in ("kp", "kd"):
             self.register_variable(Real(name, causality=Fmi2Causality.parameter,

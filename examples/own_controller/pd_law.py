@@ -48,7 +48,7 @@ class PDLaw:
         self.inputs = {k: np.zeros(N) for k in ("pose", "pose_rate", "pose_ref",
                                                  "pose_ref_rate")}
         self.outputs = {"force": np.zeros(N)}
-        self.parameters = {"kp": 20.0, "kd": 40.0}
+        self.parameters = {"kp": 60.0, "kd": 80.0}
 
     def initialize(self, t0):
         for k in ("kp", "kd"):

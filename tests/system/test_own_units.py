@@ -216,7 +216,7 @@ def test_a_damaged_fmu_and_a_failing_class_get_a_message(own_example, tmp_path, 
     assert json.loads((tmp_path / "run" / "run.json").read_text())["status"] == "failed"
     # the CLI: exit code 2 and the message, no traceback
     (tmp_path / "s.toml").write_text((own_example / "mares_pd.toml").read_text()
-                                     .replace('kp = 20.0', 'kq = 20.0'))
+                                     .replace('kp = 60.0', 'kq = 60.0'))
     (tmp_path / "PDController.fmu").write_bytes((own_example / "PDController.fmu").read_bytes())
     r = subprocess.run([sys.executable, "-m", "orchestrator.cli", "check", str(tmp_path / "s.toml")],
                        capture_output=True, text=True, cwd=tmp_path)
