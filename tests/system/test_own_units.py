@@ -274,3 +274,28 @@ def test_a_campaign_with_the_users_controller(own_example, fmu_dir, tmp_path):
     for draw in ("0000", "0001"):
         assert by[(draw, "fbl")]["uncertainty.delta_M"] == by[(draw, "pd")]["uncertainty.delta_M"]
         assert float(by[(draw, "pd")]["rms_position"]) > 0
+
+
+def test_a_remote_worker_gets_the_users_fmu_shipped(own_example, fmu_dir, tmp_path):
+    """With --scheduler the FMUs are shipped to the workers as bytes: the user's FMU goes as
+    ``user/<sha256>.fmu`` and a worker where the scenario's path does not exist finds that
+    copy (system.user_fmu_path); the digest recorded for the campaign is the file's."""
+    import dataclasses
+
+    from orchestrator.batch import fmus, plan
+    (own_example / "ship.toml").write_text(
+        'name = "ship"\nbase = "mares_pd.toml"\nduration = 11.0\n[scenario]\n'
+        'settling_time = 10.0\n[factors]\ncontroller.type = {grid = ["fbl", "pd"]}\n')
+    p = plan.load(own_example / "ship.toml")
+    inst = next(s for s in p.tasks if s.controller == "pd").scenario.instance("controller")
+    key = f"user/{inst.sha256}.fmu"
+    shipped = fmus.files(p, fmu_dir)
+    assert shipped[key] == (own_example / "PDController.fmu").read_bytes()
+    assert fmus.fmu_set(p, fmu_dir, print)[key]["sha256"] == inst.sha256
+    folder = tmp_path / "worker"
+    (folder / "user").mkdir(parents=True)
+    (folder / key).write_bytes(shipped[key])
+    from orchestrator.system import user_fmu_path
+    elsewhere = dataclasses.replace(inst, source=str(tmp_path / "not-here" / "PDController.fmu"))
+    assert user_fmu_path(elsewhere, folder) == folder / key
+    assert user_fmu_path(inst, folder) == Path(inst.source)      # the file itself, when there
