@@ -173,7 +173,7 @@ def summary(sc, res) -> str:
         lines.append(f"  {res.message}")
     lines.append(f"  simulated {res.sim_time:.3f} s in {res.wall_time:.2f} s: real-time "
                  f"factor {res.rtf:.2f}x")
-    if m.get("simulated_time"):
+    if m.get("simulated_time") and "error" in m:
         err = m["error"]["after_settling"]
         if not err["samples"]:
             err, which = m["error"]["whole_run"], "whole run"
@@ -184,11 +184,15 @@ def summary(sc, res) -> str:
         for g, v in err["grouped"].items():
             lines.append(f"    {g:<10} ({units[g]:>3})              {v['rms']:10.4g}  "
                          f"{v['max_abs']:10.4g}")
+    if m.get("simulated_time") and "command" in m:
         c = m["command"]
         sat = max(c["saturated_fraction"])
         lines.append(f"  command: peak |tau| {max(c['peak']):.4g}, total effort "
                      f"{sum(c['effort']):.4g}, max chattering {max(c['tv_per_s']):.4g} /s, "
                      f"saturated {100 * sat:.1f} % of steps (worst channel)")
+    if m.get("not_measured"):
+        lines.append(f"  not measured: {m['not_measured']}")
+    if m.get("simulated_time"):
         if "l1" in m:
             lines.append(f"  L1: max ||x_tilde||_inf = {m['l1']['x_tilde_inf']:.4g}")
     if res.out is not None:

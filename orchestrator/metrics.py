@@ -65,8 +65,12 @@ class _Window:
 class Metrics:
     """Streaming accumulator. ``tau_max``: the actuator limits (N values)."""
 
-    def __init__(self, ndof: int, h: float, settling_time: float, tau_max, l1: bool):
+    def __init__(self, ndof: int, h: float, settling_time: float, tau_max, l1: bool, *,
+                 tracking: bool = True, command: bool = True):
         self.ndof, self.h, self.settling = ndof, h, settling_time
+        #: what the system has to measure (a user's plant or controller may lack the
+        #: signals): the tracking error needs eta and eta_d, the command metrics tau
+        self.tracking, self.command = tracking, command
         self.tau_max = np.asarray(tau_max, dtype=float)
         self.groups = [g for g, s in GROUPS.items() if len(range(ndof)[s])]
         self.whole = _Window(ndof, len(self.groups))
@@ -81,25 +85,29 @@ class Metrics:
         self.x_tilde = 0.0
 
     def update(self, t, eta, eta_d, tau, tau_unsat, x_tilde_norm=None) -> None:
-        """Add base-step samples: arrays of shape (k,) for t and (k, N) for the rest."""
+        """Add base-step samples: arrays of shape (k,) for t and (k, N) for the rest (None
+        for what the system does not have: see ``tracking``, ``command``)."""
         if not len(t):
             return
-        e = eta - eta_d
-        e[:, 3:] = wrap_angle(e[:, 3:])
-        g = np.stack([np.linalg.norm(e[:, GROUPS[name]], axis=1) for name in self.groups],
-                     axis=1)
-        self.whole.add(e, g, self.h)
-        after = t > self.settling + 1e-12
-        self.settled.add(e[after], g[after], self.h)
+        self.steps += len(t)
+        if self.l1 and x_tilde_norm is not None:
+            self.x_tilde = max(self.x_tilde, float(np.max(x_tilde_norm)))
+        if self.tracking:
+            e = eta - eta_d
+            e[:, 3:] = wrap_angle(e[:, 3:])
+            g = np.stack([np.linalg.norm(e[:, GROUPS[name]], axis=1)
+                          for name in self.groups], axis=1)
+            self.whole.add(e, g, self.h)
+            after = t > self.settling + 1e-12
+            self.settled.add(e[after], g[after], self.h)
+        if not self.command:
+            return
         self.effort += np.sum(tau * tau, axis=0) * self.h
         self.peak = np.maximum(self.peak, np.abs(tau).max(axis=0))
         prev = tau[:1] if self.prev_tau is None else self.prev_tau[None, :]
         self.tv += np.abs(np.diff(np.vstack([prev, tau]), axis=0)).sum(axis=0)
         self.prev_tau = tau[-1].copy()
         self.sat += np.sum(np.abs(tau_unsat) > self.tau_max * (1 + 1e-12), axis=0)
-        self.steps += len(t)
-        if self.l1 and x_tilde_norm is not None:
-            self.x_tilde = max(self.x_tilde, float(np.max(x_tilde_norm)))
 
     def result(self, *, wall_time: float | None = None, extra: dict | None = None) -> dict:
         duration = self.steps * self.h
@@ -107,13 +115,27 @@ class Metrics:
             "definitions": "see orchestrator/metrics.py; e = eta - eta_d, angles wrapped",
             "simulated_time": duration,
             "settling_time": self.settling,
-            "error": {"whole_run": self.whole.result(self.groups),
-                      "after_settling": self.settled.result(self.groups)},
-            "command": {"effort": self.effort.tolist(), "peak": self.peak.tolist(),
-                        "tv_per_s": (self.tv / duration if duration else self.tv).tolist(),
-                        "saturated_fraction": (self.sat / max(self.steps, 1)).tolist(),
-                        "tau_max": self.tau_max.tolist()},
         }
+        if self.tracking:
+            out["error"] = {"whole_run": self.whole.result(self.groups),
+                            "after_settling": self.settled.result(self.groups)}
+        if self.command:
+            out["command"] = {
+                "effort": self.effort.tolist(), "peak": self.peak.tolist(),
+                "tv_per_s": (self.tv / duration if duration else self.tv).tolist(),
+                "saturated_fraction": (self.sat / max(self.steps, 1)).tolist(),
+                "tau_max": self.tau_max.tolist()}
+        missing = [k for k, have in (("error", self.tracking), ("command", self.command))
+                   if not have]
+        if missing:
+            out["not_measured"] = (f"{' and '.join(missing)}: the system has no "
+                                   + ("plant output eta or reference output eta_d"
+                                      if not self.tracking else "")
+                                   + (" and no " if len(missing) == 2 else "")
+                                   + ("command (a controller output tau, or a source of "
+                                      "the plant's input tau)" if not self.command else "")
+                                   + " under those names (a user unit's signals map "
+                                   "names them)")
         if self.l1:
             out["l1"] = {"x_tilde_inf": self.x_tilde, **(extra or {})}
         if wall_time is not None and duration:
@@ -146,15 +168,17 @@ def headline(metrics: dict) -> dict:
     out = dict.fromkeys(HEADLINE, math.nan)
     if not metrics.get("simulated_time"):
         return out
-    err = metrics["error"]["after_settling"]
+    out["sim_time"] = metrics["simulated_time"]
+    err = metrics.get("error", {}).get("after_settling", {"samples": 0})
     if err["samples"]:
         for g, v in err["grouped"].items():
             out[f"rms_{g}"], out[f"max_{g}"] = v["rms"], v["max_abs"]
-    c = metrics["command"]
-    out.update(effort=float(sum(c["effort"])), peak_tau=float(max(c["peak"])),
-               peak_force=float(max(c["peak"][:3])),
-               saturated=float(max(c["saturated_fraction"])),
-               chattering=float(max(c["tv_per_s"])), sim_time=metrics["simulated_time"])
+    c = metrics.get("command")
+    if c is not None:
+        out.update(effort=float(sum(c["effort"])), peak_tau=float(max(c["peak"])),
+                   peak_force=float(max(c["peak"][:3])),
+                   saturated=float(max(c["saturated_fraction"])),
+                   chattering=float(max(c["tv_per_s"])))
     if "l1" in metrics:
         out["x_tilde_inf"] = metrics["l1"]["x_tilde_inf"]
     return out

@@ -88,8 +88,9 @@ def figures(out: Path, series: dict, tau_max, title: str,
 def draw(series: dict, tau_max, title: str):
     """The figures of a run, one at a time: (name, matplotlib Figure) of ``FIGURES``.
 
-    ``series``: ``time`` (rows) and signal name -> rows x elements (at least ``eta``,
-    ``eta_d`` and ``tau``; ``l1_estimates`` when ``omega_hat`` is there); ``tau_max``:
+    ``series``: ``time`` (rows) and signal name -> rows x elements (``path`` and
+    ``errors`` need ``eta`` and ``eta_d``, ``commands`` needs ``tau``, ``l1_estimates``
+    ``omega_hat``); ``tau_max``:
     the saturation limits per channel, or None (then none are drawn). Nothing for fewer
     than 2 rows; at most ``MAX_POINTS`` rows are drawn."""
     import matplotlib
@@ -102,9 +103,11 @@ def draw(series: dict, tau_max, title: str):
     if step > 1:
         series = {k: v[::step] for k, v in series.items()}
         t = t[::step]
-    yield "path", _path_figure(series, title)
-    yield "errors", _errors_figure(t, series, title)
-    yield "commands", _commands_figure(t, series, tau_max, title)
+    if "eta" in series and "eta_d" in series:      # (a user's units may lack them)
+        yield "path", _path_figure(series, title)
+        yield "errors", _errors_figure(t, series, title)
+    if "tau" in series:
+        yield "commands", _commands_figure(t, series, tau_max, title)
     if "omega_hat" in series:
         yield "l1_estimates", _l1_figure(t, series, title)
 

@@ -254,7 +254,8 @@ class Stream:
 
 
 def roles(scenario, links, at: dict) -> dict:
-    """Which recorded columns the metrics and the figures use, by our signal names:
+    """Which recorded columns the metrics and the figures use, by our signal names (a
+    role the system does not have is left out: its metrics and figures are not made):
     ``eta`` (the plant's output of that name), ``eta_d`` (the reference's), ``tau`` (the
     command: the controller's output that goes by ``tau``, else what feeds the plant's
     ``tau``, taken before an actuator delay), ``tau_unsat`` (that unit's output of that
@@ -287,15 +288,18 @@ def roles(scenario, links, at: dict) -> dict:
         out["tau_unsat"] = output(src, "tau_unsat")
         if out["tau_unsat"] is None:
             out["tau_unsat"] = out["tau"]
-    x = output("controller", "x_tilde_norm")
-    if x is not None:
-        out["x_tilde_norm"] = x
-    missing = [k for k in ("eta", "eta_d", "tau") if out.get(k) is None]
-    if missing:
-        raise ValueError(f"the metrics need {', '.join(missing)}: the plant's output eta, "
-                         "the reference's eta_d and the plant's input tau (map a user "
-                         "unit's own names to these with its signals table)")
-    return out
+    out["x_tilde_norm"] = output("controller", "x_tilde_norm")
+    return {k: v for k, v in out.items() if v is not None}
+
+
+def measured(scenario, links) -> tuple[bool, bool]:
+    """(the tracking error, the command) can be measured: the system has the roles
+    (``roles``) each needs."""
+    from .wiring import signature_of
+    at = {(i.name, o): slice(0, 0) for i in scenario.instances
+          for o in signature_of(i, scenario.preset)[1]}
+    r = roles(scenario, links, at)
+    return "eta" in r and "eta_d" in r, "tau" in r
 
 
 class Recorder:
@@ -408,9 +412,11 @@ class Recorder:
 
     def _metric_columns(self, rows):
         r = self.roles
-        x = rows[:, r["x_tilde_norm"]] if "x_tilde_norm" in r else None
-        return (rows[:, 0], rows[:, r["eta"]], rows[:, r["eta_d"]], rows[:, r["tau"]],
-                rows[:, r["tau_unsat"]], x)
+
+        def col(name):
+            return rows[:, r[name]] if name in r else None
+        return (rows[:, 0], col("eta"), col("eta_d"), col("tau"), col("tau_unsat"),
+                col("x_tilde_norm"))
 
     def series(self, data: np.ndarray) -> dict:
         """``by_signal`` of the rows, plus our names for the roles (``roles``) where a

@@ -36,7 +36,8 @@ from .preflight import (RunError, check_space, ensure_fmus, prepare_output,  # n
                         user_fmus)
 from .progress import Progress
 from .provenance import git_revision, versions
-from .results import COLUMNS_CSV, OutputError, Recorder, write_columns, write_json
+from .results import (COLUMNS_CSV, OutputError, Recorder, measured, write_columns,
+                      write_json)
 from .scenario import Scenario
 from .system import StepError
 from .wiring import wire
@@ -186,8 +187,9 @@ def _run(scenario, out, backend, fmu_dir, progress, figures, log, keep_data, uni
     recorder = None
     ctrl = scenario.instance("controller")
     tau_max = tau_max_of(scenario)
+    tracking, command = measured(scenario, links)
     metrics = Metrics(len(tau_max), scenario.step, scenario.settling_time, tau_max,
-                      l1=ctrl.kind == "controller_l1")
+                      l1=ctrl.kind == "controller_l1", tracking=tracking, command=command)
     bar = Progress(scenario.steps(), scenario.step, progress)
     try:
         try:

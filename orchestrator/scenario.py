@@ -70,10 +70,12 @@ samples (``sample_rate``, ``hold_time``) per step.
     before the plant unless ``order`` says otherwise. The interface is read from the FMU's
     model description (``x[1]`` .. ``x[n]`` form the signal ``x``) or from the class's
     ``inputs`` and ``outputs``; every name, causality, type and size, and the units where
-    both ends declare one, are checked before anything runs. The metrics need the plant's
-    ``eta``, the reference's ``eta_d`` and the plant's input ``tau`` under those names; the
-    command they measure is the controller's ``tau`` (else what feeds the plant's ``tau``)
-    and, when the controller has no ``tau_unsat``, the limits are those of the preset.
+    both ends declare one, are checked before anything runs. The tracking error is measured
+    (and drawn) where the plant has an output ``eta`` and the reference ``eta_d``, the
+    command where the controller has an output ``tau`` (else from what feeds the plant's
+    input ``tau``), under those names (``signals`` gives them); what cannot be measured is
+    named in metrics.json (``not_measured``). A controller of the user's is measured
+    against the preset's actuator limits.
 ``[outputs]``
     ``interval`` (s, a whole multiple of ``step``; default DEFAULT_OUTPUT_INTERVAL; at most MAX_OUTPUT_ROWS
     rows per run): the sampling of results.csv/.mat (metrics always use every base step);
@@ -290,7 +292,8 @@ def from_dict(data: dict, *, name: str = "scenario", source: str = "",
         derived=derived, max_rate=MAX_STEPS)
     for uname, unit in user.items():
         instances.append(InstanceSpec(uname, unit.kind, unit.parameters, unit.inputs,
-                                      unit.rate, unit.source, unit.alias, unit.sha256))
+                                      unit.rate, unit.source, unit.alias, unit.sha256,
+                                      unit.ports))
         if uname == "controller":
             resolved_sections["controller"] = {"type": law, **unit.resolved()}
         else:
@@ -316,8 +319,7 @@ def from_dict(data: dict, *, name: str = "scenario", source: str = "",
                         order=tuple(order), output_interval=interval, figures=figures,
                         source=source)
     try:
-        links = wire(scenario)
-        _check_roles(scenario, links)
+        wire(scenario)
     except ValueError as exc:
         raise ScenarioError(str(exc)) from None
     resolved = {**top, "order": list(order), "nominal": nominal,
@@ -327,16 +329,6 @@ def from_dict(data: dict, *, name: str = "scenario", source: str = "",
                                 for a, b, c, d, e in connections],
                 "outputs": {"interval": interval, "figures": figures}}
     return dataclasses.replace(scenario, resolved=resolved)
-
-
-def _check_roles(scenario: Scenario, links) -> None:
-    """The metrics and figures find the plant's eta, the reference's eta_d and the command
-    feeding the plant (results.roles): ValueError naming what a user's unit lacks."""
-    from .results import roles
-    from .wiring import signature_of
-    at = {(i.name, o): slice(0, 0) for i in scenario.instances
-          for o in signature_of(i, scenario.preset)[1]}
-    roles(scenario, links, at)
 
 
 def _top_level(data: dict, name: str) -> dict:

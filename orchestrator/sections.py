@@ -6,7 +6,7 @@ derive (the plant holds the true values, the controller the nominal ones: spec/C
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -53,6 +53,10 @@ class InstanceSpec:
     """A user's unit: ((its variable name, our signal name), ...) (``signals``)."""
     sha256: str = ""
     """A user's FMU: the file's digest when the scenario was read."""
+    ports: object = field(default=None, compare=False, repr=False)
+    """A user's unit: its interface (orchestrator.user_units.Ports) as read with the
+    scenario, carried with it (a campaign worker on another machine wires the system
+    without the file at the scenario's path)."""
 
 
 def nominal_defaults() -> dict:

@@ -76,8 +76,9 @@ class Ports:
     """How messages name it: the FMU's file name or the class."""
 
 
-def is_user(kind: str) -> bool:
-    return kind in KINDS.values()
+def of(inst, preset: str) -> Ports:
+    """The interface of a user's instance: as read with its scenario, else read now."""
+    return inst.ports if inst.ports is not None else ports(inst.kind, inst.source, preset)
 
 
 # ---- the interface -------------------------------------------------------------------------
@@ -194,6 +195,8 @@ class UserUnit:
     rate: int
     sha256: str = ""
     description: str = ""
+    ports: Ports | None = None
+    """Its interface, as read."""
 
     def resolved(self) -> dict:
         """The table as run.json records it."""
@@ -258,7 +261,7 @@ def read(path: str, table, base_dir: Path, preset: str, max_rate: int) -> UserUn
     inputs = _values(f"{path}.inputs", table.get("inputs", {}), p.inputs, "input", p)
     alias = _alias(f"{path}.signals", table.get("signals", {}), p, preset)
     return UserUnit(kind, source, parameters, inputs, alias, rate, sha,
-                    KEY.string(f"{path}.description", table.get("description", "")))
+                    KEY.string(f"{path}.description", table.get("description", "")), p)
 
 
 def _values(path: str, table, allowed: dict, what: str, p: Ports) -> dict:

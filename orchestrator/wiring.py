@@ -16,7 +16,7 @@ from dataclasses import dataclass
 from uvms.components import COMPONENTS
 from uvms.signals import SIGNALS
 
-from .user_units import ports
+from .user_units import of as user_ports
 
 #: outputs of the transport delays (uvms.delay) -> the input they feed: where a delay
 #: instance is present its output is the source of that input, before the direct one
@@ -54,7 +54,7 @@ def signature_of(inst, preset: str) -> tuple[dict, dict]:
     """(inputs, outputs) of an instance, ours or a user's (its own variable names)."""
     if not inst.source:
         return signature(inst.kind, preset)
-    p = ports(inst.kind, inst.source, preset)
+    p = user_ports(inst, preset)
     return ({n: q.size for n, q in p.inputs.items()},
             {n: q.size for n, q in p.outputs.items()})
 
@@ -70,7 +70,7 @@ def units_of(inst, name: str, preset: str) -> tuple:
     if not inst.source:
         sig = SIGNALS[name]
         return tuple(sig.element_unit(i) for i in range(sig.length(_ndof(preset))))
-    p = ports(inst.kind, inst.source, preset)
+    p = user_ports(inst, preset)
     port = p.inputs.get(name) or p.outputs[name]
     units = tuple(port.units)
     ours = public(inst, name)
@@ -88,7 +88,7 @@ def _ndof(preset: str) -> int:
 def user_port_type(inst, name: str, preset: str) -> str:
     if not inst.source:
         return "Real"
-    p = ports(inst.kind, inst.source, preset)
+    p = user_ports(inst, preset)
     return (p.inputs.get(name) or p.outputs[name]).type
 
 

@@ -299,3 +299,69 @@ def test_a_remote_worker_gets_the_users_fmu_shipped(own_example, fmu_dir, tmp_pa
     elsewhere = dataclasses.replace(inst, source=str(tmp_path / "not-here" / "PDController.fmu"))
     assert user_fmu_path(elsewhere, folder) == folder / key
     assert user_fmu_path(inst, folder) == Path(inst.source)      # the file itself, when there
+
+
+BOX = '''
+import numpy as np
+
+class Box:
+    """A user's plant: six decoupled double integrators of unit mass (semi-implicit
+    Euler), in its own names."""
+
+    units = {"force": ("N",) * 3 + ("N.m",) * 3, "pose": ("m",) * 3 + ("rad",) * 3,
+             "velocity": ("m/s",) * 3 + ("rad/s",) * 3}
+
+    def __init__(self, preset):
+        self.inputs = {"force": np.zeros(6)}
+        self.outputs = {"pose": np.zeros(6), "velocity": np.zeros(6)}
+        self.parameters = {"mass": 1.0}
+
+    def initialize(self, t0):
+        pass
+
+    def do_step(self, t, h):
+        v = self.outputs["velocity"]
+        v += h * self.inputs["force"] / self.parameters["mass"]
+        self.outputs["pose"][:] += h * v
+'''
+
+
+def test_a_users_plant_replaces_ours_and_the_metrics_take_what_exists(tmp_path):
+    """[units.plant] with a user's class (units.plant.parameters set by name). Connected by
+    instance.variable and without a signals map for its pose, the system has no plant
+    output named eta: the run completes, the command is measured and drawn, the tracking
+    error is not (metrics.json says why) and no path or error figure is drawn; mapped to
+    eta, everything is measured. The recorded rows obey the class's own recursion exactly
+    (velocity_m = velocity_{m-1} + h tau_m / mass, then pose; tolerance 1e-12: float64
+    round-off of a few steps' sums)."""
+    (tmp_path / "box.py").write_text(BOX)
+    d = merge(_toml(EXAMPLES / "mares_fbl_helix.toml"), {"duration": 2.0})
+    del d["uncertainty"]
+    d["disturbance"] = {"mode": "off"}
+    d["units"] = {"plant": {"python": "box.py:Box", "parameters": {"mass": 30.0},
+                            "signals": {"force": "tau", "velocity": "eta_dot"}}}
+    d["connections"] = [{"from": "plant.pose", "to": "controller.eta"}]
+    (tmp_path / "box.toml").write_text("")      # the scenario's folder: its base_dir
+    sc = from_dict(d, name="box", base_dir=tmp_path)
+    r = runner.run(sc, backend="direct", out=tmp_path / "run", keep_data=True,
+                   progress=False, log=lambda m: None)
+    assert r.status == "completed", r.message
+    assert "error" not in r.metrics and "command" in r.metrics
+    assert r.metrics["not_measured"].startswith("error: the system has no plant output eta")
+    run = json.loads((tmp_path / "run" / "run.json").read_text())
+    assert "commands.png" in run["files"] and "path.png" not in run["files"]
+    cols = list(csv.DictReader(open(tmp_path / "run" / "results.columns.csv")))
+    assert [c["unit"] for c in cols if c["column"].startswith("pose[")] == \
+        ["m", "m", "m", "rad", "rad", "rad"]
+    # the recursion, on a record of every base step; the pose mapped to eta
+    d["outputs"] = {"interval": 0.001, "figures": False}
+    d["units"]["plant"]["signals"]["pose"] = "eta"
+    d["connections"] = []
+    sc = from_dict(d, name="box_eta", base_dir=tmp_path)
+    r = runner.run(sc, backend="direct", keep_data=True, progress=False, log=lambda m: None)
+    assert r.status == "completed" and "error" in r.metrics
+    pose, vel, tau = r.signal("eta"), r.signal("eta_dot"), r.signal("tau")
+    h = sc.step
+    np.testing.assert_allclose(vel[1:], vel[:-1] + h * tau[1:] / 30.0, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(pose[1:], pose[:-1] + h * vel[1:], rtol=0, atol=1e-12)
+    assert np.abs(pose[-1]).max() > 1e-3
