@@ -93,6 +93,16 @@ def design_check(params, L: float) -> dict:
 BOX_MARGIN = {"position": 1.0, "angle": 0.2, "joint": 0.2, "velocity": 0.2, "rate": 0.2}
 
 
+def _our_plant(scenario):
+    """The scenario's plant spec; ValueError for a plant of the user's."""
+    spec = scenario.instance("plant")
+    if spec.source:
+        raise ValueError(f"scenario {scenario.name!r} has a plant of the user's "
+                         f"([units.plant]); l1-check needs our plant (its true model is "
+                         "what the condition is checked against)")
+    return spec
+
+
 def scenario_box(scenario, dt: float = 0.1):
     """(eta_lo, eta_hi, eta_dot_lo, eta_dot_hi): the range of the scenario's reference over
     its duration (sampled every ``dt``) and the plant's initial state, widened by
@@ -109,7 +119,7 @@ def scenario_box(scenario, dt: float = 0.1):
         pts.append(o["eta_d"].copy())
         vel.append(o["eta_d_dot"].copy())
     plant = Plant(scenario.preset)
-    plant.set_parameters(scenario.instance("plant").parameters)
+    plant.set_parameters(_our_plant(scenario).parameters)
     pts.append(np.asarray(plant.parameters["eta0"], dtype=float))
     pts, vel = np.array(pts), np.array(vel)
     n = pts.shape[1]
@@ -136,7 +146,7 @@ def scenario_models(scenario):
     built by its component from the scenario's resolved parameters, exactly as a run builds
     them (the plant's current input included)."""
     from uvms.components import COMPONENTS
-    spec = scenario.instance("plant")
+    spec = _our_plant(scenario)
     plant = COMPONENTS[spec.kind](scenario.preset)
     plant.set_parameters(spec.parameters)
     for name, value in spec.inputs.items():

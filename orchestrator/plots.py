@@ -78,6 +78,10 @@ def _colour(i: int) -> str:
     return f"C{i % 10}"        # DOF i has the same colour in every figure
 
 
+#: what the L1 figure draws (our L1 controller's outputs)
+L1_SIGNALS = ("omega_hat", "theta_hat", "sigma_hat", "x_tilde_norm")
+
+
 def figures(out: Path, series: dict, tau_max, title: str,
             fmt: str = DEFAULT_FORMAT) -> list[str]:
     """Write the figures of a run (``draw``) into ``out`` as ``fmt``; returns the file
@@ -90,7 +94,7 @@ def draw(series: dict, tau_max, title: str):
 
     ``series``: ``time`` (rows) and signal name -> rows x elements (``path`` and
     ``errors`` need ``eta`` and ``eta_d``, ``commands`` needs ``tau``, ``l1_estimates``
-    ``omega_hat``); ``tau_max``:
+    the four ``L1_SIGNALS``); ``tau_max``:
     the saturation limits per channel, or None (then none are drawn). Nothing for fewer
     than 2 rows; at most ``MAX_POINTS`` rows are drawn."""
     import matplotlib
@@ -108,7 +112,7 @@ def draw(series: dict, tau_max, title: str):
         yield "errors", _errors_figure(t, series, title)
     if "tau" in series:
         yield "commands", _commands_figure(t, series, tau_max, title)
-    if "omega_hat" in series:
+    if all(k in series for k in L1_SIGNALS):
         yield "l1_estimates", _l1_figure(t, series, title)
 
 
@@ -234,7 +238,7 @@ def _l1_figure(t, series: dict, title: str):
     import matplotlib.pyplot as plt
 
     panels = []
-    for sig in ("omega_hat", "theta_hat", "sigma_hat", "x_tilde_norm"):
+    for sig in L1_SIGNALS:
         v = series[sig]
         units = [SIGNALS[sig].element_unit(i) for i in range(v.shape[1])]
         for unit in dict.fromkeys(units):          # one axes per unit, in order

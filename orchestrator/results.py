@@ -156,9 +156,11 @@ def read_mat(path: Path) -> tuple[dict, np.ndarray | None, dict]:
         raise ResultsError(f"cannot read {path}: damaged or not a MAT file ({reason})") \
             from None
     series = {k: np.asarray(v, dtype=float) for k, v in mat.items() if k in SIGNALS}
-    for need in ("time", "eta", "eta_d", "tau"):
-        if need not in mat:
-            raise ResultsError(f"{path} has no {need!r}: not the results.mat of a run")
+    if "time" not in mat:
+        raise ResultsError(f"{path} has no 'time': not the results.mat of a run")
+    if not series:
+        raise ResultsError(f"{path} has no recorded signal (eta, tau, ...): not the "
+                           "results.mat of a run")
     series["time"] = np.ravel(np.asarray(mat["time"], dtype=float))
     rows = len(series["time"])
     for name, v in series.items():
@@ -169,7 +171,7 @@ def read_mat(path: Path) -> tuple[dict, np.ndarray | None, dict]:
         rec = mat["meta"][0, 0]
         meta = {k: str(np.ravel(rec[k])[0]) if np.size(rec[k]) else "" for k in rec.dtype.names}
     tau_max = np.ravel(mat["tau_max"]).astype(float) if "tau_max" in mat else None
-    if tau_max is not None and len(tau_max) != series["tau"].shape[1]:
+    if tau_max is not None and "tau" in series and len(tau_max) != series["tau"].shape[1]:
         raise ResultsError(f"{path}: tau_max has {len(tau_max)} entries, tau "
                            f"{series['tau'].shape[1]} columns")
     return series, tau_max, meta

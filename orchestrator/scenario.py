@@ -388,7 +388,9 @@ def _user_units(data: dict, law: str, preset: str, base_dir: Path) -> dict:
         out["controller"] = read(f"controllers.{law}", data["controllers"][law], base_dir,
                                  preset, MAX_STEPS)
     units = KEY.table("units", data.get("units", {}))
-    taken = set(INSTANCE_NAMES) | {n for n, _ in DELAYS.values()}
+    # our instance names, and our component kinds (an SSP package holds our FMUs by kind)
+    from uvms.components import COMPONENTS
+    taken = set(INSTANCE_NAMES) | {n for n, _ in DELAYS.values()} | set(COMPONENTS)
     for uname, table in units.items():
         path = f"units.{show_key(uname)}"
         check_name(KEY.where(path), uname)

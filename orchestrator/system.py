@@ -244,6 +244,9 @@ class FMUUnit(Unit):
                 before_exit=None if before_exit is None else (lambda: before_exit(self)))
         except self._FMUError as exc:
             raise self._error(exc) from None
+        except (KeyError, ValueError) as exc:   # a value the FMU has no variable for
+            raise StepError(self.name, t0, f"initialisation failed: "
+                            f"{exc.args[0] if exc.args else exc}") from None
 
     def _fail(self, status: int, call: str):
         """Raise the StepError of a discard/error/fatal status (the instance is marked)."""
@@ -280,6 +283,7 @@ class PythonUnit(Unit):
 
     def _bind(self) -> None:
         from .user_units import make_python
+        self.time = None
         try:
             self.obj = make_python(self.source, self.preset)
         except ValueError as exc:
@@ -290,8 +294,9 @@ class PythonUnit(Unit):
         self.out_slices = _layout(self.output_names, sizes)
         self.inputs = np.zeros(sum(sizes[n] for n in self.input_names))
         self.outputs = np.zeros(sum(sizes[n] for n in self.output_names))
-        self._ins = [(o.inputs[n], self.in_slices[n]) for n in self.input_names]
-        self._outs = [(o.outputs[n], self.out_slices[n]) for n in self.output_names]
+        # by name at every step: a class that replaces an array is still read right
+        self._ins = [(n, self.in_slices[n]) for n in self.input_names]
+        self._outs = [(n, self.out_slices[n]) for n in self.output_names]
 
     def reset(self) -> bool:
         try:
@@ -305,6 +310,7 @@ class PythonUnit(Unit):
 
     def initialize(self, t0, parameters, inputs, before_exit=None):
         o = self.obj
+        self.time = t0
         try:
             if parameters:
                 if callable(getattr(o, "set_parameters", None)):
@@ -322,15 +328,22 @@ class PythonUnit(Unit):
             raise self._refused(t0, "initialisation failed", exc) from None
 
     def write_inputs(self):
-        for arr, sl in self._ins:
-            arr[:] = self.inputs[sl]
+        ins = self.obj.inputs
+        for n, sl in self._ins:
+            ins[n][:] = self.inputs[sl]
 
     def read_outputs(self):
-        for arr, sl in self._outs:
-            self.outputs[sl] = arr
+        outs = self.obj.outputs
+        try:
+            for n, sl in self._outs:
+                self.outputs[sl] = outs[n]
+        except (KeyError, ValueError, TypeError) as exc:
+            raise self._refused(self.time, f"its output {n!r} cannot be read", exc) \
+                from None
         return self.outputs
 
     def do_step(self, t, h):
+        self.time = t
         try:
             self.obj.do_step(t, h)
         except Exception as exc:  # noqa: BLE001

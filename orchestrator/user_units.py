@@ -20,9 +20,10 @@ An FMU's interface is read from its ``modelDescription.xml`` (``fmu_interface``)
 .. ``x[n]`` form the vector signal ``x``. A Python class is constructed as ``Class(preset)``
 and must have ``inputs`` and ``outputs`` (dicts name -> 1-D float64 arrays, written and
 read in place), ``initialize(t0)`` and ``do_step(t, h)`` (raising ``ValueError`` to refuse),
-and may have ``parameters`` (dict name -> value, set before ``initialize``) and ``units``
-(dict signal name -> its unit, one string or one per element). A component of
-``uvms.component`` is such a class.
+and may have ``parameters`` (dict name -> default value: the names a scenario may set,
+written into it before ``initialize``, or passed to ``set_parameters(dict)`` when the class
+has one) and ``units`` (dict signal name -> its unit, one string or one per element). A
+component of ``uvms.component`` is such a class.
 
 Everything is checked when the scenario is read: the file, the class, every parameter and
 input named (it exists, has that causality, a settable type and the right size), the
@@ -78,12 +79,13 @@ class Ports:
 
 def of(inst, preset: str) -> Ports:
     """The interface of a user's instance: as read with its scenario, else read now."""
-    return inst.ports if inst.ports is not None else ports(inst.kind, inst.source, preset)
+    return inst.ports if inst.ports is not None else ports(inst.kind, inst.source, preset,
+                                                           inst.sha256)
 
 
 # ---- the interface -------------------------------------------------------------------------
 @functools.lru_cache(maxsize=64)
-def _fmu_ports(path: str, mtime_ns: int) -> Ports:
+def _fmu_ports(path: str, sha256: str) -> Ports:
     from .fmu_interface import Interface
     iface = Interface.read(path)                # FMUFileError (a ValueError) if unusable
     by = {"input": {}, "output": {}, "parameter": {}}
@@ -105,7 +107,10 @@ def load_class(source: str):
             path = Path(mod_name)
             if not path.is_file():
                 raise ValueError(f"python = {source!r}: {path} is not a file")
-            key = "uvms_user_" + hashlib.sha256(str(path).encode()).hexdigest()[:12]
+            # the module is loaded again when the file changed (a notebook, a session)
+            st = path.stat()
+            key = "uvms_user_" + hashlib.sha256(
+                f"{path}:{st.st_mtime_ns}:{st.st_size}".encode()).hexdigest()[:12]
             module = sys.modules.get(key)
             if module is None:
                 spec = importlib.util.spec_from_file_location(key, path)
@@ -160,8 +165,21 @@ def _units_of(obj, name: str, size: int) -> tuple:
     return u if len(u) == size else ("",) * size
 
 
+def _stamp(source: str) -> tuple:
+    """What identifies the version of a class's file (``file.py:Class``): its mtime and
+    size; () for a module import path (an installed package)."""
+    mod = source.rpartition(":")[0]
+    if mod.endswith(".py"):
+        try:
+            st = Path(mod).stat()
+        except OSError:
+            return ()
+        return (st.st_mtime_ns, st.st_size)
+    return ()
+
+
 @functools.lru_cache(maxsize=64)
-def _python_ports(source: str, preset: str) -> Ports:
+def _python_ports(source: str, preset: str, stamp: tuple) -> Ports:
     obj = make_python(source, preset)
     params = {}
     for k, v in (getattr(obj, "parameters", None) or {}).items():
@@ -173,11 +191,15 @@ def _python_ports(source: str, preset: str) -> Ports:
                  params, type(obj).__name__)
 
 
-def ports(kind: str, source: str, preset: str) -> Ports:
-    """The interface of a user unit (kind ``fmu``: the file's; ``python``: the class's)."""
+def ports(kind: str, source: str, preset: str, sha256: str = "") -> Ports:
+    """The interface of a user unit (kind ``fmu``: the file's, cached by its digest;
+    ``python``: the class's, cached by its file's version)."""
     if kind == "fmu":
-        return _fmu_ports(source, Path(source).stat().st_mtime_ns)
-    return _python_ports(source, preset)
+        if not sha256:
+            from .fmu_file import check_fmu
+            sha256 = check_fmu(source).sha256
+        return _fmu_ports(source, sha256)
+    return _python_ports(source, preset, _stamp(source))
 
 
 # ---- a scenario's table --------------------------------------------------------------------
@@ -248,7 +270,7 @@ def read(path: str, table, base_dir: Path, preset: str, max_rate: int) -> UserUn
         if kind == "fmu":
             from .fmu_file import check_fmu
             sha = check_fmu(source).sha256      # FMUFileError (a ValueError) if unusable
-        p = ports(kind, source, preset)
+        p = ports(kind, source, preset, sha)
     except ValueError as exc:
         why = (f"{source} is not a usable FMU: {exc.reason}" if hasattr(exc, "reason")
                else str(exc))

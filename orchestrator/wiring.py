@@ -138,6 +138,8 @@ def wire(scenario) -> tuple[Link, ...]:
         for inp in sig[inst.name][0]:
             if (inst.name, inp) in links or inp in inst.inputs:
                 continue
+            if user_port_type(inst, inp, preset) != "Real":
+                continue        # a user FMU's Integer/Boolean input keeps its start value
             name = public(inst, inp)
             sources = [(other.name, pub_out[other.name][out]) for other in scenario.instances
                        if other.name != inst.name

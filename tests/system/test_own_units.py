@@ -172,6 +172,8 @@ BAD = [
      "a controller of your own goes in [controllers.<name>]"),
     (lambda d: d.update(units={"plant": {"fmu": "PDController.fmu"}}),
      "scenario key units.plant replaces our plant, so [uncertainty]"),
+    (lambda d: d.update(units={"controller_fbl": {"fmu": "PDController.fmu"}}),
+     "scenario key units.controller_fbl = '...': a name other than"),
 ]
 
 
@@ -365,3 +367,42 @@ def test_a_users_plant_replaces_ours_and_the_metrics_take_what_exists(tmp_path):
     np.testing.assert_allclose(vel[1:], vel[:-1] + h * tau[1:] / 30.0, rtol=0, atol=1e-12)
     np.testing.assert_allclose(pose[1:], pose[:-1] + h * vel[1:], rtol=0, atol=1e-12)
     assert np.abs(pose[-1]).max() > 1e-3
+
+
+def test_a_changed_file_is_read_again(own_example, fmu_dir, tmp_path):
+    """An FMU replaced by another with the same modification time (cp -p, rsync -t) and a
+    class file edited in the same process are read again, not taken from a cache: the
+    scenario sees the new interface."""
+    import os
+    import shutil
+    fmu = tmp_path / "ctrl.fmu"
+    shutil.copy2(own_example / "PDController.fmu", fmu)
+    d = _toml(own_example / "mares_pd.toml")
+    d["controllers"]["pd"]["fmu"] = str(fmu)
+    from_dict(d)
+    st = fmu.stat()
+    shutil.copyfile(fmu_dir / "mares" / "controller_fbl.fmu", fmu)
+    os.utime(fmu, ns=(st.st_atime_ns, st.st_mtime_ns))
+    with pytest.raises(ScenarioError, match="ctrl.fmu has no parameter 'kp'; its parameters: "
+                                            "Kp, Kd"):
+        from_dict(d)
+    law = tmp_path / "law.py"
+    law.write_text((own_example / "pd_law.py").read_text())
+    d["controllers"]["pd"] = {"python": f"{law}:PDLaw", "parameters": {"kq": 1.0},
+                              "signals": d["controllers"]["pd"]["signals"]}
+    with pytest.raises(ScenarioError, match="PDLaw has no parameter 'kq'"):
+        from_dict(d)
+    law.write_text(law.read_text().replace('"kd": 80.0}', '"kd": 80.0, "kq": 0.0}'))
+    os.utime(law, ns=(st.st_atime_ns, st.st_mtime_ns + 10**9))
+    assert from_dict(d).instance("controller").parameters == {"kq": 1.0}
+
+
+def test_l1_check_refuses_a_users_plant_with_a_message(fmu_dir):
+    d = _toml(EXAMPLES / "mares_l1_thesis.toml")
+    del d["uncertainty"]
+    d["units"] = {"plant": {"fmu": str(fmu_dir / "mares" / "plant.fmu")}}
+    sc = from_dict(d, name="l1_user_plant")
+    from analysis.l1_check import scenario_models
+    with pytest.raises(ValueError, match=r"has a plant of the user's \(\[units.plant\]\); "
+                                         "l1-check needs our plant"):
+        scenario_models(sc)

@@ -214,10 +214,15 @@ def test_plot_bad_input_exits_2_with_one_line_and_writes_nothing(tmp_path):
 def test_plot_refuses_a_mat_that_is_not_a_run(tmp_path):
     from scipy.io import savemat
     (tmp_path / "r").mkdir()
-    savemat(tmp_path / "r" / "results.mat", {"time": np.arange(3.0), "eta": np.ones((3, 6))})
-    _bad(tmp_path, [str(tmp_path / "r")], "has no 'eta_d': not the results.mat of a run")
-    with pytest.raises(ValueError, match="has no 'eta_d'"):
+    savemat(tmp_path / "r" / "results.mat", {"eta": np.ones((3, 6))})
+    _bad(tmp_path, [str(tmp_path / "r")], "has no 'time': not the results.mat of a run")
+    savemat(tmp_path / "r" / "results.mat", {"time": np.arange(3.0), "x": np.ones((3, 6))})
+    with pytest.raises(ValueError, match=r"has no recorded signal \(eta, tau, ...\)"):
         read_mat(tmp_path / "r" / "results.mat")
+    # a run whose units have no eta_d (a user's plant, unmapped) still has its figures
+    savemat(tmp_path / "r" / "results.mat", {"time": np.arange(3.0), "tau": np.ones((3, 6))})
+    series, _, _ = read_mat(tmp_path / "r" / "results.mat")
+    assert set(series) == {"time", "tau"}
 
 
 def test_run_rejects_an_unknown_format_before_running(tmp_path):
