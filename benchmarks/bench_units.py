@@ -76,7 +76,7 @@ def main(fmu_dir: str | None = None, seconds: float = 10.0, repeats: int = 5) ->
     for name, v in res.items():
         r = [x / y for x, y in zip(v, ours)]
         lines.append(f"| {name} | {backend[name]} | {med(v):.1f} | {med(r):.2f}× "
-                     f"({min(r):.2f}-{max(r):.2f}) | {1e6 / med(v):.0f}× |")
+                     f"({min(r):.2f}-{max(r):.2f}) | {1e3 / med(v):.0f}× |")   # 1 ms steps
     return lines
 
 
