@@ -1,16 +1,12 @@
-"""The interface of any FMI 2.0 co-simulation FMU, read from its ``modelDescription.xml``,
-and the checks a connection between two FMUs must pass before anything runs.
+"""The interface of any FMI 2.0 co-simulation FMU, read from its ``modelDescription.xml``
+(orchestrator.user_units makes a user's unit of it; orchestrator.wiring checks its
+connections).
 
 Variables are grouped into signals the way the orchestrator names its own: ``x[1]`` ..
 ``x[n]`` (consecutive from 1, same causality and type) form the vector signal ``x``; any
 other name is a scalar signal of that name. A signal carries its causality, its type, the
 value references of its elements and the unit each element declares (its own ``unit`` or
 its declared type's; "" when it declares none).
-
-``check_link`` refuses, naming both ends, what is allowed and what they have: an unknown
-signal (listing the ones of the right causality), an output read from anything but an
-output or an input fed to anything but an input, different types, different sizes, and
-different units where both ends declare one.
 """
 
 from __future__ import annotations
@@ -62,20 +58,6 @@ class Interface:
     def of(self, causality: str) -> list[str]:
         return [n for n, s in self.signals.items() if s.causality == causality]
 
-    def signal(self, name: str, causality: str, where: str, instance: str) -> Signal:
-        """The signal ``name`` of that causality; ValueError naming what is there."""
-        s = self.signals.get(name)
-        if s is None:
-            have = self.of(causality)
-            raise ValueError(f"{where}: {instance} ({Path(self.path).name}) has no {causality} "
-                             f"{name!r}; its {causality}s: "
-                             + (", ".join(have) if have else "none"))
-        if s.causality != causality:           # causality: "input" or "output"
-            article = "an" if s.causality[0] in "aeiou" else "a"
-            raise ValueError(f"{where}: {instance}.{name} is {article} {s.causality} "
-                             f"variable, not an {causality}")
-        return s
-
 
 def _unit(v) -> str:
     if v.unit:
@@ -115,24 +97,3 @@ def group(variables) -> dict:
         out[key] = Signal(key, causality, type_, tuple(v.valueReference for _, v in items),
                           tuple(_unit(v) for _, v in items))
     return out
-
-
-def check_link(where: str, src: str, src_iface: Interface, output: str, dst: str,
-               dst_iface: Interface, input_: str) -> tuple[Signal, Signal]:
-    """The two ends of a connection ``src.output -> dst.input``, checked; ValueError
-    naming the first problem."""
-    a = src_iface.signal(output, "output", where, src)
-    b = dst_iface.signal(input_, "input", where, dst)
-    if a.type != b.type:
-        raise ValueError(f"{where}: {src}.{output} is {a.type} and {dst}.{input_} is "
-                         f"{b.type}: a connection joins variables of one type")
-    if a.size != b.size:
-        raise ValueError(f"{where}: {src}.{output} has {a.size} element(s) and "
-                         f"{dst}.{input_} {b.size}: the sizes must match")
-    for k, (ua, ub) in enumerate(zip(a.units, b.units)):
-        if ua and ub and ua != ub:
-            at = f"[{k + 1}]" if a.size > 1 else ""
-            raise ValueError(f"{where}: {src}.{output}{at} is in {ua!r} and "
-                             f"{dst}.{input_}{at} in {ub!r}: where both declare a unit, "
-                             "it must be the same")
-    return a, b

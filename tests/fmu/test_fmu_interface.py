@@ -1,9 +1,9 @@
-"""orchestrator.fmu_interface: the signals of an FMU read from its model description, and
-the checks of a connection between two FMUs (names, causality, type, size, units)."""
+"""orchestrator.fmu_interface: the signals of an FMU read from its model description (the
+checks of a user's connections: tests/system/test_own_units.py)."""
 
 import pytest
 
-from orchestrator.fmu_interface import Interface, Signal, check_link
+from orchestrator.fmu_interface import Interface, group
 
 
 @pytest.fixture(scope="module")
@@ -23,35 +23,21 @@ def test_signals_are_grouped_like_ours(fmus):
     assert len(set(refs)) == 9
 
 
-def test_a_matching_link_passes(fmus):
-    a, b = check_link("x", "plant", fmus["mares", "plant"], "eta", "controller",
-                      fmus["mares", "controller_l1"], "eta")
-    assert a.size == b.size == 6
+class _Var:
+    """What group() reads of an fmpy ScalarVariable."""
+
+    def __init__(self, name, causality="output", type="Real", vr=0, unit=None):
+        self.name, self.causality, self.type, self.valueReference = name, causality, type, vr
+        self.unit, self.declaredType = unit, None
 
 
-@pytest.mark.parametrize("src,out,dst,inp,match", [
-    (("mares", "plant"), "foo", ("mares", "controller_l1"), "eta",
-     r"plant \(plant.fmu\) has no output 'foo'; its outputs: eta, zeta, eta_dot, energy"),
-    (("mares", "plant"), "tau", ("mares", "controller_l1"), "eta",
-     r"plant.tau is an input variable, not an output"),
-    (("mares", "plant"), "eta", ("mares", "controller_l1"), "tau",
-     r"controller.tau is an output variable, not an input"),
-    (("mares", "plant"), "eta", ("jason_puma", "controller_l1"), "eta",
-     r"plant.eta has 6 element\(s\) and controller.eta 9: the sizes must match"),
-    (("mares", "plant"), "eta", ("mares", "controller_l1"), "eta_dot",
-     r"plant.eta\[1\] is in 'm' and controller.eta_dot\[1\] in 'm/s'"),
-])
-def test_bad_links_are_refused_naming_both_ends(fmus, src, out, dst, inp, match):
-    with pytest.raises(ValueError, match=match):
-        check_link("connections[1]", "plant", fmus[src], out, "controller", fmus[dst], inp)
-
-
-def test_types_must_match_and_undeclared_units_pass():
-    def iface(**signals):
-        return Interface("x.fmu", "x", signals, None)
-    a = iface(y=Signal("y", "output", "Integer", (0,), ("",)))
-    b = iface(u=Signal("u", "input", "Real", (0,), ("m",)))
-    with pytest.raises(ValueError, match="a.y is Integer and b.u is Real"):
-        check_link("w", "a", a, "y", "b", b, "u")
-    a = iface(y=Signal("y", "output", "Real", (0,), ("",)))
-    assert check_link("w", "a", a, "y", "b", b, "u")[0].name == "y"
+def test_grouping_rules():
+    """x[1]..x[n] of one causality and type form x; a gap, a start other than 1 or mixed
+    causalities leave every element its own signal; a plain name is a scalar."""
+    g = group([_Var("x[2]", vr=2, unit="m"), _Var("x[1]", vr=1, unit="m"), _Var("k"),
+               _Var("gap[1]"), _Var("gap[3]"), _Var("mix[1]"),
+               _Var("mix[2]", causality="input"), _Var("one[1]", vr=7)])
+    assert g["x"].refs == (1, 2) and g["x"].units == ("m", "m")
+    assert g["k"].size == 1 and g["one"].refs == (7,)
+    assert {"gap[1]", "gap[3]", "mix[1]", "mix[2]"} <= set(g)
+    assert "gap" not in g and "mix" not in g
