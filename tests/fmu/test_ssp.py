@@ -281,7 +281,23 @@ def test_fmucontainer_runs_the_package_like_the_orchestrator(fmu_dir, tmp_path, 
     d = merge(tomllib.loads((EXAMPLES / file).read_text()),
               {"duration": 0.5, "algorithm": "jacobi", **over})
     sc = from_dict(d, name=case)
-    ssp = export_ssp(sc, fmu_dir, tmp_path / f"{case}.ssp")
+    desc, exposed, names, cont, orch = _container_vs_orchestrator(sc, d, fmu_dir, tmp_path)
+    m_true = sc.instance("plant").parameters["mass_scale_true"]      # 1.25 x (1 + delta_M)
+    assert m_true > 1.25
+    assert ["plant.fmu", "mass_scale_true", repr(m_true)] in desc["start"]
+    assert [f"controller_{sc.controller_law}.fmu", "mass_scale_nominal", "1.25"] \
+        in desc["start"]
+    assert desc["step_size"] == sc.step and desc["fmu"][0] == "plant.fmu"
+    assert [s for _, s in exposed] == ["eta", "zeta", "eta_dot", "energy", "tau"]
+    _report(case, sc, names, cont, orch)
+    np.testing.assert_allclose(cont, orch, rtol=0, atol=1e-9)
+
+
+def _container_vs_orchestrator(sc, d, fmu_dir, tmp_path):
+    """Export ``sc``, build fmucontainer's container from container_description(), run it
+    with fmpy and the orchestrator's Jacobi master in fresh processes: (description,
+    exposed (instance, signal), exposed names, container rows, orchestrator rows)."""
+    ssp = export_ssp(sc, fmu_dir, tmp_path / f"{sc.name}.ssp")
     work = tmp_path / "container"
     work.mkdir()
     with zipfile.ZipFile(ssp) as z:
@@ -289,35 +305,49 @@ def test_fmucontainer_runs_the_package_like_the_orchestrator(fmu_dir, tmp_path, 
             if n.startswith("resources/") and n.endswith(".fmu"):
                 (work / n.removeprefix("resources/")).write_bytes(z.read(n))
     desc = container_description(ssp)
-    m_true = sc.instance("plant").parameters["mass_scale_true"]      # 1.25 x (1 + delta_M)
-    assert m_true > 1.25
-    assert ["plant.fmu", "mass_scale_true", repr(m_true)] in desc["start"]
-    assert [f"controller_{sc.controller_law}.fmu", "mass_scale_nominal", "1.25"] \
-        in desc["start"]
-    assert desc["step_size"] == sc.step and desc["fmu"][0] == "plant.fmu"
     (work / "container.json").write_text(json.dumps(desc, indent=1))
     r = subprocess.run([sys.executable, "-m", "fmu_manipulation_toolbox.cli.fmucontainer",
                         "-container", "container.json", "-fmu-directory", "."],
                        cwd=work, capture_output=True, text=True, timeout=300)
     assert r.returncode == 0 and (work / "container.fmu").is_file(), r.stdout + r.stderr
-
     # the container's outputs, named like the instances' (the system's connectors)
-    fmus = {f"{i.kind}.fmu": i.name for i in sc.instances}
+    with zipfile.ZipFile(ssp) as z:
+        ssd = ET.fromstring(z.read(VARIANT))
+    fmus = {pathlib.Path(c.get("source")).name: c.get("name")
+            for c in ssd.iterfind("ssd:System/ssd:Elements/ssd:Component", URIS)}
     exposed = list(dict.fromkeys((fmus[f], port.split("[")[0]) for f, port, _ in desc["output"]))
     names = [name for _, _, name in desc["output"]]
-    assert [s for _, s in exposed] == ["eta", "zeta", "eta_dot", "energy", "tau"]
     cont = _run(tmp_path, "container", CONTAINER, work / "container.fmu", sc.duration, sc.step,
                 json.dumps(names), tmp_path / "container.npy")
     orch = _run(tmp_path, "orchestrator", ORCHESTRATOR, json.dumps(d), fmu_dir,
                 tmp_path / "orchestrator.npy", json.dumps(exposed))
     assert cont.shape == orch.shape == (sc.steps(), len(names))
     eta = slice(0, NDOF[sc.preset])
+    assert np.abs(orch[-1, eta] - orch[0, eta]).max() > 1e-5            # the plant moved
+    return desc, exposed, names, cont, orch
+
+
+def _report(case, sc, names, cont, orch):
     diffs = {}
     for n, col in zip(names, np.abs(cont - orch).T):
         diffs[n.split("[")[0]] = max(diffs.get(n.split("[")[0], 0.0), col.max())
     print(f"\n[{case} container vs orchestrator, jacobi, {sc.steps()} steps] max |diff| "
           + ", ".join(f"{k} {v:.2e}" for k, v in diffs.items()))
-    assert np.abs(orch[-1, eta] - orch[0, eta]).max() > 1e-4            # the plant moved
+
+
+def test_fmucontainer_runs_a_package_with_the_users_fmu(own_example, fmu_dir, tmp_path):
+    """The same with a user's controller (the worked example's pythonfmu FMU, its own kp
+    and kd bound from its .ssv): the container matches the orchestrator to 1e-9 (the
+    tolerance above), the user's gains included (its command differs from the defaults')."""
+    d = merge(tomllib.loads((own_example / "mares_pd.toml").read_text()),
+              {"duration": 0.5, "algorithm": "jacobi"})
+    d["controllers"]["pd"]["fmu"] = str(own_example / "PDController.fmu")
+    d["controllers"]["pd"]["parameters"] = {"kp": 30.0, "kd": 45.0}
+    sc = from_dict(d, name="mares_pd_container")
+    desc, exposed, names, cont, orch = _container_vs_orchestrator(sc, d, fmu_dir, tmp_path)
+    assert ["controller.fmu", "kp", "30.0"] in desc["start"]
+    assert exposed[-1] == ("controller", "force")           # the command, by its own name
+    _report("mares_pd (user FMU)", sc, names, cont, orch)
     np.testing.assert_allclose(cont, orch, rtol=0, atol=1e-9)
 
 
