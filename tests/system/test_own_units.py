@@ -259,14 +259,14 @@ def test_the_fair_grid_with_the_users_controller(own_example, fmu_dir, tmp_path)
 def test_a_campaign_with_the_users_controller(own_example, fmu_dir, tmp_path):
     """A campaign over controller.type = fbl | pd (the user's Python class, direct
     backend) and a random mass error: each draw runs both controllers on the same plant."""
-    (own_example / "campaign.toml").write_text(
+    (own_example / "campaign_short.toml").write_text(
         'name = "own"\nbase = "mares_pd_python.toml"\nduration = 11.0\nsamples = 2\n'
         'seed = 3\n[scenario]\nsettling_time = 10.0\n[factors]\n'
         'controller.type = {grid = ["fbl", "pd"]}\n'
         'uncertainty.delta_M = {uniform = [0.0, 0.25]}\n')
     out = tmp_path / "campaign"
     r = subprocess.run([sys.executable, "-m", "orchestrator.cli", "campaign",
-                        str(own_example / "campaign.toml"), "--out", str(out), "--backend",
+                        str(own_example / "campaign_short.toml"), "--out", str(out), "--backend",
                         "direct", "--workers", "2", "--quiet", "--fmu-dir", str(fmu_dir)],
                        capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stdout + r.stderr
