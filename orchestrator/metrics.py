@@ -11,7 +11,8 @@ recorded at t_m is the one held over the step that ended at t_m):
   group's error vector;
 * per input channel: ``effort`` = sum tau^2 h (N^2 s or (N m)^2 s), ``peak`` = max |tau|,
   ``tv_per_s`` = sum |tau_m - tau_{m-1}| / duration (chattering), ``saturated`` = fraction
-  of steps with |tau_unsat| > tau_max;
+  of steps with |tau_unsat| > tau_max (a controller without a ``tau_unsat`` output: of
+  steps with |tau| at tau_max, the limits it clips to);
 * for L1: ``x_tilde_inf`` = max ||x_hat - x||_inf; the design's lambda = L ||G||_L1 is added
   by the caller (``runner.run(l1_design=...)``, from analysis.l1_check.design_metrics);
 * ``wall_per_sim_s``: wall-clock seconds per simulated second (start-up excluded).
@@ -80,6 +81,7 @@ class Metrics:
         self.tv = np.zeros(ndof)
         self.sat = np.zeros(ndof)
         self.steps = 0
+        self.sat_at_limit = False
         self.prev_tau = None
         self.l1 = l1
         self.x_tilde = 0.0
@@ -107,7 +109,11 @@ class Metrics:
         prev = tau[:1] if self.prev_tau is None else self.prev_tau[None, :]
         self.tv += np.abs(np.diff(np.vstack([prev, tau]), axis=0)).sum(axis=0)
         self.prev_tau = tau[-1].copy()
-        self.sat += np.sum(np.abs(tau_unsat) > self.tau_max * (1 + 1e-12), axis=0)
+        if tau_unsat is not None:
+            self.sat += np.sum(np.abs(tau_unsat) > self.tau_max * (1 + 1e-12), axis=0)
+        else:       # a controller that clips its own command and reports nothing else
+            self.sat += np.sum(np.abs(tau) >= self.tau_max * (1 - 1e-12), axis=0)
+            self.sat_at_limit = True
 
     def result(self, *, wall_time: float | None = None, extra: dict | None = None) -> dict:
         duration = self.steps * self.h
@@ -124,6 +130,9 @@ class Metrics:
                 "effort": self.effort.tolist(), "peak": self.peak.tolist(),
                 "tv_per_s": (self.tv / duration if duration else self.tv).tolist(),
                 "saturated_fraction": (self.sat / max(self.steps, 1)).tolist(),
+                "saturated_counts": ("steps with the command at its limits (the controller "
+                                     "reports no tau_unsat)" if self.sat_at_limit else
+                                     "steps with |tau_unsat| beyond the limits"),
                 "tau_max": self.tau_max.tolist()}
         missing = [k for k, have in (("error", self.tracking), ("command", self.command))
                    if not have]

@@ -261,8 +261,8 @@ def roles(scenario, links, at: dict) -> dict:
     ``eta`` (the plant's output of that name), ``eta_d`` (the reference's), ``tau`` (the
     command: the controller's output that goes by ``tau``, else what feeds the plant's
     ``tau``, taken before an actuator delay), ``tau_unsat`` (that unit's output of that
-    name, else the command itself: a controller that reports no unsaturated command counts
-    as saturated only beyond the limits), ``x_tilde_norm`` (the controller's, L1).
+    name; without one, a step counts as saturated where the command is at its limits),
+    ``x_tilde_norm`` (the controller's, L1).
     ``at``: (instance, output) -> columns."""
     specs = {i.name: i for i in scenario.instances}
 
@@ -287,9 +287,7 @@ def roles(scenario, links, at: dict) -> dict:
         if feed is not None:
             src, out["tau"] = feed.src, at[(feed.src, feed.output)]
     if src is not None:
-        out["tau_unsat"] = output(src, "tau_unsat")
-        if out["tau_unsat"] is None:
-            out["tau_unsat"] = out["tau"]
+        out["tau_unsat"] = output(src, "tau_unsat")     # None: counted at the limits
     out["x_tilde_norm"] = output("controller", "x_tilde_norm")
     return {k: v for k, v in out.items() if v is not None}
 

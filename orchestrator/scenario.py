@@ -75,7 +75,8 @@ samples (``sample_rate``, ``hold_time``) per step.
     command where the controller has an output ``tau`` (else from what feeds the plant's
     input ``tau``), under those names (``signals`` gives them); what cannot be measured is
     named in metrics.json (``not_measured``). A controller of the user's is measured
-    against the preset's actuator limits.
+    against the preset's actuator limits (saturated: at them, unless it has a
+    ``tau_unsat`` output).
 ``[outputs]``
     ``interval`` (s, a whole multiple of ``step``; default DEFAULT_OUTPUT_INTERVAL; at most MAX_OUTPUT_ROWS
     rows per run): the sampling of results.csv/.mat (metrics always use every base step);

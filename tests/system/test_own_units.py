@@ -55,6 +55,8 @@ def test_the_users_fmu_and_class_run_the_same_law(own_example, fmu_dir, tmp_path
           f"max {err['max_abs']:.4g} m; peak |tau| {max(a.metrics['command']['peak']):.3g}")
     assert 0 < err["rms"] < 0.5                                 # it tracks the helix
     assert max(a.metrics["command"]["peak"]) <= 50.0             # its own clipping
+    # no tau_unsat output: a step is saturated where the command is at the limits
+    assert a.metrics["command"]["saturated_counts"].startswith("steps with the command at")
     # the folder: the command under our name, its origin and units in the columns table
     rows = list(csv.DictReader(open(tmp_path / "fmu" / "results.columns.csv")))
     tau = [r for r in rows if r["column"].startswith("tau[")]
@@ -248,6 +250,9 @@ def test_the_fair_grid_with_the_users_controller(own_example, fmu_dir, tmp_path)
     assert {(x["controller"], x["condition"]) for x in rows} == {
         (c, k) for c in ("fbl", "smc", "l1", "pd") for k in fair}
     assert all(x["status"] == "completed" for x in rows), rows
+    # the thesis's L1 condition asks for more heave thrust than MARES has: every
+    # controller saturates, the PD (clipping its own command) as ours
+    assert all(float(x["saturated"]) > 0.1 for x in rows if x["condition"] == "thesis_l1")
     for k in fair:           # the same condition for every controller
         runs = {c: json.loads((out / "cells" / f"mares_{c}_{k}" / "run.json").read_text())
                 for c in ("fbl", "pd")}
