@@ -55,9 +55,6 @@ class Interface:
         step = float(de.stepSize) if de is not None and de.stepSize is not None else None
         return cls(f.path, f.model_identifier, group(md.modelVariables), step)
 
-    def of(self, causality: str) -> list[str]:
-        return [n for n, s in self.signals.items() if s.causality == causality]
-
 
 def _unit(v) -> str:
     if v.unit:

@@ -48,8 +48,8 @@ from uvms.signals import SIGNALS
 from .inputs import Keys, ScenarioError
 
 KEY = Keys("scenario key", ScenarioError)
-#: InstanceSpec.kind of a user's unit, by the table key that gives its source
-KINDS = {"fmu": "fmu", "python": "python"}
+#: InstanceSpec.kind of a user's unit: the table key that gives its source
+KINDS = ("fmu", "python")
 TABLE_KEYS = {"fmu", "python", "parameters", "inputs", "signals", "rate", "description"}
 #: FMI types a scenario value can be given to (Real and Integer parameters and inputs)
 SETTABLE = ("Real", "Integer")
@@ -222,14 +222,11 @@ class UserUnit:
 
     def resolved(self) -> dict:
         """The table as run.json records it."""
-        return {"kind": self.kind, KINDS_KEY[self.kind]: self.source,
+        return {"kind": self.kind, self.kind: self.source,
                 **({"sha256": self.sha256} if self.sha256 else {}),
                 "rate": self.rate, "parameters": _plain(self.parameters),
                 "inputs": _plain(self.inputs), "signals": dict(self.alias),
                 **({"description": self.description} if self.description else {})}
-
-
-KINDS_KEY = {v: k for k, v in KINDS.items()}
 
 
 def _plain(d: dict) -> dict:
@@ -246,8 +243,7 @@ def read(path: str, table, base_dir: Path, preset: str, max_rate: int) -> UserUn
         raise ScenarioError(f"{KEY.where(path)}: exactly one of fmu = \"file.fmu\" (any FMI "
                             "2.0 co-simulation FMU) or python = \"file.py:Class\" is required"
                             + ("; both are given" if len(given) > 1 else ""))
-    key = given[0]
-    kind = KINDS[key]
+    kind = key = given[0]
     raw = KEY.string(f"{path}.{key}", table[key])
     sha = ""
     if kind == "fmu":

@@ -14,7 +14,8 @@ def fmus(fmu_dir):
 
 def test_signals_are_grouped_like_ours(fmus):
     plant = fmus["jason_puma", "plant"]
-    assert list(plant.of("input")) == ["tau", "tau_ext", "current"]
+    assert [n for n, x in plant.signals.items() if x.causality == "input"] == \
+        ["tau", "tau_ext", "current"]
     assert plant.signals["eta"].size == 9 and plant.signals["energy"].size == 1
     assert plant.signals["eta"].units == ("m",) * 3 + ("rad",) * 6
     assert plant.signals["tau"].units[:6] == ("N",) * 3 + ("N.m",) * 3
