@@ -18,6 +18,8 @@ DIST_KINDS = ("uniform", "normal", "integers", "choice", "grid")
 NOT_FACTORS = {"name", "description", "duration", "connections", "order", "outputs"}
 SECTIONS = {"controller", "nominal", "uncertainty", "plant", "reference", "disturbance",
             "delay"}
+#: a user's unit's tables (orchestrator.user_units) and the values in them a factor may set
+USER_SECTIONS, USER_VALUES = ("controllers", "units"), ("parameters", "inputs")
 
 
 class BatchError(ScenarioError):
@@ -113,10 +115,14 @@ def _factor(path: str, spec: dict) -> Factor:
                             "can vary; allowed: " + ", ".join(allowed)
                             + (" (the campaign's own duration key sets the duration)"
                                if top == "duration" else ""))
-    if (top in SECTIONS) != (len(parts) == 2) or len(parts) > 2 or not all(parts):
+    user = top in USER_SECTIONS and len(parts) == 4 and parts[2] in USER_VALUES
+    if not user and ((top in SECTIONS) != (len(parts) == 2) or len(parts) > 2
+                     or not all(parts)):
         raise BatchError(f"{KEY.where(where)}: a factor names one scenario key: "
                             "'<section>.<key>' (sections " + ", ".join(sorted(SECTIONS))
-                            + ") or a top-level key (seed, settling_time, ...)")
+                            + "), a top-level key (seed, settling_time, ...) or a value of "
+                            "a user's unit ('controllers.<name>.parameters.<variable>', "
+                            "'units.<name>.inputs.<variable>')")
     v = spec[kind]
     p = f"{where}.{kind}"
     if kind in ("choice", "grid"):

@@ -411,3 +411,27 @@ def test_l1_check_refuses_a_users_plant_with_a_message(fmu_dir):
     with pytest.raises(ValueError, match=r"has a plant of the user's \(\[units.plant\]\); "
                                          "l1-check needs our plant"):
         scenario_models(sc)
+
+
+def test_a_campaign_samples_the_users_own_parameters(own_example):
+    """A factor may set a user unit's parameter (controllers.<name>.parameters.<variable>):
+    each sample's controller gets its drawn gain, checked like any scenario value."""
+    from orchestrator.batch import plan
+    from orchestrator.batch.factors import BatchError
+    (own_example / "gains.toml").write_text(
+        'name = "gains"\nbase = "mares_pd.toml"\nduration = 11.0\nsamples = 3\nseed = 5\n'
+        '[factors]\n"controllers.pd.parameters.kp" = {uniform = [40.0, 80.0]}\n')
+    p = plan.load(own_example / "gains.toml")
+    kp = [s.scenario.instance("controller").parameters["kp"] for s in p.tasks]
+    assert kp == [s.factors["controllers.pd.parameters.kp"] for s in p.tasks]
+    assert len(set(kp)) == 3 and all(40.0 <= k <= 80.0 for k in kp)
+    (own_example / "gains.toml").write_text(
+        'name = "gains"\nbase = "mares_pd.toml"\nduration = 11.0\n'
+        '[factors]\n"controllers.pd.parameters.kq" = {uniform = [40.0, 80.0]}\n')
+    with pytest.raises(BatchError, match="PDController.fmu has no parameter 'kq'"):
+        plan.load(own_example / "gains.toml")
+    (own_example / "gains.toml").write_text(
+        'name = "gains"\nbase = "mares_pd.toml"\nduration = 11.0\n'
+        '[factors]\n"controllers.pd.fmu" = {choice = ["a.fmu"]}\n')
+    with pytest.raises(BatchError, match="or a value of a user's unit"):
+        plan.load(own_example / "gains.toml")
