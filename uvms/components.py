@@ -174,7 +174,7 @@ class Reference(Component):
     def initialize(self, t0: float = 0.0) -> None:
         self._step_fn = None        # until the new arrays are bound (a refusal keeps it off)
         self.params = ref_mod.ReferenceParams.from_mapping(self.parameters, self.ndof)
-        self._packed = steps.pack_reference(self.params)
+        self._packed = ref_mod.pack(self.params)
         self.time = float(t0)
         self._update_outputs()
         self._bind_kernel()
@@ -183,9 +183,8 @@ class Reference(Component):
         return (self.signal_block, self._clock, self._packed)
 
     def _update_outputs(self) -> None:
-        # the compiled evaluation (uvms.reference.evaluate is its readable form; a test
-        # compares them), so the outputs at t0 and after every step are the same code's
-        steps.reference_evaluate(self._packed, self.time, self.signal_block, self.ndof)
+        # the compiled evaluation: the outputs at t0 and after every step are the same code's
+        ref_mod.evaluate_packed(self._packed, self.time, self.signal_block, self.ndof)
 
     def _python_step(self, t: float, h: float) -> None:
         self.time = t + h

@@ -23,6 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ._jit import njit
 from .parameters import param, table
 from .params import check_code, check_scalar, fields_from_mapping
 
@@ -116,7 +117,26 @@ def defaults_for(preset: str) -> dict:
     return {p.name: p.default for p in table(ReferenceParams, preset)}
 
 
-def _smoothstep(u: float) -> tuple[float, float, float, float]:
+# ---- the evaluation: one compiled form, called by the component's steps (uvms.steps, an
+# FMU's native runtime) and from Python (``evaluate``) ------------------------------------
+# params layout (``pack``; Reference._kernel_arrays): vehicle_path, joint_path, radius,
+# omega, v_z, x0, y0, z0, heading, blend, then q0, amplitude and period of each joint
+R_VEHICLE, R_JOINT, R_RADIUS, R_OMEGA, R_VZ, R_X0, R_Y0, R_Z0, R_HEADING, R_BLEND = range(10)
+R_JOINTS = 10
+_HOLD_PATH = float(VEHICLE_PATHS.index("hold"))
+_SEMICIRCLE = float(VEHICLE_PATHS.index("semicircle"))
+_RAISED_COSINE = float(JOINT_PATHS.index("raised_cosine"))
+
+
+def pack(p: ReferenceParams) -> np.ndarray:
+    """The params array of ``evaluate_packed`` (and the reference's compiled step)."""
+    head = [p.vehicle_path, p.joint_path, p.radius, p.omega, p.v_z, p.x0, p.y0, p.z0,
+            p.heading, p.blend]
+    return np.array(head + list(p.q0) + list(p.amplitude) + list(p.period), dtype=float)
+
+
+@njit
+def _smoothstep(u):
     """b(u) = 10u^3 - 15u^4 + 6u^5, b', b'' and the integral of b from 0 (u in [0, 1])."""
     u2 = u * u
     b = u2 * u * (10.0 - 15.0 * u + 6.0 * u2)
@@ -126,7 +146,8 @@ def _smoothstep(u: float) -> tuple[float, float, float, float]:
     return b, db, ddb, B
 
 
-def _ramp_up(t: float, Tb: float) -> tuple[float, float, float, float]:
+@njit
+def _ramp_up(t, Tb):
     """Path parameter s and its first three time derivatives, start from rest over Tb."""
     if t <= 0.0:
         return 0.0, 0.0, 0.0, 0.0
@@ -136,61 +157,71 @@ def _ramp_up(t: float, Tb: float) -> tuple[float, float, float, float]:
     return Tb * B, b, db / Tb, ddb / (Tb * Tb)
 
 
-def path_parameter(p: ReferenceParams, t: float) -> tuple[float, float, float, float]:
-    """s(t) and its first three time derivatives."""
-    if p.vehicle_path == 2:
-        s_total = math.pi / p.omega
-        t_end = s_total + p.blend
-        if t >= t_end - p.blend:
-            s, sd, sdd, sddd = _ramp_up(t_end - t, p.blend)   # mirrored ramp down
+@njit
+def _path_parameter(p, t):
+    """s(t) and its first three time derivatives (the semicircle ramps down at its end)."""
+    omega, blend = p[R_OMEGA], p[R_BLEND]
+    if p[R_VEHICLE] == _SEMICIRCLE:
+        s_total = math.pi / omega
+        t_end = s_total + blend
+        if t >= t_end - blend:
+            s, sd, sdd, sddd = _ramp_up(t_end - t, blend)      # mirrored ramp down
             return s_total - s, sd, -sdd, sddd
-    return _ramp_up(t, p.blend)
+    return _ramp_up(t, blend)
 
 
-def evaluate(p: ReferenceParams, t: float, eta_d: np.ndarray, eta_d_dot: np.ndarray,
-             eta_d_ddot: np.ndarray) -> None:
-    """Write eta_d(t) and its first two time derivatives into the given (N,) arrays.
-
-    Computed in Python floats and written with one assignment per array (element-wise
-    writes into numpy arrays cost more than the arithmetic)."""
-    n = len(p.q0)
-    pos, vel, acc = [0.0] * (6 + n), [0.0] * (6 + n), [0.0] * (6 + n)
-    ch, sh = math.cos(p.heading), math.sin(p.heading)
-    if p.vehicle_path == 0:
-        pos[0], pos[1], pos[2] = p.x0, p.y0, p.z0
-        pos[5] = p.heading
+@njit
+def evaluate_packed(p, t, out, N):
+    """eta_d, eta_d_dot, eta_d_ddot at t into out[0:N], out[N:2N], out[2N:3N] (``pack``)."""
+    pos, vel, acc = out[0:N], out[N:2 * N], out[2 * N:3 * N]
+    for i in range(3 * N):
+        out[i] = 0.0
+    heading = p[R_HEADING]
+    ch, sh = math.cos(heading), math.sin(heading)
+    if p[R_VEHICLE] == _HOLD_PATH:
+        pos[0], pos[1], pos[2] = p[R_X0], p[R_Y0], p[R_Z0]
+        pos[5] = heading
     else:
-        R, W, vz = p.radius, p.omega, p.v_z
-        s, sd, sdd, sddd = path_parameter(p, t)
+        R, W, vz = p[R_RADIUS], p[R_OMEGA], p[R_VZ]
+        s, sd, sdd, sddd = _path_parameter(p, t)
         c, sn = math.cos(W * s), math.sin(W * s)
-        P = (R * sn, R * (1.0 - c), vz * s)
-        dP = (R * W * c, R * W * sn, vz)
-        ddP = (-R * W * W * sn, R * W * W * c, 0.0)
-        V = [dP[k] * sd for k in range(3)]
-        A = [ddP[k] * sd * sd + dP[k] * sdd for k in range(3)]
-        for arr, v in ((pos, P), (vel, V), (acc, A)):
-            arr[0] = ch * v[0] - sh * v[1]
-            arr[1] = sh * v[0] + ch * v[1]
-            arr[2] = v[2]
-        pos[0] += p.x0
-        pos[1] += p.y0
-        pos[2] += p.z0
+        P0, P1, P2 = R * sn, R * (1.0 - c), vz * s
+        dP0, dP1, dP2 = R * W * c, R * W * sn, vz
+        ddP0, ddP1 = -R * W * W * sn, R * W * W * c
+        V0, V1, V2 = dP0 * sd, dP1 * sd, dP2 * sd
+        A0 = ddP0 * sd * sd + dP0 * sdd
+        A1 = ddP1 * sd * sd + dP1 * sdd
+        A2 = 0.0 * sd * sd + dP2 * sdd
+        pos[0], pos[1], pos[2] = ch * P0 - sh * P1, sh * P0 + ch * P1, P2
+        vel[0], vel[1], vel[2] = ch * V0 - sh * V1, sh * V0 + ch * V1, V2
+        acc[0], acc[1], acc[2] = ch * A0 - sh * A1, sh * A0 + ch * A1, A2
+        pos[0] += p[R_X0]
+        pos[1] += p[R_Y0]
+        pos[2] += p[R_Z0]
         climb = -math.atan(vz / (R * W))
         pos[4] = climb * sd
         vel[4] = climb * sdd
         acc[4] = climb * sddd
-        pos[5] = p.heading + W * s
+        pos[5] = heading + W * s
         vel[5] = W * sd
         acc[5] = W * sdd
+    n = N - 6
     for i in range(n):
-        q0, A, T = p.q0[i], p.amplitude[i], p.period[i]
-        if p.joint_path == 1:
+        q0, A, T = p[R_JOINTS + i], p[R_JOINTS + n + i], p[R_JOINTS + 2 * n + i]
+        if p[R_JOINT] == _RAISED_COSINE:
             w = 2.0 * math.pi / T
             pos[6 + i] = q0 + 0.5 * A * (1.0 - math.cos(w * t))
             vel[6 + i] = 0.5 * A * w * math.sin(w * t)
             acc[6 + i] = 0.5 * A * w * w * math.cos(w * t)
         else:
             pos[6 + i] = q0
-    eta_d[:] = pos
-    eta_d_dot[:] = vel
-    eta_d_ddot[:] = acc
+
+
+def evaluate(p: ReferenceParams, t: float, eta_d: np.ndarray, eta_d_dot: np.ndarray,
+             eta_d_ddot: np.ndarray) -> None:
+    """Write eta_d(t) and its first two time derivatives into the given (N,) arrays (the
+    compiled evaluation, from Python)."""
+    n = len(eta_d)
+    out = np.empty(3 * n)
+    evaluate_packed(pack(p), float(t), out, n)
+    eta_d[:], eta_d_dot[:], eta_d_ddot[:] = out[:n], out[n:2 * n], out[2 * n:]

@@ -42,7 +42,7 @@ from ._jit import njit
 from .control import l1 as l1_law
 from .control.smc import SWITCHING
 from .disturbance import MAX_SAMPLES_PER_STEP, MODES
-from .reference import JOINT_PATHS, VEHICLE_PATHS
+from . import reference as ref
 
 OK, DEFER = 0, 1
 #: most arrays in one argument table
@@ -68,9 +68,6 @@ TIME, NEXT_SAMPLE, TS, TS_FIXED, H_CHECKED = range(5)
 CLOCK_SIZE = 5
 
 # enumeration codes the steps compare with, from the tables that name them
-_HOLD_PATH = float(VEHICLE_PATHS.index("hold"))
-_SEMICIRCLE = float(VEHICLE_PATHS.index("semicircle"))
-_RAISED_COSINE = float(JOINT_PATHS.index("raised_cosine"))
 _OFF, _FILTERED, _HELD, _CONSTANT = (float(MODES.index(m)) for m in
                                      ("off", "filtered", "held", "constant"))
 _SIGN = float(SWITCHING.index("sign"))
@@ -180,104 +177,11 @@ def plant_step(args, t, h):
     return OK
 
 
-# ---- the reference ------------------------------------------------------------------------
-# params layout (Reference._kernel_arrays): vehicle_path, joint_path, radius, omega, v_z, x0,
-# y0, z0, heading, blend, then q0, amplitude and period of each joint
-R_VEHICLE, R_JOINT, R_RADIUS, R_OMEGA, R_VZ, R_X0, R_Y0, R_Z0, R_HEADING, R_BLEND = range(10)
-R_JOINTS = 10
-
-
-def pack_reference(p) -> np.ndarray:
-    """The params array of the reference's step from a uvms.reference.ReferenceParams."""
-    head = [p.vehicle_path, p.joint_path, p.radius, p.omega, p.v_z, p.x0, p.y0, p.z0,
-            p.heading, p.blend]
-    return np.array(head + list(p.q0) + list(p.amplitude) + list(p.period), dtype=float)
-
-
-@njit
-def _smoothstep(u):
-    u2 = u * u
-    b = u2 * u * (10.0 - 15.0 * u + 6.0 * u2)
-    db = 30.0 * u2 * (1.0 - 2.0 * u + u2)
-    ddb = 60.0 * u * (1.0 - 3.0 * u + 2.0 * u2)
-    B = u2 * u2 * (2.5 - 3.0 * u + u2)
-    return b, db, ddb, B
-
-
-@njit
-def _ramp_up(t, Tb):
-    if t <= 0.0:
-        return 0.0, 0.0, 0.0, 0.0
-    if t >= Tb:
-        return t - 0.5 * Tb, 1.0, 0.0, 0.0
-    b, db, ddb, B = _smoothstep(t / Tb)
-    return Tb * B, b, db / Tb, ddb / (Tb * Tb)
-
-
-@njit
-def _path_parameter(p, t):
-    omega, blend = p[R_OMEGA], p[R_BLEND]
-    if p[R_VEHICLE] == _SEMICIRCLE:
-        s_total = math.pi / omega
-        t_end = s_total + blend
-        if t >= t_end - blend:
-            s, sd, sdd, sddd = _ramp_up(t_end - t, blend)
-            return s_total - s, sd, -sdd, sddd
-    return _ramp_up(t, blend)
-
-
-@njit
-def reference_evaluate(p, t, out, N):
-    """uvms.reference.evaluate: eta_d, eta_d_dot, eta_d_ddot at t into out[0:3N]."""
-    pos, vel, acc = out[0:N], out[N:2 * N], out[2 * N:3 * N]
-    for i in range(3 * N):
-        out[i] = 0.0
-    heading = p[R_HEADING]
-    ch, sh = math.cos(heading), math.sin(heading)
-    if p[R_VEHICLE] == _HOLD_PATH:
-        pos[0], pos[1], pos[2] = p[R_X0], p[R_Y0], p[R_Z0]
-        pos[5] = heading
-    else:
-        R, W, vz = p[R_RADIUS], p[R_OMEGA], p[R_VZ]
-        s, sd, sdd, sddd = _path_parameter(p, t)
-        c, sn = math.cos(W * s), math.sin(W * s)
-        P0, P1, P2 = R * sn, R * (1.0 - c), vz * s
-        dP0, dP1, dP2 = R * W * c, R * W * sn, vz
-        ddP0, ddP1 = -R * W * W * sn, R * W * W * c
-        V0, V1, V2 = dP0 * sd, dP1 * sd, dP2 * sd
-        A0 = ddP0 * sd * sd + dP0 * sdd
-        A1 = ddP1 * sd * sd + dP1 * sdd
-        A2 = 0.0 * sd * sd + dP2 * sdd
-        pos[0], pos[1], pos[2] = ch * P0 - sh * P1, sh * P0 + ch * P1, P2
-        vel[0], vel[1], vel[2] = ch * V0 - sh * V1, sh * V0 + ch * V1, V2
-        acc[0], acc[1], acc[2] = ch * A0 - sh * A1, sh * A0 + ch * A1, A2
-        pos[0] += p[R_X0]
-        pos[1] += p[R_Y0]
-        pos[2] += p[R_Z0]
-        climb = -math.atan(vz / (R * W))
-        pos[4] = climb * sd
-        vel[4] = climb * sdd
-        acc[4] = climb * sddd
-        pos[5] = heading + W * s
-        vel[5] = W * sd
-        acc[5] = W * sdd
-    n = N - 6
-    for i in range(n):
-        q0, A, T = p[R_JOINTS + i], p[R_JOINTS + n + i], p[R_JOINTS + 2 * n + i]
-        if p[R_JOINT] == _RAISED_COSINE:
-            w = 2.0 * math.pi / T
-            pos[6 + i] = q0 + 0.5 * A * (1.0 - math.cos(w * t))
-            vel[6 + i] = 0.5 * A * w * math.sin(w * t)
-            acc[6 + i] = 0.5 * A * w * w * math.cos(w * t)
-        else:
-            pos[6 + i] = q0
-
-
 @njit
 def reference_step(args, t, h):
     blk, clock, p = arg(args, 0), arg(args, 1), arg(args, 2)
     clock[TIME] = t + h
-    reference_evaluate(p, t + h, blk, blk.shape[0] // 3)
+    ref.evaluate_packed(p, t + h, blk, blk.shape[0] // 3)
     return OK
 
 

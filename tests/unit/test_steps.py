@@ -24,7 +24,6 @@ from uvms import steps
 from uvms.component import Component
 from uvms.components import COMPONENTS
 from uvms.disturbance import NOISE_ROWS, DisturbanceGenerator, DisturbanceParams
-from uvms.reference import evaluate
 
 KINDS = ("plant", "reference", "disturbance", "controller_fbl", "controller_smc",
          "controller_l1", "delay_sensor", "delay_actuator")
@@ -170,26 +169,6 @@ def test_state_restore_then_compiled_steps_repeat_bit_for_bit():
         for k in range(10, 30):
             c.do_step(k * 1e-3, 1e-3)
         assert np.array_equal(c.signal_block, first), kind
-
-
-@pytest.mark.parametrize("preset", PRESETS)
-@pytest.mark.parametrize("path", [{"vehicle_path": 0}, {"vehicle_path": 1},
-                                  {"vehicle_path": 2, "omega": 0.05, "blend": 5.0},
-                                  {"joint_path": 0}])
-def test_compiled_reference_matches_the_python_evaluation(preset, path):
-    """uvms.reference.evaluate (Python floats) and the compiled evaluation, across the
-    blend, the helix and the semicircle's stop: rounding only (math functions of the
-    same C library; measured bit-identical)."""
-    c = COMPONENTS["reference"](preset)
-    c.set_parameters(path)
-    c.initialize(0.0)
-    n = c.ndof
-    out = np.empty(3 * n)
-    for t in np.linspace(0.0, 80.0, 321):
-        e, ed, edd = np.empty(n), np.empty(n), np.empty(n)
-        evaluate(c.params, float(t), e, ed, edd)
-        steps.reference_evaluate(c._packed, float(t), out, n)
-        assert _close(np.concatenate([e, ed, edd]), out, 1e-15)
 
 
 def test_disturbance_refills_and_matches_one_draw_per_sample():
