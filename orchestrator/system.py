@@ -273,19 +273,24 @@ class FMUUnit(Unit):
 
 class PythonUnit(Unit):
     """A user's Python class (orchestrator.user_units: ``Class(preset)`` with ``inputs``,
-    ``outputs``, ``initialize``, ``do_step``) called in-process. Anything it raises is the
-    instance's refusal (a failed run naming it), never a crash of the host."""
+    ``outputs``, ``initialize``, ``do_step``) called in-process. Here, when a run starts,
+    its module is imported and the class constructed (reading the scenario only read its
+    declaration), and the instance is held to the interface the system was wired from
+    (``declared``). Anything it raises is the instance's refusal (a failed run naming it),
+    never a crash of the host."""
 
-    def __init__(self, name: str, source: str, preset: str, input_names, output_names):
+    def __init__(self, name: str, source: str, preset: str, input_names, output_names,
+                 declared=None):
         self.name, self.source, self.preset = name, source, preset
         self.input_names, self.output_names = tuple(input_names), tuple(output_names)
+        self.declared = declared
         self._bind()
 
     def _bind(self) -> None:
         from .user_units import make_python
         self.time = None
         try:
-            self.obj = make_python(self.source, self.preset)
+            self.obj = make_python(self.source, self.preset, self.declared)
         except ValueError as exc:
             raise StepError(self.name, None, str(exc)) from None
         o = self.obj
@@ -389,7 +394,7 @@ def make_units(scenario: Scenario, links, backend: str, fmu_dir: str | Path | No
                 raise ValueError(f"backend {backend!r}: allowed values are 'fmu', 'direct'")
             if inst.kind == "python":       # a user's class: in-process on either backend
                 units[inst.name] = PythonUnit(inst.name, inst.source, scenario.preset, ins,
-                                              outs)
+                                              outs, inst.ports)
             elif inst.kind == "fmu":        # a user's FMU: through FMI on either backend
                 units[inst.name] = FMUUnit(inst.name, user_fmu_path(inst, fmu_dir), ins,
                                            outs)

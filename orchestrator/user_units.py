@@ -16,22 +16,46 @@ unconnected inputs), ``signals`` (the unit's variable name -> the name of ours i
 wiring by name, the recorder, the metrics and the figures: ``{pose = "eta", force =
 "tau"}``), ``rate`` (the unit steps every ``rate`` base steps) and ``description``.
 
-An FMU's interface is read from its ``modelDescription.xml`` (``fmu_interface``): ``x[1]``
-.. ``x[n]`` form the vector signal ``x``. A Python class is constructed as ``Class(preset)``
-and must have ``inputs`` and ``outputs`` (dicts name -> 1-D float64 arrays, written and
-read in place), ``initialize(t0)`` and ``do_step(t, h)`` (raising ``ValueError`` to refuse),
-and may have ``parameters`` (dict name -> default value: the names a scenario may set,
-written into it before ``initialize``, or passed to ``set_parameters(dict)`` when the class
-has one) and ``units`` (dict signal name -> its unit, one string or one per element). A
-component of ``uvms.component`` is such a class.
+FMUs and Python units are code the user trusts, as a script is: reading a scenario
+(``check``, and the validation every command does first) never runs them; ``run`` does.
 
-Everything is checked when the scenario is read: the file, the class, every parameter and
-input named (it exists, has that causality, a settable type and the right size), the
+An FMU's interface is read from its ``modelDescription.xml`` (``fmu_interface``): ``x[1]``
+.. ``x[n]`` form the vector signal ``x``.
+
+A Python unit is a class defined by a ``class`` statement at the top level of the named
+file or package module (not a function, not a name imported from elsewhere, not a module
+of the standard library). Its interface is read from its source with ``ast``, never by
+importing it: the class body declares, in literals only (``ast.literal_eval``)::
+
+    interface = {
+        "inputs": {"pose": 6, "pose_rate": "N"},    # name -> size: an int or "N" (the
+        "outputs": {"force": 6},                    #   preset's generalised DOF count)
+        "parameters": {"kp": 60.0, "n": 3},         # name -> default (a number or a list;
+                                                    #   ints only: an Integer parameter)
+        "units": {"pose": ("m", "m", "m", "rad", "rad", "rad")},
+    }
+
+(``outputs`` at least one; ``units``: one string for every element, or one per element,
+taken where the signal has that many elements). A module path ``package.module`` is found
+as files (``importlib.util.find_spec`` of its top-level name, which does not execute it,
+then the package's folders), so no package code runs either.
+
+When a run starts (``system.PythonUnit``) the module is imported and the class is
+constructed as ``Class(preset)``; the instance must have ``inputs`` and ``outputs`` (dicts
+name -> 1-D float64 arrays, written and read in place) of the declared names and sizes,
+``initialize(t0)`` and ``do_step(t, h)`` (raising ``ValueError`` to refuse), and, when it
+declares parameters, ``parameters`` (dict of the declared names: the scenario's values are
+written into it before ``initialize``) or ``set_parameters(dict)``. An instance that does
+not match its declaration fails the run with a message saying where.
+
+Everything else is checked when the scenario is read: the file, the class, every parameter
+and input named (it exists, has that causality, a settable type and the right size), the
 signals map (an existing variable to one of our signal names, of that signal's size).
 """
 
 from __future__ import annotations
 
+import ast
 import functools
 import hashlib
 import importlib
@@ -95,25 +119,330 @@ def _fmu_ports(path: str, sha256: str) -> Ports:
     return Ports(by["input"], by["output"], by["parameter"], Path(path).name)
 
 
+# ---- a Python unit: its declaration, read from its source without running it ---------------
+#: the keys of a class's ``interface`` declaration
+INTERFACE_KEYS = ("inputs", "outputs", "parameters", "units")
+#: the size that stands for the preset's generalised DOF count (6 on MARES, 9 on Jason+PUMA)
+N_SIZE = "N"
+#: the largest size of one declared signal or parameter, and of a class's source file
+MAX_SIZE = 10_000
+MAX_SOURCE_BYTES = 10 * 2**20
+ALLOWED = ("a Python unit is a class defined at the top level of your own file "
+           "('file.py:Class') or package module ('package.module:Class') whose body "
+           "declares interface = {...} in literals (docs/own-controller.md)")
+
+
+def _split(source: str) -> tuple[str, str]:
+    mod, sep, cls = source.rpartition(":")
+    if not sep or not mod or not cls:
+        raise ValueError(f"'file.py:Class' or 'package.module:Class' is required; {ALLOWED}")
+    if not cls.isidentifier():
+        raise ValueError(f"{cls!r} is not a class name (an identifier); {ALLOWED}")
+    return mod, cls
+
+
+def _in_stdlib(path: Path) -> bool:
+    """Whether ``path`` is a file of Python's standard library (not of a site-packages)."""
+    import sysconfig
+    std = Path(sysconfig.get_paths()["stdlib"]).resolve()
+    try:
+        rel = path.resolve().relative_to(std)
+    except ValueError:
+        return False
+    return not rel.parts or rel.parts[0] not in ("site-packages", "dist-packages")
+
+
+def source_file(source: str) -> Path:
+    """The Python source file that must define the class ``source`` names (``/abs/file.py:
+    Class`` or ``package.module:Class``), found without importing or running anything: a
+    module path is looked up as files, the top-level name by ``importlib.util.find_spec``
+    (which finds, it does not execute), each further part in the package's folders. A
+    module of the standard library is refused. ValueError saying what is wrong."""
+    import importlib.machinery
+    mod, _ = _split(source)
+    if mod.endswith(".py"):
+        path = Path(mod)
+    else:
+        parts = mod.split(".")
+        if not all(p.isidentifier() for p in parts):
+            raise ValueError(f"{mod!r} is neither a file.py nor a module name (identifiers "
+                             f"joined by dots); {ALLOWED}")
+        if parts[0] in sys.stdlib_module_names or parts[0] in sys.builtin_module_names:
+            raise ValueError(f"{parts[0]} is a module of Python's standard library, not a "
+                             f"file or package of yours; {ALLOWED}")
+        try:
+            spec = importlib.util.find_spec(parts[0])
+        except (ImportError, ValueError) as exc:
+            raise ValueError(f"module {parts[0]} cannot be looked up ({exc}); {ALLOWED}") \
+                from None
+        for i in range(1, len(parts)):
+            if spec is None:
+                break
+            if spec.submodule_search_locations is None:
+                raise ValueError(f"{'.'.join(parts[:i])} is a module, not a package: it "
+                                 f"has no module {parts[i]}; {ALLOWED}")
+            spec = importlib.machinery.PathFinder.find_spec(
+                ".".join(parts[:i + 1]), list(spec.submodule_search_locations))
+        if spec is None:
+            raise ValueError(f"no module {mod} is found (on the Python path of uvms-cosim); "
+                             f"{ALLOWED}")
+        origin = spec.origin if spec.has_location else None
+        if not origin or not origin.endswith(".py"):
+            raise ValueError(f"module {mod} is not a Python source file "
+                             f"({origin or 'no file'}); {ALLOWED}")
+        path = Path(origin)
+    if _in_stdlib(path):
+        raise ValueError(f"{path} is a file of Python's standard library; {ALLOWED}")
+    return path
+
+
+def _bindings(tree: ast.Module, name: str) -> list:
+    """The statements of a module that bind ``name`` in its global scope (a class, a
+    function, an import, an assignment, a ``global`` ...), outside function and class
+    bodies except ``global`` declarations."""
+    found = []
+
+    def visit(node):
+        if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)):
+            if node.name == name:
+                found.append(node)
+            for sub in ast.walk(node):          # ``global name`` inside: rebound there
+                if isinstance(sub, ast.Global) and name in sub.names:
+                    found.append(sub)
+            for d in node.decorator_list:
+                visit(d)
+            return
+        if isinstance(node, (ast.Import, ast.ImportFrom)):
+            for a in node.names:
+                if a.name == "*" or (a.asname or a.name.split(".")[0]) == name:
+                    found.append(node)
+            return
+        if isinstance(node, ast.Name) and node.id == name \
+                and isinstance(node.ctx, (ast.Store, ast.Del)):
+            found.append(node)
+        elif isinstance(node, (ast.ExceptHandler, ast.MatchAs, ast.MatchStar)) \
+                and getattr(node, "name", None) == name:
+            found.append(node)
+        elif isinstance(node, ast.MatchMapping) and node.rest == name:
+            found.append(node)
+        for child in ast.iter_child_nodes(node):
+            visit(child)
+
+    for stmt in tree.body:
+        visit(stmt)
+    return found
+
+
+def _why_not_a_class(node, name: str, file: str) -> str:
+    if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+        return f"{file} defines {name} as a function (line {node.lineno}), not a class"
+    if isinstance(node, ast.ImportFrom):
+        if any(a.name == "*" for a in node.names):
+            return (f"{file} imports * from {node.module} (line {node.lineno}), which may "
+                    f"bind {name}")
+        return (f"{file} imports {name} from {'.' * node.level}{node.module or ''} "
+                f"(line {node.lineno}): a name imported from elsewhere is not a class "
+                "defined in the file")
+    if isinstance(node, ast.Import):
+        return (f"{file} imports {name} (line {node.lineno}): a module is not a class "
+                "defined in the file")
+    if isinstance(node, ast.Global):
+        return f"{file} rebinds {name} by `global {name}` (line {node.lineno})"
+    if isinstance(node, ast.ClassDef):
+        return (f"{file} defines class {name} inside a block (line {node.lineno}); only a "
+                "class statement at the top level of the file is read")
+    return (f"{file} binds {name} by a statement that is not a class statement (line "
+            f"{node.lineno})")
+
+
+def _first_non_literal(node) -> ast.AST:
+    """The first part of an expression that ``ast.literal_eval`` does not take."""
+    literal = (ast.Constant, ast.Dict, ast.List, ast.Tuple, ast.Set, ast.Load,
+               ast.UnaryOp, ast.USub, ast.UAdd)
+    for sub in ast.walk(node):
+        if not isinstance(sub, literal):
+            return sub
+    return node
+
+
+def _declaration(cls: ast.ClassDef, label: str):
+    """The literal value of ``interface = ...`` in the class body."""
+    where = f"{label}.interface"
+    stmts = [s for s in cls.body
+             if (isinstance(s, ast.Assign) and any(isinstance(t, ast.Name) and
+                                                   t.id == "interface" for t in s.targets))
+             or (isinstance(s, ast.AnnAssign) and isinstance(s.target, ast.Name)
+                 and s.target.id == "interface" and s.value is not None)]
+    if not stmts:
+        raise ValueError(f"class {label} (line {cls.lineno}) has no interface declaration "
+                         "(a class attribute interface = {'inputs': {...}, 'outputs': "
+                         f"{{...}}, ...}} in its body); {ALLOWED}")
+    if len(stmts) > 1:
+        raise ValueError(f"{where} is assigned {len(stmts)} times (lines "
+                         f"{', '.join(str(s.lineno) for s in stmts)}); once is required")
+    value = stmts[0].value
+    try:
+        return ast.literal_eval(value)
+    except (ValueError, TypeError, SyntaxError, MemoryError, RecursionError):
+        bad = _first_non_literal(value)
+        try:
+            text = ast.unparse(bad)
+        except (ValueError, RecursionError):
+            text = type(bad).__name__
+        text = text if len(text) <= 40 else text[:37] + "..."
+        raise ValueError(
+            f"{where} (line {value.lineno}) is not a literal: `{text}` (line "
+            f"{getattr(bad, 'lineno', value.lineno)}) is a name, a call or an expression; "
+            "only numbers, strings, lists, tuples and dicts written out are read (a size "
+            f"may be the string {N_SIZE!r}, the preset's DOF count): check does not run "
+            "the file") from None
+
+
+def _size(where: str, v, ndof: int) -> int:
+    n = ndof if v == N_SIZE else v
+    if type(n) is not int or not 1 <= n <= MAX_SIZE:
+        raise ValueError(f"{where} = {v!r}: a size is required: an integer from 1 to "
+                         f"{MAX_SIZE} or {N_SIZE!r} (the preset's generalised DOF count)")
+    return n
+
+
+def _names(where: str, d) -> dict:
+    if not isinstance(d, dict):
+        raise ValueError(f"{where} = {d!r}: a dict name -> ... is required")
+    for k in d:
+        if not isinstance(k, str) or not k.isidentifier():
+            raise ValueError(f"{where} has the name {k!r}: a name is an identifier "
+                             "(letters, digits, _)")
+    return d
+
+
+def declared_ports(decl, label: str, preset: str) -> Ports:
+    """The interface a class declares (``interface``: the module docstring), for
+    ``preset``; ValueError naming the entry that is wrong and what is allowed."""
+    where = f"{label}.interface"
+    if not isinstance(decl, dict):
+        raise ValueError(f"{where} is a {type(decl).__name__}; a dict with the keys "
+                         f"{', '.join(INTERFACE_KEYS)} is required")
+    extra = [k for k in decl if k not in INTERFACE_KEYS]
+    if extra:
+        raise ValueError(f"{where} has the key {extra[0]!r}; its keys are "
+                         f"{', '.join(INTERFACE_KEYS)}")
+    ndof = get_preset(preset).ndof
+    sizes = {}
+    for part in ("inputs", "outputs"):
+        d = _names(f"{where}[{part!r}]", decl.get(part, {}))
+        sizes[part] = {k: _size(f"{where}[{part!r}][{k!r}]", v, ndof) for k, v in d.items()}
+    if not sizes["outputs"]:
+        raise ValueError(f"{where} declares no outputs; at least one is required")
+    both = [k for k in sizes["inputs"] if k in sizes["outputs"]]
+    if both:
+        raise ValueError(f"{where} declares {both[0]!r} as an input and an output; a name "
+                         "is one or the other")
+    params = {}
+    for k, v in _names(f"{where}['parameters']", decl.get("parameters", {})).items():
+        vals = v if isinstance(v, (list, tuple)) else [v]
+        if not 1 <= len(vals) <= MAX_SIZE or any(
+                type(x) not in (int, float) or x != x or abs(x) == float("inf")
+                for x in vals):
+            raise ValueError(f"{where}['parameters'][{k!r}] = {v!r}: a default is required: "
+                             "a finite number or a list of 1 to "
+                             f"{MAX_SIZE} finite numbers")
+        params[k] = Port(k, len(vals), ("",) * len(vals),
+                         "Integer" if all(type(x) is int for x in vals) else "Real")
+    signals = {**sizes["inputs"], **sizes["outputs"]}
+    units = _names(f"{where}['units']", decl.get("units", {}))
+    for k, u in units.items():
+        if k not in signals:
+            raise ValueError(f"{where}['units'] names {k!r}, which is not a declared input "
+                             f"or output; its signals: {', '.join(signals)}")
+        if not (isinstance(u, str) or isinstance(u, (list, tuple))
+                and all(isinstance(x, str) for x in u)):
+            raise ValueError(f"{where}['units'][{k!r}] = {u!r}: a unit (a string) or one "
+                             "per element is required")
+
+    def port(k, n):
+        u = units.get(k, "")
+        u = (u,) * n if isinstance(u, str) else tuple(u)
+        return Port(k, n, u if len(u) == n else ("",) * n)
+
+    return Ports({k: port(k, n) for k, n in sizes["inputs"].items()},
+                 {k: port(k, n) for k, n in sizes["outputs"].items()}, params, label)
+
+
+def _read_source(path: Path) -> str:
+    import stat
+    try:
+        st = path.stat()
+        if not stat.S_ISREG(st.st_mode):
+            raise ValueError(f"{path} is not a regular file")
+        if st.st_size > MAX_SOURCE_BYTES:
+            raise ValueError(f"{path} has {st.st_size} bytes; a class's source file of at "
+                             f"most {MAX_SOURCE_BYTES} bytes is read")
+        return path.read_bytes().decode("utf-8")
+    except OSError as exc:
+        raise ValueError(f"{path} cannot be read: {exc.strerror or exc}") from None
+    except UnicodeDecodeError as exc:
+        raise ValueError(f"{path} is not UTF-8 text (byte offset {exc.start})") from None
+
+
+@functools.lru_cache(maxsize=64)
+def _python_ports(file: str, cls_name: str, preset: str, stamp: tuple) -> Ports:
+    path = Path(file)
+    text = _read_source(path)
+    try:
+        tree = ast.parse(text, filename=path.name)
+    except SyntaxError as exc:
+        raise ValueError(f"{path.name} is not valid Python (line {exc.lineno}: {exc.msg})") \
+            from None
+    except (ValueError, MemoryError, RecursionError) as exc:
+        raise ValueError(f"{path.name} cannot be parsed: {type(exc).__name__}") from None
+    found = _bindings(tree, cls_name)
+    if not found:
+        classes = [s.name for s in tree.body if isinstance(s, ast.ClassDef)]
+        raise ValueError(f"{path.name} defines no {cls_name} at its top level; its classes: "
+                         f"{', '.join(classes) or 'none'}; {ALLOWED}")
+    node = found[0]
+    if len(found) > 1 or not (isinstance(node, ast.ClassDef) and node in tree.body):
+        bad = next((n for n in found if not (isinstance(n, ast.ClassDef)
+                                             and n in tree.body)), None)
+        why = _why_not_a_class(bad, cls_name, path.name) if bad is not None else ""
+        if len(found) > 1:
+            why = (f"{path.name} binds {cls_name} {len(found)} times (lines "
+                   f"{', '.join(str(n.lineno) for n in found)})"
+                   + (f": {why}" if why else "; one class statement is required"))
+        raise ValueError(f"{why}; {ALLOWED}")
+    return declared_ports(_declaration(node, cls_name), cls_name, preset)
+
+
+def _stamp(path: Path) -> tuple:
+    """What identifies the version of a class's file: its inode, mtime and size."""
+    try:
+        st = path.stat()
+    except OSError:
+        return ()
+    return (st.st_ino, st.st_mtime_ns, st.st_size)
+
+
+def python_ports(source: str, preset: str) -> Ports:
+    """The interface a user's class declares, read from its source (never imported here)."""
+    file = source_file(source)
+    return _python_ports(str(file), _split(source)[1], preset, _stamp(file))
+
+# ---- a Python unit at run time: imported, constructed, held to its declaration -------------
 def load_class(source: str):
-    """The class named by ``file.py:Class`` (an absolute file path) or ``module:Class``;
-    ValueError naming what is missing."""
-    mod_name, sep, cls_name = source.rpartition(":")
-    if not sep or not mod_name or not cls_name:
-        raise ValueError(f"python = {source!r}: 'file.py:Class' or 'package.module:Class' "
-                         "is required")
+    """The class ``source`` names, imported: a run starts, the user's code runs. Only a
+    class defined in the module of the file whose declaration was read is taken;
+    ValueError naming what is wrong."""
+    mod_name, cls_name = _split(source)
+    file = source_file(source)
     try:
         if mod_name.endswith(".py"):
-            path = Path(mod_name)
-            if not path.is_file():
-                raise ValueError(f"python = {source!r}: {path} is not a file")
             # the module is loaded again when the file changed (a notebook, a session)
-            st = path.stat()
             key = "uvms_user_" + hashlib.sha256(
-                f"{path}:{st.st_mtime_ns}:{st.st_size}".encode()).hexdigest()[:12]
+                f"{file}:{_stamp(file)}".encode()).hexdigest()[:12]
             module = sys.modules.get(key)
             if module is None:
-                spec = importlib.util.spec_from_file_location(key, path)
+                spec = importlib.util.spec_from_file_location(key, file)
                 module = importlib.util.module_from_spec(spec)
                 sys.modules[key] = module
                 try:
@@ -123,83 +452,82 @@ def load_class(source: str):
                     raise
         else:
             module = importlib.import_module(mod_name)
-    except ValueError:
-        raise
-    except Exception as exc:  # noqa: BLE001 - any error of the user's module is reported
-        raise ValueError(f"python = {source!r}: importing {mod_name} failed: "
-                         f"{type(exc).__name__}: {exc}") from None
+    except (Exception, SystemExit) as exc:  # noqa: BLE001 - the user's module failed
+        raise ValueError(f"importing {mod_name} failed: {type(exc).__name__}: {exc}") \
+            from None
+    loaded = getattr(module, "__file__", None)
+    if loaded is None or Path(loaded).resolve() != file.resolve():
+        raise ValueError(f"importing {mod_name} loaded {loaded or 'no file'}, not {file} "
+                         "whose declaration was read")
     cls = getattr(module, cls_name, None)
-    if cls is None:
-        raise ValueError(f"python = {source!r}: {mod_name} has no {cls_name!r}")
+    if not isinstance(cls, type) or cls.__module__ != module.__name__:
+        raise ValueError(f"{mod_name} has no class {cls_name} of its own after import "
+                         f"(it is {type(cls).__name__}); {ALLOWED}")
     return cls
 
 
-def make_python(source: str, preset: str):
-    """An instance of the user's class, checked against the contract (module docstring)."""
-    cls = load_class(source)
+def make_python(source: str, preset: str, declared: Ports | None = None):
+    """An instance of the user's class, checked against the contract (module docstring)
+    and against its declaration ``declared`` (default: read from its file now)."""
+    where = f"python = {source!r}"
+    try:
+        declared = declared or python_ports(source, preset)
+        cls = load_class(source)
+    except ValueError as exc:
+        raise ValueError(f"{where}: {exc}") from None
+    name = f"{cls.__name__}({preset!r})"
     try:
         obj = cls(preset)
     except Exception as exc:  # noqa: BLE001
-        raise ValueError(f"python = {source!r}: {cls.__name__}({preset!r}) failed: "
-                         f"{type(exc).__name__}: {exc}") from None
+        raise ValueError(f"{where}: {name} failed: {type(exc).__name__}: {exc}") from None
     for attr in ("initialize", "do_step"):
         if not callable(getattr(obj, attr, None)):
-            raise ValueError(f"python = {source!r}: {cls.__name__} has no method {attr}(...)")
+            raise ValueError(f"{where}: {cls.__name__} has no method {attr}(...)")
     for attr in ("inputs", "outputs"):
         d = getattr(obj, attr, None)
         if not isinstance(d, dict) or any(
                 not isinstance(v, np.ndarray) or v.dtype != np.float64 or v.ndim != 1
                 for v in d.values()):
-            raise ValueError(f"python = {source!r}: {cls.__name__}.{attr} must be a dict of "
-                             "signal name -> 1-D float64 array")
-    if not obj.outputs:
-        raise ValueError(f"python = {source!r}: {cls.__name__} has no outputs")
+            raise ValueError(f"{where}: {name}.{attr} must be a dict of signal name -> 1-D "
+                             "float64 array")
+    _conform(obj, declared, f"{where}: {name}")
     return obj
 
 
-def _units_of(obj, name: str, size: int) -> tuple:
-    u = (getattr(obj, "units", None) or {}).get(name, "")
-    if isinstance(u, str):
-        return (u,) * size
-    u = tuple(str(x) for x in u)
-    return u if len(u) == size else ("",) * size
+def _conform(obj, declared: Ports, name: str) -> None:
+    """ValueError unless the instance has the signals and parameters its class declares."""
+    def same(what: str, have: dict, ports: dict, size):
+        if set(have) != set(ports):
+            raise ValueError(f"{name}.{what} has {', '.join(map(str, have)) or 'none'}; its "
+                             f"interface declares {', '.join(ports) or 'none'}")
+        for k, p in ports.items():
+            if size(have[k]) != p.size:
+                raise ValueError(f"{name}.{what}[{k!r}] has {size(have[k])} elements; its "
+                                 f"interface declares {p.size}")
 
-
-def _stamp(source: str) -> tuple:
-    """What identifies the version of a class's file (``file.py:Class``): its mtime and
-    size; () for a module import path (an installed package)."""
-    mod = source.rpartition(":")[0]
-    if mod.endswith(".py"):
-        try:
-            st = Path(mod).stat()
-        except OSError:
-            return ()
-        return (st.st_mtime_ns, st.st_size)
-    return ()
-
-
-@functools.lru_cache(maxsize=64)
-def _python_ports(source: str, preset: str, stamp: tuple) -> Ports:
-    obj = make_python(source, preset)
-    params = {}
-    for k, v in (getattr(obj, "parameters", None) or {}).items():
-        a = np.atleast_1d(np.asarray(v))
-        params[k] = Port(k, a.size, ("",) * a.size,
-                         "Integer" if np.issubdtype(a.dtype, np.integer) else "Real")
-    return Ports({n: Port(n, a.size, _units_of(obj, n, a.size)) for n, a in obj.inputs.items()},
-                 {n: Port(n, a.size, _units_of(obj, n, a.size)) for n, a in obj.outputs.items()},
-                 params, type(obj).__name__)
+    same("inputs", obj.inputs, declared.inputs, np.size)
+    same("outputs", obj.outputs, declared.outputs, np.size)
+    if callable(getattr(obj, "set_parameters", None)):
+        return                                  # the class takes them its own way
+    params = getattr(obj, "parameters", None)
+    if params is None and not declared.parameters:
+        return
+    if not isinstance(params, dict):
+        raise ValueError(f"{name} has no parameters dict (nor set_parameters) for the "
+                         f"parameters its interface declares: {', '.join(declared.parameters)}")
+    same("parameters", params, declared.parameters, np.size)
 
 
 def ports(kind: str, source: str, preset: str, sha256: str = "") -> Ports:
     """The interface of a user unit (kind ``fmu``: the file's, cached by its digest;
-    ``python``: the class's, cached by its file's version)."""
+    ``python``: the class's declaration, read from its source and cached by the file's
+    version; nothing is imported or run)."""
     if kind == "fmu":
         if not sha256:
             from .fmu_file import check_fmu
             sha256 = check_fmu(source).sha256
         return _fmu_ports(source, sha256)
-    return _python_ports(source, preset, _stamp(source))
+    return python_ports(source, preset)
 
 
 # ---- a scenario's table --------------------------------------------------------------------

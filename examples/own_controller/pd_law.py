@@ -4,8 +4,9 @@ transform (tau = J(eta)^T f: the force f that does the work of the earth-frame P
 clipped at the actuator limits. Used two ways:
 
 * ``PDLaw``: a Python class the orchestrator calls in-process (``python =
-  "pd_law.py:PDLaw"`` in a scenario): ``PDLaw(preset)`` with ``inputs``, ``outputs``,
-  ``parameters``, ``initialize(t0)`` and ``do_step(t, h)``;
+  "pd_law.py:PDLaw"`` in a scenario): its ``interface`` declaration (literals, read by
+  ``uvms-cosim check`` without importing this file), and ``PDLaw(preset)`` with
+  ``inputs``, ``outputs``, ``parameters``, ``initialize(t0)`` and ``do_step(t, h)``;
 * ``pd_controller.py``: the same law as an FMI 2.0 co-simulation FMU, built with pythonfmu.
 """
 
@@ -34,21 +35,26 @@ def pd_force(pose, pose_rate, pose_ref, pose_ref_rate, kp, kd, limit=LIMIT):
 
 
 class PDLaw:
-    """The law as a unit of the orchestrator's direct backend."""
+    """The law as a unit of the orchestrator, called in-process on either backend."""
 
-    units = {"pose": ("m", "m", "m", "rad", "rad", "rad"),
-             "pose_rate": ("m/s", "m/s", "m/s", "rad/s", "rad/s", "rad/s"),
-             "pose_ref": ("m", "m", "m", "rad", "rad", "rad"),
-             "pose_ref_rate": ("m/s", "m/s", "m/s", "rad/s", "rad/s", "rad/s"),
-             "force": ("N", "N", "N", "N.m", "N.m", "N.m")}
+    # what `uvms-cosim check` reads, from this file's text: it does not import the file
+    interface = {
+        "inputs": {"pose": 6, "pose_rate": 6, "pose_ref": 6, "pose_ref_rate": 6},
+        "outputs": {"force": 6},
+        "parameters": {"kp": 60.0, "kd": 80.0},
+        "units": {"pose": ("m", "m", "m", "rad", "rad", "rad"),
+                  "pose_rate": ("m/s", "m/s", "m/s", "rad/s", "rad/s", "rad/s"),
+                  "pose_ref": ("m", "m", "m", "rad", "rad", "rad"),
+                  "pose_ref_rate": ("m/s", "m/s", "m/s", "rad/s", "rad/s", "rad/s"),
+                  "force": ("N", "N", "N", "N.m", "N.m", "N.m")},
+    }
 
     def __init__(self, preset):
         if preset != "mares":
             raise ValueError(f"this PD is written for MARES (6 DOF), not {preset!r}")
-        self.inputs = {k: np.zeros(N) for k in ("pose", "pose_rate", "pose_ref",
-                                                 "pose_ref_rate")}
-        self.outputs = {"force": np.zeros(N)}
-        self.parameters = {"kp": 60.0, "kd": 80.0}
+        self.inputs = {k: np.zeros(n) for k, n in self.interface["inputs"].items()}
+        self.outputs = {k: np.zeros(n) for k, n in self.interface["outputs"].items()}
+        self.parameters = dict(self.interface["parameters"])
 
     def initialize(self, t0):
         for k in ("kp", "kd"):

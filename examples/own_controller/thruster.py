@@ -1,27 +1,34 @@
 """A user's actuator model added between our controller and our plant: each channel's
 force follows the command with a first-order lag of time constant ``T`` (s), held exactly
 over each step (y <- y + (1 - exp(-h / T)) (u - y)); ``T = 0`` passes the command through.
-A Python class the orchestrator calls in-process (``python = "thruster.py:Thruster"``)."""
+A Python class the orchestrator calls in-process (``python = "thruster.py:Thruster"``):
+``uvms-cosim check`` reads its ``interface`` from this file's text, ``run`` imports it."""
 
 import math
 
 import numpy as np
 
-N = {"mares": 6, "jason_puma": 9}
+N = {"mares": 6, "jason_puma": 9}               # the preset's generalised DOF count
 
 
 class Thruster:
 
-    units = {"command": ("N", "N", "N", "N.m", "N.m", "N.m"),
-             "thrust": ("N", "N", "N", "N.m", "N.m", "N.m")}
+    # what `uvms-cosim check` reads, from this file's text: it does not import the file.
+    # "N": one element per DOF of the preset; the units (one per element) are stated for
+    # the 6-DOF vehicle and taken where the signal has 6 elements.
+    interface = {
+        "inputs": {"command": "N"},
+        "outputs": {"thrust": "N"},
+        "parameters": {"T": 0.1},                                   # s
+        "units": {"command": ("N", "N", "N", "N.m", "N.m", "N.m"),
+                  "thrust": ("N", "N", "N", "N.m", "N.m", "N.m")},
+    }
 
     def __init__(self, preset):
         n = N[preset]
-        if n != 6:
-            self.units = {}             # (units stated for the 6-DOF vehicle only)
         self.inputs = {"command": np.zeros(n)}
         self.outputs = {"thrust": np.zeros(n)}
-        self.parameters = {"T": 0.1}
+        self.parameters = dict(self.interface["parameters"])
 
     def initialize(self, t0):
         if not self.parameters["T"] >= 0:

@@ -200,6 +200,7 @@ def test_a_damaged_fmu_and_a_failing_class_get_a_message(own_example, tmp_path, 
     (tmp_path / "bad_law.py").write_text(
         "import numpy as np\n"
         "class Bad:\n"
+        "    interface = {'inputs': {'eta': 'N'}, 'outputs': {'tau': 'N'}}\n"
         "    def __init__(self, preset):\n"
         "        self.inputs = {'eta': np.zeros(6)}\n"
         "        self.outputs = {'tau': np.zeros(6)}\n"
@@ -315,8 +316,14 @@ class Box:
     """A user's plant: six decoupled double integrators of unit mass (semi-implicit
     Euler), in its own names."""
 
-    units = {"force": ("N",) * 3 + ("N.m",) * 3, "pose": ("m",) * 3 + ("rad",) * 3,
-             "velocity": ("m/s",) * 3 + ("rad/s",) * 3}
+    interface = {
+        "inputs": {"force": 6},
+        "outputs": {"pose": 6, "velocity": 6},
+        "parameters": {"mass": 1.0},
+        "units": {"force": ("N", "N", "N", "N.m", "N.m", "N.m"),
+                  "pose": ("m", "m", "m", "rad", "rad", "rad"),
+                  "velocity": ("m/s", "m/s", "m/s", "rad/s", "rad/s", "rad/s")},
+    }
 
     def __init__(self, preset):
         self.inputs = {"force": np.zeros(6)}
