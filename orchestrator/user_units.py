@@ -435,6 +435,7 @@ def load_class(source: str):
     ValueError naming what is wrong."""
     mod_name, cls_name = _split(source)
     file = source_file(source)
+    label = file.name if mod_name.endswith(".py") else mod_name
     try:
         if mod_name.endswith(".py"):
             # the module is loaded again when the file changed (a notebook, a session)
@@ -453,16 +454,16 @@ def load_class(source: str):
         else:
             module = importlib.import_module(mod_name)
     except (Exception, SystemExit) as exc:  # noqa: BLE001 - the user's module failed
-        raise ValueError(f"importing {mod_name} failed: {type(exc).__name__}: {exc}") \
+        raise ValueError(f"importing {label} failed: {type(exc).__name__}: {exc}") \
             from None
     loaded = getattr(module, "__file__", None)
     if loaded is None or Path(loaded).resolve() != file.resolve():
-        raise ValueError(f"importing {mod_name} loaded {loaded or 'no file'}, not {file} "
+        raise ValueError(f"importing {label} loaded {loaded or 'no file'}, not {file} "
                          "whose declaration was read")
     cls = getattr(module, cls_name, None)
     if not isinstance(cls, type) or cls.__module__ != module.__name__:
-        raise ValueError(f"{mod_name} has no class {cls_name} of its own after import "
-                         f"(it is {type(cls).__name__}); {ALLOWED}")
+        raise ValueError(f"{label} has no class {cls_name} of its own once imported "
+                         f"(it is a {type(cls).__name__}); {ALLOWED}")
     return cls
 
 

@@ -10,6 +10,8 @@ import copy
 import io
 import json
 import os
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -115,8 +117,86 @@ CASES = [
      ["scenario key connections[1].self = 'yes': true or false"]),
 ]
 
+# ---- issue 23: checking is not running ----
+# A Python unit is read from its source, never imported or called by check (shutil:rmtree
+# deleted ./mares, os:system and subprocess:Popen ran a program `mares`); what it must be:
+UNIT_RULE = ("a Python unit is a class defined at the top level of your own file "
+             "('file.py:Class') or package module ('package.module:Class') whose body "
+             "declares interface = {...} in literals")
+#: case id -> files written beside the scenario (name -> text)
+FILES = {}
+
+
+def _unit(source: str, files: dict | None = None, case_id: str = "") -> dict:
+    if files:
+        FILES[case_id] = files
+    return {**copy.deepcopy(BASE), "controller": {"type": "mine"},
+            "controllers": {"mine": {"python": source}}}
+
+
+def _class(interface: str) -> str:
+    return ("import numpy as np\n\nN = 6\n\n\nclass Law:\n"
+            f"    interface = {interface}\n\n"
+            "    def __init__(self, preset):\n"
+            "        self.inputs = {'eta': np.zeros(6)}\n"
+            "        self.outputs = {'tau': np.zeros(6)}\n\n"
+            "    def initialize(self, t0):\n        pass\n\n"
+            "    def do_step(self, t, h):\n        pass\n")
+
+
+for _source in ("shutil:rmtree", "os:system", "subprocess:Popen"):
+    CASES.append((f"python {_source}", _unit(_source),
+                  [f"scenario key controllers.mine.python = '{_source}': "
+                   f"{_source.split(':')[0]} is a module of Python's standard library, not "
+                   "a file or package of yours", UNIT_RULE]))
+CASES += [
+    ("python a function in the user's file",
+     _unit("law.py:law", {"law.py": "def law(preset):\n    return preset\n"},
+           "python a function in the user's file"),
+     ["scenario key controllers.mine.python = 'law.py:law': law.py defines law as a "
+      "function (line 1), not a class", UNIT_RULE]),
+    ("python an imported name in the user's file",
+     _unit("law.py:Popen", {"law.py": "from subprocess import Popen\n"},
+           "python an imported name in the user's file"),
+     ["scenario key controllers.mine.python = 'law.py:Popen': law.py imports Popen from "
+      "subprocess (line 1): a name imported from elsewhere is not a class defined in the "
+      "file", UNIT_RULE]),
+    ("python a class bound again by an import",
+     _unit("law.py:Law", {"law.py": _class("{'outputs': {'tau': 6}}")
+                          + "\nfrom os import system as Law\n"},
+           "python a class bound again by an import"),
+     ["scenario key controllers.mine.python = 'law.py:Law': law.py binds Law 2 times "
+      "(lines 6, 19): law.py imports Law from os (line 19)", UNIT_RULE]),
+    ("python a non-literal declaration",
+     _unit("law.py:Law", {"law.py": _class("{'inputs': {'eta': N}, 'outputs': {'tau': 6}}")},
+           "python a non-literal declaration"),
+     ["scenario key controllers.mine.python = 'law.py:Law': Law.interface (line 7) is not "
+      "a literal: `N` (line 7) is a name, a call or an expression; only numbers, strings, "
+      "lists, tuples and dicts written out are read", "check does not run the file"]),
+    ("python a declaration calling a function",
+     _unit("law.py:Law", {"law.py": _class("dict(outputs={'tau': 6})")},
+           "python a declaration calling a function"),
+     ["Law.interface (line 7) is not a literal: `dict(outputs={'tau': 6})` (line 7)"]),
+    ("python no declaration",
+     _unit("law.py:Law", {"law.py": "class Law:\n    pass\n"}, "python no declaration"),
+     ["scenario key controllers.mine.python = 'law.py:Law': class Law (line 1) has no "
+      "interface declaration", UNIT_RULE]),
+    ("python a size that is not a size",
+     _unit("law.py:Law", {"law.py": _class("{'outputs': {'tau': 'six'}}")},
+           "python a size that is not a size"),
+     ["scenario key controllers.mine.python = 'law.py:Law': Law.interface['outputs']['tau'] "
+      "= 'six': a size is required: an integer from 1 to 10000 or 'N' (the preset's "
+      "generalised DOF count)"]),
+    ("python a module that is not found",
+     _unit("no_such_package_xyz.law:Law"),
+     ["scenario key controllers.mine.python = 'no_such_package_xyz.law:Law': no module "
+      "no_such_package_xyz.law is found", UNIT_RULE]),
+]
+
 
 def _write(tmp_path: Path, case_id: str, scenario) -> Path:
+    for name, text in FILES.get(case_id, {}).items():
+        (tmp_path / name).write_text(text)
     path = tmp_path / ("case.toml" if isinstance(scenario, bytes) else "case.json")
     if isinstance(scenario, bytes):
         path.write_bytes(scenario)
@@ -133,8 +213,9 @@ def _cli(argv) -> tuple[int, str, str]:
 
 
 @pytest.mark.parametrize("case_id, scenario, messages", CASES, ids=[c[0] for c in CASES])
-def test_bad_input_exit_2_with_one_line_naming_the_key(tmp_path, case_id, scenario,
-                                                       messages):
+def test_bad_input_exit_2_with_one_line_naming_the_key(tmp_path, monkeypatch, case_id,
+                                                       scenario, messages):
+    monkeypatch.chdir(tmp_path)         # whatever a case might touch, it is not the checkout
     path = _write(tmp_path, case_id, scenario)
     t0 = time.perf_counter()
     for argv in (["check", str(path)],
@@ -218,3 +299,120 @@ def test_an_unexpected_exception_is_one_line_and_a_traceback_file(monkeypatch, c
         assert "Traceback (most recent call last)" in text and "simulated bug" in text
     finally:
         where.unlink()
+
+
+# ---- issue 23: checking is not running (the CLI in a folder of its own) ----
+def _cli_in(cwd: Path, argv, env=None) -> subprocess.CompletedProcess:
+    """``uvms-cosim ARGV`` in a fresh process whose working directory is ``cwd``."""
+    return subprocess.run([sys.executable, "-m", "orchestrator.cli", *argv], cwd=cwd,
+                          capture_output=True, text=True, timeout=300,
+                          env={**os.environ, **(env or {})})
+
+
+@pytest.mark.parametrize("source", ["shutil:rmtree", "os:system", "subprocess:Popen"])
+def test_check_of_a_callable_named_like_a_unit_touches_nothing(tmp_path, source):
+    """What check did before with these (the callable got the preset name): shutil:rmtree
+    deleted ./mares, os:system and subprocess:Popen ran the program `mares` from PATH.
+    Here ./mares is a folder of the user's and `mares` on PATH is a program that leaves
+    a mark: after check, the folder is whole and the program did not run."""
+    (tmp_path / "mares").mkdir()
+    (tmp_path / "mares" / "notes.txt").write_text("the user's")
+    bin_dir = tmp_path / "bin"
+    bin_dir.mkdir()
+    (bin_dir / "mares").write_text(f"#!/bin/sh\ntouch '{tmp_path / 'program_ran'}'\n")
+    (bin_dir / "mares").chmod(0o755)
+    (tmp_path / "s.json").write_text(json.dumps(_unit(source)))
+    r = _cli_in(tmp_path, ["check", "s.json"],
+                {"PATH": f"{bin_dir}{os.pathsep}{os.environ.get('PATH', '')}"})
+    assert r.returncode == 2, r.stdout + r.stderr
+    assert r.stderr.startswith(f"uvms-cosim check: error: scenario key "
+                               f"controllers.mine.python = '{source}': ")
+    assert len(r.stderr.splitlines()) == 1 and "Traceback" not in r.stderr
+    assert (tmp_path / "mares" / "notes.txt").read_text() == "the user's"
+    assert not (tmp_path / "program_ran").exists()
+
+
+EFFECT = '''import numpy as np
+
+open("imported.txt", "w").write("the module ran")
+
+
+class Law:
+    interface = {"inputs": {"eta": "N"}, "outputs": {"tau": "N"}}
+
+    def __init__(self, preset):
+        self.inputs = {"eta": np.zeros(6)}
+        self.outputs = {"tau": np.zeros(6)}
+
+    def initialize(self, t0):
+        pass
+
+    def do_step(self, t, h):
+        pass
+'''
+
+
+def test_check_leaves_no_trace_of_a_class_file_with_side_effects(tmp_path):
+    """A class file whose top level writes a file, or exits: check reads its declaration
+    and says the scenario is valid, the file is not written, the process is not ended by
+    it; run imports it (the module's code runs then, and only then)."""
+    (tmp_path / "law.py").write_text(EFFECT)
+    (tmp_path / "quits.py").write_text('raise SystemExit("the user\'s module exited")\n\n'
+                                       + EFFECT.split("\n\n\n", 1)[1])
+    for name in ("law", "quits"):
+        (tmp_path / f"{name}.json").write_text(json.dumps(
+            {**_unit(f"{name}.py:Law"), "duration": 0.01}))
+    for name in ("law", "quits"):
+        r = _cli_in(tmp_path, ["check", f"{name}.json"])
+        assert r.returncode == 0 and f"{name}.json: valid scenario" in r.stdout, r.stderr
+        assert not (tmp_path / "imported.txt").exists()
+    run = ["--backend", "direct", "--no-figures", "--quiet"]
+    r = _cli_in(tmp_path, ["run", "law.json", "--out", "out_law", *run])
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert (tmp_path / "imported.txt").read_text() == "the module ran"
+    r = _cli_in(tmp_path, ["run", "quits.json", "--out", "out_quits", *run])
+    assert r.returncode == 1, r.stdout + r.stderr
+    said = r.stdout + r.stderr
+    assert "controller: python = '" in said and "quits.py:Law': importing quits.py " \
+        "failed: SystemExit: the user's module exited" in said, said
+    assert json.loads((tmp_path / "out_quits" / "run.json").read_text())["status"] == \
+        "failed"
+
+
+def test_a_package_module_is_found_without_running_the_package(tmp_path):
+    """``package.module:Class``: the package's files are found (find_spec of the top-level
+    name, then its folder) and read; neither __init__.py nor the module runs at check."""
+    pkg = tmp_path / "site" / "userpkg_i23"
+    pkg.mkdir(parents=True)
+    (pkg / "__init__.py").write_text(f"open({str(tmp_path / 'init_ran')!r}, 'w')\n")
+    (pkg / "law.py").write_text(EFFECT)
+    (tmp_path / "s.json").write_text(json.dumps(
+        {**_unit("userpkg_i23.law:Law"), "duration": 0.01}))
+    env = {"PYTHONPATH": str(tmp_path / "site")}
+    r = _cli_in(tmp_path, ["check", "s.json"], env)
+    assert r.returncode == 0 and "valid scenario" in r.stdout, r.stderr
+    assert not (tmp_path / "init_ran").exists() and not (tmp_path / "imported.txt").exists()
+    (pkg / "other.py").write_text("from .law import Law\n")
+    (tmp_path / "t.json").write_text(json.dumps(_unit("userpkg_i23.other:Law")))
+    r = _cli_in(tmp_path, ["check", "t.json"], env)
+    assert r.returncode == 2 and "other.py imports Law from .law (line 1)" in r.stderr
+    r = _cli_in(tmp_path, ["run", "s.json", "--backend", "direct", "--no-figures",
+                           "--quiet", "--out", "out"], env)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert (tmp_path / "init_ran").exists() and (tmp_path / "imported.txt").exists()
+
+
+def test_an_instance_unlike_its_declaration_fails_the_run_with_a_message(tmp_path,
+                                                                         monkeypatch):
+    """The declaration is what the system is wired from; an instance whose arrays differ
+    from it fails the run, naming the signal and both sizes (not an internal error)."""
+    monkeypatch.chdir(tmp_path)                 # the module writes imported.txt here
+    (tmp_path / "law.py").write_text(EFFECT.replace('"eta": np.zeros(6)', '"eta": np.zeros(3)'))
+    (tmp_path / "s.json").write_text(json.dumps({**_unit("law.py:Law"), "duration": 0.01}))
+    code, out, err = _cli(["run", str(tmp_path / "s.json"), "--backend", "direct",
+                           "--no-figures", "--quiet", "--out", str(tmp_path / "out")])
+    assert code == 1, (out, err)
+    said = out + err
+    assert "controller: python = '" in said and "Law('mares').inputs['eta'] has 3 " \
+        "elements; its interface declares 6" in said, said
+    assert "internal error" not in err and "Traceback" not in err
