@@ -67,10 +67,14 @@ samples (``sample_rate``, ``hold_time``) per step.
     ``controller.type = "<name>"`` makes ``[controllers.<name>]`` the controller (then
     [controller] holds only ``type``); ``[units.plant]`` replaces our plant ([plant] and
     [uncertainty] are then refused); any other ``[units.<name>]`` adds a unit, stepped just
-    before the plant unless ``order`` says otherwise. The interface is read from the FMU's
-    model description (``x[1]`` .. ``x[n]`` form the signal ``x``) or from the class's
-    ``inputs`` and ``outputs``; every name, causality, type and size, and the units where
-    both ends declare one, are checked before anything runs. The tracking error is measured
+    before the plant unless ``order`` says otherwise. FMUs and Python units are code you
+    trust, as a script is: reading a scenario (check, and the validation every command
+    does first) never runs them, ``run`` does. The interface is read from the FMU's model
+    description (``x[1]`` .. ``x[n]`` form the signal ``x``) or from the class's literal
+    ``interface = {...}`` declaration, read from its source without importing it (the
+    class: a ``class`` statement at the top level of the named file or module, not a
+    function, an imported name or the standard library); every name, causality, type and
+    size, and the units where both ends declare one, are checked before anything runs. The tracking error is measured
     (and drawn) where the plant has an output ``eta`` and the reference ``eta_d``, the
     command where the controller has an output ``tau`` (else from what feeds the plant's
     input ``tau``), under those names (``signals`` gives them); what cannot be measured is
