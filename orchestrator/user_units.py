@@ -386,28 +386,29 @@ def _read_source(path: Path) -> str:
 
 
 @functools.lru_cache(maxsize=64)
-def _python_ports(file: str, cls_name: str, preset: str, stamp: tuple) -> Ports:
+def _python_ports(file: str, shown: str, cls_name: str, preset: str, stamp: tuple) -> Ports:
+    """``shown``: how messages name the file (``law.py``, ``package.module (law.py)``)."""
     path = Path(file)
     text = _read_source(path)
     try:
         tree = ast.parse(text, filename=path.name)
     except SyntaxError as exc:
-        raise ValueError(f"{path.name} is not valid Python (line {exc.lineno}: {exc.msg})") \
+        raise ValueError(f"{shown} is not valid Python (line {exc.lineno}: {exc.msg})") \
             from None
     except (ValueError, MemoryError, RecursionError) as exc:
-        raise ValueError(f"{path.name} cannot be parsed: {type(exc).__name__}") from None
+        raise ValueError(f"{shown} cannot be parsed: {type(exc).__name__}") from None
     found = _bindings(tree, cls_name)
     if not found:
         classes = [s.name for s in tree.body if isinstance(s, ast.ClassDef)]
-        raise ValueError(f"{path.name} defines no {cls_name} at its top level; its classes: "
+        raise ValueError(f"{shown} defines no {cls_name} at its top level; its classes: "
                          f"{', '.join(classes) or 'none'}; {ALLOWED}")
     node = found[0]
     if len(found) > 1 or not (isinstance(node, ast.ClassDef) and node in tree.body):
         bad = next((n for n in found if not (isinstance(n, ast.ClassDef)
                                              and n in tree.body)), None)
-        why = _why_not_a_class(bad, cls_name, path.name) if bad is not None else ""
+        why = _why_not_a_class(bad, cls_name, shown) if bad is not None else ""
         if len(found) > 1:
-            why = (f"{path.name} binds {cls_name} {len(found)} times (lines "
+            why = (f"{shown} binds {cls_name} {len(found)} times (lines "
                    f"{', '.join(str(n.lineno) for n in found)})"
                    + (f": {why}" if why else "; one class statement is required"))
         raise ValueError(f"{why}; {ALLOWED}")
@@ -426,7 +427,9 @@ def _stamp(path: Path) -> tuple:
 def python_ports(source: str, preset: str) -> Ports:
     """The interface a user's class declares, read from its source (never imported here)."""
     file = source_file(source)
-    return _python_ports(str(file), _split(source)[1], preset, _stamp(file))
+    mod, cls = _split(source)
+    shown = file.name if mod.endswith(".py") else f"{mod} ({file.name})"
+    return _python_ports(str(file), shown, cls, preset, _stamp(file))
 
 # ---- a Python unit at run time: imported, constructed, held to its declaration -------------
 def load_class(source: str):

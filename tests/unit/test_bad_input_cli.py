@@ -395,7 +395,8 @@ def test_a_package_module_is_found_without_running_the_package(tmp_path):
     (pkg / "other.py").write_text("from .law import Law\n")
     (tmp_path / "t.json").write_text(json.dumps(_unit("userpkg_i23.other:Law")))
     r = _cli_in(tmp_path, ["check", "t.json"], env)
-    assert r.returncode == 2 and "other.py imports Law from .law (line 1)" in r.stderr
+    assert r.returncode == 2 and \
+        "userpkg_i23.other (other.py) imports Law from .law (line 1)" in r.stderr, r.stderr
     r = _cli_in(tmp_path, ["run", "s.json", "--backend", "direct", "--no-figures",
                            "--quiet", "--out", "out"], env)
     assert r.returncode == 0, r.stdout + r.stderr
@@ -407,7 +408,8 @@ def test_an_instance_unlike_its_declaration_fails_the_run_with_a_message(tmp_pat
     """The declaration is what the system is wired from; an instance whose arrays differ
     from it fails the run, naming the signal and both sizes (not an internal error)."""
     monkeypatch.chdir(tmp_path)                 # the module writes imported.txt here
-    (tmp_path / "law.py").write_text(EFFECT.replace('"eta": np.zeros(6)', '"eta": np.zeros(3)'))
+    (tmp_path / "law.py").write_text(EFFECT.replace('"eta": np.zeros(6)',
+                                                    '"eta": np.zeros(3)'))
     (tmp_path / "s.json").write_text(json.dumps({**_unit("law.py:Law"), "duration": 0.01}))
     code, out, err = _cli(["run", str(tmp_path / "s.json"), "--backend", "direct",
                            "--no-figures", "--quiet", "--out", str(tmp_path / "out")])
