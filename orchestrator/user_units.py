@@ -59,8 +59,11 @@ import ast
 import functools
 import hashlib
 import importlib
+import importlib.machinery
 import importlib.util
+import stat
 import sys
+import sysconfig
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -143,7 +146,6 @@ def _split(source: str) -> tuple[str, str]:
 
 def _in_stdlib(path: Path) -> bool:
     """Whether ``path`` is a file of Python's standard library (not of a site-packages)."""
-    import sysconfig
     std = Path(sysconfig.get_paths()["stdlib"]).resolve()
     try:
         rel = path.resolve().relative_to(std)
@@ -158,7 +160,6 @@ def source_file(source: str) -> Path:
     module path is looked up as files, the top-level name by ``importlib.util.find_spec``
     (which finds, it does not execute), each further part in the package's folders. A
     module of the standard library is refused. ValueError saying what is wrong."""
-    import importlib.machinery
     mod, _ = _split(source)
     if mod.endswith(".py"):
         path = Path(mod)
@@ -370,7 +371,6 @@ def declared_ports(decl, label: str, preset: str) -> Ports:
 
 
 def _read_source(path: Path) -> str:
-    import stat
     try:
         st = path.stat()
         if not stat.S_ISREG(st.st_mode):
@@ -430,6 +430,7 @@ def python_ports(source: str, preset: str) -> Ports:
     mod, cls = _split(source)
     shown = file.name if mod.endswith(".py") else f"{mod} ({file.name})"
     return _python_ports(str(file), shown, cls, preset, _stamp(file))
+
 
 # ---- a Python unit at run time: imported, constructed, held to its declaration -------------
 def load_class(source: str):

@@ -10,6 +10,7 @@ import copy
 import io
 import json
 import os
+import shutil
 import subprocess
 import sys
 import time
@@ -187,6 +188,8 @@ CASES += [
      ["scenario key controllers.mine.python = 'law.py:Law': Law.interface['outputs']['tau'] "
       "= 'six': a size is required: an integer from 1 to 10000 or 'N' (the preset's "
       "generalised DOF count)"]),
+    ("python a file of the standard library", _unit(f"{shutil.__file__}:rmtree"),
+     ["shutil.py is a file of Python's standard library", UNIT_RULE]),
     ("python a module that is not found",
      _unit("no_such_package_xyz.law:Law"),
      ["scenario key controllers.mine.python = 'no_such_package_xyz.law:Law': no module "
