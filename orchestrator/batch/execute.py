@@ -62,8 +62,10 @@ def row_of(sample: Sample, result: dict) -> dict:
 
 
 def execute(plan, todo, out, rows, *, workers, scheduler, fmu_dir, backend, progress,
-            log, ship, session, fmus=None, fmt: str = DEFAULT_FORMAT) -> str:
+            log, ship, session, fmus=None, fmt: str = DEFAULT_FORMAT, client=None) -> str:
     """Start or join the cluster, run the samples, append each result as it arrives.
+    ``client``: the scheduler's, already connected and checked (``scheduler.connect``,
+    ``check_cluster``; the caller closes it); without it one is connected here.
     Returns "completed" or "incomplete" (the scheduler lost tasks)."""
     import contextlib
     import logging
@@ -91,13 +93,10 @@ def execute(plan, todo, out, rows, *, workers, scheduler, fmu_dir, backend, prog
                 n_workers=workers, threads_per_worker=1, processes=True,
                 dashboard_address=":0", silence_logs=logging.ERROR))
             client = stack.enter_context(Client(cluster))
-        else:
-            try:
-                client = stack.enter_context(Client(scheduler, timeout="15s"))
-            except (OSError, TimeoutError) as exc:
-                raise BatchRunError(f"cannot connect to the Dask scheduler {scheduler}: "
-                                       f"{exc}") from None
-            _check_cluster(client, log)
+        elif client is None:
+            from .scheduler import connect
+            client = stack.enter_context(connect(scheduler))
+            check_cluster(client, log)
         session["dashboard"] = client.dashboard_link if scheduler is None else None
         local = scheduler is None
         # the units of every structure are made at each worker's set-up (start-up), not
@@ -177,7 +176,8 @@ def _structures(todo, backend) -> tuple:
     return tuple(first.values())
 
 
-def _check_cluster(client, log) -> None:
+def check_cluster(client, log) -> None:
+    """The scheduler has a worker, and they import this package (versions compared)."""
     try:
         client.wait_for_workers(1, timeout=60)
     except TimeoutError:

@@ -62,23 +62,40 @@ def run_batch(plan: Plan, *, out: str | Path, workers: int = DEFAULT_WORKERS,
     if scheduler is None and (isinstance(workers, bool) or not isinstance(workers, int)
                               or workers < 1):
         raise BatchError(f"--workers = {workers!r}: an integer >= 1 is required")
-    claim = folders.claim(out, plan.kind, force=force, resume=True,
-                          what=f"{plan.kind} folder",
-                          command=f"uvms-cosim {plan.kind} {plan.source}")
+    client = None
+    if scheduler is not None:
+        # before the folder is claimed: an address that is no Dask scheduler, or one
+        # that cannot run the tasks, leaves nothing behind (orchestrator.batch.scheduler)
+        from .execute import check_cluster
+        from .scheduler import connect
+        client = connect(scheduler)
+        try:
+            check_cluster(client, log)
+        except BaseException:
+            client.close()
+            raise
     try:
-        return _run_batch(plan, claim, workers=workers, scheduler=scheduler,
-                          fmu_dir=fmu_dir, backend=backend, progress=progress, log=log,
-                          force=force, retry_failed=retry_failed, ship_fmus=ship_fmus,
-                          fmt=fmt)
-    except BaseException:
-        claim.abandon()         # refused before anything was written: leave no folder
-        raise
+        claim = folders.claim(out, plan.kind, force=force, resume=True,
+                              what=f"{plan.kind} folder",
+                              command=f"uvms-cosim {plan.kind} {plan.source}")
+        try:
+            return _run_batch(plan, claim, workers=workers, scheduler=scheduler,
+                              fmu_dir=fmu_dir, backend=backend, progress=progress,
+                              log=log, force=force, retry_failed=retry_failed,
+                              ship_fmus=ship_fmus, fmt=fmt, client=client)
+        except BaseException:
+            claim.abandon()     # refused before anything was written: leave no folder
+            raise
+        finally:
+            claim.release()
     finally:
-        claim.release()
+        if client is not None:
+            client.close()
 
 
 def _run_batch(plan: Plan, claim: folders.Claim, *, workers, scheduler, fmu_dir,
-               backend, progress, log, force, retry_failed, ship_fmus, fmt) -> dict:
+               backend, progress, log, force, retry_failed, ship_fmus, fmt,
+               client=None) -> dict:
     """run_batch in its claimed folder. A file that cannot be written (full disk) ends
     the batch ``failed`` with ``write_error``; what was recorded stays, and the same
     command resumes once there is space."""
@@ -129,7 +146,7 @@ def _run_batch(plan: Plan, claim: folders.Claim, *, workers, scheduler, fmu_dir,
             status = execute(plan, todo, out, rows, workers=min(workers, len(todo)),
                              scheduler=scheduler, fmu_dir=fmu_dir, backend=backend,
                              progress=progress, log=log, ship=ship, session=session,
-                             fmus=fmus, fmt=fmt)
+                             fmus=fmus, fmt=fmt, client=client)
     except KeyboardInterrupt:
         status = "interrupted"
         raise
