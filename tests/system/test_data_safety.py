@@ -537,3 +537,124 @@ def test_force_with_a_refused_run_keeps_the_old_results(tmp_path, fmu_dir):
 
 def test_a_multi_line_message_stays_one_runs_csv_record():
     assert store.csv_field("first line\nsecond line\r\nthird") == "first line | second line | third"
+
+
+# ---- issue 23: scheduler and batch faults ----
+import contextlib
+import socket
+import threading
+
+
+@contextlib.contextmanager
+def fake_peer(kind: str):
+    """A loopback peer that is no Dask scheduler, on a free port: an HTTP server
+    (http.server), a listening socket that never answers, one that answers every
+    connection with random bytes, or a port nothing listens on (``refused``). Yields its
+    address; stopped and closed at exit."""
+    import http.server
+    if kind == "http":
+        class Quiet(http.server.BaseHTTPRequestHandler):
+            def log_message(self, *args):
+                pass
+        srv = http.server.HTTPServer(("127.0.0.1", 0), Quiet)
+        t = threading.Thread(target=srv.serve_forever, kwargs={"poll_interval": 0.05},
+                             daemon=True)
+        t.start()
+        try:
+            yield f"tcp://127.0.0.1:{srv.server_address[1]}"
+        finally:
+            srv.shutdown()
+            srv.server_close()
+            t.join(5)
+        return
+    sock = socket.socket()
+    sock.bind(("127.0.0.1", 0))
+    port = sock.getsockname()[1]
+    if kind == "refused":
+        sock.close()
+        yield f"tcp://127.0.0.1:{port}"
+        return
+    sock.listen(8)
+    sock.settimeout(0.1)
+    stop, accepted = threading.Event(), []
+
+    def serve():
+        while not stop.is_set():
+            try:
+                conn, _ = sock.accept()
+            except OSError:
+                continue
+            accepted.append(conn)
+            if kind == "garbage":
+                try:
+                    conn.sendall(os.urandom(4096))
+                except OSError:
+                    pass
+    t = threading.Thread(target=serve, daemon=True)
+    t.start()
+    try:
+        yield f"tcp://127.0.0.1:{port}"
+    finally:
+        stop.set()
+        t.join(5)
+        for c in accepted:
+            c.close()
+        sock.close()
+
+
+def _cli_here(argv) -> tuple[int, str, float]:
+    """The CLI in this process: (exit code, stderr, wall seconds)."""
+    import io
+    from orchestrator import cli as cli_mod
+    err = io.StringIO()
+    t0 = time.monotonic()
+    with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
+        code = cli_mod.main([str(a) for a in argv])
+    return code, err.getvalue(), time.monotonic() - t0
+
+
+@pytest.mark.parametrize("kind, address, said", [
+    ("http", None, "sent no Dask handshake within 5 s: an HTTP server"),
+    ("silent", None, "sent no Dask handshake within 5 s: a silent port, not a Dask scheduler"),
+    ("garbage", None, "sent bytes that are not a Dask handshake"),
+    ("refused", None, "the connection was refused (nothing listens on port"),
+    # "does not resolve (...)", or "did not resolve within N s" with a slow resolver
+    (None, "tcp://no-such-host.invalid:8786", "the host 'no-such-host.invalid' d"),
+    (None, "http://127.0.0.1:8786", "the scheme 'http://' is not supported (only tcp://)"),
+    (None, "tcp://127.0.0.1:70000", "port 70000 is not a TCP port (1 to 65535)"),
+    (None, "127.0.0.1", "not an address of the form tcp://HOST:PORT"),
+])
+def test_a_scheduler_address_that_is_no_dask_scheduler_is_bad_input(tmp_path, kind,
+                                                                     address, said):
+    """Named within 10 s (one line, exit 2), before the campaign folder is claimed."""
+    out = tmp_path / "c"
+    with (fake_peer(kind) if kind else contextlib.nullcontext(address)) as addr:
+        code, err, elapsed = _cli_here(["campaign", SMOKE, "--scheduler", addr, "--out", out,
+                                        "--backend", "direct", "--quiet"])
+    lines = err.splitlines()
+    assert code == 2 and len(lines) == 1, err
+    assert f"--scheduler {addr!r}: " in lines[0] and said in lines[0], lines[0]
+    assert lines[0].endswith("expected tcp://HOST:PORT of a Dask scheduler (started with "
+                             "`dask scheduler`; port 8786 unless told)")
+    assert "internal error" not in err and "Traceback" not in err
+    assert elapsed < 15, elapsed
+    assert not out.exists()
+
+
+def test_a_dask_scheduler_is_taken_and_a_worker_address_is_named(tmp_path):
+    import logging
+
+    from distributed import LocalCluster
+    from orchestrator.batch import scheduler
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=False, protocol="tcp",
+                      host="127.0.0.1", dashboard_address=None,
+                      silence_logs=logging.CRITICAL) as cluster:
+        scheduler.probe(cluster.scheduler_address)
+        with scheduler.connect(cluster.scheduler_address) as client:
+            assert client.scheduler_info()["address"] == cluster.scheduler_address
+        worker = next(iter(cluster.workers.values())).address
+        t0 = time.monotonic()
+        with pytest.raises(scheduler.SchedulerError, match="a Dask server answered but did "
+                                                           "not take a client"):
+            scheduler.connect(worker)
+        assert time.monotonic() - t0 < 15
