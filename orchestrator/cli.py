@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import argparse
 import inspect
+import math
+import re
 import sys
 from pathlib import Path
 
@@ -30,6 +32,45 @@ def _shown(path: Path) -> str:
         return str(Path(path).relative_to(PROJECT_ROOT))
     except ValueError:
         return str(path)
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with bad input as one line (``uvms-cosim campaign: error: --workers 'two':
+    a whole number >= 1 is required``), exit code 2, no usage block (``--help`` has it)."""
+
+    def error(self, message: str):
+        m = re.match(r"argument ([^:]+): (.*)", " ".join(message.split()))
+        if m and m[2].startswith("'"):           # a value our types refused (_whole ...)
+            text = f"{m[1]} {m[2]}"
+        else:
+            text = (f"{m[1]}: {m[2]}" if m else " ".join(message.split())) + \
+                f" (`{self.prog} --help` lists the options)"
+        self.exit(2, f"{self.prog}: error: {text}\n")
+
+
+def _whole(minimum: int):
+    """An option's type: a whole number >= ``minimum``, refused with a one-line message."""
+    def whole(text: str) -> int:
+        try:
+            value = int(text, 10)
+        except ValueError:
+            value = None
+        if value is None or value < minimum:
+            raise argparse.ArgumentTypeError(
+                f"{text!r}: a whole number >= {minimum} is required")
+        return value
+    return whole
+
+
+def _seconds(text: str) -> float:
+    """An option's type: a finite number of seconds > 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"{text!r}: a number of seconds > 0 is required")
+    return value
 
 
 def _add_fmu_dir(p: argparse.ArgumentParser) -> None:
@@ -79,7 +120,7 @@ def _add_format(p: argparse.ArgumentParser,
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="uvms-cosim",
         description="FMI co-simulation components for underwater vehicle-manipulator "
                     "systems: plant and controller FMUs, an orchestrator, analyses.")
@@ -87,7 +128,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = _command(sub, "demo", commands.cmd_demo)
     p.add_argument("--out", default="results/demo", metavar="DIR",
                    help="output folder (default results/demo)")
-    p.add_argument("--jobs", type=int, metavar="N", help="parallel processes")
+    p.add_argument("--jobs", type=_whole(1), metavar="N", help="parallel processes")
     p.add_argument("--force", action="store_true", help="rerun finished cells too")
     _add_fmu_dir(p)
     _add_format(p)
@@ -110,7 +151,7 @@ def build_parser() -> argparse.ArgumentParser:
                  "files are deleted)", fmt="the figures' file format (default: {default})")
     p.add_argument("--algorithm", choices=ALGORITHMS,
                    help="coupling algorithm (default: the scenario's, else gauss-seidel)")
-    p.add_argument("--duration", type=float, metavar="S",
+    p.add_argument("--duration", type=_seconds, metavar="S",
                    help="simulated seconds (default: the scenario's)")
     p.add_argument("--no-figures", action="store_true", help="skip the figures")
 
@@ -129,14 +170,14 @@ def build_parser() -> argparse.ArgumentParser:
     p = _command(sub, "grid", batch_commands.cmd_grid)
     p.add_argument("spec", metavar="SPEC", help="grid spec (.toml), e.g. "
                    "scenarios/fair_grid.toml")
-    p.add_argument("--jobs", type=int, metavar="N",
+    p.add_argument("--jobs", type=_whole(1), metavar="N",
                    help="parallel worker processes (default: the number of cores)")
     _add_outputs(p, "output folder", "discard the folder's recorded cells and run every "
                  "cell", backend=False)
 
     p = _command(sub, "campaign", batch_commands.cmd_campaign)
     p.add_argument("spec", metavar="SPEC", help="campaign file (.toml)")
-    p.add_argument("--workers", type=int, default=DEFAULT_WORKERS, metavar="N",
+    p.add_argument("--workers", type=_whole(1), default=DEFAULT_WORKERS, metavar="N",
                    help=f"local worker processes (default {DEFAULT_WORKERS}; ignored with "
                         "--scheduler)")
     p.add_argument("--scheduler", metavar="ADDRESS",
@@ -152,9 +193,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print the full report as JSON")
     p.add_argument("--figure", metavar="FILE.png",
                    help="also plot lambda against filter bandwidth for the scenario(s)")
-    p.add_argument("--samples", type=int, default=L_SAMPLES, metavar="N",
+    p.add_argument("--samples", type=_whole(1), default=L_SAMPLES, metavar="N",
                    help=f"states sampled for L (default {L_SAMPLES})")
-    p.add_argument("--seed", type=int, default=0, help="seed of the sampling (default 0)")
+    p.add_argument("--seed", type=_whole(0), default=0,
+                   help="seed of the sampling (default 0)")
 
     p = _command(sub, "check", commands.cmd_check)
     p.add_argument("files", metavar="FILE", nargs="+",
@@ -185,7 +227,10 @@ def _internal_error(exc: BaseException) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:       # --help (0) or bad arguments (2, one line printed)
+        return exc.code if isinstance(exc.code, int) else 2
     if not getattr(args, "func", None):
         parser.print_help()
         return 2

@@ -218,3 +218,69 @@ def test_an_unexpected_exception_is_one_line_and_a_traceback_file(monkeypatch, c
         assert "Traceback (most recent call last)" in text and "simulated bug" in text
     finally:
         where.unlink()
+
+
+# ---- issue 23: ill-typed numeric options --------------------------------------------------
+# every int / float option of every subcommand: one line naming the option, the value and
+# what is allowed (argparse's usage block is not printed), exit code 2
+OPTION_CASES = [
+    (["campaign", "c.toml", "--workers", "two"],
+     "uvms-cosim campaign: error: --workers 'two': a whole number >= 1 is required"),
+    (["campaign", "c.toml", "--workers", "0"],
+     "uvms-cosim campaign: error: --workers '0': a whole number >= 1 is required"),
+    (["campaign", "c.toml", "--workers", "1.5"],
+     "uvms-cosim campaign: error: --workers '1.5': a whole number >= 1 is required"),
+    (["grid", "g.toml", "--jobs", "many"],
+     "uvms-cosim grid: error: --jobs 'many': a whole number >= 1 is required"),
+    (["grid", "g.toml", "--jobs", "-2"],
+     "uvms-cosim grid: error: --jobs '-2': a whole number >= 1 is required"),
+    (["demo", "--jobs", "x"],
+     "uvms-cosim demo: error: --jobs 'x': a whole number >= 1 is required"),
+    (["run", "s.toml", "--duration", "ten"],
+     "uvms-cosim run: error: --duration 'ten': a number of seconds > 0 is required"),
+    (["run", "s.toml", "--duration", "nan"],
+     "uvms-cosim run: error: --duration 'nan': a number of seconds > 0 is required"),
+    (["run", "s.toml", "--duration", "inf"],
+     "uvms-cosim run: error: --duration 'inf': a number of seconds > 0 is required"),
+    (["run", "s.toml", "--duration", "0"],
+     "uvms-cosim run: error: --duration '0': a number of seconds > 0 is required"),
+    (["l1-check", "s.toml", "--samples", "lots"],
+     "uvms-cosim l1-check: error: --samples 'lots': a whole number >= 1 is required"),
+    (["l1-check", "s.toml", "--seed", "-1"],
+     "uvms-cosim l1-check: error: --seed '-1': a whole number >= 0 is required"),
+    (["l1-check", "s.toml", "--seed", "0x10"],
+     "uvms-cosim l1-check: error: --seed '0x10': a whole number >= 0 is required"),
+]
+
+
+@pytest.mark.parametrize("argv, line", OPTION_CASES, ids=[" ".join(c[0]) for c in OPTION_CASES])
+def test_an_ill_typed_numeric_option_is_one_line(argv, line):
+    code, out, err = _cli(argv)
+    assert code == 2 and err == line + "\n", err
+    assert "usage:" not in err + out and "Traceback" not in err
+
+
+def test_every_numeric_option_of_every_command_is_typed_with_a_message():
+    """No option is left with argparse's bare int or float (whose error is a usage block):
+    each numeric option is one of cli's checked types, and OPTION_CASES covers it."""
+    from orchestrator.cli import build_parser
+    parser = build_parser()
+    sub = next(a for a in parser._actions if a.__class__.__name__ == "_SubParsersAction")
+    covered = {(argv[0], argv[argv.index(next(a for a in argv if a.startswith("--")))])
+               for argv, _ in OPTION_CASES}
+    for name, p in sub.choices.items():
+        for action in p._actions:
+            assert action.type not in (int, float), (name, action.option_strings)
+            flag = next(iter(action.option_strings), None)
+            if getattr(action.type, "__name__", "") in ("whole", "_seconds"):
+                assert (name, flag) in covered, (name, flag)
+
+
+def test_other_argument_errors_are_one_line_too():
+    for argv, start in ((["build", "--preset", "remus"],
+                         "uvms-cosim build: error: --preset: invalid choice: 'remus'"),
+                        (["campaign"], "uvms-cosim campaign: error: the following arguments "
+                                       "are required: SPEC")):
+        code, out, err = _cli(argv)
+        assert code == 2 and err.startswith(start) and len(err.splitlines()) == 1, err
+        assert "usage:" not in err
