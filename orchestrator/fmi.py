@@ -22,6 +22,7 @@ import atexit
 import ctypes
 import os
 import shutil
+import stat
 import tempfile
 import zipfile
 import zlib
@@ -52,12 +53,14 @@ _CALLBACKS = None
 _EXTRACTED: dict[str, str] = {}
 
 
-#: extraction folders are ``<tmp>/uvms-fmu-<host>-<pid>-<random>``: the host and pid
-#: tell whether the process that made one still runs (a TMPDIR shared between machines
-#: holds other hosts' folders, which are never touched)
+#: extraction folders are ``<tmp>/uvms-fmu-<host>-<pid>-<random>``, each holding the
+#: marker ``EXTRACTION_MARKER`` (JSON: host, pid, the folder's name), written before the
+#: FMU is unpacked into it. Only a folder whose marker says it was made by a process of
+#: this host that no longer runs is ever removed: never a folder by its name alone (a
+#: user's ``uvms-fmu-backup`` stays), never another host's (a TMPDIR shared between
+#: machines), never one whose pid runs (maybe reused by another program)
 _PREFIX = "uvms-fmu-"
-#: a folder of an older form (no host) is removed once this old (s)
-_LEGACY_AGE = 24 * 3600.0
+EXTRACTION_MARKER = ".uvms-cosim-extraction"
 _SWEPT = False
 
 
@@ -67,12 +70,35 @@ def host_name() -> str:
     return socket.gethostname().replace(os.sep, "_").replace("-", "_") or "host"
 
 
+def _marker_of(folder: os.DirEntry) -> dict | None:
+    """The extraction marker of a folder (None: not one of ours)."""
+    import json
+    try:
+        fd = os.open(os.path.join(folder.path, EXTRACTION_MARKER),
+                     os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK)
+    except OSError:
+        return None                  # none, or a symbolic link
+    try:
+        if not stat.S_ISREG(os.fstat(fd).st_mode):
+            return None
+        data = json.loads(os.read(fd, 4096))
+    except (OSError, ValueError, UnicodeDecodeError):
+        return None
+    finally:
+        os.close(fd)
+    if not isinstance(data, dict) or data.get("folder") != folder.name:
+        return None                  # a copied marker belongs to another folder
+    pid = data.get("pid")
+    if not isinstance(pid, int) or isinstance(pid, bool) or pid <= 0:
+        return None
+    return data
+
+
 def remove_stale_extractions(tmp: str | None = None) -> list[str]:
     """Delete the extraction folders of this host's processes that no longer run (a
     killed run leaves one of ~9 MB); returns the folders removed. Done once per process,
-    at the first extraction. A folder whose pid is alive (maybe reused by another
-    program) is kept, and so is every other host's."""
-    import time
+    at the first extraction. Only folders named ``uvms-fmu-*`` that carry our marker
+    (``EXTRACTION_MARKER``) naming this host and a pid that is not running are removed."""
     tmp = tmp or tempfile.gettempdir()
     host = host_name()
     removed = []
@@ -81,28 +107,40 @@ def remove_stale_extractions(tmp: str | None = None) -> list[str]:
     except OSError:
         return removed
     for e in entries:
-        if not e.name.startswith(_PREFIX) or not e.is_dir(follow_symlinks=False):
-            continue
-        parts = e.name[len(_PREFIX):].rsplit("-", 2)
         try:
-            if len(parts) == 3 and parts[1].isdigit():
-                pid = int(parts[1])
-                if parts[0] != host or pid == os.getpid():
-                    continue
-                try:
-                    os.kill(pid, 0)
-                    continue                 # alive (or another user's): keep
-                except ProcessLookupError:
-                    pass
-                except PermissionError:
-                    continue
-            elif time.time() - e.stat(follow_symlinks=False).st_mtime < _LEGACY_AGE:
+            if not e.name.startswith(_PREFIX) or not e.is_dir(follow_symlinks=False):
+                continue
+            mark = _marker_of(e)
+            if mark is None or mark.get("host") != host or mark["pid"] == os.getpid():
+                continue
+            try:
+                os.kill(mark["pid"], 0)
+                continue                 # alive (or another user's): keep
+            except ProcessLookupError:
+                pass
+            except PermissionError:
                 continue
             shutil.rmtree(e.path)
             removed.append(e.path)
         except OSError:
             pass
     return removed
+
+
+def _new_extraction_folder() -> str:
+    """A new extraction folder, marked as ours before anything is unpacked into it."""
+    import json
+    d = tempfile.mkdtemp(prefix=f"{_PREFIX}{host_name()}-{os.getpid()}-")
+    try:
+        with open(os.path.join(d, EXTRACTION_MARKER), "w") as fh:
+            json.dump({"host": host_name(), "pid": os.getpid(),
+                       "folder": os.path.basename(d),
+                       "note": "an FMU extracted by uvms-cosim; removed at exit, or by the "
+                               "next uvms-cosim process once this pid has ended"}, fh)
+    except BaseException:
+        shutil.rmtree(d, ignore_errors=True)
+        raise
+    return d
 
 
 def extracted(path: str) -> str:
@@ -112,7 +150,7 @@ def extracted(path: str) -> str:
         if not _SWEPT:
             _SWEPT = True
             remove_stale_extractions()
-        d = tempfile.mkdtemp(prefix=f"{_PREFIX}{host_name()}-{os.getpid()}-")
+        d = _new_extraction_folder()
         try:
             _EXTRACTED[key] = extract(key, unzipdir=d)
         except BaseException:

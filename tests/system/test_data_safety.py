@@ -283,13 +283,34 @@ def test_stale_extraction_folders_of_dead_processes_are_removed(tmp_path, fmu_di
     sleeper = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
     try:
         host = fmi.host_name()
-        names = (f"uvms-fmu-{host}-{dead}-abc", f"uvms-fmu-{host}-{sleeper.pid}-def",
-                 f"uvms-fmu-otherhost-{dead}-ghi", "unrelated")
-        for name in names:
+
+        def folder(name, marker_host=host, pid=dead, marked=True, for_name=None):
             (tmp_path / name / "resources").mkdir(parents=True)
+            if marked:
+                (tmp_path / name / fmi.EXTRACTION_MARKER).write_text(json.dumps(
+                    {"host": marker_host, "pid": int(pid), "folder": for_name or name}))
+            return name
+        stale = folder(f"uvms-fmu-{host}-{dead}-abc")
+        kept = [folder(f"uvms-fmu-{host}-{sleeper.pid}-def", pid=sleeper.pid),  # alive
+                folder(f"uvms-fmu-otherhost-{dead}-ghi", marker_host="otherhost"),
+                folder("unrelated"),
+                # named exactly like ours, but without our marker: a user's
+                folder(f"uvms-fmu-{host}-{dead}-jkl", marked=False),
+                # a user's folders named like ours (issue 23: these were deleted)
+                folder("uvms-fmu-backup-of-my-results", marked=False),
+                folder("uvms-fmu-vm-999999-notes", marked=False),
+                # a marker copied from another folder (cp -a of an extraction)
+                folder(f"uvms-fmu-{host}-{dead}-mno", for_name=stale)]
+        (tmp_path / "uvms-fmu-backup-of-my-results" / "thesis.tex").write_text("years")
+        link = tmp_path / f"uvms-fmu-{host}-{dead}-pqr"          # a marker that is a link
+        link.mkdir()
+        (link / fmi.EXTRACTION_MARKER).symlink_to(tmp_path / stale / fmi.EXTRACTION_MARKER)
+        kept.append(link.name)
         removed = fmi.remove_stale_extractions(str(tmp_path))
-        assert removed == [str(tmp_path / names[0])]
-        assert all((tmp_path / n).is_dir() for n in names[1:])  # alive, other host, not ours
+        assert removed == [str(tmp_path / stale)]
+        assert all((tmp_path / n).is_dir() for n in kept)
+        assert (tmp_path / "uvms-fmu-backup-of-my-results" / "thesis.tex").read_text() == \
+            "years"
     finally:
         sleeper.kill()
         sleeper.wait()
@@ -302,6 +323,12 @@ def test_stale_extraction_folders_of_dead_processes_are_removed(tmp_path, fmu_di
     wait_for(lambda: running(out), what="the FMU run to start")
     left = list((tmp_path / "t").glob(f"uvms-fmu-*-{p.pid}-*"))
     assert left
+    for d in left:                  # each carries our marker, naming it, this host, the pid
+        mark = json.loads((d / fmi.EXTRACTION_MARKER).read_text())
+        assert mark["pid"] == p.pid and mark["folder"] == d.name
+        assert mark["host"] == fmi.host_name()
+    mine = tmp_path / "t" / f"uvms-fmu-{fmi.host_name()}-{dead}-user"   # no marker
+    mine.mkdir()
     p.kill()
     p.communicate(timeout=30)
     assert all(d.is_dir() for d in left)
@@ -309,7 +336,8 @@ def test_stale_extraction_folders_of_dead_processes_are_removed(tmp_path, fmu_di
             fmu_dir, "--quiet", "--no-figures", env=env)
     assert r.returncode == 0, r.stderr
     assert not any(d.exists() for d in left)
-    assert not list((tmp_path / "t").glob("uvms-fmu-*"))      # its own, removed at exit
+    # its own removed at exit; the unmarked folder stays
+    assert list((tmp_path / "t").glob("uvms-fmu-*")) == [mine]
 
 
 def test_a_run_that_would_not_fit_the_disk_is_refused_before_it_starts(tmp_path):
