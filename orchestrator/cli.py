@@ -185,7 +185,8 @@ def build_parser() -> argparse.ArgumentParser:
     _add_outputs(p, "campaign folder", "discard the folder's recorded results and run "
                  "every sample")
     p.add_argument("--retry-failed", action="store_true",
-                   help="run the samples recorded as failed again")
+                   help="run every sample recorded as failed again (those that failed for "
+                        "a cause outside the scenario run again without it)")
 
     p = _command(sub, "l1-check", commands.cmd_l1_check)
     p.add_argument("scenario", metavar="SCENARIO", nargs="+",

@@ -17,6 +17,11 @@ class RunError(ValueError):
     """The run cannot start (output folder exists, FMUs missing ...): a clear message."""
 
 
+class NoSpaceError(RunError):
+    """The disk has not the room the results need (``check_space``): the run did not
+    start; a grid or campaign runs it again once there is space."""
+
+
 def prepare_output(out: Path, force: bool) -> folders.Claim:
     """Claim ``out`` as this process's run folder (folders.claim: refused with a
     FolderError, exit 2, when it is another process's, not uvms-cosim's, or an existing run
@@ -45,7 +50,7 @@ def check_space(scenario: Scenario, out: Path) -> None:
     rows, cols, need = output_size(scenario)
     free = shutil.disk_usage(out).free
     if need > free:
-        raise RunError(f"the results of {scenario.name} would take about {_size(need)} "
+        raise NoSpaceError(f"the results of {scenario.name} would take about {_size(need)} "
                        f"({rows} rows x {cols} columns, outputs.interval = "
                        f"{scenario.output_interval:g} s over {scenario.duration:g} s) and "
                        f"{out} has {_size(free)} free: raise outputs.interval, shorten the "

@@ -19,11 +19,13 @@ def cmd_grid(args: argparse.Namespace) -> int:
     docs/batch.md), each cell into its run folder cells/<cell>/, then write
     comparison.csv, comparison.md (the table, also printed, with a line per vehicle
     and condition on what it shows) and the comparison_* figures. Cells recorded
-    for the same definition are not rerun; results of a changed spec are refused
-    unless --force (which reruns everything).
+    for the same definition are not rerun, except those that failed for a cause
+    outside the scenario (a full disk, a killed worker: runs.csv's cause); results of
+    a changed spec are refused unless --force (which reruns everything).
 
     Exit codes: 0 every cell ran (a cell may have failed: see its status), 1 a cell
-    could not run, 2 bad input, 130 interrupted (rerun to resume).
+    could not run or failed for a cause outside the scenario (rerun the same
+    command), 2 bad input, 130 interrupted (rerun to resume).
 
     example: uvms-cosim grid scenarios/fair_grid.toml --out results/fair_grid
     """
@@ -39,6 +41,10 @@ def cmd_grid(args: argparse.Namespace) -> int:
                         log=lambda msg: print(msg, file=sys.stderr))
     except OSError as exc:
         return folder_error("grid", "the output folder --out", out, exc)
+    if res.get("write_error"):
+        print(f"uvms-cosim grid: failed: {res['write_error']} ({out}/campaign.json says "
+              "failed where it could be written; rerun the same command to resume)",
+              file=sys.stderr)
     if res.get("markdown"):
         print(res["markdown"])
     for line in res.get("takeaway", []):
@@ -63,13 +69,15 @@ def cmd_campaign(args: argparse.Namespace) -> int:
     each sample finishes), metrics.jsonl, campaign.json, samples.csv, summary.csv,
     worst.csv and box_<metric> figures. A failed sample (FMU error, divergence,
     timeout) is recorded and the campaign goes on; a killed worker's sample is
-    retried. Rerunning the same command resumes: only the samples missing from
-    runs.csv run; results of a changed campaign are refused, not mixed (--force
-    discards them).
+    retried. Rerunning the same command resumes: the samples missing from runs.csv
+    run, and those that failed for a cause outside the scenario (a full disk, a
+    killed worker; --retry-failed: every failed one); results of a changed campaign
+    are refused, not mixed (--force discards them).
 
     Exit codes: 0 every sample recorded (some may have failed: see the summary),
-    1 samples missing (cluster lost) or the cluster cannot run them, 2 bad input,
-    130 interrupted (rerun to resume).
+    1 samples missing (cluster lost), failed for a cause outside the scenario
+    (rerun) or the cluster cannot run them, 2 bad input, 130 interrupted (rerun
+    to resume).
 
     example: uvms-cosim campaign campaigns/smoke.toml --workers 2
     """

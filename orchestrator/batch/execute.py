@@ -53,7 +53,10 @@ def row_of(sample: Sample, result: dict) -> dict:
     row = {"sample_id": sample.id, "draw": sample.draw, "grid_point": sample.grid_point,
            "controller": sample.controller, "condition": sample.condition,
            **{p: show(v) for p, v in sample.factors.items()},
-           "status": result["status"], "worker": result.get("worker", ""),
+           "status": result["status"],
+           "cause": "" if result["status"] == "completed" else
+                    result.get("cause") or "scenario",
+           "worker": result.get("worker", ""),
            "message": result.get("message") or "", "sample_hash": sample.hash}
     row.update(headline(result.get("metrics") or {}))
     row["rtf"] = result.get("rtf", math.nan)
@@ -147,7 +150,9 @@ def execute(plan, todo, out, rows, *, workers, scheduler, fmu_dir, backend, prog
                            "the workers' stderr)")
                 else:
                     msg = f"task raised {type(exc).__name__}: {exc}"
-                result = {"status": "failed", "message": msg}
+                # not the sample's doing: the worker died or lost its set-up (run_sample
+                # returns, never raises, for a sample that fails)
+                result = {"status": "failed", "message": msg, "cause": "environment"}
             del fut
             if sid in recorded:                   # never twice (as_completed: once a key)
                 continue

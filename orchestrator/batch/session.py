@@ -168,6 +168,14 @@ def _close_session(plan, out, meta, session, recorded, status, write_error, t_st
     ran = done["recorded"] - len(recorded)
     if status == "completed" and done["missing"]:
         status = "incomplete"
+    # a sample that failed for a cause outside the scenario (a disk that did not take its
+    # files, a killed worker) fails the batch: the same command runs it again
+    env = [r for r in rows if r["status"] != "completed" and r.get("cause") == "environment"]
+    if env and status in ("completed", "incomplete"):
+        status = "failed"
+        write_error = write_error or (
+            f"{len(env)} {plan.unit} failed for a cause outside the scenario (first, "
+            f"{env[0]['sample_id']}: {env[0]['message']})")
     session.update(finished=time.strftime("%Y-%m-%dT%H:%M:%S%z"), ran=ran,
                    wall_time=time.time() - t_start, status=status)
     meta.update(status=status, counts=done)

@@ -8,14 +8,17 @@ runs.csv that do not parse are set aside in runs.rejected.csv and run again."""
 from __future__ import annotations
 
 import csv
+import errno
 import io
 import json
 import math
 import os
+import re
 from pathlib import Path
 
 from .. import folders
 from ..metrics import HEADLINE
+from ..preflight import NoSpaceError
 from ..results import OutputError, atomic_write
 from .factors import BatchError, fmt
 
@@ -39,10 +42,46 @@ def number(x: str) -> float:
         return math.nan
 
 
-def columns(plan) -> list[str]:
+def columns(plan, *, cause: bool = True) -> list[str]:
+    """The header of runs.csv (``cause=False``: as written before the ``cause`` column)."""
     return (["sample_id", "draw", "grid_point", "controller", "condition"]
-            + plan.factor_paths + ["status"] + list(METRICS)
+            + plan.factor_paths + ["status"] + ["cause"] * cause + list(METRICS)
             + ["worker", "message", "sample_hash"])
+
+
+#: why a recorded sample failed (runs.csv's ``cause``; empty for a completed one):
+#: ``scenario`` the sample itself (an FMU refused a step, a diverging state, a unit that
+#: cannot start); ``timeout`` the campaign's ``timeout`` passed; ``environment`` a cause
+#: outside the scenario (a full, read-only or over-quota disk, a file that could not be
+#: written, a killed worker, an interrupted sample). ``environment`` failures run again
+#: when the same command runs again; the others only with --retry-failed
+CAUSES = ("scenario", "timeout", "environment")
+#: the errors of a disk that does not take the results (full, read-only, over quota, I/O)
+DISK_ERRNOS = frozenset({errno.ENOSPC, errno.EROFS, errno.EDQUOT, errno.EIO})
+
+
+def cause_of(exc: BaseException) -> str:
+    """The cause (``CAUSES``) of a sample that raised ``exc`` instead of running."""
+    if isinstance(exc, (OutputError, NoSpaceError)):
+        return "environment"
+    if isinstance(exc, OSError) and exc.errno in DISK_ERRNOS:
+        return "environment"
+    return "scenario"
+
+
+_ENVIRONMENT_SAID = re.compile(
+    r"^(?:OutputError: |cannot write |KilledWorker|task raised |interrupted: )"
+    r"|No space left on device|Read-only file system|Disk quota exceeded"
+    r"|^RunError: the results of .* free: ")
+
+
+def cause_of_message(status: str, message: str) -> str:
+    """The cause of a row recorded before runs.csv had the column, from its message."""
+    if status == "completed":
+        return ""
+    if message.startswith("timeout:"):
+        return "timeout"
+    return "environment" if _ENVIRONMENT_SAID.search(message) else "scenario"
 
 
 def csv_field(v) -> str:
@@ -284,7 +323,9 @@ def prepare(plan, out: Path, backend: str, force: bool, retry_failed: bool,
             raise BatchError(f"{out / RUNS} line 1: the header is not a readable CSV "
                                 "line of UTF-8 text; move the file away or --force to "
                                 "discard the folder's results") from None
-        if header is not None and header != columns_:
+        if header is not None and header == columns(plan, cause=False):
+            _add_cause_column(out, plan, columns_, log)
+        elif header is not None and header != columns_:
             raise BatchError(
                 f"{out / RUNS} has other columns than this plan's (its factors "
                 f"changed; now {', '.join(plan.factor_paths) or 'none'}): results are "
@@ -311,14 +352,31 @@ def prepare(plan, out: Path, backend: str, force: bool, retry_failed: bool,
         if sid in seen:
             raise BatchError(f"{out / RUNS} records sample {sid} twice")
         seen.add(sid)
-    if retry_failed:
-        failed = [r for r in rows if r["status"] != "completed"]
-        if failed:
-            rows = [r for r in rows if r["status"] == "completed"]
-            _rewrite_runs(out, columns_, rows)
-            log(f"retrying {len(failed)} failed samples")
+    # the rerun rule: a sample that failed for a cause outside the scenario runs again;
+    # with --retry-failed every failed sample does
+    again = [r for r in rows if r["status"] != "completed"
+             and (retry_failed or r.get("cause") == "environment")]
+    if again:
+        gone = {r["sample_id"] for r in again}
+        rows = [r for r in rows if r["sample_id"] not in gone]
+        _rewrite_runs(out, columns_, rows)
+        env = sum(1 for r in again if r.get("cause") == "environment")
+        log(f"{plan.kind} {plan.name}: running again {len(again)} {plan.unit} recorded as "
+            "failed" + (f" ({env} for a cause outside the scenario: disk, killed worker)"
+                        if env else "") + (" (--retry-failed)" if retry_failed else ""))
     _filter_jsonl(out, {r["sample_id"] for r in rows})
     return rows
+
+
+def _add_cause_column(out: Path, plan, columns_: list[str], log) -> None:
+    """runs.csv written before the ``cause`` column: the column is added, each failed
+    row's cause read from its message (``cause_of_message``)."""
+    rows, rejected = parse_runs(out / RUNS, columns(plan, cause=False))
+    if rejected:
+        _set_aside(out, rejected, log)
+    for r in rows:
+        r["cause"] = cause_of_message(r["status"], r.get("message", ""))
+    _rewrite_runs(out, columns_, rows)
 
 
 def write_samples_csv(plan, out: Path) -> None:

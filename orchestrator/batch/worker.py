@@ -17,6 +17,7 @@ from ..plots import DEFAULT_FORMAT
 from ..results import atomic_write
 from ..scenario import Scenario
 from .fmus import same_fmus
+from .store import cause_of
 
 
 class _WorkerState:
@@ -210,10 +211,17 @@ def _run_sample(task: dict, state: _WorkerState, where: str, t0: float) -> dict:
                          figure_format=task.get("figure_format") or DEFAULT_FORMAT)
         row.update(status="completed" if res.status == "completed" else "failed",
                    message=res.message, metrics=res.metrics, rtf=res.rtf)
+        # why it failed (store.CAUSES): a file the cell could not write, a stop from
+        # outside, the timeout, or the scenario itself
+        row["cause"] = ("" if res.status == "completed" else
+                        "environment" if res.write_error or res.status == "interrupted"
+                        else "timeout" if (res.message or "").startswith("timeout:")
+                        else "scenario")
         if res.status == "interrupted":
             row["message"] = f"interrupted: {res.message}"
     except Exception as exc:  # noqa: BLE001 - an instance that cannot start: a failed sample
         row["message"] = f"{type(exc).__name__}: {exc}"
+        row["cause"] = cause_of(exc)
         dead = state.units.pop(key, None)
         for u in (dead or {}).values():
             try:

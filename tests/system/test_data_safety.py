@@ -686,3 +686,86 @@ def test_a_dask_scheduler_is_taken_and_a_worker_address_is_named(tmp_path):
                                                            "not take a client"):
             scheduler.connect(worker)
         assert time.monotonic() - t0 < 15
+
+
+def _tiny_grid(folder: Path) -> Path:
+    """A grid of 2 cells (MARES, FBL and SMC, 0.3 s each, direct backend)."""
+    spec = folder / "tiny_grid.toml"
+    base = (ROOT / "scenarios" / "thesis").as_posix()
+    spec.write_text(f'name = "tiny"\npresets = ["mares"]\ncontrollers = ["fbl", "smc"]\n'
+                    f'base = "{base}/{{vehicle}}_{{controller}}_nominal.toml"\n'
+                    'duration = 0.3\nsettling_time = 0.1\nseed = 1\nbackend = "direct"\n'
+                    '[conditions.calm]\ndisturbance = {mode = "off"}\n')
+    return spec
+
+
+def test_a_grid_on_a_full_disk_fails_and_reruns_its_cells_once_space_frees(tmpfs,
+                                                                          tmp_path):
+    """Issue 23: after the disk was freed the same command left the cells failed. A cell
+    refused for want of space is recorded with cause `environment`, the grid ends failed
+    (exit 1, campaign.json says so), and the same command runs those cells again."""
+    mnt = tmpfs()
+    spec = _tiny_grid(tmp_path)
+    out = mnt / "g"
+    filler = fill(mnt, 200 * 1024)          # room for the record, not for a cell's results
+    r = cli("grid", spec, "--out", out, "--jobs", "1", "--quiet")
+    assert r.returncode == 1, r.stderr
+    line = next(x for x in r.stderr.splitlines() if x.startswith("uvms-cosim grid: failed:"))
+    assert "2 cells failed for a cause outside the scenario" in line and "free" in line
+    assert str(out / "cells") in line and "rerun the same command" in line
+    assert "Traceback" not in r.stderr and "internal error" not in r.stderr
+    meta = json.loads((out / "campaign.json").read_text())
+    assert meta["status"] == "failed" and "outside the scenario" in meta["message"]
+    rows = batch.read_runs(out / "runs.csv")
+    assert [(x["status"], x["cause"]) for x in rows] == [("failed", "environment")] * 2
+    filler.unlink()
+    r = cli("grid", spec, "--out", out, "--jobs", "1", "--quiet")
+    assert r.returncode == 0, r.stderr
+    assert "running again 2 cells recorded as failed (2 for a cause outside the scenario" \
+        in r.stderr
+    rows = batch.read_runs(out / "runs.csv")
+    assert sorted((x["sample_id"], x["status"], x["cause"]) for x in rows) == \
+        [("mares_fbl_calm", "completed", ""), ("mares_smc_calm", "completed", "")]
+    for cell in ("mares_fbl_calm", "mares_smc_calm"):
+        assert check_consistent(out / "cells" / cell)["status"] == "completed"
+    assert json.loads((out / "campaign.json").read_text())["status"] == "completed"
+
+
+def test_failures_outside_the_scenario_run_again_and_the_scenarios_own_do_not(tmp_path):
+    """The rerun rule on a runs.csv written before the `cause` column (as issue 23's
+    folders were): a disk failure and a killed worker run again by default, an FMU's
+    refusal and a timeout only with --retry-failed."""
+    out = tmp_path / "c"
+    c = batch.load_campaign(SMOKE)
+    res = batch.run_batch(c, out=out, workers=1, backend="direct", progress=False,
+                          log=lambda m: None)
+    assert res["status"] == "completed"
+    with open(out / "runs.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    assert all(x["cause"] == "" for x in rows)
+    said = {0: "OutputError: cannot write /x/cells/a/results.csv: No space left on device",
+            1: "KilledWorker: the sample killed 2 worker processes (a crash in native "
+               "code? faulthandler's trace is on the workers' stderr)",
+            2: "plant at t = 0.2 s: fmi2DoStep returned error: Euler-angle singularity",
+            3: "timeout: stopped after 1 s of wall time at t = 0.1 s of 0.5 s"}
+    for k, message in said.items():
+        rows[k].update(status="failed", message=message)
+    old = [h for h in rows[0] if h != "cause"]              # the header before issue 23
+    with open(out / "runs.csv", "w", newline="") as fh:
+        w = csv.writer(fh, lineterminator="\n")
+        w.writerow(old)
+        w.writerows([x[h] for h in old] for x in rows)
+    log = []
+    res = batch.run_batch(batch.load_campaign(SMOKE), out=out, workers=1, backend="direct",
+                          progress=False, log=log.append)
+    assert res["ran"] == 2 and res["status"] == "completed", res
+    assert any("running again 2 samples recorded as failed (2 for a cause outside" in m
+               for m in log)
+    by = {x["sample_id"]: x for x in batch.read_runs(out / "runs.csv")}
+    assert by[rows[0]["sample_id"]]["status"] == by[rows[1]["sample_id"]]["status"] == \
+        "completed"
+    assert (by[rows[2]["sample_id"]]["cause"], by[rows[3]["sample_id"]]["cause"]) == \
+        ("scenario", "timeout")
+    res = batch.run_batch(batch.load_campaign(SMOKE), out=out, workers=1, backend="direct",
+                          progress=False, log=log.append, retry_failed=True)
+    assert res["ran"] == 2 and res["completed"] == 12
