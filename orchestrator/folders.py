@@ -32,7 +32,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from .plots import FIGURES, FORMATS
-from .results import COLUMNS_CSV, OutputError
+from .results import COLUMNS_CSV, STAGING, OutputError
 
 MARKER = ".uvms-cosim"
 KINDS = ("run", "grid", "campaign")
@@ -270,7 +270,16 @@ def claim(path: str | Path, kind: str, *, force: bool = False, resume: bool = Fa
         if isinstance(exc, OSError):
             raise OutputError(path, exc) from None
         raise
+    _remove_staging(path)
     return Claim(path, kind, fd, state, created)
+
+
+def _remove_staging(path: Path) -> None:
+    """The half-written files a killed writer left in the folder's staging folder
+    (results.STAGING; this process holds the lock now, so no write of ours is under way)."""
+    staging = path / STAGING
+    if staging.is_dir() and not staging.is_symlink():
+        shutil.rmtree(staging, ignore_errors=True)
 
 
 def _remove_own(path: Path, kind: str) -> None:

@@ -19,6 +19,7 @@ the path and the cause; a failed stream write is cut back to its last complete c
 
 from __future__ import annotations
 
+import errno
 import io
 import json
 import re
@@ -54,18 +55,56 @@ class OutputError(RuntimeError):
         super().__init__(f"cannot write {self.path}: {self.cause}")
 
 
+#: the hidden folder, inside the folder written, that holds the temporary files of atomic
+#: writes: a process killed while writing leaves its half-written file there, never under
+#: a name a reader takes for a result; the next writer that claims the folder
+#: (orchestrator.folders) removes it, and each write removes it when it is left empty
+STAGING = ".uvms-cosim-staging"
+
+
+def _temporary(path: Path) -> str:
+    """A new temporary file for ``path``, in the folder's ``STAGING`` (the folder itself
+    if STAGING is not a folder of its own: a file or a symbolic link of someone else's)."""
+    staging = path.parent / STAGING
+    for _ in range(5):
+        try:
+            os.mkdir(staging)
+        except FileExistsError:
+            pass
+        except OSError:             # no room for a folder (a full disk): write in place
+            staging = path.parent
+        where = staging if (staging.is_dir() and not staging.is_symlink()) else path.parent
+        try:
+            fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=where)
+        except FileNotFoundError:
+            if where == staging:
+                continue            # another writer removed the empty folder meanwhile
+            raise
+        os.close(fd)
+        return tmp
+    raise FileNotFoundError(errno.ENOENT, "cannot make a temporary file", str(staging))
+
+
+def _drop_staging(folder: Path) -> None:
+    try:
+        os.rmdir(folder / STAGING)  # only when empty (another write may be under way)
+    except OSError:
+        pass
+
+
 def atomic_write(path: Path, write) -> None:
-    """Call ``write(tmp_path)`` then rename tmp -> path (same folder: atomic on POSIX).
-    The file is complete or absent; an OSError becomes ``OutputError`` (the temporary file
-    is removed, so a full disk gets its space back)."""
+    """Call ``write(tmp_path)`` then rename tmp -> path (tmp is in the same folder's
+    ``STAGING``, on the same file system: atomic on POSIX). The file is complete or
+    absent; an OSError becomes ``OutputError`` (the temporary file is removed, so a full
+    disk gets its space back)."""
     path = Path(path)
     tmp = None
     try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-        os.close(fd)
+        tmp = _temporary(path)
         write(tmp)
         os.chmod(tmp, 0o666 & ~_UMASK)        # mkstemp makes it private
         os.replace(tmp, path)
+        tmp = None
     except BaseException as exc:
         if tmp is not None:
             try:
@@ -75,6 +114,8 @@ def atomic_write(path: Path, write) -> None:
         if isinstance(exc, OSError):
             raise OutputError(path, exc) from None
         raise
+    finally:
+        _drop_staging(path.parent)
 
 
 def write_json(path: Path, data: dict) -> None:

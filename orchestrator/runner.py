@@ -296,10 +296,13 @@ def _reuse(units: dict, scenario: Scenario, links, backend, fmu_dir) -> None:
 def _write_folder(out, scenario, recorder, metrics, meta, figures, log, keep_data,
                   write_error):
     """Every file of a finished run, small ones first: results.csv (the stream, renamed),
-    metrics.json, run.json (the final status, so a failure after it still leaves the folder
-    described), then results.mat and the figures, then run.json with the file list.
-    A file that cannot be written fails the run (``write_error``), and writing goes on
-    with the others. Returns (the data if ``keep_data``, write_error)."""
+    metrics.json, run.json (still ``running``, with how the run ended in ``ending`` and
+    the files still to come in ``pending``, so a process killed after it leaves the folder
+    described and still recognised as unfinished), then results.mat and the figures, then
+    run.json with the final status and the file list, last: a run.json that says
+    ``completed`` (or ``failed``, ``interrupted``) is written only once every file it lists
+    is in place. A file that cannot be written fails the run (``write_error``), and
+    writing goes on with the others. Returns (the data if ``keep_data``, write_error)."""
     files, errors = [], [write_error] if write_error else []
 
     def attempt(name, write) -> bool:
@@ -334,7 +337,8 @@ def _write_folder(out, scenario, recorder, metrics, meta, figures, log, keep_dat
     attempt("metrics.json", lambda: write_json(out / "metrics.json", metrics))
     draw = (scenario.figures if figures is None else figures) and recorder is not None
     describe(["results.mat"] * (recorder is not None) + ["figures"] * draw)
-    attempt("run.json", lambda: write_json(out / "run.json", meta))
+    attempt("run.json", lambda: write_json(out / "run.json", {
+        **meta, "status": "running", "ending": meta["status"]}))
     files = [f for f in files if f != "run.json"]
     if recorder is not None:
         try:

@@ -769,3 +769,65 @@ def test_failures_outside_the_scenario_run_again_and_the_scenarios_own_do_not(tm
     res = batch.run_batch(batch.load_campaign(SMOKE), out=out, workers=1, backend="direct",
                           progress=False, log=log.append, retry_failed=True)
     assert res["ran"] == 2 and res["completed"] == 12
+
+
+# SIGKILL at a point of the final write: the CLI with the writer wrapped (KILL_AT names the
+# point; the process kills itself there, as a power cut or the OOM killer would)
+KILL_SCRIPT = """
+import os, signal, sys
+import orchestrator.results as r
+from orchestrator.cli import main
+point = os.environ["KILL_AT"]
+atomic_write = r.atomic_write
+def killed_within(path, write):
+    def write_then_die(tmp):
+        write(tmp)
+        name = os.path.basename(path)
+        if name == "run.json":                  # which of its writes: the final one
+            text = open(tmp).read()
+            name = "final run.json" if '"files"' in text and '"ending"' not in text \
+                else "run.json"
+        if point == name + ":temporary":        # written, not yet renamed
+            os.kill(os.getpid(), signal.SIGKILL)
+    atomic_write(path, write_then_die)
+    if point == "interim run.json" and os.path.basename(path) == "run.json" and \\
+            '"ending"' in open(path).read():
+        os.kill(os.getpid(), signal.SIGKILL)
+r.atomic_write = killed_within
+sys.exit(main(sys.argv[1:]))
+"""
+
+
+@pytest.mark.parametrize("point", ["results.mat:temporary", "interim run.json",
+                                   "errors.png:temporary", "final run.json:temporary"])
+def test_a_kill_during_the_final_write_leaves_no_temporary_file_and_no_false_status(
+        tmp_path, point):
+    script = tmp_path / "kill.py"
+    script.write_text(KILL_SCRIPT)
+    out = tmp_path / "run"
+    r = subprocess.run([sys.executable, script, "run", MARES, "--backend", "direct",
+                        "--duration", "0.3", "--out", out, "--quiet"],
+                       capture_output=True, text=True, timeout=300, cwd=ROOT,
+                       env={**os.environ, "KILL_AT": point})
+    assert r.returncode == -signal.SIGKILL, r.stderr
+    meta = json.loads((out / "run.json").read_text())
+    # never "completed" before its files are in place: the folder reads as killed
+    assert meta["status"] == "running", meta["status"]
+    assert folders.inspect(out).status == "killed"
+    for f in meta.get("files", []):
+        assert (out / f).is_file(), f
+    if point != "results.mat:temporary":
+        assert meta["ending"] == "completed" and "results.mat" in meta["pending"]
+    # no half-written file under a name of the folder: it is in the staging folder
+    assert not [p.name for p in out.iterdir() if p.name.endswith(".tmp")]
+    staging = out / ".uvms-cosim-staging"
+    staged = [p.name for p in staging.iterdir()] if staging.is_dir() else []
+    # a kill between two writes leaves nothing half-written (the staging folder went)
+    assert staged if point.endswith(":temporary") else not staging.exists(), staged
+    # the next writer removes it, and its own run.json is written last
+    r = cli("run", MARES, "--backend", "direct", "--duration", "0.2", "--out", out,
+            "--quiet", "--force")
+    assert r.returncode == 0, r.stderr
+    meta = check_consistent(out)
+    assert meta["status"] == "completed" and "ending" not in meta and "pending" not in meta
+    assert not (out / ".uvms-cosim-staging").exists()
