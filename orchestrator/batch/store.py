@@ -162,6 +162,8 @@ def parse_runs(path: str | Path, columns: list[str] | None = None
         if row.get("status") not in ROW_STATUSES:
             why = (f"status {row.get('status')!r} is not one of "
                    + ", ".join(ROW_STATUSES))
+        elif row.get("cause", "") not in ("", *CAUSES):
+            why = f"cause {row['cause']!r} is not one of {', '.join(CAUSES)} (or empty)"
         for c in numeric:
             v = row[c]
             if v != "" and why is None:
