@@ -831,3 +831,17 @@ def test_a_kill_during_the_final_write_leaves_no_temporary_file_and_no_false_sta
     meta = check_consistent(out)
     assert meta["status"] == "completed" and "ending" not in meta and "pending" not in meta
     assert not (out / ".uvms-cosim-staging").exists()
+
+
+def test_a_runs_csv_line_with_an_unknown_cause_is_set_aside(tmp_path):
+    header = ["sample_id", "status", "cause", "message"]
+    (tmp_path / "runs.csv").write_text(",".join(header) + "\n0000-00,failed,environment,x\n"
+                                       "0001-00,failed,bogus,y\n0002-00,completed,,\n")
+    rows, rejected = store.parse_runs(tmp_path / "runs.csv")
+    assert [r["sample_id"] for r in rows] == ["0000-00", "0002-00"]
+    assert rejected[0][0] == 3 and "cause 'bogus' is not one of scenario, timeout, " \
+        "environment (or empty)" in rejected[0][2]
+    assert store.cause_of_message("failed", "OutputError: cannot write /a/b: No space left "
+                                            "on device") == "environment"
+    assert store.cause_of_message("failed", "plant at t = 0.3 s: fmi2DoStep returned "
+                                            "error") == "scenario"
