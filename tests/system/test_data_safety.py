@@ -283,13 +283,34 @@ def test_stale_extraction_folders_of_dead_processes_are_removed(tmp_path, fmu_di
     sleeper = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
     try:
         host = fmi.host_name()
-        names = (f"uvms-fmu-{host}-{dead}-abc", f"uvms-fmu-{host}-{sleeper.pid}-def",
-                 f"uvms-fmu-otherhost-{dead}-ghi", "unrelated")
-        for name in names:
+
+        def folder(name, marker_host=host, pid=dead, marked=True, for_name=None):
             (tmp_path / name / "resources").mkdir(parents=True)
+            if marked:
+                (tmp_path / name / fmi.EXTRACTION_MARKER).write_text(json.dumps(
+                    {"host": marker_host, "pid": int(pid), "folder": for_name or name}))
+            return name
+        stale = folder(f"uvms-fmu-{host}-{dead}-abc")
+        kept = [folder(f"uvms-fmu-{host}-{sleeper.pid}-def", pid=sleeper.pid),  # alive
+                folder(f"uvms-fmu-otherhost-{dead}-ghi", marker_host="otherhost"),
+                folder("unrelated"),
+                # named exactly like ours, but without our marker: a user's
+                folder(f"uvms-fmu-{host}-{dead}-jkl", marked=False),
+                # a user's folders named like ours (issue 23: these were deleted)
+                folder("uvms-fmu-backup-of-my-results", marked=False),
+                folder("uvms-fmu-vm-999999-notes", marked=False),
+                # a marker copied from another folder (cp -a of an extraction)
+                folder(f"uvms-fmu-{host}-{dead}-mno", for_name=stale)]
+        (tmp_path / "uvms-fmu-backup-of-my-results" / "thesis.tex").write_text("years")
+        link = tmp_path / f"uvms-fmu-{host}-{dead}-pqr"          # a marker that is a link
+        link.mkdir()
+        (link / fmi.EXTRACTION_MARKER).symlink_to(tmp_path / stale / fmi.EXTRACTION_MARKER)
+        kept.append(link.name)
         removed = fmi.remove_stale_extractions(str(tmp_path))
-        assert removed == [str(tmp_path / names[0])]
-        assert all((tmp_path / n).is_dir() for n in names[1:])  # alive, other host, not ours
+        assert removed == [str(tmp_path / stale)]
+        assert all((tmp_path / n).is_dir() for n in kept)
+        assert (tmp_path / "uvms-fmu-backup-of-my-results" / "thesis.tex").read_text() == \
+            "years"
     finally:
         sleeper.kill()
         sleeper.wait()
@@ -302,6 +323,12 @@ def test_stale_extraction_folders_of_dead_processes_are_removed(tmp_path, fmu_di
     wait_for(lambda: running(out), what="the FMU run to start")
     left = list((tmp_path / "t").glob(f"uvms-fmu-*-{p.pid}-*"))
     assert left
+    for d in left:                  # each carries our marker, naming it, this host, the pid
+        mark = json.loads((d / fmi.EXTRACTION_MARKER).read_text())
+        assert mark["pid"] == p.pid and mark["folder"] == d.name
+        assert mark["host"] == fmi.host_name()
+    mine = tmp_path / "t" / f"uvms-fmu-{fmi.host_name()}-{dead}-user"   # no marker
+    mine.mkdir()
     p.kill()
     p.communicate(timeout=30)
     assert all(d.is_dir() for d in left)
@@ -309,7 +336,8 @@ def test_stale_extraction_folders_of_dead_processes_are_removed(tmp_path, fmu_di
             fmu_dir, "--quiet", "--no-figures", env=env)
     assert r.returncode == 0, r.stderr
     assert not any(d.exists() for d in left)
-    assert not list((tmp_path / "t").glob("uvms-fmu-*"))      # its own, removed at exit
+    # its own removed at exit; the unmarked folder stays
+    assert list((tmp_path / "t").glob("uvms-fmu-*")) == [mine]
 
 
 def test_a_run_that_would_not_fit_the_disk_is_refused_before_it_starts(tmp_path):
@@ -537,3 +565,283 @@ def test_force_with_a_refused_run_keeps_the_old_results(tmp_path, fmu_dir):
 
 def test_a_multi_line_message_stays_one_runs_csv_record():
     assert store.csv_field("first line\nsecond line\r\nthird") == "first line | second line | third"
+
+
+# ---- issue 23: scheduler and batch faults ----
+import contextlib
+import socket
+import threading
+
+
+@contextlib.contextmanager
+def fake_peer(kind: str):
+    """A loopback peer that is no Dask scheduler, on a free port: an HTTP server
+    (http.server), a listening socket that never answers, one that answers every
+    connection with random bytes, or a port nothing listens on (``refused``). Yields its
+    address; stopped and closed at exit."""
+    import http.server
+    if kind == "http":
+        class Quiet(http.server.BaseHTTPRequestHandler):
+            def log_message(self, *args):
+                pass
+        srv = http.server.HTTPServer(("127.0.0.1", 0), Quiet)
+        t = threading.Thread(target=srv.serve_forever, kwargs={"poll_interval": 0.05},
+                             daemon=True)
+        t.start()
+        try:
+            yield f"tcp://127.0.0.1:{srv.server_address[1]}"
+        finally:
+            srv.shutdown()
+            srv.server_close()
+            t.join(5)
+        return
+    sock = socket.socket()
+    sock.bind(("127.0.0.1", 0))
+    port = sock.getsockname()[1]
+    if kind == "refused":
+        sock.close()
+        yield f"tcp://127.0.0.1:{port}"
+        return
+    sock.listen(8)
+    sock.settimeout(0.1)
+    stop, accepted = threading.Event(), []
+
+    def serve():
+        while not stop.is_set():
+            try:
+                conn, _ = sock.accept()
+            except OSError:
+                continue
+            accepted.append(conn)
+            if kind == "garbage":
+                try:
+                    conn.sendall(os.urandom(4096))
+                except OSError:
+                    pass
+    t = threading.Thread(target=serve, daemon=True)
+    t.start()
+    try:
+        yield f"tcp://127.0.0.1:{port}"
+    finally:
+        stop.set()
+        t.join(5)
+        for c in accepted:
+            c.close()
+        sock.close()
+
+
+def _cli_here(argv) -> tuple[int, str, float]:
+    """The CLI in this process: (exit code, stderr, wall seconds)."""
+    import io
+    from orchestrator import cli as cli_mod
+    err = io.StringIO()
+    t0 = time.monotonic()
+    with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
+        code = cli_mod.main([str(a) for a in argv])
+    return code, err.getvalue(), time.monotonic() - t0
+
+
+@pytest.mark.parametrize("kind, address, said", [
+    ("http", None, "sent no Dask handshake within 5 s: an HTTP server"),
+    ("silent", None, "sent no Dask handshake within 5 s: a silent port, not a Dask scheduler"),
+    ("garbage", None, "sent bytes that are not a Dask handshake"),
+    ("refused", None, "the connection was refused (nothing listens on port"),
+    # "does not resolve (...)", or "did not resolve within N s" with a slow resolver
+    (None, "tcp://no-such-host.invalid:8786", "the host 'no-such-host.invalid' d"),
+    (None, "http://127.0.0.1:8786", "the scheme 'http://' is not supported (only tcp://)"),
+    (None, "tcp://127.0.0.1:70000", "port 70000 is not a TCP port (1 to 65535)"),
+    (None, "127.0.0.1", "not an address of the form tcp://HOST:PORT"),
+])
+def test_a_scheduler_address_that_is_no_dask_scheduler_is_bad_input(tmp_path, kind,
+                                                                     address, said):
+    """Named within 10 s (one line, exit 2), before the campaign folder is claimed."""
+    out = tmp_path / "c"
+    with (fake_peer(kind) if kind else contextlib.nullcontext(address)) as addr:
+        code, err, elapsed = _cli_here(["campaign", SMOKE, "--scheduler", addr, "--out", out,
+                                        "--backend", "direct", "--quiet"])
+    lines = err.splitlines()
+    assert code == 2 and len(lines) == 1, err
+    assert f"--scheduler {addr!r}: " in lines[0] and said in lines[0], lines[0]
+    assert lines[0].endswith("expected tcp://HOST:PORT of a Dask scheduler (started with "
+                             "`dask scheduler`; port 8786 unless told)")
+    assert "internal error" not in err and "Traceback" not in err
+    assert elapsed < 15, elapsed
+    assert not out.exists()
+
+
+def test_a_dask_scheduler_is_taken_and_a_worker_address_is_named(tmp_path):
+    import logging
+
+    from distributed import LocalCluster
+    from orchestrator.batch import scheduler
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=False, protocol="tcp",
+                      host="127.0.0.1", dashboard_address=None,
+                      silence_logs=logging.CRITICAL) as cluster:
+        scheduler.probe(cluster.scheduler_address)
+        with scheduler.connect(cluster.scheduler_address) as client:
+            assert client.scheduler_info()["address"] == cluster.scheduler_address
+        worker = next(iter(cluster.workers.values())).address
+        t0 = time.monotonic()
+        with pytest.raises(scheduler.SchedulerError, match="a Dask server answered but did "
+                                                           "not take a client"):
+            scheduler.connect(worker)
+        assert time.monotonic() - t0 < 15
+
+
+def _tiny_grid(folder: Path) -> Path:
+    """A grid of 2 cells (MARES, FBL and SMC, 0.3 s each, direct backend)."""
+    spec = folder / "tiny_grid.toml"
+    base = (ROOT / "scenarios" / "thesis").as_posix()
+    spec.write_text(f'name = "tiny"\npresets = ["mares"]\ncontrollers = ["fbl", "smc"]\n'
+                    f'base = "{base}/{{vehicle}}_{{controller}}_nominal.toml"\n'
+                    'duration = 0.3\nsettling_time = 0.1\nseed = 1\nbackend = "direct"\n'
+                    '[conditions.calm]\ndisturbance = {mode = "off"}\n')
+    return spec
+
+
+def test_a_grid_on_a_full_disk_fails_and_reruns_its_cells_once_space_frees(tmpfs,
+                                                                          tmp_path):
+    """Issue 23: after the disk was freed the same command left the cells failed. A cell
+    refused for want of space is recorded with cause `environment`, the grid ends failed
+    (exit 1, campaign.json says so), and the same command runs those cells again."""
+    mnt = tmpfs()
+    spec = _tiny_grid(tmp_path)
+    out = mnt / "g"
+    filler = fill(mnt, 200 * 1024)          # room for the record, not for a cell's results
+    r = cli("grid", spec, "--out", out, "--jobs", "1", "--quiet")
+    assert r.returncode == 1, r.stderr
+    line = next(x for x in r.stderr.splitlines() if x.startswith("uvms-cosim grid: failed:"))
+    assert "2 cells failed for a cause outside the scenario" in line and "free" in line
+    assert str(out / "cells") in line and "rerun the same command" in line
+    assert "Traceback" not in r.stderr and "internal error" not in r.stderr
+    meta = json.loads((out / "campaign.json").read_text())
+    assert meta["status"] == "failed" and "outside the scenario" in meta["message"]
+    rows = batch.read_runs(out / "runs.csv")
+    assert [(x["status"], x["cause"]) for x in rows] == [("failed", "environment")] * 2
+    filler.unlink()
+    r = cli("grid", spec, "--out", out, "--jobs", "1", "--quiet")
+    assert r.returncode == 0, r.stderr
+    assert "running again 2 cells recorded as failed (2 for a cause outside the scenario" \
+        in r.stderr
+    rows = batch.read_runs(out / "runs.csv")
+    assert sorted((x["sample_id"], x["status"], x["cause"]) for x in rows) == \
+        [("mares_fbl_calm", "completed", ""), ("mares_smc_calm", "completed", "")]
+    for cell in ("mares_fbl_calm", "mares_smc_calm"):
+        assert check_consistent(out / "cells" / cell)["status"] == "completed"
+    assert json.loads((out / "campaign.json").read_text())["status"] == "completed"
+
+
+def test_failures_outside_the_scenario_run_again_and_the_scenarios_own_do_not(tmp_path):
+    """The rerun rule on a runs.csv written before the `cause` column (as issue 23's
+    folders were): a disk failure and a killed worker run again by default, an FMU's
+    refusal and a timeout only with --retry-failed."""
+    out = tmp_path / "c"
+    c = batch.load_campaign(SMOKE)
+    res = batch.run_batch(c, out=out, workers=1, backend="direct", progress=False,
+                          log=lambda m: None)
+    assert res["status"] == "completed"
+    with open(out / "runs.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    assert all(x["cause"] == "" for x in rows)
+    said = {0: "OutputError: cannot write /x/cells/a/results.csv: No space left on device",
+            1: "KilledWorker: the sample killed 2 worker processes (a crash in native "
+               "code? faulthandler's trace is on the workers' stderr)",
+            2: "plant at t = 0.2 s: fmi2DoStep returned error: Euler-angle singularity",
+            3: "timeout: stopped after 1 s of wall time at t = 0.1 s of 0.5 s"}
+    for k, message in said.items():
+        rows[k].update(status="failed", message=message)
+    old = [h for h in rows[0] if h != "cause"]              # the header before issue 23
+    with open(out / "runs.csv", "w", newline="") as fh:
+        w = csv.writer(fh, lineterminator="\n")
+        w.writerow(old)
+        w.writerows([x[h] for h in old] for x in rows)
+    log = []
+    res = batch.run_batch(batch.load_campaign(SMOKE), out=out, workers=1, backend="direct",
+                          progress=False, log=log.append)
+    assert res["ran"] == 2 and res["status"] == "completed", res
+    assert any("running again 2 samples recorded as failed (2 for a cause outside" in m
+               for m in log)
+    by = {x["sample_id"]: x for x in batch.read_runs(out / "runs.csv")}
+    assert by[rows[0]["sample_id"]]["status"] == by[rows[1]["sample_id"]]["status"] == \
+        "completed"
+    assert (by[rows[2]["sample_id"]]["cause"], by[rows[3]["sample_id"]]["cause"]) == \
+        ("scenario", "timeout")
+    res = batch.run_batch(batch.load_campaign(SMOKE), out=out, workers=1, backend="direct",
+                          progress=False, log=log.append, retry_failed=True)
+    assert res["ran"] == 2 and res["completed"] == 12
+
+
+# SIGKILL at a point of the final write: the CLI with the writer wrapped (KILL_AT names the
+# point; the process kills itself there, as a power cut or the OOM killer would)
+KILL_SCRIPT = """
+import os, signal, sys
+import orchestrator.results as r
+from orchestrator.cli import main
+point = os.environ["KILL_AT"]
+atomic_write = r.atomic_write
+def killed_within(path, write):
+    def write_then_die(tmp):
+        write(tmp)
+        name = os.path.basename(path)
+        if name == "run.json":                  # which of its writes: the final one
+            text = open(tmp).read()
+            name = "final run.json" if '"files"' in text and '"ending"' not in text \
+                else "run.json"
+        if point == name + ":temporary":        # written, not yet renamed
+            os.kill(os.getpid(), signal.SIGKILL)
+    atomic_write(path, write_then_die)
+    if point == "interim run.json" and os.path.basename(path) == "run.json" and \\
+            '"ending"' in open(path).read():
+        os.kill(os.getpid(), signal.SIGKILL)
+r.atomic_write = killed_within
+sys.exit(main(sys.argv[1:]))
+"""
+
+
+@pytest.mark.parametrize("point", ["results.mat:temporary", "interim run.json",
+                                   "errors.png:temporary", "final run.json:temporary"])
+def test_a_kill_during_the_final_write_leaves_no_temporary_file_and_no_false_status(
+        tmp_path, point):
+    script = tmp_path / "kill.py"
+    script.write_text(KILL_SCRIPT)
+    out = tmp_path / "run"
+    r = subprocess.run([sys.executable, script, "run", MARES, "--backend", "direct",
+                        "--duration", "0.3", "--out", out, "--quiet"],
+                       capture_output=True, text=True, timeout=300, cwd=ROOT,
+                       env={**os.environ, "KILL_AT": point})
+    assert r.returncode == -signal.SIGKILL, r.stderr
+    meta = json.loads((out / "run.json").read_text())
+    # never "completed" before its files are in place: the folder reads as killed
+    assert meta["status"] == "running", meta["status"]
+    assert folders.inspect(out).status == "killed"
+    for f in meta.get("files", []):
+        assert (out / f).is_file(), f
+    if point != "results.mat:temporary":
+        assert meta["ending"] == "completed" and "results.mat" in meta["pending"]
+    # no half-written file under a name of the folder: it is in the staging folder
+    assert not [p.name for p in out.iterdir() if p.name.endswith(".tmp")]
+    staging = out / ".uvms-cosim-staging"
+    staged = [p.name for p in staging.iterdir()] if staging.is_dir() else []
+    # a kill between two writes leaves nothing half-written (the staging folder went)
+    assert staged if point.endswith(":temporary") else not staging.exists(), staged
+    # the next writer removes it, and its own run.json is written last
+    r = cli("run", MARES, "--backend", "direct", "--duration", "0.2", "--out", out,
+            "--quiet", "--force")
+    assert r.returncode == 0, r.stderr
+    meta = check_consistent(out)
+    assert meta["status"] == "completed" and "ending" not in meta and "pending" not in meta
+    assert not (out / ".uvms-cosim-staging").exists()
+
+
+def test_a_runs_csv_line_with_an_unknown_cause_is_set_aside(tmp_path):
+    header = ["sample_id", "status", "cause", "message"]
+    (tmp_path / "runs.csv").write_text(",".join(header) + "\n0000-00,failed,environment,x\n"
+                                       "0001-00,failed,bogus,y\n0002-00,completed,,\n")
+    rows, rejected = store.parse_runs(tmp_path / "runs.csv")
+    assert [r["sample_id"] for r in rows] == ["0000-00", "0002-00"]
+    assert rejected[0][0] == 3 and "cause 'bogus' is not one of scenario, timeout, " \
+        "environment (or empty)" in rejected[0][2]
+    assert store.cause_of_message("failed", "OutputError: cannot write /a/b: No space left "
+                                            "on device") == "environment"
+    assert store.cause_of_message("failed", "plant at t = 0.3 s: fmi2DoStep returned "
+                                            "error") == "scenario"
