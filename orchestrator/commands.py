@@ -281,14 +281,13 @@ def file_kind(path: str) -> str:
     presets/controllers/conditions; a campaign factors/samples/[scenario]/timeout, or a
     base without a preset); "scenario" when the text is not TOML (the scenario reader then
     says what is wrong). A file that is not UTF-8 text raises ScenarioError naming it."""
-    import tomllib
-    from .scenario import read_text
+    from .scenario import parse_toml, read_text
     if Path(path).suffix == ".json":
         return "scenario"
     text = read_text(path, "file")
     try:
-        data = tomllib.loads(text)
-    except ValueError:
+        data = parse_toml(text, "file", path)
+    except ValueError:      # not TOML, too deep: the scenario reader says what is wrong
         return "scenario"
     keys = set(data)
     if keys & _GRID_KEYS or isinstance(data.get("controllers"), list):

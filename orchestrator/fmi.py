@@ -13,7 +13,9 @@
 * After ``fmi2Error`` or ``fmi2Fatal`` an instance is never called again except to be
   freed (spec/FMI.md: a second call after fatal crashed hosts).
 * No file is extracted before ``fmu_file.check_fmu`` has read it: a corrupt or foreign
-  FMU is an ``FMUFileError`` (a ValueError naming the file), not a zip or XML traceback.
+  FMU is an ``FMUFileError`` (a ValueError naming the file), not a zip or XML traceback;
+  ``fmu_file.extract`` checks every entry again before it writes any, and a write that
+  fails (a full TMPDIR, a file-size limit) is an ``ExtractionError`` naming the path.
 """
 
 from __future__ import annotations
@@ -23,19 +25,16 @@ import ctypes
 import os
 import shutil
 import tempfile
-import zipfile
-import zlib
 from collections import defaultdict
 
 import numpy as np
-from fmpy import extract
 from fmpy.fmi1 import calloc, free
 from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
                        fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, fmi2Real,
                        fmi2ValueReference)
 from fmpy.logging import addLoggerProxy
 
-from .fmu_file import FMUFileError, check_fmu
+from .fmu_file import FMUFileError, check_fmu, extract
 
 OK, WARNING, DISCARD, ERROR, FATAL, PENDING = range(6)
 #: fmi2Integer is a C int (32 bits on every FMI platform)
@@ -114,7 +113,7 @@ def extracted(path: str) -> str:
             remove_stale_extractions()
         d = tempfile.mkdtemp(prefix=f"{_PREFIX}{host_name()}-{os.getpid()}-")
         try:
-            _EXTRACTED[key] = extract(key, unzipdir=d)
+            _EXTRACTED[key] = extract(key, d)      # every entry checked before
         except BaseException:
             shutil.rmtree(d, ignore_errors=True)
             raise
@@ -211,10 +210,7 @@ class Instance:
         self.name = name
         self.path = str(fmu_path)
         self.md = check_fmu(self.path).model_description    # FMUFileError if unusable
-        try:
-            self.unzip_dir = extracted(self.path)
-        except (zipfile.BadZipFile, zlib.error, EOFError) as exc:   # a damaged entry
-            raise FMUFileError(self.path, f"cannot extract it: {exc}") from None
+        self.unzip_dir = extracted(self.path)   # FMUFileError, ExtractionError
         self.vr = {v.name: v.valueReference for v in self.md.modelVariables}
         self.types = {v.name: v.type for v in self.md.modelVariables}
         self._slave = FMU2Slave(guid=self.md.guid, unzipDirectory=self.unzip_dir,

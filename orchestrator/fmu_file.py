@@ -24,15 +24,18 @@ error): reading every entry here would cost ~15 ms for the plant FMU (measured).
 
 from __future__ import annotations
 
+import errno
 import functools
 import hashlib
 import io
 import os
 import re
-import xml.etree.ElementTree as ET
+import stat
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
+
+from . import input_files
 
 REBUILD = "rebuild with `uvms-cosim build`"
 
@@ -43,7 +46,7 @@ class FMUFileError(ValueError):
 
     def __init__(self, path: str | Path, reason: str, *, invalid: bool = True,
                  layout: bool = False):
-        self.path, self.reason = str(path), reason
+        self.path, self.reason, self.invalid = str(path), reason, invalid
         what = f"is not a valid FMU ({reason})" if invalid else reason
         hint = _out_hint(path) if layout else ""
         super().__init__(f"FMU {path} {what}; {REBUILD}{hint}")
@@ -99,10 +102,10 @@ def check_fmu(path: str | Path, kind: str | None = None,
     nothing of the core: a host that has not imported ``uvms`` leaves the FMU its own
     bundled copy."""
     path = os.path.abspath(path)
-    try:
-        st = os.stat(path)
-    except OSError as exc:
-        raise FMUFileError(path, f"cannot read it: {exc.strerror}",
+    try:                        # a regular file of at most MAX_FMU_BYTES, not yet read
+        st = input_files.check_regular(path, "FMU", input_files.MAX_FMU_BYTES)
+    except input_files.UnusableFile as exc:
+        raise FMUFileError(path, f"cannot be read: {exc.reason}", invalid=False,
                            layout=kind is not None) from None
     key = (path, st.st_size, st.st_mtime_ns, st.st_ino)    # a replaced file: a new inode
     f = _CHECKED.get(key)
@@ -112,7 +115,7 @@ def check_fmu(path: str | Path, kind: str | None = None,
         except FMUFileError as exc:
             if kind is None:
                 raise
-            raise FMUFileError(path, exc.reason, layout=True) from None
+            raise FMUFileError(path, exc.reason, invalid=exc.invalid, layout=True) from None
         _CHECKED[key] = f
     if kind is not None and (key, kind, preset) not in _MATCHED:
         _identity(f, kind, preset)
@@ -120,47 +123,162 @@ def check_fmu(path: str | Path, kind: str | None = None,
     return f
 
 
+def _sha256(fh) -> str:
+    """The digest of an open file, read in chunks (never the whole file in memory)."""
+    h = hashlib.sha256()
+    while chunk := fh.read(1 << 20):
+        h.update(chunk)
+    return h.hexdigest()
+
+
+def check_members(path: str, infos) -> int:
+    """Every entry of an FMU's zip directory before anything is extracted: a relative
+    path inside the FMU (no leading '/', drive letter, '\\', NUL or '..' part), a file or
+    a folder (not a symbolic link or another special file), of a declared size and
+    compression ratio within input_files' bounds; FMUFileError naming the first entry that
+    is not. Returns the total uncompressed size."""
+    rule = ("entries must be relative paths inside the FMU, with '/' between parts and no "
+            "'..'")
+    total = 0
+    for i in infos:
+        name = i.orig_filename
+        problem = None
+        if "\0" in name:
+            problem = f"has a NUL character in its name; {rule}"
+        elif name.startswith("/") or re.match(r"[A-Za-z]:", name):
+            problem = f"is an absolute path; {rule}"
+        elif "\\" in name:
+            problem = f"has a backslash in its name; {rule}"
+        elif ".." in name.split("/"):
+            problem = f"points outside the FMU ('..'); {rule}"
+        else:
+            kind = stat.S_IFMT(i.external_attr >> 16)
+            if kind == stat.S_IFLNK:
+                problem = "is a symbolic link; an FMU holds files and folders only"
+            elif kind not in (0, stat.S_IFREG, stat.S_IFDIR):
+                problem = ("is a special file (mode 0o%o); an FMU holds files and folders "
+                           "only" % kind)
+            elif i.file_size > input_files.MAX_MEMBER_BYTES:
+                problem = (f"declares {i.file_size} bytes uncompressed "
+                           f"({input_files.size_text(i.file_size)}); at most "
+                           f"{input_files.size_text(input_files.MAX_MEMBER_BYTES)} an entry "
+                           "is allowed")
+            elif (i.file_size > input_files.RATIO_FROM_BYTES
+                  and i.file_size > input_files.MAX_RATIO * max(i.compress_size, 1)):
+                problem = (f"inflates {i.file_size / max(i.compress_size, 1):.0f}:1 "
+                           f"({i.compress_size} bytes to {i.file_size}: a zip bomb?); at "
+                           f"most {input_files.MAX_RATIO}:1 is allowed for entries over "
+                           f"{input_files.size_text(input_files.RATIO_FROM_BYTES)}")
+        if problem:
+            raise FMUFileError(path, f"entry {name!r} {problem}")
+        total += i.file_size
+    if total > input_files.MAX_EXTRACTED_BYTES:
+        raise FMUFileError(path, f"its entries declare {input_files.size_text(total)} "
+                           "uncompressed; at most "
+                           f"{input_files.size_text(input_files.MAX_EXTRACTED_BYTES)} are "
+                           "allowed")
+    return total
+
+
+def _xml_root(path: str, xml: bytes) -> tuple[str, dict]:
+    """(root tag, its attributes) of a model description, read with expat (no tree is
+    built): FMUFileError if it does not parse, nests deeper than MAX_XML_DEPTH or has a
+    document type declaration (entities: a model description has none)."""
+    from xml.parsers import expat
+    parser = expat.ParserCreate()
+    parser.SetParamEntityParsing(expat.XML_PARAM_ENTITY_PARSING_NEVER)
+    root: list = []
+    level = [0]
+
+    class _Refused(Exception):
+        pass
+
+    def start(tag, attrs):
+        level[0] += 1
+        if not root:
+            root.append((tag, attrs))
+        if level[0] > input_files.MAX_XML_DEPTH:
+            raise _Refused(f"modelDescription.xml nests elements more than "
+                           f"{input_files.MAX_XML_DEPTH} deep (line "
+                           f"{parser.CurrentLineNumber}); at most "
+                           f"{input_files.MAX_XML_DEPTH} levels are allowed")
+
+    def end(tag):
+        level[0] -= 1
+
+    def doctype(*args):
+        raise _Refused("modelDescription.xml has a document type declaration "
+                       "(<!DOCTYPE>, entities); a model description has none")
+
+    parser.StartElementHandler, parser.EndElementHandler = start, end
+    parser.StartDoctypeDeclHandler = doctype
+    try:
+        parser.Parse(xml, True)
+    except _Refused as exc:
+        raise FMUFileError(path, str(exc)) from None
+    except expat.ExpatError as exc:
+        raise FMUFileError(path, f"modelDescription.xml does not parse: {exc}") from None
+    return root[0]
+
+
 def _structure(path: str, size: int) -> FMUFile:
     from fmpy import platform, sharedLibraryExtension
     from fmpy.model_description import read_model_description
     if size == 0:
         raise FMUFileError(path, "empty file: 0 bytes")
-    with open(path, "rb") as fh:
-        data = fh.read()
-    sha = hashlib.sha256(data).hexdigest()
     try:
-        z = zipfile.ZipFile(io.BytesIO(data))
-    except (zipfile.BadZipFile, OSError, ValueError, EOFError) as exc:
-        if data[:4] == b"PK\x03\x04":
-            raise FMUFileError(path, f"truncated zip: {size} bytes that start like a zip "
-                               f"archive but end before its directory: {exc}") from None
-        raise FMUFileError(path, f"not a zip archive: {size} bytes starting with "
-                           f"{data[:8]!r}") from None
-    with z:
-        names = set(z.namelist())
-        if "modelDescription.xml" not in names:
-            raise FMUFileError(path, f"no modelDescription.xml in the archive ({len(names)} "
-                               "entries)")
+        fh = input_files.open_regular(path, "FMU", input_files.MAX_FMU_BYTES)
+    except input_files.UnusableFile as exc:
+        raise FMUFileError(path, f"cannot be read: {exc.reason}", invalid=False) from None
+    with fh:
         try:
-            xml = z.read("modelDescription.xml")
+            sha = _sha256(fh)
+            fh.seek(0)
+            head = fh.read(8)
+            fh.seek(0)
+        except OSError as exc:
+            raise FMUFileError(path, f"cannot be read: {exc.strerror or exc}",
+                               invalid=False) from None
+        try:
+            z = zipfile.ZipFile(fh)
         except (zipfile.BadZipFile, OSError, ValueError, EOFError) as exc:
-            raise FMUFileError(path, f"modelDescription.xml cannot be read: {exc}") from None
-    try:
-        root = ET.fromstring(xml)
-    except ET.ParseError as exc:
-        raise FMUFileError(path, f"modelDescription.xml does not parse: {exc}") from None
-    if root.tag != "fmiModelDescription":
-        raise FMUFileError(path, f"modelDescription.xml is not a model description (root "
-                           f"element <{root.tag}>)")
-    if root.get("fmiVersion") != "2.0":
-        raise FMUFileError(path, f"FMI version {root.get('fmiVersion')}; FMI 2.0 is "
-                           "required")
-    try:
-        md = read_model_description(io.BytesIO(data))
-    except Exception as exc:  # noqa: BLE001 - fmpy's schema check and its own errors
-        text = str(exc).strip() or type(exc).__name__
-        raise FMUFileError(path, "modelDescription.xml is not a valid FMI 2.0 model "
-                           f"description: {text[:300]}") from None
+            if head[:4] == b"PK\x03\x04":
+                raise FMUFileError(path, f"truncated zip: {size} bytes that start like a "
+                                   "zip archive but end before its directory: "
+                                   f"{exc}") from None
+            raise FMUFileError(path, f"not a zip archive: {size} bytes starting with "
+                               f"{head!r}") from None
+        with z:
+            infos = z.infolist()
+            check_members(path, infos)          # before any entry is read
+            names = {i.filename for i in infos}
+            if "modelDescription.xml" not in names:
+                raise FMUFileError(path, f"no modelDescription.xml in the archive "
+                                   f"({len(names)} entries)")
+            declared = z.getinfo("modelDescription.xml").file_size
+            if declared > input_files.MAX_MODEL_DESCRIPTION_BYTES:
+                raise FMUFileError(path, f"modelDescription.xml declares {declared} bytes "
+                                   f"({input_files.size_text(declared)}); at most "
+                                   f"{input_files.size_text(input_files.MAX_MODEL_DESCRIPTION_BYTES)}"
+                                   " are allowed")
+            try:
+                xml = z.read("modelDescription.xml")     # never beyond what it declares
+            except (zipfile.BadZipFile, OSError, ValueError, EOFError) as exc:
+                raise FMUFileError(path, f"modelDescription.xml cannot be read: "
+                                   f"{exc}") from None
+        tag, attrs = _xml_root(path, xml)
+        if tag != "fmiModelDescription":
+            raise FMUFileError(path, f"modelDescription.xml is not a model description "
+                               f"(root element <{tag}>)")
+        if attrs.get("fmiVersion") != "2.0":
+            raise FMUFileError(path, f"FMI version {attrs.get('fmiVersion')}; FMI 2.0 is "
+                               "required")
+        try:
+            md = read_model_description(io.BytesIO(_only_model_description(xml)))
+        except Exception as exc:  # noqa: BLE001 - fmpy's schema check and its own errors
+            text = str(exc).strip() or type(exc).__name__
+            raise FMUFileError(path, "modelDescription.xml is not a valid FMI 2.0 model "
+                               f"description: {text[:300]}") from None
     if md.coSimulation is None:
         raise FMUFileError(path, "no co-simulation interface (model exchange only)")
     mid = md.coSimulation.modelIdentifier
@@ -171,6 +289,66 @@ def _structure(path: str, size: int) -> FMUFile:
         raise FMUFileError(path, f"no binary for this platform ({binary}); it has "
                            + (", ".join(have) if have else "no binaries"))
     return FMUFile(path, size, sha, md, mid)
+
+
+def _only_model_description(xml: bytes) -> bytes:
+    """A zip holding only ``xml`` as modelDescription.xml (stored): what fmpy's reader
+    takes, without the FMU read into memory again."""
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w") as z:
+        z.writestr("modelDescription.xml", xml)
+    return buf.getvalue()
+
+
+class ExtractionError(RuntimeError):
+    """An FMU that passed its checks cannot be written out (a full TMPDIR, a file-size
+    limit): names the FMU, the file being written and why. A run fails with it; it is
+    not the FMU's fault, so no rebuild is suggested."""
+
+    def __init__(self, path: str, where: str, reason: str):
+        self.path, self.where, self.reason = path, where, reason
+        super().__init__(f"cannot extract FMU {path}: writing {where}: {reason}")
+
+
+def extract(path: str, dest: str) -> str:
+    """Extract the FMU ``path`` into the folder ``dest``, every entry checked first
+    (``check_members``) and the room for it on ``dest``'s disk; entries are written by
+    streaming. ExtractionError for a write that fails (ENOSPC, EFBIG under a file-size
+    limit), FMUFileError for a damaged entry."""
+    import shutil
+    import zlib
+    try:
+        fh = input_files.open_regular(path, "FMU", input_files.MAX_FMU_BYTES)
+    except input_files.UnusableFile as exc:
+        raise FMUFileError(path, f"cannot be read: {exc.reason}", invalid=False) from None
+    with fh, zipfile.ZipFile(fh) as z:
+        infos = z.infolist()
+        total = check_members(path, infos)
+        free = shutil.disk_usage(dest).free
+        if total > free:
+            raise ExtractionError(path, dest, f"it needs {input_files.size_text(total)} and "
+                                  f"that disk has {input_files.size_text(free)} free")
+        root = os.path.realpath(dest)
+        for i in infos:
+            target = os.path.join(root, *[p for p in i.filename.split("/") if p])
+            where = target
+            try:
+                if i.is_dir():
+                    os.makedirs(target, exist_ok=True)
+                    continue
+                os.makedirs(os.path.dirname(target), exist_ok=True)
+                with z.open(i) as src, open(target, "wb") as out:
+                    while chunk := src.read(1 << 20):
+                        out.write(chunk)
+            except (zipfile.BadZipFile, zlib.error, EOFError) as exc:
+                raise FMUFileError(path, f"cannot extract it: entry {i.filename!r}: "
+                                   f"{exc}") from None
+            except OSError as exc:
+                why = exc.strerror or str(exc)
+                if exc.errno == errno.EFBIG:
+                    why += " (the file-size limit, ulimit -f)"
+                raise ExtractionError(path, where, why) from None
+    return dest
 
 
 @functools.lru_cache(maxsize=None)

@@ -6,8 +6,11 @@ from __future__ import annotations
 
 import math
 import re
+import tomllib
 import unicodedata
 from pathlib import Path
+
+from . import input_files
 
 
 class ScenarioError(ValueError):
@@ -21,13 +24,14 @@ MAX_NAME = 100
 
 def read_text(path: str | Path, what: str, error=None) -> str:
     """The text of a UTF-8 file, else ``error`` (default ScenarioError) naming ``what``
-    ("scenario file") and the path: cannot read, not a text file (a NUL byte), not valid
-    UTF-8. Shared by the scenario, grid and campaign readers."""
+    ("scenario file") and the path: not a regular file of at most MAX_SPEC_BYTES (a FIFO,
+    a device, a dangling symbolic link: input_files), cannot read, not a text file (a NUL
+    byte), not valid UTF-8. Shared by the scenario, grid and campaign readers."""
     error = error or ScenarioError
     try:
-        data = Path(path).read_bytes()
-    except OSError as exc:
-        raise error(f"cannot read {what} {str(path)!r}: {exc.strerror or exc}") from None
+        data = input_files.read_bytes(path, what, input_files.MAX_SPEC_BYTES)
+    except input_files.UnusableFile as exc:
+        raise error(str(exc)) from None
     nul = data.find(b"\0")
     if nul >= 0:
         raise error(f"{what} {str(path)!r} is not a text file (a NUL byte at offset {nul}); "
@@ -37,6 +41,46 @@ def read_text(path: str | Path, what: str, error=None) -> str:
     except UnicodeDecodeError as exc:
         raise error(f"{what} {str(path)!r} is not valid UTF-8 (byte 0x{data[exc.start]:02x} "
                     f"at offset {exc.start}); a UTF-8 text file is required") from None
+
+
+def _too_deep(what: str, path, found) -> str:
+    deep = f"{found} levels deep" if found else "deeper than Python can parse"
+    return (f"{what} {str(path)!r} nests tables and arrays {deep}; at most "
+            f"{input_files.MAX_TOML_DEPTH} levels are allowed")
+
+
+def parse_toml(text: str, what: str, path, error=None) -> dict:
+    """``tomllib.loads(text)``, refused with ``error`` (default ScenarioError) naming the
+    file when it nests deeper than MAX_TOML_DEPTH: told from the text before it is
+    parsed (tomllib recurses per level and slows quadratically on long dotted keys), and
+    checked again on the result. A TOMLDecodeError is left to the caller to word."""
+    error = error or ScenarioError
+    found = input_files.toml_depth(text)
+    if found > input_files.MAX_TOML_DEPTH:
+        raise error(_too_deep(what, path, found))
+    try:
+        data = tomllib.loads(text)
+    except RecursionError:
+        raise error(_too_deep(what, path, None)) from None
+    found = input_files.depth(data)
+    if found > input_files.MAX_TOML_DEPTH:
+        raise error(_too_deep(what, path, found))
+    return data
+
+
+def parse_json(text: str, what: str, path, error=None):
+    """``json.loads(text)`` with the nesting bound of TOML files; a ValueError (not JSON)
+    is left to the caller to word."""
+    import json
+    error = error or ScenarioError
+    try:
+        data = json.loads(text)
+    except RecursionError:
+        raise error(_too_deep(what, path, None)) from None
+    found = input_files.depth(data)
+    if found > input_files.MAX_TOML_DEPTH:
+        raise error(_too_deep(what, path, found))
+    return data
 
 
 #: characters refused in names: control, format (bidi overrides), surrogate, line separators

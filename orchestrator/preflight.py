@@ -62,11 +62,17 @@ def _size(n: float) -> str:
 def ensure_fmus(scenario: Scenario, fmu_dir: Path, log=print) -> dict:
     """Build the scenario's preset's FMUs into fmu_dir if any is missing, then check each
     (``fmu_file.check_fmu``: FMUFileError, a ValueError, for a corrupt FMU or one of another
-    kind or preset). Returns instance name -> {"path", "sha256"} (run.json's ``fmus``)."""
+    kind or preset). Returns instance name -> {"path", "sha256"} (run.json's ``fmus``).
+
+    Only an FMU with no directory entry at all is missing: a FIFO, a device, a dangling
+    symbolic link or an unreadable file in its place is refused (``check_present``)
+    before anything is built."""
     from .fmu_file import check_fmu
     ours = [i for i in scenario.instances if not i.source]
+    missing = check_present([system.fmu_path(fmu_dir, scenario.preset, i.kind)
+                             for i in ours])
     missing = [i.kind for i in ours
-               if not system.fmu_path(fmu_dir, scenario.preset, i.kind).is_file()]
+               if system.fmu_path(fmu_dir, scenario.preset, i.kind) in missing]
     if missing:
         from .build import build
         log(f"FMUs missing in {fmu_dir}/{scenario.preset} ({', '.join(missing)}): building "
@@ -75,6 +81,25 @@ def ensure_fmus(scenario: Scenario, fmu_dir: Path, log=print) -> dict:
     out = {i.name: check_fmu(system.fmu_path(fmu_dir, scenario.preset, i.kind), i.kind,
                              scenario.preset).record() for i in ours}
     out.update(user_fmus(scenario, fmu_dir))
+    return out
+
+
+def check_present(paths) -> list[Path]:
+    """The FMU files of ``paths`` that are absent (no directory entry: they may be built);
+    FMUFileError (a ValueError) for the first one present but not a readable regular file
+    of at most MAX_FMU_BYTES (nothing is built over it)."""
+    from .fmu_file import FMUFileError
+    from .input_files import MAX_FMU_BYTES, UnusableFile, absent, check_regular
+    out = []
+    for p in paths:
+        if absent(p):
+            out.append(p)
+            continue
+        try:
+            check_regular(p, "FMU", MAX_FMU_BYTES)
+        except UnusableFile as exc:
+            raise FMUFileError(p, f"cannot be read: {exc.reason}", invalid=False,
+                               layout=True) from None
     return out
 
 

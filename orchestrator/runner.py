@@ -28,6 +28,7 @@ import numpy as np
 
 from . import folders, system
 from .defaults import DEFAULT_FMU_DIR
+from .fmu_file import ExtractionError, FMUFileError
 from .interrupts import Interrupts
 from .master import Master
 from .metrics import Metrics
@@ -240,6 +241,11 @@ def _run(scenario, out, backend, fmu_dir, progress, figures, log, keep_data, uni
             status, write_error = "failed", str(exc)
             steps = master.step_done if master else 0
             message = f"{exc} (at t = {steps * scenario.step:.6g} s)"
+        except (ExtractionError, FMUFileError) as exc:
+            # an FMU that cannot be written out (a full TMPDIR, a file-size limit) or a
+            # damaged entry found while extracting: the path and the reason, not a bug
+            status, message = "failed", str(exc)
+            steps = master.step_done if master else 0
         except (ValueError, RuntimeError, ArithmeticError, OSError) as exc:
             # not an FMU's refusal but a failure of this host (a bug): still write what
             # was computed, with the reason and where it happened

@@ -117,7 +117,7 @@ from . import sections
 # the shared checks and the sections' names, re-exported: grid and campaign readers, the
 # docs generator and the tests use them as scenario.<name>
 from .inputs import (MAX_NAME, Keys, ScenarioError, check_name, check_number,  # noqa: F401
-                     read_text, show_key)
+                     parse_json, parse_toml, read_text, show_key)
 from .sections import DERIVED, INT32, InstanceSpec, nominal_defaults  # noqa: F401
 from .wiring import wire
 
@@ -256,16 +256,17 @@ def load(path: str | Path) -> Scenario:
     path = Path(path)
     text = read_text(path, "scenario file")
     if path.suffix == ".json":          # a scenario written by a program (grid cells)
-        import json
         try:
-            data = json.loads(text)
+            data = parse_json(text, "scenario file", path)
+        except ScenarioError:
+            raise
         except ValueError as exc:
             raise ScenarioError(f"{path}: not valid JSON: {exc}") from None
         if not isinstance(data, dict):
             raise ScenarioError(f"{path}: a JSON object is required")
         return from_dict(data, name=path.stem, source=str(path))
     try:
-        data = tomllib.loads(text)
+        data = parse_toml(text, "scenario file", path)
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{path}: not valid TOML: {exc}") from None
     return from_dict(data, name=path.stem, source=str(path))

@@ -45,6 +45,8 @@ import numpy as np
 from uvms.presets import get_preset
 from uvms.signals import SIGNALS
 
+from .input_files import (MAX_FMU_BYTES, MAX_SPEC_BYTES, UnusableFile, absent,
+                          check_regular)
 from .inputs import Keys, ScenarioError
 
 KEY = Keys("scenario key", ScenarioError)
@@ -247,18 +249,13 @@ def read(path: str, table, base_dir: Path, preset: str, max_rate: int) -> UserUn
     raw = KEY.string(f"{path}.{key}", table[key])
     sha = ""
     if kind == "fmu":
-        file = (base_dir / raw).resolve()
-        if not file.is_file():
-            KEY.fail(f"{path}.fmu", raw, f"no such file ({file}); the path is relative to "
-                     "the scenario file")
+        file = _regular(f"{path}.fmu", raw, base_dir / raw, "FMU", MAX_FMU_BYTES)
         source = str(file)
     else:
         mod, sep, cls = raw.rpartition(":")
         if mod.endswith(".py"):
-            file = (base_dir / mod).resolve()
-            if not file.is_file():
-                KEY.fail(f"{path}.python", raw, f"no such file ({file}); the path is "
-                         "relative to the scenario file")
+            file = _regular(f"{path}.python", raw, base_dir / mod, "Python file",
+                            MAX_SPEC_BYTES)
             source = f"{file}:{cls}"
         else:
             source = raw
@@ -280,6 +277,20 @@ def read(path: str, table, base_dir: Path, preset: str, max_rate: int) -> UserUn
     alias = _alias(f"{path}.signals", table.get("signals", {}), p, preset)
     return UserUnit(kind, source, parameters, inputs, alias, rate, sha,
                     KEY.string(f"{path}.description", table.get("description", "")), p)
+
+
+def _regular(key: str, raw: str, given: Path, what: str, limit: int) -> Path:
+    """The resolved path of a unit's file, if it is a regular file of at most ``limit``
+    bytes (a FIFO or a device would hang or stream the read); ScenarioError naming the
+    key and what is there otherwise (input_files)."""
+    if absent(given):
+        KEY.fail(key, raw, f"no such file ({given.resolve()}); the path is relative to "
+                 "the scenario file")
+    try:
+        check_regular(given, what, limit)
+    except UnusableFile as exc:
+        KEY.fail(key, raw, str(exc))
+    return given.resolve()
 
 
 def _values(path: str, table, allowed: dict, what: str, p: Ports) -> dict:

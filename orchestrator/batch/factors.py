@@ -142,6 +142,12 @@ def _factor(path: str, spec: dict) -> Factor:
     a, b = _pair(p, v, "low, high" if kind == "uniform" else "mean, std")
     if kind == "uniform" and np.any(np.asarray(a) > np.asarray(b)):
         KEY.fail(p, v, "low must be <= high")
+    if kind == "uniform":
+        with np.errstate(over="ignore"):         # numpy's draw needs high - low finite
+            width = np.asarray(b, dtype=float) - np.asarray(a, dtype=float)
+        if not np.all(np.isfinite(width)):
+            KEY.fail(p, v, f"high - low overflows a float; a range of at most "
+                     f"{np.finfo(float).max:.6g} (high - low) is allowed")
     if kind == "normal" and np.any(np.asarray(b) < 0):
         KEY.fail(p, v, "std must be >= 0")
     clip = None

@@ -42,9 +42,11 @@ def fmu_set(plan, fmu_dir: Path, log) -> dict:
     first if missing and checked (FMUFileError for a corrupt or foreign one): recorded in
     campaign.json, compared on resume, checked by the workers."""
     from ..fmu_file import check_fmu
+    from ..preflight import check_present
     from ..system import fmu_path
     need = needed(plan)
-    missing = sorted({p for p, k in need if not fmu_path(fmu_dir, p, k).is_file()})
+    absent = set(check_present([fmu_path(fmu_dir, p, k) for p, k in need]))
+    missing = sorted({p for p, k in need if fmu_path(fmu_dir, p, k) in absent})
     if missing:
         from ..build import build
         log(f"FMUs missing in {fmu_dir} for preset {', '.join(missing)}: building them "

@@ -114,9 +114,9 @@ def load(path: str | Path) -> Plan:
         rel = base_rel(values)
         if rel not in bases:
             try:
-                bases[rel] = absolute(tomllib.loads(scn.read_text(path.parent / rel,
-                                                                  "scenario file")),
-                                      (path.parent / rel).parent)
+                full = path.parent / rel
+                bases[rel] = absolute(scn.parse_toml(scn.read_text(full, "scenario file"),
+                                                     "scenario file", full), full.parent)
             except (ScenarioError, tomllib.TOMLDecodeError) as exc:
                 raise BatchError(f"grid key base: cell {preset}/{ctrl}: {path.parent / rel}:"
                                  f" {exc}") from None

@@ -135,7 +135,7 @@ def fingerprint(plan: list[Sample]) -> str:
 def read_toml(path: Path, what: str) -> dict:
     text = scn.read_text(path, what, BatchError)
     try:
-        return tomllib.loads(text)
+        return scn.parse_toml(text, what, path, BatchError)
     except tomllib.TOMLDecodeError as exc:
         raise BatchError(f"{path}: not valid TOML: {exc}") from None
 
@@ -156,8 +156,10 @@ def _base(data: dict, root) -> dict:
                      "campaign file")
         full = Path(root) / base_path
         try:
-            scenario = absolute(tomllib.loads(scn.read_text(full, "scenario file",
-                                                            BatchError)), full.parent)
+            scenario = absolute(scn.parse_toml(scn.read_text(full, "scenario file",
+                                                             BatchError),
+                                               "scenario file", full, BatchError),
+                                full.parent)
         except BatchError as exc:
             raise BatchError(f"{KEY.where('base')} = {base_path!r}: {exc}") from None
         except tomllib.TOMLDecodeError as exc:
