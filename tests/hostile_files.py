@@ -60,19 +60,24 @@ def add_member(src: Path, dst: Path, info, data: bytes) -> Path:
     return dst
 
 
-def declare_size(path: Path, name: str, size: int) -> Path:
+def declare_size(path: Path, name: str, size: int, compressed: int | None = None) -> Path:
     """Patch the uncompressed size the zip's headers declare for member ``name`` (both the
-    local header and the central directory): a 2 GB member that takes a few bytes."""
+    local header and the central directory), and its compressed size if given: a 2 GB
+    member that takes a few bytes (it can no longer be read, only listed)."""
     raw = bytearray(path.read_bytes())
     with zipfile.ZipFile(path) as z:
         info = z.getinfo(name)
     struct.pack_into("<I", raw, info.header_offset + 22, size)        # local header
+    if compressed is not None:
+        struct.pack_into("<I", raw, info.header_offset + 18, compressed)
     encoded = name.encode()
     at = raw.find(b"PK\x01\x02", 0)
     while at >= 0:                       # the central directory entry of that name
         n = struct.unpack_from("<H", raw, at + 28)[0]
         if raw[at + 46:at + 46 + n] == encoded:
             struct.pack_into("<I", raw, at + 24, size)
+            if compressed is not None:
+                struct.pack_into("<I", raw, at + 20, compressed)
             break
         at = raw.find(b"PK\x01\x02", at + 4)
     path.write_bytes(bytes(raw))

@@ -218,3 +218,281 @@ def test_an_unexpected_exception_is_one_line_and_a_traceback_file(monkeypatch, c
         assert "Traceback (most recent call last)" in text and "simulated bug" in text
     finally:
         where.unlink()
+
+
+# ---- issue 23: hostile files ----
+# Special files, files over their bounds, forged FMU entries and deep nesting, each as the
+# scenario itself or as a file it names: exit 2, one line naming the file (or the key) and
+# what is allowed, within a bound of time (a FIFO must not block: SIGALRM fails the test).
+import base64  # noqa: E402
+import signal  # noqa: E402
+import socket  # noqa: E402
+import zipfile  # noqa: E402
+
+import hostile_files as H  # noqa: E402
+
+from orchestrator import input_files  # noqa: E402
+
+NOT_REGULAR = "not a regular file; a regular file of at most 1 MB is required"
+FMU_RULE = "entries must be relative paths inside the FMU, with '/' between parts and no '..'"
+
+
+def _unix_socket(path: Path) -> Path:
+    s = socket.socket(socket.AF_UNIX)
+    s.bind(str(path))
+    return path
+
+
+def _json_deep(n: int) -> bytes:
+    return json.dumps(BASE).encode()[:-1] + b', "plant": {"x": ' + b"[" * n + b"]" * n + b"}}"
+
+
+def _with_unit(maker, name="unit.fmu"):
+    """A scenario whose [units.extra] names the file ``maker(folder / name)`` makes."""
+    def make(tmp_path: Path) -> Path:
+        maker(tmp_path / name)
+        s = tmp_path / "case.toml"
+        s.write_text('preset = "mares"\nduration = 1.0\n[controller]\ntype = "fbl"\n'
+                     f'[units.extra]\nfmu = "{name}"\n')
+        return s
+    return make
+
+
+def _patched(name: str, size: int, compressed: int | None = None, data: bytes = b"x" * 100):
+    def make(p: Path) -> Path:
+        H.small_fmu(p, [(name, data)])
+        return H.declare_size(p, name, size, compressed)
+    return make
+
+
+def _big_model_description(p: Path) -> Path:
+    """11 MB declared (the bound is 10 MB), from 60 kB of data that does not compress:
+    the ratio (183:1) passes, the size bound refuses it."""
+    noise = base64.b64encode(os.urandom(60_000)).decode()
+    H.small_fmu(p, model_description=H.MODEL_DESCRIPTION.replace(
+        "<CoSimulation", f"<!-- {noise} -->\n<CoSimulation"))
+    with zipfile.ZipFile(p) as z:
+        assert z.getinfo("modelDescription.xml").compress_size > 55_000
+    return H.declare_size(p, "modelDescription.xml", 11 << 20)
+
+
+def _doctype(p: Path) -> Path:
+    return H.small_fmu(p, model_description=H.MODEL_DESCRIPTION.replace(
+        "<fmiModelDescription", '<!DOCTYPE m [<!ENTITY a "aaaaaaaaaa">]>\n'
+        "<fmiModelDescription"))
+
+
+def _raw(tmp_path: Path, data: bytes, name: str = "case.toml") -> Path:
+    (tmp_path / name).write_bytes(data)
+    return tmp_path / name
+
+
+def _python_unit(tmp_path: Path, maker) -> Path:
+    maker(tmp_path / "unit.py")
+    s = tmp_path / "case.toml"
+    s.write_text('preset = "mares"\nduration = 1.0\n[controller]\ntype = "fbl"\n'
+                 '[units.extra]\npython = "unit.py:Unit"\n')
+    return s
+
+
+def _three_big(p: Path) -> Path:
+    """Three entries of 800 MB declared (100:1 each): 2.34 GB in all."""
+    H.small_fmu(p, [(n, b"x" * 100) for n in ("resources/a", "resources/b", "resources/c")])
+    for n in ("resources/a", "resources/b", "resources/c"):
+        H.declare_size(p, n, 800 << 20, 8 << 20)
+    return p
+
+
+# id, the scenario file made in tmp_path, message substrings
+HOSTILE = [
+    ("/dev/zero as scenario", lambda t: Path("/dev/zero"),
+     ["'/dev/zero': it is a character device, " + NOT_REGULAR]),
+    ("/dev/urandom as scenario", lambda t: Path("/dev/urandom"),
+     ["'/dev/urandom': it is a character device, " + NOT_REGULAR]),
+    ("FIFO as scenario", lambda t: H.fifo(t / "fifo.toml"),
+     ["fifo.toml': it is a FIFO (named pipe), " + NOT_REGULAR]),
+    ("socket as scenario", lambda t: _unix_socket(t / "s.toml"),
+     ["s.toml': it is a socket, " + NOT_REGULAR]),
+    ("folder as scenario", lambda t: t,
+     [f"'{{tmp}}': it is a folder, " + NOT_REGULAR]),
+    ("dangling symlink as scenario", lambda t: H.dangling(t / "link.toml"),
+     ["link.toml': it is a symbolic link to '{tmp}/no-such-target', which does not exist"]),
+    ("2 MB sparse scenario", lambda t: H.sparse(t / "big.toml", 2 << 20),
+     ["big.toml': it has 2097152 bytes (2 MB); at most 1 MB is allowed"]),
+    ("20000-deep arrays", lambda t: _raw(t, H.deep_toml(20000, "array")),
+     ["case.toml' nests tables and arrays 20002 levels deep; at most 64 levels are "
+      "allowed"]),
+    ("20000-deep inline tables", lambda t: _raw(t, H.deep_toml(20000, "inline")),
+     ["case.toml' nests tables and arrays 20001 levels deep; at most 64 levels"]),
+    ("20000-deep dotted key", lambda t: _raw(t, H.deep_toml(20000, "dotted")),
+     ["case.toml' nests tables and arrays 20001 levels deep; at most 64 levels"]),
+    ("65-deep arrays", lambda t: _raw(t, H.deep_toml(63, "array")),
+     ["case.toml' nests tables and arrays 65 levels deep; at most 64 levels"]),
+    ("100-deep JSON", lambda t: _raw(t, _json_deep(100), "case.json"),
+     ["case.json' nests tables and arrays 102 levels deep; at most 64 levels"]),
+    ("20000-deep JSON", lambda t: _raw(t, _json_deep(20000), "case.json"),
+     ["case.json' nests tables and arrays", "; at most 64 levels"]),
+    # files a scenario names: refused at the key that names them
+    ("/dev/zero as a unit's FMU", _with_unit(lambda p: p.symlink_to("/dev/zero")),
+     ["scenario key units.extra.fmu = 'unit.fmu': cannot read FMU '",
+      "unit.fmu': it is a character device, not a regular file; a regular file of at "
+      "most 1 GB is required"]),
+    ("FIFO as a unit's FMU", _with_unit(H.fifo),
+     ["scenario key units.extra.fmu = 'unit.fmu': cannot read FMU '",
+      "it is a FIFO (named pipe), not a regular file"]),
+    ("dangling symlink as a unit's FMU", _with_unit(H.dangling),
+     ["scenario key units.extra.fmu = 'unit.fmu': cannot read FMU '{tmp}/unit.fmu': it is "
+      "a symbolic link to '{tmp}/no-such-target', which does not exist"]),
+    ("FIFO as a unit's Python file", lambda t: _python_unit(t, H.fifo),
+     ["scenario key units.extra.python = 'unit.py:Unit': cannot read Python file '",
+      "it is a FIFO (named pipe), not a regular file"]),
+    ("2 GB sparse FMU", _with_unit(lambda p: H.sparse(p, 2 << 30)),
+     ["unit.fmu': it has 2147483648 bytes (2 GB); at most 1 GB is allowed"]),
+    ("model description bomb", _with_unit(lambda p: H.bomb(p, 64 << 20)),
+     ["entry 'modelDescription.xml' inflates 10", ":1 (", " bytes to 67108864: a zip "
+      "bomb?); at most 200:1 is allowed for entries over 1 MB"]),
+    ("model description over 10 MB", _with_unit(_big_model_description),
+     ["modelDescription.xml declares 11534336 bytes (11 MB); at most 10 MB are allowed"]),
+    ("entry declaring 2 GB", _with_unit(_patched("resources/huge.bin", 2 << 30)),
+     ["entry 'resources/huge.bin' declares 2147483648 bytes uncompressed (2 GB); at most "
+      "1 GB an entry is allowed"]),
+    ("entries declaring 2.3 GB in all", _with_unit(_three_big),
+     ["its entries declare 2.34 GB uncompressed; at most 2 GB are allowed"]),
+    ("entry /etc/x", _with_unit(lambda p: H.small_fmu(p, [("/etc/x", b"x")])),
+     ["entry '/etc/x' is an absolute path; " + FMU_RULE]),
+    ("entry C:/x", _with_unit(lambda p: H.small_fmu(p, [("C:/x", b"x")])),
+     ["entry 'C:/x' is an absolute path; " + FMU_RULE]),
+    ("entry ..\\x", _with_unit(lambda p: H.small_fmu(p, [("..\\x", b"x")])),
+     ["entry '..\\\\x' has a backslash in its name; " + FMU_RULE]),
+    ("entry ../x", _with_unit(lambda p: H.small_fmu(p, [("resources/../../x", b"x")])),
+     ["entry 'resources/../../x' points outside the FMU ('..'); " + FMU_RULE]),
+    ("symlink entry", _with_unit(lambda p: H.small_fmu(
+        p, [H.symlink_entry("resources/passwd", "/etc/passwd")])),
+     ["entry 'resources/passwd' is a symbolic link; an FMU holds files and folders only"]),
+    ("20000-deep model description", _with_unit(
+        lambda p: H.small_fmu(p, model_description=H.deep_xml(20000))),
+     ["modelDescription.xml nests elements more than 64 deep (line 4); at most 64 levels "
+      "are allowed"]),
+    ("model description with entities", _with_unit(_doctype),
+     ["modelDescription.xml has a document type declaration (<!DOCTYPE>, entities); a "
+      "model description has none"]),
+]
+
+
+class _Hang(Exception):
+    pass
+
+
+@contextlib.contextmanager
+def _deadline(seconds: int):
+    """SIGALRM after ``seconds``: a blocking open or read fails the test, never hangs it."""
+    def fire(*_):
+        raise _Hang(f"still running after {seconds} s")
+    old = signal.signal(signal.SIGALRM, fire)
+    signal.alarm(seconds)
+    try:
+        yield
+    finally:
+        signal.alarm(0)
+        signal.signal(signal.SIGALRM, old)
+
+
+@pytest.mark.parametrize("case_id, make, messages", HOSTILE, ids=[c[0] for c in HOSTILE])
+def test_hostile_files_exit_2_with_one_line_naming_the_file(tmp_path, case_id, make,
+                                                              messages):
+    path = make(tmp_path)
+    for argv in (["check", str(path)],
+                 ["run", str(path), "--backend", "direct", "--no-figures", "--quiet",
+                  "--out", str(tmp_path / "out")]):
+        with _deadline(60):
+            code, out, err = _cli(argv)
+        assert code == 2, (argv, code, out, err)
+        lines = err.splitlines()
+        assert len(lines) == 1 and lines[0].startswith("uvms-cosim"), err
+        for m in messages:
+            assert m.format(tmp=tmp_path) in err, (m, err)
+        assert "Traceback" not in err + out and "internal error" not in err
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("what", ["/dev/zero", "FIFO", "dangling symlink", "folder"])
+def test_an_unusable_fmu_is_named_and_nothing_is_built_over_it(tmp_path, what):
+    """Only an FMU with no directory entry at all is built: a device, a FIFO, a dangling
+    symbolic link or a folder in its place is exit 2 naming it, and --fmu-dir is left as
+    it was (before: "FMUs missing ... building them")."""
+    fmus = tmp_path / "fmus"
+    (fmus / "mares").mkdir(parents=True)
+    plant = fmus / "mares" / "plant.fmu"
+    {"/dev/zero": lambda: plant.symlink_to("/dev/zero"), "FIFO": lambda: H.fifo(plant),
+     "dangling symlink": lambda: H.dangling(plant), "folder": plant.mkdir}[what]()
+    before = sorted(p.name for p in (fmus / "mares").iterdir())
+    scenario = _write(tmp_path, "", {**BASE, "duration": 0.01})
+    with _deadline(60):
+        code, out, err = _cli(["run", str(scenario), "--fmu-dir", str(fmus), "--quiet",
+                               "--no-figures", "--out", str(tmp_path / "out")])
+    assert code == 2, (out, err)
+    assert err.startswith(f"uvms-cosim: error: FMU {plant} cannot be read: it is "), err
+    assert "not a regular file" in err or "which does not exist" in err, err
+    assert len(err.splitlines()) == 1 and "building" not in err + out
+    assert sorted(p.name for p in (fmus / "mares").iterdir()) == before   # nothing built
+    assert sorted(p.name for p in fmus.iterdir()) == ["mares"]
+    assert not (tmp_path / "out").exists()
+
+
+def test_campaign_factor_ranges_whose_width_overflows_are_bad_input(tmp_path):
+    base = tmp_path / "base.toml"
+    base.write_text('preset = "mares"\nduration = 1.0\n[controller]\ntype = "fbl"\n')
+    for spec, shown in (("uniform = [-1e308, 1e308]", "[-1e+308, 1e+308]"),
+                        ("uniform = [-1.7e308, 1.7e308]", "[-1.7e+308, 1.7e+308]"),
+                        ("uniform = [[0.0, -1e308], [1.0, 1e308]]",
+                         "[[0.0, -1e+308], [1.0, 1e+308]]")):
+        camp = tmp_path / "camp.toml"
+        camp.write_text(f'base = "{base.name}"\nduration = 0.5\n[factors]\n'
+                        f"plant.current = {{{spec}}}\n")
+        for argv in (["check", str(camp)],
+                     ["campaign", str(camp), "--backend", "direct", "--quiet",
+                      "--out", str(tmp_path / "c")]):
+            code, out, err = _cli(argv)
+            assert code == 2, (argv, out, err)
+            assert (f"campaign key factors.plant.current.uniform = {shown}: high - low "
+                    "overflows a float; a range of at most 1.79769e+308 (high - low) is "
+                    "allowed") in err, err
+            assert len(err.splitlines()) == 1 and "internal error" not in err
+        assert not (tmp_path / "c").exists()
+
+
+def test_the_bounds_are_the_stated_ones():
+    assert input_files.MAX_SPEC_BYTES == 1 << 20
+    assert input_files.MAX_MODEL_DESCRIPTION_BYTES == 10 << 20
+    assert input_files.MAX_FMU_BYTES == 1 << 30
+    assert input_files.MAX_TOML_DEPTH == 64 and input_files.MAX_XML_DEPTH == 64
+    assert input_files.MAX_RATIO == 200
+
+
+@pytest.mark.parametrize("how", ["array", "inline", "dotted"])
+def test_64_levels_parse_and_65_are_refused(how):
+    from orchestrator.inputs import ScenarioError, parse_toml
+    for n in range(40, 70):
+        text = H.deep_toml(n, how).decode()
+        found = input_files.toml_depth(text)
+        if found <= 64:
+            assert input_files.depth(parse_toml(text, "scenario file", "x.toml")) == found
+        else:
+            with pytest.raises(ScenarioError, match=f"nests tables and arrays {found} "
+                                                    "levels deep; at most 64"):
+                parse_toml(text, "scenario file", "x.toml")
+
+
+def test_the_depth_scan_agrees_with_the_parsed_depth_on_every_project_file():
+    import tomllib
+    root = Path(__file__).resolve().parents[2]
+    files = [p for d in ("scenarios", "campaigns", "examples") for p in
+             (root / d).rglob("*.toml")]
+    assert len(files) > 20
+    for p in files:
+        text = p.read_text()
+        assert input_files.toml_depth(text) == input_files.depth(tomllib.loads(text)), p
+    for text in ('a = [[1], {b.c = [2]}]', "x = {}", "x = {a = {}, b = [[], [[]]]}",
+                 'a."b.c".d = 1', '[[a.b]]\nc = [1.5, 2]\n[x]\ny.z = """a]]]"""\n',
+                 "s = '''x\n[[[[\n'''\n", "a = [\n # [[[\n 1,\n]\n", 'k = "[{" # [[\n'):
+        assert input_files.toml_depth(text) == input_files.depth(tomllib.loads(text)), text
