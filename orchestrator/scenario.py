@@ -98,7 +98,11 @@ samples (``sample_rate``, ``hold_time``) per step.
     actuator_delay.
 
 Vectors of N values (N = the preset's DOF count) may be given as one number (broadcast).
-Integer parameters are 32-bit (FMI 2.0 Integer). Files must be UTF-8 text.
+Integer parameters are 32-bit (FMI 2.0 Integer). Files must be UTF-8 text in a regular
+file (not a FIFO, a device or a dangling symbolic link) of at most SPEC_SIZE, nesting tables
+and arrays at most MAX_TOML_DEPTH levels deep; an FMU a unit names at most FMU_SIZE, its
+modelDescription.xml at most MODEL_DESCRIPTION_SIZE (orchestrator.input_files states every
+bound and its reason).
 """
 
 from __future__ import annotations
@@ -116,12 +120,17 @@ from uvms.presets import PRESETS
 from . import sections
 # the shared checks and the sections' names, re-exported: grid and campaign readers, the
 # docs generator and the tests use them as scenario.<name>
+from .input_files import (MAX_FMU_BYTES, MAX_MODEL_DESCRIPTION_BYTES, MAX_SPEC_BYTES,
+                          MAX_TOML_DEPTH, size_text)
 from .inputs import (MAX_NAME, Keys, ScenarioError, check_name, check_number,  # noqa: F401
                      parse_json, parse_toml, read_text, show_key)
 from .sections import DERIVED, INT32, InstanceSpec, nominal_defaults  # noqa: F401
 from .wiring import wire
 
 KEY = Keys("scenario key", ScenarioError)
+#: the bounds of input_files as the schema text names them
+SPEC_SIZE, FMU_SIZE, MODEL_DESCRIPTION_SIZE = map(size_text, (
+    MAX_SPEC_BYTES, MAX_FMU_BYTES, MAX_MODEL_DESCRIPTION_BYTES))
 INSTANCE_NAMES = ("controller", "plant", "reference", "disturbance")
 #: [delay] key -> (instance, component kind), and the default order with the delays
 DELAYS = {"sensor_steps": ("sensor_delay", "delay_sensor"),

@@ -84,7 +84,8 @@ def _size(r) -> str:
 
 #: the limits and defaults the schema text names, with their values (written once in code)
 LIMITS = ("MAX_NAME", "MAX_DELAY_STEPS", "MIN_STEP", "MAX_STEP", "MAX_STEPS", "MAX_OUTPUT_ROWS", "DEFAULT_STEP",
-          "DEFAULT_SETTLING_TIME", "DEFAULT_OUTPUT_INTERVAL", "RHO_SEAWATER")
+          "DEFAULT_SETTLING_TIME", "DEFAULT_OUTPUT_INTERVAL", "RHO_SEAWATER", "SPEC_SIZE",
+          "FMU_SIZE", "MODEL_DESCRIPTION_SIZE", "MAX_TOML_DEPTH")
 
 
 def schema_markdown() -> list[str]:
@@ -94,7 +95,8 @@ def schema_markdown() -> list[str]:
     doc = S.__doc__
     text = doc[doc.index("Top level"):].replace("``", "`")
     for name in sorted(LIMITS, key=len, reverse=True):
-        text = text.replace(name, f"{getattr(S, name):g}")
+        value = getattr(S, name)
+        text = text.replace(name, value if isinstance(value, str) else f"{value:g}")
     text = text.replace(" (CONTROL.md §5)", "")
     out, para = [], []
 

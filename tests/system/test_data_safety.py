@@ -537,3 +537,141 @@ def test_force_with_a_refused_run_keeps_the_old_results(tmp_path, fmu_dir):
 
 def test_a_multi_line_message_stays_one_runs_csv_record():
     assert store.csv_field("first line\nsecond line\r\nthird") == "first line | second line | third"
+
+
+# ---- issue 23: hostile files ----
+# FMUs that are not what they seem, and extraction that cannot write: a real run through
+# the CLI (a subprocess, as a user's), exit 2 before anything is extracted or exit 1 with
+# run.json failed and the path named; never an internal error or a run.json left running.
+sys.path.insert(0, str(ROOT / "tests"))
+import hostile_files as H  # noqa: E402
+
+FMU_RULE = "entries must be relative paths inside the FMU, with '/' between parts and no '..'"
+
+
+def fmu_copy(fmu_dir: Path, folder: Path, plant=None) -> Path:
+    """``folder/mares/*.fmu``: links to the built FMUs, the plant made by ``plant(path)``."""
+    d = folder / "mares"
+    d.mkdir(parents=True)
+    for f in (Path(fmu_dir) / "mares").glob("*.fmu"):
+        if f.name != "plant.fmu" or plant is None:
+            (d / f.name).symlink_to(f)
+    if plant is not None:
+        plant(d / "plant.fmu")
+    return folder
+
+
+def left_in(tmp: Path) -> list[str]:
+    return [p.name for p in tmp.glob("uvms-fmu-*")]
+
+
+@pytest.mark.parametrize("entry, message", [
+    (("/etc/x", b"x"), "entry '/etc/x' is an absolute path; " + FMU_RULE),
+    (("..\\x", b"x"), "entry '..\\\\x' has a backslash in its name; " + FMU_RULE),
+    (("../x", b"x"), "entry '../x' points outside the FMU ('..'); " + FMU_RULE),
+    (H.symlink_entry("resources/passwd", "/etc/passwd"),
+     "entry 'resources/passwd' is a symbolic link; an FMU holds files and folders only"),
+], ids=["absolute", "backslash", "parent", "symlink"])
+def test_forged_fmu_entries_refuse_the_run_before_anything_is_extracted(
+        tmp_path, fmu_dir, entry, message):
+    """Before: fmpy's extraction raised a bare Exception (internal error, run.json left
+    running) or wrote the entry; now check_fmu reads the zip directory and refuses."""
+    fmus = fmu_copy(fmu_dir, tmp_path / "fmus", lambda p: H.add_member(
+        Path(fmu_dir) / "mares" / "plant.fmu", p, *entry))
+    (tmp_path / "t").mkdir()
+    out = tmp_path / "run"
+    r = cli("run", MARES, "--duration", "0.01", "--out", out, "--fmu-dir", fmus, "--quiet",
+            "--no-figures", env={**os.environ, "TMPDIR": str(tmp_path / "t")})
+    assert r.returncode == 2, r.stdout + r.stderr
+    assert r.stderr.startswith(f"uvms-cosim: error: FMU {fmus / 'mares' / 'plant.fmu'} is "
+                               f"not a valid FMU ({message}); rebuild"), r.stderr
+    assert len(r.stderr.splitlines()) == 1 and "internal error" not in r.stderr
+    assert not out.exists()                       # the claim was undone: no run.json
+    assert left_in(tmp_path / "t") == []
+    # the extraction checks again (a file replaced after its check)
+    from orchestrator import fmu_file
+    dest = tmp_path / "dest"
+    dest.mkdir()
+    with pytest.raises(fmu_file.FMUFileError, match="entry '"):
+        fmu_file.extract(str(fmus / "mares" / "plant.fmu"), str(dest))
+    assert list(dest.iterdir()) == []             # nothing written before the refusal
+
+
+def _fsize_limit(limit):
+    def set_limit():
+        import resource
+        resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
+    return set_limit
+
+
+def test_extraction_under_a_file_size_limit_is_a_failed_run_naming_the_path(tmp_path,
+                                                                             fmu_dir):
+    """ulimit -f 200 kB: an FMU's 350 kB entry cannot be written (EFBIG). Before:
+    "internal error at t = 0 s: OSError: [Errno 27] File too large", no path."""
+    (tmp_path / "t").mkdir()
+    out = tmp_path / "run"
+    r = cli("run", MARES, "--duration", "0.01", "--out", out, "--fmu-dir", fmu_dir,
+            "--quiet", "--no-figures", env={**os.environ, "TMPDIR": str(tmp_path / "t")},
+            preexec_fn=_fsize_limit(200_000))
+    assert r.returncode == 1, r.stdout + r.stderr
+    failure = [ln.strip() for ln in r.stdout.splitlines() if "cannot extract" in ln]
+    assert len(failure) == 1, r.stdout
+    assert failure[0].startswith(f"cannot extract FMU {Path(fmu_dir).resolve()}/mares/")
+    assert f": writing {tmp_path / 't'}/uvms-fmu-" in failure[0]
+    assert failure[0].endswith(": File too large (the file-size limit, ulimit -f)")
+    assert "internal error" not in r.stdout + r.stderr and "Traceback" not in r.stderr
+    meta = json.loads((out / "run.json").read_text())
+    assert meta["status"] == "failed" and meta["message"] == failure[0]
+    assert left_in(tmp_path / "t") == []
+
+
+def test_extraction_into_a_too_small_tmpdir_fails_before_writing_it_full(tmpfs, tmp_path,
+                                                                         fmu_dir):
+    """TMPDIR on a 16 MB tmpfs: the four FMUs need ~48 MB. The room is checked before an
+    FMU is written out (before: "OSError: [Errno 28] No space left on device" as an
+    internal error, and a full TMPDIR)."""
+    tmp = tmpfs()
+    out = tmp_path / "run"
+    r = cli("run", MARES, "--duration", "0.01", "--out", out, "--fmu-dir", fmu_dir,
+            "--quiet", "--no-figures", env={**os.environ, "TMPDIR": str(tmp)})
+    assert r.returncode == 1, r.stdout + r.stderr
+    assert "that disk has" in r.stdout and " free" in r.stdout, r.stdout
+    assert "cannot extract FMU " in r.stdout and "internal error" not in r.stdout
+    assert json.loads((out / "run.json").read_text())["status"] == "failed"
+    assert left_in(tmp) == []
+
+
+def test_a_sparse_2_gb_fmu_is_refused_without_being_read(tmp_path, fmu_dir):
+    """A 2 GB sparse file as the plant FMU: refused by its size from stat, never read
+    (before: read whole to hash it, 2.2 GB of memory). Peak RSS of the command < 600 MB
+    (a normal check takes ~200-300 MB)."""
+    fmus = fmu_copy(fmu_dir, tmp_path / "fmus", lambda p: H.sparse(p, 2 << 30))
+    argv = [sys.executable, "-m", "orchestrator.cli", "run", str(MARES), "--duration",
+            "0.01", "--out", str(tmp_path / "run"), "--fmu-dir", str(fmus), "--quiet"]
+    # a parent of its own, which reports the peak RSS of its one child
+    probe = ("import resource, subprocess, sys; r = subprocess.run(sys.argv[1:], "
+             "capture_output=True, text=True); sys.stderr.write(r.stderr); "
+             "print(r.returncode, resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss)")
+    r = subprocess.run([sys.executable, "-c", probe, *argv], capture_output=True,
+                       text=True, cwd=ROOT, timeout=300)
+    code, peak_kb = map(int, r.stdout.split())
+    assert code == 2, r.stderr
+    assert f"FMU {fmus / 'mares' / 'plant.fmu'} cannot be read: it has 2147483648 bytes " \
+           "(2 GB); at most 1 GB is allowed" in r.stderr, r.stderr
+    assert peak_kb < 600 * 1024, peak_kb
+
+
+def test_a_special_file_in_place_of_an_fmu_is_named_and_nothing_is_rebuilt(tmp_path,
+                                                                             fmu_dir):
+    """A FIFO as the plant FMU beside the other built FMUs: exit 2 naming it, no build
+    (before: taken as missing, and the preset's eight FMUs rebuilt into --fmu-dir)."""
+    fmus = fmu_copy(fmu_dir, tmp_path / "fmus", H.fifo)
+    before = {p.name: os.readlink(p) if p.is_symlink() else "fifo"
+              for p in (fmus / "mares").iterdir()}
+    r = cli("run", MARES, "--duration", "0.01", "--out", tmp_path / "run", "--fmu-dir",
+            fmus, "--quiet", timeout=120)
+    assert r.returncode == 2, r.stdout + r.stderr
+    assert "it is a FIFO (named pipe), not a regular file" in r.stderr
+    assert "building" not in r.stdout + r.stderr
+    assert {p.name: os.readlink(p) if p.is_symlink() else "fifo"
+            for p in (fmus / "mares").iterdir()} == before

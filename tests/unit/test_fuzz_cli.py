@@ -299,3 +299,146 @@ def test_fuzz_run(tmp_path):
     print(f"\nfuzz run: {sum(counts.values())} cases, exit codes "
           f"{dict(sorted(counts.items()))}")
     assert counts[0] > 0 and counts[2] > 0 and counts[0] + counts[1] >= RUN_EXAMPLES // 4
+
+
+# ---- issue 23: hostile files ----
+# Special files as every kind of input, nesting of every shape and depth, huge numbers in
+# campaign factors: never a hang, a traceback or an internal error; refused ones exit 2.
+import os  # noqa: E402
+import signal  # noqa: E402
+import socket  # noqa: E402
+
+import hostile_files as H  # noqa: E402
+
+from orchestrator.input_files import MAX_TOML_DEPTH  # noqa: E402
+
+
+def _special_files(folder: Path) -> dict:
+    sock = socket.socket(socket.AF_UNIX)
+    sock.bind(str(folder / "socket"))
+    return {"/dev/zero": Path("/dev/zero"), "/dev/urandom": Path("/dev/urandom"),
+            "/dev/null": Path("/dev/null"), "FIFO": H.fifo(folder / "fifo.toml"),
+            "socket": folder / "socket", "folder": folder,
+            "dangling symlink": H.dangling(folder / "dangling.toml"),
+            "symlink to /dev/zero": _link(folder / "zero.toml", "/dev/zero")}
+
+
+def _link(path: Path, target: str) -> Path:
+    path.symlink_to(target)
+    return path
+
+
+def _alarm(*_):
+    raise TimeoutError("the command blocked")
+
+
+def test_fuzz_special_files_as_every_input(tmp_path):
+    """Each special file as the file of check (every --kind), run, grid and campaign,
+    and as the base a campaign names: exit 2 naming it, within seconds (SIGALRM fails a
+    blocking open)."""
+    files = _special_files(tmp_path)
+    old = signal.signal(signal.SIGALRM, _alarm)
+    try:
+        for name, path in files.items():
+            camp = tmp_path / f"camp_{len(name)}.toml"
+            camp.write_text(f'base = "{path}"\nduration = 0.5\n')
+            for argv in (["check", str(path)], ["check", "--kind", "grid", str(path)],
+                         ["check", "--kind", "campaign", str(path)], ["check", str(camp)],
+                         ["run", str(path), "--backend", "direct", "--quiet",
+                          "--out", str(tmp_path / "out")],
+                         ["grid", str(path), "--quiet",
+                          "--out", str(tmp_path / "g")],
+                         ["campaign", str(path), "--backend", "direct", "--quiet",
+                          "--out", str(tmp_path / "c")]):
+                signal.alarm(30)
+                code, out, err = run_cli(argv)
+                signal.alarm(0)
+                check_outcome(argv, code, out, err)
+                assert code == 2, (name, argv, err)
+                assert ("not a regular file" in err or "which does not exist" in err
+                        or "is not a text file" in err), (name, argv, err)  # /dev/null: empty
+            assert not any((tmp_path / d).exists() for d in ("out", "g", "c"))
+    finally:
+        signal.alarm(0)
+        signal.signal(signal.SIGALRM, old)
+
+
+NESTING = st.sampled_from(["array", "inline", "dotted", "header", "aot", "mixed"])
+
+
+def _nested(how: str, n: int) -> str:
+    """A value (or a table header) nesting ``n`` levels below the key it is put at."""
+    if how in ("array", "inline", "dotted"):
+        return H.deep_toml(n, how).decode().split("\n", 3)[3]
+    if how == "header":
+        return "[plant." + ".".join(f"k{i}" for i in range(n)) + "]\nx = 1\n"
+    if how == "aot":
+        return "[[plant." + ".".join(f"k{i}" for i in range(n)) + "]]\nx = 1\n"
+    return "plant = {x = " + "[{a = " * (n // 2) + "1" + "}]" * (n // 2) + "}\n"
+
+
+def test_fuzz_deep_nesting(tmp_path):
+    """Every shape of nesting at depths around the bound and far beyond, after a fuzzed
+    document: beyond MAX_TOML_DEPTH exit 2 naming the bound, fast."""
+    import time
+    n = [0]
+
+    @settings(max_examples=50, **SETTINGS)
+    @given(st.data())
+    def case(data):
+        n[0] += 1
+        how = data.draw(NESTING)
+        depth = data.draw(st.one_of(st.integers(1, 80), st.sampled_from([1000, 20000,
+                                                                          100000])))
+        name = data.draw(st.sampled_from(sorted(DOCS)))
+        kind, doc = DOCS[name]
+        text = to_toml({k: v for k, v in doc.items() if k != "plant"}) + _nested(how, depth)
+        path = tmp_path / f"deep{n[0]}.toml"
+        path.write_text(text)
+        argv = ["check", str(path)]
+        t0 = time.perf_counter()
+        code, out, err = run_cli(argv)
+        check_outcome(argv, code, out, err)
+        assert time.perf_counter() - t0 < 20, (how, depth)
+        if depth > MAX_TOML_DEPTH:
+            assert code == 2 and f"at most {MAX_TOML_DEPTH} levels are allowed" in err, \
+                (how, depth, err)
+
+    case()
+
+
+HUGE = st.sampled_from([1e308, -1e308, 1.7976931348623157e308, -1.7976931348623157e308,
+                        1e300, -1e300, 5e-324, 2**63, -2**63, 2**64, 10**400, math.inf,
+                        -math.inf, math.nan, 0.0, 1.0])
+
+
+def test_fuzz_huge_numbers_in_campaign_factors(tmp_path):
+    """uniform, normal, integers and clip bounds at the ends of the float and int ranges
+    (uniform = [-1e308, 1e308] was an internal OverflowError): checked, never a crash."""
+    _, smoke = DOCS["smoke"]
+    counts, n = Counter(), [0]
+
+    @settings(max_examples=120, **SETTINGS)
+    @given(st.data())
+    def case(data):
+        n[0] += 1
+        doc = copy.deepcopy(smoke)
+        kind = data.draw(st.sampled_from(["uniform", "normal", "integers"]))
+        key = data.draw(st.sampled_from(["uncertainty.delta_rho", "plant.current",
+                                         "disturbance.seed", "nominal.rho"]))
+        pair = data.draw(st.lists(st.one_of(HUGE, st.lists(HUGE, min_size=3, max_size=3)),
+                                  min_size=2, max_size=2))
+        spec = {kind: pair}
+        if kind == "normal" and data.draw(st.booleans()):
+            spec["clip"] = data.draw(st.lists(HUGE, min_size=2, max_size=2))
+        section, _, k = key.partition(".")
+        doc["factors"] = {section: {k: spec}}
+        path = tmp_path / f"huge{n[0]}.toml"
+        path.write_text(to_toml(doc))
+        argv = ["check", str(path)]
+        code, out, err = run_cli(argv)
+        check_outcome(argv, code, out, err)
+        counts[code] += 1
+
+    case()
+    assert counts[2] > 0
