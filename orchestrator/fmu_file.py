@@ -123,10 +123,17 @@ def check_fmu(path: str | Path, kind: str | None = None,
     return f
 
 
-def _sha256(fh) -> str:
-    """The digest of an open file, read in chunks (never the whole file in memory)."""
-    h = hashlib.sha256()
+def _sha256(path: str, fh) -> str:
+    """The digest of an open file, read in chunks (never the whole file in memory), and
+    never more than MAX_FMU_BYTES of it (a file in /proc says size 0 and may not end)."""
+    h, n = hashlib.sha256(), 0
     while chunk := fh.read(1 << 20):
+        n += len(chunk)
+        if n > input_files.MAX_FMU_BYTES:
+            raise FMUFileError(path, "cannot be read: it grows past "
+                               f"{input_files.size_text(input_files.MAX_FMU_BYTES)} while "
+                               "it is read; a regular file of at most that is required",
+                               invalid=False)
         h.update(chunk)
     return h.hexdigest()
 
@@ -232,7 +239,7 @@ def _structure(path: str, size: int) -> FMUFile:
         raise FMUFileError(path, f"cannot be read: {exc.reason}", invalid=False) from None
     with fh:
         try:
-            sha = _sha256(fh)
+            sha = _sha256(path, fh)
             fh.seek(0)
             head = fh.read(8)
             fh.seek(0)

@@ -4,6 +4,7 @@ ValueError naming what is wrong (exit 2 from the CLI); nothing has run then."""
 
 from __future__ import annotations
 
+import os
 import shutil
 import sys
 from pathlib import Path
@@ -98,8 +99,8 @@ def check_present(paths) -> list[Path]:
         try:
             check_regular(p, "FMU", MAX_FMU_BYTES)
         except UnusableFile as exc:
-            raise FMUFileError(p, f"cannot be read: {exc.reason}", invalid=False,
-                               layout=True) from None
+            raise FMUFileError(os.path.abspath(p), f"cannot be read: {exc.reason}",
+                               invalid=False, layout=True) from None
     return out
 
 
