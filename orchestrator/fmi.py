@@ -34,7 +34,7 @@ from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFr
                        fmi2ValueReference)
 from fmpy.logging import addLoggerProxy
 
-from .fmu_file import FMUFileError, check_fmu, extract
+from .fmu_file import check_fmu, extract
 
 OK, WARNING, DISCARD, ERROR, FATAL, PENDING = range(6)
 #: fmi2Integer is a C int (32 bits on every FMI platform)

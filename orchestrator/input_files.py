@@ -11,7 +11,6 @@ from __future__ import annotations
 import os
 import re
 import stat
-from pathlib import Path
 
 MB = 1 << 20
 GB = 1 << 30

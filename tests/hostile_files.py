@@ -8,7 +8,6 @@ import os
 import stat
 import struct
 import zipfile
-import zlib
 from pathlib import Path
 
 #: a minimal FMI 2.0 co-simulation model description (fmpy's schema accepts it)
