@@ -1,88 +1,156 @@
-"""Output folders the orchestrator owns: a marker, a lock, and what ``--force`` may delete.
+"""Output folders the orchestrator owns: a marker, a lock, and the one writing rule.
 
-Every folder uvms-cosim writes (a run, a grid, a campaign) holds a marker file
-``.uvms-cosim`` (JSON: the folder's kind, and the pid, host and start time of its last
-writer). The writer holds an exclusive ``flock`` on the marker for as long as it writes,
-so
+Every folder uvms-cosim writes holds a marker file ``.uvms-cosim`` (JSON, format 2):
 
-* a second writer of the same folder is refused at once (``FolderError``, exit 2), before
-  it has touched anything;
-* a folder whose ``run.json`` / ``campaign.json`` says ``running`` while nobody holds the
-  lock was left by a process that died (SIGKILL, power loss): it is *killed*, not live
-  (``inspect``), and every reader (``run --force``, a grid's skip rule, a campaign's
-  resume) treats it so. The lock is released by the kernel when its process dies, so no
-  stale lock outlives a crash.
+* ``kind``: ``run``, ``grid``, ``campaign`` (a command's output folder), ``files`` (loose
+  files: figures of ``plot --out`` and ``l1-check --figure``, ``export-ssp`` packages) or
+  ``fmus`` (``build --out``);
+* ``folder``, ``device``, ``inode``: the folder it was written for (its absolute path, as
+  resolved, and the identity of that folder on its file system): a marker copied with its
+  folder (``cp -a``, rsync) or moved is a marker of *another* folder, and uvms-cosim writes
+  nothing into a folder that carries one;
+* ``files``: every file uvms-cosim wrote there (relative paths, ``/``-separated), listed
+  *before* the file is created (a process killed in between leaves a listed name, never an
+  unlisted file of ours), including the temporary names of atomic writes while they exist;
+  ``folders``: the sub-folders it created; ``runs``: sub-folders that are run folders with
+  their own marker (a grid's ``cells/<cell>``);
+* ``created``: uvms-cosim made the folder itself; and its last writer's pid, host, start
+  time and command.
 
-``--force`` replaces only a folder that carries the marker of the same kind, and deletes
-only the entries uvms-cosim writes there (``OWN``; nothing else in the folder is touched).
-A non-empty folder without the marker is never written into, with or without ``--force``.
+The writer holds an exclusive ``flock`` on the marker for as long as it writes, so a second
+writer is refused at once (``FolderError``, exit 2), and a folder whose ``run.json`` /
+``campaign.json`` says ``running`` while nobody holds the lock was left by a process that
+died: *killed*, not live (``inspect``). The marker is opened with ``O_NOFOLLOW`` and never
+written through a symbolic link.
+
+**The one writing rule** (docs/results.md): a file that the folder's marker does not list is
+never replaced or deleted, with or without ``--force``; a file it lists is replaced only by
+the command continuing that folder's work (a run writing its files, a grid or campaign
+resuming its record) or with ``--force``, which deletes exactly the listed files (and the
+folders it created, once empty) — nothing is matched by name or pattern. Writing through
+``results.atomic_write`` (and the streams) into a folder this process has claimed lists the
+file in its marker (``before_write``), and refuses a file in the way that is not listed.
 """
 
 from __future__ import annotations
 
 import errno
 import fcntl
-import fnmatch
 import json
 import os
-import shutil
 import socket
+import stat
+import threading
 import time
-from dataclasses import dataclass
-from pathlib import Path
-
-from .plots import FIGURES, FORMATS
-from .results import COLUMNS_CSV, OutputError
+from dataclasses import dataclass, field
+from pathlib import Path, PurePosixPath
 
 MARKER = ".uvms-cosim"
-KINDS = ("run", "grid", "campaign")
-#: what a folder of each kind may hold that uvms-cosim wrote (names or fnmatch patterns;
-#: ``.<name>.*.tmp`` are the temporary files of atomic writes)
-OWN = {
-    "run": ("run.json", "metrics.json", "results.csv", "results.mat", COLUMNS_CSV,
-            "results.partial.csv", "results.partial.f64", "traceback.txt",
-            *(f"{name}.{fmt}" for name in FIGURES for fmt in FORMATS)),
-    "grid": ("comparison.csv", "comparison.md", "comparison_*", "comparison.columns.csv",
-             "specs", "cells",
-             "runs.csv", "runs.rejected.csv", "metrics.jsonl", "campaign.json",
-             "samples.csv"),
-    "campaign": ("runs.csv", "runs.rejected.csv", "metrics.jsonl", "campaign.json",
-                 "samples.csv", "summary.csv", "worst.csv", "box_*"),
-}
+#: the marker's format: 2 lists the files and names its folder; a marker without it was
+#: written by an earlier uvms-cosim (its files cannot be told from the user's)
+FORMAT = 2
+KINDS = ("run", "grid", "campaign", "files", "fmus")
+#: kinds that only add files to a folder (never replacing one they did not write): they may
+#: mark a folder that holds other files; ``files`` may also add to a folder of any kind
+ADDING = ("files", "fmus")
 #: the status file of each kind (its "status" says running while a writer works)
 STATUS_FILE = {"run": "run.json", "grid": "campaign.json", "campaign": "campaign.json"}
+_WRITER = ("pid", "host", "started", "command")
+_LISTS = ("files", "folders", "runs")
 
 
 class FolderError(ValueError):
-    """An output folder cannot be used (not ours, in use, not a folder ...): the message
-    names the path, why, and what to do. A ValueError: the CLI exits with code 2."""
+    """An output folder or file cannot be used (not ours, in use, copied, a symlinked
+    marker ...): the message names the path, why, and what to do. A ValueError: the CLI
+    exits with code 2."""
+
+
+class OutputError(RuntimeError):
+    """A file of an output folder could not be written (full disk, read-only folder, a file
+    in the way that uvms-cosim did not write ...): the message names the path and the
+    cause. The run or campaign is then ``failed``."""
+
+    def __init__(self, path, exc: OSError):
+        self.path, self.cause = Path(path), exc.strerror or str(exc)
+        super().__init__(f"cannot write {self.path}: {self.cause}")
 
 
 def host() -> str:
     return socket.gethostname()
 
 
-def _own(kind: str, name: str) -> bool:
-    if name == MARKER:
-        return True
-    for pat in OWN[kind]:
-        if fnmatch.fnmatchcase(name, pat) or fnmatch.fnmatchcase(name, f".{pat}.*.tmp"):
-            return True
-    return False
+def _identity(path: Path) -> dict:
+    st = os.stat(path)
+    return {"folder": os.path.realpath(path), "device": st.st_dev, "inode": st.st_ino}
 
 
-def _read_json(path: Path) -> dict:
+def _safe_rel(rel) -> str | None:
+    """A listed name as a relative POSIX path inside the folder, or None (absolute, '..',
+    empty: a hand-edited marker's entry, never followed)."""
+    if not isinstance(rel, str) or not rel or "\x00" in rel:
+        return None
+    p = PurePosixPath(rel)
+    if p.is_absolute() or any(part in ("..", ".", "") for part in p.parts):
+        return None
+    return p.as_posix()
+
+
+def _read_fd(fd: int) -> dict | None:
     try:
-        data = json.loads(path.read_text())
+        data = os.pread(fd, 1 << 24, 0).decode()
+        rec, _ = json.JSONDecoder().raw_decode(data)   # trailing padding is ignored
     except (OSError, ValueError, UnicodeDecodeError):
-        return {}
-    return data if isinstance(data, dict) else {}
+        return None
+    return rec if isinstance(rec, dict) else None
 
 
-def _locked_by_other(marker: Path) -> bool:
+def _open_marker(folder: Path, flags: int) -> int:
+    """The marker's fd, never through a symbolic link (ELOOP), never blocking (a FIFO)."""
+    return os.open(folder / MARKER, flags | os.O_NOFOLLOW | os.O_NONBLOCK | os.O_CLOEXEC)
+
+
+def _marker(folder: Path) -> tuple[dict | None, str | None]:
+    """(record, problem) of a folder's marker: (None, None) when there is none; ``problem``
+    says why it is not to be trusted (a symlink, not a file, unreadable, written by an
+    earlier uvms-cosim, made for another folder)."""
+    path = folder / MARKER
+    if not os.path.lexists(path):
+        return None, None
+    if os.path.islink(path):
+        return None, (f"its marker {MARKER} is a symbolic link (to {os.readlink(path)!r}); "
+                      "uvms-cosim never writes through it")
+    try:
+        fd = _open_marker(folder, os.O_RDONLY)
+    except OSError as exc:
+        return None, f"its marker {MARKER} cannot be read ({exc.strerror})"
+    try:
+        if not stat.S_ISREG(os.fstat(fd).st_mode):
+            return None, f"its marker {MARKER} is not a regular file"
+        rec = _read_fd(fd)
+    finally:
+        os.close(fd)
+    if rec is None:
+        return None, f"its marker {MARKER} is damaged (not a JSON object)"
+    return rec, _problem(folder, rec)
+
+
+def _problem(folder: Path, rec: dict) -> str | None:
+    if rec.get("format") != FORMAT:
+        return ("it was written by an earlier uvms-cosim, whose marker does not list the "
+                "files it wrote, so they cannot be told from yours")
+    here = _identity(folder)
+    if (rec.get("folder"), rec.get("device"), rec.get("inode")) != \
+            (here["folder"], here["device"], here["inode"]):
+        return (f"its marker {MARKER} was made for another folder ({rec.get('folder')}, "
+                f"inode {rec.get('inode')}; this is {here['folder']}, inode "
+                f"{here['inode']}): the folder was copied or moved here")
+    return None
+
+
+def _locked_by_other(folder: Path) -> bool:
     """True if another process holds the marker's lock (the folder is being written)."""
     try:
-        fd = os.open(marker, os.O_RDONLY)
+        fd = _open_marker(folder, os.O_RDONLY)
     except OSError:
         return False
     try:
@@ -94,12 +162,20 @@ def _locked_by_other(marker: Path) -> bool:
     return False
 
 
+def _read_json(path: Path) -> dict:
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, ValueError, UnicodeDecodeError):
+        return {}
+    return data if isinstance(data, dict) else {}
+
+
 @dataclass(frozen=True)
 class State:
     """What a folder holds, as a reader sees it."""
 
     kind: str | None
-    """The marker's kind; None when there is no marker."""
+    """The marker's kind; None when there is no marker, "unknown" when it cannot be read."""
     live: bool
     """A process is writing it now (it holds the lock)."""
     status: str | None
@@ -107,6 +183,10 @@ class State:
     the lock (the writer died)."""
     writer: dict
     """The marker's record of its last writer (pid, host, started, command)."""
+    problem: str | None = None
+    """Why the marker does not make the folder uvms-cosim's (``_marker``), else None."""
+    record: dict = field(default_factory=dict, repr=False)
+    """The marker as read (its lists of files, folders and runs)."""
 
     def describe(self) -> str:
         w = self.writer
@@ -124,42 +204,161 @@ class State:
 def inspect(path: str | Path) -> State:
     """The state of a folder uvms-cosim may have written (cheap: reads two small files)."""
     path = Path(path)
-    marker = path / MARKER
-    writer = _read_json(marker)
-    kind = writer.get("kind") if marker.is_file() else None
-    if kind is None and marker.is_file():
-        kind = "unknown"
-    live = marker.is_file() and _locked_by_other(marker)
+    rec, problem = _marker(path)
+    if rec is None:
+        kind = "unknown" if problem else None
+        rec = {}
+    else:
+        kind = rec.get("kind") or "unknown"
+    live = kind is not None and _locked_by_other(path)
     status = None
-    sfile = STATUS_FILE.get(kind) if kind in KINDS else None
+    sfile = STATUS_FILE.get(kind)
     if sfile:
         status = _read_json(path / sfile).get("status")
         if status == "running" and not live:
-            if writer.get("host") in (None, host()):
+            if rec.get("host") in (None, host()):
                 status = "killed"         # the kernel dropped the dead writer's lock
             else:
                 # a writer on another host of a shared file system may hold a lock this
                 # host cannot see, and its pid can only be checked there: assume live
                 live = True
-    return State(kind, live, status, {k: writer.get(k) for k in
-                                      ("pid", "host", "started", "command") if k in writer})
+    return State(kind, live, status, {k: rec[k] for k in _WRITER if k in rec}, problem,
+                 rec)
+
+
+#: the folders this process holds (real path -> Claim): writes into them are listed
+_HELD: dict[str, "Claim"] = {}
 
 
 class Claim:
     """An output folder held by this process: its marker is locked until ``release``
-    (or until the process ends, when the kernel drops the lock)."""
+    (or until the process ends, when the kernel drops the lock), and every file written
+    into it through ``before_write`` is listed in the marker first."""
 
-    def __init__(self, path: Path, kind: str, fd: int, previous: State, created: bool):
+    def __init__(self, path: Path, kind: str, fd: int, previous: State, created: bool,
+                 record: dict):
         self.path, self.kind, self._fd, self.previous = path, kind, fd, previous
         self.created = created
         """The folder did not exist, or was empty, before this claim."""
+        self.record = record
+        self._size = 0
+        self._mutex = threading.Lock()
+        self.real = os.path.realpath(path)
+        self._save()
+        _HELD[self.real] = self
 
+    # ---- the marker ----------------------------------------------------------------------
+    def _save(self) -> None:
+        data = (json.dumps(self.record, indent=1) + "\n").encode()
+        # padded over the old text, then cut: a reader never sees a half-old record
+        padded = data + b" " * max(0, self._size - len(data))
+        try:
+            os.pwrite(self._fd, padded, 0)
+            os.ftruncate(self._fd, len(data))
+        except OSError as exc:
+            raise OutputError(self.path / MARKER, exc) from None
+        self._size = len(data)
+
+    def listed(self, rel: str) -> bool:
+        return rel in self.record["files"]
+
+    def _path(self, rel: str) -> Path:
+        safe = _safe_rel(rel)
+        if safe is None:
+            raise ValueError(f"{rel!r} is not a relative path inside {self.path}")
+        return self.path / safe
+
+    def check_writable(self, rels, *, replace: bool, hint: str = "pass --force") -> None:
+        """Refuse (FolderError) before anything is written when one of ``rels`` is in the
+        way: a file not listed (the user's: never replaced), or a listed one without
+        ``replace`` (``--force``)."""
+        for rel in rels:
+            p = self._path(rel)
+            if not os.path.lexists(p):
+                continue
+            if not self.listed(rel) or not p.is_file() or p.is_symlink():
+                raise FolderError(
+                    f"{p} exists and was not written by uvms-cosim (the folder's {MARKER} "
+                    "does not list it): it is not replaced, with or without --force; move "
+                    "it away or choose another folder")
+            if not replace:
+                raise FolderError(f"{p} exists (written by uvms-cosim); {hint} to replace "
+                                  "it, or choose another folder")
+
+    def will_write(self, *rels: str) -> None:
+        """List ``rels`` before they are written; OutputError if one is a file in the way
+        that is not listed (never replaced) or lies behind a symbolic link."""
+        with self._mutex:
+            new = []
+            for rel in rels:
+                p = self._path(rel)
+                parent = p.parent
+                while parent != self.path:
+                    if parent.is_symlink() or not parent.is_dir():
+                        raise OutputError(p, OSError(errno.ENOTDIR, f"{parent} is not a "
+                                                     "folder uvms-cosim made"))
+                    parent = parent.parent
+                if os.path.lexists(p) and not self.listed(rel):
+                    raise OutputError(p, OSError(errno.EEXIST, (
+                        f"it exists and was not written by uvms-cosim (the folder's "
+                        f"{MARKER} does not list it): it is never replaced")))
+                if not self.listed(rel):
+                    new.append(rel)
+            if new:
+                self.record["files"] += new
+                self._save()
+
+    def forget(self, *rels: str) -> None:
+        """Unlist names that no longer exist (a temporary file, renamed)."""
+        with self._mutex:
+            files = [f for f in self.record["files"] if f not in rels]
+            if len(files) != len(self.record["files"]):
+                self.record["files"] = files
+                self._save()
+
+    def make_dir(self, rel: str) -> Path:
+        """The sub-folder ``rel``, made (and listed) where missing; OutputError if a part
+        of it is a file or a symbolic link."""
+        with self._mutex:
+            p, made = self.path, []
+            for part in PurePosixPath(_safe_rel(rel) or "..").parts:
+                p = p / part
+                if part == ".." or p.is_symlink() or (p.exists() and not p.is_dir()):
+                    raise OutputError(p, OSError(errno.ENOTDIR, "not a folder (or a "
+                                                 "symbolic link): nothing is written there"))
+                if not p.exists():
+                    try:
+                        p.mkdir()
+                    except OSError as exc:
+                        raise OutputError(p, exc) from None
+                    made.append(p.relative_to(self.path).as_posix())
+            if made:
+                self.record["folders"] += made
+                self._save()
+        return p
+
+    def add_runs(self, rels) -> None:
+        """List sub-folders that are run folders with their own marker (a grid's cells):
+        ``replace`` clears them by their own marker's list."""
+        with self._mutex:
+            new = [r for r in rels if r not in self.record["runs"]]
+            if new:
+                self.record["runs"] += new
+                self._save()
+
+    # ---- --force ---------------------------------------------------------------------------
     def replace(self) -> None:
-        """Delete uvms-cosim's own entries of the folder (``--force``: only after every
-        check of the new run or campaign passed, so a refused command loses nothing)."""
-        if self.previous.kind == self.kind:
-            _remove_own(self.path, self.kind)
+        """Delete exactly the files the marker lists, its run sub-folders' listed files
+        (and those folders and the ones it made, once empty): ``--force``, only after every
+        check of the new run or batch passed, so a refused command loses nothing."""
+        if self.previous.kind != self.kind:
+            return
+        _check_runs(self.path, self.record)
+        with self._mutex:
+            _clear(self.path, self.record)
+            self._save()
 
+    # ---- the end -----------------------------------------------------------------------------
     def abandon(self) -> None:
         """Release, and remove what the claim made if nothing else was written there (the
         command was refused after the claim: bad FMUs, no disk space)."""
@@ -174,7 +373,9 @@ class Claim:
             pass
 
     def release(self) -> None:
-        if self._fd is not None:
+        if getattr(self, "_fd", None) is not None:
+            if _HELD.get(self.real) is self:
+                del _HELD[self.real]
             try:
                 os.close(self._fd)
             finally:
@@ -190,6 +391,36 @@ class Claim:
         self.release()
 
 
+def before_write(path: str | Path, *more: str | Path) -> Claim | None:
+    """Called before ``path`` (and ``more``, its temporary names) are created or replaced:
+    when they lie in a folder this process has claimed, they are listed in its marker
+    (OutputError if one is a file in the way that it does not list). Returns that claim
+    (None: not in a claimed folder; the caller's own business)."""
+    path = Path(path)
+    parent = os.path.realpath(path.parent)
+    folder = parent
+    while folder not in _HELD:
+        up = os.path.dirname(folder)
+        if up == folder:
+            return None
+        folder = up
+    claim = _HELD[folder]
+    base = PurePosixPath(os.path.relpath(parent, folder))
+    rels = [(base / Path(p).name).as_posix().removeprefix("./") for p in (path, *more)]
+    claim.will_write(*rels)
+    return claim
+
+
+def written(claim: Claim | None, *tmp: str | Path) -> None:
+    """The temporary names ``tmp`` of an atomic write are gone: unlist them."""
+    if claim is not None:
+        rels = []
+        for p in tmp:
+            rel = os.path.relpath(os.path.realpath(Path(p).parent), claim.real)
+            rels.append((PurePosixPath(rel) / Path(p).name).as_posix().removeprefix("./"))
+        claim.forget(*rels)
+
+
 def _check_path(path: Path, what: str) -> None:
     if path.is_symlink() and not path.exists():
         raise FolderError(f"{what} {path} is a symbolic link to {os.readlink(path)!r}, "
@@ -203,42 +434,56 @@ def claim(path: str | Path, kind: str, *, force: bool = False, resume: bool = Fa
     """Take ``path`` as this process's output folder of ``kind``.
 
     * absent or empty: created, marked and locked;
-    * marked with the same kind and not live: with ``resume`` (grids and campaigns: the
-      caller decides what to keep) or ``force`` taken as it is (with ``force`` the caller
-      calls ``Claim.replace`` once its checks passed: uvms-cosim's own entries, ``OWN``,
-      are deleted, anything else stays); otherwise refused;
-    * live (another process holds the lock), marked with another kind, or not empty and
-      unmarked (not ours): refused, with or without ``force``.
+    * marked for this folder with the same kind and not live: with ``resume`` (grids and
+      campaigns: the caller decides what to keep) or ``force`` taken as it is (with
+      ``force`` the caller calls ``Claim.replace`` once its checks passed: exactly the
+      files the marker lists are deleted, anything else stays); otherwise refused;
+    * a kind of ``ADDING`` (``files``, ``fmus``) also takes a folder that holds other files
+      (it adds files, ``Claim.check_writable`` refuses one in the way), and ``files`` a
+      folder of any kind;
+    * live (another process holds the lock), marked with another kind, marked for another
+      folder (copied or moved), with a symlinked, damaged or earlier-format marker, or not
+      empty and unmarked (not ours): refused, with or without ``force``.
 
-    Raises FolderError (exit 2) when refused; OSError when the folder cannot be created or
-    written (read-only, full disk: the caller reports it, exit 1).
+    Raises FolderError (exit 2) when refused; OutputError when the folder cannot be created
+    or written (read-only, full disk: the caller reports it, exit 1).
     """
     if kind not in KINDS:
         raise ValueError(f"kind {kind!r}: one of {', '.join(KINDS)}")
     path = Path(path)
     _check_path(path, what)
     created = not path.is_dir()
+    record = None
     if path.is_dir():
         entries = [e.name for e in os.scandir(path)]
+        state = inspect(path)
+        if state.problem:
+            raise FolderError(f"{what} {path}: {state.problem}; nothing there is replaced "
+                              "or deleted, with or without --force: choose another folder")
         # only a folder this code made (its marker alone) may be removed again by
         # abandon(); an empty folder the user made stays
-        created = entries == [MARKER] and inspect(path).status is None
-        state = inspect(path)
-        if entries and state.kind is None:
+        created = (entries == [MARKER] and state.record.get("created", False)
+                   and state.status is None)
+        if entries and state.kind is None and kind not in ADDING:
             raise FolderError(
                 f"{what} {path} is not empty and was not written by uvms-cosim (it has no "
                 f"{MARKER} marker); nothing there is touched, with or without --force: "
                 "choose another folder")
-        if state.kind not in (None, kind):
+        joins = kind == "files" or (kind in ADDING and state.kind == "files")
+        if state.kind not in (None, kind) and not joins:
             raise FolderError(f"{what} {path} is a uvms-cosim {state.kind} folder, not a "
                               f"{kind} folder; choose another")
         if state.live:
             raise FolderError(f"{what} {path} is {state.describe()}; wait for it to "
                               "finish or choose another folder")
         busy = [e for e in entries if e != MARKER]
-        if busy and not (force or resume):
+        if busy and state.kind == kind and kind not in ADDING and not (force or resume):
             raise FolderError(f"{what} {path} holds a uvms-cosim {kind} ({state.describe()}); "
                               "choose another folder, or pass --force to replace it")
+        if state.kind is not None:
+            record = dict(state.record)
+            if force and state.kind == kind:
+                _check_runs(path, record)       # refused before anything is touched
     else:
         try:
             path.mkdir(parents=True, exist_ok=True)
@@ -246,39 +491,136 @@ def claim(path: str | Path, kind: str, *, force: bool = False, resume: bool = Fa
             raise OutputError(path, exc) from None
         state = State(None, False, None, {})
     try:
-        fd = os.open(path / MARKER, os.O_RDWR | os.O_CREAT, 0o644)
+        fd = _open_marker(path, os.O_RDWR | os.O_CREAT)
     except OSError as exc:
+        if exc.errno == errno.ELOOP:
+            raise FolderError(f"{what} {path}: its marker {MARKER} is a symbolic link; "
+                              "uvms-cosim never writes through it: choose another "
+                              "folder") from None
         raise OutputError(path / MARKER, exc) from None
     try:
+        if not stat.S_ISREG(os.fstat(fd).st_mode):
+            raise FolderError(f"{what} {path}: its marker {MARKER} is not a regular file; "
+                              "choose another folder")
         fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
     except OSError as exc:
         os.close(fd)
         if exc.errno in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
             raise FolderError(f"{what} {path} is {inspect(path).describe()} (it took the "
                               "folder a moment ago); choose another folder") from None
-        raise
-    try:
-        record = {"kind": kind, "pid": os.getpid(), "host": host(),
-                  "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "command": command,
-                  "note": "written by uvms-cosim: this folder's writer holds a lock on "
-                          "this file; --force replaces only folders that carry it"}
-        data = (json.dumps(record, indent=2) + "\n").encode()
-        os.ftruncate(fd, 0)
-        os.pwrite(fd, data, 0)
-    except BaseException as exc:
+        raise OutputError(path / MARKER, exc) from None
+    except BaseException:
         os.close(fd)
-        if isinstance(exc, OSError):
-            raise OutputError(path, exc) from None
         raise
-    return Claim(path, kind, fd, state, created)
+    if record is None:              # a new marker: this folder's, nothing listed yet
+        try:
+            record = {"format": FORMAT, "kind": kind, **_identity(path),
+                      "created": created and not [e for e in os.scandir(path)
+                                                  if e.name != MARKER],
+                      "files": [], "folders": [], "runs": []}
+        except OSError as exc:
+            os.close(fd)
+            raise OutputError(path, exc) from None
+    for key in _LISTS:
+        record[key] = [r for r in record.get(key, []) if _safe_rel(r)]
+    record.update(pid=os.getpid(), host=host(),
+                  started=time.strftime("%Y-%m-%dT%H:%M:%S%z"), command=command,
+                  note="written by uvms-cosim: its writer holds a lock on this file; "
+                       "'files' lists what uvms-cosim wrote here, the only files --force "
+                       "deletes")
+    try:
+        return Claim(path, kind, fd, state, created, record)
+    except BaseException:
+        os.close(fd)
+        raise
 
 
-def _remove_own(path: Path, kind: str) -> None:
-    for e in os.scandir(path):
-        if e.name == MARKER or not _own(kind, e.name):
+def _check_runs(folder: Path, record: dict) -> None:
+    """Every run sub-folder a marker lists may be cleared: its own marker (if still there)
+    is bound to it and not locked; FolderError otherwise (nothing touched yet)."""
+    for rel in record.get("runs", []):
+        child = folder / rel
+        if not os.path.lexists(child / MARKER) or child.is_symlink():
             continue
-        if e.is_dir(follow_symlinks=False):
-            shutil.rmtree(e.path)
-        else:
-            os.unlink(e.path)
+        state = inspect(child)
+        if state.problem:
+            raise FolderError(f"run folder {child}: {state.problem}; nothing of {folder} is "
+                              "replaced or deleted: move it away first")
+        if state.live:
+            raise FolderError(f"run folder {child} is {state.describe()}; wait for it to "
+                              "finish")
 
+
+def _unlink_file(folder: Path, rel: str) -> bool:
+    """Remove the regular file ``rel`` of ``folder`` (not a folder or a symbolic link of the
+    same name, not behind a symbolic link); True if it is gone."""
+    safe = _safe_rel(rel)
+    if safe is None:
+        return False
+    p = folder
+    for part in PurePosixPath(safe).parts[:-1]:
+        p = p / part
+        if p.is_symlink() or not p.is_dir():
+            return not os.path.lexists(folder / safe)
+    p = folder / safe
+    try:
+        st = os.lstat(p)
+    except FileNotFoundError:
+        return True
+    if not stat.S_ISREG(st.st_mode):
+        return False
+    try:
+        os.unlink(p)
+    except FileNotFoundError:
+        pass
+    return True
+
+
+def _clear(folder: Path, record: dict) -> None:
+    """Delete what ``record`` lists in ``folder`` (``replace``); the lists keep what stays
+    (a run folder that still holds files of the user's, a folder that is not empty)."""
+    runs = []
+    for rel in record.get("runs", []):
+        if not _clear_run(folder / rel):
+            runs.append(rel)
+        elif rel in record.get("folders", []):
+            record["folders"].remove(rel)
+    record["runs"] = runs
+    record["files"] = [r for r in record.get("files", []) if not _unlink_file(folder, r)]
+    kept = []
+    for rel in sorted(record.get("folders", []), key=lambda r: -r.count("/")):
+        p = folder / rel
+        try:
+            if p.is_dir() and not p.is_symlink():
+                os.rmdir(p)
+        except OSError:
+            kept.append(rel)              # not empty: something of the user's is there
+    record["folders"] = [r for r in record.get("folders", []) if r in kept]
+
+
+def _clear_run(child: Path) -> bool:
+    """Clear a run sub-folder by its own marker; True if the folder is gone."""
+    if child.is_symlink() or not child.is_dir():
+        return not os.path.lexists(child)
+    rec, problem = _marker(child)
+    if rec is None or problem:
+        return False                 # not ours any more: untouched
+    try:
+        fd = _open_marker(child, os.O_RDWR)
+    except OSError:
+        return False
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        _clear(child, rec)
+        if [e.name for e in os.scandir(child)] == [MARKER] and rec.get("created"):
+            os.unlink(child / MARKER)
+            os.rmdir(child)
+            return True
+        data = (json.dumps(rec, indent=1) + "\n").encode()
+        os.pwrite(fd, data, 0)
+        os.ftruncate(fd, len(data))
+        return False
+    except OSError:
+        return False
+    finally:
+        os.close(fd)

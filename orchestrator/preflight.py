@@ -17,12 +17,27 @@ class RunError(ValueError):
     """The run cannot start (output folder exists, FMUs missing ...): a clear message."""
 
 
-def prepare_output(out: Path, force: bool) -> folders.Claim:
+def run_files(figure_format: str) -> list[str]:
+    """Every file a run may write into its folder (its figures in ``figure_format``)."""
+    from .plots import FIGURES
+    from .results import COLUMNS_CSV, PARTIAL_CSV, PARTIAL_RAW
+    return (["run.json", "metrics.json", "results.csv", COLUMNS_CSV, "results.mat",
+             PARTIAL_CSV, PARTIAL_RAW] + [f"{n}.{figure_format}" for n in FIGURES])
+
+
+def prepare_output(out: Path, force: bool, figure_format: str) -> folders.Claim:
     """Claim ``out`` as this process's run folder (folders.claim: refused with a
-    FolderError, exit 2, when it is another process's, not uvms-cosim's, or an existing run
-    without ``force``)."""
-    return folders.claim(out, "run", force=force, what="run folder",
-                         command=" ".join(sys.argv[:1] + sys.argv[1:3]))
+    FolderError, exit 2, when it is another process's, not uvms-cosim's, copied, or an
+    existing run without ``force``; or when a file the run would write is in the way and
+    the folder's marker does not list it: the user's, never replaced)."""
+    claim = folders.claim(out, "run", force=force, what="run folder",
+                          command=" ".join(sys.argv[:1] + sys.argv[1:3]))
+    try:
+        claim.check_writable(run_files(figure_format), replace=True)
+    except BaseException:
+        claim.abandon()
+        raise
+    return claim
 
 
 #: bytes per value of the results on disk: raw float64 stream 8 + CSV text (12 significant

@@ -23,7 +23,7 @@ import io
 import json
 import re
 import os
-import tempfile
+import secrets
 import time
 from collections import Counter
 from pathlib import Path
@@ -32,6 +32,8 @@ import numpy as np
 
 from uvms.signals import SIGNALS, element_label
 
+from . import folders
+from .folders import OutputError  # noqa: F401 - the writers' error, defined with the rule
 from .metrics import Metrics
 from .wiring import public, units_of
 
@@ -45,29 +47,26 @@ _UMASK = os.umask(0)
 os.umask(_UMASK)
 
 
-class OutputError(RuntimeError):
-    """A file of an output folder could not be written (full disk, read-only folder ...):
-    the message names the path and the cause. The run or campaign is then ``failed``."""
-
-    def __init__(self, path, exc: OSError):
-        self.path, self.cause = Path(path), exc.strerror or str(exc)
-        super().__init__(f"cannot write {self.path}: {self.cause}")
-
-
 def atomic_write(path: Path, write) -> None:
     """Call ``write(tmp_path)`` then rename tmp -> path (same folder: atomic on POSIX).
     The file is complete or absent; an OSError becomes ``OutputError`` (the temporary file
-    is removed, so a full disk gets its space back)."""
+    is removed, so a full disk gets its space back). In a folder this process has claimed
+    both names are listed in its marker first, and a file in the way that it does not list
+    is refused (``folders.before_write``: the one writing rule)."""
     path = Path(path)
-    tmp = None
+    tmp = path.with_name(f".{path.name}.{secrets.token_hex(4)}.tmp")
+    claim = folders.before_write(path, tmp)
+    made = False
     try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW, 0o600)
+        made = True
         os.close(fd)
-        write(tmp)
-        os.chmod(tmp, 0o666 & ~_UMASK)        # mkstemp makes it private
+        write(str(tmp))
+        os.chmod(tmp, 0o666 & ~_UMASK)        # created private
         os.replace(tmp, path)
+        made = False
     except BaseException as exc:
-        if tmp is not None:
+        if made:
             try:
                 os.unlink(tmp)
             except OSError:
@@ -75,6 +74,8 @@ def atomic_write(path: Path, write) -> None:
         if isinstance(exc, OSError):
             raise OutputError(path, exc) from None
         raise
+    finally:
+        folders.written(claim, tmp)          # renamed or removed: unlisted
 
 
 def write_json(path: Path, data: dict) -> None:
@@ -190,9 +191,13 @@ class Stream:
         for name in (PARTIAL_CSV, PARTIAL_RAW):
             path = self.folder / name
             try:
-                self._fds[name] = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o666)
-            except OSError as exc:
+                folders.before_write(path)      # listed in the run folder's marker first
+                self._fds[name] = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC
+                                          | os.O_NOFOLLOW, 0o666)
+            except (OSError, OutputError) as exc:
                 self.close()
+                if isinstance(exc, OutputError):
+                    raise
                 raise OutputError(path, exc) from None
             self._good[name] = 0
         self._write({PARTIAL_CSV: (",".join(columns) + "\n").encode()})
@@ -457,6 +462,7 @@ class Recorder:
         """The finished stream becomes ``path`` (results.csv): one rename."""
         src = self.stream.folder / PARTIAL_CSV
         try:
+            folders.before_write(path)
             os.replace(src, path)
         except OSError as exc:
             raise OutputError(path, exc) from None

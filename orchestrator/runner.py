@@ -130,7 +130,8 @@ def run(scenario: Scenario, *, out: Path | None = None, backend: str = "fmu",
     log = log or (lambda msg: print(msg, file=sys.stderr))
     # the folder is claimed first (one writer: a second run is refused before it builds
     # or reads anything); if the FMUs or the disk refuse the run, the claim is undone
-    claim = prepare_output(Path(out), force) if out is not None else None
+    claim = (prepare_output(Path(out), force, figure_format) if out is not None
+             else None)
     try:
         try:
             fmus = (ensure_fmus(scenario, Path(fmu_dir), log) if backend == "fmu"

@@ -14,7 +14,7 @@ from ..plots import DEFAULT_FORMAT
 from .factors import fmt as show
 from .fmus import files
 from .plan import Sample
-from .store import Appender, columns
+from .store import CELLS, Appender, columns
 from .worker import BatchPlugin, probe, run_sample, structure
 
 #: a task that kills this many workers + 1 is given up (KilledWorker; FMI.md: default 3)
@@ -119,7 +119,7 @@ def execute(plan, todo, out, rows, *, workers, scheduler, fmu_dir, backend, prog
         tasks = [{"scenario": s.scenario, "backend": backend, "timeout": plan.timeout,
                   "plugin": plugin_name, "fmu_dir": str(fmu_dir),
                   "fmus": {k: v["sha256"] for k, v in (fmus or {}).items()},
-                  "out": str(out / "cells" / s.id) if plan.kind == "grid" else None,
+                  "out": str(out / CELLS / s.id) if plan.kind == "grid" else None,
                   "figure_format": fmt}
                  for s in todo]
         # one graph: the scheduler sees a group larger than the cluster ("root-ish"), so

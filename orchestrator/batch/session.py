@@ -17,7 +17,8 @@ from .execute import execute
 from .factors import BatchError
 from .fmus import check_recorded, fmu_set
 from .plan import Plan
-from .store import CAMPAIGN_JSON, METRICS, RUNS, counts, prepare, read_runs, write_samples_csv
+from .store import (CAMPAIGN_JSON, CELLS, METRICS, RECORD, RUNS, counts, prepare,
+                    read_runs, write_samples_csv)
 from .summary import report, summarise
 
 
@@ -83,6 +84,8 @@ def _run_batch(plan: Plan, claim: folders.Claim, *, workers, scheduler, fmu_dir,
     the batch ``failed`` with ``write_error``; what was recorded stays, and the same
     command resumes once there is space."""
     out = claim.path
+    # a file of the record in the way that the marker does not list: refused, untouched
+    claim.check_writable(RECORD, replace=True)
     fmu_dir = Path(fmu_dir).resolve()
     fmus = fmu_set(plan, fmu_dir, log) if backend == "fmu" else None
     if fmus is not None and not force:
@@ -126,6 +129,9 @@ def _run_batch(plan: Plan, claim: folders.Claim, *, workers, scheduler, fmu_dir,
                     first = next(s for s in todo if s.scenario.preset == preset)
                     ensure_fmus(first.scenario, fmu_dir, log)
             ship = (scheduler is not None) if ship_fmus is None else ship_fmus
+            if plan.kind == "grid":         # each cell's run folder has its own marker
+                claim.make_dir(CELLS)
+                claim.add_runs([f"{CELLS}/{s.id}" for s in todo])
             status = execute(plan, todo, out, rows, workers=min(workers, len(todo)),
                              scheduler=scheduler, fmu_dir=fmu_dir, backend=backend,
                              progress=progress, log=log, ship=ship, session=session,

@@ -24,6 +24,15 @@ RUNS, METRICS_JSONL, CAMPAIGN_JSON = "runs.csv", "metrics.jsonl", "campaign.json
 #: byte for byte, with their line number; their samples run again
 REJECTED = "runs.rejected.csv"
 SAMPLES_CSV = "samples.csv"
+#: a grid's sub-folder of cell run folders (``cells/<cell>/``)
+CELLS = "cells"
+#: the record's files (every batch folder): checked before a session writes anything
+RECORD = (RUNS, METRICS_JSONL, CAMPAIGN_JSON, REJECTED, SAMPLES_CSV)
+
+
+def _append_only(path, flags):
+    """open()'s opener for the record's appended files: never through a symbolic link."""
+    return os.open(path, flags | os.O_NOFOLLOW, 0o666)
 #: runs.csv metric columns: name -> description (unit): a run's headline numbers
 #: (orchestrator.metrics.HEADLINE) and the task's speed
 METRICS = {**HEADLINE,
@@ -146,11 +155,15 @@ class Appender:
         self.csv_fh = self.jsonl = None
         try:
             new = not (out / RUNS).is_file() or (out / RUNS).stat().st_size == 0
+            folders.before_write(out / RUNS)            # listed in the marker first
+            folders.before_write(out / METRICS_JSONL)
             # unbuffered: a failed write leaves nothing behind to be flushed at close
-            self.csv_fh = open(out / RUNS, "ab", buffering=0)
-            self.jsonl = open(out / METRICS_JSONL, "ab", buffering=0)
-        except OSError as exc:
+            self.csv_fh = open(out / RUNS, "ab", buffering=0, opener=_append_only)
+            self.jsonl = open(out / METRICS_JSONL, "ab", buffering=0, opener=_append_only)
+        except (OSError, OutputError) as exc:
             self.close()
+            if isinstance(exc, OutputError):
+                raise
             raise OutputError(out / RUNS, exc) from None
         if new:
             self._append(self.csv_fh, RUNS, self._csv_line(columns))
@@ -230,7 +243,8 @@ def _rewrite_runs(out: Path, columns: list[str], rows: list[dict]) -> None:
 
 def _set_aside(out: Path, rejected, log) -> None:
     """Append rejected runs.csv lines to runs.rejected.csv (nothing is lost) and say so."""
-    with open(out / REJECTED, "ab") as fh:
+    folders.before_write(out / REJECTED)
+    with open(out / REJECTED, "ab", opener=_append_only) as fh:
         for no, raw, why in rejected:
             fh.write(f"# {RUNS} line {no}: {why}\n".encode() + raw + b"\n")
         fh.flush()
@@ -254,7 +268,7 @@ def prepare(plan, out: Path, backend: str, force: bool, retry_failed: bool,
     previous = claim.previous
     if previous.status == "killed":
         log(f"{plan.kind} folder {out} was {previous.describe()}; resuming")
-    if plan.kind == "grid" and (out / "cells").is_dir() and not (out / RUNS).exists():
+    if plan.kind == "grid" and (out / CELLS).is_dir() and not (out / RUNS).exists():
         # the migration of a grid folder written before the batch engine: its cells were
         # recorded only in cells/*/run.json, which the resume rule does not read
         log(f"grid folder {out} was written by an earlier uvms-cosim (cells/ without "
