@@ -230,6 +230,19 @@ def lambda_curve(params, L: float, bandwidths, rtol: float = 1e-3) -> np.ndarray
                              for p, d in pairs) for w in bandwidths])
 
 
+def figure_file(path) -> tuple[Path, str]:
+    """(the file ``lambda_figure`` writes for ``path``, its format): the format is the
+    suffix of ``path`` (orchestrator.plots.FORMATS; png without one); ValueError for
+    another suffix."""
+    from orchestrator.plots import DEFAULT_FORMAT, FORMATS
+    path = Path(path)
+    fmt = path.suffix.lstrip(".") or DEFAULT_FORMAT
+    if fmt not in FORMATS:
+        raise ValueError(f"--figure {str(path)!r}: the format {fmt!r} is not allowed; "
+                         f"allowed: {', '.join(FORMATS)}")
+    return path.with_suffix("." + fmt), fmt
+
+
 def lambda_figure(reports: list[dict], curves: list[np.ndarray], bandwidths, path,
                   fmt: str | None = None) -> str:
     """Plot lambda against filter bandwidth for several checked designs; the format is

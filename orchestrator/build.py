@@ -268,24 +268,75 @@ def _rewrite(fmu: Path, model_description: bytes, extra: list[tuple[str, Path]],
     os.replace(tmp, fmu)
 
 
+def fmu_files(presets, kinds) -> list[str]:
+    """The files a build writes into its folder: ``<preset>/<kind>.fmu``."""
+    return [f"{p}/{k}.fmu" for p in presets for k in kinds]
+
+
+def _ours_by_construction(out: Path) -> bool:
+    """The project's own build folder (``build/`` of the checkout, where DEFAULT_FMU_DIR
+    lives unless UVMS_COSIM_FMU_DIR moves it): uvms-cosim's by construction (git ignores
+    it; nothing but ``uvms-cosim build`` writes there), so a folder there from before the
+    marker listed its FMUs is taken as ours."""
+    try:
+        return Path(out).resolve().is_relative_to((ROOT / "build").resolve())
+    except OSError:
+        return False
+
+
+def claim_fmu_folder(out: str | Path, presets, kinds, *, force: bool = False):
+    """Claim ``out`` as a build's FMU folder (orchestrator.folders, kind ``fmus``) and check
+    the FMUs it would write, before anything is built: an FMU in the way is replaced only
+    with ``force`` and only if the folder's marker lists it (FolderError, exit 2,
+    otherwise: a file of the user's is never replaced). A folder under the project's
+    ``build/`` without a marker (an earlier uvms-cosim's) is ours by construction: its
+    FMUs of these names are listed as ours. Returns the claim (the caller releases it)."""
+    from . import folders
+    targets = fmu_files(presets, kinds)
+    claim = folders.claim(out, "fmus", what="FMU folder", command="uvms-cosim build")
+    try:
+        if claim.previous.kind is None and _ours_by_construction(out):
+            claim.adopt(*targets)
+        claim.check_writable(targets, replace=force, hint="pass --force to rebuild it")
+    except BaseException:
+        claim.abandon()
+        raise
+    return claim
+
+
 def build(presets=PRESET_NAMES, out: str | Path = DEFAULT_FMU_DIR,
           kinds=tuple(KINDS), log=print, runtime: str = "uvms",
-          core_source: str | Path | None = None) -> list[BuiltFMU]:
+          core_source: str | Path | None = None, force: bool = False) -> list[BuiltFMU]:
     """Build every (preset, kind) FMU into ``out/<preset>/<kind>.fmu``; validate each.
     ``runtime``: "uvms" (the project's native layer, default) or "pythonfmu" (pythonfmu's
     prebuilt binary: also win64, but see the README's known issues). ``core_source``: the
-    core package to bundle (default: this checkout's ``uvms``; e.g. an edited copy)."""
+    core package to bundle (default: this checkout's ``uvms``; e.g. an edited copy).
+    ``force``: replace FMUs this folder's marker lists as built by uvms-cosim
+    (``claim_fmu_folder``: checked before anything is built; a file it does not list is
+    never replaced)."""
     if runtime not in RUNTIMES:
         raise ValueError(f"runtime = {runtime!r}: allowed values are "
                          + ", ".join(repr(r) for r in RUNTIMES))
-    runtime_lib = compile_runtime() if runtime == "uvms" else None
     for p in presets:
         if p not in PRESETS:
             raise ValueError(f"preset = {p!r} is unknown; allowed: {sorted(PRESETS)}")
     for k in kinds:
         if k not in KINDS:
             raise ValueError(f"FMU kind = {k!r} is unknown; allowed: {sorted(KINDS)}")
-    out = Path(out)
+    claim = claim_fmu_folder(out, presets, kinds, force=force)
+    try:
+        return _build(presets, claim, kinds, log, runtime, core_source)
+    except BaseException:
+        claim.abandon()
+        raise
+    finally:
+        claim.release()
+
+
+def _build(presets, claim, kinds, log, runtime, core_source) -> list[BuiltFMU]:
+    from .results import atomic_write
+    runtime_lib = compile_runtime() if runtime == "uvms" else None
+    out = claim.path
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="uvms-build-") as tmp:
         stage = Path(tmp)
@@ -369,10 +420,11 @@ def build(presets=PRESET_NAMES, out: str | Path = DEFAULT_FMU_DIR,
             problems = validate_fmu(str(fmu))
             if problems:
                 raise BuildError(f"{fmu.name} ({job['preset']}): fmpy validate: {problems}")
+            claim.make_dir(job["preset"])
             target = out / job["preset"] / f"{job['kind']}.fmu"
-            target.parent.mkdir(parents=True, exist_ok=True)
-            shutil.copyfile(fmu, target.with_suffix(".fmu.tmp"))
-            os.replace(target.with_suffix(".fmu.tmp"), target)
+            # listed in the folder's marker, written atomically (a running run keeps the
+            # FMU it opened)
+            atomic_write(target, lambda tmp, src=fmu: shutil.copyfile(src, tmp))
             built.append(BuiltFMU(target, job["kind"], job["preset"], job["mid"]))
             log(f"built {target}  ({job['mid']}, {target.stat().st_size // 1024} KiB, "
                 "validated)")

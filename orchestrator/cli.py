@@ -98,6 +98,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="which preset to build (default: all)")
     p.add_argument("--out", type=Path, default=DEFAULT_FMU_DIR, metavar="DIR",
                    help=f"output folder (default: the project's {_shown(DEFAULT_FMU_DIR)})")
+    p.add_argument("--force", action="store_true",
+                   help="rebuild FMUs that exist, if uvms-cosim built them (the folder's "
+                        "marker lists them; a file of yours is never replaced)")
     p.add_argument("--runtime", choices=RUNTIMES, default=RUNTIMES[0],
                    help="the FMUs' native binary: uvms (default: the project's runtime, "
                         "compiled here with cc; loads in any FMI host, linux64) or "
@@ -119,12 +122,17 @@ def build_parser() -> argparse.ArgumentParser:
     _add_format(p, "file format (default: the one the run used, else {default})", None)
     p.add_argument("--out", metavar="DIR",
                    help="write the figures here (created if needed) instead of RUN_DIR")
+    p.add_argument("--force", action="store_true",
+                   help="replace figures of the same name that uvms-cosim wrote (a file "
+                        "the folder's marker does not list is never replaced)")
 
     p = _command(sub, "export-ssp", commands.cmd_export_ssp)
     p.add_argument("scenario", metavar="SCENARIO", help="scenario file (.toml)")
     p.add_argument("--out", required=True, metavar="FILE.ssp", help="package to write")
     _add_fmu_dir(p)
-    p.add_argument("--force", action="store_true", help="overwrite an existing file")
+    p.add_argument("--force", action="store_true",
+                   help="replace FILE.ssp if uvms-cosim wrote it (a file the folder's "
+                        "marker does not list is never replaced)")
 
     p = _command(sub, "grid", batch_commands.cmd_grid)
     p.add_argument("spec", metavar="SPEC", help="grid spec (.toml), e.g. "
@@ -152,6 +160,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print the full report as JSON")
     p.add_argument("--figure", metavar="FILE.png",
                    help="also plot lambda against filter bandwidth for the scenario(s)")
+    p.add_argument("--force", action="store_true",
+                   help="replace --figure FILE if uvms-cosim wrote it (a file the "
+                        "folder's marker does not list is never replaced)")
     p.add_argument("--samples", type=int, default=L_SAMPLES, metavar="N",
                    help=f"states sampled for L (default {L_SAMPLES})")
     p.add_argument("--seed", type=int, default=0, help="seed of the sampling (default 0)")

@@ -38,11 +38,19 @@ def cmd_build(args: argparse.Namespace) -> int:
     dependencies, initial unknowns, default experiment) and validate it with fmpy.
     The native binary is the project's runtime (fmus/runtime/) unless --runtime
     pythonfmu. Takes under a minute per preset.
+
+    The FMU folder carries a .uvms-cosim marker (kind fmus) listing the FMUs it
+    built. The one writing rule: an FMU that exists is replaced only with --force,
+    and only if the marker lists it (a file of yours never is); the project's own
+    build/ folder from before the marker is taken as uvms-cosim's.
     """
     from .build import BuildError, build
     presets = PRESET_NAMES if args.preset == "all" else (args.preset,)
     try:
-        build(presets=presets, out=args.out, runtime=args.runtime)
+        build(presets=presets, out=args.out, runtime=args.runtime, force=args.force)
+    except ValueError as exc:           # a folder or an FMU in the way (FolderError)
+        print(f"uvms-cosim build: error: {one_line(exc)}", file=sys.stderr)
+        return 2
     except BuildError as exc:
         print(f"uvms-cosim build: failed: {exc}", file=sys.stderr)
         return 1
@@ -126,10 +134,12 @@ def cmd_plot(args: argparse.Namespace) -> int:
     Draw every figure of a run (path, errors, commands, l1_estimates for L1;
     docs/results.md) again from RUN_DIR/results.mat alone, into RUN_DIR or --out.
     Only the figure files are written (atomically): nothing else in either folder
-    is changed.
+    is changed. The one writing rule: a figure that exists is replaced only with
+    --force, and only if the folder's .uvms-cosim marker lists it as written by
+    uvms-cosim (a file of yours never is).
 
     Exit codes: 0 drawn, 1 a figure could not be written, 2 bad input (no such
-    folder, no or a damaged results.mat, an unknown format).
+    folder, no or a damaged results.mat, an unknown format, a figure in the way).
 
     example: uvms-cosim plot results/jason_l1_helix --format pdf
     """
@@ -148,8 +158,8 @@ def cmd_plot(args: argparse.Namespace) -> int:
         return 2
     out = Path(args.out) if args.out else run_dir
     try:
-        written, warnings = redraw(run_dir, out, args.format)
-    except ResultsError as exc:
+        written, warnings = redraw(run_dir, out, args.format, force=args.force)
+    except (ResultsError, folders.FolderError) as exc:
         print(f"uvms-cosim plot: error: {one_line(exc)}", file=sys.stderr)
         return 2
     except OutputError as exc:
@@ -203,7 +213,9 @@ def summary(sc, res) -> str:
 def cmd_export_ssp(args: argparse.Namespace) -> int:
     """write a scenario as an SSP 1.0 package (for libcosim etc.)
 
-    Write an SSP 1.0 package: the scenario's FMUs, their parameters (one .ssv
+    Write an SSP 1.0 package (an existing FILE.ssp is replaced only with --force,
+    and only if the .uvms-cosim marker of its folder lists it as written by
+    uvms-cosim: the one writing rule): the scenario's FMUs, their parameters (one .ssv
     file per instance), connections and outputs, start and stop times, and the
     base step (as the Open Simulation Platform's FixedStepAlgorithm
     annotation). libcosim runs it with CosimExecution.from_ssp_file; for FMU
@@ -215,18 +227,23 @@ def cmd_export_ssp(args: argparse.Namespace) -> int:
     from .ssp import export_ssp
     sc = scenario_mod.load(args.scenario)
     out = Path(args.out)
-    if out.exists() and not args.force:
-        print(f"uvms-cosim export-ssp: error: {out} exists; pass --force to overwrite it",
-              file=sys.stderr)
-        return 2
-    ensure_fmus(sc, Path(args.fmu_dir), lambda msg: print(msg, file=sys.stderr))
     try:
-        path = export_ssp(sc, Path(args.fmu_dir), out)
+        claim = files_claim(out, "export-ssp", "--out", args.force)
+    except ValueError as exc:
+        print(f"uvms-cosim export-ssp: error: {one_line(exc)}", file=sys.stderr)
+        return 2
+    try:
+        ensure_fmus(sc, Path(args.fmu_dir), lambda msg: print(msg, file=sys.stderr))
+        path = export_ssp(sc, Path(args.fmu_dir), claim.path / out.name)
     except (FileNotFoundError, ValueError) as exc:
+        claim.abandon()
         print(f"uvms-cosim export-ssp: error: {exc}", file=sys.stderr)
         return 2
     except OSError as exc:
+        claim.abandon()
         return folder_error("export-ssp", "--out", out, exc)
+    finally:
+        claim.release()
     print(f"wrote {path}")
     return 0
 
@@ -241,6 +258,10 @@ def cmd_l1_check(args: argparse.Namespace) -> int:
     verdict, the smallest filter bandwidth that satisfies the condition and the
     time-delay margin.
 
+    --figure FILE follows the one writing rule: an existing FILE is replaced only
+    with --force, and only if the .uvms-cosim marker of its folder lists it as
+    written by uvms-cosim (a file of yours never is).
+
     Exit codes: 0 the condition holds, 1 it does not, 2 bad input.
     """
     from analysis import l1_check as l1
@@ -248,20 +269,49 @@ def cmd_l1_check(args: argparse.Namespace) -> int:
     from . import scenario as scenario_mod
     if args.samples < 1:
         raise ValueError(f"--samples = {args.samples}: must be >= 1")
-    reports, codes = [], []
-    for path in args.scenario:
-        sc = scenario_mod.load(path)
-        reports.append(l1.scenario_check(sc, samples=args.samples, seed=args.seed))
-    for r in reports:
-        codes.append(_print_l1(r, args.json))
-    if args.figure:
-        import numpy as np
-        ws = np.logspace(0, 3.5, 36)     # 1 rad/s .. 3.2e3 rad/s
-        curves = [l1.lambda_curve(l1.scenario_l1_params(scenario_mod.load(p)), r["L"], ws)
-                  for p, r in zip(args.scenario, reports)]
-        name = l1.lambda_figure(reports, curves, ws, Path(args.figure))
-        print(f"wrote {Path(args.figure).with_name(name)}")
+    scenarios = [scenario_mod.load(path) for path in args.scenario]
+    claim = figure = None
+    if args.figure:         # refused before anything is computed
+        figure, fmt = l1.figure_file(args.figure)
+        claim = files_claim(figure, "l1-check", "--figure", args.force)
+    try:
+        reports = [l1.scenario_check(sc, samples=args.samples, seed=args.seed)
+                   for sc in scenarios]
+        codes = [_print_l1(r, args.json) for r in reports]
+        if claim is not None:
+            import numpy as np
+            ws = np.logspace(0, 3.5, 36)     # 1 rad/s .. 3.2e3 rad/s
+            curves = [l1.lambda_curve(l1.scenario_l1_params(sc), r["L"], ws)
+                      for sc, r in zip(scenarios, reports)]
+            l1.lambda_figure(reports, curves, ws, figure, fmt)
+            print(f"wrote {figure}")
+    except BaseException:
+        if claim is not None:
+            claim.abandon()
+        raise
+    finally:
+        if claim is not None:
+            claim.release()
     return max(codes)
+
+
+def files_claim(path: Path, command: str, option: str, force: bool):
+    """The folder of the file ``path`` a command writes, claimed as a ``files`` folder
+    (orchestrator.folders: the one writing rule), with ``path`` checked: refused with
+    FolderError (exit 2) if a file is in the way that uvms-cosim did not write, or that it
+    did without ``force``. Returns the claim (the caller releases it)."""
+    from . import folders
+    path = Path(path)
+    if path.is_dir():
+        raise folders.FolderError(f"{option} {path} is a folder; give a file name")
+    claim = folders.claim(path.parent, "files", what=f"the folder of {option}",
+                          command=f"uvms-cosim {command}")
+    try:
+        claim.check_writable([path.name], replace=force)
+    except BaseException:
+        claim.abandon()
+        raise
+    return claim
 
 
 def _print_l1(r: dict, as_json: bool) -> int:

@@ -236,8 +236,9 @@ class Claim:
     into it through ``before_write`` is listed in the marker first."""
 
     def __init__(self, path: Path, kind: str, fd: int, previous: State, created: bool,
-                 record: dict):
+                 record: dict, new_marker: bool = False):
         self.path, self.kind, self._fd, self.previous = path, kind, fd, previous
+        self._new_marker = new_marker
         self.created = created
         """The folder did not exist, or was empty, before this claim."""
         self.record = record
@@ -268,7 +269,8 @@ class Claim:
             raise ValueError(f"{rel!r} is not a relative path inside {self.path}")
         return self.path / safe
 
-    def check_writable(self, rels, *, replace: bool, hint: str = "pass --force") -> None:
+    def check_writable(self, rels, *, replace: bool,
+                       hint: str = "pass --force to replace it") -> None:
         """Refuse (FolderError) before anything is written when one of ``rels`` is in the
         way: a file not listed (the user's: never replaced), or a listed one without
         ``replace`` (``--force``)."""
@@ -282,8 +284,8 @@ class Claim:
                     "does not list it): it is not replaced, with or without --force; move "
                     "it away or choose another folder")
             if not replace:
-                raise FolderError(f"{p} exists (written by uvms-cosim); {hint} to replace "
-                                  "it, or choose another folder")
+                raise FolderError(f"{p} exists (written by uvms-cosim); {hint}, or choose "
+                                  "another folder")
 
     def will_write(self, *rels: str) -> None:
         """List ``rels`` before they are written; OutputError if one is a file in the way
@@ -304,6 +306,16 @@ class Claim:
                         f"{MARKER} does not list it): it is never replaced")))
                 if not self.listed(rel):
                     new.append(rel)
+            if new:
+                self.record["files"] += new
+                self._save()
+
+    def adopt(self, *rels: str) -> None:
+        """List existing regular files as uvms-cosim's without writing them: only for a
+        folder that is ours by construction (the project's own build folder)."""
+        with self._mutex:
+            new = [r for r in rels if not self.listed(r) and self._path(r).is_file()
+                   and not self._path(r).is_symlink()]
             if new:
                 self.record["files"] += new
                 self._save()
@@ -360,17 +372,21 @@ class Claim:
 
     # ---- the end -----------------------------------------------------------------------------
     def abandon(self) -> None:
-        """Release, and remove what the claim made if nothing else was written there (the
-        command was refused after the claim: bad FMUs, no disk space)."""
-        self.release()
-        if not self.created:
-            return
+        """Release, and remove what the claim made if nothing was written (the command was
+        refused after the claim: bad FMUs, no disk space, a file in the way): a marker it
+        added, and the folder if it made it."""
         try:
-            if [e.name for e in os.scandir(self.path)] == [MARKER]:
+            entries = [e.name for e in os.scandir(self.path)]
+            if entries == [MARKER] and self.created or (self._new_marker
+                                                        and not self.record["files"]):
                 os.unlink(self.path / MARKER)
+                entries.remove(MARKER)
+            if self.created and not entries:
                 os.rmdir(self.path)
-        except OSError:
+        except (OSError, ValueError):
             pass
+        finally:
+            self.release()
 
     def release(self) -> None:
         if getattr(self, "_fd", None) is not None:
@@ -512,6 +528,7 @@ def claim(path: str | Path, kind: str, *, force: bool = False, resume: bool = Fa
     except BaseException:
         os.close(fd)
         raise
+    new_marker = record is None
     if record is None:              # a new marker: this folder's, nothing listed yet
         try:
             record = {"format": FORMAT, "kind": kind, **_identity(path),
@@ -529,7 +546,7 @@ def claim(path: str | Path, kind: str, *, force: bool = False, resume: bool = Fa
                        "'files' lists what uvms-cosim wrote here, the only files --force "
                        "deletes")
     try:
-        return Claim(path, kind, fd, state, created, record)
+        return Claim(path, kind, fd, state, created, record, new_marker)
     except BaseException:
         os.close(fd)
         raise

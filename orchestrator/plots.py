@@ -89,31 +89,44 @@ def figures(out: Path, series: dict, tau_max, title: str,
     return [save(fig, Path(out) / name, fmt) for name, fig in draw(series, tau_max, title)]
 
 
-def draw(series: dict, tau_max, title: str):
-    """The figures of a run, one at a time: (name, matplotlib Figure) of ``FIGURES``.
+def planned(series: dict) -> list[str]:
+    """The figures ``draw`` makes of ``series`` (file stems of ``FIGURES``): none for fewer
+    than 2 rows; ``path`` and ``errors`` need ``eta`` and ``eta_d``, ``commands`` needs
+    ``tau``, ``l1_estimates`` the four ``L1_SIGNALS`` (a user's units may lack them)."""
+    if len(np.ravel(series["time"])) < 2:
+        return []
+    out = ["path", "errors"] if "eta" in series and "eta_d" in series else []
+    if "tau" in series:
+        out.append("commands")
+    if all(k in series for k in L1_SIGNALS):
+        out.append("l1_estimates")
+    return out
 
-    ``series``: ``time`` (rows) and signal name -> rows x elements (``path`` and
-    ``errors`` need ``eta`` and ``eta_d``, ``commands`` needs ``tau``, ``l1_estimates``
-    the four ``L1_SIGNALS``); ``tau_max``:
-    the saturation limits per channel, or None (then none are drawn). Nothing for fewer
-    than 2 rows; at most ``MAX_POINTS`` rows are drawn."""
+
+def draw(series: dict, tau_max, title: str):
+    """The figures of a run, one at a time: (name, matplotlib Figure) of ``planned``.
+
+    ``series``: ``time`` (rows) and signal name -> rows x elements; ``tau_max``:
+    the saturation limits per channel, or None (then none are drawn). At most
+    ``MAX_POINTS`` rows are drawn."""
     import matplotlib
     matplotlib.use("Agg")
 
+    names = planned(series)
     t = np.ravel(series["time"])
-    if len(t) < 2:
-        return
     step = -(-len(t) // MAX_POINTS)
     if step > 1:
         series = {k: v[::step] for k, v in series.items()}
         t = t[::step]
-    if "eta" in series and "eta_d" in series:      # (a user's units may lack them)
-        yield "path", _path_figure(series, title)
-        yield "errors", _errors_figure(t, series, title)
-    if "tau" in series:
-        yield "commands", _commands_figure(t, series, tau_max, title)
-    if all(k in series for k in L1_SIGNALS):
-        yield "l1_estimates", _l1_figure(t, series, title)
+    for name in names:
+        if name == "path":
+            yield name, _path_figure(series, title)
+        elif name == "errors":
+            yield name, _errors_figure(t, series, title)
+        elif name == "commands":
+            yield name, _commands_figure(t, series, tau_max, title)
+        else:
+            yield name, _l1_figure(t, series, title)
 
 
 def _path_figure(series: dict, title: str):
@@ -263,11 +276,18 @@ def _l1_figure(t, series: dict, title: str):
     return fig
 
 
-def redraw(run_dir: Path, out: Path, fmt: str | None = None) -> tuple[list[str], list[str]]:
+def redraw(run_dir: Path, out: Path, fmt: str | None = None, *,
+           force: bool = False) -> tuple[list[str], list[str]]:
     """Draw every figure of the run folder ``run_dir`` again from its results.mat alone,
     into ``out`` (created if needed; only the figure files are written), as ``fmt`` (None:
     the format the run used, else DEFAULT_FORMAT). Returns (file names, warnings);
-    ``results.ResultsError`` (a ValueError) when results.mat is missing or unreadable."""
+    ``results.ResultsError`` (a ValueError) when results.mat is missing or unreadable.
+
+    The one writing rule (orchestrator.folders): ``out`` is claimed (a run folder's marker,
+    or one of kind ``files`` added to another folder) and a figure that exists is replaced
+    only with ``force`` and only if the marker lists it (FolderError otherwise, before
+    anything is drawn)."""
+    from . import folders
     from .results import read_mat
     series, tau_max, meta = read_mat(Path(run_dir) / "results.mat")
     warnings = []
@@ -278,5 +298,12 @@ def redraw(run_dir: Path, out: Path, fmt: str | None = None) -> tuple[list[str],
         fmt = meta.get("figure_format")
         fmt = fmt if fmt in FORMATS else DEFAULT_FORMAT
     title = f"{meta.get('scenario', Path(run_dir).name)} ({meta.get('status', '?')})"
-    Path(out).mkdir(parents=True, exist_ok=True)
-    return figures(Path(out), series, tau_max, title, fmt), warnings
+    names = [f"{n}.{fmt}" for n in planned(series)]
+    with folders.claim(out, "files", force=force, what="figure folder",
+                       command="uvms-cosim plot") as claim:
+        try:
+            claim.check_writable(names, replace=force)
+        except BaseException:
+            claim.abandon()
+            raise
+        return figures(claim.path, series, tau_max, title, fmt), warnings

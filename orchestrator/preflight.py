@@ -86,7 +86,7 @@ def ensure_fmus(scenario: Scenario, fmu_dir: Path, log=print) -> dict:
         from .build import build
         log(f"FMUs missing in {fmu_dir}/{scenario.preset} ({', '.join(missing)}): building "
             "them (under a minute a preset)")
-        build(presets=(scenario.preset,), out=fmu_dir)
+        build(presets=(scenario.preset,), out=fmu_dir, force=True)   # ours only
     out = {i.name: check_fmu(system.fmu_path(fmu_dir, scenario.preset, i.kind), i.kind,
                              scenario.preset).record() for i in ours}
     out.update(user_fmus(scenario, fmu_dir))

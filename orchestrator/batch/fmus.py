@@ -49,7 +49,7 @@ def fmu_set(plan, fmu_dir: Path, log) -> dict:
         from ..build import build
         log(f"FMUs missing in {fmu_dir} for preset {', '.join(missing)}: building them "
             "(under a minute a preset)")
-        build(presets=tuple(missing), out=fmu_dir)
+        build(presets=tuple(missing), out=fmu_dir, force=True)   # ours only
     out = {f"{p}/{k}.fmu": check_fmu(fmu_path(fmu_dir, p, k), k, p).record()
            for p, k in need}
     for key, inst in user_fmus(plan).items():
