@@ -232,18 +232,21 @@ def cmd_export_ssp(args: argparse.Namespace) -> int:
     except ValueError as exc:
         print(f"uvms-cosim export-ssp: error: {one_line(exc)}", file=sys.stderr)
         return 2
-    try:
-        ensure_fmus(sc, Path(args.fmu_dir), lambda msg: print(msg, file=sys.stderr))
-        path = export_ssp(sc, Path(args.fmu_dir), claim.path / out.name)
-    except (FileNotFoundError, ValueError) as exc:
-        claim.abandon()
-        print(f"uvms-cosim export-ssp: error: {exc}", file=sys.stderr)
-        return 2
-    except OSError as exc:
-        claim.abandon()
-        return folder_error("export-ssp", "--out", out, exc)
-    finally:
-        claim.release()
+    with claim:
+        try:
+            ensure_fmus(sc, Path(args.fmu_dir), lambda msg: print(msg, file=sys.stderr))
+        except BaseException:
+            claim.abandon()
+            raise
+        try:
+            path = export_ssp(sc, Path(args.fmu_dir), claim.path / out.name)
+        except (FileNotFoundError, ValueError) as exc:
+            claim.abandon()
+            print(f"uvms-cosim export-ssp: error: {exc}", file=sys.stderr)
+            return 2
+        except OSError as exc:
+            claim.abandon()
+            return folder_error("export-ssp", "--out", out, exc)
     print(f"wrote {path}")
     return 0
 

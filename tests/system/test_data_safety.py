@@ -537,3 +537,271 @@ def test_force_with_a_refused_run_keeps_the_old_results(tmp_path, fmu_dir):
 
 def test_a_multi_line_message_stays_one_runs_csv_record():
     assert store.csv_field("first line\nsecond line\r\nthird") == "first line | second line | third"
+
+
+# ---- issue 23: one writing rule -----------------------------------------------------------
+# The marker names its folder and lists every file uvms-cosim wrote there; --force deletes
+# exactly those; every command that writes refuses a file in the way that is not listed.
+# Folder states are made through the folders API where no real run is needed (fast).
+from orchestrator.results import atomic_write, write_json
+
+
+def _ours(claim, rel: str, text: str = "ours") -> None:
+    """Write ``rel`` into a claimed folder as the commands do (listed in its marker)."""
+    atomic_write(claim.path / rel, lambda tmp: Path(tmp).write_text(text))
+
+
+def _marker(folder: Path) -> dict:
+    return json.loads((folder / folders.MARKER).read_text())
+
+
+def test_the_marker_names_its_folder_and_lists_what_was_written(tmp_path):
+    out = tmp_path / "c"
+    with folders.claim(out, "campaign") as c:
+        _ours(c, "summary.csv")
+        write_json(out / "campaign.json", {"status": "completed"})
+        m = _marker(out)
+        st = os.stat(out)
+        assert (m["folder"], m["device"], m["inode"]) == (os.path.realpath(out),
+                                                           st.st_dev, st.st_ino)
+        assert m["files"] == ["summary.csv", "campaign.json"] and m["created"] is True
+    assert not [p for p in out.iterdir() if p.name.endswith(".tmp")]   # temporaries unlisted
+    assert _marker(out)["files"] == ["summary.csv", "campaign.json"]
+
+
+def test_force_in_a_grid_folder_keeps_the_users_files_named_like_ours(tmp_path):
+    """Issue 23: comparison_notes_for_paper.md went by the comparison_* pattern,
+    cells/README_mine.txt and cells/<cell>/my_notes.txt with cells/."""
+    out = tmp_path / "g"
+    with folders.claim(out, "grid") as g:
+        for name in ("comparison.md", "comparison_rms_position.png", "runs.csv"):
+            _ours(g, name)
+        g.make_dir("cells")
+        g.add_runs(["cells/mares_fbl_nominal", "cells/mares_smc_nominal"])
+        for cell in ("mares_fbl_nominal", "mares_smc_nominal"):
+            with folders.claim(out / "cells" / cell, "run", force=True) as c:
+                _ours(c, "run.json", '{"status": "completed"}')
+                _ours(c, "results.csv")
+    mine = {"comparison_notes_for_paper.md": "notes", "cells/README_mine.txt": "readme",
+            "cells/mares_fbl_nominal/my_notes.txt": "cell notes"}
+    for rel, text in mine.items():
+        (out / rel).write_text(text)
+    g = folders.claim(out, "grid", force=True, resume=True)
+    g.replace()
+    g.release()
+    for rel, text in mine.items():
+        assert (out / rel).read_text() == text, rel
+    left = sorted(p.relative_to(out).as_posix() for p in out.rglob("*"))
+    assert left == [".uvms-cosim", "cells", "cells/README_mine.txt", "cells/mares_fbl_nominal",
+                    "cells/mares_fbl_nominal/.uvms-cosim",
+                    "cells/mares_fbl_nominal/my_notes.txt", "comparison_notes_for_paper.md"]
+    # what stays listed: the cell folder (its marker keeps it ours) and cells/ (not empty)
+    m = _marker(out)
+    assert m["files"] == [] and m["folders"] == ["cells"]
+    assert m["runs"] == ["cells/mares_fbl_nominal"]
+    assert _marker(out / "cells" / "mares_fbl_nominal")["files"] == []
+
+
+def test_force_in_a_campaign_folder_keeps_a_users_box_file(tmp_path):
+    """Issue 23: box_plan_for_next_week.txt went by the box_* pattern."""
+    out = tmp_path / "c"
+    with folders.claim(out, "campaign") as c:
+        for name in ("box_rms_position.png", "summary.csv", "runs.csv"):
+            _ours(c, name)
+    (out / "box_plan_for_next_week.txt").write_text("plan")
+    (out / "summary.csv.d").mkdir()                     # a folder of the user's
+    c = folders.claim(out, "campaign", force=True, resume=True)
+    c.replace()
+    c.release()
+    assert sorted(p.name for p in out.iterdir()) == [".uvms-cosim",
+                                                     "box_plan_for_next_week.txt",
+                                                     "summary.csv.d"]
+    assert (out / "box_plan_for_next_week.txt").read_text() == "plan"
+
+
+def test_a_real_grid_with_force_keeps_the_users_files(tmp_path):
+    """End to end: a one-cell grid (direct backend), the user's files added, --force."""
+    spec = tmp_path / "g.toml"
+    spec.write_text(f'''name = "one"
+presets = ["mares"]
+controllers = ["fbl"]
+base = "{ROOT}/scenarios/thesis/{{vehicle}}_{{controller}}_nominal.toml"
+duration = 0.05
+settling_time = 0.01
+backend = "direct"
+[conditions.nominal]
+uncertainty = {{delta_rho = 0.0, delta_M = 0.0}}
+''')
+    out = tmp_path / "out"
+    res = batch.run_batch(batch.load_grid(spec), out=out, workers=1, progress=False,
+                          log=lambda m: None)
+    assert res["status"] == "completed"
+    cell = out / "cells" / "mares_fbl_nominal"
+    mine = {out / "comparison_notes_for_paper.md": "n", out / "cells" / "README_mine.txt": "r",
+            cell / "my_notes.txt": "c"}
+    for p, text in mine.items():
+        p.write_text(text)
+    res = batch.run_batch(batch.load_grid(spec), out=out, workers=1, progress=False,
+                          log=lambda m: None, force=True)
+    assert res["status"] == "completed" and res["ran"] == 1
+    for p, text in mine.items():
+        assert p.read_text() == text, p
+    assert json.loads((cell / "run.json").read_text())["status"] == "completed"
+    assert "my_notes.txt" not in _marker(cell)["files"]
+
+
+def test_force_keeps_a_users_folder_named_like_a_run_output(tmp_path):
+    """Issue 23: results.mat/inside.txt went with results.mat. A folder in the place of a
+    file the run writes is in the way: refused, untouched."""
+    out = tmp_path / "run"
+    r = cli("run", MARES, "--backend", "direct", "--duration", "0.02", "--out", out,
+            "--quiet", "--no-figures")
+    assert r.returncode == 0, r.stderr
+    (out / "results.mat").unlink()
+    (out / "results.mat").mkdir()
+    (out / "results.mat" / "inside.txt").write_text("mine")
+    r = cli("run", MARES, "--backend", "direct", "--duration", "0.02", "--out", out,
+            "--quiet", "--no-figures", "--force")
+    assert r.returncode == 2, r.stderr
+    assert f"{out / 'results.mat'} exists and was not written by uvms-cosim" in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr
+    assert (out / "results.mat" / "inside.txt").read_text() == "mine"
+    assert (out / "run.json").is_file()                 # refused before anything went
+
+
+@pytest.mark.parametrize("kind", ["run", "grid", "campaign"])
+def test_a_copied_marker_is_refused(tmp_path, kind):
+    """Issue 23: a folder of the user's holding a copy of a marker (cp -a, rsync) was
+    treated as ours by --force. The copy names another folder: refused, untouched."""
+    import shutil
+    src = tmp_path / "src"
+    with folders.claim(src, kind) as c:
+        _ours(c, "run.json" if kind == "run" else "summary.csv")
+    copy = tmp_path / "copy"
+    shutil.copytree(src, copy)                          # the marker comes along
+    (copy / "thesis.tex").write_text("years of work")
+    before = {p.name: p.read_bytes() for p in copy.iterdir()}
+    for force in (False, True):
+        with pytest.raises(folders.FolderError, match="was made for another folder .* "
+                                                      "copied or moved here"):
+            folders.claim(copy, kind, force=force, resume=kind != "run")
+    assert {p.name: p.read_bytes() for p in copy.iterdir()} == before
+
+
+def test_a_copied_run_folder_is_refused_by_run_force(tmp_path):
+    import shutil
+    out = tmp_path / "run"
+    r = cli("run", MARES, "--backend", "direct", "--duration", "0.02", "--out", out,
+            "--quiet", "--no-figures")
+    assert r.returncode == 0, r.stderr
+    copy = tmp_path / "copy"
+    shutil.copytree(out, copy)
+    (copy / "results.csv").write_text("the user's edited results")
+    r = cli("run", MARES, "--backend", "direct", "--duration", "0.02", "--out", copy,
+            "--quiet", "--no-figures", "--force")
+    assert r.returncode == 2 and "made for another folder" in r.stderr, r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1
+    assert (copy / "results.csv").read_text() == "the user's edited results"
+
+
+@pytest.mark.parametrize("kind", ["run", "grid", "campaign", "files", "fmus"])
+def test_a_symlinked_marker_is_refused_and_its_target_untouched(tmp_path, kind):
+    """Issue 23: a .uvms-cosim that is a symbolic link was written through to its target."""
+    target = tmp_path / "elsewhere.txt"
+    target.write_text("the user's file")
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / folders.MARKER).symlink_to(target)
+    for force in (False, True):
+        with pytest.raises(folders.FolderError, match="is a symbolic link"):
+            folders.claim(out, kind, force=force, resume=True)
+    assert target.read_text() == "the user's file"
+    assert not folders.inspect(out).live
+    r = cli("run", MARES, "--backend", "direct", "--duration", "0.01", "--out", out,
+            "--force", "--quiet")
+    assert r.returncode == 2 and "symbolic link" in r.stderr and "Traceback" not in r.stderr
+    assert target.read_text() == "the user's file"
+
+
+@pytest.fixture(scope="module")
+def small_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("plotrun") / "run"
+    r = cli("run", MARES, "--backend", "direct", "--duration", "0.05", "--out", out,
+            "--quiet")
+    assert r.returncode == 0, r.stderr
+    return out
+
+
+def test_plot_out_never_replaces_a_users_figures(small_run, tmp_path):
+    """Issue 23: `plot RUN --out DIR` replaced a user's path.png, errors.png, commands.png."""
+    figs = tmp_path / "figs"
+    figs.mkdir()
+    for n in ("path", "errors", "commands"):
+        (figs / f"{n}.png").write_text(f"my {n}")
+    for extra in ([], ["--force"]):
+        r = cli("plot", small_run, "--out", figs, *extra)
+        assert r.returncode == 2, r.stderr
+        assert f"{figs / 'path.png'} exists and was not written by uvms-cosim" in r.stderr
+        assert len(r.stderr.strip().splitlines()) == 1
+    assert {p.name: p.read_text() for p in figs.iterdir()} == \
+        {f"{n}.png": f"my {n}" for n in ("path", "errors", "commands")}   # no marker left
+    # figures uvms-cosim wrote there: replaced with --force only
+    new = tmp_path / "new"
+    assert cli("plot", small_run, "--out", new).returncode == 0
+    r = cli("plot", small_run, "--out", new)
+    assert r.returncode == 2 and "exists (written by uvms-cosim); pass --force" in r.stderr
+    assert cli("plot", small_run, "--out", new, "--force").returncode == 0
+    assert sorted(_marker(new)["files"]) == ["commands.png", "errors.png", "path.png"]
+
+
+def test_l1_check_figure_never_replaces_a_users_file(tmp_path, capsys):
+    """Issue 23: `l1-check --figure EXISTING` overwrote it. Refused before computing."""
+    from orchestrator import cli as cli_mod
+    fig = tmp_path / "lambda.png"
+    fig.write_text("my figure")
+    for extra in ([], ["--force"]):
+        code = cli_mod.main(["l1-check", "scenarios/examples/jason_l1_helix.toml",
+                             "--samples", "5", "--figure", str(fig), *extra])
+        err = capsys.readouterr().err
+        assert code == 2 and f"{fig} exists and was not written by uvms-cosim" in err, err
+    assert fig.read_text() == "my figure"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["lambda.png"]
+
+
+def test_export_ssp_never_replaces_a_users_file(tmp_path, capsys):
+    from orchestrator import cli as cli_mod
+    pkg = tmp_path / "mine.ssp"
+    pkg.write_text("my package")
+    for extra in ([], ["--force"]):
+        code = cli_mod.main(["export-ssp", str(MARES), "--out", str(pkg), *extra])
+        err = capsys.readouterr().err
+        assert code == 2 and f"{pkg} exists and was not written by uvms-cosim" in err, err
+    assert pkg.read_text() == "my package"
+
+
+def test_build_never_replaces_a_users_fmu(tmp_path):
+    """Issue 23: `build --out DIR` replaced a user's mares/plant.fmu. The FMU folder is
+    checked before anything is built (seconds, not the minutes of a build)."""
+    from orchestrator.build import claim_fmu_folder
+    out = tmp_path / "fmus"
+    (out / "mares").mkdir(parents=True)
+    (out / "mares" / "plant.fmu").write_text("my FMU")
+    for extra in ([], ["--force"]):
+        r = cli("build", "--preset", "mares", "--out", out, *extra, timeout=120)
+        assert r.returncode == 2, r.stderr
+        assert (f"uvms-cosim build: error: {out / 'mares' / 'plant.fmu'} exists and was "
+                "not written by uvms-cosim") in r.stderr
+        assert len(r.stderr.strip().splitlines()) == 1
+    assert (out / "mares" / "plant.fmu").read_text() == "my FMU"
+    assert sorted(p.relative_to(out).as_posix() for p in out.rglob("*")) == \
+        ["mares", "mares/plant.fmu"]                      # no marker left behind
+    # FMUs a build wrote (listed in its marker, kind fmus): rebuilt with --force only
+    ours = tmp_path / "ours"
+    with claim_fmu_folder(ours, ("mares",), ("plant",)) as c:
+        c.make_dir("mares")
+        _ours(c, "mares/plant.fmu")
+    assert _marker(ours)["kind"] == "fmus" and _marker(ours)["files"] == ["mares/plant.fmu"]
+    with pytest.raises(folders.FolderError, match="exists \\(written by uvms-cosim\\); pass "
+                                                  "--force to rebuild it"):
+        claim_fmu_folder(ours, ("mares",), ("plant",))
+    claim_fmu_folder(ours, ("mares",), ("plant",), force=True).release()

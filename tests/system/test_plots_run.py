@@ -87,7 +87,11 @@ def test_plot_out_elsewhere_leaves_the_run_folder_untouched(run_dir, tmp_path):
                           "pdf")
     assert code == 0, err
     assert _snapshot(run_dir) == before
+    # the figures and the marker that lists them (the one writing rule)
     assert sorted(p.name for p in (tmp_path / "new" / "figs").iterdir()) == sorted(
+        [f"{n}.pdf" for n in FIGURES] + [".uvms-cosim"])
+    marker = json.loads((tmp_path / "new" / "figs" / ".uvms-cosim").read_text())
+    assert marker["kind"] == "files" and sorted(marker["files"]) == sorted(
         f"{n}.pdf" for n in FIGURES)
     _check_figures(tmp_path / "new" / "figs", "pdf")
 
