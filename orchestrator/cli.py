@@ -88,7 +88,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="results/demo", metavar="DIR",
                    help="output folder (default results/demo)")
     p.add_argument("--jobs", type=int, metavar="N", help="parallel processes")
-    p.add_argument("--force", action="store_true", help="rerun finished cells too")
+    p.add_argument("--force", action="store_true", help="rerun finished cells too (only "
+                   "the files the .uvms-cosim markers list are deleted)")
     _add_fmu_dir(p)
     _add_format(p)
 
@@ -109,8 +110,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = _command(sub, "run", commands.cmd_run)
     p.add_argument("scenario", metavar="SCENARIO", help="scenario file (.toml)")
-    _add_outputs(p, "run folder", "replace a run folder uvms-cosim wrote (only its own "
-                 "files are deleted)", fmt="the figures' file format (default: {default})")
+    _add_outputs(p, "run folder", "replace a run folder uvms-cosim wrote (only the files "
+                 "its .uvms-cosim marker lists are deleted; a file of yours is never "
+                 "replaced)", fmt="the figures' file format (default: {default})")
     p.add_argument("--algorithm", choices=ALGORITHMS,
                    help="coupling algorithm (default: the scenario's, else gauss-seidel)")
     p.add_argument("--duration", type=float, metavar="S",
@@ -140,7 +142,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--jobs", type=int, metavar="N",
                    help="parallel worker processes (default: the number of cores)")
     _add_outputs(p, "output folder", "discard the folder's recorded cells and run every "
-                 "cell", backend=False)
+                 "cell (only the files the .uvms-cosim markers list are deleted; a file of "
+                 "yours stays)", backend=False)
 
     p = _command(sub, "campaign", batch_commands.cmd_campaign)
     p.add_argument("spec", metavar="SPEC", help="campaign file (.toml)")
@@ -150,7 +153,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scheduler", metavar="ADDRESS",
                    help="an existing Dask scheduler, e.g. tcp://10.0.0.5:8786")
     _add_outputs(p, "campaign folder", "discard the folder's recorded results and run "
-                 "every sample")
+                 "every sample (only the files its .uvms-cosim marker lists are deleted; a "
+                 "file of yours stays)")
     p.add_argument("--retry-failed", action="store_true",
                    help="run the samples recorded as failed again")
 

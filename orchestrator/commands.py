@@ -100,6 +100,11 @@ def cmd_run(args: argparse.Namespace) -> int:
     and figures (--format; docs/results.md). A failed or interrupted run (Ctrl-C,
     SIGTERM) keeps what it computed, with status failed or interrupted.
 
+    The one writing rule: the folder's .uvms-cosim marker lists every file
+    uvms-cosim wrote there; --force deletes exactly those, and a file of yours is
+    never replaced or deleted. A folder copied or moved with its marker, or whose
+    marker is a symbolic link, is refused.
+
     Exit codes: 0 completed, 1 failed, 2 bad input, 130 interrupted.
 
     example: uvms-cosim run scenarios/examples/mares_fbl_helix.toml --duration 20

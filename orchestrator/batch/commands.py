@@ -20,7 +20,9 @@ def cmd_grid(args: argparse.Namespace) -> int:
     comparison.csv, comparison.md (the table, also printed, with a line per vehicle
     and condition on what it shows) and the comparison_* figures. Cells recorded
     for the same definition are not rerun; results of a changed spec are refused
-    unless --force (which reruns everything).
+    unless --force (which reruns everything). The one writing rule: --force deletes
+    only the files the folder's .uvms-cosim markers list as written by uvms-cosim
+    (the grid's and each cell's); a file of yours is never replaced or deleted.
 
     Exit codes: 0 every cell ran (a cell may have failed: see its status), 1 a cell
     could not run, 2 bad input, 130 interrupted (rerun to resume).
@@ -65,7 +67,8 @@ def cmd_campaign(args: argparse.Namespace) -> int:
     timeout) is recorded and the campaign goes on; a killed worker's sample is
     retried. Rerunning the same command resumes: only the samples missing from
     runs.csv run; results of a changed campaign are refused, not mixed (--force
-    discards them).
+    discards them: exactly the files the folder's .uvms-cosim marker lists as
+    written by uvms-cosim; a file of yours is never replaced or deleted).
 
     Exit codes: 0 every sample recorded (some may have failed: see the summary),
     1 samples missing (cluster lost) or the cluster cannot run them, 2 bad input,

@@ -707,20 +707,21 @@ def test_a_copied_run_folder_is_refused_by_run_force(tmp_path):
 @pytest.mark.parametrize("kind", ["run", "grid", "campaign", "files", "fmus"])
 def test_a_symlinked_marker_is_refused_and_its_target_untouched(tmp_path, kind):
     """Issue 23: a .uvms-cosim that is a symbolic link was written through to its target."""
-    target = tmp_path / "elsewhere.txt"
-    target.write_text("the user's file")
+    target = tmp_path / "elsewhere.json"        # looks like a marker of that kind
+    target.write_text(json.dumps({"kind": kind, "note": "the user's file"}))
+    before = target.read_text()
     out = tmp_path / "out"
     out.mkdir()
     (out / folders.MARKER).symlink_to(target)
     for force in (False, True):
         with pytest.raises(folders.FolderError, match="is a symbolic link"):
             folders.claim(out, kind, force=force, resume=True)
-    assert target.read_text() == "the user's file"
+    assert target.read_text() == before
     assert not folders.inspect(out).live
     r = cli("run", MARES, "--backend", "direct", "--duration", "0.01", "--out", out,
             "--force", "--quiet")
     assert r.returncode == 2 and "symbolic link" in r.stderr and "Traceback" not in r.stderr
-    assert target.read_text() == "the user's file"
+    assert target.read_text() == before
 
 
 @pytest.fixture(scope="module")

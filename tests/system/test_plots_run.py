@@ -75,9 +75,14 @@ def test_plot_round_trip_in_every_format(run_dir):
         after = _snapshot(run_dir)
         assert set(after) - set(before) <= {f"{n}.{fmt}" for n in FIGURES}
         assert {f"{n}.{fmt}" for n in FIGURES} <= set(after)
-        # nothing but the figures of this format was written
-        assert {n: after[n] for n in before if not n.endswith("." + fmt)} == \
-            {n: h for n, h in before.items() if not n.endswith("." + fmt)}
+        # nothing but the figures of this format was written (and the marker, which now
+        # lists them: the one writing rule)
+        assert {n: after[n] for n in before if not n.endswith("." + fmt)
+                and n != ".uvms-cosim"} == \
+            {n: h for n, h in before.items() if not n.endswith("." + fmt)
+             and n != ".uvms-cosim"}
+        listed = json.loads((run_dir / ".uvms-cosim").read_text())["files"]
+        assert {f"{n}.{fmt}" for n in FIGURES} <= set(listed)
         _check_figures(run_dir, fmt)
 
 
