@@ -239,6 +239,7 @@ class Claim:
                  record: dict, new_marker: bool = False):
         self.path, self.kind, self._fd, self.previous = path, kind, fd, previous
         self._new_marker = new_marker
+        self._wrote = False             # will_write was called: something may be there
         self.created = created
         """The folder did not exist, or was empty, before this claim."""
         self.record = record
@@ -306,6 +307,7 @@ class Claim:
                         f"{MARKER} does not list it): it is never replaced")))
                 if not self.listed(rel):
                     new.append(rel)
+            self._wrote = True
             if new:
                 self.record["files"] += new
                 self._save()
@@ -378,7 +380,7 @@ class Claim:
         try:
             entries = [e.name for e in os.scandir(self.path)]
             if entries == [MARKER] and self.created or (self._new_marker
-                                                        and not self.record["files"]):
+                                                        and not self._wrote):
                 os.unlink(self.path / MARKER)
                 entries.remove(MARKER)
             if self.created and not entries:

@@ -806,3 +806,23 @@ def test_build_never_replaces_a_users_fmu(tmp_path):
                                                   "--force to rebuild it"):
         claim_fmu_folder(ours, ("mares",), ("plant",))
     claim_fmu_folder(ours, ("mares",), ("plant",), force=True).release()
+
+
+def test_the_projects_build_folder_from_before_the_marker_is_ours(tmp_path, monkeypatch):
+    """The default FMU folder under the checkout's build/ without a marker (every existing
+    user's): uvms-cosim's by construction, its FMUs rebuilt with --force; the same files
+    elsewhere are the user's."""
+    from orchestrator import build as build_mod
+    monkeypatch.setattr(build_mod, "ROOT", tmp_path)
+    for top in ("build", "elsewhere"):
+        (tmp_path / top / "fmus" / "mares").mkdir(parents=True)
+        (tmp_path / top / "fmus" / "mares" / "plant.fmu").write_text("an FMU")
+    legacy = tmp_path / "build" / "fmus"
+    with pytest.raises(folders.FolderError, match="written by uvms-cosim\\); pass --force"):
+        build_mod.claim_fmu_folder(legacy, ("mares",), ("plant",))
+    build_mod.claim_fmu_folder(legacy, ("mares",), ("plant",), force=True).release()
+    assert _marker(legacy)["files"] == ["mares/plant.fmu"]
+    with pytest.raises(folders.FolderError, match="not written by uvms-cosim"):
+        build_mod.claim_fmu_folder(tmp_path / "elsewhere" / "fmus", ("mares",), ("plant",),
+                                   force=True)
+    assert not (tmp_path / "elsewhere" / "fmus" / folders.MARKER).exists()
