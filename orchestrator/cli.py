@@ -129,7 +129,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="results/demo", metavar="DIR",
                    help="output folder (default results/demo)")
     p.add_argument("--jobs", type=_whole(1), metavar="N", help="parallel processes")
-    p.add_argument("--force", action="store_true", help="rerun finished cells too")
+    p.add_argument("--force", action="store_true", help="rerun finished cells too (only "
+                   "the files the .uvms-cosim markers list are deleted)")
     _add_fmu_dir(p)
     _add_format(p)
 
@@ -139,6 +140,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="which preset to build (default: all)")
     p.add_argument("--out", type=Path, default=DEFAULT_FMU_DIR, metavar="DIR",
                    help=f"output folder (default: the project's {_shown(DEFAULT_FMU_DIR)})")
+    p.add_argument("--force", action="store_true",
+                   help="rebuild FMUs that exist, if uvms-cosim built them (the folder's "
+                        "marker lists them; a file of yours is never replaced)")
     p.add_argument("--runtime", choices=RUNTIMES, default=RUNTIMES[0],
                    help="the FMUs' native binary: uvms (default: the project's runtime, "
                         "compiled here with cc; loads in any FMI host, linux64) or "
@@ -147,8 +151,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = _command(sub, "run", commands.cmd_run)
     p.add_argument("scenario", metavar="SCENARIO", help="scenario file (.toml)")
-    _add_outputs(p, "run folder", "replace a run folder uvms-cosim wrote (only its own "
-                 "files are deleted)", fmt="the figures' file format (default: {default})")
+    _add_outputs(p, "run folder", "replace a run folder uvms-cosim wrote (only the files "
+                 "its .uvms-cosim marker lists are deleted; a file of yours is never "
+                 "replaced)", fmt="the figures' file format (default: {default})")
     p.add_argument("--algorithm", choices=ALGORITHMS,
                    help="coupling algorithm (default: the scenario's, else gauss-seidel)")
     p.add_argument("--duration", type=_seconds, metavar="S",
@@ -160,12 +165,17 @@ def build_parser() -> argparse.ArgumentParser:
     _add_format(p, "file format (default: the one the run used, else {default})", None)
     p.add_argument("--out", metavar="DIR",
                    help="write the figures here (created if needed) instead of RUN_DIR")
+    p.add_argument("--force", action="store_true",
+                   help="replace figures of the same name that uvms-cosim wrote (a file "
+                        "the folder's marker does not list is never replaced)")
 
     p = _command(sub, "export-ssp", commands.cmd_export_ssp)
     p.add_argument("scenario", metavar="SCENARIO", help="scenario file (.toml)")
     p.add_argument("--out", required=True, metavar="FILE.ssp", help="package to write")
     _add_fmu_dir(p)
-    p.add_argument("--force", action="store_true", help="overwrite an existing file")
+    p.add_argument("--force", action="store_true",
+                   help="replace FILE.ssp if uvms-cosim wrote it (a file the folder's "
+                        "marker does not list is never replaced)")
 
     p = _command(sub, "grid", batch_commands.cmd_grid)
     p.add_argument("spec", metavar="SPEC", help="grid spec (.toml), e.g. "
@@ -173,7 +183,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--jobs", type=_whole(1), metavar="N",
                    help="parallel worker processes (default: the number of cores)")
     _add_outputs(p, "output folder", "discard the folder's recorded cells and run every "
-                 "cell", backend=False)
+                 "cell (only the files the .uvms-cosim markers list are deleted; a file of "
+                 "yours stays)", backend=False)
 
     p = _command(sub, "campaign", batch_commands.cmd_campaign)
     p.add_argument("spec", metavar="SPEC", help="campaign file (.toml)")
@@ -183,7 +194,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scheduler", metavar="ADDRESS",
                    help="an existing Dask scheduler, e.g. tcp://10.0.0.5:8786")
     _add_outputs(p, "campaign folder", "discard the folder's recorded results and run "
-                 "every sample")
+                 "every sample (only the files its .uvms-cosim marker lists are deleted; a "
+                 "file of yours stays)")
     p.add_argument("--retry-failed", action="store_true",
                    help="run every sample recorded as failed again (those that failed for "
                         "a cause outside the scenario run again without it)")
@@ -194,6 +206,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print the full report as JSON")
     p.add_argument("--figure", metavar="FILE.png",
                    help="also plot lambda against filter bandwidth for the scenario(s)")
+    p.add_argument("--force", action="store_true",
+                   help="replace --figure FILE if uvms-cosim wrote it (a file the "
+                        "folder's marker does not list is never replaced)")
     p.add_argument("--samples", type=_whole(1), default=L_SAMPLES, metavar="N",
                    help=f"states sampled for L (default {L_SAMPLES})")
     p.add_argument("--seed", type=_whole(0), default=0,

@@ -24,7 +24,7 @@ import io
 import json
 import re
 import os
-import tempfile
+import secrets
 import time
 from collections import Counter
 from pathlib import Path
@@ -33,6 +33,8 @@ import numpy as np
 
 from uvms.signals import SIGNALS, element_label
 
+from . import folders
+from .folders import OutputError  # noqa: F401 - the writers' error, defined with the rule
 from .metrics import Metrics
 from .wiring import public, units_of
 
@@ -46,67 +48,61 @@ _UMASK = os.umask(0)
 os.umask(_UMASK)
 
 
-class OutputError(RuntimeError):
-    """A file of an output folder could not be written (full disk, read-only folder ...):
-    the message names the path and the cause. The run or campaign is then ``failed``."""
-
-    def __init__(self, path, exc: OSError):
-        self.path, self.cause = Path(path), exc.strerror or str(exc)
-        super().__init__(f"cannot write {self.path}: {self.cause}")
-
-
-#: the hidden folder, inside the folder written, that holds the temporary files of atomic
-#: writes: a process killed while writing leaves its half-written file there, never under
-#: a name a reader takes for a result; the next writer that claims the folder
-#: (orchestrator.folders) removes it, and each write removes it when it is left empty
-STAGING = ".uvms-cosim-staging"
-
-
-def _temporary(path: Path) -> str:
-    """A new temporary file for ``path``, in the folder's ``STAGING`` (the folder itself
-    if STAGING is not a folder of its own: a file or a symbolic link of someone else's)."""
-    staging = path.parent / STAGING
-    for _ in range(5):
-        try:
-            os.mkdir(staging)
-        except FileExistsError:
-            pass
-        except OSError:             # no room for a folder (a full disk): write in place
-            staging = path.parent
-        where = staging if (staging.is_dir() and not staging.is_symlink()) else path.parent
-        try:
-            fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=where)
-        except FileNotFoundError:
-            if where == staging:
-                continue            # another writer removed the empty folder meanwhile
-            raise
-        os.close(fd)
-        return tmp
-    raise FileNotFoundError(errno.ENOENT, "cannot make a temporary file", str(staging))
+def _staging(folder: Path) -> Path:
+    """Where the temporary files of atomic writes into ``folder`` go: its hidden
+    ``folders.STAGING`` sub-folder, made where missing (a process killed while writing
+    leaves its half-written file there, never under a name a reader takes for a result;
+    the file is listed in the folder's marker, and the next claim of the folder removes
+    it), or the folder itself where that cannot be (no room for a folder; a file or a
+    symbolic link of someone else's by that name)."""
+    staging = folder / folders.STAGING
+    try:
+        os.mkdir(staging)
+    except FileExistsError:
+        pass
+    except OSError:
+        return folder
+    return staging if (staging.is_dir() and not staging.is_symlink()) else folder
 
 
 def _drop_staging(folder: Path) -> None:
     try:
-        os.rmdir(folder / STAGING)  # only when empty (another write may be under way)
+        os.rmdir(folder / folders.STAGING)  # only when empty (another write may be under way)
     except OSError:
         pass
 
 
 def atomic_write(path: Path, write) -> None:
-    """Call ``write(tmp_path)`` then rename tmp -> path (tmp is in the same folder's
-    ``STAGING``, on the same file system: atomic on POSIX). The file is complete or
-    absent; an OSError becomes ``OutputError`` (the temporary file is removed, so a full
-    disk gets its space back)."""
+    """Call ``write(tmp_path)`` then rename tmp -> path (tmp in the folder's staging
+    sub-folder, on the same file system: atomic on POSIX). The file is complete or absent;
+    an OSError becomes ``OutputError`` (the temporary file is removed, so a full disk gets
+    its space back). In a folder this process has claimed both names are listed in its
+    marker first, and a file in the way that it does not list is refused
+    (``folders.before_write``: the one writing rule)."""
     path = Path(path)
-    tmp = None
+    made = False
+    claim = tmp = None
     try:
-        tmp = _temporary(path)
-        write(tmp)
-        os.chmod(tmp, 0o666 & ~_UMASK)        # mkstemp makes it private
+        for _ in range(5):
+            tmp = _staging(path.parent) / f".{path.name}.{secrets.token_hex(4)}.tmp"
+            claim = folders.before_write(path, tmp)
+            try:
+                fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW,
+                             0o600)
+                break
+            except FileNotFoundError:       # another writer removed the empty staging
+                folders.written(claim, tmp)
+                continue
+        else:
+            raise FileNotFoundError(errno.ENOENT, "cannot make a temporary file", str(tmp))
+        made = True
+        os.close(fd)
+        write(str(tmp))
+        os.chmod(tmp, 0o666 & ~_UMASK)        # created private
         os.replace(tmp, path)
-        tmp = None
+        made = False
     except BaseException as exc:
-        if tmp is not None:
+        if made:
             try:
                 os.unlink(tmp)
             except OSError:
@@ -115,6 +111,8 @@ def atomic_write(path: Path, write) -> None:
             raise OutputError(path, exc) from None
         raise
     finally:
+        if tmp is not None:
+            folders.written(claim, tmp)      # renamed or removed: unlisted
         _drop_staging(path.parent)
 
 
@@ -231,9 +229,13 @@ class Stream:
         for name in (PARTIAL_CSV, PARTIAL_RAW):
             path = self.folder / name
             try:
-                self._fds[name] = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o666)
-            except OSError as exc:
+                folders.before_write(path)      # listed in the run folder's marker first
+                self._fds[name] = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC
+                                          | os.O_NOFOLLOW, 0o666)
+            except (OSError, OutputError) as exc:
                 self.close()
+                if isinstance(exc, OutputError):
+                    raise
                 raise OutputError(path, exc) from None
             self._good[name] = 0
         self._write({PARTIAL_CSV: (",".join(columns) + "\n").encode()})
@@ -498,6 +500,7 @@ class Recorder:
         """The finished stream becomes ``path`` (results.csv): one rename."""
         src = self.stream.folder / PARTIAL_CSV
         try:
+            folders.before_write(path)
             os.replace(src, path)
         except OSError as exc:
             raise OutputError(path, exc) from None

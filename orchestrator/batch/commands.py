@@ -21,7 +21,10 @@ def cmd_grid(args: argparse.Namespace) -> int:
     and condition on what it shows) and the comparison_* figures. Cells recorded
     for the same definition are not rerun, except those that failed for a cause
     outside the scenario (a full disk, a killed worker: runs.csv's cause); results of
-    a changed spec are refused unless --force (which reruns everything).
+    a changed spec are refused unless --force (which reruns everything). The one
+    writing rule: --force deletes only the files the folder's .uvms-cosim markers list
+    as written by uvms-cosim (the grid's and each cell's); a file of yours is never
+    replaced or deleted.
 
     Exit codes: 0 every cell ran (a cell may have failed: see its status), 1 a cell
     could not run or failed for a cause outside the scenario (rerun the same
@@ -72,7 +75,9 @@ def cmd_campaign(args: argparse.Namespace) -> int:
     retried. Rerunning the same command resumes: the samples missing from runs.csv
     run, and those that failed for a cause outside the scenario (a full disk, a
     killed worker; --retry-failed: every failed one); results of a changed campaign
-    are refused, not mixed (--force discards them).
+    are refused, not mixed (--force discards them: exactly the files the folder's
+    .uvms-cosim marker lists as written by uvms-cosim; a file of yours is never
+    replaced or deleted).
 
     Exit codes: 0 every sample recorded (some may have failed: see the summary),
     1 samples missing (cluster lost), failed for a cause outside the scenario

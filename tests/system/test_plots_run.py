@@ -75,9 +75,14 @@ def test_plot_round_trip_in_every_format(run_dir):
         after = _snapshot(run_dir)
         assert set(after) - set(before) <= {f"{n}.{fmt}" for n in FIGURES}
         assert {f"{n}.{fmt}" for n in FIGURES} <= set(after)
-        # nothing but the figures of this format was written
-        assert {n: after[n] for n in before if not n.endswith("." + fmt)} == \
-            {n: h for n, h in before.items() if not n.endswith("." + fmt)}
+        # nothing but the figures of this format was written (and the marker, which now
+        # lists them: the one writing rule)
+        assert {n: after[n] for n in before if not n.endswith("." + fmt)
+                and n != ".uvms-cosim"} == \
+            {n: h for n, h in before.items() if not n.endswith("." + fmt)
+             and n != ".uvms-cosim"}
+        listed = json.loads((run_dir / ".uvms-cosim").read_text())["files"]
+        assert {f"{n}.{fmt}" for n in FIGURES} <= set(listed)
         _check_figures(run_dir, fmt)
 
 
@@ -87,7 +92,11 @@ def test_plot_out_elsewhere_leaves_the_run_folder_untouched(run_dir, tmp_path):
                           "pdf")
     assert code == 0, err
     assert _snapshot(run_dir) == before
+    # the figures and the marker that lists them (the one writing rule)
     assert sorted(p.name for p in (tmp_path / "new" / "figs").iterdir()) == sorted(
+        [f"{n}.pdf" for n in FIGURES] + [".uvms-cosim"])
+    marker = json.loads((tmp_path / "new" / "figs" / ".uvms-cosim").read_text())
+    assert marker["kind"] == "files" and sorted(marker["files"]) == sorted(
         f"{n}.pdf" for n in FIGURES)
     _check_figures(tmp_path / "new" / "figs", "pdf")
 
