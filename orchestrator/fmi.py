@@ -182,10 +182,13 @@ class FMUError(RuntimeError):
                  messages: list[str]):
         self.instance, self.call, self.status, self.time = instance, call, status, time
         self.messages = messages
-        at = f" at t = {time:.6g} s" if time is not None else ""
-        text = "; ".join(messages) if messages else "no message logged"
-        super().__init__(f"{instance}: {call} returned {STATUS_NAMES.get(status, status)}"
-                         f"{at}: {text}")
+        super().__init__(f"{instance}: {self.reason()}")
+
+    def reason(self) -> str:
+        """The message without the instance's name (a host that names it itself)."""
+        at = f" at t = {self.time:.6g} s" if self.time is not None else ""
+        text = "; ".join(self.messages) if self.messages else "no message logged"
+        return f"{self.call} returned {STATUS_NAMES.get(self.status, self.status)}{at}: {text}"
 
 
 class Port:

@@ -90,7 +90,7 @@ class Master:
             for l in self.links:
                 if l.dst == name:
                     src = units[l.src]
-                    parts.append((u.in_slices[l.input], src, src.out_slices[l.output]))
+                    parts.append((u.in_slices[l.in_key], src, src.out_slices[l.out_key]))
             self.routes[name] = Route(u, parts)
         self.order = [units[n] for n in scenario.order]
         self.h_ns = round(scenario.step * NS)

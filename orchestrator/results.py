@@ -280,16 +280,30 @@ def roles(scenario, links, at: dict) -> dict:
     if src is not None:
         out["tau"] = output("controller", "tau")
     else:                           # what feeds the plant's tau, before a transport delay
-        feed = next((l for l in links if l.dst == "plant" and public(specs["plant"], l.input)
-                     == "tau"), None)
+        feeds = [l for l in links if l.dst == "plant" and public(specs["plant"], l.input)
+                 == "tau"]
+        feed = feeds[0] if feeds else None
         if feed is not None and feed.src == "actuator_delay":
             feed = next((l for l in links if l.dst == "actuator_delay"), feed)
-        if feed is not None:
+        if feed is not None and feed.in_index is None and feed.out_index is None:
             src, out["tau"] = feed.src, at[(feed.src, feed.output)]
+        elif feed is not None:      # element by element: the columns that feed each one
+            src, out["tau"] = feed.src, _element_columns(feeds, at)
     if src is not None:
         out["tau_unsat"] = output(src, "tau_unsat")     # None: counted at the limits
     out["x_tilde_norm"] = output("controller", "x_tilde_norm")
     return {k: v for k, v in out.items() if v is not None}
+
+
+def _element_columns(feeds, at: dict) -> np.ndarray:
+    """The recorded column of each element of an input connected element by element (in
+    the input's order), from the links that feed it."""
+    cols = []
+    for l in sorted(feeds, key=lambda l: -1 if l.in_index is None else l.in_index):
+        sl = at[(l.src, l.output)]
+        cols += list(range(sl.start, sl.stop)) if l.out_index is None else \
+            [sl.start + l.out_index]
+    return np.asarray(cols, dtype=int)
 
 
 def measured(scenario, links) -> tuple[bool, bool]:

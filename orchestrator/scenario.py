@@ -85,10 +85,14 @@ samples (``sample_rate``, ``hold_time``) per step.
     ``from = "controller.tau"``, ``to = "plant.tau"``: replaces the automatic wiring of that
     destination input (by signal name, orchestrator.wiring.CONNECTIONS); a user's unit's
     ends are named ``instance.variable`` (its own name, or the one ``signals`` maps it to).
+    An end may be one element: ``from = "plant.eta[1]"``, ``to = "controller.meas_1"``
+    (ours count from 1; a unit's own element names, ``y[0]`` or ``meas_1``, as it declares
+    them); an input connected element by element needs every element connected.
     Both ends must have the same size and the same unit element by element (uvms.signals:
-    metres never feed an m/s input; a user's unit where it declares one); an instance
-    feeding itself (an algebraic loop) needs ``self = true`` in that
-    entry. A constant given to an input in its instance's section (``[plant] tau_ext =
+    metres never feed an m/s input; a user's unit where it declares one, compared by the
+    units' BaseUnit where both ends define it: ``m.s-1`` is ``m/s``), unless the entry
+    says ``units_checked = false``; an instance feeding itself (an algebraic loop) needs
+    ``self = true`` in that entry. A constant given to an input in its instance's section (``[plant] tau_ext =
     0``) also replaces its automatic wiring; a constant on an input named in
     [[connections]] is refused.
 ``order``
@@ -169,8 +173,9 @@ class Scenario:
     settling_time: float
     instances: tuple
     connections: tuple
-    """Overrides: ((src, output, dst, input, self), ...), ``self`` True when the entry
-    allows an instance to feed itself; the rest is wired by signal name."""
+    """Overrides: ((src, output, dst, input, self, units_checked), ...), ``self`` True when
+    the entry allows an instance to feed itself, ``units_checked`` False when it connects
+    whatever the units; the rest is wired by signal name."""
     order: tuple
     output_interval: float
     figures: bool
@@ -321,13 +326,17 @@ def from_dict(data: dict, *, name: str = "scenario", source: str = "",
                         source=source)
     try:
         wire(scenario)
+        from .user_units import check_step
+        for inst in instances:
+            check_step(inst, top["step"], top["preset"])
     except ValueError as exc:
         raise ScenarioError(str(exc)) from None
     resolved = {**top, "order": list(order), "nominal": nominal,
                 "uncertainty": uncertainty, **resolved_sections,
                 "connections": [{"from": f"{a}.{b}", "to": f"{c}.{d}",
-                                 **({"self": True} if e else {})}
-                                for a, b, c, d, e in connections],
+                                 **({"self": True} if e else {}),
+                                 **({} if f else {"units_checked": False})}
+                                for a, b, c, d, e, f in connections],
                 "outputs": {"interval": interval, "figures": figures}}
     return dataclasses.replace(scenario, resolved=resolved)
 
@@ -435,7 +444,7 @@ def _delay(data: dict, preset: str, step: float):
 
 
 def _connections(entries, names=INSTANCE_NAMES) -> list[tuple]:
-    """[[connections]] as (src, output, dst, input, self) tuples."""
+    """[[connections]] as (src, output, dst, input, self, units_checked) tuples."""
     if not isinstance(entries, list):
         KEY.fail("connections", entries, "a list of tables ([[connections]] entries with "
                  "from, to and optionally self) is required")
@@ -443,11 +452,15 @@ def _connections(entries, names=INSTANCE_NAMES) -> list[tuple]:
     for i, c in enumerate(entries):
         path = f"connections[{i + 1}]"
         c = KEY.table(path, c)
-        KEY.unknown(path, c, {"from", "to", "self"})
+        KEY.unknown(path, c, {"from", "to", "self", "units_checked"})
         loop = c.get("self", False)
         if not isinstance(loop, bool):
             KEY.fail(path + ".self", loop, "true or false (true allows an instance to feed "
                      "its own input)")
+        checked = c.get("units_checked", True)
+        if not isinstance(checked, bool):
+            KEY.fail(path + ".units_checked", checked, "true or false (false connects the "
+                     "two ends whatever units they declare)")
         ends = []
         for key in ("from", "to"):
             s = KEY.string(f"{path}.{key}", c.get(key))
@@ -456,7 +469,7 @@ def _connections(entries, names=INSTANCE_NAMES) -> list[tuple]:
                 KEY.fail(f"{path}.{key}", s, "must be '<instance>.<signal>' with instance "
                          "one of " + ", ".join(names))
             ends.append((inst, sig))
-        out.append((ends[0][0], ends[0][1], ends[1][0], ends[1][1], loop))
+        out.append((ends[0][0], ends[0][1], ends[1][0], ends[1][1], loop, checked))
     return out
 
 

@@ -56,7 +56,7 @@ from .fmu_file import check_fmu
 from .results import atomic_write
 from .scenario import NS, Scenario
 from .system import fmu_path, unit_outputs, user_fmu_path
-from .wiring import public, signature_of, wire
+from .wiring import element_names, public, signature_of, wire
 
 URIS = {"ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
         "ssc": "http://ssp-standard.org/SSP1/SystemStructureCommon",
@@ -152,6 +152,14 @@ def system_structure(scenario: Scenario, fmus: dict[str, Path], *, boundary: boo
     h_ns = round(scenario.step * NS)
 
     def scalars(inst: str, signal: str, n: int) -> list[str]:
+        spec = scenario.instance(inst)
+        if spec.source and (signal in signature_of(spec, scenario.preset)[0]
+                            or signal in signature_of(spec, scenario.preset)[1]):
+            names = list(element_names(spec, signal, scenario.preset))  # the FMU's own
+            missing = [v for v in names if v not in variables[inst]]
+            if missing:
+                raise ValueError(f"{fmus[inst]}: no variable {missing[0]!r}")
+            return names
         return _scalars(variables[inst], fmus[inst], signal, n)
 
     root = ET.Element("ssd:SystemStructureDescription",
@@ -196,8 +204,13 @@ def system_structure(scenario: Scenario, fmus: dict[str, Path], *, boundary: boo
         _sub(_sub(system_connectors, "ssd:Connector", name=s, kind="output"), "ssc:Real")
     connections = _sub(system, "ssd:Connections")
     for l in links:
-        n = signature_of(scenario.instance(l.src), scenario.preset)[1][l.output]
-        for a, b in zip(scalars(l.src, l.output, n), scalars(l.dst, l.input, n)):
+        n_out = signature_of(scenario.instance(l.src), scenario.preset)[1][l.output]
+        n_in = signature_of(scenario.instance(l.dst), scenario.preset)[0][l.input]
+        a_names = scalars(l.src, l.output, n_out)
+        b_names = scalars(l.dst, l.input, n_in)
+        a_names = a_names if l.out_index is None else [a_names[l.out_index]]
+        b_names = b_names if l.in_index is None else [b_names[l.in_index]]
+        for a, b in zip(a_names, b_names):
             _sub(connections, "ssd:Connection", startElement=l.src, startConnector=a,
                  endElement=l.dst, endConnector=b)
     if boundary:

@@ -86,8 +86,15 @@ class Unit:
 
 
 def _layout(names, sizes):
+    """Signal -> its slice of a unit buffer, and (signal, element) -> that element's
+    (an element connection, orchestrator.wiring.Link.in_key / out_key)."""
     offsets = np.concatenate([[0], np.cumsum([sizes[n] for n in names])]).astype(int)
-    return {n: slice(int(offsets[k]), int(offsets[k + 1])) for k, n in enumerate(names)}
+    out = {}
+    for k, n in enumerate(names):
+        a, b = int(offsets[k]), int(offsets[k + 1])
+        out[n] = slice(a, b)
+        out.update({(n, i): slice(a + i, a + i + 1) for i in range(b - a)})
+    return out
 
 
 class DirectUnit(Unit):
@@ -190,30 +197,49 @@ class FMUUnit(Unit):
     """A built FMU through orchestrator.fmi (its bound fmi2SetReal/GetReal/DoStep calls:
     one C call and one status test per call, every check in fmi)."""
 
-    def __init__(self, name: str, fmu_path: str | Path, input_names, output_names):
-        from .fmi import FMUError, Instance
+    def __init__(self, name: str, fmu_path: str | Path, input_names, output_names,
+                 groups: dict | None = None):
+        """``groups``: signal -> the FMU variables of its elements where they are not
+        grouped by the FMU's own names (a ``signals`` list: ``eta`` -> ``meas_1`` ..)."""
+        from .fmi import FMUError, Instance, Port
+        from .fmu_interface import group
         self._FMUError = FMUError
         self.name = name
         self.input_names, self.output_names = tuple(input_names), tuple(output_names)
         try:
             self.instance = Instance(str(fmu_path), name)
         except FMUError as exc:
-            raise StepError(name, None, str(exc)) from None
+            raise StepError(name, None, exc.reason()) from None
         inst = self.instance
-        in_port = inst.port(*self.input_names) if self.input_names else None
-        out_port = inst.port(*self.output_names)
+        # each signal's variables: x[1].., x[0].. (fmu_interface.group) or a signals list
+        self.variables = {s.name: s.names for s in group(inst.md.modelVariables).values()}
+        self.variables.update(groups or {})
+        port = lambda names: Port([inst.vr[v] for n in names for v in self.variables[n]])
+        in_port = port(self.input_names) if self.input_names else None
+        out_port = port(self.output_names)
         self.inputs = in_port.values if in_port else np.zeros(0)
         self.outputs = out_port.values
         # the per-step calls, bound once (no Python frame of this class in the hot loop)
         self.write_inputs = inst.writer(in_port, self._fail) if in_port else (lambda: None)
         self.read_outputs = inst.reader(out_port, self._fail)
         self.do_step = inst.stepper(self._fail)
-        sizes = {n: len(inst.names(n)) for n in self.input_names + self.output_names}
+        # an FMU that cannot handle a variable step gets the same h at every call (the
+        # nanosecond clock's t_{m+r} - t_m differ in the last bits); the Python loop then
+        # runs (the compiled one passes the clock's differences)
+        cs = inst.md.coSimulation
+        self.fixed_step = not getattr(cs, "canHandleVariableCommunicationStepSize", True)
+        if self.fixed_step:
+            step, h_of = self.do_step, {}
+            self.do_step = lambda t, h: step(t, h_of.setdefault(round(h * 1e9),
+                                                                round(h * 1e9) / 1e9))
+        sizes = {n: len(self.variables[n]) for n in self.input_names + self.output_names}
         self.in_slices = _layout(self.input_names, sizes)
         self.out_slices = _layout(self.output_names, sizes)
         self._ports = (in_port, out_port)
 
     def native(self):
+        if self.fixed_step:
+            return None
         from .compiled import FMU, Native
         in_port, out_port = self._ports
         calls = self.instance.native_calls()
@@ -238,9 +264,16 @@ class FMUUnit(Unit):
                          STATUS_NAMES.get(exc.status, "error"))
 
     def initialize(self, t0, parameters, inputs, before_exit=None):
+        values = {}
+        for k, v in {**parameters, **inputs}.items():    # by the FMU's variables
+            names = self.variables.get(k, (k,))
+            if len(names) > 1 or names[0] != k:
+                values.update(zip(names, np.atleast_1d(np.asarray(v))))
+            else:
+                values[k] = v
         try:
             self.instance.initialize(
-                t0, {**parameters, **inputs},
+                t0, values,
                 before_exit=None if before_exit is None else (lambda: before_exit(self)))
         except self._FMUError as exc:
             raise self._error(exc) from None
@@ -365,6 +398,13 @@ def user_fmu_path(inst, fmu_dir: str | Path | None) -> Path:
     return shipped if shipped.is_file() else p
 
 
+def _groups(inst, preset: str) -> dict:
+    """A user FMU's signals whose elements are the variables its ``signals`` lists name."""
+    from .user_units import of
+    p = of(inst, preset)
+    return {n: q.names for n, q in {**p.inputs, **p.outputs}.items() if q.names}
+
+
 def unit_outputs(inst, preset: str) -> list[str]:
     """The outputs a unit reads and the recorder keeps: all of ours; a user FMU's Real
     ones (the master moves Real values)."""
@@ -383,7 +423,7 @@ def make_units(scenario: Scenario, links, backend: str, fmu_dir: str | Path | No
         for inst in scenario.instances:
             if names is not None and inst.name not in names:
                 continue
-            ins = [l.input for l in links if l.dst == inst.name]
+            ins = list(dict.fromkeys(l.input for l in links if l.dst == inst.name))
             outs = unit_outputs(inst, scenario.preset)
             if backend not in ("direct", "fmu"):
                 raise ValueError(f"backend {backend!r}: allowed values are 'fmu', 'direct'")
@@ -392,7 +432,7 @@ def make_units(scenario: Scenario, links, backend: str, fmu_dir: str | Path | No
                                               outs)
             elif inst.kind == "fmu":        # a user's FMU: through FMI on either backend
                 units[inst.name] = FMUUnit(inst.name, user_fmu_path(inst, fmu_dir), ins,
-                                           outs)
+                                           outs, _groups(inst, scenario.preset))
             elif backend == "direct":
                 units[inst.name] = DirectUnit(inst.name, inst.kind, scenario.preset, ins, outs)
             elif backend == "fmu":

@@ -11,13 +11,15 @@ A scenario names them in two kinds of tables (the schema is in orchestrator.scen
 
 A table holds ``fmu = "file.fmu"`` (a path relative to the scenario file) or ``python =
 "file.py:Class"`` (relative to the scenario file) / ``"package.module:Class"``, and
-optionally ``parameters`` (variable name -> value), ``inputs`` (constant values of
-unconnected inputs), ``signals`` (the unit's variable name -> the name of ours it is, for
-wiring by name, the recorder, the metrics and the figures: ``{pose = "eta", force =
-"tau"}``), ``rate`` (the unit steps every ``rate`` base steps) and ``description``.
+optionally ``parameters`` (variable name -> value; Real, Integer or Boolean), ``inputs``
+(constant values of unconnected inputs), ``signals`` (for wiring by name, the recorder, the
+metrics and the figures: the unit's variable name -> the name of ours it is, ``{pose =
+"eta", force = "tau"}``, or one of our signal names -> the list of the unit's scalar
+variables that are its elements, in order, ``{eta = ["meas_1", ..., "meas_6"]}``), ``rate``
+(the unit steps every ``rate`` base steps) and ``description``.
 
 An FMU's interface is read from its ``modelDescription.xml`` (``fmu_interface``): ``x[1]``
-.. ``x[n]`` form the vector signal ``x``. A Python class is constructed as ``Class(preset)``
+.. ``x[n]`` (or ``x[0]`` .. ``x[n-1]``) form the vector signal ``x``. A Python class is constructed as ``Class(preset)``
 and must have ``inputs`` and ``outputs`` (dicts name -> 1-D float64 arrays, written and
 read in place), ``initialize(t0)`` and ``do_step(t, h)`` (raising ``ValueError`` to refuse),
 and may have ``parameters`` (dict name -> default value: the names a scenario may set,
@@ -34,10 +36,11 @@ from __future__ import annotations
 
 import functools
 import hashlib
+import math
 import importlib
 import importlib.util
 import sys
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -51,8 +54,8 @@ KEY = Keys("scenario key", ScenarioError)
 #: InstanceSpec.kind of a user's unit: the table key that gives its source
 KINDS = ("fmu", "python")
 TABLE_KEYS = {"fmu", "python", "parameters", "inputs", "signals", "rate", "description"}
-#: FMI types a scenario value can be given to (Real and Integer parameters and inputs)
-SETTABLE = ("Real", "Integer")
+#: FMI types a scenario value can be given to (parameters and inputs)
+SETTABLE = ("Real", "Integer", "Boolean")
 
 
 @dataclass(frozen=True)
@@ -64,6 +67,15 @@ class Port:
     size: int
     units: tuple
     type: str = "Real"
+    names: tuple = ()
+    """An FMU's variable name of each element (``x[1]`` .., ``x[0]`` .., or the scalars a
+    ``signals`` list groups); () for a class (``x[1]`` .. by position)."""
+
+    def element(self, k: int) -> str:
+        """The name of element k (0-based) as the unit itself calls it."""
+        if self.names:
+            return self.names[k]
+        return self.name if self.size == 1 else f"{self.name}[{k + 1}]"
 
 
 @dataclass(frozen=True)
@@ -75,6 +87,12 @@ class Ports:
     parameters: dict
     label: str
     """How messages name it: the FMU's file name or the class."""
+    unit_defs: dict = field(default_factory=dict)
+    """An FMU's UnitDefinitions with a BaseUnit (fmu_interface.unit_definitions)."""
+    flags: dict = field(default_factory=dict)
+    """An FMU's capability flags (fmu_interface.FLAGS -> bool); {} for a class."""
+    step: float | None = None
+    """An FMU's DefaultExperiment step size, if it declares one (s)."""
 
 
 def of(inst, preset: str) -> Ports:
@@ -91,8 +109,9 @@ def _fmu_ports(path: str, sha256: str) -> Ports:
     by = {"input": {}, "output": {}, "parameter": {}}
     for s in iface.signals.values():
         if s.causality in by:
-            by[s.causality][s.name] = Port(s.name, s.size, s.units, s.type)
-    return Ports(by["input"], by["output"], by["parameter"], Path(path).name)
+            by[s.causality][s.name] = Port(s.name, s.size, s.units, s.type, s.names)
+    return Ports(by["input"], by["output"], by["parameter"], Path(path).name,
+                 iface.unit_defs or {}, iface.flags or {}, iface.step)
 
 
 def load_class(source: str):
@@ -220,12 +239,23 @@ class UserUnit:
     ports: Ports | None = None
     """Its interface, as read."""
 
+    def signals(self) -> dict:
+        """The ``signals`` table as given: own name -> ours, and ours -> [its scalars]."""
+        p = self.ports
+        grouped = {}
+        for own, ours in self.alias:
+            port = None if p is None else (p.inputs.get(own) or p.outputs.get(own))
+            if own == ours and port is not None and port.names and port.names[0] != own \
+                    and not port.names[0].startswith(own + "["):
+                grouped[ours] = list(port.names)
+        return {**{a: b for a, b in self.alias if b not in grouped}, **grouped}
+
     def resolved(self) -> dict:
         """The table as run.json records it."""
         return {"kind": self.kind, self.kind: self.source,
                 **({"sha256": self.sha256} if self.sha256 else {}),
                 "rate": self.rate, "parameters": _plain(self.parameters),
-                "inputs": _plain(self.inputs), "signals": dict(self.alias),
+                "inputs": _plain(self.inputs), "signals": self.signals(),
                 **({"description": self.description} if self.description else {})}
 
 
@@ -247,7 +277,7 @@ def read(path: str, table, base_dir: Path, preset: str, max_rate: int) -> UserUn
     raw = KEY.string(f"{path}.{key}", table[key])
     sha = ""
     if kind == "fmu":
-        file = (base_dir / raw).resolve()
+        file = _resolve(f"{path}.fmu", raw, base_dir)
         if not file.is_file():
             KEY.fail(f"{path}.fmu", raw, f"no such file ({file}); the path is relative to "
                      "the scenario file")
@@ -255,7 +285,7 @@ def read(path: str, table, base_dir: Path, preset: str, max_rate: int) -> UserUn
     else:
         mod, sep, cls = raw.rpartition(":")
         if mod.endswith(".py"):
-            file = (base_dir / mod).resolve()
+            file = _resolve(f"{path}.python", raw, base_dir, mod)
             if not file.is_file():
                 KEY.fail(f"{path}.python", raw, f"no such file ({file}); the path is "
                          "relative to the scenario file")
@@ -276,10 +306,20 @@ def read(path: str, table, base_dir: Path, preset: str, max_rate: int) -> UserUn
         KEY.fail(f"{path}.rate", rate, f"an integer from 1 to {max_rate} is required")
     parameters = _values(f"{path}.parameters", table.get("parameters", {}), p.parameters,
                          "parameter", p)
+    p, alias = _signals(f"{path}.signals", table.get("signals", {}), p, preset)
     inputs = _values(f"{path}.inputs", table.get("inputs", {}), p.inputs, "input", p)
-    alias = _alias(f"{path}.signals", table.get("signals", {}), p, preset)
     return UserUnit(kind, source, parameters, inputs, alias, rate, sha,
                     KEY.string(f"{path}.description", table.get("description", "")), p)
+
+
+def _resolve(key: str, raw: str, base_dir: Path, part: str | None = None) -> Path:
+    """The absolute path of a file a key names (relative to the scenario file); a symlink
+    loop is the key's error, not the host's."""
+    try:
+        return (base_dir / (raw if part is None else part)).resolve()
+    except (RuntimeError, OSError) as exc:       # RuntimeError: Python 3.11's symlink loop
+        KEY.fail(key, raw, f"the path cannot be resolved ({exc}); the path of a file "
+                 "(relative to the scenario file) is required, not a symlink loop")
 
 
 def _values(path: str, table, allowed: dict, what: str, p: Ports) -> dict:
@@ -292,8 +332,8 @@ def _values(path: str, table, allowed: dict, what: str, p: Ports) -> dict:
         port = allowed[k]
         if port.type not in SETTABLE:
             raise ScenarioError(f"{KEY.where(path + '.' + k)}: {k} is of FMI type "
-                                f"{port.type}; a scenario sets Real and Integer variables "
-                                "only")
+                                f"{port.type}; a scenario sets Real, Integer and Boolean "
+                                "variables only")
         vals = v if isinstance(v, list) else [v] * port.size
         if len(vals) != port.size:
             raise ScenarioError(f"{KEY.where(path + '.' + k)} has {len(vals)} values; "
@@ -301,10 +341,86 @@ def _values(path: str, table, allowed: dict, what: str, p: Ports) -> dict:
         if port.type == "Integer":
             nums = [KEY.integer(f"{path}.{k}", x, -2**31, 2**31 - 1, " (an FMI Integer)")
                     for x in vals]
+        elif port.type == "Boolean":
+            for x in vals:
+                if not isinstance(x, bool):
+                    KEY.fail(f"{path}.{k}", x, "true or false is required (an FMI Boolean)")
+            nums = list(vals)
         else:
             nums = [KEY.number(f"{path}.{k}", x) for x in vals]
-        out[k] = nums[0] if port.size == 1 else np.asarray(nums, dtype=float)
+        out[k] = nums[0] if port.size == 1 else np.asarray(
+            nums, dtype=bool if port.type == "Boolean" else float)
     return out
+
+
+def _signals(path: str, table, p: Ports, preset: str) -> tuple[Ports, tuple]:
+    """The ``signals`` map: (the interface with each list entry's scalars grouped into one
+    signal named like ours, the alias pairs (own name, our name))."""
+    table = KEY.table(path, table)
+    ndof = get_preset(preset).ndof
+    groups = {k: v for k, v in table.items() if isinstance(v, list)}
+    if not groups:
+        return p, _alias(path, table, p, preset)
+    ins, outs = dict(p.inputs), dict(p.outputs)
+    taken: dict = {}
+    for ours, members in groups.items():
+        where = KEY.where(f"{path}.{ours}")
+        if ours not in SIGNALS:
+            KEY.fail(f"{path}.{ours}", members, "a list of scalar variables is the value of "
+                     "one of our signal names (" + ", ".join(SIGNALS) + "); to map one "
+                     "variable of the unit, give {variable = 'our name'}")
+        n = SIGNALS[ours].length(ndof)
+        if len(members) != n or not all(isinstance(m, str) for m in members):
+            KEY.fail(f"{path}.{ours}", members, f"a list of the {n} variable names of "
+                     f"{ours}'s elements, in order, is required for this preset")
+        ports = []
+        for m in members:
+            if m in taken:
+                raise ScenarioError(f"{where}: {m} is already an element of "
+                                    f"{taken[m]}; a variable may be grouped once")
+            port = ins.get(m) or outs.get(m)
+            if port is None or port.size != 1:
+                what = (f"{m} has {port.size} elements" if port is not None else
+                        f"{p.label} has no scalar input or output {m!r}")
+                raise ScenarioError(f"{where}: {what}; each entry names one scalar input "
+                                    "or output of the unit")
+            taken[m] = ours
+            ports.append((m in ins, port))
+        kinds = {(is_in, q.type) for is_in, q in ports}
+        if len(kinds) != 1:
+            raise ScenarioError(f"{where}: {', '.join(members)} mix inputs and outputs or "
+                                "FMI types; the elements of one signal share both")
+        is_in = ports[0][0]
+        side = ins if is_in else outs
+        if ours in ins or ours in outs:
+            raise ScenarioError(f"{where}: the unit has a variable {ours!r} itself; map "
+                                "that one, or rename the group's signal")
+        for m in members:
+            del side[m]
+        side[ours] = Port(ours, n, tuple(q.units[0] for _, q in ports), ports[0][1].type,
+                          tuple(q.element(0) for _, q in ports))
+    grouped = replace(p, inputs=ins, outputs=outs)
+    rest = {k: v for k, v in table.items() if k not in groups}
+    alias = _alias(path, rest, grouped, preset) + tuple((g, g) for g in groups)
+    return grouped, alias
+
+
+def check_step(inst, step: float, preset: str) -> None:
+    """A unit whose FMU says it cannot handle a variable communication step size
+    (``canHandleVariableCommunicationStepSize = false``) and declares a step of its own
+    (DefaultExperiment ``stepSize``) must be stepped at that step: ValueError otherwise."""
+    if inst.kind != "fmu":
+        return
+    p = of(inst, preset)
+    if p.flags.get("canHandleVariableCommunicationStepSize", True) or p.step is None:
+        return
+    h = inst.rate * step
+    if not math.isclose(h, p.step, rel_tol=1e-9, abs_tol=0.0):
+        table = "controllers.<name>" if inst.name == "controller" else f"units.{inst.name}"
+        raise ValueError(f"{inst.name}: {p.label} declares canHandleVariableCommunication"
+                         f"StepSize=\"false\" and a step of {p.step:g} s; this scenario steps "
+                         f"it every {h:g} s (step {step:g} s x rate {inst.rate}): set step "
+                         f"(and {table}.rate) so that they give {p.step:g} s")
 
 
 def _alias(path: str, table, p: Ports, preset: str) -> tuple:
@@ -348,11 +464,14 @@ def absolute(data: dict, base_dir: str | Path) -> dict:
         for table in tables.values():
             if not isinstance(table, dict):
                 continue
-            if isinstance(table.get("fmu"), str):
-                table["fmu"] = str((base / table["fmu"]).resolve())
-            src = table.get("python")
-            if isinstance(src, str):
-                mod, sep, cls = src.rpartition(":")
-                if sep and mod.endswith(".py"):
-                    table["python"] = f"{(base / mod).resolve()}:{cls}"
+            try:        # a path that cannot be resolved is left for read() to name
+                if isinstance(table.get("fmu"), str):
+                    table["fmu"] = str((base / table["fmu"]).resolve())
+                src = table.get("python")
+                if isinstance(src, str):
+                    mod, sep, cls = src.rpartition(":")
+                    if sep and mod.endswith(".py"):
+                        table["python"] = f"{(base / mod).resolve()}:{cls}"
+            except (RuntimeError, OSError):
+                pass
     return out

@@ -2,7 +2,14 @@
 
 Connections are wired by signal name from the one table ``CONNECTIONS`` (source output ->
 destination input, over the signals of uvms.signals; a transport delay's output comes
-before the direct source, ``INSERTED``); a scenario can replace the wiring of any input. Inputs left unconnected keep a constant value (the scenario's, or zero).
+before the direct source, ``INSERTED``); a scenario can replace the wiring of any input,
+whole or element by element (``plant.eta[1] -> controller.meas_1``). Inputs left
+unconnected keep a constant value (the scenario's, or zero).
+
+Units are compared element by element where both ends declare one: by their ``BaseUnit``
+(SI exponents, factor and offset) where both ends define it (an FMU's UnitDefinitions;
+ours: ``OUR_UNITS``), so ``m.s-1`` connects to ``m/s`` and ``N*m`` to ``N.m``; else by
+spelling. A [[connections]] entry may say ``units_checked = false``.
 
 Used by ``scenario`` (to check a file's connections) and ``system`` (to build the units);
 it imports neither, so neither imports the other for it.
@@ -11,6 +18,8 @@ it imports neither, so neither imports the other for it.
 from __future__ import annotations
 
 import functools
+import math
+import re
 from dataclasses import dataclass
 
 from uvms.components import COMPONENTS
@@ -34,12 +43,45 @@ CONNECTIONS = (
 OPTIONAL_INPUTS = {"current", "tau_ext"}
 
 
+#: our units' BaseUnit definitions (kg, m, s, A, K, mol, cd, rad, factor, offset), as an
+#: FMU's UnitDefinitions would give them (uvms.signals spells every unit of ours)
+OUR_UNITS = {
+    "1": (0, 0, 0, 0, 0, 0, 0, 0, 1.0, 0.0), "m": (0, 1, 0, 0, 0, 0, 0, 0, 1.0, 0.0),
+    "m/s": (0, 1, -1, 0, 0, 0, 0, 0, 1.0, 0.0), "m/s2": (0, 1, -2, 0, 0, 0, 0, 0, 1.0, 0.0),
+    "rad": (0, 0, 0, 0, 0, 0, 0, 1, 1.0, 0.0), "rad/s": (0, 0, -1, 0, 0, 0, 0, 1, 1.0, 0.0),
+    "rad/s2": (0, 0, -2, 0, 0, 0, 0, 1, 1.0, 0.0), "1/s2": (0, 0, -2, 0, 0, 0, 0, 0, 1.0, 0.0),
+    "N": (1, 1, -2, 0, 0, 0, 0, 0, 1.0, 0.0), "N.m": (1, 2, -2, 0, 0, 0, 0, 0, 1.0, 0.0),
+    "J": (1, 2, -2, 0, 0, 0, 0, 0, 1.0, 0.0),
+}
+_BASE = ("kg", "m", "s", "A", "K", "mol", "cd", "rad")
+_ELEMENT = re.compile(r"(?P<base>.+)\[(?P<index>[0-9]+)\]")
+
+
 @dataclass(frozen=True)
 class Link:
+    """``src.output -> dst.input``; ``out_index`` / ``in_index``: one element (0-based) of
+    that signal, None for the whole signal."""
+
     src: str
     output: str
     dst: str
     input: str
+    out_index: int | None = None
+    in_index: int | None = None
+
+    @property
+    def out_key(self):
+        """The source's key in a unit's ``out_slices``: the signal, or (signal, element)."""
+        return self.output if self.out_index is None else (self.output, self.out_index)
+
+    @property
+    def in_key(self):
+        """The destination's key in a unit's ``in_slices``."""
+        return self.input if self.in_index is None else (self.input, self.in_index)
+
+    def ends(self, src_name: str | None = None, dst_name: str | None = None) -> str:
+        """``src.output[i] -> dst.input[j]`` for messages."""
+        return f"{src_name or self.src}.{self.output} -> {dst_name or self.dst}.{self.input}"
 
 
 @functools.lru_cache(maxsize=None)
@@ -57,6 +99,48 @@ def signature_of(inst, preset: str) -> tuple[dict, dict]:
     p = user_ports(inst, preset)
     return ({n: q.size for n, q in p.inputs.items()},
             {n: q.size for n, q in p.outputs.items()})
+
+
+def element_names(inst, name: str, preset: str) -> tuple:
+    """The name of each element of an instance's signal as the unit calls it: ours
+    ``eta[1]`` .. (or ``name`` for a scalar), an FMU's own variables (``meas[0]`` ..,
+    ``meas_1`` .. where ``signals`` groups them)."""
+    if inst.source:
+        p = user_ports(inst, preset)
+        port = p.inputs.get(name) or p.outputs.get(name)
+        if port is not None:
+            return tuple(port.element(k) for k in range(port.size))
+    ins, outs = signature_of(inst, preset)
+    n = ins.get(name) or outs[name]
+    return (name,) if n == 1 else tuple(f"{name}[{k}]" for k in range(1, n + 1))
+
+
+def element_name(inst, name: str, index: int | None, preset: str) -> str:
+    """``name`` or its element ``index`` (0-based) as the unit calls it."""
+    return name if index is None else element_names(inst, name, preset)[index]
+
+
+def _unit_defs(inst, preset: str) -> dict:
+    return user_ports(inst, preset).unit_defs if inst.source else OUR_UNITS
+
+
+def same_unit(x: str, defs_x: dict, y: str, defs_y: dict) -> bool:
+    """Two declared units are the same: by their BaseUnit definitions where both have one
+    (equal exponents, factor and offset), else by spelling."""
+    a, b = defs_x.get(x), defs_y.get(y)
+    if a is not None and b is not None:
+        return a[:8] == b[:8] and math.isclose(a[8], b[8], rel_tol=1e-12) and \
+            math.isclose(a[9], b[9], rel_tol=1e-12, abs_tol=1e-12)
+    return x == y
+
+
+def _describe(unit: str, defs: dict) -> str:
+    d = defs.get(unit)
+    if d is None:
+        return unit
+    parts = [f"{e}={v}" for e, v in zip(_BASE, d[:8]) if v]
+    parts += [f"factor={d[8]:g}"] * (d[8] != 1.0) + [f"offset={d[9]:g}"] * (d[9] != 0.0)
+    return f"{unit} (BaseUnit {', '.join(parts) or 'dimensionless'})"
 
 
 def public(inst, name: str) -> str:
@@ -92,13 +176,40 @@ def user_port_type(inst, name: str, preset: str) -> str:
     return (p.inputs.get(name) or p.outputs[name]).type
 
 
+def _end(inst, name: str, side: dict, other: dict, public_names: dict, preset: str):
+    """(signal, element or None) an end of a [[connections]] entry names: a signal by its
+    own name or the one ``signals`` maps it to, or one element of it (the unit's own
+    variable name, ``meas[0]``, ``meas_1``, or ``x[i]`` from 1 by our naming); None if
+    it names nothing on that side."""
+    if name in side:
+        return name, None
+    if name in public_names:
+        return public_names[name], None
+    for s, n in side.items():
+        if n > 1:
+            names = element_names(inst, s, preset)
+            if name in names:
+                return s, names.index(name)
+    m = _ELEMENT.fullmatch(name)
+    if m:
+        base = m["base"] if m["base"] in side else public_names.get(m["base"])
+        if base is not None and side[base] > 1:
+            k = int(m["index"])
+            if not 1 <= k <= side[base]:
+                raise ValueError(f"{inst.name}.{name}: {base} has {side[base]} elements, "
+                                 f"{m['base']}[1] .. {m['base']}[{side[base]}]")
+            return base, k - 1
+    return None
+
+
 def wire(scenario) -> tuple[Link, ...]:
-    """The connections of a scenario: its overrides, then the rest by signal name.
+    """The connections of a scenario: its overrides (whole signals or single elements),
+    then the rest by signal name.
 
     Raises ValueError for a connection between unknown signals, of different sizes or of
-    different units (element by element), from an instance to itself without ``self =
-    true``, an input wired twice, an ambiguous source, or a required input left
-    unconnected.
+    different units (element by element, unless the entry says ``units_checked =
+    false``), from an instance to itself without ``self = true``, an input (or element)
+    wired twice, an ambiguous source, or a required input left (partly) unconnected.
     """
     preset = scenario.preset
     spec = {i.name: i for i in scenario.instances}
@@ -106,37 +217,64 @@ def wire(scenario) -> tuple[Link, ...]:
     # a user unit's signals by the names they go by (its ``signals`` map), for matching
     pub_in = {i.name: {public(i, n): n for n in sig[i.name][0]} for i in scenario.instances}
     pub_out = {i.name: {public(i, n): n for n in sig[i.name][1]} for i in scenario.instances}
-    links: dict[tuple[str, str], Link] = {}
-    for k, (src, out, dst, inp, loop) in enumerate(scenario.connections):
+    links: dict[tuple, Link] = {}
+    elements: dict[tuple[str, str], set] = {}     # (dst, input) -> elements connected
+    for k, entry in enumerate(scenario.connections):
+        src, out, dst, inp, loop = entry[:5]
+        checked = entry[5] if len(entry) > 5 else True
         where = f"scenario key connections[{k + 1}]"
-        # an end may be named by the unit's own variable or by the signal it is mapped to
-        if out not in sig[src][1]:
-            out = pub_out[src].get(out, out)
-        if inp not in sig[dst][0]:
-            inp = pub_in[dst].get(inp, inp)
-        if out not in sig[src][1]:
+        try:
+            a = _end(spec[src], out, sig[src][1], sig[src][0], pub_out[src], preset)
+            b = _end(spec[dst], inp, sig[dst][0], sig[dst][1], pub_in[dst], preset)
+        except ValueError as exc:
+            raise ValueError(f"{where}: {exc}") from None
+        if a is None:
             what = " (it is an input)" if out in sig[src][0] else ""
             raise ValueError(f"{where}.from = '{src}.{out}': {src} has no output {out!r}"
-                             f"{what}; its outputs: {', '.join(sig[src][1])}")
-        if inp not in sig[dst][0]:
+                             f"{what}; its outputs: {', '.join(sig[src][1])} (or one "
+                             "element, x[i])")
+        if b is None:
             what = " (it is an output)" if inp in sig[dst][1] else ""
             raise ValueError(f"{where}.to = '{dst}.{inp}': {dst} has no input {inp!r}{what}; "
-                             f"its inputs: {', '.join(sig[dst][0]) or 'none'}")
+                             f"its inputs: {', '.join(sig[dst][0]) or 'none'} (or one "
+                             "element, x[i])")
+        (out, i_out), (inp, i_in) = a, b
         if src == dst and not loop:
-            raise ValueError(f"{where}: from = '{src}.{out}', to = '{dst}.{inp}' connects "
-                             f"{src} to itself (an algebraic loop, bypassing the rest of the "
-                             "system); set self = true in this [[connections]] entry if that "
-                             "is intended")
-        if sig[src][1][out] != sig[dst][0][inp]:
-            raise ValueError(f"{where}: {src}.{out} has {sig[src][1][out]} values, "
-                             f"{dst}.{inp} {sig[dst][0][inp]}")
-        _check_link(where, spec[src], out, spec[dst], inp, preset)
-        if (dst, inp) in links:
-            raise ValueError(f"{where}.to = '{dst}.{inp}': that input is already connected")
-        links[(dst, inp)] = Link(src, out, dst, inp)
+            raise ValueError(f"{where}: from = '{src}.{entry[1]}', to = '{dst}.{entry[3]}' "
+                             f"connects {src} to itself (an algebraic loop, bypassing the "
+                             "rest of the system); set self = true in this [[connections]] "
+                             "entry if that is intended")
+        n_out = 1 if i_out is not None else sig[src][1][out]
+        n_in = 1 if i_in is not None else sig[dst][0][inp]
+        if n_out != n_in:
+            raise ValueError(f"{where}: {src}.{entry[1]} has {n_out} values, "
+                             f"{dst}.{entry[3]} {n_in}")
+        if checked:
+            _check_link(where, spec[src], out, spec[dst], inp, preset, i_out, i_in)
+        else:
+            _check_types(where, spec[src], out, spec[dst], inp, preset)
+        done = elements.setdefault((dst, inp), set())
+        new = {i_in} if i_in is not None else set(range(n_in))
+        if (dst, inp) in links or done & new:
+            raise ValueError(f"{where}.to = '{dst}.{entry[3]}': that input is already "
+                             "connected")
+        done |= new
+        if i_in is None:
+            links[(dst, inp)] = Link(src, out, dst, inp, i_out, None)
+        else:
+            links[(dst, inp, i_in)] = Link(src, out, dst, inp, i_out, i_in)
+    for (dst, inp), done in elements.items():
+        n = sig[dst][0][inp]
+        if (dst, inp) not in links and len(done) < n and \
+                public(spec[dst], inp) not in OPTIONAL_INPUTS:
+            names = element_names(spec[dst], inp, preset)
+            missing = [names[i] for i in range(n) if i not in done]
+            raise ValueError(f"input {dst}.{inp} is connected element by element but "
+                             f"{', '.join(missing)} {'is' if len(missing) == 1 else 'are'} "
+                             "not; connect every element with [[connections]]")
     for inst in scenario.instances:
         for inp in sig[inst.name][0]:
-            if (inst.name, inp) in links or inp in inst.inputs:
+            if (inst.name, inp) in elements or inp in inst.inputs:
                 continue
             if user_port_type(inst, inp, preset) != "Real":
                 continue        # a user FMU's Integer/Boolean input keeps its start value
@@ -167,11 +305,11 @@ def wire(scenario) -> tuple[Link, ...]:
                                     f"{_table(inst)}.signals" if inst.source else ""))
     for inst in scenario.instances:
         for inp in inst.inputs:
-            if (inst.name, inp) in links:
+            feeds = [l for key, l in links.items() if key[:2] == (inst.name, inp)]
+            if feeds:
                 raise ValueError(f"scenario key {inst.name}.{inp} gives a constant value to "
-                                 f"an input that is connected to "
-                                 f"{links[(inst.name, inp)].src}."
-                                 f"{links[(inst.name, inp)].output}")
+                                 f"an input that is connected to {feeds[0].src}."
+                                 f"{feeds[0].output}")
     return tuple(links.values())
 
 
@@ -179,21 +317,42 @@ def _table(inst) -> str:
     return "controllers.<name>" if inst.name == "controller" else f"units.{inst.name}"
 
 
-def _check_link(where: str, a, out: str, b, inp: str, preset: str) -> None:
-    """Both ends Real (what the master moves) and of the same unit element by element where
-    both declare one (ours always do: uvms.signals.Signal.element_unit), else ValueError
-    naming the first mismatch."""
+def _check_types(where: str, a, out: str, b, inp: str, preset: str) -> None:
+    """Both ends Real (what the master moves), else ValueError."""
     for inst, name, what in ((a, out, "output"), (b, inp, "input")):
         t = user_port_type(inst, name, preset)
         if t != "Real":
             raise ValueError(f"{where}: {inst.name}.{name} is an {t} {what}; connections "
                              "carry Real signals only")
+
+
+def _check_link(where: str, a, out: str, b, inp: str, preset: str,
+                i_out: int | None = None, i_in: int | None = None) -> None:
+    """Both ends Real and of the same unit element by element where both declare one
+    (ours always do: uvms.signals.Signal.element_unit; compared by BaseUnit where both
+    define it, ``same_unit``), else ValueError naming the first mismatch. ``i_out``,
+    ``i_in``: the one element each end connects (0-based), None for all."""
+    _check_types(where, a, out, b, inp, preset)
     ua, ub = units_of(a, out, preset), units_of(b, inp, preset)
+    if i_out is not None or i_in is not None:
+        ua = (ua[i_out],) if i_out is not None else ua
+        ub = (ub[i_in],) if i_in is not None else ub
+    da, db = _unit_defs(a, preset), _unit_defs(b, preset)
     for i, (x, y) in enumerate(zip(ua, ub)):
-        if x and y and x != y:
-            at = f"[{i + 1}]" if len(ua) > 1 else ""
-            why = (f"({out}: {SIGNALS[out].unit}, {inp}: {SIGNALS[inp].unit})"
-                   if not (a.source or b.source) else "(where both declare a unit)")
-            raise ValueError(f"{where}: from = '{a.name}.{out}' to '{b.name}.{inp}': "
-                             f"{out}{at} is in {x}, {inp}{at} in {y}; only signals of the "
-                             f"same units connect {why}")
+        if x and y and not same_unit(x, da, y, db):
+            ea = element_name(a, out, i if i_out is None else i_out, preset) \
+                if len(units_of(a, out, preset)) > 1 else out
+            eb = element_name(b, inp, i if i_in is None else i_in, preset) \
+                if len(units_of(b, inp, preset)) > 1 else inp
+            if not (a.source or b.source) and out in SIGNALS and inp in SIGNALS:
+                why = f"({out}: {SIGNALS[out].unit}, {inp}: {SIGNALS[inp].unit})"
+            else:
+                why = ("(compared by their BaseUnit where both ends define one, else by "
+                       "spelling; units_checked = false in a [[connections]] entry "
+                       "connects them anyway)")
+            shown = (a.source and x in da) or (b.source and y in db)
+            xa, yb = (_describe(x, da), _describe(y, db)) if shown else (x, y)
+            fa, fb = element_name(a, out, i_out, preset), element_name(b, inp, i_in, preset)
+            raise ValueError(f"{where}: from = '{a.name}.{fa}' to '{b.name}.{fb}': "
+                             f"{ea} is in {xa}, {eb} in {yb}; "
+                             f"only signals of the same units connect {why}")

@@ -23,7 +23,7 @@ def fmu_dir(tmp_path_factory):
 
 #: the folder a test lives in gives its marker: ``-m "not system and not fmu"`` is the fast
 #: subset (the core's math and the scenario, CLI and analysis checks: no FMU is built)
-FOLDER_MARKERS = {"system": "system", "fmu": "fmu"}
+FOLDER_MARKERS = {"system": "system", "fmu": "fmu", "foreign": "fmu"}
 
 
 def pytest_collection_modifyitems(config, items):

@@ -218,3 +218,90 @@ def test_an_unexpected_exception_is_one_line_and_a_traceback_file(monkeypatch, c
         assert "Traceback (most recent call last)" in text and "simulated bug" in text
     finally:
         where.unlink()
+
+
+# ---- issue 25: foreign FMUs ----
+# The foreign FMUs of tests/foreign/build_fc.py (plain C, built with cc); each row: the
+# scenario made from them (variant -> FMU path), the messages. Refused at validation, so
+# the direct backend runs nothing either.
+def _fc_scenario(fmu, **table) -> dict:
+    return {**copy.deepcopy(BASE), "controller": {"type": "fc"},
+            "controllers": {"fc": {"fmu": str(fmu), **table}}}
+
+
+def _fc_lists(**change) -> dict:
+    ours = {"meas": "eta", "vel": "eta_dot", "ref": "eta_d", "u": "tau"}
+    out = {ours[b]: [f"{b}_{k}" for k in range(1, 7)] for b in ours}
+    return {**out, **change}
+
+
+def _fc_elements(drop: str = "", **extra) -> list:
+    out = []
+    for k in range(1, 7):
+        for theirs, src in (("meas", "plant.eta"), ("vel", "plant.eta_dot"),
+                            ("ref", "reference.eta_d")):
+            out.append({"from": f"{src}[{k}]", "to": f"controller.{theirs}_{k}", **extra})
+        out.append({"from": f"controller.u_{k}", "to": f"plant.tau[{k}]", **extra})
+    return [c for c in out if c["to"] != drop]
+
+
+FOREIGN_CASES = [
+    ("element past the end", lambda fc: {**_fc_scenario(fc["scalar"]), "connections": [
+        {"from": "plant.eta[7]", "to": "controller.meas_1"}]},
+     ["scenario key connections[1]: plant.eta[7]: eta has 6 elements, eta[1] .. eta[6]"]),
+    ("an element left out", lambda fc: {**_fc_scenario(fc["scalar"]),
+                                        "connections": _fc_elements(drop="plant.tau[6]")},
+     ["input plant.tau is connected element by element but tau[6] is not; connect every "
+      "element with [[connections]]"]),
+    ("element of an unknown signal", lambda fc: {**_fc_scenario(fc["scalar"]),
+                                                 "connections": [{"from": "plant.eta_x[1]",
+                                                                  "to": "controller.meas_1"}]},
+     ["scenario key connections[1].from = 'plant.eta_x[1]': plant has no output 'eta_x[1]'",
+      "(or one element, x[i])"]),
+    ("signals list too short", lambda fc: _fc_scenario(fc["scalar"], signals=_fc_lists(
+        eta=[f"meas_{k}" for k in range(1, 6)])),
+     ["scenario key controllers.fc.signals.eta = ['meas_1', ", "a list of the 6 variable "
+      "names of eta's elements, in order, is required for this preset"]),
+    ("signals list names no variable", lambda fc: _fc_scenario(fc["scalar"], signals=_fc_lists(
+        eta=["meas_1", "meas_2", "meas_3", "meas_4", "meas_5", "meas_9"])),
+     ["scenario key controllers.fc.signals.eta: scalar.fmu has no scalar input or output "
+      "'meas_9'; each entry names one scalar input or output of the unit"]),
+    ("signals list mixes inputs and outputs", lambda fc: _fc_scenario(
+        fc["scalar"], signals={"eta": ["meas_1", "meas_2", "meas_3", "meas_4", "meas_5",
+                                       "u_1"]}),
+     ["scenario key controllers.fc.signals.eta: meas_1, meas_2, meas_3, meas_4, meas_5, u_1 "
+      "mix inputs and outputs or FMI types"]),
+    ("signals list for a name not ours", lambda fc: _fc_scenario(
+        fc["scalar"], signals={"pose": [f"meas_{k}" for k in range(1, 7)]}),
+     ["scenario key controllers.fc.signals.pose = ['meas_1', ", "a list of scalar variables "
+      "is the value of one of our signal names"]),
+    ("a variable grouped twice", lambda fc: _fc_scenario(fc["scalar"], signals=_fc_lists(
+        eta_d=["meas_1", "ref_2", "ref_3", "ref_4", "ref_5", "ref_6"])),
+     ["scenario key controllers.fc.signals.eta_d: meas_1 is already an element of eta; a "
+      "variable may be grouped once"]),
+    ("units_checked not a boolean", lambda fc: {**_fc_scenario(fc["scalar"]), "connections": [
+        {"from": "plant.eta[1]", "to": "controller.meas_1", "units_checked": "no"}]},
+     ["scenario key connections[1].units_checked = 'no': true or false"]),
+    ("a BaseUnit with another factor", lambda fc: _fc_scenario(fc["mm_per_s"],
+                                                               signals=_fc_lists()),
+     ["the automatic connection plant.eta_dot -> controller.eta_dot", "eta_dot[1] is in m/s "
+      "(BaseUnit m=1, s=-1), vel_1 in mm.s-1 (BaseUnit m=1, s=-1, factor=0.001)",
+      "units_checked = false in a [[connections]] entry connects them anyway"]),
+]
+
+
+@pytest.fixture(scope="module")
+def fc(tmp_path_factory):
+    import importlib.util
+    spec = importlib.util.spec_from_file_location(
+        "build_fc", Path(__file__).resolve().parents[1] / "foreign" / "build_fc.py")
+    build_fc = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(build_fc)
+    return build_fc.build_all(tmp_path_factory.mktemp("fc"))
+
+
+@pytest.mark.parametrize("case_id, make, messages", FOREIGN_CASES,
+                         ids=[c[0] for c in FOREIGN_CASES])
+def test_a_foreign_fmus_bad_input_is_exit_2_naming_the_key(tmp_path, fc, case_id, make,
+                                                            messages):
+    test_bad_input_exit_2_with_one_line_naming_the_key(tmp_path, case_id, make(fc), messages)
