@@ -14,6 +14,11 @@
   freed (spec/FMI.md: a second call after fatal crashed hosts).
 * No file is extracted before ``fmu_file.check_fmu`` has read it: a corrupt or foreign
   FMU is an ``FMUFileError`` (a ValueError naming the file), not a zip or XML traceback.
+* A library may leave out the functions its capability flags say it does not support
+  (``fmi2GetFMUstate`` .. with ``canGetAndSetFMUstate="false"``, FMI 2.0 §4.3.1): loading
+  does not need them (``_Library``: a left-out function answers fmi2Error with a logged
+  message), the state calls are refused by the flags before any call, and only the
+  functions every run calls (``REQUIRED``) must be there.
 """
 
 from __future__ import annotations
@@ -175,6 +180,60 @@ def _hot_calls(dll, python_fmu: bool):
     return tuple(out)
 
 
+#: the functions every run calls: an FMU whose library lacks one cannot be run at all
+REQUIRED = ("fmi2Instantiate", "fmi2FreeInstance", "fmi2SetupExperiment",
+            "fmi2EnterInitializationMode", "fmi2ExitInitializationMode", "fmi2Terminate",
+            "fmi2SetReal", "fmi2GetReal", "fmi2DoStep")
+#: the state functions and the capability flag that has to be true for each
+STATE_FLAGS = {"fmi2GetFMUstate": "canGetAndSetFMUstate",
+               "fmi2SetFMUstate": "canGetAndSetFMUstate",
+               "fmi2FreeFMUstate": "canGetAndSetFMUstate",
+               "fmi2SerializeFMUstate": "canSerializeFMUstate",
+               "fmi2DeSerializeFMUstate": "canSerializeFMUstate"}
+
+
+class _Missing:
+    """A function the FMU's library does not export: called, it logs why and returns
+    fmi2Error (fmpy sets ``argtypes``/``restype`` on it as on a ctypes function)."""
+
+    def __init__(self, name: str, instance: str):
+        self.name, self.instance = name, instance
+
+    def __call__(self, *args):
+        MESSAGES[self.instance].append((ERROR, "logStatusError",
+                                        f"the FMU's library has no {self.name}"))
+        return ERROR
+
+
+class _Library:
+    """The FMU's loaded library as fmpy sees it, with every function it leaves out a
+    ``_Missing`` (fmpy binds all the FMI functions when it loads a library, and a missing
+    optional one was an AttributeError: "undefined symbol: fmi2DeSerializeFMUstate")."""
+
+    def __init__(self, dll, instance: str):
+        self._dll, self._instance, self.missing = dll, instance, []
+
+    def __getattr__(self, name):
+        try:
+            return getattr(self._dll, name)
+        except AttributeError:
+            if not name.startswith("fmi2"):
+                raise
+            self.missing.append(name)
+            stub = _Missing(name, self._instance)
+            setattr(self, name, stub)
+            return stub
+
+
+class FMU2LenientSlave(FMU2Slave):
+    """fmpy's co-simulation slave loading through ``_Library`` (fmpy picks the FMI version
+    by the class name's prefix ``FMU2``)."""
+
+    def _loadFunctions(self) -> None:
+        self.dll = _Library(self.dll, self.instanceName)
+        super()._loadFunctions()
+
+
 class FMUError(RuntimeError):
     """An FMU call returned discard, error or fatal (or a pending the master cannot use)."""
 
@@ -220,9 +279,15 @@ class Instance:
             raise FMUFileError(self.path, f"cannot extract it: {exc}") from None
         self.vr = {v.name: v.valueReference for v in self.md.modelVariables}
         self.types = {v.name: v.type for v in self.md.modelVariables}
-        self._slave = FMU2Slave(guid=self.md.guid, unzipDirectory=self.unzip_dir,
-                                modelIdentifier=self.md.coSimulation.modelIdentifier,
-                                instanceName=name)
+        self._slave = FMU2LenientSlave(
+            guid=self.md.guid, unzipDirectory=self.unzip_dir,
+            modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=name)
+        lacking = [f for f in REQUIRED if f in self._slave.dll.missing]
+        if lacking:
+            self.dead = True
+            raise FMUError(name, "loading the FMU's library", FATAL, None, [
+                f"it lacks {', '.join(lacking)}, which every FMI 2.0 co-simulation FMU "
+                "exports"])
         self._set_real, self._get_real, self._do_step = _hot_calls(
             self._slave.dll, python_fmu=os.path.isfile(
                 os.path.join(self.unzip_dir, "resources", "slavemodule.txt")))
@@ -413,8 +478,17 @@ class Instance:
             self.check(status, "fmi2DoStep")
 
     # ---- state -------------------------------------------------------------------------
+    def can(self, call: str) -> bool:
+        """The model description's capability flag for a state function is true."""
+        return bool(getattr(self.md.coSimulation, STATE_FLAGS[call], False))
+
     def _state_call(self, call: str, fn, *args):
         from fmpy.fmi1 import FMICallException
+        if not self.can(call):     # refused without calling: the instance stays usable
+            raise FMUError(self.name, call, ERROR, self.time, [
+                f"the FMU declares {STATE_FLAGS[call]}=\"false\": its state cannot be "
+                + ("saved or restored" if STATE_FLAGS[call] == "canGetAndSetFMUstate"
+                   else "serialized") + "; make a new instance instead"])
         try:
             return fn(*args)
         except FMICallException as exc:
@@ -438,6 +512,11 @@ class Instance:
 
     def free_state(self, state) -> None:
         self._state_call("fmi2FreeFMUstate", self._slave.freeFMUstate, state)
+
+    @property
+    def missing_functions(self) -> list[str]:
+        """The FMI functions the FMU's library does not export."""
+        return list(self._slave.dll.missing)
 
     def close(self) -> None:
         """Terminate (if still healthy) and free the instance."""

@@ -16,7 +16,8 @@ references in fc_controller.c); they differ in what other tools do differently:
   step 0.001 s, and ``fmi2DoStep`` refuses any other step (compared exactly);
 * ``nan``: ``u_1`` is NaN from t = 1 s; ``error``: ``fmi2DoStep`` returns fmi2Error from
   t = 0.5 s; ``no_instance``: ``fmi2Instantiate`` returns NULL;
-* ``boolean``: a Boolean parameter ``enabled`` (false: the command is zero).
+* ``boolean``: a Boolean parameter ``enabled`` (false: the command is zero);
+* ``no_dostep``: a broken export whose library lacks ``fmi2DoStep``.
 """
 
 from __future__ import annotations
@@ -50,6 +51,7 @@ VARIANTS = {
     "error": {"defines": ["FC_ERROR_AT=0.5"]},
     "no_instance": {"defines": ["FC_NO_INSTANCE"]},
     "boolean": {"boolean": True},
+    "no_dostep": {"defines": ["FC_NO_DOSTEP"]},
 }
 
 

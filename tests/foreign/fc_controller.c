@@ -12,6 +12,7 @@
  *   FC_ERROR_AT=t    fmi2DoStep returns fmi2Error (with a logged message) from t on
  *   FC_FIXED_STEP=h  fmi2DoStep refuses any communication step other than h, exactly
  *   FC_NO_INSTANCE   fmi2Instantiate logs an error and returns NULL
+ *   FC_NO_DOSTEP     no fmi2DoStep symbol (a broken export)
  */
 #include <math.h>
 #include <stddef.h>
@@ -220,6 +221,7 @@ EXPORT fmi2Status fmi2GetRealOutputDerivatives(fmi2Component c, const fmi2ValueR
     return fmi2Error;
 }
 
+#ifndef FC_NO_DOSTEP
 EXPORT fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean no_prior) {
     Model *m = c;
     (void)no_prior;
@@ -242,6 +244,7 @@ EXPORT fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolea
     m->time = t + h;
     return fmi2OK;
 }
+#endif
 
 EXPORT fmi2Status fmi2CancelStep(fmi2Component c) { (void)c; return fmi2Error; }
 

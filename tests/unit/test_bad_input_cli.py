@@ -287,6 +287,11 @@ FOREIGN_CASES = [
      ["the automatic connection plant.eta_dot -> controller.eta_dot", "eta_dot[1] is in m/s "
       "(BaseUnit m=1, s=-1), vel_1 in mm.s-1 (BaseUnit m=1, s=-1, factor=0.001)",
       "units_checked = false in a [[connections]] entry connects them anyway"]),
+    ("a fixed-step FMU stepped at another step", lambda fc: {
+        **_fc_scenario(fc["fixed_step"], signals=_fc_lists()), "step": 0.002},
+     ["controller: fixed_step.fmu declares canHandleVariableCommunicationStepSize=\"false\" "
+      "and a step of 0.001 s; this scenario steps it every 0.002 s (step 0.002 s x rate 1): "
+      "set step (and controllers.<name>.rate) so that they give 0.001 s"]),
 ]
 
 
