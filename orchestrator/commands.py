@@ -193,7 +193,7 @@ def summary(sc, res) -> str:
     if m.get("not_measured"):
         lines.append(f"  not measured: {m['not_measured']}")
     if m.get("simulated_time"):
-        if "l1" in m:
+        if "l1" in m and "x_tilde_inf" in m["l1"]:
             lines.append(f"  L1: max ||x_tilde||_inf = {m['l1']['x_tilde_inf']:.4g}")
     if res.out is not None:
         lines.append(f"  results in {res.out}/")

@@ -371,7 +371,8 @@ class Instance:
             raise FMUError(self.name, "fmi2ExitInitializationMode", ERROR, self.time, errors)
 
     def set(self, name: str, value) -> None:
-        """Set a scalar or a whole vector signal/parameter by name (Real or Integer)."""
+        """Set a scalar or a whole vector signal/parameter by name (Real, Integer or
+        Boolean)."""
         self._alive("set")
         names = self.names(name)
         values = np.atleast_1d(np.asarray(value))
@@ -388,6 +389,11 @@ class Instance:
             buf = (ctypes.c_int * len(names))(*[int(v) for v in values])
             self.check(self._slave.dll.fmi2SetInteger(self._c, vr, len(names), buf),
                         "fmi2SetInteger")
+        elif self.types[names[0]] == "Boolean":
+            vr = (fmi2ValueReference * len(names))(*[self.vr[n] for n in names])
+            buf = (ctypes.c_int * len(names))(*[1 if bool(v) else 0 for v in values])
+            self.check(self._slave.dll.fmi2SetBoolean(self._c, vr, len(names), buf),
+                        "fmi2SetBoolean")
         else:
             p = Port([self.vr[n] for n in names])
             p.values[:] = values

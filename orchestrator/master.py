@@ -27,7 +27,9 @@ Coupling within a base step m (at t_m), among the instances due (m divisible by 
 
 Errors: the first discard, error or fatal status (or a refused direct call) stops the run;
 ``StepError`` names the instance, the time and its logged message. A failed instance is
-never called again except to be freed (orchestrator.fmi).
+never called again except to be freed (orchestrator.fmi). When the refused instance's
+inputs hold a non-finite value, the error names the output that produced it instead
+(``NonFinite``: ``controller.u_1 = nan at t = 1 s, feeding plant.tau[1] (...)``).
 
 Two loops do the same steps with the same floats (recorded rows bit for bit equal):
 * the compiled loop (``orchestrator.compiled``, numba over C function addresses), taken
@@ -49,6 +51,8 @@ import math
 import time
 from dataclasses import dataclass
 
+import numpy as np
+
 from .scenario import NS, Scenario
 from .system import StepError, Unit
 
@@ -59,6 +63,23 @@ class Route:
 
     dst: Unit
     parts: list
+
+
+class NonFinite(StepError):
+    """A refusal traced to its cause: a non-finite output fed to the refused instance. The
+    source is the instance blamed; ``cause`` is the refusal as the destination gave it."""
+
+    def __init__(self, cause: StepError, src: str, variable: str, value: float,
+                 time: float | None, feeding: str):
+        at = f" at t = {time:.6g} s" if time is not None else ""
+        text = f"{src}.{variable} = {value}{at}, feeding {feeding}"
+        super().__init__(src, time, f"{variable} = {value}, feeding {feeding} (then "
+                         f"{cause})", cause.status)
+        self.cause = cause
+        self.args = (f"{text} (then {cause})",)
+
+    def __str__(self) -> str:
+        return self.args[0]
 
 
 #: the master's loops: ``auto`` (compiled when every unit has native calls), ``python``,
@@ -129,8 +150,8 @@ class Master:
                              before_exit=lambda unit: self._gather(unit,
                                                                    only_initialised=True))
             except StepError as exc:
-                self.failed = exc
-                raise
+                self.failed = self._traced(exc, 0)
+                raise self.failed from None
             self._initialised.add(name)
             u.read_outputs()
         for u in self.units.values():
@@ -153,8 +174,42 @@ class Master:
                 return self._run(observe, until, should_stop, progress)
             return self._run_compiled(plan, observe, until, should_stop, progress)
         except StepError as exc:
-            self.failed = exc
-            raise
+            self.failed = self._traced(exc, self.step_done)
+            if self.failed is exc:
+                raise
+            raise self.failed from None
+
+    def _traced(self, exc: StepError, m: int) -> StepError:
+        """``exc``, or the NonFinite error naming the output that fed a non-finite value
+        to the refused instance (its first such input, in link order). ``m``: the base
+        step the refusal happened in."""
+        from .wiring import element_name
+        if isinstance(exc, NonFinite) or exc.instance not in self.units:
+            return exc
+        preset = self.scenario.preset
+        order = [u.name for u in self.order]
+        for l in self.links:
+            if l.dst != exc.instance or l.src not in self.units:
+                continue
+            src = self.units[l.src]
+            values = src.outputs[src.out_slices[l.out_key]]
+            bad = np.flatnonzero(~np.isfinite(values))
+            if not bad.size:
+                continue
+            k = int(bad[0])
+            i_out = k if l.out_index is None else l.out_index
+            i_in = k if l.in_index is None else l.in_index
+            r = self.rates[l.src]
+            # when those outputs were computed: at the end of the source's last step (in
+            # Gauss-Seidel, a source earlier in the order has already stepped in step m)
+            last = m - m % r
+            ahead = self.scenario.algorithm == "gauss-seidel" and l.src in order \
+                and exc.instance in order and order.index(l.src) < order.index(exc.instance)
+            t = self.time(last + r if ahead else last) if exc.time is not None else 0.0
+            var = element_name(self.specs[l.src], l.output, i_out, preset)
+            dst = element_name(self.specs[l.dst], l.input, i_in, preset)
+            return NonFinite(exc, l.src, var, float(values[k]), t, f"{l.dst}.{dst}")
+        return exc
 
     def prepare(self) -> bool:
         """Choose the loop (after ``initialize``) and load the compiled one (from numba's

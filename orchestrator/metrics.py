@@ -16,6 +16,10 @@ recorded at t_m is the one held over the step that ended at t_m):
 * for L1: ``x_tilde_inf`` = max ||x_hat - x||_inf; the design's lambda = L ||G||_L1 is added
   by the caller (``runner.run(l1_design=...)``, from analysis.l1_check.design_metrics);
 * ``wall_per_sim_s``: wall-clock seconds per simulated second (start-up excluded).
+
+What has no samples is not measured, never 0: a window without samples (nothing after the
+settling time) gives null values; a run that completed no step has no ``error``,
+``command`` or ``x_tilde_inf`` at all, and ``not_measured`` says so.
 """
 
 from __future__ import annotations
@@ -52,7 +56,12 @@ class _Window:
         self.gmax = np.maximum(self.gmax, g.max(axis=0))
 
     def result(self, groups: list[str]) -> dict:
-        n = max(self.count, 1)
+        if not self.count:          # nothing measured: null, not 0
+            return {"samples": 0,
+                    "per_dof": {k: [None] * len(self.sq) for k in ("rms", "iae", "max_abs")},
+                    "grouped": {g: {"rms": None, "iae": None, "max_abs": None}
+                                for g in groups}}
+        n = self.count
         rms = np.sqrt(self.sq / n)
         grms = np.sqrt(self.gsq / n)
         return {"samples": self.count,
@@ -122,6 +131,12 @@ class Metrics:
             "simulated_time": duration,
             "settling_time": self.settling,
         }
+        if not self.steps:
+            out["not_measured"] = ("error and command: the run completed no step, so there "
+                                   "are no samples to measure")
+            if self.l1:
+                out["l1"] = dict(extra or {})
+            return out
         if self.tracking:
             out["error"] = {"whole_run": self.whole.result(self.groups),
                             "after_settling": self.settled.result(self.groups)}
@@ -188,6 +203,6 @@ def headline(metrics: dict) -> dict:
                    peak_force=float(max(c["peak"][:3])),
                    saturated=float(max(c["saturated_fraction"])),
                    chattering=float(max(c["tv_per_s"])))
-    if "l1" in metrics:
+    if "l1" in metrics and "x_tilde_inf" in metrics["l1"]:
         out["x_tilde_inf"] = metrics["l1"]["x_tilde_inf"]
     return out

@@ -61,14 +61,16 @@ samples (``sample_rate``, ``hold_time``) per step.
     (any FMI 2.0 co-simulation FMU, the path relative to the scenario file) or ``python =
     "file.py:Class"`` / ``"package.module:Class"`` (a class called in-process, on either
     backend), and optionally ``parameters`` (its variable name -> value: Real or Integer,
-    a number or one per element), ``inputs`` (constant values of unconnected inputs),
-    ``signals`` (its variable name -> one of our signal names: wired by that name,
-    recorded, measured and drawn under it), ``rate`` (default 1) and ``description``.
+    a number or one per element, or Boolean, true or false), ``inputs`` (constant values
+    of unconnected inputs), ``signals`` (its variable name -> one of our signal names:
+    wired by that name, recorded, measured and drawn under it; or one of our signal names
+    -> the list of its scalar variables that are its elements, ``{eta = ["meas_1", ...]}``),
+    ``rate`` (default 1) and ``description``.
     ``controller.type = "<name>"`` makes ``[controllers.<name>]`` the controller (then
     [controller] holds only ``type``); ``[units.plant]`` replaces our plant ([plant] and
     [uncertainty] are then refused); any other ``[units.<name>]`` adds a unit, stepped just
     before the plant unless ``order`` says otherwise. The interface is read from the FMU's
-    model description (``x[1]`` .. ``x[n]`` form the signal ``x``) or from the class's
+    model description (``x[1]`` .. ``x[n]`` or ``x[0]`` .. ``x[n-1]`` form the signal ``x``) or from the class's
     ``inputs`` and ``outputs``; every name, causality, type and size, and the units where
     both ends declare one, are checked before anything runs. The tracking error is measured
     (and drawn) where the plant has an output ``eta`` and the reference ``eta_d``, the

@@ -4,7 +4,7 @@ What is written (one zip):
 
 * ``resources/<kind>.fmu``: the scenario's FMUs, copied from ``<fmu_dir>/<preset>/``;
 * ``resources/<instance>.ssv``: the instance's parameters (expanded to scalars,
-  ``ssv:Integer`` where the FMU declares an Integer, else ``ssv:Real``) and its constant
+  ``ssv:Integer`` / ``ssv:Boolean`` where the FMU declares one, else ``ssv:Real``) and its constant
   inputs (e.g. ``plant.current``), one parameter set per instance;
 * ``SystemStructure.ssd``: one ``ssd:Component`` per instance (named like the instance:
   plant, controller, reference, disturbance; the plant first), bound to its ``.ssv`` by
@@ -125,9 +125,13 @@ def _parameter_set(name: str, values: dict, variables: dict, scalars) -> ET.Elem
     for key, value in values.items():
         flat = np.atleast_1d(np.asarray(value)).ravel()
         for s, v in zip(scalars(key, flat.size), flat):
-            integer = variables[s] == "Integer"
-            _sub(_sub(params, "ssv:Parameter", name=s), "ssv:Integer" if integer else "ssv:Real",
-                 value=int(v) if integer else repr(float(v)))
+            p = _sub(params, "ssv:Parameter", name=s)
+            if variables[s] == "Integer":
+                _sub(p, "ssv:Integer", value=int(v))
+            elif variables[s] == "Boolean":
+                _sub(p, "ssv:Boolean", value="true" if bool(v) else "false")
+            else:
+                _sub(p, "ssv:Real", value=repr(float(v)))
     ET.indent(pset)
     return pset
 

@@ -292,7 +292,27 @@ FOREIGN_CASES = [
      ["controller: fixed_step.fmu declares canHandleVariableCommunicationStepSize=\"false\" "
       "and a step of 0.001 s; this scenario steps it every 0.002 s (step 0.002 s x rate 1): "
       "set step (and controllers.<name>.rate) so that they give 0.001 s"]),
+    ("a Boolean parameter given a number", lambda fc: _fc_scenario(
+        fc["boolean"], signals=_fc_lists(), parameters={"enabled": 1}),
+     ["scenario key controllers.fc.parameters.enabled = 1: true or false is required (an "
+      "FMI Boolean)"]),
+    ("a Real parameter given true", lambda fc: _fc_scenario(
+        fc["scalar"], signals=_fc_lists(), parameters={"kp": True}),
+     ["scenario key controllers.fc.parameters.kp = True"]),
+    ("a symlink loop as the FMU", lambda fc: _fc_scenario(_symlink_loop(fc), signals={}),
+     ["scenario key controllers.fc.fmu = '", "loop_a.fmu': the path cannot be resolved",
+      "the path of a file (relative to the scenario file) is required, not a symlink loop"]),
 ]
+
+
+def _symlink_loop(fc) -> Path:
+    """loop_a.fmu -> loop_b.fmu -> loop_a.fmu beside the built FMUs."""
+    d = Path(fc["scalar"]).parent
+    a, b = d / "loop_a.fmu", d / "loop_b.fmu"
+    if not a.is_symlink():
+        a.symlink_to(b.name)
+        b.symlink_to(a.name)
+    return a
 
 
 @pytest.fixture(scope="module")
