@@ -10,15 +10,21 @@ What is written (one zip):
   plant, controller, reference, disturbance; the plant first), bound to its ``.ssv`` by
   ``ssd:ParameterBinding source=``; a connector for every scalar of every connected signal
   and an ``ssd:Connection`` per scalar of every link of ``wiring.wire(scenario)``
-  (``eta[1]`` .. ``eta[N]``); the system's own output connectors (SYSTEM_OUTPUTS: the
-  plant's outputs and the controller's ``tau``, named like them); a rate r != 1 as the
+  (``eta[1]`` .. ``eta[N]``: a component's connectors are its FMU's variable names); the
+  system's own output connectors (SYSTEM_OUTPUTS: the plant's outputs and the
+  controller's ``tau``, named like them as identifiers, ``eta_1`` .. ``eta_N``:
+  ``ident``; OMSimulator refuses ``eta[1]`` there, "not a valid ident"); a rate r != 1 as the
   component's OSP ``StepSizeHint`` (r x step); the ``DefaultExperiment`` (start 0, stop =
   duration) with the OSP ``FixedStepAlgorithm`` annotation (base step = step: SSP 1.0 has
   no standard place for a step, only annotations);
 * ``WithOutputs.ssd`` (VARIANT, an SSP variant): the same plus the connections of the
   system's connectors to the instances' outputs, which libcosim cannot read (it requires
   ``startElement`` and ``endElement`` on every connection); ``container_description``
-  reads it.
+  reads it. Its SSD and system are named ``<scenario>_with_outputs`` (VARIANT_SUFFIX):
+  OMSimulator refuses two variants of one name.
+
+Every name the package gives (the SSDs', the systems', the system's connectors) is an
+identifier (letters, digits, ``_``; not starting with a digit): ``ident``.
 
 libcosim facts this relies on (spec/FMI.md, measured with libcosimpy 0.0.6):
 
@@ -46,6 +52,7 @@ libcosim facts this relies on (spec/FMI.md, measured with libcosimpy 0.0.6):
 from __future__ import annotations
 
 import math
+import re
 import xml.etree.ElementTree as ET
 import zipfile
 from pathlib import Path
@@ -66,6 +73,15 @@ OSP_TYPE = "com.opensimulationplatform"
 VARIANT = "WithOutputs.ssd"
 """The package's second system structure (an SSP variant): the default one plus the
 connections of the system's output connectors."""
+VARIANT_SUFFIX = "_with_outputs"
+_NOT_IDENT = re.compile(r"[^A-Za-z0-9_]")
+
+
+def ident(name: str) -> str:
+    """``name`` as an identifier: ``x[k]`` -> ``x_k``, any other character but letters,
+    digits and ``_`` -> ``_``, a leading digit prefixed with ``_``."""
+    out = _NOT_IDENT.sub("_", re.sub(r"\[([0-9]+)\]", r"_\1", name)) or "_"
+    return "_" + out if out[0].isdigit() else out
 
 
 def _seconds(ns: int) -> str:
@@ -166,17 +182,22 @@ def system_structure(scenario: Scenario, fmus: dict[str, Path], *, boundary: boo
             return names
         return _scalars(variables[inst], fmus[inst], signal, n)
 
+    name = ident(scenario.name) + (VARIANT_SUFFIX if boundary else "")
+    element = {i.name: ident(i.name) for i in scenario.instances}    # component names
+    if len(set(element.values())) != len(element):
+        raise ValueError(f"the instance names {sorted(element)} give the same SSP "
+                         "component name; rename one of the units")
     root = ET.Element("ssd:SystemStructureDescription",
-                      {"name": scenario.name, "version": "1.0",
+                      {"name": name, "version": "1.0",
                        **{f"xmlns:{p}": u for p, u in URIS.items()}})
-    system = _sub(root, "ssd:System", name=scenario.name,
+    system = _sub(root, "ssd:System", name=name,
                   description=scenario.description or f"uvms-cosim scenario {scenario.name}")
     system_connectors = _sub(system, "ssd:Connectors")      # filled below (schema order)
     elements = _sub(system, "ssd:Elements")
     exposed, psets = [], {}          # (instance, scalar) of the system's outputs; .ssv files
     for inst in _ordered(scenario):
         ins, outs = signature_of(inst, scenario.preset)
-        comp = _sub(elements, "ssd:Component", name=inst.name,
+        comp = _sub(elements, "ssd:Component", name=element[inst.name],
                     type="application/x-fmu-sharedlibrary", source=_package_path(inst))
         ports = [(l.output, outs[l.output], "output") for l in links if l.src == inst.name]
         ports += [(l.input, ins[l.input], "input") for l in links if l.dst == inst.name]
@@ -201,10 +222,10 @@ def system_structure(scenario: Scenario, fmus: dict[str, Path], *, boundary: boo
             _sub(_sub(comp, "ssd:ParameterBindings"), "ssd:ParameterBinding", source=path)
         if inst.rate != 1:
             _sub(_annotation(comp), "osp:StepSizeHint", value=_seconds(inst.rate * h_ns))
-    names = [s for _, s in exposed]
+    names = [ident(s) for _, s in exposed]
     if len(set(names)) != len(names):
         raise ValueError(f"the system's outputs {names} repeat a name")
-    for _, s in exposed:
+    for s in names:
         _sub(_sub(system_connectors, "ssd:Connector", name=s, kind="output"), "ssc:Real")
     connections = _sub(system, "ssd:Connections")
     for l in links:
@@ -215,12 +236,12 @@ def system_structure(scenario: Scenario, fmus: dict[str, Path], *, boundary: boo
         a_names = a_names if l.out_index is None else [a_names[l.out_index]]
         b_names = b_names if l.in_index is None else [b_names[l.in_index]]
         for a, b in zip(a_names, b_names):
-            _sub(connections, "ssd:Connection", startElement=l.src, startConnector=a,
-                 endElement=l.dst, endConnector=b)
+            _sub(connections, "ssd:Connection", startElement=element[l.src],
+                 startConnector=a, endElement=element[l.dst], endConnector=b)
     if boundary:
         for inst, s in exposed:
-            _sub(connections, "ssd:Connection", startElement=inst, startConnector=s,
-                 endConnector=s)
+            _sub(connections, "ssd:Connection", startElement=element[inst], startConnector=s,
+                 endConnector=ident(s))
     experiment = _sub(root, "ssd:DefaultExperiment", startTime="0.0",
                       stopTime=repr(float(scenario.duration)))
     _sub(_sub(_annotation(experiment), "osp:Algorithm"), "osp:FixedStepAlgorithm",

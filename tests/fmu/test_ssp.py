@@ -11,6 +11,7 @@ beware UVMS_TEST_FMU_DIR pointing at an older build).
 
 import json
 import pathlib
+import re
 import shutil
 import subprocess
 import sys
@@ -101,7 +102,7 @@ def test_export_writes_the_system(fmu_dir, tmp_path):
     system = root.find(f"{SSD}System")
     outputs = {c.get("name"): c.get("kind")
                for c in system.findall(f"{SSD}Connectors/{SSD}Connector")}
-    assert set(outputs.values()) == {"output"} and "eta[9]" in outputs and "tau[9]" in outputs
+    assert set(outputs.values()) == {"output"} and "eta_9" in outputs and "tau_9" in outputs
     plant_outs = signature("plant", "jason_puma")[1]
     assert len(outputs) == sum(plant_outs.values()) + 9          # all the plant's, tau
     conns = [(c.get("startElement"), c.get("startConnector"), c.get("endElement"),
@@ -111,8 +112,8 @@ def test_export_writes_the_system(fmu_dir, tmp_path):
                 for c in ET.fromstring(variant).iter(f"{SSD}Connection")
                 if c.get("endElement") is None]
     assert sorted(n for _, _, n in boundary) == sorted(outputs)
-    assert ("plant", "eta[1]", "eta[1]") in boundary
-    assert ("controller", "tau[9]", "tau[9]") in boundary
+    assert ("plant", "eta[1]", "eta_1") in boundary
+    assert ("controller", "tau[9]", "tau_9") in boundary
     for a, ca, b, cb in conns:
         assert connectors[(a, ca)].get("kind") == "output"
         assert connectors[(b, cb)].get("kind") == "input"
@@ -160,6 +161,65 @@ def test_export_writes_rates_as_step_size_hints(fmu_dir, tmp_path):
     assert int(float(hints["disturbance"].get("value")) * 1e9) == 1_300_000
     base = root.find(f".//{OSP}FixedStepAlgorithm").get("baseStepSize")
     assert int(float(base) * 1e9) == 260_000
+
+
+SCHEMAS = ROOT / "tests" / "data" / "ssp1.0"        # the standard's own, v1.0.1 (README)
+IDENT = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
+
+
+def _schema(name):
+    return lxml.etree.XMLSchema(lxml.etree.parse(str(SCHEMAS / name)))
+
+
+def check_package(path) -> dict:
+    """Every .ssd and .ssv of a package valid against the SSP 1.0 XSDs (the standard's
+    repository, vendored), the SSDs' names (the variants') unique, and every name the
+    package gives (SSD, system, component, system connector) an identifier: what
+    OMSimulator needs besides the schema ("Another variant with name ... already exists",
+    "... is not a valid ident"). Returns name -> the parsed document."""
+    ssd, ssv = _schema("SystemStructureDescription.xsd"), _schema(
+        "SystemStructureParameterValues.xsd")
+    docs = {}
+    with zipfile.ZipFile(path) as z:
+        for name in z.namelist():
+            if not name.endswith((".ssd", ".ssv")):
+                continue
+            doc = lxml.etree.fromstring(z.read(name))
+            schema = ssd if name.endswith(".ssd") else ssv
+            assert schema.validate(doc), f"{name}: {schema.error_log}"
+            docs[name] = doc
+    variants = [d.get("name") for n, d in docs.items() if n.endswith(".ssd")]
+    assert len(variants) == len(set(variants)) == 2, variants
+    ns = {"ssd": URIS["ssd"]}
+    for n, d in docs.items():
+        if not n.endswith(".ssd"):
+            continue
+        names = [d.get("name")] + [e.get("name") for e in d.iterfind("ssd:System", ns)]
+        names += [c.get("name") for c in d.iterfind("ssd:System/ssd:Elements/*", ns)]
+        names += [c.get("name") for c in d.iterfind("ssd:System/ssd:Connectors/*", ns)]
+        bad = [x for x in names if not IDENT.fullmatch(x)]
+        assert not bad, f"{n}: not identifiers: {bad}"
+    return docs
+
+
+def test_the_package_is_valid_ssp_1_0_and_names_what_omsimulator_reads(fmu_dir, tmp_path):
+    """Both presets, multi-rate: every file valid against the SSP 1.0 XSDs, the two SSDs
+    of distinct (variant) names, the system's connectors identifiers (eta_1, not eta[1]);
+    a component's connectors stay its FMU's variable names (SSP 1.0 §5.3.4 requires it)."""
+    for case in CASES:
+        sc = from_dict(CASES[case], name=f"{case}_check")
+        docs = check_package(export_ssp(sc, fmu_dir, tmp_path / f"{case}.ssp"))
+        assert docs["SystemStructure.ssd"].get("name") == f"{case}_check"
+        assert docs[VARIANT].get("name") == f"{case}_check_with_outputs"
+        plant = docs["SystemStructure.ssd"].find(
+            "ssd:System/ssd:Elements/ssd:Component[@name='plant']", {"ssd": URIS["ssd"]})
+        assert "eta[1]" in [c.get("name") for c in plant.iter(f"{SSD}Connector")]
+    # the checks can fail: the schema refuses a connector without a name, IDENT eta[1]
+    bad = lxml.etree.fromstring(zipfile.ZipFile(tmp_path / "mares.ssp").read(VARIANT))
+    conn = bad.find(".//{%s}Connector" % URIS["ssd"])
+    del conn.attrib["name"]
+    assert not _schema("SystemStructureDescription.xsd").validate(bad)
+    assert not IDENT.fullmatch("eta[1]")
 
 
 # ---- (b) libcosim runs the package; the orchestrator runs the scenario ------------------------
@@ -243,6 +303,60 @@ def test_libcosim_runs_the_package_like_the_orchestrator(fmu_dir, tmp_path, case
     print(f"\n[{case} SSP: libcosim vs orchestrator, jacobi, {sc.steps()} steps] "
           f"max |eta diff| = {diff:.2e}")
     assert np.abs(orch[-1] - orch[0]).max() > 1e-4            # the plant moved
+    np.testing.assert_allclose(lc, orch, rtol=0, atol=1e-12)
+
+
+@pytest.fixture(scope="module")
+def fc(tmp_path_factory):
+    """The foreign C FMUs of tests/foreign/build_fc.py, built with cc."""
+    import importlib.util
+    spec = importlib.util.spec_from_file_location("build_fc", ROOT / "tests" / "foreign" /
+                                                  "build_fc.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return {v: mod.build(v, tmp_path_factory.mktemp("fc")) for v in ("scalar", "zero_based")}
+
+
+@pytest.mark.parametrize("wiring", ["grouped", "elements", "zero_based"])
+def test_libcosim_runs_a_package_with_a_foreign_c_fmu(fc, fmu_dir, tmp_path, wiring):
+    """A controller written in plain C with one scalar per channel (meas_1 .. -> u_1 ..),
+    wired by ``signals`` lists, element by element, or as a vector named from 0: the
+    package is valid SSP 1.0 (check_package), its connections name the C FMU's own
+    variables, and libcosim runs it like the orchestrator's Jacobi master, to 1e-12 on
+    eta (the tolerance of the tests above; measured 0.0)."""
+    ours = {"meas": "eta", "vel": "eta_dot", "ref": "eta_d", "u": "tau"}
+    table = {"fmu": str(fc["scalar"])}
+    d = {"preset": "mares", "duration": 0.5, "algorithm": "jacobi",
+         "controller": {"type": "fc"}, "controllers": {"fc": table}}
+    if wiring == "grouped":
+        table["signals"] = {ours[b]: [f"{b}_{k}" for k in range(1, 7)] for b in ours}
+    elif wiring == "zero_based":
+        table.update(fmu=str(fc["zero_based"]), signals=ours)
+    else:
+        src = {"meas": "plant.eta", "vel": "plant.eta_dot", "ref": "reference.eta_d"}
+        d["connections"] = [{"from": f"{src[b]}[{k}]", "to": f"controller.{b}_{k}"}
+                            for k in range(1, 7) for b in src]
+        d["connections"] += [{"from": f"controller.u_{k}", "to": f"plant.tau[{k}]"}
+                             for k in range(1, 7)]
+    sc = from_dict(d, name=f"fc_{wiring}")
+    ssp = export_ssp(sc, fmu_dir, tmp_path / "fc.ssp")
+    docs = check_package(ssp)
+    conns = {(c.get("startElement"), c.get("startConnector"), c.get("endElement"),
+              c.get("endConnector")) for c in docs["SystemStructure.ssd"].iter(
+                  f"{SSD}Connection")}
+    first = "meas[0]" if wiring == "zero_based" else "meas_1"
+    assert ("plant", "eta[1]", "controller", first) in conns
+    assert len([c for c in conns if c[2] == "controller"]) == 18      # meas, vel, ref
+    assert sorted(c[3] for c in conns if c[0] == "controller") == \
+        [f"tau[{k}]" for k in range(1, 7)]                              # u_k -> tau[k]
+    lc = _run(tmp_path, "libcosim", LIBCOSIM, ssp, 6, round(sc.step * 1e9), sc.steps(),
+              tmp_path / "libcosim.npy")
+    orch = _run(tmp_path, "orchestrator", ORCHESTRATOR, json.dumps(d), fmu_dir,
+                tmp_path / "orchestrator.npy", json.dumps([["plant", "eta"]]))
+    diff = np.abs(lc - orch).max()
+    print(f"\n[C controller ({wiring}), SSP: libcosim vs orchestrator, jacobi, "
+          f"{sc.steps()} steps] max |eta diff| = {diff:.2e}")
+    assert np.abs(orch[-1] - orch[0]).max() > 1e-5
     np.testing.assert_allclose(lc, orch, rtol=0, atol=1e-12)
 
 
@@ -330,7 +444,8 @@ def _container_vs_orchestrator(sc, d, fmu_dir, tmp_path):
 def _report(case, sc, names, cont, orch):
     diffs = {}
     for n, col in zip(names, np.abs(cont - orch).T):
-        diffs[n.split("[")[0]] = max(diffs.get(n.split("[")[0], 0.0), col.max())
+        sig = re.sub(r"_[0-9]+$", "", n)           # the system's connectors: eta_1 ..
+        diffs[sig] = max(diffs.get(sig, 0.0), col.max())
     print(f"\n[{case} container vs orchestrator, jacobi, {sc.steps()} steps] max |diff| "
           + ", ".join(f"{k} {v:.2e}" for k, v in diffs.items()))
 
