@@ -70,7 +70,8 @@ samples (``sample_rate``, ``hold_time``) per step.
     [controller] holds only ``type``); ``[units.plant]`` replaces our plant ([plant] and
     [uncertainty] are then refused); any other ``[units.<name>]`` adds a unit, stepped just
     before the plant unless ``order`` says otherwise. The interface is read from the FMU's
-    model description (``x[1]`` .. ``x[n]`` or ``x[0]`` .. ``x[n-1]`` form the signal ``x``) or from the class's
+    model description (``x[1]`` .. ``x[n]`` or ``x[0]`` .. ``x[n-1]`` form the signal
+    ``x``) or from the class's
     ``inputs`` and ``outputs``; every name, causality, type and size, and the units where
     both ends declare one, are checked before anything runs. The tracking error is measured
     (and drawn) where the plant has an output ``eta`` and the reference ``eta_d``, the
@@ -94,9 +95,9 @@ samples (``sample_rate``, ``hold_time``) per step.
     metres never feed an m/s input; a user's unit where it declares one, compared by the
     units' BaseUnit where both ends define it: ``m.s-1`` is ``m/s``), unless the entry
     says ``units_checked = false``; an instance feeding itself (an algebraic loop) needs
-    ``self = true`` in that entry. A constant given to an input in its instance's section (``[plant] tau_ext =
-    0``) also replaces its automatic wiring; a constant on an input named in
-    [[connections]] is refused.
+    ``self = true`` in that entry. A constant given to an input in its instance's
+    section (``[plant] tau_ext = 0``) also replaces its automatic wiring; a constant on an
+    input named in [[connections]] is refused.
 ``order``
     Gauss-Seidel stepping order (list of instance names); default controller, plant,
     reference, disturbance (the controller reads the plant and reference at t, the plant

@@ -68,10 +68,11 @@ def test_an_fmu_without_state_functions_runs_and_a_campaign_reuses_it(fc, fmu_di
                      progress=False, log=lambda m: None)
     assert res.status == "completed", res.message
     base = tmp_path / "base.toml"
-    lists = ", ".join(f'{ours} = [{", ".join(chr(34) + f"{b}_{k}" + chr(34) for k in range(1, 7))}]'
-                      for b, ours in (("meas", "eta"), ("vel", "eta_dot"), ("ref", "eta_d"),
-                                      ("u", "tau")))
-    base.write_text(f'preset = "mares"\nduration = 0.2\nsettling_time = 0.1\n[controller]\ntype = "fc"\n'
+    names = lambda b: ", ".join(f'"{b}_{k}"' for k in range(1, 7))      # noqa: E731
+    lists = ", ".join(f"{ours} = [{names(b)}]" for b, ours in (
+        ("meas", "eta"), ("vel", "eta_dot"), ("ref", "eta_d"), ("u", "tau")))
+    base.write_text('preset = "mares"\nduration = 0.2\nsettling_time = 0.1\n'
+                    '[controller]\ntype = "fc"\n'
                     f'[controllers.fc]\nfmu = "{fc["no_state"]}"\nsignals = {{{lists}}}\n')
     (tmp_path / "campaign.toml").write_text(
         'name = "no_state"\nbase = "base.toml"\nsamples = 3\nseed = 1\n[factors]\n'
