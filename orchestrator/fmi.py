@@ -16,6 +16,11 @@
   FMU is an ``FMUFileError`` (a ValueError naming the file), not a zip or XML traceback;
   ``fmu_file.extract`` checks every entry again before it writes any, and a write that
   fails (a full TMPDIR, a file-size limit) is an ``ExtractionError`` naming the path.
+* A library may leave out the functions its capability flags say it does not support
+  (``fmi2GetFMUstate`` .. with ``canGetAndSetFMUstate="false"``, FMI 2.0 §4.3.1): loading
+  does not need them (``_Library``: a left-out function answers fmi2Error with a logged
+  message), the state calls are refused by the flags before any call, and only the
+  functions every run calls (``REQUIRED``) must be there.
 """
 
 from __future__ import annotations
@@ -212,6 +217,60 @@ def _hot_calls(dll, python_fmu: bool):
     return tuple(out)
 
 
+#: the functions every run calls: an FMU whose library lacks one cannot be run at all
+REQUIRED = ("fmi2Instantiate", "fmi2FreeInstance", "fmi2SetupExperiment",
+            "fmi2EnterInitializationMode", "fmi2ExitInitializationMode", "fmi2Terminate",
+            "fmi2SetReal", "fmi2GetReal", "fmi2DoStep")
+#: the state functions and the capability flag that has to be true for each
+STATE_FLAGS = {"fmi2GetFMUstate": "canGetAndSetFMUstate",
+               "fmi2SetFMUstate": "canGetAndSetFMUstate",
+               "fmi2FreeFMUstate": "canGetAndSetFMUstate",
+               "fmi2SerializeFMUstate": "canSerializeFMUstate",
+               "fmi2DeSerializeFMUstate": "canSerializeFMUstate"}
+
+
+class _Missing:
+    """A function the FMU's library does not export: called, it logs why and returns
+    fmi2Error (fmpy sets ``argtypes``/``restype`` on it as on a ctypes function)."""
+
+    def __init__(self, name: str, instance: str):
+        self.name, self.instance = name, instance
+
+    def __call__(self, *args):
+        MESSAGES[self.instance].append((ERROR, "logStatusError",
+                                        f"the FMU's library has no {self.name}"))
+        return ERROR
+
+
+class _Library:
+    """The FMU's loaded library as fmpy sees it, with every function it leaves out a
+    ``_Missing`` (fmpy binds all the FMI functions when it loads a library, and a missing
+    optional one was an AttributeError: "undefined symbol: fmi2DeSerializeFMUstate")."""
+
+    def __init__(self, dll, instance: str):
+        self._dll, self._instance, self.missing = dll, instance, []
+
+    def __getattr__(self, name):
+        try:
+            return getattr(self._dll, name)
+        except AttributeError:
+            if not name.startswith("fmi2"):
+                raise
+            self.missing.append(name)
+            stub = _Missing(name, self._instance)
+            setattr(self, name, stub)
+            return stub
+
+
+class FMU2LenientSlave(FMU2Slave):
+    """fmpy's co-simulation slave loading through ``_Library`` (fmpy picks the FMI version
+    by the class name's prefix ``FMU2``)."""
+
+    def _loadFunctions(self) -> None:
+        self.dll = _Library(self.dll, self.instanceName)
+        super()._loadFunctions()
+
+
 class FMUError(RuntimeError):
     """An FMU call returned discard, error or fatal (or a pending the master cannot use)."""
 
@@ -219,10 +278,13 @@ class FMUError(RuntimeError):
                  messages: list[str]):
         self.instance, self.call, self.status, self.time = instance, call, status, time
         self.messages = messages
-        at = f" at t = {time:.6g} s" if time is not None else ""
-        text = "; ".join(messages) if messages else "no message logged"
-        super().__init__(f"{instance}: {call} returned {STATUS_NAMES.get(status, status)}"
-                         f"{at}: {text}")
+        super().__init__(f"{instance}: {self.reason()}")
+
+    def reason(self) -> str:
+        """The message without the instance's name (a host that names it itself)."""
+        at = f" at t = {self.time:.6g} s" if self.time is not None else ""
+        text = "; ".join(self.messages) if self.messages else "no message logged"
+        return f"{self.call} returned {STATUS_NAMES.get(self.status, self.status)}{at}: {text}"
 
 
 class Port:
@@ -251,9 +313,15 @@ class Instance:
         self.unzip_dir = extracted(self.path)   # FMUFileError, ExtractionError
         self.vr = {v.name: v.valueReference for v in self.md.modelVariables}
         self.types = {v.name: v.type for v in self.md.modelVariables}
-        self._slave = FMU2Slave(guid=self.md.guid, unzipDirectory=self.unzip_dir,
-                                modelIdentifier=self.md.coSimulation.modelIdentifier,
-                                instanceName=name)
+        self._slave = FMU2LenientSlave(
+            guid=self.md.guid, unzipDirectory=self.unzip_dir,
+            modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=name)
+        lacking = [f for f in REQUIRED if f in self._slave.dll.missing]
+        if lacking:
+            self.dead = True
+            raise FMUError(name, "loading the FMU's library", FATAL, None, [
+                f"it lacks {', '.join(lacking)}, which every FMI 2.0 co-simulation FMU "
+                "exports"])
         self._set_real, self._get_real, self._do_step = _hot_calls(
             self._slave.dll, python_fmu=os.path.isfile(
                 os.path.join(self.unzip_dir, "resources", "slavemodule.txt")))
@@ -337,7 +405,8 @@ class Instance:
             raise FMUError(self.name, "fmi2ExitInitializationMode", ERROR, self.time, errors)
 
     def set(self, name: str, value) -> None:
-        """Set a scalar or a whole vector signal/parameter by name (Real or Integer)."""
+        """Set a scalar or a whole vector signal/parameter by name (Real, Integer or
+        Boolean)."""
         self._alive("set")
         names = self.names(name)
         values = np.atleast_1d(np.asarray(value))
@@ -354,6 +423,11 @@ class Instance:
             buf = (ctypes.c_int * len(names))(*[int(v) for v in values])
             self.check(self._slave.dll.fmi2SetInteger(self._c, vr, len(names), buf),
                         "fmi2SetInteger")
+        elif self.types[names[0]] == "Boolean":
+            vr = (fmi2ValueReference * len(names))(*[self.vr[n] for n in names])
+            buf = (ctypes.c_int * len(names))(*[1 if bool(v) else 0 for v in values])
+            self.check(self._slave.dll.fmi2SetBoolean(self._c, vr, len(names), buf),
+                        "fmi2SetBoolean")
         else:
             p = Port([self.vr[n] for n in names])
             p.values[:] = values
@@ -444,8 +518,17 @@ class Instance:
             self.check(status, "fmi2DoStep")
 
     # ---- state -------------------------------------------------------------------------
+    def can(self, call: str) -> bool:
+        """The model description's capability flag for a state function is true."""
+        return bool(getattr(self.md.coSimulation, STATE_FLAGS[call], False))
+
     def _state_call(self, call: str, fn, *args):
         from fmpy.fmi1 import FMICallException
+        if not self.can(call):     # refused without calling: the instance stays usable
+            raise FMUError(self.name, call, ERROR, self.time, [
+                f"the FMU declares {STATE_FLAGS[call]}=\"false\": its state cannot be "
+                + ("saved or restored" if STATE_FLAGS[call] == "canGetAndSetFMUstate"
+                   else "serialized") + "; make a new instance instead"])
         try:
             return fn(*args)
         except FMICallException as exc:
@@ -469,6 +552,11 @@ class Instance:
 
     def free_state(self, state) -> None:
         self._state_call("fmi2FreeFMUstate", self._slave.freeFMUstate, state)
+
+    @property
+    def missing_functions(self) -> list[str]:
+        """The FMI functions the FMU's library does not export."""
+        return list(self._slave.dll.missing)
 
     def close(self) -> None:
         """Terminate (if still healthy) and free the instance."""

@@ -61,20 +61,23 @@ samples (``sample_rate``, ``hold_time``) per step.
     (any FMI 2.0 co-simulation FMU, the path relative to the scenario file) or ``python =
     "file.py:Class"`` / ``"package.module:Class"`` (a class called in-process, on either
     backend), and optionally ``parameters`` (its variable name -> value: Real or Integer,
-    a number or one per element), ``inputs`` (constant values of unconnected inputs),
-    ``signals`` (its variable name -> one of our signal names: wired by that name,
-    recorded, measured and drawn under it), ``rate`` (default 1) and ``description``.
+    a number or one per element, or Boolean, true or false), ``inputs`` (constant values
+    of unconnected inputs), ``signals`` (its variable name -> one of our signal names:
+    wired by that name, recorded, measured and drawn under it; or one of our signal names
+    -> the list of its scalar variables that are its elements, ``{eta = ["meas_1", ...]}``),
+    ``rate`` (default 1) and ``description``.
     ``controller.type = "<name>"`` makes ``[controllers.<name>]`` the controller (then
     [controller] holds only ``type``); ``[units.plant]`` replaces our plant ([plant] and
     [uncertainty] are then refused); any other ``[units.<name>]`` adds a unit, stepped just
     before the plant unless ``order`` says otherwise. FMUs and Python units are code you
     trust, as a script is: reading a scenario (check, and the validation every command
     does first) never runs them, ``run`` does. The interface is read from the FMU's model
-    description (``x[1]`` .. ``x[n]`` form the signal ``x``) or from the class's literal
-    ``interface = {...}`` declaration, read from its source without importing it (the
-    class: a ``class`` statement at the top level of the named file or module, not a
-    function, an imported name or the standard library); every name, causality, type and
-    size, and the units where both ends declare one, are checked before anything runs. The tracking error is measured
+    description (``x[1]`` .. ``x[n]`` or ``x[0]`` .. ``x[n-1]`` form the signal ``x``) or
+    from the class's literal ``interface = {...}`` declaration, read from its source
+    without importing it (the class: a ``class`` statement at the top level of the named
+    file or module, not a function, an imported name or the standard library); every
+    name, causality, type and size, and the units where both ends declare one, are
+    checked before anything runs. The tracking error is measured
     (and drawn) where the plant has an output ``eta`` and the reference ``eta_d``, the
     command where the controller has an output ``tau`` (else from what feeds the plant's
     input ``tau``), under those names (``signals`` gives them); what cannot be measured is
@@ -89,12 +92,16 @@ samples (``sample_rate``, ``hold_time``) per step.
     ``from = "controller.tau"``, ``to = "plant.tau"``: replaces the automatic wiring of that
     destination input (by signal name, orchestrator.wiring.CONNECTIONS); a user's unit's
     ends are named ``instance.variable`` (its own name, or the one ``signals`` maps it to).
+    An end may be one element: ``from = "plant.eta[1]"``, ``to = "controller.meas_1"``
+    (ours count from 1; a unit's own element names, ``y[0]`` or ``meas_1``, as it declares
+    them); an input connected element by element needs every element connected.
     Both ends must have the same size and the same unit element by element (uvms.signals:
-    metres never feed an m/s input; a user's unit where it declares one); an instance
-    feeding itself (an algebraic loop) needs ``self = true`` in that
-    entry. A constant given to an input in its instance's section (``[plant] tau_ext =
-    0``) also replaces its automatic wiring; a constant on an input named in
-    [[connections]] is refused.
+    metres never feed an m/s input; a user's unit where it declares one, compared by the
+    units' BaseUnit where both ends define it: ``m.s-1`` is ``m/s``), unless the entry
+    says ``units_checked = false``; an instance feeding itself (an algebraic loop) needs
+    ``self = true`` in that entry. A constant given to an input in its instance's
+    section (``[plant] tau_ext = 0``) also replaces its automatic wiring; a constant on an
+    input named in [[connections]] is refused.
 ``order``
     Gauss-Seidel stepping order (list of instance names); default controller, plant,
     reference, disturbance (the controller reads the plant and reference at t, the plant
@@ -182,8 +189,9 @@ class Scenario:
     settling_time: float
     instances: tuple
     connections: tuple
-    """Overrides: ((src, output, dst, input, self), ...), ``self`` True when the entry
-    allows an instance to feed itself; the rest is wired by signal name."""
+    """Overrides: ((src, output, dst, input, self, units_checked), ...), ``self`` True when
+    the entry allows an instance to feed itself, ``units_checked`` False when it connects
+    whatever the units; the rest is wired by signal name."""
     order: tuple
     output_interval: float
     figures: bool
@@ -335,13 +343,17 @@ def from_dict(data: dict, *, name: str = "scenario", source: str = "",
                         source=source)
     try:
         wire(scenario)
+        from .user_units import check_step
+        for inst in instances:
+            check_step(inst, top["step"], top["preset"])
     except ValueError as exc:
         raise ScenarioError(str(exc)) from None
     resolved = {**top, "order": list(order), "nominal": nominal,
                 "uncertainty": uncertainty, **resolved_sections,
                 "connections": [{"from": f"{a}.{b}", "to": f"{c}.{d}",
-                                 **({"self": True} if e else {})}
-                                for a, b, c, d, e in connections],
+                                 **({"self": True} if e else {}),
+                                 **({} if f else {"units_checked": False})}
+                                for a, b, c, d, e, f in connections],
                 "outputs": {"interval": interval, "figures": figures}}
     return dataclasses.replace(scenario, resolved=resolved)
 
@@ -449,7 +461,7 @@ def _delay(data: dict, preset: str, step: float):
 
 
 def _connections(entries, names=INSTANCE_NAMES) -> list[tuple]:
-    """[[connections]] as (src, output, dst, input, self) tuples."""
+    """[[connections]] as (src, output, dst, input, self, units_checked) tuples."""
     if not isinstance(entries, list):
         KEY.fail("connections", entries, "a list of tables ([[connections]] entries with "
                  "from, to and optionally self) is required")
@@ -457,11 +469,15 @@ def _connections(entries, names=INSTANCE_NAMES) -> list[tuple]:
     for i, c in enumerate(entries):
         path = f"connections[{i + 1}]"
         c = KEY.table(path, c)
-        KEY.unknown(path, c, {"from", "to", "self"})
+        KEY.unknown(path, c, {"from", "to", "self", "units_checked"})
         loop = c.get("self", False)
         if not isinstance(loop, bool):
             KEY.fail(path + ".self", loop, "true or false (true allows an instance to feed "
                      "its own input)")
+        checked = c.get("units_checked", True)
+        if not isinstance(checked, bool):
+            KEY.fail(path + ".units_checked", checked, "true or false (false connects the "
+                     "two ends whatever units they declare)")
         ends = []
         for key in ("from", "to"):
             s = KEY.string(f"{path}.{key}", c.get(key))
@@ -470,7 +486,7 @@ def _connections(entries, names=INSTANCE_NAMES) -> list[tuple]:
                 KEY.fail(f"{path}.{key}", s, "must be '<instance>.<signal>' with instance "
                          "one of " + ", ".join(names))
             ends.append((inst, sig))
-        out.append((ends[0][0], ends[0][1], ends[1][0], ends[1][1], loop))
+        out.append((ends[0][0], ends[0][1], ends[1][0], ends[1][1], loop, checked))
     return out
 
 
