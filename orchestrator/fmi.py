@@ -188,6 +188,20 @@ class FMUError(RuntimeError):
                          f"{at}: {text}")
 
 
+def signal_names(vr: dict, signal: str, instance: str) -> list[str]:
+    """Scalar names of a vector signal ``sig[1]..sig[n]`` (or the scalar itself) among the
+    variables ``vr`` (name -> value reference) of ``instance``; KeyError if none."""
+    if signal in vr:
+        return [signal]
+    out, i = [], 1
+    while f"{signal}[{i}]" in vr:
+        out.append(f"{signal}[{i}]")
+        i += 1
+    if not out:
+        raise KeyError(f"{instance}: no variable or vector signal named {signal!r}")
+    return out
+
+
 class Port:
     """Preallocated value references and values for a group of Real variables."""
 
@@ -236,15 +250,7 @@ class Instance:
     # ---- names -------------------------------------------------------------------------
     def names(self, signal: str) -> list[str]:
         """Scalar names of a vector signal ``sig[1]..sig[n]`` (or the scalar itself)."""
-        if signal in self.vr:
-            return [signal]
-        out, i = [], 1
-        while f"{signal}[{i}]" in self.vr:
-            out.append(f"{signal}[{i}]")
-            i += 1
-        if not out:
-            raise KeyError(f"{self.name}: no variable or vector signal named {signal!r}")
-        return out
+        return signal_names(self.vr, signal, self.name)
 
     def port(self, *signals: str) -> Port:
         return Port([self.vr[n] for s in signals for n in self.names(s)])

@@ -18,6 +18,7 @@ folder's files.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import sys
 import time
@@ -39,7 +40,7 @@ from .provenance import git_revision, versions
 from .results import (COLUMNS_CSV, OutputError, Recorder, measured, write_columns,
                       write_json)
 from .scenario import Scenario
-from .system import StepError
+from .system import Abandoned, StepError
 from .wiring import wire
 
 
@@ -191,8 +192,13 @@ def _run(scenario, out, backend, fmu_dir, progress, figures, log, keep_data, uni
     metrics = Metrics(len(tau_max), scenario.step, scenario.settling_time, tau_max,
                       l1=ctrl.kind == "controller_l1", tracking=tracking, command=command)
     bar = Progress(scenario.steps(), scenario.step, progress)
+    guard = contextlib.nullcontext()
+    if any(i.isolate for i in scenario.instances):
+        from .isolation import guard as isolation_guard
+        guard = isolation_guard(deadline)   # a stuck isolated call ends at the deadline
     try:
         try:
+            guard.__enter__()
             if units is None:
                 own = system.make_units(scenario, links, backend, fmu_dir)
             else:
@@ -229,6 +235,17 @@ def _run(scenario, out, backend, fmu_dir, progress, figures, log, keep_data, uni
                 status = "failed"
                 message = (f"timeout: stopped after {timeout:g} s of wall time at "
                            f"t = {master.time(steps):.6g} s of {scenario.duration:g} s")
+        except Abandoned as exc:            # an isolated unit's call was stuck: killed
+            steps = master.step_done if master else 0
+            at = f"at t = {master.time(steps) if master else 0.0:.6g} s"
+            if exc.why == "timeout":
+                status = "failed"
+                message = (f"timeout: stopped after {timeout:g} s of wall time {at} of "
+                           f"{scenario.duration:g} s; {exc}")
+            else:
+                status = "interrupted"
+                message = (f"interrupted by {stop.reason or exc.why} {at} (after {steps} "
+                           f"of {scenario.steps()} steps); {exc}")
         except StepError as exc:
             status, message, error = "failed", str(exc), exc
             steps = master.step_done if master else 0
@@ -250,6 +267,7 @@ def _run(scenario, out, backend, fmu_dir, progress, figures, log, keep_data, uni
                        f"{type(exc).__name__}: {exc}")
             meta["traceback"] = traceback.format_exc()
     finally:
+        guard.__exit__(None, None, None)
         bar.close()
         if master is not None and units is None:
             master.close()

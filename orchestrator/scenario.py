@@ -294,7 +294,7 @@ def from_dict(data: dict, *, name: str = "scenario", source: str = "",
     for uname, unit in user.items():
         instances.append(InstanceSpec(uname, unit.kind, unit.parameters, unit.inputs,
                                       unit.rate, unit.source, unit.alias, unit.sha256,
-                                      unit.ports))
+                                      unit.ports, unit.isolate))
         if uname == "controller":
             resolved_sections["controller"] = {"type": law, **unit.resolved()}
         else:

@@ -57,6 +57,8 @@ class InstanceSpec:
     """A user's unit: its interface (orchestrator.user_units.Ports) as read with the
     scenario, carried with it (a campaign worker on another machine wires the system
     without the file at the scenario's path)."""
+    isolate: bool = False
+    """A user's FMU run in its own process (``isolate = true``: orchestrator.isolation)."""
 
 
 def nominal_defaults() -> dict:

@@ -37,6 +37,16 @@ class StepError(RuntimeError):
         super().__init__(f"{instance}{at}: {message}")
 
 
+class Abandoned(StepError):
+    """An isolated unit's call was still running at the run's deadline or after a signal,
+    and its process was killed (orchestrator.isolation). ``why``: ``timeout`` or the
+    signal's name; the run ends as a timeout or as interrupted, not as the unit's failure."""
+
+    def __init__(self, instance: str, time: float | None, message: str, why: str):
+        super().__init__(instance, time, message, "abandoned")
+        self.why = why
+
+
 class Unit:
     """One instance in a backend. ``inputs``/``outputs``: preallocated float arrays holding
     the instance's connected inputs and its outputs, in ``input_names``/``output_names``
@@ -188,17 +198,24 @@ def _as_slice(idx: np.ndarray):
 
 class FMUUnit(Unit):
     """A built FMU through orchestrator.fmi (its bound fmi2SetReal/GetReal/DoStep calls:
-    one C call and one status test per call, every check in fmi)."""
+    one C call and one status test per call, every check in fmi). ``isolate``: the FMU in
+    its own process (orchestrator.isolation: the same calls, forwarded)."""
 
-    def __init__(self, name: str, fmu_path: str | Path, input_names, output_names):
+    def __init__(self, name: str, fmu_path: str | Path, input_names, output_names, *,
+                 isolate: bool = False):
         from .fmi import FMUError, Instance
         self._FMUError = FMUError
         self.name = name
+        self.isolate = isolate
         self.input_names, self.output_names = tuple(input_names), tuple(output_names)
         try:
-            self.instance = Instance(str(fmu_path), name)
+            if isolate:
+                from .isolation import IsolatedInstance
+                self.instance = IsolatedInstance(str(fmu_path), name)
+            else:
+                self.instance = Instance(str(fmu_path), name)
         except FMUError as exc:
-            raise StepError(name, None, str(exc)) from None
+            raise self._error(exc) from None
         inst = self.instance
         in_port = inst.port(*self.input_names) if self.input_names else None
         out_port = inst.port(*self.output_names)
@@ -229,6 +246,14 @@ class FMUUnit(Unit):
 
     def _error(self, exc) -> StepError:
         from .fmi import MESSAGES, STATUS_NAMES, WARNING
+        if self.isolate:
+            from .isolation import Abandoned as Killed, ProcessDied
+            if isinstance(exc, Killed):
+                return Abandoned(self.name, exc.time, exc.text, exc.why)
+            if isinstance(exc, ProcessDied):
+                return StepError(self.name, exc.time, exc.text, "died")
+        if exc.call == "fmi2Instantiate" and exc.time is None:
+            return StepError(self.name, None, str(exc))
         # the messages logged with a non-ok status (the informational ones are left out)
         logged = [m for st, _, m in MESSAGES.get(self.name, []) if st > WARNING] \
             or exc.messages
@@ -392,7 +417,7 @@ def make_units(scenario: Scenario, links, backend: str, fmu_dir: str | Path | No
                                               outs)
             elif inst.kind == "fmu":        # a user's FMU: through FMI on either backend
                 units[inst.name] = FMUUnit(inst.name, user_fmu_path(inst, fmu_dir), ins,
-                                           outs)
+                                           outs, isolate=inst.isolate)
             elif backend == "direct":
                 units[inst.name] = DirectUnit(inst.name, inst.kind, scenario.preset, ins, outs)
             elif backend == "fmu":

@@ -50,7 +50,11 @@ from .inputs import Keys, ScenarioError
 KEY = Keys("scenario key", ScenarioError)
 #: InstanceSpec.kind of a user's unit: the table key that gives its source
 KINDS = ("fmu", "python")
-TABLE_KEYS = {"fmu", "python", "parameters", "inputs", "signals", "rate", "description"}
+TABLE_KEYS = {"fmu", "python", "parameters", "inputs", "signals", "rate", "description",
+              "isolate"}
+#: ``isolate`` when a table does not say: in-process (no per-step cost; a crash or a hang
+#: of the FMU is then the host's: docs/own-controller.md, "Isolation")
+ISOLATE_DEFAULT = False
 #: FMI types a scenario value can be given to (Real and Integer parameters and inputs)
 SETTABLE = ("Real", "Integer")
 
@@ -219,6 +223,8 @@ class UserUnit:
     description: str = ""
     ports: Ports | None = None
     """Its interface, as read."""
+    isolate: bool = ISOLATE_DEFAULT
+    """An FMU run in its own process (orchestrator.isolation)."""
 
     def resolved(self) -> dict:
         """The table as run.json records it."""
@@ -226,6 +232,7 @@ class UserUnit:
                 **({"sha256": self.sha256} if self.sha256 else {}),
                 "rate": self.rate, "parameters": _plain(self.parameters),
                 "inputs": _plain(self.inputs), "signals": dict(self.alias),
+                **({"isolate": True} if self.isolate else {}),
                 **({"description": self.description} if self.description else {})}
 
 
@@ -278,8 +285,16 @@ def read(path: str, table, base_dir: Path, preset: str, max_rate: int) -> UserUn
                          "parameter", p)
     inputs = _values(f"{path}.inputs", table.get("inputs", {}), p.inputs, "input", p)
     alias = _alias(f"{path}.signals", table.get("signals", {}), p, preset)
+    isolate = table.get("isolate", ISOLATE_DEFAULT)
+    if not isinstance(isolate, bool):
+        KEY.fail(f"{path}.isolate", isolate, "true or false is required")
+    if isolate and kind != "fmu":
+        KEY.fail(f"{path}.isolate", isolate, "only an FMU can run in its own process (a "
+                 "Python class runs in the host's interpreter); remove the key or give "
+                 "fmu = \"file.fmu\"")
     return UserUnit(kind, source, parameters, inputs, alias, rate, sha,
-                    KEY.string(f"{path}.description", table.get("description", "")), p)
+                    KEY.string(f"{path}.description", table.get("description", "")), p,
+                    isolate)
 
 
 def _values(path: str, table, allowed: dict, what: str, p: Ports) -> dict:

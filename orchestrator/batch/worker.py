@@ -152,7 +152,7 @@ class BatchPlugin(WorkerPlugin):
 def structure(sc: Scenario, backend: str, links) -> tuple:
     """What a set of units serves: samples of the same backend, preset, instances (name,
     kind) and links reuse one set."""
-    return (backend, sc.preset, tuple((i.name, i.kind, i.source, i.sha256)
+    return (backend, sc.preset, tuple((i.name, i.kind, i.source, i.sha256, i.isolate)
                                       for i in sc.instances), links)
 
 

@@ -1,0 +1,273 @@
+/* iso_server: one FMU instance in its own process, served over a shared-memory channel
+ * (iso_channel.h) to the co-simulation host's proxy (iso_proxy.c).
+ *
+ *   iso_server FD BINARY
+ *
+ * FD: an open descriptor of the channel's page (inherited), BINARY: the FMU's shared
+ * library. The first request loads it (dlopen, every FMI 2.0 function the host calls);
+ * then each request is one FMI call on the one instance. The server ends on ISO_QUIT, when
+ * the host process goes away (its parent changes), or with the FMU when the FMU crashes:
+ * the host sees the process end and reports it; nothing of the host is touched.
+ */
+#define _GNU_SOURCE
+#include <dlfcn.h>
+#include <errno.h>
+#include <linux/futex.h>
+#include <signal.h>
+#include <stdarg.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <sys/mman.h>
+#include <sys/stat.h>
+#include <sys/syscall.h>
+#include <sched.h>
+#include <time.h>
+#include <unistd.h>
+
+#include "iso_channel.h"
+
+typedef void *fmi2Component;
+typedef unsigned int fmi2ValueReference;
+typedef int fmi2Status;
+typedef void (*logger_t)(void *, const char *, fmi2Status, const char *, const char *, ...);
+typedef struct {
+    logger_t logger;
+    void *(*allocateMemory)(size_t, size_t);
+    void (*freeMemory)(void *);
+    void (*stepFinished)(void *, fmi2Status);
+    void *componentEnvironment;
+} fmi2CallbackFunctions;
+
+static struct {
+    fmi2Component (*instantiate)(const char *, int, const char *, const char *,
+                                 const fmi2CallbackFunctions *, int, int);
+    void (*free_instance)(fmi2Component);
+    fmi2Status (*setup)(fmi2Component, int, double, double, int, double);
+    fmi2Status (*enter_init)(fmi2Component);
+    fmi2Status (*exit_init)(fmi2Component);
+    fmi2Status (*terminate)(fmi2Component);
+    fmi2Status (*reset)(fmi2Component);
+    fmi2Status (*set_real)(fmi2Component, const fmi2ValueReference *, size_t, const double *);
+    fmi2Status (*get_real)(fmi2Component, const fmi2ValueReference *, size_t, double *);
+    fmi2Status (*set_integer)(fmi2Component, const fmi2ValueReference *, size_t, const int *);
+    fmi2Status (*get_integer)(fmi2Component, const fmi2ValueReference *, size_t, int *);
+    fmi2Status (*set_boolean)(fmi2Component, const fmi2ValueReference *, size_t, const int *);
+    fmi2Status (*do_step)(fmi2Component, double, double, int);
+} F;
+
+static iso_header *H;
+static fmi2Component C;
+static pid_t PARENT;
+
+/* wall seconds the server waits for the next request yielding the CPU before it sleeps
+ * (iso_proxy.c says why it yields) */
+#define SPIN_S 50e-6
+
+static double now(void)
+{
+    struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts);
+    return ts.tv_sec + 1e-9 * ts.tv_nsec;
+}
+
+
+static void note(int status, const char *category, const char *text)
+{
+    size_t lc = strlen(category) + 1, lt = strlen(text) + 1, need = 4 + lc + lt;
+    if (need > ISO_MSG)
+        return;
+    if (H->msg_len + need > ISO_MSG) {       /* keep the latest: the oldest are dropped */
+        H->msg_dropped += 1;
+        H->msg_len = 0;
+    }
+    char *p = H->msg + H->msg_len;
+    int32_t s = status;
+    memcpy(p, &s, 4);
+    memcpy(p + 4, category, lc);
+    memcpy(p + 4 + lc, text, lt);
+    H->msg_len += need;
+}
+
+static void logger(void *env, const char *name, fmi2Status status, const char *category,
+                   const char *message, ...)
+{
+    char text[4096];
+    va_list ap;
+    (void)env; (void)name;
+    va_start(ap, message);
+    vsnprintf(text, sizeof text, message ? message : "", ap);
+    va_end(ap);
+    note(status, category ? category : "", text);
+}
+
+static const fmi2CallbackFunctions CALLBACKS = {logger, calloc, free, NULL, NULL};
+
+static int load(const char *binary)
+{
+    void *lib = dlopen(binary, RTLD_NOW | RTLD_LOCAL);
+    char text[ISO_TEXT];
+    if (!lib) {
+        snprintf(text, sizeof text, "cannot load the FMU binary: %s", dlerror());
+        note(4, "isolation", text);
+        return 4;
+    }
+#define SYM(field, name)                                                              \
+    do {                                                                              \
+        *(void **)&F.field = dlsym(lib, name);                                        \
+        if (!F.field) {                                                               \
+            snprintf(text, sizeof text, "the FMU binary has no %s, a function of FMI "  \
+                     "2.0 co-simulation", name);                                      \
+            note(4, "isolation", text);                                               \
+            return 4;                                                                 \
+        }                                                                             \
+    } while (0)
+    SYM(instantiate, "fmi2Instantiate");
+    SYM(free_instance, "fmi2FreeInstance");
+    SYM(setup, "fmi2SetupExperiment");
+    SYM(enter_init, "fmi2EnterInitializationMode");
+    SYM(exit_init, "fmi2ExitInitializationMode");
+    SYM(terminate, "fmi2Terminate");
+    SYM(reset, "fmi2Reset");
+    SYM(set_real, "fmi2SetReal");
+    SYM(get_real, "fmi2GetReal");
+    SYM(set_integer, "fmi2SetInteger");
+    SYM(get_integer, "fmi2GetInteger");
+    SYM(set_boolean, "fmi2SetBoolean");
+    SYM(do_step, "fmi2DoStep");
+#undef SYM
+    return 0;
+}
+
+static int serve(int op, const char *binary)
+{
+    iso_areas a = iso_areas_of(H);
+    int status = 0;
+    size_t n = (size_t)H->n;
+    H->failed_op = 0;
+    if (op == ISO_NONE && !H->ready) {
+        status = load(binary);
+        H->ready = status ? -1 : 1;
+        return status;
+    }
+    if (H->ready != 1 && op != ISO_QUIT)
+        return 4;
+    if (H->pending_set && C && op != ISO_FREE && op != ISO_QUIT) {
+        H->pending_set = 0;
+        status = F.set_real(C, a.set_vr, (size_t)H->n_set, a.set_real);
+        if (status > 1) {
+            H->failed_op = ISO_SET_REAL;
+            return status;
+        }
+    }
+    int s = 0;
+    if (!C && op != ISO_INSTANTIATE && op != ISO_NONE && op != ISO_QUIT && op != ISO_FREE)
+        return 4;
+    switch (op) {
+    case ISO_NONE: break;
+    case ISO_INSTANTIATE:
+        C = F.instantiate(H->text[0], 1, H->text[1], H->text[2], &CALLBACKS, 0, H->flag);
+        s = C ? 0 : 4;
+        break;
+    case ISO_SETUP: s = F.setup(C, 0, 0.0, H->t, H->flag, H->h); break;
+    case ISO_ENTER_INIT: s = F.enter_init(C); break;
+    case ISO_EXIT_INIT: s = F.exit_init(C); break;
+    case ISO_SET_REAL: s = F.set_real(C, a.vr, n, a.real); break;
+    case ISO_GET_REAL:
+        /* these references are the ones prefetched after each step from now on */
+        memcpy(a.out_vr, a.vr, n * sizeof *a.vr);
+        H->n_out = n;
+        s = F.get_real(C, a.vr, n, a.real);
+        break;
+    case ISO_SET_INTEGER: s = F.set_integer(C, a.vr, n, a.ints); break;
+    case ISO_GET_INTEGER: s = F.get_integer(C, a.vr, n, a.ints); break;
+    case ISO_SET_BOOLEAN: s = F.set_boolean(C, a.vr, n, a.ints); break;
+    case ISO_DO_STEP:
+        s = F.do_step(C, H->t, H->h, 1);
+        if (s <= 1 && H->n_out) {
+            H->prefetch_status = F.get_real(C, a.out_vr, (size_t)H->n_out, a.out_real);
+            H->prefetch_valid = H->prefetch_status <= 1;
+        }
+        break;
+    case ISO_RESET: s = F.reset(C); break;
+    case ISO_TERMINATE: s = F.terminate(C); break;
+    case ISO_FREE:
+        if (C)
+            F.free_instance(C);
+        C = NULL;
+        break;
+    case ISO_QUIT: break;
+    default: s = 4;
+    }
+    if (s > 1)
+        H->failed_op = op;
+    return s > status ? s : status;
+}
+
+static void wait_request(uint32_t last)
+{
+    double t0 = 0.0;
+    for (unsigned i = 0;; i++) {
+        if (atomic_load_explicit(&H->req, memory_order_acquire) != last)
+            return;
+        sched_yield();
+        if ((i & 7) == 0) {
+            double t = now();
+            if (i == 0)
+                t0 = t;
+            else if (t - t0 > SPIN_S)
+                break;
+        }
+    }
+    for (;;) {
+        atomic_store(&H->server_sleeping, 1);
+        if (atomic_load(&H->req) != last) {
+            atomic_store(&H->server_sleeping, 0);
+            return;
+        }
+        struct timespec ts = {0, 200 * 1000 * 1000};
+        syscall(SYS_futex, &H->req, FUTEX_WAIT, last, &ts, NULL, 0);
+        atomic_store(&H->server_sleeping, 0);
+        if (atomic_load_explicit(&H->req, memory_order_acquire) != last)
+            return;
+        if (getppid() != PARENT)            /* the host is gone: so is this instance */
+            _exit(0);
+    }
+}
+
+int main(int argc, char **argv)
+{
+    if (argc != 3) {
+        fprintf(stderr, "usage: %s FD BINARY (started by the co-simulation host)\n", argv[0]);
+        return 2;
+    }
+    PARENT = getppid();
+    signal(SIGINT, SIG_IGN);        /* a terminal's Ctrl-C is the host's to act on */
+    signal(SIGHUP, SIG_IGN);
+    int fd = atoi(argv[1]);
+    struct stat st;
+    if (fstat(fd, &st) || (size_t)st.st_size < sizeof(iso_header)) {
+        fprintf(stderr, "iso_server: descriptor %d is not a channel\n", fd);
+        return 2;
+    }
+    H = mmap(NULL, (size_t)st.st_size, PROT_READ | PROT_WRITE, MAP_SHARED, fd, 0);
+    if (H == MAP_FAILED || H->magic != ISO_MAGIC || H->version != ISO_VERSION ||
+        iso_size(H->cap) > (size_t)st.st_size) {
+        fprintf(stderr, "iso_server: descriptor %d is not a channel of this version\n", fd);
+        return 2;
+    }
+    close(fd);
+    uint32_t last = atomic_load(&H->done);
+    for (;;) {
+        wait_request(last);
+        uint32_t seq = atomic_load_explicit(&H->req, memory_order_acquire);
+        int op = H->op;
+        H->status = serve(op, argv[2]);
+        atomic_store_explicit(&H->done, seq, memory_order_seq_cst);
+        if (atomic_load(&H->master_sleeping))
+            syscall(SYS_futex, &H->done, FUTEX_WAKE, 1, NULL, NULL, 0);
+        last = seq;
+        if (op == ISO_QUIT)
+            return 0;
+    }
+}
