@@ -113,6 +113,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=float, metavar="S",
                    help="simulated seconds (default: the scenario's)")
     p.add_argument("--no-figures", action="store_true", help="skip the figures")
+    p.add_argument("--timeout", type=float, metavar="SECONDS",
+                   help="wall seconds (set-up included) after which the run stops and is "
+                        "failed with a timeout message; an isolated unit stuck in a call "
+                        "is killed then, an in-process one can only be waited for "
+                        "(docs/own-controller.md, \"Isolation\")")
 
     p = _command(sub, "plot", commands.cmd_plot)
     p.add_argument("run_dir", metavar="RUN_DIR", help="a run folder (uvms-cosim run --out)")

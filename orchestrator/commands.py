@@ -5,6 +5,7 @@ exit 2) or returns 2 after printing its own line."""
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import sys
 from pathlib import Path
@@ -96,8 +97,15 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     example: uvms-cosim run scenarios/examples/mares_fbl_helix.toml --duration 20
     """
+    import faulthandler
     from . import scenario as scenario_mod
     from .runner import RunError, run
+    if args.timeout is not None and not (math.isfinite(args.timeout) and args.timeout > 0):
+        print(f"uvms-cosim run: error: --timeout {args.timeout:g}: a positive number of "
+              "wall seconds is required", file=sys.stderr)
+        return 2
+    # a crash inside an in-process FMU prints where it happened (Python's stack) on stderr
+    faulthandler.enable(all_threads=True)
     sc = scenario_mod.load(args.scenario).with_overrides(duration=args.duration,
                                                          algorithm=args.algorithm)
     out = Path(args.out) if args.out else Path("results") / sc.name
@@ -106,7 +114,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         res = run(sc, out=out, backend=args.backend, fmu_dir=Path(args.fmu_dir),
                   force=args.force, progress=False if args.quiet else None,
                   figures=False if args.no_figures else None, l1_design=design_metrics(sc),
-                  figure_format=args.format)
+                  figure_format=args.format, timeout=args.timeout)
     except RunError as exc:
         print(f"uvms-cosim run: error: {exc}", file=sys.stderr)
         return 2

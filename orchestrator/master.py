@@ -203,7 +203,8 @@ class Master:
         records = plan.records(observe.unit_columns()) if takes_rows else plan.no_records
         state, units, h_ns = plan.state, plan.units, self.h_ns
         state[M], state[POS] = self.step_done, 0
-        batch = 16                      # base steps per call, then sized to SLICE
+        batch = 1                       # the first base step alone (its row reaches the
+        #                                 disk at once), then sized to SLICE
         while state[M] < end:
             if takes_rows:
                 chunk, chunk_m, fill = observe.chunk, observe.chunk_m, observe.fill

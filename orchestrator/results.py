@@ -3,12 +3,13 @@ written atomically. What a run folder holds (every file, its columns and units) 
 docs/results.md.
 
 ``Recorder`` is the master's observer: after every base step it copies each unit's output
-buffer into a preallocated chunk (one row per base step); a full chunk (or one that has
-waited ``FLUSH_WALL`` seconds) feeds the metrics (every base step counts) and hands the rows
-on the output grid (every ``interval``) to a ``Stream``, which appends them to
-``results.partial.csv`` and ``results.partial.f64`` in the run folder as they are computed.
-Nothing grows in memory with the duration, and a process killed at any point leaves its
-results on disk up to the last chunk (at most a few seconds of wall time old). At the end
+buffer into a preallocated chunk (one row per base step); a full chunk, the first base
+step's, and one that has waited ``FLUSH_WALL`` seconds feeds the metrics (every base step
+counts) and hands the rows on the output grid (every ``interval``) to a ``Stream``, which
+appends them to ``results.partial.csv`` and ``results.partial.f64`` in the run folder as
+they are computed. Nothing grows in memory with the duration, and a process killed or
+crashed at any point leaves its results on disk up to the last flush (at most
+``FLUSH_WALL`` = 0.5 s of wall time old; the initial row and the first step's always). At the end
 the CSV stream becomes ``results.csv`` (a rename) and the raw one ``results.mat``;
 ``results.columns.csv`` gives each column's unit (``column_table``), ``read_mat`` reads
 ``results.mat`` back.
@@ -36,9 +37,10 @@ from .metrics import Metrics
 from .wiring import public, units_of
 
 CHUNK = 1024
-#: the streams reach the operating system at least this often (wall seconds), so a killed
-#: process loses at most this much of its results
-FLUSH_WALL = 2.0
+#: the streams reach the operating system at least this often (wall seconds), and at the
+#: first base step, so a killed or crashed process loses at most this much of its results
+#: (a flush of a few rows costs tens of microseconds: at most 0.01 % of a run at this rate)
+FLUSH_WALL = 0.5
 PARTIAL_CSV, PARTIAL_RAW = "results.partial.csv", "results.partial.f64"
 COLUMNS_CSV = "results.columns.csv"
 _UMASK = os.umask(0)
@@ -366,8 +368,8 @@ class Recorder:
         self.chunk_m[self.fill] = m
         self.fill += 1
         self.last_m = m
-        if self.fill == CHUNK or (not self.fill & 63
-                                  and time.monotonic() - self._t_flush > FLUSH_WALL):
+        if self.fill == CHUNK or m <= 1 or (not self.fill & 63 and time.monotonic()
+                                            - self._t_flush > FLUSH_WALL):
             self.flush()
 
     # ---- rows written by the master's compiled loop ------------------------------------
@@ -386,7 +388,8 @@ class Recorder:
             return
         self.fill += k
         self.last_m = int(self.chunk_m[self.fill - 1])
-        if self.fill == CHUNK or time.monotonic() - self._t_flush > FLUSH_WALL:
+        if (self.fill == CHUNK or self.chunk_m[self.fill - k] <= 1
+                or time.monotonic() - self._t_flush > FLUSH_WALL):
             self.flush()
 
     def flush(self) -> None:

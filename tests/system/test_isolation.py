@@ -1,0 +1,244 @@
+"""Foreign FMUs that misbehave (issue 25): a controller written in plain C
+(tests/foreign/iso_controller.c, built with cc at test time) that hangs or segfaults in
+fmi2DoStep, run in its own process (``isolate = true``: orchestrator.isolation) or in the
+host's. Our plant, reference and disturbance run on the direct backend (their compiled
+steps), so the master runs its compiled loop and calls the foreign FMU's functions (or the
+isolation proxy's) by address: the path every FMU of a user takes."""
+
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from orchestrator import batch, runner, scenario
+
+ROOT = Path(__file__).resolve().parents[2]
+sys.path.insert(0, str(ROOT / "tests" / "foreign"))
+import build_iso  # noqa: E402
+
+#: the misbehaviours of iso_controller.c (its parameter ``misbehave``)
+HANG, SEGFAULT = 1, 2
+
+
+@pytest.fixture(scope="module")
+def foreign(tmp_path_factory):
+    d = tmp_path_factory.mktemp("foreign")
+    build_iso.build(d)
+    return d
+
+
+def write(folder: Path, name: str, *, isolate: bool, misbehave: int = 0, t_bad: float = 1.0,
+          busy: float = 0.0, duration: float = 2.0, algorithm: str = "gauss-seidel") -> Path:
+    path = folder / f"{name}.toml"
+    path.write_text(f'''name = "{name}"
+preset = "mares"
+duration = {duration}
+step = 0.001
+algorithm = "{algorithm}"
+
+[controller]
+type = "mine"
+
+[controllers.mine]
+fmu = "iso_controller.fmu"
+isolate = {str(isolate).lower()}
+parameters = {{kp = 60.0, kd = 80.0, misbehave = {misbehave}, t_bad = {t_bad}, busy = {busy}}}
+
+[reference]
+vehicle_path = "helix"
+
+[disturbance]
+mode = "off"
+
+[outputs]
+figures = false
+''')
+    return path
+
+
+def cli(*args, **kw):
+    return subprocess.run([sys.executable, "-m", "orchestrator.cli", *map(str, args)],
+                          capture_output=True, text=True, cwd=ROOT, **kw)
+
+
+def rows(path: Path) -> np.ndarray:
+    with open(path, newline="") as fh:
+        data = list(csv.reader(fh))[1:]
+    return np.array(data, dtype=float).reshape(len(data), -1)
+
+
+def good_rows(folder: Path, tmp_path: Path) -> np.ndarray:
+    """The well-behaved controller's results.csv, in-process (the reference run)."""
+    sc = scenario.load(write(folder, "good", isolate=False))
+    res = runner.run(sc, out=tmp_path / "good", backend="direct", progress=False,
+                     log=lambda m: None)
+    assert res.status == "completed", res.message
+    return rows(tmp_path / "good" / "results.csv")
+
+
+@pytest.mark.parametrize("algorithm", ["gauss-seidel", "jacobi"])
+def test_an_isolated_fmu_gives_the_in_process_run_bit_for_bit(foreign, algorithm):
+    """The same FMU in the host's process and in its own: identical rows (tolerance 0: the
+    same binary does the same float arithmetic on the same inputs; the values cross the
+    shared page as raw doubles)."""
+    out = {}
+    for isolate in (False, True):
+        sc = scenario.load(write(foreign, f"same_{isolate}", isolate=isolate,
+                                 algorithm=algorithm))
+        res = runner.run(sc, backend="direct", keep_data=True, progress=False,
+                         log=lambda m: None)
+        assert res.status == "completed", res.message
+        out[isolate] = res
+    assert out[True].steps == out[False].steps == 2000
+    np.testing.assert_array_equal(out[True].data, out[False].data)
+    assert np.abs(out[True].signal("tau")).max() > 0        # the controller acted
+    assert sc.resolved["controller"]["isolate"] is True
+
+
+def test_a_crash_in_an_isolated_fmu_fails_the_run_naming_it_and_keeps_every_row(
+        foreign, tmp_path):
+    """A segfault in the isolated controller's fmi2DoStep at t = 1 s: the run fails (exit
+    1) naming the instance, the time and the signal; every row up to t = 1 s is kept, equal
+    to the well-behaved run's."""
+    good = good_rows(foreign, tmp_path)
+    path = write(foreign, "crash_isolated", isolate=True, misbehave=SEGFAULT)
+    r = cli("run", path, "--backend", "direct", "--out", tmp_path / "run", "--quiet")
+    print(r.stdout, r.stderr)
+    assert r.returncode == 1, r.stderr
+    run = json.loads((tmp_path / "run" / "run.json").read_text())
+    assert run["status"] == "failed"
+    assert run["message"] == ("controller at t = 1 s: the FMU's process died (signal 11 "
+                              "SIGSEGV, core dumped) in fmi2DoStep") or \
+        run["message"] == ("controller at t = 1 s: the FMU's process died (signal 11 "
+                           "SIGSEGV) in fmi2DoStep")
+    assert run["error"]["instance"] == "controller" and run["error"]["time"] == 1.0
+    kept = rows(tmp_path / "run" / "results.csv")
+    assert kept[-1, 0] == 1.0 and len(kept) == 101          # t = 0, 0.01, ..., 1.0
+    np.testing.assert_array_equal(kept, good[:len(kept)])
+    assert "SIGSEGV" in r.stdout + r.stderr
+
+
+def test_a_hang_in_an_isolated_fmu_ends_at_the_timeout(foreign, tmp_path):
+    """fmi2DoStep never returns from t = 0.5 s: `run --timeout 3` ends the run within the
+    timeout + 1 s (run.json's wall time, set-up included), failed with a timeout message,
+    the rows up to the hang kept."""
+    path = write(foreign, "hang_timeout", isolate=True, misbehave=HANG, t_bad=0.5)
+    t0 = time.monotonic()
+    r = cli("run", path, "--backend", "direct", "--out", tmp_path / "run", "--quiet",
+            "--timeout", 3, timeout=120)
+    wall = time.monotonic() - t0
+    print(r.stdout, r.stderr, f"[whole command {wall:.2f} s]")
+    assert r.returncode == 1
+    run = json.loads((tmp_path / "run" / "run.json").read_text())
+    assert run["status"] == "failed"
+    assert run["message"].startswith("timeout: stopped after 3 s of wall time at t = 0.5 s")
+    assert "fmi2DoStep was still running at the run's timeout" in run["message"]
+    assert run["wall_time"] < 3 + 1.0
+    assert rows(tmp_path / "run" / "results.csv")[-1, 0] == 0.5
+
+
+def test_sigterm_stops_a_run_stuck_in_an_isolated_fmu_within_a_second(foreign, tmp_path):
+    """SIGTERM while the isolated controller hangs in fmi2DoStep: the run is interrupted
+    (exit 130) within about 1 s of the signal (the call is given 0.5 s, then its process
+    is killed), and run.json says interrupted, not running."""
+    path = write(foreign, "hang_sigterm", isolate=True, misbehave=HANG, t_bad=0.2)
+    out = tmp_path / "run"
+    proc = subprocess.Popen([sys.executable, "-m", "orchestrator.cli", "run", str(path),
+                             "--backend", "direct", "--out", str(out), "--quiet"],
+                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    try:
+        partial = out / "results.partial.csv"
+        deadline = time.monotonic() + 90
+        while time.monotonic() < deadline:     # stepping: the row at t0 on disk
+            if partial.is_file() and partial.read_text().count("\n") >= 2:
+                break
+            time.sleep(0.05)
+        else:
+            pytest.fail("the run never stepped")
+        time.sleep(1.5)       # t = 0.2 s is reached in well under 0.1 s: stuck since
+        assert proc.poll() is None
+        t0 = time.monotonic()
+        proc.send_signal(signal.SIGTERM)
+        stopped = None          # run.json no longer "running": the run has stopped
+        while proc.poll() is None and time.monotonic() - t0 < 30:
+            try:
+                if json.loads((out / "run.json").read_text())["status"] != "running":
+                    stopped = stopped or time.monotonic() - t0
+            except ValueError:   # being replaced (an atomic rename: never half read)
+                pass
+            time.sleep(0.01)
+        stdout, stderr = proc.communicate(timeout=30)
+        took = time.monotonic() - t0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    print(stdout, stderr, f"[stopped {stopped} s, exited {took:.2f} s after SIGTERM]")
+    assert proc.returncode == 130
+    # the 0.5 s the call is given, the kill, the first files; then results.mat is
+    # written before the process exits (signals never cut a file short)
+    assert stopped is not None and stopped < 1.0
+    run = json.loads((out / "run.json").read_text())
+    assert run["status"] == "interrupted"
+    assert run["message"].startswith("interrupted by SIGTERM at t = 0.2 s")
+    assert rows(out / "results.csv")[-1, 0] == 0.2
+
+
+def test_a_campaign_with_a_timeout_records_the_hung_isolated_sample_as_timed_out(
+        foreign, tmp_path):
+    """A campaign (timeout = 4 s per sample) whose factor makes one sample's isolated FMU
+    hang: that sample is recorded failed with the timeout message, the other completes,
+    and the campaign ends (before the fix it was hung with 0 samples recorded)."""
+    write(foreign, "base", isolate=True, t_bad=0.3, duration=1.0)
+    spec = foreign / "campaign.toml"
+    spec.write_text('''name = "hang"
+base = "base.toml"
+samples = 1
+timeout = 4.0
+
+[factors]
+"controllers.mine.parameters.misbehave" = {grid = [0, 1]}
+''')
+    plan = batch.load_campaign(spec)
+    t0 = time.monotonic()
+    r = batch.run_batch(plan, out=tmp_path / "c", workers=1, backend="direct",
+                        progress=False, log=print)
+    print(f"[campaign {time.monotonic() - t0:.1f} s]")
+    with open(tmp_path / "c" / "runs.csv", newline="") as fh:
+        got = {row["sample_id"]: row for row in csv.DictReader(fh)}
+    assert len(got) == 2
+    status = sorted((row["status"], row["message"]) for row in got.values())
+    assert status[0][0] == "completed"
+    assert status[1][0] == "failed"
+    assert status[1][1].startswith("timeout: stopped after 4 s of wall time at t = 0.3 s")
+    assert r["recorded"] == 2
+
+
+def test_an_in_process_segfault_prints_where_and_keeps_the_rows_before_it(foreign,
+                                                                           tmp_path):
+    """The same crash in the host's process (isolate = false) kills the run: exit by
+    SIGSEGV, faulthandler's trace on stderr (it names the Python frame of the master), and
+    the rows streamed before it on disk: the first step's at once, then at least every
+    0.5 s of wall time (the controller spends 1.5 ms per step, so the crash at t = 1 s
+    comes after more than 1.5 s of wall time: at least two timed flushes)."""
+    good = good_rows(foreign, tmp_path)
+    path = write(foreign, "crash_in_process", isolate=False, misbehave=SEGFAULT,
+                 busy=0.0015)
+    out = tmp_path / "run"
+    r = cli("run", path, "--backend", "direct", "--out", out, "--quiet", timeout=120)
+    print(r.stderr[-2000:])
+    assert r.returncode == -signal.SIGSEGV
+    assert "Fatal Python error: Segmentation fault" in r.stderr
+    assert "orchestrator/master.py" in r.stderr              # where: the master's loop
+    assert json.loads((out / "run.json").read_text())["status"] == "running"   # killed
+    kept = rows(out / "results.partial.csv")
+    print(f"[rows on disk: {len(kept)}, up to t = {kept[-1, 0]} s]")
+    assert kept[0, 0] == 0.0 and kept[-1, 0] >= 0.1 and kept[-1, 0] <= 1.0
+    np.testing.assert_array_equal(kept, good[:len(kept)])
