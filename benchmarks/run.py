@@ -19,12 +19,13 @@ import bench_campaign  # noqa: E402
 import bench_controllers  # noqa: E402
 import bench_core  # noqa: E402
 import bench_fmu  # noqa: E402
+import bench_isolation  # noqa: E402
 import bench_l1  # noqa: E402
 import bench_orchestrator  # noqa: E402
 import bench_units  # noqa: E402
 
 SECTIONS = [bench_core, bench_fmu, bench_controllers, bench_orchestrator, bench_units,
-            bench_l1, bench_campaign]
+            bench_isolation, bench_l1, bench_campaign]
 
 
 def main() -> int:
