@@ -63,8 +63,13 @@ samples (``sample_rate``, ``hold_time``) per step.
     backend), and optionally ``parameters`` (its variable name -> value: Real or Integer,
     a number or one per element), ``inputs`` (constant values of unconnected inputs),
     ``signals`` (its variable name -> one of our signal names: wired by that name,
-    recorded, measured and drawn under it), ``rate`` (default 1) and ``description``.
-    ``controller.type = "<name>"`` makes ``[controllers.<name>]`` the controller (then
+    recorded, measured and drawn under it), ``rate`` (default 1), ``description`` and, for
+    an FMU, ``isolate`` (bool, default false: in the host's process, no cost per step;
+    true: in its own process, stepped over shared memory, so a crash fails the run naming
+    the instance and the signal and a hung call ends at ``run --timeout`` or a campaign's
+    ``timeout``, for one round trip between processes per step: BENCHMARKS.md).
+    ``controller.type =
+    "<name>"`` makes ``[controllers.<name>]`` the controller (then
     [controller] holds only ``type``); ``[units.plant]`` replaces our plant ([plant] and
     [uncertainty] are then refused); any other ``[units.<name>]`` adds a unit, stepped just
     before the plant unless ``order`` says otherwise. The interface is read from the FMU's

@@ -14,7 +14,9 @@ A table holds ``fmu = "file.fmu"`` (a path relative to the scenario file) or ``p
 optionally ``parameters`` (variable name -> value), ``inputs`` (constant values of
 unconnected inputs), ``signals`` (the unit's variable name -> the name of ours it is, for
 wiring by name, the recorder, the metrics and the figures: ``{pose = "eta", force =
-"tau"}``), ``rate`` (the unit steps every ``rate`` base steps) and ``description``.
+"tau"}``), ``rate`` (the unit steps every ``rate`` base steps), ``description`` and, for an
+FMU, ``isolate`` (run it in its own process: orchestrator.isolation; default
+``ISOLATE_DEFAULT``, false).
 
 An FMU's interface is read from its ``modelDescription.xml`` (``fmu_interface``): ``x[1]``
 .. ``x[n]`` form the vector signal ``x``. A Python class is constructed as ``Class(preset)``
