@@ -105,7 +105,11 @@ def cmd_run(args: argparse.Namespace) -> int:
               "wall seconds is required", file=sys.stderr)
         return 2
     # a crash inside an in-process FMU prints where it happened (Python's stack) on stderr
-    faulthandler.enable(all_threads=True)
+    # (descriptor 2: sys.stderr may be replaced by one without a descriptor, as in tests)
+    try:
+        faulthandler.enable(file=2, all_threads=True)
+    except (OSError, ValueError):      # no stderr at all: nothing to print to
+        pass
     sc = scenario_mod.load(args.scenario).with_overrides(duration=args.duration,
                                                          algorithm=args.algorithm)
     out = Path(args.out) if args.out else Path("results") / sc.name
