@@ -249,7 +249,7 @@ def test_a_killed_run_keeps_its_streamed_results_and_is_recognised(tmp_path):
               "--quiet")
     wait_for(lambda: running(out), what="the run to start")
     partial = out / "results.partial.csv"
-    # streamed within FLUSH_WALL = 2 s of wall time (plus one chunk): wait for rows
+    # streamed within FLUSH_WALL = 0.5 s of wall time (plus one chunk): wait for rows
     wait_for(lambda: partial.is_file() and partial.read_text().count("\n") > 100,
              timeout=30, what="streamed rows")
     p.kill()

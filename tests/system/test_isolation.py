@@ -203,6 +203,9 @@ base = "base.toml"
 samples = 1
 timeout = 4.0
 
+[scenario]
+settling_time = 0.2
+
 [factors]
 "controllers.mine.parameters.misbehave" = {grid = [0, 1]}
 ''')
