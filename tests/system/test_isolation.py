@@ -245,3 +245,27 @@ def test_an_in_process_segfault_prints_where_and_keeps_the_rows_before_it(foreig
     print(f"[rows on disk: {len(kept)}, up to t = {kept[-1, 0]} s]")
     assert kept[0, 0] == 0.0 and kept[-1, 0] >= 0.1 and kept[-1, 0] <= 1.0
     np.testing.assert_array_equal(kept, good[:len(kept)])
+
+
+@pytest.mark.parametrize("table, says", [
+    ({"fmu": "iso_controller.fmu", "isolate": "yes"},
+     "controllers.mine.isolate = 'yes': true or false is required"),
+    ({"python": "pd_law.py:PDLaw", "isolate": True},
+     "only an FMU can run in its own process"),
+])
+def test_a_bad_isolate_key_is_refused_naming_it(foreign, tmp_path, table, says):
+    """isolate takes true or false, and only for an FMU: otherwise bad input (exit 2), the
+    key named, what is allowed said."""
+    import shutil
+    shutil.copy(ROOT / "examples" / "own_controller" / "pd_law.py", foreign / "pd_law.py")
+    data = {"preset": "mares", "duration": 1.0, "controller": {"type": "mine"},
+            "controllers": {"mine": table}}
+    with pytest.raises(scenario.ScenarioError, match=says.replace("(", r"\(")):
+        scenario.from_dict(data, base_dir=foreign)
+    value = '"yes"' if table["isolate"] == "yes" else "true"
+    src = 'fmu = "iso_controller.fmu"' if "fmu" in table else 'python = "pd_law.py:PDLaw"'
+    path = foreign / "bad.toml"
+    path.write_text(f'preset = "mares"\nduration = 1.0\n[controller]\ntype = "mine"\n'
+                    f'[controllers.mine]\n{src}\nisolate = {value}\n')
+    r = cli("check", path)
+    assert r.returncode == 2 and says in r.stderr and "Traceback" not in r.stderr, r.stderr
