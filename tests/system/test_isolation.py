@@ -269,3 +269,30 @@ def test_a_bad_isolate_key_is_refused_naming_it(foreign, tmp_path, table, says):
                     f'[controllers.mine]\n{src}\nisolate = {value}\n')
     r = cli("check", path)
     assert r.returncode == 2 and says in r.stderr and "Traceback" not in r.stderr, r.stderr
+
+
+def test_the_python_loop_drives_an_isolated_unit_as_the_compiled_loop_does(foreign):
+    """Without the compiled loop (a Python class in the system, or loop="python") the
+    isolated unit's bound calls (writer/reader/stepper over the proxy) give the same rows
+    (tolerance 0: the same floats in the same order)."""
+    from orchestrator import system
+    from orchestrator.master import Master
+    from orchestrator.results import Recorder
+    from orchestrator.wiring import wire
+    sc = scenario.load(write(foreign, "loops", isolate=True, duration=0.5))
+    links = wire(sc)
+    data = {}
+    for loop in ("python", "compiled"):
+        units = system.make_units(sc, links, "direct")
+        try:
+            master = Master(sc, units, links, loop=loop)
+            master.initialize()
+            rec = Recorder(master)
+            rec(0)
+            assert master.run(rec) == 500
+            data[loop] = rec.data()
+        finally:
+            for u in units.values():
+                u.close()
+    assert master.compiled
+    np.testing.assert_array_equal(data["python"], data["compiled"])
