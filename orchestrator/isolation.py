@@ -112,14 +112,15 @@ def _cache_dir() -> Path:
 def compile_natives() -> tuple[Path, Path]:
     """(the proxy library, the server executable), compiled once per source digest."""
     cc = os.environ.get("CC", "cc")
-    h = hashlib.sha256(cc.encode())
+    flags = {"proxy": ["-shared", "-fPIC", "-fvisibility=hidden", "iso_proxy.c"],
+             "server": ["iso_server.c", "-pthread", "-ldl"]}
+    h = hashlib.sha256(repr((cc, flags)).encode())
     for name in SOURCES:
         h.update((NATIVE / name).read_bytes())
     digest = h.hexdigest()[:16]
     cache = _cache_dir()
     proxy, server = cache / f"iso_proxy-{digest}.so", cache / f"iso_server-{digest}"
-    jobs = [(proxy, ["-shared", "-fPIC", "-fvisibility=hidden", "iso_proxy.c"]),
-            (server, ["iso_server.c", "-ldl"])]
+    jobs = [(proxy, flags["proxy"]), (server, flags["server"])]
     for out, args in jobs:
         if out.is_file():
             continue
@@ -131,8 +132,8 @@ def compile_natives() -> tuple[Path, Path]:
             raise IsolationError(f"isolate = true needs a C compiler ({cc!r}: {exc}); "
                                  "install gcc or set CC") from None
         if r.returncode:
-            raise IsolationError(f"compiling {args[-2] if out == server else args[-1]} "
-                                 f"failed ({' '.join(cmd)}):\n{r.stderr}")
+            raise IsolationError(f"compiling the isolation {out.name} failed "
+                                 f"({' '.join(cmd)}):\n{r.stderr}")
         os.replace(tmp, out)
     return proxy, server
 

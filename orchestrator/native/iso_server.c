@@ -7,12 +7,15 @@
  * library. The first request loads it (dlopen, every FMI 2.0 function the host calls);
  * then each request is one FMI call on the one instance. The server ends on ISO_QUIT, when
  * the host process goes away (its parent changes), or with the FMU when the FMU crashes:
- * the host sees the process end and reports it; nothing of the host is touched.
+ * the host sees the process end and reports it; nothing of the host is touched. A thread
+ * watches the host: when it is gone (this process re-parented) the server exits, even with
+ * the FMU stuck in a call.
  */
 #define _GNU_SOURCE
 #include <dlfcn.h>
 #include <errno.h>
 #include <linux/futex.h>
+#include <pthread.h>
 #include <signal.h>
 #include <stdarg.h>
 #include <stdio.h>
@@ -230,9 +233,22 @@ static void wait_request(uint32_t last)
         atomic_store(&H->server_sleeping, 0);
         if (atomic_load_explicit(&H->req, memory_order_acquire) != last)
             return;
-        if (getppid() != PARENT)            /* the host is gone: so is this instance */
+    }
+}
+
+/* the host gone (its process ended: this one is re-parented), this instance goes too, even
+ * while the FMU is stuck in a call (a thread of its own; prctl's PDEATHSIG would follow the
+ * host's thread that started this process, not the host) */
+static void *watch_host(void *arg)
+{
+    (void)arg;
+    for (;;) {
+        struct timespec ts = {0, 200 * 1000 * 1000};
+        nanosleep(&ts, NULL);
+        if (getppid() != PARENT)
             _exit(0);
     }
+    return NULL;
 }
 
 int main(int argc, char **argv)
@@ -257,6 +273,11 @@ int main(int argc, char **argv)
         return 2;
     }
     close(fd);
+    pthread_t watcher;
+    if (pthread_create(&watcher, NULL, watch_host, NULL) != 0) {
+        fprintf(stderr, "iso_server: cannot start its watch of the host\n");
+        return 2;
+    }
     uint32_t last = atomic_load(&H->done);
     for (;;) {
         wait_request(last);

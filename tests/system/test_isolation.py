@@ -296,3 +296,37 @@ def test_the_python_loop_drives_an_isolated_unit_as_the_compiled_loop_does(forei
                 u.close()
     assert master.compiled
     np.testing.assert_array_equal(data["python"], data["compiled"])
+
+
+def test_a_killed_host_leaves_no_fmu_process_behind(foreign, tmp_path):
+    """SIGKILL of the host while its isolated FMU hangs in a call: the FMU's process ends
+    too (its watch thread sees it re-parented within 0.2 s), so nothing stays behind."""
+    path = write(foreign, "orphan", isolate=True, misbehave=HANG, t_bad=0.1)
+    out = tmp_path / "run"
+    proc = subprocess.Popen([sys.executable, "-m", "orchestrator.cli", "run", str(path),
+                             "--backend", "direct", "--out", str(out), "--quiet"],
+                            cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 90
+        while not (out / "results.partial.csv").is_file():
+            assert time.monotonic() < deadline, "the run never stepped"
+            time.sleep(0.05)
+        time.sleep(1.0)                         # stuck in fmi2DoStep since t = 0.1 s
+        children = Path(f"/proc/{proc.pid}/task/{proc.pid}/children").read_text().split()
+        servers = [int(c) for c in children
+                   if b"iso_server" in Path(f"/proc/{c}/cmdline").read_bytes()]
+        assert len(servers) == 1
+    finally:
+        proc.kill()
+        proc.wait()
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < 5:
+        try:
+            state = Path(f"/proc/{servers[0]}/stat").read_text().split()[2]
+        except OSError:                         # gone and collected
+            break
+        if state == "Z":                        # ended, not yet collected by init
+            break
+        time.sleep(0.05)
+    print(f"[FMU process gone {time.monotonic() - t0:.2f} s after the host]")
+    assert time.monotonic() - t0 < 1.0
