@@ -330,3 +330,14 @@ def test_a_killed_host_leaves_no_fmu_process_behind(foreign, tmp_path):
         time.sleep(0.05)
     print(f"[FMU process gone {time.monotonic() - t0:.2f} s after the host]")
     assert time.monotonic() - t0 < 1.0
+
+
+@pytest.mark.parametrize("isolate", [False, True])
+def test_an_error_status_reads_the_same_isolated_or_not(foreign, isolate):
+    """fmi2Error from fmi2DoStep at t = 1 s (misbehave = 3), with the FMU's logged
+    message: the same failure, the same message, in either process."""
+    sc = scenario.load(write(foreign, f"error_{isolate}", isolate=isolate, misbehave=3))
+    res = runner.run(sc, backend="direct", progress=False, log=lambda m: None)
+    assert res.status == "failed" and res.steps == 1000
+    assert res.message == ("controller at t = 1 s: fmi2DoStep returned error: "
+                           "iso_controller: the error asked for by misbehave = 3")
