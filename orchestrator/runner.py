@@ -136,6 +136,12 @@ def run(scenario: Scenario, *, out: Path | None = None, backend: str = "fmu",
         try:
             fmus = (ensure_fmus(scenario, Path(fmu_dir), log) if backend == "fmu"
                     else user_fmus(scenario, Path(fmu_dir)) or None)
+            if any(i.isolate for i in scenario.instances):
+                from .isolation import IsolationError, compile_natives
+                try:                    # the proxy and the server, before anything runs
+                    compile_natives()
+                except IsolationError as exc:
+                    raise RunError(str(exc)) from None
             if claim is not None:
                 out = claim.path
                 check_space(scenario, out)
