@@ -65,7 +65,11 @@ samples (``sample_rate``, ``hold_time``) per step.
     of unconnected inputs), ``signals`` (its variable name -> one of our signal names:
     wired by that name, recorded, measured and drawn under it; or one of our signal names
     -> the list of its scalar variables that are its elements, ``{eta = ["meas_1", ...]}``),
-    ``rate`` (default 1) and ``description``.
+    ``rate`` (default 1), ``description`` and, for an FMU, ``isolate`` (bool, default
+    false: in the host's process, no cost per step; true: in its own process, stepped over
+    shared memory, so a crash fails the run naming the instance and the signal and a hung
+    call ends at ``run --timeout`` or a campaign's ``timeout``, for one round trip between
+    processes per step: BENCHMARKS.md).
     ``controller.type = "<name>"`` makes ``[controllers.<name>]`` the controller (then
     [controller] holds only ``type``); ``[units.plant]`` replaces our plant ([plant] and
     [uncertainty] are then refused); any other ``[units.<name>]`` adds a unit, stepped just
@@ -316,7 +320,7 @@ def from_dict(data: dict, *, name: str = "scenario", source: str = "",
     for uname, unit in user.items():
         instances.append(InstanceSpec(uname, unit.kind, unit.parameters, unit.inputs,
                                       unit.rate, unit.source, unit.alias, unit.sha256,
-                                      unit.ports))
+                                      unit.ports, unit.isolate))
         if uname == "controller":
             resolved_sections["controller"] = {"type": law, **unit.resolved()}
         else:

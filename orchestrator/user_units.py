@@ -16,7 +16,8 @@ optionally ``parameters`` (variable name -> value; Real, Integer or Boolean), ``
 metrics and the figures: the unit's variable name -> the name of ours it is, ``{pose =
 "eta", force = "tau"}``, or one of our signal names -> the list of the unit's scalar
 variables that are its elements, in order, ``{eta = ["meas_1", ..., "meas_6"]}``), ``rate``
-(the unit steps every ``rate`` base steps) and ``description``.
+(the unit steps every ``rate`` base steps), ``description`` and, for an FMU, ``isolate``
+(run it in its own process: orchestrator.isolation; default ``ISOLATE_DEFAULT``, false).
 
 FMUs and Python units are code the user trusts, as a script is: reading a scenario
 (``check``, and the validation every command does first) never runs them; ``run`` does.
@@ -82,7 +83,11 @@ from .inputs import Keys, ScenarioError
 KEY = Keys("scenario key", ScenarioError)
 #: InstanceSpec.kind of a user's unit: the table key that gives its source
 KINDS = ("fmu", "python")
-TABLE_KEYS = {"fmu", "python", "parameters", "inputs", "signals", "rate", "description"}
+TABLE_KEYS = {"fmu", "python", "parameters", "inputs", "signals", "rate", "description",
+              "isolate"}
+#: ``isolate`` when a table does not say: in-process (no per-step cost; a crash or a hang
+#: of the FMU is then the host's: docs/own-controller.md, "Isolation")
+ISOLATE_DEFAULT = False
 #: FMI types a scenario value can be given to (parameters and inputs)
 SETTABLE = ("Real", "Integer", "Boolean")
 
@@ -573,6 +578,8 @@ class UserUnit:
     description: str = ""
     ports: Ports | None = None
     """Its interface, as read."""
+    isolate: bool = ISOLATE_DEFAULT
+    """An FMU run in its own process (orchestrator.isolation)."""
 
     def signals(self) -> dict:
         """The ``signals`` table as given: own name -> ours, and ours -> [its scalars]."""
@@ -591,6 +598,7 @@ class UserUnit:
                 **({"sha256": self.sha256} if self.sha256 else {}),
                 "rate": self.rate, "parameters": _plain(self.parameters),
                 "inputs": _plain(self.inputs), "signals": self.signals(),
+                **({"isolate": True} if self.isolate else {}),
                 **({"description": self.description} if self.description else {})}
 
 
@@ -638,8 +646,16 @@ def read(path: str, table, base_dir: Path, preset: str, max_rate: int) -> UserUn
                          "parameter", p)
     p, alias = _signals(f"{path}.signals", table.get("signals", {}), p, preset)
     inputs = _values(f"{path}.inputs", table.get("inputs", {}), p.inputs, "input", p)
+    isolate = table.get("isolate", ISOLATE_DEFAULT)
+    if not isinstance(isolate, bool):
+        KEY.fail(f"{path}.isolate", isolate, "true or false is required")
+    if isolate and kind != "fmu":
+        KEY.fail(f"{path}.isolate", isolate, "only an FMU can run in its own process (a "
+                 "Python class runs in the host's interpreter); remove the key or give "
+                 "fmu = \"file.fmu\"")
     return UserUnit(kind, source, parameters, inputs, alias, rate, sha,
-                    KEY.string(f"{path}.description", table.get("description", "")), p)
+                    KEY.string(f"{path}.description", table.get("description", "")), p,
+                    isolate)
 
 
 def _regular(key: str, raw: str, given: Path, what: str, limit: int) -> Path:
