@@ -1328,10 +1328,20 @@ EXPORT fmi2Status fmi2FreeFMUstate(fmi2Component comp, fmi2FMUstate *FMUstate) {
     return fmi2OK;
 }
 
-/* Serialised states are the slave's bytes behind an 8-byte length header. */
-static PyObject *serialized(Instance *c, FmuState *s) {
+/* Serialised states: the bytes of the FMU's state format (uvms_fmi/state.py, docs/fmus.md:
+ * a versioned header with a checksum, then arrays of numbers), made by the adapter. */
+static PyObject *serialized(Instance *c, const char *fn, FmuState *s) {
     P.IncRef(s->state);
-    return call(c, "fmi2SerializeFMUstate", c->serialize, tuple_of(1, s->state));
+    PyObject *b = call(c, fn, c->serialize, tuple_of(1, s->state));
+    char *data;
+    Py_ssize_t n;
+    if (b && P.BytesAsStringAndSize(b, &data, &n) != 0) {
+        P.ErrClear();
+        P.DecRef(b);
+        say(c, fmi2Error, "logStatusError", "%s: the adapter gave no bytes", fn);
+        return NULL;
+    }
+    return b;
 }
 
 EXPORT fmi2Status fmi2SerializedFMUstateSize(fmi2Component comp, fmi2FMUstate FMUstate,
@@ -1345,15 +1355,16 @@ EXPORT fmi2Status fmi2SerializedFMUstateSize(fmi2Component comp, fmi2FMUstate FM
         return fmi2Error;
     }
     PyGILState_STATE g = P.GILEnsure();
-    PyObject *b = serialized(c, s);
+    PyObject *b = serialized(c, "fmi2SerializedFMUstateSize", s);
     char *data;
     Py_ssize_t n = 0;
-    int ok = b && P.BytesAsStringAndSize(b, &data, &n) == 0;
-    if (b) P.DecRef(b);
-    P.ErrClear();
+    if (b) {
+        P.BytesAsStringAndSize(b, &data, &n);
+        P.DecRef(b);
+    }
     P.GILRelease(g);
-    if (!ok) return fmi2Error;
-    *size = (size_t)n + 8;
+    if (!b) return fmi2Error;
+    *size = (size_t)n;
     return fmi2OK;
 }
 
@@ -1368,44 +1379,48 @@ EXPORT fmi2Status fmi2SerializeFMUstate(fmi2Component comp, fmi2FMUstate FMUstat
         return fmi2Error;
     }
     PyGILState_STATE g = P.GILEnsure();
-    PyObject *b = serialized(c, s);
+    PyObject *b = serialized(c, "fmi2SerializeFMUstate", s);
     char *data;
     Py_ssize_t n = 0;
     fmi2Status st = fmi2Error;
-    if (b && P.BytesAsStringAndSize(b, &data, &n) == 0) {
-        if ((size_t)n + 8 > size) {
+    if (b) {
+        P.BytesAsStringAndSize(b, &data, &n);
+        if ((size_t)n > size) {
             say(c, fmi2Error, "logStatusError", "fmi2SerializeFMUstate: the buffer has %zu "
                 "bytes, the state needs %zu (ask fmi2SerializedFMUstateSize)", size,
-                (size_t)n + 8);
+                (size_t)n);
         } else {
-            uint64_t len = (uint64_t)n;
-            memcpy(serializedState, &len, 8);
-            memcpy(serializedState + 8, data, (size_t)n);
+            memcpy(serializedState, data, (size_t)n);
             st = fmi2OK;
         }
+        P.DecRef(b);
     }
-    if (b) P.DecRef(b);
-    P.ErrClear();
     P.GILRelease(g);
     return st;
 }
 
+/* The host's bytes go to the adapter's deserialize, which checks the header, the checksum,
+ * the FMU's identity and every size before it reads a number, and returns None (the
+ * reason logged) for anything else: no byte is ever run as code. */
 EXPORT fmi2Status fmi2DeSerializeFMUstate(fmi2Component comp,
                                           const fmi2Byte serializedState[], size_t size,
                                           fmi2FMUstate *FMUstate) {
     Instance *c = comp;
     CHECK_INSTANCE(c, "fmi2DeSerializeFMUstate");
-    uint64_t len = 0;
-    if (!serializedState || !FMUstate || size < 8 ||
-        (memcpy(&len, serializedState, 8), len != size - 8)) {
-        say(c, fmi2Error, "logStatusError", "fmi2DeSerializeFMUstate: not a state serialised "
-            "by this FMU (%zu bytes; the header says %llu)", size, (unsigned long long)len);
+    if (!serializedState || !FMUstate || size > (size_t)PY_SSIZE_T_MAX) {
+        say(c, fmi2Error, "logStatusError", "fmi2DeSerializeFMUstate: not a state of this "
+            "FMU: %s", !serializedState ? "the serialized state is NULL"
+                       : !FMUstate ? "the FMUstate pointer is NULL" : "too large");
         return fmi2Error;
     }
     PyGILState_STATE g = P.GILEnsure();
     PyObject *obj = call(c, "fmi2DeSerializeFMUstate", c->deserialize,
-                         tuple_of(1, P.BytesFromStringAndSize(serializedState + 8,
-                                                              (Py_ssize_t)len)));
+                         tuple_of(1, P.BytesFromStringAndSize(serializedState,
+                                                              (Py_ssize_t)size)));
+    if (obj == P.none) {                     /* refused: the adapter logged why */
+        P.DecRef(obj);
+        obj = NULL;
+    }
     if (obj && !(*FMUstate = new_state(c, obj))) obj = NULL;
     P.GILRelease(g);
     return obj ? fmi2OK : fmi2Error;

@@ -25,7 +25,6 @@ this module.
 from __future__ import annotations
 
 import importlib
-import pickle
 import sys
 
 #: the slave's modes as the runtime's fmi2SetFMUstate needs them
@@ -189,29 +188,31 @@ class Bridge:
         self.slave.set_integer(list(vrs), list(values))
         return True
 
-    # ---- state -----------------------------------------------------------------------
+    # ---- state (uvms_fmi.state: numbers only, never a pickle) ----------------------
     def get_state(self):
-        return (self.mode, self.slave._get_fmu_state())
+        return self.slave._get_fmu_state(self.mode)
 
     def set_state(self, state) -> bool:
-        mode, slave_state = state
-        self.slave._set_fmu_state(slave_state)
-        self.mode = mode
+        mode = self.slave._set_fmu_state(state)
+        if mode is not None:
+            self.mode = mode
         self._kernel()
-        return self.slave._failed is None or mode != STEP
+        return mode is not None and (self.slave._failed is None or mode != STEP)
 
     def serialize(self, state) -> bytes:
-        return pickle.dumps(("uvms-fmu-state", 1, state), protocol=pickle.HIGHEST_PROTOCOL)
+        return self.slave._fmu_state_to_bytes(state)
 
     def deserialize(self, data: bytes):
+        """The state in ``data``, or None with the reason logged: every check of
+        uvms_fmi.state is made before a number is read, and nothing in the bytes runs."""
+        from .state import StateError, check_layout
         try:
-            tag, version, state = pickle.loads(data)
-            ok = tag == "uvms-fmu-state" and version == 1 and len(state) == 2
-        except Exception:  # noqa: BLE001 - anything that is not our state
-            ok = False
-        if not ok:
-            raise ValueError(f"{len(data)} bytes that are not a state serialised by this FMU")
-        return state
+            arrays = self.slave._fmu_state_from_bytes(data)
+            check_layout(self.slave, arrays)
+        except StateError as exc:
+            self.slave._log(f"fmi2DeSerializeFMUstate: not a state of this FMU: {exc}")
+            return None
+        return arrays
 
     # ---- messages --------------------------------------------------------------------
     def pop_messages(self) -> list:

@@ -18,14 +18,12 @@ on its measured 0.7.0 behaviour:
 * log text is used as a printf format by its C++ layer: ``%`` is escaped
   (``_printf_escape``; the project's runtime passes it through "%s");
 * ``get_real`` must return a list; ``_fmu_state_to_bytes``/``_from_bytes`` are called on
-  the class (static methods).
+  the class (class methods here: they need its kind and preset).
 """
 
 from __future__ import annotations
 
-import copy
 import os
-import pickle
 import sys
 
 # Compile numba code for a generic CPU so that the compile cache shipped inside the FMU
@@ -42,6 +40,7 @@ import numpy as np
 import uvms
 from uvms.components import COMPONENTS
 
+from . import state as fmu_state
 from .table import variables
 
 
@@ -88,8 +87,12 @@ class ComponentSlave(Fmi2Slave):
         self._block = self.component.signal_block
         self._n_in = self.component.n_input_values
         self._setters = []
-        for var in variables(self.component):
+        table = variables(self.component)
+        for var in table:
             self._register(var)
+        # the parameters a state holds (uvms_fmi.state), in value-reference order
+        self._parameter_refs = [vr for vr, v in enumerate(table) if v.causality == "parameter"]
+        self._integer = [v.kind == "integer" for v in table]
         self._getters = [v.getter for v in self.vars.values()]
         self._get_index: dict = {}
         self._set_index: dict = {}
@@ -232,38 +235,34 @@ class ComponentSlave(Fmi2Slave):
                 continue
             setter(v)
 
-    # ---- state -------------------------------------------------------------------------
-    def _get_fmu_state(self):
-        return {"block": self._block.copy(),
-                "parameters": copy.deepcopy(self.component.parameters),
-                "component": self.component.get_state() if self._initialized else None,
-                "initialized": self._initialized, "failed": self._failed}
+    # ---- state (uvms_fmi.state: numbers only, never a pickle) ----------------------------
+    @classmethod
+    def state_identity(cls) -> tuple[str, str, str]:
+        """(kind, preset, code): whose states this FMU restores."""
+        return (cls.COMPONENT, cls.PRESET, uvms.__name__)
 
-    def _set_fmu_state(self, state):
+    def _mode(self) -> int:
+        return 1 if self._in_init else 2 if (self._initialized or self._failed) else 0
+
+    def _get_fmu_state(self, mode: int | None = None):
+        return fmu_state.capture(self, self._mode() if mode is None else mode)
+
+    def _set_fmu_state(self, state) -> int | None:
+        """Restore a state (from _get_fmu_state or _fmu_state_from_bytes); returns its mode,
+        or None when refused (logged, and the slave is marked failed)."""
         try:
-            self._restore(state)
-        except Exception as exc:  # noqa: BLE001
+            return fmu_state.restore(self, state)
+        except Exception as exc:  # noqa: BLE001 - StateError, or the component refusing
             self._failed = f"state restore failed: {exc}"
             self._log(f"{self.instance_name}: {self._failed}")
+            return None
 
-    def _restore(self, state):
-        self._block[:] = state["block"]
-        for k, v in state["parameters"].items():
-            cur = self.component.parameters[k]
-            if hasattr(cur, "__setitem__"):
-                cur[:] = v                          # keep the arrays the setters write into
-            else:
-                self.component.parameters[k] = v
-        if state["component"] is not None:
-            if not self._initialized:   # a state loaded into a fresh instance
-                self.component.initialize(self._start_time)
-            self.component.set_state(state["component"])
-        self._initialized, self._failed = state["initialized"], state["failed"]
+    @classmethod
+    def _fmu_state_to_bytes(cls, state) -> bytes:
+        return fmu_state.encode(cls.state_identity(), state)
 
-    @staticmethod
-    def _fmu_state_to_bytes(state) -> bytes:
-        return pickle.dumps(state, protocol=pickle.HIGHEST_PROTOCOL)
-
-    @staticmethod
-    def _fmu_state_from_bytes(data: bytes):
-        return pickle.loads(data)
+    @classmethod
+    def _fmu_state_from_bytes(cls, data: bytes):
+        """The arrays of a serialised state, checked (StateError says why not; the sizes
+        are checked against the instance's by _set_fmu_state)."""
+        return fmu_state.decode(cls.state_identity(), data)

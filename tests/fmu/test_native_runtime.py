@@ -6,12 +6,15 @@ The C host (tests/fmu/c_host/host.c) is compiled with `cc` once per session."""
 
 import json
 import os
+import pickle
 import re
+import struct
 import shutil
 import subprocess
 import sys
 import xml.etree.ElementTree as ET
 import zipfile
+import zlib
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
@@ -36,9 +39,10 @@ def unzipped(fmu_dir, tmp_path_factory):
     """The jason_puma plant and L1 controller FMUs extracted (what a C tool does)."""
     root = tmp_path_factory.mktemp("unzipped")
     out = {}
-    for kind in ("plant", "controller_l1", "disturbance"):
+    for kind in ("plant", "controller_l1", "disturbance", "mares_plant"):
         d = root / kind
-        with zipfile.ZipFile(fmu_dir / "jason_puma" / f"{kind}.fmu") as z:
+        preset, name = ("mares", "plant") if kind == "mares_plant" else ("jason_puma", kind)
+        with zipfile.ZipFile(fmu_dir / preset / f"{name}.fmu") as z:
             z.extractall(d)
         md = ET.parse(d / "modelDescription.xml").getroot()
         out[kind] = (d, md.find("CoSimulation").get("modelIdentifier"), md)
@@ -202,8 +206,8 @@ MISUSE = {
     "set_null_state": (3, "is not an FMU state of this instance"),
     "set_garbage_state": (3, "is not an FMU state of this instance"),
     "free_garbage_state": (3, "is not an FMU state of this instance"),
-    "deserialize_garbage": (3, "not a state serialised by this FMU"),
-    "deserialize_short": (3, "not a state serialised by this FMU"),
+    "deserialize_garbage": (3, "not a state of this FMU: 24 bytes: a state has at least 40"),
+    "deserialize_short": (3, "not a state of this FMU: 3 bytes"),
     "serialize_small_buffer": (3, "the buffer has 4 bytes"),
     "state_from_other_instance": (3, "is not an FMU state of this instance"),
     "step_after_terminate": (3, "fmi2DoStep is not allowed after fmi2Terminate"),
@@ -257,6 +261,235 @@ def test_a_wrong_call_is_refused_with_a_message_and_the_host_lives(case, misuse_
     assert int(m.group(1)) == status, r.stdout
     logs = [line for line in r.stdout.splitlines() if line.startswith("log ")]
     assert any(re.match(r"log \S+ [23] ", x) and phrase in x for x in logs), r.stdout
+
+
+# ---- FMU states: numbers only, checked before they are read -------------------------------
+#: the documented header (docs/fmus.md, "FMU states"), parsed here independently of the FMU
+HEAD = struct.Struct("<8sIIQII4H")
+ENTRY = struct.Struct("<B7xQ")
+DTYPE = {ord("f"): "<f8", ord("i"): "<i8", ord("u"): "u1"}
+
+
+def parse_state(data: bytes):
+    """(kind, preset, code), [arrays] of a serialised state, every documented field
+    checked (the oracle of the format's description)."""
+    magic, version, crc, total, count, zero, lk, lp, lc, z2 = HEAD.unpack_from(data)
+    assert (magic, version, total, zero, z2) == (b"uvmsFMUS", 1, len(data), 0, 0)
+    assert crc == zlib.crc32(data[16:])
+    pos = HEAD.size
+    ident = tuple(data[a:b].decode() for a, b in ((pos, pos + lk), (pos + lk, pos + lk + lp),
+                                                  (pos + lk + lp, pos + lk + lp + lc)))
+    pos += -(-(lk + lp + lc) // 8) * 8
+    table = [ENTRY.unpack_from(data, pos + 16 * i) for i in range(count)]
+    pos += 16 * count
+    arrays = []
+    for code, n in table:
+        a = np.frombuffer(data, dtype=DTYPE[code], count=n, offset=pos)
+        arrays.append(a)
+        pos += -(-a.nbytes // 8) * 8
+    assert pos == len(data)
+    return ident, arrays
+
+
+def make_state(ident, arrays) -> bytes:
+    """A state in the documented format (a valid checksum over whatever it holds)."""
+    names = [s.encode() for s in ident]
+    strings = b"".join(names)
+    body = strings + bytes(-len(strings) % 8)
+    code = {np.dtype("<f8"): ord("f"), np.dtype("<i8"): ord("i"), np.dtype("u1"): ord("u")}
+    body += b"".join(ENTRY.pack(code[a.dtype], a.size) for a in arrays)
+    body += b"".join(a.tobytes() + bytes(-a.nbytes % 8) for a in arrays)
+    total = HEAD.size + len(body)
+    head = HEAD.pack(b"uvmsFMUS", 1, 0, total, len(arrays), 0, *map(len, names), 0)
+    return HEAD.pack(b"uvmsFMUS", 1, zlib.crc32(head[16:] + body), total, len(arrays), 0,
+                     *map(len, names), 0) + body
+
+
+class _Run:
+    """A pickled call: unpickling it calls ``fn(*args)`` (what a crafted state did)."""
+
+    def __init__(self, fn, *args):
+        self.fn, self.args = fn, args
+
+    def __reduce__(self):
+        return self.fn, self.args
+
+
+def crafted_states(saved: dict, marker: Path, new_format: bool = True) -> dict:
+    """case -> bytes. ``saved``: serialised states of the jason_puma plant, the jason_puma
+    disturbance and the mares plant (as the FMUs wrote them). Each pickle comes bare and
+    behind the 8-byte length header that FMUs before state format 1 read. ``new_format``:
+    ``saved`` is in state format 1 (adds a crafted state with a valid checksum)."""
+    cases = {}
+    for what, obj in (("a pickle running a shell command", _Run(os.system, f"touch {marker}")),
+                      ("a pickle calling os._exit(42)", _Run(os._exit, 42)),
+                      ("a pickle calling abort()", _Run(os.abort))):
+        b = pickle.dumps(("uvms-fmu-state", 1, obj))
+        cases[f"{what}, bare"] = b
+        cases[f"{what}, old header"] = len(b).to_bytes(8, "little") + b
+    plant = saved["plant"]
+    flipped = bytearray(plant)
+    flipped[len(plant) // 2] ^= 0x01
+    cases.update({
+        "a truncated state": plant[:len(plant) - 100],
+        "one bit flipped": bytes(flipped),
+        "a disturbance state": saved["disturbance"],
+        "a state of the mares plant": saved["mares_plant"],
+    })
+    if new_format:                  # a valid checksum over a signal block of the wrong size
+        ident, arrays = parse_state(plant)
+        arrays = [a.copy() for a in arrays]
+        arrays[2] = arrays[2][:-3]
+        cases["a valid checksum, block 3 values short"] = make_state(ident, arrays)
+    return cases
+
+
+#: case -> a phrase of the logged refusal
+PICKLE = "(it looks like a pickle, as FMUs before state format 1 wrote: pickles are never loaded)"
+CRAFTED = {
+    **{f"a pickle {what}, {framing}": PICKLE for what in
+       ("running a shell command", "calling os._exit(42)", "calling abort()")
+       for framing in ("bare", "old header")},
+    "a truncated state": "were given (truncated or padded)",
+    "one bit flipped": "the checksum does not match",
+    "a disturbance state": "it is a state of the disturbance FMU of preset jason_puma (code "
+                           "uvms_0_1_0_",
+    "a state of the mares plant": "it is a state of the plant FMU of preset mares",
+    "a valid checksum, block 3 values short": "array 3 (signal block) holds 46 float64 "
+                                              "values; this FMU's holds 49 float64 values",
+}
+
+
+def run_crafted(c_host, dirs: dict, marker: Path, tmp_path: Path, new_format=True):
+    """Each crafted state given to a fresh, initialised jason_puma plant, each in its own C
+    host process: case -> (exit code, output)."""
+    saved = {}
+    for key in ("plant", "disturbance", "mares_plant"):
+        d, mid, _ = dirs[key]
+        f = tmp_path / f"{key}.state"
+        r = subprocess.run(["env", "-i", str(c_host), "save", str(d), mid, "20", str(f)],
+                           capture_output=True, text=True, timeout=120)
+        assert r.returncode == 0, r.stdout + r.stderr
+        saved[key] = f.read_bytes()
+    out = {}
+    d, mid, _ = dirs["plant"]
+    for case, data in crafted_states(saved, marker, new_format).items():
+        f = tmp_path / "crafted.state"
+        f.write_bytes(data)
+        r = subprocess.run(["env", "-i", str(c_host), "restore", str(d), mid, str(f)],
+                           capture_output=True, text=True, timeout=120)
+        out[case] = (r.returncode, r.stdout + r.stderr)
+    return out
+
+
+def test_crafted_states_are_refused_with_a_message_and_nothing_runs(c_host, unzipped,
+                                                                      tmp_path):
+    """Pickles that would run a command, end the host or abort it; a truncated state, a
+    flipped bit, another kind's and another preset's state, and a valid checksum over a
+    block of the wrong size: each fmi2DeSerializeFMUstate returns fmi2Error with its
+    reason logged, the marker file is never created, and the host steps on and exits 0."""
+    marker = tmp_path / "marker"
+    res = run_crafted(c_host, unzipped, marker, tmp_path)
+    print("\n[crafted states, this build]")
+    for case, (code, out) in res.items():
+        line = next((x for x in out.splitlines() if x.startswith("log restore 3")), "")
+        print(f"  {case}: exit {code}; {line[:160]}")
+    assert not marker.exists()
+    assert set(res) == set(CRAFTED)
+    for case, (code, out) in res.items():
+        assert code == 0, (case, out)
+        assert "deserialize" in out and "bytes: status 3" in out, (case, out)
+        assert "then doStep: status 0" in out and "host alive" in out, (case, out)
+        logs = [x for x in out.splitlines() if x.startswith("log restore 3 logStatusError: "
+                                                            "fmi2DeSerializeFMUstate: not "
+                                                            "a state of this FMU: ")]
+        assert any(CRAFTED[case] in x for x in logs), (case, out)
+    both = next(x for x in res["a state of the mares plant"][1].splitlines()
+                if "preset mares" in x)
+    assert "this FMU is the plant FMU of preset jason_puma" in both
+
+
+def test_a_serialised_state_is_the_documented_format(c_host, unzipped, tmp_path):
+    """The header, identity and arrays of a saved plant state as docs/fmus.md describes
+    them (parsed by this test's own reader), and a state re-made from those numbers by
+    this test's own writer restores (status 0, then steps)."""
+    d, mid, md = unzipped["plant"]
+    f = tmp_path / "plant.state"
+    r = subprocess.run(["env", "-i", str(c_host), "save", str(d), mid, "20", str(f)],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stdout
+    ident, arrays = parse_state(f.read_bytes())
+    assert ident[:2] == ("plant", "jason_puma") and ident[2].startswith("uvms_0_1_0_")
+    status, failure, block, reals, ints, *comp = arrays
+    n_par = sum(1 for sv in md.iter("ScalarVariable") if sv.get("causality") == "parameter")
+    assert status.tolist() == [2, 1, 0, len(comp)] and failure.size == 0
+    assert block.size == 49 and reals.size + ints.size == n_par   # tau, tau_ext, current,
+    # then the outputs eta, zeta, eta_dot, energy
+    time, eta, zeta = comp                              # Plant's (time, eta, zeta)
+    assert time.tolist() == [0.02] and eta.size == zeta.size == 9
+    np.testing.assert_array_equal(eta, block[21:30])   # the output eta, as saved
+    f2 = tmp_path / "remade.state"
+    f2.write_bytes(make_state(ident, [a.copy() for a in arrays]))
+    r = subprocess.run(["env", "-i", str(c_host), "restore", str(d), mid, str(f2)],
+                       capture_output=True, text=True, timeout=120)
+    assert "status 0\nset state: status 0\nthen doStep: status 0" in r.stdout, r.stdout
+
+
+STATES_EVERY_KIND = r"""
+import json, sys
+import numpy as np
+from orchestrator.fmi import Instance
+out = {}
+for path in sys.argv[1:]:
+    rows = {}
+    with Instance(path, "a") as a, Instance(path, "b") as b:
+        for inst in (a, b):
+            inst.initialize(0.0)
+        rng = np.random.default_rng(3)
+        ins = [v.name for v in a.md.modelVariables if v.causality == "input"]
+        outs = [v.name for v in a.md.modelVariables if v.causality == "output"]
+        u = rng.normal(0.0, 0.1, (400, len(ins)))
+        def drive(inst, k0, k1):
+            pin, pout = (inst.port(*ins) if ins else None), inst.port(*outs)
+            got = []
+            for k in range(k0, k1):
+                if ins:
+                    pin.values[:] = u[k]
+                    inst.set_port(pin)
+                inst.do_step(k * 1e-3, 1e-3)
+                got.append(inst.get_port(pout).tolist())
+            return got
+        drive(a, 0, 100)
+        s = a.get_state()
+        blob = a.serialize_state(s)
+        rows["r1"] = drive(a, 100, 400)
+        a.set_state(s)
+        rows["r2"] = drive(a, 100, 400)
+        b.set_state(b.deserialize_state(blob))
+        rows["r3"] = drive(b, 100, 400)
+        a.free_state(s)
+    out[path] = rows
+print(json.dumps(out))
+"""
+
+
+def test_every_kind_rewinds_bit_for_bit_in_memory_and_serialised(fmu_dir, tmp_path):
+    """get -> 300 steps -> set -> the same 300 steps (and the serialised state in a second
+    instance): identical outputs, bit for bit, for each of the eight kinds."""
+    paths = [str(fmu_dir / "jason_puma" / f"{k}.fmu") for k in
+             ("plant", "reference", "disturbance", "controller_fbl", "controller_smc",
+              "controller_l1", "delay_sensor", "delay_actuator")]
+    script = tmp_path / "kinds.py"
+    script.write_text(STATES_EVERY_KIND)
+    r = subprocess.run([sys.executable, "-P", str(script), *paths], capture_output=True,
+                       text=True, timeout=600, cwd=ROOT)
+    assert r.returncode == 0, r.stderr[-3000:]
+    res = json.loads(r.stdout.strip().splitlines()[-1])
+    for path, rows in res.items():
+        r1 = np.array(rows["r1"])
+        np.testing.assert_array_equal(r1, rows["r2"], err_msg=path)
+        np.testing.assert_array_equal(r1, rows["r3"], err_msg=path)
+        assert np.ptp(r1, axis=0).max() > 0, path       # the outputs moved: a real state
 
 
 # ---- clean exit ---------------------------------------------------------------------------

@@ -11,11 +11,20 @@
  *   host misuse CASE DIR ID PARAM_VR INT_VR OUTPUT_VR INPUT_VR
  *       one wrong call (see `cases` below) on a fresh instance: prints its status and
  *       every logged message, then frees what it can and exits 0.
+ *   host save DIR ID STEPS FILE
+ *       STEPS steps of 1 ms with zero inputs, then the state serialised into FILE.
+ *   host restore DIR ID FILE
+ *       a fresh, initialised instance given the bytes of FILE: prints the status of
+ *       fmi2DeSerializeFMUstate (and of fmi2SetFMUstate when it succeeded), then steps
+ *       once and prints that status: the host goes on either way.
+ *   host mixed DIR ID RES_DIR
+ *       DIR's binary and GUID with RES_DIR's resources (files of two FMUs mixed up).
  *   host bench DIR ID SET_VRS GET_VRS N
  *       the cost of fmi2SetReal and fmi2GetReal in the runtime itself: N calls each in
  *       step mode with the given value references, timed with the monotonic clock;
  *       prints "set <n> values: <ns> ns/call" and the same for get (used by make bench).
  * Every logged message is printed as "log <instance> <status> <category>: <text>".
+ * Instances get the GUID of DIR/modelDescription.xml, as any importer passes it.
  */
 #include <dlfcn.h>
 #include <math.h>
@@ -137,12 +146,37 @@ static void load(Api *a, const char *dir, const char *id) {
     a->get_bool = (IntIO)sym(a->lib, "fmi2GetBoolean");
 }
 
-static fmi2Component make(Api *a, const char *dir, const char *name, int type) {
-    char uri[4200];
-    snprintf(uri, sizeof uri, "file://%s/resources", dir);
-    fmi2Component c = a->instantiate(name, type, "", uri, &callbacks, 0, 0);
+/* The guid attribute of DIR/modelDescription.xml ("" if none). */
+static void read_guid(const char *dir, char *out, size_t size) {
+    char path[4200], buf[4096] = {0};
+    snprintf(path, sizeof path, "%s/modelDescription.xml", dir);
+    out[0] = 0;
+    FILE *f = fopen(path, "r");
+    if (!f) return;
+    size_t n = fread(buf, 1, sizeof buf - 1, f);
+    fclose(f);
+    buf[n] = 0;
+    char *g = strstr(buf, " guid=\"");
+    if (!g) return;
+    g += 7;
+    char *e = strchr(g, '"');
+    if (!e || (size_t)(e - g) >= size) return;
+    memcpy(out, g, (size_t)(e - g));
+    out[e - g] = 0;
+}
+
+static fmi2Component make_with(Api *a, const char *dir, const char *res, const char *name,
+                               int type) {
+    char uri[4200], guid[256];
+    snprintf(uri, sizeof uri, "file://%s/resources", res);
+    read_guid(dir, guid, sizeof guid);
+    fmi2Component c = a->instantiate(name, type, guid, uri, &callbacks, 0, 0);
     if (!c) printf("instantiate %s: NULL\n", name);
     return c;
+}
+
+static fmi2Component make(Api *a, const char *dir, const char *name, int type) {
+    return make_with(a, dir, dir, name, type);
 }
 
 static size_t parse_vrs(const char *s, fmi2ValueReference *out) {
@@ -333,7 +367,63 @@ static int bench(char **argv) {
     return 0;
 }
 
+static int save(char **argv) {
+    Api a;
+    load(&a, argv[2], argv[3]);
+    int steps = atoi(argv[4]);
+    fmi2Component c = make(&a, argv[2], "save", 1);
+    if (!c || init(&a, c)) return 1;
+    for (int m = 0; m < steps; m++)
+        if (a.do_step(c, m * 1e-3, 1e-3, 1)) { printf("step %d failed\n", m); return 1; }
+    void *st = NULL;
+    size_t n = 0;
+    if (a.get_state(c, &st) || a.state_size(c, st, &n)) return 1;
+    char *buf = malloc(n);
+    if (!buf || a.serialize(c, st, buf, n)) return 1;
+    FILE *f = fopen(argv[5], "wb");
+    if (!f || fwrite(buf, 1, n, f) != n) return 1;
+    fclose(f);
+    printf("saved %zu bytes\n", n);
+    a.free_state(c, &st);
+    a.free_(c);
+    free(buf);
+    return 0;
+}
+
+static int restore(char **argv) {
+    Api a;
+    load(&a, argv[2], argv[3]);
+    FILE *f = fopen(argv[4], "rb");
+    if (!f) { printf("cannot read %s\n", argv[4]); return 1; }
+    static char buf[1 << 22];
+    size_t n = fread(buf, 1, sizeof buf, f);
+    fclose(f);
+    fmi2Component c = make(&a, argv[2], "restore", 1);
+    if (!c || init(&a, c)) return 1;
+    void *st = NULL;
+    int s = a.deserialize(c, buf, n, &st);
+    printf("deserialize %zu bytes: status %d\n", n, s);
+    if (s == 0) printf("set state: status %d\n", a.set_state(c, st));
+    printf("then doStep: status %d\n", a.do_step(c, 0.0, 1e-3, 1));
+    a.terminate(c);
+    a.free_(c);
+    printf("host alive, %d messages\n", logged);
+    return 0;
+}
+
+static int mixed(char **argv) {
+    Api a;
+    load(&a, argv[2], argv[3]);
+    fmi2Component c = make_with(&a, argv[2], argv[4], "mixed", 1);
+    printf("mixed: %s\n", c ? "instantiated" : "NULL");
+    if (c) a.free_(c);
+    return 0;
+}
+
 int main(int argc, char **argv) {
+    if (argc >= 6 && !strcmp(argv[1], "save")) return save(argv);
+    if (argc >= 5 && !strcmp(argv[1], "restore")) return restore(argv);
+    if (argc >= 5 && !strcmp(argv[1], "mixed")) return mixed(argv);
     if (argc >= 7 && !strcmp(argv[1], "bench")) return bench(argv);
     if (argc >= 14 && !strcmp(argv[1], "loop")) return loop(argv);
     if (argc >= 9 && !strcmp(argv[1], "misuse")) {
