@@ -18,8 +18,9 @@ keeps pythonfmu's prebuilt binary.
 
 Post-processing of modelDescription.xml (pythonfmu 0.7.0 writes none of these):
 ``UnitDefinitions`` and a ``unit`` on every Real, ``dependencies=""`` on every output (all
-outputs are computed in doStep: none depends directly on an input), the core version in
-``generationTool``. Then ``fmpy.validation.validate_fmu`` must report no problem.
+outputs are computed in doStep: none depends directly on an input), ``InitialUnknowns``
+with their ``dependencies`` (the parameters, and the inputs for the kinds that read them at
+initialisation), the core version in ``generationTool``. Then ``fmpy.validation.validate_fmu`` must report no problem.
 """
 
 from __future__ import annotations
@@ -193,8 +194,11 @@ def _units_and_descriptions(kind: str, preset: str) -> dict[str, str | None]:
 
 
 def postprocess_model_description(xml: bytes, units: dict[str, str | None],
-                                  tool: str) -> bytes:
-    """Add units, output dependencies and the tool/core version to a modelDescription."""
+                                  tool: str, initial_from_inputs: bool = True) -> bytes:
+    """Add units, output dependencies, initial-unknown dependencies and the tool/core
+    version to a modelDescription. ``initial_from_inputs``: the component computes its
+    outputs at initialisation from its inputs too, not only from its parameters
+    (``Component.INITIAL_OUTPUTS_READ_INPUTS``)."""
     root = ET.fromstring(xml)
     svs = root.find("ModelVariables").findall("ScalarVariable")
     used, problems = set(), []
@@ -226,11 +230,18 @@ def postprocess_model_description(xml: bytes, units: dict[str, str | None],
     initial = structure.find("InitialUnknowns")
     if initial is not None:
         structure.remove(initial)
-    # the outputs are initial="calculated" (from parameters and initial inputs): every one
-    # is an initial unknown; no dependencies attribute = it may depend on every known
+    # the outputs are initial="calculated": every one is an initial unknown, computed from
+    # the parameters (and, for a kind that reads them at initialisation, the inputs). The
+    # list is given: without it FMI means "every known", and an importer sees a loop
+    # plant.tau -> plant.eta -> controller.eta -> controller.tau -> plant.tau in
+    # initialisation mode (OMSimulator reports an algebraic loop) that is not there.
+    knowns = [str(i) for i, sv in enumerate(svs, start=1)
+              if sv.get("causality") == "parameter"
+              or (initial_from_inputs and sv.get("causality") == "input")]
     initial = ET.Element("InitialUnknowns")
     for unknown in (outputs if outputs is not None else []):
-        ET.SubElement(initial, "Unknown", index=unknown.get("index"))
+        ET.SubElement(initial, "Unknown", index=unknown.get("index"),
+                      dependencies=" ".join(knowns))
     if len(initial):
         kids = list(structure)
         structure.insert(kids.index(outputs) + 1, initial)
@@ -353,7 +364,8 @@ def build(presets=PRESET_NAMES, out: str | Path = DEFAULT_FMU_DIR,
             with zipfile.ZipFile(fmu) as z:
                 md = z.read("modelDescription.xml")
             md = postprocess_model_description(
-                md, _units_and_descriptions(job["kind"], job["preset"]), tool)
+                md, _units_and_descriptions(job["kind"], job["preset"]), tool,
+                COMPONENTS[job["kind"]].INITIAL_OUTPUTS_READ_INPUTS)
             files = (extra if info["uses_numba"][job["kind"]] else []) + [
                 ("resources/requirements.txt", stage / "requirements.txt")]
             replace = {}
@@ -362,7 +374,7 @@ def build(presets=PRESET_NAMES, out: str | Path = DEFAULT_FMU_DIR,
                 manifest.write_text("".join(f"{k}={v}\n" for k, v in {
                     **_python_manifest(), "adapter": f"{layer}.native",
                     "module": job["script"].removesuffix(".py"),
-                    "class": job["mid"]}.items()))
+                    "class": job["mid"], "guid": ET.fromstring(md).get("guid")}.items()))
                 files.append(("resources/uvms_runtime.txt", manifest))
                 replace[f"binaries/linux64/{job['mid']}.so"] = runtime_lib
             _rewrite(fmu, md, files, replace)

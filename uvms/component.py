@@ -32,6 +32,7 @@ alternate and an FMU's native runtime or a compiled master can call the step dir
 from __future__ import annotations
 
 import copy
+from contextlib import contextmanager
 
 import numpy as np
 
@@ -55,6 +56,10 @@ class Component:
     """Base class: signal and parameter bookkeeping shared by every component."""
 
     kind = "component"
+    #: True if ``initialize`` computes the outputs from the inputs set before it too (a
+    #: controller's first command, a sensor delay's fill), not only from the parameters:
+    #: an FMU's InitialUnknowns then list the inputs among their dependencies
+    INITIAL_OUTPUTS_READ_INPUTS = False
     INPUTS: tuple[str, ...] = ()
     OUTPUTS: tuple[str, ...] = ()
     PARAMETERS: tuple[Parameter, ...] = ()
@@ -160,6 +165,22 @@ class Component:
             i = int(np.flatnonzero(~np.isfinite(v))[0])
             raise ValueError(f"parameter {name}[{i + 1}] = {float(v[i])!r} is not finite")
         return v
+
+    @contextmanager
+    def _named(self, **names):
+        """Report a core object's refusal under this component's own parameter names: a
+        ``ValueError`` whose message starts with ``"<field> = "`` (uvms.params.check_scalar
+        and the dataclasses' checks) is re-raised as ``"parameter <name> = ..."``, so an FMU
+        user reads ``mass_scale_true``, the variable they set, not ``Scaling.mass``'s
+        ``mass_scale``. The rules themselves stay in the core's dataclasses."""
+        try:
+            yield
+        except ValueError as exc:
+            msg = str(exc)
+            for field, name in names.items():
+                if msg.startswith(f"{field} = "):
+                    raise ValueError(f"parameter {name} = {msg[len(field) + 3:]}") from None
+            raise
 
     def _scalar_param(self, name: str, **rule) -> float:
         return check_scalar(f"parameter {name}", self.parameters[name], **rule)

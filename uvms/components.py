@@ -83,10 +83,11 @@ class Plant(Component):
         p = self.parameters
         eta0, zeta0 = self._initial("eta0", "eta"), self._initial("zeta0", "zeta")
         self.h_max = self._scalar_param("h_max", positive=True)
-        self.model = Model.from_preset(
-            self.preset_name, rho=self._scalar_param("rho_true", nonnegative=True),
-            g=self._scalar_param("g", nonnegative=True),
-            mass_scale=p["mass_scale_true"], drag_scale=p["drag_scale"])
+        with self._named(rho="rho_true", mass_scale="mass_scale_true"):
+            self.model = Model.from_preset(
+                self.preset_name, rho=self._scalar_param("rho_true", nonnegative=True),
+                g=self._scalar_param("g", nonnegative=True),
+                mass_scale=p["mass_scale_true"], drag_scale=p["drag_scale"])
         self.model.kinematics(eta0, zeta0)    # refuses a singular initial attitude
         self.eta, self.zeta = eta0.copy(), zeta0.copy()
         self.time = float(t0)

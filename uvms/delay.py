@@ -127,6 +127,7 @@ class SensorDelay(_Delay):
     before t0 the plant's state at t0."""
 
     kind = "delay_sensor"
+    INITIAL_OUTPUTS_READ_INPUTS = True       # filled with the first input
     INPUTS = ("eta", "eta_dot")
     OUTPUTS = ("eta_delayed", "eta_dot_delayed")
     FILL_FIRST = True

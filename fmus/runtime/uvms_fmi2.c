@@ -119,6 +119,8 @@ typedef struct Instance {
     State state;
     double t_end;            /* end of the last step, for the backward-time check */
     int have_t;
+    int stop_defined;        /* fmi2SetupExperiment's stopTimeDefined and stopTime */
+    double stop_time;
     double last_ok_time;
     /* the adapter's bridge and its bound methods */
     PyObject *bridge, *do_step, *get_real, *set_real, *get_integer, *set_integer, *setup,
@@ -293,7 +295,7 @@ static PyObject *tuple_of(int n, ...) {
 /* ---- finding and starting Python ------------------------------------------------------- */
 typedef struct {
     char python_version[32], executable[PATH_MAX], libpython[PATH_MAX], adapter[256],
-        module[256], cls[256];
+        module[256], cls[256], guid[128];
 } Manifest;
 
 static int read_manifest(const char *resources, Manifest *m, char *err, size_t esize) {
@@ -319,14 +321,16 @@ static int read_manifest(const char *resources, Manifest *m, char *err, size_t e
             {"libpython", m->libpython, sizeof m->libpython},
             {"adapter", m->adapter, sizeof m->adapter},
             {"module", m->module, sizeof m->module},
-            {"class", m->cls, sizeof m->cls}};
+            {"class", m->cls, sizeof m->cls},
+            {"guid", m->guid, sizeof m->guid}};
         for (size_t i = 0; i < sizeof fields / sizeof fields[0]; i++)
             if (!strcmp(k, fields[i].key)) snprintf(fields[i].dst, fields[i].n, "%s", v);
     }
     fclose(f);
-    if (!m->adapter[0] || !m->module[0] || !m->cls[0] || !m->python_version[0]) {
-        snprintf(err, esize, "%s lacks python_version, adapter, module or class: rebuild "
-                             "the FMU with `uvms-cosim build`", path);
+    if (!m->adapter[0] || !m->module[0] || !m->cls[0] || !m->python_version[0] ||
+        !m->guid[0]) {
+        snprintf(err, esize, "%s lacks python_version, adapter, module, class or guid: "
+                             "rebuild the FMU with `uvms-cosim build`", path);
         return 0;
     }
     return 1;
@@ -709,8 +713,10 @@ EXPORT fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType,
     char err[MSG_MAX], resources[PATH_MAX];
     Manifest m;
     if (fmuType != fmi2CoSimulation) {
-        say(c, fmi2Error, "logStatusError", "fmi2Instantiate: this FMU supports only "
-            "co-simulation (fmuType = fmi2CoSimulation), not model exchange");
+        say(c, fmi2Error, "logStatusError", "fmi2Instantiate: fmuType = %d (%s) is not "
+            "supported: this FMU supports only co-simulation (fmuType = fmi2CoSimulation, "
+            "%d)", (int)fmuType, fmuType == fmi2ModelExchange ? "fmi2ModelExchange"
+            : "not an fmi2Type", (int)fmi2CoSimulation);
         goto fail;
     }
     if (!uri_to_path(fmuResourceLocation, resources, sizeof resources)) {
@@ -719,8 +725,19 @@ EXPORT fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType,
             fmuResourceLocation ? fmuResourceLocation : "(NULL)");
         goto fail;
     }
-    if (!read_manifest(resources, &m, err, sizeof err) ||
-        !ensure_python(&m, err, sizeof err)) {
+    if (!read_manifest(resources, &m, err, sizeof err)) {
+        say(c, fmi2Error, "logStatusError", "fmi2Instantiate: %s", err);
+        goto fail;
+    }
+    /* FMI 2.0: the GUID of the modelDescription.xml the host read must be the FMU's */
+    if (!fmuGUID || strcmp(fmuGUID, m.guid) != 0) {
+        say(c, fmi2Error, "logStatusError", "fmi2Instantiate: fmuGUID = \"%s\" is not the "
+            "GUID of this FMU (%s, GUID \"%s\", from %s/%s): pass the guid of the FMU's own "
+            "modelDescription.xml (a host that read another FMU's, or the files of two FMUs "
+            "mixed up)", fmuGUID ? fmuGUID : "(NULL)", m.cls, m.guid, resources, MANIFEST);
+        goto fail;
+    }
+    if (!ensure_python(&m, err, sizeof err)) {
         say(c, fmi2Error, "logStatusError", "fmi2Instantiate: %s", err);
         goto fail;
     }
@@ -799,6 +816,8 @@ EXPORT fmi2Status fmi2SetupExperiment(fmi2Component comp, fmi2Boolean toleranceD
     c->t_end = startTime;
     c->have_t = 1;
     c->last_ok_time = startTime;
+    c->stop_defined = stopTimeDefined ? 1 : 0;
+    c->stop_time = stopTime;
     PyGILState_STATE g = P.GILEnsure();
     fmi2Status s = call_ok(c, "fmi2SetupExperiment", c->setup,
                            tuple_of(3, P.FloatFromDouble(startTime),
@@ -857,6 +876,7 @@ EXPORT fmi2Status fmi2Reset(fmi2Component comp) {
     if (s == fmi2OK) {                      /* a fresh slave: its block and do_step */
         c->have_t = 0;
         c->t_end = 0.0;
+        c->stop_defined = 0;                /* fmi2SetupExperiment comes again */
         char err[MSG_MAX];
         int ok = 1;
         PyGILState_STATE g = P.GILEnsure();
@@ -1094,6 +1114,13 @@ EXPORT fmi2Status fmi2DoStep(fmi2Component comp, fmi2Real currentCommunicationPo
         say(c, fmi2Error, "logStatusError", "fmi2DoStep: currentCommunicationPoint = %.17g "
             "s is before the end of the last step (%.17g s): time runs forward (restore an "
             "earlier state with fmi2SetFMUstate to go back)", t, c->t_end);
+        return fmi2Error;
+    }
+    if (c->stop_defined && t + h > c->stop_time + 1e-9 * (1.0 + fabs(c->stop_time))) {
+        say(c, fmi2Error, "logStatusError", "fmi2DoStep: the step from t = %.17g s over h = "
+            "%.17g s ends at %.17g s, after stopTime = %.17g s defined by "
+            "fmi2SetupExperiment: steps may end at the stop time, not after it (FMI 2.0)",
+            t, h, t + h, c->stop_time);
         return fmi2Error;
     }
     if (c->kernel && c->kernel(c->kernel_args, t, h) == 0) {    /* compiled, no Python */

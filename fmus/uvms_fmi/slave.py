@@ -173,9 +173,10 @@ class ComponentSlave(Fmi2Slave):
         return True
 
     def do_step(self, current_time, step_size):
+        # a refused step is fmi2Discard, and logged as a Discard
         if self._failed is not None:
             self._log(f"{self.instance_name}: cannot step at t = {current_time!r} s: "
-                      f"{self._failed}")
+                      f"{self._failed}", Fmi2Status.discard)
             return False
         try:
             if not step_size > 0.0:
@@ -184,7 +185,7 @@ class ComponentSlave(Fmi2Slave):
             return True
         except Exception as exc:  # noqa: BLE001 - the component is left unchanged
             self._log(f"{self.instance_name}: step from t = {current_time!r} s "
-                      f"(h = {step_size!r} s) refused: {exc}")
+                      f"(h = {step_size!r} s) refused: {exc}", Fmi2Status.discard)
             return False
 
     # ---- vectorised access ----------------------------------------------------------

@@ -68,6 +68,89 @@ def test_fmu_validates_and_declares_structure(fmu_dir, preset, kind):
     assert cs.get("needsExecutionTool") == "false"
 
 
+def _structure(root):
+    """(name -> 1-based index, name -> causality, InitialUnknowns index -> dependency
+    indices or None when the attribute is absent, i.e. "every known")."""
+    svs = root.find("ModelVariables").findall("ScalarVariable")
+    index = {sv.get("name"): i for i, sv in enumerate(svs, start=1)}
+    causality = {sv.get("name"): sv.get("causality") for sv in svs}
+    deps = {}
+    for u in root.find("ModelStructure/InitialUnknowns"):
+        d = u.get("dependencies")
+        deps[int(u.get("index"))] = None if d is None else [int(x) for x in d.split()]
+    return index, causality, deps
+
+
+@pytest.mark.parametrize("preset", PRESETS)
+@pytest.mark.parametrize("kind", KINDS)
+def test_initial_unknowns_list_the_knowns_they_depend_on(fmu_dir, preset, kind):
+    """Every output is an initial unknown whose dependencies are every parameter, and the
+    inputs exactly for the kinds whose initialisation reads them (the controllers' first
+    command, the sensor delay's fill; Component.INITIAL_OUTPUTS_READ_INPUTS)."""
+    from uvms.components import COMPONENTS
+    index, causality, deps = _structure(_md(fmu_dir / preset / f"{kind}.fmu"))
+    outputs = sorted(i for n, i in index.items() if causality[n] == "output")
+    params = [i for n, i in index.items() if causality[n] == "parameter"]
+    inputs = [i for n, i in index.items() if causality[n] == "input"]
+    want = sorted(params + (inputs if COMPONENTS[kind].INITIAL_OUTPUTS_READ_INPUTS else []))
+    assert sorted(deps) == outputs
+    assert all(d == want for d in deps.values()), (kind, deps)
+    assert (kind in ("plant", "reference", "disturbance", "delay_actuator")) == \
+        (not COMPONENTS[kind].INITIAL_OUTPUTS_READ_INPUTS)
+
+
+def initialisation_loop(plant, ctrl) -> list:
+    """A cycle in the initialisation dependency graph of the plant-controller pair
+    (plant.eta, eta_dot -> controller; controller.tau -> plant), as an importer such as
+    OMSimulator builds it from InitialUnknowns (a missing dependencies attribute: every
+    input); [] if there is none."""
+    graph = {}
+    for tag, root in (("plant", plant), ("ctrl", ctrl)):
+        index, causality, deps = _structure(root)
+        name_of = {i: n for n, i in index.items()}
+        inputs = [n for n in index if causality[n] == "input"]
+        for i, d in deps.items():
+            srcs = inputs if d is None else [name_of[j] for j in d
+                                              if causality[name_of[j]] == "input"]
+            for src in srcs:                    # an input feeds this initial unknown
+                graph.setdefault((tag, src), []).append((tag, name_of[i]))
+    links = [(("plant", f"{s}[{k}]"), ("ctrl", f"{s}[{k}]")) for s in ("eta", "eta_dot")
+             for k in range(1, 10)] + [(("ctrl", f"tau[{k}]"), ("plant", f"tau[{k}]"))
+                                       for k in range(1, 10)]
+    for a, b in links:
+        graph.setdefault(a, []).append(b)
+    state, path = {}, []
+
+    def visit(node):
+        state[node] = 1
+        path.append(node)
+        for nxt in graph.get(node, []):
+            if state.get(nxt) == 1:
+                return path[path.index(nxt):] + [nxt]
+            if nxt not in state and (cycle := visit(nxt)):
+                return cycle
+        state[node] = 2
+        path.pop()
+        return []
+    for node in list(graph):
+        if node not in state and (cycle := visit(node)):
+            return cycle
+    return []
+
+
+def test_no_algebraic_loop_in_initialisation_for_the_plant_controller_pair(fmu_dir):
+    """The declared dependencies leave no loop plant.tau -> plant.eta -> controller.eta ->
+    controller.tau -> plant.tau (OMSimulator's "Alg. loop" with dependencies absent); the
+    same pair with the dependencies attributes removed has the loop (the check can fail)."""
+    for preset in PRESETS:
+        plant, ctrl = (_md(fmu_dir / preset / f"{k}.fmu") for k in ("plant", "controller_l1"))
+        assert initialisation_loop(plant, ctrl) == []
+        for root in (plant, ctrl):
+            for u in root.find("ModelStructure/InitialUnknowns"):
+                u.attrib.pop("dependencies")
+        assert initialisation_loop(plant, ctrl)
+
+
 def test_model_identifiers_unique(fmu_dir):
     ids = [_md(fmu_dir / p / f"{k}.fmu").find("CoSimulation").get("modelIdentifier")
            for p in PRESETS for k in KINDS]
@@ -320,9 +403,10 @@ SINGULAR = [0, 0, 0, 0, math.pi / 2, 0, 0, 0, 0]
     ("negative rho", {"rho_true": -5.0}, None,
      r"rho_true = -5.0 is not allowed: it must be >= 0"),
     ("zero h_max", {"h_max": 0.0}, None, r"h_max = 0.0 is not allowed: it must be > 0"),
-    ("zero mass_scale", {"mass_scale_true": 0.0}, None, r"mass_scale = 0.0 is not allowed"),
+    ("zero mass_scale", {"mass_scale_true": 0.0}, None,
+     r"parameter mass_scale_true = 0.0 is not allowed"),
     ("negative mass_scale", {"mass_scale_true": -1.0}, None,
-     r"mass_scale = -1.0 is not allowed"),
+     r"parameter mass_scale_true = -1.0 is not allowed: it must be > 0"),
     ("nan eta0", {"eta0": [0, 0, float("nan"), 0, 0, 0, 0, 0, 0]}, None,
      r"eta0\[3\] = nan is not finite"),
     ("singular attitude", {"eta0": SINGULAR}, None, r"theta = 1.5707963.* Euler-angle singularity"),

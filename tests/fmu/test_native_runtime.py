@@ -125,7 +125,9 @@ def test_a_c_host_under_env_i_runs_the_plant_and_l1_fmus(c_host, unzipped, fmu_d
     tau = np.array(re.search(r"^tau (.*)$", r.stdout, re.M).group(1).split(), dtype=float)
     assert np.all(eta[:3] > 0.005)                 # moving towards eta_d = 0.1
     assert "nan input: doStep status 2" in r.stdout
-    assert re.search(r"log plant 3 \S+: .*input tau\[1\] = nan is not finite", r.stdout)
+    # a discarded step is logged as a Discard
+    assert re.search(r"log plant 2 logStatusDiscard: .*input tau\[1\] = nan is not finite",
+                     r.stdout), r.stdout
     script = tmp_path / "loop.py"
     script.write_text(LOOP_IN_PYTHON)
     py = subprocess.run([sys.executable, "-P", str(script), str(fmu_dir / "jason_puma" /
@@ -220,7 +222,13 @@ MISUSE = {
     "null_instance_get": (3, "fmi2GetReal: the instance is NULL"),
     "use_after_free": (3, "is not a live instance of this FMU"),
     "free_twice": (-1, "is not a live instance of this FMU (freed already?)"),
-    "model_exchange": (3, "supports only co-simulation"),
+    "model_exchange": (3, "fmuType = 0 (fmi2ModelExchange) is not supported: this FMU "
+                          "supports only co-simulation"),
+    "unknown_fmu_type": (3, "fmuType = 7 (not an fmi2Type) is not supported"),
+    "wrong_guid": (3, 'fmuGUID = "not-this-guid" is not the GUID of this FMU '
+                      '(uvms_disturbance_jason_puma_0_1_0, GUID "'),
+    "step_past_stop_time": (3, "ends at 0.0030000000000000001 s, after stopTime = 0.002 s "
+                               "defined by fmi2SetupExperiment"),
     "bad_resource_uri": (3, "is not a file: URI"),
 }
 
@@ -490,6 +498,26 @@ def test_every_kind_rewinds_bit_for_bit_in_memory_and_serialised(fmu_dir, tmp_pa
         np.testing.assert_array_equal(r1, rows["r2"], err_msg=path)
         np.testing.assert_array_equal(r1, rows["r3"], err_msg=path)
         assert np.ptp(r1, axis=0).max() > 0, path       # the outputs moved: a real state
+
+
+def test_steps_may_end_at_a_defined_stop_time_not_after(misuse_results):
+    r = misuse_results["step_past_stop_time"]
+    assert "steps to the stop time: 0 0" in r.stdout, r.stdout
+
+
+def test_another_fmus_resources_are_refused_naming_both_guids(c_host, unzipped):
+    """The mares plant's binary and GUID with the jason_puma plant's resources (two FMUs'
+    files mixed up): NULL, both GUIDs and the resources' FMU named, the host goes on."""
+    (md_dir, mid, mmd), (jd, jmid, jmd) = unzipped["mares_plant"], unzipped["plant"]
+    r = subprocess.run(["env", "-i", str(c_host), "mixed", str(md_dir), mid, str(jd)],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0 and "mixed: NULL" in r.stdout, r.stdout + r.stderr
+    assert f'fmuGUID = "{mmd.get("guid")}" is not the GUID of this FMU ' \
+           f'(uvms_plant_jason_puma_0_1_0, GUID "{jmd.get("guid")}"' in r.stdout, r.stdout
+    assert mmd.get("guid") != jmd.get("guid")
+    r = subprocess.run(["env", "-i", str(c_host), "mixed", str(jd), jmid, str(jd)],
+                       capture_output=True, text=True, timeout=60)
+    assert "mixed: instantiated" in r.stdout, r.stdout     # its own: accepted
 
 
 # ---- clean exit ---------------------------------------------------------------------------

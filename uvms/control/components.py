@@ -22,6 +22,7 @@ class Controller(Component):
     initialisation, from the inputs set then."""
 
     kind = "controller"
+    INITIAL_OUTPUTS_READ_INPUTS = True       # the command at t0, from the inputs then
     INPUTS = ("eta", "eta_dot", "eta_d", "eta_d_dot", "eta_d_ddot")
     OUTPUTS = ("tau", "tau_unsat")
     LAW = None
@@ -36,9 +37,10 @@ class Controller(Component):
 
     def _nominal_model(self) -> Model:
         import dataclasses
-        m = Model.from_preset(self.preset_name,
-                              rho=self._scalar_param("rho_nominal", nonnegative=True),
-                              mass_scale=self.parameters["mass_scale_nominal"])
+        with self._named(rho="rho_nominal", mass_scale="mass_scale_nominal"):
+            m = Model.from_preset(self.preset_name,
+                                  rho=self._scalar_param("rho_nominal", nonnegative=True),
+                                  mass_scale=self.parameters["mass_scale_nominal"])
         tau_max = self._vector_param("tau_max")
         if np.any(tau_max <= 0):
             raise ValueError(f"parameter tau_max = {tau_max.tolist()}: every limit must be > 0")
@@ -212,14 +214,16 @@ class ControllerL1(Controller):
 
     def _make_params(self, model):
         p = self.parameters
-        return self.LAW.L1Params(
-            model, self._vector_param("Kp"), self._vector_param("Kd"), Ts=self.Ts,
-            law=self._choice("law"),
-            omega_c=float(p["omega_c"]), a_s=float(p["a_s"]), k=float(p["k"]),
-            gamma=float(p["gamma"]), substeps=int(p["substeps"]),
-            omega_bounds=(float(p["omega_lower"]), float(p["omega_upper"])),
-            theta_max=float(p["theta_max"]), sigma_max=float(p["sigma_max"]),
-            eps=float(p["eps"]), scalar_omega=bool(self._int_param("scalar_omega", {0, 1})))
+        with self._named(omega_bounds="(omega_lower, omega_upper)"):
+            return self.LAW.L1Params(
+                model, self._vector_param("Kp"), self._vector_param("Kd"), Ts=self.Ts,
+                law=self._choice("law"),
+                omega_c=float(p["omega_c"]), a_s=float(p["a_s"]), k=float(p["k"]),
+                gamma=float(p["gamma"]), substeps=int(p["substeps"]),
+                omega_bounds=(float(p["omega_lower"]), float(p["omega_upper"])),
+                theta_max=float(p["theta_max"]), sigma_max=float(p["sigma_max"]),
+                eps=float(p["eps"]),
+                scalar_omega=bool(self._int_param("scalar_omega", {0, 1})))
 
     WORK_EXTRA = (5, 0)        # xs (2 N), u_n, the projection's two scratch vectors
 

@@ -261,6 +261,16 @@ static int misuse(Api *a, const char *dir, const char *which, fmi2ValueReference
         fmi2Component c = make(a, dir, "me", 0);
         return c ? 0 : 3;
     }
+    if (!strcmp(which, "unknown_fmu_type")) {
+        fmi2Component c = make(a, dir, "t7", 7);
+        return c ? 0 : 3;
+    }
+    if (!strcmp(which, "wrong_guid")) {
+        char uri[4200];
+        snprintf(uri, sizeof uri, "file://%s/resources", dir);
+        fmi2Component c = a->instantiate("guid", 1, "not-this-guid", uri, &callbacks, 0, 0);
+        return c ? 0 : 3;
+    }
     if (!strcmp(which, "bad_resource_uri")) {
         fmi2Component c = a->instantiate("uri", 1, "", "http://example/resources", &callbacks,
                                          0, 0);
@@ -278,6 +288,14 @@ static int misuse(Api *a, const char *dir, const char *which, fmi2ValueReference
     CASE("step_in_init") { a->setup(c, 0, 0.0, 0.0, 0, 0.0); a->enter(c);
                            return a->do_step(c, 0.0, 1e-3, 1); }
     CASE("terminate_before_init") return a->terminate(c);
+    CASE("step_past_stop_time") {         /* stopTime 2 ms: steps may end there, not after */
+        a->setup(c, 0, 0.0, 0.0, 1, 2e-3);
+        a->enter(c);
+        a->exit_(c);
+        int s1 = a->do_step(c, 0.0, 1e-3, 1), s2 = a->do_step(c, 1e-3, 1e-3, 1);
+        printf("steps to the stop time: %d %d\n", s1, s2);
+        return a->do_step(c, 2e-3, 1e-3, 1);
+    }
     CASE("set_integer_of_real") { a->setup(c, 0, 0.0, 0.0, 0, 0.0); a->enter(c);
                                   return a->set_int(c, &in, 1, &i); }
     if (init(a, c)) return 98;
