@@ -13,8 +13,9 @@ by name into the one interpreter of the host).
 The native binary (``binaries/linux64/<modelIdentifier>.so``) is, by default, the
 project's own FMI runtime (``fmus/runtime/``, compiled here with the system's C compiler
 and cached in ``build/runtime``), with its manifest ``resources/uvms_runtime.txt`` (the
-Python it was built with) and ``resources/requirements.txt``; ``runtime="pythonfmu"``
-keeps pythonfmu's prebuilt binary.
+Python it was built with, the FMU's GUID) and ``resources/requirements.txt``; pythonfmu's
+win64 DLL is then left out (a different native layer). ``runtime="pythonfmu"`` keeps
+pythonfmu's prebuilt binaries (linux64 and win64).
 
 Post-processing of modelDescription.xml (pythonfmu 0.7.0 writes none of these):
 ``UnitDefinitions`` and a ``unit`` on every Real, ``dependencies=""`` on every output (all
@@ -260,15 +261,18 @@ def postprocess_model_description(xml: bytes, units: dict[str, str | None],
 
 
 def _rewrite(fmu: Path, model_description: bytes, extra: list[tuple[str, Path]],
-             replace: dict | None = None) -> None:
-    """The FMU with a new modelDescription.xml, ``extra`` files added and the entries of
-    ``replace`` (archive name -> file) swapped."""
+             replace: dict | None = None, drop: tuple[str, ...] = ()) -> None:
+    """The FMU with a new modelDescription.xml, ``extra`` files added, the entries of
+    ``replace`` (archive name -> file) swapped and those under the folders ``drop`` left
+    out."""
     replace = dict(replace or {})
     tmp = fmu.with_suffix(".fmu.tmp")
     with zipfile.ZipFile(fmu) as zin, zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as zout:
         for info in zin.infolist():
             if info.filename in replace:
                 zout.write(replace.pop(info.filename), arcname=info.filename)
+            elif info.filename.startswith(drop):
+                continue
             elif info.filename != "modelDescription.xml":
                 zout.writestr(info.filename, zin.read(info), compress_type=zipfile.ZIP_DEFLATED)
         if replace:
@@ -368,8 +372,11 @@ def build(presets=PRESET_NAMES, out: str | Path = DEFAULT_FMU_DIR,
                 COMPONENTS[job["kind"]].INITIAL_OUTPUTS_READ_INPUTS)
             files = (extra if info["uses_numba"][job["kind"]] else []) + [
                 ("resources/requirements.txt", stage / "requirements.txt")]
-            replace = {}
+            replace, drop = {}, ()
             if runtime_lib is not None:
+                # pythonfmu's win64 DLL is its own native layer, not this runtime (and was
+                # never run by a test): no Windows binary rather than a different one
+                drop = ("binaries/win64/",)
                 manifest = stage / f"{job['mid']}_runtime.txt"
                 manifest.write_text("".join(f"{k}={v}\n" for k, v in {
                     **_python_manifest(), "adapter": f"{layer}.native",
@@ -377,7 +384,7 @@ def build(presets=PRESET_NAMES, out: str | Path = DEFAULT_FMU_DIR,
                     "class": job["mid"], "guid": ET.fromstring(md).get("guid")}.items()))
                 files.append(("resources/uvms_runtime.txt", manifest))
                 replace[f"binaries/linux64/{job['mid']}.so"] = runtime_lib
-            _rewrite(fmu, md, files, replace)
+            _rewrite(fmu, md, files, replace, drop)
             problems = validate_fmu(str(fmu))
             if problems:
                 raise BuildError(f"{fmu.name} ({job['preset']}): fmpy validate: {problems}")

@@ -63,6 +63,9 @@ def test_fmu_validates_and_declares_structure(fmu_dir, preset, kind):
     for unknown in root.find("ModelStructure/Outputs"):
         assert unknown.get("dependencies") == ""       # no direct feedthrough anywhere
     cs = root.find("CoSimulation")
+    with zipfile.ZipFile(path) as z:                  # our runtime only: no win64 DLL
+        assert [n for n in z.namelist() if n.startswith("binaries/")] == \
+            [f"binaries/linux64/{cs.get('modelIdentifier')}.so"]
     assert cs.get("canGetAndSetFMUstate") == "true"
     assert cs.get("canSerializeFMUstate") == "true"
     assert cs.get("needsExecutionTool") == "false"
