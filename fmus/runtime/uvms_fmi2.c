@@ -16,6 +16,12 @@
  *    is never finalised (the process ends it). Instances are freed by fmi2FreeInstance.
  *  - Every refusal is logged with status error or discard, whatever loggingOn says; a
  *    failed instantiation returns NULL with its reason logged.
+ *  - FMI 2.0 as written: the GUID given to fmi2Instantiate must be the FMU's own (the
+ *    manifest's, from modelDescription.xml), and a stop time defined in
+ *    fmi2SetupExperiment is enforced (a step past it is fmi2Error).
+ *  - FMU states are numbers only: serialised states are the adapter's versioned binary
+ *    format (uvms_fmi/state.py: magic, version, CRC-32, kind, preset, build digest, array
+ *    sizes), checked before a number is read; no byte is ever run as code.
  *  - Wrong calls never crash: instances and FMU states are checked against registries
  *    before they are dereferenced; calls in the wrong state, unknown value references,
  *    wrong types, bad times and out-of-range integers return fmi2Error (or fmi2Discard)
