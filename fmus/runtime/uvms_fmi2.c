@@ -202,8 +202,8 @@ static int live(Instance *c) {
 
 static fmi2Status wrong_state(Instance *c, const char *fn, const char *allowed) {
     say(c, fmi2Error, "logStatusError", "%s is not allowed %s%s (allowed %s)", fn,
-        c->state == ST_INSTANTIATED || c->state == ST_TERMINATED || c->state == ST_ERROR
-            ? "" : "in ",
+        c->state == ST_INSTANTIATED || c->state == ST_TERMINATED || c->state == ST_ERROR ||
+        c->state == ST_STEP_FAILED ? "" : "in ",
         c->state == ST_INSTANTIATED ? "before initialisation" :
         c->state == ST_TERMINATED ? "after fmi2Terminate" :
         c->state == ST_ERROR ? "after an error (only fmi2Reset, fmi2SetFMUstate, "

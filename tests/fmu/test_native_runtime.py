@@ -214,7 +214,8 @@ MISUSE = {
     "state_from_other_instance": (3, "is not an FMU state of this instance"),
     "step_after_terminate": (3, "fmi2DoStep is not allowed after fmi2Terminate"),
     "set_after_terminate": (3, "fmi2SetReal is not allowed after fmi2Terminate"),
-    "step_after_discard": (3, "again only after fmi2SetFMUstate or fmi2Reset"),
+    "step_after_discard": (3, "fmi2DoStep is not allowed after a discarded step (allowed "
+                              "again only after fmi2SetFMUstate or fmi2Reset)"),
     "cancel_step": (3, "there is no step to cancel"),
     "directional_derivative": (3, "providesDirectionalDerivative is false"),
     "status_unsupported_kind": (2, "only fmi2DoStepStatus is provided"),
