@@ -13,13 +13,15 @@ by name into the one interpreter of the host).
 The native binary (``binaries/linux64/<modelIdentifier>.so``) is, by default, the
 project's own FMI runtime (``fmus/runtime/``, compiled here with the system's C compiler
 and cached in ``build/runtime``), with its manifest ``resources/uvms_runtime.txt`` (the
-Python it was built with) and ``resources/requirements.txt``; ``runtime="pythonfmu"``
-keeps pythonfmu's prebuilt binary.
+Python it was built with, the FMU's GUID) and ``resources/requirements.txt``; pythonfmu's
+win64 DLL is then left out (a different native layer). ``runtime="pythonfmu"`` keeps
+pythonfmu's prebuilt binaries (linux64 and win64).
 
 Post-processing of modelDescription.xml (pythonfmu 0.7.0 writes none of these):
 ``UnitDefinitions`` and a ``unit`` on every Real, ``dependencies=""`` on every output (all
-outputs are computed in doStep: none depends directly on an input), the core version in
-``generationTool``. Then ``fmpy.validation.validate_fmu`` must report no problem.
+outputs are computed in doStep: none depends directly on an input), ``InitialUnknowns``
+with their ``dependencies`` (the parameters, and the inputs for the kinds that read them at
+initialisation), the core version in ``generationTool``. Then ``fmpy.validation.validate_fmu`` must report no problem.
 """
 
 from __future__ import annotations
@@ -193,8 +195,11 @@ def _units_and_descriptions(kind: str, preset: str) -> dict[str, str | None]:
 
 
 def postprocess_model_description(xml: bytes, units: dict[str, str | None],
-                                  tool: str) -> bytes:
-    """Add units, output dependencies and the tool/core version to a modelDescription."""
+                                  tool: str, initial_from_inputs: bool = True) -> bytes:
+    """Add units, output dependencies, initial-unknown dependencies and the tool/core
+    version to a modelDescription. ``initial_from_inputs``: the component computes its
+    outputs at initialisation from its inputs too, not only from its parameters
+    (``Component.INITIAL_OUTPUTS_READ_INPUTS``)."""
     root = ET.fromstring(xml)
     svs = root.find("ModelVariables").findall("ScalarVariable")
     used, problems = set(), []
@@ -226,11 +231,18 @@ def postprocess_model_description(xml: bytes, units: dict[str, str | None],
     initial = structure.find("InitialUnknowns")
     if initial is not None:
         structure.remove(initial)
-    # the outputs are initial="calculated" (from parameters and initial inputs): every one
-    # is an initial unknown; no dependencies attribute = it may depend on every known
+    # the outputs are initial="calculated": every one is an initial unknown, computed from
+    # the parameters (and, for a kind that reads them at initialisation, the inputs). The
+    # list is given: without it FMI means "every known", and an importer sees a loop
+    # plant.tau -> plant.eta -> controller.eta -> controller.tau -> plant.tau in
+    # initialisation mode (OMSimulator reports an algebraic loop) that is not there.
+    knowns = [str(i) for i, sv in enumerate(svs, start=1)
+              if sv.get("causality") == "parameter"
+              or (initial_from_inputs and sv.get("causality") == "input")]
     initial = ET.Element("InitialUnknowns")
     for unknown in (outputs if outputs is not None else []):
-        ET.SubElement(initial, "Unknown", index=unknown.get("index"))
+        ET.SubElement(initial, "Unknown", index=unknown.get("index"),
+                      dependencies=" ".join(knowns))
     if len(initial):
         kids = list(structure)
         structure.insert(kids.index(outputs) + 1, initial)
@@ -249,15 +261,18 @@ def postprocess_model_description(xml: bytes, units: dict[str, str | None],
 
 
 def _rewrite(fmu: Path, model_description: bytes, extra: list[tuple[str, Path]],
-             replace: dict | None = None) -> None:
-    """The FMU with a new modelDescription.xml, ``extra`` files added and the entries of
-    ``replace`` (archive name -> file) swapped."""
+             replace: dict | None = None, drop: tuple[str, ...] = ()) -> None:
+    """The FMU with a new modelDescription.xml, ``extra`` files added, the entries of
+    ``replace`` (archive name -> file) swapped and those under the folders ``drop`` left
+    out."""
     replace = dict(replace or {})
     tmp = fmu.with_suffix(".fmu.tmp")
     with zipfile.ZipFile(fmu) as zin, zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as zout:
         for info in zin.infolist():
             if info.filename in replace:
                 zout.write(replace.pop(info.filename), arcname=info.filename)
+            elif info.filename.startswith(drop):
+                continue
             elif info.filename != "modelDescription.xml":
                 zout.writestr(info.filename, zin.read(info), compress_type=zipfile.ZIP_DEFLATED)
         if replace:
@@ -404,19 +419,23 @@ def _build(presets, claim, kinds, log, runtime, core_source) -> list[BuiltFMU]:
             with zipfile.ZipFile(fmu) as z:
                 md = z.read("modelDescription.xml")
             md = postprocess_model_description(
-                md, _units_and_descriptions(job["kind"], job["preset"]), tool)
+                md, _units_and_descriptions(job["kind"], job["preset"]), tool,
+                COMPONENTS[job["kind"]].INITIAL_OUTPUTS_READ_INPUTS)
             files = (extra if info["uses_numba"][job["kind"]] else []) + [
                 ("resources/requirements.txt", stage / "requirements.txt")]
-            replace = {}
+            replace, drop = {}, ()
             if runtime_lib is not None:
+                # pythonfmu's win64 DLL is its own native layer, not this runtime (and was
+                # never run by a test): no Windows binary rather than a different one
+                drop = ("binaries/win64/",)
                 manifest = stage / f"{job['mid']}_runtime.txt"
                 manifest.write_text("".join(f"{k}={v}\n" for k, v in {
                     **_python_manifest(), "adapter": f"{layer}.native",
                     "module": job["script"].removesuffix(".py"),
-                    "class": job["mid"]}.items()))
+                    "class": job["mid"], "guid": ET.fromstring(md).get("guid")}.items()))
                 files.append(("resources/uvms_runtime.txt", manifest))
                 replace[f"binaries/linux64/{job['mid']}.so"] = runtime_lib
-            _rewrite(fmu, md, files, replace)
+            _rewrite(fmu, md, files, replace, drop)
             problems = validate_fmu(str(fmu))
             if problems:
                 raise BuildError(f"{fmu.name} ({job['preset']}): fmpy validate: {problems}")

@@ -16,6 +16,12 @@
  *    is never finalised (the process ends it). Instances are freed by fmi2FreeInstance.
  *  - Every refusal is logged with status error or discard, whatever loggingOn says; a
  *    failed instantiation returns NULL with its reason logged.
+ *  - FMI 2.0 as written: the GUID given to fmi2Instantiate must be the FMU's own (the
+ *    manifest's, from modelDescription.xml), and a stop time defined in
+ *    fmi2SetupExperiment is enforced (a step past it is fmi2Error).
+ *  - FMU states are numbers only: serialised states are the adapter's versioned binary
+ *    format (uvms_fmi/state.py: magic, version, CRC-32, kind, preset, build digest, array
+ *    sizes), checked before a number is read; no byte is ever run as code.
  *  - Wrong calls never crash: instances and FMU states are checked against registries
  *    before they are dereferenced; calls in the wrong state, unknown value references,
  *    wrong types, bad times and out-of-range integers return fmi2Error (or fmi2Discard)
@@ -119,6 +125,8 @@ typedef struct Instance {
     State state;
     double t_end;            /* end of the last step, for the backward-time check */
     int have_t;
+    int stop_defined;        /* fmi2SetupExperiment's stopTimeDefined and stopTime */
+    double stop_time;
     double last_ok_time;
     /* the adapter's bridge and its bound methods */
     PyObject *bridge, *do_step, *get_real, *set_real, *get_integer, *set_integer, *setup,
@@ -194,8 +202,8 @@ static int live(Instance *c) {
 
 static fmi2Status wrong_state(Instance *c, const char *fn, const char *allowed) {
     say(c, fmi2Error, "logStatusError", "%s is not allowed %s%s (allowed %s)", fn,
-        c->state == ST_INSTANTIATED || c->state == ST_TERMINATED || c->state == ST_ERROR
-            ? "" : "in ",
+        c->state == ST_INSTANTIATED || c->state == ST_TERMINATED || c->state == ST_ERROR ||
+        c->state == ST_STEP_FAILED ? "" : "in ",
         c->state == ST_INSTANTIATED ? "before initialisation" :
         c->state == ST_TERMINATED ? "after fmi2Terminate" :
         c->state == ST_ERROR ? "after an error (only fmi2Reset, fmi2SetFMUstate, "
@@ -293,7 +301,7 @@ static PyObject *tuple_of(int n, ...) {
 /* ---- finding and starting Python ------------------------------------------------------- */
 typedef struct {
     char python_version[32], executable[PATH_MAX], libpython[PATH_MAX], adapter[256],
-        module[256], cls[256];
+        module[256], cls[256], guid[128];
 } Manifest;
 
 static int read_manifest(const char *resources, Manifest *m, char *err, size_t esize) {
@@ -319,14 +327,16 @@ static int read_manifest(const char *resources, Manifest *m, char *err, size_t e
             {"libpython", m->libpython, sizeof m->libpython},
             {"adapter", m->adapter, sizeof m->adapter},
             {"module", m->module, sizeof m->module},
-            {"class", m->cls, sizeof m->cls}};
+            {"class", m->cls, sizeof m->cls},
+            {"guid", m->guid, sizeof m->guid}};
         for (size_t i = 0; i < sizeof fields / sizeof fields[0]; i++)
             if (!strcmp(k, fields[i].key)) snprintf(fields[i].dst, fields[i].n, "%s", v);
     }
     fclose(f);
-    if (!m->adapter[0] || !m->module[0] || !m->cls[0] || !m->python_version[0]) {
-        snprintf(err, esize, "%s lacks python_version, adapter, module or class: rebuild "
-                             "the FMU with `uvms-cosim build`", path);
+    if (!m->adapter[0] || !m->module[0] || !m->cls[0] || !m->python_version[0] ||
+        !m->guid[0]) {
+        snprintf(err, esize, "%s lacks python_version, adapter, module, class or guid: "
+                             "rebuild the FMU with `uvms-cosim build`", path);
         return 0;
     }
     return 1;
@@ -709,8 +719,10 @@ EXPORT fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType,
     char err[MSG_MAX], resources[PATH_MAX];
     Manifest m;
     if (fmuType != fmi2CoSimulation) {
-        say(c, fmi2Error, "logStatusError", "fmi2Instantiate: this FMU supports only "
-            "co-simulation (fmuType = fmi2CoSimulation), not model exchange");
+        say(c, fmi2Error, "logStatusError", "fmi2Instantiate: fmuType = %d (%s) is not "
+            "supported: this FMU supports only co-simulation (fmuType = fmi2CoSimulation, "
+            "%d)", (int)fmuType, fmuType == fmi2ModelExchange ? "fmi2ModelExchange"
+            : "not an fmi2Type", (int)fmi2CoSimulation);
         goto fail;
     }
     if (!uri_to_path(fmuResourceLocation, resources, sizeof resources)) {
@@ -719,8 +731,19 @@ EXPORT fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType,
             fmuResourceLocation ? fmuResourceLocation : "(NULL)");
         goto fail;
     }
-    if (!read_manifest(resources, &m, err, sizeof err) ||
-        !ensure_python(&m, err, sizeof err)) {
+    if (!read_manifest(resources, &m, err, sizeof err)) {
+        say(c, fmi2Error, "logStatusError", "fmi2Instantiate: %s", err);
+        goto fail;
+    }
+    /* FMI 2.0: the GUID of the modelDescription.xml the host read must be the FMU's */
+    if (!fmuGUID || strcmp(fmuGUID, m.guid) != 0) {
+        say(c, fmi2Error, "logStatusError", "fmi2Instantiate: fmuGUID = \"%s\" is not the "
+            "GUID of this FMU (%s, GUID \"%s\", from %s/%s): pass the guid of the FMU's own "
+            "modelDescription.xml (a host that read another FMU's, or the files of two FMUs "
+            "mixed up)", fmuGUID ? fmuGUID : "(NULL)", m.cls, m.guid, resources, MANIFEST);
+        goto fail;
+    }
+    if (!ensure_python(&m, err, sizeof err)) {
         say(c, fmi2Error, "logStatusError", "fmi2Instantiate: %s", err);
         goto fail;
     }
@@ -799,6 +822,8 @@ EXPORT fmi2Status fmi2SetupExperiment(fmi2Component comp, fmi2Boolean toleranceD
     c->t_end = startTime;
     c->have_t = 1;
     c->last_ok_time = startTime;
+    c->stop_defined = stopTimeDefined ? 1 : 0;
+    c->stop_time = stopTime;
     PyGILState_STATE g = P.GILEnsure();
     fmi2Status s = call_ok(c, "fmi2SetupExperiment", c->setup,
                            tuple_of(3, P.FloatFromDouble(startTime),
@@ -857,6 +882,7 @@ EXPORT fmi2Status fmi2Reset(fmi2Component comp) {
     if (s == fmi2OK) {                      /* a fresh slave: its block and do_step */
         c->have_t = 0;
         c->t_end = 0.0;
+        c->stop_defined = 0;                /* fmi2SetupExperiment comes again */
         char err[MSG_MAX];
         int ok = 1;
         PyGILState_STATE g = P.GILEnsure();
@@ -1096,6 +1122,13 @@ EXPORT fmi2Status fmi2DoStep(fmi2Component comp, fmi2Real currentCommunicationPo
             "earlier state with fmi2SetFMUstate to go back)", t, c->t_end);
         return fmi2Error;
     }
+    if (c->stop_defined && t + h > c->stop_time + 1e-9 * (1.0 + fabs(c->stop_time))) {
+        say(c, fmi2Error, "logStatusError", "fmi2DoStep: the step from t = %.17g s over h = "
+            "%.17g s ends at %.17g s, after stopTime = %.17g s defined by "
+            "fmi2SetupExperiment: steps may end at the stop time, not after it (FMI 2.0)",
+            t, h, t + h, c->stop_time);
+        return fmi2Error;
+    }
     if (c->kernel && c->kernel(c->kernel_args, t, h) == 0) {    /* compiled, no Python */
         c->t_end = t + h;
         c->have_t = 1;
@@ -1328,10 +1361,20 @@ EXPORT fmi2Status fmi2FreeFMUstate(fmi2Component comp, fmi2FMUstate *FMUstate) {
     return fmi2OK;
 }
 
-/* Serialised states are the slave's bytes behind an 8-byte length header. */
-static PyObject *serialized(Instance *c, FmuState *s) {
+/* Serialised states: the bytes of the FMU's state format (uvms_fmi/state.py, docs/fmus.md:
+ * a versioned header with a checksum, then arrays of numbers), made by the adapter. */
+static PyObject *serialized(Instance *c, const char *fn, FmuState *s) {
     P.IncRef(s->state);
-    return call(c, "fmi2SerializeFMUstate", c->serialize, tuple_of(1, s->state));
+    PyObject *b = call(c, fn, c->serialize, tuple_of(1, s->state));
+    char *data;
+    Py_ssize_t n;
+    if (b && P.BytesAsStringAndSize(b, &data, &n) != 0) {
+        P.ErrClear();
+        P.DecRef(b);
+        say(c, fmi2Error, "logStatusError", "%s: the adapter gave no bytes", fn);
+        return NULL;
+    }
+    return b;
 }
 
 EXPORT fmi2Status fmi2SerializedFMUstateSize(fmi2Component comp, fmi2FMUstate FMUstate,
@@ -1345,15 +1388,16 @@ EXPORT fmi2Status fmi2SerializedFMUstateSize(fmi2Component comp, fmi2FMUstate FM
         return fmi2Error;
     }
     PyGILState_STATE g = P.GILEnsure();
-    PyObject *b = serialized(c, s);
+    PyObject *b = serialized(c, "fmi2SerializedFMUstateSize", s);
     char *data;
     Py_ssize_t n = 0;
-    int ok = b && P.BytesAsStringAndSize(b, &data, &n) == 0;
-    if (b) P.DecRef(b);
-    P.ErrClear();
+    if (b) {
+        P.BytesAsStringAndSize(b, &data, &n);
+        P.DecRef(b);
+    }
     P.GILRelease(g);
-    if (!ok) return fmi2Error;
-    *size = (size_t)n + 8;
+    if (!b) return fmi2Error;
+    *size = (size_t)n;
     return fmi2OK;
 }
 
@@ -1368,44 +1412,48 @@ EXPORT fmi2Status fmi2SerializeFMUstate(fmi2Component comp, fmi2FMUstate FMUstat
         return fmi2Error;
     }
     PyGILState_STATE g = P.GILEnsure();
-    PyObject *b = serialized(c, s);
+    PyObject *b = serialized(c, "fmi2SerializeFMUstate", s);
     char *data;
     Py_ssize_t n = 0;
     fmi2Status st = fmi2Error;
-    if (b && P.BytesAsStringAndSize(b, &data, &n) == 0) {
-        if ((size_t)n + 8 > size) {
+    if (b) {
+        P.BytesAsStringAndSize(b, &data, &n);
+        if ((size_t)n > size) {
             say(c, fmi2Error, "logStatusError", "fmi2SerializeFMUstate: the buffer has %zu "
                 "bytes, the state needs %zu (ask fmi2SerializedFMUstateSize)", size,
-                (size_t)n + 8);
+                (size_t)n);
         } else {
-            uint64_t len = (uint64_t)n;
-            memcpy(serializedState, &len, 8);
-            memcpy(serializedState + 8, data, (size_t)n);
+            memcpy(serializedState, data, (size_t)n);
             st = fmi2OK;
         }
+        P.DecRef(b);
     }
-    if (b) P.DecRef(b);
-    P.ErrClear();
     P.GILRelease(g);
     return st;
 }
 
+/* The host's bytes go to the adapter's deserialize, which checks the header, the checksum,
+ * the FMU's identity and every size before it reads a number, and returns None (the
+ * reason logged) for anything else: no byte is ever run as code. */
 EXPORT fmi2Status fmi2DeSerializeFMUstate(fmi2Component comp,
                                           const fmi2Byte serializedState[], size_t size,
                                           fmi2FMUstate *FMUstate) {
     Instance *c = comp;
     CHECK_INSTANCE(c, "fmi2DeSerializeFMUstate");
-    uint64_t len = 0;
-    if (!serializedState || !FMUstate || size < 8 ||
-        (memcpy(&len, serializedState, 8), len != size - 8)) {
-        say(c, fmi2Error, "logStatusError", "fmi2DeSerializeFMUstate: not a state serialised "
-            "by this FMU (%zu bytes; the header says %llu)", size, (unsigned long long)len);
+    if (!serializedState || !FMUstate || size > (size_t)PY_SSIZE_T_MAX) {
+        say(c, fmi2Error, "logStatusError", "fmi2DeSerializeFMUstate: not a state of this "
+            "FMU: %s", !serializedState ? "the serialized state is NULL"
+                       : !FMUstate ? "the FMUstate pointer is NULL" : "too large");
         return fmi2Error;
     }
     PyGILState_STATE g = P.GILEnsure();
     PyObject *obj = call(c, "fmi2DeSerializeFMUstate", c->deserialize,
-                         tuple_of(1, P.BytesFromStringAndSize(serializedState + 8,
-                                                              (Py_ssize_t)len)));
+                         tuple_of(1, P.BytesFromStringAndSize(serializedState,
+                                                              (Py_ssize_t)size)));
+    if (obj == P.none) {                     /* refused: the adapter logged why */
+        P.DecRef(obj);
+        obj = NULL;
+    }
     if (obj && !(*FMUstate = new_state(c, obj))) obj = NULL;
     P.GILRelease(g);
     return obj ? fmi2OK : fmi2Error;
