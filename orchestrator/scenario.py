@@ -35,11 +35,14 @@ Top level
 ``[plant]``
     Plant parameters except the true ones derived from [nominal]/[uncertainty] (``eta0``,
     ``zeta0``, ``g``, ``drag_scale``, ``h_max``) and ``current`` (NED current, m/s, 3 values,
-    held constant: the plant's unconnected input).
+    held constant: the plant's unconnected input). ``eta0`` defaults to the reference's
+    start eta_d(0) (our reference: Jason's joints at q0), so a run starts on its reference.
 ``[reference]``, ``[disturbance]``
     Their component parameters. Enumerations are given by name (or code): ``vehicle_path =
     "helix"``, ``mode = "filtered"``, ``law = "projection"``; another spelling is an error
-    naming the allowed ones.
+    naming the allowed ones. The disturbance is off unless ``mode`` is given (an
+    experiment's condition: the component's mean 1 on every channel capsizes MARES, whose
+    roll restoring moment is about 1.4 N m/rad); ``mode = "filtered"`` is the thesis's.
 Every component section may also hold ``rate`` (int >= 1): the instance steps every
 ``rate`` base steps (multi-rate), default 1. Each instance's communication step (``step``
 x ``rate``) is checked by its component (``check_step``): a controller's ``Ts`` a whole

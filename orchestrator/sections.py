@@ -29,6 +29,17 @@ NOMINAL = {"rho": "rho_nominal", "mass_scale": "mass_scale_nominal"}
 #: the component sections, in order, and each one's keys that are not the component's
 RESERVED = {"controller": ("type", "rate"), "plant": ("rate",), "reference": ("rate",),
             "disturbance": ("rate",)}
+#: a scenario's defaults where they are not the component's (its FMU's start value): an FMU
+#: keeps the thesis's neutral settings for any host, a scenario file states an experiment.
+#: The disturbance is a condition of the experiment, not a property of the vehicle: with
+#: the component's values (mean 1, variance 0.3 on every channel: spec/CONTROL.md §5) the
+#: 1 N m on MARES's roll, whose restoring moment is about 1.4 N m/rad (I_x = 0.16 kg m2),
+#: capsizes it under FBL (attitude error RMS 1.8 rad after 60 s), so a scenario that names
+#: no mode has none; ``mode = "filtered"`` gives the thesis's (docs/scenarios.md).
+SCENARIO_DEFAULTS = {"disturbance": {"mode": "off"}}
+#: the plant's ``eta0`` when a scenario gives none: the reference's start eta_d(t0), so that
+#: the run starts on its reference (Jason's joints start at q0 = [0, -0.2, -1] rad, not 0)
+START_AT_REFERENCE = "the reference's start eta_d(0)"
 INT32 = (-2**31, 2**31 - 1)
 """Range of an integer parameter: an FMI 2.0 Integer is a 32-bit signed int."""
 
@@ -113,6 +124,9 @@ def instances(data: dict, *, kinds: dict, preset: str, step: float, seed: int,
     section missing from ``kinds`` is a user's unit, made elsewhere), each checked by its
     component, and the sections as resolved (every parameter value)."""
     tables = {sec: KEY.table(sec, data.get(sec, {})) for sec in RESERVED}
+    start = (reference_start(tables["reference"], kinds["reference"], preset)
+             if "plant" in kinds and "reference" in kinds and "eta0" not in tables["plant"]
+             else None)
     out, resolved = [], {}
     for sec, reserved in RESERVED.items():
         if sec not in kinds:
@@ -124,6 +138,12 @@ def instances(data: dict, *, kinds: dict, preset: str, step: float, seed: int,
         if rate > max_rate:
             KEY.fail(sec + ".rate", rate, f"at most {max_rate} (the most base steps of a run)")
         params, inputs = values(sec, table, kind, preset, reserved)
+        for k, v in SCENARIO_DEFAULTS.get(sec, {}).items():
+            if k not in params:
+                choices = COMPONENTS[kind](preset).parameter(k).choices
+                params[k] = choices.index(v) if choices else v
+        if sec == "plant" and start is not None:
+            params["eta0"] = start
         if sec == "controller":
             params.setdefault("Ts", step * rate)
         elif sec == "disturbance":
@@ -136,6 +156,19 @@ def instances(data: dict, *, kinds: dict, preset: str, step: float, seed: int,
                          **{k: plain(v) for k, v in every.items()},
                          **{k: plain(v) for k, v in inputs.items()}}
     return out, resolved
+
+
+def reference_start(table: dict, kind: str, preset: str):
+    """eta_d(0) of our reference with the scenario's [reference] values (None when they
+    are refused: the reference's own check then names the key)."""
+    try:
+        params, _ = values("reference", table, kind, preset, RESERVED["reference"])
+        comp = COMPONENTS[kind](preset)
+        comp.set_parameters(params)
+        comp.initialize(0.0)
+    except ValueError:
+        return None
+    return np.array(comp.outputs["eta_d"], dtype=float) + 0.0     # + 0.0: no -0.0
 
 
 def value(path: str, v, size: int, integer: bool, enum: dict | None):

@@ -195,3 +195,27 @@ def test_old_enumeration_spellings_are_refused_naming_the_allowed():
     with pytest.raises(scn.ScenarioError, match=r"disturbance.mode = 'filtered noise': "
                        r"allowed values are 'off' \(0\), 'filtered' \(1\), 'held' \(2\)"):
         scn.from_dict({**BASE, "disturbance": {"mode": "filtered noise"}})
+
+
+def test_a_scenario_without_a_disturbance_mode_has_none():
+    """The component's default (mean 1 on every channel) capsizes MARES (issue 27): a
+    scenario that names no mode runs without a disturbance; naming one gives it."""
+    sc = scn.from_dict({"preset": "mares", "duration": 1.0, "controller": {"type": "fbl"}})
+    assert sc.resolved["disturbance"]["mode"] == 0            # 'off' is code 0
+    sc = scn.from_dict({"preset": "mares", "duration": 1.0, "controller": {"type": "fbl"},
+                        "disturbance": {"mode": "filtered"}})
+    assert sc.resolved["disturbance"]["mode"] == 1
+    assert sc.resolved["disturbance"]["mean"] == 1.0          # the thesis's values stay
+
+
+def test_the_plant_starts_on_the_reference_unless_eta0_is_given():
+    """Jason's reference starts the joints at q0 = [0, -0.2, -1] rad: the default eta0 is
+    eta_d(0), with the scenario's own reference values; a given eta0 wins."""
+    base = {"preset": "jason_puma", "duration": 1.0, "controller": {"type": "fbl"}}
+    sc = scn.from_dict(base)
+    assert sc.resolved["plant"]["eta0"] == [0, 0, 0, 0, 0, 0, 0, -0.2, -1.0]
+    sc = scn.from_dict({**base, "reference": {"z0": 3.0, "heading": 0.5,
+                                              "q0": [0.1, 0.2, 0.3]}})
+    assert sc.resolved["plant"]["eta0"] == [0, 0, 3.0, 0, 0, 0.5, 0.1, 0.2, 0.3]
+    sc = scn.from_dict({**base, "plant": {"eta0": 0.0}})
+    assert sc.resolved["plant"]["eta0"] == [0.0] * 9
