@@ -165,7 +165,10 @@ def cmd_plot(args: argparse.Namespace) -> int:
 
 
 def summary(sc, res) -> str:
-    """The one-screen end-of-run summary."""
+    """The one-screen end-of-run summary; its last line names what makes the numbers no
+    result (orchestrator.metrics.FLAGS), when something does."""
+    from .metrics import CHANNEL_GROUPS, CHANNEL_UNITS
+    from .metrics import units as metric_units
     m = res.metrics
     lines = [f"{sc.name}: {res.status} ({sc.preset}, {sc.controller_law}, "
              f"{sc.algorithm}, {res.steps} steps of {sc.step:g} s)"]
@@ -186,10 +189,19 @@ def summary(sc, res) -> str:
                          f"{v['max_abs']:10.4g}")
     if m.get("simulated_time") and "command" in m:
         c = m["command"]
-        sat = max(c["saturated_fraction"])
-        lines.append(f"  command: peak |tau| {max(c['peak']):.4g}, total effort "
-                     f"{sum(c['effort']):.4g}, max chattering {max(c['tv_per_s']):.4g} /s, "
-                     f"saturated {100 * sat:.1f} % of steps (worst channel)")
+        lines.append("  command:    " + ",  ".join(
+            f"{g} peak {max(c['peak'][sl]):.4g} {CHANNEL_UNITS[g]}, effort "
+            f"{c['effort_by_group'][g]:.4g} {'N^2 s' if g == 'forces' else '(N m)^2 s'}"
+            for g, sl in CHANNEL_GROUPS.items() if g in c["effort_by_group"]))
+        s, late = c.get("after_settling", {}), "after settling"
+        if not s.get("steps"):
+            s, late = c, "whole run"
+        worst = max(range(len(s["tv_per_s"])), key=lambda i: s["tv_per_s"][i])
+        sat = max(s["saturated_fraction"])
+        per_s = metric_units(len(c["peak"]))["command"]["tv_per_s"][worst]
+        lines.append(f"  command ({late}): max chattering {s['tv_per_s'][worst]:.4g} "
+                     f"{per_s} (tau[{worst + 1}]), "
+                     f"saturated {100 * sat:.3g} % of the time (worst channel)")
     if m.get("not_measured"):
         lines.append(f"  not measured: {m['not_measured']}")
     if m.get("simulated_time"):
@@ -197,6 +209,10 @@ def summary(sc, res) -> str:
             lines.append(f"  L1: max ||x_tilde||_inf = {m['l1']['x_tilde_inf']:.4g}")
     if res.out is not None:
         lines.append(f"  results in {res.out}/")
+    flags = m.get("flags") or []
+    if flags:             # the last line: what makes these numbers no result
+        lines.append("  NOT A RESULT: " + "; ".join(f["message"] for f in flags)
+                     + " (metrics.json flags)")
     return "\n".join(lines)
 
 

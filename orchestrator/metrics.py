@@ -1,21 +1,26 @@
-"""Tracking and control metrics (CONTROL.md §5), accumulated over every base step.
+"""Tracking and control metrics (CONTROL.md §5), accumulated over every base step, and the
+flags that say when a run's numbers are not a result.
 
 Fed in chunks of consecutive base steps (``update``), so a long run needs no full-rate
-record. Definitions (h the base step, samples m = 1..n after each step; the command
-recorded at t_m is the one held over the step that ended at t_m):
+record. Each metric is stated in words and symbols in ``DEFINITIONS`` (written into
+metrics.json with the units of every value, ``units``); in short (h the base step, samples
+m = 1..n after each step; the command recorded at t_m is the one held over the step that
+ended at t_m):
 
 * e = eta - eta_d with the angular entries (index >= 3: Euler angles, joints) wrapped to
-  (-pi, pi]; per DOF: ``rms`` = sqrt(mean e^2), ``iae`` = sum |e| h, ``max_abs`` = max |e|,
-  over the whole run and ``after_settling`` (t > settling_time);
-* grouped (position m, attitude rad, joints rad): the same of the Euclidean norm of the
-  group's error vector;
-* per input channel: ``effort`` = sum tau^2 h (N^2 s or (N m)^2 s), ``peak`` = max |tau|,
-  ``tv_per_s`` = sum |tau_m - tau_{m-1}| / duration (chattering), ``saturated`` = fraction
-  of steps with |tau_unsat| > tau_max (a controller without a ``tau_unsat`` output: of
-  steps with |tau| at tau_max, the limits it clips to);
-* for L1: ``x_tilde_inf`` = max ||x_hat - x||_inf; the design's lambda = L ||G||_L1 is added
-  by the caller (``runner.run(l1_design=...)``, from analysis.l1_check.design_metrics);
-* ``wall_per_sim_s``: wall-clock seconds per simulated second (start-up excluded).
+  (-pi, pi]; per DOF ``rms``, ``iae``, ``max_abs``, over the whole run and
+  ``after_settling`` (t > settling_time); ``grouped`` the same of each group's error norm;
+* per input channel: ``effort`` = sum tau^2 h, ``peak`` = max |tau|, ``tv_per_s`` (the
+  total variation of tau per second: chattering), ``saturated_fraction``; over the whole
+  run and after settling (``command.after_settling``: like the errors' RMS, a rate that
+  does not grow or shrink with the run's length);
+* ``effort_by_group``: the effort summed over the forces (N^2 s), the moments ((N m)^2 s)
+  and the joint torques ((N m)^2 s), never over mixed units;
+* for L1: ``x_tilde_inf``; the design's lambda = L ||G||_L1 is added by the caller
+  (``runner.run(l1_design=...)``, from analysis.l1_check.design_metrics);
+* ``wall_per_sim_s``: wall-clock seconds per simulated second (start-up excluded);
+* ``flags`` (``FLAGS``): what makes the numbers no result (a capsized or diverging vehicle,
+  a start far from the reference, a command saturated much of the time), each with its rule.
 """
 
 from __future__ import annotations
@@ -25,8 +30,102 @@ import math
 import numpy as np
 
 from uvms.conventions import wrap_angle
+from uvms.signals import SIGNALS
 
 GROUPS = {"position": slice(0, 3), "attitude": slice(3, 6), "joints": slice(6, None)}
+#: the unit of each group's error norm (and of its per-DOF entries)
+GROUP_UNITS = {"position": "m", "attitude": "rad", "joints": "rad"}
+#: the command's channel groups: forces (N), moments (N m), joint torques (N m)
+CHANNEL_GROUPS = {"forces": slice(0, 3), "moments": slice(3, 6), "joints": slice(6, None)}
+CHANNEL_UNITS = {"forces": "N", "moments": "N m", "joints": "N m"}
+
+#: the rules that make a run's numbers no result: name -> (code, rule). A run's ``flags``
+#: list the ones that hold; ``flag_code`` is the sum of their codes (runs.csv ``flags``).
+LOST_ANGLE = math.pi / 2
+"""An attitude or joint error beyond this (rad) after settling: the vehicle capsized,
+flipped or turned away from its path (or the joint swung away); the errors then wrap
+through +-pi and their RMS means nothing."""
+GROWTH = 3.0
+"""Diverging: the error norm's RMS over the last quarter of the time after settling is more
+than GROWTH x the one over its first quarter, and above the group's FAR value."""
+FAR = {"position": 0.5, "attitude": 0.1, "joints": 0.1}
+"""A start far from the reference: the error at the first step beyond these (position norm
+m, largest angle rad). Each controller is tuned to track from its reference's start (its
+gains a few tenths of a rad/s): a larger initial error saturates the actuators and its
+transient, not the tracking, dominates the first tens of seconds."""
+SATURATED_LIMIT = 0.10
+"""A channel saturated more than this fraction of the time after settling: the actuator
+limits, not the control law, set the response."""
+FLAGS = {
+    "lost": (1, f"an attitude or joint error beyond pi/2 rad ({LOST_ANGLE:.4g}) after "
+                "settling: the vehicle capsized, flipped or turned away (angles wrap)"),
+    "diverging": (2, f"a group's error-norm RMS over the last quarter of the time after "
+                     f"settling above {GROWTH:g} x that over its first quarter and above "
+                     f"{FAR['position']:g} m (position) or {FAR['attitude']:g} rad "
+                     "(angles): the error grows"),
+    "far_start": (4, f"the error at the first step beyond {FAR['position']:g} m "
+                     f"(position norm) or {FAR['attitude']:g} rad (an angle): the run "
+                     "starts far from its reference"),
+    "saturated": (8, f"a channel saturated more than {100 * SATURATED_LIMIT:g} % of the "
+                     "time after settling: the actuator limits set the response"),
+}
+#: after-settling quarters are measured in this many equal time bins
+BINS = 20
+
+#: each metric in words and symbols (metrics.json ``definitions``)
+DEFINITIONS = {
+    "e": "tracking error e = eta - eta_d per DOF, the angles (phi, theta, psi, joints) "
+         "wrapped to (-pi, pi]",
+    "windows": "whole_run: every base step t_m in (0, T]; after_settling: t_m > "
+               "settling_time t_s (n the window's steps, T_w its length = n h)",
+    "rms": "root mean square: RMS(e_i) = sqrt((1/n) sum_m e_i(t_m)^2)",
+    "iae": "integral of the absolute error: IAE(e_i) = sum_m |e_i(t_m)| h",
+    "max_abs": "largest absolute error: max_m |e_i(t_m)|",
+    "grouped": "the same three of a group's Euclidean error norm ||e_g(t_m)|| (position: "
+               "x, y, z; attitude: phi, theta, psi; joints: q1..)",
+    "effort": "control effort per channel: E_i = sum_m tau_i(t_m)^2 h (~ integral of "
+              "tau_i^2 dt)",
+    "effort_by_group": "E summed over the channels of one unit: forces (X, Y, Z), "
+                       "moments (K, M, N), joint torques",
+    "peak": "largest command: max_m |tau_i(t_m)|",
+    "tv_per_s": "chattering: total variation of the command per second, TV_i = "
+                "sum_m |tau_i(t_m) - tau_i(t_{m-1})| / T_w",
+    "saturated_fraction": "fraction of the window's steps with |tau_unsat,i| > "
+                          "tau_max,i (without a tau_unsat output: |tau_i| >= tau_max,i)",
+    "initial_error": "e at the first step, grouped: the position norm and the largest "
+                     "angle error (attitude, joints)",
+    "x_tilde_inf": "L1 only: max_m ||x_hat(t_m) - x(t_m)||_inf, the predictor's error",
+    "lambda": "L1 only: lambda = L ||G||_L1 of the design (< 1: the L1 condition holds)",
+    "wall_per_sim_s": "wall-clock seconds of the stepping loop per simulated second",
+    "flags": "; ".join(f"{name} ({code}): {rule}" for name, (code, rule) in FLAGS.items()),
+}
+
+
+def _channel_units(n: int, suffix: str = "") -> list[str]:
+    return [SIGNALS["tau"].element_unit(i).replace(".", " ") + suffix for i in range(n)]
+
+
+def units(ndof: int) -> dict:
+    """The unit of every value of metrics.json (per-element lists where they differ)."""
+    e = [SIGNALS["eta"].element_unit(i) for i in range(ndof)]
+    groups = {g: GROUP_UNITS[g] for g, s in GROUPS.items() if len(range(ndof)[s])}
+    tau = _channel_units(ndof)
+    sq = [f"{u}^2 s" if u == "N" else f"({u})^2 s" for u in tau]
+    return {"simulated_time": "s", "settling_time": "s",
+            "error": {"per_dof": {"rms": e, "iae": [f"{u} s" for u in e], "max_abs": e},
+                      "grouped": {"rms": groups, "iae": {g: u + " s" for g, u in
+                                                         groups.items()},
+                                  "max_abs": groups},
+                      "initial_error": groups},
+            "command": {"effort": sq, "peak": tau, "tv_per_s": [u + "/s" for u in tau],
+                        "saturated_fraction": "1 (fraction of steps)", "tau_max": tau,
+                        "effort_by_group": {g: ("N^2 s" if CHANNEL_UNITS[g] == "N"
+                                                else "(N m)^2 s")
+                                            for g, s in CHANNEL_GROUPS.items()
+                                            if len(range(ndof)[s])}},
+            "l1": {"x_tilde_inf": "as e (m, rad; the inf-norm over every DOF's [e, e_dot])",
+                   "lambda": "1"},
+            "wall_per_sim_s": "s/s"}
 
 
 class _Window:
@@ -63,11 +162,44 @@ class _Window:
                             for k, g in enumerate(groups)}}
 
 
+class _Command:
+    """The command's sums over one window."""
+
+    def __init__(self, n: int):
+        self.steps = 0
+        self.effort = np.zeros(n)
+        self.peak = np.zeros(n)
+        self.tv = np.zeros(n)
+        self.sat = np.zeros(n)
+
+    def add(self, tau, dtau, sat, h: float) -> None:
+        if not len(tau):
+            return
+        self.steps += len(tau)
+        self.effort += np.sum(tau * tau, axis=0) * h
+        self.peak = np.maximum(self.peak, np.abs(tau).max(axis=0))
+        self.tv += dtau.sum(axis=0)
+        self.sat += sat.sum(axis=0)
+
+    def result(self, h: float, ndof: int) -> dict:
+        span = self.steps * h
+        return {"steps": self.steps, "effort": self.effort.tolist(),
+                "effort_by_group": {g: float(self.effort[s].sum())
+                                    for g, s in CHANNEL_GROUPS.items()
+                                    if len(range(ndof)[s])},
+                "peak": self.peak.tolist(),
+                "tv_per_s": (self.tv / span if span else self.tv).tolist(),
+                "saturated_fraction": (self.sat / max(self.steps, 1)).tolist()}
+
+
 class Metrics:
-    """Streaming accumulator. ``tau_max``: the actuator limits (N values)."""
+    """Streaming accumulator. ``tau_max``: the actuator limits (N values); ``duration``:
+    the run's planned length (s), for the diverging rule's quarters (None: the rule is not
+    applied)."""
 
     def __init__(self, ndof: int, h: float, settling_time: float, tau_max, l1: bool, *,
-                 tracking: bool = True, command: bool = True):
+                 tracking: bool = True, command: bool = True,
+                 duration: float | None = None):
         self.ndof, self.h, self.settling = ndof, h, settling_time
         #: what the system has to measure (a user's plant or controller may lack the
         #: signals): the tracking error needs eta and eta_d, the command metrics tau
@@ -76,15 +208,16 @@ class Metrics:
         self.groups = [g for g, s in GROUPS.items() if len(range(ndof)[s])]
         self.whole = _Window(ndof, len(self.groups))
         self.settled = _Window(ndof, len(self.groups))
-        self.effort = np.zeros(ndof)
-        self.peak = np.zeros(ndof)
-        self.tv = np.zeros(ndof)
-        self.sat = np.zeros(ndof)
+        self.cmd_whole, self.cmd_settled = _Command(ndof), _Command(ndof)
         self.steps = 0
         self.sat_at_limit = False
         self.prev_tau = None
         self.l1 = l1
         self.x_tilde = 0.0
+        self.initial = None
+        self.duration = duration
+        self.bin_sq = np.zeros((BINS, len(self.groups)))
+        self.bin_n = np.zeros(BINS)
 
     def update(self, t, eta, eta_d, tau, tau_unsat, x_tilde_norm=None) -> None:
         """Add base-step samples: arrays of shape (k,) for t and (k, N) for the rest (None
@@ -92,6 +225,7 @@ class Metrics:
         if not len(t):
             return
         self.steps += len(t)
+        after = np.asarray(t) > self.settling + 1e-12
         if self.l1 and x_tilde_norm is not None:
             self.x_tilde = max(self.x_tilde, float(np.max(x_tilde_norm)))
         if self.tracking:
@@ -99,37 +233,93 @@ class Metrics:
             e[:, 3:] = wrap_angle(e[:, 3:])
             g = np.stack([np.linalg.norm(e[:, GROUPS[name]], axis=1)
                           for name in self.groups], axis=1)
+            if self.initial is None:
+                self.initial = {name: float(np.max(np.abs(e[0, GROUPS[name]])))
+                                if name != "position" else float(g[0, k])
+                                for k, name in enumerate(self.groups)}
             self.whole.add(e, g, self.h)
-            after = t > self.settling + 1e-12
             self.settled.add(e[after], g[after], self.h)
+            if self.duration and self.duration > self.settling:
+                span = self.duration - self.settling
+                k = np.clip(((t[after] - self.settling) / span * BINS).astype(int),
+                            0, BINS - 1)
+                np.add.at(self.bin_sq, k, g[after] ** 2)
+                np.add.at(self.bin_n, k, 1)
         if not self.command:
             return
-        self.effort += np.sum(tau * tau, axis=0) * self.h
-        self.peak = np.maximum(self.peak, np.abs(tau).max(axis=0))
         prev = tau[:1] if self.prev_tau is None else self.prev_tau[None, :]
-        self.tv += np.abs(np.diff(np.vstack([prev, tau]), axis=0)).sum(axis=0)
+        dtau = np.abs(np.diff(np.vstack([prev, tau]), axis=0))
         self.prev_tau = tau[-1].copy()
         if tau_unsat is not None:
-            self.sat += np.sum(np.abs(tau_unsat) > self.tau_max * (1 + 1e-12), axis=0)
+            sat = np.abs(tau_unsat) > self.tau_max * (1 + 1e-12)
         else:       # a controller that clips its own command and reports nothing else
-            self.sat += np.sum(np.abs(tau) >= self.tau_max * (1 - 1e-12), axis=0)
+            sat = np.abs(tau) >= self.tau_max * (1 - 1e-12)
             self.sat_at_limit = True
+        self.cmd_whole.add(tau, dtau, sat, self.h)
+        self.cmd_settled.add(tau[after], dtau[after], sat[after], self.h)
+
+    def flags(self) -> list[dict]:
+        """The FLAGS that hold, each {"flag", "code", "message"} (the message gives the
+        values that raised it)."""
+        out = []
+
+        def flag(name, message):
+            out.append({"flag": name, "code": FLAGS[name][0], "message": message})
+        if self.tracking and self.settled.count:
+            ang = [(i, m) for i, m in enumerate(self.settled.max) if i >= 3]
+            worst = max(ang, key=lambda x: x[1], default=None)
+            if worst is not None and worst[1] > LOST_ANGLE:
+                name = ("roll phi", "pitch theta", "yaw psi")[worst[0] - 3] \
+                    if worst[0] < 6 else f"joint {worst[0] - 5}"
+                flag("lost", f"the {name} error reaches {worst[1]:.3g} rad after settling, "
+                             f"beyond pi/2: the vehicle capsized, flipped or turned away")
+            filled = np.flatnonzero(self.bin_n)
+            if len(filled) >= 4:
+                q = max(1, len(filled) // 4)
+                first, last = filled[:q], filled[-q:]
+                r0 = np.sqrt(self.bin_sq[first].sum(axis=0) / self.bin_n[first].sum())
+                r1 = np.sqrt(self.bin_sq[last].sum(axis=0) / self.bin_n[last].sum())
+                for k, g in enumerate(self.groups):
+                    if r1[k] > GROWTH * r0[k] and r1[k] > FAR[g]:
+                        flag("diverging", f"the {g} error grows: RMS {r0[k]:.3g} -> "
+                                          f"{r1[k]:.3g} {GROUP_UNITS[g]} from the first to "
+                                          "the last quarter after settling")
+                        break
+        if self.tracking and self.initial is not None:
+            far = [f"{g} {v:.3g} {GROUP_UNITS[g]}" for g, v in self.initial.items()
+                   if v > FAR[g]]
+            if far:
+                flag("far_start", "the run starts far from its reference: initial error "
+                                  + ", ".join(far) + " (limits "
+                                  + ", ".join(f"{g} {FAR[g]:g} {GROUP_UNITS[g]}"
+                                              for g in self.initial) + ")")
+        if self.command and self.cmd_settled.steps:
+            frac = self.cmd_settled.sat / self.cmd_settled.steps
+            i = int(np.argmax(frac))
+            if frac[i] > SATURATED_LIMIT:
+                flag("saturated", f"channel {i + 1} ({SIGNALS['tau'].name}[{i + 1}]) is "
+                                  f"saturated {100 * frac[i]:.3g} % of the time after "
+                                  f"settling (more than {100 * SATURATED_LIMIT:g} %)")
+        return out
 
     def result(self, *, wall_time: float | None = None, extra: dict | None = None) -> dict:
         duration = self.steps * self.h
         out = {
-            "definitions": "see orchestrator/metrics.py; e = eta - eta_d, angles wrapped",
+            "definitions": DEFINITIONS,
+            "units": units(self.ndof),
             "simulated_time": duration,
             "settling_time": self.settling,
         }
         if self.tracking:
             out["error"] = {"whole_run": self.whole.result(self.groups),
-                            "after_settling": self.settled.result(self.groups)}
+                            "after_settling": self.settled.result(self.groups),
+                            "initial_error": self.initial or {}}
         if self.command:
+            whole = self.cmd_whole.result(self.h, self.ndof)
             out["command"] = {
-                "effort": self.effort.tolist(), "peak": self.peak.tolist(),
-                "tv_per_s": (self.tv / duration if duration else self.tv).tolist(),
-                "saturated_fraction": (self.sat / max(self.steps, 1)).tolist(),
+                **{k: whole[k] for k in ("effort", "effort_by_group", "peak", "tv_per_s",
+                                         "saturated_fraction")},
+                "after_settling": self.cmd_settled.result(self.h, self.ndof),
                 "saturated_counts": ("steps with the command at its limits (the controller "
                                      "reports no tau_unsat)" if self.sat_at_limit else
                                      "steps with |tau_unsat| beyond the limits"),
@@ -149,11 +339,14 @@ class Metrics:
             out["l1"] = {"x_tilde_inf": self.x_tilde, **(extra or {})}
         if wall_time is not None and duration:
             out["wall_per_sim_s"] = wall_time / duration
+        flags = self.flags()
+        out["flags"] = flags
+        out["flag_code"] = sum(f["code"] for f in flags)
         return out
 
 
 #: the headline numbers of a run (a comparison table's row, a campaign's runs.csv columns):
-#: name -> description (unit). Errors after settling_time.
+#: name -> description (unit). Errors, chattering and saturation after settling_time.
 HEADLINE = {
     "rms_position": "RMS of the position error norm after settling (m)",
     "max_position": "max position error norm after settling (m)",
@@ -161,14 +354,29 @@ HEADLINE = {
     "max_attitude": "max attitude error norm after settling (rad)",
     "rms_joints": "RMS of the joint error norm after settling (rad)",
     "max_joints": "max joint error norm after settling (rad)",
-    "effort": "sum over channels of sum tau^2 h (N^2 s, (N m)^2 s)",
+    "effort_forces": "control effort of the forces X, Y, Z, sum tau^2 h over the run (N^2 s)",
+    "effort_moments": "control effort of the moments K, M, N, sum tau^2 h over the run "
+                      "((N m)^2 s)",
+    "effort_joints": "control effort of the joint torques, sum tau^2 h over the run "
+                     "((N m)^2 s)",
     "peak_tau": "max |tau| over channels (N or N m)",
     "peak_force": "max |tau| over the force channels 1-3 (N)",
-    "saturated": "fraction of steps saturated, worst channel",
-    "chattering": "total variation of tau per second, worst channel (N/s or N m/s)",
-    "x_tilde_inf": "L1 only: max ||x_hat - x||_inf",
+    "peak_moment": "max |tau| over the moment channels 4-6 (N m)",
+    "saturated": "fraction of the time saturated after settling, worst channel (1)",
+    "chattering": "total variation of tau per second after settling, worst channel "
+                  "(N/s or N m/s)",
+    "x_tilde_inf": "L1 only: max ||x_hat - x||_inf (m, rad)",
     "sim_time": "simulated time reached (s)",
+    "flags": "what makes the run no result, the sum of the codes: 1 lost attitude, "
+             "2 diverging, 4 far start, 8 saturated; 0 none (orchestrator.metrics.FLAGS) (1)",
 }
+
+
+def flag_names(code) -> list[str]:
+    """The FLAGS names of a runs.csv ``flags`` code (none for 0 or NaN)."""
+    if code is None or not math.isfinite(code):
+        return []
+    return [name for name, (c, _) in FLAGS.items() if int(code) & c]
 
 
 def headline(metrics: dict) -> dict:
@@ -178,16 +386,21 @@ def headline(metrics: dict) -> dict:
     if not metrics.get("simulated_time"):
         return out
     out["sim_time"] = metrics["simulated_time"]
+    out["flags"] = float(metrics.get("flag_code", 0))
     err = metrics.get("error", {}).get("after_settling", {"samples": 0})
     if err["samples"]:
         for g, v in err["grouped"].items():
             out[f"rms_{g}"], out[f"max_{g}"] = v["rms"], v["max_abs"]
     c = metrics.get("command")
     if c is not None:
-        out.update(effort=float(sum(c["effort"])), peak_tau=float(max(c["peak"])),
-                   peak_force=float(max(c["peak"][:3])),
-                   saturated=float(max(c["saturated_fraction"])),
-                   chattering=float(max(c["tv_per_s"])))
+        by = c.get("effort_by_group", {})
+        out.update({f"effort_{g}": float(v) for g, v in by.items()},
+                   peak_tau=float(max(c["peak"])), peak_force=float(max(c["peak"][:3])),
+                   peak_moment=float(max(c["peak"][3:6])))
+        settled = c.get("after_settling", {})
+        if settled.get("steps"):
+            out.update(saturated=float(max(settled["saturated_fraction"])),
+                       chattering=float(max(settled["tv_per_s"])))
     if "l1" in metrics:
         out["x_tilde_inf"] = metrics["l1"]["x_tilde_inf"]
     return out

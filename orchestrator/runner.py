@@ -189,7 +189,8 @@ def _run(scenario, out, backend, fmu_dir, progress, figures, log, keep_data, uni
     tau_max = tau_max_of(scenario)
     tracking, command = measured(scenario, links)
     metrics = Metrics(len(tau_max), scenario.step, scenario.settling_time, tau_max,
-                      l1=ctrl.kind == "controller_l1", tracking=tracking, command=command)
+                      l1=ctrl.kind == "controller_l1", tracking=tracking, command=command,
+                      duration=scenario.duration)
     bar = Progress(scenario.steps(), scenario.step, progress)
     try:
         try:

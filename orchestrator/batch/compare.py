@@ -12,6 +12,7 @@ from pathlib import Path
 from ..results import atomic_write
 from .figures import bars, unit
 from .grid_spec import VEHICLE
+from ..metrics import flag_names
 from .store import METRICS, number
 
 #: the sidecar of comparison.csv: each column's unit and meaning (as results.columns.csv)
@@ -24,11 +25,14 @@ COLUMNS = [
     ("rms_position", "position RMS", 1), ("max_position", "position max", 1),
     ("rms_attitude", "attitude RMS", 1), ("max_attitude", "attitude max", 1),
     ("rms_joints", "joints RMS", 1), ("max_joints", "joints max", 1),
-    ("effort", "effort ∫τ²dt", 1), ("peak_force", "peak |τ| (forces)", 1),
+    ("effort_forces", "effort ∫τ²dt forces", 1),
+    ("effort_moments", "effort ∫τ²dt moments", 1),
+    ("effort_joints", "effort ∫τ²dt joints", 1),
+    ("peak_force", "peak |τ| forces", 1), ("peak_moment", "peak |τ| moments", 1),
     ("chattering", "chattering", 1), ("saturated", "time saturated", 100),
-    ("wall_time", "wall", 1), ("rtf", "RTF", 1),
+    ("flags", "not a result", None), ("wall_time", "wall", 1), ("rtf", "RTF", 1),
 ]
-TEXT = {"vehicle", "condition", "controller", "status"}
+TEXT = {"vehicle", "condition", "controller", "status", "flags"}
 
 
 def _unit(key: str, scale) -> str:
@@ -48,8 +52,9 @@ def table_rows(plan, rows: list[dict]) -> list[dict]:
         if r is None:
             row["status"] = "missing"
         else:
-            row.update({k: number(r[k]) for k, _, _ in COLUMNS if k not in TEXT},
-                       status=r["status"], message=r["message"])
+            row.update({k: number(r.get(k, "")) for k, _, _ in COLUMNS if k not in TEXT},
+                       status=r["status"], message=r["message"],
+                       flags=" + ".join(flag_names(number(r.get("flags", "")))))
         out.append(row)
     return out
 
@@ -76,7 +81,12 @@ def markdown(plan, rows: list[dict]) -> str:
               "the Euclidean norm of each group's error (orchestrator.metrics.headline); "
               "effort summed over the channels; peak |τ| over the force channels (N); "
               "chattering = the largest total variation of τ per second; time saturated = "
-              "the channel saturated longest; wall = the cell's wall time, set-up "
+              "the channel saturated longest (both after settling); not a result = the "
+              "rules a cell breaks (orchestrator.metrics.FLAGS: lost = an attitude or "
+              "joint error beyond π/2 after settling, diverging = the error grows 3x "
+              "over the time after settling, far_start = the run starts far from its "
+              "reference, saturated = a channel saturated over 10 % of the time after "
+              "settling): its numbers are not a result; wall = the cell's wall time, set-up "
               "included.\n\n")
     for cond, text in plan.conditions.items():
         if text:
@@ -84,6 +94,7 @@ def markdown(plan, rows: list[dict]) -> str:
     buf.write("\n")
     have_joints = any(math.isfinite(r.get("rms_joints", math.nan)) for r in rows)
     cols = [c for c in COLUMNS if have_joints or not c[0].endswith("_joints")]
+    cols = [c for c in cols if c[0] != "flags" or any(r.get("flags") for r in rows)]
     titles = [f"{t} ({_unit(k, sc)})" if _unit(k, sc) else t for k, t, sc in cols]
     buf.write("| " + " | ".join(md_cell(t) for t in titles + ["message"]) + " |\n")
     buf.write("|" + "---|" * (len(cols) + 1) + "\n")
@@ -102,9 +113,18 @@ def takeaway(rows: list[dict]) -> list[str]:
         groups.setdefault((r["vehicle"], r["condition"]), []).append(r)
     lines = []
     for (vehicle, cond), group in groups.items():
-        done = [r for r in group if r["status"] == "completed"
-                and math.isfinite(r.get("rms_position", math.nan))]
         head = f"{vehicle} under {cond}: "
+        flagged = [r for r in group if r["status"] == "completed" and r.get("flags")]
+        if flagged:
+            lines.append(head + "not a result for " + ", ".join(
+                f"{r['controller']} ({r['flags']})" for r in flagged)
+                + " (the not-a-result column)")
+        done = [r for r in group if r["status"] == "completed" and not r.get("flags")
+                and math.isfinite(r.get("rms_position", math.nan))]
+        if flagged and not done:
+            continue
+        if flagged:
+            group = [r for r in group if r not in flagged]
         if len(done) < len(group):
             bad = ", ".join(f"{r['controller']} {r['status']}" for r in group
                             if r not in done)
@@ -115,7 +135,8 @@ def takeaway(rows: list[dict]) -> list[str]:
         best = done[0]
         order = " < ".join(f"{r['controller']} {r['rms_position']:.3g} m" for r in done)
         calm = min(done, key=lambda r: r.get("chattering", math.inf))
-        line = head + f"every controller completed; position RMS after settling {order}"
+        line = head + ("of the others, " if flagged else "every controller completed; ") \
+            + f"position RMS after settling {order}"
         price = (best["chattering"] / calm["chattering"]
                  if calm is not best and calm.get("chattering", 0) > 0 else 1.0)
         if price >= 1.05:                 # a price worth a word (5 %)
@@ -148,7 +169,7 @@ def write_comparison(plan, rows: list[dict], out: Path, fmt: str) -> dict:
             w.writerow(["column", "unit", "description"])
             for k, _, scale in COLUMNS:
                 w.writerow([k, "" if k in TEXT else ("1" if scale == 100 else unit(k)),
-                            "" if k in TEXT else METRICS[k]])
+                            METRICS[k] if k not in TEXT or k == "flags" else ""])
             w.writerow(["cell", "", "the cell's id: its run folder is cells/<cell>/"])
             w.writerow(["message", "", "why the cell failed, if it did"])
     atomic_write(out / COLUMNS_CSV, units_text)

@@ -87,7 +87,7 @@ def box_plots(plan, out: Path, groups: dict, metrics: list[str], fmt: str) -> li
 
 
 #: the grid's bar charts: the metric of each (a runs.csv column)
-BAR_METRICS = ("rms_position", "effort", "chattering")
+BAR_METRICS = ("rms_position", "effort_forces", "chattering")
 
 
 def bars(plan, rows: list[dict], out: Path, fmt: str) -> list[str]:

@@ -13,17 +13,19 @@ import numpy as np
 from ..plots import DEFAULT_FORMAT
 from ..results import atomic_write
 from .factors import fmt
-from .figures import box_plots
+from .figures import box_plots, unit
 from .store import RUNS, csv_field, number, read_runs
 
 SUMMARY_CSV, WORST_CSV = "summary.csv", "worst.csv"
 #: the metrics summarised and plotted (the rest are bookkeeping)
 SUMMARY_METRICS = ("rms_position", "max_position", "rms_attitude", "max_attitude",
-                   "rms_joints", "max_joints", "effort", "peak_tau", "saturated",
+                   "rms_joints", "max_joints", "effort_forces", "effort_moments",
+                   "effort_joints", "peak_tau", "peak_force", "peak_moment", "saturated",
                    "chattering", "x_tilde_inf", "rtf")
 #: the ones where larger is worse, listed in worst.csv
 WORST_METRICS = ("rms_position", "max_position", "rms_attitude", "max_attitude",
-                 "rms_joints", "max_joints", "peak_tau", "saturated", "chattering")
+                 "rms_joints", "max_joints", "peak_tau", "peak_force", "peak_moment", "saturated",
+                 "chattering")
 WORST_COUNT = 3
 
 
@@ -34,6 +36,11 @@ def applicable_metrics(plan) -> list[str]:
     l1 = any(s.controller == "l1" for s in plan.tasks)
     return [m for m in SUMMARY_METRICS
             if (arm or not m.endswith("_joints")) and (l1 or m != "x_tilde_inf")]
+
+
+def flagged(rows: list[dict]) -> int:
+    """How many completed rows break a rule of orchestrator.metrics.FLAGS."""
+    return sum(1 for r in rows if r["status"] == "completed" and number(r.get("flags", "")) > 0)
 
 
 def summarise(plan, out: str | Path, rows: list[dict] | None = None,
@@ -69,14 +76,15 @@ def _campaign_summary(plan, out: Path, rows: list[dict], fmt: str) -> dict:
                      if len(vals) else dict.fromkeys(("mean", "median", "p95", "max"),
                                                      math.nan))
             summary.append({"controller": ctrl, "condition": cond, "metric": m,
-                            "samples": len(rs), "failed": len(rs) - len(ok),
+                            "unit": unit(m), "samples": len(rs),
+                            "failed": len(rs) - len(ok), "not_a_result": flagged(ok),
                             "n": len(vals), **stats})
 
     def w(tmp):
         with open(tmp, "w", newline="") as fh:
             wr = csv.writer(fh)
-            cols = ["controller", "condition", "metric", "samples", "failed", "n", "mean",
-                    "median", "p95", "max"]
+            cols = ["controller", "condition", "metric", "unit", "samples", "failed",
+                    "not_a_result", "n", "mean", "median", "p95", "max"]
             wr.writerow(cols)
             for s in summary:
                 wr.writerow([csv_field(s[c]) for c in cols])

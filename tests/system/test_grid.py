@@ -129,7 +129,7 @@ def test_tiny_grid_expands_runs_resumes_and_tabulates(tmp_path):
         md = (out / "comparison.md").read_text()
         assert "| vehicle | condition | controller | status | position RMS (m)" in md
         assert "**heavy**: heavier" in md
-        for m in ("rms_position", "effort", "chattering"):
+        for m in ("rms_position", "effort_forces", "chattering"):
             assert (out / f"comparison_{m}.png").read_bytes()[:4] == b"\x89PNG"
         # every cell has its own run folder, with the same numbers as the table
         for c in g.tasks:
@@ -278,8 +278,9 @@ def test_grid_cli_bad_spec_exit_2(tmp_path):
 
 def test_figure_units_come_from_the_metric_descriptions():
     from orchestrator.batch.figures import label, unit
-    assert unit("rms_position") == "m" and unit("effort") == "N^2 s, (N m)^2 s"
-    assert unit("saturated") == "dimensionless" and unit("wall_time") == "s"
+    assert unit("rms_position") == "m" and unit("effort_forces") == "N^2 s"
+    assert unit("effort_moments") == "(N m)^2 s" and unit("effort_joints") == "(N m)^2 s"
+    assert unit("saturated") == "1" and unit("wall_time") == "s"
     assert label("chattering") == "chattering (N/s or N m/s)"
 
 

@@ -40,3 +40,28 @@ def test_no_price_named_when_the_commands_are_alike():
     (line,) = takeaway([_row("fbl", 3.1e-7, 0.031), _row("l1", 1.9e-10, 0.0312)])
     assert line == ("mares under c1: every controller completed; position RMS after settling "
                     "l1 1.9e-10 m < fbl 3.1e-07 m.")
+
+
+def test_a_cell_that_is_not_a_result_is_marked_and_left_out_of_the_ranking():
+    """Issue 27: a completed cell that breaks a FLAGS rule (here lost = 1, saturated = 8)
+    is named in the table's not-a-result column and in the reading, not ranked."""
+    from types import SimpleNamespace
+
+    from orchestrator.batch.compare import markdown, table_rows
+    plan = SimpleNamespace(name="g", description="", conditions={"c1": ""}, tasks=[
+        SimpleNamespace(id=f"mares_{c}_c1", controller=c,
+                        factors={"preset": "mares", "conditions": "c1"})
+        for c in ("fbl", "smc")])
+    runs = [{"sample_id": "mares_fbl_c1", "status": "completed", "message": "",
+             "rms_position": "0.16", "chattering": "5", "flags": "9"},
+            {"sample_id": "mares_smc_c1", "status": "completed", "message": "",
+             "rms_position": "0.05", "chattering": "1", "flags": "0"}]
+    rows = table_rows(plan, runs)
+    assert rows[0]["flags"] == "lost + saturated" and rows[1]["flags"] == ""
+    md = markdown(plan, rows)
+    assert "| not a result |" in md and "| lost + saturated |" in md
+    flagged, ranked = takeaway(rows)
+    assert flagged == ("mares under c1: not a result for fbl (lost + saturated) (the "
+                       "not-a-result column)")
+    assert ranked.startswith("mares under c1: of the others, position RMS after settling "
+                             "smc 0.05 m")

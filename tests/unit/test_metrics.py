@@ -80,6 +80,84 @@ def test_headline_numbers_of_a_run():
     assert set(h) == set(HEADLINE)
     assert h["rms_position"] == pytest.approx(0.5, rel=1e-12)
     assert h["peak_tau"] == 7.0 and h["peak_force"] == 2.0
-    assert h["saturated"] == 0.25
+    # the quarter saturated ends at t = 0.5 s, before settling (1 s): none after it
+    assert h["saturated"] == 0.0 and m.result()["command"]["saturated_fraction"][3] == 0.25
+    np.testing.assert_allclose(h["effort_forces"], 4.0 * 2.0, rtol=1e-12)      # tau_3
+    np.testing.assert_allclose(h["effort_moments"], 49.0 * 2.0 + 2500.0 * 0.0, rtol=1e-12)
     assert h["max_joints"] == 0.0 and math.isnan(h["x_tilde_inf"])
     assert all(math.isnan(v) for v in headline({}).values())
+
+
+def test_chattering_and_saturation_after_settling_do_not_depend_on_the_horizon():
+    """Issue 27: the same steady chattering over 2 s and over 4 s gives the same rate after
+    settling (it is a rate over the window), while the whole-run figure of a run with a
+    quiet start changes with the length. Tolerances below."""
+    out = []
+    for n in (2000, 4000):
+        t, eta, eta_d, tau, tau_unsat = _case(n)
+        tau[: 1000, 2] = 0.0                              # quiet until settling (1 s)
+        tau_unsat = tau.copy()
+        tau_unsat[1000:, 0] = 50.0 * (np.arange(n - 1000) % 4 == 0)   # 1 step in 4
+        m = Metrics(9, H, settling_time=1.0, tau_max=[10.0] * 9, l1=False)
+        m.update(t, eta.copy(), eta_d, tau, tau_unsat)
+        out.append(m.result()["command"])
+    a, b = (c["after_settling"] for c in out)
+    # 4 N per 1 ms step: 4000 N/s, less the first step after the quiet start (2 N, not
+    # 4 N: 1/2000 of the 2 s run's window, hence rtol 1e-3)
+    np.testing.assert_allclose(a["tv_per_s"][2], 4000.0, rtol=1e-3)
+    np.testing.assert_allclose(a["tv_per_s"][2], b["tv_per_s"][2], rtol=1e-3)
+    assert abs(out[0]["tv_per_s"][2] - out[1]["tv_per_s"][2]) > 0.1 * 4000  # t = 0: not so
+    assert a["saturated_fraction"][0] == b["saturated_fraction"][0] == 0.25
+    assert out[0]["saturated_fraction"][0] != out[1]["saturated_fraction"][0]
+
+
+def test_a_run_says_when_its_numbers_are_not_a_result():
+    """The FLAGS rules on synthetic errors: an angle beyond pi/2 after settling (lost), an
+    error norm growing 3x from the first to the last quarter after settling above 0.5 m
+    (diverging), a start 1 rad off (far_start), a channel saturated half the time after
+    settling (saturated); a clean run raises none."""
+    from orchestrator.metrics import FLAGS, flag_names, headline
+    n = 4000
+    t = np.arange(1, n + 1) * H
+    eta_d, tau = np.zeros((n, 9)), np.zeros((n, 9))
+    clean = Metrics(9, H, 1.0, [10.0] * 9, False, duration=n * H)
+    clean.update(t, np.full((n, 9), 0.01), eta_d, tau, tau)
+    assert clean.result()["flags"] == [] and headline(clean.result())["flags"] == 0
+    eta = np.zeros((n, 9))
+    eta[:, 3] = np.where(t > 2.0, 2.0, 0.0)                 # roll 2 rad > pi/2 after 2 s
+    eta[:, 0] = 0.2 * t                                     # 0.2 m/s drift: 0.3 -> 0.75 m
+    eta[0, 7] = 1.0                                         # joint 2 starts 1 rad off
+    unsat = tau.copy()
+    unsat[t > 2.0, 1] = 99.0                                # saturated 2/3 after settling
+    m = Metrics(9, H, 1.0, [10.0] * 9, False, duration=n * H)
+    m.update(t, eta, eta_d, tau, unsat)
+    r = m.result()
+    assert [f["flag"] for f in r["flags"]] == list(FLAGS)
+    assert r["flag_code"] == 15 and flag_names(headline(r)["flags"]) == list(FLAGS)
+    assert "roll phi error reaches 2 rad" in r["flags"][0]["message"]
+    # (the roll's jump from 0 to 2 rad counts as diverging too); without it, a drift of
+    # 0.2 m/s from 0.2 m: the last quarter's RMS is below 3x the first's
+    eta[:, 3] = 0.0
+    m = Metrics(9, H, 1.0, [10.0] * 9, False, duration=n * H)
+    m.update(t, eta, eta_d, tau, tau)
+    assert "diverging" not in [f["flag"] for f in m.result()["flags"]]
+    eta[:, 0] = 0.5 * (t - 1.0) ** 2                        # quadratic growth: diverging
+    m = Metrics(9, H, 1.0, [10.0] * 9, False, duration=n * H)
+    m.update(t, eta, eta_d, tau, tau)
+    assert "diverging" in [f["flag"] for f in m.result()["flags"]]
+
+
+def test_metrics_json_gives_every_unit_and_states_each_formula():
+    from orchestrator.metrics import DEFINITIONS
+    t, eta, eta_d, tau, tau_unsat = _case()
+    m = Metrics(9, H, settling_time=1.0, tau_max=[10.0] * 9, l1=True)
+    m.update(t, eta.copy(), eta_d, tau, tau_unsat)
+    r = m.result()
+    u = r["units"]
+    assert u["error"]["per_dof"]["rms"] == ["m"] * 3 + ["rad"] * 6
+    assert u["command"]["effort"][:4] == ["N^2 s"] * 3 + ["(N m)^2 s"]
+    assert u["command"]["tv_per_s"][2:4] == ["N/s", "N m/s"]
+    assert set(u["command"]["effort_by_group"]) == set(r["command"]["effort_by_group"])
+    for key in ("rms", "iae", "max_abs", "effort", "peak", "tv_per_s",
+                "saturated_fraction", "x_tilde_inf", "flags"):
+        assert key in DEFINITIONS and ("=" in DEFINITIONS[key] or "(" in DEFINITIONS[key])
