@@ -245,12 +245,12 @@ def lambda_figure(reports: list[dict], curves: list[np.ndarray], bandwidths, pat
     styles = ("-", "--", "-.", ":")        # designs with equal curves stay visible
     for k, (r, lam) in enumerate(zip(reports, curves)):
         line, = ax.loglog(bandwidths, lam, lw=1.5, ls=styles[k % len(styles)],
-                          label=f"{r['scenario']} (L = {r['L']:.3g} 1/s)")
+                          label=f"{r['scenario']} ($L$ = {r['L']:.3g} 1/s)")
         ax.plot([r["bandwidth"]], [r["lambda"]], "o", color=line.get_color())
-    ax.axhline(1.0, color="k", ls="--", lw=1, label="lambda = 1 (the condition's limit)")
-    ax.set_xlabel("filter bandwidth (rad/s): omega_c (pwc) or omega_l k (projection)")
-    ax.set_ylabel("lambda = L ||G||_L1 (upper bound, dimensionless; log scale)")
-    ax.set_title("L1-norm condition: lambda < 1 needed (dots: the designs)")
+    ax.axhline(1.0, color="k", ls="--", lw=1, label=r"$\lambda = 1$ (the condition's limit)")
+    ax.set_xlabel(r"filter bandwidth (rad/s): $\omega_c$ (pwc) or $\omega_l k$ (projection)")
+    ax.set_ylabel(r"$\lambda = L\,\|G\|_{\mathcal{L}_1}$ (upper bound)")
+    ax.set_title(r"L1-norm condition: $\lambda < 1$ needed (dots: the designs)")
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0)
     return save(fig, path, fmt)

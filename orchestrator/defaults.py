@@ -26,3 +26,7 @@ BACKENDS = ("fmu", "direct")
 DEFAULT_BACKEND = BACKENDS[0]
 #: the model presets (uvms.presets), in the order commands list them
 PRESET_NAMES = tuple(_PRESETS)
+#: each preset's name as a reader writes it (figures, tables): the vehicles the presets
+#: model (uvms.presets: spec/MODEL.md §3)
+PRESET_TITLES = {"mares": "MARES", "jason_puma": "Jason + PUMA 560"}
+assert set(PRESET_TITLES) == set(PRESET_NAMES), "every preset needs its title"

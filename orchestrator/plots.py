@@ -52,6 +52,22 @@ def save(fig, path: Path, fmt: str = DEFAULT_FORMAT) -> str:
 
 
 
+#: a law's name as a paper writes it (a user's controller keeps its own name)
+LAW_TITLES = {"fbl": "FBL", "smc": "SMC", "l1": "L1"}
+#: the L1 estimates as a reader writes them (mathtext)
+SYMBOLS = {"omega_hat": r"$\hat{\omega}$", "theta_hat": r"$\hat{\theta}$",
+           "sigma_hat": r"$\hat{\sigma}$", "x_tilde_norm": r"$\|\tilde{x}\|_\infty$"}
+
+
+def run_title(preset: str, law: str, status: str = "completed") -> str:
+    """A run's figure title as a reader writes it: the vehicle as its preset names itself
+    (orchestrator.defaults.PRESET_TITLES), the controller, and the status unless the run
+    completed; no scenario or cell ids."""
+    from .defaults import PRESET_TITLES
+    text = f"{PRESET_TITLES.get(preset, preset)}, {LAW_TITLES.get(law, law)}"
+    return text if status == "completed" else f"{text} ({status})"
+
+
 def unit_text(unit: str) -> str:
     """A unit of ``uvms.signals.UNITS`` as a figure prints it: N.m -> N·m, m/s2 -> m/s²,
     the dimensionless 1 -> –."""
@@ -186,7 +202,7 @@ def _errors_figure(t, series: dict, title: str):
         ax.grid(alpha=0.3)
         ax.legend(**_LEGEND_RIGHT)
     axes[-1, 0].set_xlabel(TIME_LABEL)
-    fig.suptitle(f"{title}: tracking errors e = eta - eta_d")
+    fig.suptitle(f"{title}: tracking errors $e = \\eta - \\eta_d$ (angles wrapped)")
     return fig
 
 
@@ -208,13 +224,13 @@ def _commands_figure(t, series: dict, tau_max, title: str):
         note = limit_lines(ax, tau[:, i], None if tau_max is None else tau_max[i], unit)
         ax.set_title(element_label(SIGNALS["tau"], i) + (f"\n{note}" if note else ""),
                      fontsize=9)
-        ax.set_ylabel(f"tau ({unit})", fontsize=9)
+        ax.set_ylabel(f"$\\tau_{{{i + 1}}}$ ({unit})", fontsize=9)
         ax.tick_params(labelsize=8)
         ax.grid(alpha=0.3)
         if i + cols >= n:
             ax.set_xlabel(TIME_LABEL)
             ax.xaxis.set_tick_params(labelbottom=True)
-    fig.suptitle(f"{title}: commands (red dotted: saturation limits ±tau_max)")
+    fig.suptitle(f"{title}: commands (red dotted: saturation limits $\\pm\\tau_{{max}}$)")
     fig.tight_layout()
     return fig
 
@@ -253,8 +269,7 @@ def _l1_figure(t, series: dict, title: str):
         for i in idx:
             ax.plot(t, v[:, i], lw=0.9, color=_colour(i) if per_dof else "k",
                     label=element_label(SIGNALS["eta"], i) if per_dof else None)
-        name = "||x_tilde||_inf" if sig == "x_tilde_norm" else sig
-        ax.set_ylabel(f"{name}\n({unit_text(unit)})", fontsize=9)
+        ax.set_ylabel(f"{SYMBOLS.get(sig, sig)}\n({unit_text(unit)})", fontsize=9)
         ax.tick_params(labelsize=8)
         ax.grid(alpha=0.3)
     axes[0].legend(**_LEGEND_RIGHT)
@@ -277,6 +292,8 @@ def redraw(run_dir: Path, out: Path, fmt: str | None = None) -> tuple[list[str],
     if fmt is None:
         fmt = meta.get("figure_format")
         fmt = fmt if fmt in FORMATS else DEFAULT_FORMAT
-    title = f"{meta.get('scenario', Path(run_dir).name)} ({meta.get('status', '?')})"
+    title = (run_title(meta["preset"], meta["controller"], meta.get("status", "?"))
+             if meta.get("preset") and meta.get("controller") else
+             f"{meta.get('scenario', Path(run_dir).name)} ({meta.get('status', '?')})")
     Path(out).mkdir(parents=True, exist_ok=True)
     return figures(Path(out), series, tau_max, title, fmt), warnings

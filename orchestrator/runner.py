@@ -346,17 +346,19 @@ def _write_folder(out, scenario, recorder, metrics, meta, figures, log, keep_dat
         if data is not None and attempt("results.mat", lambda: recorder.write_mat(
                 out / "results.mat", data,
                 {"scenario": scenario.name, "status": meta["status"],
-                 "preset": scenario.preset, "figure_format": meta["figure_format"]},
+                 "preset": scenario.preset, "controller": scenario.controller_law,
+                 "figure_format": meta["figure_format"]},
                 tau_max_of(scenario))):
             recorder.discard_raw()
         else:
             files.append("results.partial.f64")     # kept: the full-precision rows
     if draw and data is not None:
-        from .plots import MAX_POINTS, figures as plot
+        from .plots import MAX_POINTS, figures as plot, run_title
         step = -(-len(data) // MAX_POINTS)      # a figure needs no more points
         try:
             files += plot(out, recorder.series(np.asarray(data[::step])),
-                          tau_max_of(scenario), f"{scenario.name} ({meta['status']})",
+                          tau_max_of(scenario),
+                          run_title(scenario.preset, scenario.controller_law, meta["status"]),
                           meta["figure_format"])
         except OutputError as exc:
             errors.append(str(exc))

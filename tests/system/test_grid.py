@@ -281,13 +281,14 @@ def test_figure_units_come_from_the_metric_descriptions():
     assert unit("rms_position") == "m" and unit("effort_forces") == "N^2 s"
     assert unit("effort_moments") == "(N m)^2 s" and unit("effort_joints") == "(N m)^2 s"
     assert unit("saturated") == "1" and unit("wall_time") == "s"
-    assert label("chattering") == "chattering (N/s or N m/s)"
+    assert label("chattering") == r"chattering $\mathrm{TV}(\tau)/T$ (N/s or N·m/s)"
 
 
-def test_bar_charts_start_at_zero_and_label_every_bar(tmp_path, monkeypatch):
-    """The comparison bars: a linear axis from zero, and each bar labelled with its value,
-    so a value a million times smaller than its neighbour (L1's 2.7e-06 m next to FBL's
-    0.43 m) is still read; a cell without a value has no bar and no label."""
+def test_bar_charts_label_every_bar_on_a_log_axis_beyond_three_decades(tmp_path,
+                                                                        monkeypatch):
+    """The comparison bars: each bar labelled with its value, and a log axis when the
+    values span more than 10^3 (L1's 2.7e-06 m next to FBL's 0.43 m: on a linear axis the
+    small bar is invisible); a cell without a value has no bar and no label."""
     from types import SimpleNamespace
 
     from orchestrator.batch import figures
@@ -295,15 +296,19 @@ def test_bar_charts_start_at_zero_and_label_every_bar(tmp_path, monkeypatch):
     monkeypatch.setattr(figures, "save", lambda fig, path, fmt: seen.append(fig) or "x")
     plan = SimpleNamespace(name="t", conditions={"c1": ""})
     rows = [{"vehicle": "mares", "condition": "c1", "controller": c, "status": "completed",
-             "rms_position": v, "effort": v, "chattering": v, "peak_force": v}
+             "rms_position": v, "effort_forces": v, "chattering": v, "peak_force": v}
             for c, v in (("fbl", 0.434), ("smc", 0.045), ("l1", 2.67e-6))]
     rows.append({"vehicle": "mares", "condition": "c1", "controller": "x",
                  "status": "failed"})
     figures.bars(plan, rows, tmp_path, "png")
     ax = seen[0].axes[0]
-    assert ax.get_ylim()[0] == 0.0 and ax.get_yscale() == "linear"
+    assert ax.get_yscale() == "log" and ax.get_ylim()[0] < 2.67e-6
     labels = [t.get_text() for t in ax.texts]
     assert labels[:3] == ["0.43", "0.045", "2.7e-06"] and set(labels[3:]) <= {""}
+    rows = [dict(r, rms_position=1.0 + r["rms_position"]) if "rms_position" in r else r
+            for r in rows]                       # 1.0 to 1.43: linear from zero
+    figures.bars(plan, rows, tmp_path, "png")
+    assert seen[3].axes[0].get_yscale() == "linear" and seen[3].axes[0].get_ylim()[0] == 0
 
 
 def test_a_grid_folder_of_the_earlier_layout_is_migrated_with_a_message(tmp_path):
