@@ -66,6 +66,10 @@ _MD_ORDER = ["ModelExchange", "CoSimulation", "UnitDefinitions", "TypeDefinition
              "ModelStructure"]
 
 
+#: inside each FMU: the digest of what it was built from (``build_digest``)
+DIGEST_ENTRY = "resources/uvms_build_digest.txt"
+
+
 class BuildError(RuntimeError):
     """A build step failed; the message says which FMU and why."""
 
@@ -268,13 +272,57 @@ def _rewrite(fmu: Path, model_description: bytes, extra: list[tuple[str, Path]],
     os.replace(tmp, fmu)
 
 
+def build_digest(core_source: Path, runtime: str, runtime_lib: Path | None) -> str:
+    """The digest of everything an FMU is made from: the core's sources (with the presets'
+    parameter values, uvms/presets.py, and every parameter default), the FMI layer, the
+    slave templates, this build code, the runtime's library (its C sources, compiler and
+    Python: ``compile_runtime``'s name), the project's dependency bounds and the versions
+    of Python and of the packages the build bundles or runs. A (preset, kind) adds itself
+    (``_fmu_digest``)."""
+    import hashlib
+    import importlib.metadata as md
+    h = hashlib.sha256()
+    for tree, pattern in ((core_source, "*.py"), (FMU_SOURCES / "uvms_fmi", "*.py")):
+        for f in sorted(tree.rglob(pattern)):
+            if "__pycache__" not in f.parts:
+                h.update(f.relative_to(tree).as_posix().encode() + b"\0" + f.read_bytes())
+    for f in [*(FMU_SOURCES / t for t, _ in sorted(KINDS.values())), Path(__file__),
+              Path(__file__).with_name("_build_worker.py"), ROOT / "pyproject.toml"]:
+        h.update(f.name.encode() + b"\0" + f.read_bytes())
+    versions = [sys.version, runtime, runtime_lib.name if runtime_lib else ""]
+    for pkg in (*FMU_PACKAGES, "pythonfmu", "fmpy"):
+        try:
+            versions.append(f"{pkg}={md.version(pkg)}")
+        except md.PackageNotFoundError:
+            versions.append(f"{pkg}=?")
+    h.update("|".join(versions).encode())
+    return h.hexdigest()
+
+
+def _fmu_digest(common: str, preset: str, kind: str) -> str:
+    import hashlib
+    return hashlib.sha256(f"{common}|{preset}|{kind}".encode()).hexdigest()[:20]
+
+
+def built_digest(fmu: Path) -> str | None:
+    """The build digest stored in an FMU (None: no FMU there, not a zip, or built before
+    the digest was stored)."""
+    try:
+        with zipfile.ZipFile(fmu) as z:
+            return z.read(DIGEST_ENTRY).decode().strip()
+    except (OSError, KeyError, zipfile.BadZipFile, UnicodeDecodeError):
+        return None
+
+
 def build(presets=PRESET_NAMES, out: str | Path = DEFAULT_FMU_DIR,
           kinds=tuple(KINDS), log=print, runtime: str = "uvms",
-          core_source: str | Path | None = None) -> list[BuiltFMU]:
+          core_source: str | Path | None = None, force: bool = False) -> list[BuiltFMU]:
     """Build every (preset, kind) FMU into ``out/<preset>/<kind>.fmu``; validate each.
     ``runtime``: "uvms" (the project's native layer, default) or "pythonfmu" (pythonfmu's
     prebuilt binary: also win64, but see the README's known issues). ``core_source``: the
-    core package to bundle (default: this checkout's ``uvms``; e.g. an edited copy)."""
+    core package to bundle (default: this checkout's ``uvms``; e.g. an edited copy).
+    An FMU already there and current (the digest stored in it, ``build_digest``, equals
+    this build's) is kept and named in the log, unless ``force``. Returns the FMUs built."""
     if runtime not in RUNTIMES:
         raise ValueError(f"runtime = {runtime!r}: allowed values are "
                          + ", ".join(repr(r) for r in RUNTIMES))
@@ -287,6 +335,20 @@ def build(presets=PRESET_NAMES, out: str | Path = DEFAULT_FMU_DIR,
             raise ValueError(f"FMU kind = {k!r} is unknown; allowed: {sorted(KINDS)}")
     out = Path(out)
     t0 = time.perf_counter()
+    common = build_digest(Path(core_source) if core_source else ROOT / "uvms", runtime,
+                          runtime_lib)
+    current = [] if force else [
+        (p, k) for p in presets for k in kinds
+        if built_digest(out / p / f"{k}.fmu") == _fmu_digest(common, p, k)]
+    for p, k in current:
+        log(f"current {out / p / f'{k}.fmu'} (built from these sources: kept; --force "
+            "rebuilds)")
+    todo = [(p, k) for p in presets for k in kinds if (p, k) not in current]
+    if not todo:
+        log(f"{len(current)} FMUs current, none built ({time.perf_counter() - t0:.1f} s; "
+            "--force rebuilds)")
+        return []
+    presets = tuple(dict.fromkeys(p for p, _ in todo))
     with tempfile.TemporaryDirectory(prefix="uvms-build-") as tmp:
         stage = Path(tmp)
         ignore = shutil.ignore_patterns("__pycache__", "*.pyc")
@@ -300,19 +362,18 @@ def build(presets=PRESET_NAMES, out: str | Path = DEFAULT_FMU_DIR,
         for f in [*(stage / core).rglob("*.py"), *(stage / layer).glob("*.py")]:
             f.write_text(_rename_imports(f.read_text(), core, layer))
         jobs = []
-        for preset in presets:
-            for kind in kinds:
-                mid = model_identifier(kind, preset)
-                # module name != class name: with equal names a second instance of the FMU
-                # in one process fails to find its class (pythonfmu 0.7.0, measured); the
-                # bundle's digest in it: FMUs of two builds import their own slave modules
-                script = f"{mid}_slave_{tag.rsplit('_', 1)[1]}.py"
-                (stage / script).write_text(
-                    _rename_imports(_slave_source(kind, preset), core, layer))
-                dest = stage / "out" / preset / f"{kind}.fmu"
-                dest.parent.mkdir(parents=True, exist_ok=True)
-                jobs.append({"script": script, "dest": str(dest), "kind": kind,
-                             "preset": preset, "mid": mid})
+        for preset, kind in todo:
+            mid = model_identifier(kind, preset)
+            # module name != class name: with equal names a second instance of the FMU
+            # in one process fails to find its class (pythonfmu 0.7.0, measured); the
+            # bundle's digest in it: FMUs of two builds import their own slave modules
+            script = f"{mid}_slave_{tag.rsplit('_', 1)[1]}.py"
+            (stage / script).write_text(
+                _rename_imports(_slave_source(kind, preset), core, layer))
+            dest = stage / "out" / preset / f"{kind}.fmu"
+            dest.parent.mkdir(parents=True, exist_ok=True)
+            jobs.append({"script": script, "dest": str(dest), "kind": kind,
+                         "preset": preset, "mid": mid})
         (stage / "jobs.json").write_text(json.dumps({"jobs": jobs, "presets": list(presets),
                                                      "core": core, "layer": layer}))
         env = {k: v for k, v in os.environ.items() if not k.startswith("NUMBA_")}
@@ -354,8 +415,11 @@ def build(presets=PRESET_NAMES, out: str | Path = DEFAULT_FMU_DIR,
                 md = z.read("modelDescription.xml")
             md = postprocess_model_description(
                 md, _units_and_descriptions(job["kind"], job["preset"]), tool)
+            digest = stage / f"{job['mid']}_digest.txt"
+            digest.write_text(_fmu_digest(common, job["preset"], job["kind"]) + "\n")
             files = (extra if info["uses_numba"][job["kind"]] else []) + [
-                ("resources/requirements.txt", stage / "requirements.txt")]
+                ("resources/requirements.txt", stage / "requirements.txt"),
+                (DIGEST_ENTRY, digest)]
             replace = {}
             if runtime_lib is not None:
                 manifest = stage / f"{job['mid']}_runtime.txt"
@@ -376,5 +440,6 @@ def build(presets=PRESET_NAMES, out: str | Path = DEFAULT_FMU_DIR,
             built.append(BuiltFMU(target, job["kind"], job["preset"], job["mid"]))
             log(f"built {target}  ({job['mid']}, {target.stat().st_size // 1024} KiB, "
                 "validated)")
-    log(f"{len(built)} FMUs in {time.perf_counter() - t0:.1f} s")
+    log(f"{len(built)} FMUs built in {time.perf_counter() - t0:.1f} s"
+        + (f", {len(current)} current kept" if current else ""))
     return built

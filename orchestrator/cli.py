@@ -98,6 +98,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="which preset to build (default: all)")
     p.add_argument("--out", type=Path, default=DEFAULT_FMU_DIR, metavar="DIR",
                    help=f"output folder (default: the project's {_shown(DEFAULT_FMU_DIR)})")
+    p.add_argument("--force", action="store_true",
+                   help="rebuild every FMU, current ones too (default: an FMU whose stored "
+                        "digest matches its sources and parameters is kept)")
     p.add_argument("--runtime", choices=RUNTIMES, default=RUNTIMES[0],
                    help="the FMUs' native binary: uvms (default: the project's runtime, "
                         "compiled here with cc; loads in any FMI host, linux64) or "

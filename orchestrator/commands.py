@@ -19,7 +19,9 @@ def cmd_demo(args: argparse.Namespace) -> int:
     with 10 % error in rho and 25 % in M (the condition of the thesis's FBL and SMC
     experiments, which every controller can hold), FBL, SMC and L1, 60 s each, in
     parallel processes; print the comparison table and a line on what it shows.
-    Same as `uvms-cosim grid scenarios/demo_grid.toml --out results/demo`.
+    Same as `uvms-cosim grid scenarios/demo_grid.toml --out results/demo`. The first
+    call builds the 8 MARES FMUs (about 2 minutes on 2 cores); `make demo` took 4 min
+    24 s on a clean clone (the set-up, that build and the grid), `make test` 13-14 min.
     """
     ns = argparse.Namespace(spec=str(SCENARIOS_DIR / "demo_grid.toml"),
                             out=args.out, jobs=args.jobs, force=args.force,
@@ -37,12 +39,17 @@ def cmd_build(args: argparse.Namespace) -> int:
     warm numba compile cache; post-process each modelDescription.xml (units,
     dependencies, initial unknowns, default experiment) and validate it with fmpy.
     The native binary is the project's runtime (fmus/runtime/) unless --runtime
-    pythonfmu. Takes under a minute per preset.
+    pythonfmu. An FMU already in <out> whose stored digest (of its sources, the presets'
+    parameters, the runtime and the package versions) matches is current: it is kept
+    and named ("current ...: kept"); --force rebuilds every one. Building takes about
+    2 minutes per preset on 2 cores (8 FMUs in 116 s, all 16 in 260 s, measured on a
+    clean clone); with every FMU current, seconds.
     """
     from .build import BuildError, build
     presets = PRESET_NAMES if args.preset == "all" else (args.preset,)
     try:
-        build(presets=presets, out=args.out, runtime=args.runtime)
+        build(presets=presets, out=args.out, runtime=args.runtime,
+              force=getattr(args, "force", False))
     except BuildError as exc:
         print(f"uvms-cosim build: failed: {exc}", file=sys.stderr)
         return 1

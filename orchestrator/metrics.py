@@ -181,6 +181,16 @@ class _Command:
         self.tv += dtau.sum(axis=0)
         self.sat += sat.sum(axis=0)
 
+    def merged(self, other: "_Command") -> "_Command":
+        """The sums over both windows (disjoint, consecutive)."""
+        out = _Command(len(self.effort))
+        out.steps = self.steps + other.steps
+        out.effort = self.effort + other.effort
+        out.peak = np.maximum(self.peak, other.peak)
+        out.tv = self.tv + other.tv
+        out.sat = self.sat + other.sat
+        return out
+
     def result(self, h: float, ndof: int) -> dict:
         span = self.steps * h
         return {"steps": self.steps, "effort": self.effort.tolist(),
@@ -208,7 +218,8 @@ class Metrics:
         self.groups = [g for g, s in GROUPS.items() if len(range(ndof)[s])]
         self.whole = _Window(ndof, len(self.groups))
         self.settled = _Window(ndof, len(self.groups))
-        self.cmd_whole, self.cmd_settled = _Command(ndof), _Command(ndof)
+        # the command's sums before and after settling (the whole run is both)
+        self.cmd_early, self.cmd_settled = _Command(ndof), _Command(ndof)
         self.steps = 0
         self.sat_at_limit = False
         self.prev_tau = None
@@ -238,13 +249,17 @@ class Metrics:
                                 if name != "position" else float(g[0, k])
                                 for k, name in enumerate(self.groups)}
             self.whole.add(e, g, self.h)
-            self.settled.add(e[after], g[after], self.h)
-            if self.duration and self.duration > self.settling:
+            if not after.all():                      # (after settling: every sample)
+                e, g, ta = e[after], g[after], t[after]
+            else:
+                ta = t
+            self.settled.add(e, g, self.h)
+            if self.duration and self.duration > self.settling and len(ta):
                 span = self.duration - self.settling
-                k = np.clip(((t[after] - self.settling) / span * BINS).astype(int),
-                            0, BINS - 1)
-                np.add.at(self.bin_sq, k, g[after] ** 2)
-                np.add.at(self.bin_n, k, 1)
+                k = np.clip(((ta - self.settling) / span * BINS).astype(int), 0, BINS - 1)
+                for j in range(len(self.groups)):
+                    self.bin_sq[:, j] += np.bincount(k, g[:, j] ** 2, minlength=BINS)
+                self.bin_n += np.bincount(k, minlength=BINS)
         if not self.command:
             return
         prev = tau[:1] if self.prev_tau is None else self.prev_tau[None, :]
@@ -255,8 +270,13 @@ class Metrics:
         else:       # a controller that clips its own command and reports nothing else
             sat = np.abs(tau) >= self.tau_max * (1 - 1e-12)
             self.sat_at_limit = True
-        self.cmd_whole.add(tau, dtau, sat, self.h)
-        self.cmd_settled.add(tau[after], dtau[after], sat[after], self.h)
+        if after.all():
+            self.cmd_settled.add(tau, dtau, sat, self.h)
+        elif not after.any():
+            self.cmd_early.add(tau, dtau, sat, self.h)
+        else:
+            self.cmd_early.add(tau[~after], dtau[~after], sat[~after], self.h)
+            self.cmd_settled.add(tau[after], dtau[after], sat[after], self.h)
 
     def flags(self) -> list[dict]:
         """The FLAGS that hold, each {"flag", "code", "message"} (the message gives the
@@ -315,7 +335,7 @@ class Metrics:
                             "after_settling": self.settled.result(self.groups),
                             "initial_error": self.initial or {}}
         if self.command:
-            whole = self.cmd_whole.result(self.h, self.ndof)
+            whole = self.cmd_early.merged(self.cmd_settled).result(self.h, self.ndof)
             out["command"] = {
                 **{k: whole[k] for k in ("effort", "effort_by_group", "peak", "tv_per_s",
                                          "saturated_fraction")},

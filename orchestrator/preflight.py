@@ -70,7 +70,7 @@ def ensure_fmus(scenario: Scenario, fmu_dir: Path, log=print) -> dict:
     if missing:
         from .build import build
         log(f"FMUs missing in {fmu_dir}/{scenario.preset} ({', '.join(missing)}): building "
-            "them (under a minute a preset)")
+            "them (about 2 minutes a preset on 2 cores)")
         build(presets=(scenario.preset,), out=fmu_dir)
     out = {i.name: check_fmu(system.fmu_path(fmu_dir, scenario.preset, i.kind), i.kind,
                              scenario.preset).record() for i in ours}

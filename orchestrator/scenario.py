@@ -125,6 +125,8 @@ from .sections import DERIVED, INT32, InstanceSpec, nominal_defaults  # noqa: F4
 from .wiring import wire
 
 KEY = Keys("scenario key", ScenarioError)
+#: a command-line option overriding a scenario key (`run --duration`)
+OPTION = Keys("option", ScenarioError)
 INSTANCE_NAMES = ("controller", "plant", "reference", "disturbance")
 #: [delay] key -> (instance, component kind), and the default order with the delays
 DELAYS = {"sensor_steps": ("sensor_delay", "delay_sensor"),
@@ -203,9 +205,9 @@ class Scenario:
         """A copy with the duration / algorithm replaced (validated like the file's)."""
         d = dict(self.resolved)
         if duration is not None:
-            d["duration"] = _duration("--duration", duration, self.step)
-            _check_rates("--duration", d["duration"], self.step, self.instances)
-            _check_rows("--duration", d["duration"], self.output_interval)
+            d["duration"] = _duration("--duration", duration, self.step, OPTION)
+            _check_rates("--duration", d["duration"], self.step, self.instances, OPTION)
+            _check_rows("--duration", d["duration"], self.output_interval, OPTION)
         if algorithm is not None:
             d["algorithm"] = KEY.choice("--algorithm", algorithm, ALGORITHMS)
         return dataclasses.replace(self, duration=d["duration"], algorithm=d["algorithm"],
@@ -213,30 +215,32 @@ class Scenario:
 
 
 # ---- time checks ------------------------------------------------------------------------
-def _check_rates(key: str, duration: float, step: float, instances) -> None:
+def _check_rates(key: str, duration: float, step: float, instances, keys=None) -> None:
     """Every instance must end on the last base step: duration / step a multiple of each
     rate."""
     n = round(duration * NS) // round(step * NS)
     for inst in instances:
         if n % inst.rate:
-            raise ScenarioError(f"{KEY.where(key)} = {duration!r} s is {n} base steps, not "
+            raise ScenarioError(f"{(keys or KEY).where(key)} = {duration!r} s is {n} base steps, not "
                                 f"a whole number of {inst.name}'s steps ({inst.name}.rate = "
                                 f"{inst.rate}); make it a multiple of {inst.rate * step!r} s")
 
 
-def _duration(path: str, v, step: float) -> float:
-    """A duration: > 0, a whole multiple of step, at most MAX_STEPS base steps."""
-    x = KEY.number(path, v)
+def _duration(path: str, v, step: float, keys=None) -> float:
+    """A duration: > 0, a whole multiple of step, at most MAX_STEPS base steps (``keys``:
+    how the message names it, a scenario key by default)."""
+    keys = keys or KEY
+    x = keys.number(path, v)
     if x > 0 and x / step > MAX_STEPS:
-        KEY.fail(path, v, f"at most {MAX_STEPS} base steps of step = {step!r} s are "
+        keys.fail(path, v, f"at most {MAX_STEPS} base steps of step = {step!r} s are "
                  f"allowed per run (duration <= {MAX_STEPS * step:g} s)")
-    return KEY.positive_time(path, v, step)
+    return keys.positive_time(path, v, step)
 
 
-def _check_rows(key: str, duration: float, interval: float) -> None:
+def _check_rows(key: str, duration: float, interval: float, keys=None) -> None:
     """At most MAX_OUTPUT_ROWS rows on the output grid."""
     if duration / interval > MAX_OUTPUT_ROWS:
-        raise ScenarioError(f"{KEY.where(key)} = {duration!r} s with outputs.interval = "
+        raise ScenarioError(f"{(keys or KEY).where(key)} = {duration!r} s with outputs.interval = "
                             f"{interval!r} s gives {duration / interval:.3g} result rows; at "
                             f"most {MAX_OUTPUT_ROWS} are allowed (outputs.interval >= "
                             f"{duration / MAX_OUTPUT_ROWS:g} s)")
@@ -371,7 +375,13 @@ def _law(data: dict) -> str:
     if "type" not in ctrl:
         raise ScenarioError("missing scenario key controller.type; allowed: "
                             + ", ".join(repr(k) for k in tuple(LAWS) + own))
-    law = KEY.choice("controller.type", ctrl.get("type"), tuple(LAWS) + own)
+    law = ctrl.get("type")
+    if law not in tuple(LAWS) + own:
+        KEY.fail("controller.type", law, "allowed values are "
+                 + ", ".join(repr(k) for k in tuple(LAWS) + own)
+                 + (" (ours)" if not own else "") + ", or the name of a "
+                 "[controllers.<name>] table: a controller of your own (an FMU or a Python "
+                 "class, docs/own-controller.md)")
     if law in own:
         extra = [k for k in ctrl if k != "type"]
         if extra:

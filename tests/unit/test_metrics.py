@@ -161,3 +161,19 @@ def test_metrics_json_gives_every_unit_and_states_each_formula():
     for key in ("rms", "iae", "max_abs", "effort", "peak", "tv_per_s",
                 "saturated_fraction", "x_tilde_inf", "flags"):
         assert key in DEFINITIONS and ("=" in DEFINITIONS[key] or "(" in DEFINITIONS[key])
+
+
+def test_the_csv_stream_writes_what_savetxt_writes(tmp_path):
+    """results.partial.csv's rows are formatted in one % (orchestrator.results.Stream, for
+    speed): byte for byte np.savetxt(fmt="%.12g"), on awkward values too."""
+    import io
+
+    from orchestrator.results import PARTIAL_CSV, Stream
+    rows = np.random.default_rng(0).normal(size=(50, 7)) * 1e3
+    rows[0] = [np.nan, np.inf, -np.inf, -0.0, 1e-300, 2**53, 0.1]
+    s = Stream(tmp_path, [f"c{i}" for i in range(7)])
+    s.append(rows)
+    s.close()
+    buf = io.BytesIO()
+    np.savetxt(buf, rows, delimiter=",", fmt="%.12g")
+    assert (tmp_path / PARTIAL_CSV).read_bytes().split(b"\n", 1)[1] == buf.getvalue()

@@ -219,3 +219,15 @@ def test_the_plant_starts_on_the_reference_unless_eta0_is_given():
     assert sc.resolved["plant"]["eta0"] == [0, 0, 3.0, 0, 0, 0.5, 0.1, 0.2, 0.3]
     sc = scn.from_dict({**base, "plant": {"eta0": 0.0}})
     assert sc.resolved["plant"]["eta0"] == [0.0] * 9
+
+
+def test_messages_name_what_is_wrong_and_what_is_allowed():
+    """Issue 27: a controller type of no kind points at [controllers.<name>]; a bad
+    --duration is named as the option it is, not as a scenario key."""
+    with pytest.raises(scn.ScenarioError, match=r"^scenario key controller.type = 'pid': "
+                       r"allowed values are 'fbl', 'smc', 'l1' \(ours\), or the name of a "
+                       r"\[controllers.<name>\] table"):
+        scn.from_dict({"preset": "mares", "duration": 1.0, "controller": {"type": "pid"}})
+    sc = scn.from_dict({"preset": "mares", "duration": 1.0, "controller": {"type": "fbl"}})
+    with pytest.raises(scn.ScenarioError, match=r"^option --duration = -1.0: must be > 0"):
+        sc.with_overrides(duration=-1.0)
