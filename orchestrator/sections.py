@@ -151,6 +151,12 @@ def instances(data: dict, *, kinds: dict, preset: str, step: float, seed: int,
         params.update(derived.get(sec, {}))
         spec = InstanceSpec(sec, kind, params, inputs, rate)
         every = check_by_component(sec, kind, preset, spec, step, rate)
+        given = sorted(set(table) - {"rate", "seed", "mode"})
+        if sec == "disturbance" and "mode" not in table and given:
+            raise ScenarioError(
+                f"{KEY.where('disturbance.' + given[0])} is given without "
+                "disturbance.mode: a scenario without a mode has no disturbance; give mode "
+                "= \"filtered\" (the thesis's), \"held\", \"constant\" or \"off\"")
         out.append(spec)
         resolved[sec] = {"kind": kind, "rate": rate,
                          **{k: plain(v) for k, v in every.items()},

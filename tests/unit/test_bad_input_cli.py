@@ -69,7 +69,8 @@ CASES = [
      ["in [disturbance]: parameters sample_rate = 1000000000.0 Hz and cutoff = 0.1 Hz are "
       "not allowed: sample_rate / cutoff <= 10000 is required (sample_rate <= 1000 Hz"]),
     ("sample_rate over 1000 per step", _set("disturbance",
-                                            {"sample_rate": 2e6, "cutoff": 1000.0}),
+                                            {"mode": "filtered", "sample_rate": 2e6,
+                                             "cutoff": 1000.0}),
      ["in [disturbance]: parameter sample_rate = 2000000.0 Hz is not allowed with the "
       "communication step h = 0.001 s: at most 1000 noise samples per step (sample_rate <= "
       "1e+06 Hz)"]),

@@ -231,3 +231,15 @@ def test_messages_name_what_is_wrong_and_what_is_allowed():
     sc = scn.from_dict({"preset": "mares", "duration": 1.0, "controller": {"type": "fbl"}})
     with pytest.raises(scn.ScenarioError, match=r"^option --duration = -1.0: must be > 0"):
         sc.with_overrides(duration=-1.0)
+
+
+def test_disturbance_values_without_a_mode_are_refused():
+    """A [disturbance] with values but no mode would silently run without one (the new
+    default): refused, naming the key and the modes; a seed alone is fine (a campaign
+    draws it whatever the mode)."""
+    base = {"preset": "mares", "duration": 1.0, "controller": {"type": "fbl"}}
+    with pytest.raises(scn.ScenarioError, match=r"^scenario key disturbance.gain is given "
+                       r"without disturbance.mode: a scenario without a mode has no "
+                       r"disturbance; give mode = \"filtered\""):
+        scn.from_dict({**base, "disturbance": {"gain": [1, 1, 1, 0, 0, 0]}})
+    scn.from_dict({**base, "disturbance": {"seed": 3}})
