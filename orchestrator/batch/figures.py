@@ -7,6 +7,7 @@ vehicles as the presets name themselves; no ids in titles; legends sit outside t
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import numpy as np
@@ -80,9 +81,9 @@ def description(metric: str) -> str:
     if text.endswith(f"({u})"):
         text = text[: -len(u) - 2].rstrip()
     for ascii_, math in (("sum tau^2 h", r"$\Sigma\,\tau^2 h$"), ("|tau|", r"$|\tau|$"),
-                         ("||x_hat - x||_inf", r"$\|\hat{x} - x\|_\infty$"),
-                         ("tau", r"$\tau$")):
+                         ("||x_hat - x||_inf", r"$\|\hat{x} - x\|_\infty$")):
         text = text.replace(ascii_, math)
+    text = re.sub(r"(?<![\\$|])\btau\b", r"$\\tau$", text)     # a bare tau left
     return text[:1].upper() + text[1:]
 
 
@@ -160,7 +161,8 @@ def log_axis(values) -> bool:
 
 def bars(plan, rows: list[dict], out: Path, fmt: str) -> list[str]:
     """comparison_<metric>.<fmt>: per vehicle a panel, per condition a group, per
-    controller a bar, labelled with its value; a log axis when the panel's values span more
+    controller a bar, labelled with its value, hatched when the cell is not a result
+    (orchestrator.metrics.FLAGS); a log axis when the panel's values span more
     than LOG_SPAN, else linear from zero (a cell without the metric, not recorded or
     failed before it had one, has no bar)."""
     plt = _pyplot()
@@ -169,8 +171,9 @@ def bars(plan, rows: list[dict], out: Path, fmt: str) -> list[str]:
     ctrls = list(dict.fromkeys(r["controller"] for r in rows))
     written = []
     for metric in BAR_METRICS:
-        fig, axes = plt.subplots(1, len(vehicles), figsize=(5.5 * len(vehicles) + 1.5, 4.0),
-                                 squeeze=False)
+        flagged = False
+        fig, axes = plt.subplots(1, len(vehicles), figsize=(5.5 * len(vehicles) + 1.5, 4.6),
+                                 squeeze=False, layout="constrained")   # the suptitle clear
         width = 0.8 / len(ctrls)
         for ax, v in zip(axes[0], vehicles):
             handles, shown = [], []
@@ -189,6 +192,12 @@ def bars(plan, rows: list[dict], out: Path, fmt: str) -> list[str]:
                 ax.bar_label(bar, labels=["" if not np.isfinite(x) else f"{x:.2g}"
                                           for x in vals], fontsize=6.5, padding=2,
                              rotation=90)
+                for patch, cond in zip(bar.patches, conds):      # not a result: hatched
+                    if any(r.get("flags") for r in rows if r["vehicle"] == v
+                           and r["controller"] == c and r["condition"] == cond):
+                        patch.set_hatch("///")
+                        patch.set_edgecolor("black")
+                        flagged = True
                 handles.append(bar)
                 shown += [x for x in vals if np.isfinite(x)]
             ax.set_xticks(np.arange(len(conds)), [c.replace("_", " ") for c in conds],
@@ -204,6 +213,8 @@ def bars(plan, rows: list[dict], out: Path, fmt: str) -> list[str]:
             ax.set_ylabel(label(metric) + (", log scale" if log else ""))
             ax.grid(alpha=0.3, axis="y", which="major")
         _legend(axes[0][-1], handles, [LAW_TITLES.get(c, c) for c in ctrls])
-        fig.suptitle(description(metric), fontsize=9)
+        fig.suptitle(description(metric) + ("\n(hatched: not a result, see the table's "
+                                             "not-a-result column)" if flagged else ""),
+                     fontsize=9)
         written.append(save(fig, out / f"comparison_{metric}", fmt))
     return written

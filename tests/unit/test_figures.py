@@ -39,11 +39,23 @@ def _saved(monkeypatch, module):
 
 
 def _check_fits(fig, name):
-    """No axis label is longer than its axes (1 px of rounding allowed)."""
+    """No axis label is longer than its axes (1 px of rounding allowed); every text's
+    mathtext is closed and has no math nested in it (an even count of $, none of them
+    after a backslash-command inside math: "$\\Sigma\\,$\\tau$" is broken)."""
+    import re
+    for text in _texts(fig):
+        assert text.count("$") % 2 == 0, f"{name}: unbalanced mathtext in {text!r}"
+        for math in re.findall(r"\$([^$]*)\$", text):
+            assert math.strip() and not math.endswith(("\\,", "\\")), \
+                f"{name}: broken mathtext ${math}$ in {text!r}"
+    sup = fig._suptitle
     for ax in fig.axes:
         if not ax.get_visible() or ax.name == "3d":
             continue
         box = ax.get_window_extent()
+        if sup is not None and ax.title.get_text():     # the suptitle above every title
+            assert sup.get_window_extent().y0 >= ax.title.get_window_extent().y1 - 1, \
+                f"{name}: the suptitle overlaps the title {ax.title.get_text()!r}"
         yl, xl = ax.yaxis.label, ax.xaxis.label
         if yl.get_text():
             assert yl.get_window_extent().height <= box.height + 1, \
@@ -151,3 +163,17 @@ def test_the_lambda_figure(monkeypatch, keep):
     assert ax.get_ylabel().startswith(r"$\lambda = L\,\|G\|_{\mathcal{L}_1}$")
     assert "||" not in ax.get_title() and "lambda" not in ax.get_ylabel().replace(
         r"\lambda", "")
+
+
+def test_a_cell_that_is_not_a_result_has_a_hatched_bar(monkeypatch, keep):
+    from orchestrator.batch import figures
+    seen = _saved(monkeypatch, figures)
+    plan = SimpleNamespace(name="g", conditions={"nominal": ""})
+    rows = [{"vehicle": v, "condition": c, "controller": k, "status": "completed",
+             "rms_position": x, "effort_forces": x, "chattering": x,
+             "flags": "lost" if k == "fbl" else ""} for v, c, k, x in ROWS[:3]]
+    figures.bars(plan, rows, keep, "png")
+    fig = seen["comparison_rms_position"]
+    hatches = [p.get_hatch() for p in fig.axes[0].patches]
+    assert hatches == ["///", None, None]
+    assert "hatched: not a result" in fig._suptitle.get_text()
