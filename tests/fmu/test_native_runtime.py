@@ -410,6 +410,11 @@ def test_the_pythonfmu_runtime_still_builds_and_runs_the_same(fmu_dir, tmp_path)
     out = tmp_path / "pf"
     build(presets=("mares",), kinds=("plant",), out=out, log=lambda *a: None,
           runtime="pythonfmu")
+    # built again: current (its stored digest), kept; with the other runtime it is not
+    # (issue 27: `build` skips current FMUs; tests/unit/test_build_skip.py the rules)
+    log = []
+    assert build(presets=("mares",), kinds=("plant",), out=out, log=log.append,
+                 runtime="pythonfmu") == [] and log[0].startswith("current ")
     with zipfile.ZipFile(out / "mares" / "plant.fmu") as z:
         names = z.namelist()
         binary = z.read(next(n for n in names if n.startswith("binaries/linux64/")))

@@ -239,7 +239,7 @@ def test_comparison_markdown_escapes_the_pipe(tmp_path):
     # every row has as many unescaped cell separators as the header
     unescaped = lambda x: len(x.replace("\\|", "")) - len(x.replace("\\|", "").replace("|", ""))
     assert unescaped(line) == unescaped(header)
-    assert "peak \\|τ\\| (forces) (N)" in header
+    assert "peak \\|τ\\| forces (N)" in header
 
 
 @pytest.mark.parametrize("edit,message", [
