@@ -99,6 +99,15 @@ def cmd_run(args: argparse.Namespace) -> int:
     and figures (--format; docs/results.md). A failed or interrupted run (Ctrl-C,
     SIGTERM) keeps what it computed, with status failed or interrupted.
 
+    The last line says NOT A RESULT when the numbers do not measure tracking (an
+    attitude lost beyond pi/2, a growing error, a start far from the reference, a
+    channel saturated over 10 % of the time after settling; metrics.json "flags").
+
+    The real-time factor printed is the stepping loop's, with the streaming of the
+    results to disk and the metrics: about 0.85x the loop figure of `make bench`
+    (BENCHMARKS.md: jason_l1_helix about 100x through the FMUs on 2 cores, MARES about
+    280x), less on a busy machine. `make test` takes 13-14 min on 2 cores.
+
     Exit codes: 0 completed, 1 failed, 2 bad input, 130 interrupted.
 
     example: uvms-cosim run scenarios/examples/mares_fbl_helix.toml --duration 20

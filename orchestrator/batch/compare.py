@@ -79,7 +79,8 @@ def markdown(plan, rows: list[dict]) -> str:
         buf.write(plan.description + "\n\n")
     buf.write("Errors after the settling time (the reference's 10 s blend): RMS and max of "
               "the Euclidean norm of each group's error (orchestrator.metrics.headline); "
-              "effort summed over the channels; peak |τ| over the force channels (N); "
+              "effort Σ τ² h over the run, summed over the forces, the moments and the "
+              "joints apart; peak |τ| over the force and over the moment channels; "
               "chattering = the largest total variation of τ per second; time saturated = "
               "the channel saturated longest (both after settling); not a result = the "
               "rules a cell breaks (orchestrator.metrics.FLAGS: lost = an attitude or "
