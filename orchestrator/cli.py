@@ -141,8 +141,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, default=DEFAULT_FMU_DIR, metavar="DIR",
                    help=f"output folder (default: the project's {_shown(DEFAULT_FMU_DIR)})")
     p.add_argument("--force", action="store_true",
-                   help="rebuild FMUs that exist, if uvms-cosim built them (the folder's "
-                        "marker lists them; a file of yours is never replaced)")
+                   help="rebuild every FMU, current ones too (default: an FMU whose stored "
+                        "digest matches its sources and parameters is kept, a stale one "
+                        "rebuilt); only FMUs the folder's marker lists as uvms-cosim's are "
+                        "ever replaced, a file of yours never is")
     p.add_argument("--runtime", choices=RUNTIMES, default=RUNTIMES[0],
                    help="the FMUs' native binary: uvms (default: the project's runtime, "
                         "compiled here with cc; loads in any FMI host, linux64) or "

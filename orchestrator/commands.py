@@ -20,7 +20,9 @@ def cmd_demo(args: argparse.Namespace) -> int:
     with 10 % error in rho and 25 % in M (the condition of the thesis's FBL and SMC
     experiments, which every controller can hold), FBL, SMC and L1, 60 s each, in
     parallel processes; print the comparison table and a line on what it shows.
-    Same as `uvms-cosim grid scenarios/demo_grid.toml --out results/demo`.
+    Same as `uvms-cosim grid scenarios/demo_grid.toml --out results/demo`. The first
+    call builds the 8 MARES FMUs (about 2 minutes on 2 cores); `make demo` took 4 min
+    24 s on a clean clone (the set-up, that build and the grid), `make test` 13-14 min.
     """
     ns = argparse.Namespace(spec=str(SCENARIOS_DIR / "demo_grid.toml"),
                             out=args.out, jobs=args.jobs, force=args.force,
@@ -38,12 +40,16 @@ def cmd_build(args: argparse.Namespace) -> int:
     warm numba compile cache; post-process each modelDescription.xml (units,
     dependencies, initial unknowns, default experiment) and validate it with fmpy.
     The native binary is the project's runtime (fmus/runtime/) unless --runtime
-    pythonfmu. Takes under a minute per preset.
+    pythonfmu. An FMU already in <out> whose stored digest (of its sources, the presets'
+    parameters, the runtime and the package versions) matches is current: it is kept
+    and named ("current ...: kept"); --force rebuilds every one. Building takes about
+    2 minutes per preset on 2 cores (8 FMUs in 116 s, all 16 in 260 s, measured on a
+    clean clone); with every FMU current, seconds.
 
     The FMU folder carries a .uvms-cosim marker (kind fmus) listing the FMUs it
-    built. The one writing rule: an FMU that exists is replaced only with --force,
-    and only if the marker lists it (a file of yours never is); the project's own
-    build/ folder from before the marker is taken as uvms-cosim's.
+    built. The one writing rule: only an FMU the marker lists is ever replaced (a
+    file of yours never is); the project's own build/ folder from before the marker
+    is taken as uvms-cosim's.
     """
     from .build import BuildError, build
     presets = PRESET_NAMES if args.preset == "all" else (args.preset,)
@@ -105,6 +111,15 @@ def cmd_run(args: argparse.Namespace) -> int:
     uvms-cosim wrote there; --force deletes exactly those, and a file of yours is
     never replaced or deleted. A folder copied or moved with its marker, or whose
     marker is a symbolic link, is refused.
+
+    The last line says NOT A RESULT when the numbers do not measure tracking (an
+    attitude lost beyond pi/2, a growing error, a start far from the reference, a
+    channel saturated over 10 % of the time after settling; metrics.json "flags").
+
+    The real-time factor printed is the stepping loop's, with the streaming of the
+    results to disk and the metrics: about 0.85x the loop figure of `make bench`
+    (BENCHMARKS.md: jason_l1_helix about 100x through the FMUs on 2 cores, MARES about
+    280x), less on a busy machine. `make test` takes 13-14 min on 2 cores.
 
     Exit codes: 0 completed, 1 failed, 2 bad input, 130 interrupted.
 
@@ -192,7 +207,10 @@ def cmd_plot(args: argparse.Namespace) -> int:
 
 
 def summary(sc, res) -> str:
-    """The one-screen end-of-run summary."""
+    """The one-screen end-of-run summary; its last line names what makes the numbers no
+    result (orchestrator.metrics.FLAGS), when something does."""
+    from .metrics import CHANNEL_GROUPS, CHANNEL_UNITS
+    from .metrics import units as metric_units
     m = res.metrics
     lines = [f"{sc.name}: {res.status} ({sc.preset}, {sc.controller_law}, "
              f"{sc.algorithm}, {res.steps} steps of {sc.step:g} s)"]
@@ -213,10 +231,19 @@ def summary(sc, res) -> str:
                          f"{v['max_abs']:10.4g}")
     if m.get("simulated_time") and "command" in m:
         c = m["command"]
-        sat = max(c["saturated_fraction"])
-        lines.append(f"  command: peak |tau| {max(c['peak']):.4g}, total effort "
-                     f"{sum(c['effort']):.4g}, max chattering {max(c['tv_per_s']):.4g} /s, "
-                     f"saturated {100 * sat:.1f} % of steps (worst channel)")
+        lines.append("  command:    " + ",  ".join(
+            f"{g} peak {max(c['peak'][sl]):.4g} {CHANNEL_UNITS[g]}, effort "
+            f"{c['effort_by_group'][g]:.4g} {'N^2 s' if g == 'forces' else '(N m)^2 s'}"
+            for g, sl in CHANNEL_GROUPS.items() if g in c["effort_by_group"]))
+        s, late = c.get("after_settling", {}), "after settling"
+        if not s.get("steps"):
+            s, late = c, "whole run"
+        worst = max(range(len(s["tv_per_s"])), key=lambda i: s["tv_per_s"][i])
+        sat = max(s["saturated_fraction"])
+        per_s = metric_units(len(c["peak"]))["command"]["tv_per_s"][worst]
+        lines.append(f"  command ({late}): max chattering {s['tv_per_s'][worst]:.4g} "
+                     f"{per_s} (tau[{worst + 1}]), "
+                     f"saturated {100 * sat:.3g} % of the time (worst channel)")
     if m.get("not_measured"):
         lines.append(f"  not measured: {m['not_measured']}")
     if m.get("simulated_time"):
@@ -224,6 +251,10 @@ def summary(sc, res) -> str:
             lines.append(f"  L1: max ||x_tilde||_inf = {m['l1']['x_tilde_inf']:.4g}")
     if res.out is not None:
         lines.append(f"  results in {res.out}/")
+    flags = m.get("flags") or []
+    if flags:             # the last line: what makes these numbers no result
+        lines.append("  NOT A RESULT: " + "; ".join(f["message"] for f in flags)
+                     + " (metrics.json flags)")
     return "\n".join(lines)
 
 

@@ -50,8 +50,8 @@ def fmu_set(plan, fmu_dir: Path, log) -> dict:
     if missing:
         from ..build import build
         log(f"FMUs missing in {fmu_dir} for preset {', '.join(missing)}: building them "
-            "(under a minute a preset)")
-        build(presets=tuple(missing), out=fmu_dir, force=True)   # ours only
+            "(about 2 minutes a preset on 2 cores)")
+        build(presets=tuple(missing), out=fmu_dir)
     out = {f"{p}/{k}.fmu": check_fmu(fmu_path(fmu_dir, p, k), k, p).record()
            for p, k in need}
     for key, inst in user_fmus(plan).items():
