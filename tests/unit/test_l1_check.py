@@ -54,7 +54,7 @@ def test_bad_input_exit_2(tmp_path, capsys):
     code = cli.main(["l1-check", "scenarios/examples/mares_fbl_helix.toml"])
     assert code == 2 and "l1-check needs 'l1'" in capsys.readouterr().err
     code = cli.main(["l1-check", str(_file(tmp_path, MARES_PROJECTION)), "--samples", "0"])
-    assert code == 2 and "--samples = 0: must be >= 1" in capsys.readouterr().err
+    assert code == 2 and "--samples '0': a whole number >= 1 is required" in capsys.readouterr().err
     code = cli.main(["l1-check", str(tmp_path / "none.toml")])
     assert code == 2 and "cannot read scenario file" in capsys.readouterr().err
 
