@@ -278,7 +278,7 @@ class FMUUnit(Unit):
             if isinstance(exc, ProcessDied):
                 return StepError(self.name, exc.time, exc.text, "died")
         if exc.call == "fmi2Instantiate" and exc.time is None:
-            return StepError(self.name, None, str(exc))
+            return StepError(self.name, None, exc.reason())    # the instance named once
         # the messages logged with a non-ok status (the informational ones are left out)
         logged = [m for st, _, m in MESSAGES.get(self.name, []) if st > WARNING] \
             or exc.messages

@@ -15,12 +15,17 @@ from orchestrator import runner
 from orchestrator.fmi import FMUError, Instance
 from orchestrator.scenario import NS, ScenarioError, from_dict
 
+#: the disturbance the C controller's tests were written under (the scenario default
+#: before issue 27: filtered noise, mean 1 on every channel), so the law has an error to act
+#: on and its command is not ~0 (the default now: no disturbance, the plant on its reference)
+DISTURBED = {"disturbance": {"mode": "filtered"}}
+
 
 def _scenario(fmu, **top) -> dict:
     lists = {ours: [f"{b}_{k}" for k in range(1, 7)]
              for b, ours in (("meas", "eta"), ("vel", "eta_dot"), ("ref", "eta_d"),
                              ("u", "tau"))}
-    return {"preset": "mares", "duration": 0.3, "controller": {"type": "fc"},
+    return {"preset": "mares", **DISTURBED, "duration": 0.3, "controller": {"type": "fc"},
             "controllers": {"fc": {"fmu": str(fmu), "signals": lists}}, **top}
 
 

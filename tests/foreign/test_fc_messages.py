@@ -17,9 +17,14 @@ from orchestrator.ssp import URIS, export_ssp
 LISTS = {ours: [f"{b}_{k}" for k in range(1, 7)]
          for b, ours in (("meas", "eta"), ("vel", "eta_dot"), ("ref", "eta_d"), ("u", "tau"))}
 
+#: the disturbance the C controller's tests were written under (the scenario default
+#: before issue 27: filtered noise, mean 1 on every channel), so the law has an error to act
+#: on and its command is not ~0 (the default now: no disturbance, the plant on its reference)
+DISTURBED = {"disturbance": {"mode": "filtered"}}
+
 
 def _scenario(fmu, duration=0.3, **table) -> dict:
-    return {"preset": "mares", "duration": duration, "settling_time": 0.1,
+    return {"preset": "mares", **DISTURBED, "duration": duration, "settling_time": 0.1,
             "controller": {"type": "fc"},
             "controllers": {"fc": {"fmu": str(fmu), "signals": LISTS, **table}}}
 

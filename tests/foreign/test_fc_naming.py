@@ -16,9 +16,14 @@ CHANNELS = {"meas": ("plant", "eta"), "vel": ("plant", "eta_dot"),
             "ref": ("reference", "eta_d")}
 KP, KD, LIMIT = 20.0, 10.0, 10.0             # fc_controller.c's defaults
 
+#: the disturbance the C controller's tests were written under (the scenario default
+#: before issue 27: filtered noise, mean 1 on every channel), so the law has an error to act
+#: on and its command is not ~0 (the default now: no disturbance, the plant on its reference)
+DISTURBED = {"disturbance": {"mode": "filtered"}}
+
 
 def _base(fmu, **table) -> dict:
-    return {"preset": "mares", "duration": 0.3, "outputs": {"interval": 0.001},
+    return {"preset": "mares", **DISTURBED, "duration": 0.3, "outputs": {"interval": 0.001},
             "controller": {"type": "fc"}, "controllers": {"fc": {"fmu": str(fmu), **table}}}
 
 
