@@ -326,7 +326,10 @@ def test_libcosim_runs_a_package_with_a_foreign_c_fmu(fc, fmu_dir, tmp_path, wir
     eta (the tolerance of the tests above; measured 0.0)."""
     ours = {"meas": "eta", "vel": "eta_dot", "ref": "eta_d", "u": "tau"}
     table = {"fmu": str(fc["scalar"])}
+    # the disturbance the test was written under (the default before issue 27), so the
+    # plant moves and the comparison is not of two resting states
     d = {"preset": "mares", "duration": 0.5, "algorithm": "jacobi",
+         "disturbance": {"mode": "filtered"},
          "controller": {"type": "fc"}, "controllers": {"fc": table}}
     if wiring == "grouped":
         table["signals"] = {ours[b]: [f"{b}_{k}" for k in range(1, 7)] for b in ours}
