@@ -197,6 +197,7 @@ timeout = 1.0
 [scenario]
 preset = "jason_puma"
 settling_time = 0.1
+plant.eta0 = [0, 0, 0, 0, 0, 0, 0, 0, 0]    # the zero pose, as measured (0.393 s)
 controller.type = "fbl"
 disturbance.mode = "constant"
 disturbance.gain = [0, 0, 0, 0, 1, 0, 0, 0, 0]

@@ -185,8 +185,10 @@ def test_run_folder_contents(tmp_path):
 
 FAILING = """
 # a pitch moment far beyond the thrusters' 2000 N m turns the vehicle to 90 deg pitch
+# (from the zero pose, as these tests were measured: t = 0.393 s)
 preset = "jason_puma"
 duration = 5.0
+plant.eta0 = [0, 0, 0, 0, 0, 0, 0, 0, 0]
 [controller]
 type = "fbl"
 [disturbance]
