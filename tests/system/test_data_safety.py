@@ -400,8 +400,9 @@ def test_a_read_only_out_is_a_one_line_failure(tmpfs):
 def test_a_run_that_fills_the_disk_fails_with_the_path_and_keeps_its_rows(tmpfs, tmp_path):
     mnt = tmpfs()
     script = tmp_path / "fill.py"
-    # the disk fills while the run streams: after its 2nd chunk only 64 kB are left, which
-    # takes run.json and metrics.json but not the next chunk (~1.5 MB at interval 0.001)
+    # the disk fills while the run streams: once 2048 rows are written only 64 kB are left,
+    # which takes run.json and metrics.json but not the rows after them (~1.5 MB at interval
+    # 0.001); rows, not chunks, are counted (a chunk is at most 0.5 s of wall time now)
     script.write_text(f"""
 import sys
 from pathlib import Path
@@ -413,8 +414,8 @@ n = [0]
 append = r.Stream.append
 def append_then_fill(self, rows):
     append(self, rows)
-    n[0] += 1
-    if n[0] == 2:
+    before, n[0] = n[0], n[0] + len(rows)
+    if before < 2048 <= n[0]:
         fill(Path({str(mnt)!r}), 64 * 1024)
 r.Stream.append = append_then_fill
 sys.exit(main(sys.argv[1:]))
