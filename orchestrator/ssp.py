@@ -70,6 +70,11 @@ URIS = {"ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
         "ssv": "http://ssp-standard.org/SSP1/SystemStructureParameterValues",
         "osp": "http://opensimulationplatform.com/SSP/OSPAnnotations"}
 OSP_TYPE = "com.opensimulationplatform"
+#: OpenModelica's vendor annotation (OMSimulator reads the root system's kind and master
+#: from it and refuses a package without it: "[NewSystem] internal error", measured with
+#: OMSimulator built from its public source; libcosim and the SSP 1.0 schemas ignore it)
+OMS_TYPE = "org.openmodelica"
+OMS_URI = "https://raw.githubusercontent.com/OpenModelica/OMSimulator/master/schema/oms.xsd"
 VARIANT = "WithOutputs.ssd"
 """The package's second system structure (an SSP variant): the default one plus the
 connections of the system's output connectors."""
@@ -189,7 +194,7 @@ def system_structure(scenario: Scenario, fmus: dict[str, Path], *, boundary: boo
                          "component name; rename one of the units")
     root = ET.Element("ssd:SystemStructureDescription",
                       {"name": name, "version": "1.0",
-                       **{f"xmlns:{p}": u for p, u in URIS.items()}})
+                       **{f"xmlns:{p}": u for p, u in URIS.items()}, "xmlns:oms": OMS_URI})
     system = _sub(root, "ssd:System", name=name,
                   description=scenario.description or f"uvms-cosim scenario {scenario.name}")
     system_connectors = _sub(system, "ssd:Connectors")      # filled below (schema order)
@@ -242,6 +247,11 @@ def system_structure(scenario: Scenario, fmus: dict[str, Path], *, boundary: boo
         for inst, s in exposed:
             _sub(connections, "ssd:Connection", startElement=element[inst], startConnector=s,
                  endConnector=ident(s))
+    # the system is a weakly coupled one stepped by a fixed-step master at the base step
+    oms = _sub(_sub(_sub(system, "ssd:Annotations"), "ssc:Annotation", type=OMS_TYPE),
+               "oms:Annotations")
+    _sub(_sub(oms, "oms:SimulationInformation"), "oms:FixedStepMaster", description="oms-ma",
+         stepSize=_seconds(h_ns), relativeTolerance="0.0001")
     experiment = _sub(root, "ssd:DefaultExperiment", startTime="0.0",
                       stopTime=repr(float(scenario.duration)))
     _sub(_sub(_annotation(experiment), "osp:Algorithm"), "osp:FixedStepAlgorithm",
