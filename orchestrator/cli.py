@@ -161,7 +161,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=_seconds, metavar="S",
                    help="simulated seconds (default: the scenario's)")
     p.add_argument("--no-figures", action="store_true", help="skip the figures")
-    p.add_argument("--timeout", type=float, metavar="SECONDS",
+    p.add_argument("--timeout", type=_seconds, metavar="SECONDS",
                    help="wall seconds (set-up included) after which the run stops and is "
                         "failed with a timeout message; an isolated unit stuck in a call "
                         "is killed then, an in-process one can only be waited for "

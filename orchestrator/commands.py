@@ -5,7 +5,6 @@ exit 2) or returns 2 after printing its own line."""
 from __future__ import annotations
 
 import argparse
-import math
 import os
 import sys
 from pathlib import Path
@@ -128,10 +127,6 @@ def cmd_run(args: argparse.Namespace) -> int:
     import faulthandler
     from . import scenario as scenario_mod
     from .runner import RunError, run
-    if args.timeout is not None and not (math.isfinite(args.timeout) and args.timeout > 0):
-        print(f"uvms-cosim run: error: --timeout {args.timeout:g}: a positive number of "
-              "wall seconds is required", file=sys.stderr)
-        return 2
     # a crash inside an in-process FMU prints where it happened (Python's stack) on stderr
     # (descriptor 2: sys.stderr may be replaced by one without a descriptor, as in tests)
     try:

@@ -440,6 +440,10 @@ OPTION_CASES = [
      "uvms-cosim grid: error: --jobs '-2': a whole number >= 1 is required"),
     (["demo", "--jobs", "x"],
      "uvms-cosim demo: error: --jobs 'x': a whole number >= 1 is required"),
+    (["run", "s.toml", "--timeout", "soon"],
+     "uvms-cosim run: error: --timeout 'soon': a number of seconds > 0 is required"),
+    (["run", "s.toml", "--timeout", "-1"],
+     "uvms-cosim run: error: --timeout '-1': a number of seconds > 0 is required"),
     (["run", "s.toml", "--duration", "ten"],
      "uvms-cosim run: error: --duration 'ten': a number of seconds > 0 is required"),
     (["run", "s.toml", "--duration", "nan"],
@@ -848,8 +852,8 @@ FOREIGN_CASES = [
         fc["scalar"], signals=_fc_lists(), parameters={"kp": True}),
      ["scenario key controllers.fc.parameters.kp = True"]),
     ("a symlink loop as the FMU", lambda fc: _fc_scenario(_symlink_loop(fc), signals={}),
-     ["scenario key controllers.fc.fmu = '", "loop_a.fmu': the path cannot be resolved",
-      "the path of a file (relative to the scenario file) is required, not a symlink loop"]),
+     ["scenario key controllers.fc.fmu = '", "loop_a.fmu': cannot read FMU ",
+      "Too many levels of symbolic links"]),
 ]
 
 
@@ -875,6 +879,7 @@ def fc(tmp_path_factory):
 
 @pytest.mark.parametrize("case_id, make, messages", FOREIGN_CASES,
                          ids=[c[0] for c in FOREIGN_CASES])
-def test_a_foreign_fmus_bad_input_is_exit_2_naming_the_key(tmp_path, fc, case_id, make,
-                                                            messages):
-    test_bad_input_exit_2_with_one_line_naming_the_key(tmp_path, case_id, make(fc), messages)
+def test_a_foreign_fmus_bad_input_is_exit_2_naming_the_key(tmp_path, monkeypatch, fc, case_id,
+                                                            make, messages):
+    test_bad_input_exit_2_with_one_line_naming_the_key(tmp_path, monkeypatch, case_id,
+                                                       make(fc), messages)

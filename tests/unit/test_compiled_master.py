@@ -188,7 +188,9 @@ def test_toy_nan_input_same_error_same_step():
         assert again.value is error
         results[loop] = (str(error), error.status, error.time, m.step_done, data)
     py, cc = results["python"], results["compiled"]
-    assert py[0].startswith("plant at t = 0.123 s: input") and "nan" in py[0]
+    # traced to the output that produced it (issue 25), then the plant's own refusal
+    assert py[0].startswith("controller.tau[1] = nan at t = 0.124 s, feeding plant.tau[1]")
+    assert "(then plant at t = 0.123 s: input" in py[0] and "nan is not finite" in py[0]
     assert py[:4] == cc[:4] and py[3] == 123
     assert np.array_equal(py[4], cc[4]) and len(py[4]) == 124
 
