@@ -21,7 +21,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     parallel processes; print the comparison table and a line on what it shows.
     Same as `uvms-cosim grid scenarios/demo_grid.toml --out results/demo`. The first
     call builds the 8 MARES FMUs (about 2 minutes on 2 cores); `make demo` took 4 min
-    24 s on a clean clone (the set-up, that build and the grid), `make test` 13-14 min.
+    24 s on a clean clone (the set-up, that build and the grid), `make test` 31 min (959 tests).
     """
     ns = argparse.Namespace(spec=str(SCENARIOS_DIR / "demo_grid.toml"),
                             out=args.out, jobs=args.jobs, force=args.force,
@@ -118,7 +118,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     The real-time factor printed is the stepping loop's, with the streaming of the
     results to disk and the metrics: about 0.85x the loop figure of `make bench`
     (BENCHMARKS.md: jason_l1_helix about 100x through the FMUs on 2 cores, MARES about
-    280x), less on a busy machine. `make test` takes 13-14 min on 2 cores.
+    280x), less on a busy machine. `make test` takes about 31 min on 2 cores.
 
     Exit codes: 0 completed, 1 failed, 2 bad input, 130 interrupted.
 
