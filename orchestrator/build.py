@@ -101,39 +101,22 @@ def _slave_source(kind: str, preset: str) -> str:
 
 def compile_runtime(cache: Path | None = None) -> Path:
     """The runtime's shared library for this Python, compiled once per source digest
-    (``build/runtime/uvms_fmi2-<digest>.so``). Raises BuildError with the compiler's
-    output when it cannot be built."""
-    import hashlib
+    (``build/runtime/uvms_fmi2-<digest>.so``; ``orchestrator.ccache``). Raises BuildError
+    with the compiler's output when it cannot be built."""
     import sysconfig
+    from . import ccache
     sources = sorted(RUNTIME_SOURCES.glob("*.[ch]"))
     include = sysconfig.get_paths()["include"]
     cc = os.environ.get("CC", "cc")
-    h = hashlib.sha256(f"{sys.version}|{include}|{cc}".encode())
-    for f in sources:
-        h.update(f.read_bytes())
-    cache = Path(cache) if cache else ROOT / "build" / "runtime"
-    lib = cache / f"uvms_fmi2-{h.hexdigest()[:16]}.so"
-    if lib.is_file():
-        return lib
-    try:
-        cache.mkdir(parents=True, exist_ok=True)
-    except OSError:                     # an installed, read-only package: compile into a
-        cache = Path(tempfile.mkdtemp(prefix="uvms-runtime-"))   # private folder
-        lib = cache / lib.name
-    tmp = lib.with_suffix(f".{os.getpid()}.tmp")
+    key = ccache.digest(f"{sys.version}|{include}|{cc}", *(f.read_bytes() for f in sources))
+    lib = ccache.folder("runtime", cache) / f"uvms_fmi2-{key}.so"
     cmd = [cc, "-shared", "-fPIC", "-O2", "-fvisibility=hidden", "-Wall",
            "-Wno-format-truncation", f"-I{include}", str(RUNTIME_SOURCES / "uvms_fmi2.c"),
-           "-o", str(tmp), "-ldl", "-lpthread", "-lm"]
-    try:
-        r = subprocess.run(cmd, capture_output=True, text=True)
-    except OSError as exc:
-        raise BuildError(f"cannot run the C compiler {cc!r} for the FMU runtime: {exc}; "
-                         "install gcc, or build with --runtime pythonfmu") from None
-    if r.returncode:
-        raise BuildError(f"compiling the FMU runtime failed ({' '.join(cmd)}):\n"
-                         f"{r.stderr}")
-    os.replace(tmp, lib)
-    return lib
+           "-ldl", "-lpthread", "-lm"]
+    return ccache.compile_once(
+        lib, cmd, error=BuildError, what="the FMU runtime",
+        no_compiler=f"cannot run the C compiler {cc!r} for the FMU runtime: {{exc}}; "
+                    "install gcc, or build with --runtime pythonfmu")
 
 
 def _python_manifest() -> dict:
