@@ -194,6 +194,14 @@ def _end(inst, name: str, side: dict, other: dict, public_names: dict, preset: s
     if m:
         base = m["base"] if m["base"] in side else public_names.get(m["base"])
         if base is not None and side[base] > 1:
+            names = element_names(inst, base, preset)
+            if m["base"] == base and all(_ELEMENT.fullmatch(v) and
+                                         _ELEMENT.fullmatch(v)["base"] == base
+                                         for v in names):
+                # the unit's own elements are named base[i]: only those (a name from 0
+                # is not read from 1: x[6] of x[0] .. x[5] is refused, not taken for x[5])
+                raise ValueError(f"{inst.name}.{name}: {base} has {side[base]} elements, "
+                                 f"{names[0]} .. {names[-1]}")
             k = int(m["index"])
             if not 1 <= k <= side[base]:
                 raise ValueError(f"{inst.name}.{name}: {base} has {side[base]} elements, "

@@ -148,3 +148,23 @@ def test_a_grouped_signal_is_recorded_under_our_name_and_its_table_round_trips(f
     ports = again.instance("controller").ports
     assert ports.inputs["eta"].names == tuple(f"meas_{k}" for k in range(1, 7))
     assert "meas_1" not in ports.inputs and ports.outputs["tau"].units[3] == "N*m"
+
+
+@pytest.mark.parametrize("last", [5, 6])
+def test_an_element_of_a_vector_named_from_0_is_read_by_its_own_index(fc, last):
+    """``controller.meas[5]`` of a vector ``meas[0]`` .. ``meas[5]`` is its sixth element;
+    ``meas[6]`` is none of them: refused naming the ones there are (before: read from 1,
+    as our own names are, so it silently wired meas[5])."""
+    from orchestrator.wiring import wire
+    d = _base(fc["zero_based"], signals={"vel": "eta_dot", "ref": "eta_d", "u": "tau"})
+    d["connections"] = [{"from": f"plant.eta[{k + 1}]", "to": f"controller.meas[{k}]"}
+                        for k in range(5)]
+    d["connections"].append({"from": "plant.eta[6]", "to": f"controller.meas[{last}]"})
+    if last == 5:
+        links = [l for l in wire(from_dict(d)) if l.dst == "controller" and l.input == "meas"]
+        assert sorted((l.out_index, l.in_index) for l in links) == [(k, k) for k in range(6)]
+    else:
+        with pytest.raises((ScenarioError, ValueError),
+                           match=r"controller\.meas\[6\]: meas has 6 elements, "
+                                 r"meas\[0\] \.\. meas\[5\]"):
+            wire(from_dict(d))
