@@ -60,6 +60,7 @@ from pathlib import Path
 import numpy as np
 
 from .fmu_file import check_fmu
+from .fmu_interface import group
 from .results import atomic_write
 from .scenario import NS, Scenario
 from .system import fmu_path, unit_outputs, user_fmu_path
@@ -97,10 +98,16 @@ def _seconds(ns: int) -> str:
     return repr(x)
 
 
-def _scalars(variables: dict, fmu: Path, signal: str, n: int) -> list[str]:
-    """The FMU's scalar names of a signal or parameter of n values (checked)."""
-    names = [signal] if n == 1 and signal in variables else \
-        [f"{signal}[{k}]" for k in range(1, n + 1)]
+def _scalars(variables: dict, signals: dict, fmu: Path, signal: str, n: int) -> list[str]:
+    """The FMU's scalar names of a signal or parameter of n values (checked): the variable
+    itself, or the elements the FMU's own names group into ``signal`` (``signals``,
+    ``fmu_interface.group``: ``x[1]`` .. or ``x[0]`` ..)."""
+    if n == 1 and signal in variables:
+        return [signal]
+    names = list(signals.get(signal, ()))
+    if len(names) == n:
+        return names
+    names = [f"{signal}[{k}]" for k in range(1, n + 1)]      # what ours would be named
     missing = [s for s in names if s not in variables]
     if missing:
         raise ValueError(f"{fmu}: no variable {missing[0]!r}; the FMU does not match "
@@ -172,8 +179,11 @@ def system_structure(scenario: Scenario, fmus: dict[str, Path], *, boundary: boo
                              f"{b}: libcosim would transfer it only every {math.lcm(a, b)} "
                              "base steps, unlike the orchestrator; use rates that divide "
                              "each other")
-    variables = {name: {v.name: v.type for v in check_fmu(p).model_description.modelVariables}
+    described = {name: check_fmu(p).model_description.modelVariables
                  for name, p in fmus.items()}
+    variables = {name: {v.name: v.type for v in vs} for name, vs in described.items()}
+    signals = {name: {s.name: s.names for s in group(vs).values()}
+               for name, vs in described.items()}
     h_ns = round(scenario.step * NS)
 
     def scalars(inst: str, signal: str, n: int) -> list[str]:
@@ -185,7 +195,7 @@ def system_structure(scenario: Scenario, fmus: dict[str, Path], *, boundary: boo
             if missing:
                 raise ValueError(f"{fmus[inst]}: no variable {missing[0]!r}")
             return names
-        return _scalars(variables[inst], fmus[inst], signal, n)
+        return _scalars(variables[inst], signals[inst], fmus[inst], signal, n)
 
     name = ident(scenario.name) + (VARIANT_SUFFIX if boundary else "")
     element = {i.name: ident(i.name) for i in scenario.instances}    # component names

@@ -9,6 +9,7 @@ references in fc_controller.c); they differ in what other tools do differently:
 * ``scalar``: one scalar per channel (``meas_1..6``, ``vel_1..6``, ``ref_1..6`` ->
   ``u_1..6``), units spelled ``m.s-1`` and ``N*m`` with their ``BaseUnit`` definitions;
 * ``zero_based``: the same as vectors named from 0 (``meas[0]..meas[5]`` ...);
+  ``zero_gains``: that with kp, kd and limit one vector parameter ``gain[0]..gain[2]``;
 * ``plain_units``: ``m.s-1`` and ``N*m`` declared without a ``BaseUnit`` (spelling only);
 * ``mm_per_s``: the rate in ``mm.s-1`` (``BaseUnit m=1 s=-1 factor=0.001``);
 * ``no_state``: ``canGetAndSetFMUstate="false"`` and no state functions in the library;
@@ -42,6 +43,7 @@ UNIT_DEFS = {
 VARIANTS = {
     "scalar": {},
     "zero_based": {"naming": "zero"},
+    "zero_gains": {"naming": "zero", "gain_vector": True},
     "plain_units": {"unit_defs": False},
     "mm_per_s": {"vel_unit": "mm.s-1"},
     "no_state": {"defines": ["FC_NO_STATE"], "state": False},
@@ -81,7 +83,9 @@ def model_description(variant: str, naming: str | None = None) -> str:
                         "</ScalarVariable>")
             if causality == "output":
                 outputs.append(len(rows))
-    for name, vr, start in (("kp", 24, 20.0), ("kd", 25, 10.0), ("limit", 26, 10.0)):
+    for i, (name, vr, start) in enumerate((("kp", 24, 20.0), ("kd", 25, 10.0),
+                                           ("limit", 26, 10.0))):
+        name = f"gain[{i}]" if v.get("gain_vector") else name
         rows.append(f'    <ScalarVariable name="{name}" valueReference="{vr}" '
                     'causality="parameter" variability="tunable">'
                     f'<Real start="{start}"/></ScalarVariable>')

@@ -101,3 +101,22 @@ def test_an_error_status_names_the_instance_the_time_and_its_message(fc, fmu_dir
                            "failed: the model is outside its valid range")
     assert res.metrics["error"]["whole_run"]["samples"] == 499
     assert res.metrics["error"]["after_settling"]["grouped"]["position"]["rms"] > 0
+
+
+def test_a_vector_parameter_named_from_0_is_set_and_exported_by_its_own_names(
+        fc, fmu_dir, tmp_path):
+    """kp, kd and limit as one parameter ``gain[0]`` .. ``gain[2]``: the run sets them
+    (the command clipped at the limit given), and the .ssv carries gain[0] .. gain[2]
+    (before: gain[1] .. gain[3], refused as a mismatched FMU)."""
+    signals = {"meas": "eta", "vel": "eta_dot", "ref": "eta_d", "u": "tau"}
+    d = _scenario(fc["zero_gains"], parameters={"gain": [20.0, 10.0, 0.25]})
+    d["controllers"]["fc"]["signals"] = signals
+    res = _run(d, fmu_dir)
+    assert res.status == "completed", res.message
+    assert np.abs(res.signal("tau")).max() == 0.25            # clipped at limit, exactly
+    pkg = export_ssp(from_dict(d), fmu_dir, tmp_path / "g.ssp")
+    with zipfile.ZipFile(pkg) as z:
+        pset = ET.fromstring(z.read("resources/controller.ssv"))
+    got = {p.get("name"): float(list(p)[0].get("value"))
+           for p in pset.iter(f"{{{URIS['ssv']}}}Parameter") if p.get("name")[:4] == "gain"}
+    assert got == {"gain[0]": 20.0, "gain[1]": 10.0, "gain[2]": 0.25}
