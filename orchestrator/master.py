@@ -71,12 +71,11 @@ class NonFinite(StepError):
 
     def __init__(self, cause: StepError, src: str, variable: str, value: float,
                  time: float | None, feeding: str):
-        at = f" at t = {time:.6g} s" if time is not None else ""
-        text = f"{src}.{variable} = {value}{at}, feeding {feeding}"
-        super().__init__(src, time, f"{variable} = {value}, feeding {feeding} (then "
-                         f"{cause})", cause.status)
+        value_text, tail = f"{variable} = {value}", f", feeding {feeding} (then {cause})"
+        super().__init__(src, time, value_text + tail, cause.status)
         self.cause = cause
-        self.args = (f"{text} (then {cause})",)
+        at = f" at t = {time:.6g} s" if time is not None else ""
+        self.args = (f"{src}.{value_text}{at}{tail}",)
 
     def __str__(self) -> str:
         return self.args[0]
@@ -179,12 +178,17 @@ class Master:
                 raise
             raise self.failed from None
 
+    #: the statuses of a refusal (what a non-finite input can explain); an abandoned call
+    #: or a process that died is left as it is (the runner tells those apart)
+    REFUSALS = ("discard", "error", "fatal")
+
     def _traced(self, exc: StepError, m: int) -> StepError:
-        """``exc``, or the NonFinite error naming the output that fed a non-finite value
-        to the refused instance (its first such input, in link order). ``m``: the base
-        step the refusal happened in."""
+        """``exc``, or, for a refusal, the NonFinite error naming the output that fed a
+        non-finite value to the refused instance (its first such input, in link order).
+        ``m``: the base step the refusal happened in."""
         from .wiring import element_name
-        if isinstance(exc, NonFinite) or exc.instance not in self.units:
+        if isinstance(exc, NonFinite) or exc.instance not in self.units \
+                or exc.status not in self.REFUSALS:
             return exc
         preset = self.scenario.preset
         order = [u.name for u in self.order]

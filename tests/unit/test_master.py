@@ -29,6 +29,7 @@ class Fake(Unit):
         self.outputs = np.zeros(off)
         self._state = np.zeros(off)
         self.log, self.fail_at, self.steps, self.seen = log, fail_at, 0, []
+        self.fail_status = "error"
 
     def initialize(self, t0, parameters, inputs, before_exit=None):
         self.log.append(("init", self.name))
@@ -45,7 +46,7 @@ class Fake(Unit):
     def do_step(self, t, h):
         self.log.append(("step", self.name, t, h))
         if self.fail_at is not None and self.steps == self.fail_at:
-            raise StepError(self.name, t, "scripted failure")
+            raise StepError(self.name, t, "scripted failure", self.fail_status)
         self.steps += 1
         self._state[:] = self.steps
 
@@ -147,3 +148,24 @@ def test_first_error_stops_and_failed_instance_is_not_called_again():
     with pytest.raises(StepError, match="scripted failure"):   # a retry gets the refusal
         m.run()
     assert log[n:] == []                                       # and calls nobody
+
+
+@pytest.mark.parametrize("status", ["error", "died", "abandoned"])
+def test_a_nan_input_is_named_for_a_refusal_but_not_for_a_crash_or_an_abandoned_call(
+        status):
+    """The controller's outputs are NaN; the plant fails at its fourth step. A refusal
+    (error) is traced to the output that fed the NaN (NonFinite); a process that died or
+    an abandoned call is not the NaN's doing: it passes through as it is."""
+    from orchestrator.master import NonFinite
+    sc, m, u, log = _system(duration=0.01, fail={"plant": 3})
+    u["plant"].fail_status = status
+    ctrl = u["controller"]
+    ctrl._state[:] = np.nan
+    ctrl.do_step = lambda t, h: None            # its outputs stay NaN
+    m.initialize()
+    with pytest.raises(StepError) as raised:
+        m.run()
+    assert isinstance(raised.value, NonFinite) == (status == "error")
+    assert raised.value.status == status
+    if status != "error":
+        assert str(raised.value) == "plant at t = 0.003 s: scripted failure"
