@@ -19,7 +19,8 @@ The calls keep the GIL: an FMU with a Python slave takes it again itself
 (``PyGILState_Ensure``), and fmpy's logger is a ctypes callback.
 
 Times are the Python master's, bit for bit: t_m = (m h_ns) / NS from integers, and a unit
-of rate r steps by ((m + r) h_ns) / NS - t_m (both operands below 2**53: exact floats).
+of rate r steps by ((m + r) h_ns) / NS - t_m (both operands below 2**53: exact floats), or
+by r h_ns / NS at every step when it cannot take a variable step (``fixed_h``).
 """
 
 from __future__ import annotations
@@ -197,11 +198,14 @@ def _stop(state, code, m, pos, u, status, call, rows):
 
 @_njit
 def run_steps(units, routes, route_lo, route_hi, due_lo, due, done_lo, done, records,
-              chunk, chunk_m, last_m, state, h_ns, gauss_seidel, end, fill, max_rows):
+              chunk, chunk_m, last_m, fixed_h, state, h_ns, gauss_seidel, end, fill,
+              max_rows):
     """Base steps from ``state[M]`` (from the unit at ``state[POS]`` of its due list) until
     ``end`` or ``max_rows`` rows are written at ``chunk[fill:]`` (``records`` empty: none
-    are written). ``last_m[u]``: the base step unit u last stepped from. Returns DONE,
-    DEFER or FAILED with ``state`` telling where (see the module docstring)."""
+    are written). ``last_m[u]``: the base step unit u last stepped from; ``fixed_h[u]``:
+    the one step of a unit that cannot take a variable one (rate h_ns / NS), 0.0 for the
+    clock's. Returns DONE, DEFER or FAILED with ``state`` telling where (see the module
+    docstring)."""
     period = len(due_lo) - 1
     m, pos, rows = state[M], state[POS], 0
     while m < end and rows < max_rows:
@@ -209,7 +213,7 @@ def run_steps(units, routes, route_lo, route_hi, due_lo, due, done_lo, done, rec
         p = m % period
         for k in range(due_lo[p] + pos, due_lo[p + 1]):
             u = due[k]
-            h = ((m + units[u, RATE]) * h_ns) / NS - t
+            h = fixed_h[u] if fixed_h[u] > 0.0 else ((m + units[u, RATE]) * h_ns) / NS - t
             if gauss_seidel:
                 status = _gather(units, routes, route_lo, route_hi, u)
                 if status > WARNING:
@@ -294,9 +298,11 @@ class Plan:
     ``units``: every unit (index = position), ``natives`` theirs, ``rates`` their rates,
     ``order`` the stepping order (indices), ``routes``: per destination unit its list of
     (destination offset, source unit index, source offset, length) copies, ``records``:
-    (unit index, first column) of each unit's outputs in a recorder's row."""
+    (unit index, first column) of each unit's outputs in a recorder's row; ``fixed_h``:
+    per unit its fixed step (``Master.fixed_h``), 0.0 where it takes the clock's."""
 
-    def __init__(self, units, natives, rates, order, routes, h_ns, gauss_seidel):
+    def __init__(self, units, natives, rates, order, routes, h_ns, gauss_seidel, *,
+                 fixed_h=None):
         self.units = units
         self.natives = natives
         tab = np.zeros((len(units), N_FIELDS), dtype=np.int64)
@@ -327,6 +333,8 @@ class Plan:
         self.due_lo, self.done_lo = np.array(due_lo, np.int64), np.array(done_lo, np.int64)
         self.rates = [int(r) for r in rates]
         self.last_m = np.full(len(units), -1, dtype=np.int64)
+        self.fixed_h = np.array(fixed_h if fixed_h is not None else [0.0] * len(units),
+                                dtype=np.float64)
         self.state = np.zeros(N_STATE, dtype=np.int64)
         self.h_ns, self.gauss_seidel = int(h_ns), bool(gauss_seidel)
         self.no_records = np.zeros((0, 2), dtype=np.int64)
@@ -342,8 +350,8 @@ class Plan:
     def call(self, records, chunk, chunk_m, end: int, fill: int, max_rows: int) -> int:
         return run_steps(self.table, self.routes, self.route_lo, self.route_hi, self.due_lo,
                          self.due, self.done_lo, self.done, records, chunk, chunk_m,
-                         self.last_m, self.state, self.h_ns, self.gauss_seidel, end, fill,
-                         max_rows)
+                         self.last_m, self.fixed_h, self.state, self.h_ns,
+                         self.gauss_seidel, end, fill, max_rows)
 
 
 __all__ = ["Native", "Plan", "run_steps", "address", "f64_pointer", "i64_pointer",

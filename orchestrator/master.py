@@ -120,6 +120,12 @@ class Master:
                 raise ValueError(f"duration {scenario.duration!r} s is {self.n_steps} base "
                                  f"steps, not a whole number of {name}'s steps (rate {r})")
         self.step_done = 0          # base steps completed
+        #: unit -> the base step it last stepped from (-1: not yet), for ``_traced``
+        self.last_m = {name: -1 for name in units}
+        #: unit -> the one step it is given when it cannot take a variable one
+        #: (``Unit.fixed_step``: rate h_ns / NS exactly), else 0.0 (the clock's steps)
+        self.fixed_h = {name: (self.rates[name] * self.h_ns) / NS if u.fixed_step else 0.0
+                        for name, u in units.items()}
         self.failed: StepError | None = None
         self._initialised: set[str] = set()
 
@@ -191,7 +197,7 @@ class Master:
                 or exc.status not in self.REFUSALS:
             return exc
         preset = self.scenario.preset
-        order = [u.name for u in self.order]
+        jacobi = self.scenario.algorithm != "gauss-seidel"
         for l in self.links:
             if l.dst != exc.instance or l.src not in self.units:
                 continue
@@ -203,13 +209,18 @@ class Master:
             k = int(bad[0])
             i_out = k if l.out_index is None else l.out_index
             i_in = k if l.in_index is None else l.in_index
-            r = self.rates[l.src]
-            # when those outputs were computed: at the end of the source's last step (in
-            # Gauss-Seidel, a source earlier in the order has already stepped in step m)
-            last = m - m % r
-            ahead = self.scenario.algorithm == "gauss-seidel" and l.src in order \
-                and exc.instance in order and order.index(l.src) < order.index(exc.instance)
-            t = self.time(last + r if ahead else last) if exc.time is not None else 0.0
+            # when those outputs were computed: at the end of the source's last step
+            # (its initial outputs if it has not stepped). Gauss-Seidel reads them right
+            # after the step; Jacobi publishes a step when it ends, so one still running
+            # in base step m (it ends after m) left those of the step before, which ended
+            # where it began
+            last, r = self.last_m[l.src], self.rates[l.src]
+            if last < 0 or exc.time is None:
+                t = 0.0
+            elif jacobi and last + r > m:
+                t = self.time(last)
+            else:
+                t = self.time(last + r)
             var = element_name(self.specs[l.src], l.output, i_out, preset)
             dst = element_name(self.specs[l.dst], l.input, i_in, preset)
             return NonFinite(exc, l.src, var, float(values[k]), t, f"{l.dst}.{dst}")
@@ -252,7 +263,8 @@ class Master:
                 self._plan = Plan(units, [natives[u.name] for u in units],
                                   [self.rates[u.name] for u in units],
                                   [index[u.name] for u in self.order], routes, self.h_ns,
-                                  self.scenario.algorithm == "gauss-seidel")
+                                  self.scenario.algorithm == "gauss-seidel",
+                                  fixed_h=[self.fixed_h[u.name] for u in units])
         return self._plan
 
     def _run_compiled(self, plan, observe, until, should_stop, progress) -> int:
@@ -278,6 +290,7 @@ class Master:
             self.step_done = m
             for u, last in zip(units, plan.last_m):
                 if last >= 0:
+                    self.last_m[u.name] = int(last)
                     u.stepped((int(last) * h_ns) / NS)
             if takes_rows:
                 observe.rows_written(rows)
@@ -289,7 +302,9 @@ class Master:
             if code == DEFER:           # the unit's Python step, then on within step m
                 u = units[state[UNIT]]
                 t = (m * h_ns) / NS
-                u.do_step(t, ((m + plan.rates[state[UNIT]]) * h_ns) / NS - t)
+                self.last_m[u.name] = m
+                u.do_step(t, self.fixed_h[u.name]
+                          or ((m + plan.rates[state[UNIT]]) * h_ns) / NS - t)
                 if plan.gauss_seidel:
                     u.read_outputs()
                 state[POS] += 1
@@ -313,21 +328,26 @@ class Master:
         # the least common multiple of the rates (built once, not per step; one entry when
         # every instance steps every base step)
         period = math.lcm(*rates)
-        schedule = [([(u, r) for u, r in zip(order, rates) if p % r == 0],
+        # a unit's step: libcosim's t_{m+r} - t_m, or its fixed one (``fixed_h``)
+        schedule = [([(u, r, self.fixed_h[u.name]) for u, r in zip(order, rates)
+                      if p % r == 0],
                      [u for u, r in zip(order, rates) if (p + 1) % r == 0])
                     for p in range(period)]
+        last_m = self.last_m
         m = self.step_done
         while m < end:
             t = (m * h_ns) / NS
             due, done = schedule[m % period]
             if gauss_seidel:
-                for u, r in due:
+                for u, r, fixed in due:
                     gather(u)
-                    u.do_step(t, ((m + r) * h_ns) / NS - t)   # libcosim's t_{m+r} - t_m
+                    last_m[u.name] = m
+                    u.do_step(t, fixed or ((m + r) * h_ns) / NS - t)
                     u.read_outputs()
             else:
-                for u, r in due:
-                    u.do_step(t, ((m + r) * h_ns) / NS - t)
+                for u, r, fixed in due:
+                    last_m[u.name] = m
+                    u.do_step(t, fixed or ((m + r) * h_ns) / NS - t)
                 # an instance's outputs are published when its step ends (at t_{m+1}); the
                 # instances due next take their inputs then (libcosim's transfer)
                 for u in done:

@@ -50,13 +50,17 @@ class Abandoned(StepError):
 class Unit:
     """One instance in a backend. ``inputs``/``outputs``: preallocated float arrays holding
     the instance's connected inputs and its outputs, in ``input_names``/``output_names``
-    order (each entry a whole vector signal)."""
+    order (each entry a whole vector signal). ``fixed_step``: the unit cannot take a
+    variable step (an FMU's ``canHandleVariableCommunicationStepSize`` false): the master
+    then passes it the one step ``rate h_ns / NS`` at every call, not the nanosecond
+    clock's ``t_{m+r} - t_m`` (which differ in the last bits)."""
 
     name: str
     input_names: tuple
     output_names: tuple
     inputs: np.ndarray
     outputs: np.ndarray
+    fixed_step: bool = False
 
     def initialize(self, t0: float, parameters: dict, inputs: dict,
                    before_exit=None) -> None:
@@ -239,23 +243,16 @@ class FMUUnit(Unit):
         self.write_inputs = inst.writer(in_port, self._fail) if in_port else (lambda: None)
         self.read_outputs = inst.reader(out_port, self._fail)
         self.do_step = inst.stepper(self._fail)
-        # an FMU that cannot handle a variable step gets the same h at every call (the
-        # nanosecond clock's t_{m+r} - t_m differ in the last bits); the Python loop then
-        # runs (the compiled one passes the clock's differences)
+        # an FMU that cannot handle a variable step: the master passes it the same h at
+        # every call (Unit.fixed_step)
         cs = inst.md.coSimulation
         self.fixed_step = not getattr(cs, "canHandleVariableCommunicationStepSize", True)
-        if self.fixed_step:
-            step, h_of = self.do_step, {}
-            self.do_step = lambda t, h: step(t, h_of.setdefault(round(h * 1e9),
-                                                                round(h * 1e9) / 1e9))
         sizes = {n: len(self.variables[n]) for n in self.input_names + self.output_names}
         self.in_slices = _layout(self.input_names, sizes)
         self.out_slices = _layout(self.output_names, sizes)
         self._ports = (in_port, out_port)
 
     def native(self):
-        if self.fixed_step:
-            return None
         from .compiled import FMU, Native
         in_port, out_port = self._ports
         calls = self.instance.native_calls()

@@ -169,3 +169,29 @@ def test_a_nan_input_is_named_for_a_refusal_but_not_for_a_crash_or_an_abandoned_
     assert raised.value.status == status
     if status != "error":
         assert str(raised.value) == "plant at t = 0.003 s: scripted failure"
+
+
+@pytest.mark.parametrize("algorithm, computed", [("jacobi", 0.004), ("gauss-seidel", 0.006)])
+def test_a_nan_from_a_slower_unit_is_dated_by_the_step_that_published_it(algorithm,
+                                                                          computed):
+    """The plant (rate 1) refuses its step from 0.005 s while the controller (rate 2)
+    is in its step from 0.004 s to 0.006 s. Gauss-Seidel read that step's outputs right
+    after it: a NaN it computed is dated 0.006 s. Jacobi publishes a step when it ends:
+    the plant saw the outputs of the step that ended at 0.004 s, dated so (before: dated
+    by the running step's end, 0.006 s; and by main's rule Gauss-Seidel's at 0.004 s).
+    The controller turns NaN from the step that feeds the plant's step in each case."""
+    from orchestrator.master import NonFinite
+    sc, m, u, log = _system(algorithm=algorithm, duration=0.01, rates={"controller": 2},
+                            fail={"plant": 5})
+    ctrl, original = u["controller"], u["controller"].do_step
+
+    def poisoned(t, h):
+        original(t, h)
+        if t >= (0.0035 if algorithm == "gauss-seidel" else 0.0015):
+            ctrl._state[:] = np.nan
+    ctrl.do_step = poisoned
+    m.initialize()
+    with pytest.raises(NonFinite) as raised:
+        m.run()
+    assert str(raised.value).startswith("controller.tau")
+    assert f"at t = {computed:g} s, feeding plant.tau" in str(raised.value), raised.value
