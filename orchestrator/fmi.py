@@ -41,6 +41,7 @@ from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFr
 from fmpy.logging import addLoggerProxy
 
 from .fmu_file import check_fmu, extract
+from .fmu_interface import group
 
 OK, WARNING, DISCARD, ERROR, FATAL, PENDING = range(6)
 #: fmi2Integer is a C int (32 bits on every FMI platform)
@@ -272,7 +273,13 @@ class FMU2LenientSlave(FMU2Slave):
 
 
 class FMUError(RuntimeError):
-    """An FMU call returned discard, error or fatal (or a pending the master cannot use)."""
+    """An FMU call returned discard, error or fatal (or a pending the master cannot use).
+
+    ``kind``: what a host records it as (the status's name; orchestrator.isolation's
+    errors say ``died`` or ``abandoned``), ``why``: for an abandoned call, ``timeout`` or
+    the signal's name (None otherwise)."""
+
+    why: str | None = None
 
     def __init__(self, instance: str, call: str, status: int, time: float | None,
                  messages: list[str]):
@@ -280,25 +287,23 @@ class FMUError(RuntimeError):
         self.messages = messages
         super().__init__(f"{instance}: {self.reason()}")
 
-    def reason(self) -> str:
-        """The message without the instance's name (a host that names it itself)."""
-        at = f" at t = {self.time:.6g} s" if self.time is not None else ""
-        text = "; ".join(self.messages) if self.messages else "no message logged"
+    @property
+    def kind(self) -> str:
+        return STATUS_NAMES.get(self.status, "error")
+
+    def reason(self, *, timed: bool = True, messages: list[str] | None = None) -> str:
+        """The message without the instance's name (a host that names it itself);
+        ``timed``: with the time, ``messages``: these instead of the error's own."""
+        at = f" at t = {self.time:.6g} s" if timed and self.time is not None else ""
+        messages = messages or self.messages
+        text = "; ".join(messages) if messages else "no message logged"
         return f"{self.call} returned {STATUS_NAMES.get(self.status, self.status)}{at}: {text}"
 
 
-def signal_names(vr: dict, signal: str, instance: str) -> list[str]:
-    """Scalar names of a vector signal ``sig[1]..sig[n]`` (or the scalar itself) among the
-    variables ``vr`` (name -> value reference) of ``instance``; KeyError if none."""
-    if signal in vr:
-        return [signal]
-    out, i = [], 1
-    while f"{signal}[{i}]" in vr:
-        out.append(f"{signal}[{i}]")
-        i += 1
-    if not out:
-        raise KeyError(f"{instance}: no variable or vector signal named {signal!r}")
-    return out
+def signals_of(md) -> dict[str, tuple]:
+    """Signal -> the variables of its elements, as ``fmu_interface.group`` groups an FMU's
+    variables (``x[1]`` .. or ``x[0]`` .. into ``x``; any other name a scalar)."""
+    return {s.name: s.names for s in group(md.modelVariables).values()}
 
 
 class Port:
@@ -327,6 +332,8 @@ class Instance:
         self.unzip_dir = extracted(self.path)   # FMUFileError, ExtractionError
         self.vr = {v.name: v.valueReference for v in self.md.modelVariables}
         self.types = {v.name: v.type for v in self.md.modelVariables}
+        self.signals = signals_of(self.md)
+        MESSAGES.pop(name, None)
         self._slave = FMU2LenientSlave(
             guid=self.md.guid, unzipDirectory=self.unzip_dir,
             modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=name)
@@ -341,7 +348,6 @@ class Instance:
                 os.path.join(self.unzip_dir, "resources", "slavemodule.txt")))
         self.dead = False      # True after error/fatal: only free from then on
         self.time: float | None = None
-        MESSAGES.pop(name, None)
         try:
             self._slave.instantiate(loggingOn=logging_on, callbacks=callbacks())
         except Exception:
@@ -351,14 +357,25 @@ class Instance:
 
     # ---- names -------------------------------------------------------------------------
     def names(self, signal: str) -> list[str]:
-        """Scalar names of a vector signal ``sig[1]..sig[n]`` (or the scalar itself)."""
-        return signal_names(self.vr, signal, self.name)
+        """The variables of a signal (``signals``: ``sig[1]``.., ``sig[0]``.., a scalar),
+        or the variable itself; KeyError if none."""
+        if signal in self.vr:
+            return [signal]
+        try:
+            return list(self.signals[signal])
+        except KeyError:
+            raise KeyError(f"{self.name}: no variable or vector signal named "
+                           f"{signal!r}") from None
 
     def port(self, *signals: str) -> Port:
         return Port([self.vr[n] for s in signals for n in self.names(s)])
 
     def messages(self) -> list[str]:
-        return [m for _, _, m in MESSAGES.get(self.name, [])]
+        return [m for _, _, m in self.logged()]
+
+    def logged(self) -> list[tuple[int, str, str]]:
+        """The (status, category, message) records logged since instantiation or reset."""
+        return MESSAGES.get(self.name, [])
 
     # ---- status ------------------------------------------------------------------------
     def check(self, status: int, call: str) -> int:
@@ -390,22 +407,18 @@ class Instance:
     def enter_initialization(self, start_time: float = 0.0,
                              stop_time: float | None = None) -> None:
         """fmi2SetupExperiment and fmi2EnterInitializationMode (then set values by name)."""
-        s = self._slave.dll           # the raw calls: statuses are checked here
         self._alive("initialize")
         self.time = start_time
-        self.check(s.fmi2SetupExperiment(self._c, 0, 0.0, start_time,
-                                          1 if stop_time is not None else 0,
-                                          stop_time or 0.0), "fmi2SetupExperiment")
-        self.check(s.fmi2EnterInitializationMode(self._c), "fmi2EnterInitializationMode")
+        self.check(self._setup(start_time, stop_time), "fmi2SetupExperiment")
+        self.check(self._call("fmi2EnterInitializationMode"), "fmi2EnterInitializationMode")
 
     def exit_initialization(self) -> None:
         """fmi2ExitInitializationMode. A value the slave rejects when leaving
         initialisation mode is fmi2Error from the project's runtime; pythonfmu's prebuilt
         layer ignores that status, so there it only shows as a logged error: either way it
         is raised here as FMUError rather than left to the first doStep."""
-        self.check(self._slave.dll.fmi2ExitInitializationMode(self._c),
-                    "fmi2ExitInitializationMode")
-        errors = [m for st, _, m in MESSAGES.get(self.name, []) if st >= ERROR]
+        self.check(self._call("fmi2ExitInitializationMode"), "fmi2ExitInitializationMode")
+        errors = [m for st, _, m in self.logged() if st >= ERROR]
         if errors:
             self.dead = True
             raise FMUError(self.name, "fmi2ExitInitializationMode", ERROR, self.time, errors)
@@ -419,21 +432,18 @@ class Instance:
         if values.size != len(names):
             raise ValueError(f"{self.name}.{name}: {values.size} values given, "
                              f"{len(names)} required")
-        if self.types[names[0]] == "Integer":
-            for n, v in zip(names, values):
-                if not INT32_MIN <= int(v) <= INT32_MAX:
-                    raise ValueError(f"{self.name}.{n} = {int(v)}: outside the range of an "
+        kind = self.types[names[0]]
+        if kind in ("Integer", "Boolean"):
+            ints = [(1 if bool(v) else 0) if kind == "Boolean" else int(v) for v in values]
+            for n, v in zip(names, ints):
+                if not INT32_MIN <= v <= INT32_MAX:
+                    raise ValueError(f"{self.name}.{n} = {v}: outside the range of an "
                                      f"FMI Integer ({INT32_MIN} to {INT32_MAX}); it would "
                                      "be wrapped, not refused, by the C call")
             vr = (fmi2ValueReference * len(names))(*[self.vr[n] for n in names])
-            buf = (ctypes.c_int * len(names))(*[int(v) for v in values])
-            self.check(self._slave.dll.fmi2SetInteger(self._c, vr, len(names), buf),
-                        "fmi2SetInteger")
-        elif self.types[names[0]] == "Boolean":
-            vr = (fmi2ValueReference * len(names))(*[self.vr[n] for n in names])
-            buf = (ctypes.c_int * len(names))(*[1 if bool(v) else 0 for v in values])
-            self.check(self._slave.dll.fmi2SetBoolean(self._c, vr, len(names), buf),
-                        "fmi2SetBoolean")
+            buf = (ctypes.c_int * len(names))(*ints)
+            call = f"fmi2Set{kind}"
+            self.check(self._call(call, vr, len(names), buf), call)
         else:
             p = Port([self.vr[n] for n in names])
             p.values[:] = values
@@ -468,6 +478,15 @@ class Instance:
         addr = lambda f: ctypes.cast(f, ctypes.c_void_p).value       # noqa: E731
         return {"component": int(self._c), "set_real": addr(self._set_real),
                 "get_real": addr(self._get_real), "do_step": addr(self._do_step)}
+
+    # ---- the raw calls of the life cycle (the status returned, checked by the caller) ---
+    def _setup(self, start_time: float, stop_time: float | None) -> int:
+        return self._slave.dll.fmi2SetupExperiment(
+            self._c, 0, 0.0, start_time, 1 if stop_time is not None else 0, stop_time or 0.0)
+
+    def _call(self, name: str, *args) -> int:
+        """The FMI function ``name`` on this instance with ``args``."""
+        return getattr(self._slave.dll, name)(self._c, *args)
 
     # ---- the per-step calls, bound once (a co-simulation master's hot loop) -------------
     # Each is one C call and one status test. A status above warning goes to
@@ -512,9 +531,10 @@ class Instance:
         """fmi2Reset: back to the state after instantiation (parameters at their defaults).
         Not allowed after an error or fatal status (the instance may only be freed)."""
         self._alive("fmi2Reset")
+        self.logged()
         MESSAGES.pop(self.name, None)
         self.time = None
-        self.check(self._slave.dll.fmi2Reset(self._c), "fmi2Reset")
+        self.check(self._call("fmi2Reset"), "fmi2Reset")
 
     def do_step(self, t: float, h: float) -> None:
         """fmi2DoStep from t over h (a whole step, no rollback)."""
@@ -528,7 +548,8 @@ class Instance:
         """The model description's capability flag for a state function is true."""
         return bool(getattr(self.md.coSimulation, STATE_FLAGS[call], False))
 
-    def _state_call(self, call: str, fn, *args):
+    def _state_call(self, call: str, method: str, *args):
+        """fmpy's slave ``method`` for the state function ``call``, refused by the flag."""
         from fmpy.fmi1 import FMICallException
         if not self.can(call):     # refused without calling: the instance stays usable
             raise FMUError(self.name, call, ERROR, self.time, [
@@ -536,28 +557,28 @@ class Instance:
                 + ("saved or restored" if STATE_FLAGS[call] == "canGetAndSetFMUstate"
                    else "serialized") + "; make a new instance instead"])
         try:
-            return fn(*args)
+            return getattr(self._slave, method)(*args)
         except FMICallException as exc:
             self.check(exc.status, call)
 
     def get_state(self):
         self._alive("fmi2GetFMUstate")
-        return self._state_call("fmi2GetFMUstate", self._slave.getFMUstate)
+        return self._state_call("fmi2GetFMUstate", "getFMUstate")
 
     def set_state(self, state) -> None:
         self._alive("fmi2SetFMUstate")
-        self._state_call("fmi2SetFMUstate", self._slave.setFMUstate, state)
+        self._state_call("fmi2SetFMUstate", "setFMUstate", state)
 
     def serialize_state(self, state) -> bytes:
-        return bytes(self._state_call("fmi2SerializeFMUstate",
-                                      self._slave.serializeFMUstate, state))
+        return bytes(self._state_call("fmi2SerializeFMUstate", "serializeFMUstate",
+                                      state))
 
     def deserialize_state(self, data: bytes):
-        return self._state_call("fmi2DeSerializeFMUstate",
-                                self._slave.deSerializeFMUstate, data)
+        return self._state_call("fmi2DeSerializeFMUstate", "deSerializeFMUstate",
+                                data)
 
     def free_state(self, state) -> None:
-        self._state_call("fmi2FreeFMUstate", self._slave.freeFMUstate, state)
+        self._state_call("fmi2FreeFMUstate", "freeFMUstate", state)
 
     @property
     def missing_functions(self) -> list[str]:

@@ -99,16 +99,23 @@ class Unit:
         """The compiled loop stepped this unit from ``t`` last (what ``do_step`` notes)."""
 
 
-def _layout(names, sizes):
-    """Signal -> its slice of a unit buffer, and (signal, element) -> that element's
-    (an element connection, orchestrator.wiring.Link.in_key / out_key)."""
+class Layout(dict):
+    """Signal -> its slice of a unit buffer; (signal, element) -> that element's slice,
+    computed when asked for (an element connection, orchestrator.wiring.Link.in_key /
+    out_key)."""
+
+    def __missing__(self, key):
+        if isinstance(key, tuple) and len(key) == 2 and key[0] in self:
+            whole, i = self[key[0]], key[1]
+            if 0 <= i < whole.stop - whole.start:
+                return slice(whole.start + i, whole.start + i + 1)
+        raise KeyError(key)
+
+
+def _layout(names, sizes) -> Layout:
     offsets = np.concatenate([[0], np.cumsum([sizes[n] for n in names])]).astype(int)
-    out = {}
-    for k, n in enumerate(names):
-        a, b = int(offsets[k]), int(offsets[k + 1])
-        out[n] = slice(a, b)
-        out.update({(n, i): slice(a + i, a + i + 1) for i in range(b - a)})
-    return out
+    return Layout((n, slice(int(offsets[k]), int(offsets[k + 1])))
+                  for k, n in enumerate(names))
 
 
 class DirectUnit(Unit):
@@ -217,7 +224,7 @@ class FMUUnit(Unit):
         """``groups``: signal -> the FMU variables of its elements where they are not
         grouped by the FMU's own names (a ``signals`` list: ``eta`` -> ``meas_1`` ..)."""
         from .fmi import FMUError, Instance, Port
-        from .fmu_interface import group
+        from .fmu_interface import capabilities
         self._FMUError = FMUError
         self.name = name
         self.isolate = isolate
@@ -231,22 +238,21 @@ class FMUUnit(Unit):
         except FMUError as exc:
             raise self._error(exc) from None
         inst = self.instance
-        # each signal's variables: x[1].., x[0].. (fmu_interface.group) or a signals list
-        self.variables = {s.name: s.names for s in group(inst.md.modelVariables).values()}
-        self.variables.update(groups or {})
+        # each signal's variables: the instance's grouping (x[1].., x[0]..) or a
+        # signals list
+        if groups:              # the instance sets and reads them by these names too
+            inst.signals = {**inst.signals, **{k: tuple(v) for k, v in groups.items()}}
+        self.variables = inst.signals
         port = lambda names: Port([inst.vr[v] for n in names for v in self.variables[n]])
         in_port = port(self.input_names) if self.input_names else None
         out_port = port(self.output_names)
         self.inputs = in_port.values if in_port else np.zeros(0)
         self.outputs = out_port.values
-        # the per-step calls, bound once (no Python frame of this class in the hot loop)
+        # the per-step calls, bound once (no Python frame of this class in the loop)
         self.write_inputs = inst.writer(in_port, self._fail) if in_port else (lambda: None)
         self.read_outputs = inst.reader(out_port, self._fail)
         self.do_step = inst.stepper(self._fail)
-        # an FMU that cannot handle a variable step: the master passes it the same h at
-        # every call (Unit.fixed_step)
-        cs = inst.md.coSimulation
-        self.fixed_step = not getattr(cs, "canHandleVariableCommunicationStepSize", True)
+        self.fixed_step = not capabilities(inst.md)["canHandleVariableCommunicationStepSize"]
         sizes = {n: len(self.variables[n]) for n in self.input_names + self.output_names}
         self.in_slices = _layout(self.input_names, sizes)
         self.out_slices = _layout(self.output_names, sizes)
@@ -267,34 +273,20 @@ class FMUUnit(Unit):
         self.instance.time = t
 
     def _error(self, exc) -> StepError:
-        from .fmi import MESSAGES, STATUS_NAMES, WARNING
-        if self.isolate:
-            from .isolation import Abandoned as Killed, ProcessDied
-            if isinstance(exc, Killed):
-                return Abandoned(self.name, exc.time, exc.text, exc.why)
-            if isinstance(exc, ProcessDied):
-                return StepError(self.name, exc.time, exc.text, "died")
-        if exc.call == "fmi2Instantiate" and exc.time is None:
-            return StepError(self.name, None, exc.reason())    # the instance named once
-        # the messages logged with a non-ok status (the informational ones are left out)
-        logged = [m for st, _, m in MESSAGES.get(self.name, []) if st > WARNING] \
-            or exc.messages
-        msg = "; ".join(logged) if logged else "no message logged"
-        return StepError(self.name, exc.time, f"{exc.call} returned "
-                         f"{STATUS_NAMES.get(exc.status, exc.status)}: {msg}",
-                         STATUS_NAMES.get(exc.status, "error"))
+        """The StepError of an FMUError: its kind and its reason (``FMUError.reason``),
+        with the messages logged with a non-ok status (the informational ones left out)."""
+        from .fmi import WARNING
+        logged = [m for st, _, m in self.instance.logged() if st > WARNING] \
+            if hasattr(self, "instance") else []
+        text = exc.reason(timed=False, messages=logged)
+        if exc.kind == "abandoned":
+            return Abandoned(self.name, exc.time, text, exc.why)
+        return StepError(self.name, exc.time, text, exc.kind)
 
     def initialize(self, t0, parameters, inputs, before_exit=None):
-        values = {}
-        for k, v in {**parameters, **inputs}.items():    # by the FMU's variables
-            names = self.variables.get(k, (k,))
-            if len(names) > 1 or names[0] != k:
-                values.update(zip(names, np.atleast_1d(np.asarray(v))))
-            else:
-                values[k] = v
         try:
             self.instance.initialize(
-                t0, values,
+                t0, {**parameters, **inputs},
                 before_exit=None if before_exit is None else (lambda: before_exit(self)))
         except self._FMUError as exc:
             raise self._error(exc) from None

@@ -18,9 +18,11 @@
 #include <stdatomic.h>
 #include <stddef.h>
 #include <stdint.h>
+#include <sched.h>
+#include <time.h>
 
 #define ISO_MAGIC 0x55564953u       /* "UVIS" */
-#define ISO_VERSION 1u
+#define ISO_VERSION 2u
 #define ISO_TEXT 2048               /* each of the three strings of fmi2Instantiate */
 #define ISO_MSG 32768               /* logged messages kept between two reads */
 
@@ -28,10 +30,12 @@
 #define ISO_DIED 16                 /* the server process ended (crash, kill, exit) */
 #define ISO_STOPPED 17              /* abandoned: timeout or a signal (the server killed) */
 #define ISO_BROKEN 18               /* the page is not a channel (a bug) */
+/* the stop reason of a call abandoned at the run's deadline: no signal's number */
+#define ISO_TIMEOUT 0x100
 
 enum iso_op {
     ISO_NONE, ISO_INSTANTIATE, ISO_SETUP, ISO_ENTER_INIT, ISO_EXIT_INIT, ISO_SET_REAL,
-    ISO_GET_REAL, ISO_SET_INTEGER, ISO_GET_INTEGER, ISO_SET_BOOLEAN, ISO_DO_STEP, ISO_RESET,
+    ISO_GET_REAL, ISO_SET_INTEGER, ISO_SET_BOOLEAN, ISO_DO_STEP, ISO_RESET,
     ISO_TERMINATE, ISO_FREE, ISO_QUIT, ISO_N_OPS
 };
 
@@ -50,12 +54,14 @@ typedef struct {
     int32_t prefetch_status;
     int32_t ended;                      /* proxy: how the server ended (see iso_proxy.c) */
     int32_t end_code;                   /* its signal or exit code */
-    int32_t stop_reason;                /* ISO_STOPPED: 1 timeout, else the signal */
+    int32_t stop_reason;                /* ISO_STOPPED: ISO_TIMEOUT, else the signal */
     int32_t ready;                      /* server: 1 once the FMU binary is loaded */
     double t, h;                        /* doStep: t, h; setup: start, stop */
+    double deadline;                    /* proxy: this instance's own deadline (closing) */
     uint64_t n, n_set, n_out, cap;      /* values of the request, the deferred set, the
                                            prefetched outputs; capacity of each area */
-    uint64_t msg_len, msg_dropped;
+    uint64_t msg_len, msg_count, msg_dropped;   /* bytes and records in msg; records
+                                                   dropped for room since the last read */
     char text[3][ISO_TEXT];             /* instantiate's strings; server: its own error */
     char msg[ISO_MSG];                  /* records: int32 status, category\0, message\0 */
 } iso_header;
@@ -89,6 +95,38 @@ static inline iso_areas iso_areas_of(iso_header *h)
     a.out_real = (double *)p;   p += iso_align(c * 8);
     a.ints = (int32_t *)p;
     return a;
+}
+
+/* The wait both sides do for the other's word: spin yielding the CPU (sched_yield: a peer
+ * on the same core runs, one on another core answers within a microsecond) for up to
+ * ISO_SPIN_S wall seconds, then the caller sleeps on the futex. Spinning without yielding
+ * was measured 5-10x slower on a loaded 2-core host (the spinner holds the core its peer
+ * was placed on). */
+#define ISO_SPIN_S 50e-6
+
+static inline double iso_now(void)
+{
+    struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts);
+    return ts.tv_sec + 1e-9 * ts.tv_nsec;
+}
+
+/* spin until *word != not (1) or ISO_SPIN_S has passed (0) */
+static inline int iso_spin_while(_Atomic uint32_t *word, uint32_t not)
+{
+    double t0 = 0.0;
+    for (unsigned i = 0;; i++) {
+        if (atomic_load_explicit(word, memory_order_acquire) != not)
+            return 1;
+        sched_yield();
+        if ((i & 7) == 0) {
+            double t = iso_now();
+            if (i == 0)
+                t0 = t;
+            else if (t - t0 > ISO_SPIN_S)
+                return 0;
+        }
+    }
 }
 
 #endif

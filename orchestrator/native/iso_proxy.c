@@ -26,12 +26,8 @@
 #include "iso_channel.h"
 
 #define EXPORT __attribute__((visibility("default")))
-/* wall seconds the host waits for a reply yielding the CPU (sched_yield: a server on the
- * same core runs, one on another core answers within a microsecond) before it sleeps on
- * the futex; how often it then wakes to watch the server, the signals and the deadline.
- * Spinning without yielding was measured 5-10x slower on a loaded 2-core host (the spinner
- * holds the core its peer was placed on). */
-#define SPIN_S 50e-6
+/* after the spin (iso_channel.h: iso_spin_while), how often the host wakes from its
+ * sleep on the futex to watch the server, the signals and the deadline */
 #define NAP_NS (5 * 1000 * 1000)
 /* a call may finish this long after a signal before its server is killed */
 #define ISO_GRACE_S 0.5
@@ -40,13 +36,6 @@ static int wakeup_fd = -1;
 static double deadline;         /* CLOCK_MONOTONIC seconds (Python's time.monotonic), 0 none */
 static int signal_seen;
 static double abort_at;
-
-static double now(void)
-{
-    struct timespec ts;
-    clock_gettime(CLOCK_MONOTONIC, &ts);
-    return ts.tv_sec + 1e-9 * ts.tv_nsec;
-}
 
 
 EXPORT void iso_watch(int fd)
@@ -57,6 +46,9 @@ EXPORT void iso_watch(int fd)
 }
 
 EXPORT void iso_set_deadline(double t) { deadline = t; }
+
+/* a deadline of one instance's calls alone (its close), beside the run's */
+EXPORT void iso_set_page_deadline(void *page, double t) { ((iso_header *)page)->deadline = t; }
 
 EXPORT size_t iso_size_for(uint64_t cap) { return iso_size(cap); }
 
@@ -72,7 +64,7 @@ EXPORT void iso_init(void *page, uint64_t cap)
 EXPORT void iso_attach(void *page, int pid) { ((iso_header *)page)->server_pid = pid; }
 
 /* how the server ended: 0 running, else CLD_EXITED/CLD_KILLED/CLD_DUMPED (code: its exit
- * code or signal), or -1 killed here (code: the stop reason, 1 timeout or the signal) */
+ * code or signal), or -1 killed here (code: the stop reason, ISO_TIMEOUT or the signal) */
 EXPORT int iso_ended(void *page, int *code)
 {
     iso_header *h = page;
@@ -123,13 +115,13 @@ static int watch(iso_header *h)
             for (ssize_t i = 0; i < k; i++)
                 if (!signal_seen && (buf[i] == SIGINT || buf[i] == SIGTERM || buf[i] == SIGHUP)) {
                     signal_seen = buf[i];
-                    abort_at = now() + ISO_GRACE_S;
+                    abort_at = iso_now() + ISO_GRACE_S;
                 }
         }
     }
-    double t = now();
-    if (deadline > 0.0 && t > deadline)
-        return stop(h, 1);
+    double t = iso_now();
+    if ((deadline > 0.0 && t > deadline) || (h->deadline > 0.0 && t > h->deadline))
+        return stop(h, ISO_TIMEOUT);
     if (signal_seen && t > abort_at)
         return stop(h, signal_seen);
     return 0;
@@ -143,22 +135,17 @@ static int call(iso_header *h, int op)
         return ISO_DIED;
     uint32_t seq = atomic_load_explicit(&h->req, memory_order_relaxed) + 1;
     h->op = op;
+    /* outputs prefetched after a step belong to that step: any other request may change
+     * them (setup, initialisation, reset, an Integer or Boolean set) or, a read of other
+     * references, retarget them; the empty request only flushes a deferred fmi2SetReal,
+     * which cleared them itself. A step sets them again. */
+    if (op != ISO_NONE)
+        h->prefetch_valid = 0;
     atomic_store_explicit(&h->req, seq, memory_order_seq_cst);
     if (atomic_load(&h->server_sleeping))
         syscall(SYS_futex, &h->req, FUTEX_WAKE, 1, NULL, NULL, 0);
-    double t0 = 0.0;
-    for (unsigned i = 0;; i++) {
-        if (atomic_load_explicit(&h->done, memory_order_acquire) == seq)
-            return h->status;
-        sched_yield();
-        if ((i & 7) == 0) {
-            double t = now();
-            if (i == 0)
-                t0 = t;
-            else if (t - t0 > SPIN_S)
-                break;
-        }
-    }
+    if (iso_spin_while(&h->done, seq - 1))
+        return h->status;
     for (;;) {
         atomic_store(&h->master_sleeping, 1);
         if (atomic_load(&h->done) != seq) {
@@ -226,13 +213,12 @@ EXPORT int iso_do_step(void *page, double t, double step, int no_set_prior)
     (void)no_set_prior;             /* the server always passes fmi2True: no rollback */
     h->t = t;
     h->h = step;
-    h->prefetch_valid = 0;
     return call(h, ISO_DO_STEP);
 }
 
-/* Integer and Boolean values (both C ints in FMI 2.0): op ISO_SET_INTEGER, ISO_GET_INTEGER
- * or ISO_SET_BOOLEAN */
-EXPORT int iso_ints(void *page, int op, const uint32_t *vr, size_t n, int32_t *v)
+/* Integer and Boolean values set (both C ints in FMI 2.0): op ISO_SET_INTEGER or
+ * ISO_SET_BOOLEAN */
+EXPORT int iso_ints(void *page, int op, const uint32_t *vr, size_t n, const int32_t *v)
 {
     iso_header *h = page;
     if (h->magic != ISO_MAGIC || n > h->cap)
@@ -241,11 +227,7 @@ EXPORT int iso_ints(void *page, int op, const uint32_t *vr, size_t n, int32_t *v
     memcpy(a.vr, vr, n * sizeof *vr);
     memcpy(a.ints, v, n * sizeof *v);
     h->n = n;
-    h->prefetch_valid = 0;
-    int s = call(h, op);
-    if (op == ISO_GET_INTEGER && s <= 1)
-        memcpy(v, a.ints, n * sizeof *v);
-    return s;
+    return call(h, op);
 }
 
 EXPORT int iso_instantiate(void *page, const char *name, const char *guid,
@@ -282,6 +264,7 @@ EXPORT size_t iso_take_messages(void *page, char *out, size_t size, uint64_t *dr
     memcpy(out, h->msg, n);
     *dropped = h->msg_dropped;
     h->msg_len = 0;
+    h->msg_count = 0;
     h->msg_dropped = 0;
     return n;
 }

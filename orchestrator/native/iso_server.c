@@ -4,7 +4,8 @@
  *   iso_server FD BINARY
  *
  * FD: an open descriptor of the channel's page (inherited), BINARY: the FMU's shared
- * library. The first request loads it (dlopen, every FMI 2.0 function the host calls);
+ * library. The first request loads it (dlopen; the functions every run calls are required,
+ * the others optional);
  * then each request is one FMI call on the one instance. The server ends on ISO_QUIT, when
  * the host process goes away (its parent changes), or with the FMU when the FMU crashes:
  * the host sees the process end and reports it; nothing of the host is touched. A thread
@@ -54,7 +55,6 @@ static struct {
     fmi2Status (*set_real)(fmi2Component, const fmi2ValueReference *, size_t, const double *);
     fmi2Status (*get_real)(fmi2Component, const fmi2ValueReference *, size_t, double *);
     fmi2Status (*set_integer)(fmi2Component, const fmi2ValueReference *, size_t, const int *);
-    fmi2Status (*get_integer)(fmi2Component, const fmi2ValueReference *, size_t, int *);
     fmi2Status (*set_boolean)(fmi2Component, const fmi2ValueReference *, size_t, const int *);
     fmi2Status (*do_step)(fmi2Component, double, double, int);
 } F;
@@ -63,26 +63,18 @@ static iso_header *H;
 static fmi2Component C;
 static pid_t PARENT;
 
-/* wall seconds the server waits for the next request yielding the CPU before it sleeps
- * (iso_proxy.c says why it yields) */
-#define SPIN_S 50e-6
-
-static double now(void)
-{
-    struct timespec ts;
-    clock_gettime(CLOCK_MONOTONIC, &ts);
-    return ts.tv_sec + 1e-9 * ts.tv_nsec;
-}
-
 
 static void note(int status, const char *category, const char *text)
 {
     size_t lc = strlen(category) + 1, lt = strlen(text) + 1, need = 4 + lc + lt;
-    if (need > ISO_MSG)
-        return;
-    if (H->msg_len + need > ISO_MSG) {       /* keep the latest: the oldest are dropped */
+    if (need > ISO_MSG) {
         H->msg_dropped += 1;
+        return;
+    }
+    if (H->msg_len + need > ISO_MSG) {       /* keep the latest: the oldest are dropped */
+        H->msg_dropped += H->msg_count;
         H->msg_len = 0;
+        H->msg_count = 0;
     }
     char *p = H->msg + H->msg_len;
     int32_t s = status;
@@ -90,6 +82,7 @@ static void note(int status, const char *category, const char *text)
     memcpy(p + 4, category, lc);
     memcpy(p + 4 + lc, text, lt);
     H->msg_len += need;
+    H->msg_count += 1;
 }
 
 static void logger(void *env, const char *name, fmi2Status status, const char *category,
@@ -106,6 +99,9 @@ static void logger(void *env, const char *name, fmi2Status status, const char *c
 
 static const fmi2CallbackFunctions CALLBACKS = {logger, calloc, free, NULL, NULL};
 
+/* the functions every run calls (orchestrator/fmi.py: REQUIRED): without one the FMU
+ * cannot be run; the others may be left out (fmi.py's _Missing: a call of one is
+ * fmi2Error with a logged message) */
 static int load(const char *binary)
 {
     void *lib = dlopen(binary, RTLD_NOW | RTLD_LOCAL);
@@ -115,32 +111,47 @@ static int load(const char *binary)
         note(4, "isolation", text);
         return 4;
     }
-#define SYM(field, name)                                                              \
+    char lacking[ISO_TEXT] = "";
+#define SYM(field, name, required)                                                    \
     do {                                                                              \
         *(void **)&F.field = dlsym(lib, name);                                        \
-        if (!F.field) {                                                               \
-            snprintf(text, sizeof text, "the FMU binary has no %s, a function of FMI "  \
-                     "2.0 co-simulation", name);                                      \
-            note(4, "isolation", text);                                               \
-            return 4;                                                                 \
+        if (!F.field && required) {                                                   \
+            size_t at = strlen(lacking);                                              \
+            snprintf(lacking + at, sizeof lacking - at, "%s%s", at ? ", " : "", name); \
         }                                                                             \
     } while (0)
-    SYM(instantiate, "fmi2Instantiate");
-    SYM(free_instance, "fmi2FreeInstance");
-    SYM(setup, "fmi2SetupExperiment");
-    SYM(enter_init, "fmi2EnterInitializationMode");
-    SYM(exit_init, "fmi2ExitInitializationMode");
-    SYM(terminate, "fmi2Terminate");
-    SYM(reset, "fmi2Reset");
-    SYM(set_real, "fmi2SetReal");
-    SYM(get_real, "fmi2GetReal");
-    SYM(set_integer, "fmi2SetInteger");
-    SYM(get_integer, "fmi2GetInteger");
-    SYM(set_boolean, "fmi2SetBoolean");
-    SYM(do_step, "fmi2DoStep");
+    SYM(instantiate, "fmi2Instantiate", 1);
+    SYM(free_instance, "fmi2FreeInstance", 1);
+    SYM(setup, "fmi2SetupExperiment", 1);
+    SYM(enter_init, "fmi2EnterInitializationMode", 1);
+    SYM(exit_init, "fmi2ExitInitializationMode", 1);
+    SYM(terminate, "fmi2Terminate", 1);
+    SYM(set_real, "fmi2SetReal", 1);
+    SYM(get_real, "fmi2GetReal", 1);
+    SYM(do_step, "fmi2DoStep", 1);
+    SYM(reset, "fmi2Reset", 0);
+    SYM(set_integer, "fmi2SetInteger", 0);
+    SYM(set_boolean, "fmi2SetBoolean", 0);
 #undef SYM
+    if (lacking[0]) {
+        snprintf(text, sizeof text, "it lacks %s, which every FMI 2.0 co-simulation FMU "
+                 "exports", lacking);
+        note(4, "isolation", text);
+        return 4;
+    }
     return 0;
 }
+
+/* an optional function the library left out: fmi2Error, said as fmi.py's _Missing says it */
+static int missing(const char *name)
+{
+    char text[128];
+    snprintf(text, sizeof text, "the FMU's library has no %s", name);
+    note(3, "logStatusError", text);
+    return 3;
+}
+
+#define OPTIONAL(field, name, ...) (F.field ? F.field(__VA_ARGS__) : missing(name))
 
 static int serve(int op, const char *binary)
 {
@@ -182,9 +193,8 @@ static int serve(int op, const char *binary)
         H->n_out = n;
         s = F.get_real(C, a.vr, n, a.real);
         break;
-    case ISO_SET_INTEGER: s = F.set_integer(C, a.vr, n, a.ints); break;
-    case ISO_GET_INTEGER: s = F.get_integer(C, a.vr, n, a.ints); break;
-    case ISO_SET_BOOLEAN: s = F.set_boolean(C, a.vr, n, a.ints); break;
+    case ISO_SET_INTEGER: s = OPTIONAL(set_integer, "fmi2SetInteger", C, a.vr, n, a.ints); break;
+    case ISO_SET_BOOLEAN: s = OPTIONAL(set_boolean, "fmi2SetBoolean", C, a.vr, n, a.ints); break;
     case ISO_DO_STEP:
         s = F.do_step(C, H->t, H->h, 1);
         if (s <= 1 && H->n_out) {
@@ -192,7 +202,7 @@ static int serve(int op, const char *binary)
             H->prefetch_valid = H->prefetch_status <= 1;
         }
         break;
-    case ISO_RESET: s = F.reset(C); break;
+    case ISO_RESET: s = OPTIONAL(reset, "fmi2Reset", C); break;
     case ISO_TERMINATE: s = F.terminate(C); break;
     case ISO_FREE:
         if (C)
@@ -207,21 +217,11 @@ static int serve(int op, const char *binary)
     return s > status ? s : status;
 }
 
+/* the next request: a spin (iso_channel.h), then sleeps on the futex */
 static void wait_request(uint32_t last)
 {
-    double t0 = 0.0;
-    for (unsigned i = 0;; i++) {
-        if (atomic_load_explicit(&H->req, memory_order_acquire) != last)
-            return;
-        sched_yield();
-        if ((i & 7) == 0) {
-            double t = now();
-            if (i == 0)
-                t0 = t;
-            else if (t - t0 > SPIN_S)
-                break;
-        }
-    }
+    if (iso_spin_while(&H->req, last))
+        return;
     for (;;) {
         atomic_store(&H->server_sleeping, 1);
         if (atomic_load(&H->req) != last) {

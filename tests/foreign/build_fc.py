@@ -18,7 +18,9 @@ references in fc_controller.c); they differ in what other tools do differently:
 * ``nan``: ``u_1`` is NaN from t = 1 s; ``error``: ``fmi2DoStep`` returns fmi2Error from
   t = 0.5 s; ``no_instance``: ``fmi2Instantiate`` returns NULL;
 * ``boolean``: a Boolean parameter ``enabled`` (false: the command is zero);
-* ``no_dostep``: a broken export whose library lacks ``fmi2DoStep``.
+* ``no_dostep``: a broken export whose library lacks ``fmi2DoStep``;
+* ``no_optional``: a library without ``fmi2Reset``, ``fmi2Get/SetInteger`` and
+  ``fmi2SetBoolean`` (no run needs them).
 """
 
 from __future__ import annotations
@@ -54,6 +56,7 @@ VARIANTS = {
     "no_instance": {"defines": ["FC_NO_INSTANCE"]},
     "boolean": {"boolean": True},
     "no_dostep": {"defines": ["FC_NO_DOSTEP"]},
+    "no_optional": {"defines": ["FC_NO_OPTIONAL"]},
 }
 
 

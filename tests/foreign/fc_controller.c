@@ -8,6 +8,8 @@
  * tests/foreign/build_fc.py writes for each variant; the variants' behaviour is chosen at
  * compile time:
  *   FC_NO_STATE      no fmi2Get/Set/Free/SerializeFMUstate symbols at all
+ *   FC_NO_OPTIONAL   no fmi2Reset, fmi2Get/SetInteger, fmi2SetBoolean symbols (functions
+ *                    no run needs: a host loads it, and refuses only their calls)
  *   FC_NAN_AT=t      u[0] = NaN from the step that ends at t on
  *   FC_ERROR_AT=t    fmi2DoStep returns fmi2Error (with a logged message) from t on
  *   FC_FIXED_STEP=h  fmi2DoStep refuses any communication step other than h, exactly
@@ -133,10 +135,12 @@ EXPORT fmi2Status fmi2ExitInitializationMode(fmi2Component c) {
 
 EXPORT fmi2Status fmi2Terminate(fmi2Component c) { (void)c; return fmi2OK; }
 
+#ifndef FC_NO_OPTIONAL
 EXPORT fmi2Status fmi2Reset(fmi2Component c) {
     defaults((Model *)c);
     return fmi2OK;
 }
+#endif
 
 EXPORT fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t n,
                               fmi2Real v[]) {
@@ -158,6 +162,7 @@ EXPORT fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], si
     return fmi2OK;
 }
 
+#ifndef FC_NO_OPTIONAL
 EXPORT fmi2Status fmi2GetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t n,
                                  fmi2Integer v[]) {
     (void)c; (void)vr; (void)v;
@@ -170,6 +175,8 @@ EXPORT fmi2Status fmi2SetInteger(fmi2Component c, const fmi2ValueReference vr[],
     return n ? fmi2Error : fmi2OK;
 }
 
+#endif
+
 EXPORT fmi2Status fmi2GetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t n,
                                  fmi2Boolean v[]) {
     for (size_t i = 0; i < n; i++) {
@@ -179,6 +186,7 @@ EXPORT fmi2Status fmi2GetBoolean(fmi2Component c, const fmi2ValueReference vr[],
     return fmi2OK;
 }
 
+#ifndef FC_NO_OPTIONAL
 EXPORT fmi2Status fmi2SetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t n,
                                  const fmi2Boolean v[]) {
     for (size_t i = 0; i < n; i++) {
@@ -187,6 +195,8 @@ EXPORT fmi2Status fmi2SetBoolean(fmi2Component c, const fmi2ValueReference vr[],
     }
     return fmi2OK;
 }
+
+#endif
 
 EXPORT fmi2Status fmi2GetString(fmi2Component c, const fmi2ValueReference vr[], size_t n,
                                 fmi2String v[]) {

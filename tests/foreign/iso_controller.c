@@ -2,7 +2,8 @@
  * Python): a PD controller on the pose, tau = -kp (eta - eta_d) - kd eta_dot, for a 6-DOF
  * vehicle, with a misbehaviour chosen by its Integer parameter `misbehave`:
  *   0 none, 1 hang in fmi2DoStep from t >= t_bad (sleeps forever),
- *   2 segfault in fmi2DoStep at t >= t_bad, 3 return fmi2Error there;
+ *   2 segfault in fmi2DoStep at t >= t_bad, 3 return fmi2Error there,
+ *   4 hang in fmi2Terminate (sleeps forever);
  * and `busy` (s): wall time spent in every fmi2DoStep (a slow FMU).
  * Variables (value references): eta[1..6] 0-5, eta_dot[1..6] 6-11, eta_d[1..6] 12-17
  * (inputs), tau[1..6] 18-23 (output), kp 24, kd 25, t_bad 26, busy 27 (parameters),
@@ -80,7 +81,13 @@ EXPORT fmi2Status fmi2SetupExperiment(fmi2Component c, int td, double tol, doubl
 { (void)c; (void)td; (void)tol; (void)t0; (void)sd; (void)t1; return 0; }
 EXPORT fmi2Status fmi2EnterInitializationMode(fmi2Component c) { (void)c; return 0; }
 EXPORT fmi2Status fmi2ExitInitializationMode(fmi2Component c) { outputs(c); return 0; }
-EXPORT fmi2Status fmi2Terminate(fmi2Component c) { (void)c; return 0; }
+EXPORT fmi2Status fmi2Terminate(fmi2Component c)
+{
+    if (((Ctrl *)c)->misbehave == 4)
+        for (;;)
+            sleep(1000);
+    return 0;
+}
 EXPORT fmi2Status fmi2Reset(fmi2Component c)
 {
     Ctrl *k = c;

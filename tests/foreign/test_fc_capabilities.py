@@ -125,3 +125,36 @@ def test_a_step_other_than_the_fmus_fixed_one_is_refused_at_check(fc):
     d = _scenario(fc["fixed_step"], step=0.0005, duration=0.3)
     d["controllers"]["fc"]["rate"] = 2                      # 2 x 0.5 ms: its 1 ms
     from_dict(d)
+
+
+@pytest.mark.parametrize("isolate", [False, True])
+def test_a_library_without_optional_functions_runs_and_refuses_only_their_calls(fc,
+                                                                               isolate):
+    """No fmi2Reset, fmi2Get/SetInteger or fmi2SetBoolean: the FMU loads and steps, in
+    process as in its own process (before: the isolation server refused to load it), and
+    a reset is fmi2Error with the function named."""
+    from orchestrator.isolation import IsolatedInstance
+    inst = (IsolatedInstance if isolate else Instance)(str(fc["no_optional"]), "opt")
+    try:
+        inst.initialize(0.0, {"ref_1": 1.0})
+        inst.do_step(0.0, 1e-3)
+        assert np.isfinite(inst.get("u_1")).all()
+        with pytest.raises(FMUError, match="fmi2Reset returned error") as refused:
+            inst.reset()
+        assert "fmi2Reset" in " ".join(refused.value.messages)
+    finally:
+        inst.close()
+
+
+def test_a_failed_isolated_instantiation_returns_at_once(fc):
+    """fmi2Instantiate returns NULL in the isolated instance's process: FMUError with the
+    FMU's message, the server told to quit and collected at once (before: 2 s, the
+    QUIT_WAIT a server that was never told to quit is given)."""
+    import time
+    from orchestrator.isolation import QUIT_WAIT, IsolatedInstance
+    IsolatedInstance(str(fc["scalar"]), "warm").close()     # the natives compiled
+    t0 = time.monotonic()
+    with pytest.raises(FMUError, match="fmi2Instantiate returned fatal: no licence"):
+        IsolatedInstance(str(fc["no_instance"]), "refused")
+    took = time.monotonic() - t0
+    assert took < QUIT_WAIT / 4, f"{took:.2f} s"

@@ -24,7 +24,7 @@ sys.path.insert(0, str(ROOT / "tests" / "foreign"))
 import build_iso  # noqa: E402
 
 #: the misbehaviours of iso_controller.c (its parameter ``misbehave``)
-HANG, SEGFAULT = 1, 2
+HANG, SEGFAULT, HANG_IN_TERMINATE = 1, 2, 4
 
 
 @pytest.fixture(scope="module")
@@ -144,11 +144,15 @@ def test_a_hang_in_an_isolated_fmu_ends_at_the_timeout(foreign, tmp_path):
     assert rows(tmp_path / "run" / "results.csv")[-1, 0] == 0.5
 
 
-def test_sigterm_stops_a_run_stuck_in_an_isolated_fmu_within_a_second(foreign, tmp_path):
-    """SIGTERM while the isolated controller hangs in fmi2DoStep: the run is interrupted
-    (exit 130) within about 1 s of the signal (the call is given 0.5 s, then its process
-    is killed), and run.json says interrupted, not running."""
-    path = write(foreign, "hang_sigterm", isolate=True, misbehave=HANG, t_bad=0.2)
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGHUP])
+def test_a_signal_stops_a_run_stuck_in_an_isolated_fmu_within_a_second(foreign, tmp_path,
+                                                                       sig):
+    """SIGTERM (or SIGHUP) while the isolated controller hangs in fmi2DoStep: the run is
+    interrupted (exit 130) within about 1 s of the signal (the call is given 0.5 s, then
+    its process is killed), and run.json says interrupted by that signal, not running.
+    SIGHUP is signal 1: it was taken for the proxy's timeout code, then formatted with no
+    timeout (an internal error, run.json left running)."""
+    path = write(foreign, f"hang_{sig.name}", isolate=True, misbehave=HANG, t_bad=0.2)
     out = tmp_path / "run"
     proc = subprocess.Popen([sys.executable, "-m", "orchestrator.cli", "run", str(path),
                              "--backend", "direct", "--out", str(out), "--quiet"],
@@ -166,7 +170,7 @@ def test_sigterm_stops_a_run_stuck_in_an_isolated_fmu_within_a_second(foreign, t
         time.sleep(1.5)       # t = 0.2 s is reached in well under 0.1 s: stuck since
         assert proc.poll() is None
         t0 = time.monotonic()
-        proc.send_signal(signal.SIGTERM)
+        proc.send_signal(sig)
         stopped = None          # run.json no longer "running": the run has stopped
         while proc.poll() is None and time.monotonic() - t0 < 30:
             try:
@@ -180,14 +184,15 @@ def test_sigterm_stops_a_run_stuck_in_an_isolated_fmu_within_a_second(foreign, t
     finally:
         if proc.poll() is None:
             proc.kill()
-    print(stdout, stderr, f"[stopped {stopped} s, exited {took:.2f} s after SIGTERM]")
+    print(stdout, stderr, f"[stopped {stopped} s, exited {took:.2f} s after {sig.name}]")
     assert proc.returncode == 130
     # the 0.5 s the call is given, the kill, the first files; then results.mat is
     # written before the process exits (signals never cut a file short)
     assert stopped is not None and stopped < 1.0
     run = json.loads((out / "run.json").read_text())
     assert run["status"] == "interrupted"
-    assert run["message"].startswith("interrupted by SIGTERM at t = 0.2 s")
+    assert run["message"].startswith(f"interrupted by {sig.name} at t = 0.2 s")
+    assert f"0.5 s after {sig.name}; the FMU's process was killed" in run["message"]
     assert rows(out / "results.csv")[-1, 0] == 0.2
 
 
@@ -341,3 +346,60 @@ def test_an_error_status_reads_the_same_isolated_or_not(foreign, isolate):
     assert res.status == "failed" and res.steps == 1000
     assert res.message == ("controller at t = 1 s: fmi2DoStep returned error: "
                            "iso_controller: the error asked for by misbehave = 3")
+
+
+def test_an_isolated_unit_reads_fresh_outputs_after_a_reset(foreign):
+    """The server prefetches a unit's outputs after each step; a reset and a new
+    initialisation must not leave them to the next read: with a reference of 1 the step's
+    tau is 60 (kp 60), after fmi2Reset and initialisation at rest it is 0, isolated as
+    in-process (before: the isolated read returned the old step's 60s)."""
+    from orchestrator.fmi import Instance
+    from orchestrator.isolation import IsolatedInstance
+    got = {}
+    for cls in (Instance, IsolatedInstance):
+        inst = cls(str(foreign / "iso_controller.fmu"), f"fresh_{cls.__name__}")
+        try:
+            tau = inst.port("tau")
+            inst.initialize(0.0, {"eta_d": np.ones(6)})
+            inst.get_port(tau)                      # the outputs a step prefetches
+            inst.do_step(0.0, 1e-3)
+            stepped = inst.get_port(tau).copy()
+            inst.reset()
+            inst.initialize(0.0)
+            got[cls.__name__] = (stepped, inst.get_port(tau).copy())
+        finally:
+            inst.close()
+    np.testing.assert_array_equal(got["IsolatedInstance"], got["Instance"])
+    np.testing.assert_array_equal(got["Instance"][0], np.full(6, 60.0))
+    np.testing.assert_array_equal(got["Instance"][1], np.zeros(6))
+
+
+def test_closing_an_isolated_unit_stuck_in_fmi2terminate_ends_within_the_quit_wait(
+        foreign):
+    """close() outside any guard (a campaign's worker) of a unit whose fmi2Terminate never
+    returns: its calls are given QUIT_WAIT seconds, then the server is killed and
+    collected (before: close waited forever)."""
+    from orchestrator.isolation import QUIT_WAIT, IsolatedInstance
+    inst = IsolatedInstance(str(foreign / "iso_controller.fmu"), "stuck_close")
+    inst.initialize(0.0, {"misbehave": HANG_IN_TERMINATE})
+    inst.do_step(0.0, 1e-3)
+    proc = inst.process
+    t0 = time.monotonic()
+    inst.close()
+    took = time.monotonic() - t0
+    print(f"[closed in {took:.2f} s]")
+    assert QUIT_WAIT - 0.1 < took < QUIT_WAIT + 1.0
+    assert proc.returncode == -signal.SIGKILL           # killed and collected: no zombie
+
+
+def test_an_isolated_unit_that_is_closed_quits_at_once(foreign):
+    """A healthy unit's close: fmi2Terminate, fmi2FreeInstance, then the server quits
+    (exit 0) well within the QUIT_WAIT it is given."""
+    from orchestrator.isolation import IsolatedInstance
+    inst = IsolatedInstance(str(foreign / "iso_controller.fmu"), "quits")
+    inst.initialize(0.0)
+    proc = inst.process
+    t0 = time.monotonic()
+    inst.close()
+    assert time.monotonic() - t0 < 0.5 and proc.returncode == 0
+
