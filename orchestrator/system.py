@@ -238,25 +238,31 @@ class FMUUnit(Unit):
         except FMUError as exc:
             raise self._error(exc) from None
         inst = self.instance
-        # each signal's variables: the instance's grouping (x[1].., x[0]..) or a
-        # signals list
-        if groups:              # the instance sets and reads them by these names too
-            inst.signals = {**inst.signals, **{k: tuple(v) for k, v in groups.items()}}
-        self.variables = inst.signals
-        port = lambda names: Port([inst.vr[v] for n in names for v in self.variables[n]])
-        in_port = port(self.input_names) if self.input_names else None
-        out_port = port(self.output_names)
-        self.inputs = in_port.values if in_port else np.zeros(0)
-        self.outputs = out_port.values
-        # the per-step calls, bound once (no Python frame of this class in the loop)
-        self.write_inputs = inst.writer(in_port, self._fail) if in_port else (lambda: None)
-        self.read_outputs = inst.reader(out_port, self._fail)
-        self.do_step = inst.stepper(self._fail)
-        self.fixed_step = not capabilities(inst.md)["canHandleVariableCommunicationStepSize"]
-        sizes = {n: len(self.variables[n]) for n in self.input_names + self.output_names}
-        self.in_slices = _layout(self.input_names, sizes)
-        self.out_slices = _layout(self.output_names, sizes)
-        self._ports = (in_port, out_port)
+        try:
+            # each signal's variables: the instance's grouping (x[1].., x[0]..) or a
+            # signals list
+            if groups:              # the instance sets and reads them by these names too
+                inst.signals = {**inst.signals, **{k: tuple(v) for k, v in groups.items()}}
+            self.variables = inst.signals
+            port = lambda names: Port([inst.vr[v] for n in names for v in self.variables[n]])
+            in_port = port(self.input_names) if self.input_names else None
+            out_port = port(self.output_names)
+            self.inputs = in_port.values if in_port else np.zeros(0)
+            self.outputs = out_port.values
+            # the per-step calls, bound once (no Python frame of this class in the loop)
+            self.write_inputs = (inst.writer(in_port, self._fail) if in_port
+                                 else (lambda: None))
+            self.read_outputs = inst.reader(out_port, self._fail)
+            self.do_step = inst.stepper(self._fail)
+            self.fixed_step = not capabilities(inst.md)[
+                "canHandleVariableCommunicationStepSize"]
+            sizes = {n: len(self.variables[n]) for n in self.input_names + self.output_names}
+            self.in_slices = _layout(self.input_names, sizes)
+            self.out_slices = _layout(self.output_names, sizes)
+            self._ports = (in_port, out_port)
+        except BaseException:
+            inst.close()
+            raise
 
     def native(self):
         from .compiled import FMU, Native

@@ -403,3 +403,22 @@ def test_an_isolated_unit_that_is_closed_quits_at_once(foreign):
     inst.close()
     assert time.monotonic() - t0 < 0.5 and proc.returncode == 0
 
+
+def test_a_unit_whose_setup_fails_after_instantiation_frees_its_instance(foreign,
+                                                                         monkeypatch):
+    """FMUUnit instantiates, then binds its ports: a signal the FMU does not have fails
+    that second step; the instance is closed, not leaked (isolated: its process ended and
+    collected)."""
+    from orchestrator import isolation
+    from orchestrator.system import FMUUnit
+    started, real = [], isolation.IsolatedInstance.__init__
+
+    def spy(self, *args, **kw):
+        started.append(self)
+        real(self, *args, **kw)
+    monkeypatch.setattr(isolation.IsolatedInstance, "__init__", spy)
+    with pytest.raises(KeyError):
+        FMUUnit("leaky", foreign / "iso_controller.fmu", ["eta"], ["no_such_signal"],
+                isolate=True)
+    (inst,) = started
+    assert inst.process is None and inst.dead        # closed: its server quit
