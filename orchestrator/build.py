@@ -43,9 +43,23 @@ from uvms.components import COMPONENTS
 from uvms.presets import PRESETS
 from uvms.signals import UNITS
 
-from .defaults import DEFAULT_FMU_DIR, PRESET_NAMES, PROJECT_ROOT as ROOT
+from .defaults import CHECKOUT, DEFAULT_FMU_DIR, PRESET_NAMES, PROJECT_ROOT as ROOT, STATE_ROOT
 FMU_SOURCES = ROOT / "fmus"
 RUNTIME_SOURCES = FMU_SOURCES / "runtime"
+#: the core package an FMU bundles: the one this process imports (the checkout's uvms/, or
+#: the installed wheel's)
+CORE_SOURCE = Path(uvms.__file__).resolve().parent
+
+
+def dependency_bounds() -> list[str]:
+    """The project's dependency bounds (``numpy>=2.0``, ...): pyproject.toml's in a
+    checkout, the installed distribution's metadata otherwise (the same list: the wheel's
+    Requires-Dist is written from pyproject.toml)."""
+    if CHECKOUT is not None:
+        import tomllib
+        return tomllib.loads((CHECKOUT / "pyproject.toml").read_text())["project"]["dependencies"]
+    import importlib.metadata as md
+    return [r for r in md.requires("uvms-cosim") or [] if "extra ==" not in r]
 RUNTIMES = ("uvms", "pythonfmu")
 #: the packages each FMU's Python needs (their bounds: pyproject.toml's dependencies)
 FMU_PACKAGES = ("numpy", "numba", "scipy")
@@ -111,7 +125,7 @@ def compile_runtime(cache: Path | None = None) -> Path:
     h = hashlib.sha256(f"{sys.version}|{include}|{cc}".encode())
     for f in sources:
         h.update(f.read_bytes())
-    cache = Path(cache) if cache else ROOT / "build" / "runtime"
+    cache = Path(cache) if cache else STATE_ROOT / "runtime"
     lib = cache / f"uvms_fmi2-{h.hexdigest()[:16]}.so"
     if lib.is_file():
         return lib
@@ -153,8 +167,7 @@ def _requirements() -> str:
              f"{sys.version_info.major}.{sys.version_info.minor}, built with the versions "
              "in the comments); point UVMS_FMU_PYTHON at it on another machine"]
     import re
-    import tomllib
-    deps = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["dependencies"]
+    deps = dependency_bounds()
     bounds = {re.match(r"[A-Za-z0-9_.-]+", d).group(0).lower(): d for d in deps}
     for pkg in FMU_PACKAGES:
         try:
@@ -298,7 +311,7 @@ def _ours_by_construction(out: Path) -> bool:
     it; nothing but ``uvms-cosim build`` writes there), so a folder there from before the
     marker listed its FMUs is taken as ours."""
     try:
-        return Path(out).resolve().is_relative_to((ROOT / "build").resolve())
+        return Path(out).resolve().is_relative_to(STATE_ROOT.resolve())
     except OSError:
         return False
 
@@ -341,8 +354,9 @@ def build_digest(core_source: Path, runtime: str, runtime_lib: Path | None) -> s
             if "__pycache__" not in f.parts:
                 h.update(f.relative_to(tree).as_posix().encode() + b"\0" + f.read_bytes())
     for f in [*(FMU_SOURCES / t for t, _ in sorted(KINDS.values())), Path(__file__),
-              Path(__file__).with_name("_build_worker.py"), ROOT / "pyproject.toml"]:
+              Path(__file__).with_name("_build_worker.py")]:
         h.update(f.name.encode() + b"\0" + f.read_bytes())
+    h.update("\n".join(dependency_bounds()).encode())
     versions = [sys.version, runtime, runtime_lib.name if runtime_lib else ""]
     for pkg in (*FMU_PACKAGES, "pythonfmu", "fmpy"):
         try:
@@ -393,7 +407,7 @@ def build(presets=PRESET_NAMES, out: str | Path = DEFAULT_FMU_DIR,
             raise ValueError(f"FMU kind = {k!r} is unknown; allowed: {sorted(KINDS)}")
     runtime_lib = compile_runtime() if runtime == "uvms" else None
     t0 = time.perf_counter()
-    common = build_digest(Path(core_source) if core_source else ROOT / "uvms", runtime,
+    common = build_digest(Path(core_source) if core_source else CORE_SOURCE, runtime,
                           runtime_lib)
     current = [] if force else [
         (p, k) for p in presets for k in kinds
@@ -428,7 +442,7 @@ def _build(todo, current, claim, log, runtime, runtime_lib, core_source, common,
     with tempfile.TemporaryDirectory(prefix="uvms-build-") as tmp:
         stage = Path(tmp)
         ignore = shutil.ignore_patterns("__pycache__", "*.pyc")
-        shutil.copytree(Path(core_source) if core_source else ROOT / "uvms", stage / "uvms",
+        shutil.copytree(Path(core_source) if core_source else CORE_SOURCE, stage / "uvms",
                         ignore=ignore)
         shutil.copytree(FMU_SOURCES / "uvms_fmi", stage / "uvms_fmi", ignore=ignore)
         tag = bundle_tag(stage)

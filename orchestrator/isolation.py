@@ -99,7 +99,8 @@ class IsolationError(RuntimeError):
 
 
 def _cache_dir() -> Path:
-    root = Path(__file__).resolve().parents[1] / "build" / "isolation"
+    from .defaults import STATE_ROOT
+    root = STATE_ROOT / "isolation"
     try:
         root.mkdir(parents=True, exist_ok=True)
         if os.access(root, os.W_OK):

@@ -8,7 +8,7 @@ import subprocess
 
 import uvms
 
-from .defaults import PROJECT_ROOT
+from .defaults import CHECKOUT
 
 
 def versions() -> dict:
@@ -23,13 +23,17 @@ def versions() -> dict:
 
 
 def git_revision() -> str | None:
+    """The checkout's commit (``-dirty`` with uncommitted changes); None in an installed
+    wheel (whose site-packages may lie inside some other git work tree) or without git."""
+    if CHECKOUT is None:
+        return None
     try:
-        rev = subprocess.run(["git", "rev-parse", "HEAD"], cwd=PROJECT_ROOT, capture_output=True,
+        rev = subprocess.run(["git", "rev-parse", "HEAD"], cwd=CHECKOUT, capture_output=True,
                              text=True, timeout=5)
         if rev.returncode:
             return None
         dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
-                               cwd=PROJECT_ROOT, capture_output=True, text=True, timeout=5)
+                               cwd=CHECKOUT, capture_output=True, text=True, timeout=5)
         return rev.stdout.strip() + ("-dirty" if dirty.stdout.strip() else "")
     except (OSError, subprocess.SubprocessError):
         return None
