@@ -2,9 +2,9 @@
 isolation proxy and server (``isolation``).
 
 An output is named by the digest of what made it (compiler, flags, sources), kept in
-``build/<folder>`` of the checkout, or, where that cannot be written (an installed,
-read-only package), in one private temporary folder per process and folder name (removed
-at exit). It is compiled into a temporary name and moved into place (``os.replace``), so
+``STATE_ROOT/<folder>`` (``build/<folder>`` of a checkout, the user's data folder for an
+installed wheel: orchestrator/defaults.py), or, where that cannot be written (a read-only
+checkout), in one private temporary folder per process and folder name (removed at exit). It is compiled into a temporary name and moved into place (``os.replace``), so
 a concurrent process never loads a half-written file; the temporary is removed when the
 compiler fails.
 """
@@ -19,7 +19,7 @@ import subprocess
 import tempfile
 from pathlib import Path
 
-from .defaults import PROJECT_ROOT as ROOT
+from .defaults import STATE_ROOT
 
 #: folder name -> this process's private folder for it (a read-only checkout)
 _PRIVATE: dict[str, Path] = {}
@@ -34,9 +34,9 @@ def digest(*parts: str | bytes) -> str:
 
 
 def folder(name: str, cache: Path | None = None) -> Path:
-    """Where outputs of ``name`` are cached: ``cache`` or ``build/<name>`` when it can be
+    """Where outputs of ``name`` are cached: ``cache`` or ``STATE_ROOT/<name>`` when it can be
     written, else this process's private folder for ``name`` (made once)."""
-    root = Path(cache) if cache else ROOT / "build" / name
+    root = Path(cache) if cache else STATE_ROOT / name
     try:
         root.mkdir(parents=True, exist_ok=True)
         if os.access(root, os.W_OK):
