@@ -112,6 +112,8 @@ typedef struct FmuState {
     struct FmuState *next;
     uint64_t magic;
     PyObject *state;          /* the slave's snapshot (opaque Python object) */
+    PyObject *bytes;          /* its serialised bytes, kept from fmi2SerializedFMUstateSize
+                                 to fmi2SerializeFMUstate (encoded once), or NULL */
 } FmuState;
 
 #define STATE_MAGIC 0x75766d7353746174ULL    /* "uvmsStat" */
@@ -564,6 +566,7 @@ static void release_python(Instance *c) {
     for (FmuState *s = c->states, *n; s; s = n) {
         n = s->next;
         if (s->state) P.DecRef(s->state);
+        if (s->bytes) P.DecRef(s->bytes);
         s->magic = 0;
         free(s);
     }
@@ -1304,6 +1307,7 @@ EXPORT fmi2Status fmi2GetFMUstate(fmi2Component comp, fmi2FMUstate *FMUstate) {
         if (old) {                          /* "update the given state" (FMI 2.0) */
             P.DecRef(old->state);
             old->state = obj;
+            if (old->bytes) { P.DecRef(old->bytes); old->bytes = NULL; }
         } else if (!(*FMUstate = new_state(c, obj))) {
             obj = NULL;
         }
@@ -1354,6 +1358,7 @@ EXPORT fmi2Status fmi2FreeFMUstate(fmi2Component comp, fmi2FMUstate *FMUstate) {
     *pp = s->next;
     PyGILState_STATE g = P.GILEnsure();
     P.DecRef(s->state);
+    if (s->bytes) P.DecRef(s->bytes);
     P.GILRelease(g);
     s->magic = 0;
     free(s);
@@ -1362,19 +1367,24 @@ EXPORT fmi2Status fmi2FreeFMUstate(fmi2Component comp, fmi2FMUstate *FMUstate) {
 }
 
 /* Serialised states: the bytes of the FMU's state format (uvms_fmi/state.py, docs/fmus.md:
- * a versioned header with a checksum, then arrays of numbers), made by the adapter. */
-static PyObject *serialized(Instance *c, const char *fn, FmuState *s) {
-    P.IncRef(s->state);
-    PyObject *b = call(c, fn, c->serialize, tuple_of(1, s->state));
-    char *data;
-    Py_ssize_t n;
-    if (b && P.BytesAsStringAndSize(b, &data, &n) != 0) {
-        P.ErrClear();
-        P.DecRef(b);
-        say(c, fmi2Error, "logStatusError", "%s: the adapter gave no bytes", fn);
-        return NULL;
+ * a versioned header with a checksum, then arrays of numbers), made by the adapter once per
+ * state: fmi2SerializedFMUstateSize keeps them on the state (a disturbance's is ~145 KB)
+ * for the fmi2SerializeFMUstate that follows, which hands them over and drops them. Sets
+ * *data, *n (the bytes stay owned by s->bytes); 0, or -1 with the reason logged. */
+static int serialized(Instance *c, const char *fn, FmuState *s, char **data, Py_ssize_t *n) {
+    if (!s->bytes) {
+        P.IncRef(s->state);
+        s->bytes = call(c, fn, c->serialize, tuple_of(1, s->state));
+        if (!s->bytes) return -1;
     }
-    return b;
+    if (P.BytesAsStringAndSize(s->bytes, data, n) != 0) {
+        P.ErrClear();
+        P.DecRef(s->bytes);
+        s->bytes = NULL;
+        say(c, fmi2Error, "logStatusError", "%s: the adapter gave no bytes", fn);
+        return -1;
+    }
+    return 0;
 }
 
 EXPORT fmi2Status fmi2SerializedFMUstateSize(fmi2Component comp, fmi2FMUstate FMUstate,
@@ -1388,15 +1398,11 @@ EXPORT fmi2Status fmi2SerializedFMUstateSize(fmi2Component comp, fmi2FMUstate FM
         return fmi2Error;
     }
     PyGILState_STATE g = P.GILEnsure();
-    PyObject *b = serialized(c, "fmi2SerializedFMUstateSize", s);
     char *data;
     Py_ssize_t n = 0;
-    if (b) {
-        P.BytesAsStringAndSize(b, &data, &n);
-        P.DecRef(b);
-    }
+    int r = serialized(c, "fmi2SerializedFMUstateSize", s, &data, &n);
     P.GILRelease(g);
-    if (!b) return fmi2Error;
+    if (r != 0) return fmi2Error;
     *size = (size_t)n;
     return fmi2OK;
 }
@@ -1412,21 +1418,20 @@ EXPORT fmi2Status fmi2SerializeFMUstate(fmi2Component comp, fmi2FMUstate FMUstat
         return fmi2Error;
     }
     PyGILState_STATE g = P.GILEnsure();
-    PyObject *b = serialized(c, "fmi2SerializeFMUstate", s);
     char *data;
     Py_ssize_t n = 0;
     fmi2Status st = fmi2Error;
-    if (b) {
-        P.BytesAsStringAndSize(b, &data, &n);
-        if ((size_t)n > size) {
+    if (serialized(c, "fmi2SerializeFMUstate", s, &data, &n) == 0) {
+        if ((size_t)n > size) {             /* kept: the host may ask again, larger */
             say(c, fmi2Error, "logStatusError", "fmi2SerializeFMUstate: the buffer has %zu "
                 "bytes, the state needs %zu (ask fmi2SerializedFMUstateSize)", size,
                 (size_t)n);
         } else {
             memcpy(serializedState, data, (size_t)n);
+            P.DecRef(s->bytes);             /* handed over: the next call encodes anew */
+            s->bytes = NULL;
             st = fmi2OK;
         }
-        P.DecRef(b);
     }
     P.GILRelease(g);
     return st;

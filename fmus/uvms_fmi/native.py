@@ -27,10 +27,6 @@ from __future__ import annotations
 import importlib
 import sys
 
-#: the slave's modes as the runtime's fmi2SetFMUstate needs them
-INSTANTIATED, INITIALIZATION, STEP = 0, 1, 2
-
-
 class _Queue(list):
     """The slave's log queue; every message also counts in the runtime's counter."""
 
@@ -136,13 +132,21 @@ class Bridge:
         self.n_block = block.size
         self.n_inputs = slave._n_in
         self.do_step = slave.do_step           # fmi2DoStep's Python call (if no kernel)
-        self.mode = INSTANTIATED
         self._kernel()
+
+    @property
+    def mode(self) -> int:
+        """The slave's mode (0 instantiated, 1 initialisation, 2 step), which the runtime's
+        fmi2SetFMUstate reads: the slave keeps it, this only passes it on."""
+        return self.slave.mode
 
     def _kernel(self) -> None:
         """Publish the component's compiled step, once it is initialised and sound."""
-        c = self.slave.component
-        fn = c.step_address if self.slave._failed is None and self.mode == STEP else 0
+        from .state import STEP
+        slave = self.slave
+        c = slave.component
+        fn = (c.step_address if slave._failed is None and slave._initialized
+              and slave.mode == STEP else 0)
         self.kernel_address = fn
         self.kernel_args_address = c.kernel_args.ctypes.data if fn else 0
 
@@ -154,12 +158,10 @@ class Bridge:
 
     def enter_initialization_mode(self) -> bool:
         self.slave.enter_initialization_mode()
-        self.mode = INITIALIZATION
         return True
 
     def exit_initialization_mode(self) -> bool:
         self.slave.exit_initialization_mode()
-        self.mode = STEP
         self._kernel()
         return self.slave._failed is None
 
@@ -190,12 +192,11 @@ class Bridge:
 
     # ---- state (uvms_fmi.state: numbers only, never a pickle) ----------------------
     def get_state(self):
-        return self.slave._get_fmu_state(self.mode)
+        return self.slave._get_fmu_state()
 
     def set_state(self, state) -> bool:
+        from .state import STEP
         mode = self.slave._set_fmu_state(state)
-        if mode is not None:
-            self.mode = mode
         self._kernel()
         return mode is not None and (self.slave._failed is None or mode != STEP)
 
@@ -205,14 +206,12 @@ class Bridge:
     def deserialize(self, data: bytes):
         """The state in ``data``, or None with the reason logged: every check of
         uvms_fmi.state is made before a number is read, and nothing in the bytes runs."""
-        from .state import StateError, check_layout
+        from .state import StateError
         try:
-            arrays = self.slave._fmu_state_from_bytes(data)
-            check_layout(self.slave, arrays)
+            return self.slave._state_from_bytes(data)
         except StateError as exc:
             self.slave._log(f"fmi2DeSerializeFMUstate: not a state of this FMU: {exc}")
             return None
-        return arrays
 
     # ---- messages --------------------------------------------------------------------
     def pop_messages(self) -> list:

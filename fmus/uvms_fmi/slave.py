@@ -79,7 +79,10 @@ class ComponentSlave(Fmi2Slave):
         self._failed: str | None = None
         self._start_time = 0.0
         self._initialized = False
-        self._in_init = self._stale = False
+        #: the FMI mode (uvms_fmi.state: INSTANTIATED, INITIALIZATION, STEP): the one
+        #: record of it, which the native runtime's bridge and the states read
+        self.mode = fmu_state.INSTANTIATED
+        self._stale = False
         # the build bundles the core under a name unique to its sources (orchestrator.build):
         # this is the FMU's own code, or an identical copy from another FMU of its build
         self._log(f"core {uvms.__name__} (uvms {uvms.__version__}) from "
@@ -93,6 +96,8 @@ class ComponentSlave(Fmi2Slave):
         # the parameters a state holds (uvms_fmi.state), in value-reference order
         self._parameter_refs = [vr for vr, v in enumerate(table) if v.causality == "parameter"]
         self._integer = [v.kind == "integer" for v in table]
+        self._n_ints = sum(self._integer[vr] for vr in self._parameter_refs)
+        self._n_reals = len(self._parameter_refs) - self._n_ints
         self._getters = [v.getter for v in self.vars.values()]
         self._get_index: dict = {}
         self._set_index: dict = {}
@@ -146,7 +151,7 @@ class ComponentSlave(Fmi2Slave):
         self._start_time = float(start_time)
 
     def enter_initialization_mode(self):
-        self._in_init, self._stale = True, True
+        self.mode, self._stale = fmu_state.INITIALIZATION, True
 
     def _refresh_in_init(self) -> None:
         """In initialisation mode, compute the outputs from the parameters and inputs set so
@@ -161,7 +166,7 @@ class ComponentSlave(Fmi2Slave):
                 pass
 
     def exit_initialization_mode(self):
-        self._in_init = False
+        self.mode = fmu_state.STEP
         if self._failed is not None:
             return True
         try:
@@ -205,8 +210,9 @@ class ComponentSlave(Fmi2Slave):
 
     def get_real(self, vrs):
         idx = self._get_index.get(tuple(vrs))
-        if idx is None or self._in_init:
-            if self._in_init and self._stale:
+        in_init = self.mode == fmu_state.INITIALIZATION
+        if idx is None or in_init:
+            if in_init and self._stale:
                 self._refresh_in_init()
             idx = self._block_index(vrs, self._block.size, self._get_index)
             if idx is None:                         # parameters (beyond the block)
@@ -242,11 +248,8 @@ class ComponentSlave(Fmi2Slave):
         """(kind, preset, code): whose states this FMU restores."""
         return (cls.COMPONENT, cls.PRESET, uvms.__name__)
 
-    def _mode(self) -> int:
-        return 1 if self._in_init else 2 if (self._initialized or self._failed) else 0
-
-    def _get_fmu_state(self, mode: int | None = None):
-        return fmu_state.capture(self, self._mode() if mode is None else mode)
+    def _get_fmu_state(self):
+        return fmu_state.capture(self)
 
     def _set_fmu_state(self, state) -> int | None:
         """Restore a state (from _get_fmu_state or _fmu_state_from_bytes); returns its mode,
@@ -265,5 +268,11 @@ class ComponentSlave(Fmi2Slave):
     @classmethod
     def _fmu_state_from_bytes(cls, data: bytes):
         """The arrays of a serialised state, checked (StateError says why not; the sizes
-        are checked against the instance's by _set_fmu_state)."""
+        are checked against the instance's by _set_fmu_state, as pythonfmu's layer calls
+        this on the class)."""
         return fmu_state.decode(cls.state_identity(), data)
+
+    def _state_from_bytes(self, data: bytes):
+        """The arrays of a serialised state, every check made (header, identity, and the
+        layout against this instance's sizes): StateError says why not."""
+        return fmu_state.check_layout(self, fmu_state.decode(self.state_identity(), data))

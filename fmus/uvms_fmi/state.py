@@ -4,7 +4,9 @@
 A state is a list of flat little-endian arrays (float64, int64 or uint8), in this order:
 
 0. ``status`` int64[4]: the runtime's mode (0 instantiated, 1 initialisation, 2 step),
-   initialised (0/1), failed (0/1), number of component-state arrays that follow;
+   initialised (0/1), failed (0/1), number of component-state arrays that follow. Only
+   the combinations a slave can be in (``STATUSES``) are restored: initialised only in
+   step mode, and step mode only initialised or failed;
 1. ``failure`` uint8[n]: the failure message (UTF-8; empty when not failed);
 2. ``signal block`` float64: the inputs and outputs, in value-reference order;
 3. ``Real parameters`` float64: every Real parameter in value-reference order;
@@ -59,8 +61,24 @@ FIXED = ("status", "failure message", "signal block", "Real parameters",
 MAX_ARRAYS = 1 << 16
 
 
+#: the slave's modes (``ComponentSlave.mode``; the runtime's fmi2SetFMUstate maps them)
+INSTANTIATED, INITIALIZATION, STEP = 0, 1, 2
+#: (mode, initialised, failed) of every slave ``capture`` can see: before initialisation
+#: nothing is initialised (a refused fmi2Set* may have failed it); leaving initialisation
+#: mode either initialises the component or fails (a refused parameter, or failed earlier);
+#: a refused fmi2Set* in step mode fails an initialised one
+STATUSES = frozenset({(INSTANTIATED, 0, 0), (INSTANTIATED, 0, 1),
+                      (INITIALIZATION, 0, 0), (INITIALIZATION, 0, 1),
+                      (STEP, 1, 0), (STEP, 0, 1), (STEP, 1, 1)})
+
+
 class StateError(ValueError):
     """A state that cannot be restored here; the message says what is wrong."""
+
+
+class Checked(list):
+    """A state's arrays known to fit their slave's layout: captured from a slave of this
+    FMU, or passed ``check_layout`` (``checked``). ``restore`` checks anything else."""
 
 
 def _pad(n: int) -> int:
@@ -68,17 +86,17 @@ def _pad(n: int) -> int:
 
 
 # ---- the state as arrays --------------------------------------------------------------
-def capture(slave, mode: int) -> list[np.ndarray]:
+def capture(slave) -> Checked:
     """A copy of everything the slave's state holds, as arrays (module docstring)."""
     failed = slave._failed
     comp = []
     if slave._initialized:
         _leaves(slave.component.get_state(), comp)
     reals, ints = _parameters(slave)
-    status = np.array([mode, int(slave._initialized), int(failed is not None), len(comp)],
-                      dtype="<i8")
+    status = np.array([slave.mode, int(slave._initialized), int(failed is not None),
+                       len(comp)], dtype="<i8")
     failure = np.frombuffer((failed or "").encode(), dtype="u1").copy()
-    return [status, failure, slave._block.astype("<f8"), reals, ints, *comp]
+    return Checked([status, failure, slave._block.astype("<f8"), reals, ints, *comp])
 
 
 def _parameters(slave):
@@ -166,17 +184,22 @@ def _want(a: np.ndarray, where: str, code: str, n: int) -> None:
                          f"holds {n} {want.name} values")
 
 
-def check_layout(slave, arrays: list) -> None:
-    """The fixed part of a state against this FMU's own sizes (StateError names both)."""
+def _status_text(combos) -> str:
+    return ", ".join(f"({m}, {i}, {f})" for m, i, f in sorted(combos))
+
+
+def check_layout(slave, arrays: list) -> Checked:
+    """The fixed part of a state against this FMU's own sizes (StateError names both);
+    returns the arrays as ``Checked``."""
     if len(arrays) < len(FIXED):
         raise StateError(f"{len(arrays)} arrays; a state has at least {len(FIXED)}")
-    reals, ints = _parameters(slave)
     status = arrays[0]
     _want(status, "array 1 (status)", "i", 4)
     mode, initialised, failed, n_comp = (int(v) for v in status)
-    if mode not in (0, 1, 2) or initialised not in (0, 1) or failed not in (0, 1):
-        raise StateError(f"array 1 (status) = {status.tolist()}: mode 0, 1 or 2 and flags "
-                         "0 or 1 are allowed")
+    if (mode, initialised, failed) not in STATUSES:
+        raise StateError(f"array 1 (status) = {status.tolist()}: (mode, initialised, "
+                         f"failed) = ({mode}, {initialised}, {failed}) is no slave's; "
+                         f"allowed: {_status_text(STATUSES)}")
     if n_comp != len(arrays) - len(FIXED) or (n_comp and not initialised):
         raise StateError(f"array 1 (status) announces {n_comp} component arrays "
                          f"(initialised = {initialised}); {len(arrays) - len(FIXED)} follow")
@@ -188,16 +211,19 @@ def check_layout(slave, arrays: list) -> None:
     except UnicodeDecodeError:
         raise StateError("array 2 (failure message) is not UTF-8 text") from None
     for k, (name, code, n) in enumerate((("signal block", "f", slave._block.size),
-                                         ("Real parameters", "f", reals.size),
-                                         ("Integer parameters", "i", ints.size))):
+                                         ("Real parameters", "f", slave._n_reals),
+                                         ("Integer parameters", "i", slave._n_ints))):
         _want(arrays[2 + k], f"array {3 + k} ({name})", code, n)
+    return arrays if isinstance(arrays, Checked) else Checked(arrays)
 
 
 def restore(slave, arrays: list) -> int:
     """Copy a state's numbers into the slave and its component; returns the mode. The
-    layout was checked (``check_layout``); the component part is checked here against the
-    live component's own state (its sizes depend on parameters, e.g. a delay's steps)."""
-    check_layout(slave, arrays)
+    layout is checked here unless it was (``Checked``: captured, or checked when its bytes
+    were read); the component part is checked against the live component's own state (its
+    sizes depend on parameters, e.g. a delay's steps)."""
+    if not isinstance(arrays, Checked):
+        check_layout(slave, arrays)
     mode, initialised, failed, _ = (int(v) for v in arrays[0])
     reals, ints = iter(arrays[3].tolist()), iter(arrays[4].tolist())
     changed = False
@@ -221,7 +247,8 @@ def restore(slave, arrays: list) -> int:
         c.set_state(state)
         slave._block[:] = arrays[2]             # the outputs as saved
     slave._initialized = bool(initialised)
-    slave._in_init = slave._stale = mode == 1
+    slave.mode = mode
+    slave._in_init = slave._stale = mode == INITIALIZATION
     slave._failed = arrays[1].tobytes().decode() if failed else None
     return mode
 
