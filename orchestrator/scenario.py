@@ -40,9 +40,9 @@ Top level
 ``[reference]``, ``[disturbance]``
     Their component parameters. Enumerations are given by name (or code): ``vehicle_path =
     "helix"``, ``mode = "filtered"``, ``law = "projection"``; another spelling is an error
-    naming the allowed ones. The disturbance is off unless ``mode`` is given (an
-    experiment's condition: the component's mean 1 on every channel capsizes MARES, whose
-    roll restoring moment is about 1.4 N m/rad); ``mode = "filtered"`` is the thesis's.
+    naming the allowed ones. The disturbance is off unless ``mode`` is given (the
+    component's default, uvms.disturbance.DEFAULT_MODE: an experiment's condition); with
+    mode off its other keys, ``seed`` and ``gain`` included, change nothing.
 Every component section may also hold ``rate`` (int >= 1): the instance steps every
 ``rate`` base steps (multi-rate), default 1. Each instance's communication step (``step``
 x ``rate``) is checked by its component (``check_step``): a controller's ``Ts`` a whole

@@ -68,9 +68,6 @@ def rows(kind: str, presets=tuple(PRESETS)) -> list[dict]:
             default = "step x rate"
         elif prm.name == "seed" and kind == "disturbance":
             default = "the top-level seed"
-        elif prm.name in S.sections.SCENARIO_DEFAULTS.get(section, {}):
-            default = (f"{S.sections.SCENARIO_DEFAULTS[section][prm.name]!r} (the FMU's: "
-                       f"{default})")
         elif prm.name == "eta0" and kind == "plant":
             default = f"{S.sections.START_AT_REFERENCE} (the FMU's: {default})"
         out.append(dict(name=prm.name, size=prm.size, unit=prm.unit, default=default,

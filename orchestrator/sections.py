@@ -29,14 +29,6 @@ NOMINAL = {"rho": "rho_nominal", "mass_scale": "mass_scale_nominal"}
 #: the component sections, in order, and each one's keys that are not the component's
 RESERVED = {"controller": ("type", "rate"), "plant": ("rate",), "reference": ("rate",),
             "disturbance": ("rate",)}
-#: a scenario's defaults where they are not the component's (its FMU's start value): an FMU
-#: keeps the thesis's neutral settings for any host, a scenario file states an experiment.
-#: The disturbance is a condition of the experiment, not a property of the vehicle: with
-#: the component's values (mean 1, variance 0.3 on every channel: spec/CONTROL.md §5) the
-#: 1 N m on MARES's roll, whose restoring moment is about 1.4 N m/rad (I_x = 0.16 kg m2),
-#: capsizes it under FBL (attitude error RMS 1.8 rad after 60 s), so a scenario that names
-#: no mode has none; ``mode = "filtered"`` gives the thesis's (docs/scenarios.md).
-SCENARIO_DEFAULTS = {"disturbance": {"mode": "off"}}
 #: the plant's ``eta0`` when a scenario gives none: the reference's start eta_d(t0), so that
 #: the run starts on its reference (Jason's joints start at q0 = [0, -0.2, -1] rad, not 0)
 START_AT_REFERENCE = "the reference's start eta_d(0)"
@@ -140,10 +132,6 @@ def instances(data: dict, *, kinds: dict, preset: str, step: float, seed: int,
         if rate > max_rate:
             KEY.fail(sec + ".rate", rate, f"at most {max_rate} (the most base steps of a run)")
         params, inputs = values(sec, table, kind, preset, reserved)
-        for k, v in SCENARIO_DEFAULTS.get(sec, {}).items():
-            if k not in params:
-                choices = COMPONENTS[kind](preset).parameter(k).choices
-                params[k] = choices.index(v) if choices else v
         if sec == "plant" and start is not None:
             params["eta0"] = start
         if sec == "controller":
@@ -153,12 +141,6 @@ def instances(data: dict, *, kinds: dict, preset: str, step: float, seed: int,
         params.update(derived.get(sec, {}))
         spec = InstanceSpec(sec, kind, params, inputs, rate)
         every = check_by_component(sec, kind, preset, spec, step, rate)
-        given = sorted(set(table) - {"rate", "seed", "mode"})
-        if sec == "disturbance" and "mode" not in table and given:
-            raise ScenarioError(
-                f"{KEY.where('disturbance.' + given[0])} is given without "
-                "disturbance.mode: a scenario without a mode has no disturbance; give mode "
-                "= \"filtered\" (the thesis's), \"held\", \"constant\" or \"off\"")
         out.append(spec)
         resolved[sec] = {"kind": kind, "rate": rate,
                          **{k: plain(v) for k, v in every.items()},

@@ -1,8 +1,8 @@
 """Seeded, reproducible disturbance on the generalised forces (CONTROL.md §5).
 
 ``d_i(t) = gain_i (mu + sigma_d w_i(t))``, with, by ``mode`` (code: name, MODES):
-  0 off: d = 0;
-  1 filtered (default): w_i is Gaussian white noise sampled at ``sample_rate``
+  0 off (default, ``DEFAULT_MODE``): d = 0, whatever the other parameters say;
+  1 filtered: w_i is Gaussian white noise sampled at ``sample_rate``
     (100 Hz) through a 2nd-order Butterworth low-pass at ``cutoff`` (0.1 Hz), rescaled to
     unit variance. The filter starts in its stationary distribution, so the variance is
     the same from t = 0 on;
@@ -26,6 +26,14 @@ from .params import check_code, check_scalar, fields_from_mapping
 
 #: the mode's names, in code order (mode = 1 is filtered)
 MODES = ("off", "filtered", "held", "constant")
+#: The default mode, off, for every host (an FMU's start value, a scenario's default): a
+#: disturbance is a condition of the experiment, not a property of the vehicle. The
+#: thesis's values (mean 1, variance 0.3 on every channel: spec/CONTROL.md §5), switched on
+#: by default, put 1 N m on MARES's roll, whose restoring moment is about 1.4 N m/rad
+#: (I_x = 0.16 kg m2): FBL capsizes it (attitude error RMS 1.8 rad after 60 s, issue 27).
+#: The other parameters keep the thesis's values for when a mode is chosen; with mode off
+#: they (seed and gain too) change nothing.
+DEFAULT_MODE = MODES.index("off")
 #: largest sample_rate / cutoff: the stationary-covariance solve's condition number grows as
 #: (sample_rate / cutoff)^3 (3e10 at 1e4); beyond, the unit-variance scaling loses digits
 #: (0.3 % at 1e5, a factor 100 off at 1e7, "Singular matrix" at 1e10). The default is 1e3.
@@ -41,8 +49,9 @@ _GRID_EPS = 1e-6   # fraction of a sample: t within 1e-8 s of a grid point count
 
 @dataclass(frozen=True)
 class DisturbanceParams:
-    mode: int = param("disturbance mode (held: the thesis's, constant: thesis ch. 7)",
-                      default=1, integer=True, choices=MODES)
+    mode: int = param("disturbance mode (off: none, the other parameters unused; held: "
+                      "thesis-faithful; constant: thesis ch. 7)",
+                      default=DEFAULT_MODE, integer=True, choices=MODES)
     mean: float = param("mean mu (N on forces, N m on moments and joints)", "N", default=1.0)
     variance: float = param("variance sigma_d^2 (N^2 or (N m)^2, >= 0)", default=0.3)
     cutoff: float = param(f"Butterworth low-pass cut-off (sample_rate / {MAX_RATE_RATIO:g} "

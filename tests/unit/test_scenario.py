@@ -233,13 +233,22 @@ def test_messages_name_what_is_wrong_and_what_is_allowed():
         sc.with_overrides(duration=-1.0)
 
 
-def test_disturbance_values_without_a_mode_are_refused():
-    """A [disturbance] with values but no mode would silently run without one (the new
-    default): refused, naming the key and the modes; a seed alone is fine (a campaign
-    draws it whatever the mode)."""
+def test_the_disturbance_is_off_by_default_in_the_core_so_in_every_host():
+    """One default (uvms.disturbance.DEFAULT_MODE), the component's: the FMU's start value
+    and a scenario without a mode agree (off). With mode off the other keys change
+    nothing: a gain or a seed alone resolves to mode off and the disturbance's output is
+    zero (docs/scenarios.md)."""
+    from uvms.components import COMPONENTS
+    from uvms.disturbance import DEFAULT_MODE, DisturbanceParams, MODES
+    assert MODES[DEFAULT_MODE] == "off" and DisturbanceParams().mode == DEFAULT_MODE
+    comp = COMPONENTS["disturbance"]("mares")
+    assert comp.parameter("mode").default == DEFAULT_MODE       # the FMU's start value
     base = {"preset": "mares", "duration": 1.0, "controller": {"type": "fbl"}}
-    with pytest.raises(scn.ScenarioError, match=r"^scenario key disturbance.gain is given "
-                       r"without disturbance.mode: a scenario without a mode has no "
-                       r"disturbance; give mode = \"filtered\""):
-        scn.from_dict({**base, "disturbance": {"gain": [1, 1, 1, 0, 0, 0]}})
-    scn.from_dict({**base, "disturbance": {"seed": 3}})
+    for table in ({"gain": [1, 1, 1, 0, 0, 0]}, {"seed": 3}, {"mean": 2.0}):
+        sc = scn.from_dict({**base, "disturbance": table})
+        assert sc.resolved["disturbance"]["mode"] == DEFAULT_MODE, table
+        comp = COMPONENTS["disturbance"]("mares")
+        comp.set_parameters(sc.instance("disturbance").parameters)
+        comp.initialize(0.0)
+        comp.do_step(0.0, 0.1)
+        assert not comp.outputs["d"].any(), table
