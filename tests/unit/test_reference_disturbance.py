@@ -81,9 +81,13 @@ def test_reference_bad_parameters(change, match):
         ReferenceParams(**{**defaults_for("jason_puma"), **change})
 
 
+#: the filtered noise (mode 1) these tests measure: the component's default is off
+FILTERED = {"mode": 1}
+
+
 def _run_disturbance(h, duration, **params):
     d = Disturbance("jason_puma")
-    d.parameters.update(params)
+    d.parameters.update({**FILTERED, **params})
     d.initialize(0.0)
     times = [0.0]
     values = [d.outputs["d"].copy()]
@@ -125,7 +129,7 @@ def test_disturbance_stationary_from_the_start():
     at0, at5 = [], []
     for seed in range(300):
         d = Disturbance("jason_puma")
-        d.parameters["seed"] = seed
+        d.parameters.update(FILTERED, seed=seed)
         d.initialize(0.0)
         at0.append(d.outputs["d"].copy())
         d.do_step(0.0, 5.0)
@@ -147,6 +151,7 @@ def test_disturbance_variants():
 
 def test_disturbance_state_restore_is_bit_identical():
     d = Disturbance("mares")
+    d.parameters.update(FILTERED)
     d.initialize(0.0)
     for k in range(100):
         d.do_step(k * 0.01, 0.01)
