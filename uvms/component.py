@@ -32,13 +32,13 @@ alternate and an FMU's native runtime or a compiled master can call the step dir
 from __future__ import annotations
 
 import copy
-from contextlib import contextmanager
+import functools
 
 import numpy as np
 
 from . import steps
 from .parameters import Parameter
-from .params import check_scalar
+from .params import ParameterError, check_scalar
 from .presets import get_preset
 from .signals import SIGNALS
 
@@ -50,6 +50,22 @@ def _default_value(p: Parameter, ndof: int):
     if n == 1 and p.size == 1:
         return float(p.default)
     return np.broadcast_to(np.asarray(p.default, dtype=float), (n,)).copy()
+
+
+def _reported_by_variable(method):
+    """``method`` (a component's initialize or check_step) with every ParameterError of
+    the core re-raised under the variable(s) the user set (``Component.variables_of``):
+    the rules stay in the core's dataclasses, the names come from the parameter table."""
+    @functools.wraps(method)
+    def wrapper(self, *args, **kwargs):
+        try:
+            return method(self, *args, **kwargs)
+        except ParameterError as exc:
+            names = () if exc.variables else self.variables_of(exc.field)
+            if not names:
+                raise
+            raise exc.named(*names) from None
+    return wrapper
 
 
 class Component:
@@ -166,24 +182,20 @@ class Component:
             raise ValueError(f"parameter {name}[{i + 1}] = {float(v[i])!r} is not finite")
         return v
 
-    @contextmanager
-    def _named(self, **names):
-        """Report a core object's refusal under this component's own parameter names: a
-        ``ValueError`` whose message starts with ``"<field> = "`` (uvms.params.check_scalar
-        and the dataclasses' checks) is re-raised as ``"parameter <name> = ..."``, so an FMU
-        user reads ``mass_scale_true``, the variable they set, not ``Scaling.mass``'s
-        ``mass_scale``. The rules themselves stay in the core's dataclasses."""
-        try:
-            yield
-        except ValueError as exc:
-            msg = str(exc)
-            for field, name in names.items():
-                if msg.startswith(f"{field} = "):
-                    raise ValueError(f"parameter {name} = {msg[len(field) + 3:]}") from None
-            raise
+    def __init_subclass__(cls, **kwargs):
+        super().__init_subclass__(**kwargs)
+        for name in ("initialize", "check_step"):
+            if name in cls.__dict__:
+                setattr(cls, name, _reported_by_variable(cls.__dict__[name]))
+
+    def variables_of(self, field: str) -> tuple[str, ...]:
+        """The parameters (variable names) whose values the core checks as ``field``
+        (``Parameter.field``: a plant's ``rho_true`` is checked as ``rho``; L1's
+        ``omega_lower``, ``omega_upper`` as ``omega_bounds``)."""
+        return tuple(p.name for p in self.PARAMETERS if field in (p.field, p.name))
 
     def _scalar_param(self, name: str, **rule) -> float:
-        return check_scalar(f"parameter {name}", self.parameters[name], **rule)
+        return check_scalar(name, self.parameters[name], **rule)
 
     def _choice(self, name: str) -> str:
         """The name of an enumeration parameter's code (Parameter.choices)."""

@@ -46,11 +46,12 @@ class PlantSettings:
     zeta0: tuple = param("initial zeta", "velocity", size="N", value=0.0)
     rho_true: float = param("true water density (>= 0; a scenario sets it to (1 + "
                             "uncertainty.delta_rho) x nominal.rho)", "kg/m3",
-                            default=RHO_SEAWATER)
+                            default=RHO_SEAWATER, checked_as="rho")
     g: float = param("gravitational acceleration (>= 0)", "m/s2", default=9.81)
     mass_scale_true: float = param(
         "true inertia (rigid + added mass) relative to the preset's (> 0; a scenario sets it "
-        "to (1 + uncertainty.delta_M) x nominal.mass_scale)", default=1.0)
+        "to (1 + uncertainty.delta_M) x nominal.mass_scale)", default=1.0,
+        checked_as="mass_scale")
     drag_scale: float = param("multiplier of every drag coefficient (>= 0)", default=1.0)
     h_max: float = param("largest internal RK4 substep (> 0; <= 2 ms keeps the 9-DOF model "
                          "stable)", "s", default=2e-3)
@@ -83,11 +84,10 @@ class Plant(Component):
         p = self.parameters
         eta0, zeta0 = self._initial("eta0", "eta"), self._initial("zeta0", "zeta")
         self.h_max = self._scalar_param("h_max", positive=True)
-        with self._named(rho="rho_true", mass_scale="mass_scale_true"):
-            self.model = Model.from_preset(
-                self.preset_name, rho=self._scalar_param("rho_true", nonnegative=True),
-                g=self._scalar_param("g", nonnegative=True),
-                mass_scale=p["mass_scale_true"], drag_scale=p["drag_scale"])
+        self.model = Model.from_preset(
+            self.preset_name, rho=self._scalar_param("rho_true", nonnegative=True),
+            g=self._scalar_param("g", nonnegative=True),
+            mass_scale=p["mass_scale_true"], drag_scale=p["drag_scale"])
         self.model.kinematics(eta0, zeta0)    # refuses a singular initial attitude
         self.eta, self.zeta = eta0.copy(), zeta0.copy()
         self.time = float(t0)

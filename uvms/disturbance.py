@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .parameters import param
-from .params import check_code, check_scalar, fields_from_mapping
+from .params import ParameterError, check_code, check_scalar, fields_from_mapping
 
 #: the mode's names, in code order (mode = 1 is filtered)
 MODES = ("off", "filtered", "held", "constant")
@@ -67,14 +67,14 @@ class DisturbanceParams:
 
     def __post_init__(self):
         check_code("mode", self.mode, MODES)
-        check_scalar("parameter mean", self.mean)
-        check_scalar("parameter variance", self.variance, nonnegative=True)
-        check_scalar("parameter sample_rate", self.sample_rate, positive=True)
-        check_scalar("parameter hold_time", self.hold_time, positive=True)
-        fc = check_scalar("parameter cutoff", self.cutoff, positive=True)
+        check_scalar("mean", self.mean)
+        check_scalar("variance", self.variance, nonnegative=True)
+        check_scalar("sample_rate", self.sample_rate, positive=True)
+        check_scalar("hold_time", self.hold_time, positive=True)
+        fc = check_scalar("cutoff", self.cutoff, positive=True)
         if not fc < 0.5 * self.sample_rate:
-            raise ValueError(f"parameter cutoff = {fc!r} Hz is not allowed: it must be below "
-                             f"half the sample rate ({0.5 * self.sample_rate} Hz)")
+            raise ParameterError("cutoff", fc, "Hz is not allowed: it must be below half the "
+                                 f"sample rate ({0.5 * self.sample_rate} Hz)")
         if not fc * MAX_RATE_RATIO >= self.sample_rate:
             raise ValueError(f"parameters sample_rate = {self.sample_rate!r} Hz and cutoff = "
                              f"{fc!r} Hz are not allowed: sample_rate / cutoff <= "
@@ -83,10 +83,10 @@ class DisturbanceParams:
                              f"{self.sample_rate / MAX_RATE_RATIO:g} Hz: beyond, the filter's "
                              "variance cannot be computed accurately)")
         if int(self.seed) != self.seed or not 0 <= self.seed <= MAX_SEED:
-            raise ValueError(f"parameter seed = {self.seed!r} is not allowed: a whole "
-                             f"number from 0 to {MAX_SEED} (32-bit) is required")
+            raise ParameterError("seed", self.seed, "is not allowed: a whole number from 0 "
+                                 f"to {MAX_SEED} (32-bit) is required")
         if not np.all(np.isfinite(np.asarray(self.gain, dtype=float))):
-            raise ValueError(f"parameter gain = {list(self.gain)} has non-finite entries")
+            raise ParameterError("gain", list(self.gain), "has non-finite entries")
 
     def check_step(self, h: float) -> None:
         """Raise ValueError if the communication step ``h`` (s) would draw more than

@@ -37,6 +37,14 @@ class Parameter:
     description: str
     kind: str = "real"
     choices: tuple = ()
+    checked_as: str = ""
+    """The name the core checks the value under when it is not ``name`` (the field of
+    uvms.params a plant's ``rho_true`` becomes: ``rho``; the tuple field a split parameter
+    is part of: ``omega_bounds``): how a refusal is reported under ``name``."""
+
+    @property
+    def field(self) -> str:
+        return self.checked_as or self.name
 
     def length(self, ndof: int) -> int:
         return ndof if self.size == "N" else int(self.size)
@@ -58,7 +66,8 @@ class Parameter:
 
 
 def param(doc: str, unit: str = "1", *, default=MISSING, size: int | str = 1,
-          choices: tuple = (), integer: bool = False, value=None, split: tuple = ()):
+          choices: tuple = (), integer: bool = False, value=None, split: tuple = (),
+          checked_as: str = ""):
     """A dataclass field that is a component parameter.
 
     ``doc``: description (with the allowed range); ``unit``: a unit of uvms.signals.UNITS or
@@ -67,10 +76,12 @@ def param(doc: str, unit: str = "1", *, default=MISSING, size: int | str = 1,
     an enumeration's names (the field holds the name, or the code if ``integer``);
     ``split``: ((name, doc), ...) for a fixed-size tuple field given as scalar parameters.
     ``size``: 1, an integer, "N" (the preset's DOF) or "joints" (its arm's joints).
+    ``checked_as``: the name the core checks the value under, when it is not the field's
+    (``Parameter.checked_as``).
     """
     meta = {"parameter": dict(doc=doc, unit=unit, size=size, choices=tuple(choices),
                               integer=integer or bool(choices), value=value,
-                              split=tuple(split))}
+                              split=tuple(split), checked_as=checked_as)}
     if default is MISSING:
         return field(metadata=meta)
     if isinstance(default, (list, dict, np.ndarray)):
@@ -101,7 +112,8 @@ def table(cls, preset_name: str) -> tuple[Parameter, ...]:
         default = _component_default(f, m, preset)
         if m["split"]:
             for (name, doc), v in zip(m["split"], default):
-                out.append(Parameter(name, 1, m["unit"], float(v), doc))
+                out.append(Parameter(name, 1, m["unit"], float(v), doc,
+                                     checked_as=f.name))
             continue
         kind = "integer" if m["integer"] else "real"
         size = preset.ndof - 6 if m["size"] == "joints" else m["size"]
@@ -113,7 +125,7 @@ def table(cls, preset_name: str) -> tuple[Parameter, ...]:
         else:
             default = float(default)
         out.append(Parameter(f.name, size, m["unit"], default, m["doc"], kind,
-                             m["choices"]))
+                             m["choices"], m["checked_as"]))
     return tuple(out)
 
 

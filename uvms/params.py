@@ -5,13 +5,15 @@ Every field carries its unit in ``field(metadata={"unit": ...})`` and a docstrin
 ``provenance`` mapping, field name -> "[S] source" or "[A] assumption").
 Vectors and matrices are stored as tuples so the objects stay immutable and hashable.
 
-Validation happens in ``__post_init__``: a bad value raises ``ValueError`` naming the
-field, the value and what is allowed.
+Validation happens in ``__post_init__``: a bad value raises ``ParameterError`` (a
+``ValueError``) naming the field, the value and what is allowed; a component re-raises it
+under the name of the variable that was set (uvms.component).
 """
 
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass, field
 from typing import Mapping
 
@@ -21,6 +23,37 @@ import numpy as np
 #: sea water, kg/m^3 [S]: the density the vehicles' coefficients are tabulated at, and the
 #: default density of every model (true and nominal)
 RHO_SEAWATER = 1025.0
+
+
+class ParameterError(ValueError):
+    """A refused value: ``field`` (the name it was checked under: a dataclass field, or
+    the name a check was given), ``value`` and ``reason`` (what follows "<field> =
+    <value>", e.g. "is not allowed: it must be > 0", naming what is allowed). The message
+    is "<field> = <value> <reason>"; ``named`` gives it under the variables a user set."""
+
+    def __init__(self, field: str, value, reason: str, *, show: bool = True,
+                 variables: tuple = ()):
+        self.field, self.value, self.reason, self.show = field, value, reason, show
+        #: the component variables it is reported under (``named``), () for a field
+        self.variables = tuple(variables)
+        if len(variables) > 1:                  # a tuple field set as scalar variables
+            pairs = ", ".join(f"{n} = {_shown(v)}" for n, v in zip(variables, value))
+            text = f"parameters {pairs} {re.sub(r'^is ', 'are ', reason)}"
+        else:
+            subject = f"parameter {variables[0]}" if variables else field
+            text = f"{subject} = {_shown(value)} {reason}" if show else f"{subject} {reason}"
+        super().__init__(text)
+
+    def named(self, *variables: str) -> "ParameterError":
+        """The same refusal naming the component variable(s) that hold the field."""
+        return ParameterError(self.field, self.value, self.reason, show=self.show,
+                              variables=variables)
+
+
+def _shown(value) -> str:
+    if isinstance(value, np.ndarray):
+        return repr(value.tolist())
+    return repr(value)
 
 
 def _unit(unit: str, default=None):
@@ -36,16 +69,17 @@ def check_scalar(name: str, value, *, positive: bool = False, nonnegative: bool 
     try:
         v = float(value)
     except (TypeError, ValueError):
-        raise ValueError(f"{name} = {value!r} is not a number; a finite real is required") from None
+        raise ParameterError(name, value, "is not a number; a finite real is required") \
+            from None
     if not math.isfinite(v):
-        raise ValueError(f"{name} = {value!r} is not finite; a finite real is required")
+        raise ParameterError(name, value, "is not finite; a finite real is required")
     if positive and not v > 0.0:
-        raise ValueError(f"{name} = {value!r} is not allowed: it must be > 0")
+        raise ParameterError(name, value, "is not allowed: it must be > 0")
     if nonnegative and not v >= 0.0:
-        raise ValueError(f"{name} = {value!r} is not allowed: it must be >= 0")
+        raise ParameterError(name, value, "is not allowed: it must be >= 0")
     if within is not None and not within[0] <= v <= within[1]:
-        raise ValueError(f"{name} = {value!r} is not allowed: it must be from {within[0]:g} "
-                         f"to {within[1]:g}")
+        raise ParameterError(name, value, f"is not allowed: it must be from {within[0]:g} "
+                             f"to {within[1]:g}")
     return v
 
 
@@ -54,8 +88,8 @@ def check_code(name: str, value, names: tuple) -> int:
     codes and their names otherwise."""
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)) \
             or not 0 <= value < len(names):
-        raise ValueError(f"parameter {name} = {value!r} is not allowed; allowed: "
-                         + ", ".join(f"{i} ({n})" for i, n in enumerate(names)))
+        raise ParameterError(name, value, "is not allowed; allowed: "
+                             + ", ".join(f"{i} ({n})" for i, n in enumerate(names)))
     return int(value)
 
 
@@ -96,8 +130,8 @@ def fields_from_mapping(cls, values: dict, *, vectors: dict[str, int], integers:
         if f.name in vectors:
             a = np.asarray(v, dtype=float).reshape(-1)
             if a.size != vectors[f.name]:
-                raise ValueError(f"parameter {f.name} has {a.size} elements; "
-                                 f"{vectors[f.name]} are required")
+                raise ParameterError(f.name, a, f"has {a.size} elements; "
+                                     f"{vectors[f.name]} are required", show=False)
             kw[f.name] = tuple(float(x) for x in a)
         elif f.name in integers:
             kw[f.name] = int(v) if float(v) == int(v) else v

@@ -25,7 +25,7 @@ import numpy as np
 
 from ._jit import njit
 from .parameters import param, table
-from .params import check_code, check_scalar, fields_from_mapping
+from .params import ParameterError, check_code, check_scalar, fields_from_mapping
 
 #: the enumerations' names, in code order (vehicle_path = 1 is the helix)
 VEHICLE_PATHS = ("hold", "helix", "semicircle")
@@ -78,15 +78,15 @@ class ReferenceParams:
         for name, names in (("vehicle_path", VEHICLE_PATHS), ("joint_path", JOINT_PATHS)):
             check_code(name, getattr(self, name), names)
         for name in ("radius", "omega", "blend"):
-            check_scalar(f"parameter {name}", getattr(self, name), positive=True)
+            check_scalar(name, getattr(self, name), positive=True)
         for name in ("v_z", "x0", "y0", "z0", "heading"):
-            check_scalar(f"parameter {name}", getattr(self, name))
+            check_scalar(name, getattr(self, name))
         for name in ("q0", "amplitude", "period"):
             a = np.asarray(getattr(self, name), dtype=float)
             if not np.all(np.isfinite(a)):
-                raise ValueError(f"parameter {name} = {a.tolist()} has non-finite entries")
+                raise ParameterError(name, a.tolist(), "has non-finite entries")
         if np.any(np.asarray(self.period, dtype=float) <= 0):
-            raise ValueError(f"parameter period = {list(self.period)} must be > 0 everywhere")
+            raise ParameterError("period", list(self.period), "must be > 0 everywhere")
         for name, (low, high, unit) in RANGES.items():
             value = getattr(self, name)
             for i, v in enumerate(np.atleast_1d(np.asarray(value, dtype=float))):

@@ -179,8 +179,8 @@ def test_l1_with_zero_uncertainty_is_close_to_the_baseline():
 def test_controllers_reject_bad_parameters():
     c = ControllerL1("mares")
     c.parameters["omega_lower"] = 1.5
-    with pytest.raises(ValueError, match=r"parameter \(omega_lower, omega_upper\) = "
-                                         r"\(1\.5, 2\.0\) is not allowed: 0 < lower < 1 < upper"):
+    with pytest.raises(ValueError, match=r"parameters omega_lower = 1\.5, omega_upper = "
+                                         r"2\.0 are not allowed: 0 < lower < 1 < upper"):
         c.initialize(0.0)
     c = ControllerSMC("mares")
     c.parameters["Phi"][:] = 0.0

@@ -177,7 +177,7 @@ def test_cli_bad_scenario_exit_2_without_traceback(tmp_path, capsys):
     code = cli.main(["run", str(p), "--out", str(tmp_path / "out")])
     err = capsys.readouterr().err
     assert code == 2
-    assert "in [controller]: Kd = [-2.0" in err and "Traceback" not in err
+    assert "in [controller]: parameter Kd = [-2.0" in err and "Traceback" not in err
     assert not (tmp_path / "out").exists()          # nothing ran, nothing written
     p.write_text('preset = "mares"\nduration = 1.0\n[controller]\ntype = "fbl"\n')
     code = cli.main(["run", str(p), "--duration", "-3"])

@@ -37,10 +37,9 @@ class Controller(Component):
 
     def _nominal_model(self) -> Model:
         import dataclasses
-        with self._named(rho="rho_nominal", mass_scale="mass_scale_nominal"):
-            m = Model.from_preset(self.preset_name,
-                                  rho=self._scalar_param("rho_nominal", nonnegative=True),
-                                  mass_scale=self.parameters["mass_scale_nominal"])
+        m = Model.from_preset(self.preset_name,
+                              rho=self._scalar_param("rho_nominal", nonnegative=True),
+                              mass_scale=self.parameters["mass_scale_nominal"])
         tau_max = self._vector_param("tau_max")
         if np.any(tau_max <= 0):
             raise ValueError(f"parameter tau_max = {tau_max.tolist()}: every limit must be > 0")
@@ -214,16 +213,15 @@ class ControllerL1(Controller):
 
     def _make_params(self, model):
         p = self.parameters
-        with self._named(omega_bounds="(omega_lower, omega_upper)"):
-            return self.LAW.L1Params(
-                model, self._vector_param("Kp"), self._vector_param("Kd"), Ts=self.Ts,
-                law=self._choice("law"),
-                omega_c=float(p["omega_c"]), a_s=float(p["a_s"]), k=float(p["k"]),
-                gamma=float(p["gamma"]), substeps=int(p["substeps"]),
-                omega_bounds=(float(p["omega_lower"]), float(p["omega_upper"])),
-                theta_max=float(p["theta_max"]), sigma_max=float(p["sigma_max"]),
-                eps=float(p["eps"]),
-                scalar_omega=bool(self._int_param("scalar_omega", {0, 1})))
+        return self.LAW.L1Params(
+            model, self._vector_param("Kp"), self._vector_param("Kd"), Ts=self.Ts,
+            law=self._choice("law"),
+            omega_c=float(p["omega_c"]), a_s=float(p["a_s"]), k=float(p["k"]),
+            gamma=float(p["gamma"]), substeps=int(p["substeps"]),
+            omega_bounds=(float(p["omega_lower"]), float(p["omega_upper"])),
+            theta_max=float(p["theta_max"]), sigma_max=float(p["sigma_max"]),
+            eps=float(p["eps"]),
+            scalar_omega=bool(self._int_param("scalar_omega", {0, 1})))
 
     WORK_EXTRA = (5, 0)        # xs (2 N), u_n, the projection's two scratch vectors
 

@@ -41,6 +41,7 @@ from .. import dynamics as dyn
 from .._jit import njit
 from ..model import Model
 from ..parameters import param
+from ..params import ParameterError
 from .shared import (Command, Inputs, body_command, check_positive_vector, check_sample_time,
                      lyapunov_2x2, project, tracking_error)
 
@@ -95,20 +96,20 @@ class L1Params:
         object.__setattr__(self, "Kd", check_positive_vector("Kd", self.Kd, n))
         check_sample_time(self.Ts)
         if self.law not in LAWS:
-            raise ValueError(f"law = {self.law!r} is not allowed; allowed: "
-                             + ", ".join(map(repr, LAWS)))
+            raise ParameterError("law", self.law, "is not allowed; allowed: "
+                                 + ", ".join(map(repr, LAWS)))
         for name, (low, high) in RANGES.items():
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and low <= v <= high):
-                raise ValueError(f"{name} = {v!r} is not allowed: a value from {low:g} to "
-                                 f"{high:g} is required")
+                raise ParameterError(name, v, f"is not allowed: a value from {low:g} to "
+                                     f"{high:g} is required")
         lo, hi = self.omega_bounds
         if not (0 < lo < 1 < hi):
-            raise ValueError(f"omega_bounds = {self.omega_bounds!r} is not allowed: "
-                             "0 < lower < 1 < upper")
+            raise ParameterError("omega_bounds", self.omega_bounds, "is not allowed: "
+                                 "0 < lower < 1 < upper")
         if int(self.substeps) != self.substeps or not 1 <= self.substeps <= MAX_SUBSTEPS:
-            raise ValueError(f"substeps = {self.substeps!r} is not allowed: a whole number "
-                             f"from 1 to {MAX_SUBSTEPS}")
+            raise ParameterError("substeps", self.substeps, "is not allowed: a whole "
+                                 f"number from 1 to {MAX_SUBSTEPS}")
         self.derived.update(_discretise(self))
 
 

@@ -18,7 +18,7 @@ from .. import dynamics as dyn
 from ..conventions import check_attitude
 from ..model import Model
 from ..parameters import param
-from ..params import RHO_SEAWATER
+from ..params import RHO_SEAWATER, ParameterError
 
 
 @dataclass
@@ -115,11 +115,11 @@ def check_positive_vector(name: str, v, n: int) -> np.ndarray:
     if a.size == 1:
         a = np.full(n, float(a[0]))
     if a.shape != (n,) or not np.all(np.isfinite(a)) or np.any(a <= 0):
-        raise ValueError(f"{name} = {np.asarray(v).tolist()} is not allowed: {n} finite "
-                         "values > 0 are required")
+        raise ParameterError(name, np.asarray(v).tolist(), f"is not allowed: {n} finite "
+                             "values > 0 are required")
     if np.any(a < GAIN_RANGE[0]) or np.any(a > GAIN_RANGE[1]):
-        raise ValueError(f"{name} = {a.tolist()} is not allowed: {n} values from "
-                         f"{GAIN_RANGE[0]:g} to {GAIN_RANGE[1]:g} are required")
+        raise ParameterError(name, a.tolist(), f"is not allowed: {n} values from "
+                             f"{GAIN_RANGE[0]:g} to {GAIN_RANGE[1]:g} are required")
     return a
 
 
@@ -131,10 +131,10 @@ TS_RANGE = (1e-6, 1e3)
 
 def check_sample_time(Ts: float) -> float:
     if not (isinstance(Ts, (int, float)) and math.isfinite(Ts) and Ts > 0):
-        raise ValueError(f"Ts = {Ts!r} is not allowed: the sample time must be > 0 s")
+        raise ParameterError("Ts", Ts, "is not allowed: the sample time must be > 0 s")
     if not TS_RANGE[0] <= Ts <= TS_RANGE[1]:
-        raise ValueError(f"Ts = {Ts!r} is not allowed: a sample time from {TS_RANGE[0]:g} "
-                         f"to {TS_RANGE[1]:g} s is required")
+        raise ParameterError("Ts", Ts, f"is not allowed: a sample time from "
+                             f"{TS_RANGE[0]:g} to {TS_RANGE[1]:g} s is required")
     return float(Ts)
 
 
@@ -150,9 +150,10 @@ class ControllerSettings:
     Kd: tuple = param("derivative gains K_d (> 0)", "1/s", size="N", default=(),
                       value=lambda preset: tuple(default_gains(preset.ndof)[1]))
     rho_nominal: float = param("nominal water density rho_hat of the controller's model "
-                               "(>= 0)", "kg/m3", default=RHO_SEAWATER)
+                               "(>= 0)", "kg/m3", default=RHO_SEAWATER, checked_as="rho")
     mass_scale_nominal: float = param("nominal inertia of the controller's model relative "
-                                      "to the preset's (> 0)", default=1.0)
+                                      "to the preset's (> 0)", default=1.0,
+                                      checked_as="mass_scale")
     tau_max: tuple = param("actuator limits (> 0)", "force", size="N", default=(),
                            value=lambda preset: preset.tau_max)
     Ts: float = param("sample time: 0 (default) samples at every communication step (Ts is "

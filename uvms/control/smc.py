@@ -25,6 +25,7 @@ import numpy as np
 
 from ..model import Model
 from ..parameters import param
+from ..params import ParameterError
 from .shared import (Command, Inputs, body_command, check_positive_vector, default_gains,
                      tracking_error)
 
@@ -63,10 +64,10 @@ class SMCParams:
         for name in ("beta_M", "beta_rho", "gamma"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v >= 0):
-                raise ValueError(f"{name} = {v!r} is not allowed: a finite value >= 0")
+                raise ParameterError(name, v, "is not allowed: a finite value >= 0")
         if self.switching not in SWITCHING:
-            raise ValueError(f"switching = {self.switching!r} is not allowed; allowed: "
-                             + ", ".join(map(repr, SWITCHING)))
+            raise ParameterError("switching", self.switching, "is not allowed; allowed: "
+                                 + ", ".join(map(repr, SWITCHING)))
         m = self.model
         rigid = Model(m.preset, dataclasses.replace(m.environment, rho=0.0), m.scaling)
         object.__setattr__(self, "rigid_model", rigid)
