@@ -226,9 +226,10 @@ def summary(sc, res) -> str:
                          f"{v['max_abs']:10.4g}")
     if m.get("simulated_time") and "command" in m:
         c = m["command"]
+        effort_units = metric_units(len(c["peak"]))["command"]["effort_by_group"]
         lines.append("  command:    " + ",  ".join(
             f"{g} peak {max(c['peak'][sl]):.4g} {CHANNEL_UNITS[g]}, effort "
-            f"{c['effort_by_group'][g]:.4g} {'N^2 s' if g == 'forces' else '(N m)^2 s'}"
+            f"{c['effort_by_group'][g]:.4g} {effort_units[g]}"
             for g, sl in CHANNEL_GROUPS.items() if g in c["effort_by_group"]))
         s, late = c.get("after_settling", {}), "after settling"
         if not s.get("steps"):

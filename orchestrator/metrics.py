@@ -14,8 +14,9 @@ ended at t_m):
   total variation of tau per second: chattering), ``saturated_fraction``; over the whole
   run and after settling (``command.after_settling``: like the errors' RMS, a rate that
   does not grow or shrink with the run's length);
-* ``effort_by_group``: the effort summed over the forces (N^2 s), the moments ((N m)^2 s)
-  and the joint torques ((N m)^2 s), never over mixed units;
+* ``effort_by_group``: the effort summed over the forces (N^2 s), the moments
+  ((N.m)^2 s) and the joint torques ((N.m)^2 s), never over mixed units (the units are
+  the signal table's, uvms.signals);
 * for L1: ``x_tilde_inf``; the design's lambda = L ||G||_L1 is added by the caller
   (``runner.run(l1_design=...)``, from analysis.l1_check.design_metrics);
 * ``wall_per_sim_s``: wall-clock seconds per simulated second (start-up excluded);
@@ -23,7 +24,7 @@ ended at t_m):
   a start far from the reference, a command saturated much of the time), each with its rule.
 
 What has no samples is not measured, never 0: a window without samples (nothing after the
-settling time) gives null values; a run that completed no step has no ``error``,
+settling time, for the errors and the command alike) gives null values; a run that completed no step has no ``error``,
 ``command`` or ``x_tilde_inf`` at all, and ``not_measured`` says so.
 """
 
@@ -39,9 +40,10 @@ from uvms.signals import SIGNALS
 GROUPS = {"position": slice(0, 3), "attitude": slice(3, 6), "joints": slice(6, None)}
 #: the unit of each group's error norm (and of its per-DOF entries)
 GROUP_UNITS = {"position": "m", "attitude": "rad", "joints": "rad"}
-#: the command's channel groups: forces (N), moments (N m), joint torques (N m)
+#: the command's channel groups: forces, moments, joint torques
 CHANNEL_GROUPS = {"forces": slice(0, 3), "moments": slice(3, 6), "joints": slice(6, None)}
-CHANNEL_UNITS = {"forces": "N", "moments": "N m", "joints": "N m"}
+#: each channel group's unit, the signal table's (uvms.signals: N, N.m, N.m)
+CHANNEL_UNITS = {g: SIGNALS["tau"].element_unit(s.start) for g, s in CHANNEL_GROUPS.items()}
 
 #: the rules that make a run's numbers no result: name -> (code, rule). A run's ``flags``
 #: list the ones that hold; ``flag_code`` is the sum of their codes (runs.csv ``flags``).
@@ -51,7 +53,11 @@ flipped or turned away from its path (or the joint swung away); the errors then 
 through +-pi and their RMS means nothing."""
 GROWTH = 3.0
 """Diverging: the error norm's RMS over the last quarter of the time after settling is more
-than GROWTH x the one over its first quarter, and above the group's FAR value."""
+than GROWTH x the one over its first quarter, and above the group's DIVERGING_FLOOR."""
+DIVERGING_FLOOR = {"position": 0.5, "attitude": 0.1, "joints": 0.1}
+"""The smallest last-quarter RMS of a group's error norm (m, rad, rad) that counts as
+diverging: below it, a growing error is still small tracking error (a ratio of two tiny
+RMS values says nothing). The same numbers as FAR today, but a rule of its own."""
 FAR = {"position": 0.5, "attitude": 0.1, "joints": 0.1}
 """A start far from the reference: the error at the first step beyond these (position norm
 m, largest angle rad). Each controller is tuned to track from its reference's start (its
@@ -65,7 +71,8 @@ FLAGS = {
                 "settling: the vehicle capsized, flipped or turned away (angles wrap)"),
     "diverging": (2, f"a group's error-norm RMS over the last quarter of the time after "
                      f"settling above {GROWTH:g} x that over its first quarter and above "
-                     f"{FAR['position']:g} m (position) or {FAR['attitude']:g} rad "
+                     f"{DIVERGING_FLOOR['position']:g} m (position) or "
+                     f"{DIVERGING_FLOOR['attitude']:g} rad "
                      "(angles): the error grows"),
     "far_start": (4, f"the error at the first step beyond {FAR['position']:g} m "
                      f"(position norm) or {FAR['attitude']:g} rad (an angle): the run "
@@ -98,23 +105,25 @@ DEFINITIONS = {
                           "tau_max,i (without a tau_unsat output: |tau_i| >= tau_max,i)",
     "initial_error": "e at the first step, grouped: the position norm and the largest "
                      "angle error (attitude, joints)",
-    "x_tilde_inf": "L1 only: max_m ||x_hat(t_m) - x(t_m)||_inf, the predictor's error",
+    "x_tilde_inf": "L1 only: max_m ||x_hat(t_m) - x(t_m)||_inf, the predictor's error "
+                   "(x = [e, e_dot] per DOF: the largest entry, in its own unit)",
     "lambda": "L1 only: lambda = L ||G||_L1 of the design (< 1: the L1 condition holds)",
     "wall_per_sim_s": "wall-clock seconds of the stepping loop per simulated second",
     "flags": "; ".join(f"{name} ({code}): {rule}" for name, (code, rule) in FLAGS.items()),
 }
 
 
-def _channel_units(n: int, suffix: str = "") -> list[str]:
-    return [SIGNALS["tau"].element_unit(i).replace(".", " ") + suffix for i in range(n)]
+def _squared(unit: str) -> str:
+    """The unit of an effort, sum tau^2 h: N -> N^2 s, N.m -> (N.m)^2 s."""
+    return f"{unit}^2 s" if unit.isalpha() else f"({unit})^2 s"
 
 
 def units(ndof: int) -> dict:
     """The unit of every value of metrics.json (per-element lists where they differ)."""
     e = [SIGNALS["eta"].element_unit(i) for i in range(ndof)]
     groups = {g: GROUP_UNITS[g] for g, s in GROUPS.items() if len(range(ndof)[s])}
-    tau = _channel_units(ndof)
-    sq = [f"{u}^2 s" if u == "N" else f"({u})^2 s" for u in tau]
+    tau = [SIGNALS["tau"].element_unit(i) for i in range(ndof)]
+    sq = [_squared(u) for u in tau]
     return {"simulated_time": "s", "settling_time": "s",
             "error": {"per_dof": {"rms": e, "iae": [f"{u} s" for u in e], "max_abs": e},
                       "grouped": {"rms": groups, "iae": {g: u + " s" for g, u in
@@ -123,13 +132,18 @@ def units(ndof: int) -> dict:
                       "initial_error": groups},
             "command": {"effort": sq, "peak": tau, "tv_per_s": [u + "/s" for u in tau],
                         "saturated_fraction": "1 (fraction of steps)", "tau_max": tau,
-                        "effort_by_group": {g: ("N^2 s" if CHANNEL_UNITS[g] == "N"
-                                                else "(N m)^2 s")
+                        "effort_by_group": {g: _squared(CHANNEL_UNITS[g])
                                             for g, s in CHANNEL_GROUPS.items()
                                             if len(range(ndof)[s])}},
-            "l1": {"x_tilde_inf": "as e (m, rad; the inf-norm over every DOF's [e, e_dot])",
+            "l1": {"x_tilde_inf": X_TILDE_UNIT,
                    "lambda": "1"},
             "wall_per_sim_s": "s/s"}
+
+
+#: the unit of x_tilde_inf: the largest entry of the prediction error of x = [e, e_dot]
+#: over every DOF, so the unit of whichever entry it is (the signal table's x_tilde_norm,
+#: "1", says mixed units)
+X_TILDE_UNIT = "m, rad, m/s or rad/s (the unit of the largest entry of [e, e_dot])"
 
 
 class _Window:
@@ -201,14 +215,21 @@ class _Command:
         return out
 
     def result(self, h: float, ndof: int) -> dict:
+        groups = [g for g, s in CHANNEL_GROUPS.items() if len(range(ndof)[s])]
+        if not self.steps:          # nothing measured: null, not 0
+            n = len(self.effort)
+            return {"steps": 0, "effort": [None] * n,
+                    "effort_by_group": dict.fromkeys(groups),
+                    "peak": [None] * n, "tv_per_s": [None] * n,
+                    "saturated_fraction": [None] * n}
         span = self.steps * h
         return {"steps": self.steps, "effort": self.effort.tolist(),
                 "effort_by_group": {g: float(self.effort[s].sum())
                                     for g, s in CHANNEL_GROUPS.items()
                                     if len(range(ndof)[s])},
                 "peak": self.peak.tolist(),
-                "tv_per_s": (self.tv / span if span else self.tv).tolist(),
-                "saturated_fraction": (self.sat / max(self.steps, 1)).tolist()}
+                "tv_per_s": (self.tv / span).tolist(),
+                "saturated_fraction": (self.sat / self.steps).tolist()}
 
 
 class Metrics:
@@ -309,7 +330,7 @@ class Metrics:
                 r0 = np.sqrt(self.bin_sq[first].sum(axis=0) / self.bin_n[first].sum())
                 r1 = np.sqrt(self.bin_sq[last].sum(axis=0) / self.bin_n[last].sum())
                 for k, g in enumerate(self.groups):
-                    if r1[k] > GROWTH * r0[k] and r1[k] > FAR[g]:
+                    if r1[k] > GROWTH * r0[k] and r1[k] > DIVERGING_FLOOR[g]:
                         flag("diverging", f"the {g} error grows: RMS {r0[k]:.3g} -> "
                                           f"{r1[k]:.3g} {GROUP_UNITS[g]} from the first to "
                                           "the last quarter after settling")
@@ -391,16 +412,17 @@ HEADLINE = {
     "max_joints": "max joint error norm after settling (rad)",
     "effort_forces": "control effort of the forces X, Y, Z, sum tau^2 h over the run (N^2 s)",
     "effort_moments": "control effort of the moments K, M, N, sum tau^2 h over the run "
-                      "((N m)^2 s)",
+                      "((N.m)^2 s)",
     "effort_joints": "control effort of the joint torques, sum tau^2 h over the run "
-                     "((N m)^2 s)",
-    "peak_tau": "max |tau| over channels (N or N m)",
+                     "((N.m)^2 s)",
+    "peak_tau": "max |tau| over channels (N or N.m)",
     "peak_force": "max |tau| over the force channels 1-3 (N)",
-    "peak_moment": "max |tau| over the moment channels 4-6 (N m)",
+    "peak_moment": "max |tau| over the moment channels 4-6 (N.m)",
     "saturated": "fraction of the time saturated after settling, worst channel (1)",
     "chattering": "total variation of tau per second after settling, worst channel "
-                  "(N/s or N m/s)",
-    "x_tilde_inf": "L1 only: max ||x_hat - x||_inf (m, rad)",
+                  "(N/s or N.m/s)",
+    "x_tilde_inf": "L1 only: max ||x_hat - x||_inf over x = [e, e_dot] (m, rad, m/s or "
+                   "rad/s)",
     "sim_time": "simulated time reached (s)",
     "flags": "what makes the run no result, the sum of the codes: 1 lost attitude, "
              "2 diverging, 4 far start, 8 saturated; 0 none (orchestrator.metrics.FLAGS) (1)",

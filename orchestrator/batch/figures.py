@@ -58,10 +58,10 @@ def unit(metric: str) -> str:
 
 
 def unit_text(unit: str) -> str:
-    """A unit as a figure prints it: N^2 s -> N² s, N m -> N·m, 1 (a fraction) -> %."""
+    """A unit as a figure prints it: N^2 s -> N² s, N.m -> N·m, 1 (a fraction) -> %."""
     if unit in ("1", "dimensionless"):
         return "%"
-    return unit.replace("^2", "²").replace("N m", "N·m")
+    return unit.replace("^2", "²").replace("N.m", "N·m")
 
 
 def scale(metric: str) -> float:

@@ -279,7 +279,7 @@ def test_grid_cli_bad_spec_exit_2(tmp_path):
 def test_figure_units_come_from_the_metric_descriptions():
     from orchestrator.batch.figures import label, unit
     assert unit("rms_position") == "m" and unit("effort_forces") == "N^2 s"
-    assert unit("effort_moments") == "(N m)^2 s" and unit("effort_joints") == "(N m)^2 s"
+    assert unit("effort_moments") == "(N.m)^2 s" and unit("effort_joints") == "(N.m)^2 s"
     assert unit("saturated") == "1" and unit("wall_time") == "s"
     assert label("chattering") == r"chattering $\mathrm{TV}(\tau)/T$ (N/s or N·m/s)"
 

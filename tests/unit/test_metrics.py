@@ -155,8 +155,14 @@ def test_metrics_json_gives_every_unit_and_states_each_formula():
     r = m.result()
     u = r["units"]
     assert u["error"]["per_dof"]["rms"] == ["m"] * 3 + ["rad"] * 6
-    assert u["command"]["effort"][:4] == ["N^2 s"] * 3 + ["(N m)^2 s"]
-    assert u["command"]["tv_per_s"][2:4] == ["N/s", "N m/s"]
+    assert u["command"]["effort"][:4] == ["N^2 s"] * 3 + ["(N.m)^2 s"]
+    assert u["command"]["tv_per_s"][2:4] == ["N/s", "N.m/s"]
+    assert u["command"]["effort_by_group"]["moments"] == "(N.m)^2 s"
+    # the units are the signal table's, as results.csv's header gives them
+    from uvms.signals import SIGNALS
+    assert u["command"]["peak"] == [SIGNALS["tau"].element_unit(i) for i in range(9)]
+    # x_tilde_inf is the largest entry of [e, e_dot]: a length or an angle, or a rate
+    assert u["l1"]["x_tilde_inf"].startswith("m, rad, m/s or rad/s")
     assert set(u["command"]["effort_by_group"]) == set(r["command"]["effort_by_group"])
     for key in ("rms", "iae", "max_abs", "effort", "peak", "tv_per_s",
                 "saturated_fraction", "x_tilde_inf", "flags"):
@@ -177,3 +183,37 @@ def test_the_csv_stream_writes_what_savetxt_writes(tmp_path):
     buf = io.BytesIO()
     np.savetxt(buf, rows, delimiter=",", fmt="%.12g")
     assert (tmp_path / PARTIAL_CSV).read_bytes().split(b"\n", 1)[1] == buf.getvalue()
+
+
+def test_the_command_after_settling_is_null_when_nothing_came_after_it():
+    """A run that ends before its settling time measured no command after it: null, as the
+    errors' window, never zeros that read as a quiet actuator."""
+    t, eta, eta_d, tau, tau_unsat = _case(500)            # 0.5 s, settling at 1 s
+    m = Metrics(9, H, settling_time=1.0, tau_max=[10.0] * 9, l1=False)
+    m.update(t, eta.copy(), eta_d, tau, tau_unsat)
+    c = m.result()["command"]
+    late = c["after_settling"]
+    assert late["steps"] == 0
+    for key in ("effort", "peak", "tv_per_s", "saturated_fraction"):
+        assert late[key] == [None] * 9, key
+    assert late["effort_by_group"] == {"forces": None, "moments": None, "joints": None}
+    assert c["peak"][2] == 2.0                           # the whole run is measured
+
+
+def test_the_diverging_floor_is_its_own_rule_not_the_far_start_limit(monkeypatch):
+    """Raising the far-start limit leaves the diverging rule alone, and the other way."""
+    from orchestrator import metrics
+    n = 4000
+    t = np.arange(1, n + 1) * H
+    eta, eta_d, tau = np.zeros((n, 9)), np.zeros((n, 9)), np.zeros((n, 9))
+    eta[:, 0] = 0.5 * (t - 1.0) ** 2                      # quadratic growth: diverging
+
+    def raised():
+        m = Metrics(9, H, 1.0, [10.0] * 9, False, duration=n * H)
+        m.update(t, eta.copy(), eta_d, tau, tau)
+        return [f["flag"] for f in m.result()["flags"]]
+    assert "diverging" in raised()
+    monkeypatch.setitem(metrics.FAR, "position", 1e9)
+    assert "diverging" in raised()
+    monkeypatch.setitem(metrics.DIVERGING_FLOOR, "position", 1e9)
+    assert "diverging" not in raised()
