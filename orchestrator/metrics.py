@@ -429,6 +429,11 @@ HEADLINE = {
 }
 
 
+#: the HEADLINE numbers that are fractions (unit 1): a figure or a table shows them in %.
+#: Not every unit-1 number is one: ``flags`` is a code (a sum of FLAGS codes).
+FRACTIONS = ("saturated",)
+
+
 def flag_names(code) -> list[str]:
     """The FLAGS names of a runs.csv ``flags`` code (none for 0 or NaN)."""
     if code is None or not math.isfinite(code):

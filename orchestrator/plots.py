@@ -69,9 +69,11 @@ def run_title(preset: str, law: str, status: str = "completed") -> str:
 
 
 def unit_text(unit: str) -> str:
-    """A unit of ``uvms.signals.UNITS`` as a figure prints it: N.m -> N·m, m/s2 -> m/s²,
-    the dimensionless 1 -> –."""
-    return "–" if unit == "1" else unit.replace(".", "·").replace("s2", "s²")
+    """A unit as a figure prints it (every figure's: the signals' of uvms.signals.UNITS and
+    the metrics'): N.m -> N·m, m/s2 -> m/s², N^2 s -> N² s, the dimensionless 1 -> –."""
+    if unit == "1":
+        return "–"
+    return unit.replace(".", "·").replace("s2", "s²").replace("^2", "²")
 
 
 def unit_of(signal: str, i: int = 0) -> str:

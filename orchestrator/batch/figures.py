@@ -13,7 +13,8 @@ from pathlib import Path
 import numpy as np
 
 from ..defaults import PRESET_TITLES
-from ..plots import LAW_TITLES, save
+from ..metrics import FRACTIONS
+from ..plots import LAW_TITLES, save, unit_text
 from .grid_spec import VEHICLE
 from .store import METRICS, number
 
@@ -57,21 +58,16 @@ def unit(metric: str) -> str:
     return "dimensionless"
 
 
-def unit_text(unit: str) -> str:
-    """A unit as a figure prints it: N^2 s -> N² s, N.m -> N·m, 1 (a fraction) -> %."""
-    if unit in ("1", "dimensionless"):
-        return "%"
-    return unit.replace("^2", "²").replace("N.m", "N·m")
-
-
 def scale(metric: str) -> float:
-    """What a figure multiplies a metric by: 100 for a fraction (shown in %)."""
-    return 100.0 if unit(metric) in ("1", "dimensionless") else 1.0
+    """What a figure multiplies a metric by: 100 for a fraction (orchestrator.metrics.
+    FRACTIONS, shown in %); a code such as ``flags``, unit 1 too, is drawn as it is."""
+    return 100.0 if metric in FRACTIONS else 1.0
 
 
 def label(metric: str) -> str:
     """An axis label: the metric's name as a reader writes it and its unit."""
-    return f"{LABELS.get(metric, metric)} ({unit_text(unit(metric))})"
+    u = "%" if metric in FRACTIONS else unit_text(unit(metric))
+    return f"{LABELS.get(metric, metric)} ({u})"
 
 
 def description(metric: str) -> str:

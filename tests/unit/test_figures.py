@@ -177,3 +177,20 @@ def test_a_cell_that_is_not_a_result_has_a_hatched_bar(monkeypatch, keep):
     hatches = [p.get_hatch() for p in fig.axes[0].patches]
     assert hatches == ["///", None, None]
     assert "hatched: not a result" in fig._suptitle.get_text()
+
+
+def test_a_fraction_is_drawn_in_percent_and_a_code_as_it_is():
+    """``saturated`` (a fraction, unit 1) in %; ``flags`` (unit 1 too, but a sum of FLAGS
+    codes) never: 8 is not 800 %."""
+    from orchestrator.batch.figures import label, scale
+    assert scale("saturated") == 100.0 and label("saturated") == "time saturated (%)"
+    assert scale("flags") == 1.0 and "%" not in label("flags")
+
+
+def test_one_unit_text_for_every_figure():
+    """The batch figures print units with the run figures' function (orchestrator.plots)."""
+    from orchestrator import plots
+    from orchestrator.batch import figures
+    assert figures.unit_text is plots.unit_text
+    assert plots.unit_text("(N.m)^2 s") == "(N·m)² s" and plots.unit_text("m/s2") == "m/s²"
+    assert figures.label("effort_moments").endswith("((N·m)² s)")
