@@ -1,5 +1,6 @@
 """A batch's summary: a campaign's summary.csv (per controller x condition and metric:
-count, failures, mean, median, p95, max), worst.csv and box plots; a grid's comparison
+count, failures, not-a-result runs, and the mean, median, p95, max of the completed runs
+that are a result), worst.csv and box plots; a grid's comparison
 (orchestrator.batch.compare); the end-of-batch report lines. Definitions: docs/batch.md."""
 
 from __future__ import annotations
@@ -38,9 +39,15 @@ def applicable_metrics(plan) -> list[str]:
             if (arm or not m.endswith("_joints")) and (l1 or m != "x_tilde_inf")]
 
 
+def is_flagged(row: dict) -> bool:
+    """A completed row that breaks a rule of orchestrator.metrics.FLAGS: its numbers are
+    not a result."""
+    return row["status"] == "completed" and number(row.get("flags", "")) > 0
+
+
 def flagged(rows: list[dict]) -> int:
     """How many completed rows break a rule of orchestrator.metrics.FLAGS."""
-    return sum(1 for r in rows if r["status"] == "completed" and number(r.get("flags", "")) > 0)
+    return sum(1 for r in rows if is_flagged(r))
 
 
 def summarise(plan, out: str | Path, rows: list[dict] | None = None,
@@ -68,8 +75,9 @@ def _campaign_summary(plan, out: Path, rows: list[dict], fmt: str) -> dict:
     summary = []
     for (ctrl, cond), rs in groups.items():
         ok = [r for r in rs if r["status"] == "completed"]
+        results = [r for r in ok if not is_flagged(r)]     # the statistics: results only
         for m in metrics:
-            vals = np.array([number(r[m]) for r in ok])
+            vals = np.array([number(r[m]) for r in results])
             vals = vals[np.isfinite(vals)]
             stats = ({"mean": float(vals.mean()), "median": float(np.median(vals)),
                       "p95": float(np.percentile(vals, 95)), "max": float(vals.max())}
