@@ -2,12 +2,13 @@
 
 ``d_i(t) = gain_i (mu + sigma_d w_i(t))``, with, by ``mode`` (code: name, MODES):
   0 off (default, ``DEFAULT_MODE``): d = 0, whatever the other parameters say;
-  1 filtered: w_i is Gaussian white noise sampled at ``sample_rate``
+  1 filtered (the disturbance of spec/CONTROL.md §5, the one the thesis scenarios
+    use for §6.4's): w_i is Gaussian white noise sampled at ``sample_rate``
     (100 Hz) through a 2nd-order Butterworth low-pass at ``cutoff`` (0.1 Hz), rescaled to
     unit variance. The filter starts in its stationary distribution, so the variance is
     the same from t = 0 on;
-  2 held (thesis-faithful): w_i is a standard Gaussian sample held for
-    ``hold_time`` (10 s);
+  2 held (the thesis's text taken literally, CONTROL.md §5's "thesis-faithful variant"):
+    w_i is a standard Gaussian sample held for ``hold_time`` (10 s);
   3 constant (thesis chapter 7): d_i = gain_i mu.
 Samples live on a fixed grid (k = floor(t * sample_rate)) and are drawn from one seeded
 PCG64 stream in grid order, held between grid points: the same seed gives the same d(t)
@@ -49,8 +50,9 @@ _GRID_EPS = 1e-6   # fraction of a sample: t within 1e-8 s of a grid point count
 
 @dataclass(frozen=True)
 class DisturbanceParams:
-    mode: int = param("disturbance mode (off: none, the other parameters unused; held: "
-                      "thesis-faithful; constant: thesis ch. 7)",
+    mode: int = param("disturbance mode (off: none, the other parameters unused; "
+                      "filtered: the model the thesis scenarios use; held: the "
+                      "thesis's text taken literally; constant: thesis ch. 7)",
                       default=DEFAULT_MODE, integer=True, choices=MODES)
     mean: float = param("mean mu (N on forces, N m on moments and joints)", "N", default=1.0)
     variance: float = param("variance sigma_d^2 (N^2 or (N m)^2, >= 0)", default=0.3)

@@ -189,3 +189,20 @@ def test_butterworth_matches_scipy_and_unit_variance():
     imp = signal.lfilter(b_ref, a_ref, np.r_[1.0, np.zeros(19999)])
     # I - kron(A, A) has condition ~1/(1 - |pole|^2)^2 ~ 1e4-1e5 here: rtol 1e-7
     assert float(C @ P @ C + D * D) == pytest.approx(np.sum(imp**2), rel=1e-7)
+
+
+def test_the_disturbance_modes_say_which_one_the_thesis_scenarios_use():
+    """One wording: the thesis scenarios disturb MARES with the filtered noise, and the
+    mode's description says so; held is the thesis's text taken literally (not called
+    "thesis-faithful" beside scenarios that use another mode)."""
+    import tomllib
+    from pathlib import Path
+
+    from uvms.components import COMPONENTS
+    root = Path(__file__).resolve().parents[2]
+    used = {tomllib.loads(f.read_text()).get("disturbance", {}).get("mode", "off")
+            for f in (root / "scenarios" / "thesis").glob("*.toml")}
+    assert used == {"off", "filtered", "constant"}
+    doc = COMPONENTS["disturbance"]("mares").parameter("mode").description
+    assert "filtered: the model the thesis scenarios use" in doc
+    assert "thesis-faithful" not in doc and "held: the thesis's text taken literally" in doc
