@@ -13,6 +13,7 @@ import os
 from pathlib import Path
 
 from uvms.presets import PRESETS as _PRESETS
+from uvms.presets import get_preset as _get_preset
 
 #: the project checkout: orchestrator/, fmus/, scenarios/ and build/ live here
 PROJECT_ROOT = Path(__file__).resolve().parents[1]
@@ -26,7 +27,6 @@ BACKENDS = ("fmu", "direct")
 DEFAULT_BACKEND = BACKENDS[0]
 #: the model presets (uvms.presets), in the order commands list them
 PRESET_NAMES = tuple(_PRESETS)
-#: each preset's name as a reader writes it (figures, tables): the vehicles the presets
-#: model (uvms.presets: spec/MODEL.md §3)
-PRESET_TITLES = {"mares": "MARES", "jason_puma": "Jason + PUMA 560"}
-assert set(PRESET_TITLES) == set(PRESET_NAMES), "every preset needs its title"
+#: each preset's name as a reader writes it (figures, tables): the preset's own title
+#: (uvms.params.Preset.title), beside its description
+PRESET_TITLES = {name: _get_preset(name).title or name for name in PRESET_NAMES}

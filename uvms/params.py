@@ -332,6 +332,10 @@ class Preset:
     tau_max: tuple = _unit("N, N m")
     """Actuator limit per generalised force, length N (forces, moments, joint torques)."""
     description: str = ""
+    """What the preset models, in a sentence (``uvms-cosim presets``)."""
+    title: str = ""
+    """The vehicle as a reader names it (figure titles, tables): ``MARES``; the name when
+    empty."""
 
     @property
     def ndof(self) -> int:

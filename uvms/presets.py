@@ -69,6 +69,7 @@ def _mares() -> Preset:
         environment=Environment(rho=RHO_REF, g=G),
         tau_max=(50.0, 50.0, 50.0, 10.0, 10.0, 10.0),  # [A] |F| <= 50 N, |M| <= 10 N m
         description="MARES AUV, 6 DOF, idealised 6-axis actuation (MODEL.md E19)",
+        title="MARES",
     )
 
 
@@ -129,6 +130,7 @@ def _jason_puma() -> Preset:
         # [A] |F| <= 2000 N, |M| <= 2000 N m, joints <= 100 N m
         tau_max=(2000.0,) * 3 + (2000.0,) * 3 + (100.0,) * 3,
         description="Jason ROV + PUMA 560 links 1-3, 9 DOF",
+        title="Jason + PUMA 560",
     )
 
 

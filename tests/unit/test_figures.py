@@ -194,3 +194,14 @@ def test_one_unit_text_for_every_figure():
     assert figures.unit_text is plots.unit_text
     assert plots.unit_text("(N.m)^2 s") == "(N·m)² s" and plots.unit_text("m/s2") == "m/s²"
     assert figures.label("effort_moments").endswith("((N·m)² s)")
+
+
+def test_a_vehicle_is_titled_by_its_preset():
+    """The figures' vehicle titles are the presets' own (uvms.params.Preset.title), not a
+    second table."""
+    from orchestrator.defaults import PRESET_NAMES, PRESET_TITLES
+    from orchestrator.plots import run_title
+    from uvms.presets import get_preset
+    assert all(get_preset(p).title for p in PRESET_NAMES)
+    assert PRESET_TITLES == {p: get_preset(p).title for p in PRESET_NAMES}
+    assert run_title("jason_puma", "fbl").startswith("Jason + PUMA 560, ")
