@@ -204,7 +204,7 @@ def cmd_plot(args: argparse.Namespace) -> int:
 def summary(sc, res) -> str:
     """The one-screen end-of-run summary; its last line names what makes the numbers no
     result (orchestrator.metrics.FLAGS), when something does."""
-    from .metrics import CHANNEL_GROUPS, CHANNEL_UNITS
+    from .metrics import CHANNEL_GROUPS, CHANNEL_UNITS, GROUP_UNITS
     from .metrics import units as metric_units
     m = res.metrics
     lines = [f"{sc.name}: {res.status} ({sc.preset}, {sc.controller_law}, "
@@ -220,9 +220,8 @@ def summary(sc, res) -> str:
         else:
             which = f"after t = {m['settling_time']:g} s"
         lines.append(f"  tracking error ({which}):        RMS          max |e|")
-        units = {"position": "m", "attitude": "rad", "joints": "rad"}
         for g, v in err["grouped"].items():
-            lines.append(f"    {g:<10} ({units[g]:>3})              {v['rms']:10.4g}  "
+            lines.append(f"    {g:<10} ({GROUP_UNITS[g]:>3})              {v['rms']:10.4g}  "
                          f"{v['max_abs']:10.4g}")
     if m.get("simulated_time") and "command" in m:
         c = m["command"]

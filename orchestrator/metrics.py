@@ -35,11 +35,12 @@ import math
 import numpy as np
 
 from uvms.conventions import wrap_angle
-from uvms.signals import SIGNALS
+from uvms.signals import SIGNALS, element_label
 
 GROUPS = {"position": slice(0, 3), "attitude": slice(3, 6), "joints": slice(6, None)}
-#: the unit of each group's error norm (and of its per-DOF entries)
-GROUP_UNITS = {"position": "m", "attitude": "rad", "joints": "rad"}
+#: the unit of each group's error norm (and of its per-DOF entries): the signal table's
+#: unit of eta's first entry in the group (m, rad, rad)
+GROUP_UNITS = {g: SIGNALS["eta"].element_unit(s.start) for g, s in GROUPS.items()}
 #: the command's channel groups: forces, moments, joint torques
 CHANNEL_GROUPS = {"forces": slice(0, 3), "moments": slice(3, 6), "joints": slice(6, None)}
 #: each channel group's unit, the signal table's (uvms.signals: N, N.m, N.m)
@@ -319,8 +320,7 @@ class Metrics:
             ang = [(i, m) for i, m in enumerate(self.settled.max) if i >= 3]
             worst = max(ang, key=lambda x: x[1], default=None)
             if worst is not None and worst[1] > LOST_ANGLE:
-                name = ("roll phi", "pitch theta", "yaw psi")[worst[0] - 3] \
-                    if worst[0] < 6 else f"joint {worst[0] - 5}"
+                name = element_label(SIGNALS["eta"], worst[0])
                 flag("lost", f"the {name} error reaches {worst[1]:.3g} rad after settling, "
                              f"beyond pi/2: the vehicle capsized, flipped or turned away")
             filled = np.flatnonzero(self.bin_n)

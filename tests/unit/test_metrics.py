@@ -217,3 +217,21 @@ def test_the_diverging_floor_is_its_own_rule_not_the_far_start_limit(monkeypatch
     assert "diverging" in raised()
     monkeypatch.setitem(metrics.DIVERGING_FLOOR, "position", 1e9)
     assert "diverging" not in raised()
+
+
+def test_group_units_and_dof_names_come_from_the_signal_table(monkeypatch):
+    """The error groups' units and the DOF named by the lost flag are the signal table's
+    (uvms.signals), not a second list: renaming a DOF there renames it here."""
+    from orchestrator import metrics
+    from uvms import signals
+    assert metrics.GROUP_UNITS == {"position": "m", "attitude": "rad", "joints": "rad"}
+    monkeypatch.setitem(signals._ELEMENT, "pose", signals._ELEMENT["pose"][:3]
+                        + ["bank", "pitch theta", "yaw psi"])
+    n = 3000
+    t = np.arange(1, n + 1) * H
+    eta, zero = np.zeros((n, 9)), np.zeros((n, 9))
+    eta[:, 3] = 2.0                                          # roll 2 rad: lost
+    m = Metrics(9, H, 1.0, [10.0] * 9, False, duration=n * H)
+    m.update(t, eta, zero, zero, zero)
+    (lost,) = [f for f in m.result()["flags"] if f["flag"] == "lost"]
+    assert lost["message"].startswith("the bank error reaches 2 rad")
