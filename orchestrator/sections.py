@@ -12,6 +12,7 @@ import numpy as np
 
 from uvms.components import COMPONENTS
 from uvms.params import RHO_MAX, SCALE_RANGE
+from uvms.reference import start as reference_start_of
 
 from .inputs import Keys, ScenarioError
 
@@ -149,16 +150,14 @@ def instances(data: dict, *, kinds: dict, preset: str, step: float, seed: int,
 
 
 def reference_start(table: dict, kind: str, preset: str):
-    """eta_d(0) of our reference with the scenario's [reference] values (None when they
-    are refused: the reference's own check then names the key)."""
+    """eta_d(0) of our reference with the scenario's [reference] values (the core's
+    uvms.reference.start; None when they are refused: the reference's own check then
+    names the key)."""
     try:
         params, _ = values("reference", table, kind, preset, RESERVED["reference"])
-        comp = COMPONENTS[kind](preset)
-        comp.set_parameters(params)
-        comp.initialize(0.0)
+        return reference_start_of(params, preset)
     except ValueError:
         return None
-    return np.array(comp.outputs["eta_d"], dtype=float) + 0.0     # + 0.0: no -0.0
 
 
 def value(path: str, v, size: int, integer: bool, enum: dict | None):

@@ -26,6 +26,7 @@ import numpy as np
 from ._jit import njit
 from .parameters import param, table
 from .params import ParameterError, check_code, check_scalar, fields_from_mapping
+from .presets import get_preset
 
 #: the enumerations' names, in code order (vehicle_path = 1 is the helix)
 VEHICLE_PATHS = ("hold", "helix", "semicircle")
@@ -215,6 +216,19 @@ def evaluate_packed(p, t, out, N):
             acc[6 + i] = 0.5 * A * w * w * math.cos(w * t)
         else:
             pos[6 + i] = q0
+
+
+def start(values: dict, preset: str) -> np.ndarray:
+    """eta_d(0), where the reference of ``preset`` starts with these parameter ``values``
+    (the others the preset's defaults, ``defaults_for``), shape (N,): a plant's default
+    initial pose, so a run starts on its reference. The compiled evaluation at t = 0, as
+    the Reference component's first output; raises ParameterError (a ValueError) for a
+    refused value."""
+    ndof = get_preset(preset).ndof
+    p = ReferenceParams.from_mapping({**defaults_for(preset), **values}, ndof)
+    out = np.empty(3 * ndof)
+    evaluate_packed(pack(p), 0.0, out, ndof)
+    return out[:ndof] + 0.0         # + 0.0: no -0.0
 
 
 def evaluate(p: ReferenceParams, t: float, eta_d: np.ndarray, eta_d_dot: np.ndarray,

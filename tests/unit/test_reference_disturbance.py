@@ -206,3 +206,25 @@ def test_the_disturbance_modes_say_which_one_the_thesis_scenarios_use():
     doc = COMPONENTS["disturbance"]("mares").parameter("mode").description
     assert "filtered: the model the thesis scenarios use" in doc
     assert "thesis-faithful" not in doc and "held: the thesis's text taken literally" in doc
+
+
+@pytest.mark.parametrize("preset, values", [
+    ("mares", {}), ("mares", {"vehicle_path": 2, "heading": 0.4, "x0": -3.0}),
+    ("jason_puma", {}), ("jason_puma", {"vehicle_path": 0, "q0": [0.1, -0.2, 0.3]})])
+def test_the_start_is_the_reference_components_first_output(preset, values):
+    """uvms.reference.start, eta_d(0) in one core helper, is bit for bit the component's
+    output at initialisation (the scenario layer's default eta0 comes from it)."""
+    from uvms.reference import start
+    c = Reference(preset)
+    c.set_parameters(values)
+    c.initialize(0.0)
+    np.testing.assert_array_equal(start(values, preset), c.outputs["eta_d"] + 0.0)
+
+
+def test_the_scenario_layer_takes_the_start_from_the_core(monkeypatch):
+    from orchestrator import sections
+    seen = []
+    monkeypatch.setattr(sections, "reference_start_of",
+                        lambda values, preset: seen.append(preset) or np.zeros(6))
+    assert sections.reference_start({}, "reference", "mares").tolist() == [0.0] * 6
+    assert seen == ["mares"]
