@@ -37,9 +37,9 @@ LABELS = {
 LOG_SPAN = 1e3
 #: a vehicle's short name in a grid (grid_spec.VEHICLE) -> its title
 VEHICLE_TITLES = {short: PRESET_TITLES[p] for p, short in VEHICLE.items()}
-#: a factor's last key as a reader writes it (box plot labels)
-SYMBOL_NAMES = {"delta_M": r"$\delta_M$", "delta_rho": r"$\delta_\rho$",
-                "seed": "seed", "current": "current"}
+#: a factor's last key as a reader writes it (box plot labels), where it is a symbol; any
+#: other key (seed, current) is written as it is
+SYMBOL_NAMES = {"delta_M": r"$\delta_M$", "delta_rho": r"$\delta_\rho$"}
 #: the median's colour: no controller's (they are C0, C1, ...)
 MEDIAN_COLOUR = "black"
 

@@ -205,3 +205,9 @@ def test_a_vehicle_is_titled_by_its_preset():
     assert all(get_preset(p).title for p in PRESET_NAMES)
     assert PRESET_TITLES == {p: get_preset(p).title for p in PRESET_NAMES}
     assert run_title("jason_puma", "fbl").startswith("Jason + PUMA 560, ")
+
+
+def test_symbol_names_hold_only_symbols():
+    """A key written as it is needs no entry (the lookup falls back to the key)."""
+    from orchestrator.batch.figures import SYMBOL_NAMES
+    assert all(k != v for k, v in SYMBOL_NAMES.items())
