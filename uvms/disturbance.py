@@ -1,13 +1,14 @@
 """Seeded, reproducible disturbance on the generalised forces (CONTROL.md §5).
 
 ``d_i(t) = gain_i (mu + sigma_d w_i(t))``, with, by ``mode`` (code: name, MODES):
-  0 off: d = 0;
-  1 filtered (default): w_i is Gaussian white noise sampled at ``sample_rate``
+  0 off (default, ``DEFAULT_MODE``): d = 0, whatever the other parameters say;
+  1 filtered (the disturbance of spec/CONTROL.md §5, the one the thesis scenarios
+    use for §6.4's): w_i is Gaussian white noise sampled at ``sample_rate``
     (100 Hz) through a 2nd-order Butterworth low-pass at ``cutoff`` (0.1 Hz), rescaled to
     unit variance. The filter starts in its stationary distribution, so the variance is
     the same from t = 0 on;
-  2 held (thesis-faithful): w_i is a standard Gaussian sample held for
-    ``hold_time`` (10 s);
+  2 held (the thesis's text taken literally, CONTROL.md §5's "thesis-faithful variant"):
+    w_i is a standard Gaussian sample held for ``hold_time`` (10 s);
   3 constant (thesis chapter 7): d_i = gain_i mu.
 Samples live on a fixed grid (k = floor(t * sample_rate)) and are drawn from one seeded
 PCG64 stream in grid order, held between grid points: the same seed gives the same d(t)
@@ -22,10 +23,18 @@ from dataclasses import dataclass
 import numpy as np
 
 from .parameters import param
-from .params import check_code, check_scalar, fields_from_mapping
+from .params import ParameterError, check_code, check_scalar, fields_from_mapping
 
 #: the mode's names, in code order (mode = 1 is filtered)
 MODES = ("off", "filtered", "held", "constant")
+#: The default mode, off, for every host (an FMU's start value, a scenario's default): a
+#: disturbance is a condition of the experiment, not a property of the vehicle. The
+#: thesis's values (mean 1, variance 0.3 on every channel: spec/CONTROL.md §5), switched on
+#: by default, put 1 N m on MARES's roll, whose restoring moment is about 1.4 N m/rad
+#: (I_x = 0.16 kg m2): FBL capsizes it (attitude error RMS 1.8 rad after 60 s, issue 27).
+#: The other parameters keep the thesis's values for when a mode is chosen; with mode off
+#: they (seed and gain too) change nothing.
+DEFAULT_MODE = MODES.index("off")
 #: largest sample_rate / cutoff: the stationary-covariance solve's condition number grows as
 #: (sample_rate / cutoff)^3 (3e10 at 1e4); beyond, the unit-variance scaling loses digits
 #: (0.3 % at 1e5, a factor 100 off at 1e7, "Singular matrix" at 1e10). The default is 1e3.
@@ -41,8 +50,10 @@ _GRID_EPS = 1e-6   # fraction of a sample: t within 1e-8 s of a grid point count
 
 @dataclass(frozen=True)
 class DisturbanceParams:
-    mode: int = param("disturbance mode (held: the thesis's, constant: thesis ch. 7)",
-                      default=1, integer=True, choices=MODES)
+    mode: int = param("disturbance mode (off: none, the other parameters unused; "
+                      "filtered: the model the thesis scenarios use; held: the "
+                      "thesis's text taken literally; constant: thesis ch. 7)",
+                      default=DEFAULT_MODE, integer=True, choices=MODES)
     mean: float = param("mean mu (N on forces, N m on moments and joints)", "N", default=1.0)
     variance: float = param("variance sigma_d^2 (N^2 or (N m)^2, >= 0)", default=0.3)
     cutoff: float = param(f"Butterworth low-pass cut-off (sample_rate / {MAX_RATE_RATIO:g} "
@@ -58,14 +69,14 @@ class DisturbanceParams:
 
     def __post_init__(self):
         check_code("mode", self.mode, MODES)
-        check_scalar("parameter mean", self.mean)
-        check_scalar("parameter variance", self.variance, nonnegative=True)
-        check_scalar("parameter sample_rate", self.sample_rate, positive=True)
-        check_scalar("parameter hold_time", self.hold_time, positive=True)
-        fc = check_scalar("parameter cutoff", self.cutoff, positive=True)
+        check_scalar("mean", self.mean)
+        check_scalar("variance", self.variance, nonnegative=True)
+        check_scalar("sample_rate", self.sample_rate, positive=True)
+        check_scalar("hold_time", self.hold_time, positive=True)
+        fc = check_scalar("cutoff", self.cutoff, positive=True)
         if not fc < 0.5 * self.sample_rate:
-            raise ValueError(f"parameter cutoff = {fc!r} Hz is not allowed: it must be below "
-                             f"half the sample rate ({0.5 * self.sample_rate} Hz)")
+            raise ParameterError("cutoff", fc, "Hz is not allowed: it must be below half the "
+                                 f"sample rate ({0.5 * self.sample_rate} Hz)")
         if not fc * MAX_RATE_RATIO >= self.sample_rate:
             raise ValueError(f"parameters sample_rate = {self.sample_rate!r} Hz and cutoff = "
                              f"{fc!r} Hz are not allowed: sample_rate / cutoff <= "
@@ -74,10 +85,10 @@ class DisturbanceParams:
                              f"{self.sample_rate / MAX_RATE_RATIO:g} Hz: beyond, the filter's "
                              "variance cannot be computed accurately)")
         if int(self.seed) != self.seed or not 0 <= self.seed <= MAX_SEED:
-            raise ValueError(f"parameter seed = {self.seed!r} is not allowed: a whole "
-                             f"number from 0 to {MAX_SEED} (32-bit) is required")
+            raise ParameterError("seed", self.seed, "is not allowed: a whole number from 0 "
+                                 f"to {MAX_SEED} (32-bit) is required")
         if not np.all(np.isfinite(np.asarray(self.gain, dtype=float))):
-            raise ValueError(f"parameter gain = {list(self.gain)} has non-finite entries")
+            raise ParameterError("gain", list(self.gain), "has non-finite entries")
 
     def check_step(self, h: float) -> None:
         """Raise ValueError if the communication step ``h`` (s) would draw more than

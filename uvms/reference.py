@@ -25,7 +25,8 @@ import numpy as np
 
 from ._jit import njit
 from .parameters import param, table
-from .params import check_code, check_scalar, fields_from_mapping
+from .params import ParameterError, check_code, check_scalar, fields_from_mapping
+from .presets import get_preset
 
 #: the enumerations' names, in code order (vehicle_path = 1 is the helix)
 VEHICLE_PATHS = ("hold", "helix", "semicircle")
@@ -78,15 +79,15 @@ class ReferenceParams:
         for name, names in (("vehicle_path", VEHICLE_PATHS), ("joint_path", JOINT_PATHS)):
             check_code(name, getattr(self, name), names)
         for name in ("radius", "omega", "blend"):
-            check_scalar(f"parameter {name}", getattr(self, name), positive=True)
+            check_scalar(name, getattr(self, name), positive=True)
         for name in ("v_z", "x0", "y0", "z0", "heading"):
-            check_scalar(f"parameter {name}", getattr(self, name))
+            check_scalar(name, getattr(self, name))
         for name in ("q0", "amplitude", "period"):
             a = np.asarray(getattr(self, name), dtype=float)
             if not np.all(np.isfinite(a)):
-                raise ValueError(f"parameter {name} = {a.tolist()} has non-finite entries")
+                raise ParameterError(name, a.tolist(), "has non-finite entries")
         if np.any(np.asarray(self.period, dtype=float) <= 0):
-            raise ValueError(f"parameter period = {list(self.period)} must be > 0 everywhere")
+            raise ParameterError("period", list(self.period), "must be > 0 everywhere")
         for name, (low, high, unit) in RANGES.items():
             value = getattr(self, name)
             for i, v in enumerate(np.atleast_1d(np.asarray(value, dtype=float))):
@@ -215,6 +216,19 @@ def evaluate_packed(p, t, out, N):
             acc[6 + i] = 0.5 * A * w * w * math.cos(w * t)
         else:
             pos[6 + i] = q0
+
+
+def start(values: dict, preset: str) -> np.ndarray:
+    """eta_d(0), where the reference of ``preset`` starts with these parameter ``values``
+    (the others the preset's defaults, ``defaults_for``), shape (N,): a plant's default
+    initial pose, so a run starts on its reference. The compiled evaluation at t = 0, as
+    the Reference component's first output; raises ParameterError (a ValueError) for a
+    refused value."""
+    ndof = get_preset(preset).ndof
+    p = ReferenceParams.from_mapping({**defaults_for(preset), **values}, ndof)
+    out = np.empty(3 * ndof)
+    evaluate_packed(pack(p), 0.0, out, ndof)
+    return out[:ndof] + 0.0         # + 0.0: no -0.0
 
 
 def evaluate(p: ReferenceParams, t: float, eta_d: np.ndarray, eta_d_dot: np.ndarray,

@@ -81,9 +81,13 @@ def test_reference_bad_parameters(change, match):
         ReferenceParams(**{**defaults_for("jason_puma"), **change})
 
 
+#: the filtered noise (mode 1) these tests measure: the component's default is off
+FILTERED = {"mode": 1}
+
+
 def _run_disturbance(h, duration, **params):
     d = Disturbance("jason_puma")
-    d.parameters.update(params)
+    d.parameters.update({**FILTERED, **params})
     d.initialize(0.0)
     times = [0.0]
     values = [d.outputs["d"].copy()]
@@ -125,7 +129,7 @@ def test_disturbance_stationary_from_the_start():
     at0, at5 = [], []
     for seed in range(300):
         d = Disturbance("jason_puma")
-        d.parameters["seed"] = seed
+        d.parameters.update(FILTERED, seed=seed)
         d.initialize(0.0)
         at0.append(d.outputs["d"].copy())
         d.do_step(0.0, 5.0)
@@ -147,6 +151,7 @@ def test_disturbance_variants():
 
 def test_disturbance_state_restore_is_bit_identical():
     d = Disturbance("mares")
+    d.parameters.update(FILTERED)
     d.initialize(0.0)
     for k in range(100):
         d.do_step(k * 0.01, 0.01)
@@ -184,3 +189,42 @@ def test_butterworth_matches_scipy_and_unit_variance():
     imp = signal.lfilter(b_ref, a_ref, np.r_[1.0, np.zeros(19999)])
     # I - kron(A, A) has condition ~1/(1 - |pole|^2)^2 ~ 1e4-1e5 here: rtol 1e-7
     assert float(C @ P @ C + D * D) == pytest.approx(np.sum(imp**2), rel=1e-7)
+
+
+def test_the_disturbance_modes_say_which_one_the_thesis_scenarios_use():
+    """One wording: the thesis scenarios disturb MARES with the filtered noise, and the
+    mode's description says so; held is the thesis's text taken literally (not called
+    "thesis-faithful" beside scenarios that use another mode)."""
+    import tomllib
+    from pathlib import Path
+
+    from uvms.components import COMPONENTS
+    root = Path(__file__).resolve().parents[2]
+    used = {tomllib.loads(f.read_text()).get("disturbance", {}).get("mode", "off")
+            for f in (root / "scenarios" / "thesis").glob("*.toml")}
+    assert used == {"off", "filtered", "constant"}
+    doc = COMPONENTS["disturbance"]("mares").parameter("mode").description
+    assert "filtered: the model the thesis scenarios use" in doc
+    assert "thesis-faithful" not in doc and "held: the thesis's text taken literally" in doc
+
+
+@pytest.mark.parametrize("preset, values", [
+    ("mares", {}), ("mares", {"vehicle_path": 2, "heading": 0.4, "x0": -3.0}),
+    ("jason_puma", {}), ("jason_puma", {"vehicle_path": 0, "q0": [0.1, -0.2, 0.3]})])
+def test_the_start_is_the_reference_components_first_output(preset, values):
+    """uvms.reference.start, eta_d(0) in one core helper, is bit for bit the component's
+    output at initialisation (the scenario layer's default eta0 comes from it)."""
+    from uvms.reference import start
+    c = Reference(preset)
+    c.set_parameters(values)
+    c.initialize(0.0)
+    np.testing.assert_array_equal(start(values, preset), c.outputs["eta_d"] + 0.0)
+
+
+def test_the_scenario_layer_takes_the_start_from_the_core(monkeypatch):
+    from orchestrator import sections
+    seen = []
+    monkeypatch.setattr(sections, "reference_start_of",
+                        lambda values, preset: seen.append(preset) or np.zeros(6))
+    assert sections.reference_start({}, "reference", "mares").tolist() == [0.0] * 6
+    assert seen == ["mares"]
