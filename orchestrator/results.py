@@ -4,8 +4,10 @@ docs/results.md.
 
 ``Recorder`` is the master's observer: after every base step it copies each unit's output
 buffer into a preallocated chunk (one row per base step); a full chunk, the first base
-step's, and one that has waited ``FLUSH_WALL`` seconds feeds the metrics (every base step
-counts) and hands the rows on the output grid (every ``interval``) to a ``Stream``, which
+step's, and one that has waited ``FLUSH_WALL`` seconds is flushed: its rows go into the
+metrics' fixed blocks of ``CHUNK`` base steps (every base step counts; a block's sums are
+added when it is full, so metrics.json does not depend on the wall clock) and the rows on
+the output grid (every ``interval``) to a ``Stream``, which
 appends them to ``results.partial.csv`` and ``results.partial.f64`` in the run folder as
 they are computed. Nothing grows in memory with the duration, and a process killed or
 crashed at any point leaves its results on disk up to the last flush (at most
@@ -410,6 +412,10 @@ class Recorder:
         self.chunk = np.empty((CHUNK, col))
         self.chunk_m = np.empty(CHUNK, dtype=np.int64)
         self.fill = 0
+        # the metrics' own block: the samples of base steps (b-1)*CHUNK+1 .. b*CHUNK, so
+        # their sums run in the same order whatever the wall clock made the flushes
+        self._block = np.empty((CHUNK, col))
+        self._block_fill = 0
         self.kept: list[np.ndarray] = []
         self.keep = keep
         self.stream = Stream(folder, self.columns) if folder is not None else None
@@ -450,26 +456,41 @@ class Recorder:
                 or time.monotonic() - self._t_flush > FLUSH_WALL):
             self.flush()
 
-    def flush(self) -> None:
-        """Rows of the chunk into the metrics and onto the stream (or memory)."""
+    def flush(self, end: bool = False) -> None:
+        """Rows of the chunk into the metrics and onto the stream (or memory); ``end``: the
+        run is over, its last partial block of samples goes into the metrics too.
+
+        The metrics are fed whole blocks of ``CHUNK`` base steps (``_block``), not the
+        chunks as the wall clock cut them (``FLUSH_WALL``): their sums, and so metrics.json,
+        are the same bits on a loaded machine as on a quiet one."""
         self._t_flush = time.monotonic()
         k = self.fill
-        if not k:
-            return
-        rows, ms = self.chunk[:k], self.chunk_m[:k]
-        self.fill = 0
-        if self.metrics is not None:
-            # the row at t0 (m = 0, the chunk's first) is not a sample; a view, not a copy
-            first = 1 if ms[0] == 0 else 0
-            if first < k:
-                self.metrics.update(*self._metric_columns(rows[first:]))
-        keep = (ms % self.every == 0)
-        self.last_row = None if keep[-1] else rows[-1].copy()
-        if np.any(keep):
-            if self.stream is not None:
-                self.stream.append(rows[keep])
-            elif self.keep:
-                self.kept.append(rows[keep].copy())
+        if k:
+            rows, ms = self.chunk[:k], self.chunk_m[:k]
+            self.fill = 0
+            if self.metrics is not None:
+                # the row at t0 (m = 0, the chunk's first) is not a sample
+                self._into_block(rows[1:] if ms[0] == 0 else rows)
+            keep = (ms % self.every == 0)
+            self.last_row = None if keep[-1] else rows[-1].copy()
+            if np.any(keep):
+                if self.stream is not None:
+                    self.stream.append(rows[keep])
+                elif self.keep:
+                    self.kept.append(rows[keep].copy())
+        if end and self._block_fill and self.metrics is not None:
+            self.metrics.update(*self._metric_columns(self._block[:self._block_fill]))
+            self._block_fill = 0
+
+    def _into_block(self, rows: np.ndarray) -> None:
+        while len(rows):
+            n = min(len(rows), CHUNK - self._block_fill)
+            self._block[self._block_fill:self._block_fill + n] = rows[:n]
+            self._block_fill += n
+            rows = rows[n:]
+            if self._block_fill == CHUNK:
+                self.metrics.update(*self._metric_columns(self._block))
+                self._block_fill = 0
 
     def _metric_columns(self, rows):
         r = self.roles
@@ -493,7 +514,7 @@ class Recorder:
     def finish(self) -> None:
         """The last rows (and the last computed row, if it is off the output grid: the end
         of a failed or interrupted run) onto the stream, synced and closed."""
-        self.flush()
+        self.flush(end=True)
         if self.stream is not None and self.stream.open:
             try:
                 if self.last_row is not None:

@@ -288,7 +288,7 @@ def _run(scenario, out, backend, fmu_dir, progress, figures, log, keep_data, uni
 
     stop.writing = f"the run folder {out}"
     if recorder is not None:
-        recorder.flush()            # the last partial chunk into the metrics
+        recorder.flush(end=True)    # the last rows and samples into the metrics
     sim_time = steps * scenario.step
     rtf = sim_time / loop_wall if loop_wall > 0 else 0.0
     extra = (l1_design or {"lambda": None, "lambda_note": "not computed (the caller passes "

@@ -235,3 +235,31 @@ def test_group_units_and_dof_names_come_from_the_signal_table(monkeypatch):
     m.update(t, eta, zero, zero, zero)
     (lost,) = [f for f in m.result()["flags"] if f["flag"] == "lost"]
     assert lost["message"].startswith("the bank error reaches 2 rad")
+
+
+def test_metrics_do_not_depend_on_when_the_wall_clock_flushed(monkeypatch, tmp_path):
+    """A loaded machine flushes the recorder's chunk early (FLUSH_WALL); the metrics are
+    summed over fixed blocks of base steps, so metrics.json is the same bits whatever the
+    flushes were: here one run flushing only full chunks against one flushing every 64
+    rows (FLUSH_WALL = 0: the earliest the recorder looks at the clock). Exact equality:
+    the same additions in the same order."""
+    import json
+
+    from orchestrator import results, runner, scenario
+    sc = scenario.from_dict({"preset": "mares", "duration": 3.0, "step": 0.001,
+                             "settling_time": 1.0, "controller": {"type": "smc"},
+                             "reference": {"vehicle_path": "helix"},
+                             "uncertainty": {"delta_M": 0.25}})
+    out = {}
+    for name, wall in (("quiet", 1e9), ("loaded", 0.0)):
+        monkeypatch.setattr(results, "FLUSH_WALL", wall)
+        r = runner.run(sc, out=tmp_path / name, backend="direct", progress=False,
+                       figures=False)
+        assert r.status == "completed", r.message
+        m = json.loads((tmp_path / name / "metrics.json").read_text())
+        m.pop("wall_per_sim_s", None)
+        m.pop("timing", None)
+        out[name] = m
+    assert out["quiet"] == out["loaded"]
+    assert ((tmp_path / "quiet" / "results.csv").read_bytes()
+            == (tmp_path / "loaded" / "results.csv").read_bytes())
