@@ -16,8 +16,18 @@ def fmu_dir(tmp_path_factory):
     if reuse:
         return pathlib.Path(reuse).resolve()
     from orchestrator.build import build
-    out = tmp_path_factory.mktemp("fmus")
-    build(out=out, log=lambda *a: None)
+    if "PYTEST_XDIST_WORKER" not in os.environ:
+        out = tmp_path_factory.mktemp("fmus")
+        build(out=out, log=lambda *a: None)
+        return out
+    # `make test` runs the tests in parallel workers (pytest-xdist), which share one build:
+    # the first to take the lock builds, the others then find every FMU current (build
+    # keeps those) in seconds
+    import fcntl
+    out = tmp_path_factory.getbasetemp().parent / "fmus"
+    with open(tmp_path_factory.getbasetemp().parent / "fmus.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        build(out=out, log=lambda *a: None)
     return out
 
 
