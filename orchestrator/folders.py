@@ -38,6 +38,7 @@ import errno
 import fcntl
 import json
 import os
+import re
 import socket
 import stat
 import threading
@@ -99,13 +100,73 @@ def _safe_rel(rel) -> str | None:
     return p.as_posix()
 
 
+#: the most a marker or a status file (run.json, campaign.json) is read of: ours are a
+#: few kB (a grid of 10 000 cells lists ~1 MB); a bigger one is not a record of ours
+MAX_RECORD_BYTES = 1 << 24
+
+
 def _read_fd(fd: int) -> dict | None:
+    """The JSON object at the start of the regular file ``fd`` (at most MAX_RECORD_BYTES
+    read; bytes after the object are ignored: a marker rewritten in place may be longer
+    for a moment), or None."""
     try:
-        data = os.pread(fd, 1 << 24, 0).decode()
-        rec, _ = json.JSONDecoder().raw_decode(data)   # trailing padding is ignored
-    except (OSError, ValueError, UnicodeDecodeError):
+        st = os.fstat(fd)
+        if not stat.S_ISREG(st.st_mode) or st.st_size > MAX_RECORD_BYTES:
+            return None
+        data = os.pread(fd, MAX_RECORD_BYTES, 0).decode()
+        rec, _ = json.JSONDecoder().raw_decode(data)
+    except (OSError, ValueError, UnicodeDecodeError, RecursionError):
         return None
     return rec if isinstance(rec, dict) else None
+
+
+def read_record(path: str | Path) -> dict:
+    """A status file (``run.json``, ``campaign.json``) as a dict; ``{}`` when it is absent,
+    not a regular file (a FIFO or a device is never waited on or streamed: opened
+    non-blocking, checked before a byte is read), a symbolic link, larger than
+    MAX_RECORD_BYTES or not a JSON object. Every reader of these files uses it."""
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK | os.O_CLOEXEC)
+    except OSError:
+        return {}
+    try:
+        return _read_fd(fd) or {}
+    finally:
+        os.close(fd)
+
+
+def _write_marker(fd: int, rec: dict, path: Path) -> None:
+    """Rewrite the marker ``fd`` with ``rec`` in place (the lock is on its inode: a rename
+    would lose it). The room is allocated first, so a full disk refuses the rewrite
+    before a byte changes; every byte is written (short writes looped), then the file is
+    cut to the new length (bytes after the JSON object are ignored by the reader until
+    then). OutputError if it cannot be written; where a write failed half-way the old
+    text is put back."""
+    data = (json.dumps(rec, indent=1) + "\n").encode()
+    try:
+        old = os.pread(fd, MAX_RECORD_BYTES, 0)
+        os.posix_fallocate(fd, 0, max(len(data), 1))
+    except OSError as exc:
+        raise OutputError(path, exc) from None
+    try:
+        _pwrite_all(fd, data)
+        os.ftruncate(fd, len(data))
+    except OSError as exc:
+        try:                        # the room is allocated: the old text fits again
+            _pwrite_all(fd, old)
+            os.ftruncate(fd, len(old))
+        except OSError:
+            pass
+        raise OutputError(path, exc) from None
+
+
+def _pwrite_all(fd: int, data: bytes) -> None:
+    view, done = memoryview(data), 0
+    while done < len(data):
+        n = os.pwrite(fd, view[done:], done)
+        if n <= 0:
+            raise OSError(errno.EIO, "the marker could not be written (0 bytes written)")
+        done += n
 
 
 def _open_marker(folder: Path, flags: int) -> int:
@@ -143,11 +204,13 @@ def _problem(folder: Path, rec: dict) -> str | None:
         return ("it was written by an earlier uvms-cosim, whose marker does not list the "
                 "files it wrote, so they cannot be told from yours")
     here = _identity(folder)
-    if (rec.get("folder"), rec.get("device"), rec.get("inode")) != \
-            (here["folder"], here["device"], here["inode"]):
+    # the identity is (device, inode): a folder moved (mv, a rename) keeps its inode and
+    # stays ours (the next claim records its new path); a copy (cp -a, rsync) is a new
+    # folder with a new inode, whatever its path
+    if (rec.get("device"), rec.get("inode")) != (here["device"], here["inode"]):
         return (f"its marker {MARKER} was made for another folder ({rec.get('folder')}, "
                 f"inode {rec.get('inode')}; this is {here['folder']}, inode "
-                f"{here['inode']}): the folder was copied or moved here")
+                f"{here['inode']}): the folder was copied here (cp -a, rsync)")
     return None
 
 
@@ -164,14 +227,6 @@ def _locked_by_other(folder: Path) -> bool:
     finally:
         os.close(fd)          # closing drops the probe's own shared lock
     return False
-
-
-def _read_json(path: Path) -> dict:
-    try:
-        data = json.loads(path.read_text())
-    except (OSError, ValueError, UnicodeDecodeError):
-        return {}
-    return data if isinstance(data, dict) else {}
 
 
 @dataclass(frozen=True)
@@ -209,16 +264,22 @@ def inspect(path: str | Path) -> State:
     """The state of a folder uvms-cosim may have written (cheap: reads two small files)."""
     path = Path(path)
     rec, problem = _marker(path)
+    return _state(path, rec, problem, locked=lambda: _locked_by_other(path))
+
+
+def _state(path: Path, rec: dict | None, problem: str | None, locked) -> State:
+    """A State from a marker's record as read (``locked``: another process holds its lock,
+    or a callable asked only when it matters)."""
     if rec is None:
         kind = "unknown" if problem else None
         rec = {}
     else:
         kind = rec.get("kind") or "unknown"
-    live = kind is not None and _locked_by_other(path)
+    live = kind is not None and (locked() if callable(locked) else bool(locked))
     status = None
     sfile = STATUS_FILE.get(kind)
     if sfile:
-        status = _read_json(path / sfile).get("status")
+        status = read_record(path / sfile).get("status")
         if status == "running" and not live:
             if rec.get("host") in (None, host()):
                 status = "killed"         # the kernel dropped the dead writer's lock
@@ -240,30 +301,24 @@ class Claim:
     into it through ``before_write`` is listed in the marker first."""
 
     def __init__(self, path: Path, kind: str, fd: int, previous: State, created: bool,
-                 record: dict, new_marker: bool = False):
+                 record: dict, new_marker: bool = False, *, save: bool = True):
         self.path, self.kind, self._fd, self.previous = path, kind, fd, previous
         self._new_marker = new_marker
         self._wrote = False             # will_write was called: something may be there
         self.created = created
         """The folder did not exist, or was empty, before this claim."""
         self.record = record
-        self._size = 0
         self._mutex = threading.Lock()
-        self.real = os.path.realpath(path)
-        self._save()
+        self.real = os.path.abspath(path)
+        """The folder's absolute path, lexical (symbolic links not resolved): the key
+        writes into it are found by (``before_write``)."""
+        if save:
+            self._save()
         _HELD[self.real] = self
 
     # ---- the marker ----------------------------------------------------------------------
     def _save(self) -> None:
-        data = (json.dumps(self.record, indent=1) + "\n").encode()
-        # padded over the old text, then cut: a reader never sees a half-old record
-        padded = data + b" " * max(0, self._size - len(data))
-        try:
-            os.pwrite(self._fd, padded, 0)
-            os.ftruncate(self._fd, len(data))
-        except OSError as exc:
-            raise OutputError(self.path / MARKER, exc) from None
-        self._size = len(data)
+        _write_marker(self._fd, self.record, self.path / MARKER)
 
     def listed(self, rel: str) -> bool:
         return rel in self.record["files"]
@@ -279,18 +334,7 @@ class Claim:
         """Refuse (FolderError) before anything is written when one of ``rels`` is in the
         way: a file not listed (the user's: never replaced), or a listed one without
         ``replace`` (``--force``)."""
-        for rel in rels:
-            p = self._path(rel)
-            if not os.path.lexists(p):
-                continue
-            if not self.listed(rel) or not p.is_file() or p.is_symlink():
-                raise FolderError(
-                    f"{p} exists and was not written by uvms-cosim (the folder's {MARKER} "
-                    "does not list it): it is not replaced, with or without --force; move "
-                    "it away or choose another folder")
-            if not replace:
-                raise FolderError(f"{p} exists (written by uvms-cosim); {hint}, or choose "
-                                  "another folder")
+        _check_files(self.path, self.record, rels, replace=replace, hint=hint)
 
     def will_write(self, *rels: str) -> None:
         """List ``rels`` before they are written; OutputError if one is a file in the way
@@ -327,12 +371,43 @@ class Claim:
                 self._save()
 
     def forget(self, *rels: str) -> None:
-        """Unlist names that no longer exist (a temporary file, renamed)."""
+        """Unlist names that no longer exist (a stream renamed or deleted)."""
         with self._mutex:
             files = [f for f in self.record["files"] if f not in rels]
             if len(files) != len(self.record["files"]):
                 self.record["files"] = files
                 self._save()
+
+    def remove(self, rel: str) -> bool:
+        """Delete the file ``rel`` if the marker lists it and it is a regular file, and
+        unlist it; a file the marker does not list (the user's) is left as it is. True if
+        no listed file of that name is left."""
+        with self._mutex:
+            if not self.listed(rel):
+                return not os.path.lexists(self._path(rel))
+            if not _unlink_file(self.path, rel):
+                return False
+            self.record["files"].remove(rel)
+            self._save()
+            return True
+
+    def stage(self, rel: str) -> Path | None:
+        """The staging folder ``rel`` (``<sub-folder>/STAGING``) of atomic writes, listed
+        in ``folders`` once (before it is made; its temporary files are not listed one by
+        one: the next claim removes them) and made where missing; None where it cannot be
+        a folder (something else by that name)."""
+        p = self._path(rel)
+        with self._mutex:
+            if rel not in self.record["folders"]:
+                self.record["folders"].append(rel)
+                self._save()
+        try:
+            os.mkdir(p)
+        except FileExistsError:
+            pass
+        except OSError:
+            return None
+        return p if (p.is_dir() and not p.is_symlink()) else None
 
     def make_dir(self, rel: str) -> Path:
         """The sub-folder ``rel``, made (and listed) where missing; OutputError if a part
@@ -413,34 +488,68 @@ class Claim:
         self.release()
 
 
-def before_write(path: str | Path, *more: str | Path) -> Claim | None:
-    """Called before ``path`` (and ``more``, its temporary names) are created or replaced:
-    when they lie in a folder this process has claimed, they are listed in its marker
-    (OutputError if one is a file in the way that it does not list). Returns that claim
-    (None: not in a claimed folder; the caller's own business)."""
-    path = Path(path)
-    parent = os.path.realpath(path.parent)
-    folder = parent
+def _held(path: str | Path) -> tuple[Claim, str] | tuple[None, None]:
+    """(the claim of the folder this process holds that ``path`` lies in, ``path``
+    relative to it), found on the absolute path as written (lexical: a symbolic link on
+    the way is not resolved, so ``will_write`` sees it and refuses to write through it);
+    (None, None) outside every claimed folder."""
+    path = os.path.abspath(path)
+    folder = os.path.dirname(path)
     while folder not in _HELD:
         up = os.path.dirname(folder)
         if up == folder:
-            return None
+            return None, None
         folder = up
-    claim = _HELD[folder]
-    rels = [(PurePosixPath(os.path.relpath(os.path.realpath(Path(p).parent), folder))
-             / Path(p).name).as_posix().removeprefix("./") for p in (path, *more)]
-    claim.will_write(*rels)
+    return _HELD[folder], PurePosixPath(os.path.relpath(path, folder)).as_posix()
+
+
+def before_write(path: str | Path, *more: str | Path) -> Claim | None:
+    """Called before ``path`` (and ``more``) are created or replaced: when they lie in a
+    folder this process has claimed, they are listed in its marker (OutputError if one is
+    a file in the way that it does not list, or lies behind a symbolic link). Returns
+    that claim (None: not in a claimed folder; the caller's own business)."""
+    claim, _ = _held(path)
+    if claim is None:
+        return None
+    claim.will_write(*(_held(p)[1] for p in (path, *more)))
     return claim
 
 
-def written(claim: Claim | None, *tmp: str | Path) -> None:
-    """The temporary names ``tmp`` of an atomic write are gone: unlist them."""
+def staging(folder: str | Path) -> Path | None:
+    """The staging folder of atomic writes into ``folder`` (``folder/STAGING``), made
+    where missing: listed once in the marker of the claimed folder it lies in (its
+    temporary files are removed by the next claim). None where it cannot be made (no
+    room, something else by that name: the caller writes its temporary file into the
+    folder itself, listed)."""
+    target = Path(folder) / STAGING
+    claim, rel = _held(target)
     if claim is not None:
-        rels = []
-        for p in tmp:
-            rel = os.path.relpath(os.path.realpath(Path(p).parent), claim.real)
-            rels.append((PurePosixPath(rel) / Path(p).name).as_posix().removeprefix("./"))
-        claim.forget(*rels)
+        return claim.stage(rel)
+    try:
+        os.mkdir(target)
+    except FileExistsError:
+        pass
+    except OSError:
+        return None
+    return target if (target.is_dir() and not target.is_symlink()) else None
+
+
+def forget(*paths: str | Path) -> None:
+    """Unlist files of a claimed folder that no longer exist (renamed or deleted)."""
+    for p in paths:
+        claim, rel = _held(p)
+        if claim is not None:
+            claim.forget(rel)
+
+
+def remove(path: str | Path) -> bool:
+    """Delete ``path`` if it is a file the marker of its claimed folder lists, and unlist
+    it (``Claim.remove``); a file of the user's, or one outside every claimed folder, is
+    never deleted. True if no listed file of that name is left."""
+    claim, rel = _held(path)
+    if claim is None:
+        return not os.path.lexists(path)
+    return claim.remove(rel)
 
 
 def _check_path(path: Path, what: str) -> None:
@@ -452,6 +561,7 @@ def _check_path(path: Path, what: str) -> None:
 
 
 def claim(path: str | Path, kind: str, *, force: bool = False, resume: bool = False,
+          files=(), replace: bool = False, hint: str = "pass --force to replace it",
           what: str = "output folder", command: str = "") -> Claim:
     """Take ``path`` as this process's output folder of ``kind``.
 
@@ -461,11 +571,18 @@ def claim(path: str | Path, kind: str, *, force: bool = False, resume: bool = Fa
       ``force`` the caller calls ``Claim.replace`` once its checks passed: exactly the
       files the marker lists are deleted, anything else stays); otherwise refused;
     * a kind of ``ADDING`` (``files``, ``fmus``) also takes a folder that holds other files
-      (it adds files, ``Claim.check_writable`` refuses one in the way), and ``files`` a
-      folder of any kind;
+      (it adds files, and refuses one in the way), and ``files`` a folder of any kind;
     * live (another process holds the lock), marked with another kind, marked for another
-      folder (copied or moved), with a symlinked, damaged or earlier-format marker, or not
-      empty and unmarked (not ours): refused, with or without ``force``.
+      folder (copied), with a symlinked, damaged or earlier-format marker, or not empty and
+      unmarked (not ours): refused, with or without ``force``.
+
+    ``files``: the files the command will write (relative to ``path``), checked before the
+    claim returns (``Claim.check_writable``: one of the user's in the way is refused; one
+    of ours without ``replace``, with ``hint``). The marker is locked first and the
+    decision is made on the record read from the locked marker, so a writer that finished
+    a moment ago is seen as it left the folder. A refused claim leaves the folder as it
+    was (a marker or folder it made is removed again, a marker it found is not rewritten).
+    A moved folder (same inode) is taken, and its marker records the new path.
 
     Raises FolderError (exit 2) when refused; OutputError when the folder cannot be created
     or written (read-only, full disk: the caller reports it, exit 1).
@@ -474,102 +591,213 @@ def claim(path: str | Path, kind: str, *, force: bool = False, resume: bool = Fa
         raise ValueError(f"kind {kind!r}: one of {', '.join(KINDS)}")
     path = Path(path)
     _check_path(path, what)
-    created = not path.is_dir()
-    record = None
-    if path.is_dir():
-        entries = [e.name for e in os.scandir(path)]
-        state = inspect(path)
-        if state.problem:
-            raise FolderError(f"{what} {path}: {state.problem}; nothing there is replaced "
-                              "or deleted, with or without --force: choose another folder")
-        # only a folder this code made (its marker alone) may be removed again by
-        # abandon(); an empty folder the user made stays
-        created = (entries == [MARKER] and state.record.get("created", False)
-                   and state.status is None)
-        if entries and state.kind is None and kind not in ADDING:
-            raise FolderError(
-                f"{what} {path} is not empty and was not written by uvms-cosim (it has no "
-                f"{MARKER} marker); nothing there is touched, with or without --force: "
-                "choose another folder")
-        joins = kind == "files" or (kind in ADDING and state.kind == "files")
-        if state.kind not in (None, kind) and not joins:
-            raise FolderError(f"{what} {path} is a uvms-cosim {state.kind} folder, not a "
-                              f"{kind} folder; choose another")
-        if state.live:
-            raise FolderError(f"{what} {path} is {state.describe()}; wait for it to "
-                              "finish or choose another folder")
-        busy = [e for e in entries if e != MARKER]
-        if busy and state.kind == kind and kind not in ADDING and not (force or resume):
-            raise FolderError(f"{what} {path} holds a uvms-cosim {kind} ({state.describe()}); "
-                              "choose another folder, or pass --force to replace it")
-        if state.kind is not None:
-            record = dict(state.record)
-            if force and state.kind == kind:
-                _check_runs(path, record)       # refused before anything is touched
-    else:
+    made_folder = not path.is_dir()
+    if made_folder:
         try:
             path.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
             raise OutputError(path, exc) from None
-        state = State(None, False, None, {})
+    elif (kind not in ADDING and not os.path.lexists(path / MARKER)
+          and any(True for _ in os.scandir(path))):
+        _refuse_unmarked(path, what)    # nothing is created in a folder of the user's
+    fd, made = _lock_marker(path, what)
     try:
-        fd = _open_marker(path, os.O_RDWR | os.O_CREAT)
-    except OSError as exc:
-        if exc.errno == errno.ELOOP:
-            raise FolderError(f"{what} {path}: its marker {MARKER} is a symbolic link; "
-                              "uvms-cosim never writes through it: choose another "
-                              "folder") from None
-        raise OutputError(path / MARKER, exc) from None
-    try:
-        if not stat.S_ISREG(os.fstat(fd).st_mode):
-            raise FolderError(f"{what} {path}: its marker {MARKER} is not a regular file; "
-                              "choose another folder")
-        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except OSError as exc:
-        os.close(fd)
-        if exc.errno in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
-            raise FolderError(f"{what} {path} is {inspect(path).describe()} (it took the "
-                              "folder a moment ago); choose another folder") from None
-        raise OutputError(path / MARKER, exc) from None
+        rec = None if os.fstat(fd).st_size == 0 else _read_fd(fd)
+        problem = None
+        if rec is None and os.fstat(fd).st_size:
+            problem = f"its marker {MARKER} is damaged (not a JSON object)"
+        elif rec is not None:
+            problem = _problem(path, rec)
+        state = _state(path, rec, problem, locked=False)
+        entries = [e.name for e in os.scandir(path) if e.name != MARKER]
+        _decide(path, kind, state, entries, force=force, resume=resume, what=what)
+        record = rec
+        if record is not None:
+            record = dict(record)
+            if force and state.kind == kind:
+                _check_runs(path, record)       # refused before anything is touched
+        else:                       # a new marker: this folder's, nothing listed yet
+            record = {"format": FORMAT, "kind": kind, **_identity(path),
+                      "created": made_folder, "files": [], "folders": [], "runs": []}
+        for key in _LISTS:
+            record[key] = [r for r in record.get(key, []) if _safe_rel(r)]
+        _check_files(path, record, files, replace=replace, hint=hint)
     except BaseException:
+        if made:                    # the marker this claim made, still empty: removed
+            _unlink_quietly(path / MARKER)
+        if made_folder:
+            try:
+                os.rmdir(path)
+            except OSError:
+                pass
         os.close(fd)
         raise
-    new_marker = record is None
-    if record is None:              # a new marker: this folder's, nothing listed yet
-        try:
-            record = {"format": FORMAT, "kind": kind, **_identity(path),
-                      "created": created and not [e for e in os.scandir(path)
-                                                  if e.name != MARKER],
-                      "files": [], "folders": [], "runs": []}
-        except OSError as exc:
-            os.close(fd)
-            raise OutputError(path, exc) from None
-    for key in _LISTS:
-        record[key] = [r for r in record.get(key, []) if _safe_rel(r)]
-    record.update(pid=os.getpid(), host=host(),
-                  started=time.strftime("%Y-%m-%dT%H:%M:%S%z"), command=command,
-                  note="written by uvms-cosim: its writer holds a lock on this file; "
-                       "'files' lists what uvms-cosim wrote here, the only files --force "
-                       "deletes")
+    # only a folder this code made (its marker alone) may be removed again by abandon();
+    # an empty folder the user made stays
+    created = made_folder or (not entries and bool(record.get("created"))
+                              and rec is not None and state.status is None)
+    before = dict(record)
+    record.update(_identity(path))      # a moved folder: its new path
+    if state.kind in (None, kind):      # a command joining a folder of another kind (plot
+        # into a run folder) leaves its writer's record as it is
+        record.update(pid=os.getpid(), host=host(),
+                      started=time.strftime("%Y-%m-%dT%H:%M:%S%z"), command=command,
+                      note="written by uvms-cosim: its writer holds a lock on this file; "
+                           "'files' lists what uvms-cosim wrote here, the only files "
+                           "--force deletes")
     _drop_staged(path, record)
     try:
-        return Claim(path, kind, fd, state, created, record, new_marker)
+        return Claim(path, kind, fd, state, created, record, made,
+                     save=made or record != before or rec is None)
     except BaseException:
         os.close(fd)
         raise
+
+
+def _refuse_unmarked(path: Path, what: str):
+    raise FolderError(
+        f"{what} {path} is not empty and was not written by uvms-cosim (it has no "
+        f"{MARKER} marker); nothing there is touched, with or without --force: "
+        "choose another folder")
+
+
+def _decide(path: Path, kind: str, state: State, entries: list, *, force: bool,
+            resume: bool, what: str) -> None:
+    """FolderError when ``kind`` may not take a folder in ``state`` (holding ``entries``
+    besides its marker)."""
+    if state.problem:
+        raise FolderError(f"{what} {path}: {state.problem}; nothing there is replaced "
+                          "or deleted, with or without --force: choose another folder")
+    if entries and state.kind is None and kind not in ADDING:
+        _refuse_unmarked(path, what)
+    joins = kind == "files" or (kind in ADDING and state.kind == "files")
+    if state.kind not in (None, kind) and not joins:
+        raise FolderError(f"{what} {path} is a uvms-cosim {state.kind} folder, not a "
+                          f"{kind} folder; choose another")
+    if state.live:
+        raise FolderError(f"{what} {path} is {state.describe()}; wait for it to "
+                          "finish or choose another folder")
+    if entries and state.kind == kind and kind not in ADDING and not (force or resume):
+        raise FolderError(f"{what} {path} holds a uvms-cosim {kind} ({state.describe()}); "
+                          "choose another folder, or pass --force to replace it")
+
+
+def _lock_marker(path: Path, what: str) -> tuple[int, bool]:
+    """(fd, made) of ``path``'s marker, opened without following a symbolic link (made
+    where missing: ``made``) and locked exclusively: FolderError if another process holds
+    the lock or the marker is not a regular file. The lock is taken on the file that is
+    the marker once locked (one removed or replaced in between is opened again)."""
+    for _ in range(10):
+        made = False
+        try:
+            fd = _open_marker(path, os.O_RDWR)
+        except FileNotFoundError:
+            try:
+                fd = _open_marker(path, os.O_RDWR | os.O_CREAT | os.O_EXCL)
+                made = True
+            except FileExistsError:
+                continue
+            except OSError as exc:
+                raise OutputError(path / MARKER, exc) from None
+        except OSError as exc:
+            _, problem = _marker(path)
+            if problem or exc.errno in (errno.ELOOP, errno.EISDIR, errno.ENXIO):
+                raise FolderError(f"{what} {path}: {problem or f'its marker {MARKER} is not a regular file'}; "
+                                  "nothing there is replaced or deleted, with or without "
+                                  "--force: choose another folder") from None
+            raise OutputError(path / MARKER, exc) from None
+        try:
+            st = os.fstat(fd)
+            if not stat.S_ISREG(st.st_mode):
+                raise FolderError(f"{what} {path}: its marker {MARKER} is not a regular "
+                                  "file; nothing there is replaced or deleted, with or "
+                                  "without --force: choose another folder")
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            try:
+                now = os.lstat(path / MARKER)
+            except FileNotFoundError:
+                now = None
+            if now is None or (now.st_dev, now.st_ino) != (st.st_dev, st.st_ino):
+                os.close(fd)        # removed (a refused claim, abandon) or replaced
+                continue
+            return fd, made
+        except OSError as exc:
+            os.close(fd)
+            if exc.errno in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
+                raise FolderError(f"{what} {path} is {inspect(path).describe()}; wait "
+                                  "for it to finish or choose another folder") from None
+            raise OutputError(path / MARKER, exc) from None
+        except BaseException:
+            os.close(fd)
+            raise
+    raise OutputError(path / MARKER, OSError(errno.EAGAIN, "the marker kept changing "
+                                             "while it was locked"))
+
+
+def _unlink_quietly(p: Path) -> None:
+    try:
+        os.unlink(p)
+    except OSError:
+        pass
+
+
+def _check_files(folder: Path, record: dict, rels, *, replace: bool, hint: str) -> None:
+    """Refuse (FolderError) when one of ``rels`` is in the way: a file ``record`` does not
+    list (the user's: never replaced), or a listed one without ``replace``."""
+    listed = set(record["files"])
+    for rel in rels:
+        safe = _safe_rel(rel)
+        if safe is None:
+            raise ValueError(f"{rel!r} is not a relative path inside {folder}")
+        p = folder / safe
+        if not os.path.lexists(p):
+            continue
+        if safe not in listed or not p.is_file() or p.is_symlink():
+            raise FolderError(
+                f"{p} exists and was not written by uvms-cosim (the folder's {MARKER} "
+                "does not list it): it is not replaced, with or without --force; move "
+                "it away or choose another folder")
+        if not replace:
+            raise FolderError(f"{p} exists (written by uvms-cosim); {hint}, or choose "
+                              "another folder")
+
+
+#: the name ``results.atomic_write`` gives a temporary file in a staging folder
+TEMPORARY = re.compile(r"\..+\.[0-9a-f]{8}\.tmp")
 
 
 def _drop_staged(folder: Path, record: dict) -> None:
-    """The temporary files of atomic writes that a killed writer left in the folder's
-    ``STAGING`` (listed in its marker: only those are removed; this process holds the lock
-    now, so no write of ours is under way), then the staging folder once it is empty."""
-    staged = [r for r in record["files"] if r.startswith(STAGING + "/")]
+    """The temporary files of atomic writes that a killed writer left in the staging
+    folders the marker lists (only files named as ``results.atomic_write`` names them;
+    this process holds the lock now, so no write of ours is under way), then each staging
+    folder once it is empty (and unlisted when gone); also temporary files listed one by
+    one (markers of the previous release)."""
+    staged = [r for r in record["files"] if PurePosixPath(r).parent.name == STAGING]
     record["files"] = [r for r in record["files"]
                        if r not in staged or not _unlink_file(folder, r)]
-    try:
-        os.rmdir(folder / STAGING)
-    except OSError:
-        pass
+    kept = []
+    for rel in record["folders"]:
+        if PurePosixPath(rel).name != STAGING:
+            kept.append(rel)
+            continue
+        p = folder / rel
+        if p.is_symlink() or not p.is_dir():
+            if os.path.lexists(p):
+                kept.append(rel)
+            continue
+        for e in os.scandir(p):
+            if TEMPORARY.fullmatch(e.name) and e.is_file(follow_symlinks=False):
+                _unlink_quietly(Path(e.path))
+        try:
+            os.rmdir(p)
+        except OSError:
+            kept.append(rel)        # something else is there: it stays, and the folder
+    record["folders"] = kept
+    for rel in {PurePosixPath(r).parent.as_posix() for r in staged}:
+        try:
+            os.rmdir(folder / rel)
+        except OSError:
+            pass
 
 
 def _check_runs(folder: Path, record: dict) -> None:
@@ -636,28 +864,35 @@ def _clear(folder: Path, record: dict) -> None:
 
 
 def _clear_run(child: Path) -> bool:
-    """Clear a run sub-folder by its own marker; True if the folder is gone."""
+    """Clear a run sub-folder by its own marker (locked first, then read from the locked
+    file: a run that ended a moment ago is seen as it left it); True if the folder is
+    gone."""
     if child.is_symlink() or not child.is_dir():
         return not os.path.lexists(child)
-    rec, problem = _marker(child)
-    if rec is None or problem:
-        return False                 # not ours any more: untouched
     try:
         fd = _open_marker(child, os.O_RDWR)
     except OSError:
-        return False
+        return False                 # no marker (any more), a symlink: untouched
     try:
+        st = os.fstat(fd)
+        if not stat.S_ISREG(st.st_mode):
+            return False
         fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        now = os.lstat(child / MARKER)
+        if (now.st_dev, now.st_ino) != (st.st_dev, st.st_ino):
+            return False
+        rec = _read_fd(fd)
+        if rec is None or _problem(child, rec):
+            return False             # not ours any more: untouched
         _clear(child, rec)
-        if [e.name for e in os.scandir(child)] == [MARKER] and rec.get("created"):
+        if not [e.name for e in os.scandir(child) if e.name != MARKER] \
+                and rec.get("created"):
             os.unlink(child / MARKER)
             os.rmdir(child)
             return True
-        data = (json.dumps(rec, indent=1) + "\n").encode()
-        os.pwrite(fd, data, 0)
-        os.ftruncate(fd, len(data))
+        _write_marker(fd, rec, child / MARKER)
         return False
-    except OSError:
+    except (OSError, OutputError):
         return False
     finally:
         os.close(fd)

@@ -49,23 +49,6 @@ _UMASK = os.umask(0)
 os.umask(_UMASK)
 
 
-def _staging(folder: Path) -> Path:
-    """Where the temporary files of atomic writes into ``folder`` go: its hidden
-    ``folders.STAGING`` sub-folder, made where missing (a process killed while writing
-    leaves its half-written file there, never under a name a reader takes for a result;
-    the file is listed in the folder's marker, and the next claim of the folder removes
-    it), or the folder itself where that cannot be (no room for a folder; a file or a
-    symbolic link of someone else's by that name)."""
-    staging = folder / folders.STAGING
-    try:
-        os.mkdir(staging)
-    except FileExistsError:
-        pass
-    except OSError:
-        return folder
-    return staging if (staging.is_dir() and not staging.is_symlink()) else folder
-
-
 def _drop_staging(folder: Path) -> None:
     try:
         os.rmdir(folder / folders.STAGING)  # only when empty (another write may be under way)
@@ -74,25 +57,31 @@ def _drop_staging(folder: Path) -> None:
 
 
 def atomic_write(path: Path, write) -> None:
-    """Call ``write(tmp_path)`` then rename tmp -> path (tmp in the folder's staging
-    sub-folder, on the same file system: atomic on POSIX). The file is complete or absent;
-    an OSError becomes ``OutputError`` (the temporary file is removed, so a full disk gets
-    its space back). In a folder this process has claimed both names are listed in its
+    """Call ``write(tmp_path)`` then rename tmp -> path. The temporary file lies in the
+    folder's hidden staging sub-folder (``folders.staging``: listed once in the marker of a
+    claimed folder, so a process killed while writing leaves its half-written file there,
+    never under a name a reader takes for a result, and the next claim removes it), on the
+    same file system: the rename is atomic on POSIX. The file is complete or absent; an
+    OSError becomes ``OutputError`` (the temporary file is removed, so a full disk gets
+    its space back). In a folder this process has claimed ``path`` is listed in its
     marker first, and a file in the way that it does not list is refused
     (``folders.before_write``: the one writing rule)."""
     path = Path(path)
-    made = False
-    claim = tmp = None
+    made = listed = False
+    tmp = None
     try:
+        claim = folders.before_write(path)
         for _ in range(5):
-            tmp = _staging(path.parent) / f".{path.name}.{secrets.token_hex(4)}.tmp"
-            claim = folders.before_write(path, tmp)
+            staging = folders.staging(path.parent)
+            tmp = (staging or path.parent) / f".{path.name}.{secrets.token_hex(4)}.tmp"
+            if staging is None and claim is not None:
+                folders.before_write(tmp)       # no staging folder: the name is listed
+                listed = True
             try:
                 fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW,
                              0o600)
                 break
             except FileNotFoundError:       # another writer removed the empty staging
-                folders.written(claim, tmp)
                 continue
         else:
             raise FileNotFoundError(errno.ENOENT, "cannot make a temporary file", str(tmp))
@@ -112,8 +101,8 @@ def atomic_write(path: Path, write) -> None:
             raise OutputError(path, exc) from None
         raise
     finally:
-        if tmp is not None:
-            folders.written(claim, tmp)      # renamed or removed: unlisted
+        if listed:
+            folders.forget(tmp)             # renamed or removed: unlisted
         _drop_staging(path.parent)
 
 
@@ -515,25 +504,19 @@ class Recorder:
 
     # ---- files ---------------------------------------------------------------------------
     def publish_csv(self, path: Path) -> None:
-        """The finished stream becomes ``path`` (results.csv): one rename."""
+        """The finished stream becomes ``path`` (results.csv): one rename (the stream's
+        name is then unlisted)."""
         src = self.stream.folder / PARTIAL_CSV
         try:
             folders.before_write(path)
             os.replace(src, path)
         except OSError as exc:
             raise OutputError(path, exc) from None
+        folders.forget(src)
 
     def discard_raw(self) -> None:
-        try:
-            os.unlink(self.stream.folder / PARTIAL_RAW)
-        except OSError:
-            pass
-
-    def write_csv(self, path: Path, data: np.ndarray) -> None:
-        def w(tmp):
-            np.savetxt(tmp, data, delimiter=",", header=",".join(self.columns), comments="",
-                       fmt="%.12g")
-        atomic_write(path, w)
+        """The raw stream, once results.mat holds its rows: deleted and unlisted."""
+        folders.remove(self.stream.folder / PARTIAL_RAW)
 
     def write_mat(self, path: Path, data: np.ndarray, meta: dict, tau_max) -> None:
         """``time``, one matrix per signal, ``columns`` and their ``units``, ``tau_max``
