@@ -187,29 +187,39 @@ def _run(scenario, out, backend, fmu_dir, progress, figures, log, keep_data, uni
     if out is not None:
         write_json(out / "run.json", meta)
 
-    links = wire(scenario)
     t_setup = time.perf_counter()
-    master = None
+    master = recorder = metrics = tau_max = None
     status, message, error, write_error = "completed", None, None, None
     timed_out = False
     steps, loop_wall, setup_wall = 0, 0.0, None
-    recorder = None
-    ctrl = scenario.instance("controller")
-    tau_max = tau_max_of(scenario)
-    tracking, command = measured(scenario, links)
-    metrics = Metrics(len(tau_max), scenario.step, scenario.settling_time, tau_max,
-                      l1=ctrl.kind == "controller_l1", tracking=tracking, command=command,
-                      duration=scenario.duration)
-    bar = Progress(scenario.steps(), scenario.step, progress)
-    guard = contextlib.nullcontext()
-    if any(i.isolate for i in scenario.instances):
-        from .isolation import guard as isolation_guard
-        guard = isolation_guard(deadline)   # a stuck isolated call ends at the deadline
+    # everything after run.json says running is inside the try: whatever is raised, the
+    # folder is written with how the run ended
     try:
-        try:
-            guard.__enter__()
+        with contextlib.ExitStack() as held:    # left in reverse: the units are closed
+            # inside the isolation guard (a stuck close of an isolated unit is bounded
+            # too), then the guard is left, then the progress line closed
+            links = wire(scenario)
+            ctrl = scenario.instance("controller")
+            tau_max = tau_max_of(scenario)
+            tracking, command = measured(scenario, links)
+            metrics = Metrics(len(tau_max), scenario.step, scenario.settling_time, tau_max,
+                              l1=ctrl.kind == "controller_l1", tracking=tracking,
+                              command=command, duration=scenario.duration)
+            bar = Progress(scenario.steps(), scenario.step, progress)
+            held.callback(bar.close)
+            if any(i.isolate for i in scenario.instances):
+                from .isolation import guard as isolation_guard
+                # a stuck isolated call ends at the deadline
+                held.enter_context(isolation_guard(deadline))
             if units is None:
                 own = system.make_units(scenario, links, backend, fmu_dir)
+
+                def close():
+                    if master is not None:
+                        master.close()
+                    else:                       # made, but no master took them
+                        _close_units(own)
+                held.callback(close)
             else:
                 own = None
                 _reuse(units, scenario, links, backend, fmu_dir)
@@ -244,48 +254,56 @@ def _run(scenario, out, backend, fmu_dir, progress, figures, log, keep_data, uni
                 status = "failed"
                 message = (f"timeout: stopped after {timeout:g} s of wall time at "
                            f"t = {master.time(steps):.6g} s of {scenario.duration:g} s")
-        except Abandoned as exc:            # an isolated unit's call was stuck: killed
-            steps = master.step_done if master else 0
-            at = f"at t = {master.time(steps) if master else 0.0:.6g} s"
-            if exc.why == "timeout":
-                status = "failed"
-                message = (f"timeout: stopped after {timeout:g} s of wall time {at} of "
-                           f"{scenario.duration:g} s; {exc}")
-            else:
-                status = "interrupted"
-                message = (f"interrupted by {stop.reason or exc.why} {at} (after {steps} "
-                           f"of {scenario.steps()} steps); {exc}")
-        except StepError as exc:
-            status, message, error = "failed", str(exc), exc
-            steps = master.step_done if master else 0
-        except KeyboardInterrupt:
-            status = "interrupted"
-            steps = master.step_done if master else 0
-            message = f"interrupted at t = {steps * scenario.step:.6g} s"
-        except OutputError as exc:          # the folder cannot take the results any more
-            status, write_error = "failed", str(exc)
-            steps = master.step_done if master else 0
-            message = f"{exc} (at t = {steps * scenario.step:.6g} s)"
-        except (ExtractionError, FMUFileError) as exc:
-            # an FMU that cannot be written out (a full TMPDIR, a file-size limit) or a
-            # damaged entry found while extracting: the path and the reason, not a bug
-            status, message = "failed", str(exc)
-            steps = master.step_done if master else 0
-        except (ValueError, RuntimeError, ArithmeticError, OSError) as exc:
-            # not an FMU's refusal but a failure of this host (a bug): still write what
-            # was computed, with the reason and where it happened
-            import traceback
+    except Abandoned as exc:            # an isolated unit's call was stuck: killed
+        steps = master.step_done if master else 0
+        at = f"at t = {master.time(steps) if master else 0.0:.6g} s"
+        if exc.why == "timeout":
             status = "failed"
-            steps = master.step_done if master else 0
-            message = (f"internal error at t = {steps * scenario.step:.6g} s: "
-                       f"{type(exc).__name__}: {exc}")
-            meta["traceback"] = traceback.format_exc()
-    finally:
-        guard.__exit__(None, None, None)
-        bar.close()
-        if master is not None and units is None:
-            master.close()
+            message = (f"timeout: stopped after {timeout:g} s of wall time {at} of "
+                       f"{scenario.duration:g} s; {exc}")
+        else:
+            status = "interrupted"
+            message = (f"interrupted by {stop.reason or exc.why} {at} (after {steps} "
+                       f"of {scenario.steps()} steps); {exc}")
+    except StepError as exc:
+        status, message, error = "failed", str(exc), exc
+        steps = master.step_done if master else 0
+    except KeyboardInterrupt:
+        status = "interrupted"
+        steps = master.step_done if master else 0
+        message = f"interrupted at t = {steps * scenario.step:.6g} s"
+    except OutputError as exc:          # the folder cannot take the results any more
+        status, write_error = "failed", str(exc)
+        steps = master.step_done if master else 0
+        message = f"{exc} (at t = {steps * scenario.step:.6g} s)"
+    except (ExtractionError, FMUFileError) as exc:
+        # an FMU that cannot be written out (a full TMPDIR, a file-size limit) or a
+        # damaged entry found while extracting: the path and the reason, not a bug
+        status, message = "failed", str(exc)
+        steps = master.step_done if master else 0
+    except Exception as exc:  # noqa: BLE001 - a bug: the folder still says how it ended
+        # not an FMU's refusal but a failure of this host (a bug): still write what
+        # was computed, with the reason and where it happened
+        status, message, steps = _internal_error(exc, master, scenario, meta)
 
+    stop.writing = f"the run folder {out}"
+    try:
+        if recorder is not None:
+            recorder.flush()            # the last partial chunk into the metrics
+    except OutputError as exc:
+        write_error = write_error or str(exc)
+        status, message = "failed", message or str(exc)
+    sim_time = steps * scenario.step
+    rtf = sim_time / loop_wall if loop_wall > 0 else 0.0
+    try:
+        extra = (l1_design or {"lambda": None, "lambda_note": "not computed (the caller "
+                               "passes analysis.l1_check.design_metrics)"}) \
+            if metrics is not None and metrics.l1 else None
+        result_metrics = (metrics.result(wall_time=loop_wall if steps else None,
+                                         extra=extra) if metrics is not None else {})
+    except Exception as exc:  # noqa: BLE001 - a bug: the folder still says how it ended
+        status, message, steps = _internal_error(exc, master, scenario, meta, message)
+        result_metrics = {}
     stop.writing = f"the run folder {out}"
     if recorder is not None:
         recorder.flush()            # the last partial chunk into the metrics
@@ -306,7 +324,7 @@ def _run(scenario, out, backend, fmu_dir, progress, figures, log, keep_data, uni
     data = None
     if out is not None:
         data, write_error = _write_folder(out, scenario, recorder, result_metrics, meta,
-                                          figures, log, keep_data, write_error)
+                                          figures, log, keep_data, write_error, tau_max)
         status, message = meta["status"], meta["message"]
     elif recorder is not None and keep_data:
         data = recorder.data()
@@ -314,6 +332,25 @@ def _run(scenario, out, backend, fmu_dir, progress, figures, log, keep_data, uni
                      data if keep_data else None,
                      recorder.columns if recorder else [],
                      dict(recorder.signals) if recorder else {}, write_error)
+
+
+def _internal_error(exc: Exception, master, scenario, meta: dict, before: str | None = None):
+    """(status, message, steps) of a run ended by an unexpected exception (a bug), its
+    traceback in ``meta``."""
+    import traceback
+    steps = master.step_done if master else 0
+    message = (f"internal error at t = {steps * scenario.step:.6g} s: "
+               f"{type(exc).__name__}: {exc}")
+    meta["traceback"] = traceback.format_exc()
+    return "failed", (f"{before}; then {message}" if before else message), steps
+
+
+def _close_units(units: dict) -> None:
+    for u in units.values():
+        try:
+            u.close()
+        except Exception:  # noqa: BLE001 - freeing must go on for the others
+            pass
 
 
 def _reuse(units: dict, scenario: Scenario, links, backend, fmu_dir) -> None:
@@ -326,7 +363,7 @@ def _reuse(units: dict, scenario: Scenario, links, backend, fmu_dir) -> None:
 
 
 def _write_folder(out, scenario, recorder, metrics, meta, figures, log, keep_data,
-                  write_error):
+                  write_error, tau_max):
     """Every file of a finished run, small ones first: results.csv (the stream, renamed),
     metrics.json, run.json (still ``running``, with how the run ended in ``ending`` and
     the files still to come in ``pending``, so a process killed after it leaves the folder
@@ -334,14 +371,20 @@ def _write_folder(out, scenario, recorder, metrics, meta, figures, log, keep_dat
     run.json with the final status and the file list, last: a run.json that says
     ``completed`` (or ``failed``, ``interrupted``) is written only once every file it lists
     is in place. A file that cannot be written fails the run (``write_error``), and
-    writing goes on with the others. Returns (the data if ``keep_data``, write_error)."""
+    writing goes on with the others; an unexpected exception of a writer (a bug) is
+    recorded the same way, in ``write_errors``. Returns (the data if ``keep_data``,
+    write_error)."""
     files, errors = [], [write_error] if write_error else []
+
+    def failure(name, exc) -> str:
+        return (str(exc) if isinstance(exc, OutputError) else
+                f"cannot write {out / name}: internal error: {type(exc).__name__}: {exc}")
 
     def attempt(name, write) -> bool:
         try:
             write()
-        except OutputError as exc:
-            errors.append(str(exc))
+        except Exception as exc:  # noqa: BLE001 - one file must not lose the others
+            errors.append(failure(name, exc))
             return False
         files.append(name)
         return True
@@ -375,15 +418,15 @@ def _write_folder(out, scenario, recorder, metrics, meta, figures, log, keep_dat
     if recorder is not None:
         try:
             data = recorder.data()
-        except OutputError as exc:
-            errors.append(str(exc))
+        except Exception as exc:  # noqa: BLE001 - the rows stay in results.partial.*
+            errors.append(failure("results.mat", exc))
         # (scenario.MAX_OUTPUT_ROWS bounds the rows, so results.mat fits in memory)
         if data is not None and attempt("results.mat", lambda: recorder.write_mat(
                 out / "results.mat", data,
                 {"scenario": scenario.name, "status": meta["status"],
                  "preset": scenario.preset, "controller": scenario.controller_law,
                  "figure_format": meta["figure_format"]},
-                tau_max_of(scenario))):
+                tau_max)):
             recorder.discard_raw()
         else:
             files.append("results.partial.f64")     # kept: the full-precision rows
@@ -392,7 +435,7 @@ def _write_folder(out, scenario, recorder, metrics, meta, figures, log, keep_dat
         step = -(-len(data) // MAX_POINTS)      # a figure needs no more points
         try:
             files += plot(out, recorder.series(np.asarray(data[::step])),
-                          tau_max_of(scenario),
+                          tau_max,
                           run_title(scenario.preset, scenario.controller_law, meta["status"]),
                           meta["figure_format"])
         except OutputError as exc:
