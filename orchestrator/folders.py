@@ -313,7 +313,11 @@ class Claim:
         """The folder's absolute path, lexical (symbolic links not resolved): the key
         writes into it are found by (``before_write``)."""
         if save:
-            self._save()
+            try:
+                self._save()
+            except BaseException:
+                self._fd = None         # the caller closes it
+                raise
         _HELD[self.real] = self
 
     # ---- the marker ----------------------------------------------------------------------
