@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .. import folders
 from ..defaults import PRESET_TITLES
 from ..plots import LAW_TITLES, save
 from .grid_spec import VEHICLE
@@ -100,7 +101,9 @@ def _legend(ax, handles, names) -> None:
 
 
 def _remove(out: Path, stem: str, fmt: str) -> None:
-    (out / f"{stem}.{fmt}").unlink(missing_ok=True)
+    """An earlier run's figure that has nothing to show now: deleted only if the marker of
+    the claimed folder ``out`` lists it (a file of the user's by that name stays)."""
+    folders.remove(out / f"{stem}.{fmt}")
 
 
 def box_plots(plan, out: Path, groups: dict, metrics: list[str], fmt: str) -> list[str]:

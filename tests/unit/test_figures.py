@@ -152,6 +152,25 @@ def test_campaign_box_plots(monkeypatch, keep):
                                        == "None"][0].get_ydata()), [2.0, 3.0], rtol=1e-12)
 
 
+def test_a_box_plot_with_nothing_to_show_deletes_only_a_file_the_marker_lists(tmp_path):
+    """A metric with no completed sample: its figure of an earlier run is deleted and
+    unlisted, a file of the user's of the same name is left as it is."""
+    from orchestrator import folders
+    from orchestrator.batch import figures
+    plan = SimpleNamespace(name="smoke", kind="campaign")
+    groups = {("fbl", "all"): [{"status": "failed", "rms_position": "nan",
+                                "saturated": "nan"}]}
+    with folders.claim(tmp_path, "campaign") as claim:
+        claim.will_write("box_rms_position.png")
+        (tmp_path / "box_rms_position.png").write_text("an earlier run's figure")
+        (tmp_path / "box_saturated.png").write_text("the user's")
+        assert figures.box_plots(plan, tmp_path, groups, ["rms_position", "saturated"],
+                                 "png") == []
+        assert not (tmp_path / "box_rms_position.png").exists()
+        assert claim.record["files"] == []
+    assert (tmp_path / "box_saturated.png").read_text() == "the user's"
+
+
 def test_the_lambda_figure(monkeypatch, keep):
     from analysis import l1_check
     from orchestrator import plots
