@@ -44,6 +44,7 @@ from uvms.presets import PRESETS
 from uvms.signals import UNITS
 
 from .defaults import DEFAULT_FMU_DIR, PRESET_NAMES, PROJECT_ROOT as ROOT
+from .input_files import size_text
 FMU_SOURCES = ROOT / "fmus"
 RUNTIME_SOURCES = FMU_SOURCES / "runtime"
 RUNTIMES = ("uvms", "pythonfmu")
@@ -519,7 +520,7 @@ def _build(todo, current, claim, log, runtime, runtime_lib, core_source, common,
             # FMU it opened)
             atomic_write(target, lambda tmp, src=fmu: shutil.copyfile(src, tmp))
             built.append(BuiltFMU(target, job["kind"], job["preset"], job["mid"]))
-            log(f"built {target}  ({job['mid']}, {target.stat().st_size // 1024} KiB, "
+            log(f"built {target}  ({job['mid']}, {size_text(target.stat().st_size)}, "
                 "validated)")
     log(f"{len(built)} FMUs built in {time.perf_counter() - t0:.1f} s"
         + (f", {len(current)} current kept" if current else ""))

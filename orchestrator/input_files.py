@@ -14,6 +14,7 @@ import stat
 
 MB = 1 << 20
 GB = 1 << 30
+TB = 1 << 40
 
 MAX_SPEC_BYTES = 1 * MB
 """A scenario, grid spec or campaign file (and a Python unit's file one names): the
@@ -47,8 +48,9 @@ annotations some more; fmpy's parser (libxml2) gives up at 256."""
 
 
 def size_text(n: int) -> str:
-    """Bytes as a short text (binary multiples: the bounds above are written so)."""
-    for unit, m in (("GB", GB), ("MB", MB), ("kB", 1 << 10)):
+    """Bytes as a short text (binary multiples: the bounds above are written so); every
+    size a message names is written by it."""
+    for unit, m in (("TB", TB), ("GB", GB), ("MB", MB), ("kB", 1 << 10)):
         if n >= m:
             return f"{n / m:.3g} {unit}"
     return f"{n} bytes"

@@ -10,6 +10,7 @@ import sys
 from pathlib import Path
 
 from . import folders, system
+from .input_files import size_text
 from .scenario import Scenario
 from .wiring import signature_of
 
@@ -66,18 +67,11 @@ def check_space(scenario: Scenario, out: Path) -> None:
     rows, cols, need = output_size(scenario)
     free = shutil.disk_usage(out).free
     if need > free:
-        raise NoSpaceError(f"the results of {scenario.name} would take about {_size(need)} "
-                       f"({rows} rows x {cols} columns, outputs.interval = "
-                       f"{scenario.output_interval:g} s over {scenario.duration:g} s) and "
-                       f"{out} has {_size(free)} free: raise outputs.interval, shorten the "
-                       "duration or free some space")
-
-
-def _size(n: float) -> str:
-    for unit in ("B", "kB", "MB", "GB", "TB"):
-        if n < 1000 or unit == "TB":
-            return f"{n:.3g} {unit}"
-        n /= 1000
+        raise NoSpaceError(f"the results of {scenario.name} would take about "
+                           f"{size_text(need)} ({rows} rows x {cols} columns, "
+                           f"outputs.interval = {scenario.output_interval:g} s over "
+                           f"{scenario.duration:g} s) and {out} has {size_text(free)} free: "
+                           "raise outputs.interval, shorten the duration or free some space")
 
 
 def ensure_fmus(scenario: Scenario, fmu_dir: Path, log=print) -> dict:

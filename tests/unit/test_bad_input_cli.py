@@ -883,3 +883,19 @@ def test_a_foreign_fmus_bad_input_is_exit_2_naming_the_key(tmp_path, monkeypatch
                                                             make, messages):
     test_bad_input_exit_2_with_one_line_naming_the_key(tmp_path, monkeypatch, case_id,
                                                        make(fc), messages)
+
+
+def test_every_size_a_message_names_is_written_one_way(monkeypatch, tmp_path):
+    """One size formatter (input_files.size_text): the disk-space refusal writes sizes as
+    the input bounds do (binary multiples, whole bytes below 1 kB)."""
+    from types import SimpleNamespace
+
+    from orchestrator import preflight
+    from orchestrator.input_files import size_text
+    assert [size_text(n) for n in (1000, 3 << 10, 5 << 30, 2 << 40)] == \
+        ["1000 bytes", "3 kB", "5 GB", "2 TB"]
+    monkeypatch.setattr(preflight, "output_size", lambda sc: (10, 3, 5 << 30))
+    monkeypatch.setattr(shutil, "disk_usage", lambda p: SimpleNamespace(free=1000))
+    sc = SimpleNamespace(name="s", output_interval=0.1, duration=1.0)
+    with pytest.raises(preflight.NoSpaceError, match=r"about 5 GB .* has 1000 bytes free"):
+        preflight.check_space(sc, tmp_path)
