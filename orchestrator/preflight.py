@@ -37,14 +37,9 @@ def prepare_output(out: Path, force: bool, figure_format: str) -> folders.Claim:
     FolderError, exit 2, when it is another process's, not uvms-cosim's, copied, or an
     existing run without ``force``; or when a file the run would write is in the way and
     the folder's marker does not list it: the user's, never replaced)."""
-    claim = folders.claim(out, "run", force=force, what="run folder",
-                          command=" ".join(sys.argv[:1] + sys.argv[1:3]))
-    try:
-        claim.check_writable(run_files(figure_format), replace=True)
-    except BaseException:
-        claim.abandon()
-        raise
-    return claim
+    return folders.claim(out, "run", force=force, what="run folder",
+                         files=run_files(figure_format), replace=True,
+                         command=" ".join(sys.argv[:1] + sys.argv[1:3]))
 
 
 #: bytes per value of the results on disk: raw float64 stream 8 + CSV text (12 significant

@@ -76,8 +76,9 @@ def run_batch(plan: Plan, *, out: str | Path, workers: int = DEFAULT_WORKERS,
             client.close()
             raise
     try:
-        claim = folders.claim(out, plan.kind, force=force, resume=True,
-                              what=f"{plan.kind} folder",
+        # a file of the record in the way that the marker does not list: refused, untouched
+        claim = folders.claim(out, plan.kind, force=force, resume=True, files=RECORD,
+                              replace=True, what=f"{plan.kind} folder",
                               command=f"uvms-cosim {plan.kind} {plan.source}")
         try:
             return _run_batch(plan, claim, workers=workers, scheduler=scheduler,
@@ -101,8 +102,6 @@ def _run_batch(plan: Plan, claim: folders.Claim, *, workers, scheduler, fmu_dir,
     the batch ``failed`` with ``write_error``; what was recorded stays, and the same
     command resumes once there is space."""
     out = claim.path
-    # a file of the record in the way that the marker does not list: refused, untouched
-    claim.check_writable(RECORD, replace=True)
     fmu_dir = Path(fmu_dir).resolve()
     fmus = fmu_set(plan, fmu_dir, log) if backend == "fmu" else None
     if fmus is not None and not force:
