@@ -34,8 +34,6 @@ def cmd_grid(args: argparse.Namespace) -> int:
     """
     from . import load_grid, run_batch
     g = load_grid(args.spec)
-    if args.jobs is not None and args.jobs < 1:
-        raise ValueError(f"--jobs = {args.jobs}: must be >= 1")
     out = Path(args.out) if args.out else Path("results") / g.name
     try:
         res = run_batch(g, out=out, workers=args.jobs or os.cpu_count() or 1,
@@ -87,8 +85,6 @@ def cmd_campaign(args: argparse.Namespace) -> int:
     example: uvms-cosim campaign campaigns/smoke.toml --workers 2
     """
     from . import load_campaign, run_batch
-    if args.workers < 1:
-        raise ValueError(f"--workers = {args.workers}: must be >= 1")
     c = load_campaign(args.spec)
     out = Path(args.out) if args.out else Path("results") / c.name
     try:

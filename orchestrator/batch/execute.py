@@ -67,8 +67,9 @@ def row_of(sample: Sample, result: dict) -> dict:
 def execute(plan, todo, out, rows, *, workers, scheduler, fmu_dir, backend, progress,
             log, ship, session, fmus=None, fmt: str = DEFAULT_FORMAT, client=None) -> str:
     """Start or join the cluster, run the samples, append each result as it arrives.
-    ``client``: the scheduler's, already connected and checked (``scheduler.connect``,
-    ``check_cluster``; the caller closes it); without it one is connected here.
+    ``client``: with ``scheduler``, the scheduler's, already connected and checked
+    (``scheduler.connect``, ``check_cluster``: run_batch does it before the folder is
+    claimed, and closes it); without ``scheduler`` a local cluster is started here.
     Returns "completed" or "incomplete" (the scheduler lost tasks)."""
     import contextlib
     import logging
@@ -96,10 +97,6 @@ def execute(plan, todo, out, rows, *, workers, scheduler, fmu_dir, backend, prog
                 n_workers=workers, threads_per_worker=1, processes=True,
                 dashboard_address=":0", silence_logs=logging.ERROR))
             client = stack.enter_context(Client(cluster))
-        elif client is None:
-            from .scheduler import connect
-            client = stack.enter_context(connect(scheduler))
-            check_cluster(client, log)
         session["dashboard"] = client.dashboard_link if scheduler is None else None
         local = scheduler is None
         # the units of every structure are made at each worker's set-up (start-up), not
