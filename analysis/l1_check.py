@@ -8,7 +8,6 @@ by the same components a run uses (``scenario_models``).
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 import numpy as np
 
@@ -230,30 +229,14 @@ def lambda_curve(params, L: float, bandwidths, rtol: float = 1e-3) -> np.ndarray
                              for p, d in pairs) for w in bandwidths])
 
 
-def figure_file(path) -> tuple[Path, str]:
-    """(the file ``lambda_figure`` writes for ``path``, its format): the format is the
-    suffix of ``path`` (orchestrator.plots.FORMATS; png without one); ValueError for
-    another suffix."""
-    from orchestrator.plots import DEFAULT_FORMAT, FORMATS
-    path = Path(path)
-    fmt = path.suffix.lstrip(".") or DEFAULT_FORMAT
-    if fmt not in FORMATS:
-        raise ValueError(f"--figure {str(path)!r}: the format {fmt!r} is not allowed; "
-                         f"allowed: {', '.join(FORMATS)}")
-    return path.with_suffix("." + fmt), fmt
-
-
-def lambda_figure(reports: list[dict], curves: list[np.ndarray], bandwidths, path,
-                  fmt: str | None = None) -> str:
-    """Plot lambda against filter bandwidth for several checked designs; the format is
-    ``fmt`` or the suffix of ``path`` (orchestrator.plots.FORMATS). Returns the file name."""
+def lambda_figure(reports: list[dict], curves: list[np.ndarray], bandwidths):
+    """lambda against filter bandwidth for several checked designs: the matplotlib figure
+    (the analysis draws, it never writes: ``orchestrator.plots.write_figure`` writes it by
+    the one writing rule, as ``l1-check --figure`` does)."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from orchestrator.plots import DEFAULT_FORMAT, save
-    path = Path(path)
-    fmt = fmt or path.suffix.lstrip(".") or DEFAULT_FORMAT
     fig, ax = plt.subplots(figsize=(7, 4.2))
     styles = ("-", "--", "-.", ":")        # designs with equal curves stay visible
     for k, (r, lam) in enumerate(zip(reports, curves)):
@@ -266,7 +249,7 @@ def lambda_figure(reports: list[dict], curves: list[np.ndarray], bandwidths, pat
     ax.set_title(r"L1-norm condition: $\lambda < 1$ needed (dots: the designs)")
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0)
-    return save(fig, path, fmt)
+    return fig
 
 
 def report_json(r: dict) -> str:

@@ -111,12 +111,23 @@ def _add_outputs(p: argparse.ArgumentParser, folder: str, force: str, *,
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
+def _one_of(allowed):
+    """An option's type: one of ``allowed``, refused with a one-line message naming them
+    (``--format 'gif' is not allowed; allowed: png, pdf, svg``) before any work."""
+    def one_of(text: str) -> str:
+        if text not in allowed:
+            raise argparse.ArgumentTypeError(f"{text!r} is not allowed; allowed: "
+                                             + ", ".join(allowed))
+        return text
+    return one_of
+
+
 def _add_format(p: argparse.ArgumentParser,
                 text: str = "file format of the figures (default {default})",
                 default: str | None = DEFAULT_FORMAT):
     from .plots import FORMATS
-    p.add_argument("--format", default=default, metavar="|".join(FORMATS),
-                   help=text.format(default=DEFAULT_FORMAT))
+    p.add_argument("--format", default=default, type=_one_of(FORMATS),
+                   metavar="|".join(FORMATS), help=text.format(default=DEFAULT_FORMAT))
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -257,10 +268,6 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
-    # --format is checked here, once, for every command that has it (before any work)
-    if getattr(args, "format", None) is not None and \
-            (code := commands.bad_format(args.command, args.format)) is not None:
-        return code
     try:
         return args.func(args)
     except ValueError as exc:   # bad input from the core: a message, not a traceback

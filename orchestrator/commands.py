@@ -81,16 +81,6 @@ def folder_error(command: str, what: str, out, exc: OSError) -> int:
     return 2
 
 
-def bad_format(command: str, fmt: str) -> int | None:
-    """Exit code 2 with one line if ``--format`` is not one of plots.FORMATS, else None."""
-    from .plots import FORMATS
-    if fmt in FORMATS:
-        return None
-    print(f"uvms-cosim {command}: error: --format {fmt!r} is not allowed; allowed: "
-          f"{', '.join(FORMATS)}", file=sys.stderr)
-    return 2
-
-
 def cmd_run(args: argparse.Namespace) -> int:
     """run a scenario file (co-simulation of the FMUs) and write its results
 
@@ -270,26 +260,20 @@ def cmd_export_ssp(args: argparse.Namespace) -> int:
     from .ssp import export_ssp
     sc = scenario_mod.load(args.scenario)
     out = Path(args.out)
-    try:
-        claim = files_claim(out, "export-ssp", "--out", args.force)
+    try:        # refused before the FMUs are built; export_ssp claims the folder itself
+        check_file(out, "--out", args.force)
     except ValueError as exc:
         print(f"uvms-cosim export-ssp: error: {one_line(exc)}", file=sys.stderr)
         return 2
-    with claim:
-        try:
-            ensure_fmus(sc, Path(args.fmu_dir), lambda msg: print(msg, file=sys.stderr))
-        except BaseException:
-            claim.abandon()
-            raise
-        try:
-            path = export_ssp(sc, Path(args.fmu_dir), claim.path / out.name)
-        except (FileNotFoundError, ValueError) as exc:
-            claim.abandon()
-            print(f"uvms-cosim export-ssp: error: {exc}", file=sys.stderr)
-            return 2
-        except OSError as exc:
-            claim.abandon()
-            return folder_error("export-ssp", "--out", out, exc)
+    ensure_fmus(sc, Path(args.fmu_dir), lambda msg: print(msg, file=sys.stderr))
+    try:
+        path = export_ssp(sc, Path(args.fmu_dir), out, force=args.force,
+                          command="uvms-cosim export-ssp")
+    except (FileNotFoundError, ValueError) as exc:
+        print(f"uvms-cosim export-ssp: error: {one_line(exc)}", file=sys.stderr)
+        return 2
+    except OSError as exc:
+        return folder_error("export-ssp", "--out", out, exc)
     print(f"wrote {path}")
     return 0
 
@@ -313,51 +297,41 @@ def cmd_l1_check(args: argparse.Namespace) -> int:
     from analysis import l1_check as l1
 
     from . import scenario as scenario_mod
-    if args.samples < 1:
-        raise ValueError(f"--samples = {args.samples}: must be >= 1")
+    from .plots import figure_path, write_figure
     scenarios = [scenario_mod.load(path) for path in args.scenario]
-    claim = figure = None
+    figure = None
     if args.figure:         # refused before anything is computed
-        figure, fmt = l1.figure_file(args.figure)
-        claim = files_claim(figure, "l1-check", "--figure", args.force)
-    try:
-        reports = [l1.scenario_check(sc, samples=args.samples, seed=args.seed)
-                   for sc in scenarios]
-        codes = [_print_l1(r, args.json) for r in reports]
-        if claim is not None:
-            import numpy as np
-            ws = np.logspace(0, 3.5, 36)     # 1 rad/s .. 3.2e3 rad/s
-            curves = [l1.lambda_curve(l1.scenario_l1_params(sc), r["L"], ws)
-                      for sc, r in zip(scenarios, reports)]
-            l1.lambda_figure(reports, curves, ws, figure, fmt)
-            print(f"wrote {figure}")
-    except BaseException:
-        if claim is not None:
-            claim.abandon()
-        raise
-    finally:
-        if claim is not None:
-            claim.release()
+        try:
+            figure, _ = figure_path(args.figure)
+        except ValueError as exc:
+            raise ValueError(f"--figure {exc}") from None
+        check_file(figure, "--figure", args.force)
+    reports = [l1.scenario_check(sc, samples=args.samples, seed=args.seed)
+               for sc in scenarios]
+    codes = [_print_l1(r, args.json) for r in reports]
+    if figure is not None:
+        import numpy as np
+        ws = np.logspace(0, 3.5, 36)     # 1 rad/s .. 3.2e3 rad/s
+        curves = [l1.lambda_curve(l1.scenario_l1_params(sc), r["L"], ws)
+                  for sc, r in zip(scenarios, reports)]
+        write_figure(l1.lambda_figure(reports, curves, ws), figure, force=args.force,
+                     command="uvms-cosim l1-check")
+        print(f"wrote {figure}")
     return max(codes)
 
 
-def files_claim(path: Path, command: str, option: str, force: bool):
-    """The folder of the file ``path`` a command writes, claimed as a ``files`` folder
-    (orchestrator.folders: the one writing rule), with ``path`` checked: refused with
-    FolderError (exit 2) if a file is in the way that uvms-cosim did not write, or that it
-    did without ``force``. Returns the claim (the caller releases it)."""
+def check_file(path: Path, option: str, force: bool) -> None:
+    """The file ``path`` a command will write into a folder of kind ``files`` may be
+    written there (orchestrator.folders.check: the one writing rule, nothing taken or
+    changed): FolderError (exit 2) for a folder given as the file, a file in the way that
+    uvms-cosim did not write, or one it did without ``force``. The writer claims the
+    folder when it writes."""
     from . import folders
     path = Path(path)
     if path.is_dir():
         raise folders.FolderError(f"{option} {path} is a folder; give a file name")
-    claim = folders.claim(path.parent, "files", what=f"the folder of {option}",
-                          command=f"uvms-cosim {command}")
-    try:
-        claim.check_writable([path.name], replace=force)
-    except BaseException:
-        claim.abandon()
-        raise
-    return claim
+    folders.check(path.parent, "files", files=[path.name], replace=force,
+                  what=f"the folder of {option}")
 
 
 def _print_l1(r: dict, as_json: bool) -> int:

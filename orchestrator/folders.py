@@ -658,6 +658,24 @@ def claim(path: str | Path, kind: str, *, force: bool = False, resume: bool = Fa
         raise
 
 
+def check(path: str | Path, kind: str, *, files=(), replace: bool = False,
+          hint: str = "pass --force to replace it", what: str = "output folder") -> None:
+    """``claim``'s refusals (FolderError) for the folder as it is now, without taking or
+    changing anything: a command with long work before it writes (l1-check's sampling,
+    export-ssp's FMU build) is refused before that work. ``claim`` decides again, on the
+    locked marker, when it writes."""
+    path = Path(path)
+    _check_path(path, what)
+    if not path.is_dir():
+        return
+    rec, problem = _marker(path)
+    state = _state(path, rec, problem, locked=lambda: _locked_by_other(path))
+    entries = [e.name for e in os.scandir(path) if e.name != MARKER]
+    _decide(path, kind, state, entries, force=False, resume=False, what=what)
+    record = {"files": [r for r in (rec or {}).get("files", []) if _safe_rel(r)]}
+    _check_files(path, record, files, replace=replace, hint=hint)
+
+
 def _refuse_unmarked(path: Path, what: str):
     raise FolderError(
         f"{what} {path} is not empty and was not written by uvms-cosim (it has no "

@@ -33,15 +33,32 @@ _LEGEND_RIGHT = dict(loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad
                      fontsize=8, frameon=False)
 
 
-def save(fig, path: Path, fmt: str = DEFAULT_FORMAT) -> str:
-    """Write ``fig`` atomically as ``path`` with the suffix of ``fmt`` (one of FORMATS) and
-    close it; returns the file name written. Every figure of the project is saved here."""
+def figure_path(path, fmt: str | None = None) -> tuple[Path, str]:
+    """(the file a figure is written to, its format): with ``fmt`` (one of FORMATS) the
+    suffix of ``path`` becomes ``.fmt``; without it the suffix of ``path`` is the format
+    (png when it has none). ValueError naming the format and the allowed ones: the one
+    check of a figure's format."""
+    path = Path(path)
+    fmt = fmt if fmt is not None else (path.suffix.lstrip(".") or DEFAULT_FORMAT)
+    if fmt not in FORMATS:
+        raise ValueError(f"{str(path)!r}: the figure format {fmt!r} is not allowed; "
+                         f"allowed: {', '.join(FORMATS)}")
+    return path.with_suffix("." + fmt), fmt
+
+
+def save(fig, path: Path, fmt: str | None = None) -> str:
+    """Write ``fig`` atomically as ``path`` in ``fmt`` (``figure_path``: without it, the
+    format of the suffix of ``path``) and close it; returns the file name written. Every
+    figure of the project is saved here; in a folder this process has claimed the file is
+    listed in its marker first (the one writing rule)."""
     import matplotlib.pyplot as plt
 
     from .results import atomic_write
-    if fmt not in FORMATS:
-        raise ValueError(f"figure format {fmt!r} is not allowed; allowed: {', '.join(FORMATS)}")
-    path = Path(path).with_suffix("." + fmt)
+    try:
+        path, fmt = figure_path(path, fmt)
+    except ValueError:
+        plt.close(fig)
+        raise
     try:
         atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=150, format=fmt,
                                                    bbox_inches="tight"))
@@ -50,6 +67,31 @@ def save(fig, path: Path, fmt: str = DEFAULT_FORMAT) -> str:
     return path.name
 
 
+def write_figure(fig, path, *, force: bool = False, command: str = "uvms-cosim") -> Path:
+    """Write one figure file ``path`` (its format from the suffix: ``figure_path``) and
+    close ``fig``, by the one writing rule (orchestrator.folders): its folder is claimed
+    as kind ``files`` (which may join a folder of another kind), and an existing ``path``
+    is replaced only with ``force`` and only if the folder's marker lists it (FolderError
+    otherwise, nothing written: a file of the user's never is). Returns the path written.
+    ``l1-check --figure`` and a Python caller of ``analysis.l1_check.lambda_figure`` write
+    through it."""
+    import matplotlib.pyplot as plt
+
+    from . import folders
+    try:
+        path, fmt = figure_path(path)
+        claim = folders.claim(path.parent, "files", files=[path.name], replace=force,
+                              what="the folder of the figure", command=command)
+    except BaseException:
+        plt.close(fig)
+        raise
+    with claim:
+        try:
+            save(fig, claim.path / path.name, fmt)
+        except BaseException:
+            claim.abandon()
+            raise
+    return path
 
 
 #: a law's name as a paper writes it (a user's controller keeps its own name)

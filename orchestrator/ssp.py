@@ -260,13 +260,34 @@ def system_structure(scenario: Scenario, fmus: dict[str, Path], *, boundary: boo
     return root, psets
 
 
-def export_ssp(scenario: Scenario, fmu_dir: str | Path, out_file: str | Path) -> Path:
+def export_ssp(scenario: Scenario, fmu_dir: str | Path, out_file: str | Path, *,
+               force: bool = False, command: str = "orchestrator.ssp.export_ssp") -> Path:
     """Write the scenario as an SSP 1.0 package (atomically); returns its path.
+
+    The one writing rule (orchestrator.folders): the folder of ``out_file`` is claimed
+    (kind ``files``) first, and an existing ``out_file`` is replaced only with ``force``
+    and only if the folder's marker lists it (FolderError, a ValueError, otherwise: a file
+    of the user's never is; nothing is written then).
 
     Raises FileNotFoundError naming a missing FMU, FMUFileError (a ValueError) for a
     corrupt FMU or one of another kind or preset, ValueError if an FMU lacks a variable
     the scenario sets or connects or if connected rates do not divide each other."""
+    from . import folders
     out = Path(out_file)
+    if out.is_dir():
+        raise folders.FolderError(f"{out} is a folder; give a file name")
+    claim = folders.claim(out.parent, "files", files=[out.name], replace=force,
+                          what="the folder of the package", command=command)
+    try:
+        return _export_ssp(scenario, fmu_dir, claim.path / out.name)
+    except BaseException:
+        claim.abandon()
+        raise
+    finally:
+        claim.release()
+
+
+def _export_ssp(scenario: Scenario, fmu_dir: str | Path, out: Path) -> Path:
     for i in scenario.instances:
         if i.kind == "python":
             raise ValueError(f"instance {i.name} is a Python class ({i.source}): an SSP "
@@ -287,7 +308,6 @@ def export_ssp(scenario: Scenario, fmu_dir: str | Path, out_file: str | Path) ->
     root, psets = system_structure(scenario, fmus)
     variant, _ = system_structure(scenario, fmus, boundary=True)
     files = {"SystemStructure.ssd": root, VARIANT: variant, **psets}
-    out.parent.mkdir(parents=True, exist_ok=True)
 
     def write(tmp):
         with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as z:

@@ -1227,6 +1227,35 @@ def test_export_ssp_never_replaces_a_users_file(tmp_path, capsys):
     assert pkg.read_text() == "my package"
 
 
+def test_export_ssp_and_write_figure_keep_the_writing_rule_for_a_python_caller(tmp_path):
+    """The rule lives in the functions, not in the CLI: a file of the user's is refused
+    with or without force (before any FMU is looked at), one of ours is replaced only
+    with force."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from orchestrator.plots import write_figure
+    from orchestrator.ssp import export_ssp
+    (tmp_path / "mine.ssp").write_text("my package")
+    (tmp_path / "mine.png").write_text("my figure")
+    for force in (False, True):
+        with pytest.raises(folders.FolderError, match="not written by uvms-cosim"):
+            export_ssp(scn.load(MARES), tmp_path / "no-fmus", tmp_path / "mine.ssp",
+                       force=force)
+        with pytest.raises(folders.FolderError, match="not written by uvms-cosim"):
+            write_figure(plt.figure(), tmp_path / "mine.png", force=force)
+    assert (tmp_path / "mine.ssp").read_text() == "my package"
+    assert (tmp_path / "mine.png").read_text() == "my figure"
+    assert write_figure(plt.figure(), tmp_path / "new") == tmp_path / "new.png"
+    assert _marker(tmp_path)["files"] == ["new.png"]
+    with pytest.raises(folders.FolderError, match="written by uvms-cosim\\); pass --force"):
+        write_figure(plt.figure(), tmp_path / "new.png")
+    write_figure(plt.figure(), tmp_path / "new.png", force=True)
+    with pytest.raises(ValueError, match="the figure format 'gif' is not allowed"):
+        write_figure(plt.figure(), tmp_path / "new.gif")
+
+
 def test_build_never_replaces_a_users_fmu(tmp_path):
     """Issue 23: `build --out DIR` replaced a user's mares/plant.fmu. The FMU folder is
     checked before anything is built (seconds, not the minutes of a build)."""

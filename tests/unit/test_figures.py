@@ -171,14 +171,16 @@ def test_a_box_plot_with_nothing_to_show_deletes_only_a_file_the_marker_lists(tm
     assert (tmp_path / "box_saturated.png").read_text() == "the user's"
 
 
-def test_the_lambda_figure(monkeypatch, keep):
+def test_the_lambda_figure(keep):
     from analysis import l1_check
     from orchestrator import plots
-    seen = _saved(monkeypatch, plots)
     w = np.logspace(0, 2, 20)
     reports = [{"scenario": "mares_l1_thesis", "L": 2.0, "bandwidth": 20.0, "lambda": 0.4}]
-    l1_check.lambda_figure(reports, [8.0 / w], w, keep / "lambda.png")
-    ax = seen["lambda"].axes[0]
+    fig = l1_check.lambda_figure(reports, [8.0 / w], w)
+    fig.canvas.draw()
+    _check_fits(fig, "lambda")
+    ax = fig.axes[0]
+    plots.write_figure(fig, keep / "lambda.png", force=True)
     assert ax.get_ylabel().startswith(r"$\lambda = L\,\|G\|_{\mathcal{L}_1}$")
     assert "||" not in ax.get_title() and "lambda" not in ax.get_ylabel().replace(
         r"\lambda", "")

@@ -204,3 +204,12 @@ def test_python_control_only_in_the_analysis():
     assert users and all(m.startswith("analysis.") for m in users), users
     assert callers == {"orchestrator.commands", "orchestrator", "orchestrator.batch.worker",
                        "orchestrator.cli"}   # the CLI: analysis.L_SAMPLES, a default
+
+
+def test_the_analysis_never_imports_the_orchestrator():
+    """The analysis computes and draws; the orchestrator writes (plots.write_figure, the
+    one writing rule): analysis -> orchestrator would be a cycle."""
+    bad = {module: names for module, path in _modules("analysis").items()
+           if (names := [n for n in _imported_names(path)
+                         if n.split(".")[0] == "orchestrator"])}
+    assert bad == {}, bad
