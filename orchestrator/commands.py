@@ -151,9 +151,9 @@ def cmd_plot(args: argparse.Namespace) -> int:
     Draw every figure of a run (path, errors, commands, l1_estimates for L1;
     docs/results.md) again from RUN_DIR/results.mat alone, into RUN_DIR or --out.
     Only the figure files are written (atomically): nothing else in either folder
-    is changed. The one writing rule: a figure that exists is replaced only with
-    --force, and only if the folder's .uvms-cosim marker lists it as written by
-    uvms-cosim (a file of yours never is).
+    is changed. The one writing rule: a figure that exists is replaced only if the
+    folder's .uvms-cosim marker lists it as written by uvms-cosim (a file of yours
+    never is), and in --out DIR only with --force (RUN_DIR's own figures need none).
 
     Exit codes: 0 drawn, 1 a figure could not be written, 2 bad input (no such
     folder, no or a damaged results.mat, an unknown format, a figure in the way).

@@ -342,8 +342,12 @@ def redraw(run_dir: Path, out: Path, fmt: str | None = None, *,
 
     The one writing rule (orchestrator.folders): ``out`` is claimed (a run folder's marker,
     or one of kind ``files`` added to another folder) and a figure that exists is replaced
-    only with ``force`` and only if the marker lists it (FolderError otherwise, before
-    anything is drawn)."""
+    only if the marker lists it (FolderError otherwise, before anything is drawn), and
+    only with ``force``, unless ``out`` is the run folder ``run_dir`` itself: its marker
+    lists the figures as its run's, and redrawing them there continues that folder's own
+    work (``plot RUN`` needs no ``--force``; a file of the user's there is still refused)."""
+    import os
+
     from . import folders
     from .results import read_mat
     series, tau_max, meta = read_mat(Path(run_dir) / "results.mat")
@@ -358,11 +362,13 @@ def redraw(run_dir: Path, out: Path, fmt: str | None = None, *,
              if meta.get("preset") and meta.get("controller") else
              f"{meta.get('scenario', Path(run_dir).name)} ({meta.get('status', '?')})")
     names = [f"{n}.{fmt}" for n in planned(series)]
-    with folders.claim(out, "files", force=force, what="figure folder",
+    with folders.claim(out, "files", what="figure folder",
                        command="uvms-cosim plot") as claim:
         try:
-            claim.check_writable(names, replace=force)
+            # decided on the marker as read under the lock: the run's own folder
+            own = claim.previous.kind == "run" and os.path.samefile(claim.path, run_dir)
+            claim.check_writable(names, replace=force or own)
+            return figures(claim.path, series, tau_max, title, fmt), warnings
         except BaseException:
             claim.abandon()
             raise
-        return figures(claim.path, series, tau_max, title, fmt), warnings

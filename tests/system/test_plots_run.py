@@ -86,6 +86,26 @@ def test_plot_round_trip_in_every_format(run_dir):
         _check_figures(run_dir, fmt)
 
 
+def test_plot_into_its_own_run_folder_needs_no_force_but_keeps_a_users_file(run_dir):
+    """The run folder is ours: redrawing its figures there continues its work. A file of
+    the user's by a figure's name is still never replaced."""
+    for _ in range(2):          # the second time every figure exists
+        code, out, err = _cli("plot", run_dir)
+        assert code == 0 and err == "", err
+    marker = run_dir / ".uvms-cosim"
+    kept = marker.read_text()
+    record = json.loads(kept)
+    record["files"].remove("path.svg")         # as if the user had put it there
+    marker.write_text(json.dumps(record))
+    before = (run_dir / "path.svg").read_bytes()
+    try:
+        code, out, err = _cli("plot", run_dir)
+        assert code == 2 and "path.svg exists and was not written by uvms-cosim" in err, err
+        assert (run_dir / "path.svg").read_bytes() == before
+    finally:
+        marker.write_text(kept)
+
+
 def test_plot_out_elsewhere_leaves_the_run_folder_untouched(run_dir, tmp_path):
     before = _snapshot(run_dir)
     code, out, err = _cli("plot", run_dir, "--out", tmp_path / "new" / "figs", "--format",
