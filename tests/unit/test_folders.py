@@ -9,6 +9,7 @@ import shutil
 import subprocess
 import sys
 import threading
+from pathlib import Path
 
 import pytest
 
@@ -278,3 +279,11 @@ def test_a_moved_folder_stays_ours_and_a_copied_one_is_refused(tmp_path):
     with pytest.raises(FolderError, match="was copied here"):
         folders.claim(copy, "run", force=True)
     assert (copy / "run.json").exists()
+
+
+def test_git_ignores_the_marker_and_the_staging_folder_written_into_the_project():
+    """``l1-check --figure lambda.png`` or ``export-ssp --out pkg.ssp`` run in the project
+    claim it as a ``files`` folder: its marker and staging folder are not the project's."""
+    root = Path(__file__).resolve().parents[2]
+    ignored = (root / ".gitignore").read_text().splitlines()
+    assert folders.MARKER in ignored and f"{folders.STAGING}/" in ignored
