@@ -84,13 +84,24 @@ _ENVIRONMENT_SAID = re.compile(
     r"|^RunError: the results of .* free: ")
 
 
-def cause_of_message(status: str, message: str) -> str:
-    """The cause of a row recorded before runs.csv had the column, from its message."""
+def cause_of_run(status: str, message: str | None, *, environment: bool = False) -> str:
+    """The cause (``CAUSES``; empty when completed) of a sample that ran and ended with
+    ``status`` and ``message``: ``environment`` if it was stopped from outside
+    (``interrupted``) or ``environment`` says a file could not be written, ``timeout``
+    if the message says so, else ``scenario``. The one classification of a run's end."""
     if status == "completed":
         return ""
-    if message.startswith("timeout:"):
+    if environment or status == "interrupted":
+        return "environment"
+    if (message or "").startswith("timeout:"):
         return "timeout"
-    return "environment" if _ENVIRONMENT_SAID.search(message) else "scenario"
+    return "scenario"
+
+
+def cause_of_message(status: str, message: str) -> str:
+    """The cause of a row recorded before runs.csv had the column, from its message."""
+    return cause_of_run(status, message,
+                        environment=bool(_ENVIRONMENT_SAID.search(message or "")))
 
 
 def csv_field(v) -> str:

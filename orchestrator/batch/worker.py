@@ -17,7 +17,7 @@ from ..plots import DEFAULT_FORMAT
 from ..results import atomic_write
 from ..scenario import Scenario
 from .fmus import same_fmus
-from .store import cause_of
+from .store import cause_of, cause_of_run
 
 
 class _WorkerState:
@@ -213,10 +213,8 @@ def _run_sample(task: dict, state: _WorkerState, where: str, t0: float) -> dict:
                    message=res.message, metrics=res.metrics, rtf=res.rtf)
         # why it failed (store.CAUSES): a file the cell could not write, a stop from
         # outside, the timeout, or the scenario itself
-        row["cause"] = ("" if res.status == "completed" else
-                        "environment" if res.write_error or res.status == "interrupted"
-                        else "timeout" if (res.message or "").startswith("timeout:")
-                        else "scenario")
+        row["cause"] = cause_of_run(res.status, res.message,
+                                    environment=bool(res.write_error))
         if res.status == "interrupted":
             row["message"] = f"interrupted: {res.message}"
     except Exception as exc:  # noqa: BLE001 - an instance that cannot start: a failed sample

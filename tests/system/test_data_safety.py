@@ -848,6 +848,19 @@ def test_a_runs_csv_line_with_an_unknown_cause_is_set_aside(tmp_path):
                                             "error") == "scenario"
 
 
+def test_a_samples_end_is_classified_one_way_live_and_from_an_old_row():
+    """store.cause_of_run: what the worker records for a sample that ran, and what an old
+    runs.csv row without the column is given (from its message)."""
+    table = [("completed", "", False, ""), ("interrupted", "SIGTERM", False, "environment"),
+             ("failed", "timeout: 5 s", False, "timeout"),
+             ("failed", "cannot write x: No space left on device", True, "environment"),
+             ("failed", "plant: fmi2DoStep returned error", False, "scenario")]
+    for status, message, environment, cause in table:
+        assert store.cause_of_run(status, message, environment=environment) == cause
+    assert store.cause_of_message("failed", "timeout: 5 s") == "timeout"
+    assert store.cause_of_message("failed", "interrupted: SIGTERM") == "environment"
+
+
 # ---- issue 23: hostile files ----
 # FMUs that are not what they seem, and extraction that cannot write: a real run through
 # the CLI (a subprocess, as a user's), exit 2 before anything is extracted or exit 1 with
