@@ -103,6 +103,8 @@ def _run_batch(plan: Plan, claim: folders.Claim, *, workers, scheduler, fmu_dir,
     command resumes once there is space."""
     out = claim.path
     fmu_dir = Path(fmu_dir).resolve()
+    # every FMU of the plan built if missing and checked, once (the workers compare each
+    # sample's FMUs with these digests)
     fmus = fmu_set(plan, fmu_dir, log) if backend == "fmu" else None
     if fmus is not None and not force:
         check_recorded(out, fmus)       # before prepare changes anything there
@@ -139,11 +141,6 @@ def _run_batch(plan: Plan, claim: folders.Claim, *, workers, scheduler, fmu_dir,
                 + (f" on the Dask scheduler {scheduler}" if scheduler
                    else f" on {min(workers, len(todo))} local worker process"
                    + ("es" if min(workers, len(todo)) > 1 else "")))
-            if backend == "fmu":
-                from ..runner import ensure_fmus
-                for preset in sorted({s.scenario.preset for s in todo}):
-                    first = next(s for s in todo if s.scenario.preset == preset)
-                    ensure_fmus(first.scenario, fmu_dir, log)
             ship = (scheduler is not None) if ship_fmus is None else ship_fmus
             if plan.kind == "grid":         # each cell's run folder has its own marker
                 claim.make_dir(CELLS)

@@ -349,3 +349,22 @@ def test_worker_makes_units_at_setup_and_reuses_them(fmu_dir, tmp_path):
     assert [x["status"] for x in d["samples"]] == ["completed"] * 4, d["samples"]
     assert all(x["same"] for x in d["samples"])
     assert d["reused"] and d["same_set"]
+
+
+def test_a_batch_checks_each_fmu_once(fmu_dir, tmp_path, monkeypatch):
+    """fmu_set builds and checks every FMU of the plan; nothing checks them again before
+    the samples run (the workers compare each sample's FMUs with the recorded digests)."""
+    from orchestrator import fmu_file
+    from orchestrator.batch import fmus as batch_fmus, load_campaign, run_batch, session
+    checked = []
+    real = fmu_file.check_fmu
+
+    def check_fmu(path, *a, **kw):
+        checked.append(Path(path).name)
+        return real(path, *a, **kw)
+    monkeypatch.setattr(fmu_file, "check_fmu", check_fmu)
+    monkeypatch.setattr(session, "execute", lambda *a, **kw: "completed")
+    plan = load_campaign(ROOT / "campaigns" / "smoke.toml")
+    run_batch(plan, out=tmp_path / "c", workers=1, fmu_dir=fmu_dir, backend="fmu",
+              progress=False, log=lambda msg: None)
+    assert len(checked) == len(batch_fmus.needed(plan)), checked
