@@ -340,9 +340,11 @@ class Claim:
         ``replace`` (``--force``)."""
         _check_files(self.path, self.record, rels, replace=replace, hint=hint)
 
-    def will_write(self, *rels: str) -> None:
+    def will_write(self, *rels: str, staging: str | None = None) -> None:
         """List ``rels`` before they are written; OutputError if one is a file in the way
-        that is not listed (never replaced) or lies behind a symbolic link."""
+        that is not listed (never replaced) or lies behind a symbolic link. ``staging``:
+        the staging folder the write will use, listed in the same rewrite of the marker
+        (``stage`` then finds it listed): one rewrite per new name, not two."""
         with self._mutex:
             new = []
             for rel in rels:
@@ -360,8 +362,13 @@ class Claim:
                 if not self.listed(rel):
                     new.append(rel)
             self._wrote = True
+            stage = staging is not None and staging not in self.record["folders"]
+            if stage:
+                self._path(staging)             # a relative path inside the folder
+                self.record["folders"].append(staging)
             if new:
                 self.record["files"] += new
+            if new or stage:
                 self._save()
 
     def adopt(self, *rels: str) -> None:
@@ -507,15 +514,17 @@ def _held(path: str | Path) -> tuple[Claim, str] | tuple[None, None]:
     return _HELD[folder], PurePosixPath(os.path.relpath(path, folder)).as_posix()
 
 
-def before_write(path: str | Path, *more: str | Path) -> Claim | None:
+def before_write(path: str | Path, *more: str | Path, staged: bool = False) -> Claim | None:
     """Called before ``path`` (and ``more``) are created or replaced: when they lie in a
     folder this process has claimed, they are listed in its marker (OutputError if one is
-    a file in the way that it does not list, or lies behind a symbolic link). Returns
-    that claim (None: not in a claimed folder; the caller's own business)."""
+    a file in the way that it does not list, or lies behind a symbolic link); ``staged``:
+    the staging folder beside ``path`` is listed in the same rewrite (an atomic write).
+    Returns that claim (None: not in a claimed folder; the caller's own business)."""
     claim, _ = _held(path)
     if claim is None:
         return None
-    claim.will_write(*(_held(p)[1] for p in (path, *more)))
+    claim.will_write(*(_held(p)[1] for p in (path, *more)),
+                     staging=_held(Path(path).parent / STAGING)[1] if staged else None)
     return claim
 
 

@@ -70,7 +70,7 @@ def atomic_write(path: Path, write) -> None:
     made = listed = False
     tmp = None
     try:
-        claim = folders.before_write(path)
+        claim = folders.before_write(path, staged=True)   # one marker rewrite
         for _ in range(5):
             staging = folders.staging(path.parent)
             tmp = (staging or path.parent) / f".{path.name}.{secrets.token_hex(4)}.tmp"

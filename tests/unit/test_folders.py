@@ -245,6 +245,24 @@ def test_an_atomic_write_rewrites_the_marker_only_for_a_new_name(tmp_path, monke
     assert saves == [], f"rewriting a listed file rewrote the marker {len(saves)} times"
 
 
+def test_the_first_atomic_write_of_a_new_name_rewrites_the_marker_once(tmp_path,
+                                                                      monkeypatch):
+    """The new name and the staging folder its temporary file goes to are listed in one
+    rewrite of the marker, not one each."""
+    out = tmp_path / "run"
+    saves = []
+    real = folders._write_marker
+    with folders.claim(out, "run") as c:
+        monkeypatch.setattr(folders, "_write_marker",
+                            lambda *a: (saves.append(a[1]["files"][:]), real(*a)))
+        write(out / "run.json")
+        (out / "sub").mkdir()
+        write(out / "sub" / "a.txt")
+        monkeypatch.setattr(folders, "_write_marker", real)
+        assert c.record["folders"] == [folders.STAGING, f"sub/{folders.STAGING}"]
+    assert saves == [["run.json"], ["run.json", "sub/a.txt"]], saves
+
+
 def test_a_killed_writers_temporary_file_is_removed_by_the_next_claim(tmp_path):
     out = tmp_path / "run"
     with folders.claim(out, "run") as c:
