@@ -98,8 +98,8 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     The one writing rule: the folder's .uvms-cosim marker lists every file
     uvms-cosim wrote there; --force deletes exactly those, and a file of yours is
-    never replaced or deleted. A folder copied or moved with its marker, or whose
-    marker is a symbolic link, is refused.
+    never replaced or deleted. A folder copied with its marker (a moved one stays
+    ours), or whose marker is a symbolic link, is refused.
 
     The last line says NOT A RESULT when the numbers do not measure tracking (an
     attitude lost beyond pi/2, a growing error, a start far from the reference, a

@@ -7,8 +7,9 @@ Every folder uvms-cosim writes holds a marker file ``.uvms-cosim`` (JSON, format
   ``fmus`` (``build --out``);
 * ``folder``, ``device``, ``inode``: the folder it was written for (its absolute path, as
   resolved, and the identity of that folder on its file system): a marker copied with its
-  folder (``cp -a``, rsync) or moved is a marker of *another* folder, and uvms-cosim writes
-  nothing into a folder that carries one;
+  folder (``cp -a``, rsync) is a marker of *another* folder (another inode), and
+  uvms-cosim writes nothing into a folder that carries one; a folder moved on its file
+  system keeps its inode and stays ours (the next claim records its new ``folder``);
 * ``files``: every file uvms-cosim wrote there (relative paths, ``/``-separated), listed
   *before* the file is created (a process killed in between leaves a listed name, never an
   unlisted file of ours), including the temporary names of atomic writes while they exist;

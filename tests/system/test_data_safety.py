@@ -1143,7 +1143,7 @@ def test_a_copied_marker_is_refused(tmp_path, kind):
     before = {p.name: p.read_bytes() for p in copy.iterdir()}
     for force in (False, True):
         with pytest.raises(folders.FolderError, match="was made for another folder .* "
-                                                      "copied or moved here"):
+                                                      "the folder was copied here"):
             folders.claim(copy, kind, force=force, resume=kind != "run")
     assert {p.name: p.read_bytes() for p in copy.iterdir()} == before
 
