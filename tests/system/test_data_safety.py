@@ -65,12 +65,18 @@ def running(out: Path) -> bool:
         return False
 
 
+def temporaries(out: Path) -> list[str]:
+    """Every temporary file of an atomic write under ``out``, at any depth (a grid's cells,
+    the staging folders): a leftover in a sub-folder is a leftover too."""
+    return sorted(p.relative_to(out).as_posix() for p in out.rglob("*.tmp"))
+
+
 def check_consistent(out: Path) -> dict:
     """Every file run.json lists exists and is whole; no temporary file is left."""
     meta = json.loads((out / "run.json").read_text())
     for f in meta["files"]:
         assert (out / f).is_file(), f
-    assert not [p.name for p in out.iterdir() if p.name.endswith(".tmp")]
+    assert not temporaries(out)
     if "results.csv" in meta["files"]:
         text = (out / "results.csv").read_text()
         assert text.endswith("\n")
@@ -438,7 +444,7 @@ sys.exit(main(sys.argv[1:]))
     assert kept, list(out.iterdir())
     text = (out / kept[0]).read_text()
     assert text.endswith("\n") and text.count("\n") >= 2 * 1024 + 1
-    assert not [p.name for p in out.iterdir() if p.name.endswith(".tmp")]
+    assert not temporaries(out)
 
 
 def test_a_full_disk_fails_a_campaign_which_resumes_once_space_frees(tmpfs, monkeypatch):
@@ -820,8 +826,8 @@ def test_a_kill_during_the_final_write_leaves_no_temporary_file_and_no_false_sta
     if point != "results.mat:temporary":
         assert meta["ending"] == "completed" and "results.mat" in meta["pending"]
     # no half-written file under a name of the folder: it is in the staging folder
-    assert not [p.name for p in out.iterdir() if p.name.endswith(".tmp")]
     staging = out / ".uvms-cosim-staging"
+    assert not [t for t in temporaries(out) if not t.startswith(staging.name + "/")]
     staged = [p.name for p in staging.iterdir()] if staging.is_dir() else []
     # a kill between two writes leaves nothing half-written (the staging folder went)
     assert staged if point.endswith(":temporary") else not staging.exists(), staged
@@ -1025,7 +1031,7 @@ def test_the_marker_names_its_folder_and_lists_what_was_written(tmp_path):
         assert (m["folder"], m["device"], m["inode"]) == (os.path.realpath(out),
                                                            st.st_dev, st.st_ino)
         assert m["files"] == ["summary.csv", "campaign.json"] and m["created"] is True
-    assert not [p for p in out.iterdir() if p.name.endswith(".tmp")]   # temporaries unlisted
+    assert not temporaries(out)   # temporaries unlisted
     assert _marker(out)["files"] == ["summary.csv", "campaign.json"]
 
 
