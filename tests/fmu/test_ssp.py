@@ -71,7 +71,9 @@ def test_export_writes_the_system(fmu_dir, tmp_path):
     sc = from_dict(d, name="jason_check")
     out = export_ssp(sc, fmu_dir, tmp_path / "pkg" / "jason.ssp")
     assert out == tmp_path / "pkg" / "jason.ssp"
-    assert [p.name for p in out.parent.iterdir()] == ["jason.ssp"]     # no temp file left
+    # no temp file left; the folder's marker lists the package (the one writing rule)
+    assert sorted(p.name for p in out.parent.iterdir()) == [".uvms-cosim", "jason.ssp"]
+    assert json.loads((out.parent / ".uvms-cosim").read_text())["files"] == ["jason.ssp"]
     names, raw = _ssd(out)
     kinds = {"plant": "plant", "controller": "controller_l1", "reference": "reference",
              "disturbance": "disturbance"}                  # the plant first (see _ordered)
