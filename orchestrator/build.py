@@ -44,6 +44,8 @@ from uvms.presets import PRESETS
 from uvms.signals import UNITS
 
 from .defaults import CHECKOUT, DEFAULT_FMU_DIR, PRESET_NAMES, PROJECT_ROOT as ROOT, STATE_ROOT
+from .input_files import size_text
+
 FMU_SOURCES = ROOT / "fmus"
 RUNTIME_SOURCES = FMU_SOURCES / "runtime"
 #: the core package an FMU bundles: the one this process imports (the checkout's uvms/, or
@@ -60,6 +62,8 @@ def dependency_bounds() -> list[str]:
         return tomllib.loads((CHECKOUT / "pyproject.toml").read_text())["project"]["dependencies"]
     import importlib.metadata as md
     return [r for r in md.requires("uvms-cosim") or [] if "extra ==" not in r]
+
+
 RUNTIMES = ("uvms", "pythonfmu")
 #: the packages each FMU's Python needs (their bounds: pyproject.toml's dependencies)
 FMU_PACKAGES = ("numpy", "numba", "scipy")
@@ -516,7 +520,7 @@ def _build(todo, current, claim, log, runtime, runtime_lib, core_source, common,
             # FMU it opened)
             atomic_write(target, lambda tmp, src=fmu: shutil.copyfile(src, tmp))
             built.append(BuiltFMU(target, job["kind"], job["preset"], job["mid"]))
-            log(f"built {target}  ({job['mid']}, {target.stat().st_size // 1024} KiB, "
+            log(f"built {target}  ({job['mid']}, {size_text(target.stat().st_size)}, "
                 "validated)")
     log(f"{len(built)} FMUs built in {time.perf_counter() - t0:.1f} s"
         + (f", {len(current)} current kept" if current else ""))

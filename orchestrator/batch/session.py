@@ -76,8 +76,9 @@ def run_batch(plan: Plan, *, out: str | Path, workers: int = DEFAULT_WORKERS,
             client.close()
             raise
     try:
-        claim = folders.claim(out, plan.kind, force=force, resume=True,
-                              what=f"{plan.kind} folder",
+        # a file of the record in the way that the marker does not list: refused, untouched
+        claim = folders.claim(out, plan.kind, force=force, resume=True, files=RECORD,
+                              replace=True, what=f"{plan.kind} folder",
                               command=f"uvms-cosim {plan.kind} {plan.source}")
         try:
             return _run_batch(plan, claim, workers=workers, scheduler=scheduler,
@@ -101,9 +102,9 @@ def _run_batch(plan: Plan, claim: folders.Claim, *, workers, scheduler, fmu_dir,
     the batch ``failed`` with ``write_error``; what was recorded stays, and the same
     command resumes once there is space."""
     out = claim.path
-    # a file of the record in the way that the marker does not list: refused, untouched
-    claim.check_writable(RECORD, replace=True)
     fmu_dir = Path(fmu_dir).resolve()
+    # every FMU of the plan built if missing and checked, once (the workers compare each
+    # sample's FMUs with these digests)
     fmus = fmu_set(plan, fmu_dir, log) if backend == "fmu" else None
     if fmus is not None and not force:
         check_recorded(out, fmus)       # before prepare changes anything there
@@ -140,11 +141,6 @@ def _run_batch(plan: Plan, claim: folders.Claim, *, workers, scheduler, fmu_dir,
                 + (f" on the Dask scheduler {scheduler}" if scheduler
                    else f" on {min(workers, len(todo))} local worker process"
                    + ("es" if min(workers, len(todo)) > 1 else "")))
-            if backend == "fmu":
-                from ..runner import ensure_fmus
-                for preset in sorted({s.scenario.preset for s in todo}):
-                    first = next(s for s in todo if s.scenario.preset == preset)
-                    ensure_fmus(first.scenario, fmu_dir, log)
             ship = (scheduler is not None) if ship_fmus is None else ship_fmus
             if plan.kind == "grid":         # each cell's run folder has its own marker
                 claim.make_dir(CELLS)

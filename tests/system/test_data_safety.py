@@ -65,12 +65,18 @@ def running(out: Path) -> bool:
         return False
 
 
+def temporaries(out: Path) -> list[str]:
+    """Every temporary file of an atomic write under ``out``, at any depth (a grid's cells,
+    the staging folders): a leftover in a sub-folder is a leftover too."""
+    return sorted(p.relative_to(out).as_posix() for p in out.rglob("*.tmp"))
+
+
 def check_consistent(out: Path) -> dict:
     """Every file run.json lists exists and is whole; no temporary file is left."""
     meta = json.loads((out / "run.json").read_text())
     for f in meta["files"]:
         assert (out / f).is_file(), f
-    assert not [p.name for p in out.iterdir() if p.name.endswith(".tmp")]
+    assert not temporaries(out)
     if "results.csv" in meta["files"]:
         text = (out / "results.csv").read_text()
         assert text.endswith("\n")
@@ -438,7 +444,7 @@ sys.exit(main(sys.argv[1:]))
     assert kept, list(out.iterdir())
     text = (out / kept[0]).read_text()
     assert text.endswith("\n") and text.count("\n") >= 2 * 1024 + 1
-    assert not [p.name for p in out.iterdir() if p.name.endswith(".tmp")]
+    assert not temporaries(out)
 
 
 def test_a_full_disk_fails_a_campaign_which_resumes_once_space_frees(tmpfs, monkeypatch):
@@ -820,8 +826,8 @@ def test_a_kill_during_the_final_write_leaves_no_temporary_file_and_no_false_sta
     if point != "results.mat:temporary":
         assert meta["ending"] == "completed" and "results.mat" in meta["pending"]
     # no half-written file under a name of the folder: it is in the staging folder
-    assert not [p.name for p in out.iterdir() if p.name.endswith(".tmp")]
     staging = out / ".uvms-cosim-staging"
+    assert not [t for t in temporaries(out) if not t.startswith(staging.name + "/")]
     staged = [p.name for p in staging.iterdir()] if staging.is_dir() else []
     # a kill between two writes leaves nothing half-written (the staging folder went)
     assert staged if point.endswith(":temporary") else not staging.exists(), staged
@@ -846,6 +852,19 @@ def test_a_runs_csv_line_with_an_unknown_cause_is_set_aside(tmp_path):
                                             "on device") == "environment"
     assert store.cause_of_message("failed", "plant at t = 0.3 s: fmi2DoStep returned "
                                             "error") == "scenario"
+
+
+def test_a_samples_end_is_classified_one_way_live_and_from_an_old_row():
+    """store.cause_of_run: what the worker records for a sample that ran, and what an old
+    runs.csv row without the column is given (from its message)."""
+    table = [("completed", "", False, ""), ("interrupted", "SIGTERM", False, "environment"),
+             ("failed", "timeout: 5 s", False, "timeout"),
+             ("failed", "cannot write x: No space left on device", True, "environment"),
+             ("failed", "plant: fmi2DoStep returned error", False, "scenario")]
+    for status, message, environment, cause in table:
+        assert store.cause_of_run(status, message, environment=environment) == cause
+    assert store.cause_of_message("failed", "timeout: 5 s") == "timeout"
+    assert store.cause_of_message("failed", "interrupted: SIGTERM") == "environment"
 
 
 # ---- issue 23: hostile files ----
@@ -1012,7 +1031,7 @@ def test_the_marker_names_its_folder_and_lists_what_was_written(tmp_path):
         assert (m["folder"], m["device"], m["inode"]) == (os.path.realpath(out),
                                                            st.st_dev, st.st_ino)
         assert m["files"] == ["summary.csv", "campaign.json"] and m["created"] is True
-    assert not [p for p in out.iterdir() if p.name.endswith(".tmp")]   # temporaries unlisted
+    assert not temporaries(out)   # temporaries unlisted
     assert _marker(out)["files"] == ["summary.csv", "campaign.json"]
 
 
@@ -1130,7 +1149,7 @@ def test_a_copied_marker_is_refused(tmp_path, kind):
     before = {p.name: p.read_bytes() for p in copy.iterdir()}
     for force in (False, True):
         with pytest.raises(folders.FolderError, match="was made for another folder .* "
-                                                      "copied or moved here"):
+                                                      "the folder was copied here"):
             folders.claim(copy, kind, force=force, resume=kind != "run")
     assert {p.name: p.read_bytes() for p in copy.iterdir()} == before
 
@@ -1225,6 +1244,35 @@ def test_export_ssp_never_replaces_a_users_file(tmp_path, capsys):
         err = capsys.readouterr().err
         assert code == 2 and f"{pkg} exists and was not written by uvms-cosim" in err, err
     assert pkg.read_text() == "my package"
+
+
+def test_export_ssp_and_write_figure_keep_the_writing_rule_for_a_python_caller(tmp_path):
+    """The rule lives in the functions, not in the CLI: a file of the user's is refused
+    with or without force (before any FMU is looked at), one of ours is replaced only
+    with force."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from orchestrator.plots import write_figure
+    from orchestrator.ssp import export_ssp
+    (tmp_path / "mine.ssp").write_text("my package")
+    (tmp_path / "mine.png").write_text("my figure")
+    for force in (False, True):
+        with pytest.raises(folders.FolderError, match="not written by uvms-cosim"):
+            export_ssp(scn.load(MARES), tmp_path / "no-fmus", tmp_path / "mine.ssp",
+                       force=force)
+        with pytest.raises(folders.FolderError, match="not written by uvms-cosim"):
+            write_figure(plt.figure(), tmp_path / "mine.png", force=force)
+    assert (tmp_path / "mine.ssp").read_text() == "my package"
+    assert (tmp_path / "mine.png").read_text() == "my figure"
+    assert write_figure(plt.figure(), tmp_path / "new") == tmp_path / "new.png"
+    assert _marker(tmp_path)["files"] == ["new.png"]
+    with pytest.raises(folders.FolderError, match="written by uvms-cosim\\); pass --force"):
+        write_figure(plt.figure(), tmp_path / "new.png")
+    write_figure(plt.figure(), tmp_path / "new.png", force=True)
+    with pytest.raises(ValueError, match="the figure format 'gif' is not allowed"):
+        write_figure(plt.figure(), tmp_path / "new.gif")
 
 
 def test_build_never_replaces_a_users_fmu(tmp_path):
