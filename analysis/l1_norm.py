@@ -24,10 +24,9 @@ from __future__ import annotations
 
 import math
 
+import control
 import numpy as np
 from scipy.linalg import expm, solve_continuous_lyapunov
-
-import control
 
 
 def _as_state_space(sys):

@@ -12,7 +12,7 @@ import os
 import statistics
 import tempfile
 
-from common import ROOT, run_json
+from common import run_json
 
 _SCRIPT = r"""
 import json, sys

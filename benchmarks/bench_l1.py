@@ -9,9 +9,8 @@ from __future__ import annotations
 import statistics
 import time
 
-import numpy as np
-
 import control
+import numpy as np
 
 
 def design():

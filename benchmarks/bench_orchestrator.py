@@ -163,6 +163,7 @@ def libcosim_lines(fmu_dir: str, steps: int = 3000, repeats: int = 3) -> list[st
     algorithm), each run in its own process, alternated."""
     import json
     import tomllib
+
     from orchestrator import scenario as S
     from orchestrator.ssp import export_ssp
     data = tomllib.loads(open(os.path.join(ROOT, "scenarios/examples/jason_l1_helix.toml"))

@@ -43,7 +43,8 @@ from uvms.components import COMPONENTS
 from uvms.presets import PRESETS
 from uvms.signals import UNITS
 
-from .defaults import CHECKOUT, DEFAULT_FMU_DIR, PRESET_NAMES, PROJECT_ROOT as ROOT, STATE_ROOT
+from .defaults import CHECKOUT, DEFAULT_FMU_DIR, PRESET_NAMES, STATE_ROOT
+from .defaults import PROJECT_ROOT as ROOT
 from .input_files import size_text
 
 FMU_SOURCES = ROOT / "fmus"
@@ -122,6 +123,7 @@ def compile_runtime(cache: Path | None = None) -> Path:
     (``build/runtime/uvms_fmi2-<digest>.so``; ``orchestrator.ccache``). Raises BuildError
     with the compiler's output when it cannot be built."""
     import sysconfig
+
     from . import ccache
     sources = sorted(RUNTIME_SOURCES.glob("*.[ch]"))
     include = sysconfig.get_paths()["include"]

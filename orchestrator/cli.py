@@ -15,7 +15,7 @@ import re
 import sys
 from pathlib import Path
 
-from analysis import L_SAMPLES    # the package only: python-control stays unloaded
+from analysis import L_SAMPLES  # the package only: python-control stays unloaded
 
 from . import commands
 from .batch import commands as batch_commands

@@ -115,6 +115,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     example: uvms-cosim run scenarios/examples/mares_fbl_helix.toml --duration 20
     """
     import faulthandler
+
     from . import scenario as scenario_mod
     from .runner import RunError, run
     # a crash inside an in-process FMU prints where it happened (Python's stack) on stderr
@@ -126,7 +127,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     sc = scenario_mod.load(args.scenario).with_overrides(duration=args.duration,
                                                          algorithm=args.algorithm)
     out = Path(args.out) if args.out else Path("results") / sc.name
-    from analysis.l1_check import design_metrics    # offline, ~0.5 s: None unless L1
+    from analysis.l1_check import design_metrics  # offline, ~0.5 s: None unless L1
     try:
         res = run(sc, out=out, backend=args.backend, fmu_dir=Path(args.fmu_dir),
                   force=args.force, progress=False if args.quiet else None,

@@ -374,8 +374,9 @@ def _identifier_pattern() -> re.Pattern:
 def expected_variables(kind: str, preset: str) -> dict[str, str]:
     """Scalar name -> causality of the FMU of a component kind and preset (the table the
     slaves register their variables from)."""
-    from uvms.components import COMPONENTS
     from uvms_fmi.table import variables
+
+    from uvms.components import COMPONENTS
     return {v.name: v.causality for v in variables(COMPONENTS[kind](preset))}
 
 

@@ -232,7 +232,7 @@ class Master:
         does not pay for it. True if the compiled loop runs."""
         plan = self._compiled_plan()
         if plan is not None:
-            from .compiled import M, POS
+            from .compiled import POS, M
             plan.state[M], plan.state[POS] = self.step_done, 0
             plan.call(plan.no_records, plan.scratch, plan.scratch_m, self.step_done, 0, 0)
         return bool(self.compiled)
@@ -268,7 +268,7 @@ class Master:
         return self._plan
 
     def _run_compiled(self, plan, observe, until, should_stop, progress) -> int:
-        from .compiled import CALL, CALLS, DEFER, FAILED, M, POS, ROWS, STATUS, UNIT
+        from .compiled import CALL, CALLS, DEFER, FAILED, POS, ROWS, STATUS, UNIT, M
         end = self.n_steps if until is None else min(until, self.n_steps)
         takes_rows = hasattr(observe, "rows_written")
         records = plan.records(observe.unit_columns()) if takes_rows else plan.no_records

@@ -24,8 +24,8 @@ from __future__ import annotations
 
 import errno
 import json
-import re
 import os
+import re
 import secrets
 import time
 from collections import Counter

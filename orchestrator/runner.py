@@ -34,16 +34,13 @@ from .interrupts import Interrupts
 from .master import Master
 from .metrics import Metrics
 from .plots import DEFAULT_FORMAT
-from .preflight import (RunError, check_space, ensure_fmus, prepare_output,  # noqa: F401
-                        user_fmus)
+from .preflight import RunError, check_space, ensure_fmus, prepare_output, user_fmus  # noqa: F401
 from .progress import Progress
 from .provenance import git_revision, versions
-from .results import (COLUMNS_CSV, OutputError, Recorder, measured, write_columns,
-                      write_json)
+from .results import COLUMNS_CSV, OutputError, Recorder, measured, write_columns, write_json
 from .scenario import Scenario
 from .system import Abandoned, StepError
 from .wiring import wire
-
 
 
 @dataclass
@@ -431,7 +428,8 @@ def _write_folder(out, scenario, recorder, metrics, meta, figures, log, keep_dat
         else:
             files.append("results.partial.f64")     # kept: the full-precision rows
     if draw and data is not None:
-        from .plots import MAX_POINTS, figures as plot, run_title
+        from .plots import MAX_POINTS, run_title
+        from .plots import figures as plot
         step = -(-len(data) // MAX_POINTS)      # a figure needs no more points
         try:
             files += plot(out, recorder.series(np.asarray(data[::step])),

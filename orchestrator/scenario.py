@@ -136,12 +136,27 @@ from uvms.params import RHO_SEAWATER  # noqa: F401  (the schema text names it)
 from uvms.presets import PRESETS
 
 from . import sections
+
 # the shared checks and the sections' names, re-exported: grid and campaign readers, the
 # docs generator and the tests use them as scenario.<name>
-from .input_files import (MAX_FMU_BYTES, MAX_MODEL_DESCRIPTION_BYTES,  # noqa: F401
-                          MAX_SPEC_BYTES, MAX_TOML_DEPTH, size_text)    # (the schema names)
-from .inputs import (MAX_NAME, Keys, ScenarioError, check_name, check_number,  # noqa: F401
-                     parse_json, parse_toml, read_text, show_key)
+from .input_files import (  # noqa: F401
+    MAX_FMU_BYTES,
+    MAX_MODEL_DESCRIPTION_BYTES,
+    MAX_SPEC_BYTES,  # (the schema names)
+    MAX_TOML_DEPTH,
+    size_text,
+)
+from .inputs import (  # noqa: F401
+    MAX_NAME,
+    Keys,
+    ScenarioError,
+    check_name,
+    check_number,
+    parse_json,
+    parse_toml,
+    read_text,
+    show_key,
+)
 from .sections import DERIVED, INT32, InstanceSpec, nominal_defaults  # noqa: F401
 from .wiring import wire
 

@@ -61,10 +61,10 @@ from __future__ import annotations
 import ast
 import functools
 import hashlib
-import math
 import importlib
 import importlib.machinery
 import importlib.util
+import math
 import stat
 import sys
 import sysconfig
@@ -76,8 +76,7 @@ import numpy as np
 from uvms.presets import get_preset
 from uvms.signals import SIGNALS
 
-from .input_files import (MAX_FMU_BYTES, MAX_SPEC_BYTES, UnusableFile, absent,
-                          check_regular)
+from .input_files import MAX_FMU_BYTES, MAX_SPEC_BYTES, UnusableFile, absent, check_regular
 from .inputs import Keys, ScenarioError
 
 KEY = Keys("scenario key", ScenarioError)

@@ -3,7 +3,6 @@ components in-process, the default Gauss-Seidel order controller, plant, referen
 disturbance). There is no second stepping loop in the tests: what they check is what a run
 computes."""
 
-import numpy as np
 
 import orchestrator
 from orchestrator.results import by_signal

@@ -19,7 +19,6 @@ from typing import Mapping
 
 import numpy as np
 
-
 #: sea water, kg/m^3 [S]: the density the vehicles' coefficients are tabulated at, and the
 #: default density of every model (true and nominal)
 RHO_SEAWATER = 1025.0

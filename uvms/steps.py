@@ -38,11 +38,11 @@ from numba import carray, types
 from numba.extending import intrinsic
 
 from . import dynamics as dyn
+from . import reference as ref
 from ._jit import njit
 from .control import l1 as l1_law
 from .control.smc import SWITCHING
 from .disturbance import MAX_SAMPLES_PER_STEP, MODES
-from . import reference as ref
 
 OK, DEFER = 0, 1
 #: most arrays in one argument table

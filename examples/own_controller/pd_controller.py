@@ -6,9 +6,8 @@ user's own names (inputs ``pose``, ``pose_rate``, ``pose_ref``, ``pose_ref_rate`
 
 docs/own-controller.md walks through using it in a scenario and on the fair grid."""
 
-from pythonfmu import Fmi2Causality, Fmi2Initial, Fmi2Slave, Fmi2Variability, Real
-
 from pd_law import N, pd_force
+from pythonfmu import Fmi2Causality, Fmi2Initial, Fmi2Slave, Fmi2Variability, Real
 
 INPUTS = ("pose", "pose_rate", "pose_ref", "pose_ref_rate")
 

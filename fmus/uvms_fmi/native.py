@@ -27,6 +27,7 @@ from __future__ import annotations
 import importlib
 import sys
 
+
 class _Queue(list):
     """The slave's log queue; every message also counts in the runtime's counter."""
 

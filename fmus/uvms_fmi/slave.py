@@ -32,18 +32,15 @@ import sys
 if "numba" not in sys.modules:
     os.environ.setdefault("NUMBA_CPU_NAME", "generic")
 
+import numpy as np
 from pythonfmu import Fmi2Causality, Fmi2Initial, Fmi2Slave, Fmi2Variability, Integer, Real
 from pythonfmu.enums import Fmi2Status
-
-import numpy as np
 
 import uvms
 from uvms.components import COMPONENTS
 
 from . import state as fmu_state
 from .table import variables
-
-
 
 #: (pythonfmu's prebuilt layer only; with the project's runtime they just stay unused.)
 #: Extra references to the slave module's namespace: one when the FMU class is defined

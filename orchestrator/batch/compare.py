@@ -9,10 +9,10 @@ import io
 import math
 from pathlib import Path
 
+from ..metrics import flag_names
 from ..results import atomic_write
 from .figures import bars, unit
 from .grid_spec import VEHICLE
-from ..metrics import flag_names
 from .store import METRICS, number
 
 #: the sidecar of comparison.csv: each column's unit and meaning (as results.columns.csv)

@@ -10,22 +10,32 @@ from pathlib import Path
 
 from .. import folders
 from ..defaults import BACKENDS, DEFAULT_BACKEND, DEFAULT_FMU_DIR
-from ..plots import DEFAULT_FORMAT
 from ..interrupts import signals_held
+from ..plots import DEFAULT_FORMAT
 from ..results import OutputError, write_json
 from .execute import execute
 from .factors import BatchError
 from .fmus import check_recorded, fmu_set
 from .plan import Plan
-from .store import (CAMPAIGN_JSON, CELLS, METRICS, RECORD, RUNS, counts, prepare,
-                    read_runs, write_samples_csv)
+from .store import (
+    CAMPAIGN_JSON,
+    CELLS,
+    METRICS,
+    RECORD,
+    RUNS,
+    counts,
+    prepare,
+    read_runs,
+    write_samples_csv,
+)
 from .summary import report, summarise
 
 
 def _versions() -> dict:
-    from ..provenance import versions
     import dask
     import distributed
+
+    from ..provenance import versions
     return {**versions(), "dask": dask.__version__, "distributed": distributed.__version__}
 
 

@@ -236,8 +236,9 @@ _LOCAL: dict = {}
 def probe() -> dict:
     """Run on the scheduler and on each worker: can they import this package, which
     versions do they have."""
-    from ..provenance import versions
     import distributed
+
+    from ..provenance import versions
     return {**versions(), "distributed": distributed.__version__,
             "python_executable": sys.executable}
 

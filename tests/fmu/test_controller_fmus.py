@@ -9,9 +9,9 @@ import sys
 
 import numpy as np
 import pytest
-
 from closed_loop import run_loop
 from test_fmus import run_host
+
 from uvms.components import ControllerFBL, ControllerL1, ControllerSMC, Reference
 from uvms.conventions import wrap_angle
 

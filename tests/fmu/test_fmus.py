@@ -8,8 +8,8 @@ subprocess that never imports ``uvms``.
 
 import json
 import math
-import re
 import pathlib
+import re
 import subprocess
 import sys
 import xml.etree.ElementTree as ET

@@ -8,8 +8,8 @@ import json
 import os
 import pickle
 import re
-import struct
 import shutil
+import struct
 import subprocess
 import sys
 import xml.etree.ElementTree as ET

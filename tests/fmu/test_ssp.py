@@ -83,7 +83,7 @@ def test_export_writes_the_system(fmu_dir, tmp_path):
     with zipfile.ZipFile(out) as z:                      # the FMUs, byte for byte
         assert z.read("resources/plant.fmu") == (fmu_dir / "jason_puma" / "plant.fmu").read_bytes()
     # libcosim matches literal prefixes and needs version 1.0
-    from fmpy.ssp.ssd import read_ssd, read_ssv, validate_tree     # the SSP 1.0 schemas
+    from fmpy.ssp.ssd import read_ssd, read_ssv, validate_tree  # the SSP 1.0 schemas
     assert [e.name for e in read_ssd(str(out), validate=True).system.elements] == list(kinds)
     for ssv in ssvs:
         read_ssv(str(out), resource=ssv, validate=True)

@@ -1,8 +1,7 @@
 """The foreign FMUs (build_fc.py: plain C, built with cc), once per test session."""
 
-import pytest
-
 import build_fc
+import pytest
 
 
 @pytest.fixture(scope="session")

@@ -151,6 +151,7 @@ def test_a_failed_isolated_instantiation_returns_at_once(fc):
     FMU's message, the server told to quit and collected at once (before: 2 s, the
     QUIT_WAIT a server that was never told to quit is given)."""
     import time
+
     from orchestrator.isolation import QUIT_WAIT, IsolatedInstance
     IsolatedInstance(str(fc["scalar"]), "warm").close()     # the natives compiled
     t0 = time.monotonic()

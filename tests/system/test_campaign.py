@@ -355,7 +355,8 @@ def test_a_batch_checks_each_fmu_once(fmu_dir, tmp_path, monkeypatch):
     """fmu_set builds and checks every FMU of the plan; nothing checks them again before
     the samples run (the workers compare each sample's FMUs with the recorded digests)."""
     from orchestrator import fmu_file
-    from orchestrator.batch import fmus as batch_fmus, load_campaign, run_batch, session
+    from orchestrator.batch import fmus as batch_fmus
+    from orchestrator.batch import load_campaign, run_batch, session
     checked = []
     real = fmu_file.check_fmu
 

@@ -21,10 +21,9 @@ import numpy as np
 import pytest
 from scipy.io import loadmat
 
-from orchestrator import batch
-from orchestrator.batch import store
-from orchestrator import folders, preflight
+from orchestrator import batch, folders, preflight
 from orchestrator import scenario as scn
+from orchestrator.batch import store
 from orchestrator.results import OutputError, Stream
 from orchestrator.runner import run
 
@@ -347,7 +346,6 @@ def test_stale_extraction_folders_of_dead_processes_are_removed(tmp_path, fmu_di
 
 
 def test_a_run_that_would_not_fit_the_disk_is_refused_before_it_starts(tmp_path):
-    from orchestrator import runner
     sc = scn.load(MARES).with_overrides(duration=600.0)
     rows, cols, need = preflight.output_size(sc)
     assert rows == 60002 and cols == 56     # time + tau, tau_unsat, eta, zeta, eta_dot, energy, eta_d, eta_d_dot, eta_d_ddot, d
@@ -640,6 +638,7 @@ def fake_peer(kind: str):
 def _cli_here(argv) -> tuple[int, str, float]:
     """The CLI in this process: (exit code, stderr, wall seconds)."""
     import io
+
     from orchestrator import cli as cli_mod
     err = io.StringIO()
     t0 = time.monotonic()
@@ -680,6 +679,7 @@ def test_a_dask_scheduler_is_taken_and_a_worker_address_is_named(tmp_path):
     import logging
 
     from distributed import LocalCluster
+
     from orchestrator.batch import scheduler
     with LocalCluster(n_workers=1, threads_per_worker=1, processes=False, protocol="tcp",
                       host="127.0.0.1", dashboard_address=None,

@@ -11,10 +11,9 @@ from pathlib import Path
 
 import pytest
 
-from orchestrator import batch
-from orchestrator import runner
-from orchestrator.batch import compare, worker
+from orchestrator import batch, runner
 from orchestrator import scenario as scn
+from orchestrator.batch import compare, worker
 from orchestrator.scenario import ScenarioError
 
 ROOT = Path(__file__).resolve().parents[2]

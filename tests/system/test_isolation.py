@@ -7,7 +7,6 @@ isolation proxy's) by address: the path every FMU of a user takes."""
 
 import csv
 import json
-import os
 import signal
 import subprocess
 import sys

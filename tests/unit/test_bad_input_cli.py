@@ -588,7 +588,7 @@ HOSTILE = [
     ("socket as scenario", lambda t: _unix_socket(t / "s.toml"),
      ["s.toml': it is a socket, " + NOT_REGULAR]),
     ("folder as scenario", lambda t: t,
-     [f"'{{tmp}}': it is a folder, " + NOT_REGULAR]),
+     ["'{tmp}': it is a folder, " + NOT_REGULAR]),
     ("dangling symlink as scenario", lambda t: H.dangling(t / "link.toml"),
      ["link.toml': it is a symbolic link to '{tmp}/no-such-target', which does not exist"]),
     ("2 MB sparse scenario", lambda t: H.sparse(t / "big.toml", 2 << 20),

@@ -57,8 +57,9 @@ def test_choices_and_defaults_come_from_the_one_place():
                 assert tuple(action.choices) == ALGORITHMS
                 seen.add("algorithm")
             if "--workers" in action.option_strings:
-                from orchestrator.batch.session import DEFAULT_WORKERS, run_batch
                 import inspect
+
+                from orchestrator.batch.session import DEFAULT_WORKERS, run_batch
                 assert action.default == DEFAULT_WORKERS == \
                     inspect.signature(run_batch).parameters["workers"].default
                 seen.add("workers")

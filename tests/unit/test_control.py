@@ -6,8 +6,8 @@ import math
 
 import numpy as np
 import pytest
-
 from closed_loop import run_loop
+
 from uvms import Model
 from uvms.components import ControllerFBL, ControllerL1, ControllerSMC
 from uvms.control import l1

@@ -304,7 +304,6 @@ def test_fuzz_run(tmp_path):
 # ---- issue 23: hostile files ----
 # Special files as every kind of input, nesting of every shape and depth, huge numbers in
 # campaign factors: never a hang, a traceback or an internal error; refused ones exit 2.
-import os  # noqa: E402
 import signal  # noqa: E402
 import socket  # noqa: E402
 

@@ -6,9 +6,9 @@ import json
 import numpy as np
 import pytest
 
+from analysis.l1_check import BOX_MARGIN, scenario_box
 from orchestrator import cli
 from orchestrator import scenario as scn
-from analysis.l1_check import BOX_MARGIN, scenario_box
 
 MARES_PROJECTION = """
 preset = "mares"

@@ -133,8 +133,8 @@ def test_time_delay_margin_reference_cases(k, ref):
 def test_estimate_L_of_the_model_mismatch():
     """Identical plant and nominal models leave no uncertainty (L = 0 to round-off); a
     density mismatch gives L > 0 that grows with the mismatch."""
-    from uvms import Model
     from analysis.l1_check import estimate_L
+    from uvms import Model
     nom = Model.from_preset("mares")
     box = (np.r_[-5, -1, -1, -0.3, -0.5, -3.0], np.r_[5, 10, 5, 0.3, 0.5, 3.0],
            -0.5 * np.ones(6), 0.5 * np.ones(6))
@@ -151,10 +151,10 @@ def test_design_check_verdicts():
     (lambda ~ 1.19, the certified minimum bandwidth is ~24.2 rad/s); the thesis-faithful
     projection design (k = 1000, bandwidth w_l k = 400 rad/s) passes with a 0.78 ms
     time-delay margin (the CONTROL.md §4 order of magnitude for k = 1000)."""
+    from analysis.l1_check import design_check
     from uvms import Model
     from uvms.control.l1 import L1Params
     from uvms.control.shared import default_gains
-    from analysis.l1_check import design_check
     nom = Model.from_preset("mares")
     kp, kd = default_gains(6)
     pwc = design_check(L1Params(nom, kp, kd, law="pwc"), 12.0)
@@ -179,6 +179,7 @@ def test_independent_parts_are_bracketed_separately():
     -> 2, 1/(s+1)^2 -> 1; block 2 also has a second output 3/(s+1)^2 -> 3, so the worst
     row is 3 (relative gap 1e-4 as for every norm)."""
     import control
+
     from analysis.l1_norm import _decoupled_parts, l1_norm
     g1 = control.ss(control.tf([1.0], [1.0, 0.5]))
     g2 = control.ss(control.tf([1.0], [1.0, 2.0, 1.0]))

@@ -11,7 +11,6 @@ import numpy as np
 import pytest
 
 from uvms.components import COMPONENTS
-
 from uvms.params import ParameterError
 
 BAD_REALS = (-1.0, 0.0, math.nan, 1e300, -1e300)

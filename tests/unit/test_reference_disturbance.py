@@ -179,6 +179,7 @@ def test_butterworth_matches_scipy_and_unit_variance():
     round-off, 1e-12), and the stationary variance equals the sum of the squared impulse
     response (truncated after 20000 samples, where it has decayed below 1e-30)."""
     from scipy import signal
+
     from uvms.disturbance import butterworth2_state_space, stationary_covariance
     A, B, C, D = butterworth2_state_space(0.1, 100.0)
     num, den = signal.ss2tf(A, B[:, None], C[None, :], np.array([[D]]))

@@ -239,7 +239,7 @@ def test_the_disturbance_is_off_by_default_in_the_core_so_in_every_host():
     nothing: a gain or a seed alone resolves to mode off and the disturbance's output is
     zero (docs/scenarios.md)."""
     from uvms.components import COMPONENTS
-    from uvms.disturbance import DEFAULT_MODE, DisturbanceParams, MODES
+    from uvms.disturbance import DEFAULT_MODE, MODES, DisturbanceParams
     assert MODES[DEFAULT_MODE] == "off" and DisturbanceParams().mode == DEFAULT_MODE
     comp = COMPONENTS["disturbance"]("mares")
     assert comp.parameter("mode").default == DEFAULT_MODE       # the FMU's start value

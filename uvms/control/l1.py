@@ -42,8 +42,16 @@ from .._jit import njit
 from ..model import Model
 from ..parameters import param
 from ..params import ParameterError
-from .shared import (Command, Inputs, body_command, check_positive_vector, check_sample_time,
-                     lyapunov_2x2, project, tracking_error)
+from .shared import (
+    Command,
+    Inputs,
+    body_command,
+    check_positive_vector,
+    check_sample_time,
+    lyapunov_2x2,
+    project,
+    tracking_error,
+)
 
 #: the adaptation laws' names, in code order
 LAWS = ("pwc", "projection")
@@ -115,7 +123,7 @@ class L1Params:
 
 def _discretise(p: L1Params) -> dict:
     """Exact discretisations at h = Ts / substeps (per DOF)."""
-    from scipy.linalg import expm       # here: the compiled kernels of this module need no scipy
+    from scipy.linalg import expm  # here: the compiled kernels of this module need no scipy
     n = p.model.ndof
     h = p.Ts / p.substeps
     Ad, Bd = np.zeros((n, 2, 2)), np.zeros((n, 2))

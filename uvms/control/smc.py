@@ -26,8 +26,14 @@ import numpy as np
 from ..model import Model
 from ..parameters import param
 from ..params import ParameterError
-from .shared import (Command, Inputs, body_command, check_positive_vector, default_gains,
-                     tracking_error)
+from .shared import (
+    Command,
+    Inputs,
+    body_command,
+    check_positive_vector,
+    default_gains,
+    tracking_error,
+)
 
 #: the switching term's names, in code order
 SWITCHING = ("boundary_layer", "sign")
