@@ -1,4 +1,5 @@
-"""The FMU of the L1 controller: a template that `uvms-cosim build` copies per preset (how: uvms_fmi.slave)."""
+"""The FMU of the L1 controller: a template that `uvms-cosim build` copies per preset
+(how: uvms_fmi.slave)."""
 
 from uvms_fmi.slave import ComponentSlave
 

@@ -102,18 +102,31 @@ class ComponentSlave(Fmi2Slave):
     # ---- registration ------------------------------------------------------------------
     def _register(self, var) -> None:
         c = self.component
+        # the array, key and index are bound as default arguments, at registration
         if var.causality in ("input", "output"):
             arr = (c.inputs if var.causality == "input" else c.outputs)[var.key]
-            getter = (lambda a=arr, i=var.index: float(a[i]))
-            setter = (lambda v, a=arr, i=var.index: a.__setitem__(i, v))
+
+            def getter(a=arr, i=var.index):
+                return float(a[i])
+
+            def setter(v, a=arr, i=var.index):
+                a[i] = v
         elif var.index is None:
             conv = float if var.kind == "real" else int
-            getter = (lambda k=var.key, f=conv: f(c.parameters[k]))
-            setter = (lambda v, k=var.key: c.parameters.__setitem__(k, v))
+
+            def getter(k=var.key, f=conv):
+                return f(c.parameters[k])
+
+            def setter(v, k=var.key):
+                c.parameters[k] = v
         else:
             arr = c.parameters[var.key]
-            getter = (lambda a=arr, i=var.index: float(a[i]))
-            setter = (lambda v, a=arr, i=var.index: a.__setitem__(i, v))
+
+            def getter(a=arr, i=var.index):
+                return float(a[i])
+
+            def setter(v, a=arr, i=var.index):
+                a[i] = v
         if var.causality == "output":
             # every output depends on parameters (eta0 ...) or initial inputs: calculated
             # at initialisation (listed in InitialUnknowns by the build)
