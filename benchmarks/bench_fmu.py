@@ -41,7 +41,8 @@ def run_fmu(k0):
 # The FMU's own slave object (in this process: the FMU runs it in our interpreter),
 # called from Python with lists: the slave's code without the native layer.
 import gc
-slave = [o for o in gc.get_objects() if any(c.__name__ == "ComponentSlave" for c in type(o).__mro__)]
+slave = [o for o in gc.get_objects()
+         if any(c.__name__ == "ComponentSlave" for c in type(o).__mro__)]
 assert len(slave) == 1, len(slave)
 slave = slave[0]
 vr_in, vr_out, tau_l = list(tin.refs), list(out.refs), tau.tolist()
@@ -111,7 +112,8 @@ def main() -> list[str]:
         starts = {}
         for preset in ("mares", "jason_puma"):
             for kind in ("plant", "reference", "disturbance"):
-                runs = [run_json(_STARTUP, os.path.join(d, preset, f"{kind}.fmu")) for _ in range(3)]
+                runs = [run_json(_STARTUP, os.path.join(d, preset, f"{kind}.fmu"))
+                        for _ in range(3)]
                 starts[(preset, kind)] = {k: statistics.median(r[k] for r in runs)
                                           for k in runs[0]}
     lines = [
@@ -120,7 +122,8 @@ def main() -> list[str]:
         "jason_puma, 1 ms communication step (one RK4 substep), per step: tau in (9), "
         "eta and eta_dot out (18); 9 interleaved repeats of 2000 steps in one process.",
         "",
-        f"- direct (the core component's do_step from Python: one compiled call): {statistics.median(res['direct']):.1f} µs/step",
+        f"- direct (the core component's do_step from Python: one compiled call): "
+        f"{statistics.median(res['direct']):.1f} µs/step",
         f"- through fmpy (raw FMI calls, preallocated buffers): "
         f"{statistics.median(res['fmu']):.1f} µs/step",
         f"- **FMI overhead ratio = {statistics.median(ratios):.2f}x** (min {min(ratios):.2f}, "

@@ -108,7 +108,8 @@ def noop(args, t, h):
 from uvms.component import Component
 Component.step_address = property(lambda self: noop.address)
 Component.do_step = lambda self, t, h: None
-bridges = [m for n, m in list(sys.modules.items()) if n.startswith("uvms_fmi_") and n.endswith(".native")]
+bridges = [m for n, m in list(sys.modules.items())
+           if n.startswith("uvms_fmi_") and n.endswith(".native")]
 def no_kernel(self):
     self.kernel_address = noop.address
     self.kernel_args_address = self.pending_address

@@ -25,7 +25,8 @@ _SCRIPT = r"""
 import json, shutil, sys, time, tomllib
 from pathlib import Path
 from orchestrator import runner, scenario
-fmu_dir, example, seconds, repeats = sys.argv[1], Path(sys.argv[2]), float(sys.argv[3]), int(sys.argv[4])
+fmu_dir, example, seconds, repeats = (sys.argv[1], Path(sys.argv[2]), float(sys.argv[3]),
+                                      int(sys.argv[4]))
 def load(path, backend):
     return scenario.load(path).with_overrides(duration=seconds), backend
 cases = {

@@ -21,7 +21,8 @@ Post-processing of modelDescription.xml (pythonfmu 0.7.0 writes none of these):
 ``UnitDefinitions`` and a ``unit`` on every Real, ``dependencies=""`` on every output (all
 outputs are computed in doStep: none depends directly on an input), ``InitialUnknowns``
 with their ``dependencies`` (the parameters, and the inputs for the kinds that read them at
-initialisation), the core version in ``generationTool``. Then ``fmpy.validation.validate_fmu`` must report no problem.
+initialisation), the core version in ``generationTool``. Then
+``fmpy.validation.validate_fmu`` must report no problem.
 """
 
 from __future__ import annotations

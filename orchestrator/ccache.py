@@ -4,8 +4,9 @@ isolation proxy and server (``isolation``).
 An output is named by the digest of what made it (compiler, flags, sources), kept in
 ``STATE_ROOT/<folder>`` (``build/<folder>`` of a checkout, the user's data folder for an
 installed wheel: orchestrator/defaults.py), or, where that cannot be written (a read-only
-checkout), in one private temporary folder per process and folder name (removed at exit). It is compiled into a temporary name and moved into place (``os.replace``), so
-a concurrent process never loads a half-written file; the temporary is removed when the
+checkout), in one private temporary folder per process and folder name (removed at exit).
+It is compiled into a temporary name and moved into place (``os.replace``), so a concurrent
+process never loads a half-written file; the temporary is removed when the
 compiler fails.
 """
 

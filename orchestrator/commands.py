@@ -13,7 +13,8 @@ from .defaults import PRESET_NAMES, SCENARIOS_DIR
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
-    """the main job: FBL, SMC and L1 on MARES under the thesis's FBL/SMC condition, through the FMUs; prints the comparison table
+    """the main job: FBL, SMC and L1 on MARES under the thesis's FBL/SMC condition, through
+    the FMUs; prints the comparison table
 
     Build the FMUs if needed, then run scenarios/demo_grid.toml: MARES on the helix
     with 10 % error in rho and 25 % in M (the condition of the thesis's FBL and SMC

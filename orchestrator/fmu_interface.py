@@ -130,7 +130,7 @@ def group(variables) -> dict:
         first = idx[0] if idx else 1
         if first not in (0, 1) or idx != list(range(first, first + len(items))) \
                 or len(kinds) != 1 or key in out:
-            for i, v in items:                   # not one vector: every element its own
+            for _i, v in items:                  # not one vector: every element its own
                 out[v.name] = Signal(v.name, v.causality, v.type, (v.valueReference,),
                                      (_unit(v),), (v.name,))
             continue

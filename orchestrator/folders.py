@@ -734,7 +734,8 @@ def _lock_marker(path: Path, what: str) -> tuple[int, bool]:
         except OSError as exc:
             _, problem = _marker(path)
             if problem or exc.errno in (errno.ELOOP, errno.EISDIR, errno.ENXIO):
-                raise FolderError(f"{what} {path}: {problem or f'its marker {MARKER} is not a regular file'}; "
+                problem = problem or f"its marker {MARKER} is not a regular file"
+                raise FolderError(f"{what} {path}: {problem}; "
                                   "nothing there is replaced or deleted, with or without "
                                   "--force: choose another folder") from None
             raise OutputError(path / MARKER, exc) from None

@@ -24,8 +24,8 @@ ended at t_m):
   a start far from the reference, a command saturated much of the time), each with its rule.
 
 What has no samples is not measured, never 0: a window without samples (nothing after the
-settling time, for the errors and the command alike) gives null values; a run that completed no step has no ``error``,
-``command`` or ``x_tilde_inf`` at all, and ``not_measured`` says so.
+settling time, for the errors and the command alike) gives null values; a run that completed
+no step has no ``error``, ``command`` or ``x_tilde_inf`` at all, and ``not_measured`` says so.
 """
 
 from __future__ import annotations

@@ -107,8 +107,8 @@ def run(scenario: Scenario, *, out: Path | None = None, backend: str = "fmu",
     The FMUs are checked first (``ensure_fmus``: FMUFileError, a ValueError, for a corrupt
     or foreign one), then ``out`` is claimed (``prepare_output``): a folder that is not
     uvms-cosim's, an existing run without ``force``, or one another process is writing
-    raises FolderError (a ValueError); a folder that cannot be created raises OutputError; results that
-    would not fit the disk raise RunError. Nothing has run then.
+    raises FolderError (a ValueError); a folder that cannot be created raises OutputError;
+    results that would not fit the disk raise RunError. Nothing has run then.
 
     ``units``: instances made earlier by ``system.make_units`` for a scenario of the same
     structure (preset, controller type, connections), to be reset and reused instead of

@@ -92,9 +92,9 @@ samples (``sample_rate``, ``hold_time``) per step.
     against the preset's actuator limits (saturated: at them, unless it has a
     ``tau_unsat`` output).
 ``[outputs]``
-    ``interval`` (s, a whole multiple of ``step``; default DEFAULT_OUTPUT_INTERVAL; at most MAX_OUTPUT_ROWS
-    rows per run): the sampling of results.csv/.mat (metrics always use every base step);
-    ``figures`` (bool, default true).
+    ``interval`` (s, a whole multiple of ``step``; default DEFAULT_OUTPUT_INTERVAL; at most
+    MAX_OUTPUT_ROWS rows per run): the sampling of results.csv/.mat (metrics always use
+    every base step); ``figures`` (bool, default true).
 ``[[connections]]``
     ``from = "controller.tau"``, ``to = "plant.tau"``: replaces the automatic wiring of that
     destination input (by signal name, orchestrator.wiring.CONNECTIONS); a user's unit's
@@ -261,9 +261,10 @@ def _check_rates(key: str, duration: float, step: float, instances, keys=None) -
     n = round(duration * NS) // round(step * NS)
     for inst in instances:
         if n % inst.rate:
-            raise ScenarioError(f"{(keys or KEY).where(key)} = {duration!r} s is {n} base steps, not "
-                                f"a whole number of {inst.name}'s steps ({inst.name}.rate = "
-                                f"{inst.rate}); make it a multiple of {inst.rate * step!r} s")
+            raise ScenarioError(f"{(keys or KEY).where(key)} = {duration!r} s is {n} base "
+                                f"steps, not a whole number of {inst.name}'s steps "
+                                f"({inst.name}.rate = {inst.rate}); make it a multiple of "
+                                f"{inst.rate * step!r} s")
 
 
 def _duration(path: str, v, step: float, keys=None) -> float:

@@ -85,9 +85,9 @@ def _size(r) -> str:
 
 
 #: the limits and defaults the schema text names, with their values (written once in code)
-LIMITS = ("MAX_NAME", "MAX_DELAY_STEPS", "MIN_STEP", "MAX_STEP", "MAX_STEPS", "MAX_OUTPUT_ROWS", "DEFAULT_STEP",
-          "DEFAULT_SETTLING_TIME", "DEFAULT_OUTPUT_INTERVAL", "RHO_SEAWATER", "SPEC_SIZE",
-          "FMU_SIZE", "MODEL_DESCRIPTION_SIZE", "MAX_TOML_DEPTH")
+LIMITS = ("MAX_NAME", "MAX_DELAY_STEPS", "MIN_STEP", "MAX_STEP", "MAX_STEPS", "MAX_OUTPUT_ROWS",
+          "DEFAULT_STEP", "DEFAULT_SETTLING_TIME", "DEFAULT_OUTPUT_INTERVAL", "RHO_SEAWATER",
+          "SPEC_SIZE", "FMU_SIZE", "MODEL_DESCRIPTION_SIZE", "MAX_TOML_DEPTH")
 
 
 def schema_markdown() -> list[str]:

@@ -244,7 +244,9 @@ class FMUUnit(Unit):
             if groups:              # the instance sets and reads them by these names too
                 inst.signals = {**inst.signals, **{k: tuple(v) for k, v in groups.items()}}
             self.variables = inst.signals
-            port = lambda names: Port([inst.vr[v] for n in names for v in self.variables[n]])
+
+            def port(names):
+                return Port([inst.vr[v] for n in names for v in self.variables[n]])
             in_port = port(self.input_names) if self.input_names else None
             out_port = port(self.output_names)
             self.inputs = in_port.values if in_port else np.zeros(0)

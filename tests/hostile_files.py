@@ -15,7 +15,8 @@ MODEL_DESCRIPTION = """<?xml version="1.0" encoding="UTF-8"?>
 <fmiModelDescription fmiVersion="2.0" modelName="m" guid="{0}" numberOfEventIndicators="0">
 <CoSimulation modelIdentifier="m"/>
 <ModelVariables>
-<ScalarVariable name="y" valueReference="0" causality="output" variability="continuous"><Real/></ScalarVariable>
+<ScalarVariable name="y" valueReference="0" causality="output" variability="continuous">\
+<Real/></ScalarVariable>
 </ModelVariables>
 <ModelStructure><Outputs><Unknown index="1"/></Outputs></ModelStructure>
 </fmiModelDescription>

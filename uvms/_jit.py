@@ -76,7 +76,7 @@ def _drop_stale_cache() -> None:
                 return
     except OSError:
         pass
-    for root, dirs, files in os.walk(_HERE):
+    for root, _dirs, files in os.walk(_HERE):
         if os.path.basename(root) == "__pycache__":
             for name in files:
                 if name.endswith((".nbi", ".nbc")):

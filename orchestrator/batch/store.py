@@ -159,7 +159,7 @@ def parse_runs(path: str | Path, columns: list[str] | None = None
         header = next(csv.reader([lines[0].decode()]))
     except (UnicodeDecodeError, StopIteration, csv.Error):
         raise BatchError(f"{path} line 1: the header is not a readable CSV line of "
-                            "UTF-8 text; move the file away (or --force to discard it)")
+                         "UTF-8 text; move the file away (or --force to discard it)") from None
     names = columns or header
     numeric = [c for c in METRICS if c in names]
     rows, rejected = [], []
@@ -310,8 +310,8 @@ def _set_aside(out: Path, rejected, log) -> None:
 
 def prepare(plan, out: Path, backend: str, force: bool, retry_failed: bool,
              log, claim: folders.Claim) -> list[dict]:
-    """Check the claimed folder against the plan (the resume rule); returns the rows already recorded.
-    ``force``: the folder's recorded files are deleted here (every check has passed)."""
+    """Check the claimed folder against the plan (the resume rule); returns the rows already
+    recorded. ``force``: the folder's recorded files are deleted here (every check has passed)."""
     columns_ = columns(plan)
     meta_path = out / CAMPAIGN_JSON
     if force:                   # every check passed: the recorded results go now

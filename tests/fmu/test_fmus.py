@@ -201,7 +201,8 @@ for name, mod in list(sys.modules.items()):
         short = "uvms" + name[len(name.split(".")[0]):]      # the bundle's name -> uvms
         for attr, f in vars(mod).items():
             if isinstance(f, CPUDispatcher) and f.signatures:
-                stats[f"{short}.{attr}"] = [sum(f.stats.cache_hits.values()), {str(k): v for k, v in f.stats.cache_misses.items()}]
+                misses = {str(k): v for k, v in f.stats.cache_misses.items()}
+                stats[f"{short}.{attr}"] = [sum(f.stats.cache_hits.values()), misses]
         if short == "uvms._cfuncs":        # the C entry points the native runtime calls
             for key, cf in getattr(mod, "_ENTRIES", {}).items():
                 stats[f"{short}.{key}"] = [cf.cache_hits, {}]

@@ -4,9 +4,10 @@ the same FMUs, and bad input.
 
 libcosim, the container (in fmpy) and the orchestrator each run in a fresh subprocess
 (libcosim and the container in ones that never import the orchestrator); they end normally
-(the FMUs' runtime leaves no teardown to crash). The orchestrator's process imports the repository's core before the FMUs, libcosim's uses the copy bundled in
-the FMUs: the comparison needs FMUs built from the current core (the session fixture's;
-beware UVMS_TEST_FMU_DIR pointing at an older build).
+(the FMUs' runtime leaves no teardown to crash). The orchestrator's process imports the
+repository's core before the FMUs, libcosim's uses the copy bundled in the FMUs: the
+comparison needs FMUs built from the current core (the session fixture's; beware
+UVMS_TEST_FMU_DIR pointing at an older build).
 """
 
 import json
@@ -232,7 +233,8 @@ from libcosimpy import _internal
 from libcosimpy.CosimExecution import CosimExecution
 from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
 from libcosimpy.CosimObserver import CosimObserver
-ssp, n, h_ns, steps, out = sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), int(sys.argv[4]), sys.argv[5]
+ssp, n, h_ns, steps, out = (sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), int(sys.argv[4]),
+                            sys.argv[5])
 log_output_level(CosimLogLevel.ERROR)
 try:
     exe = CosimExecution.from_ssp_file(ssp)

@@ -314,7 +314,9 @@ plugin = worker.BatchPlugin("warm", fmu_dir=fmu_dir, warm=_structures(c.tasks, "
 plugin.setup(type("W", (), {"local_directory": scratch})())
 state = plugin.state
 made = {k: {n: (u, u.instance) for n, u in units.items()} for k, units in state.units.items()}
-out = {"structures": len(made), "kinds": sorted(kind for k in made for n, kind, *_ in k[2] if n == "controller"), "samples": []}
+out = {"structures": len(made),
+       "kinds": sorted(kind for k in made for n, kind, *_ in k[2] if n == "controller"),
+       "samples": []}
 for s in c.tasks:
     task = {"scenario": s.scenario, "backend": "fmu", "timeout": None, "fmus": {},
             "out": None}

@@ -7,13 +7,16 @@ The full-disk and read-only cases mount a small tmpfs (CI runs as root); without
 permission to mount they are skipped with that reason, and the fault-injection tests
 below them cover the same code paths."""
 
+import contextlib
 import csv
 import errno
 import json
 import os
 import signal
+import socket
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -24,7 +27,7 @@ from scipy.io import loadmat
 from orchestrator import batch, folders, preflight
 from orchestrator import scenario as scn
 from orchestrator.batch import store
-from orchestrator.results import OutputError, Stream
+from orchestrator.results import OutputError, Stream, atomic_write, write_json
 from orchestrator.runner import run
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -217,7 +220,8 @@ def test_signals_during_the_final_write_do_not_cut_it_short(tmp_path):
                         "--duration", "30", "--out", out, "--quiet"],
                        capture_output=True, text=True, timeout=300, cwd=ROOT)
     assert r.returncode == 130, r.stderr
-    assert f"while the run folder {out} is written; finishing it first" in r.stderr and "Traceback" not in r.stderr
+    assert f"while the run folder {out} is written; finishing it first" in r.stderr
+    assert "Traceback" not in r.stderr
     meta = check_consistent(out)
     assert meta["status"] == "interrupted" and "SIGINT" in meta["message"]
     assert set(meta["files"]) >= {"results.csv", "results.mat", "metrics.json",
@@ -348,7 +352,8 @@ def test_stale_extraction_folders_of_dead_processes_are_removed(tmp_path, fmu_di
 def test_a_run_that_would_not_fit_the_disk_is_refused_before_it_starts(tmp_path):
     sc = scn.load(MARES).with_overrides(duration=600.0)
     rows, cols, need = preflight.output_size(sc)
-    assert rows == 60002 and cols == 56     # time + tau, tau_unsat, eta, zeta, eta_dot, energy, eta_d, eta_d_dot, eta_d_ddot, d
+    # time + tau, tau_unsat, eta, zeta, eta_dot, energy, eta_d, eta_d_dot, eta_d_ddot, d
+    assert rows == 60002 and cols == 56
     # 36 bytes a value (raw 8 + CSV <= 20 + MAT 8) and 1 MB of head room
     assert need == rows * cols * 36 + (1 << 20)
     # recorded sizes are an upper bound of what a run writes (short run, every file)
@@ -573,11 +578,6 @@ def test_a_multi_line_message_stays_one_runs_csv_record():
 
 
 # ---- issue 23: scheduler and batch faults ----
-import contextlib
-import socket
-import threading
-
-
 @contextlib.contextmanager
 def fake_peer(kind: str):
     """A loopback peer that is no Dask scheduler, on a free port: an HTTP server
@@ -1009,7 +1009,6 @@ def test_a_special_file_in_place_of_an_fmu_is_named_and_nothing_is_rebuilt(tmp_p
 # The marker names its folder and lists every file uvms-cosim wrote there; --force deletes
 # exactly those; every command that writes refuses a file in the way that is not listed.
 # Folder states are made through the folders API where no real run is needed (fast).
-from orchestrator.results import atomic_write, write_json
 
 
 def _ours(claim, rel: str, text: str = "ours") -> None:

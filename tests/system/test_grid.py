@@ -236,7 +236,8 @@ def test_comparison_markdown_escapes_the_pipe(tmp_path):
     assert line.endswith("| plant refused \\| the step second line |")
     header = next(x for x in md.splitlines() if x.startswith("| vehicle"))
     # every row has as many unescaped cell separators as the header
-    unescaped = lambda x: len(x.replace("\\|", "")) - len(x.replace("\\|", "").replace("|", ""))
+    def unescaped(x):
+        return len(x.replace("\\|", "")) - len(x.replace("\\|", "").replace("|", ""))
     assert unescaped(line) == unescaped(header)
     assert "peak \\|τ\\| forces (N)" in header
 

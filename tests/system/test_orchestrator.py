@@ -169,7 +169,8 @@ def test_run_folder_contents(tmp_path):
     metrics = json.loads((out / "metrics.json").read_text())
     assert set(metrics["error"]["whole_run"]["grouped"]) == {"position", "attitude", "joints"}
     assert len(metrics["command"]["effort"]) == 9 and metrics["l1"]["x_tilde_inf"] > 0
-    # the design's lambda = L ||G||_L1 (analysis.l1_check.scenario_lambda, 50 samples, passed in by the CLI)
+    # the design's lambda = L ||G||_L1 (analysis.l1_check.scenario_lambda, 50 samples, passed
+    # in by the CLI)
     assert metrics["l1"]["lambda"] > 0 and metrics["l1"]["L_samples"] == 50
     # an existing folder is kept unless --force
     r = cli("run", p, "--backend", "direct", "--out", out, "--no-figures")

@@ -223,7 +223,8 @@ def test_a_damaged_fmu_and_a_failing_class_get_a_message(own_example, tmp_path, 
     (tmp_path / "s.toml").write_text((own_example / "mares_pd.toml").read_text()
                                      .replace('kp = 60.0', 'kq = 60.0'))
     (tmp_path / "PDController.fmu").write_bytes((own_example / "PDController.fmu").read_bytes())
-    r = subprocess.run([sys.executable, "-m", "orchestrator.cli", "check", str(tmp_path / "s.toml")],
+    r = subprocess.run([sys.executable, "-m", "orchestrator.cli", "check",
+                        str(tmp_path / "s.toml")],
                        capture_output=True, text=True, cwd=tmp_path)
     assert r.returncode == 2 and "Traceback" not in r.stderr
     assert "controllers.pd.parameters.kq: PDController.fmu has no parameter 'kq'" in r.stderr

@@ -122,7 +122,7 @@ def test_a_refused_claim_leaves_no_marker_and_does_not_rewrite_one(tmp_path):
     assert sorted(os.listdir(user)) == ["notes.txt", "path.png"], \
         "a refused files claim left its marker in the user's folder"
     run = tmp_path / "run"
-    with folders.claim(run, "run", command="uvms-cosim run x") as c:
+    with folders.claim(run, "run", command="uvms-cosim run x"):
         write(run / "path.png")
     before = (run / folders.MARKER).read_bytes()
     with pytest.raises(FolderError, match="pass --force"):
@@ -193,7 +193,7 @@ def test_a_status_file_that_is_not_a_small_regular_file_reads_as_no_status(tmp_p
 # ---- the lists follow the files ---------------------------------------------------------
 def test_remove_deletes_only_a_listed_file_and_unlists_it(tmp_path):
     out = tmp_path / "campaign"
-    with folders.claim(out, "campaign") as c:
+    with folders.claim(out, "campaign"):
         write(out / "box_rms.png")
         (out / "box_x_tilde_inf.png").write_text("the user's")
         assert folders.remove(out / "box_rms.png")
@@ -265,7 +265,7 @@ def test_the_first_atomic_write_of_a_new_name_rewrites_the_marker_once(tmp_path,
 
 def test_a_killed_writers_temporary_file_is_removed_by_the_next_claim(tmp_path):
     out = tmp_path / "run"
-    with folders.claim(out, "run") as c:
+    with folders.claim(out, "run"):
         staging = folders.staging(out)
         (staging / ".results.mat.0123abcd.tmp").write_text("half")   # killed here
         (staging / "mine.txt").write_text("not a temporary file of ours")

@@ -64,8 +64,16 @@ def _fossen_R_T(phi, th, psi):
     c, s = sp.cos, sp.sin
     R = sp.Matrix(
         [
-            [c(psi) * c(th), -s(psi) * c(phi) + c(psi) * s(th) * s(phi), s(psi) * s(phi) + c(psi) * c(phi) * s(th)],
-            [s(psi) * c(th), c(psi) * c(phi) + s(phi) * s(th) * s(psi), -c(psi) * s(phi) + s(th) * s(psi) * c(phi)],
+            [
+                c(psi) * c(th),
+                -s(psi) * c(phi) + c(psi) * s(th) * s(phi),
+                s(psi) * s(phi) + c(psi) * c(phi) * s(th),
+            ],
+            [
+                s(psi) * c(th),
+                c(psi) * c(phi) + s(phi) * s(th) * s(psi),
+                -c(psi) * s(phi) + s(th) * s(psi) * c(phi),
+            ],
             [-s(th), c(th) * s(phi), c(th) * c(phi)],
         ]
     )
@@ -154,7 +162,8 @@ def _random_states(n=N_STATES, seed=20240601):
     for _ in range(n):
         eta = np.concatenate(
             [
-                rng.uniform(-1.0, 1.0, 3),  # x, y, z (irrelevant for a rigid body + uniform gravity)
+                # x, y, z (irrelevant for a rigid body + uniform gravity)
+                rng.uniform(-1.0, 1.0, 3),
                 rng.uniform(-1.0, 1.0, 3),  # phi, theta, psi in +-1 rad (|theta| < pi/2)
                 rng.uniform(-np.pi, np.pi, 3),  # joints
             ]
@@ -181,7 +190,9 @@ def test_kane_link1_com_known_values(oracle):
     C1 = oracle["coms"][0]
 
     pos = C1.pos_from(G).to_matrix(B).subs(at_zero)
-    np.testing.assert_allclose(np.array(pos, dtype=float).ravel(), [1.1, 0.0, 0.2912], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(
+        np.array(pos, dtype=float).ravel(), [1.1, 0.0, 0.2912], rtol=0, atol=1e-12
+    )
 
     vel = C1.vel(N).to_matrix(B).subs(at_zero)  # body-frame components, linear in zeta
     jac = np.array(vel.jacobian(sp.Matrix(us)), dtype=float)
@@ -204,7 +215,9 @@ def test_kane_oracle_sanity(oracle):
         assert np.linalg.eigvalsh(M).min() > 0.0
         eta2 = eta.copy()
         eta2[:6] = 0.3, -0.7, 2.0, -0.4, 0.2, 1.3
-        np.testing.assert_allclose(_evaluate(oracle, eta2, zeta)[0], M, rtol=0, atol=1e-12 * np.abs(M).max())
+        np.testing.assert_allclose(
+            _evaluate(oracle, eta2, zeta)[0], M, rtol=0, atol=1e-12 * np.abs(M).max()
+        )
 
         _, n0 = _evaluate(oracle, eta, np.zeros(9))
         phi, th, psi = eta[3:6]
@@ -241,7 +254,9 @@ def test_model_rigid_matches_kane(oracle):
         rows.append((k, errM, errn))
         for name, got, ref in (("M", M, M_ref), ("bias", n, n_ref)):
             try:
-                np.testing.assert_allclose(got, ref, rtol=1e-9, atol=1e-9 * np.abs(ref).max(), err_msg=f"{name}, state {k}")
+                np.testing.assert_allclose(
+                    got, ref, rtol=1e-9, atol=1e-9 * np.abs(ref).max(), err_msg=f"{name}, state {k}"
+                )
             except AssertionError as exc:
                 failures.append(str(exc))
 

@@ -15,8 +15,8 @@ import pytest
 
 pin = pytest.importorskip("pinocchio")  # `pin` is a test dependency (pyproject [test])
 
-from uvms import Model, get_preset
-from uvms.conventions import Rzyx
+from uvms import Model, get_preset  # noqa: E402
+from uvms.conventions import Rzyx  # noqa: E402
 
 N_STATES = 20  # MODEL.md §5 / issue: >= 20 random states per preset
 

@@ -164,7 +164,7 @@ def test_column_units_are_the_signal_table_units(tmp_path):
     signals = {"tau": slice(1, 10), "x_tilde_norm": slice(10, 11), "eta": slice(11, 20)}
     table = column_table(signals)
     assert table[0][:2] == ("time", "s")
-    for col, unit, element, _ in table[1:]:
+    for col, unit, _element, _ in table[1:]:
         name, i = (col.split("[")[0], int(col.split("[")[1][:-1]) - 1) if "[" in col \
             else (col, 0)
         assert unit == SIGNALS[name].element_unit(i), col

@@ -181,7 +181,8 @@ def test_cli_bad_scenario_exit_2_without_traceback(tmp_path, capsys):
     assert not (tmp_path / "out").exists()          # nothing ran, nothing written
     p.write_text('preset = "mares"\nduration = 1.0\n[controller]\ntype = "fbl"\n')
     code = cli.main(["run", str(p), "--duration", "-3"])
-    assert code == 2 and "--duration '-3': a number of seconds > 0 is required" in capsys.readouterr().err
+    assert code == 2
+    assert "--duration '-3': a number of seconds > 0 is required" in capsys.readouterr().err
 
 
 def test_the_scenario_reference_is_generated_and_current():

@@ -137,7 +137,8 @@ def _discretise(p: L1Params) -> dict:
     Am = np.zeros((n, 2, 2))
     Am[:, 0, 1] = 1.0
     Am[:, 1, 0], Am[:, 1, 1] = -p.Kp, -p.Kd
-    return {"h": h, "Am": Am, "Ad": Ad, "Bd": Bd, "Pb": np.ascontiguousarray(lyapunov_2x2(p.Kp, p.Kd)[:, :, 1]),
+    return {"h": h, "Am": Am, "Ad": Ad, "Bd": Bd,
+            "Pb": np.ascontiguousarray(lyapunov_2x2(p.Kp, p.Kd)[:, :, 1]),
             "mu": p.a_s * eT / (1.0 - eT),        # Phi(T)^-1 e^{A_s T} for A_s = -a I
             "eT": eT, "filt": math.exp(-p.omega_c * p.Ts)}
 
