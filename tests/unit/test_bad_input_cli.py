@@ -90,11 +90,11 @@ CASES = [
       "rows; at most 1000000 are allowed"]),
     # found by the fuzz test (they raised ZeroDivisionError / OverflowError before)
     ("controller.Ts 1e308", _set("controller.Ts", 1e308),
-     ["in [controller]: Ts = 1e+308 is not allowed: a sample time from 1e-06 to 1000 s"]),
+     ["in [controller]: parameter Ts = 1e+308 is not allowed: a sample time from 1e-06 to 1000 s"]),
     ("reference.radius 5e-324", _set("reference.radius", 5e-324),
      ["in [reference]: parameter radius = 5e-324 m is out of range: 0.001 to 100000 m"]),
     ("L1 a_s 1e-308", _set("controller", {"type": "l1", "a_s": 1e-308}),
-     ["in [controller]: a_s = 1e-308 is not allowed: a value from 0.001 to 1e+06"]),
+     ["in [controller]: parameter a_s = 1e-308 is not allowed: a value from 0.001 to 1e+06"]),
     ("plant.h_max 5e-324", _set("plant.h_max", 5e-324),
      ["in [plant]: parameter h_max = 5e-324 s would split the communication step h = 0.001 s "
       "into inf RK4 substeps; at most 1000 are allowed"]),
@@ -104,7 +104,7 @@ CASES = [
     ("nominal.rho 1e308", _set("nominal.rho", 1e308),
      ["scenario key nominal.rho = 1e+308: at most 20000 kg/m3 is allowed"]),
     ("controller.Kp 5e-324", _set("controller.Kp", 5e-324),
-     ["in [controller]: Kp = [5e-324, ", "6 values from 1e-09 to 1e+12 are required"]),
+     ["in [controller]: parameter Kp = [5e-324, ", "6 values from 1e-09 to 1e+12 are required"]),
     # issue 13 §8: connections are checked for meaning
     ("plant.eta -> plant.tau", _conn("plant.eta", "plant.tau"),
      ["scenario key connections[1]: from = 'plant.eta', to = 'plant.tau' connects plant to "
