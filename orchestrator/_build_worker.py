@@ -20,7 +20,7 @@ def warm_up(presets, core: str) -> None:
     import numpy as np
 
     Model = importlib.import_module(core).Model
-    COMPONENTS = importlib.import_module(f"{core}.components").COMPONENTS
+    kinds = importlib.import_module(f"{core}.kinds")
     for name in presets:
         m = Model.from_preset(name, current=(0.1, 0.0, 0.0))
         n = m.ndof
@@ -35,12 +35,10 @@ def warm_up(presets, core: str) -> None:
         m.body_frames(x, x)
         # every component's compiled step (the Python call and the C entry point the
         # native runtime calls), with the argument types their FMUs pass (signal-block
-        # views, the model's read-only limits); both L1 adaptation laws
-        for kind, params in (("plant", {}), ("reference", {}), ("disturbance", {}),
-                             ("controller_fbl", {}), ("controller_smc", {}),
-                             ("controller_l1", {"law": 0}), ("controller_l1", {"law": 1}),
-                             ("delay_sensor", {"steps": 2}), ("delay_actuator", {})):
-            c = COMPONENTS[kind](name)
+        # views, the model's read-only limits), with each parameter set its kind's
+        # warm_up names (uvms.kinds: both L1 adaptation laws, a delay of 2 steps)
+        for kind, params in ((k.name, p) for k in kinds.KINDS.values() for p in k.warm_up):
+            c = kinds.component_class(kind)(name)
             c.set_parameters(params)
             for a in c.inputs.values():
                 a[:] = 0.1

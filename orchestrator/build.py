@@ -7,8 +7,9 @@ package and the FMI layer as resources, under names unique to the bundled code
 sources): an FMU runs the code bundled in it, never a host's installed ``uvms``, and FMUs
 of different builds run side by side in one process, each its own code. Its slave class
 is named ``uvms_<kind>_<preset>_<version>`` (the FMI model identifier; the module adds
-``_slave_<digest>``), unique across presets, kinds and versions (spec/FMI.md: modules are imported
-by name into the one interpreter of the host).
+``_slave_<digest>``), unique across presets, kinds and versions (spec/FMI.md: modules are
+imported by name into the one interpreter of the host); the slave itself is written from
+the table of kinds (``uvms.kinds.slave_source``).
 
 The native binary (``binaries/linux64/<modelIdentifier>.so``) is, by default, the
 project's own FMI runtime (``fmus/runtime/``, compiled here with the system's C compiler
@@ -41,6 +42,8 @@ from pathlib import Path
 
 import uvms
 from uvms.components import COMPONENTS
+from uvms.kinds import KINDS as _KINDS
+from uvms.kinds import slave_source
 from uvms.presets import PRESETS
 from uvms.signals import UNITS
 
@@ -70,17 +73,8 @@ RUNTIMES = ("uvms", "pythonfmu")
 #: the packages each FMU's Python needs (their bounds: pyproject.toml's dependencies)
 FMU_PACKAGES = ("numpy", "numba", "scipy")
 
-#: FMU kind -> (template slave, its class name)
-KINDS = {
-    "plant": ("plant_uvms/plant_uvms.py", "PlantUvms"),
-    "reference": ("reference/reference.py", "Reference"),
-    "disturbance": ("disturbance/disturbance.py", "Disturbance"),
-    "controller_fbl": ("controller_fbl/controller_fbl.py", "ControllerFBL"),
-    "controller_smc": ("controller_smc/controller_smc.py", "ControllerSMC"),
-    "controller_l1": ("controller_l1/controller_l1.py", "ControllerL1"),
-    "delay_sensor": ("delay_sensor/delay_sensor.py", "DelaySensor"),
-    "delay_actuator": ("delay_actuator/delay_actuator.py", "DelayActuator"),
-}
+#: the FMU kinds (uvms.kinds: the one table of kinds)
+KINDS = tuple(_KINDS)
 
 # children of fmiModelDescription, in the order of fmi2ModelDescription.xsd
 _MD_ORDER = ["ModelExchange", "CoSimulation", "UnitDefinitions", "TypeDefinitions",
@@ -105,18 +99,7 @@ class BuiltFMU:
 
 
 def model_identifier(kind: str, preset: str) -> str:
-    return f"uvms_{kind}_{preset}_{uvms.__version__.replace('.', '_')}"
-
-
-def _slave_source(kind: str, preset: str) -> str:
-    template, cls = KINDS[kind]
-    text = (FMU_SOURCES / template).read_text()
-    for old, new in ((f"class {cls}(", f"class {model_identifier(kind, preset)}("),
-                     ('PRESET = "mares"', f"PRESET = {preset!r}")):
-        if text.count(old) != 1:
-            raise BuildError(f"template {template}: expected exactly one {old!r}")
-        text = text.replace(old, new)
-    return text
+    return _KINDS[kind].model_identifier(preset)
 
 
 def compile_runtime(cache: Path | None = None) -> Path:
@@ -170,14 +153,13 @@ def _requirements() -> str:
 
 def bundle_tag(stage: Path) -> str:
     """``<version>_<digest>``: the digest of the staged core and FMI layer sources and of
-    the slave templates (any change of the code an FMU runs changes its names)."""
+    so of the slaves, which uvms.kinds writes (any change of the code an FMU runs changes
+    its names)."""
     import hashlib
     h = hashlib.sha256()
     for d in ("uvms", "uvms_fmi"):
         for f in sorted((stage / d).rglob("*.py")):
             h.update(f.relative_to(stage).as_posix().encode() + b"\0" + f.read_bytes())
-    for template, _ in sorted(KINDS.values()):
-        h.update(template.encode() + b"\0" + (FMU_SOURCES / template).read_bytes())
     return f"{uvms.__version__.replace('.', '_')}_{h.hexdigest()[:10]}"
 
 
@@ -332,10 +314,10 @@ def claim_fmu_folder(out: str | Path, presets, kinds, *, force: bool = False,
 def build_digest(core_source: Path, runtime: str, runtime_lib: Path | None) -> str:
     """The digest of everything an FMU is made from: the core's sources (with the presets'
     parameter values, uvms/presets.py, and every parameter default), the FMI layer, the
-    slave templates, this build code, the runtime's library (its C sources, compiler and
-    Python: ``compile_runtime``'s name), the project's dependency bounds and the versions
-    of Python and of the packages the build bundles or runs. A (preset, kind) adds itself
-    (``_fmu_digest``)."""
+    slaves (uvms.kinds, among the core), this build code, the runtime's library (its C
+    sources, compiler and Python: ``compile_runtime``'s name), the project's dependency
+    bounds and the versions of Python and of the packages the build bundles or runs. A
+    (preset, kind) adds itself (``_fmu_digest``)."""
     import hashlib
     import importlib.metadata as md
     h = hashlib.sha256()
@@ -343,8 +325,7 @@ def build_digest(core_source: Path, runtime: str, runtime_lib: Path | None) -> s
         for f in sorted(tree.rglob(pattern)):
             if "__pycache__" not in f.parts:
                 h.update(f.relative_to(tree).as_posix().encode() + b"\0" + f.read_bytes())
-    for f in [*(FMU_SOURCES / t for t, _ in sorted(KINDS.values())), Path(__file__),
-              Path(__file__).with_name("_build_worker.py")]:
+    for f in [Path(__file__), Path(__file__).with_name("_build_worker.py")]:
         h.update(f.name.encode() + b"\0" + f.read_bytes())
     h.update("\n".join(dependency_bounds()).encode())
     versions = [sys.version, runtime, runtime_lib.name if runtime_lib else ""]
@@ -449,7 +430,7 @@ def _build(todo, current, claim, log, runtime, runtime_lib, core_source, common,
             # bundle's digest in it: FMUs of two builds import their own slave modules
             script = f"{mid}_slave_{tag.rsplit('_', 1)[1]}.py"
             (stage / script).write_text(
-                _rename_imports(_slave_source(kind, preset), core, layer))
+                _rename_imports(slave_source(kind, preset), core, layer))
             dest = stage / "out" / preset / f"{kind}.fmu"
             dest.parent.mkdir(parents=True, exist_ok=True)
             jobs.append({"script": script, "dest": str(dest), "kind": kind,

@@ -36,7 +36,7 @@ def cmd_build(args: argparse.Namespace) -> int:
 
     Build <out>/<preset>/<kind>.fmu for the {n_kinds} kinds:
     {kinds};
-    with pythonfmu from the thin slaves under fmus/, bundling the core package and a
+    with pythonfmu from the slaves uvms/kinds.py writes, bundling the core package and a
     warm numba compile cache; post-process each modelDescription.xml (units,
     dependencies, initial unknowns, default experiment) and validate it with fmpy.
     The native binary is the project's runtime (fmus/runtime/) unless --runtime

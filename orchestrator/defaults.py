@@ -27,7 +27,7 @@ from uvms.presets import get_preset as _get_preset
 _PACKAGE = Path(__file__).resolve().parent
 #: True in an installed wheel: the shipped files are package data (orchestrator/shipped/)
 INSTALLED = (_PACKAGE / "shipped" / "fmus").is_dir()
-#: the folder holding fmus/ (the slave templates, the FMI layer, the C runtime),
+#: the folder holding fmus/ (the FMI layer and slave base, the C runtime),
 #: scenarios/, campaigns/ and examples/: the checkout, or the wheel's package data
 PROJECT_ROOT = _PACKAGE / "shipped" if INSTALLED else _PACKAGE.parent
 #: the checkout (a git work tree with pyproject.toml), None in an installed wheel

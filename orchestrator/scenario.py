@@ -132,6 +132,7 @@ from pathlib import Path
 
 from uvms.conventions import DEFAULT_STEP
 from uvms.delay import MAX_DELAY_STEPS
+from uvms.kinds import LAWS as KIND_LAWS
 from uvms.params import RHO_SEAWATER  # noqa: F401  (the schema text names it)
 from uvms.presets import PRESETS
 
@@ -172,7 +173,8 @@ DELAYS = {"sensor_steps": ("sensor_delay", "delay_sensor"),
           "actuator_steps": ("actuator_delay", "delay_actuator")}
 DELAY_ORDER = ("sensor_delay", "controller", "actuator_delay", "plant", "reference",
                "disturbance")
-LAWS = {"fbl": "controller_fbl", "smc": "controller_smc", "l1": "controller_l1"}
+#: controller.type -> controller kind (uvms.kinds)
+LAWS = KIND_LAWS
 ALGORITHMS = ("gauss-seidel", "jacobi")
 
 

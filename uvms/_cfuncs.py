@@ -1,7 +1,7 @@
 """The C entry points of the compiled component steps (uvms.steps): ``int32_t
-step(int64_t *args, double t, double h)`` per kind, each compiled (or loaded from the
-compile cache) the first time its address is asked for (``steps.address``); importing
-uvms compiles none of them."""
+step(int64_t *args, double t, double h)`` per compiled step (uvms.kinds says which kind
+uses which), each compiled (or loaded from the compile cache) the first time its address
+is asked for (``steps.address``); importing uvms compiles none of them."""
 
 from __future__ import annotations
 
@@ -9,6 +9,7 @@ from numba import carray, types
 
 from . import steps
 from ._jit import cfunc, njit
+from .kinds import KINDS, resolve
 
 SIGNATURE = types.int32(types.CPointer(types.int64), types.float64, types.float64)
 
@@ -18,58 +19,53 @@ def _table(args):
     return carray(args, (1 + 2 * args[0],))
 
 
-def _plant():
+def plant():
     @cfunc(SIGNATURE)
     def plant(args, t, h):
         return steps.plant_step(_table(args), t, h)
     return plant
 
 
-def _reference():
+def reference():
     @cfunc(SIGNATURE)
     def reference(args, t, h):
         return steps.reference_step(_table(args), t, h)
     return reference
 
 
-def _disturbance():
+def disturbance():
     @cfunc(SIGNATURE)
     def disturbance(args, t, h):
         return steps.disturbance_step(_table(args), t, h)
     return disturbance
 
 
-def _fbl():
+def controller_fbl():
     @cfunc(SIGNATURE)
     def controller_fbl(args, t, h):
         return steps.fbl_step(_table(args), t, h)
     return controller_fbl
 
 
-def _smc():
+def controller_smc():
     @cfunc(SIGNATURE)
     def controller_smc(args, t, h):
         return steps.smc_step(_table(args), t, h)
     return controller_smc
 
 
-def _l1():
+def controller_l1():
     @cfunc(SIGNATURE)
     def controller_l1(args, t, h):
         return steps.l1_step(_table(args), t, h)
     return controller_l1
 
 
-def _delay():
+def delay():
     @cfunc(SIGNATURE)
     def delay(args, t, h):
         return steps.delay_step(_table(args), t, h)
     return delay
-
-
-_MAKERS = {"plant": _plant, "reference": _reference, "disturbance": _disturbance,
-           "controller_fbl": _fbl, "controller_smc": _smc, "controller_l1": _l1,
-           "delay_sensor": _delay, "delay_actuator": _delay}
 
 
 #: the entry points made so far (kept alive for the process)
@@ -77,11 +73,14 @@ _ENTRIES: dict = {}
 
 
 def entry(kind: str):
-    """The compiled ``numba.cfunc`` of a kind."""
+    """The compiled ``numba.cfunc`` of a kind (uvms.kinds names the function that makes
+    it; kinds sharing a step, the delays, share one entry)."""
     cf = _ENTRIES.get(kind)
     if cf is None:
-        make = _MAKERS[kind]        # kinds sharing a step (the delays) share one entry
-        cf = next((c for k, c in _ENTRIES.items() if _MAKERS[k] is make), None) or make()
+        path = KINDS[kind].entry
+        cf = next((_ENTRIES[k] for k in _ENTRIES if KINDS[k].entry == path), None)
+        if cf is None:
+            cf = resolve(kind, "entry")()
         _ENTRIES[kind] = cf
     return cf
 

@@ -37,6 +37,7 @@ import functools
 import numpy as np
 
 from . import steps
+from .kinds import step_function
 from .parameters import Parameter
 from .params import ParameterError, check_scalar
 from .presets import get_preset
@@ -134,7 +135,7 @@ class Component:
                                f"takes {len(steps.ARGS[self.kind])} ({steps.ARGS[self.kind]})")
         steps.pack(self.kernel_args, arrays)
         self._kernel_refs = tuple(arrays)          # kept alive while the table is in use
-        self._step_fn = steps.FUNCTIONS[self.kind]
+        self._step_fn = step_function(self.kind)
 
     def do_step(self, t: float, h: float) -> None:
         """Advance from t over h: the compiled step, or the Python one where it defers."""

@@ -1,6 +1,6 @@
 """Co-simulation components: the plant, the reference, the disturbance and the registry
-``COMPONENTS`` of every FMU kind (the controllers are in uvms.control.components, the
-transport delays in uvms.delay).
+``COMPONENTS`` of every FMU kind, derived from the table of kinds uvms.kinds (the
+controllers are in uvms.control.components, the transport delays in uvms.delay).
 
 The protocol every component follows (inputs, outputs, parameters, ``initialize``,
 ``check_step``, ``do_step``, ``get_state`` / ``set_state``) is uvms.component's; this
@@ -21,6 +21,7 @@ from .component import Component
 from .control.components import Controller, ControllerFBL, ControllerL1, ControllerSMC
 from .delay import ActuatorDelay, SensorDelay
 from .disturbance import DisturbanceGenerator, DisturbanceParams
+from .kinds import KINDS, component_class
 from .model import Model
 from .parameters import Parameter, param, table
 from .params import RHO_SEAWATER
@@ -241,7 +242,5 @@ class Disturbance(Component):
         self.generator.value(self.time, self.outputs["d"])
 
 
-COMPONENTS = {"plant": Plant, "reference": Reference, "disturbance": Disturbance,
-              "controller_fbl": ControllerFBL, "controller_smc": ControllerSMC,
-              "controller_l1": ControllerL1, "delay_sensor": SensorDelay,
-              "delay_actuator": ActuatorDelay}
+#: kind -> component class, for every kind of uvms.kinds (the one table of kinds)
+COMPONENTS = {kind: component_class(kind) for kind in KINDS}

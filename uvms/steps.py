@@ -43,24 +43,16 @@ from ._jit import njit
 from .control import l1 as l1_law
 from .control.smc import SWITCHING
 from .disturbance import MAX_SAMPLES_PER_STEP, MODES
+from .kinds import KINDS
 
 OK, DEFER = 0, 1
 #: most arrays in one argument table
 MAX_ARGS = 16
 ARGS_SIZE = 1 + 2 * MAX_ARGS
 
-_CONTROLLER = ("block", "clock", "P", "ws", "tau_max", "work")
-_DELAY = ("block", "clock", "params", "ring", "count")
 #: each kind's argument table, in order (what ``Component._kernel_arrays`` returns;
-#: ``Component._bind_kernel`` checks the count)
-ARGS = {"plant": ("block", "clock", "P", "ws", "eta", "zeta", "work"),
-        "reference": ("block", "clock", "params"),
-        "disturbance": ("block", "clock", "params", "state", "noise"),
-        "controller_fbl": _CONTROLLER + ("Kp", "Kd"),
-        "controller_smc": _CONTROLLER + ("P_rigid", "ws_rigid", "gains"),
-        "controller_l1": _CONTROLLER + ("Kp", "Kd", "scalars", "Am", "Ad", "Bd", "Pb",
-                                        "state"),
-        "delay_sensor": _DELAY, "delay_actuator": _DELAY}
+#: ``Component._bind_kernel`` checks the count): uvms.kinds
+ARGS = {name: kind.args for name, kind in KINDS.items()}
 
 #: clock slots (``Component._clock``): every component's time; a controller's sampling
 #: (next sample, Ts, whether Ts is fixed); the disturbance's last checked step (Python)
@@ -491,10 +483,3 @@ def delay_step(args, t, h):
     count[DELAY_COUNT], count[DELAY_H] = m + 1.0, h
     clock[TIME] = t + h
     return OK
-
-
-#: the compiled step of each kind, callable from Python as ``fn(kernel_args, t, h)``
-FUNCTIONS = {"plant": plant_step, "reference": reference_step,
-             "disturbance": disturbance_step, "controller_fbl": fbl_step,
-             "controller_smc": smc_step, "controller_l1": l1_step,
-             "delay_sensor": delay_step, "delay_actuator": delay_step}

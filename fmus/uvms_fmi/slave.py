@@ -1,9 +1,9 @@
 """``ComponentSlave``: a pythonfmu FMI 2.0 co-simulation slave around one core component.
 
-Each FMU kind is a template ``fmus/<kind>/<kind>.py``: a subclass naming its ``COMPONENT``
-(``uvms.components.COMPONENTS``) and a ``PRESET``. ``uvms-cosim build`` copies it once per
-preset under a unique module and class name (the FMI model identifier, e.g.
-``uvms_controller_fbl_mares_0_1_0``) with ``PRESET`` set; all the work is the component's.
+Each FMU is a subclass naming its ``COMPONENT`` (a kind of the table ``uvms.kinds``) and a
+``PRESET``, which ``uvms-cosim build`` writes once per kind and preset
+(``uvms.kinds.slave_source``) under a unique module and class name (the FMI model
+identifier, e.g. ``uvms_controller_fbl_mares_0_1_0``); all the work is the component's.
 
 Thin by design: it registers the component's variables (``uvms_fmi.table``), moves values
 between FMI and the component's arrays, and turns every failure into a logged message

@@ -110,7 +110,7 @@ def test_the_wheel_holds_every_package_and_the_shipped_files(user):
     assert "uvms_fmi/__init__.py" in names
     # the files build, demo, grid and campaign read, as package data
     shipped = ["fmus/runtime/uvms_fmi2.c", "fmus/runtime/fmi2_types.h",
-               "fmus/plant_uvms/plant_uvms.py", "fmus/uvms_fmi/slave.py",
+               "fmus/uvms_fmi/table.py", "fmus/uvms_fmi/slave.py",
                "scenarios/demo_grid.toml", "scenarios/fair_grid.toml", "campaigns/smoke.toml"]
     for rel in shipped:
         assert f"orchestrator/shipped/{rel}" in names, rel
