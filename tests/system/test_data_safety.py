@@ -196,11 +196,11 @@ import orchestrator.results as r
 from orchestrator.cli import main
 n = {"flush": 0}
 flush, write_mat = r.Recorder.flush, r.Recorder.write_mat
-def flush_then_interrupt(self):
+def flush_then_interrupt(self, *a, **k):
     n["flush"] += 1
     if n["flush"] == 3:                       # the first signal: during the run
         os.kill(os.getpid(), signal.SIGINT)
-    return flush(self)
+    return flush(self, *a, **k)
 def write_mat_under_fire(self, *a, **k):      # more signals: during the final write
     for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGINT, signal.SIGHUP):
         os.kill(os.getpid(), sig)
@@ -1307,7 +1307,7 @@ def test_the_projects_build_folder_from_before_the_marker_is_ours(tmp_path, monk
     user's): uvms-cosim's by construction, its FMUs rebuilt with --force; the same files
     elsewhere are the user's."""
     from orchestrator import build as build_mod
-    monkeypatch.setattr(build_mod, "ROOT", tmp_path)
+    monkeypatch.setattr(build_mod, "STATE_ROOT", tmp_path / "build")
     for top in ("build", "elsewhere"):
         (tmp_path / top / "fmus" / "mares").mkdir(parents=True)
         (tmp_path / top / "fmus" / "mares" / "plant.fmu").write_text("an FMU")
