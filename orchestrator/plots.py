@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from uvms.conventions import wrap_angle
+from uvms.kinds import LAW_TITLES as KIND_TITLES
 from uvms.signals import SIGNALS, element_label
 
 from .metrics import GROUPS
@@ -95,7 +96,7 @@ def write_figure(fig, path, *, force: bool = False, command: str = "uvms-cosim")
 
 
 #: a law's name as a paper writes it (a user's controller keeps its own name)
-LAW_TITLES = {"fbl": "FBL", "smc": "SMC", "l1": "L1"}
+LAW_TITLES = KIND_TITLES      # controller.type -> title (uvms.kinds)
 #: the L1 estimates as a reader writes them (mathtext)
 SYMBOLS = {"omega_hat": r"$\hat{\omega}$", "theta_hat": r"$\hat{\theta}$",
            "sigma_hat": r"$\hat{\sigma}$", "x_tilde_norm": r"$\|\tilde{x}\|_\infty$"}

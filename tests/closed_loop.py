@@ -7,8 +7,10 @@ computes."""
 import orchestrator
 from orchestrator.results import by_signal
 from uvms.conventions import wrap_angle
+from uvms.kinds import LAWS as KIND_LAWS
 
-LAWS = {"controller_fbl": "fbl", "controller_smc": "smc", "controller_l1": "l1"}
+#: controller kind -> controller.type (uvms.kinds)
+LAWS = {kind: law for law, kind in KIND_LAWS.items()}
 
 
 def run_loop(preset: str, kind: str, *, T: float, h: float = 1e-3, plant=None,

@@ -15,56 +15,56 @@ SIGNATURE = types.int32(types.CPointer(types.int64), types.float64, types.float6
 
 
 @njit
-def _table(args):
+def table(args):
     return carray(args, (1 + 2 * args[0],))
 
 
 def plant():
     @cfunc(SIGNATURE)
     def plant(args, t, h):
-        return steps.plant_step(_table(args), t, h)
+        return steps.plant_step(table(args), t, h)
     return plant
 
 
 def reference():
     @cfunc(SIGNATURE)
     def reference(args, t, h):
-        return steps.reference_step(_table(args), t, h)
+        return steps.reference_step(table(args), t, h)
     return reference
 
 
 def disturbance():
     @cfunc(SIGNATURE)
     def disturbance(args, t, h):
-        return steps.disturbance_step(_table(args), t, h)
+        return steps.disturbance_step(table(args), t, h)
     return disturbance
 
 
 def controller_fbl():
     @cfunc(SIGNATURE)
     def controller_fbl(args, t, h):
-        return steps.fbl_step(_table(args), t, h)
+        return steps.fbl_step(table(args), t, h)
     return controller_fbl
 
 
 def controller_smc():
     @cfunc(SIGNATURE)
     def controller_smc(args, t, h):
-        return steps.smc_step(_table(args), t, h)
+        return steps.smc_step(table(args), t, h)
     return controller_smc
 
 
 def controller_l1():
     @cfunc(SIGNATURE)
     def controller_l1(args, t, h):
-        return steps.l1_step(_table(args), t, h)
+        return steps.l1_step(table(args), t, h)
     return controller_l1
 
 
 def delay():
     @cfunc(SIGNATURE)
     def delay(args, t, h):
-        return steps.delay_step(_table(args), t, h)
+        return steps.delay_step(table(args), t, h)
     return delay
 
 

@@ -33,7 +33,8 @@ class Kind:
     ``int32_t step(int64_t *args, double t, double h)``; kinds sharing a step share it);
     each ``"module:attribute"`` relative to this package. ``args``: the names of the arrays
     of its argument table, in order (what ``Component._kernel_arrays`` returns). ``law``:
-    the ``controller.type`` a scenario names it by (controllers only). ``warm_up``: the
+    the ``controller.type`` a scenario names it by, ``title`` how figures and tables name it
+    (controllers only). ``warm_up``: the
     parameter sets a build runs it with so that every compiled variant lands in the FMUs'
     compile cache."""
 
@@ -43,6 +44,7 @@ class Kind:
     entry: str
     args: tuple
     law: str | None = None
+    title: str = ""
     warm_up: tuple = field(default=({},))
 
     def model_identifier(self, preset: str) -> str:
@@ -59,14 +61,17 @@ KINDS = {k.name: k for k in (
     Kind("disturbance", "components:Disturbance", "steps:disturbance_step",
          "_cfuncs:disturbance", ("block", "clock", "params", "state", "noise")),
     Kind("controller_fbl", "control.components:ControllerFBL", "steps:fbl_step",
-         "_cfuncs:controller_fbl", CONTROLLER_ARGS + ("Kp", "Kd"), law="fbl"),
+         "_cfuncs:controller_fbl", CONTROLLER_ARGS + ("Kp", "Kd"), law="fbl", title="FBL"),
     Kind("controller_smc", "control.components:ControllerSMC", "steps:smc_step",
          "_cfuncs:controller_smc", CONTROLLER_ARGS + ("P_rigid", "ws_rigid", "gains"),
-         law="smc"),
+         law="smc", title="SMC"),
     Kind("controller_l1", "control.components:ControllerL1", "steps:l1_step",
          "_cfuncs:controller_l1",
          CONTROLLER_ARGS + ("Kp", "Kd", "scalars", "Am", "Ad", "Bd", "Pb", "state"),
-         law="l1", warm_up=({"law": 0}, {"law": 1})),
+         law="l1", title="L1", warm_up=({"law": 0}, {"law": 1})),
+    Kind("controller_pid", "control.pid:ControllerPID", "control.pid:pid_step",
+         "control.pid:entry", CONTROLLER_ARGS + ("Kp", "Kd", "Ti", "M0", "state"),
+         law="pid", title="PID"),
     Kind("delay_sensor", "delay:SensorDelay", "steps:delay_step", "_cfuncs:delay",
          DELAY_ARGS, warm_up=({"steps": 2},)),
     Kind("delay_actuator", "delay:ActuatorDelay", "steps:delay_step", "_cfuncs:delay",
@@ -75,6 +80,8 @@ KINDS = {k.name: k for k in (
 
 #: controller.type -> controller kind
 LAWS = {k.law: k.name for k in KINDS.values() if k.law}
+#: controller.type -> its name in figures and tables
+LAW_TITLES = {k.law: k.title for k in KINDS.values() if k.law}
 
 
 def _resolve(path: str):

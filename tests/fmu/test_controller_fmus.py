@@ -12,15 +12,22 @@ import pytest
 from closed_loop import run_loop
 from test_fmus import run_host
 
-from uvms.components import ControllerFBL, ControllerL1, ControllerSMC, Reference
+from uvms.components import COMPONENTS, Reference
 from uvms.conventions import wrap_angle
+from uvms.kinds import LAWS
 
-CONTROLLERS = {"controller_fbl": ControllerFBL, "controller_smc": ControllerSMC,
-               "controller_l1": ControllerL1}
+#: every controller of the table of kinds (uvms.kinds)
+CONTROLLERS = {k: COMPONENTS[k] for k in LAWS.values()}
 LINKS = [["plant", "eta", "ctrl", "eta"], ["plant", "eta_dot", "ctrl", "eta_dot"],
          ["ref", "eta_d", "ctrl", "eta_d"], ["ref", "eta_d_dot", "ctrl", "eta_d_dot"],
          ["ref", "eta_d_ddot", "ctrl", "eta_d_ddot"], ["ctrl", "tau", "plant", "tau"]]
 T = {"mares": 30.0, "jason_puma": 20.0}   # 20 s resp. 10 s at full speed after the blend
+#: the tracking bounds of the helix test, (position m, angle rad): 0.05 / 0.05 for the
+#: model-based laws (FBL, SMC, L1: exact nominal model, errors of the smooth start only);
+#: the PID has no model of the motion (no inertia at the pose, no Coriolis, no drag, no
+#: feedforward), so it lags the helix: measured 0.21 m / 0.078 rad (MARES), 0.12 m /
+#: 0.055 rad (Jason) with the default gains; bounds ~40 % above the larger
+BOUNDS = {"controller_pid": (0.3, 0.11)}
 
 
 def start_pose(preset):
@@ -49,8 +56,8 @@ def test_closed_loop_through_fmus_tracks_the_helix(fmu_dir, tmp_path, preset, ki
     arithmetic; 1e-9 leaves room for generic-CPU code in the FMUs), and track the helix:
     with the exact nominal model, position error < 0.05 m and attitude/joint error
     < 0.05 rad over the whole run (the reference starts at rest at the initial pose, so the
-    errors are the small transients of the smooth start). The reference must have moved
-    more than 2 m, so that the tracking is not trivial."""
+    errors are the small transients of the smooth start; the PID's bounds: BOUNDS). The
+    reference must have moved more than 2 m, so that the tracking is not trivial."""
     res, arr, _ = run_host(tmp_path, loop_job(fmu_dir, preset, kind, T[preset]))
     assert res["status"] == "completed", res
     direct = run_loop(preset, kind, T=T[preset], plant={"eta0": start_pose(preset)})
@@ -63,7 +70,8 @@ def test_closed_loop_through_fmus_tracks_the_helix(fmu_dir, tmp_path, preset, ki
     print(f"\n[{kind} {preset}] max |position error| = {pos:.2e} m, max |angle error| = "
           f"{ang:.2e} rad over {travelled:.1f} m, max |eta_FMU - eta_direct| = "
           f"{np.abs(arr['plant'] - direct['eta']).max():.1e}")
-    assert pos < 0.05 and ang < 0.05
+    bound_pos, bound_ang = BOUNDS.get(kind, (0.05, 0.05))
+    assert pos < bound_pos and ang < bound_ang
 
 
 LIBCOSIM_LOOP = r"""

@@ -19,11 +19,11 @@ import numpy as np
 import pytest
 
 from uvms.components import Disturbance, Plant, Reference
+from uvms.kinds import KINDS as TABLE
 
 HOST = pathlib.Path(__file__).with_name("host.py")
 PRESETS = ["mares", "jason_puma"]
-KINDS = ["plant", "reference", "disturbance", "controller_fbl", "controller_smc",
-         "controller_l1", "delay_sensor", "delay_actuator"]
+KINDS = list(TABLE)                 # every kind of the table of kinds (uvms.kinds)
 
 
 def run_host(tmp_path, job, timeout=300):
@@ -180,13 +180,7 @@ CACHE_SCRIPT = r"""
 import json, sys
 from orchestrator.fmi import Instance
 res = {}
-# Ts given: with Ts = 0 (the default) a controller's first step takes its size in Python
-for kind, params in (("plant", {}), ("reference", {}), ("disturbance", {}),
-                     ("controller_fbl", {"Ts": 1e-3}),
-                     ("controller_smc", {"Ts": 1e-3}),
-                     ("controller_l1", {"law": 0, "Ts": 1e-3}),
-                     ("controller_l1", {"law": 1, "Ts": 1e-3}),
-                     ("delay_sensor", {"steps": 2}), ("delay_actuator", {})):
+for kind, params in json.loads(sys.argv[3]):
     with Instance(f"{sys.argv[1]}/{kind}.fmu", f"{kind}{params}") as inst:
         inst.initialize(0.0, params)
         for k in range(3):
@@ -224,8 +218,13 @@ def test_every_kernel_the_fmus_call_comes_from_the_shipped_cache(fmu_dir, tmp_pa
     1 s of start-up inside the FMU."""
     script = tmp_path / "cache.py"
     script.write_text(CACHE_SCRIPT)
+    # each kind with each of its warm-up sets (uvms.kinds); Ts given: with Ts = 0 (the
+    # default) a controller's first step takes its size in Python
+    jobs = [(k.name, {**p, **({"Ts": 1e-3} if k.law else {})}) for k in TABLE.values()
+            for p in k.warm_up]
     r = subprocess.run([sys.executable, "-P", str(script), str(fmu_dir / "jason_puma"),
-                        str(tmp_path / "c.json")], capture_output=True, text=True, timeout=300)
+                        str(tmp_path / "c.json"), json.dumps(jobs)], capture_output=True,
+                       text=True, timeout=300)
     assert r.returncode == 0, r.stderr[-3000:]
     res = json.loads((tmp_path / "c.json").read_text())
     assert "resources" in res["uvms_file"]        # the FMU's bundled core, not this checkout
@@ -236,8 +235,8 @@ def test_every_kernel_the_fmus_call_comes_from_the_shipped_cache(fmu_dir, tmp_pa
     # (uvms.steps.*_step), which would then be loaded here
     for kind in KINDS:
         assert f"uvms._cfuncs.{kind}" in stats
-    for kind in ("plant", "reference", "disturbance", "fbl", "smc", "l1", "delay"):
-        assert f"uvms.steps.{kind}_step" not in stats
+    for k in TABLE.values():
+        assert f"uvms.{k.step.replace(':', '.')}" not in stats
     assert "uvms.dynamics.kinematics" in stats   # called by the plant's initialisation
     missed = {k: v for k, v in stats.items() if v[1] or not v[0]}
     assert not missed, f"kernels compiled inside the FMU instead of loaded: {missed}"
@@ -370,7 +369,9 @@ def test_reference_and_disturbance_fmus(fmu_dir, tmp_path):
     h = 0.02
     job = {"fmus": {"ref": str(fmu_dir / "jason_puma" / "reference.fmu"),
                     "dist": str(fmu_dir / "jason_puma" / "disturbance.fmu")},
-           "params": {"ref": {"vehicle_path": 2, "radius": 3.0}, "dist": {"seed": 11}},
+           # the disturbance live: mode 1 (filtered; its default is off)
+           "params": {"ref": {"vehicle_path": 2, "radius": 3.0},
+                      "dist": {"seed": 11, "mode": 1}},
            "record": {"ref": ["eta_d", "eta_d_dot", "eta_d_ddot"], "dist": ["d"]},
            "h": h, "steps": 100}
     res, arr, _ = run_host(tmp_path, job)
@@ -384,14 +385,14 @@ def test_reference_and_disturbance_fmus(fmu_dir, tmp_path):
         expect.append(np.concatenate(list(r.outputs.values())))
     np.testing.assert_array_equal(arr["ref"], np.array(expect))
     fine = dict(job, h=1e-3, steps=2000, fmus={"dist": job["fmus"]["dist"]},
-                record={"dist": ["d"]}, params={"dist": {"seed": 11}})
+                record={"dist": ["d"]}, params={"dist": {"seed": 11, "mode": 1}})
     res2, arr2, _ = run_host(tmp_path, fine)
     np.testing.assert_array_equal(arr2["dist"][::20], arr["dist"])
-    other = dict(fine, params={"dist": {"seed": 12}})
+    other = dict(fine, params={"dist": {"seed": 12, "mode": 1}})
     _, arr3, _ = run_host(tmp_path, other)
     assert np.abs(arr3["dist"] - arr2["dist"]).max() > 1e-3
     d = Disturbance("jason_puma")
-    d.parameters["seed"] = 11
+    d.parameters.update(seed=11, mode=1)
     d.initialize(0.0)
     np.testing.assert_array_equal(arr["dist"][0], d.outputs["d"])
 
@@ -505,7 +506,7 @@ def test_libcosim_runs_the_fmus_like_fmpy(fmu_dir, tmp_path):
     job = {"fmus": {"plant": str(fmu_dir / preset / "plant.fmu"),
                     "dist": str(fmu_dir / preset / "disturbance.fmu"),
                     "ref": str(fmu_dir / preset / "reference.fmu")},
-           "params": {"dist": {"seed": 3, "mean": 5.0, "variance": 4.0}, "ref": {}},
+           "params": {"dist": {"seed": 3, "mean": 5.0, "variance": 4.0, "mode": 1}, "ref": {}},
            "tau": tau.tolist(), "n": n, "h_ns": h_ns, "steps": steps}
     (tmp_path / "lc.json").write_text(json.dumps(job))
     (tmp_path / "lc.py").write_text(LIBCOSIM_SCRIPT)

@@ -21,6 +21,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from uvms.kinds import KINDS
+
 ROOT = Path(__file__).resolve().parents[2]
 HOST_C = Path(__file__).with_name("c_host") / "host.c"
 
@@ -452,8 +454,8 @@ out = {}
 for path in sys.argv[1:]:
     rows = {}
     with Instance(path, "a") as a, Instance(path, "b") as b:
-        for inst in (a, b):
-            inst.initialize(0.0)
+        for inst in (a, b):       # the disturbance live (its default mode is off)
+            inst.initialize(0.0, {"mode": 1} if "disturbance" in path else {})
         rng = np.random.default_rng(3)
         ins = [v.name for v in a.md.modelVariables if v.causality == "input"]
         outs = [v.name for v in a.md.modelVariables if v.causality == "output"]
@@ -484,10 +486,8 @@ print(json.dumps(out))
 
 def test_every_kind_rewinds_bit_for_bit_in_memory_and_serialised(fmu_dir, tmp_path):
     """get -> 300 steps -> set -> the same 300 steps (and the serialised state in a second
-    instance): identical outputs, bit for bit, for each of the eight kinds."""
-    paths = [str(fmu_dir / "jason_puma" / f"{k}.fmu") for k in
-             ("plant", "reference", "disturbance", "controller_fbl", "controller_smc",
-              "controller_l1", "delay_sensor", "delay_actuator")]
+    instance): identical outputs, bit for bit, for each kind of the table (uvms.kinds)."""
+    paths = [str(fmu_dir / "jason_puma" / f"{k}.fmu") for k in KINDS]
     script = tmp_path / "kinds.py"
     script.write_text(STATES_EVERY_KIND)
     r = subprocess.run([sys.executable, "-P", str(script), *paths], capture_output=True,
@@ -535,15 +535,16 @@ def _count(cmds, env=None):
 
 @pytest.mark.slow
 def test_twenty_runs_of_each_host_exit_cleanly(c_host, unzipped, fmu_dir, tmp_path):
-    """Zero aborts: 20 runs each of the C host, of fmpy.simulate_fmu for every one of the
-    12 FMUs (in this venv, where uvms is importable) and of the libcosim closed loop."""
+    """Zero aborts: 20 runs each of the C host, of fmpy.simulate_fmu for every FMU but the
+    delays' (in this venv, where uvms is importable) and of the libcosim closed loop."""
     counts = {}
     codes = _count([["env", "-i", str(c_host), *loop_args(unzipped, 200)]] * RUNS)
     counts["C host (env -i)"] = codes
     cmds = []
     for p in ("mares", "jason_puma"):
-        for k in ("plant", "reference", "disturbance", "controller_fbl", "controller_smc",
-                  "controller_l1"):
+        for k in KINDS:
+            if k.startswith("delay"):
+                continue
             f = fmu_dir / p / f"{k}.fmu"
             cmds += [[sys.executable, "-c", "import fmpy; r = fmpy.simulate_fmu("
                       f"{str(f)!r}, stop_time=0.2); assert len(r) == 201"]] * RUNS
@@ -717,10 +718,9 @@ print(json.dumps(out))
 def test_fmpy_simulate_fmu_with_its_defaults_runs_every_fmu(fmu_dir, tmp_path):
     """DefaultExperiment (start 0, step 1 ms) and controllers that sample at every
     communication step: `fmpy.simulate_fmu(fmu)` with no argument runs the full default
-    horizon (fmpy's 1 s) for each of the 12 FMUs."""
+    horizon (fmpy's 1 s) for each FMU but the delays'."""
     paths = [str(fmu_dir / p / f"{k}.fmu") for p in ("mares", "jason_puma")
-             for k in ("plant", "reference", "disturbance", "controller_fbl",
-                       "controller_smc", "controller_l1")]
+             for k in KINDS if not k.startswith("delay")]
     script = tmp_path / "defaults.py"
     script.write_text(DEFAULTS_SCRIPT)
     r = subprocess.run([sys.executable, "-P", str(script), *paths], capture_output=True,

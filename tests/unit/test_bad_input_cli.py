@@ -272,7 +272,7 @@ def test_check_tells_the_kinds_apart_and_names_the_file(tmp_path):
     assert code == 0, err
     assert "valid scenario mares_fbl_helix (mares, fbl, 60 s = 60000 steps" in out
     assert "valid campaign smoke (12 samples, 6 grid points)" in out
-    assert "valid grid spec demo (3 cells)" in out
+    assert "valid grid spec demo (4 cells)" in out
     bad = tmp_path / "bad_campaign.toml"
     bad.write_bytes(b"samples = 2\n\xff")
     code, out, err = _cli(["check", str(bad)])

@@ -13,6 +13,7 @@ from uvms.components import ControllerFBL, ControllerL1, ControllerSMC
 from uvms.control import l1
 from uvms.control.shared import Inputs, default_gains, project
 from uvms.conventions import wrap_angle
+from uvms.kinds import LAWS
 
 
 def test_fbl_exact_model_error_obeys_the_linear_ode():
@@ -323,7 +324,7 @@ def test_controllers_sample_every_communication_step_unless_ts_is_given():
     its size (the first step's size becomes Ts); an explicit Ts must be a whole multiple
     of the step."""
     from uvms.components import COMPONENTS
-    for kind in ("controller_fbl", "controller_smc", "controller_l1"):
+    for kind in LAWS.values():
         c = COMPONENTS[kind]("mares")
         assert c.parameters["Ts"] == 0.0
         c.initialize(0.0)
@@ -335,3 +336,89 @@ def test_controllers_sample_every_communication_step_unless_ts_is_given():
         c.initialize(0.0)
         with pytest.raises(ValueError, match="Ts must be a whole multiple of h"):
             c.do_step(0.0, 1e-3)
+
+
+# ---- the PID with gravity-and-buoyancy compensation (uvms.control.pid) -------------------
+def _pid_hold(preset, T, controller=None, disturbance=None, eta0=None):
+    """The PID holding the reference's start pose (vehicle path and joints "hold")."""
+    return run_loop(preset, "controller_pid", T=T, h=1e-2,
+                    controller={"Ts": 1e-2, **(controller or {})},
+                    reference={"vehicle_path": "hold", "joint_path": "hold"},
+                    plant={"eta0": eta0} if eta0 is not None else None,
+                    disturbance=disturbance)
+
+
+def test_pid_integral_removes_a_constant_force_that_a_pd_holds_off_by_d_over_m0_kp():
+    """MARES holding its pose against a constant 1 N surge force (disturbance mode
+    constant, surge channel only). With T_i = 1e6 s (no integral action to speak of) the
+    PD part settles at the closed-form offset e = d / (M0 K_p) (M0 = diag M_e_hat(0), the
+    gain scaling; the restoring forces are compensated exactly, the model being exact):
+    0.1185 m, to 0.5 % (the integral's 1e6 s still acts a little over 100 s). With the
+    default T_i = 10 s the integral removes it: |e| < 1 % of that after 400 s (the
+    integral's pole is at about -0.05 rad/s: e^-20 of the offset would be left; 1 %
+    allows for the slower tail of the third-order error dynamics)."""
+    from uvms.components import COMPONENTS
+    d = {"mode": "constant", "mean": 1.0, "gain": [1.0, 0, 0, 0, 0, 0]}
+    c = COMPONENTS["controller_pid"]("mares")
+    c.initialize(0.0)
+    offset = 1.0 / (c.law_params.M0[0] * c.parameters["Kp"][0])
+    pd = _pid_hold("mares", 100.0, {"Ti": 1e6}, d)
+    assert pd["e"][-1, 0] == pytest.approx(offset, rel=5e-3)
+    pid = _pid_hold("mares", 400.0, None, d)
+    print(f"\n[pid] surge offset: PD {pd['e'][-1, 0]:.4f} m (closed form {offset:.4f}), "
+          f"PID after 400 s {pid['e'][-1, 0]:.2e} m")
+    assert abs(pid["e"][-1, 0]) < 0.01 * offset
+
+
+def test_pid_gravity_and_buoyancy_compensation_holds_the_arm_still():
+    """Jason + PUMA at the reference's start pose with the joints raised (q0 = 0.5, -0.4,
+    0.3 rad, where weight and buoyancy of the links give torques of several N m): with
+    zero error the PID's command is the restoring force itself, so the plant stays where
+    it is (drift < 1e-9 over 5 s: rounding of the RK4 steps). Without the compensation
+    the PD part would hold the joints off by g / (M0 K_p), more than 0.01 rad: the
+    test distinguishes the two."""
+    from uvms import Model
+    from uvms.components import COMPONENTS
+    q0 = [0.5, -0.4, 0.3]
+    eta0 = [0.0] * 6 + q0
+    r = run_loop("jason_puma", "controller_pid", T=5.0, h=1e-2, controller={"Ts": 1e-2},
+                 reference={"vehicle_path": "hold", "joint_path": "hold", "q0": q0},
+                 plant={"eta0": eta0})
+    drift = np.abs(r["eta"] - np.array(eta0)).max()
+    c = COMPONENTS["controller_pid"]("jason_puma")
+    c.initialize(0.0)
+    _, g_e = Model.from_preset("jason_puma").earth_frame(np.array(eta0), np.zeros(9))
+    sag = np.abs(g_e[6:] / (c.law_params.M0[6:] * c.parameters["Kp"][6:])).max()
+    print(f"\n[pid] Jason + PUMA held at q0: drift {drift:.1e}, uncompensated sag {sag:.3f} rad")
+    assert drift < 1e-9
+    assert sag > 0.01
+
+
+def test_pid_integral_is_held_while_the_command_saturates():
+    """Conditional integration: with limits far below the command the integral stays 0
+    (every command since the first is saturated); with the default limits it is
+    T_s times the sum of the errors at the samples (the backward rectangle rule)."""
+    from uvms.components import COMPONENTS
+    rng = np.random.default_rng(9)
+    for tau_max, held in ((1e-6, True), (None, False)):
+        c = COMPONENTS["controller_pid"]("mares")
+        c.set_parameters({"Ts": 1e-2, **({"tau_max": [tau_max] * 6} if tau_max else {})})
+        for a in c.inputs.values():
+            a[:] = rng.normal(0.0, 0.05, a.size)
+        c.initialize(0.0)
+        e_sum = np.zeros(6)
+        for k in range(20):
+            e, _ = shared_tracking_error(c)
+            e_sum += e
+            c.do_step(k * 1e-2, 1e-2)
+        if held:
+            assert np.all(c.outputs["tau"] != c.outputs["tau_unsat"])
+            np.testing.assert_array_equal(c.state, 0.0)
+        else:
+            np.testing.assert_array_equal(c.outputs["tau"], c.outputs["tau_unsat"])
+            np.testing.assert_allclose(c.state, 1e-2 * e_sum, rtol=1e-12, atol=0)
+
+
+def shared_tracking_error(c):
+    from uvms.control.shared import tracking_error
+    return tracking_error(c._inputs())

@@ -7,7 +7,7 @@ import inspect
 import numpy as np
 import pytest
 
-from orchestrator import build, scenario, sections
+from orchestrator import build, plots, scenario, sections
 from uvms import _cfuncs, kinds, steps
 from uvms.components import COMPONENTS
 from uvms.kinds import KINDS
@@ -18,7 +18,8 @@ def test_every_list_of_kinds_is_the_table():
     assert list(steps.ARGS) == list(KINDS)
     assert build.KINDS == tuple(KINDS)
     assert scenario.LAWS == {"fbl": "controller_fbl", "smc": "controller_smc",
-                             "l1": "controller_l1"}
+                             "l1": "controller_l1", "pid": "controller_pid"}
+    assert plots.LAW_TITLES == {"fbl": "FBL", "smc": "SMC", "l1": "L1", "pid": "PID"}
     assert set(sections.COMPONENTS) == set(KINDS)
 
 

@@ -80,7 +80,7 @@ BAD = [
                             "'gauss-seidel', 'jacobi'"),
     ("seed", -3, "scenario key seed = -3: must be >= 0"),
     ("seed", 1.5, "scenario key seed = 1.5: an integer is required"),
-    ("controller.type", "pid", "scenario key controller.type = 'pid': allowed values"),
+    ("controller.type", "mpc", "scenario key controller.type = 'mpc': allowed values"),
     ("controller.Kp", [1.0, 2.0], "scenario key controller.Kp has 2 values; 6 are required"),
     ("controller.Kp", -1.0, "in [controller]: "),
     ("controller.Kp", True, "scenario key controller.Kp = True (bool): a number"),
@@ -225,10 +225,10 @@ def test_the_plant_starts_on_the_reference_unless_eta0_is_given():
 def test_messages_name_what_is_wrong_and_what_is_allowed():
     """Issue 27: a controller type of no kind points at [controllers.<name>]; a bad
     --duration is named as the option it is, not as a scenario key."""
-    with pytest.raises(scn.ScenarioError, match=r"^scenario key controller.type = 'pid': "
-                       r"allowed values are 'fbl', 'smc', 'l1' \(ours\), or the name of a "
-                       r"\[controllers.<name>\] table"):
-        scn.from_dict({"preset": "mares", "duration": 1.0, "controller": {"type": "pid"}})
+    with pytest.raises(scn.ScenarioError, match=r"^scenario key controller.type = 'mpc': "
+                       r"allowed values are 'fbl', 'smc', 'l1', 'pid' \(ours\), or the name "
+                       r"of a \[controllers.<name>\] table"):
+        scn.from_dict({"preset": "mares", "duration": 1.0, "controller": {"type": "mpc"}})
     sc = scn.from_dict({"preset": "mares", "duration": 1.0, "controller": {"type": "fbl"}})
     with pytest.raises(scn.ScenarioError, match=r"^option --duration = -1.0: must be > 0"):
         sc.with_overrides(duration=-1.0)

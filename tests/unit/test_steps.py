@@ -24,9 +24,10 @@ from uvms import steps
 from uvms.component import Component
 from uvms.components import COMPONENTS
 from uvms.disturbance import NOISE_ROWS, DisturbanceGenerator, DisturbanceParams
+from uvms.kinds import KINDS as TABLE
 
-KINDS = ("plant", "reference", "disturbance", "controller_fbl", "controller_smc",
-         "controller_l1", "delay_sensor", "delay_actuator")
+KINDS = tuple(TABLE)                # every kind of the table of kinds (uvms.kinds)
+CONTROLLERS = [k for k in KINDS if TABLE[k].law]
 PRESETS = ("mares", "jason_puma")
 #: single-step agreement, relative to 1 + |value| (see the module docstring)
 STEP_RTOL = 1e-13
@@ -71,6 +72,7 @@ def _inputs(c, rng):
     ("controller_smc", {"Ts": 1e-3}), ("controller_smc", {"Ts": 1e-3, "switching": 1}),
     ("controller_l1", {"Ts": 1e-3}), ("controller_l1", {"Ts": 1e-3, "law": 1, "substeps": 10}),
     ("controller_l1", {"Ts": 1e-3, "law": 1, "scalar_omega": 1}),
+    ("controller_pid", {"Ts": 1e-3}), ("controller_pid", {"Ts": 2e-3, "Ti": 0.5}),
     ("delay_sensor", {"steps": 3}), ("delay_actuator", {"steps": 0}),
     ("delay_actuator", {"steps": 5})])
 def test_compiled_step_matches_the_python_step(kind, params, preset):
@@ -110,7 +112,7 @@ def test_the_c_entry_point_is_the_compiled_step(kind):
 def test_refused_steps_defer_to_python_which_raises_and_changes_nothing():
     """A non-finite input: the compiled step returns DEFER without touching anything, and
     do_step raises the Python step's message; the component is unchanged."""
-    for kind in ("plant", "controller_fbl", "controller_smc", "controller_l1"):
+    for kind in ("plant", *CONTROLLERS):
         c = COMPONENTS[kind]("jason_puma")
         if kind.startswith("controller"):
             c.set_parameters({"Ts": 1e-3})
@@ -120,7 +122,7 @@ def test_refused_steps_defer_to_python_which_raises_and_changes_nothing():
         c.inputs["eta_dot" if kind != "plant" else "tau"][2] = math.nan
         evolving = [c.signal_block, c._clock] + (
             [c.eta, c.zeta] if kind == "plant" else
-            [c._state_array] if kind == "controller_l1" else [])
+            [c._state_array] if hasattr(c, "_state_array") else [])
         before = [a.copy() for a in evolving]
         assert c._step_fn(c.kernel_args, 1e-3, 1e-3) == steps.DEFER
         with pytest.raises(ValueError, match=r"\[3\] = nan is not finite"):
@@ -284,7 +286,7 @@ def test_filtered_disturbance_recursion_matches_the_array_form():
         assert _close(g.w, w, 1e-13) and _close(g.x, x, 1e-13), k
 
 
-@pytest.mark.parametrize("kind", ["controller_fbl", "controller_smc", "controller_l1"])
+@pytest.mark.parametrize("kind", CONTROLLERS)
 def test_a_controller_step_refused_after_its_work_began_changes_nothing(kind):
     """An attitude at the Euler singularity: the compiled step has updated the law's
     scratch (L1: the whole adaptive sample) before the earth-frame kernel refuses; it
@@ -298,12 +300,13 @@ def test_a_controller_step_refused_after_its_work_began_changes_nothing(kind):
     c.do_step(0.0, 1e-3)
     c.inputs["eta"][4] = math.pi / 2
     keep = [c.signal_block[N_IN * c.ndof:].copy(), c._clock.copy()] + (
-        [c._state_array[:len(c._state_array) // 2].copy()] if kind == "controller_l1" else [])
+        [c._state_array[:len(c._state_array) // 2].copy()] if hasattr(c, "_state_array")
+        else [])
     assert c._step_fn(c.kernel_args, 1e-3, 1e-3) == steps.DEFER
     with pytest.raises(AttitudeSingularityError):
         c.do_step(1e-3, 1e-3)
     now = [c.signal_block[N_IN * c.ndof:], c._clock] + (
-        [c._state_array[:len(c._state_array) // 2]] if kind == "controller_l1" else [])
+        [c._state_array[:len(c._state_array) // 2]] if hasattr(c, "_state_array") else [])
     for a, b in zip(now, keep):
         assert np.array_equal(a, b), kind
 
