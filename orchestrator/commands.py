@@ -21,7 +21,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     experiments, which every controller can hold), FBL, SMC, L1 and PID, 60 s each, in
     parallel processes; print the comparison table and a line on what it shows.
     Same as `uvms-cosim grid scenarios/demo_grid.toml --out results/demo`. The first
-    call builds the 9 MARES FMUs (about 2 minutes on 2 cores); `make demo` took 4 min
+    call builds the 9 MARES FMUs (about 1.5 minutes on 2 cores); `make demo` took 4 min
     24 s on a clean clone (the set-up, that build and the grid), `make test` 31 min (959 tests).
     """
     ns = argparse.Namespace(spec=str(SCENARIOS_DIR / "demo_grid.toml"),
@@ -43,8 +43,8 @@ def cmd_build(args: argparse.Namespace) -> int:
     pythonfmu. An FMU already in <out> whose stored digest (of its sources, the presets'
     parameters, the runtime and the package versions) matches is current: it is kept
     and named ("current ...: kept"); --force rebuilds every one. Building takes about
-    2 minutes per preset on 2 cores (8 FMUs in 116 s, all 16 in 260 s, measured on a
-    clean clone); with every FMU current, seconds.
+    1.5 minutes on 2 cores, one preset or both (9 FMUs in 84 s, all 18 in 83 s on a quiet
+    machine: one process compiles every kind for both); with every FMU current, seconds.
 
     The FMU folder carries a .uvms-cosim marker (kind fmus) listing the FMUs it
     built. The one writing rule: only an FMU the marker lists is ever replaced (a

@@ -86,7 +86,7 @@ def ensure_fmus(scenario: Scenario, fmu_dir: Path, log=print) -> dict:
     if missing:
         from .build import build
         log(f"FMUs missing in {fmu_dir}/{scenario.preset} ({', '.join(missing)}): building "
-            "them (about 2 minutes a preset on 2 cores)")
+            "them (about 1.5 minutes on 2 cores)")
         build(presets=(scenario.preset,), out=fmu_dir)
     out = {i.name: check_fmu(system.fmu_path(fmu_dir, scenario.preset, i.kind), i.kind,
                              scenario.preset).record() for i in ours}
