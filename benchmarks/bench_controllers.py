@@ -17,10 +17,11 @@ import json, sys, time
 import numpy as np
 from orchestrator.fmi import Instance
 from uvms.components import COMPONENTS
+from uvms.kinds import LAWS
 folder, steps, repeats = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
 h = 1e-3
 out = {}
-for kind in ("controller_fbl", "controller_smc", "controller_l1"):
+for kind in LAWS.values():            # every controller of the table of kinds
     direct = COMPONENTS[kind]("jason_puma"); direct.initialize(0.0)
     inst = Instance(f"{folder}/jason_puma/{kind}.fmu", kind); inst.initialize(0.0)
     names = ("eta", "eta_dot", "eta_d", "eta_d_dot", "eta_d_ddot")
@@ -48,6 +49,8 @@ print(json.dumps(out))
 
 def main(folder: str | None = None) -> list[str]:
     from orchestrator.build import build
+    from uvms.kinds import KINDS
+    TITLES = {name: k.title for name, k in KINDS.items()}
     with tempfile.TemporaryDirectory() as d:
         if folder is None:
             build(presets=("jason_puma",), out=d, log=lambda *a: None)
@@ -59,7 +62,7 @@ def main(folder: str | None = None) -> list[str]:
              "| controller | direct µs/step | FMU µs/step | ratio (min-max) |", "|---|---|---|---|"]
     for kind, v in res.items():
         ratios = [f / g for f, g in zip(v["fmu"], v["direct"])]
-        lines.append(f"| {kind.split('_')[1].upper()} | {statistics.median(v['direct']):.0f} | "
+        lines.append(f"| {TITLES[kind]} | {statistics.median(v['direct']):.0f} | "
                      f"{statistics.median(v['fmu']):.0f} | {statistics.median(ratios):.2f}x "
                      f"({min(ratios):.2f}-{max(ratios):.2f}) |")
     return lines
