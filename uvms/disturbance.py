@@ -152,7 +152,7 @@ class DisturbanceGenerator:
     ``noise`` (unit normals drawn ahead from the seeded PCG64 stream, one row of N per
     sample: the same numbers, in the same order, as one draw per sample); ``packed``
     holds the parameters. The sample arithmetic is uvms.steps' (``disturbance_advance``)
-    on both paths; ``_advance_reference`` is its readable array form (tests compare)."""
+    on both paths; tests/oracles.py has its readable array form (the tests compare)."""
 
     def __init__(self, params: DisturbanceParams, ndof: int):
         from . import steps
@@ -236,13 +236,3 @@ class DisturbanceGenerator:
         self.state[:] = s["state"]                  # in place: the compiled step's arrays
         self.noise[:] = s["noise"]
         self.rng.bit_generator.state = s["rng"]
-
-
-def _advance_reference(gen: "DisturbanceGenerator", x: np.ndarray, e: np.ndarray):
-    """One filtered sample with array operations (the readable form of
-    ``steps.disturbance_advance``): w = C x + D e, x' = A x + B e (x: (2, N))."""
-    A, B, C, D = butterworth2_state_space(gen.p.cutoff, gen.p.sample_rate)
-    P = stationary_covariance(A, B)
-    var = float(C @ P @ C + D * D)
-    C, D = C / math.sqrt(var), D / math.sqrt(var)
-    return C @ x + D * e, A @ x + np.outer(B, e)

@@ -190,8 +190,8 @@ S_K, S_ROW, S_ROWS, S_W = 0, 1, 2, 3
 def disturbance_advance(p, state, noise, k):
     """Advance the sample index towards k, consuming one row of pre-drawn unit normals
     per sample and stopping at the last row drawn (the callers check there are enough:
-    the compiled step defers, the generator refills; uvms.disturbance._advance_reference
-    is the array form)."""
+    the compiled step defers, the generator refills; tests/oracles.py has the array
+    form)."""
     N = (state.shape[0] - S_W) // 3
     w, x = state[S_W:S_W + N], state[S_W + N:S_W + 3 * N]
     mode = p[D_MODE]

@@ -7,11 +7,12 @@ import math
 import numpy as np
 import pytest
 from closed_loop import run_loop
+from oracles import l1_baseline, l1_projection, l1_pwc, project, saturate
 
 from uvms import Model
 from uvms.components import ControllerFBL, ControllerL1, ControllerSMC
 from uvms.control import l1
-from uvms.control.shared import Inputs, default_gains, project
+from uvms.control.shared import Inputs, default_gains
 from uvms.conventions import wrap_angle
 from uvms.kinds import LAWS
 
@@ -153,7 +154,8 @@ def test_l1_projection_keeps_estimates_in_their_sets():
 def test_projection_operator_property():
     """(theta - theta*)(Proj(theta, y) - y) <= 0 for every theta* in the inner set
     {f <= 0} = {|theta| <= w / sqrt(1 + eps)} (Lavretsky & Gibson; CONTROL.md §3.1), for
-    theta anywhere."""
+    theta anywhere; the compiled scalar operator the law runs (l1._proj1) is the array
+    form (tests/oracles.py) bit for bit (the same f, computed in the same order)."""
     rng = np.random.default_rng(0)
     theta = rng.uniform(-1.5, 1.5, 1000)
     y = rng.normal(size=1000)
@@ -162,6 +164,9 @@ def test_projection_operator_property():
     assert np.all((theta - star) * (pr - y) <= 1e-15)
     inside = np.abs(theta) < 1.0 / math.sqrt(1.1)     # f <= 0: untouched
     np.testing.assert_array_equal(pr[inside], y[inside])
+    compiled = np.array([l1._proj1(a, b, 0.0, 1.0, 0.1) for a, b in zip(theta, y)])
+    np.testing.assert_array_equal(compiled, pr)
+    assert not np.array_equal(pr, y)                  # the operator acted somewhere
 
 
 def test_l1_with_zero_uncertainty_is_close_to_the_baseline():
@@ -231,7 +236,7 @@ def test_compiled_body_command_matches_J_transpose_and_saturates():
     summation order may differ (bound 1e-13 of the largest |tau_e|, i.e. a few ulp of
     sums of 3 terms of up to ~1/cos(1.4) = 6 times it). Saturation is exact, a NaN command
     stays NaN (never becomes a limit), and a singular attitude raises."""
-    from uvms.control.shared import body_command, saturate
+    from uvms.control.shared import body_command
     from uvms.conventions import AttitudeSingularityError, J_matrix
     m = Model.from_preset("jason_puma")
     rng = np.random.default_rng(8)
@@ -260,7 +265,7 @@ def test_compiled_body_command_matches_J_transpose_and_saturates():
                                            ("jason_puma", 1)])
 def test_compiled_projection_laws_match_the_array_reference(preset, scalar):
     """The compiled projection substeps (uvms.control.l1._projection_substeps) against the
-    readable array version (_projection_reference), thesis gains (Gamma = 1e4, k = 1000,
+    readable array version (tests/oracles.py), thesis gains (Gamma = 1e4, k = 1000,
     10 substeps), 300 samples of random inputs: the same arithmetic in the same order,
     so equal to round-off (measured 0.0; 1e-12 relative allows a different summation
     order of the scalar omega's regressor)."""
@@ -276,7 +281,7 @@ def test_compiled_projection_laws_match_the_array_reference(preset, scalar):
             a[:] = 0.05 * rng.standard_normal(n)
         fast = l1.update(k * 1e-3, x, u, p)
         xs, u_n = l1.baseline(u, p)
-        ref = l1._projection_reference(
+        ref = l1_projection(
             l1.L1State(**{f: (v.copy() if isinstance(v, np.ndarray) else v)
                           for f, v in vars(x).items()}), xs, u_n, p)
         for f in ("x_hat", "omega_hat", "theta_hat", "sigma_hat", "u_ad"):
@@ -290,7 +295,7 @@ def test_compiled_projection_laws_match_the_array_reference(preset, scalar):
 @pytest.mark.parametrize("preset", ["mares", "jason_puma"])
 def test_compiled_pwc_law_and_baseline_are_the_array_forms_bit_for_bit(preset):
     """The compiled piecewise-constant law (l1._pwc_update via l1.update) and baseline
-    (l1._baseline) against their array forms (_pwc_reference, _baseline_reference), project
+    (l1._baseline) against their array forms (tests/oracles.py), project
     defaults, 300 samples of random inputs with angles beyond +-pi: elementwise arithmetic
     in the same order, so exactly equal (no tolerance); sigma_max is made small enough
     that the clip acts."""
@@ -305,11 +310,11 @@ def test_compiled_pwc_law_and_baseline_are_the_array_forms_bit_for_bit(preset):
         for a in (u.eta, u.eta_dot, u.eta_d, u.eta_d_dot, u.eta_d_ddot):
             a[:] = rng.uniform(-5.0, 5.0, n)
         xs, u_n = l1.baseline(u, p)
-        xs_ref, u_n_ref = l1._baseline_reference(u, p)
+        xs_ref, u_n_ref = l1_baseline(u, p)
         np.testing.assert_array_equal(xs, xs_ref)
         np.testing.assert_array_equal(u_n, u_n_ref)
         fast = l1.update(k * 1e-3, x, u, p)
-        ref = l1._pwc_reference(
+        ref = l1_pwc(
             l1.L1State(**{f: (v.copy() if isinstance(v, np.ndarray) else v)
                           for f, v in vars(x).items()}), xs, p)
         for f in ("x_hat", "sigma_um", "sigma_hat", "u_ad", "x_tilde_norm"):

@@ -19,6 +19,7 @@ import math
 
 import numpy as np
 import pytest
+from oracles import disturbance_filtered_sample
 
 from uvms import steps
 from uvms.component import Component
@@ -195,15 +196,14 @@ def test_disturbance_refills_and_matches_one_draw_per_sample():
 
 def test_filtered_disturbance_matches_the_array_form():
     """The compiled filter step (steps.disturbance_advance) against the array form
-    (uvms.disturbance._advance_reference: C @ x + D e, A @ x + B e^T)."""
-    from uvms.disturbance import _advance_reference
+    (tests/oracles.py: C @ x + D e, A @ x + B e^T)."""
     p = DisturbanceParams(mode=1, gain=(1.0,) * 6, seed=3)
     g = DisturbanceGenerator(p, 6)
     x = g.x.copy()
     out = np.empty(6)
     g.value(0.0, out)                       # sample 0: one row of noise
     e = g.noise[:6]
-    w_ref, x_ref = _advance_reference(g, x, e)
+    w_ref, x_ref = disturbance_filtered_sample(g, x, e)
     assert _close(g.w, w_ref, 1e-15) and _close(g.x, x_ref, 1e-15)
 
 
@@ -274,7 +274,6 @@ def test_disturbance_late_start_and_jumps_forward_draw_every_sample(start, jump)
 def test_filtered_disturbance_recursion_matches_the_array_form():
     """300 samples of the filter (w = C x + D e, x' = A x + B e) against the array form,
     sample by sample from the same noise rows: rounding only (BLAS vs loop order)."""
-    from uvms.disturbance import _advance_reference
     p = DisturbanceParams(mode=1, gain=(1.0,) * 6, seed=3)
     g = DisturbanceGenerator(p, 6)
     x = g.x.copy()
@@ -282,7 +281,7 @@ def test_filtered_disturbance_recursion_matches_the_array_form():
     for k in range(300):
         g.value(k / p.sample_rate, out)
         e = g.noise[(int(g.state[steps.S_ROW]) - 1) * 6:int(g.state[steps.S_ROW]) * 6]
-        w, x = _advance_reference(g, x, e)
+        w, x = disturbance_filtered_sample(g, x, e)
         assert _close(g.w, w, 1e-13) and _close(g.x, x, 1e-13), k
 
 

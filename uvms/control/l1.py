@@ -49,7 +49,6 @@ from .shared import (
     check_positive_vector,
     check_sample_time,
     lyapunov_2x2,
-    project,
     tracking_error,
 )
 
@@ -163,8 +162,8 @@ def initial_state(u: Inputs, p: L1Params) -> L1State:
 
 
 def baseline(u: Inputs, p: L1Params) -> tuple[np.ndarray, np.ndarray]:
-    """(x (n, 2), u_n) from the measurements (one compiled call; ``_baseline_reference``
-    is the array form)."""
+    """(x (n, 2), u_n) from the measurements (one compiled call; tests/oracles.py has the
+    array form)."""
     n = u.eta.shape[0]
     x, u_n = np.empty((n, 2)), np.empty(n)
     _baseline(u.eta, u.eta_dot, u.eta_d, u.eta_d_dot, u.eta_d_ddot, p.Kp, p.Kd, x, u_n)
@@ -180,12 +179,6 @@ def _baseline(eta, eta_dot, eta_d, eta_d_dot, eta_d_ddot, Kp, Kd, x, u_n):
         e_dot = eta_dot[i] - eta_d_dot[i]
         x[i, 0], x[i, 1] = e, e_dot
         u_n[i] = eta_d_ddot[i] - Kp[i] * e - Kd[i] * e_dot
-
-
-def _baseline_reference(u: Inputs, p: L1Params) -> tuple[np.ndarray, np.ndarray]:
-    """``baseline`` with array operations (the tests compare)."""
-    e, e_dot = tracking_error(u)
-    return np.column_stack([e, e_dot]), u.eta_d_ddot - p.Kp * e - p.Kd * e_dot
 
 
 def output(t: float, x: L1State, u: Inputs, p: L1Params) -> Command:
@@ -236,7 +229,7 @@ def _max_abs(x_hat, xs):
 def _pwc_update(x_hat, xs, u_ad, sigma_um, sigma_hat, Am, mu, sigma_max, filt, eT, a_s):
     """The piecewise-constant law over one sample, in place on x_hat, u_ad, sigma_um,
     sigma_hat; returns max |x_tilde| (compiled: one call instead of ~15 array operations;
-    ``_pwc_reference`` is the array form, a test checks they agree bit for bit)."""
+    tests/oracles.py has the array form, a test checks they agree bit for bit)."""
     norm = 0.0
     for i in range(x_hat.shape[0]):
         xt0, xt1 = x_hat[i, 0] - xs[i, 0], x_hat[i, 1] - xs[i, 1]
@@ -255,27 +248,16 @@ def _pwc_update(x_hat, xs, u_ad, sigma_um, sigma_hat, Am, mu, sigma_max, filt, e
     return norm
 
 
-def _pwc_reference(s: "L1State", xs, p: "L1Params") -> "L1State":
-    """The piecewise-constant law with array operations (readable reference of
-    ``_pwc_update``; used by the tests)."""
-    d = p.derived
-    x_tilde = s.x_hat - xs
-    s.x_tilde_norm = float(np.abs(x_tilde).max())
-    sig = -d["mu"] * x_tilde                            # (n, 2): [unmatched, matched]
-    sig[:, 1] = np.clip(sig[:, 1], -p.sigma_max, p.sigma_max)
-    s.sigma_um, s.sigma_hat = sig[:, 0].copy(), sig[:, 1].copy()
-    s.u_ad = d["filt"] * s.u_ad - (1.0 - d["filt"]) * s.sigma_hat
-    F = np.einsum("nij,nj->ni", d["Am"], xs) + sig
-    F[:, 1] += s.u_ad
-    s.x_hat = xs + d["eT"] * x_tilde + (1.0 - d["eT"]) / p.a_s * F
-    return s
-
-
 @njit
 def _proj1(theta, y, centre, half_width, eps):
-    """shared.project for one scalar parameter. The division only where the estimate is
-    near its bound (the numerator > 0; the denominator eps w^2 is > 0): the same f, the
-    same result, and most calls (an estimate inside its set) skip it."""
+    """The projection operator [Lavretsky & Gibson, arXiv:1112.4232; Hovakimyan & Cao
+    2010, App. B] for a scalar parameter in [centre - half_width, centre + half_width]:
+    with ``f = ((eps + 1) d^2 - w^2) / (eps w^2)``, ``d = theta - centre``,
+    ``Proj = y (1 - min(f, 1))`` where f > 0 and y d > 0, else y. It satisfies
+    (theta - theta*) (Proj - y) <= 0 for every theta* with f(theta*) <= 0 (tests/oracles.py
+    ``project`` is the array form). The division only where the estimate is near its
+    bound (the numerator > 0; the denominator eps w^2 is > 0): the same f, the same
+    result, and most calls (an estimate inside its set) skip it."""
     dd = theta - centre
     w2 = half_width * half_width
     num = (eps + 1.0) * dd * dd - w2
@@ -292,7 +274,7 @@ def _projection_substeps(x_hat, xs, omega, theta, sigma, u_ad, u_n, norm_x, Ad, 
                          substeps):
     """The projection laws over one sample: ``substeps`` steps of h, in place on x_hat,
     omega, theta, sigma, u_ad (compiled: one call instead of ~20 array operations per
-    substep). The same arithmetic as ``_projection_reference`` (a test checks)."""
+    substep). The same arithmetic as tests/oracles.py's array form (a test checks)."""
     n = x_hat.shape[0]
     _projection_steps(x_hat, xs, omega, theta, sigma, u_ad, u_n, norm_x, Ad, Bd, Pb, h, G, k,
                       lo, hi, theta_max, sigma_max, eps, scalar_omega, substeps,
@@ -329,37 +311,3 @@ def _projection_steps(x_hat, xs, omega, theta, sigma, u_ad, u_n, norm_x, Ad, Bd,
             x0 = Ad[i, 0, 0] * x_hat[i, 0] + Ad[i, 0, 1] * x_hat[i, 1] + Bd[i, 0] * drive
             x1 = Ad[i, 1, 0] * x_hat[i, 0] + Ad[i, 1, 1] * x_hat[i, 1] + Bd[i, 1] * drive
             x_hat[i, 0], x_hat[i, 1] = x0, x1
-
-
-def _projection_reference(s: "L1State", xs, u_n, p: "L1Params") -> "L1State":
-    """The projection laws written with array operations (readable reference of
-    ``_projection_substeps``; used by the tests)."""
-    d = p.derived
-    Ad, Bd = d["Ad"], d["Bd"]
-    G, Pb, h = p.gamma, d["Pb"], d["h"]
-    norm_x = float(np.abs(xs).max())
-    lo, hi = p.omega_bounds
-    c_w, w_w = 0.5 * (lo + hi), 0.5 * (hi - lo)
-    zeros = np.zeros_like(s.theta_hat)
-    for _ in range(p.substeps):
-        x_tilde = s.x_hat - xs
-        xPb = np.einsum("ni,ni->n", x_tilde, Pb)
-        reg = u_n + s.u_ad
-        y_w = -xPb * reg
-        if p.scalar_omega:
-            y_w = np.full_like(y_w, y_w.sum())
-        s.omega_hat = np.clip(s.omega_hat + h * G * project(s.omega_hat, y_w, c_w + zeros,
-                                                            w_w + zeros, p.eps), lo, hi)
-        s.theta_hat = np.clip(s.theta_hat + h * G * project(
-            s.theta_hat, -xPb * norm_x, zeros, p.theta_max + zeros, p.eps),
-            -p.theta_max, p.theta_max)
-        s.sigma_hat = np.clip(s.sigma_hat + h * G * project(
-            s.sigma_hat, -xPb, zeros, p.sigma_max + zeros, p.eps), -p.sigma_max, p.sigma_max)
-        eta_hat_rest = s.theta_hat * norm_x + s.sigma_hat + (s.omega_hat - 1.0) * u_n
-        rate = p.k * s.omega_hat
-        a = np.exp(-rate * h)
-        s.u_ad = a * s.u_ad + (1.0 - a) * (-eta_hat_rest / s.omega_hat)
-        drive = s.omega_hat * (u_n + s.u_ad) - u_n + s.theta_hat * norm_x + s.sigma_hat
-        s.x_hat = np.einsum("nij,nj->ni", Ad, s.x_hat) + Bd * drive[:, None]
-    return s
-

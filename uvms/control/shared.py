@@ -1,5 +1,6 @@
-"""Math shared by the controllers: tracking error with angle wrapping, the earth-frame
-nominal inversion, saturation, body-frame mapping, projection, first-order filters.
+"""Math shared by the controllers: tracking error with angle wrapping, the body-frame
+command (J^T, saturation), the baseline's Lyapunov solution, the checks of gains and
+sample times (the projection operator is L1's: uvms.control.l1).
 
 Conventions (spec/CONTROL.md): ``e = eta - eta_d`` with every angular entry (index >= 3:
 Euler angles and joints) wrapped to (-pi, pi]; ``e_dot = eta_dot - eta_d_dot``. The
@@ -49,40 +50,15 @@ def tracking_error(u: Inputs) -> tuple[np.ndarray, np.ndarray]:
     return e, e_dot
 
 
-def saturate(tau: np.ndarray, tau_max: np.ndarray) -> np.ndarray:
-    return np.clip(tau, -tau_max, tau_max)
-
-
 def body_command(model: Model, eta: np.ndarray, tau_e: np.ndarray) -> Command:
     """tau = J^T tau_e, saturated to the model's actuator limits (one compiled call, the
-    same as ``saturate(J_matrix(eta).T @ tau_e, model.tau_max)`` up to rounding)."""
+    same as clipping ``J_matrix(eta).T @ tau_e`` to the limits, up to rounding)."""
     n = eta.shape[0]
     tau_unsat, tau = np.empty(n), np.empty(n)
     tau_e = np.ascontiguousarray(tau_e, dtype=np.float64)
     if dyn.body_command(eta, tau_e, model.tau_max, tau_unsat, tau):
         check_attitude(float(eta[4]))       # raises AttitudeSingularityError
     return Command(tau, tau_unsat, tau_e)
-
-
-def project(theta: np.ndarray, y: np.ndarray, centre: np.ndarray, half_width: np.ndarray,
-            eps: float) -> np.ndarray:
-    """Elementwise projection operator [Lavretsky & Gibson, arXiv:1112.4232; Hovakimyan &
-    Cao 2010, App. B] for scalar parameters in [centre - half_width, centre + half_width]:
-    with ``f = ((eps + 1) d^2 - w^2) / (eps w^2)``, ``d = theta - centre``,
-    ``Proj = y (1 - min(f, 1))`` where f > 0 and y d > 0, else y. It satisfies
-    (theta - theta*) (Proj - y) <= 0 for every theta* with f(theta*) <= 0."""
-    d = theta - centre
-    w2 = half_width * half_width
-    f = ((eps + 1.0) * d * d - w2) / (eps * w2)
-    out = y.copy()
-    mask = (f > 0.0) & (y * d > 0.0)
-    out[mask] = y[mask] * (1.0 - np.minimum(f[mask], 1.0))
-    return out
-
-
-def first_order_coefficient(bandwidth, dt: float):
-    """Exact ZOH discretisation of 1/(s/w + 1): y+ = a y + (1 - a) v, a = exp(-w dt)."""
-    return np.exp(-np.asarray(bandwidth, dtype=float) * dt)
 
 
 def lyapunov_2x2(kp: np.ndarray, kd: np.ndarray) -> np.ndarray:

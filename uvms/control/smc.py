@@ -79,11 +79,6 @@ class SMCParams:
         object.__setattr__(self, "rigid_model", rigid)
 
 
-def sliding_variable(u: Inputs, p: SMCParams) -> np.ndarray:
-    e, e_dot = tracking_error(u)
-    return e_dot + p.Lambda * e
-
-
 def output(t: float, x, u: Inputs, p: SMCParams) -> Command:
     e, e_dot = tracking_error(u)
     s = e_dot + p.Lambda * e
