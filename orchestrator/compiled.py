@@ -14,7 +14,8 @@ resumes with the next unit of the same base step, ``state[POS]``).
 
 Nothing of a particular run is compiled in: every address (functions, FMU components,
 buffers) is an argument (an int64 table built by ``plan``), so the on-disk compile cache
-(``cache=True``, in this package's ``__pycache__``) serves every run and every process.
+(``cache=True``, in this package's ``__pycache__``; uvms._jit's ``njit``, which drops it
+when the core's sources change) serves every run and every process.
 The calls keep the GIL: an FMU with a Python slave takes it again itself
 (``PyGILState_Ensure``), and fmpy's logger is a ctypes callback.
 
@@ -31,8 +32,10 @@ from dataclasses import dataclass, field
 import numba
 import numpy as np
 from llvmlite import ir
-from numba import types
+from numba import float64, int64, types
 from numba.extending import intrinsic
+
+from uvms._jit import njit, pointer
 
 from .scenario import NS
 
@@ -52,31 +55,9 @@ CALLS = ("fmi2SetReal", "fmi2GetReal", "fmi2DoStep")
 SET_CALL, GET_CALL, STEP_CALL = range(3)
 
 
-# ---- pointers and calls (llvmlite: an int64 address becomes a typed pointer) -------------
+# ---- calls at an address (llvmlite: an int64 address becomes a function pointer) ---------
 def _pointer(builder, value, pointee):
     return builder.inttoptr(value, pointee.as_pointer())
-
-
-@intrinsic
-def f64_pointer(typingctx, address):
-    """The float64 pointer at ``address`` (for ``numba.carray``)."""
-    if not isinstance(address, types.Integer):
-        return None
-
-    def codegen(context, builder, signature, args):
-        return _pointer(builder, args[0], ir.DoubleType())
-    return types.CPointer(types.float64)(address), codegen
-
-
-@intrinsic
-def i64_pointer(typingctx, address):
-    """The int64 pointer at ``address`` (for ``numba.carray``)."""
-    if not isinstance(address, types.Integer):
-        return None
-
-    def codegen(context, builder, signature, args):
-        return _pointer(builder, args[0], ir.IntType(64))
-    return types.CPointer(types.int64)(address), codegen
 
 
 @intrinsic
@@ -129,21 +110,13 @@ def _call_kernel(typingctx, fn, args, t, h):
     return types.int32(fn, args, types.float64, types.float64), codegen
 
 
-# ---- the loop ----------------------------------------------------------------------------
-def _njit(func):
-    """numba njit with the on-disk cache, or without it where no cache folder is usable."""
-    try:
-        return numba.njit(cache=True)(func)
-    except RuntimeError:            # "cannot cache function ...: no locator available"
-        return numba.njit(cache=False)(func)
-
-
-@_njit
+# ---- the loop (njit: the core's, with its on-disk cache and its fallbacks) -------------------
+@njit
 def _buffer(units, u, which, n):
-    return numba.carray(f64_pointer(units[u, which]), units[u, n])
+    return numba.carray(pointer(units[u, which], float64), units[u, n])
 
 
-@_njit
+@njit
 def _gather(units, routes, route_lo, route_hi, u):
     """The Python master's ``_gather``: connected outputs into the input buffer, then
     written to the instance (only when the unit has connections). The status (0 = ok)."""
@@ -159,14 +132,14 @@ def _gather(units, routes, route_lo, route_hi, u):
         return _call_real(units[u, SET_REAL], units[u, COMPONENT], units[u, IN_VR],
                           units[u, N_IN], units[u, IN_BUF])
     n = units[u, N_IN]
-    block = f64_pointer(units[u, BLOCK])
-    idx = numba.carray(i64_pointer(units[u, IN_IDX]), n)
+    block = pointer(units[u, BLOCK], float64)
+    idx = numba.carray(pointer(units[u, IN_IDX], int64), n)
     for j in range(n):
         block[idx[j]] = dst[j]
     return OK
 
 
-@_njit
+@njit
 def _read(units, u):
     """The unit's ``read_outputs``: the status."""
     if units[u, KIND] == FMU:
@@ -174,14 +147,14 @@ def _read(units, u):
                           units[u, N_OUT], units[u, OUT_BUF])
     n = units[u, N_OUT]
     out = _buffer(units, u, OUT_BUF, N_OUT)
-    block = f64_pointer(units[u, BLOCK])
-    idx = numba.carray(i64_pointer(units[u, OUT_IDX]), n)
+    block = pointer(units[u, BLOCK], float64)
+    idx = numba.carray(pointer(units[u, OUT_IDX], int64), n)
     for j in range(n):
         out[j] = block[idx[j]]
     return OK
 
 
-@_njit
+@njit
 def _step(units, u, t, h):
     """fmi2DoStep (its status) or the component's step (0: stepped, else declined)."""
     if units[u, KIND] == FMU:
@@ -189,14 +162,14 @@ def _step(units, u, t, h):
     return _call_kernel(units[u, STEP], units[u, ARGS], t, h)
 
 
-@_njit
+@njit
 def _stop(state, code, m, pos, u, status, call, rows):
     state[M], state[POS], state[UNIT] = m, pos, u
     state[STATUS], state[CALL], state[ROWS] = status, call, rows
     return code
 
 
-@_njit
+@njit
 def run_steps(units, routes, route_lo, route_hi, due_lo, due, done_lo, done, records,
               chunk, chunk_m, last_m, fixed_h, state, h_ns, gauss_seidel, end, fill,
               max_rows):
@@ -354,5 +327,5 @@ class Plan:
                          self.gauss_seidel, end, fill, max_rows)
 
 
-__all__ = ["Native", "Plan", "run_steps", "address", "f64_pointer", "i64_pointer",
+__all__ = ["Native", "Plan", "run_steps", "address",
            "DONE", "DEFER", "FAILED", "FMU", "DIRECT", "CALLS"]

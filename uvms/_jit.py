@@ -1,4 +1,6 @@
-"""numba ``njit`` with an on-disk compile cache when one can be used, and without otherwise.
+"""numba ``njit`` (and ``cfunc``) with an on-disk compile cache when one can be used, and
+without otherwise; ``pointer``, the one intrinsic that turns an address into a typed pointer
+(the compiled steps' argument tables, uvms.steps; the orchestrator's compiled master loop).
 
 The compile cache (``cache=True``) lives in ``__pycache__`` next to this package. Where that
 folder is read-only (an FMU extracted into a read-only place, a system install), numba
@@ -17,6 +19,8 @@ import shutil
 import tempfile
 
 import numba
+from numba import types
+from numba.extending import intrinsic
 
 _HERE = os.path.dirname(os.path.abspath(__file__))
 _fallback_dir: str | None = None
@@ -61,22 +65,26 @@ def _sources_digest() -> str:
     return h.hexdigest()
 
 
-def _drop_stale_cache() -> None:
+def _drop_stale_cache(folder: str = _HERE, *, recursive: bool = True) -> None:
     """numba keys a cached function by its own bytecode only: a kernel that calls another
     module's kernel (a compiled step calling uvms.dynamics) would keep the callee it was
     compiled with after that module changed. So the package's whole compile cache is
     removed when any of its sources differs from the ones it was made from (or when that
     is not recorded); numba then compiles afresh. Best effort: a read-only folder (an
-    installed package, an FMU's extraction) is left as it is."""
+    installed package, an FMU's extraction) is left as it is. ``folder``: the package (all
+    its ``__pycache__`` folders), or (``recursive=False``) another folder whose kernels
+    use this package's (``njit`` checks it: only its own ``__pycache__``)."""
     digest = _sources_digest()
-    marker = os.path.join(_HERE, "__pycache__", SOURCES_MARKER)
+    marker = os.path.join(folder, "__pycache__", SOURCES_MARKER)
     try:
         with open(marker) as fh:
             if fh.read().strip() == digest:
                 return
     except OSError:
         pass
-    for root, _dirs, files in os.walk(_HERE):
+    for root, dirs, files in os.walk(folder):
+        if not recursive:
+            dirs[:] = [d for d in dirs if d == "__pycache__"]
         if os.path.basename(root) == "__pycache__":
             for name in files:
                 if name.endswith((".nbi", ".nbc")):
@@ -102,8 +110,19 @@ _drop_stale_cache()
 OPTIONS = {"fastmath": False, "error_model": "numpy"}
 
 
+#: the folders whose compile cache is known to be current (this package's: at import)
+_CHECKED = {_HERE}
+
+
 def njit(func):
-    """Compile ``func`` with numba, caching where the file system allows it."""
+    """Compile ``func`` with numba, caching where the file system allows it. A function
+    outside this package (the orchestrator's master loop) may inline this package's
+    ``pointer``: its folder's cache is then kept only while this package's sources are the
+    ones it was made with (``_drop_stale_cache``)."""
+    folder = os.path.dirname(os.path.abspath(func.__code__.co_filename))
+    if folder not in _CHECKED and not folder.startswith(_HERE + os.sep):
+        _CHECKED.add(folder)
+        _drop_stale_cache(folder, recursive=False)
     return _cached(lambda cache: numba.njit(cache=cache, **OPTIONS)(func))
 
 
@@ -130,3 +149,17 @@ def _cached(compile_):
         return compile_(False)
     finally:
         numba.config.CACHE_DIR = old
+
+
+@intrinsic
+def pointer(typingctx, address, dtype):
+    """``pointer(address, numba.float64)``: the integer ``address`` as a pointer to
+    ``dtype`` values (for ``numba.carray``; no check: the owner of the memory vouches for
+    it, as the argument tables of uvms.steps and the master loop's unit table do)."""
+    if not (isinstance(address, types.Integer) and isinstance(dtype, types.NumberClass)):
+        return None
+    ptr = types.CPointer(dtype.instance_type)
+
+    def codegen(context, builder, signature, args):
+        return builder.inttoptr(args[0], context.get_value_type(ptr))
+    return ptr(address, dtype), codegen

@@ -34,12 +34,11 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import carray, types
-from numba.extending import intrinsic
+from numba import carray, float64
 
 from . import dynamics as dyn
 from . import reference as ref
-from ._jit import njit
+from ._jit import njit, pointer
 from .control import l1 as l1_law
 from .control.smc import SWITCHING
 from .disturbance import MAX_SAMPLES_PER_STEP, MODES
@@ -89,35 +88,23 @@ def address(kind: str) -> int:
 
 
 # ---- reading an argument table inside compiled code ---------------------------------------
-@intrinsic
-def _as_pointer(typingctx, addr):
-    """An int64 address as a float64 pointer (no check: the table's owner vouches)."""
-    if not isinstance(addr, types.Integer):
-        return None
-    sig = types.CPointer(types.float64)(addr)
-
-    def codegen(context, builder, signature, args):
-        return builder.inttoptr(args[0], context.get_value_type(types.CPointer(types.float64)))
-    return sig, codegen
-
-
 @njit
 def arg(args, k):
     """Array k of an argument table, 1-D."""
-    return carray(_as_pointer(args[1 + 2 * k]), (args[2 + 2 * k],))
+    return carray(pointer(args[1 + 2 * k], float64), (args[2 + 2 * k],))
 
 
 @njit
 def arg2(args, k, cols):
     """Array k of an argument table as rows of ``cols``."""
-    return carray(_as_pointer(args[1 + 2 * k]), (args[2 + 2 * k] // cols, cols))
+    return carray(pointer(args[1 + 2 * k], float64), (args[2 + 2 * k] // cols, cols))
 
 
 @njit
 def arg3(args, k, rows, cols):
     """Array k of an argument table as a stack of (rows, cols) matrices."""
     n = args[2 + 2 * k] // (rows * cols)
-    return carray(_as_pointer(args[1 + 2 * k]), (n, rows, cols))
+    return carray(pointer(args[1 + 2 * k], float64), (n, rows, cols))
 
 
 @njit

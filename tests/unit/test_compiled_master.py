@@ -14,11 +14,12 @@ import pytest
 from numba import types
 
 from orchestrator import scenario as scn
-from orchestrator.compiled import DIRECT, Native, address, f64_pointer
+from orchestrator.compiled import DIRECT, Native, address
 from orchestrator.master import Master
 from orchestrator.results import Recorder
 from orchestrator.system import StepError, Unit, make_units
 from orchestrator.wiring import signature, wire
+from uvms._jit import pointer
 
 #: kernel_args of a toy: block address, inputs, outputs, calls so far, decline every
 BLOCK, N_IN, N_OUT, CALLS, EVERY = range(5)
@@ -27,7 +28,7 @@ BLOCK, N_IN, N_OUT, CALLS, EVERY = range(5)
 @numba.cfunc(types.int32(types.CPointer(types.int64), types.float64, types.float64))
 def toy_step(args, t, h):
     n_in, n_out = args[N_IN], args[N_OUT]
-    block = numba.carray(f64_pointer(args[BLOCK]), n_in + n_out)
+    block = numba.carray(pointer(args[BLOCK], numba.float64), n_in + n_out)
     args[CALLS] += 1
     s = 0.0
     for j in range(n_in):

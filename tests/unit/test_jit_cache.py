@@ -78,3 +78,43 @@ def test_a_change_to_any_source_drops_the_whole_compile_cache(tmp_path):
     import_uvms()                                    # a callee changed: all dropped
     assert not any(f.exists() for f in fakes)
     assert marker.read_text().strip() != ""
+
+
+def test_a_kernel_outside_the_core_keeps_its_cache_only_while_the_core_is_unchanged(tmp_path):
+    """The orchestrator's master loop is compiled with uvms._jit's njit and inlines the
+    core's pointer intrinsic: numba would keep its cached loop after uvms/_jit.py changed.
+    njit records the core's digest in that module's __pycache__ too and drops the
+    module's cache files when the core's sources differ (its own file numba checks)."""
+    site = tmp_path / "site"
+    shutil.copytree(ROOT / "uvms", site / "uvms", ignore=shutil.ignore_patterns("__pycache__"))
+    (site / "host").mkdir()
+    (site / "host" / "__init__.py").write_text("")
+    (site / "host" / "loop.py").write_text(
+        "import numba\nimport numpy as np\nfrom uvms._jit import njit, pointer\n\n\n"
+        "@njit\ndef first(a):\n"
+        "    return numba.carray(pointer(a.ctypes.data, numba.float64), a.size)[0]\n")
+    env = {**os.environ, "PYTHONPATH": str(site)}
+    script = ("import numpy as np\nfrom host.loop import first\n"
+              "print(first(np.array([2.5, 1.0])))\n")
+
+    def run():
+        r = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True,
+                           text=True, cwd=tmp_path)
+        assert r.returncode == 0, r.stderr
+        assert r.stdout.strip() == "2.5"          # the pointer reads the array's memory
+
+    run()
+    cache = site / "host" / "__pycache__"
+    marker = cache / "uvms-sources.sha256"
+    cached = sorted(cache.glob("loop.first-*.nb[ic]"))
+    assert marker.is_file() and len(cached) == 2           # the index and its data
+    stamp = [f.stat().st_mtime_ns for f in cached]
+    run()                                                  # nothing changed: kept
+    assert [f.stat().st_mtime_ns for f in cached] == stamp
+    with open(site / "uvms" / "_jit.py", "a") as fh:
+        fh.write("\n# an edit\n")
+    fake = cache / "loop.stale-9.py311.nbi"
+    fake.write_bytes(b"cached")
+    run()                                                  # the core changed: dropped
+    assert not fake.exists()
+    assert sorted(cache.glob("loop.first-*.nb[ic]"))       # and compiled afresh
