@@ -65,7 +65,7 @@ def l1_pwc(s, xs, p):
 
 
 def l1_projection(s, xs, u_n, p):
-    """The projection laws over one sample (``l1._projection_substeps``), on the state
+    """The projection laws over one sample (``l1._projection_steps``), on the state
     ``s`` (an ``l1.L1State``, changed and returned)."""
     d = p.derived
     Ad, Bd = d["Ad"], d["Bd"]

@@ -21,10 +21,13 @@ noise) or raises the error with its message (a non-finite input, a diverged stat
 step the parameters do not allow). So every error message is written once, in Python,
 and a compiled step never raises.
 
-The arithmetic is the Python components' (uvms.components, uvms.control), calling the
-same kernels of uvms.dynamics and uvms.control.l1; where the Python code uses numpy
-array expressions (``M_e @ acc``), the compiled step sums in a loop: trajectories agree to
-rounding (tests/unit/test_steps.py bounds the difference). The C entry points
+The arithmetic is written once, in compiled kernels that the Python steps call too: the
+model's (uvms.dynamics), the reference's, the disturbance's (here), each control law's
+(uvms.control: a law's Python ``output``/``update`` and the compiled step run the same
+kernel), so a compiled step and the Python step give the same floats (the plant's Python
+step and the disturbance's value use the same kernels as well; tests/unit/test_steps.py
+compares). What stays in Python is what a compiled step leaves to it (see above). The C
+entry points
 (``numba.cfunc``) are in uvms._cfuncs, compiled (or loaded from the compile cache) on
 first use: ``address(kind)``.
 """
@@ -39,8 +42,11 @@ from numba import carray, float64
 from . import dynamics as dyn
 from . import reference as ref
 from ._jit import njit, pointer
+from .control import fbl as fbl_law
 from .control import l1 as l1_law
-from .control.smc import SWITCHING
+from .control import smc as smc_law
+from .control.l1 import L1_STATE
+from .control.shared import law_scratch, split_inputs, work_views
 from .disturbance import MAX_SAMPLES_PER_STEP, MODES
 from .kinds import KINDS
 
@@ -61,8 +67,6 @@ CLOCK_SIZE = 5
 # enumeration codes the steps compare with, from the tables that name them
 _OFF, _FILTERED, _HELD, _CONSTANT = (float(MODES.index(m)) for m in
                                      ("off", "filtered", "held", "constant"))
-_SIGN = float(SWITCHING.index("sign"))
-_PWC = float(l1_law.LAWS.index("pwc"))
 
 
 def pack(table: np.ndarray, arrays) -> None:
@@ -237,11 +241,19 @@ def disturbance_step(args, t, h):
 
 
 # ---- the controllers ----------------------------------------------------------------------
-# a controller's work array (Controller._kernel_arrays): M_e (N x N), then n_e, tau_e, e,
-# e_dot, acc, tau, tau_unsat (N each: WORK_N), then the law's own scratch from
-# WORK_N * N + N * N on (Controller.WORK_EXTRA)
-WORK_N = 7
+# each law's sample is its module's compiled kernel (uvms.control: fbl.sample, smc.sample,
+# l1.advance and l1.command, pid's), which the law's Python output/update call too; a
+# step here adds the sampling clock and commits a sample only when its command succeeded.
+# The work array's layout: uvms.control.shared (work_array)
 N_INPUTS = 5      # eta, eta_dot, eta_d, eta_d_dot, eta_d_ddot
+
+
+@njit
+def controller_arrays(args):
+    """block, clock, P, ws, tau_max, work (uvms.kinds.CONTROLLER_ARGS) and N."""
+    tau_max = arg(args, 4)
+    return (arg(args, 0), arg(args, 1), arg(args, 2), arg(args, 3), tau_max, arg(args, 5),
+            tau_max.shape[0])
 
 
 @njit
@@ -262,177 +274,77 @@ def _due(clock, blk, N, t, h):
 
 
 @njit
-def _matvec_plus(M, v, b, out, N):
-    """out = M v + b (M row-major N x N)."""
-    for i in range(N):
-        s = 0.0
-        for j in range(N):
-            s += M[i * N + j] * v[j]
-        out[i] = s + b[i]
-
-
-@njit
-def _views(work, N):
-    base = N * N                       # the 7 vectors after M_e (WORK_N)
-    return (work[0:base], work[base:base + N], work[base + N:base + 2 * N],
-            work[base + 2 * N:base + 3 * N], work[base + 3 * N:base + 4 * N],
-            work[base + 4 * N:base + 5 * N], work[base + 5 * N:base + 6 * N],
-            work[base + 6 * N:base + 7 * N])
-
-
-@njit
-def _command(P, ws, blk, tau_max, work, N):
-    """The earth-frame command from work's acc (tau_e = M_e acc + n_e) into work's tau
-    and tau_unsat; False if a kernel refused."""
-    M, n_e, tau_e, e, e_dot, acc, tau, tau_u = _views(work, N)
-    eta, eta_dot = blk[0:N], blk[N:2 * N]
-    if dyn.earth_frame(P, eta, eta_dot, ws, M, n_e):
-        return False
-    _matvec_plus(M, acc, n_e, tau_e, N)
-    return dyn.body_command(eta, tau_e, tau_max, tau_u, tau) == 0
-
-
-@njit
-def _publish(blk, clock, work, N, t):
-    """The sample's command into the outputs; the next sample is due at t + Ts."""
-    M, n_e, tau_e, e, e_dot, acc, tau, tau_u = _views(work, N)
-    o = N_INPUTS * N
-    for i in range(N):
-        blk[o + i], blk[o + N + i] = tau[i], tau_u[i]
-    clock[NEXT_SAMPLE] = t + clock[TS]
+def _end(blk, clock, work, N, t, h, due):
+    """Every controller's step ends here: after a sample (``due`` 1) its command (work's
+    tau, tau_unsat) into the outputs and the next sample due at t + Ts; then the time."""
+    if due == 1:
+        M, n_e, tau_e, e, e_dot, acc, tau, tau_u = work_views(work, N)
+        o = N_INPUTS * N
+        for i in range(N):
+            blk[o + i], blk[o + N + i] = tau[i], tau_u[i]
+        clock[NEXT_SAMPLE] = t + clock[TS]
+    clock[TIME] = t + h
+    return OK
 
 
 @njit
 def fbl_step(args, t, h):
-    """ControllerFBL.do_step: at a sample, acc = eta_d_ddot - K_d e_dot - K_p e and
-    tau = sat(J^T (M_e acc + n_e))."""
-    blk, clock, P, ws = arg(args, 0), arg(args, 1), arg(args, 2), arg(args, 3)
-    tau_max, work, Kp, Kd = arg(args, 4), arg(args, 5), arg(args, 6), arg(args, 7)
-    N = tau_max.shape[0]
+    """ControllerFBL.do_step: at a sample, uvms.control.fbl.sample."""
+    blk, clock, P, ws, tau_max, work, N = controller_arrays(args)
     due = _due(clock, blk, N, t, h)
-    if due < 0:
+    if due < 0 or due == 1 and fbl_law.sample(blk[:N_INPUTS * N], arg(args, 6), arg(args, 7),
+                                              P, ws, tau_max, work):
         return DEFER
-    if due == 1:
-        M, n_e, tau_e, e, e_dot, acc, tau, tau_u = _views(work, N)
-        dyn.tracking_error(blk[0:N], blk[N:2 * N], blk[2 * N:3 * N], blk[3 * N:4 * N], e, e_dot)
-        dd = blk[4 * N:5 * N]
-        for i in range(N):
-            acc[i] = dd[i] - Kd[i] * e_dot[i] - Kp[i] * e[i]
-        if not _command(P, ws, blk, tau_max, work, N):
-            return DEFER
-        _publish(blk, clock, work, N, t)
-    clock[TIME] = t + h
-    return OK
+    return _end(blk, clock, work, N, t, h, due)
 
 
-# SMC gains layout: Lambda (N), kD (N), Phi (N), beta_M, beta_rho, gamma, switching
 @njit
 def smc_step(args, t, h):
-    """ControllerSMC.do_step (uvms.control.smc.output at each sample)."""
-    blk, clock, P, ws = arg(args, 0), arg(args, 1), arg(args, 2), arg(args, 3)
-    tau_max, work = arg(args, 4), arg(args, 5)
-    P_r, ws_r, g = arg(args, 6), arg(args, 7), arg(args, 8)
-    N = tau_max.shape[0]
+    """ControllerSMC.do_step: at a sample, uvms.control.smc.sample (``gains``:
+    SMCParams.gains)."""
+    blk, clock, P, ws, tau_max, work, N = controller_arrays(args)
     due = _due(clock, blk, N, t, h)
-    if due < 0:
+    if due < 0 or due == 1 and smc_law.sample(blk[:N_INPUTS * N], arg(args, 8), P, ws,
+                                              arg(args, 6), arg(args, 7), tau_max, work):
         return DEFER
-    if due == 1:
-        M, n_e, tau_e, e, e_dot, acc, tau, tau_u = _views(work, N)
-        base = N * N + WORK_N * N
-        s, n_r, M_r = (work[base:base + N], work[base + N:base + 2 * N],
-                       work[base + 2 * N:base + 2 * N + N * N])
-        eta, eta_dot = blk[0:N], blk[N:2 * N]
-        dyn.tracking_error(eta, eta_dot, blk[2 * N:3 * N], blk[3 * N:4 * N], e, e_dot)
-        dd = blk[4 * N:5 * N]
-        Lam, kD, Phi = g[0:N], g[N:2 * N], g[2 * N:3 * N]
-        beta_M, beta_rho, gamma, sign = g[3 * N], g[3 * N + 1], g[3 * N + 2], g[3 * N + 3]
-        for i in range(N):
-            s[i] = e_dot[i] + Lam[i] * e[i]
-            acc[i] = dd[i] - Lam[i] * e_dot[i]              # eta_r_ddot
-        if dyn.earth_frame(P, eta, eta_dot, ws, M, n_e):
-            return DEFER
-        if dyn.earth_frame(P_r, eta, eta_dot, ws_r, M_r, n_r):
-            return DEFER
-        for i in range(N):
-            inertial = 0.0
-            for j in range(N):
-                inertial += M[i * N + j] * acc[j]
-            K = gamma + beta_M * abs(inertial) + beta_rho * abs(n_e[i] - n_r[i])
-            si = s[i]
-            if sign != _SIGN:                                  # boundary_layer
-                sw = min(max(si / Phi[i], -1.0), 1.0)
-            else:
-                sw = 1.0 if si > 0.0 else (-1.0 if si < 0.0 else si)
-            tau_e[i] = inertial + n_e[i] - kD[i] * M[i * N + i] * si - K * sw
-        if dyn.body_command(eta, tau_e, tau_max, tau_u, tau):
-            return DEFER
-        _publish(blk, clock, work, N, t)
-    clock[TIME] = t + h
-    return OK
-
-
-# L1 scalars layout (ControllerL1._kernel_arrays)
-(L_LAW, L_MU, L_SIGMA_MAX, L_FILT, L_ET, L_AS, L_H, L_GAMMA, L_K, L_LO, L_HI, L_THETA_MAX,
- L_EPS, L_SCALAR_OMEGA, L_SUBSTEPS) = range(15)
-# L1 state layout: x_hat (N x 2), omega_hat, theta_hat, sigma_hat, sigma_um, u_ad (N each),
-# x_tilde_norm; then the same again as scratch (a sample is computed there, committed if
-# the command succeeds)
-L1_STATE = 7       # per-DOF slots (x_hat counts 2)
+    return _end(blk, clock, work, N, t, h, due)
 
 
 @njit
 def l1_step(args, t, h):
-    """ControllerL1.do_step: at a sample, advance the adaptive law (uvms.control.l1.update,
-    its compiled kernels), then the command (l1.output) and the estimates."""
-    blk, clock, P, ws = arg(args, 0), arg(args, 1), arg(args, 2), arg(args, 3)
-    tau_max, work, Kp, Kd = arg(args, 4), arg(args, 5), arg(args, 6), arg(args, 7)
-    sc = arg(args, 8)
+    """ControllerL1.do_step: at a sample, the adaptive law (uvms.control.l1.advance) on a
+    scratch copy of the state (the second half of the state array: ``l1.L1_STATE``), then
+    the command (l1.command); the copy and the estimates are committed if it succeeded."""
+    blk, clock, P, ws, tau_max, work, N = controller_arrays(args)
+    Kp, Kd, sc = arg(args, 6), arg(args, 7), arg(args, 8)
     Am, Ad, Bd, Pb = arg3(args, 9, 2, 2), arg3(args, 10, 2, 2), arg2(args, 11, 2), arg2(args, 12, 2)
     state = arg(args, 13)
-    N = tau_max.shape[0]
     due = _due(clock, blk, N, t, h)
     if due < 0:
         return DEFER
     if due == 1:
         size = L1_STATE * N + 1
         cur, new = state[0:size], state[size:2 * size]
-        for i in range(size):
-            new[i] = cur[i]
+        new[:] = cur
         x_hat = new[0:2 * N].reshape((N, 2))
         omega, theta, sigma = new[2 * N:3 * N], new[3 * N:4 * N], new[4 * N:5 * N]
         sigma_um, u_ad = new[5 * N:6 * N], new[6 * N:7 * N]
-        M, n_e, tau_e, e, e_dot, acc, tau, tau_u = _views(work, N)
-        base = N * N + WORK_N * N
-        xs = work[base:base + 2 * N].reshape((N, 2))
-        u_n = work[base + 2 * N:base + 3 * N]
-        scratch = work[base + 3 * N:base + 5 * N]
-        eta, eta_dot = blk[0:N], blk[N:2 * N]
-        l1_law._baseline(eta, eta_dot, blk[2 * N:3 * N], blk[3 * N:4 * N], blk[4 * N:5 * N],
-                         Kp, Kd, xs, u_n)
-        if sc[L_LAW] == _PWC:
-            new[7 * N] = l1_law._pwc_update(x_hat, xs, u_ad, sigma_um, sigma, Am, sc[L_MU],
-                                            sc[L_SIGMA_MAX], sc[L_FILT], sc[L_ET], sc[L_AS])
-        else:
-            xt, norm_x = l1_law._max_abs(x_hat, xs)
-            new[7 * N] = xt
-            l1_law._projection_steps(x_hat, xs, omega, theta, sigma, u_ad, u_n, norm_x, Ad, Bd,
-                                     Pb, sc[L_H], sc[L_GAMMA], sc[L_K], sc[L_LO], sc[L_HI],
-                                     sc[L_THETA_MAX], sc[L_SIGMA_MAX], sc[L_EPS],
-                                     sc[L_SCALAR_OMEGA] != 0.0, int(sc[L_SUBSTEPS]),
-                                     scratch[0:N], scratch[N:2 * N])
-        for i in range(N):
-            acc[i] = u_n[i] + u_ad[i]
-        if not _command(P, ws, blk, tau_max, work, N):
+        scratch = law_scratch(work, N)      # xs (N x 2), u_n, two vectors (WORK_EXTRA)
+        xs = scratch[0:2 * N].reshape((N, 2))
+        u_n, xPb, y_w = scratch[2 * N:3 * N], scratch[3 * N:4 * N], scratch[4 * N:5 * N]
+        u = blk[:N_INPUTS * N]
+        eta, eta_dot, eta_d, eta_d_dot, eta_d_ddot = split_inputs(u, N)
+        l1_law._baseline(eta, eta_dot, eta_d, eta_d_dot, eta_d_ddot, Kp, Kd, xs, u_n)
+        new[7 * N] = l1_law.advance(x_hat, xs, omega, theta, sigma, sigma_um, u_ad, u_n, sc,
+                                    Am, Ad, Bd, Pb, xPb, y_w)
+        if l1_law.command(u, u_n, u_ad, P, ws, tau_max, work):
             return DEFER
-        for i in range(size):
-            cur[i] = new[i]
-        _publish(blk, clock, work, N, t)
+        cur[:] = new
         o = N_INPUTS * N + 2 * N
         for i in range(N):
             blk[o + i], blk[o + N + i], blk[o + 2 * N + i] = omega[i], theta[i], sigma[i]
         blk[o + 3 * N] = new[7 * N]
-    clock[TIME] = t + h
-    return OK
+    return _end(blk, clock, work, N, t, h, due)
 
 
 # ---- the delays ---------------------------------------------------------------------------

@@ -230,41 +230,53 @@ def test_compiled_tracking_error_is_the_array_formula_bit_for_bit():
 
 
 def test_compiled_body_command_matches_J_transpose_and_saturates():
-    """shared.body_command (one compiled call) against saturate(J(eta)^T tau_e, tau_max)
-    with J from conventions.J_matrix: 2000 random attitudes (|theta| < 1.4 rad) and
-    commands up to 3x the limits. Equal to round-off: the products are the same, only the
-    summation order may differ (bound 1e-13 of the largest |tau_e|, i.e. a few ulp of
-    sums of 3 terms of up to ~1/cos(1.4) = 6 times it). Saturation is exact, a NaN command
-    stays NaN (never becomes a limit), and a singular attitude raises."""
-    from uvms.control.shared import body_command
+    """The body-frame command every law ends with (dynamics.body_command, which
+    shared.body_command runs on a controller's work array) against saturate(J(eta)^T
+    tau_e, tau_max) with J from conventions.J_matrix: 2000 random attitudes (|theta| <
+    1.4 rad) and commands up to 3x the limits. Equal to round-off: the products are the
+    same, only the summation order may differ (bound 1e-13 of the largest |tau_e|, i.e. a
+    few ulp of sums of 3 terms of up to ~1/cos(1.4) = 6 times it). Saturation is exact, a
+    NaN command stays NaN (never becomes a limit), and a singular attitude is refused:
+    the kernel returns its status, a law's output raises AttitudeSingularityError."""
+    from uvms import dynamics as dyn
+    from uvms.control import fbl
     from uvms.conventions import AttitudeSingularityError, J_matrix
     m = Model.from_preset("jason_puma")
     rng = np.random.default_rng(8)
     worst = 0.0
+
+    def body(eta, tau_e):
+        tau_unsat, tau = np.empty(9), np.empty(9)
+        status = dyn.body_command(eta, tau_e, m.tau_max, tau_unsat, tau)
+        return status, tau_unsat, tau
+
     for _ in range(2000):
         eta = rng.uniform(-3.0, 3.0, 9)
         eta[4] = rng.uniform(-1.4, 1.4)
         tau_e = rng.uniform(-3.0, 3.0, 9) * m.tau_max
-        cmd = body_command(m, eta, tau_e)
+        status, tau_unsat, tau = body(eta, tau_e)
+        assert status == dyn.STATUS_OK
         ref = J_matrix(eta).T @ tau_e
-        worst = max(worst, float(np.abs(cmd.tau_unsat - ref).max() / np.abs(tau_e).max()))
-        np.testing.assert_array_equal(cmd.tau, saturate(cmd.tau_unsat, m.tau_max))
+        worst = max(worst, float(np.abs(tau_unsat - ref).max() / np.abs(tau_e).max()))
+        np.testing.assert_array_equal(tau, saturate(tau_unsat, m.tau_max))
     print(f"\n[body_command] max |compiled - J^T tau_e| / max|tau_e| = {worst:.1e}")
     assert worst < 1e-13
     tau_e = np.zeros(9)
     tau_e[6] = np.nan
-    cmd = body_command(m, np.zeros(9), tau_e)
-    assert np.isnan(cmd.tau[6]) and np.isnan(cmd.tau_unsat[6])
+    _, tau_unsat, tau = body(np.zeros(9), tau_e)
+    assert np.isnan(tau[6]) and np.isnan(tau_unsat[6])
     eta = np.zeros(9)
     eta[4] = math.pi / 2
+    assert body(eta, np.ones(9))[0] == dyn.STATUS_SINGULAR_ATTITUDE
+    p = fbl.FBLParams(m, *default_gains(9))
     with pytest.raises(AttitudeSingularityError, match="theta"):
-        body_command(m, eta, np.ones(9))
+        fbl.output(0.0, None, Inputs(eta, *(np.zeros(9) for _ in range(4))), p)
 
 
 @pytest.mark.parametrize("preset,scalar", [("mares", 1), ("jason_puma", 0),
                                            ("jason_puma", 1)])
 def test_compiled_projection_laws_match_the_array_reference(preset, scalar):
-    """The compiled projection substeps (uvms.control.l1._projection_substeps) against the
+    """The compiled projection substeps (uvms.control.l1._projection_steps) against the
     readable array version (tests/oracles.py), thesis gains (Gamma = 1e4, k = 1000,
     10 substeps), 300 samples of random inputs: the same arithmetic in the same order,
     so equal to round-off (measured 0.0; 1e-12 relative allows a different summation

@@ -89,9 +89,8 @@ class Controller(Component):
         self.state = self._initial_state()
         self.next_sample = float(t0)
         self._command()
-        n = self.ndof
-        per_n, per_nn = self.WORK_EXTRA
-        self._work = np.zeros((1 + per_nn) * n * n + (steps.WORK_N + per_n) * n)
+        from .shared import work_array
+        self._work = work_array(self.ndof, self.WORK_EXTRA)
         self._bind_kernel()
 
     def _kernel_arrays(self):
@@ -179,10 +178,8 @@ class ControllerSMC(Controller):
 
     def __init__(self, preset: str):
         from . import smc
-        self.LAW, self.LAW_PARAMS = smc, smc.SMCParams
+        self.LAW, self.LAW_PARAMS, self.WORK_EXTRA = smc, smc.SMCParams, smc.WORK_EXTRA
         super().__init__(preset)
-
-    WORK_EXTRA = (2, 1)        # s and the rigid model's n_e; its M_e
 
     def _make_params(self, model):
         p = self.parameters
@@ -194,9 +191,7 @@ class ControllerSMC(Controller):
     def _kernel_arrays(self):
         p = self.law_params
         P_r, ws_r = p.rigid_model.kernel_data()
-        gains = np.concatenate([p.Lambda, p.kD, p.Phi, [
-            p.beta_M, p.beta_rho, p.gamma, float(self.LAW.SWITCHING.index(p.switching))]])
-        return super()._kernel_arrays() + (P_r, ws_r, gains)
+        return super()._kernel_arrays() + (P_r, ws_r, p.gains)
 
 
 class ControllerL1(Controller):
@@ -228,8 +223,8 @@ class ControllerL1(Controller):
     def _allocate_state(self) -> None:
         n = self.ndof
         # the adaptive state, then a scratch copy the compiled step computes a sample in
-        # (layout: uvms.steps, L1_STATE); self.state is a view of the first half
-        self._state_array = np.zeros(2 * (steps.L1_STATE * n + 1))
+        # (layout: uvms.control.l1, L1_STATE); self.state is a view of the first half
+        self._state_array = np.zeros(2 * (self.LAW.L1_STATE * n + 1))
 
     @property
     def state(self):
@@ -249,11 +244,7 @@ class ControllerL1(Controller):
 
     def _kernel_arrays(self):
         p, d = self.law_params, self.law_params.derived
-        lo, hi = p.omega_bounds
-        scalars = np.array([self.LAW.LAWS.index(p.law), d["mu"], p.sigma_max, d["filt"],
-                            d["eT"], p.a_s, d["h"], p.gamma, p.k, lo, hi, p.theta_max, p.eps,
-                            float(bool(p.scalar_omega)), p.substeps], dtype=float)
-        return super()._kernel_arrays() + (p.Kp, p.Kd, scalars, d["Am"], d["Ad"], d["Bd"],
+        return super()._kernel_arrays() + (p.Kp, p.Kd, d["scalars"], d["Am"], d["Ad"], d["Bd"],
                                            d["Pb"], self._state_array)
 
     def _initial_state(self):

@@ -11,8 +11,19 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .._jit import njit
 from ..model import Model
-from .shared import Command, Inputs, body_command, check_positive_vector, tracking_error
+from .shared import (
+    Command,
+    Inputs,
+    check_positive_vector,
+    errors,
+    finish,
+    nominal_inversion,
+    split_inputs,
+    work_array,
+    work_views,
+)
 
 
 @dataclass(frozen=True)
@@ -31,7 +42,23 @@ class FBLParams:
 
 
 def output(t: float, x, u: Inputs, p: FBLParams) -> Command:
-    e, e_dot = tracking_error(u)
-    acc = u.eta_d_ddot - p.Kd * e_dot - p.Kp * e
-    M_e, n_e = p.model.earth_frame(u.eta, u.eta_dot)
-    return body_command(p.model, u.eta, M_e @ acc + n_e)
+    """The command at a sample (``sample``, the compiled kernel the component's compiled
+    step runs too)."""
+    work = work_array(p.model.ndof)
+    P, ws = p.model.kernel_data()
+    status = sample(u.packed(), p.Kp, p.Kd, P, ws, p.model.tau_max, work)
+    return finish(status, work, u, (p.model, u.eta_dot))
+
+
+@njit
+def sample(u, Kp, Kd, P, ws, tau_max, work):
+    """One sample from the packed inputs ``u`` into ``work`` (uvms.control.shared):
+    acc = eta_d_ddot - K_d e_dot - K_p e, then tau_e = M_e acc + n_e and the body command.
+    0, or the status of the kernel that refused."""
+    N = tau_max.shape[0]
+    e, e_dot = errors(u, work, N)
+    acc = work_views(work, N)[5]
+    dd = split_inputs(u, N)[4]
+    for i in range(N):
+        acc[i] = dd[i] - Kd[i] * e_dot[i] - Kp[i] * e[i]
+    return nominal_inversion(P, ws, u, tau_max, work)

@@ -45,15 +45,28 @@ from ..params import ParameterError
 from .shared import (
     Command,
     Inputs,
-    body_command,
     check_positive_vector,
     check_sample_time,
+    finish,
     lyapunov_2x2,
+    nominal_inversion,
     tracking_error,
+    work_array,
+    work_views,
 )
 
 #: the adaptation laws' names, in code order
 LAWS = ("pwc", "projection")
+_PWC = float(LAWS.index("pwc"))
+#: the law's scalars packed as ``advance`` reads them (``derived["scalars"]``): the law's
+#: code, the pwc law's mu, sigma_max, the filter's e^{-w_c T_s}, e^{-a_s T_s}, a_s, then the
+#: projection law's substep h, gamma, k, omega's bounds, theta_max, eps, scalar_omega (0 or
+#: 1), substeps
+(L_LAW, L_MU, L_SIGMA_MAX, L_FILT, L_ET, L_AS, L_H, L_GAMMA, L_K, L_LO, L_HI, L_THETA_MAX,
+ L_EPS, L_SCALAR_OMEGA, L_SUBSTEPS) = range(15)
+#: the adaptive state packed (the controller's state array): x_hat (N x 2), omega_hat,
+#: theta_hat, sigma_hat, sigma_um, u_ad (N each), x_tilde_norm: L1_STATE N + 1 values
+L1_STATE = 7       # per-DOF slots (x_hat counts 2)
 #: most internal steps per sample of the projection law: each is a compiled step of the
 #: predictor and the adaptation laws (~1 us); 1000 keep a sample under a few ms
 MAX_SUBSTEPS = 1000
@@ -136,10 +149,15 @@ def _discretise(p: L1Params) -> dict:
     Am = np.zeros((n, 2, 2))
     Am[:, 0, 1] = 1.0
     Am[:, 1, 0], Am[:, 1, 1] = -p.Kp, -p.Kd
+    mu = p.a_s * eT / (1.0 - eT)                  # Phi(T)^-1 e^{A_s T} for A_s = -a I
+    filt = math.exp(-p.omega_c * p.Ts)
+    lo, hi = p.omega_bounds
+    scalars = np.array([LAWS.index(p.law), mu, p.sigma_max, filt, eT, p.a_s, h, p.gamma,
+                        p.k, lo, hi, p.theta_max, p.eps, float(bool(p.scalar_omega)),
+                        p.substeps], dtype=float)
     return {"h": h, "Am": Am, "Ad": Ad, "Bd": Bd,
             "Pb": np.ascontiguousarray(lyapunov_2x2(p.Kp, p.Kd)[:, :, 1]),
-            "mu": p.a_s * eT / (1.0 - eT),        # Phi(T)^-1 e^{A_s T} for A_s = -a I
-            "eT": eT, "filt": math.exp(-p.omega_c * p.Ts)}
+            "mu": mu, "eT": eT, "filt": filt, "scalars": scalars}
 
 
 @dataclass
@@ -172,40 +190,62 @@ def baseline(u: Inputs, p: L1Params) -> tuple[np.ndarray, np.ndarray]:
 
 @njit
 def _baseline(eta, eta_dot, eta_d, eta_d_dot, eta_d_ddot, Kp, Kd, x, u_n):
+    """x = [e, e_dot] per DOF (``dynamics.tracking_error``) and u_n = eta_d_ddot - K_p e -
+    K_d e_dot."""
+    dyn.tracking_error(eta, eta_dot, eta_d, eta_d_dot, x[:, 0], x[:, 1])
     for i in range(eta.shape[0]):
-        e = eta[i] - eta_d[i]
-        if i >= 3:
-            e = dyn.wrap_pi(e)
-        e_dot = eta_dot[i] - eta_d_dot[i]
-        x[i, 0], x[i, 1] = e, e_dot
-        u_n[i] = eta_d_ddot[i] - Kp[i] * e - Kd[i] * e_dot
+        u_n[i] = eta_d_ddot[i] - Kp[i] * x[i, 0] - Kd[i] * x[i, 1]
 
 
 def output(t: float, x: L1State, u: Inputs, p: L1Params) -> Command:
+    """The command at a sample (``command``, the compiled kernel the component's compiled
+    step runs too)."""
     _, u_n = baseline(u, p)
-    M_e, n_e = p.model.earth_frame(u.eta, u.eta_dot)
-    return body_command(p.model, u.eta, M_e @ (u_n + x.u_ad) + n_e)
+    work = work_array(p.model.ndof)
+    P, ws = p.model.kernel_data()
+    status = command(u.packed(), u_n, x.u_ad, P, ws, p.model.tau_max, work)
+    return finish(status, work, u, (p.model, u.eta_dot))
+
+
+@njit
+def command(u, u_n, u_ad, P, ws, tau_max, work):
+    """tau_e = M_e (u_n + u_ad) + n_e and the body command, from the packed inputs ``u``
+    into ``work`` (uvms.control.shared). 0, or the status of the kernel that refused."""
+    acc = work_views(work, tau_max.shape[0])[5]
+    for i in range(acc.shape[0]):
+        acc[i] = u_n[i] + u_ad[i]
+    return nominal_inversion(P, ws, u, tau_max, work)
 
 
 def update(t: float, x: L1State, u: Inputs, p: L1Params) -> L1State:
-    """Advance the adaptive states over one sample T_s (inputs held over it)."""
+    """Advance the adaptive states over one sample T_s (inputs held over it: ``advance``,
+    the compiled kernel the component's compiled step runs too)."""
     d = p.derived
     xs, u_n = baseline(u, p)
     s = L1State(x.x_hat.copy(), x.omega_hat.copy(), x.theta_hat.copy(), x.sigma_hat.copy(),
                 x.sigma_um.copy(), x.u_ad.copy(), x.x_tilde_norm)
-    if p.law == "pwc":
-        s.x_tilde_norm = _pwc_update(s.x_hat, xs, s.u_ad, s.sigma_um, s.sigma_hat, d["Am"],
-                                     d["mu"], float(p.sigma_max), d["filt"], d["eT"],
-                                     float(p.a_s))
-        return s
-    s.x_tilde_norm, norm_x = _max_abs(s.x_hat, xs)
-    lo, hi = p.omega_bounds
-    _projection_substeps(s.x_hat, xs, s.omega_hat, s.theta_hat, s.sigma_hat, s.u_ad, u_n,
-                         norm_x, d["Ad"], d["Bd"], d["Pb"], d["h"],
-                         float(p.gamma), float(p.k), float(lo), float(hi),
-                         float(p.theta_max), float(p.sigma_max), float(p.eps),
-                         bool(p.scalar_omega), int(p.substeps))
+    n = p.model.ndof
+    s.x_tilde_norm = advance(s.x_hat, xs, s.omega_hat, s.theta_hat, s.sigma_hat, s.sigma_um,
+                             s.u_ad, u_n, d["scalars"], d["Am"], d["Ad"], d["Bd"], d["Pb"],
+                             np.empty(n), np.empty(n))
     return s
+
+
+@njit
+def advance(x_hat, xs, omega, theta, sigma, sigma_um, u_ad, u_n, sc, Am, Ad, Bd, Pb, xPb,
+            y_w):
+    """One sample of the adaptation law ``sc[L_LAW]`` (``sc``: the packed scalars,
+    ``derived["scalars"]``) from the baseline's x = xs and u_n, in place on the state's
+    arrays; xPb, y_w: (n,) scratch. Returns max |x_tilde|."""
+    if sc[L_LAW] == _PWC:
+        return _pwc_update(x_hat, xs, u_ad, sigma_um, sigma, Am, sc[L_MU], sc[L_SIGMA_MAX],
+                           sc[L_FILT], sc[L_ET], sc[L_AS])
+    xt, norm_x = _max_abs(x_hat, xs)
+    _projection_steps(x_hat, xs, omega, theta, sigma, u_ad, u_n, norm_x, Ad, Bd, Pb, sc[L_H],
+                      sc[L_GAMMA], sc[L_K], sc[L_LO], sc[L_HI], sc[L_THETA_MAX],
+                      sc[L_SIGMA_MAX], sc[L_EPS], sc[L_SCALAR_OMEGA] != 0.0,
+                      int(sc[L_SUBSTEPS]), xPb, y_w)
+    return xt
 
 
 @njit
@@ -269,23 +309,13 @@ def _proj1(theta, y, centre, half_width, eps):
 
 
 @njit
-def _projection_substeps(x_hat, xs, omega, theta, sigma, u_ad, u_n, norm_x, Ad, Bd, Pb,
-                         h, G, k, lo, hi, theta_max, sigma_max, eps, scalar_omega,
-                         substeps):
-    """The projection laws over one sample: ``substeps`` steps of h, in place on x_hat,
-    omega, theta, sigma, u_ad (compiled: one call instead of ~20 array operations per
-    substep). The same arithmetic as tests/oracles.py's array form (a test checks)."""
-    n = x_hat.shape[0]
-    _projection_steps(x_hat, xs, omega, theta, sigma, u_ad, u_n, norm_x, Ad, Bd, Pb, h, G, k,
-                      lo, hi, theta_max, sigma_max, eps, scalar_omega, substeps,
-                      np.empty(n), np.empty(n))
-
-
-@njit
 def _projection_steps(x_hat, xs, omega, theta, sigma, u_ad, u_n, norm_x, Ad, Bd, Pb, h, G,
                       k, lo, hi, theta_max, sigma_max, eps, scalar_omega, substeps, xPb, y_w):
-    """``_projection_substeps`` with its scratch (xPb, y_w: (n,) each) passed in: no
-    allocation (the compiled controller step, uvms.steps, calls it without the GIL)."""
+    """The projection laws over one sample: ``substeps`` steps of h, in place on x_hat,
+    omega, theta, sigma, u_ad (compiled: one call instead of ~20 array operations per
+    substep; tests/oracles.py has the array form, a test checks they agree), with its
+    scratch (xPb, y_w: (n,) each) passed in: no allocation (the compiled controller step,
+    uvms.steps, runs it without the GIL)."""
     n = x_hat.shape[0]
     c_w, w_w = 0.5 * (lo + hi), 0.5 * (hi - lo)
     om_last, a = math.nan, 1.0         # exp(-k omega_hat h) of the last omega_hat seen

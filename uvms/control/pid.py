@@ -20,8 +20,9 @@ except at a sample where the command held since the previous one was saturated i
 (``tau != tau_unsat``): then z is held (conditional integration; the body-frame command
 mixes the DOFs through J^T, so the whole integrator is held).
 
-Here are the law (Python, the reference the tests compare with), its component and its
-compiled step with its C entry point: the table of kinds (uvms.kinds) names all three.
+Here are the law (its compiled kernels ``integrate`` and ``sample``, which its Python
+``update`` and ``output`` and the compiled step both run), its component and its compiled
+step with its C entry point: the table of kinds (uvms.kinds) names all three.
 """
 
 from __future__ import annotations
@@ -36,7 +37,7 @@ from .._cfuncs import SIGNATURE, table
 from .._jit import cfunc, njit
 from ..model import Model
 from ..parameters import param
-from ..steps import DEFER, N_INPUTS, OK, TIME, TS, _due, _publish, _views, arg
+from ..steps import DEFER, N_INPUTS, TS, _due, _end, arg, controller_arrays
 from .components import Controller
 from .shared import (
     Command,
@@ -44,7 +45,12 @@ from .shared import (
     body_command,
     check_positive_vector,
     default_gains,
-    tracking_error,
+    errors,
+    finish,
+    law_scratch,
+    split_inputs,
+    work_array,
+    work_views,
 )
 
 #: T_i = INTEGRAL_FACTOR / K_d by default: the PID's characteristic polynomial per DOF,
@@ -87,19 +93,65 @@ def initial_state(n: int) -> np.ndarray:
     return np.zeros(n)
 
 
+#: the law's scratch in the work array (shared.work_array): a zero velocity (the
+#: restoring forces are n_e(eta, 0))
+WORK_EXTRA = (1, 0)
+
+
 def update(t: float, z: np.ndarray, u: Inputs, p: PIDParams, saturated: bool) -> np.ndarray:
-    """The integral at a sample (held while the previous command was saturated)."""
-    if saturated:
-        return z.copy()
-    e, _ = tracking_error(u)
-    return z + p.Ts * e
+    """The integral at a sample (held while the previous command was saturated:
+    ``saturated``; the compiled kernel ``integrate``)."""
+    z_new = np.empty_like(z)
+    integrate(u.packed(), z, p.Ts, saturated, work_array(p.model.ndof, WORK_EXTRA), z_new)
+    return z_new
 
 
 def output(t: float, z: np.ndarray, u: Inputs, p: PIDParams) -> Command:
-    e, e_dot = tracking_error(u)
-    a = -(p.Kp * (e + z / p.Ti) + p.Kd * e_dot)
-    _, g_e = p.model.earth_frame(u.eta, np.zeros_like(u.eta))
-    return body_command(p.model, u.eta, p.M0 * a + g_e)
+    """The command at a sample (``sample``, the compiled kernel the component's compiled
+    step runs too)."""
+    work = work_array(p.model.ndof, WORK_EXTRA)
+    P, ws = p.model.kernel_data()
+    status = sample(u.packed(), z, p.Kp, p.Kd, p.Ti, p.M0, P, ws, p.model.tau_max, work)
+    return finish(status, work, u, (p.model, np.zeros_like(u.eta)))
+
+
+@njit
+def saturated(tau, tau_unsat):
+    """Whether a command was saturated in any DOF (the integral is then held)."""
+    for i in range(tau.shape[0]):
+        if tau[i] != tau_unsat[i]:
+            return True
+    return False
+
+
+@njit
+def integrate(u, z, Ts, held, work, z_new):
+    """z_new = z + T_s e (the backward rectangle rule), or z if ``held``."""
+    N = z.shape[0]
+    e = errors(u, work, N)[0]
+    for i in range(N):
+        z_new[i] = z[i] if held else z[i] + Ts * e[i]
+
+
+@njit
+def sample(u, z, Kp, Kd, Ti, M0, P, ws, tau_max, work):
+    """One sample from the packed inputs ``u`` and the integral ``z`` into ``work``
+    (uvms.control.shared; the law's scratch WORK_EXTRA): acc = -K_p (e + z / T_i) -
+    K_d e_dot, tau_e = M0 acc + g_e(eta) and the body command. 0, or the status of the
+    kernel that refused."""
+    N = tau_max.shape[0]
+    M, n_e, tau_e, e, e_dot, acc, tau, tau_u = work_views(work, N)
+    zero = law_scratch(work, N)[0:N]
+    errors(u, work, N)
+    for i in range(N):
+        acc[i] = -(Kp[i] * (e[i] + z[i] / Ti[i]) + Kd[i] * e_dot[i])
+        zero[i] = 0.0
+    status = dyn.earth_frame(P, split_inputs(u, N)[0], zero, ws, M, n_e)
+    if status:
+        return status
+    for i in range(N):
+        tau_e[i] = M0[i] * acc[i] + n_e[i]
+    return body_command(u, tau_max, work)
 
 
 class ControllerPID(Controller):
@@ -115,7 +167,7 @@ class ControllerPID(Controller):
         # self.state is a view of the first half
         self._state_array = np.zeros(2 * self.ndof)
 
-    WORK_EXTRA = (1, 0)        # a zero velocity (the restoring forces are n_e(eta, 0))
+    WORK_EXTRA = WORK_EXTRA
 
     def _make_params(self, model):
         return PIDParams(model, self._vector_param("Kp"), self._vector_param("Kd"),
@@ -135,7 +187,7 @@ class ControllerPID(Controller):
     def _advance(self, t: float):
         o = self.outputs
         return update(t, self.state, self._inputs(), self.law_params,
-                      bool(np.any(o["tau"] != o["tau_unsat"])))
+                      saturated(o["tau"], o["tau_unsat"]))
 
     def _state(self):               # a copy: self.state is a view of the state array
         time, next_sample, z, Ts, fixed = super()._state()
@@ -149,39 +201,20 @@ class ControllerPID(Controller):
 @njit
 def pid_step(args, t, h):
     """ControllerPID.do_step: at a sample, the integral (held if the command was
-    saturated), acc = -K_p (e + z / T_i) - K_d e_dot and tau = sat(J^T (M0 acc + g_e))."""
-    blk, clock, P, ws = arg(args, 0), arg(args, 1), arg(args, 2), arg(args, 3)
-    tau_max, work, Kp, Kd = arg(args, 4), arg(args, 5), arg(args, 6), arg(args, 7)
-    Ti, M0, state = arg(args, 8), arg(args, 9), arg(args, 10)
-    N = tau_max.shape[0]
+    saturated: ``integrate``), then the command (``sample``)."""
+    blk, clock, P, ws, tau_max, work, N = controller_arrays(args)
+    Kp, Kd, Ti, M0, state = arg(args, 6), arg(args, 7), arg(args, 8), arg(args, 9), arg(args, 10)
     due = _due(clock, blk, N, t, h)
     if due < 0:
         return DEFER
     if due == 1:
-        M, n_e, tau_e, e, e_dot, acc, tau, tau_u = _views(work, N)
-        zero = work[N * N + 7 * N:N * N + 8 * N]
+        u, o = blk[:N_INPUTS * N], N_INPUTS * N
         cur, new = state[0:N], state[N:2 * N]
-        dyn.tracking_error(blk[0:N], blk[N:2 * N], blk[2 * N:3 * N], blk[3 * N:4 * N], e, e_dot)
-        o = N_INPUTS * N
-        saturated = False
-        for i in range(N):
-            if blk[o + i] != blk[o + N + i]:
-                saturated = True
-        for i in range(N):
-            new[i] = cur[i] if saturated else cur[i] + clock[TS] * e[i]
-            acc[i] = -(Kp[i] * (e[i] + new[i] / Ti[i]) + Kd[i] * e_dot[i])
-            zero[i] = 0.0
-        if dyn.earth_frame(P, blk[0:N], zero, ws, M, n_e):
+        integrate(u, cur, clock[TS], saturated(blk[o:o + N], blk[o + N:o + 2 * N]), work, new)
+        if sample(u, new, Kp, Kd, Ti, M0, P, ws, tau_max, work):
             return DEFER
-        for i in range(N):
-            tau_e[i] = M0[i] * acc[i] + n_e[i]
-        if dyn.body_command(blk[0:N], tau_e, tau_max, tau_u, tau) != 0:
-            return DEFER
-        for i in range(N):
-            cur[i] = new[i]
-        _publish(blk, clock, work, N, t)
-    clock[TIME] = t + h
-    return OK
+        cur[:] = new
+    return _end(blk, clock, work, N, t, h, due)
 
 
 def entry():

@@ -1,11 +1,19 @@
-"""Math shared by the controllers: tracking error with angle wrapping, the body-frame
-command (J^T, saturation), the baseline's Lyapunov solution, the checks of gains and
-sample times (the projection operator is L1's: uvms.control.l1).
+"""Math shared by the controllers: tracking error with angle wrapping, the nominal
+inversion ``tau_e = M_e acc + n_e``, the body-frame command (J^T, saturation), the
+baseline's Lyapunov solution, the checks of gains and sample times (the projection
+operator is L1's: uvms.control.l1).
 
 Conventions (spec/CONTROL.md): ``e = eta - eta_d`` with every angular entry (index >= 3:
 Euler angles and joints) wrapped to (-pi, pi]; ``e_dot = eta_dot - eta_d_dot``. The
 controllers compute an earth-frame command ``tau_e`` and send ``tau = J^T tau_e``
 (MODEL.md §1), saturated elementwise to the actuator limits.
+
+One source per law: each law's sample is a compiled kernel (its module's ``sample``) over
+the packed inputs (``Inputs.packed``: the layout of a controller's inputs in its signal
+block) and a work array (``work_array``, ``work_views``); the law's Python ``output`` and
+``update`` call it on arrays of their own, the compiled component steps (uvms.steps,
+uvms.control.pid) on the component's. A kernel never raises: it returns the status of the
+kernel that refused, and ``finish`` raises that refusal's message in Python.
 """
 
 from __future__ import annotations
@@ -16,8 +24,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import dynamics as dyn
+from .._jit import njit
 from ..conventions import check_attitude
-from ..model import Model
 from ..parameters import param
 from ..params import RHO_SEAWATER, ParameterError
 
@@ -31,6 +39,13 @@ class Inputs:
     eta_d: np.ndarray
     eta_d_dot: np.ndarray
     eta_d_ddot: np.ndarray
+
+    def packed(self) -> np.ndarray:
+        """The five vectors end to end (5 N): how a controller's signal block holds its
+        inputs, which the laws' kernels read."""
+        return np.ascontiguousarray(np.concatenate(
+            (self.eta, self.eta_dot, self.eta_d, self.eta_d_dot, self.eta_d_ddot)),
+            dtype=np.float64)
 
 
 @dataclass
@@ -50,15 +65,94 @@ def tracking_error(u: Inputs) -> tuple[np.ndarray, np.ndarray]:
     return e, e_dot
 
 
-def body_command(model: Model, eta: np.ndarray, tau_e: np.ndarray) -> Command:
-    """tau = J^T tau_e, saturated to the model's actuator limits (one compiled call, the
-    same as clipping ``J_matrix(eta).T @ tau_e`` to the limits, up to rounding)."""
-    n = eta.shape[0]
-    tau_unsat, tau = np.empty(n), np.empty(n)
-    tau_e = np.ascontiguousarray(tau_e, dtype=np.float64)
-    if dyn.body_command(eta, tau_e, model.tau_max, tau_unsat, tau):
-        check_attitude(float(eta[4]))       # raises AttitudeSingularityError
-    return Command(tau, tau_unsat, tau_e)
+# ---- the laws' kernels: packed inputs, the work array, the nominal inversion ----------------
+#: a controller's work array (``work_array``; Controller._kernel_arrays): M_e (N x N), then
+#: n_e, tau_e, e, e_dot, acc, tau, tau_unsat (N each: WORK_N), then the law's own scratch
+#: (``law_scratch``, sized by the law: Controller.WORK_EXTRA)
+WORK_N = 7
+
+
+def work_array(n: int, extra: tuple = (0, 0)) -> np.ndarray:
+    """A zeroed work array for ``n`` DOFs with the law's scratch of ``extra`` = (vectors of
+    n, matrices of n x n)."""
+    per_n, per_nn = extra
+    return np.zeros((1 + per_nn) * n * n + (WORK_N + per_n) * n)
+
+
+@njit
+def work_views(work, N):
+    """M_e (row-major N x N), n_e, tau_e, e, e_dot, acc, tau, tau_unsat: views of work."""
+    base = N * N
+    return (work[0:base], work[base:base + N], work[base + N:base + 2 * N],
+            work[base + 2 * N:base + 3 * N], work[base + 3 * N:base + 4 * N],
+            work[base + 4 * N:base + 5 * N], work[base + 5 * N:base + 6 * N],
+            work[base + 6 * N:base + 7 * N])
+
+
+@njit
+def law_scratch(work, N):
+    """The law's own part of the work array (after the WORK_N vectors)."""
+    return work[N * N + WORK_N * N:]
+
+
+@njit
+def split_inputs(u, N):
+    """eta, eta_dot, eta_d, eta_d_dot, eta_d_ddot: views of the packed inputs."""
+    return u[0:N], u[N:2 * N], u[2 * N:3 * N], u[3 * N:4 * N], u[4 * N:5 * N]
+
+
+@njit
+def errors(u, work, N):
+    """e and e_dot of the packed inputs into the work array (``dynamics.tracking_error``);
+    returns them (views)."""
+    M, n_e, tau_e, e, e_dot, acc, tau, tau_u = work_views(work, N)
+    eta, eta_dot, eta_d, eta_d_dot, _ = split_inputs(u, N)
+    dyn.tracking_error(eta, eta_dot, eta_d, eta_d_dot, e, e_dot)
+    return e, e_dot
+
+
+@njit
+def nominal_inversion(P, ws, u, tau_max, work):
+    """tau_e = M_e acc + n_e with the nominal model (P, ws) at the measured eta, eta_dot
+    (work's acc in, its M_e, n_e and tau_e out; the sum in a plain loop), then the body
+    command (``body_command``). 0, or the status of the kernel that refused."""
+    N = tau_max.shape[0]
+    M, n_e, tau_e, e, e_dot, acc, tau, tau_u = work_views(work, N)
+    eta, eta_dot = u[0:N], u[N:2 * N]
+    status = dyn.earth_frame(P, eta, eta_dot, ws, M, n_e)
+    if status:
+        return status
+    for i in range(N):
+        s = 0.0
+        for j in range(N):
+            s += M[i * N + j] * acc[j]
+        tau_e[i] = s + n_e[i]
+    return body_command(u, tau_max, work)
+
+
+@njit
+def body_command(u, tau_max, work):
+    """tau_unsat = J(eta)^T tau_e and tau, saturated (``dynamics.body_command``), from and
+    into the work array. 0, or the status of its refusal (a singular attitude)."""
+    N = tau_max.shape[0]
+    M, n_e, tau_e, e, e_dot, acc, tau, tau_u = work_views(work, N)
+    return dyn.body_command(u[0:N], tau_e, tau_max, tau_u, tau)
+
+
+def finish(status: int, work: np.ndarray, u: Inputs, *frames) -> Command:
+    """The command a law's kernel left in ``work``; if it refused (``status`` not 0), the
+    refusal's message: the earth-frame evaluations the law made, ``frames`` = (model,
+    eta_dot) pairs at the measured eta, repeated in Python (``Model.earth_frame`` raises
+    the refusal with its message), else the body-frame command's singular attitude
+    (``check_attitude``)."""
+    n = u.eta.shape[0]
+    if status:
+        for model, eta_dot in frames:
+            model.earth_frame(u.eta, eta_dot)
+        check_attitude(float(u.eta[4]))       # raises AttitudeSingularityError
+        raise FloatingPointError(f"the controller's command was refused (status {status})")
+    M, n_e, tau_e, e, e_dot, acc, tau, tau_u = work_views(work, n)
+    return Command(tau.copy(), tau_u.copy(), tau_e.copy())
 
 
 def lyapunov_2x2(kp: np.ndarray, kd: np.ndarray) -> np.ndarray:

@@ -23,20 +23,31 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .. import dynamics as dyn
+from .._jit import njit
 from ..model import Model
 from ..parameters import param
 from ..params import ParameterError
 from .shared import (
+    WORK_N,
     Command,
     Inputs,
     body_command,
     check_positive_vector,
     default_gains,
-    tracking_error,
+    errors,
+    finish,
+    split_inputs,
+    work_array,
+    work_views,
 )
 
 #: the switching term's names, in code order
 SWITCHING = ("boundary_layer", "sign")
+_SIGN = float(SWITCHING.index("sign"))
+#: the law's scratch in the work array (shared.work_array): s and the rigid model's n_e
+#: (vectors), its M_e (a matrix)
+WORK_EXTRA = (2, 1)
 
 
 def _sqrt_kp(preset) -> tuple:
@@ -62,6 +73,9 @@ class SMCParams:
                            default="boundary_layer", choices=SWITCHING)
     rigid_model: Model = field(init=False, repr=False, compare=False)
     """Derived: the nominal model at rho = 0 (its bias is the non-hydrodynamic part)."""
+    gains: np.ndarray = field(init=False, repr=False, compare=False)
+    """Derived: the gains packed as ``sample`` reads them: Lambda, kD, Phi (N each),
+    beta_M, beta_rho, gamma, the switching term's code (SWITCHING)."""
 
     def __post_init__(self):
         n = self.model.ndof
@@ -77,16 +91,53 @@ class SMCParams:
         m = self.model
         rigid = Model(m.preset, dataclasses.replace(m.environment, rho=0.0), m.scaling)
         object.__setattr__(self, "rigid_model", rigid)
+        object.__setattr__(self, "gains", np.concatenate([self.Lambda, self.kD, self.Phi, [
+            self.beta_M, self.beta_rho, self.gamma, float(SWITCHING.index(self.switching))]]))
 
 
 def output(t: float, x, u: Inputs, p: SMCParams) -> Command:
-    e, e_dot = tracking_error(u)
-    s = e_dot + p.Lambda * e
-    eta_r_ddot = u.eta_d_ddot - p.Lambda * e_dot
-    M_e, n_e = p.model.earth_frame(u.eta, u.eta_dot)
-    inertial = M_e @ eta_r_ddot
-    _, n_rigid = p.rigid_model.earth_frame(u.eta, u.eta_dot)
-    K = p.gamma + p.beta_M * np.abs(inertial) + p.beta_rho * np.abs(n_e - n_rigid)
-    switch = np.clip(s / p.Phi, -1.0, 1.0) if p.switching == "boundary_layer" else np.sign(s)
-    tau_e = inertial + n_e - p.kD * np.diag(M_e) * s - K * switch
-    return body_command(p.model, u.eta, tau_e)
+    """The command at a sample (``sample``, the compiled kernel the component's compiled
+    step runs too)."""
+    work = work_array(p.model.ndof, WORK_EXTRA)
+    P, ws = p.model.kernel_data()
+    P_r, ws_r = p.rigid_model.kernel_data()
+    status = sample(u.packed(), p.gains, P, ws, P_r, ws_r, p.model.tau_max, work)
+    return finish(status, work, u, (p.model, u.eta_dot), (p.rigid_model, u.eta_dot))
+
+
+@njit
+def sample(u, g, P, ws, P_r, ws_r, tau_max, work):
+    """One sample from the packed inputs ``u`` into ``work`` (uvms.control.shared; the
+    law's scratch WORK_EXTRA): s, eta_r_ddot, the switching gain K per DOF, tau_e (module
+    docstring) and the body command; ``g``: SMCParams.gains, (P_r, ws_r): the rigid
+    model's kernel data. 0, or the status of the kernel that refused."""
+    N = tau_max.shape[0]
+    M, n_e, tau_e, e, e_dot, acc, tau, tau_u = work_views(work, N)
+    base = N * N + WORK_N * N
+    s, n_r, M_r = (work[base:base + N], work[base + N:base + 2 * N],
+                   work[base + 2 * N:base + 2 * N + N * N])
+    eta, eta_dot, eta_d, eta_d_dot, dd = split_inputs(u, N)
+    errors(u, work, N)
+    Lam, kD, Phi = g[0:N], g[N:2 * N], g[2 * N:3 * N]
+    beta_M, beta_rho, gamma, sign = g[3 * N], g[3 * N + 1], g[3 * N + 2], g[3 * N + 3]
+    for i in range(N):
+        s[i] = e_dot[i] + Lam[i] * e[i]
+        acc[i] = dd[i] - Lam[i] * e_dot[i]              # eta_r_ddot
+    status = dyn.earth_frame(P, eta, eta_dot, ws, M, n_e)
+    if status:
+        return status
+    status = dyn.earth_frame(P_r, eta, eta_dot, ws_r, M_r, n_r)
+    if status:
+        return status
+    for i in range(N):
+        inertial = 0.0
+        for j in range(N):
+            inertial += M[i * N + j] * acc[j]
+        K = gamma + beta_M * abs(inertial) + beta_rho * abs(n_e[i] - n_r[i])
+        si = s[i]
+        if sign != _SIGN:                                  # boundary_layer
+            sw = min(max(si / Phi[i], -1.0), 1.0)
+        else:
+            sw = 1.0 if si > 0.0 else (-1.0 if si < 0.0 else si)
+        tau_e[i] = inertial + n_e[i] - kD[i] * M[i * N + i] * si - K * sw
+    return body_command(u, tau_max, work)
