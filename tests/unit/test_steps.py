@@ -1,15 +1,13 @@
 """The compiled component steps (uvms.steps) against the Python steps they replace.
 
-Tolerances: the compiled steps call the same kernels as the Python steps (uvms.dynamics,
-uvms.control.l1's); they differ only where the Python code uses numpy's BLAS for a
-matrix-vector product (``M_e @ acc``, ``C @ x``) and the compiled code a plain loop: a
-different summation order, so a few ulps per sample (measured: 1e-14 relative on a 9 x 9
-product). Over closed loops of a few seconds this stays below 1e-12 on the states (m, rad,
-m/s, rad/s; measured 4e-14) and below 1e-12 of each signal's scale (1 + its largest
-magnitude over all its elements) on every recorded signal (measured 2e-13 on the thesis's
-high-gain L1 designs, whose commands chatter between +-1e4 N and more; a saturated command
-is scaled by the command before saturation), the issue's bound; single steps are bounded at
-1e-13 relative.
+No tolerance: each kind's arithmetic is written once, as compiled kernels that the
+compiled step and the Python step both run (uvms.dynamics, uvms.reference,
+uvms.steps' disturbance kernels, each control law's kernels in uvms.control); the Python
+step only orders the same calls and raises the messages. So single steps, and whole
+closed loops run with compiled steps or Python steps, agree bit for bit (numba compiles
+without fast-math: no reassociation, no fused multiply-add, the same floats whichever
+caller inlines a kernel). The array forms of tests/oracles.py are compared with
+tolerances stated where they are used (numpy's BLAS sums in another order).
 """
 
 from __future__ import annotations
@@ -30,11 +28,6 @@ from uvms.kinds import KINDS as TABLE
 KINDS = tuple(TABLE)                # every kind of the table of kinds (uvms.kinds)
 CONTROLLERS = [k for k in KINDS if TABLE[k].law]
 PRESETS = ("mares", "jason_puma")
-#: single-step agreement, relative to 1 + |value| (see the module docstring)
-STEP_RTOL = 1e-13
-#: closed-loop agreement over a few seconds (the issue's bound)
-LOOP_RTOL = 1e-12
-
 
 def _close(a, b, rtol):
     a, b = np.asarray(a), np.asarray(b)
@@ -78,7 +71,8 @@ def _inputs(c, rng):
     ("delay_actuator", {"steps": 5})])
 def test_compiled_step_matches_the_python_step(kind, params, preset):
     """40 steps of 1 ms with new random inputs at every step: the compiled step (which
-    must never defer here) and the Python step give the same outputs and state."""
+    must never defer here) and the Python step give the same outputs and state, bit for
+    bit (the module docstring)."""
     a, b = _pair(kind, preset, params)
     rng_a, rng_b = np.random.default_rng(7), np.random.default_rng(7)
     h = 1e-3
@@ -87,14 +81,16 @@ def test_compiled_step_matches_the_python_step(kind, params, preset):
         _inputs(b, rng_b)
         assert a._step_fn(a.kernel_args, k * h, h) == steps.OK, f"deferred at step {k}"
         b._python_step(k * h, h)
-        assert _close(a.signal_block, b.signal_block, STEP_RTOL), \
+        assert np.array_equal(a.signal_block, b.signal_block), \
             (k, np.max(np.abs(a.signal_block - b.signal_block)))
         assert a.time == b.time
     if kind == "plant":
         assert np.array_equal(a.eta, b.eta) and np.array_equal(a.zeta, b.zeta)
-    if kind == "controller_l1":
-        sa, sb = a.state, b.state
-        assert _close(sa.x_hat, sb.x_hat, STEP_RTOL) and _close(sa.u_ad, sb.u_ad, STEP_RTOL)
+    if hasattr(a, "_state_array"):      # L1's adaptive state, PID's integral (committed)
+        half = len(a._state_array) // 2
+        assert np.array_equal(a._state_array[:half], b._state_array[:half])
+    if kind.startswith("delay"):
+        assert np.array_equal(a._ring, b._ring) and np.array_equal(a._count, b._count)
 
 
 @pytest.mark.parametrize("kind", KINDS)
@@ -143,7 +139,8 @@ def test_a_plant_step_the_parameters_refuse_defers_with_the_message():
 
 def test_auto_sample_time_first_step_in_python_then_compiled():
     """Ts = 0 (sample every step): the first step takes its size in Python (the law is
-    discretised for it), every later one is compiled; the same commands as Python only."""
+    discretised for it), every later one is compiled; the same commands as Python only,
+    bit for bit."""
     a, b = _pair("controller_l1", "mares", {"Ts": 0.0})
     assert a._step_fn(a.kernel_args, 0.0, 2e-3) == steps.DEFER
     a.do_step(0.0, 2e-3)
@@ -152,7 +149,7 @@ def test_auto_sample_time_first_step_in_python_then_compiled():
     for k in range(1, 20):
         assert a._step_fn(a.kernel_args, k * 2e-3, 2e-3) == steps.OK
         b._python_step(k * 2e-3, 2e-3)
-        assert _close(a.signal_block, b.signal_block, STEP_RTOL)
+        assert np.array_equal(a.signal_block, b.signal_block), k
 
 
 def test_state_restore_then_compiled_steps_repeat_bit_for_bit():
@@ -219,10 +216,11 @@ def test_argument_tables_refuse_what_a_step_cannot_read():
 
 @pytest.mark.parametrize("scenario", ["jason_l1_helix", "mares_fbl_helix",
                                       "jason_smc_current", "mares_l1_thesis",
-                                      "jason_l1_thesis"])
+                                      "jason_l1_thesis", "mares_pid_hold"])
 def test_closed_loop_compiled_equals_python(scenario, monkeypatch):
     """3 s of each example scenario, direct backend: compiled steps against Python steps
-    on every recorded signal (LOOP_RTOL), and the states (eta, zeta) to 1e-12 m / rad."""
+    (the compiled master loop against the Python one, too: no unit has a compiled step in
+    the second run), every recorded signal bit for bit (the module docstring)."""
     import orchestrator
     from orchestrator.defaults import SCENARIOS_DIR
     path = SCENARIOS_DIR / "examples" / f"{scenario}.toml"
@@ -231,23 +229,9 @@ def test_closed_loop_compiled_equals_python(scenario, monkeypatch):
     slow = orchestrator.run(path, duration=3.0, backend="direct", keep_data=True)
     assert fast.status == slow.status == "completed"
     a, b = np.asarray(fast.data), np.asarray(slow.data)
-    assert a.shape == b.shape
-    # relative to each signal's scale (1 + its largest magnitude over all its elements:
-    # the laws couple the elements through M_e, so an element's rounding is that of the
-    # vector): a command of the thesis's high-gain L1 design crosses zero between +-1e4 N,
-    # where an element-wise ratio means nothing; and the saturated command's rounding is
-    # that of the command before saturation (Jason's reaches 4e5 N against a 2000 N
-    # limit: 7e-9 N, 2e-14 of its scale)
-    scale = np.empty(b.shape[1])
-    for name, sl in fast.signals.items():
-        src = fast.signals["tau_unsat"] if name == "tau" and "tau_unsat" in fast.signals \
-            else sl
-        scale[sl] = 1.0 + np.max(np.abs(b[:, src]))
-    scale[0] = 1.0 + np.max(np.abs(b[:, 0]))              # time
-    worst = np.max(np.abs(a - b) / scale)
-    assert worst <= LOOP_RTOL, worst
-    for sig in ("eta", "zeta"):
-        assert np.max(np.abs(fast.signal(sig) - slow.signal(sig))) <= 1e-12
+    assert a.shape == b.shape and len(a) > 100            # 3 s of recorded rows
+    assert np.array_equal(a, b), np.max(np.abs(a - b))
+    assert np.ptp(fast.signal("tau"), axis=0).max() > 0   # the loop did something
 
 
 @pytest.mark.parametrize("start,jump", [(100.0, None), (0.0, 50.0)])
