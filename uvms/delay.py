@@ -90,22 +90,17 @@ class _Delay(Component):
         return (self.signal_block, self._clock, self._params, self._ring, self._count)
 
     def _python_step(self, t: float, h: float) -> None:
+        """The compiled step's kernels (uvms.steps: ``delay_check``, ``delay_advance``),
+        with the messages of what they refuse."""
         self._check_inputs()
-        h0 = self._count[steps.DELAY_H]
-        if math.isnan(h0):
-            if not h > 0:
-                raise ValueError(f"communication step h = {h!r} s: > 0 is required")
-        elif abs(h - h0) > 1e-9 * h0:
-            raise ValueError(f"communication step h = {h!r} s after steps of {h0!r} s: a "
-                             "delay of whole steps needs the same step at every call")
-        n_in, size = self.n_input_values, self.k + 1
-        ring = self._ring.reshape(size, n_in)
-        m = int(self._count[steps.DELAY_COUNT])
-        if m == 0 and self.FILL_FIRST:
-            ring[:] = self.signal_block[:n_in]
-        ring[m % size] = self.signal_block[:n_in]
-        self.signal_block[n_in:] = ring[(m + 1) % size]       # sample m - k (or the fill)
-        self._count[:] = m + 1, h
+        refused = steps.delay_check(self._count, h)
+        if refused == steps.DELAY_BAD_H:
+            raise ValueError(f"communication step h = {h!r} s: > 0 is required")
+        if refused:
+            raise ValueError(f"communication step h = {h!r} s after steps of "
+                             f"{float(self._count[steps.DELAY_H])!r} s: a delay of whole "
+                             "steps needs the same step at every call")
+        steps.delay_advance(self.signal_block, self._params, self._ring, self._count, h)
         self.time = t + h
 
     def _state(self):

@@ -355,20 +355,27 @@ DELAY_K, DELAY_NIN, DELAY_FILL = range(3)
 DELAY_COUNT, DELAY_H = range(2)
 
 
+#: delay_check's refusals (uvms.delay._Delay._python_step says why)
+DELAY_BAD_H, DELAY_CHANGED_H = 1, 2
+
+
 @njit
-def delay_step(args, t, h):
-    """uvms.delay._Delay._python_step: the input into the ring, sample m - k out."""
-    blk, clock, p, ring, count = (arg(args, 0), arg(args, 1), arg(args, 2), arg(args, 3),
-                                  arg(args, 4))
-    n_in, size = int(p[DELAY_NIN]), int(p[DELAY_K]) + 1
-    if not _finite(blk, n_in):
-        return DEFER
+def delay_check(count, h):
+    """0 if a delay may step over h: the first step's h > 0, every later one the same
+    (to 1e-9 relative); else DELAY_BAD_H or DELAY_CHANGED_H."""
     h0 = count[DELAY_H]
     if math.isnan(h0):
         if not h > 0.0:
-            return DEFER
+            return DELAY_BAD_H
     elif abs(h - h0) > 1e-9 * h0:
-        return DEFER
+        return DELAY_CHANGED_H
+    return 0
+
+
+@njit
+def delay_advance(blk, p, ring, count, h):
+    """The input into the ring, sample m - k (or the fill) out; m + 1 steps taken, of h."""
+    n_in, size = int(p[DELAY_NIN]), int(p[DELAY_K]) + 1
     m = int(count[DELAY_COUNT])
     if m == 0 and p[DELAY_FILL] != 0.0:
         for j in range(size):
@@ -380,5 +387,16 @@ def delay_step(args, t, h):
     for i in range(n_in):
         blk[n_in + i] = ring[r + i]
     count[DELAY_COUNT], count[DELAY_H] = m + 1.0, h
+
+
+@njit
+def delay_step(args, t, h):
+    """uvms.delay._Delay.do_step: ``delay_advance`` when the inputs are finite and
+    ``delay_check`` allows h (else DEFER: the Python step raises why)."""
+    blk, clock, p, ring, count = (arg(args, 0), arg(args, 1), arg(args, 2), arg(args, 3),
+                                  arg(args, 4))
+    if not _finite(blk, int(p[DELAY_NIN])) or delay_check(count, h):
+        return DEFER
+    delay_advance(blk, p, ring, count, h)
     clock[TIME] = t + h
     return OK
