@@ -256,19 +256,33 @@ def controller_arrays(args):
             tau_max.shape[0])
 
 
+# the controllers' sampling rule, for the compiled steps (``_due``) and the Python one
+# (Controller.check_step, Controller._python_step)
+@njit
+def ts_fits(Ts, h):
+    """Whether the sample time Ts is a whole multiple (>= 1) of the step h, to 1e-6 of
+    Ts / h."""
+    ratio = Ts / h
+    if not math.isfinite(ratio):
+        return False
+    n = math.floor(ratio + 0.5)
+    return abs(ratio - n) <= 1e-6 * ratio and n >= 1
+
+
+@njit
+def sample_due(clock, t):
+    """Whether a step from t begins at a sample instant (the next sample, to 1e-9 Ts)."""
+    return not t < clock[NEXT_SAMPLE] - 1e-9 * clock[TS]
+
+
 @njit
 def _due(clock, blk, N, t, h):
     """Every controller's step begins here. -1: leave this step to Python (Ts not yet
     taken from the step, a step Ts is not a multiple of, or a non-finite input at a
     sample); 1: a sample instant, the inputs finite; 0: hold the command."""
-    if clock[TS_FIXED] == 0.0:
+    if clock[TS_FIXED] == 0.0 or not ts_fits(clock[TS], h):
         return -1
-    Ts = clock[TS]
-    ratio = Ts / h
-    if not math.isfinite(ratio) or abs(ratio - math.floor(ratio + 0.5)) > 1e-6 * ratio \
-            or math.floor(ratio + 0.5) < 1:
-        return -1
-    if t < clock[NEXT_SAMPLE] - 1e-9 * Ts:
+    if not sample_due(clock, t):
         return 0
     return 1 if _finite(blk, N_INPUTS * N) else -1
 

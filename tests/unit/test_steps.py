@@ -316,3 +316,27 @@ def test_a_restored_state_with_another_sample_time_rebinds_the_compiled_step():
     for k in range(10):
         c.do_step(k * 2e-3, 2e-3)
         assert np.array_equal(c.signal_block, rows[k]), k
+
+
+@pytest.mark.parametrize("Ts,h,fits", [
+    (2e-3, 1e-3, True), (3e-3, 1e-3, True),          # Ts / h = 2.9999999999999996
+    (1e-3, 1e-3 * (1 + 5e-7), True),                   # within 1e-6 of a whole multiple
+    (1e-3, 1e-3 * (1 + 2e-6), False), (2.5e-3, 1e-3, False), (1e-3, 2e-3, False),
+    (1e-3, 0.0, False)])
+def test_the_python_and_compiled_steps_share_one_sampling_rule(Ts, h, fits):
+    """Which steps a sample time allows is one rule (steps.ts_fits): the compiled step
+    defers exactly where the Python check_step refuses with its message (h = 0 included,
+    refused with the message rather than a division by zero), for every controller."""
+    for kind in CONTROLLERS:
+        c = COMPONENTS[kind]("mares")
+        c.set_parameters({"Ts": Ts})
+        _inputs(c, np.random.default_rng(5))
+        c.initialize(0.0)
+        status = c._step_fn(c.kernel_args, 0.0, h)
+        assert status == (steps.OK if fits else steps.DEFER), kind
+        if fits:
+            c.check_step(h)
+            assert c.next_sample == Ts                  # sampled at t = 0: next at Ts
+        else:
+            with pytest.raises(ValueError, match="Ts must be a whole multiple of h"):
+                c.check_step(h)

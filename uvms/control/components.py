@@ -5,7 +5,6 @@ The protocol is uvms.component's; the registry of every component is uvms.compon
 from __future__ import annotations
 
 import copy
-import math
 
 import numpy as np
 
@@ -106,11 +105,10 @@ class Controller(Component):
         self.outputs["tau_unsat"][:] = cmd.tau_unsat
 
     def check_step(self, h: float) -> None:
+        """The sampling rule (uvms.steps.ts_fits), with its message."""
         if not self._Ts_fixed:        # Ts = 0: any step; the first one becomes Ts
             return
-        ratio = self.Ts / h
-        if not math.isfinite(ratio) or abs(ratio - round(ratio)) > 1e-6 * ratio \
-                or round(ratio) < 1:
+        if not steps.ts_fits(self.Ts, float(h)):
             raise ValueError(f"parameter Ts = {self.Ts!r} s is not allowed with the "
                              f"communication step h = {h!r} s: Ts must be a whole multiple "
                              "of h")
@@ -124,7 +122,7 @@ class Controller(Component):
                 self._bind_kernel()
             self._Ts_fixed = True
         self.check_step(h)
-        if t >= self.next_sample - 1e-9 * self.Ts:
+        if steps.sample_due(self._clock, float(t)):
             self._check_inputs()
             state = self._advance(t)
             self.time = t
