@@ -13,17 +13,8 @@ import numpy as np
 
 from .._jit import njit
 from ..model import Model
-from .shared import (
-    Command,
-    Inputs,
-    check_positive_vector,
-    errors,
-    finish,
-    nominal_inversion,
-    split_inputs,
-    work_array,
-    work_views,
-)
+from . import shared
+from .shared import Command, Inputs, check_positive_vector
 
 
 @dataclass(frozen=True)
@@ -44,10 +35,10 @@ class FBLParams:
 def output(t: float, x, u: Inputs, p: FBLParams) -> Command:
     """The command at a sample (``sample``, the compiled kernel the component's compiled
     step runs too)."""
-    work = work_array(p.model.ndof)
+    work = shared.work_array(p.model.ndof)
     P, ws = p.model.kernel_data()
     status = sample(u.packed(), p.Kp, p.Kd, P, ws, p.model.tau_max, work)
-    return finish(status, work, u, (p.model, u.eta_dot))
+    return shared.finish(status, work, u, (p.model, u.eta_dot))
 
 
 @njit
@@ -56,9 +47,9 @@ def sample(u, Kp, Kd, P, ws, tau_max, work):
     acc = eta_d_ddot - K_d e_dot - K_p e, then tau_e = M_e acc + n_e and the body command.
     0, or the status of the kernel that refused."""
     N = tau_max.shape[0]
-    e, e_dot = errors(u, work, N)
-    acc = work_views(work, N)[5]
-    dd = split_inputs(u, N)[4]
+    e, e_dot = shared.errors(u, work, N)
+    acc = shared.work_views(work, N)[5]
+    dd = shared.split_inputs(u, N)[4]
     for i in range(N):
         acc[i] = dd[i] - Kd[i] * e_dot[i] - Kp[i] * e[i]
-    return nominal_inversion(P, ws, u, tau_max, work)
+    return shared.nominal_inversion(P, ws, u, tau_max, work)

@@ -42,18 +42,8 @@ from .._jit import njit
 from ..model import Model
 from ..parameters import param
 from ..params import ParameterError
-from .shared import (
-    Command,
-    Inputs,
-    check_positive_vector,
-    check_sample_time,
-    finish,
-    lyapunov_2x2,
-    nominal_inversion,
-    tracking_error,
-    work_array,
-    work_views,
-)
+from . import shared
+from .shared import Command, Inputs, check_positive_vector, tracking_error
 
 #: the adaptation laws' names, in code order
 LAWS = ("pwc", "projection")
@@ -114,7 +104,7 @@ class L1Params:
         n = self.model.ndof
         object.__setattr__(self, "Kp", check_positive_vector("Kp", self.Kp, n))
         object.__setattr__(self, "Kd", check_positive_vector("Kd", self.Kd, n))
-        check_sample_time(self.Ts)
+        shared.check_sample_time(self.Ts)
         if self.law not in LAWS:
             raise ParameterError("law", self.law, "is not allowed; allowed: "
                                  + ", ".join(map(repr, LAWS)))
@@ -156,7 +146,7 @@ def _discretise(p: L1Params) -> dict:
                         p.k, lo, hi, p.theta_max, p.eps, float(bool(p.scalar_omega)),
                         p.substeps], dtype=float)
     return {"h": h, "Am": Am, "Ad": Ad, "Bd": Bd,
-            "Pb": np.ascontiguousarray(lyapunov_2x2(p.Kp, p.Kd)[:, :, 1]),
+            "Pb": np.ascontiguousarray(shared.lyapunov_2x2(p.Kp, p.Kd)[:, :, 1]),
             "mu": mu, "eT": eT, "filt": filt, "scalars": scalars}
 
 
@@ -201,20 +191,20 @@ def output(t: float, x: L1State, u: Inputs, p: L1Params) -> Command:
     """The command at a sample (``command``, the compiled kernel the component's compiled
     step runs too)."""
     _, u_n = baseline(u, p)
-    work = work_array(p.model.ndof)
+    work = shared.work_array(p.model.ndof)
     P, ws = p.model.kernel_data()
     status = command(u.packed(), u_n, x.u_ad, P, ws, p.model.tau_max, work)
-    return finish(status, work, u, (p.model, u.eta_dot))
+    return shared.finish(status, work, u, (p.model, u.eta_dot))
 
 
 @njit
 def command(u, u_n, u_ad, P, ws, tau_max, work):
     """tau_e = M_e (u_n + u_ad) + n_e and the body command, from the packed inputs ``u``
     into ``work`` (uvms.control.shared). 0, or the status of the kernel that refused."""
-    acc = work_views(work, tau_max.shape[0])[5]
+    acc = shared.work_views(work, tau_max.shape[0])[5]
     for i in range(acc.shape[0]):
         acc[i] = u_n[i] + u_ad[i]
-    return nominal_inversion(P, ws, u, tau_max, work)
+    return shared.nominal_inversion(P, ws, u, tau_max, work)
 
 
 def update(t: float, x: L1State, u: Inputs, p: L1Params) -> L1State:

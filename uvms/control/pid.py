@@ -38,20 +38,9 @@ from .._jit import cfunc, njit
 from ..model import Model
 from ..parameters import param
 from ..steps import DEFER, N_INPUTS, TS, _due, _end, arg, controller_arrays
+from . import shared
 from .components import Controller
-from .shared import (
-    Command,
-    Inputs,
-    body_command,
-    check_positive_vector,
-    default_gains,
-    errors,
-    finish,
-    law_scratch,
-    split_inputs,
-    work_array,
-    work_views,
-)
+from .shared import Command, Inputs, check_positive_vector, default_gains
 
 #: T_i = INTEGRAL_FACTOR / K_d by default: the PID's characteristic polynomial per DOF,
 #: s^3 + K_d s^2 + K_p s + K_p / T_i, is stable iff T_i K_d > 1 (Routh); a factor of 10
@@ -102,17 +91,18 @@ def update(t: float, z: np.ndarray, u: Inputs, p: PIDParams, saturated: bool) ->
     """The integral at a sample (held while the previous command was saturated:
     ``saturated``; the compiled kernel ``integrate``)."""
     z_new = np.empty_like(z)
-    integrate(u.packed(), z, p.Ts, saturated, work_array(p.model.ndof, WORK_EXTRA), z_new)
+    work = shared.work_array(p.model.ndof, WORK_EXTRA)
+    integrate(u.packed(), z, p.Ts, saturated, work, z_new)
     return z_new
 
 
 def output(t: float, z: np.ndarray, u: Inputs, p: PIDParams) -> Command:
     """The command at a sample (``sample``, the compiled kernel the component's compiled
     step runs too)."""
-    work = work_array(p.model.ndof, WORK_EXTRA)
+    work = shared.work_array(p.model.ndof, WORK_EXTRA)
     P, ws = p.model.kernel_data()
     status = sample(u.packed(), z, p.Kp, p.Kd, p.Ti, p.M0, P, ws, p.model.tau_max, work)
-    return finish(status, work, u, (p.model, np.zeros_like(u.eta)))
+    return shared.finish(status, work, u, (p.model, np.zeros_like(u.eta)))
 
 
 @njit
@@ -128,7 +118,7 @@ def saturated(tau, tau_unsat):
 def integrate(u, z, Ts, held, work, z_new):
     """z_new = z + T_s e (the backward rectangle rule), or z if ``held``."""
     N = z.shape[0]
-    e = errors(u, work, N)[0]
+    e = shared.errors(u, work, N)[0]
     for i in range(N):
         z_new[i] = z[i] if held else z[i] + Ts * e[i]
 
@@ -140,18 +130,18 @@ def sample(u, z, Kp, Kd, Ti, M0, P, ws, tau_max, work):
     K_d e_dot, tau_e = M0 acc + g_e(eta) and the body command. 0, or the status of the
     kernel that refused."""
     N = tau_max.shape[0]
-    M, n_e, tau_e, e, e_dot, acc, tau, tau_u = work_views(work, N)
-    zero = law_scratch(work, N)[0:N]
-    errors(u, work, N)
+    M, n_e, tau_e, e, e_dot, acc, tau, tau_u = shared.work_views(work, N)
+    zero = shared.law_scratch(work, N)[0:N]
+    shared.errors(u, work, N)
     for i in range(N):
         acc[i] = -(Kp[i] * (e[i] + z[i] / Ti[i]) + Kd[i] * e_dot[i])
         zero[i] = 0.0
-    status = dyn.earth_frame(P, split_inputs(u, N)[0], zero, ws, M, n_e)
+    status = dyn.earth_frame(P, shared.split_inputs(u, N)[0], zero, ws, M, n_e)
     if status:
         return status
     for i in range(N):
         tau_e[i] = M0[i] * acc[i] + n_e[i]
-    return body_command(u, tau_max, work)
+    return shared.body_command(u, tau_max, work)
 
 
 class ControllerPID(Controller):

@@ -114,20 +114,29 @@ def errors(u, work, N):
 @njit
 def nominal_inversion(P, ws, u, tau_max, work):
     """tau_e = M_e acc + n_e with the nominal model (P, ws) at the measured eta, eta_dot
-    (work's acc in, its M_e, n_e and tau_e out; the sum in a plain loop), then the body
-    command (``body_command``). 0, or the status of the kernel that refused."""
+    (work's acc in, its M_e, n_e and tau_e out; ``matvec``), then the body command
+    (``body_command``). 0, or the status of the kernel that refused."""
     N = tau_max.shape[0]
     M, n_e, tau_e, e, e_dot, acc, tau, tau_u = work_views(work, N)
     eta, eta_dot = u[0:N], u[N:2 * N]
     status = dyn.earth_frame(P, eta, eta_dot, ws, M, n_e)
     if status:
         return status
+    matvec(M, acc, tau_e)
+    for i in range(N):
+        tau_e[i] += n_e[i]
+    return body_command(u, tau_max, work)
+
+
+@njit
+def matvec(M, v, out):
+    """out = M v (M row-major N x N; each row summed in index order)."""
+    N = v.shape[0]
     for i in range(N):
         s = 0.0
         for j in range(N):
-            s += M[i * N + j] * acc[j]
-        tau_e[i] = s + n_e[i]
-    return body_command(u, tau_max, work)
+            s += M[i * N + j] * v[j]
+        out[i] = s
 
 
 @njit

@@ -28,19 +28,8 @@ from .._jit import njit
 from ..model import Model
 from ..parameters import param
 from ..params import ParameterError
-from .shared import (
-    WORK_N,
-    Command,
-    Inputs,
-    body_command,
-    check_positive_vector,
-    default_gains,
-    errors,
-    finish,
-    split_inputs,
-    work_array,
-    work_views,
-)
+from . import shared
+from .shared import Command, Inputs, check_positive_vector, default_gains
 
 #: the switching term's names, in code order
 SWITCHING = ("boundary_layer", "sign")
@@ -98,11 +87,11 @@ class SMCParams:
 def output(t: float, x, u: Inputs, p: SMCParams) -> Command:
     """The command at a sample (``sample``, the compiled kernel the component's compiled
     step runs too)."""
-    work = work_array(p.model.ndof, WORK_EXTRA)
+    work = shared.work_array(p.model.ndof, WORK_EXTRA)
     P, ws = p.model.kernel_data()
     P_r, ws_r = p.rigid_model.kernel_data()
     status = sample(u.packed(), p.gains, P, ws, P_r, ws_r, p.model.tau_max, work)
-    return finish(status, work, u, (p.model, u.eta_dot), (p.rigid_model, u.eta_dot))
+    return shared.finish(status, work, u, (p.model, u.eta_dot), (p.rigid_model, u.eta_dot))
 
 
 @njit
@@ -112,12 +101,11 @@ def sample(u, g, P, ws, P_r, ws_r, tau_max, work):
     docstring) and the body command; ``g``: SMCParams.gains, (P_r, ws_r): the rigid
     model's kernel data. 0, or the status of the kernel that refused."""
     N = tau_max.shape[0]
-    M, n_e, tau_e, e, e_dot, acc, tau, tau_u = work_views(work, N)
-    base = N * N + WORK_N * N
-    s, n_r, M_r = (work[base:base + N], work[base + N:base + 2 * N],
-                   work[base + 2 * N:base + 2 * N + N * N])
-    eta, eta_dot, eta_d, eta_d_dot, dd = split_inputs(u, N)
-    errors(u, work, N)
+    M, n_e, tau_e, e, e_dot, acc, tau, tau_u = shared.work_views(work, N)
+    x = shared.law_scratch(work, N)
+    s, n_r, M_r = x[0:N], x[N:2 * N], x[2 * N:2 * N + N * N]
+    eta, eta_dot, eta_d, eta_d_dot, dd = shared.split_inputs(u, N)
+    shared.errors(u, work, N)
     Lam, kD, Phi = g[0:N], g[N:2 * N], g[2 * N:3 * N]
     beta_M, beta_rho, gamma, sign = g[3 * N], g[3 * N + 1], g[3 * N + 2], g[3 * N + 3]
     for i in range(N):
@@ -129,10 +117,9 @@ def sample(u, g, P, ws, P_r, ws_r, tau_max, work):
     status = dyn.earth_frame(P_r, eta, eta_dot, ws_r, M_r, n_r)
     if status:
         return status
+    shared.matvec(M, acc, tau_e)                         # M_e eta_r_ddot
     for i in range(N):
-        inertial = 0.0
-        for j in range(N):
-            inertial += M[i * N + j] * acc[j]
+        inertial = tau_e[i]
         K = gamma + beta_M * abs(inertial) + beta_rho * abs(n_e[i] - n_r[i])
         si = s[i]
         if sign != _SIGN:                                  # boundary_layer
@@ -140,4 +127,4 @@ def sample(u, g, P, ws, P_r, ws_r, tau_max, work):
         else:
             sw = 1.0 if si > 0.0 else (-1.0 if si < 0.0 else si)
         tau_e[i] = inertial + n_e[i] - kD[i] * M[i * N + i] * si - K * sw
-    return body_command(u, tau_max, work)
+    return shared.body_command(u, tau_max, work)
