@@ -509,26 +509,26 @@ def _offsets(P, N):
 @njit
 def mass_and_bias(P, eta, zeta, ws, M_out, n_out):
     """Fill M (flat N*N) and n (N) at (eta, zeta). Returns a status."""
-    N = eta.shape[0]
-    st = _check_state(eta, zeta)
-    if st != STATUS_OK:
-        return st
-    _forward_pass(P, _rotation(eta), eta, zeta, ws, N)
-    _body_forces(P, ws, N, False)
-    _backward_pass(P, ws, N, n_out, M_out, True)
-    return STATUS_OK
+    return _checked_passes(P, eta, zeta, ws, n_out, M_out, False)
 
 
 @njit
 def drag_force(P, eta, zeta, ws, n_out):
     """The drag part d(zeta_r) of the bias vector (generalised forces). Returns a status."""
+    return _checked_passes(P, eta, zeta, ws, n_out, n_out, True)
+
+
+@njit
+def _checked_passes(P, eta, zeta, ws, n_out, M_out, drag_only):
+    """The state checked, then the recursive passes at (eta, zeta): n into n_out and M
+    into M_out, or (``drag_only``) only n's drag part. Returns a status."""
     N = eta.shape[0]
     st = _check_state(eta, zeta)
     if st != STATUS_OK:
         return st
     _forward_pass(P, _rotation(eta), eta, zeta, ws, N)
-    _body_forces(P, ws, N, True)
-    _backward_pass(P, ws, N, n_out, n_out, False)
+    _body_forces(P, ws, N, drag_only)
+    _backward_pass(P, ws, N, n_out, M_out, not drag_only)
     return STATUS_OK
 
 
