@@ -26,7 +26,6 @@ by r h_ns / NS at every step when it cannot take a variable step (``fixed_h``).
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
 import numba
@@ -269,12 +268,14 @@ class Plan:
     initialised: a direct component's step address is valid from then on).
 
     ``units``: every unit (index = position), ``natives`` theirs, ``rates`` their rates,
-    ``order`` the stepping order (indices), ``routes``: per destination unit its list of
+    ``schedule`` the multi-rate schedule of unit indices (``master.schedule``: per base
+    step modulo its period, the units due in stepping order and those whose step ends),
+    ``routes``: per destination unit its list of
     (destination offset, source unit index, source offset, length) copies, ``records``:
     (unit index, first column) of each unit's outputs in a recorder's row; ``fixed_h``:
     per unit its fixed step (``Master.fixed_h``), 0.0 where it takes the clock's."""
 
-    def __init__(self, units, natives, rates, order, routes, h_ns, gauss_seidel, *,
+    def __init__(self, units, natives, rates, schedule, routes, h_ns, gauss_seidel, *,
                  fixed_h=None):
         self.units = units
         self.natives = natives
@@ -293,13 +294,11 @@ class Plan:
         self.routes = np.array(rows, dtype=np.int64).reshape(-1, 5)
         self.route_lo = np.array(lo[:-1], dtype=np.int64)
         self.route_hi = np.array(lo[1:], dtype=np.int64)
-        # who steps at base step m, and whose step ends at m + 1, by m modulo the least
-        # common multiple of the rates (the Python master's schedule)
-        period = math.lcm(*(rates[u] for u in order))
+        # the schedule flattened: entry p's units at due[due_lo[p]:due_lo[p + 1]] (and done)
         due, done, due_lo, done_lo = [], [], [0], [0]
-        for p in range(period):
-            due += [u for u in order if p % rates[u] == 0]
-            done += [u for u in order if (p + 1) % rates[u] == 0]
+        for due_p, done_p in schedule:
+            due += due_p
+            done += done_p
             due_lo.append(len(due))
             done_lo.append(len(done))
         self.due, self.done = np.array(due, np.int64), np.array(done, np.int64)

@@ -90,6 +90,17 @@ SLICE = 0.02
 CHUNK_MAX = 4096
 
 
+def schedule(order: list, rates: list[int]) -> list[tuple[list, list]]:
+    """The multi-rate schedule both loops follow (``Master._run`` and the compiled loop's
+    ``Plan``): per base step m modulo the least common multiple of the rates, the items of
+    ``order`` (units, or their indices) due to step at m and those whose step ends at m + 1,
+    in that order; ``rates[k]`` is ``order[k]``'s rate. One entry when every instance
+    steps every base step."""
+    period = math.lcm(*rates)
+    return [([u for u, r in zip(order, rates) if p % r == 0],
+             [u for u, r in zip(order, rates) if (p + 1) % r == 0]) for p in range(period)]
+
+
 class Master:
     def __init__(self, scenario: Scenario, units: dict[str, Unit], links, *,
                  loop: str = "auto"):
@@ -262,8 +273,9 @@ class Master:
                            for d, src, sl in self.routes[u.name].parts] for u in units]
                 self._plan = Plan(units, [natives[u.name] for u in units],
                                   [self.rates[u.name] for u in units],
-                                  [index[u.name] for u in self.order], routes, self.h_ns,
-                                  self.scenario.algorithm == "gauss-seidel",
+                                  schedule([index[u.name] for u in self.order],
+                                           [self.rates[u.name] for u in self.order]),
+                                  routes, self.h_ns, self.scenario.algorithm == "gauss-seidel",
                                   fixed_h=[self.fixed_h[u.name] for u in units])
         return self._plan
 
@@ -320,24 +332,18 @@ class Master:
     def _run(self, observe, until, should_stop, progress) -> int:
         end = self.n_steps if until is None else min(until, self.n_steps)
         gauss_seidel = self.scenario.algorithm == "gauss-seidel"
-        order = self.order
-        rates = [self.rates[u.name] for u in order]
         gather = self._gather
         h_ns = self.h_ns
-        # who steps at base step m, and whose step ends at m + 1, depend only on m modulo
-        # the least common multiple of the rates (built once, not per step; one entry when
-        # every instance steps every base step)
-        period = math.lcm(*rates)
-        # a unit's step: libcosim's t_{m+r} - t_m, or its fixed one (``fixed_h``)
-        schedule = [([(u, r, self.fixed_h[u.name]) for u, r in zip(order, rates)
-                      if p % r == 0],
-                     [u for u, r in zip(order, rates) if (p + 1) % r == 0])
-                    for p in range(period)]
+        # who steps at base step m, and whose step ends at m + 1 (``schedule``: built once),
+        # with each unit's step: libcosim's t_{m+r} - t_m, or its fixed one (``fixed_h``)
+        sched = [([(u, self.rates[u.name], self.fixed_h[u.name]) for u in due], done)
+                 for due, done in schedule(self.order, [self.rates[u.name] for u in self.order])]
+        period = len(sched)
         last_m = self.last_m
         m = self.step_done
         while m < end:
             t = (m * h_ns) / NS
-            due, done = schedule[m % period]
+            due, done = sched[m % period]
             if gauss_seidel:
                 for u, r, fixed in due:
                     gather(u)
