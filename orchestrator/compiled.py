@@ -14,7 +14,8 @@ resumes with the next unit of the same base step, ``state[POS]``).
 
 Nothing of a particular run is compiled in: every address (functions, FMU components,
 buffers) is an argument (an int64 table built by ``plan``), so the on-disk compile cache
-(``cache=True``, in this package's ``__pycache__``) serves every run and every process.
+(``cache=True``, in this package's ``__pycache__``; uvms._jit's ``njit``, which drops it
+when the core's sources change) serves every run and every process.
 The calls keep the GIL: an FMU with a Python slave takes it again itself
 (``PyGILState_Ensure``), and fmpy's logger is a ctypes callback.
 
@@ -25,14 +26,15 @@ by r h_ns / NS at every step when it cannot take a variable step (``fixed_h``).
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
 import numba
 import numpy as np
 from llvmlite import ir
-from numba import types
+from numba import float64, int64, types
 from numba.extending import intrinsic
+
+from uvms._jit import njit, pointer
 
 from .scenario import NS
 
@@ -52,31 +54,9 @@ CALLS = ("fmi2SetReal", "fmi2GetReal", "fmi2DoStep")
 SET_CALL, GET_CALL, STEP_CALL = range(3)
 
 
-# ---- pointers and calls (llvmlite: an int64 address becomes a typed pointer) -------------
+# ---- calls at an address (llvmlite: an int64 address becomes a function pointer) ---------
 def _pointer(builder, value, pointee):
     return builder.inttoptr(value, pointee.as_pointer())
-
-
-@intrinsic
-def f64_pointer(typingctx, address):
-    """The float64 pointer at ``address`` (for ``numba.carray``)."""
-    if not isinstance(address, types.Integer):
-        return None
-
-    def codegen(context, builder, signature, args):
-        return _pointer(builder, args[0], ir.DoubleType())
-    return types.CPointer(types.float64)(address), codegen
-
-
-@intrinsic
-def i64_pointer(typingctx, address):
-    """The int64 pointer at ``address`` (for ``numba.carray``)."""
-    if not isinstance(address, types.Integer):
-        return None
-
-    def codegen(context, builder, signature, args):
-        return _pointer(builder, args[0], ir.IntType(64))
-    return types.CPointer(types.int64)(address), codegen
 
 
 @intrinsic
@@ -129,21 +109,13 @@ def _call_kernel(typingctx, fn, args, t, h):
     return types.int32(fn, args, types.float64, types.float64), codegen
 
 
-# ---- the loop ----------------------------------------------------------------------------
-def _njit(func):
-    """numba njit with the on-disk cache, or without it where no cache folder is usable."""
-    try:
-        return numba.njit(cache=True)(func)
-    except RuntimeError:            # "cannot cache function ...: no locator available"
-        return numba.njit(cache=False)(func)
-
-
-@_njit
+# ---- the loop (njit: the core's, with its on-disk cache and its fallbacks) -------------------
+@njit
 def _buffer(units, u, which, n):
-    return numba.carray(f64_pointer(units[u, which]), units[u, n])
+    return numba.carray(pointer(units[u, which], float64), units[u, n])
 
 
-@_njit
+@njit
 def _gather(units, routes, route_lo, route_hi, u):
     """The Python master's ``_gather``: connected outputs into the input buffer, then
     written to the instance (only when the unit has connections). The status (0 = ok)."""
@@ -159,14 +131,14 @@ def _gather(units, routes, route_lo, route_hi, u):
         return _call_real(units[u, SET_REAL], units[u, COMPONENT], units[u, IN_VR],
                           units[u, N_IN], units[u, IN_BUF])
     n = units[u, N_IN]
-    block = f64_pointer(units[u, BLOCK])
-    idx = numba.carray(i64_pointer(units[u, IN_IDX]), n)
+    block = pointer(units[u, BLOCK], float64)
+    idx = numba.carray(pointer(units[u, IN_IDX], int64), n)
     for j in range(n):
         block[idx[j]] = dst[j]
     return OK
 
 
-@_njit
+@njit
 def _read(units, u):
     """The unit's ``read_outputs``: the status."""
     if units[u, KIND] == FMU:
@@ -174,14 +146,14 @@ def _read(units, u):
                           units[u, N_OUT], units[u, OUT_BUF])
     n = units[u, N_OUT]
     out = _buffer(units, u, OUT_BUF, N_OUT)
-    block = f64_pointer(units[u, BLOCK])
-    idx = numba.carray(i64_pointer(units[u, OUT_IDX]), n)
+    block = pointer(units[u, BLOCK], float64)
+    idx = numba.carray(pointer(units[u, OUT_IDX], int64), n)
     for j in range(n):
         out[j] = block[idx[j]]
     return OK
 
 
-@_njit
+@njit
 def _step(units, u, t, h):
     """fmi2DoStep (its status) or the component's step (0: stepped, else declined)."""
     if units[u, KIND] == FMU:
@@ -189,14 +161,14 @@ def _step(units, u, t, h):
     return _call_kernel(units[u, STEP], units[u, ARGS], t, h)
 
 
-@_njit
+@njit
 def _stop(state, code, m, pos, u, status, call, rows):
     state[M], state[POS], state[UNIT] = m, pos, u
     state[STATUS], state[CALL], state[ROWS] = status, call, rows
     return code
 
 
-@_njit
+@njit
 def run_steps(units, routes, route_lo, route_hi, due_lo, due, done_lo, done, records,
               chunk, chunk_m, last_m, fixed_h, state, h_ns, gauss_seidel, end, fill,
               max_rows):
@@ -296,12 +268,14 @@ class Plan:
     initialised: a direct component's step address is valid from then on).
 
     ``units``: every unit (index = position), ``natives`` theirs, ``rates`` their rates,
-    ``order`` the stepping order (indices), ``routes``: per destination unit its list of
+    ``schedule`` the multi-rate schedule of unit indices (``master.schedule``: per base
+    step modulo its period, the units due in stepping order and those whose step ends),
+    ``routes``: per destination unit its list of
     (destination offset, source unit index, source offset, length) copies, ``records``:
     (unit index, first column) of each unit's outputs in a recorder's row; ``fixed_h``:
     per unit its fixed step (``Master.fixed_h``), 0.0 where it takes the clock's."""
 
-    def __init__(self, units, natives, rates, order, routes, h_ns, gauss_seidel, *,
+    def __init__(self, units, natives, rates, schedule, routes, h_ns, gauss_seidel, *,
                  fixed_h=None):
         self.units = units
         self.natives = natives
@@ -320,13 +294,11 @@ class Plan:
         self.routes = np.array(rows, dtype=np.int64).reshape(-1, 5)
         self.route_lo = np.array(lo[:-1], dtype=np.int64)
         self.route_hi = np.array(lo[1:], dtype=np.int64)
-        # who steps at base step m, and whose step ends at m + 1, by m modulo the least
-        # common multiple of the rates (the Python master's schedule)
-        period = math.lcm(*(rates[u] for u in order))
+        # the schedule flattened: entry p's units at due[due_lo[p]:due_lo[p + 1]] (and done)
         due, done, due_lo, done_lo = [], [], [0], [0]
-        for p in range(period):
-            due += [u for u in order if p % rates[u] == 0]
-            done += [u for u in order if (p + 1) % rates[u] == 0]
+        for due_p, done_p in schedule:
+            due += due_p
+            done += done_p
             due_lo.append(len(due))
             done_lo.append(len(done))
         self.due, self.done = np.array(due, np.int64), np.array(done, np.int64)
@@ -354,5 +326,5 @@ class Plan:
                          self.gauss_seidel, end, fill, max_rows)
 
 
-__all__ = ["Native", "Plan", "run_steps", "address", "f64_pointer", "i64_pointer",
+__all__ = ["Native", "Plan", "run_steps", "address",
            "DONE", "DEFER", "FAILED", "FMU", "DIRECT", "CALLS"]

@@ -7,11 +7,12 @@ import math
 import numpy as np
 import pytest
 from closed_loop import run_loop
+from oracles import l1_baseline, l1_projection, l1_pwc, project, saturate
 
 from uvms import Model
 from uvms.components import ControllerFBL, ControllerL1, ControllerSMC
 from uvms.control import l1
-from uvms.control.shared import Inputs, default_gains, project
+from uvms.control.shared import Inputs, default_gains
 from uvms.conventions import wrap_angle
 from uvms.kinds import LAWS
 
@@ -153,7 +154,8 @@ def test_l1_projection_keeps_estimates_in_their_sets():
 def test_projection_operator_property():
     """(theta - theta*)(Proj(theta, y) - y) <= 0 for every theta* in the inner set
     {f <= 0} = {|theta| <= w / sqrt(1 + eps)} (Lavretsky & Gibson; CONTROL.md §3.1), for
-    theta anywhere."""
+    theta anywhere; the compiled scalar operator the law runs (l1._proj1) is the array
+    form (tests/oracles.py) bit for bit (the same f, computed in the same order)."""
     rng = np.random.default_rng(0)
     theta = rng.uniform(-1.5, 1.5, 1000)
     y = rng.normal(size=1000)
@@ -162,6 +164,9 @@ def test_projection_operator_property():
     assert np.all((theta - star) * (pr - y) <= 1e-15)
     inside = np.abs(theta) < 1.0 / math.sqrt(1.1)     # f <= 0: untouched
     np.testing.assert_array_equal(pr[inside], y[inside])
+    compiled = np.array([l1._proj1(a, b, 0.0, 1.0, 0.1) for a, b in zip(theta, y)])
+    np.testing.assert_array_equal(compiled, pr)
+    assert not np.array_equal(pr, y)                  # the operator acted somewhere
 
 
 def test_l1_with_zero_uncertainty_is_close_to_the_baseline():
@@ -225,42 +230,54 @@ def test_compiled_tracking_error_is_the_array_formula_bit_for_bit():
 
 
 def test_compiled_body_command_matches_J_transpose_and_saturates():
-    """shared.body_command (one compiled call) against saturate(J(eta)^T tau_e, tau_max)
-    with J from conventions.J_matrix: 2000 random attitudes (|theta| < 1.4 rad) and
-    commands up to 3x the limits. Equal to round-off: the products are the same, only the
-    summation order may differ (bound 1e-13 of the largest |tau_e|, i.e. a few ulp of
-    sums of 3 terms of up to ~1/cos(1.4) = 6 times it). Saturation is exact, a NaN command
-    stays NaN (never becomes a limit), and a singular attitude raises."""
-    from uvms.control.shared import body_command, saturate
+    """The body-frame command every law ends with (dynamics.body_command, which
+    shared.body_command runs on a controller's work array) against saturate(J(eta)^T
+    tau_e, tau_max) with J from conventions.J_matrix: 2000 random attitudes (|theta| <
+    1.4 rad) and commands up to 3x the limits. Equal to round-off: the products are the
+    same, only the summation order may differ (bound 1e-13 of the largest |tau_e|, i.e. a
+    few ulp of sums of 3 terms of up to ~1/cos(1.4) = 6 times it). Saturation is exact, a
+    NaN command stays NaN (never becomes a limit), and a singular attitude is refused:
+    the kernel returns its status, a law's output raises AttitudeSingularityError."""
+    from uvms import dynamics as dyn
+    from uvms.control import fbl
     from uvms.conventions import AttitudeSingularityError, J_matrix
     m = Model.from_preset("jason_puma")
     rng = np.random.default_rng(8)
     worst = 0.0
+
+    def body(eta, tau_e):
+        tau_unsat, tau = np.empty(9), np.empty(9)
+        status = dyn.body_command(eta, tau_e, m.tau_max, tau_unsat, tau)
+        return status, tau_unsat, tau
+
     for _ in range(2000):
         eta = rng.uniform(-3.0, 3.0, 9)
         eta[4] = rng.uniform(-1.4, 1.4)
         tau_e = rng.uniform(-3.0, 3.0, 9) * m.tau_max
-        cmd = body_command(m, eta, tau_e)
+        status, tau_unsat, tau = body(eta, tau_e)
+        assert status == dyn.STATUS_OK
         ref = J_matrix(eta).T @ tau_e
-        worst = max(worst, float(np.abs(cmd.tau_unsat - ref).max() / np.abs(tau_e).max()))
-        np.testing.assert_array_equal(cmd.tau, saturate(cmd.tau_unsat, m.tau_max))
+        worst = max(worst, float(np.abs(tau_unsat - ref).max() / np.abs(tau_e).max()))
+        np.testing.assert_array_equal(tau, saturate(tau_unsat, m.tau_max))
     print(f"\n[body_command] max |compiled - J^T tau_e| / max|tau_e| = {worst:.1e}")
     assert worst < 1e-13
     tau_e = np.zeros(9)
     tau_e[6] = np.nan
-    cmd = body_command(m, np.zeros(9), tau_e)
-    assert np.isnan(cmd.tau[6]) and np.isnan(cmd.tau_unsat[6])
+    _, tau_unsat, tau = body(np.zeros(9), tau_e)
+    assert np.isnan(tau[6]) and np.isnan(tau_unsat[6])
     eta = np.zeros(9)
     eta[4] = math.pi / 2
+    assert body(eta, np.ones(9))[0] == dyn.STATUS_SINGULAR_ATTITUDE
+    p = fbl.FBLParams(m, *default_gains(9))
     with pytest.raises(AttitudeSingularityError, match="theta"):
-        body_command(m, eta, np.ones(9))
+        fbl.output(0.0, None, Inputs(eta, *(np.zeros(9) for _ in range(4))), p)
 
 
 @pytest.mark.parametrize("preset,scalar", [("mares", 1), ("jason_puma", 0),
                                            ("jason_puma", 1)])
 def test_compiled_projection_laws_match_the_array_reference(preset, scalar):
-    """The compiled projection substeps (uvms.control.l1._projection_substeps) against the
-    readable array version (_projection_reference), thesis gains (Gamma = 1e4, k = 1000,
+    """The compiled projection substeps (uvms.control.l1._projection_steps) against the
+    readable array version (tests/oracles.py), thesis gains (Gamma = 1e4, k = 1000,
     10 substeps), 300 samples of random inputs: the same arithmetic in the same order,
     so equal to round-off (measured 0.0; 1e-12 relative allows a different summation
     order of the scalar omega's regressor)."""
@@ -276,7 +293,7 @@ def test_compiled_projection_laws_match_the_array_reference(preset, scalar):
             a[:] = 0.05 * rng.standard_normal(n)
         fast = l1.update(k * 1e-3, x, u, p)
         xs, u_n = l1.baseline(u, p)
-        ref = l1._projection_reference(
+        ref = l1_projection(
             l1.L1State(**{f: (v.copy() if isinstance(v, np.ndarray) else v)
                           for f, v in vars(x).items()}), xs, u_n, p)
         for f in ("x_hat", "omega_hat", "theta_hat", "sigma_hat", "u_ad"):
@@ -290,7 +307,7 @@ def test_compiled_projection_laws_match_the_array_reference(preset, scalar):
 @pytest.mark.parametrize("preset", ["mares", "jason_puma"])
 def test_compiled_pwc_law_and_baseline_are_the_array_forms_bit_for_bit(preset):
     """The compiled piecewise-constant law (l1._pwc_update via l1.update) and baseline
-    (l1._baseline) against their array forms (_pwc_reference, _baseline_reference), project
+    (l1._baseline) against their array forms (tests/oracles.py), project
     defaults, 300 samples of random inputs with angles beyond +-pi: elementwise arithmetic
     in the same order, so exactly equal (no tolerance); sigma_max is made small enough
     that the clip acts."""
@@ -305,11 +322,11 @@ def test_compiled_pwc_law_and_baseline_are_the_array_forms_bit_for_bit(preset):
         for a in (u.eta, u.eta_dot, u.eta_d, u.eta_d_dot, u.eta_d_ddot):
             a[:] = rng.uniform(-5.0, 5.0, n)
         xs, u_n = l1.baseline(u, p)
-        xs_ref, u_n_ref = l1._baseline_reference(u, p)
+        xs_ref, u_n_ref = l1_baseline(u, p)
         np.testing.assert_array_equal(xs, xs_ref)
         np.testing.assert_array_equal(u_n, u_n_ref)
         fast = l1.update(k * 1e-3, x, u, p)
-        ref = l1._pwc_reference(
+        ref = l1_pwc(
             l1.L1State(**{f: (v.copy() if isinstance(v, np.ndarray) else v)
                           for f, v in vars(x).items()}), xs, p)
         for f in ("x_hat", "sigma_um", "sigma_hat", "u_ad", "x_tilde_norm"):

@@ -5,7 +5,6 @@ The protocol is uvms.component's; the registry of every component is uvms.compon
 from __future__ import annotations
 
 import copy
-import math
 
 import numpy as np
 
@@ -89,9 +88,8 @@ class Controller(Component):
         self.state = self._initial_state()
         self.next_sample = float(t0)
         self._command()
-        n = self.ndof
-        per_n, per_nn = self.WORK_EXTRA
-        self._work = np.zeros((1 + per_nn) * n * n + (steps.WORK_N + per_n) * n)
+        from .shared import work_array
+        self._work = work_array(self.ndof, self.WORK_EXTRA)
         self._bind_kernel()
 
     def _kernel_arrays(self):
@@ -107,11 +105,10 @@ class Controller(Component):
         self.outputs["tau_unsat"][:] = cmd.tau_unsat
 
     def check_step(self, h: float) -> None:
+        """The sampling rule (uvms.steps.ts_fits), with its message."""
         if not self._Ts_fixed:        # Ts = 0: any step; the first one becomes Ts
             return
-        ratio = self.Ts / h
-        if not math.isfinite(ratio) or abs(ratio - round(ratio)) > 1e-6 * ratio \
-                or round(ratio) < 1:
+        if not steps.ts_fits(self.Ts, float(h)):
             raise ValueError(f"parameter Ts = {self.Ts!r} s is not allowed with the "
                              f"communication step h = {h!r} s: Ts must be a whole multiple "
                              "of h")
@@ -125,7 +122,7 @@ class Controller(Component):
                 self._bind_kernel()
             self._Ts_fixed = True
         self.check_step(h)
-        if t >= self.next_sample - 1e-9 * self.Ts:
+        if steps.sample_due(self._clock, float(t)):
             self._check_inputs()
             state = self._advance(t)
             self.time = t
@@ -179,10 +176,8 @@ class ControllerSMC(Controller):
 
     def __init__(self, preset: str):
         from . import smc
-        self.LAW, self.LAW_PARAMS = smc, smc.SMCParams
+        self.LAW, self.LAW_PARAMS, self.WORK_EXTRA = smc, smc.SMCParams, smc.WORK_EXTRA
         super().__init__(preset)
-
-    WORK_EXTRA = (2, 1)        # s and the rigid model's n_e; its M_e
 
     def _make_params(self, model):
         p = self.parameters
@@ -194,9 +189,7 @@ class ControllerSMC(Controller):
     def _kernel_arrays(self):
         p = self.law_params
         P_r, ws_r = p.rigid_model.kernel_data()
-        gains = np.concatenate([p.Lambda, p.kD, p.Phi, [
-            p.beta_M, p.beta_rho, p.gamma, float(self.LAW.SWITCHING.index(p.switching))]])
-        return super()._kernel_arrays() + (P_r, ws_r, gains)
+        return super()._kernel_arrays() + (P_r, ws_r, p.gains)
 
 
 class ControllerL1(Controller):
@@ -228,8 +221,8 @@ class ControllerL1(Controller):
     def _allocate_state(self) -> None:
         n = self.ndof
         # the adaptive state, then a scratch copy the compiled step computes a sample in
-        # (layout: uvms.steps, L1_STATE); self.state is a view of the first half
-        self._state_array = np.zeros(2 * (steps.L1_STATE * n + 1))
+        # (layout: uvms.control.l1, L1_STATE); self.state is a view of the first half
+        self._state_array = np.zeros(2 * (self.LAW.L1_STATE * n + 1))
 
     @property
     def state(self):
@@ -249,11 +242,7 @@ class ControllerL1(Controller):
 
     def _kernel_arrays(self):
         p, d = self.law_params, self.law_params.derived
-        lo, hi = p.omega_bounds
-        scalars = np.array([self.LAW.LAWS.index(p.law), d["mu"], p.sigma_max, d["filt"],
-                            d["eT"], p.a_s, d["h"], p.gamma, p.k, lo, hi, p.theta_max, p.eps,
-                            float(bool(p.scalar_omega)), p.substeps], dtype=float)
-        return super()._kernel_arrays() + (p.Kp, p.Kd, scalars, d["Am"], d["Ad"], d["Bd"],
+        return super()._kernel_arrays() + (p.Kp, p.Kd, d["scalars"], d["Am"], d["Ad"], d["Bd"],
                                            d["Pb"], self._state_array)
 
     def _initial_state(self):
