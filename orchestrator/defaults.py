@@ -48,5 +48,5 @@ DEFAULT_BACKEND = BACKENDS[0]
 #: the model presets (uvms.presets), in the order commands list them
 PRESET_NAMES = tuple(_PRESETS)
 #: each preset's name as a reader writes it (figures, tables): the preset's own title
-#: (uvms.params.Preset.title), beside its description
+#: (uvms.physical.Preset.title), beside its description
 PRESET_TITLES = {name: _get_preset(name).title or name for name in PRESET_NAMES}

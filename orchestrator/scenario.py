@@ -133,7 +133,7 @@ from pathlib import Path
 from uvms.conventions import DEFAULT_STEP
 from uvms.delay import MAX_DELAY_STEPS
 from uvms.kinds import LAWS as KIND_LAWS
-from uvms.params import RHO_SEAWATER  # noqa: F401  (the schema text names it)
+from uvms.physical import RHO_SEAWATER  # noqa: F401  (the schema text names it)
 from uvms.presets import PRESETS
 
 from . import sections

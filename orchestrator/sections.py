@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from uvms.components import COMPONENTS
-from uvms.params import RHO_MAX, SCALE_RANGE
+from uvms.physical import RHO_MAX, SCALE_RANGE
 from uvms.reference import start as reference_start_of
 
 from .inputs import Keys, ScenarioError
@@ -91,7 +91,7 @@ def models(data: dict) -> tuple[dict, dict, dict]:
         KEY.fail("nominal.rho", rho_hat, "must be >= 0 (kg/m3)")
     if not m_hat > 0:
         KEY.fail("nominal.mass_scale", m_hat, "must be > 0")
-    lo, hi = SCALE_RANGE                        # the core's ranges (uvms.params), with names
+    lo, hi = SCALE_RANGE                        # the core's ranges (uvms.physical), with names
     if rho_hat > RHO_MAX:
         KEY.fail("nominal.rho", rho_hat, f"at most {RHO_MAX:g} kg/m3 is allowed")
     for key, raw, v, what in (

@@ -39,7 +39,7 @@ import numpy as np
 from . import steps
 from .kinds import step_function
 from .parameters import Parameter
-from .params import ParameterError, check_scalar
+from .physical import ParameterError, check_scalar
 from .presets import get_preset
 from .signals import SIGNALS
 

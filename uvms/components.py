@@ -24,7 +24,7 @@ from .disturbance import DisturbanceGenerator, DisturbanceParams
 from .kinds import KINDS, component_class
 from .model import Model
 from .parameters import Parameter, param, table
-from .params import RHO_SEAWATER
+from .physical import RHO_SEAWATER
 from .signals import SIGNALS
 
 __all__ = ["COMPONENTS", "MAX_SUBSTEPS", "ActuatorDelay", "Component", "Controller",

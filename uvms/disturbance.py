@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .parameters import param
-from .params import ParameterError, check_code, check_scalar, fields_from_mapping
+from .physical import ParameterError, check_code, check_scalar, fields_from_mapping
 
 #: the mode's names, in code order (mode = 1 is filtered)
 MODES = ("off", "filtered", "held", "constant")

@@ -22,7 +22,7 @@ from numba import types
 from . import dynamics as dyn
 from .conventions import COS_THETA_MIN, AttitudeSingularityError
 from .hydro import cylinder_added_mass, rigid_inertia, strip_quadrature
-from .params import Environment, Preset, Scaling, check_scalar
+from .physical import Environment, Preset, Scaling, check_scalar
 from .presets import get_preset
 
 _F64 = np.dtype(np.float64)
@@ -180,7 +180,7 @@ class Model:
         g : gravity, m/s^2 (>= 0). Default 9.81.
         drag : evaluate vehicle and link drag. Default True.
         current : NED current velocity (3,), m/s. Default zero.
-        mass_scale, rho_scale, drag_scale : see :class:`uvms.params.Scaling`.
+        mass_scale, rho_scale, drag_scale : see :class:`uvms.physical.Scaling`.
         """
         preset = get_preset(name)
         changes = {k: v for k, v in (("rho", rho), ("g", g), ("drag", drag),

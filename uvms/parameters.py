@@ -39,7 +39,7 @@ class Parameter:
     choices: tuple = ()
     checked_as: str = ""
     """The name the core checks the value under when it is not ``name`` (the field of
-    uvms.params a plant's ``rho_true`` becomes: ``rho``; the tuple field a split parameter
+    uvms.physical a plant's ``rho_true`` becomes: ``rho``; the tuple field a split parameter
     is part of: ``omega_bounds``): how a refusal is reported under ``name``."""
 
     @property

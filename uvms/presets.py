@@ -2,7 +2,7 @@
 
 Values are exactly those of ``spec/MODEL.md`` §3. Tags: [S] sourced (source named),
 [A] assumed (no source gives the number; kept and recorded as an assumption).
-Units are SI (see each dataclass field in :mod:`uvms.params`).
+Units are SI (see each dataclass field in :mod:`uvms.physical`).
 
 Change log
 ----------
@@ -17,7 +17,7 @@ import math
 import numpy as np
 
 from .hydro import spheroid_added_mass
-from .params import RHO_SEAWATER, Arm, Environment, Link, Preset, Vehicle
+from .physical import RHO_SEAWATER, Arm, Environment, Link, Preset, Vehicle
 
 RHO_REF = RHO_SEAWATER  # kg/m^3 [S] sea water
 G = 9.81  # m/s^2 [S] MODEL.md §3

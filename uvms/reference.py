@@ -25,7 +25,7 @@ import numpy as np
 
 from ._jit import njit
 from .parameters import param, table
-from .params import ParameterError, check_code, check_scalar, fields_from_mapping
+from .physical import ParameterError, check_code, check_scalar, fields_from_mapping
 from .presets import get_preset
 
 #: the enumerations' names, in code order (vehicle_path = 1 is the helix)

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from uvms import AttitudeSingularityError, Model
-from uvms.params import Environment, Link, Scaling
+from uvms.physical import Environment, Link, Scaling
 
 m9 = Model.from_preset("jason_puma")
 Z9 = np.zeros(9)

@@ -218,7 +218,7 @@ def test_one_unit_text_for_every_figure():
 
 
 def test_a_vehicle_is_titled_by_its_preset():
-    """The figures' vehicle titles are the presets' own (uvms.params.Preset.title), not a
+    """The figures' vehicle titles are the presets' own (uvms.physical.Preset.title), not a
     second table."""
     from orchestrator.defaults import PRESET_NAMES, PRESET_TITLES
     from orchestrator.plots import run_title

@@ -41,7 +41,7 @@ from .. import dynamics as dyn
 from .._jit import njit
 from ..model import Model
 from ..parameters import param
-from ..params import ParameterError
+from ..physical import ParameterError
 from .shared import (
     Command,
     Inputs,

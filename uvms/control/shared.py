@@ -18,7 +18,7 @@ from .. import dynamics as dyn
 from ..conventions import check_attitude
 from ..model import Model
 from ..parameters import param
-from ..params import RHO_SEAWATER, ParameterError
+from ..physical import RHO_SEAWATER, ParameterError
 
 
 @dataclass

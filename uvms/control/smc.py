@@ -25,7 +25,7 @@ import numpy as np
 
 from ..model import Model
 from ..parameters import param
-from ..params import ParameterError
+from ..physical import ParameterError
 from .shared import (
     Command,
     Inputs,
