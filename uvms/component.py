@@ -37,9 +37,9 @@ import functools
 import numpy as np
 
 from . import steps
+from .checks import ParameterError, check_scalar
 from .kinds import step_function
 from .parameters import Parameter
-from .physical import ParameterError, check_scalar
 from .presets import get_preset
 from .signals import SIGNALS
 

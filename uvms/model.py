@@ -20,9 +20,10 @@ import numpy as np
 from numba import types
 
 from . import dynamics as dyn
+from .checks import check_scalar
 from .conventions import COS_THETA_MIN, AttitudeSingularityError
 from .hydro import cylinder_added_mass, rigid_inertia, strip_quadrature
-from .physical import Environment, Preset, Scaling, check_scalar
+from .physical import Environment, Preset, Scaling
 from .presets import get_preset
 
 _F64 = np.dtype(np.float64)

@@ -24,8 +24,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from ._jit import njit
+from .checks import ParameterError, check_code, check_scalar, fields_from_mapping
 from .parameters import param, table
-from .physical import ParameterError, check_code, check_scalar, fields_from_mapping
 from .presets import get_preset
 
 #: the enumerations' names, in code order (vehicle_path = 1 is the helix)

@@ -10,8 +10,8 @@ import re
 import numpy as np
 import pytest
 
+from uvms.checks import ParameterError
 from uvms.components import COMPONENTS
-from uvms.physical import ParameterError
 
 BAD_REALS = (-1.0, 0.0, math.nan, 1e300, -1e300)
 BAD_INTEGERS = (-7, 10**6)

@@ -39,9 +39,9 @@ import numpy as np
 
 from .. import dynamics as dyn
 from .._jit import njit
+from ..checks import ParameterError
 from ..model import Model
 from ..parameters import param
-from ..physical import ParameterError
 from .shared import (
     Command,
     Inputs,

@@ -15,10 +15,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import dynamics as dyn
+from ..checks import ParameterError
 from ..conventions import check_attitude
 from ..model import Model
 from ..parameters import param
-from ..physical import RHO_SEAWATER, ParameterError
+from ..physical import RHO_SEAWATER
 
 
 @dataclass

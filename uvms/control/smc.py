@@ -23,9 +23,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..checks import ParameterError
 from ..model import Model
 from ..parameters import param
-from ..physical import ParameterError
 from .shared import (
     Command,
     Inputs,
