@@ -1,7 +1,8 @@
 """The checks of a parameter value every parameter dataclass of the core shares (the
-physical ones of uvms.physical, the components' of uvms.parameters): a refused value raises
-``ParameterError`` (a ``ValueError``) naming the field, the value and what is allowed; a
-component re-raises it under the name of the variable that was set (uvms.component)."""
+physical ones of uvms.physical, the components' of uvms.parameter_table): a refused value
+raises ``ParameterError`` (a ``ValueError``) naming the field, the value and what is
+allowed; a component re-raises it under the name of the variable that was set
+(uvms.component)."""
 
 from __future__ import annotations
 

@@ -39,7 +39,7 @@ import numpy as np
 from . import steps
 from .checks import ParameterError, check_scalar
 from .kinds import step_function
-from .parameters import Parameter
+from .parameter_table import Parameter
 from .presets import get_preset
 from .signals import SIGNALS
 

@@ -23,7 +23,7 @@ from .delay import ActuatorDelay, SensorDelay
 from .disturbance import DisturbanceGenerator, DisturbanceParams
 from .kinds import KINDS, component_class
 from .model import Model
-from .parameters import Parameter, param, table
+from .parameter_table import Parameter, param, table
 from .physical import RHO_SEAWATER
 from .signals import SIGNALS
 
@@ -40,7 +40,7 @@ MAX_SUBSTEPS = 1000
 
 @dataclass(frozen=True)
 class PlantSettings:
-    """The plant component's parameters (the table of uvms.parameters): the *true* system
+    """The plant component's parameters (the table of uvms.parameter_table): the *true* system
     of a study; the controllers hold the nominal one (spec/CONTROL.md §5)."""
 
     eta0: tuple = param("initial eta", "pose", size="N", value=0.0)

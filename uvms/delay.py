@@ -44,7 +44,7 @@ import numpy as np
 
 from . import steps
 from .component import Component
-from .parameters import param, table
+from .parameter_table import param, table
 
 #: most steps of delay: 1 s at a 0.1 ms base step, 10 s at the default 1 ms, far beyond
 #: the margins of these loops (ms); the ring holds steps + 1 samples of 2 N values (at
@@ -54,7 +54,7 @@ MAX_DELAY_STEPS = 10_000
 
 @dataclass(frozen=True)
 class DelaySettings:
-    """A delay component's parameter (the table of uvms.parameters)."""
+    """A delay component's parameter (the table of uvms.parameter_table)."""
 
     steps: int = param(f"transport delay, in communication steps (0 to {MAX_DELAY_STEPS}; "
                        "0: the input passes through unchanged)", integer=True, default=0)

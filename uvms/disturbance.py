@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .checks import ParameterError, check_code, check_scalar, fields_from_mapping
-from .parameters import param
+from .parameter_table import param
 
 #: the mode's names, in code order (mode = 1 is filtered)
 MODES = ("off", "filtered", "held", "constant")

@@ -25,7 +25,7 @@ import numpy as np
 
 from ._jit import njit
 from .checks import ParameterError, check_code, check_scalar, fields_from_mapping
-from .parameters import param, table
+from .parameter_table import param, table
 from .presets import get_preset
 
 #: the enumerations' names, in code order (vehicle_path = 1 is the helix)

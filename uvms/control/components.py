@@ -12,7 +12,7 @@ import numpy as np
 from .. import steps
 from ..component import Component
 from ..model import Model
-from ..parameters import table
+from ..parameter_table import table
 
 
 class Controller(Component):

@@ -41,7 +41,7 @@ from .. import dynamics as dyn
 from .._jit import njit
 from ..checks import ParameterError
 from ..model import Model
-from ..parameters import param
+from ..parameter_table import param
 from .shared import (
     Command,
     Inputs,

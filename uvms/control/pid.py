@@ -35,7 +35,7 @@ from .. import dynamics as dyn
 from .._cfuncs import SIGNATURE, table
 from .._jit import cfunc, njit
 from ..model import Model
-from ..parameters import param
+from ..parameter_table import param
 from ..steps import DEFER, N_INPUTS, OK, TIME, TS, _due, _publish, _views, arg
 from .components import Controller
 from .shared import (

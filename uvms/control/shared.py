@@ -18,7 +18,7 @@ from .. import dynamics as dyn
 from ..checks import ParameterError
 from ..conventions import check_attitude
 from ..model import Model
-from ..parameters import param
+from ..parameter_table import param
 from ..physical import RHO_SEAWATER
 
 
@@ -142,7 +142,7 @@ def check_sample_time(Ts: float) -> float:
 @dataclass(frozen=True)
 class ControllerSettings:
     """The parameters every controller component has besides its law's own (the table of
-    uvms.parameters; the component checks the values): the baseline error dynamics, the
+    uvms.parameter_table; the component checks the values): the baseline error dynamics, the
     controller's *nominal* model (the plant holds the true one), the actuator limits and
     the sampling."""
 

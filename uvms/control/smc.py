@@ -25,7 +25,7 @@ import numpy as np
 
 from ..checks import ParameterError
 from ..model import Model
-from ..parameters import param
+from ..parameter_table import param
 from .shared import (
     Command,
     Inputs,
