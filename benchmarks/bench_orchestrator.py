@@ -25,11 +25,12 @@ _BACKENDS = r"""
 import json, sys, time
 import numba
 import numpy as np
-from orchestrator import scenario as S, system, wiring
+from orchestrator import scenario as S, wiring
 from orchestrator.master import Master
 from orchestrator.metrics import Metrics
 from orchestrator.results import Recorder
 from orchestrator.runner import tau_max_of
+from orchestrator.units import make_units
 fmu_dir, chunk, repeats = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
 paths = sys.argv[4:]
 # every scenario, each backend under the master's compiled loop (what a run takes) and
@@ -45,7 +46,7 @@ def masters_for(tag):
         sc = S.load(path).with_overrides(duration=chunk * 1e-3 * (repeats + 1))
         links = wiring.wire(sc)
         for key, backend, loop in LOOPS:
-            m = Master(sc, system.make_units(sc, links, backend, fmu_dir), links, loop=loop)
+            m = Master(sc, make_units(sc, links, backend, fmu_dir), links, loop=loop)
             m.initialize()
             m.prepare()
             rec = Recorder(m, Metrics(len(tau_max_of(sc)), sc.step, 10.0, tau_max_of(sc),
@@ -141,14 +142,15 @@ os._exit(0)
 
 _ORCH = r"""
 import json, sys, time
-from orchestrator import scenario as S, system, wiring
+from orchestrator import scenario as S, wiring
 from orchestrator.master import Master
 from orchestrator.metrics import Metrics
 from orchestrator.results import Recorder
 from orchestrator.runner import tau_max_of
+from orchestrator.units import make_units
 sc = S.from_dict(json.loads(sys.argv[1]))
 links = wiring.wire(sc)
-m = Master(sc, system.make_units(sc, links, "fmu", sys.argv[2]), links)
+m = Master(sc, make_units(sc, links, "fmu", sys.argv[2]), links)
 m.initialize()
 rec = Recorder(m, Metrics(len(tau_max_of(sc)), sc.step, 10.0, tau_max_of(sc), l1=True))
 m.run(rec, until=1)

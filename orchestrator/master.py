@@ -1,6 +1,6 @@
 """The co-simulation master: fixed base step, Gauss-Seidel or Jacobi coupling, multi-rate.
 
-Backend-agnostic: it drives ``orchestrator.system.Unit`` objects (direct components or
+Backend-agnostic: it drives ``orchestrator.units.Unit`` objects (direct components or
 FMUs) through one vectorised input write, one ``do_step`` and one vectorised output read
 per instance step; connections are precomputed (slice -> slice copies between the units'
 buffers).
@@ -54,7 +54,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .scenario import NS, Scenario
-from .system import StepError, Unit
+from .units import StepError, Unit
 
 
 @dataclass

@@ -9,9 +9,10 @@ import shutil
 import sys
 from pathlib import Path
 
-from . import folders, system
+from . import folders
 from .input_files import size_text
 from .scenario import Scenario
+from .units import fmu_path, user_fmu_path
 from .wiring import signature_of
 
 
@@ -79,16 +80,16 @@ def ensure_fmus(scenario: Scenario, fmu_dir: Path, log=print) -> dict:
     before anything is built."""
     from .fmu_file import check_fmu
     ours = [i for i in scenario.instances if not i.source]
-    missing = check_present([system.fmu_path(fmu_dir, scenario.preset, i.kind)
+    missing = check_present([fmu_path(fmu_dir, scenario.preset, i.kind)
                              for i in ours])
     missing = [i.kind for i in ours
-               if system.fmu_path(fmu_dir, scenario.preset, i.kind) in missing]
+               if fmu_path(fmu_dir, scenario.preset, i.kind) in missing]
     if missing:
         from .build import build
         log(f"FMUs missing in {fmu_dir}/{scenario.preset} ({', '.join(missing)}): building "
             "them (about 1.5 minutes on 2 cores)")
         build(presets=(scenario.preset,), out=fmu_dir)
-    out = {i.name: check_fmu(system.fmu_path(fmu_dir, scenario.preset, i.kind), i.kind,
+    out = {i.name: check_fmu(fmu_path(fmu_dir, scenario.preset, i.kind), i.kind,
                              scenario.preset).record() for i in ours}
     out.update(user_fmus(scenario, fmu_dir))
     return out
@@ -122,7 +123,7 @@ def user_fmus(scenario: Scenario, fmu_dir: Path | None = None) -> dict:
     for i in scenario.instances:
         if i.kind != "fmu":
             continue
-        path = system.user_fmu_path(i, fmu_dir)
+        path = user_fmu_path(i, fmu_dir)
         try:
             f = check_fmu(path)
         except FMUFileError as exc:

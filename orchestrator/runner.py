@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import folders, system
+from . import folders
 from .defaults import DEFAULT_FMU_DIR
 from .fmu_file import ExtractionError, FMUFileError
 from .interrupts import Interrupts
@@ -39,7 +39,7 @@ from .progress import Progress
 from .provenance import git_revision, versions
 from .results import COLUMNS_CSV, OutputError, Recorder, measured, write_columns, write_json
 from .scenario import Scenario
-from .system import Abandoned, StepError
+from .units import Abandoned, StepError, make_units
 from .wiring import wire
 
 
@@ -110,7 +110,7 @@ def run(scenario: Scenario, *, out: Path | None = None, backend: str = "fmu",
     raises FolderError (a ValueError); a folder that cannot be created raises OutputError;
     results that would not fit the disk raise RunError. Nothing has run then.
 
-    ``units``: instances made earlier by ``system.make_units`` for a scenario of the same
+    ``units``: instances made earlier by ``units.make_units`` for a scenario of the same
     structure (preset, controller type, connections), to be reset and reused instead of
     instantiated (campaign workers); the caller keeps them (they are not closed here, and a
     unit that cannot be reset is replaced in the dict by a new one).
@@ -209,7 +209,7 @@ def _run(scenario, out, backend, fmu_dir, progress, figures, log, keep_data, uni
                 # a stuck isolated call ends at the deadline
                 held.enter_context(isolation_guard(deadline))
             if units is None:
-                own = system.make_units(scenario, links, backend, fmu_dir)
+                own = make_units(scenario, links, backend, fmu_dir)
 
                 def close():
                     if master is not None:
@@ -355,8 +355,8 @@ def _reuse(units: dict, scenario: Scenario, links, backend, fmu_dir) -> None:
     for name in list(units):
         if not units[name].reset():
             units[name].close()
-            units[name] = system.make_units(scenario, links, backend, fmu_dir,
-                                            names=(name,))[name]
+            units[name] = make_units(scenario, links, backend, fmu_dir,
+                                     names=(name,))[name]
 
 
 def _write_folder(out, scenario, recorder, metrics, meta, figures, log, keep_data,

@@ -63,7 +63,7 @@ from .fmu_file import check_fmu
 from .fmu_interface import group
 from .results import atomic_write
 from .scenario import NS, Scenario
-from .system import fmu_path, unit_outputs, user_fmu_path
+from .units import fmu_path, unit_outputs, user_fmu_path
 from .wiring import element_names, public, signature_of, wire
 
 URIS = {"ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",

@@ -43,7 +43,7 @@ taken where the signal has that many elements). A module path ``package.module``
 as files (``importlib.util.find_spec`` of its top-level name, which does not execute it,
 then the package's folders), so no package code runs either.
 
-When a run starts (``system.PythonUnit``) the module is imported and the class is
+When a run starts (``units.PythonUnit``) the module is imported and the class is
 constructed as ``Class(preset)``; the instance must have ``inputs`` and ``outputs`` (dicts
 name -> 1-D float64 arrays, written and read in place) of the declared names and sizes,
 ``initialize(t0)`` and ``do_step(t, h)`` (raising ``ValueError`` to refuse), and, when it

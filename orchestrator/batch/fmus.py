@@ -20,14 +20,14 @@ def needed(plan) -> list[tuple[str, str]]:
 def user_fmus(plan) -> dict:
     """``user/<sha256>.fmu`` -> the instance of every user FMU the plan uses (the file
     the scenarios were read from; a worker on another machine gets a copy at that key,
-    ``system.user_fmu_path``)."""
+    ``units.user_fmu_path``)."""
     return {f"user/{i.sha256}.fmu": i for s in plan.tasks for i in s.scenario.instances
             if i.kind == "fmu"}
 
 
 def files(plan, fmu_dir: Path) -> dict:
     from ..fmu_file import check_fmu
-    from ..system import fmu_path
+    from ..units import fmu_path
     out = {}
     for p, k in needed(plan):
         check_fmu(fmu_path(fmu_dir, p, k), k, p)          # FMUFileError before shipping
@@ -43,7 +43,7 @@ def fmu_set(plan, fmu_dir: Path, log) -> dict:
     campaign.json, compared on resume, checked by the workers."""
     from ..fmu_file import check_fmu
     from ..preflight import check_present
-    from ..system import fmu_path
+    from ..units import fmu_path
     need = needed(plan)
     absent = set(check_present([fmu_path(fmu_dir, p, k) for p, k in need]))
     missing = sorted({p for p, k in need if fmu_path(fmu_dir, p, k) in absent})
@@ -86,7 +86,7 @@ def same_fmus(sc: Scenario, fmu_dir: str, expected: dict) -> None:
     """The sample's FMU files are the ones the campaign recorded when it started (not a
     rebuild made while it runs): ValueError otherwise (a failed sample)."""
     from ..fmu_file import check_fmu
-    from ..system import fmu_path
+    from ..units import fmu_path
     for i in sc.instances:
         if i.source:            # a user's unit: checked by the run (preflight.user_fmus)
             continue

@@ -73,10 +73,10 @@ class _WorkerState:
     def make(self, sc: Scenario, links, backend: str, expected: dict) -> dict:
         """New units of the scenario's structure (its FMU files checked against the
         digests the batch recorded)."""
-        from .. import system
+        from ..units import make_units
         if backend == "fmu":
             same_fmus(sc, self.fmu_dir, expected or {})
-        return system.make_units(sc, links, backend, self.fmu_dir)
+        return make_units(sc, links, backend, self.fmu_dir)
 
     def free(self) -> None:
         for units in self.units.values():

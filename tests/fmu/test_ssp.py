@@ -259,7 +259,7 @@ import json, sys
 import numpy as np
 from orchestrator.master import Master
 from orchestrator.scenario import from_dict
-from orchestrator.system import make_units
+from orchestrator.units import make_units
 from orchestrator.wiring import wire
 sc = from_dict(json.loads(sys.argv[1]))
 links = wire(sc)

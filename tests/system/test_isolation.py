@@ -279,15 +279,15 @@ def test_the_python_loop_drives_an_isolated_unit_as_the_compiled_loop_does(forei
     """Without the compiled loop (a Python class in the system, or loop="python") the
     isolated unit's bound calls (writer/reader/stepper over the proxy) give the same rows
     (tolerance 0: the same floats in the same order)."""
-    from orchestrator import system
     from orchestrator.master import Master
     from orchestrator.results import Recorder
+    from orchestrator.units import make_units
     from orchestrator.wiring import wire
     sc = scenario.load(write(foreign, "loops", isolate=True, duration=0.5))
     links = wire(sc)
     data = {}
     for loop in ("python", "compiled"):
-        units = system.make_units(sc, links, "direct")
+        units = make_units(sc, links, "direct")
         try:
             master = Master(sc, units, links, loop=loop)
             master.initialize()
@@ -409,7 +409,7 @@ def test_a_unit_whose_setup_fails_after_instantiation_frees_its_instance(foreign
     that second step; the instance is closed, not leaked (isolated: its process ended and
     collected)."""
     from orchestrator import isolation
-    from orchestrator.system import FMUUnit
+    from orchestrator.units import FMUUnit
     started, real = [], isolation.IsolatedInstance.__init__
 
     def spy(self, *args, **kw):

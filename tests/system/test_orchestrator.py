@@ -271,15 +271,16 @@ def test_progress_bar_reports_time_rtf_and_eta(capsys):
 _REUSE = r"""
 import json, sys
 import numpy as np
-from orchestrator import scenario as scn, system, wiring
+from orchestrator import scenario as scn, wiring
 from orchestrator.runner import run
+from orchestrator.units import make_units
 fmu_dir, backend = sys.argv[1], sys.argv[2]
 base = {"preset": "mares", "duration": 0.3, "controller": {"type": "smc"},
         "outputs": {"interval": 0.001}, "disturbance": {"mode": "filtered"}}
 a = scn.from_dict({**base, "seed": 1, "uncertainty": {"delta_rho": 0.1}})
 b = scn.from_dict({**base, "seed": 2, "uncertainty": {"delta_M": 0.5},
                    "controller": {"type": "smc", "Kp": 1.0}})
-units = system.make_units(a, wiring.wire(a), backend, fmu_dir)
+units = make_units(a, wiring.wire(a), backend, fmu_dir)
 kw = dict(backend=backend, fmu_dir=fmu_dir, progress=False, figures=False, keep_data=True)
 ra1 = run(a, units=units, **kw)
 rb = run(b, units=units, **kw)
@@ -359,13 +360,14 @@ def test_a_run_past_its_timeout_stops_failed_and_keeps_what_it_computed(tmp_path
 
 _BAD_INIT = r"""
 import json, sys
-from orchestrator import scenario as scn, system, wiring
+from orchestrator import scenario as scn, wiring
+from orchestrator.units import StepError, make_units
 sc = scn.from_dict({"preset": "mares", "duration": 0.1, "controller": {"type": "fbl"}})
-units = system.make_units(sc, wiring.wire(sc), "fmu", sys.argv[1], names=("plant",))
+units = make_units(sc, wiring.wire(sc), "fmu", sys.argv[1], names=("plant",))
 try:
     units["plant"].initialize(0.0, {"h_max": -1.0}, {})
     out = {"raised": False}
-except system.StepError as exc:
+except StepError as exc:
     out = {"raised": True, "message": str(exc), "dead": units["plant"].instance.dead}
 units["plant"].close()
 print(json.dumps(out))
@@ -389,9 +391,10 @@ def test_a_parameter_the_fmu_rejects_fails_at_initialisation(fmu_dir):
 _LOOPS = r"""
 import json, sys, tomllib
 import numpy as np
-from orchestrator import scenario as scn, system, wiring
+from orchestrator import scenario as scn, wiring
 from orchestrator.master import Master
 from orchestrator.results import Recorder
+from orchestrator.units import StepError, make_units
 fmu_dir, failing = sys.argv[1], sys.argv[2]
 helix = tomllib.loads(open("scenarios/examples/jason_l1_helix.toml").read())
 helix.update(duration=0.5, outputs={"interval": 0.001})
@@ -408,7 +411,7 @@ for case, data in cases.items():
     runs = {}
     # interrupted: the compiled loop stops after its third poll, the Python one runs to there
     for loop in (("compiled", "python") if case == "interrupted" else ("python", "compiled")):
-        units = system.make_units(sc, links, "fmu", fmu_dir)
+        units = make_units(sc, links, "fmu", fmu_dir)
         m = Master(sc, units, links, loop=loop)
         m.initialize()
         rec = Recorder(m, None)
@@ -421,7 +424,7 @@ for case, data in cases.items():
         error = None
         try:
             m.run(rec, should_stop=stop, until=until)
-        except system.StepError as exc:
+        except StepError as exc:
             error = [str(exc), exc.status, exc.time, exc.instance]
         runs[loop] = {"compiled": m.compiled, "steps": m.step_done, "error": error,
                       "data": rec.data()}

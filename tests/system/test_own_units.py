@@ -288,7 +288,7 @@ def test_a_campaign_with_the_users_controller(own_example, fmu_dir, tmp_path):
 def test_a_remote_worker_gets_the_users_fmu_shipped(own_example, fmu_dir, tmp_path):
     """With --scheduler the FMUs are shipped to the workers as bytes: the user's FMU goes as
     ``user/<sha256>.fmu`` and a worker where the scenario's path does not exist finds that
-    copy (system.user_fmu_path); the digest recorded for the campaign is the file's."""
+    copy (units.user_fmu_path); the digest recorded for the campaign is the file's."""
     import dataclasses
 
     from orchestrator.batch import fmus, plan
@@ -304,7 +304,7 @@ def test_a_remote_worker_gets_the_users_fmu_shipped(own_example, fmu_dir, tmp_pa
     folder = tmp_path / "worker"
     (folder / "user").mkdir(parents=True)
     (folder / key).write_bytes(shipped[key])
-    from orchestrator.system import user_fmu_path
+    from orchestrator.units import user_fmu_path
     elsewhere = dataclasses.replace(inst, source=str(tmp_path / "not-here" / "PDController.fmu"))
     assert user_fmu_path(elsewhere, folder) == folder / key
     assert user_fmu_path(inst, folder) == Path(inst.source)      # the file itself, when there

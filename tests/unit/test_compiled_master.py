@@ -17,7 +17,7 @@ from orchestrator import scenario as scn
 from orchestrator.compiled import DIRECT, Native, address, f64_pointer
 from orchestrator.master import Master
 from orchestrator.results import Recorder
-from orchestrator.system import StepError, Unit, make_units
+from orchestrator.units import StepError, Unit, make_units
 from orchestrator.wiring import signature, wire
 
 #: kernel_args of a toy: block address, inputs, outputs, calls so far, decline every

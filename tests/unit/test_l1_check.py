@@ -107,7 +107,7 @@ def test_runner_does_not_import_the_analysis():
     and finds neither module loaded."""
     import subprocess
     import sys
-    code = ("import sys, orchestrator.runner, orchestrator.master, orchestrator.system; "
+    code = ("import sys, orchestrator.runner, orchestrator.master, orchestrator.units; "
             "bad = sorted(m for m in sys.modules if m.split('.')[0] in ('analysis', 'control'));"
             "print(bad); raise SystemExit(1 if bad else 0)")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)

@@ -7,7 +7,7 @@ import pytest
 
 from orchestrator import scenario as scn
 from orchestrator.master import Master
-from orchestrator.system import StepError, Unit
+from orchestrator.units import StepError, Unit
 from orchestrator.wiring import wire
 
 

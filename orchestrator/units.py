@@ -1,5 +1,6 @@
-"""A system: component instances, their parameters and rates, and the connections between
-them, plus the two backends that run it.
+"""The co-simulation units of a run (units of simulation, not of measure: those are the
+signal table's, uvms.signals): component instances, their parameters and rates, and the
+connections between them, plus the two backends that run them.
 
 Connections come from ``orchestrator.wiring`` (``wire``: links by signal name, a
 scenario's overrides; ``signature``: a component kind's inputs and outputs).
