@@ -7,7 +7,7 @@ base step, every instance stepping every base step, results recorded):
   each in its own process (libcosim must not share the interpreter of the FMU host),
   alternated over repeats;
 * the real-time factor (simulated s per wall s, start-up excluded) of the fmu backend;
-* the fmu backend under the master's compiled loop (``orchestrator.compiled``, what a run
+* the fmu backend under the master's compiled loop (``orchestrator.compiled_loop``, what a run
   uses) and under its Python loop, in one process, alternated, with and without the
   components' work.
 """

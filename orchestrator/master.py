@@ -32,7 +32,7 @@ inputs hold a non-finite value, the error names the output that produced it inst
 (``NonFinite``: ``controller.u_1 = nan at t = 1 s, feeding plant.tau[1] (...)``).
 
 Two loops do the same steps with the same floats (recorded rows bit for bit equal):
-* the compiled loop (``orchestrator.compiled``, numba over C function addresses), taken
+* the compiled loop (``orchestrator.compiled_loop``, numba over C function addresses), taken
   when every unit has native calls (``Unit.native()``: an FMU's fmi2SetReal/GetReal/DoStep,
   a direct component's compiled step). Python calls it for a slice of base steps (up to
   the recorder's free rows and about ``SLICE`` s of wall time), and between slices it
@@ -232,7 +232,7 @@ class Master:
         does not pay for it. True if the compiled loop runs."""
         plan = self._compiled_plan()
         if plan is not None:
-            from .compiled import POS, M
+            from .compiled_loop import POS, M
             plan.state[M], plan.state[POS] = self.step_done, 0
             plan.call(plan.no_records, plan.scratch, plan.scratch_m, self.step_done, 0, 0)
         return bool(self.compiled)
@@ -250,7 +250,7 @@ class Master:
             self.compiled = self.loop != "python" and not missing
             if self.compiled:
                 try:
-                    from .compiled import Plan
+                    from .compiled_loop import Plan
                 except ImportError:     # no numba/llvmlite here: the Python loop
                     if self.loop == "compiled":
                         raise
@@ -268,7 +268,7 @@ class Master:
         return self._plan
 
     def _run_compiled(self, plan, observe, until, should_stop, progress) -> int:
-        from .compiled import CALL, CALLS, DEFER, FAILED, POS, ROWS, STATUS, UNIT, M
+        from .compiled_loop import CALL, CALLS, DEFER, FAILED, POS, ROWS, STATUS, UNIT, M
         end = self.n_steps if until is None else min(until, self.n_steps)
         takes_rows = hasattr(observe, "rows_written")
         records = plan.records(observe.unit_columns()) if takes_rows else plan.no_records

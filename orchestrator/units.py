@@ -92,7 +92,7 @@ class Unit:
 
     def native(self):
         """The unit's C entry points for the master's compiled loop
-        (``orchestrator.compiled.Native``, valid after ``initialize``), or None: the
+        (``orchestrator.compiled_loop.Native``, valid after ``initialize``), or None: the
         master then runs its Python loop."""
         return None
 
@@ -183,7 +183,7 @@ class DirectUnit(Unit):
         step = int(getattr(c, "step_address", 0) or 0)
         if not step:
             return None
-        from .compiled import DIRECT, Native, address
+        from .compiled_loop import DIRECT, Native, address
         args = c.kernel_args
         if not (isinstance(args, np.ndarray) and args.dtype == np.int64
                 and args.flags.c_contiguous):
@@ -268,7 +268,7 @@ class FMUUnit(Unit):
             raise
 
     def native(self):
-        from .compiled import FMU, Native
+        from .compiled_loop import FMU, Native
         in_port, out_port = self._ports
         calls = self.instance.native_calls()
         in_vr, in_buf = in_port.addresses() if in_port else (0, 0)

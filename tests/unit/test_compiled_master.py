@@ -1,4 +1,4 @@
-"""The master's compiled loop (orchestrator.compiled) against its Python loop, on the
+"""The master's compiled loop (orchestrator.compiled_loop) against its Python loop, on the
 direct path: recorded rows bit for bit equal (Gauss-Seidel, Jacobi, multi-rate), a step a
 component declines run by Python and the loop resumed within the base step, the same
 StepError at the same step, an interruption that leaves consistent rows.
@@ -14,7 +14,7 @@ import pytest
 from numba import types
 
 from orchestrator import scenario as scn
-from orchestrator.compiled import DIRECT, Native, address, f64_pointer
+from orchestrator.compiled_loop import DIRECT, Native, address, f64_pointer
 from orchestrator.master import Master
 from orchestrator.results import Recorder
 from orchestrator.units import StepError, Unit, make_units
