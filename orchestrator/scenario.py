@@ -147,7 +147,7 @@ from .input_files import (  # noqa: F401
     MAX_TOML_DEPTH,
     size_text,
 )
-from .inputs import (  # noqa: F401
+from .keys import (  # noqa: F401
     MAX_NAME,
     Keys,
     ScenarioError,

@@ -14,7 +14,7 @@ from uvms.components import COMPONENTS
 from uvms.physical import RHO_MAX, SCALE_RANGE
 from uvms.reference import start as reference_start_of
 
-from .inputs import Keys, ScenarioError
+from .keys import Keys, ScenarioError
 
 KEY = Keys("scenario key", ScenarioError)
 #: any preset: the parameter names, sizes and vocabularies do not depend on it

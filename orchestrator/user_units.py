@@ -77,7 +77,7 @@ from uvms.presets import get_preset
 from uvms.signals import SIGNALS
 
 from .input_files import MAX_FMU_BYTES, MAX_SPEC_BYTES, UnusableFile, absent, check_regular
-from .inputs import Keys, ScenarioError
+from .keys import Keys, ScenarioError
 
 KEY = Keys("scenario key", ScenarioError)
 #: InstanceSpec.kind of a user's unit: the table key that gives its source

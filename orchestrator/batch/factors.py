@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import scenario as scn
-from ..inputs import Keys, ScenarioError
+from ..keys import Keys, ScenarioError
 
 DIST_KINDS = ("uniform", "normal", "integers", "choice", "grid")
 #: scenario keys that cannot be factors (the campaign sets duration; names are per sample)

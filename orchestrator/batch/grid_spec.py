@@ -10,7 +10,7 @@ from pathlib import Path
 
 from .. import scenario as scn
 from ..defaults import BACKENDS, DEFAULT_BACKEND, PRESET_NAMES
-from ..inputs import Keys, ScenarioError
+from ..keys import Keys, ScenarioError
 from ..user_units import absolute
 from .factors import BatchError, Factor
 from .plan import Plan, expand, fingerprint, read_toml

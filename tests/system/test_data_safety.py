@@ -152,7 +152,7 @@ def test_a_dangling_symlink_or_a_file_as_out_is_refused(tmp_path):
 @pytest.mark.parametrize("name", ["", ".", "..", "../../x", "/abs", "a/b", "x" * 300,
                                   "a\x00b"])
 def test_names_must_be_plain_file_names(name):
-    """The one name check (orchestrator.inputs.check_name) the scenario, grid and campaign
+    """The one name check (orchestrator.keys.check_name) the scenario, grid and campaign
     readers use: a name can never escape results/ (test_bad_input_cli runs the CLI)."""
     with pytest.raises(ValueError, match="plain file name"):
         scn.check_name("scenario key name", name)

@@ -745,7 +745,7 @@ def test_the_bounds_are_the_stated_ones():
 
 @pytest.mark.parametrize("how", ["array", "inline", "dotted"])
 def test_64_levels_parse_and_65_are_refused(how):
-    from orchestrator.inputs import ScenarioError, parse_toml
+    from orchestrator.keys import ScenarioError, parse_toml
     for n in range(40, 70):
         text = H.deep_toml(n, how).decode()
         found = input_files.toml_depth(text)
