@@ -407,7 +407,7 @@ def build(presets=PRESET_NAMES, out: str | Path = DEFAULT_FMU_DIR,
 
 def _build(todo, current, claim, log, runtime, runtime_lib, core_source, common,
            t0) -> list[BuiltFMU]:
-    from .results import atomic_write
+    from .atomic import atomic_write
     out = claim.path
     presets = tuple(dict.fromkeys(p for p, _ in todo))
     with tempfile.TemporaryDirectory(prefix="uvms-build-") as tmp:

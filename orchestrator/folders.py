@@ -29,7 +29,7 @@ never replaced or deleted, with or without ``--force``; a file it lists is repla
 the command continuing that folder's work (a run writing its files, a grid or campaign
 resuming its record) or with ``--force``, which deletes exactly the listed files (and the
 folders it created, once empty) — nothing is matched by name or pattern. Writing through
-``results.atomic_write`` (and the streams) into a folder this process has claimed lists the
+``atomic.atomic_write`` (and the streams) into a folder this process has claimed lists the
 file in its marker (``before_write``), and refuses a file in the way that is not listed.
 """
 
@@ -49,7 +49,7 @@ from pathlib import Path, PurePosixPath
 
 MARKER = ".uvms-cosim"
 #: the hidden sub-folder of a folder written into that holds the temporary files of atomic
-#: writes (``results.atomic_write``): a process killed while writing leaves its half-written
+#: writes (``atomic.atomic_write``): a process killed while writing leaves its half-written
 #: file there, never under a name a reader takes for a result
 STAGING = ".uvms-cosim-staging"
 #: the marker's format: 2 lists the files and names its folder; a marker without it was
@@ -795,13 +795,13 @@ def _check_files(folder: Path, record: dict, rels, *, replace: bool, hint: str) 
                               "another folder")
 
 
-#: the name ``results.atomic_write`` gives a temporary file in a staging folder
+#: the name ``atomic.atomic_write`` gives a temporary file in a staging folder
 TEMPORARY = re.compile(r"\..+\.[0-9a-f]{8}\.tmp")
 
 
 def _drop_staged(folder: Path, record: dict) -> None:
     """The temporary files of atomic writes that a killed writer left in the staging
-    folders the marker lists (only files named as ``results.atomic_write`` names them;
+    folders the marker lists (only files named as ``atomic.atomic_write`` names them;
     this process holds the lock now, so no write of ours is under way), then each staging
     folder once it is empty (and unlisted when gone); also temporary files listed one by
     one (markers of the previous release)."""

@@ -54,7 +54,7 @@ def save(fig, path: Path, fmt: str | None = None) -> str:
     listed in its marker first (the one writing rule)."""
     import matplotlib.pyplot as plt
 
-    from .results import atomic_write
+    from .atomic import atomic_write
     try:
         path, fmt = figure_path(path, fmt)
     except ValueError:

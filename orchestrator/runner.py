@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from . import folders
+from .atomic import write_json
 from .defaults import DEFAULT_FMU_DIR
 from .fmu_file import ExtractionError, FMUFileError
 from .interrupts import Interrupts
@@ -37,7 +38,7 @@ from .plots import DEFAULT_FORMAT
 from .preflight import RunError, check_space, ensure_fmus, prepare_output, user_fmus  # noqa: F401
 from .progress import Progress
 from .provenance import git_revision, versions
-from .results import COLUMNS_CSV, OutputError, Recorder, measured, write_columns, write_json
+from .results import COLUMNS_CSV, OutputError, Recorder, measured, write_columns
 from .scenario import Scenario
 from .units import Abandoned, StepError, make_units
 from .wiring import wire

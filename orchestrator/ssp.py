@@ -59,9 +59,9 @@ from pathlib import Path
 
 import numpy as np
 
+from .atomic import atomic_write
 from .fmu_file import check_fmu
 from .fmu_interface import group
-from .results import atomic_write
 from .scenario import NS, Scenario
 from .units import fmu_path, unit_outputs, user_fmu_path
 from .wiring import element_names, public, signature_of, wire

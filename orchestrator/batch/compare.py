@@ -9,8 +9,8 @@ import io
 import math
 from pathlib import Path
 
+from ..atomic import atomic_write
 from ..metrics import flag_names
-from ..results import atomic_write
 from .figures import bars, unit
 from .grid_spec import VEHICLE
 from .store import METRICS, number

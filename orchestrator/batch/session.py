@@ -9,10 +9,11 @@ import time
 from pathlib import Path
 
 from .. import folders
+from ..atomic import write_json
 from ..defaults import BACKENDS, DEFAULT_BACKEND, DEFAULT_FMU_DIR
+from ..folders import OutputError
 from ..interrupts import signals_held
 from ..plots import DEFAULT_FORMAT
-from ..results import OutputError, write_json
 from .execute import execute
 from .factors import BatchError
 from .fmus import check_recorded, fmu_set

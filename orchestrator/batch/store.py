@@ -17,9 +17,10 @@ import re
 from pathlib import Path
 
 from .. import folders
+from ..atomic import atomic_write
+from ..folders import OutputError
 from ..metrics import HEADLINE
 from ..preflight import NoSpaceError
-from ..results import OutputError, atomic_write
 from .factors import BatchError, fmt
 
 RUNS, METRICS_JSONL, CAMPAIGN_JSON = "runs.csv", "metrics.jsonl", "campaign.json"

@@ -11,8 +11,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ..atomic import atomic_write
 from ..plots import DEFAULT_FORMAT
-from ..results import atomic_write
 from .factors import fmt
 from .figures import box_plots, unit
 from .store import RUNS, csv_field, number, read_runs

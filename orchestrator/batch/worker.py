@@ -13,8 +13,8 @@ from pathlib import Path
 
 from distributed.diagnostics.plugin import WorkerPlugin
 
+from ..atomic import atomic_write
 from ..plots import DEFAULT_FORMAT
-from ..results import atomic_write
 from ..scenario import Scenario
 from .fmus import same_fmus
 from .store import cause_of, cause_of_run

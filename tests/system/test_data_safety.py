@@ -26,8 +26,9 @@ from scipy.io import loadmat
 
 from orchestrator import batch, folders, preflight
 from orchestrator import scenario as scn
+from orchestrator.atomic import atomic_write, write_json
 from orchestrator.batch import store
-from orchestrator.results import OutputError, Stream, atomic_write, write_json
+from orchestrator.results import OutputError, Stream
 from orchestrator.runner import run
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -782,10 +783,11 @@ def test_failures_outside_the_scenario_run_again_and_the_scenarios_own_do_not(tm
 # point; the process kills itself there, as a power cut or the OOM killer would)
 KILL_SCRIPT = """
 import os, signal, sys
+import orchestrator.atomic as a
 import orchestrator.results as r
 from orchestrator.cli import main
 point = os.environ["KILL_AT"]
-atomic_write = r.atomic_write
+atomic_write = a.atomic_write
 def killed_within(path, write):
     def write_then_die(tmp):
         write(tmp)
@@ -800,7 +802,9 @@ def killed_within(path, write):
     if point == "interim run.json" and os.path.basename(path) == "run.json" and \\
             '"ending"' in open(path).read():
         os.kill(os.getpid(), signal.SIGKILL)
-r.atomic_write = killed_within
+# the primitive (run.json and metrics.json by write_json, the figures) and the name
+# results.py imported it under (results.columns.csv, results.mat)
+a.atomic_write = r.atomic_write = killed_within
 sys.exit(main(sys.argv[1:]))
 """
 

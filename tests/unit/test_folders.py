@@ -14,8 +14,8 @@ from pathlib import Path
 import pytest
 
 from orchestrator import folders
+from orchestrator.atomic import atomic_write
 from orchestrator.folders import FolderError, OutputError
-from orchestrator.results import atomic_write
 
 
 def marker(path):
@@ -97,7 +97,7 @@ def test_a_writer_that_finishes_between_the_check_and_the_lock_is_seen(tmp_path,
 
     def other_writer_first(path, what):
         subprocess.run([sys.executable, "-c", (
-            "from orchestrator import folders; from orchestrator.results import "
+            "from orchestrator import folders; from orchestrator.atomic import "
             "atomic_write; import sys; p = sys.argv[1]; c = folders.claim(p, 'files'); "
             "atomic_write(c.path / 'a.json', lambda t: open(t, 'w').write('{}'))"),
             str(out)], check=True, cwd=os.getcwd())
