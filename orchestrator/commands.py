@@ -163,8 +163,7 @@ def cmd_plot(args: argparse.Namespace) -> int:
     example: uvms-cosim plot results/jason_l1_helix --format pdf
     """
     from . import folders
-    from .plots import redraw
-    from .results import OutputError, ResultsError
+    from .results import OutputError, ResultsError, redraw
     run_dir = Path(args.run_dir)
     if not run_dir.is_dir():
         why = "does not exist" if not run_dir.exists() else "is not a folder"

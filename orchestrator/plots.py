@@ -4,7 +4,8 @@ shows each): ``path``, ``errors``, ``commands`` and, for the L1 controller,
 come from the signal table (``uvms.signals``); legends sit outside the axes.
 
 ``figures`` draws them from a run's series (signal name -> rows x columns, plus ``time``);
-``redraw`` draws them again from a run folder's ``results.mat`` alone (``uvms-cosim plot``).
+``results.redraw`` draws them again from a run folder's ``results.mat`` alone (``uvms-cosim
+plot``).
 """
 
 from __future__ import annotations
@@ -334,44 +335,3 @@ def _l1_figure(t, series: dict, title: str):
     axes[-1].set_xlabel(TIME_LABEL)
     fig.suptitle(f"{title}: L1 estimates")
     return fig
-
-
-def redraw(run_dir: Path, out: Path, fmt: str | None = None, *,
-           force: bool = False) -> tuple[list[str], list[str]]:
-    """Draw every figure of the run folder ``run_dir`` again from its results.mat alone,
-    into ``out`` (created if needed; only the figure files are written), as ``fmt`` (None:
-    the format the run used, else DEFAULT_FORMAT). Returns (file names, warnings);
-    ``results.ResultsError`` (a ValueError) when results.mat is missing or unreadable.
-
-    The one writing rule (orchestrator.folders): ``out`` is claimed (a run folder's marker,
-    or one of kind ``files`` added to another folder) and a figure that exists is replaced
-    only if the marker lists it (FolderError otherwise, before anything is drawn), and
-    only with ``force``, unless ``out`` is the run folder ``run_dir`` itself: its marker
-    lists the figures as its run's, and redrawing them there continues that folder's own
-    work (``plot RUN`` needs no ``--force``; a file of the user's there is still refused)."""
-    import os
-
-    from . import folders
-    from .results import read_mat
-    series, tau_max, meta = read_mat(Path(run_dir) / "results.mat")
-    warnings = []
-    if tau_max is None:
-        warnings.append(f"{run_dir}/results.mat has no tau_max (written by an older "
-                        "uvms-cosim): the commands are drawn without the saturation limits")
-    if fmt is None:
-        fmt = meta.get("figure_format")
-        fmt = fmt if fmt in FORMATS else DEFAULT_FORMAT
-    title = (run_title(meta["preset"], meta["controller"], meta.get("status", "?"))
-             if meta.get("preset") and meta.get("controller") else
-             f"{meta.get('scenario', Path(run_dir).name)} ({meta.get('status', '?')})")
-    names = [f"{n}.{fmt}" for n in planned(series)]
-    with folders.claim(out, "files", what="figure folder",
-                       command="uvms-cosim plot") as claim:
-        try:
-            # decided on the marker as read under the lock: the run's own folder
-            own = claim.previous.kind == "run" and os.path.samefile(claim.path, run_dir)
-            claim.check_writable(names, replace=force or own)
-            return figures(claim.path, series, tau_max, title, fmt), warnings
-        except BaseException:
-            claim.abandon()
-            raise
