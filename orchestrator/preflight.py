@@ -11,6 +11,7 @@ from pathlib import Path
 
 from . import folders
 from .input_files import size_text
+from .results import run_files
 from .scenario import Scenario
 from .units import fmu_path, user_fmu_path
 from .wiring import signature_of
@@ -23,14 +24,6 @@ class RunError(ValueError):
 class NoSpaceError(RunError):
     """The disk has not the room the results need (``check_space``): the run did not
     start; a grid or campaign runs it again once there is space."""
-
-
-def run_files(figure_format: str) -> list[str]:
-    """Every file a run may write into its folder (its figures in ``figure_format``)."""
-    from .plots import FIGURES
-    from .results import COLUMNS_CSV, PARTIAL_CSV, PARTIAL_RAW
-    return (["run.json", "metrics.json", "results.csv", COLUMNS_CSV, "results.mat",
-             PARTIAL_CSV, PARTIAL_RAW] + [f"{n}.{figure_format}" for n in FIGURES])
 
 
 def prepare_output(out: Path, force: bool, figure_format: str) -> folders.Claim:

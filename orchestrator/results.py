@@ -14,7 +14,12 @@ crashed at any point leaves its results on disk up to the last flush (at most
 ``FLUSH_WALL`` = 0.5 s of wall time old; the initial row and the first step's always). At the end
 the CSV stream becomes ``results.csv`` (a rename) and the raw one ``results.mat``;
 ``results.columns.csv`` gives each column's unit (``column_table``), ``read_mat`` reads
-``results.mat`` back.
+``results.mat`` back (``redraw``: the figures again from it alone).
+
+The run folder's files are one list, ``WRITERS`` (a ``Writer`` per output format: its
+name, its writer function, whether it comes before or after run.json says how the run
+ended, what stays when it fails); ``write_folder`` writes them at the end of a run and
+``run_files`` names them for the folder's claim: a new output format is one entry.
 
 A write that fails (full disk, read-only or vanished folder) raises ``OutputError`` naming
 the path and the cause; a failed stream write is cut back to its last complete chunk.
@@ -27,14 +32,16 @@ import os
 import re
 import time
 from collections import Counter
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
 from uvms.signals import SIGNALS, element_label
 
 from . import folders, plots
-from .atomic import atomic_write
+from .atomic import atomic_write, write_json
 from .folders import OutputError  # noqa: F401 - the writers' error, defined with the rule
 from .metrics import Metrics
 from .wiring import public, units_of
@@ -523,3 +530,210 @@ class Recorder:
         def w(tmp):
             savemat(tmp, content, appendmat=False, do_compression=True, oned_as="column")
         atomic_write(path, w)
+
+
+# ---- the run folder's files: one entry of WRITERS per output format --------------------
+class RowsLost(Exception):
+    """The recorded rows could not be read back: told once, by the first writer that asked
+    (``FinishedRun.rows``); the writers asking after it are skipped."""
+
+
+@dataclass
+class FinishedRun:
+    """What the run folder's writers (``WRITERS``) write from: a run that has ended."""
+
+    folder: Path
+    """The run folder this process has claimed."""
+    scenario: object
+    """The Scenario that ran (orchestrator.scenario): its name, preset and controller."""
+    recorder: Recorder | None
+    """The run's recorder; None when the run ended before it recorded a row."""
+    metrics: dict
+    """What metrics.json holds (``Metrics.result``)."""
+    meta: dict
+    """run.json's record as it stands (``status``, ``figure_format`` ...), read by each
+    writer when it runs: a file written after one that failed sees the run as failed."""
+    tau_max: np.ndarray | None
+    """The actuator limits results.mat and the figures show."""
+    draw: bool = True
+    """The figures were asked for (the ``figures`` argument, else the scenario's)."""
+    _rows: np.ndarray | None = field(default=None, init=False, repr=False)
+    _lost: BaseException | None = field(default=None, init=False, repr=False)
+
+    def rows(self) -> np.ndarray:
+        """The recorded rows (``Recorder.data``: mapped from the raw stream), read once for
+        every writer that needs them. When they cannot be read the first writer asking
+        raises the reason (its failure names it), every later one ``RowsLost``."""
+        if self._lost is not None:
+            raise RowsLost(str(self._lost))
+        if self._rows is None:
+            try:
+                self._rows = self.recorder.data()
+            except Exception as exc:
+                self._lost = exc
+                raise
+        return self._rows
+
+
+def _recorded(run: FinishedRun) -> bool:
+    return run.recorder is not None
+
+
+@dataclass(frozen=True)
+class Writer:
+    """One output format of the run folder: an entry of ``WRITERS``."""
+
+    name: str
+    """The file it writes as run.json's ``files`` and ``pending`` name it (``figures``: the
+    group of figure files)."""
+    write: Callable[[FinishedRun], list]
+    """``write(run)``: writes its files (``atomic_write``, or a stream's rename: each is
+    listed in the folder's marker first) and returns their names."""
+    late: bool = False
+    """Written after run.json has said how the run ended (``ending``, this file in
+    ``pending``): the large files, and those that read the rows back; small ones first."""
+    wanted: Callable[[FinishedRun], bool] = _recorded
+    """``wanted(run)``: this run writes it (default: the run recorded rows)."""
+    kept: str = ""
+    """The stream it replaces, which stays in the folder (listed in run.json) when the file
+    is not written: the rows are never lost."""
+    optional: bool = False
+    """An unexpected exception of ``write`` is a warning (run.json ``<name>_error``), not a
+    failure of the run: a figure must not fail the results. An ``OutputError`` (the
+    folder does not take the file) fails the run whatever the writer."""
+    files: Callable[[str], list] | None = None
+    """``files(figure_format)``: the names it may write, claimed before the run starts
+    (default: ``[name]``)."""
+
+    def names(self, figure_format: str) -> list[str]:
+        return list(self.files(figure_format)) if self.files is not None else [self.name]
+
+
+def _results_csv(run: FinishedRun) -> list[str]:
+    run.recorder.finish()
+    run.recorder.publish_csv(run.folder / "results.csv")
+    return ["results.csv"]
+
+
+def _columns_csv(run: FinishedRun) -> list[str]:
+    write_columns(run.folder / COLUMNS_CSV, run.recorder.signals, run.recorder.info)
+    return [COLUMNS_CSV]
+
+
+def _metrics_json(run: FinishedRun) -> list[str]:
+    write_json(run.folder / "metrics.json", run.metrics)
+    return ["metrics.json"]
+
+
+def _results_mat(run: FinishedRun) -> list[str]:
+    sc, meta = run.scenario, run.meta
+    # (scenario.MAX_OUTPUT_ROWS bounds the rows, so results.mat fits in memory)
+    run.recorder.write_mat(run.folder / "results.mat", run.rows(),
+                           {"scenario": sc.name, "status": meta["status"],
+                            "preset": sc.preset, "controller": sc.controller_law,
+                            "figure_format": meta["figure_format"]},
+                           run.tau_max)
+    run.recorder.discard_raw()          # results.mat holds the full-precision rows now
+    return ["results.mat"]
+
+
+def _figures(run: FinishedRun) -> list[str]:
+    data, sc = run.rows(), run.scenario
+    step = -(-len(data) // plots.MAX_POINTS)      # a figure needs no more points
+    return plots.figures(run.folder, run.recorder.series(np.asarray(data[::step])),
+                         run.tau_max,
+                         plots.run_title(sc.preset, sc.controller_law, run.meta["status"]),
+                         run.meta["figure_format"])
+
+
+#: the run folder's files besides run.json, in the order they are written (docs/results.md
+#: describes each): a new output format is one entry here
+WRITERS = (
+    Writer("results.csv", _results_csv, kept=PARTIAL_CSV),
+    Writer(COLUMNS_CSV, _columns_csv),
+    Writer("metrics.json", _metrics_json, wanted=lambda run: True),
+    Writer("results.mat", _results_mat, late=True, kept=PARTIAL_RAW),
+    Writer("figures", _figures, late=True, optional=True,
+           wanted=lambda run: run.draw and run.recorder is not None,
+           files=lambda fmt: [f"{n}.{fmt}" for n in plots.FIGURES]),
+)
+
+
+def run_files(figure_format: str) -> list[str]:
+    """Every file a run may write into its folder (its figures in ``figure_format``):
+    run.json, each writer's files, and the streams they replace."""
+    names = ["run.json"]
+    for w in WRITERS:
+        names += w.names(figure_format)
+    return names + [w.kept for w in WRITERS if w.kept]
+
+
+def write_folder(run: FinishedRun, write_error: str | None = None,
+                 log=print) -> tuple[np.ndarray | None, str | None]:
+    """Every file of a finished run, by ``WRITERS``, small ones first: the early writers
+    (results.csv: the stream, renamed; results.columns.csv; metrics.json), then run.json
+    (still ``running``, with how the run ended in ``ending`` and the files still to come
+    in ``pending``, so a process killed after it leaves the folder described and still
+    recognised as unfinished), then the late ones (results.mat, the figures), then run.json
+    with the final status and the file list, last: a run.json that says ``completed`` (or
+    ``failed``, ``interrupted``) is written only once every file it lists is in place. A
+    file that cannot be written fails the run (``write_error``, the first of run.json's
+    ``write_errors``), and writing goes on with the others; an unexpected exception of a
+    writer (a bug) is recorded the same way (an optional writer's is a warning).
+    ``run.meta`` is run.json's record, updated in place. Returns (the rows read back, or
+    None when no writer read them; write_error)."""
+    out, meta = run.folder, run.meta
+    files, errors = [], [write_error] if write_error else []
+
+    def failure(name, exc) -> str:
+        return (str(exc) if isinstance(exc, OutputError) else
+                f"cannot write {out / name}: internal error: {type(exc).__name__}: {exc}")
+
+    def write(w: Writer) -> None:
+        try:
+            written = w.write(run)
+        except RowsLost:
+            pass                            # told by the writer that first asked
+        except Exception as exc:  # noqa: BLE001 - one file must not lose the others
+            if w.optional and not isinstance(exc, OutputError):
+                log(f"warning: {w.name} not written: {exc}")
+                meta[f"{w.name}_error"] = str(exc)
+            else:
+                errors.append(failure(w.name, exc))
+        else:
+            files.extend(written)
+            return
+        if w.kept:
+            files.append(w.kept)            # the stream stays in the file's place
+
+    def describe(pending):
+        if errors:
+            meta["status"] = "failed"
+            first = errors[0]
+            if meta["message"] is None:
+                meta["message"] = first
+            elif first not in meta["message"]:
+                meta["message"] += f"; then {first}"
+            meta["write_errors"] = errors
+        meta["files"] = files + ["run.json"]
+        meta["pending"] = pending
+
+    wanted = [w for w in WRITERS if w.wanted(run)]
+    for w in wanted:
+        if not w.late:
+            write(w)
+    describe([w.name for w in wanted if w.late])
+    try:
+        write_json(out / "run.json", {**meta, "status": "running", "ending": meta["status"]})
+    except Exception as exc:  # noqa: BLE001 - the files still to come must not be lost
+        errors.append(failure("run.json", exc))
+    for w in wanted:
+        if w.late:
+            write(w)
+    describe([])
+    del meta["pending"]
+    try:
+        write_json(out / "run.json", meta)
+    except OutputError as exc:
+        errors.append(str(exc))
+    return run._rows, (errors[0] if errors else None)

@@ -6,14 +6,14 @@ wrote) and the space its results will need is checked against the disk's free sp
 Then ``run.json`` is written (status ``running``, with pid and host, so a killed process
 leaves a folder every reader recognises as killed), and the results stream into the
 folder as they are computed (``results.Recorder``). At the end, whatever happened, every
-file is written from what was computed, small ones first (results.csv by a rename,
-metrics.json, run.json, then results.mat and the figures): ``completed``, ``failed`` (the
-instance, the time and its message; or a file that could not be written: full disk,
-read-only folder) or ``interrupted`` (SIGINT / SIGTERM / SIGHUP: the run stops at the end
-of the current base step). Signals that arrive while the folder is written are noted and
-the writing finishes. A run given a wall-clock ``timeout`` stops the same way once it has
-passed and is ``failed`` with a "timeout: ..." message. docs/results.md describes the
-folder's files.
+file is written from what was computed (``results.write_folder``, by its list of writers),
+small ones first (results.csv by a rename, metrics.json, run.json, then results.mat and the
+figures): ``completed``, ``failed`` (the instance, the time and its message; or a file that
+could not be written: full disk, read-only folder) or ``interrupted`` (SIGINT / SIGTERM /
+SIGHUP: the run stops at the end of the current base step). Signals that arrive while the
+folder is written are noted and the writing finishes. A run given a wall-clock ``timeout``
+stops the same way once it has passed and is ``failed`` with a "timeout: ..." message.
+docs/results.md describes the folder's files.
 """
 
 from __future__ import annotations
@@ -38,7 +38,7 @@ from .plots import DEFAULT_FORMAT
 from .preflight import RunError, check_space, ensure_fmus, prepare_output, user_fmus  # noqa: F401
 from .progress import Progress
 from .provenance import git_revision, versions
-from .results import COLUMNS_CSV, OutputError, Recorder, measured, write_columns
+from .results import FinishedRun, OutputError, Recorder, measured, write_folder
 from .scenario import Scenario
 from .units import Abandoned, StepError, make_units
 from .wiring import wire
@@ -321,8 +321,12 @@ def _run(scenario, out, backend, fmu_dir, progress, figures, log, keep_data, uni
                 wall_time=time.time() - started)
     data = None
     if out is not None:
-        data, write_error = _write_folder(out, scenario, recorder, result_metrics, meta,
-                                          figures, log, keep_data, write_error, tau_max)
+        draw = bool(scenario.figures if figures is None else figures)
+        rows, write_error = write_folder(
+            FinishedRun(out, scenario, recorder, result_metrics, meta, tau_max, draw),
+            write_error, log)
+        if keep_data and rows is not None:
+            data = np.array(rows)
         status, message = meta["status"], meta["message"]
     elif recorder is not None and keep_data:
         data = recorder.data()
@@ -358,96 +362,3 @@ def _reuse(units: dict, scenario: Scenario, links, backend, fmu_dir) -> None:
             units[name].close()
             units[name] = make_units(scenario, links, backend, fmu_dir,
                                      names=(name,))[name]
-
-
-def _write_folder(out, scenario, recorder, metrics, meta, figures, log, keep_data,
-                  write_error, tau_max):
-    """Every file of a finished run, small ones first: results.csv (the stream, renamed),
-    metrics.json, run.json (still ``running``, with how the run ended in ``ending`` and
-    the files still to come in ``pending``, so a process killed after it leaves the folder
-    described and still recognised as unfinished), then results.mat and the figures, then
-    run.json with the final status and the file list, last: a run.json that says
-    ``completed`` (or ``failed``, ``interrupted``) is written only once every file it lists
-    is in place. A file that cannot be written fails the run (``write_error``), and
-    writing goes on with the others; an unexpected exception of a writer (a bug) is
-    recorded the same way, in ``write_errors``. Returns (the data if ``keep_data``,
-    write_error)."""
-    files, errors = [], [write_error] if write_error else []
-
-    def failure(name, exc) -> str:
-        return (str(exc) if isinstance(exc, OutputError) else
-                f"cannot write {out / name}: internal error: {type(exc).__name__}: {exc}")
-
-    def attempt(name, write) -> bool:
-        try:
-            write()
-        except Exception as exc:  # noqa: BLE001 - one file must not lose the others
-            errors.append(failure(name, exc))
-            return False
-        files.append(name)
-        return True
-
-    def describe(pending):
-        if errors:
-            meta["status"] = "failed"
-            first = errors[0]
-            if meta["message"] is None:
-                meta["message"] = first
-            elif first not in meta["message"]:
-                meta["message"] += f"; then {first}"
-            meta["write_errors"] = errors
-        meta["files"] = files + ["run.json"]
-        meta["pending"] = pending
-
-    data = None
-    if recorder is not None:
-        streamed = attempt("results.csv", lambda: (recorder.finish(),
-                                                   recorder.publish_csv(out / "results.csv")))
-        if not streamed:
-            files.append("results.partial.csv")
-        attempt(COLUMNS_CSV, lambda: write_columns(out / COLUMNS_CSV, recorder.signals,
-                                                   recorder.info))
-    attempt("metrics.json", lambda: write_json(out / "metrics.json", metrics))
-    draw = (scenario.figures if figures is None else figures) and recorder is not None
-    describe(["results.mat"] * (recorder is not None) + ["figures"] * draw)
-    attempt("run.json", lambda: write_json(out / "run.json", {
-        **meta, "status": "running", "ending": meta["status"]}))
-    files = [f for f in files if f != "run.json"]
-    if recorder is not None:
-        try:
-            data = recorder.data()
-        except Exception as exc:  # noqa: BLE001 - the rows stay in results.partial.*
-            errors.append(failure("results.mat", exc))
-        # (scenario.MAX_OUTPUT_ROWS bounds the rows, so results.mat fits in memory)
-        if data is not None and attempt("results.mat", lambda: recorder.write_mat(
-                out / "results.mat", data,
-                {"scenario": scenario.name, "status": meta["status"],
-                 "preset": scenario.preset, "controller": scenario.controller_law,
-                 "figure_format": meta["figure_format"]},
-                tau_max)):
-            recorder.discard_raw()
-        else:
-            files.append("results.partial.f64")     # kept: the full-precision rows
-    if draw and data is not None:
-        from .plots import MAX_POINTS, run_title
-        from .plots import figures as plot
-        step = -(-len(data) // MAX_POINTS)      # a figure needs no more points
-        try:
-            files += plot(out, recorder.series(np.asarray(data[::step])),
-                          tau_max,
-                          run_title(scenario.preset, scenario.controller_law, meta["status"]),
-                          meta["figure_format"])
-        except OutputError as exc:
-            errors.append(str(exc))
-        except Exception as exc:  # noqa: BLE001 - a figure must not lose the results
-            log(f"warning: figures not written: {exc}")
-            meta["figures_error"] = str(exc)
-    describe([])
-    del meta["pending"]
-    try:
-        write_json(out / "run.json", meta)
-    except OutputError as exc:
-        errors.append(str(exc))
-    if keep_data and data is not None:
-        data = np.array(data)
-    return data, (errors[0] if errors else None)
