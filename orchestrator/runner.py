@@ -24,6 +24,7 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
@@ -87,6 +88,35 @@ class RunResult:
         return self.data[:, self.signals[name]]
 
 
+def _to_stderr(msg: str) -> None:
+    print(msg, file=sys.stderr)
+
+
+@dataclass(frozen=True)
+class RunOptions:
+    """How a scenario is run: ``run``'s keyword arguments but ``out``, ``force`` and
+    ``units`` (which folder, and the instances it reuses), as ``run`` hands them on."""
+
+    backend: str = "fmu"
+    """``fmu`` (the built FMUs through FMI) or ``direct`` (the core components)."""
+    fmu_dir: Path = DEFAULT_FMU_DIR
+    """The FMU folder (``<preset>/<kind>.fmu``)."""
+    progress: bool | None = None
+    """The progress line on stderr (None: when stderr is a terminal)."""
+    figures: bool | None = None
+    """Draw the figures (None: as the scenario's ``[outputs] figures`` says)."""
+    log: Callable[[str], None] = _to_stderr
+    """Where one-line messages go (a warning, the FMUs being built)."""
+    keep_data: bool = False
+    """Return the recorded rows in ``RunResult.data``."""
+    timeout: float | None = None
+    """Wall seconds from ``run``'s call after which the run stops (None: never)."""
+    l1_design: dict | None = None
+    """An L1 controller's design figures for metrics.json (computed by the caller)."""
+    figure_format: str = DEFAULT_FORMAT
+    """The figures' file format (``plots.FORMATS``)."""
+
+
 def tau_max_of(scenario: Scenario) -> np.ndarray:
     """The actuator limits the metrics and figures use: our controller's ``tau_max``, else
     (a user's controller) the preset's (the vehicle's actuators)."""
@@ -127,7 +157,10 @@ def run(scenario: Scenario, *, out: Path | None = None, backend: str = "fmu",
     ``figure_format``: the figures' file format (``plots.FORMATS``), recorded in run.json
     and results.mat."""
     deadline = None if timeout is None else time.monotonic() + timeout
-    log = log or (lambda msg: print(msg, file=sys.stderr))
+    options = RunOptions(backend=backend, fmu_dir=Path(fmu_dir), progress=progress,
+                         figures=figures, log=log or _to_stderr, keep_data=keep_data,
+                         timeout=timeout, l1_design=l1_design, figure_format=figure_format)
+    log = options.log
     # the folder is claimed first (one writer: a second run is refused before it builds
     # or reads anything); if the FMUs or the disk refuse the run, the claim is undone
     claim = (prepare_output(Path(out), force, figure_format) if out is not None
@@ -152,9 +185,8 @@ def run(scenario: Scenario, *, out: Path | None = None, backend: str = "fmu",
                 claim.abandon()
             raise
         with Interrupts() as stop:
-            return _run(scenario, out, backend, Path(fmu_dir), progress, figures, log,
-                        keep_data, units, timeout, deadline, stop, fmus, l1_design,
-                        figure_format)
+            return _run(scenario, out, options, units=units, fmus=fmus, stop=stop,
+                        deadline=deadline)
     finally:
         if claim is not None:
             claim.release()
@@ -166,12 +198,15 @@ def _absolute(source: str) -> str:
     return str(Path(source).resolve()) if source and Path(source).is_file() else source
 
 
-def _run(scenario, out, backend, fmu_dir, progress, figures, log, keep_data, units,
-         timeout, deadline, stop, fmus, l1_design, figure_format) -> RunResult:
+def _run(scenario: Scenario, out: Path | None, options: RunOptions, *, units: dict | None,
+         fmus: dict | None, stop: Interrupts, deadline: float | None) -> RunResult:
+    """``run`` once its folder is claimed and its FMUs checked: ``units`` reused or None,
+    ``fmus`` the FMU digests of run.json, ``stop`` the signals' flag, ``deadline`` the
+    monotonic time of the ``timeout`` (None: none)."""
     started = time.time()
     meta = {"scenario": scenario.resolved, "source": _absolute(scenario.source),
-            "out": None if out is None else str(Path(out).resolve()), "backend": backend,
-            "fmu_dir": str(fmu_dir.resolve()) if backend == "fmu" else None,
+            "out": None if out is None else str(Path(out).resolve()), "backend": options.backend,
+            "fmu_dir": str(options.fmu_dir.resolve()) if options.backend == "fmu" else None,
             "fmus": fmus,       # instance -> path and sha256 of its FMU (fmu backend)
             # only for run.json (about 18 ms: campaign samples without a folder skip them)
             "versions": versions() if out is not None else None,
@@ -180,7 +215,7 @@ def _run(scenario, out, backend, fmu_dir, progress, figures, log, keep_data, uni
                                          .parameters.get("seed", scenario.seed))},
             "started": time.strftime("%Y-%m-%dT%H:%M:%S%z", time.localtime(started)),
             "pid": os.getpid(), "host": folders.host(),
-            "figure_format": figure_format,
+            "figure_format": options.figure_format,
             "status": "running", "message": None}
     if out is not None:
         write_json(out / "run.json", meta)
@@ -203,14 +238,14 @@ def _run(scenario, out, backend, fmu_dir, progress, figures, log, keep_data, uni
             metrics = Metrics(len(tau_max), scenario.step, scenario.settling_time, tau_max,
                               l1=ctrl.kind == "controller_l1", tracking=tracking,
                               command=command, duration=scenario.duration)
-            bar = Progress(scenario.steps(), scenario.step, progress)
+            bar = Progress(scenario.steps(), scenario.step, options.progress)
             held.callback(bar.close)
             if any(i.isolate for i in scenario.instances):
                 from .isolation import guard as isolation_guard
                 # a stuck isolated call ends at the deadline
                 held.enter_context(isolation_guard(deadline))
             if units is None:
-                own = make_units(scenario, links, backend, fmu_dir)
+                own = make_units(scenario, links, options.backend, options.fmu_dir)
 
                 def close():
                     if master is not None:
@@ -220,11 +255,11 @@ def _run(scenario, out, backend, fmu_dir, progress, figures, log, keep_data, uni
                 held.callback(close)
             else:
                 own = None
-                _reuse(units, scenario, links, backend, fmu_dir)
+                _reuse(units, scenario, links, options.backend, options.fmu_dir)
             master = Master(scenario, own or units, links)
             master.initialize()
             master.prepare()            # the compiled loop loaded before the clock starts
-            recorder = Recorder(master, metrics, folder=out, keep=keep_data)
+            recorder = Recorder(master, metrics, folder=out, keep=options.keep_data)
             if out is not None:
                 meta["columns"] = recorder.columns    # what results.partial.f64 holds
                 write_json(out / "run.json", meta)
@@ -250,14 +285,14 @@ def _run(scenario, out, backend, fmu_dir, progress, figures, log, keep_data, uni
                            f"{scenario.steps()} steps)")
             elif timed_out and steps < scenario.steps():
                 status = "failed"
-                message = (f"timeout: stopped after {timeout:g} s of wall time at "
+                message = (f"timeout: stopped after {options.timeout:g} s of wall time at "
                            f"t = {master.time(steps):.6g} s of {scenario.duration:g} s")
     except Abandoned as exc:            # an isolated unit's call was stuck: killed
         steps = master.step_done if master else 0
         at = f"at t = {master.time(steps) if master else 0.0:.6g} s"
         if exc.why == "timeout":
             status = "failed"
-            message = (f"timeout: stopped after {timeout:g} s of wall time {at} of "
+            message = (f"timeout: stopped after {options.timeout:g} s of wall time {at} of "
                        f"{scenario.duration:g} s; {exc}")
         else:
             status = "interrupted"
@@ -294,7 +329,7 @@ def _run(scenario, out, backend, fmu_dir, progress, figures, log, keep_data, uni
     sim_time = steps * scenario.step
     rtf = sim_time / loop_wall if loop_wall > 0 else 0.0
     try:
-        extra = (l1_design or {"lambda": None, "lambda_note": "not computed (the caller "
+        extra = (options.l1_design or {"lambda": None, "lambda_note": "not computed (the caller "
                                "passes analysis.l1_check.design_metrics)"}) \
             if metrics is not None and metrics.l1 else None
         result_metrics = (metrics.result(wall_time=loop_wall if steps else None,
@@ -307,7 +342,7 @@ def _run(scenario, out, backend, fmu_dir, progress, figures, log, keep_data, uni
         recorder.flush(end=True)    # the last rows and samples into the metrics
     sim_time = steps * scenario.step
     rtf = sim_time / loop_wall if loop_wall > 0 else 0.0
-    extra = (l1_design or {"lambda": None, "lambda_note": "not computed (the caller passes "
+    extra = (options.l1_design or {"lambda": None, "lambda_note": "not computed (the caller passes "
                            "analysis.l1_check.design_metrics)"}) if metrics.l1 else None
     result_metrics = metrics.result(wall_time=loop_wall if steps else None, extra=extra)
     meta.update(status=status, message=message,
@@ -321,17 +356,17 @@ def _run(scenario, out, backend, fmu_dir, progress, figures, log, keep_data, uni
                 wall_time=time.time() - started)
     data = None
     if out is not None:
-        draw = bool(scenario.figures if figures is None else figures)
+        draw = bool(scenario.figures if options.figures is None else options.figures)
         rows, write_error = write_folder(
             FinishedRun(out, scenario, recorder, result_metrics, meta, tau_max, draw),
-            write_error, log)
-        if keep_data and rows is not None:
+            write_error, options.log)
+        if options.keep_data and rows is not None:
             data = np.array(rows)
         status, message = meta["status"], meta["message"]
-    elif recorder is not None and keep_data:
+    elif recorder is not None and options.keep_data:
         data = recorder.data()
     return RunResult(status, message, out, steps, sim_time, loop_wall, rtf, result_metrics,
-                     data if keep_data else None,
+                     data if options.keep_data else None,
                      recorder.columns if recorder else [],
                      dict(recorder.signals) if recorder else {}, write_error)
 
