@@ -8,9 +8,11 @@ import math
 import os
 import sys
 import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
 
 from ..metrics import headline
-from ..plots import DEFAULT_FORMAT
 from .factors import fmt as show
 from .fmus import files
 from .plan import Sample
@@ -23,6 +25,35 @@ ALLOWED_FAILURES = 1
 
 class BatchRunError(RuntimeError):
     """The batch could not run (scheduler unreachable, workers missing the package)."""
+
+
+@dataclass(frozen=True)
+class BatchOptions:
+    """How a batch's samples run: ``run_batch``'s choices of cluster, backend, FMUs and
+    output (orchestrator.batch.session builds it; docs/batch.md, "Execution")."""
+
+    workers: int
+    """Worker processes of the local cluster (at most one per sample to run)."""
+    scheduler: str | None
+    """The address of an existing Dask scheduler; None: a local cluster."""
+    fmu_dir: Path
+    """The FMU folder (absolute)."""
+    backend: str
+    """``fmu`` or ``direct``."""
+    progress: bool | None
+    """The progress line on stderr (None: when stderr is a terminal)."""
+    log: Callable[[str], None]
+    """Where one-line messages go (start, failures, the summary)."""
+    ship_fmus: bool | None
+    """Send the FMUs' bytes to the workers; None: when ``scheduler`` is given."""
+    fmt: str
+    """The figures' format (orchestrator.plots.FORMATS)."""
+
+    @property
+    def ship(self) -> bool:
+        """The FMUs travel to the workers as bytes (a remote cluster may not see the
+        paths); a local cluster reads them from the folder."""
+        return (self.scheduler is not None) if self.ship_fmus is None else self.ship_fmus
 
 
 class _Bar:
@@ -64,13 +95,16 @@ def row_of(sample: Sample, result: dict) -> dict:
     return row
 
 
-def execute(plan, todo, out, rows, *, workers, scheduler, fmu_dir, backend, progress,
-            log, ship, session, fmus=None, fmt: str = DEFAULT_FORMAT, client=None) -> str:
-    """Start or join the cluster, run the samples, append each result as it arrives.
-    ``client``: with ``scheduler``, the scheduler's, already connected and checked
-    (``scheduler.connect``, ``check_cluster``: run_batch does it before the folder is
-    claimed, and closes it); without ``scheduler`` a local cluster is started here.
-    Returns "completed" or "incomplete" (the scheduler lost tasks)."""
+def execute(plan, todo, out, rows, options: BatchOptions, *, session: dict,
+            fmus: dict | None = None, client=None) -> str:
+    """Start or join the cluster, run the samples ``todo`` of ``plan``, append each result
+    as it arrives to the record in ``out`` (``rows``: the rows recorded before). ``session``:
+    this session's entry of campaign.json (its timings are set here); ``fmus``: the FMUs'
+    digests (fmu backend). ``client``: with ``options.scheduler``, the scheduler's, already
+    connected and checked (``scheduler.connect``, ``check_cluster``: run_batch does it
+    before the folder is claimed, and closes it); without it a local cluster of
+    ``options.workers`` processes is started here. Returns "completed" or "incomplete"
+    (the scheduler lost tasks)."""
     import contextlib
     import logging
 
@@ -82,7 +116,7 @@ def execute(plan, todo, out, rows, *, workers, scheduler, fmu_dir, backend, prog
     failed_before = sum(1 for r in rows if r["status"] != "completed")
     done_before = len(rows)
     appender = Appender(out, columns(plan))
-    bar = _Bar(len(plan.tasks), done_before, progress, plan.unit)
+    bar = _Bar(len(plan.tasks), done_before, options.progress, plan.unit)
     config = {"distributed.scheduler.allowed-failures": ALLOWED_FAILURES,
               "distributed.scheduler.worker-saturation": 1.0}
     plugin_name = f"uvms-{plan.kind}-{plan.resolved['fingerprint']}-{os.getpid()}"
@@ -92,34 +126,37 @@ def execute(plan, todo, out, rows, *, workers, scheduler, fmu_dir, backend, prog
         stack.callback(appender.close)
         stack.callback(bar.close)
         stack.enter_context(dask.config.set(config))
-        if scheduler is None:
+        if options.scheduler is None:
             cluster = stack.enter_context(LocalCluster(
-                n_workers=workers, threads_per_worker=1, processes=True,
+                n_workers=min(options.workers, len(todo)), threads_per_worker=1,
+                processes=True,
                 dashboard_address=":0", silence_logs=logging.ERROR))
             client = stack.enter_context(Client(cluster))
-        session["dashboard"] = client.dashboard_link if scheduler is None else None
-        local = scheduler is None
+        session["dashboard"] = client.dashboard_link if options.scheduler is None else None
+        local = options.scheduler is None
         # the units of every structure are made at each worker's set-up (start-up), not
         # by its first samples
-        warm = {"warm": _structures(todo, backend), "backend": backend,
+        warm = {"warm": _structures(todo, options.backend), "backend": options.backend,
                 "fmus": {k: v["sha256"] for k, v in (fmus or {}).items()}}
-        if ship and backend == "fmu":
-            plugin = BatchPlugin(plugin_name, fmu_files=files(plan, fmu_dir),
+        if options.ship and options.backend == "fmu":
+            plugin = BatchPlugin(plugin_name, fmu_files=files(plan, options.fmu_dir),
                                  local=local, **warm)
         else:
-            plugin = BatchPlugin(plugin_name, fmu_dir=str(fmu_dir), local=local, **warm)
+            plugin = BatchPlugin(plugin_name, fmu_dir=str(options.fmu_dir), local=local,
+                                 **warm)
         client.register_plugin(plugin, name=plugin_name)
-        if scheduler is not None:
+        if options.scheduler is not None:
             stack.callback(_unregister, client, plugin_name)
         session["start_up_s"] = time.perf_counter() - t0      # cluster, plugin set-up
         t_tasks = time.perf_counter()
         # keys name the sample's definition: a scheduler never mixes two definitions
-        keys = {f"uvms-sample-{backend}-{s.hash}-{s.id}": s.id for s in todo}
-        tasks = [{"scenario": s.scenario, "backend": backend, "timeout": plan.timeout,
-                  "plugin": plugin_name, "fmu_dir": str(fmu_dir),
+        keys = {f"uvms-sample-{options.backend}-{s.hash}-{s.id}": s.id for s in todo}
+        tasks = [{"scenario": s.scenario, "backend": options.backend,
+                  "timeout": plan.timeout,
+                  "plugin": plugin_name, "fmu_dir": str(options.fmu_dir),
                   "fmus": {k: v["sha256"] for k, v in (fmus or {}).items()},
                   "out": str(out / CELLS / s.id) if plan.kind == "grid" else None,
-                  "figure_format": fmt}
+                  "figure_format": options.fmt}
                  for s in todo]
         # one graph: the scheduler sees a group larger than the cluster ("root-ish"), so
         # it queues the tasks and hands each worker one at a time (worker-saturation 1.0):
@@ -136,8 +173,8 @@ def execute(plan, todo, out, rows, *, workers, scheduler, fmu_dir, backend, prog
             st = fut.status
             if st == "cancelled":     # the scheduler lost it (e.g. it went away)
                 status = "incomplete"
-                log(f"sample {sid}: cancelled by the scheduler; not recorded (runs on "
-                    "resume)")
+                options.log(f"sample {sid}: cancelled by the scheduler; not recorded "
+                            "(runs on resume)")
                 continue
             if st == "error":
                 exc = result[1] if isinstance(result, tuple) else result
@@ -161,8 +198,8 @@ def execute(plan, todo, out, rows, *, workers, scheduler, fmu_dir, backend, prog
                 failed += 1
                 if bar.line.enabled:
                     sys.stderr.write("\n")
-                log(f"sample {sid} ({by_id[sid].controller}, {by_id[sid].condition}) failed: "
-                    f"{row['message']}")
+                options.log(f"sample {sid} ({by_id[sid].controller}, "
+                            f"{by_id[sid].condition}) failed: {row['message']}")
             bar.update(done_before + ran, failed)
             session["tasks_s"] = time.perf_counter() - t_tasks   # submit to last result
     return status

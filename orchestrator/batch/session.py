@@ -14,7 +14,7 @@ from ..defaults import BACKENDS, DEFAULT_BACKEND, DEFAULT_FMU_DIR
 from ..folders import OutputError
 from ..interrupts import signals_held
 from ..plots import DEFAULT_FORMAT
-from .execute import execute
+from .execute import BatchOptions, execute
 from .factors import BatchError
 from .fmus import check_recorded, fmu_set
 from .plan import Plan
@@ -74,6 +74,9 @@ def run_batch(plan: Plan, *, out: str | Path, workers: int = DEFAULT_WORKERS,
     if scheduler is None and (isinstance(workers, bool) or not isinstance(workers, int)
                               or workers < 1):
         raise BatchError(f"--workers = {workers!r}: an integer >= 1 is required")
+    options = BatchOptions(workers=workers, scheduler=scheduler,
+                           fmu_dir=Path(fmu_dir).resolve(), backend=backend,
+                           progress=progress, log=log, ship_fmus=ship_fmus, fmt=fmt)
     client = None
     if scheduler is not None:
         # before the folder is claimed: an address that is no Dask scheduler, or one
@@ -92,10 +95,8 @@ def run_batch(plan: Plan, *, out: str | Path, workers: int = DEFAULT_WORKERS,
                               replace=True, what=f"{plan.kind} folder",
                               command=f"uvms-cosim {plan.kind} {plan.source}")
         try:
-            return _run_batch(plan, claim, workers=workers, scheduler=scheduler,
-                              fmu_dir=fmu_dir, backend=backend, progress=progress,
-                              log=log, force=force, retry_failed=retry_failed,
-                              ship_fmus=ship_fmus, fmt=fmt, client=client)
+            return _run_batch(plan, claim, options, force=force,
+                              retry_failed=retry_failed, client=client)
         except BaseException:
             claim.abandon()     # refused before anything was written: leave no folder
             raise
@@ -106,14 +107,15 @@ def run_batch(plan: Plan, *, out: str | Path, workers: int = DEFAULT_WORKERS,
             client.close()
 
 
-def _run_batch(plan: Plan, claim: folders.Claim, *, workers, scheduler, fmu_dir,
-               backend, progress, log, force, retry_failed, ship_fmus, fmt,
-               client=None) -> dict:
-    """run_batch in its claimed folder. A file that cannot be written (full disk) ends
-    the batch ``failed`` with ``write_error``; what was recorded stays, and the same
-    command resumes once there is space."""
+def _run_batch(plan: Plan, claim: folders.Claim, options: BatchOptions, *, force: bool,
+               retry_failed: bool, client=None) -> dict:
+    """run_batch in its claimed folder (``force``, ``retry_failed``: what the record keeps,
+    store.prepare). A file that cannot be written (full disk) ends the batch ``failed``
+    with ``write_error``; what was recorded stays, and the same command resumes once there
+    is space."""
     out = claim.path
-    fmu_dir = Path(fmu_dir).resolve()
+    fmu_dir, backend, log = options.fmu_dir, options.backend, options.log
+    scheduler, workers = options.scheduler, options.workers
     # every FMU of the plan built if missing and checked, once (the workers compare each
     # sample's FMUs with these digests)
     fmus = fmu_set(plan, fmu_dir, log) if backend == "fmu" else None
@@ -152,14 +154,11 @@ def _run_batch(plan: Plan, claim: folders.Claim, *, workers, scheduler, fmu_dir,
                 + (f" on the Dask scheduler {scheduler}" if scheduler
                    else f" on {min(workers, len(todo))} local worker process"
                    + ("es" if min(workers, len(todo)) > 1 else "")))
-            ship = (scheduler is not None) if ship_fmus is None else ship_fmus
             if plan.kind == "grid":         # each cell's run folder has its own marker
                 claim.make_dir(CELLS)
                 claim.add_runs([f"{CELLS}/{s.id}" for s in todo])
-            status = execute(plan, todo, out, rows, workers=min(workers, len(todo)),
-                             scheduler=scheduler, fmu_dir=fmu_dir, backend=backend,
-                             progress=progress, log=log, ship=ship, session=session,
-                             fmus=fmus, fmt=fmt, client=client)
+            status = execute(plan, todo, out, rows, options, session=session, fmus=fmus,
+                             client=client)
     except KeyboardInterrupt:
         status = "interrupted"
         raise
@@ -167,14 +166,19 @@ def _run_batch(plan: Plan, claim: folders.Claim, *, workers, scheduler, fmu_dir,
         status, write_error = "failed", str(exc)
     finally:
         with signals_held(f"the {plan.kind}'s record in {out}"):
-            result = _close_session(plan, out, meta, session, recorded, status,
-                                    write_error, t_start, log, fmt)
+            result = _close_session(plan, out, options, meta=meta, session=session,
+                                    recorded=recorded, status=status,
+                                    write_error=write_error, t_start=t_start)
     return result
 
 
-def _close_session(plan, out, meta, session, recorded, status, write_error, t_start,
-                   log, fmt) -> dict:
-    """campaign.json, the summary files and the report at the end of a session."""
+def _close_session(plan, out, options: BatchOptions, *, meta: dict, session: dict,
+                   recorded: set, status: str, write_error: str | None,
+                   t_start: float) -> dict:
+    """campaign.json, the summary files and the report at the end of a session (``meta``:
+    campaign.json's record, ``session``: this session's entry, ``recorded``: the samples
+    recorded before it, ``t_start``: its start, wall seconds since the epoch)."""
+    log = options.log
     meta_path = out / CAMPAIGN_JSON
     rows = read_runs(out / RUNS)
     done = counts(plan, rows)
@@ -198,7 +202,7 @@ def _close_session(plan, out, meta, session, recorded, status, write_error, t_st
     summary = {"groups": [], "worst": [], "figures": []}
     try:                      # small first: campaign.json, then the summary files
         write_json(meta_path, meta)
-        summary = summarise(plan, out, rows, fmt)
+        summary = summarise(plan, out, rows, options.fmt)
     except OutputError as exc:
         write_error = write_error or str(exc)
         status = "failed"
