@@ -95,7 +95,7 @@ BOX_MARGIN = {"position": 1.0, "angle": 0.2, "joint": 0.2, "velocity": 0.2, "rat
 def _our_plant(scenario):
     """The scenario's plant spec; ValueError for a plant of the user's."""
     spec = scenario.instance("plant")
-    if spec.source:
+    if not spec.ours:
         raise ValueError(f"scenario {scenario.name!r} has a plant of the user's "
                          f"([units.plant]); l1-check needs our plant (its true model is "
                          "what the condition is checked against)")

@@ -72,7 +72,7 @@ def ensure_fmus(scenario: Scenario, fmu_dir: Path, log=print) -> dict:
     symbolic link or an unreadable file in its place is refused (``check_present``)
     before anything is built."""
     from .fmu_file import check_fmu
-    ours = [i for i in scenario.instances if not i.source]
+    ours = [i for i in scenario.instances if i.ours]
     missing = check_present([fmu_path(fmu_dir, scenario.preset, i.kind)
                              for i in ours])
     missing = [i.kind for i in ours
@@ -114,7 +114,7 @@ def user_fmus(scenario: Scenario, fmu_dir: Path | None = None) -> dict:
     from .fmu_file import FMUFileError, check_fmu
     out = {}
     for i in scenario.instances:
-        if i.kind != "fmu":
+        if i.source != "fmu":
             continue
         path = user_fmu_path(i, fmu_dir)
         try:

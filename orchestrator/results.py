@@ -365,7 +365,7 @@ class Recorder:
                 self.signals[key] = slice(col, col + n)
                 at[(u.name, name)] = self.signals[key]
                 self.owner[key] = u.name
-                if key not in SIGNALS or specs[u.name].source:
+                if key not in SIGNALS or not specs[u.name].ours:
                     self.info[key] = (units_of(specs[u.name], name, sc.preset),
                                       f"{u.name}.{name}" + (f" ({pub})" if pub != name
                                                             else ""))

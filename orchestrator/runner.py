@@ -121,7 +121,7 @@ def tau_max_of(scenario: Scenario) -> np.ndarray:
     """The actuator limits the metrics and figures use: our controller's ``tau_max``, else
     (a user's controller) the preset's (the vehicle's actuators)."""
     ctrl = scenario.instance("controller")
-    if not ctrl.source and "tau_max" in ctrl.parameters:
+    if ctrl.ours and "tau_max" in ctrl.parameters:
         return np.asarray(ctrl.parameters["tau_max"], dtype=float)
     from uvms.presets import get_preset
     return np.asarray(get_preset(scenario.preset).tau_max, dtype=float)

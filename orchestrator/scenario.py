@@ -229,8 +229,8 @@ class Scenario:
     def controller_law(self) -> str:
         """fbl, smc, l1 or the name of the user's controller ([controllers.<name>])."""
         ctrl = self.instance("controller")
-        if ctrl.source:
-            return self.resolved.get("controller", {}).get("type", ctrl.kind)
+        if not ctrl.ours:
+            return self.resolved.get("controller", {}).get("type", ctrl.source)
         return ctrl.kind.removeprefix("controller_")
 
     def instance(self, name: str) -> InstanceSpec:
@@ -343,9 +343,10 @@ def from_dict(data: dict, *, name: str = "scenario", source: str = "",
         data, kinds=kinds, preset=top["preset"], step=top["step"], seed=top["seed"],
         derived=derived, max_rate=MAX_STEPS)
     for uname, unit in user.items():
-        instances.append(InstanceSpec(uname, unit.kind, unit.parameters, unit.inputs,
-                                      unit.rate, unit.source, unit.alias, unit.sha256,
-                                      unit.ports, unit.isolate))
+        instances.append(InstanceSpec(uname, "", unit.parameters, unit.inputs, unit.rate,
+                                      source=unit.source, location=unit.location,
+                                      alias=unit.alias, sha256=unit.sha256,
+                                      ports=unit.ports, isolate=unit.isolate))
         if uname == "controller":
             resolved_sections["controller"] = {"type": law, **unit.resolved()}
         else:

@@ -27,6 +27,8 @@ DERIVED = {"plant": ("rho_true", "mass_scale_true"),
 OLD_DERIVED = ("rho", "mass_scale", "rho_scale")
 #: [nominal] key -> the controller parameter whose default it takes
 NOMINAL = {"rho": "rho_nominal", "mass_scale": "mass_scale_nominal"}
+#: InstanceSpec.source of our components (a user's unit: user_units.SOURCES)
+OURS = "ours"
 #: the component sections, in order, and each one's keys that are not the component's
 RESERVED = {"controller": ("type", "rate"), "plant": ("rate",), "reference": ("rate",),
             "disturbance": ("rate",)}
@@ -43,16 +45,22 @@ class InstanceSpec:
 
     name: str
     kind: str
-    """A key of uvms.components.COMPONENTS (the FMU kind)."""
+    """What component it is: a key of uvms.components.COMPONENTS (our FMU's kind, the
+    direct backend's component); "" for a user's unit (its interface is its own:
+    ``ports``)."""
     parameters: dict
     """Parameter values to set (name -> float, int or float array), the rest default."""
     inputs: dict
     """Constant values of unconnected inputs (name -> float array)."""
     rate: int = 1
     """Steps every ``rate`` base steps."""
-    source: str = ""
-    """A user's unit (kind ``fmu`` or ``python``, orchestrator.user_units): the FMU's
-    absolute path or the class; "" for ours."""
+    source: str = OURS
+    """Where it comes from: ``ours`` (the component ``kind``: a core component on the
+    direct backend, our built FMU on the fmu backend), or a user's unit
+    (orchestrator.user_units): ``fmu`` (any FMU) or ``python`` (a class)."""
+    location: str = ""
+    """A user's unit: the FMU's absolute path or the class (``/abs/file.py:Class``,
+    ``module:Class``); "" for ours."""
     alias: tuple = ()
     """A user's unit: ((its variable name, our signal name), ...) (``signals``)."""
     sha256: str = ""
@@ -63,6 +71,11 @@ class InstanceSpec:
     without the file at the scenario's path)."""
     isolate: bool = False
     """A user's FMU run in its own process (``isolate = true``: orchestrator.isolation)."""
+
+    @property
+    def ours(self) -> bool:
+        """One of our components (``source`` ``ours``), not a user's unit."""
+        return self.source == OURS
 
 
 def nominal_defaults() -> dict:

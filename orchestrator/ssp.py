@@ -140,7 +140,7 @@ def _ordered(scenario: Scenario) -> list:
 def _package_path(inst) -> str:
     """Where an instance's FMU goes in the package: ours by kind (one copy serves every
     instance of a kind), a user's by instance."""
-    return f"resources/{inst.kind}.fmu" if not inst.source else f"resources/{inst.name}.fmu"
+    return f"resources/{inst.kind}.fmu" if inst.ours else f"resources/{inst.name}.fmu"
 
 
 def _parameter_set(name: str, values: dict, variables: dict, scalars) -> ET.Element:
@@ -188,7 +188,7 @@ def system_structure(scenario: Scenario, fmus: dict[str, Path], *, boundary: boo
 
     def scalars(inst: str, signal: str, n: int) -> list[str]:
         spec = scenario.instance(inst)
-        if spec.source and (signal in signature_of(spec, scenario.preset)[0]
+        if not spec.ours and (signal in signature_of(spec, scenario.preset)[0]
                             or signal in signature_of(spec, scenario.preset)[1]):
             names = list(element_names(spec, signal, scenario.preset))  # the FMU's own
             missing = [v for v in names if v not in variables[inst]]
@@ -218,7 +218,7 @@ def system_structure(scenario: Scenario, fmus: dict[str, Path], *, boundary: boo
         ports += [(l.input, ins[l.input], "input") for l in links if l.dst == inst.name]
         if inst.name in SYSTEM_OUTPUTS:
             shown = SYSTEM_OUTPUTS[inst.name] or tuple(outs)
-            if inst.source:     # a user's unit: its outputs mapped to ours, else linked ones
+            if not inst.ours:   # a user's unit: its outputs mapped to ours, else linked ones
                 shown = tuple(o for o in outs if public(inst, o) in shown) if \
                     SYSTEM_OUTPUTS[inst.name] else tuple(unit_outputs(inst, scenario.preset))
                 shown = shown or tuple(dict.fromkeys(l.output for l in links
@@ -299,22 +299,22 @@ def export_ssp(scenario: Scenario, fmu_dir: str | Path, out_file: str | Path, *,
 
 def _export_ssp(scenario: Scenario, fmu_dir: str | Path, out: Path) -> Path:
     for i in scenario.instances:
-        if i.kind == "python":
-            raise ValueError(f"instance {i.name} is a Python class ({i.source}): an SSP "
+        if i.source == "python":
+            raise ValueError(f"instance {i.name} is a Python class ({i.location}): an SSP "
                              "package holds FMUs only; build it as an FMU (pythonfmu) and "
                              "give fmu = \"...\" to export the scenario")
-    fmus = {i.name: (user_fmu_path(i, fmu_dir) if i.source
-                     else fmu_path(fmu_dir, scenario.preset, i.kind))
+    fmus = {i.name: (fmu_path(fmu_dir, scenario.preset, i.kind) if i.ours
+                     else user_fmu_path(i, fmu_dir))
             for i in scenario.instances}
     for name, p in fmus.items():
         inst = scenario.instance(name)
         if not p.is_file():
             raise FileNotFoundError(f"FMU {p} (instance {name}) not found; build the FMUs "
                                     f"with `uvms-cosim build --out {fmu_dir}`")
-        if inst.source:
-            check_fmu(p)                                                # FMUFileError
-        else:
+        if inst.ours:
             check_fmu(p, inst.kind, scenario.preset)                    # FMUFileError
+        else:
+            check_fmu(p)                                                # FMUFileError
     root, psets = system_structure(scenario, fmus)
     variant, _ = system_structure(scenario, fmus, boundary=True)
     files = {"SystemStructure.ssd": root, VARIANT: variant, **psets}

@@ -334,9 +334,9 @@ class PythonUnit(Unit):
     (``declared``). Anything it raises is the instance's refusal (a failed run naming it),
     never a crash of the host."""
 
-    def __init__(self, name: str, source: str, preset: str, input_names, output_names,
+    def __init__(self, name: str, location: str, preset: str, input_names, output_names,
                  declared=None):
-        self.name, self.source, self.preset = name, source, preset
+        self.name, self.location, self.preset = name, location, preset
         self.input_names, self.output_names = tuple(input_names), tuple(output_names)
         self.declared = declared
         self._bind()
@@ -345,7 +345,7 @@ class PythonUnit(Unit):
         from .user_units import make_python
         self.time = None
         try:
-            self.obj = make_python(self.source, self.preset, self.declared)
+            self.obj = make_python(self.location, self.preset, self.declared)
         except ValueError as exc:
             raise StepError(self.name, None, str(exc)) from None
         o = self.obj
@@ -418,7 +418,7 @@ def fmu_path(fmu_dir: str | Path, preset: str, kind: str) -> Path:
 def user_fmu_path(inst, fmu_dir: str | Path | None) -> Path:
     """A user's FMU: its file where the scenario named it, else (a campaign's worker on
     another machine) the copy shipped into ``<fmu_dir>/user/<sha256>.fmu``."""
-    p = Path(inst.source)
+    p = Path(inst.location)
     if p.is_file() or fmu_dir is None:
         return p
     shipped = Path(fmu_dir) / "user" / f"{inst.sha256}.fmu"
@@ -436,7 +436,7 @@ def unit_outputs(inst, preset: str) -> list[str]:
     """The outputs a unit reads and the recorder keeps: all of ours; a user FMU's Real
     ones (the master moves Real values)."""
     outs = signature_of(inst, preset)[1]
-    if inst.kind == "fmu":
+    if inst.source == "fmu":
         return [n for n in outs if user_port_type(inst, n, preset) == "Real"]
     return list(outs)
 
@@ -454,10 +454,10 @@ def make_units(scenario: Scenario, links, backend: str, fmu_dir: str | Path | No
             outs = unit_outputs(inst, scenario.preset)
             if backend not in ("direct", "fmu"):
                 raise ValueError(f"backend {backend!r}: allowed values are 'fmu', 'direct'")
-            if inst.kind == "python":       # a user's class: in-process on either backend
-                units[inst.name] = PythonUnit(inst.name, inst.source, scenario.preset, ins,
+            if inst.source == "python":     # a user's class: in-process on either backend
+                units[inst.name] = PythonUnit(inst.name, inst.location, scenario.preset, ins,
                                               outs, inst.ports)
-            elif inst.kind == "fmu":        # a user's FMU: through FMI on either backend
+            elif inst.source == "fmu":      # a user's FMU: through FMI on either backend
                 units[inst.name] = FMUUnit(inst.name, user_fmu_path(inst, fmu_dir), ins,
                                            outs, _groups(inst, scenario.preset),
                                            isolate=inst.isolate)

@@ -80,8 +80,8 @@ from .input_files import MAX_FMU_BYTES, MAX_SPEC_BYTES, UnusableFile, absent, ch
 from .keys import Keys, ScenarioError
 
 KEY = Keys("scenario key", ScenarioError)
-#: InstanceSpec.kind of a user's unit: the table key that gives its source
-KINDS = ("fmu", "python")
+#: InstanceSpec.source of a user's unit: the table key that gives its location
+SOURCES = ("fmu", "python")
 TABLE_KEYS = {"fmu", "python", "parameters", "inputs", "signals", "rate", "description",
               "isolate"}
 #: ``isolate`` when a table does not say: in-process (no per-step cost; a crash or a hang
@@ -130,8 +130,8 @@ class Ports:
 
 def of(inst, preset: str) -> Ports:
     """The interface of a user's instance: as read with its scenario, else read now."""
-    return inst.ports if inst.ports is not None else ports(inst.kind, inst.source, preset,
-                                                           inst.sha256)
+    return inst.ports if inst.ports is not None else ports(inst.source, inst.location,
+                                                           preset, inst.sha256)
 
 
 # ---- the interface -------------------------------------------------------------------------
@@ -548,16 +548,16 @@ def _conform(obj, declared: Ports, name: str) -> None:
     same("parameters", params, declared.parameters, np.size)
 
 
-def ports(kind: str, source: str, preset: str, sha256: str = "") -> Ports:
-    """The interface of a user unit (kind ``fmu``: the file's, cached by its digest;
-    ``python``: the class's declaration, read from its source and cached by the file's
-    version; nothing is imported or run)."""
-    if kind == "fmu":
+def ports(source: str, location: str, preset: str, sha256: str = "") -> Ports:
+    """The interface of a user unit (``source`` ``fmu``: the file's at ``location``, cached
+    by its digest; ``python``: the declaration of the class at ``location``, read from its
+    source code and cached by the file's version; nothing is imported or run)."""
+    if source == "fmu":
         if not sha256:
             from .fmu_file import check_fmu
-            sha256 = check_fmu(source).sha256
-        return _fmu_ports(source, sha256)
-    return python_ports(source, preset)
+            sha256 = check_fmu(location).sha256
+        return _fmu_ports(location, sha256)
+    return python_ports(location, preset)
 
 
 # ---- a scenario's table --------------------------------------------------------------------
@@ -565,8 +565,9 @@ def ports(kind: str, source: str, preset: str, sha256: str = "") -> Ports:
 class UserUnit:
     """A [controllers.<name>] or [units.<name>] table, checked."""
 
-    kind: str
     source: str
+    """``fmu`` or ``python``: the table's key that gives ``location`` (``SOURCES``)."""
+    location: str
     """The FMU's absolute path, or the class (``/abs/file.py:Class``, ``module:Class``)."""
     parameters: dict
     inputs: dict
@@ -593,7 +594,7 @@ class UserUnit:
 
     def resolved(self) -> dict:
         """The table as run.json records it."""
-        return {"kind": self.kind, self.kind: self.source,
+        return {"kind": self.source, self.source: self.location,
                 **({"sha256": self.sha256} if self.sha256 else {}),
                 "rate": self.rate, "parameters": _plain(self.parameters),
                 "inputs": _plain(self.inputs), "signals": self.signals(),
@@ -610,32 +611,32 @@ def read(path: str, table, base_dir: Path, preset: str, max_rate: int) -> UserUn
     ``base_dir``; ScenarioError naming the key for anything wrong."""
     table = KEY.table(path, table)
     KEY.unknown(path, table, TABLE_KEYS)
-    given = [k for k in KINDS if k in table]
+    given = [k for k in SOURCES if k in table]
     if len(given) != 1:
         raise ScenarioError(f"{KEY.where(path)}: exactly one of fmu = \"file.fmu\" (any FMI "
                             "2.0 co-simulation FMU) or python = \"file.py:Class\" is required"
                             + ("; both are given" if len(given) > 1 else ""))
-    kind = key = given[0]
+    source = key = given[0]
     raw = KEY.string(f"{path}.{key}", table[key])
     sha = ""
-    if kind == "fmu":
+    if source == "fmu":
         file = _regular(f"{path}.fmu", raw, base_dir / raw, "FMU", MAX_FMU_BYTES)
-        source = str(file)
+        location = str(file)
     else:
         mod, sep, cls = raw.rpartition(":")
         if mod.endswith(".py"):
             file = _regular(f"{path}.python", raw, base_dir / mod, "Python file",
                             MAX_SPEC_BYTES)
-            source = f"{file}:{cls}"
+            location = f"{file}:{cls}"
         else:
-            source = raw
+            location = raw
     try:
-        if kind == "fmu":
+        if source == "fmu":
             from .fmu_file import check_fmu
-            sha = check_fmu(source).sha256      # FMUFileError (a ValueError) if unusable
-        p = ports(kind, source, preset, sha)
+            sha = check_fmu(location).sha256    # FMUFileError (a ValueError) if unusable
+        p = ports(source, location, preset, sha)
     except ValueError as exc:
-        why = (f"{source} is not a usable FMU: {exc.reason}" if hasattr(exc, "reason")
+        why = (f"{location} is not a usable FMU: {exc.reason}" if hasattr(exc, "reason")
                else str(exc))
         raise ScenarioError(f"{KEY.where(path + '.' + key)} = {raw!r}: {why}") from None
     rate = KEY.number(f"{path}.rate", table.get("rate", 1), integer=True)
@@ -648,13 +649,15 @@ def read(path: str, table, base_dir: Path, preset: str, max_rate: int) -> UserUn
     isolate = table.get("isolate", ISOLATE_DEFAULT)
     if not isinstance(isolate, bool):
         KEY.fail(f"{path}.isolate", isolate, "true or false is required")
-    if isolate and kind != "fmu":
+    if isolate and source != "fmu":
         KEY.fail(f"{path}.isolate", isolate, "only an FMU can run in its own process (a "
                  "Python class runs in the host's interpreter); remove the key or give "
                  "fmu = \"file.fmu\"")
-    return UserUnit(kind, source, parameters, inputs, alias, rate, sha,
-                    KEY.string(f"{path}.description", table.get("description", "")), p,
-                    isolate)
+    return UserUnit(source=source, location=location, parameters=parameters, inputs=inputs,
+                    alias=alias, rate=rate, sha256=sha,
+                    description=KEY.string(f"{path}.description",
+                                           table.get("description", "")),
+                    ports=p, isolate=isolate)
 
 
 def _regular(key: str, raw: str, given: Path, what: str, limit: int) -> Path:
@@ -758,7 +761,7 @@ def check_step(inst, step: float, preset: str) -> None:
     """A unit whose FMU says it cannot handle a variable communication step size
     (``canHandleVariableCommunicationStepSize = false``) and declares a step of its own
     (DefaultExperiment ``stepSize``) must be stepped at that step: ValueError otherwise."""
-    if inst.kind != "fmu":
+    if inst.source != "fmu":
         return
     p = of(inst, preset)
     if p.flags.get("canHandleVariableCommunicationStepSize", True) or p.step is None:

@@ -94,7 +94,7 @@ def signature(kind: str, preset: str) -> tuple[dict, dict]:
 
 def signature_of(inst, preset: str) -> tuple[dict, dict]:
     """(inputs, outputs) of an instance, ours or a user's (its own variable names)."""
-    if not inst.source:
+    if inst.ours:
         return signature(inst.kind, preset)
     p = user_ports(inst, preset)
     return ({n: q.size for n, q in p.inputs.items()},
@@ -105,7 +105,7 @@ def element_names(inst, name: str, preset: str) -> tuple:
     """The name of each element of an instance's signal as the unit calls it: ours
     ``eta[1]`` .. (or ``name`` for a scalar), an FMU's own variables (``meas[0]`` ..,
     ``meas_1`` .. where ``signals`` groups them)."""
-    if inst.source:
+    if not inst.ours:
         p = user_ports(inst, preset)
         port = p.inputs.get(name) or p.outputs.get(name)
         if port is not None:
@@ -121,7 +121,7 @@ def element_name(inst, name: str, index: int | None, preset: str) -> str:
 
 
 def _unit_defs(inst, preset: str) -> dict:
-    return user_ports(inst, preset).unit_defs if inst.source else OUR_UNITS
+    return OUR_UNITS if inst.ours else user_ports(inst, preset).unit_defs
 
 
 def same_unit(x: str, defs_x: dict, y: str, defs_y: dict) -> bool:
@@ -151,7 +151,7 @@ def public(inst, name: str) -> str:
 
 def units_of(inst, name: str, preset: str) -> tuple:
     """The unit of each element of an instance's signal ("" where none is declared)."""
-    if not inst.source:
+    if inst.ours:
         sig = SIGNALS[name]
         return tuple(sig.element_unit(i) for i in range(sig.length(_ndof(preset))))
     p = user_ports(inst, preset)
@@ -170,7 +170,7 @@ def _ndof(preset: str) -> int:
 
 
 def user_port_type(inst, name: str, preset: str) -> str:
-    if not inst.source:
+    if inst.ours:
         return "Real"
     p = user_ports(inst, preset)
     return (p.inputs.get(name) or p.outputs[name]).type
@@ -310,7 +310,7 @@ def wire(scenario) -> tuple[Link, ...]:
                 raise ValueError(f"input {inst.name}.{inp} is not connected and has no "
                                  "source; connect it with [[connections]]"
                                  + (" or map it to one of our signals with "
-                                    f"{_table(inst)}.signals" if inst.source else ""))
+                                    f"{_table(inst)}.signals" if not inst.ours else ""))
     for inst in scenario.instances:
         for inp in inst.inputs:
             feeds = [l for key, l in links.items() if key[:2] == (inst.name, inp)]
@@ -352,13 +352,13 @@ def _check_link(where: str, a, out: str, b, inp: str, preset: str,
                 if len(units_of(a, out, preset)) > 1 else out
             eb = element_name(b, inp, i if i_in is None else i_in, preset) \
                 if len(units_of(b, inp, preset)) > 1 else inp
-            if not (a.source or b.source) and out in SIGNALS and inp in SIGNALS:
+            if a.ours and b.ours and out in SIGNALS and inp in SIGNALS:
                 why = f"({out}: {SIGNALS[out].unit}, {inp}: {SIGNALS[inp].unit})"
             else:
                 why = ("(compared by their BaseUnit where both ends define one, else by "
                        "spelling; units_checked = false in a [[connections]] entry "
                        "connects them anyway)")
-            shown = (a.source and x in da) or (b.source and y in db)
+            shown = (not a.ours and x in da) or (not b.ours and y in db)
             xa, yb = (_describe(x, da), _describe(y, db)) if shown else (x, y)
             fa, fb = element_name(a, out, i_out, preset), element_name(b, inp, i_in, preset)
             raise ValueError(f"{where}: from = '{a.name}.{fa}' to '{b.name}.{fb}': "

@@ -14,7 +14,7 @@ from .store import CAMPAIGN_JSON, RUNS, read_runs
 def needed(plan) -> list[tuple[str, str]]:
     """(preset, kind) of every FMU of ours the plan uses."""
     return sorted({(s.scenario.preset, i.kind) for s in plan.tasks
-                   for i in s.scenario.instances if not i.source})
+                   for i in s.scenario.instances if i.ours})
 
 
 def user_fmus(plan) -> dict:
@@ -22,7 +22,7 @@ def user_fmus(plan) -> dict:
     the scenarios were read from; a worker on another machine gets a copy at that key,
     ``units.user_fmu_path``)."""
     return {f"user/{i.sha256}.fmu": i for s in plan.tasks for i in s.scenario.instances
-            if i.kind == "fmu"}
+            if i.source == "fmu"}
 
 
 def files(plan, fmu_dir: Path) -> dict:
@@ -33,7 +33,7 @@ def files(plan, fmu_dir: Path) -> dict:
         check_fmu(fmu_path(fmu_dir, p, k), k, p)          # FMUFileError before shipping
         out[f"{p}/{k}.fmu"] = fmu_path(fmu_dir, p, k).read_bytes()
     for key, inst in user_fmus(plan).items():
-        out[key] = Path(inst.source).read_bytes()
+        out[key] = Path(inst.location).read_bytes()
     return out
 
 
@@ -55,7 +55,7 @@ def fmu_set(plan, fmu_dir: Path, log) -> dict:
     out = {f"{p}/{k}.fmu": check_fmu(fmu_path(fmu_dir, p, k), k, p).record()
            for p, k in need}
     for key, inst in user_fmus(plan).items():
-        out[key] = check_fmu(inst.source).record()        # FMUFileError: not usable
+        out[key] = check_fmu(inst.location).record()      # FMUFileError: not usable
     return out
 
 
@@ -88,7 +88,7 @@ def same_fmus(sc: Scenario, fmu_dir: str, expected: dict) -> None:
     from ..fmu_file import check_fmu
     from ..units import fmu_path
     for i in sc.instances:
-        if i.source:            # a user's unit: checked by the run (preflight.user_fmus)
+        if not i.ours:          # a user's unit: checked by the run (preflight.user_fmus)
             continue
         key = f"{sc.preset}/{i.kind}.fmu"
         f = check_fmu(fmu_path(fmu_dir, sc.preset, i.kind), i.kind, sc.preset)

@@ -152,9 +152,9 @@ class BatchPlugin(WorkerPlugin):
 
 def structure(sc: Scenario, backend: str, links) -> tuple:
     """What a set of units serves: samples of the same backend, preset, instances (name,
-    kind) and links reuse one set."""
-    return (backend, sc.preset, tuple((i.name, i.kind, i.source, i.sha256, i.isolate)
-                                      for i in sc.instances), links)
+    kind, source: the same component or the same user's file) and links reuse one set."""
+    return (backend, sc.preset, tuple((i.name, i.kind, i.source, i.location, i.sha256,
+                                       i.isolate) for i in sc.instances), links)
 
 
 def run_sample(task: dict) -> dict:

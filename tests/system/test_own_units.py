@@ -43,8 +43,9 @@ def test_the_users_fmu_and_class_run_the_same_law(own_example, fmu_dir, tmp_path
     fmu = scenario.load(own_example / "mares_pd.toml").with_overrides(duration=12.0)
     cls = scenario.load(own_example / "mares_pd_python.toml").with_overrides(duration=12.0)
     assert fmu.controller_law == cls.controller_law == "pd"
-    assert fmu.instance("controller").kind == "fmu"
-    assert cls.instance("controller").kind == "python"
+    assert fmu.instance("controller").source == "fmu"
+    assert cls.instance("controller").source == "python"
+    assert fmu.instance("controller").kind == cls.instance("controller").kind == ""
     a = _run(fmu, "fmu", fmu_dir, out=tmp_path / "fmu")
     b = _run(cls, "direct", fmu_dir)
     np.testing.assert_array_equal(a.signal("eta"), b.signal("eta"))
@@ -93,7 +94,7 @@ def test_any_fmu_as_controller_and_plant_gives_our_run(fmu_dir, algorithm):
     theirs["units"] = {"plant": {"fmu": str(fmu_dir / "mares" / "plant.fmu"),
                                  "parameters": _as_values(plant.parameters)}}
     user = from_dict(theirs, name="theirs")
-    assert user.instance("plant").kind == user.instance("controller").kind == "fmu"
+    assert user.instance("plant").source == user.instance("controller").source == "fmu"
     a, b = _run(ours, "fmu", fmu_dir), _run(user, "fmu", fmu_dir)
     assert a.columns == b.columns
     np.testing.assert_array_equal(a.data, b.data)
@@ -305,9 +306,10 @@ def test_a_remote_worker_gets_the_users_fmu_shipped(own_example, fmu_dir, tmp_pa
     (folder / "user").mkdir(parents=True)
     (folder / key).write_bytes(shipped[key])
     from orchestrator.units import user_fmu_path
-    elsewhere = dataclasses.replace(inst, source=str(tmp_path / "not-here" / "PDController.fmu"))
+    elsewhere = dataclasses.replace(inst,
+                                    location=str(tmp_path / "not-here" / "PDController.fmu"))
     assert user_fmu_path(elsewhere, folder) == folder / key
-    assert user_fmu_path(inst, folder) == Path(inst.source)      # the file itself, when there
+    assert user_fmu_path(inst, folder) == Path(inst.location)    # the file itself, when there
 
 
 BOX = '''
