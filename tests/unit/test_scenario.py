@@ -23,6 +23,19 @@ def test_examples_load(path):
     assert sc.resolved["controller"]["kind"] == sc.instance("controller").kind
 
 
+def test_an_instance_says_what_it_is_and_where_it_comes_from():
+    """kind: the component (ours) or none (a user's unit); source: ours, fmu or python;
+    location: the user's file and class."""
+    ours = scn.from_dict(BASE).instance("controller")
+    assert (ours.kind, ours.source, ours.location, ours.ours) == \
+        ("controller_fbl", "ours", "", True)
+    path = ROOT / "examples" / "own_controller" / "mares_pd_python.toml"
+    user = scn.load(path).instance("controller")
+    assert (user.kind, user.source, user.ours) == ("", "python", False)
+    assert user.location == f"{path.parent / 'pd_law.py'}:PDLaw"
+    assert scn.load(path).instance("plant").ours
+
+
 def test_examples_cover_every_controller_and_preset(capsys):
     """The shipped examples, read by the project's loader, give a user a starting point
     for every controller type and every preset, and `uvms-cosim check` accepts them all
