@@ -136,7 +136,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="FMI co-simulation components for underwater vehicle-manipulator "
                     "systems: plant and controller FMUs, an orchestrator, analyses.")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    p = _command(sub, "demo", commands.cmd_demo)
+    p = _command(sub, "demo", batch_commands.cmd_demo)
     p.add_argument("--out", default="results/demo", metavar="DIR",
                    help="output folder (default results/demo)")
     p.add_argument("--jobs", type=_whole(1), metavar="N", help="parallel processes")

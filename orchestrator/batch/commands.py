@@ -1,5 +1,5 @@
-"""The ``uvms-cosim grid`` and ``campaign`` commands (their parsers are in orchestrator.cli,
-the shared checks and messages in orchestrator.commands)."""
+"""The ``uvms-cosim grid``, ``campaign`` and ``demo`` (a grid) commands (their parsers are
+in orchestrator.cli, the shared checks and messages in orchestrator.commands)."""
 
 from __future__ import annotations
 
@@ -9,6 +9,25 @@ import sys
 from pathlib import Path
 
 from ..commands import folder_error
+from ..defaults import SCENARIOS_DIR
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    """the main job: FBL, SMC and L1 on MARES under the thesis's FBL/SMC condition, through
+    the FMUs; prints the comparison table
+
+    Build the FMUs if needed, then run scenarios/demo_grid.toml: MARES on the helix
+    with 10 % error in rho and 25 % in M (the condition of the thesis's FBL and SMC
+    experiments, which every controller can hold), FBL, SMC, L1 and PID, 60 s each, in
+    parallel processes; print the comparison table and a line on what it shows.
+    Same as `uvms-cosim grid scenarios/demo_grid.toml --out results/demo`. The first
+    call builds the 9 MARES FMUs (about 1.5 minutes on 2 cores); `make demo` took 4 min
+    24 s on a clean clone (the set-up, that build and the grid), `make test` 31 min (959 tests).
+    """
+    ns = argparse.Namespace(spec=str(SCENARIOS_DIR / "demo_grid.toml"),
+                            out=args.out, jobs=args.jobs, force=args.force,
+                            fmu_dir=args.fmu_dir, format=args.format, quiet=False)
+    return cmd_grid(ns)
 
 
 def cmd_grid(args: argparse.Namespace) -> int:
