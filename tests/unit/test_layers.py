@@ -1,8 +1,9 @@
 """The layering, read from the source with ``ast`` (nothing is imported):
 
-(a) no import cycle among the ``orchestrator.*`` modules, nor among the core's ``uvms.*``
-    (module-level imports: what runs when a module is imported; an import inside a function
-    is a deliberate late binding);
+(a) no import cycle among the modules of uvms/, orchestrator/ and analysis/, counting the
+    imports inside functions (a late import is still an import: a cycle hidden in a
+    function is a cycle), but the few edges of ``LATE_EDGES``, each with its reason; and
+    none at all among the module-level imports (what runs when a module is imported);
 (b) nothing outside orchestrator/fmi.py uses a private (``_underscore``) name that fmi
     defines (its module's or its objects'): the FMI host layer owns every status check and buffer;
 (c) the core (uvms/) imports no fmpy, pythonfmu or python-control.
@@ -100,17 +101,87 @@ def find_cycle(graph: dict[str, set[str]]) -> list[str] | None:
     return None
 
 
-@pytest.mark.parametrize("package", ["orchestrator", "uvms"])
-def test_no_import_cycle(package):
-    mods = _modules(package)
-    graph = {m: module_imports(m, p, set(mods), top_level=True) for m, p in mods.items()}
+#: the packages whose modules form one import graph
+PACKAGES = ("uvms", "orchestrator", "analysis")
+#: (importer, imported) -> why this import, made inside a function, closes a cycle that is
+#: kept. Each must be a late import (a module-level one would fail at import time) on a
+#: cycle of the graph (an entry that no longer closes one is removed).
+LATE_EDGES = {
+    ("uvms.steps", "uvms._cfuncs"):
+        "steps.address loads a kind's C entry point on first use, and _cfuncs wraps steps' "
+        "kernels (it imports steps). Not kept for start-up time (importing _cfuncs compiles "
+        "nothing): kept while branch d1 reworks uvms/steps.py; the cut is uvms/component.py "
+        "asking _cfuncs.address for its entry, and steps.address gone",
+    ("uvms.disturbance", "uvms.steps"):
+        "DisturbanceGenerator takes its state layout (S_K, S_W) and its compiled advance "
+        "from steps, which takes MODES and MAX_SAMPLES_PER_STEP from disturbance. Not kept "
+        "for start-up time (every component imports steps): kept while branch d1 reworks "
+        "uvms/steps.py; the cut is the layout named beside its law (issue 26 D2), imported "
+        "by steps",
+}
+
+
+def _graph(*, top_level: bool) -> dict[str, set[str]]:
+    mods = {m: p for package in PACKAGES for m, p in _modules(package).items()}
+    return {m: module_imports(m, p, set(mods), top_level=top_level) for m, p in mods.items()}
+
+
+def test_no_import_cycle_counting_imports_inside_functions():
+    graph = _graph(top_level=False)
+    for a, b in LATE_EDGES:
+        graph[a].discard(b)
     cycle = find_cycle(graph)
     assert cycle is None, "import cycle: " + " -> ".join(cycle)
+
+
+def test_no_import_cycle_among_module_level_imports():
+    cycle = find_cycle(_graph(top_level=True))
+    assert cycle is None, "import cycle: " + " -> ".join(cycle)
+
+
+def _reaches(graph: dict[str, set[str]], start: str, goal: str) -> bool:
+    seen, todo = set(), [start]
+    while todo:
+        n = todo.pop()
+        if n == goal:
+            return True
+        if n not in seen:
+            seen.add(n)
+            todo.extend(graph.get(n, ()))
+    return False
+
+
+@pytest.mark.parametrize("edge", sorted(LATE_EDGES), ids=" -> ".join)
+def test_each_kept_edge_is_a_late_import_that_closes_a_cycle(edge):
+    a, b = edge
+    every, top = _graph(top_level=False), _graph(top_level=True)
+    assert b in every[a], f"{a} no longer imports {b}: remove it from LATE_EDGES"
+    assert b not in top[a], f"{a} imports {b} at module level"
+    assert _reaches(every, b, a), f"{a} -> {b} closes no cycle: remove it from LATE_EDGES"
+    assert len(LATE_EDGES[edge]) > 40                  # a reason, not a placeholder
 
 
 def test_the_cycle_finder_finds_one():
     assert find_cycle({"a": {"b"}, "b": {"c"}, "c": {"a"}}) == ["a", "b", "c", "a"]
     assert find_cycle({"a": {"b"}, "b": set()}) is None
+
+
+def test_an_import_inside_a_function_is_an_edge(tmp_path):
+    """A late import (inside a function, at any depth) is in the graph of every import,
+    not in the module-level one; ``from . import sibling`` is an edge to the sibling."""
+    pkg = tmp_path / "pkg"
+    pkg.mkdir()
+    (pkg / "__init__.py").write_text("")
+    (pkg / "a.py").write_text("from . import b\n")
+    (pkg / "b.py").write_text("class K:\n    def f(self):\n        if True:\n"
+                              "            from .a import x\n")
+    known = {"pkg", "pkg.a", "pkg.b"}
+    assert module_imports("pkg.a", pkg / "a.py", known, top_level=True) == {"pkg.b"}
+    assert module_imports("pkg.b", pkg / "b.py", known, top_level=True) == set()
+    assert module_imports("pkg.b", pkg / "b.py", known, top_level=False) == {"pkg.a"}
+    graph = {m: module_imports(m, pkg / f"{m.split('.')[-1]}.py", known, top_level=False)
+             for m in ("pkg.a", "pkg.b")}
+    assert find_cycle(graph) == ["pkg.a", "pkg.b", "pkg.a"]
 
 
 def fmi_private_names() -> set[str]:
