@@ -1,4 +1,4 @@
-"""The L1-norm condition of an L1 adaptive design (spec/CONTROL.md §4-5): the Lipschitz
+"""The L1-norm condition of an L1 adaptive design (docs/l1-analysis.md): the Lipschitz
 bound L of the model mismatch, estimated from sampled Jacobians, and lambda = L ||G||_L1
 for a parameter set (``design_check``) or a scenario (``scenario_check``; the quick
 ``scenario_lambda`` a run's metrics carry). The scenario's true and nominal models are built

@@ -1,7 +1,7 @@
 """The L1 norm of a stable continuous-time LTI system, with a certified bracket, and the
 LTI pieces of the L1 design condition (the reference system G of one DOF, the smallest
 filter bandwidth, the time-delay margin)
-(spec/CONTROL.md §4; after Rutland & Lane 1995, Systems & Control Letters 26(3):211-221).
+(docs/l1-analysis.md; after Rutland & Lane 1995, Systems & Control Letters 26(3):211-221).
 
 For ``G(s) = C (sI - A)^-1 B + D`` the (induced infinity-to-infinity) L1 norm is
 ``max_i sum_j (int_0^inf |g_ij(t)| dt + |d_ij|)`` with ``g(t) = C e^{At} B``.
@@ -154,7 +154,7 @@ def _refined(A, B, C, absD, rtol, max_points):
         h *= 0.5
 
 
-# ---- the L1 design check (CONTROL.md §4) ---------------------------------------------------
+# ---- the L1 design check (docs/l1-analysis.md) ---------------------------------------------
 def error_dynamics(kp: float, kd: float):
     """H(s) = (sI - A_m)^-1 b, A_m = [[0, 1], [-kp, -kd]], b = [0, 1]: outputs e, e_dot."""
     Am = np.array([[0.0, 1.0], [-kp, -kd]])
@@ -167,7 +167,8 @@ def lowpass(bandwidth: float):
 
 
 def design_G(kp: float, kd: float, bandwidth: float):
-    """G(s) = H(s) (I - C(s)) of one DOF (CONTROL.md §4, errata 6.44: H(s)(I - C(s)))."""
+    """G(s) = H(s) (I - C(s)) of one DOF (docs/l1-analysis.md; the thesis's eq. 6.44
+    corrected to H(s)(I - C(s)): docs/thesis.md, errata)."""
     return error_dynamics(kp, kd) * (1 - lowpass(bandwidth))
 
 

@@ -7,8 +7,8 @@ package and the FMI layer as resources, under names unique to the bundled code
 sources): an FMU runs the code bundled in it, never a host's installed ``uvms``, and FMUs
 of different builds run side by side in one process, each its own code. Its slave class
 is named ``uvms_<kind>_<preset>_<version>`` (the FMI model identifier; the module adds
-``_slave_<digest>``), unique across presets, kinds and versions (spec/FMI.md: modules are
-imported by name into the one interpreter of the host); the slave itself is written from
+``_slave_<digest>``), unique across presets, kinds and versions (a host imports every
+FMU's modules by name into its one interpreter); the slave itself is written from
 the table of kinds (``uvms.kinds.slave_source``).
 
 The native binary (``binaries/linux64/<modelIdentifier>.so``) is, by default, the

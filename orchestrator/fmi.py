@@ -11,7 +11,7 @@
   the status and the FMU's logged messages. Nothing outside this module touches an
   instance's private parts (tests/unit/test_layers.py checks).
 * After ``fmi2Error`` or ``fmi2Fatal`` an instance is never called again except to be
-  freed (spec/FMI.md: a second call after fatal crashed hosts).
+  freed (docs/orchestration.md, "Errors"; a second call after fatal crashed hosts).
 * No file is extracted before ``fmu_file.check_fmu`` has read it: a corrupt or foreign
   FMU is an ``FMUFileError`` (a ValueError naming the file), not a zip or XML traceback;
   ``fmu_file.extract`` checks every entry again before it writes any, and a write that

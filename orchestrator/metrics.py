@@ -1,5 +1,5 @@
-"""Tracking and control metrics (CONTROL.md §5), accumulated over every base step, and the
-flags that say when a run's numbers are not a result.
+"""Tracking and control metrics (docs/results.md, "metrics.json"), accumulated over every
+base step, and the flags that say when a run's numbers are not a result.
 
 Fed in chunks of consecutive base steps (``update``), so a long run needs no full-rate
 record. Each metric is stated in words and symbols in ``DEFINITIONS`` (written into

@@ -28,7 +28,7 @@ Top level
     The controller's model: ``rho`` (kg/m3, default RHO_SEAWATER), ``mass_scale`` (default 1):
     its ``rho_nominal`` and ``mass_scale_nominal``.
 ``[uncertainty]``
-    True vs nominal (CONTROL.md §5): ``delta_rho`` (rho_true = (1 + delta_rho) rho_hat),
+    True vs nominal: ``delta_rho`` (rho_true = (1 + delta_rho) rho_hat),
     ``delta_M`` (M_true = (1 + delta_M) M_hat, rigid and added mass); both > -1, default 0.
     The plant holds the true values: ``rho_true = (1 + delta_rho) rho``, ``mass_scale_true
     = (1 + delta_M) mass_scale`` (of [nominal]).

@@ -99,7 +99,6 @@ def schema_markdown() -> list[str]:
     for name in sorted(LIMITS, key=len, reverse=True):
         value = getattr(S, name)
         text = text.replace(name, value if isinstance(value, str) else f"{value:g}")
-    text = text.replace(" (CONTROL.md §5)", "")
     out, para = [], []
 
     def flush():

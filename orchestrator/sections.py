@@ -1,8 +1,9 @@
 """A scenario's component sections ([controller], [plant], [reference], [disturbance]):
 their values -> the component's parameters and constant inputs, type- and size-checked
 here, then checked by the component itself; and [nominal]/[uncertainty], the models they
-derive (the plant holds the true values, the controller the nominal ones: spec/CONTROL.md
-§5). The schema is in orchestrator.scenario's docstring."""
+derive (the plant holds the true values, the controller the nominal ones:
+docs/architecture.md, "How data flows"). The schema is in orchestrator.scenario's
+docstring."""
 
 from __future__ import annotations
 
@@ -20,7 +21,7 @@ KEY = Keys("scenario key", ScenarioError)
 #: any preset: the parameter names, sizes and vocabularies do not depend on it
 PRESET_FOR_TABLES = "mares"
 #: parameters set from [nominal] and [uncertainty], not directly: the plant holds the true
-#: values, the controller the nominal ones (spec/CONTROL.md §5)
+#: values, the controller the nominal ones (docs/architecture.md, "How data flows")
 DERIVED = {"plant": ("rho_true", "mass_scale_true"),
            "controller": ("rho_nominal", "mass_scale_nominal")}
 #: their names before they said which (true or nominal): refused with the same message

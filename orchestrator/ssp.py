@@ -26,7 +26,8 @@ What is written (one zip):
 Every name the package gives (the SSDs', the systems', the system's connectors) is an
 identifier (letters, digits, ``_``; not starting with a digit): ``ident``.
 
-libcosim facts this relies on (spec/FMI.md, measured with libcosimpy 0.0.6):
+libcosim facts this relies on (measured with libcosimpy 0.0.6; what a user sees of them:
+docs/orchestration.md, "SSP export"):
 
 * it matches the literal prefixes ``ssd:``, ``ssc:``, ``ssv:``, ``osp:`` (so the tags are
   written with those prefixes, not by a namespace-aware serialiser), requires

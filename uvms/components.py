@@ -41,7 +41,8 @@ MAX_SUBSTEPS = 1000
 @dataclass(frozen=True)
 class PlantSettings:
     """The plant component's parameters (the table of uvms.parameter_table): the *true* system
-    of a study; the controllers hold the nominal one (spec/CONTROL.md §5)."""
+    of a study; the controllers hold the nominal one (docs/architecture.md, "How data
+    flows")."""
 
     eta0: tuple = param("initial eta", "pose", size="N", value=0.0)
     zeta0: tuple = param("initial zeta", "velocity", size="N", value=0.0)
@@ -164,7 +165,8 @@ class Plant(Component):
 
 class Reference(Component):
     """Reference generator: helix / semicircle / hold for the vehicle, raised-cosine joint
-    trajectories for an arm (CONTROL.md §5), with analytic first and second derivatives."""
+    trajectories for an arm (docs/fmus.md, "Reference"), with analytic first and second
+    derivatives."""
 
     kind = "reference"
     OUTPUTS = ("eta_d", "eta_d_dot", "eta_d_ddot")
@@ -201,7 +203,8 @@ class Reference(Component):
 
 
 class Disturbance(Component):
-    """Seeded, reproducible disturbance on the generalised forces (CONTROL.md §5)."""
+    """Seeded, reproducible disturbance on the generalised forces (docs/fmus.md,
+    "Disturbance")."""
 
     kind = "disturbance"
     OUTPUTS = ("d",)

@@ -1,13 +1,13 @@
-"""Seeded, reproducible disturbance on the generalised forces (CONTROL.md §5).
+"""Seeded, reproducible disturbance on the generalised forces (docs/fmus.md, "Disturbance").
 
 ``d_i(t) = gain_i (mu + sigma_d w_i(t))``, with, by ``mode`` (code: name, MODES):
   0 off (default, ``DEFAULT_MODE``): d = 0, whatever the other parameters say;
-  1 filtered (the disturbance of spec/CONTROL.md §5, the one the thesis scenarios
-    use for §6.4's): w_i is Gaussian white noise sampled at ``sample_rate``
-    (100 Hz) through a 2nd-order Butterworth low-pass at ``cutoff`` (0.1 Hz), rescaled to
-    unit variance. The filter starts in its stationary distribution, so the variance is
-    the same from t = 0 on;
-  2 held (the thesis's text taken literally, CONTROL.md §5's "thesis-faithful variant"):
+  1 filtered (the project's model of the thesis's disturbance, the one the thesis
+    scenarios use for §6.4's: docs/thesis.md): w_i is Gaussian white noise sampled at
+    ``sample_rate`` (100 Hz) through a 2nd-order Butterworth low-pass at ``cutoff``
+    (0.1 Hz), rescaled to unit variance. The filter starts in its stationary distribution,
+    so the variance is the same from t = 0 on;
+  2 held (the thesis's text taken literally, docs/thesis.md):
     w_i is a standard Gaussian sample held for ``hold_time`` (10 s);
   3 constant (thesis chapter 7): d_i = gain_i mu.
 Samples live on a fixed grid (k = floor(t * sample_rate)) and are drawn from one seeded
@@ -29,7 +29,7 @@ from .parameter_table import param
 MODES = ("off", "filtered", "held", "constant")
 #: The default mode, off, for every host (an FMU's start value, a scenario's default): a
 #: disturbance is a condition of the experiment, not a property of the vehicle. The
-#: thesis's values (mean 1, variance 0.3 on every channel: spec/CONTROL.md §5), switched on
+#: thesis's values (mean 1, variance 0.3 on every channel: docs/thesis.md), switched on
 #: by default, put 1 N m on MARES's roll, whose restoring moment is about 1.4 N m/rad
 #: (I_x = 0.16 kg m2): FBL capsizes it (attitude error RMS 1.8 rad after 60 s, issue 27).
 #: The other parameters keep the thesis's values for when a mode is chosen; with mode off

@@ -1,10 +1,10 @@
 """Compiled multibody kernels: kinematics, Kirchhoff-Newton-Euler bias, mass matrix, solve.
 
-Method (MODEL.md §2). Every body j (vehicle j = 0, links j = 1..n, a chain: the parent of
-link j is body j - 1, joint j is revolute with generalised coordinate 5 + j) has a 6x6
-generalised inertia ``I_j = I_RB,j + M_A,j`` about its frame origin, in its own axes,
-spatial vectors ordered [linear; angular]. Kirchhoff's equations have the rigid-body
-spatial form
+Method (docs/model.md, "How it is computed"). Every body j (vehicle j = 0, links j = 1..n,
+a chain: the parent of link j is body j - 1, joint j is revolute with generalised
+coordinate 5 + j) has a 6x6 generalised inertia ``I_j = I_RB,j + M_A,j`` about its frame
+origin, in its own axes, spatial vectors ordered [linear; angular]. Kirchhoff's equations
+have the rigid-body spatial form
 
     f_j = I_RB a_j + v_j x* (I_RB v_j) + M_A a_r,j + v_r,j x* (M_A v_r,j) - w_restoring - w_drag
 
@@ -661,7 +661,7 @@ def tracking_error(eta, eta_dot, eta_d, eta_d_dot, e, e_dot):
 
 @njit
 def body_command(eta, tau_e, tau_max, tau_unsat, tau):
-    """tau_unsat = J(eta)^T tau_e (J = blockdiag(R, T, I), MODEL.md §1) and tau = tau_unsat
+    """tau_unsat = J(eta)^T tau_e (J = blockdiag(R, T, I), docs/model.md) and tau = tau_unsat
     clipped to [-tau_max, tau_max] (a NaN stays NaN). Returns a status (singular
     attitude)."""
     cf, sf = math.cos(eta[3]), math.sin(eta[3])

@@ -15,7 +15,7 @@ import numpy as np
 
 from .conventions import skew
 
-#: Gauss-Legendre points per link for strip-theory drag (MODEL.md §2).
+#: Gauss-Legendre points per link for strip-theory drag (docs/model.md).
 N_QUAD = 8
 
 
@@ -31,7 +31,7 @@ def spheroid_added_mass(a: float, b: float, rho: float) -> np.ndarray:
     """
     if not (a > b > 0):
         raise ValueError(f"spheroid semi-axes a = {a!r}, b = {b!r}: a > b > 0 is required")
-    e = math.sqrt(1.0 - (b / a) ** 2)  # MODEL.md E13: the thesis drops the square root
+    e = math.sqrt(1.0 - (b / a) ** 2)  # the eccentricity: the thesis drops the square root
     lg = math.log((1.0 + e) / (1.0 - e))
     alpha0 = 2.0 * (1.0 - e**2) / e**3 * (0.5 * lg - e)
     beta0 = 1.0 / e**2 - (1.0 - e**2) / (2.0 * e**3) * lg
@@ -87,7 +87,8 @@ def cylinder_added_mass(radius: float, length: float, axis: np.ndarray,
     """Added mass of a slender cylinder about the link-frame origin, link axes. (6, 6).
 
     ``k = C_a rho pi r^2 L``; about the centre in cylinder axes (axis first)
-    ``diag(0, k, k, 0, k L^2/12, k L^2/12)`` [DNV-RP-C205; MODEL.md §2, E14].
+    ``diag(0, k, k, 0, k L^2/12, k L^2/12)`` [DNV-RP-C205; the thesis's constants corrected:
+    docs/thesis.md, errata].
     """
     k = C_a * rho * math.pi * radius**2 * length
     M_c = np.diag([0.0, k, k, 0.0, k * length**2 / 12.0, k * length**2 / 12.0])

@@ -400,7 +400,7 @@ class Model:
 
     # ---- earth-frame form for the controllers -------------------------------------------
     def earth_frame(self, eta, eta_dot) -> tuple[np.ndarray, np.ndarray]:
-        """(M_e, n_e) with ``M_e eta_ddot + n_e = J^-T tau`` (MODEL.md §1, Fossen ch. 7).
+        """(M_e, n_e) with ``M_e eta_ddot + n_e = J^-T tau`` (docs/model.md; Fossen ch. 7).
 
         ``M_e = J^-T M J^-1`` and ``n_e = J^-T (n(eta, zeta) - M J^-1 J_dot zeta)`` with
         ``zeta = J^-1 eta_dot``; M_e is returned exactly symmetric.

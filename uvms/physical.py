@@ -84,7 +84,8 @@ class Scaling:
 
     ``mass`` multiplies the inertia matrix M (rigid-body and added-mass inertia) and nothing
     else: weight and buoyancy are unchanged, i.e. the vehicle's trim is assumed known and the
-    uncertainty is an input-gain error (CONTROL.md §3.1: M = (1 + delta_M) M_hat).
+    uncertainty is an input-gain error, M = (1 + delta_M) M_hat (docs/model.md, "Parameters
+    and assumptions").
     ``rho`` multiplies the water density (added mass, buoyancy and drag all follow).
     ``drag`` multiplies every drag coefficient (vehicle and links).
     """

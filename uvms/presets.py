@@ -1,7 +1,8 @@
 """Parameter sets: MARES AUV (6 DOF) and Jason ROV + PUMA 560 links 1-3 (9 DOF).
 
-Values are exactly those of ``spec/MODEL.md`` §3. Tags: [S] sourced (source named),
-[A] assumed (no source gives the number; kept and recorded as an assumption).
+Values are those of the project's model specification (docs/model.md, "Parameters and
+assumptions"). Tags: [S] sourced (source named), [A] assumed (no source gives the number;
+kept and recorded as an assumption).
 Units are SI (see each dataclass field in :mod:`uvms.physical`).
 
 Change log
@@ -68,7 +69,7 @@ def _mares() -> Preset:
         arm=None,
         environment=Environment(rho=RHO_REF, g=G),
         tau_max=(50.0, 50.0, 50.0, 10.0, 10.0, 10.0),  # [A] |F| <= 50 N, |M| <= 10 N m
-        description="MARES AUV, 6 DOF, idealised 6-axis actuation (MODEL.md E19)",
+        description="MARES AUV, 6 DOF, idealised 6-axis actuation (docs/thesis.md, errata)",
         title="MARES",
     )
 

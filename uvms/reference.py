@@ -1,4 +1,4 @@
-"""Reference trajectories with analytic derivatives (CONTROL.md §5).
+"""Reference trajectories with analytic derivatives (docs/fmus.md, "Reference").
 
 Vehicle paths (NED), selected by ``vehicle_path`` (the code's names: VEHICLE_PATHS):
   0 hold: constant pose [x0, y0, z0, 0, 0, heading];
@@ -31,7 +31,7 @@ from .presets import get_preset
 #: the enumerations' names, in code order (vehicle_path = 1 is the helix)
 VEHICLE_PATHS = ("hold", "helix", "semicircle")
 JOINT_PATHS = ("hold", "raised_cosine")
-THETA_D_MAX = math.radians(60.0)   # keep clear of the Euler singularity (CONTROL.md §5)
+THETA_D_MAX = math.radians(60.0)   # keep clear of the Euler singularity (docs/model.md)
 #: physically meaningful ranges (low, high, unit): positions within the plant's initial-state
 #: bounds (uvms.components.Plant.INITIAL_LIMITS: 100 km, 100 rad), a helix from 1 mm to
 #: 100 km radius turning at most 100 rad/s, times from 1 ms to 1e6 s (11 days): beyond
@@ -44,7 +44,7 @@ RANGES = {"radius": (1e-3, 1e5, "m"), "omega": (1e-6, 1e2, "rad/s"),
 
 
 def _vehicle(preset, mares: float, jason: float) -> float:
-    """A helix default: Jason's speed R W = 0.2 m/s (CONTROL.md §5)."""
+    """A helix default: Jason's speed R W = 0.2 m/s (docs/fmus.md, "Reference")."""
     return jason if preset.name == "jason_puma" else mares
 
 
@@ -114,7 +114,8 @@ class ReferenceParams:
 
 
 def defaults_for(preset: str) -> dict:
-    """Default reference parameters of a preset (CONTROL.md §5), from the table."""
+    """Default reference parameters of a preset (docs/fmus.md, "Reference"), from the
+    table."""
     return {p.name: p.default for p in table(ReferenceParams, preset)}
 
 

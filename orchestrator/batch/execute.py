@@ -19,7 +19,8 @@ from .plan import Sample
 from .store import CELLS, Appender, columns
 from .worker import BatchPlugin, probe, run_sample, structure
 
-#: a task that kills this many workers + 1 is given up (KilledWorker; FMI.md: default 3)
+#: a task that kills this many workers + 1 is given up (KilledWorker: docs/batch.md,
+#: "Execution"; Dask's default is 3)
 ALLOWED_FAILURES = 1
 
 

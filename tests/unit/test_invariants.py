@@ -1,6 +1,6 @@
-"""Invariants of the full hydrodynamic model (MODEL.md §5): SPD inertia independent of the
-vehicle pose, energy conservation without drag, the power balance with drag, integrator
-agreement, and the earth-frame form."""
+"""Invariants of the full hydrodynamic model (docs/model.md, "Verification"): SPD inertia
+independent of the vehicle pose, energy conservation without drag, the power balance with
+drag, integrator agreement, and the earth-frame form."""
 
 import math
 

@@ -1,6 +1,6 @@
 """The core works where numba cannot cache next to the package (read-only install, FMU
 extracted to a read-only folder): it falls back to a temporary cache folder, and results
-are the same. spec/FMI.md, "Speed of the core inside an FMU"."""
+are the same (docs/model.md, "Speed")."""
 
 import os
 import pathlib

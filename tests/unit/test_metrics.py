@@ -1,5 +1,5 @@
-"""Metrics (CONTROL.md §5) against hand-computed values, and their independence of the
-chunking of the stream."""
+"""Metrics (docs/results.md, "metrics.json") against hand-computed values, and their
+independence of the chunking of the stream."""
 
 import math
 

@@ -177,7 +177,7 @@ def _random_states(n=N_STATES, seed=20240601):
 
 
 def test_kane_frame_orientation_matches_fossen_R(oracle):
-    """B's DCM (body -> NED) is Fossen's R = Rz(psi) Ry(theta) Rx(phi) of MODEL.md section 1."""
+    """B's DCM (body -> NED) is Fossen's R = Rz(psi) Ry(theta) Rx(phi) (docs/model.md)."""
     diff = (oracle["N"].dcm(oracle["B"]) - oracle["R"]).applyfunc(sp.simplify)
     assert diff == sp.zeros(3, 3)
 

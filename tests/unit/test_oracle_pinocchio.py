@@ -1,5 +1,6 @@
 """Rigid-body oracle: with rho = 0 (no added mass, buoyancy or drag) the mass matrix and the
-bias vector of both presets match an independent Pinocchio model (MODEL.md §5).
+bias vector of both presets match an independent Pinocchio model (docs/model.md,
+"Verification").
 
 The Pinocchio model is built here from the preset *data* only (masses, COMs, inertias, DH
 rows), never from the core's kernels: free-flyer root + one revolute-z joint per DH row placed
@@ -18,7 +19,7 @@ pin = pytest.importorskip("pinocchio")  # `pin` is a test dependency (pyproject 
 from uvms import Model, get_preset  # noqa: E402
 from uvms.conventions import Rzyx  # noqa: E402
 
-N_STATES = 20  # MODEL.md §5 / issue: >= 20 random states per preset
+N_STATES = 20  # >= 20 random states per preset (docs/model.md, "Verification")
 
 
 def _rx(alpha):
