@@ -1,4 +1,4 @@
-"""The L1-norm condition of an L1 adaptive design (spec/CONTROL.md §4-5): the Lipschitz
+"""The L1-norm condition of an L1 adaptive design (docs/l1-analysis.md): the Lipschitz
 bound L of the model mismatch, estimated from sampled Jacobians, and lambda = L ||G||_L1
 for a parameter set (``design_check``) or a scenario (``scenario_check``; the quick
 ``scenario_lambda`` a run's metrics carry). The scenario's true and nominal models are built
@@ -95,7 +95,7 @@ BOX_MARGIN = {"position": 1.0, "angle": 0.2, "joint": 0.2, "velocity": 0.2, "rat
 def _our_plant(scenario):
     """The scenario's plant spec; ValueError for a plant of the user's."""
     spec = scenario.instance("plant")
-    if spec.source:
+    if not spec.ours:
         raise ValueError(f"scenario {scenario.name!r} has a plant of the user's "
                          f"([units.plant]); l1-check needs our plant (its true model is "
                          "what the condition is checked against)")

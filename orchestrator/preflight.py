@@ -9,9 +9,11 @@ import shutil
 import sys
 from pathlib import Path
 
-from . import folders, system
+from . import folders
 from .input_files import size_text
+from .results import run_files
 from .scenario import Scenario
+from .units import fmu_path, user_fmu_path
 from .wiring import signature_of
 
 
@@ -22,14 +24,6 @@ class RunError(ValueError):
 class NoSpaceError(RunError):
     """The disk has not the room the results need (``check_space``): the run did not
     start; a grid or campaign runs it again once there is space."""
-
-
-def run_files(figure_format: str) -> list[str]:
-    """Every file a run may write into its folder (its figures in ``figure_format``)."""
-    from .plots import FIGURES
-    from .results import COLUMNS_CSV, PARTIAL_CSV, PARTIAL_RAW
-    return (["run.json", "metrics.json", "results.csv", COLUMNS_CSV, "results.mat",
-             PARTIAL_CSV, PARTIAL_RAW] + [f"{n}.{figure_format}" for n in FIGURES])
 
 
 def prepare_output(out: Path, force: bool, figure_format: str) -> folders.Claim:
@@ -78,17 +72,17 @@ def ensure_fmus(scenario: Scenario, fmu_dir: Path, log=print) -> dict:
     symbolic link or an unreadable file in its place is refused (``check_present``)
     before anything is built."""
     from .fmu_file import check_fmu
-    ours = [i for i in scenario.instances if not i.source]
-    missing = check_present([system.fmu_path(fmu_dir, scenario.preset, i.kind)
+    ours = [i for i in scenario.instances if i.ours]
+    missing = check_present([fmu_path(fmu_dir, scenario.preset, i.kind)
                              for i in ours])
     missing = [i.kind for i in ours
-               if system.fmu_path(fmu_dir, scenario.preset, i.kind) in missing]
+               if fmu_path(fmu_dir, scenario.preset, i.kind) in missing]
     if missing:
         from .build import build
         log(f"FMUs missing in {fmu_dir}/{scenario.preset} ({', '.join(missing)}): building "
             "them (about 1.5 minutes on 2 cores)")
         build(presets=(scenario.preset,), out=fmu_dir)
-    out = {i.name: check_fmu(system.fmu_path(fmu_dir, scenario.preset, i.kind), i.kind,
+    out = {i.name: check_fmu(fmu_path(fmu_dir, scenario.preset, i.kind), i.kind,
                              scenario.preset).record() for i in ours}
     out.update(user_fmus(scenario, fmu_dir))
     return out
@@ -120,9 +114,9 @@ def user_fmus(scenario: Scenario, fmu_dir: Path | None = None) -> dict:
     from .fmu_file import FMUFileError, check_fmu
     out = {}
     for i in scenario.instances:
-        if i.kind != "fmu":
+        if i.source != "fmu":
             continue
-        path = system.user_fmu_path(i, fmu_dir)
+        path = user_fmu_path(i, fmu_dir)
         try:
             f = check_fmu(path)
         except FMUFileError as exc:

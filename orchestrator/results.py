@@ -14,7 +14,12 @@ crashed at any point leaves its results on disk up to the last flush (at most
 ``FLUSH_WALL`` = 0.5 s of wall time old; the initial row and the first step's always). At the end
 the CSV stream becomes ``results.csv`` (a rename) and the raw one ``results.mat``;
 ``results.columns.csv`` gives each column's unit (``column_table``), ``read_mat`` reads
-``results.mat`` back.
+``results.mat`` back (``redraw``: the figures again from it alone).
+
+The run folder's files are one list, ``WRITERS`` (a ``Writer`` per output format: its
+name, its writer function, whether it comes before or after run.json says how the run
+ended, what stays when it fails); ``write_folder`` writes them at the end of a run and
+``run_files`` names them for the folder's claim: a new output format is one entry.
 
 A write that fails (full disk, read-only or vanished folder) raises ``OutputError`` naming
 the path and the cause; a failed stream write is cut back to its last complete chunk.
@@ -22,20 +27,21 @@ the path and the cause; a failed stream write is cut back to its last complete c
 
 from __future__ import annotations
 
-import errno
 import json
 import os
 import re
-import secrets
 import time
 from collections import Counter
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
 from uvms.signals import SIGNALS, element_label
 
-from . import folders
+from . import folders, plots
+from .atomic import atomic_write, write_json
 from .folders import OutputError  # noqa: F401 - the writers' error, defined with the rule
 from .metrics import Metrics
 from .wiring import public, units_of
@@ -47,73 +53,6 @@ CHUNK = 1024
 FLUSH_WALL = 0.5
 PARTIAL_CSV, PARTIAL_RAW = "results.partial.csv", "results.partial.f64"
 COLUMNS_CSV = "results.columns.csv"
-_UMASK = os.umask(0)
-os.umask(_UMASK)
-
-
-def _drop_staging(folder: Path) -> None:
-    try:
-        os.rmdir(folder / folders.STAGING)  # only when empty (another write may be under way)
-    except OSError:
-        pass
-
-
-def atomic_write(path: Path, write) -> None:
-    """Call ``write(tmp_path)`` then rename tmp -> path. The temporary file lies in the
-    folder's hidden staging sub-folder (``folders.staging``: listed once in the marker of a
-    claimed folder, so a process killed while writing leaves its half-written file there,
-    never under a name a reader takes for a result, and the next claim removes it), on the
-    same file system: the rename is atomic on POSIX. The file is complete or absent; an
-    OSError becomes ``OutputError`` (the temporary file is removed, so a full disk gets
-    its space back). In a folder this process has claimed ``path`` is listed in its
-    marker first, and a file in the way that it does not list is refused
-    (``folders.before_write``: the one writing rule)."""
-    path = Path(path)
-    made = listed = False
-    tmp = None
-    try:
-        claim = folders.before_write(path, staged=True)   # one marker rewrite
-        for _ in range(5):
-            staging = folders.staging(path.parent)
-            tmp = (staging or path.parent) / f".{path.name}.{secrets.token_hex(4)}.tmp"
-            if staging is None and claim is not None:
-                folders.before_write(tmp)       # no staging folder: the name is listed
-                listed = True
-            try:
-                fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW,
-                             0o600)
-                break
-            except FileNotFoundError:       # another writer removed the empty staging
-                continue
-        else:
-            raise FileNotFoundError(errno.ENOENT, "cannot make a temporary file", str(tmp))
-        made = True
-        os.close(fd)
-        write(str(tmp))
-        os.chmod(tmp, 0o666 & ~_UMASK)        # created private
-        os.replace(tmp, path)
-        made = False
-    except BaseException as exc:
-        if made:
-            try:
-                os.unlink(tmp)
-            except OSError:
-                pass
-        if isinstance(exc, OSError):
-            raise OutputError(path, exc) from None
-        raise
-    finally:
-        if listed:
-            folders.forget(tmp)             # renamed or removed: unlisted
-        _drop_staging(path.parent)
-
-
-def write_json(path: Path, data: dict) -> None:
-    def w(tmp):
-        with open(tmp, "w") as fh:
-            json.dump(data, fh, indent=2, allow_nan=True)
-            fh.write("\n")
-    atomic_write(path, w)
 
 
 def scalar_names(signal: str, n: int) -> list[str]:
@@ -206,6 +145,43 @@ def read_mat(path: Path) -> tuple[dict, np.ndarray | None, dict]:
         raise ResultsError(f"{path}: tau_max has {len(tau_max)} entries, tau "
                            f"{series['tau'].shape[1]} columns")
     return series, tau_max, meta
+
+
+def redraw(run_dir: Path, out: Path, fmt: str | None = None, *,
+           force: bool = False) -> tuple[list[str], list[str]]:
+    """Draw every figure of the run folder ``run_dir`` again from its results.mat alone,
+    into ``out`` (created if needed; only the figure files are written), as ``fmt`` (None:
+    the format the run used, else DEFAULT_FORMAT). Returns (file names, warnings);
+    ``ResultsError`` (a ValueError) when results.mat is missing or unreadable.
+
+    The one writing rule (orchestrator.folders): ``out`` is claimed (a run folder's marker,
+    or one of kind ``files`` added to another folder) and a figure that exists is replaced
+    only if the marker lists it (FolderError otherwise, before anything is drawn), and
+    only with ``force``, unless ``out`` is the run folder ``run_dir`` itself: its marker
+    lists the figures as its run's, and redrawing them there continues that folder's own
+    work (``plot RUN`` needs no ``--force``; a file of the user's there is still refused)."""
+    series, tau_max, meta = read_mat(Path(run_dir) / "results.mat")
+    warnings = []
+    if tau_max is None:
+        warnings.append(f"{run_dir}/results.mat has no tau_max (written by an older "
+                        "uvms-cosim): the commands are drawn without the saturation limits")
+    if fmt is None:
+        fmt = meta.get("figure_format")
+        fmt = fmt if fmt in plots.FORMATS else plots.DEFAULT_FORMAT
+    title = (plots.run_title(meta["preset"], meta["controller"], meta.get("status", "?"))
+             if meta.get("preset") and meta.get("controller") else
+             f"{meta.get('scenario', Path(run_dir).name)} ({meta.get('status', '?')})")
+    names = [f"{n}.{fmt}" for n in plots.planned(series)]
+    with folders.claim(out, "files", what="figure folder",
+                       command="uvms-cosim plot") as claim:
+        try:
+            # decided on the marker as read under the lock: the run's own folder
+            own = claim.previous.kind == "run" and os.path.samefile(claim.path, run_dir)
+            claim.check_writable(names, replace=force or own)
+            return plots.figures(claim.path, series, tau_max, title, fmt), warnings
+        except BaseException:
+            claim.abandon()
+            raise
 
 
 class Stream:
@@ -389,7 +365,7 @@ class Recorder:
                 self.signals[key] = slice(col, col + n)
                 at[(u.name, name)] = self.signals[key]
                 self.owner[key] = u.name
-                if key not in SIGNALS or specs[u.name].source:
+                if key not in SIGNALS or not specs[u.name].ours:
                     self.info[key] = (units_of(specs[u.name], name, sc.preset),
                                       f"{u.name}.{name}" + (f" ({pub})" if pub != name
                                                             else ""))
@@ -554,3 +530,210 @@ class Recorder:
         def w(tmp):
             savemat(tmp, content, appendmat=False, do_compression=True, oned_as="column")
         atomic_write(path, w)
+
+
+# ---- the run folder's files: one entry of WRITERS per output format --------------------
+class RowsLost(Exception):
+    """The recorded rows could not be read back: told once, by the first writer that asked
+    (``FinishedRun.rows``); the writers asking after it are skipped."""
+
+
+@dataclass
+class FinishedRun:
+    """What the run folder's writers (``WRITERS``) write from: a run that has ended."""
+
+    folder: Path
+    """The run folder this process has claimed."""
+    scenario: object
+    """The Scenario that ran (orchestrator.scenario): its name, preset and controller."""
+    recorder: Recorder | None
+    """The run's recorder; None when the run ended before it recorded a row."""
+    metrics: dict
+    """What metrics.json holds (``Metrics.result``)."""
+    meta: dict
+    """run.json's record as it stands (``status``, ``figure_format`` ...), read by each
+    writer when it runs: a file written after one that failed sees the run as failed."""
+    tau_max: np.ndarray | None
+    """The actuator limits results.mat and the figures show."""
+    draw: bool = True
+    """The figures were asked for (the ``figures`` argument, else the scenario's)."""
+    _rows: np.ndarray | None = field(default=None, init=False, repr=False)
+    _lost: BaseException | None = field(default=None, init=False, repr=False)
+
+    def rows(self) -> np.ndarray:
+        """The recorded rows (``Recorder.data``: mapped from the raw stream), read once for
+        every writer that needs them. When they cannot be read the first writer asking
+        raises the reason (its failure names it), every later one ``RowsLost``."""
+        if self._lost is not None:
+            raise RowsLost(str(self._lost))
+        if self._rows is None:
+            try:
+                self._rows = self.recorder.data()
+            except Exception as exc:
+                self._lost = exc
+                raise
+        return self._rows
+
+
+def _recorded(run: FinishedRun) -> bool:
+    return run.recorder is not None
+
+
+@dataclass(frozen=True)
+class Writer:
+    """One output format of the run folder: an entry of ``WRITERS``."""
+
+    name: str
+    """The file it writes as run.json's ``files`` and ``pending`` name it (``figures``: the
+    group of figure files)."""
+    write: Callable[[FinishedRun], list]
+    """``write(run)``: writes its files (``atomic_write``, or a stream's rename: each is
+    listed in the folder's marker first) and returns their names."""
+    late: bool = False
+    """Written after run.json has said how the run ended (``ending``, this file in
+    ``pending``): the large files, and those that read the rows back; small ones first."""
+    wanted: Callable[[FinishedRun], bool] = _recorded
+    """``wanted(run)``: this run writes it (default: the run recorded rows)."""
+    kept: str = ""
+    """The stream it replaces, which stays in the folder (listed in run.json) when the file
+    is not written: the rows are never lost."""
+    optional: bool = False
+    """An unexpected exception of ``write`` is a warning (run.json ``<name>_error``), not a
+    failure of the run: a figure must not fail the results. An ``OutputError`` (the
+    folder does not take the file) fails the run whatever the writer."""
+    files: Callable[[str], list] | None = None
+    """``files(figure_format)``: the names it may write, claimed before the run starts
+    (default: ``[name]``)."""
+
+    def names(self, figure_format: str) -> list[str]:
+        return list(self.files(figure_format)) if self.files is not None else [self.name]
+
+
+def _results_csv(run: FinishedRun) -> list[str]:
+    run.recorder.finish()
+    run.recorder.publish_csv(run.folder / "results.csv")
+    return ["results.csv"]
+
+
+def _columns_csv(run: FinishedRun) -> list[str]:
+    write_columns(run.folder / COLUMNS_CSV, run.recorder.signals, run.recorder.info)
+    return [COLUMNS_CSV]
+
+
+def _metrics_json(run: FinishedRun) -> list[str]:
+    write_json(run.folder / "metrics.json", run.metrics)
+    return ["metrics.json"]
+
+
+def _results_mat(run: FinishedRun) -> list[str]:
+    sc, meta = run.scenario, run.meta
+    # (scenario.MAX_OUTPUT_ROWS bounds the rows, so results.mat fits in memory)
+    run.recorder.write_mat(run.folder / "results.mat", run.rows(),
+                           {"scenario": sc.name, "status": meta["status"],
+                            "preset": sc.preset, "controller": sc.controller_law,
+                            "figure_format": meta["figure_format"]},
+                           run.tau_max)
+    run.recorder.discard_raw()          # results.mat holds the full-precision rows now
+    return ["results.mat"]
+
+
+def _figures(run: FinishedRun) -> list[str]:
+    data, sc = run.rows(), run.scenario
+    step = -(-len(data) // plots.MAX_POINTS)      # a figure needs no more points
+    return plots.figures(run.folder, run.recorder.series(np.asarray(data[::step])),
+                         run.tau_max,
+                         plots.run_title(sc.preset, sc.controller_law, run.meta["status"]),
+                         run.meta["figure_format"])
+
+
+#: the run folder's files besides run.json, in the order they are written (docs/results.md
+#: describes each): a new output format is one entry here
+WRITERS = (
+    Writer("results.csv", _results_csv, kept=PARTIAL_CSV),
+    Writer(COLUMNS_CSV, _columns_csv),
+    Writer("metrics.json", _metrics_json, wanted=lambda run: True),
+    Writer("results.mat", _results_mat, late=True, kept=PARTIAL_RAW),
+    Writer("figures", _figures, late=True, optional=True,
+           wanted=lambda run: run.draw and run.recorder is not None,
+           files=lambda fmt: [f"{n}.{fmt}" for n in plots.FIGURES]),
+)
+
+
+def run_files(figure_format: str) -> list[str]:
+    """Every file a run may write into its folder (its figures in ``figure_format``):
+    run.json, each writer's files, and the streams they replace."""
+    names = ["run.json"]
+    for w in WRITERS:
+        names += w.names(figure_format)
+    return names + [w.kept for w in WRITERS if w.kept]
+
+
+def write_folder(run: FinishedRun, write_error: str | None = None,
+                 log=print) -> tuple[np.ndarray | None, str | None]:
+    """Every file of a finished run, by ``WRITERS``, small ones first: the early writers
+    (results.csv: the stream, renamed; results.columns.csv; metrics.json), then run.json
+    (still ``running``, with how the run ended in ``ending`` and the files still to come
+    in ``pending``, so a process killed after it leaves the folder described and still
+    recognised as unfinished), then the late ones (results.mat, the figures), then run.json
+    with the final status and the file list, last: a run.json that says ``completed`` (or
+    ``failed``, ``interrupted``) is written only once every file it lists is in place. A
+    file that cannot be written fails the run (``write_error``, the first of run.json's
+    ``write_errors``), and writing goes on with the others; an unexpected exception of a
+    writer (a bug) is recorded the same way (an optional writer's is a warning).
+    ``run.meta`` is run.json's record, updated in place. Returns (the rows read back, or
+    None when no writer read them; write_error)."""
+    out, meta = run.folder, run.meta
+    files, errors = [], [write_error] if write_error else []
+
+    def failure(name, exc) -> str:
+        return (str(exc) if isinstance(exc, OutputError) else
+                f"cannot write {out / name}: internal error: {type(exc).__name__}: {exc}")
+
+    def write(w: Writer) -> None:
+        try:
+            written = w.write(run)
+        except RowsLost:
+            pass                            # told by the writer that first asked
+        except Exception as exc:  # noqa: BLE001 - one file must not lose the others
+            if w.optional and not isinstance(exc, OutputError):
+                log(f"warning: {w.name} not written: {exc}")
+                meta[f"{w.name}_error"] = str(exc)
+            else:
+                errors.append(failure(w.name, exc))
+        else:
+            files.extend(written)
+            return
+        if w.kept:
+            files.append(w.kept)            # the stream stays in the file's place
+
+    def describe(pending):
+        if errors:
+            meta["status"] = "failed"
+            first = errors[0]
+            if meta["message"] is None:
+                meta["message"] = first
+            elif first not in meta["message"]:
+                meta["message"] += f"; then {first}"
+            meta["write_errors"] = errors
+        meta["files"] = files + ["run.json"]
+        meta["pending"] = pending
+
+    wanted = [w for w in WRITERS if w.wanted(run)]
+    for w in wanted:
+        if not w.late:
+            write(w)
+    describe([w.name for w in wanted if w.late])
+    try:
+        write_json(out / "run.json", {**meta, "status": "running", "ending": meta["status"]})
+    except Exception as exc:  # noqa: BLE001 - the files still to come must not be lost
+        errors.append(failure("run.json", exc))
+    for w in wanted:
+        if w.late:
+            write(w)
+    describe([])
+    del meta["pending"]
+    try:
+        write_json(out / "run.json", meta)
+    except OutputError as exc:
+        errors.append(str(exc))
+    return run._rows, (errors[0] if errors else None)

@@ -6,14 +6,14 @@ wrote) and the space its results will need is checked against the disk's free sp
 Then ``run.json`` is written (status ``running``, with pid and host, so a killed process
 leaves a folder every reader recognises as killed), and the results stream into the
 folder as they are computed (``results.Recorder``). At the end, whatever happened, every
-file is written from what was computed, small ones first (results.csv by a rename,
-metrics.json, run.json, then results.mat and the figures): ``completed``, ``failed`` (the
-instance, the time and its message; or a file that could not be written: full disk,
-read-only folder) or ``interrupted`` (SIGINT / SIGTERM / SIGHUP: the run stops at the end
-of the current base step). Signals that arrive while the folder is written are noted and
-the writing finishes. A run given a wall-clock ``timeout`` stops the same way once it has
-passed and is ``failed`` with a "timeout: ..." message. docs/results.md describes the
-folder's files.
+file is written from what was computed (``results.write_folder``, by its list of writers),
+small ones first (results.csv by a rename, metrics.json, run.json, then results.mat and the
+figures): ``completed``, ``failed`` (the instance, the time and its message; or a file that
+could not be written: full disk, read-only folder) or ``interrupted`` (SIGINT / SIGTERM /
+SIGHUP: the run stops at the end of the current base step). Signals that arrive while the
+folder is written are noted and the writing finishes. A run given a wall-clock ``timeout``
+stops the same way once it has passed and is ``failed`` with a "timeout: ..." message.
+docs/results.md describes the folder's files.
 """
 
 from __future__ import annotations
@@ -24,10 +24,12 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
-from . import folders, system
+from . import folders
+from .atomic import write_json
 from .defaults import DEFAULT_FMU_DIR
 from .fmu_file import ExtractionError, FMUFileError
 from .interrupts import Interrupts
@@ -37,9 +39,9 @@ from .plots import DEFAULT_FORMAT
 from .preflight import RunError, check_space, ensure_fmus, prepare_output, user_fmus  # noqa: F401
 from .progress import Progress
 from .provenance import git_revision, versions
-from .results import COLUMNS_CSV, OutputError, Recorder, measured, write_columns, write_json
+from .results import FinishedRun, OutputError, Recorder, measured, write_folder
 from .scenario import Scenario
-from .system import Abandoned, StepError
+from .units import Abandoned, StepError, make_units
 from .wiring import wire
 
 
@@ -86,11 +88,40 @@ class RunResult:
         return self.data[:, self.signals[name]]
 
 
+def _to_stderr(msg: str) -> None:
+    print(msg, file=sys.stderr)
+
+
+@dataclass(frozen=True)
+class RunOptions:
+    """How a scenario is run: ``run``'s keyword arguments but ``out``, ``force`` and
+    ``units`` (which folder, and the instances it reuses), as ``run`` hands them on."""
+
+    backend: str = "fmu"
+    """``fmu`` (the built FMUs through FMI) or ``direct`` (the core components)."""
+    fmu_dir: Path = DEFAULT_FMU_DIR
+    """The FMU folder (``<preset>/<kind>.fmu``)."""
+    progress: bool | None = None
+    """The progress line on stderr (None: when stderr is a terminal)."""
+    figures: bool | None = None
+    """Draw the figures (None: as the scenario's ``[outputs] figures`` says)."""
+    log: Callable[[str], None] = _to_stderr
+    """Where one-line messages go (a warning, the FMUs being built)."""
+    keep_data: bool = False
+    """Return the recorded rows in ``RunResult.data``."""
+    timeout: float | None = None
+    """Wall seconds from ``run``'s call after which the run stops (None: never)."""
+    l1_design: dict | None = None
+    """An L1 controller's design figures for metrics.json (computed by the caller)."""
+    figure_format: str = DEFAULT_FORMAT
+    """The figures' file format (``plots.FORMATS``)."""
+
+
 def tau_max_of(scenario: Scenario) -> np.ndarray:
     """The actuator limits the metrics and figures use: our controller's ``tau_max``, else
     (a user's controller) the preset's (the vehicle's actuators)."""
     ctrl = scenario.instance("controller")
-    if not ctrl.source and "tau_max" in ctrl.parameters:
+    if ctrl.ours and "tau_max" in ctrl.parameters:
         return np.asarray(ctrl.parameters["tau_max"], dtype=float)
     from uvms.presets import get_preset
     return np.asarray(get_preset(scenario.preset).tau_max, dtype=float)
@@ -110,7 +141,7 @@ def run(scenario: Scenario, *, out: Path | None = None, backend: str = "fmu",
     raises FolderError (a ValueError); a folder that cannot be created raises OutputError;
     results that would not fit the disk raise RunError. Nothing has run then.
 
-    ``units``: instances made earlier by ``system.make_units`` for a scenario of the same
+    ``units``: instances made earlier by ``units.make_units`` for a scenario of the same
     structure (preset, controller type, connections), to be reset and reused instead of
     instantiated (campaign workers); the caller keeps them (they are not closed here, and a
     unit that cannot be reset is replaced in the dict by a new one).
@@ -126,7 +157,10 @@ def run(scenario: Scenario, *, out: Path | None = None, backend: str = "fmu",
     ``figure_format``: the figures' file format (``plots.FORMATS``), recorded in run.json
     and results.mat."""
     deadline = None if timeout is None else time.monotonic() + timeout
-    log = log or (lambda msg: print(msg, file=sys.stderr))
+    options = RunOptions(backend=backend, fmu_dir=Path(fmu_dir), progress=progress,
+                         figures=figures, log=log or _to_stderr, keep_data=keep_data,
+                         timeout=timeout, l1_design=l1_design, figure_format=figure_format)
+    log = options.log
     # the folder is claimed first (one writer: a second run is refused before it builds
     # or reads anything); if the FMUs or the disk refuse the run, the claim is undone
     claim = (prepare_output(Path(out), force, figure_format) if out is not None
@@ -151,9 +185,8 @@ def run(scenario: Scenario, *, out: Path | None = None, backend: str = "fmu",
                 claim.abandon()
             raise
         with Interrupts() as stop:
-            return _run(scenario, out, backend, Path(fmu_dir), progress, figures, log,
-                        keep_data, units, timeout, deadline, stop, fmus, l1_design,
-                        figure_format)
+            return _run(scenario, out, options, units=units, fmus=fmus, stop=stop,
+                        deadline=deadline)
     finally:
         if claim is not None:
             claim.release()
@@ -165,12 +198,15 @@ def _absolute(source: str) -> str:
     return str(Path(source).resolve()) if source and Path(source).is_file() else source
 
 
-def _run(scenario, out, backend, fmu_dir, progress, figures, log, keep_data, units,
-         timeout, deadline, stop, fmus, l1_design, figure_format) -> RunResult:
+def _run(scenario: Scenario, out: Path | None, options: RunOptions, *, units: dict | None,
+         fmus: dict | None, stop: Interrupts, deadline: float | None) -> RunResult:
+    """``run`` once its folder is claimed and its FMUs checked: ``units`` reused or None,
+    ``fmus`` the FMU digests of run.json, ``stop`` the signals' flag, ``deadline`` the
+    monotonic time of the ``timeout`` (None: none)."""
     started = time.time()
     meta = {"scenario": scenario.resolved, "source": _absolute(scenario.source),
-            "out": None if out is None else str(Path(out).resolve()), "backend": backend,
-            "fmu_dir": str(fmu_dir.resolve()) if backend == "fmu" else None,
+            "out": None if out is None else str(Path(out).resolve()), "backend": options.backend,
+            "fmu_dir": str(options.fmu_dir.resolve()) if options.backend == "fmu" else None,
             "fmus": fmus,       # instance -> path and sha256 of its FMU (fmu backend)
             # only for run.json (about 18 ms: campaign samples without a folder skip them)
             "versions": versions() if out is not None else None,
@@ -179,7 +215,7 @@ def _run(scenario, out, backend, fmu_dir, progress, figures, log, keep_data, uni
                                          .parameters.get("seed", scenario.seed))},
             "started": time.strftime("%Y-%m-%dT%H:%M:%S%z", time.localtime(started)),
             "pid": os.getpid(), "host": folders.host(),
-            "figure_format": figure_format,
+            "figure_format": options.figure_format,
             "status": "running", "message": None}
     if out is not None:
         write_json(out / "run.json", meta)
@@ -202,14 +238,14 @@ def _run(scenario, out, backend, fmu_dir, progress, figures, log, keep_data, uni
             metrics = Metrics(len(tau_max), scenario.step, scenario.settling_time, tau_max,
                               l1=ctrl.kind == "controller_l1", tracking=tracking,
                               command=command, duration=scenario.duration)
-            bar = Progress(scenario.steps(), scenario.step, progress)
+            bar = Progress(scenario.steps(), scenario.step, options.progress)
             held.callback(bar.close)
             if any(i.isolate for i in scenario.instances):
                 from .isolation import guard as isolation_guard
                 # a stuck isolated call ends at the deadline
                 held.enter_context(isolation_guard(deadline))
             if units is None:
-                own = system.make_units(scenario, links, backend, fmu_dir)
+                own = make_units(scenario, links, options.backend, options.fmu_dir)
 
                 def close():
                     if master is not None:
@@ -219,11 +255,11 @@ def _run(scenario, out, backend, fmu_dir, progress, figures, log, keep_data, uni
                 held.callback(close)
             else:
                 own = None
-                _reuse(units, scenario, links, backend, fmu_dir)
+                _reuse(units, scenario, links, options.backend, options.fmu_dir)
             master = Master(scenario, own or units, links)
             master.initialize()
             master.prepare()            # the compiled loop loaded before the clock starts
-            recorder = Recorder(master, metrics, folder=out, keep=keep_data)
+            recorder = Recorder(master, metrics, folder=out, keep=options.keep_data)
             if out is not None:
                 meta["columns"] = recorder.columns    # what results.partial.f64 holds
                 write_json(out / "run.json", meta)
@@ -249,14 +285,14 @@ def _run(scenario, out, backend, fmu_dir, progress, figures, log, keep_data, uni
                            f"{scenario.steps()} steps)")
             elif timed_out and steps < scenario.steps():
                 status = "failed"
-                message = (f"timeout: stopped after {timeout:g} s of wall time at "
+                message = (f"timeout: stopped after {options.timeout:g} s of wall time at "
                            f"t = {master.time(steps):.6g} s of {scenario.duration:g} s")
     except Abandoned as exc:            # an isolated unit's call was stuck: killed
         steps = master.step_done if master else 0
         at = f"at t = {master.time(steps) if master else 0.0:.6g} s"
         if exc.why == "timeout":
             status = "failed"
-            message = (f"timeout: stopped after {timeout:g} s of wall time {at} of "
+            message = (f"timeout: stopped after {options.timeout:g} s of wall time {at} of "
                        f"{scenario.duration:g} s; {exc}")
         else:
             status = "interrupted"
@@ -293,7 +329,7 @@ def _run(scenario, out, backend, fmu_dir, progress, figures, log, keep_data, uni
     sim_time = steps * scenario.step
     rtf = sim_time / loop_wall if loop_wall > 0 else 0.0
     try:
-        extra = (l1_design or {"lambda": None, "lambda_note": "not computed (the caller "
+        extra = (options.l1_design or {"lambda": None, "lambda_note": "not computed (the caller "
                                "passes analysis.l1_check.design_metrics)"}) \
             if metrics is not None and metrics.l1 else None
         result_metrics = (metrics.result(wall_time=loop_wall if steps else None,
@@ -306,7 +342,7 @@ def _run(scenario, out, backend, fmu_dir, progress, figures, log, keep_data, uni
         recorder.flush(end=True)    # the last rows and samples into the metrics
     sim_time = steps * scenario.step
     rtf = sim_time / loop_wall if loop_wall > 0 else 0.0
-    extra = (l1_design or {"lambda": None, "lambda_note": "not computed (the caller passes "
+    extra = (options.l1_design or {"lambda": None, "lambda_note": "not computed (the caller passes "
                            "analysis.l1_check.design_metrics)"}) if metrics.l1 else None
     result_metrics = metrics.result(wall_time=loop_wall if steps else None, extra=extra)
     meta.update(status=status, message=message,
@@ -320,13 +356,17 @@ def _run(scenario, out, backend, fmu_dir, progress, figures, log, keep_data, uni
                 wall_time=time.time() - started)
     data = None
     if out is not None:
-        data, write_error = _write_folder(out, scenario, recorder, result_metrics, meta,
-                                          figures, log, keep_data, write_error, tau_max)
+        draw = bool(scenario.figures if options.figures is None else options.figures)
+        rows, write_error = write_folder(
+            FinishedRun(out, scenario, recorder, result_metrics, meta, tau_max, draw),
+            write_error, options.log)
+        if options.keep_data and rows is not None:
+            data = np.array(rows)
         status, message = meta["status"], meta["message"]
-    elif recorder is not None and keep_data:
+    elif recorder is not None and options.keep_data:
         data = recorder.data()
     return RunResult(status, message, out, steps, sim_time, loop_wall, rtf, result_metrics,
-                     data if keep_data else None,
+                     data if options.keep_data else None,
                      recorder.columns if recorder else [],
                      dict(recorder.signals) if recorder else {}, write_error)
 
@@ -355,98 +395,5 @@ def _reuse(units: dict, scenario: Scenario, links, backend, fmu_dir) -> None:
     for name in list(units):
         if not units[name].reset():
             units[name].close()
-            units[name] = system.make_units(scenario, links, backend, fmu_dir,
-                                            names=(name,))[name]
-
-
-def _write_folder(out, scenario, recorder, metrics, meta, figures, log, keep_data,
-                  write_error, tau_max):
-    """Every file of a finished run, small ones first: results.csv (the stream, renamed),
-    metrics.json, run.json (still ``running``, with how the run ended in ``ending`` and
-    the files still to come in ``pending``, so a process killed after it leaves the folder
-    described and still recognised as unfinished), then results.mat and the figures, then
-    run.json with the final status and the file list, last: a run.json that says
-    ``completed`` (or ``failed``, ``interrupted``) is written only once every file it lists
-    is in place. A file that cannot be written fails the run (``write_error``), and
-    writing goes on with the others; an unexpected exception of a writer (a bug) is
-    recorded the same way, in ``write_errors``. Returns (the data if ``keep_data``,
-    write_error)."""
-    files, errors = [], [write_error] if write_error else []
-
-    def failure(name, exc) -> str:
-        return (str(exc) if isinstance(exc, OutputError) else
-                f"cannot write {out / name}: internal error: {type(exc).__name__}: {exc}")
-
-    def attempt(name, write) -> bool:
-        try:
-            write()
-        except Exception as exc:  # noqa: BLE001 - one file must not lose the others
-            errors.append(failure(name, exc))
-            return False
-        files.append(name)
-        return True
-
-    def describe(pending):
-        if errors:
-            meta["status"] = "failed"
-            first = errors[0]
-            if meta["message"] is None:
-                meta["message"] = first
-            elif first not in meta["message"]:
-                meta["message"] += f"; then {first}"
-            meta["write_errors"] = errors
-        meta["files"] = files + ["run.json"]
-        meta["pending"] = pending
-
-    data = None
-    if recorder is not None:
-        streamed = attempt("results.csv", lambda: (recorder.finish(),
-                                                   recorder.publish_csv(out / "results.csv")))
-        if not streamed:
-            files.append("results.partial.csv")
-        attempt(COLUMNS_CSV, lambda: write_columns(out / COLUMNS_CSV, recorder.signals,
-                                                   recorder.info))
-    attempt("metrics.json", lambda: write_json(out / "metrics.json", metrics))
-    draw = (scenario.figures if figures is None else figures) and recorder is not None
-    describe(["results.mat"] * (recorder is not None) + ["figures"] * draw)
-    attempt("run.json", lambda: write_json(out / "run.json", {
-        **meta, "status": "running", "ending": meta["status"]}))
-    files = [f for f in files if f != "run.json"]
-    if recorder is not None:
-        try:
-            data = recorder.data()
-        except Exception as exc:  # noqa: BLE001 - the rows stay in results.partial.*
-            errors.append(failure("results.mat", exc))
-        # (scenario.MAX_OUTPUT_ROWS bounds the rows, so results.mat fits in memory)
-        if data is not None and attempt("results.mat", lambda: recorder.write_mat(
-                out / "results.mat", data,
-                {"scenario": scenario.name, "status": meta["status"],
-                 "preset": scenario.preset, "controller": scenario.controller_law,
-                 "figure_format": meta["figure_format"]},
-                tau_max)):
-            recorder.discard_raw()
-        else:
-            files.append("results.partial.f64")     # kept: the full-precision rows
-    if draw and data is not None:
-        from .plots import MAX_POINTS, run_title
-        from .plots import figures as plot
-        step = -(-len(data) // MAX_POINTS)      # a figure needs no more points
-        try:
-            files += plot(out, recorder.series(np.asarray(data[::step])),
-                          tau_max,
-                          run_title(scenario.preset, scenario.controller_law, meta["status"]),
-                          meta["figure_format"])
-        except OutputError as exc:
-            errors.append(str(exc))
-        except Exception as exc:  # noqa: BLE001 - a figure must not lose the results
-            log(f"warning: figures not written: {exc}")
-            meta["figures_error"] = str(exc)
-    describe([])
-    del meta["pending"]
-    try:
-        write_json(out / "run.json", meta)
-    except OutputError as exc:
-        errors.append(str(exc))
-    if keep_data and data is not None:
-        data = np.array(data)
-    return data, (errors[0] if errors else None)
+            units[name] = make_units(scenario, links, backend, fmu_dir,
+                                     names=(name,))[name]

@@ -28,7 +28,7 @@ Top level
     The controller's model: ``rho`` (kg/m3, default RHO_SEAWATER), ``mass_scale`` (default 1):
     its ``rho_nominal`` and ``mass_scale_nominal``.
 ``[uncertainty]``
-    True vs nominal (CONTROL.md §5): ``delta_rho`` (rho_true = (1 + delta_rho) rho_hat),
+    True vs nominal: ``delta_rho`` (rho_true = (1 + delta_rho) rho_hat),
     ``delta_M`` (M_true = (1 + delta_M) M_hat, rigid and added mass); both > -1, default 0.
     The plant holds the true values: ``rho_true = (1 + delta_rho) rho``, ``mass_scale_true
     = (1 + delta_M) mass_scale`` (of [nominal]).
@@ -133,7 +133,7 @@ from pathlib import Path
 from uvms.conventions import DEFAULT_STEP
 from uvms.delay import MAX_DELAY_STEPS
 from uvms.kinds import LAWS as KIND_LAWS
-from uvms.params import RHO_SEAWATER  # noqa: F401  (the schema text names it)
+from uvms.physical import RHO_SEAWATER  # noqa: F401  (the schema text names it)
 from uvms.presets import PRESETS
 
 from . import sections
@@ -147,7 +147,7 @@ from .input_files import (  # noqa: F401
     MAX_TOML_DEPTH,
     size_text,
 )
-from .inputs import (  # noqa: F401
+from .keys import (  # noqa: F401
     MAX_NAME,
     Keys,
     ScenarioError,
@@ -229,8 +229,8 @@ class Scenario:
     def controller_law(self) -> str:
         """fbl, smc, l1 or the name of the user's controller ([controllers.<name>])."""
         ctrl = self.instance("controller")
-        if ctrl.source:
-            return self.resolved.get("controller", {}).get("type", ctrl.kind)
+        if not ctrl.ours:
+            return self.resolved.get("controller", {}).get("type", ctrl.source)
         return ctrl.kind.removeprefix("controller_")
 
     def instance(self, name: str) -> InstanceSpec:
@@ -343,9 +343,10 @@ def from_dict(data: dict, *, name: str = "scenario", source: str = "",
         data, kinds=kinds, preset=top["preset"], step=top["step"], seed=top["seed"],
         derived=derived, max_rate=MAX_STEPS)
     for uname, unit in user.items():
-        instances.append(InstanceSpec(uname, unit.kind, unit.parameters, unit.inputs,
-                                      unit.rate, unit.source, unit.alias, unit.sha256,
-                                      unit.ports, unit.isolate))
+        instances.append(InstanceSpec(uname, "", unit.parameters, unit.inputs, unit.rate,
+                                      source=unit.source, location=unit.location,
+                                      alias=unit.alias, sha256=unit.sha256,
+                                      ports=unit.ports, isolate=unit.isolate))
         if uname == "controller":
             resolved_sections["controller"] = {"type": law, **unit.resolved()}
         else:

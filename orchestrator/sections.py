@@ -1,8 +1,9 @@
 """A scenario's component sections ([controller], [plant], [reference], [disturbance]):
 their values -> the component's parameters and constant inputs, type- and size-checked
 here, then checked by the component itself; and [nominal]/[uncertainty], the models they
-derive (the plant holds the true values, the controller the nominal ones: spec/CONTROL.md
-§5). The schema is in orchestrator.scenario's docstring."""
+derive (the plant holds the true values, the controller the nominal ones:
+docs/architecture.md, "How data flows"). The schema is in orchestrator.scenario's
+docstring."""
 
 from __future__ import annotations
 
@@ -11,22 +12,24 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from uvms.components import COMPONENTS
-from uvms.params import RHO_MAX, SCALE_RANGE
+from uvms.physical import RHO_MAX, SCALE_RANGE
 from uvms.reference import start as reference_start_of
 
-from .inputs import Keys, ScenarioError
+from .keys import Keys, ScenarioError
 
 KEY = Keys("scenario key", ScenarioError)
 #: any preset: the parameter names, sizes and vocabularies do not depend on it
 PRESET_FOR_TABLES = "mares"
 #: parameters set from [nominal] and [uncertainty], not directly: the plant holds the true
-#: values, the controller the nominal ones (spec/CONTROL.md §5)
+#: values, the controller the nominal ones (docs/architecture.md, "How data flows")
 DERIVED = {"plant": ("rho_true", "mass_scale_true"),
            "controller": ("rho_nominal", "mass_scale_nominal")}
 #: their names before they said which (true or nominal): refused with the same message
 OLD_DERIVED = ("rho", "mass_scale", "rho_scale")
 #: [nominal] key -> the controller parameter whose default it takes
 NOMINAL = {"rho": "rho_nominal", "mass_scale": "mass_scale_nominal"}
+#: InstanceSpec.source of our components (a user's unit: user_units.SOURCES)
+OURS = "ours"
 #: the component sections, in order, and each one's keys that are not the component's
 RESERVED = {"controller": ("type", "rate"), "plant": ("rate",), "reference": ("rate",),
             "disturbance": ("rate",)}
@@ -43,16 +46,22 @@ class InstanceSpec:
 
     name: str
     kind: str
-    """A key of uvms.components.COMPONENTS (the FMU kind)."""
+    """What component it is: a key of uvms.components.COMPONENTS (our FMU's kind, the
+    direct backend's component); "" for a user's unit (its interface is its own:
+    ``ports``)."""
     parameters: dict
     """Parameter values to set (name -> float, int or float array), the rest default."""
     inputs: dict
     """Constant values of unconnected inputs (name -> float array)."""
     rate: int = 1
     """Steps every ``rate`` base steps."""
-    source: str = ""
-    """A user's unit (kind ``fmu`` or ``python``, orchestrator.user_units): the FMU's
-    absolute path or the class; "" for ours."""
+    source: str = OURS
+    """Where it comes from: ``ours`` (the component ``kind``: a core component on the
+    direct backend, our built FMU on the fmu backend), or a user's unit
+    (orchestrator.user_units): ``fmu`` (any FMU) or ``python`` (a class)."""
+    location: str = ""
+    """A user's unit: the FMU's absolute path or the class (``/abs/file.py:Class``,
+    ``module:Class``); "" for ours."""
     alias: tuple = ()
     """A user's unit: ((its variable name, our signal name), ...) (``signals``)."""
     sha256: str = ""
@@ -63,6 +72,11 @@ class InstanceSpec:
     without the file at the scenario's path)."""
     isolate: bool = False
     """A user's FMU run in its own process (``isolate = true``: orchestrator.isolation)."""
+
+    @property
+    def ours(self) -> bool:
+        """One of our components (``source`` ``ours``), not a user's unit."""
+        return self.source == OURS
 
 
 def nominal_defaults() -> dict:
@@ -91,7 +105,7 @@ def models(data: dict) -> tuple[dict, dict, dict]:
         KEY.fail("nominal.rho", rho_hat, "must be >= 0 (kg/m3)")
     if not m_hat > 0:
         KEY.fail("nominal.mass_scale", m_hat, "must be > 0")
-    lo, hi = SCALE_RANGE                        # the core's ranges (uvms.params), with names
+    lo, hi = SCALE_RANGE                        # the core's ranges (uvms.physical), with names
     if rho_hat > RHO_MAX:
         KEY.fail("nominal.rho", rho_hat, f"at most {RHO_MAX:g} kg/m3 is allowed")
     for key, raw, v, what in (

@@ -20,9 +20,10 @@ import numpy as np
 from numba import types
 
 from . import dynamics as dyn
+from .checks import check_scalar
 from .conventions import COS_THETA_MIN, AttitudeSingularityError
 from .hydro import cylinder_added_mass, rigid_inertia, strip_quadrature
-from .params import Environment, Preset, Scaling, check_scalar
+from .physical import Environment, Preset, Scaling
 from .presets import get_preset
 
 _F64 = np.dtype(np.float64)
@@ -180,7 +181,7 @@ class Model:
         g : gravity, m/s^2 (>= 0). Default 9.81.
         drag : evaluate vehicle and link drag. Default True.
         current : NED current velocity (3,), m/s. Default zero.
-        mass_scale, rho_scale, drag_scale : see :class:`uvms.params.Scaling`.
+        mass_scale, rho_scale, drag_scale : see :class:`uvms.physical.Scaling`.
         """
         preset = get_preset(name)
         changes = {k: v for k, v in (("rho", rho), ("g", g), ("drag", drag),
@@ -399,7 +400,7 @@ class Model:
 
     # ---- earth-frame form for the controllers -------------------------------------------
     def earth_frame(self, eta, eta_dot) -> tuple[np.ndarray, np.ndarray]:
-        """(M_e, n_e) with ``M_e eta_ddot + n_e = J^-T tau`` (MODEL.md §1, Fossen ch. 7).
+        """(M_e, n_e) with ``M_e eta_ddot + n_e = J^-T tau`` (docs/model.md; Fossen ch. 7).
 
         ``M_e = J^-T M J^-1`` and ``n_e = J^-T (n(eta, zeta) - M J^-1 J_dot zeta)`` with
         ``zeta = J^-1 eta_dot``; M_e is returned exactly symmetric.

@@ -1,8 +1,9 @@
 """Parameter sets: MARES AUV (6 DOF) and Jason ROV + PUMA 560 links 1-3 (9 DOF).
 
-Values are exactly those of ``spec/MODEL.md`` §3. Tags: [S] sourced (source named),
-[A] assumed (no source gives the number; kept and recorded as an assumption).
-Units are SI (see each dataclass field in :mod:`uvms.params`).
+Values are those of the project's model specification (docs/model.md, "Parameters and
+assumptions"). Tags: [S] sourced (source named), [A] assumed (no source gives the number;
+kept and recorded as an assumption).
+Units are SI (see each dataclass field in :mod:`uvms.physical`).
 
 Change log
 ----------
@@ -17,7 +18,7 @@ import math
 import numpy as np
 
 from .hydro import spheroid_added_mass
-from .params import RHO_SEAWATER, Arm, Environment, Link, Preset, Vehicle
+from .physical import RHO_SEAWATER, Arm, Environment, Link, Preset, Vehicle
 
 RHO_REF = RHO_SEAWATER  # kg/m^3 [S] sea water
 G = 9.81  # m/s^2 [S] MODEL.md §3
@@ -68,7 +69,7 @@ def _mares() -> Preset:
         arm=None,
         environment=Environment(rho=RHO_REF, g=G),
         tau_max=(50.0, 50.0, 50.0, 10.0, 10.0, 10.0),  # [A] |F| <= 50 N, |M| <= 10 N m
-        description="MARES AUV, 6 DOF, idealised 6-axis actuation (MODEL.md E19)",
+        description="MARES AUV, 6 DOF, idealised 6-axis actuation (docs/thesis.md, errata)",
         title="MARES",
     )
 

@@ -13,8 +13,8 @@ from pathlib import Path
 
 from distributed.diagnostics.plugin import WorkerPlugin
 
+from ..atomic import atomic_write
 from ..plots import DEFAULT_FORMAT
-from ..results import atomic_write
 from ..scenario import Scenario
 from .fmus import same_fmus
 from .store import cause_of, cause_of_run
@@ -73,10 +73,10 @@ class _WorkerState:
     def make(self, sc: Scenario, links, backend: str, expected: dict) -> dict:
         """New units of the scenario's structure (its FMU files checked against the
         digests the batch recorded)."""
-        from .. import system
+        from ..units import make_units
         if backend == "fmu":
             same_fmus(sc, self.fmu_dir, expected or {})
-        return system.make_units(sc, links, backend, self.fmu_dir)
+        return make_units(sc, links, backend, self.fmu_dir)
 
     def free(self) -> None:
         for units in self.units.values():
@@ -152,9 +152,9 @@ class BatchPlugin(WorkerPlugin):
 
 def structure(sc: Scenario, backend: str, links) -> tuple:
     """What a set of units serves: samples of the same backend, preset, instances (name,
-    kind) and links reuse one set."""
-    return (backend, sc.preset, tuple((i.name, i.kind, i.source, i.sha256, i.isolate)
-                                      for i in sc.instances), links)
+    kind, source: the same component or the same user's file) and links reuse one set."""
+    return (backend, sc.preset, tuple((i.name, i.kind, i.source, i.location, i.sha256,
+                                       i.isolate) for i in sc.instances), links)
 
 
 def run_sample(task: dict) -> dict:

@@ -1,4 +1,4 @@
-"""The master's compiled loop (orchestrator.compiled) against its Python loop, on the
+"""The master's compiled loop (orchestrator.compiled_loop) against its Python loop, on the
 direct path: recorded rows bit for bit equal (Gauss-Seidel, Jacobi, multi-rate), a step a
 component declines run by Python and the loop resumed within the base step, the same
 StepError at the same step, an interruption that leaves consistent rows.
@@ -14,10 +14,10 @@ import pytest
 from numba import types
 
 from orchestrator import scenario as scn
-from orchestrator.compiled import DIRECT, Native, address
+from orchestrator.compiled_loop import DIRECT, Native, address
 from orchestrator.master import Master
 from orchestrator.results import Recorder
-from orchestrator.system import StepError, Unit, make_units
+from orchestrator.units import StepError, Unit, make_units
 from orchestrator.wiring import signature, wire
 from uvms._jit import pointer
 

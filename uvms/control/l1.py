@@ -39,9 +39,9 @@ import numpy as np
 
 from .. import dynamics as dyn
 from .._jit import njit
+from ..checks import ParameterError
 from ..model import Model
-from ..parameters import param
-from ..params import ParameterError
+from ..parameter_table import param
 from . import shared
 from .shared import Command, Inputs, check_positive_vector, tracking_error
 

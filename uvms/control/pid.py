@@ -36,7 +36,7 @@ from .. import dynamics as dyn
 from .._cfuncs import SIGNATURE, table
 from .._jit import cfunc, njit
 from ..model import Model
-from ..parameters import param
+from ..parameter_table import param
 from ..steps import DEFER, N_INPUTS, TS, _due, _end, arg, controller_arrays
 from . import shared
 from .components import Controller
