@@ -121,27 +121,34 @@ JUNK = st.recursive(LEAF, lambda inner: st.one_of(
     max_leaves=8)
 
 
-def _known_keys() -> dict:
+def _known_keys() -> tuple[dict, dict]:
     """section -> the numeric keys a scenario may set there (the component parameter
-    tables), for mutations that get past the structure checks into the ranges."""
-    from orchestrator.scenario import DELAYS, DERIVED
+    tables), for mutations that get past the structure checks into the ranges; and
+    controller.type -> its controller's keys (a gentle mutation of [controller] sets a key
+    of the document's own controller, so that adding a controller to the table of kinds
+    does not turn the other controllers' cases into unknown-key refusals)."""
+    from orchestrator.scenario import DELAYS, DERIVED, LAWS
     from uvms.components import COMPONENTS
     keys = {"": ["duration", "step", "seed", "settling_time"], "outputs": ["interval"],
             "nominal": ["rho", "mass_scale"], "uncertainty": ["delta_rho", "delta_M"],
             "delay": list(DELAYS)}          # the delay components' one section
+    laws = {kind: law for law, kind in LAWS.items()}
+    per_law = {}
     for kind, cls in COMPONENTS.items():
         if kind.startswith("delay_"):
             continue
         comp = cls("jason_puma")
         section = "controller" if kind.startswith("controller") else kind
         names = [p.name for p in comp.PARAMETERS] + list(comp.inputs) + ["rate"]
+        names = [k for k in names if k not in DERIVED.get(section, ())]
+        if kind in laws:
+            per_law[laws[kind]] = names
         keys.setdefault(section, [])
-        keys[section] += [k for k in names if k not in keys[section]
-                          and k not in DERIVED.get(section, ())]
-    return keys
+        keys[section] += [k for k in names if k not in keys[section]]
+    return keys, per_law
 
 
-KNOWN = _known_keys()
+KNOWN, KNOWN_BY_LAW = _known_keys()
 
 
 def _paths(node, prefix=()):
@@ -178,7 +185,12 @@ def mutate(doc: dict, data, gentle: bool = False) -> str:
     op = data.draw(st.sampled_from(ops))
     if op == "parameter":                      # a known key of a scenario
         section = data.draw(st.sampled_from(sorted(KNOWN)))
-        k = data.draw(st.sampled_from(KNOWN[section]))
+        ctrl = doc.get("controller")
+        law = ctrl.get("type", "fbl") if isinstance(ctrl, dict) else None
+        choices = KNOWN[section]
+        if gentle and section == "controller" and law in KNOWN_BY_LAW:
+            choices = KNOWN_BY_LAW[law]
+        k = data.draw(st.sampled_from(choices))
         table = doc if not section else doc.setdefault(section, {})
         if not isinstance(table, dict):
             return "parameter: section replaced earlier"
@@ -288,7 +300,7 @@ def test_fuzz_run(tmp_path):
     def case(data):
         n[0] += 1
         path = write_case(data, tmp_path, n[0], kinds=("scenario",),
-                          gentle=data.draw(st.sampled_from([True, True, False])))
+                          gentle=data.draw(st.sampled_from([True, True, True, False])))
         argv = ["run", str(path), "--backend", "direct", "--duration", "0.01",
                 "--no-figures", "--quiet", "--force", "--out", str(tmp_path / f"out{n[0]}")]
         code, out, err = run_cli(argv)
