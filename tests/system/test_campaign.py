@@ -63,9 +63,9 @@ BAD = [
      "sample 0000-00 (uncertainty.delta_M = -1.71244518676151"),
     ({"factors": {"plant": {"drag_sclae": {"grid": [1.0]}}}},
      "unknown scenario key plant.drag_sclae"),
-    ({"factors": {"controller": {"type": {"grid": ["fbl", "pid"]}}}},
-     "sample 0000-01 (controller.type = pid) is not a valid scenario: scenario key "
-     "controller.type = 'pid': allowed values are 'fbl', 'smc', 'l1'"),
+    ({"factors": {"controller": {"type": {"grid": ["fbl", "mpc"]}}}},
+     "sample 0000-01 (controller.type = mpc) is not a valid scenario: scenario key "
+     "controller.type = 'mpc': allowed values are 'fbl', 'smc', 'l1', 'pid'"),
     ({"scenario": {}}, "scenario key settling_time = 10 s >= duration = 0.5 s"),
 ]
 

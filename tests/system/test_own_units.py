@@ -162,7 +162,7 @@ BAD = [
     (lambda d: d["controllers"]["pd"].update(colour="red"),
      "unknown scenario key controllers.pd.colour"),
     (lambda d: d["controller"].update(type="pq"),
-     "scenario key controller.type = 'pq': allowed values are 'fbl', 'smc', 'l1', 'pd'"),
+     "scenario key controller.type = 'pq': allowed values are 'fbl', 'smc', 'l1', 'pid', 'pd'"),
     (lambda d: d.update(connections=[{"from": "plant.eta", "to": "controller.pose_rate"}]),
      "scenario key connections[1]: from = 'plant.eta' to 'controller.pose_rate': eta[1] is "
      "in m, pose_rate[1] in m/s; only signals of the same units connect"),

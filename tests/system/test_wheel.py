@@ -24,6 +24,8 @@ from pathlib import Path
 
 import pytest
 
+from uvms.kinds import KINDS
+
 ROOT = Path(__file__).resolve().parents[2]
 
 #: a user's scenario, written in their own folder: MARES, FBL, the helix, 2 s
@@ -153,7 +155,7 @@ def test_build_run_demo_and_campaign_from_the_installed_package(user, fmu_dir):
     r = _run([exe, "build", "--preset", "mares", "--out", "fmus"], user)
     assert r.returncode == 0, r.stdout + r.stderr
     built = sorted(p.name for p in (user["work"] / "fmus" / "mares").glob("*.fmu"))
-    assert len(built) == 8, built
+    assert built == sorted(f"{kind}.fmu" for kind in KINDS), built
     (user["work"] / "helix.toml").write_text(SCENARIO)
     r = _run([exe, "run", "helix.toml", "--fmu-dir", "fmus", "--out", "run", "--quiet",
               "--no-figures"], user)

@@ -13,7 +13,6 @@ import os
 import shutil
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -221,7 +220,6 @@ def test_bad_input_exit_2_with_one_line_naming_the_key(tmp_path, monkeypatch, ca
                                                        scenario, messages):
     monkeypatch.chdir(tmp_path)         # whatever a case might touch, it is not the checkout
     path = _write(tmp_path, case_id, scenario)
-    t0 = time.perf_counter()
     for argv in (["check", str(path)],
                  ["run", str(path), "--backend", "direct", "--no-figures", "--quiet",
                   "--out", str(tmp_path / "out")]):
@@ -232,8 +230,9 @@ def test_bad_input_exit_2_with_one_line_naming_the_key(tmp_path, monkeypatch, ca
         for m in messages:
             assert m in err, (m, err)
         assert "Traceback" not in err + out and "internal error" not in err
-    assert not (tmp_path / "out").exists()              # refused before anything ran
-    assert time.perf_counter() - t0 < 30                  # at validation, not by running
+    # refused at validation, before anything ran (no run folder: no wall-clock bound, which
+    # a loaded machine broke: 34 s for the two commands at load 6)
+    assert not (tmp_path / "out").exists()
 
 
 def test_a_self_connection_with_matching_units_is_allowed_when_asked_for(tmp_path):
