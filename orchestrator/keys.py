@@ -58,23 +58,20 @@ def parse_toml(text: str, what: str, path, error=None) -> dict:
     found = input_files.toml_depth(text)
     if found > input_files.MAX_TOML_DEPTH:
         raise error(_too_deep(what, path, found))
-    try:
-        data = tomllib.loads(text)
-    except RecursionError:
-        raise error(_too_deep(what, path, None)) from None
-    found = input_files.depth(data)
-    if found > input_files.MAX_TOML_DEPTH:
-        raise error(_too_deep(what, path, found))
-    return data
+    return _bounded(tomllib.loads, text, what, path, error)
 
 
 def parse_json(text: str, what: str, path, error=None):
     """``json.loads(text)`` with the nesting bound of TOML files; a ValueError (not JSON)
     is left to the caller to word."""
     import json
-    error = error or ScenarioError
+    return _bounded(json.loads, text, what, path, error or ScenarioError)
+
+
+def _bounded(parse, text: str, what: str, path, error):
+    """``parse(text)``, its nesting checked against the bound of TOML files."""
     try:
-        data = json.loads(text)
+        data = parse(text)
     except RecursionError:
         raise error(_too_deep(what, path, None)) from None
     found = input_files.depth(data)
