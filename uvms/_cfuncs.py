@@ -1,7 +1,8 @@
 """The C entry points of the compiled component steps (uvms.steps): ``int32_t
 step(int64_t *args, double t, double h)`` per compiled step (uvms.kinds says which kind
 uses which), each compiled (or loaded from the compile cache) the first time its address
-is asked for (``steps.address``); importing uvms compiles none of them."""
+is asked for (``address``, which ``Component.step_address`` calls); importing uvms
+compiles none of them."""
 
 from __future__ import annotations
 

@@ -36,7 +36,7 @@ import functools
 
 import numpy as np
 
-from . import steps
+from . import _cfuncs, steps
 from .checks import ParameterError, check_scalar
 from .kinds import step_function
 from .parameter_table import Parameter
@@ -113,7 +113,7 @@ class Component:
     def step_address(self) -> int:
         """The address of this kind's compiled step (C ABI, uvms.steps), 0 if it has none
         or the component is not initialised."""
-        return steps.address(self.kind) if self._step_fn is not None else 0
+        return _cfuncs.address(self.kind) if self._step_fn is not None else 0
 
     def _kernel_arrays(self):
         """The arrays of this kind's compiled step, in uvms.steps' order; None: no

@@ -22,6 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ._jit import njit
 from .checks import ParameterError, check_code, check_scalar, fields_from_mapping
 from .parameter_table import param
 
@@ -43,6 +44,60 @@ MAX_RATE_RATIO = 1e4
 #: hold_time in mode 2): each is a Python-level draw (~2 us), and samples between two
 #: communication points are never seen, so more only cost time
 MAX_SAMPLES_PER_STEP = 1000
+
+# ---- the compiled sample (uvms.steps' disturbance_step and DisturbanceGenerator run it) --
+# enumeration codes the kernels compare with
+_OFF, _FILTERED, _HELD, _CONSTANT = (float(MODES.index(m)) for m in
+                                     ("off", "filtered", "held", "constant"))
+# params layout (Disturbance._kernel_arrays): mode, mean, sigma, rate, grid_eps, then the
+# filter (A row-major (4), B (2), C (2), D) and the per-channel gain (N)
+D_MODE, D_MEAN, D_SIGMA, D_RATE, D_EPS, D_A, D_B, D_C, D_D, D_GAIN = 0, 1, 2, 3, 4, 5, 9, 11, 13, 14
+# state layout: the current sample index k, the next unread row of ``noise``, the rows
+# in it, then w (N) and the filter state x (2 N, row-major (2, N))
+S_K, S_ROW, S_ROWS, S_W = 0, 1, 2, 3
+
+
+@njit
+def disturbance_advance(p, state, noise, k):
+    """Advance the sample index towards k, consuming one row of pre-drawn unit normals
+    per sample and stopping at the last row drawn (the callers check there are enough:
+    the compiled step defers, the generator refills; tests/oracles.py has the array
+    form)."""
+    N = (state.shape[0] - S_W) // 3
+    w, x = state[S_W:S_W + N], state[S_W + N:S_W + 3 * N]
+    mode = p[D_MODE]
+    A00, A01, A10, A11 = p[D_A], p[D_A + 1], p[D_A + 2], p[D_A + 3]
+    B0, B1, C0, C1, D = p[D_B], p[D_B + 1], p[D_C], p[D_C + 1], p[D_D]
+    row = int(state[S_ROW])
+    while state[S_K] < k and row < state[S_ROWS]:      # never past the rows drawn
+        state[S_K] += 1.0
+        e = noise[row * N:(row + 1) * N]
+        row += 1
+        if mode == _FILTERED:
+            for i in range(N):
+                x0, x1 = x[i], x[N + i]
+                w[i] = (C0 * x0 + C1 * x1) + D * e[i]
+                x[i] = (A00 * x0 + A01 * x1) + B0 * e[i]
+                x[N + i] = (A10 * x0 + A11 * x1) + B1 * e[i]
+        else:
+            for i in range(N):
+                w[i] = e[i]
+    state[S_ROW] = row
+
+
+@njit
+def disturbance_value(p, state, out):
+    N = out.shape[0]
+    mode = p[D_MODE]
+    if mode == _OFF:
+        for i in range(N):
+            out[i] = 0.0
+    elif mode == _CONSTANT:
+        for i in range(N):
+            out[i] = p[D_GAIN + i] * p[D_MEAN]
+    else:
+        for i in range(N):
+            out[i] = p[D_GAIN + i] * (p[D_MEAN] + p[D_SIGMA] * state[S_W + i])
 #: largest seed: an FMI 2.0 Integer is a 32-bit signed int
 MAX_SEED = 2**31 - 1
 _GRID_EPS = 1e-6   # fraction of a sample: t within 1e-8 s of a grid point counts as on it
@@ -155,15 +210,13 @@ class DisturbanceGenerator:
     on both paths; tests/oracles.py has its readable array form (the tests compare)."""
 
     def __init__(self, params: DisturbanceParams, ndof: int):
-        from . import steps
-        self._steps = steps
         self.p = params
         self.n = ndof
         self.gain = np.asarray(params.gain, dtype=float)
         self.sigma = math.sqrt(params.variance)
         self.rng = np.random.Generator(np.random.PCG64(params.seed))
-        self.state = np.zeros(steps.S_W + 3 * ndof)
-        self.state[steps.S_K] = -1.0          # index of the current sample (-1: none yet)
+        self.state = np.zeros(S_W + 3 * ndof)
+        self.state[S_K] = -1.0          # index of the current sample (-1: none yet)
         self.noise = np.zeros(NOISE_ROWS * ndof)
         A, B, C, D = np.zeros((2, 2)), np.zeros(2), np.zeros(2), 0.0     # no filter
         if params.mode == 1:
@@ -180,38 +233,37 @@ class DisturbanceGenerator:
 
     @property
     def k(self) -> int:
-        return int(self.state[self._steps.S_K])
+        return int(self.state[S_K])
 
     @property
     def w(self) -> np.ndarray:
         """Unit-variance noise of the current sample (N,)."""
-        return self.state[self._steps.S_W:self._steps.S_W + self.n]
+        return self.state[S_W:S_W + self.n]
 
     @property
     def x(self) -> np.ndarray:
         """The filter state (2, N) (mode filtered)."""
-        S_W, n = self._steps.S_W, self.n
+        n = self.n
         return self.state[S_W + n:S_W + 3 * n].reshape(2, n)
 
     def _refill(self) -> None:
         """Keep the unread rows, draw the rest of the buffer."""
-        st, n = self._steps, self.n
-        row, rows = int(self.state[st.S_ROW]), int(self.state[st.S_ROWS])
+        n = self.n
+        row, rows = int(self.state[S_ROW]), int(self.state[S_ROWS])
         left = rows - row
         self.noise[:left * n] = self.noise[row * n:rows * n]
         self.noise[left * n:] = self.rng.standard_normal((NOISE_ROWS - left) * n)
-        self.state[st.S_ROW], self.state[st.S_ROWS] = 0.0, NOISE_ROWS
+        self.state[S_ROW], self.state[S_ROWS] = 0.0, NOISE_ROWS
 
     def _advance_to(self, k: int) -> None:
         """To sample k, refilling as often as the gap needs (a late start time or a jump
         forward can span more samples than the rows drawn ahead)."""
-        st = self._steps
         while True:
-            left = int(self.state[st.S_ROWS] - self.state[st.S_ROW])
+            left = int(self.state[S_ROWS] - self.state[S_ROW])
             if k - self.k <= left:
-                st.disturbance_advance(self.packed, self.state, self.noise, k)
+                disturbance_advance(self.packed, self.state, self.noise, k)
                 return
-            st.disturbance_advance(self.packed, self.state, self.noise, self.k + left)
+            disturbance_advance(self.packed, self.state, self.noise, self.k + left)
             self._refill()
 
     def value(self, t: float, out: np.ndarray) -> None:
@@ -226,7 +278,7 @@ class DisturbanceGenerator:
                                  "go back)")
             if k > self.k:
                 self._advance_to(k)
-        self._steps.disturbance_value(self.packed, self.state, out)
+        disturbance_value(self.packed, self.state, out)
 
     def get_state(self):
         return {"state": self.state.copy(), "noise": self.noise.copy(),

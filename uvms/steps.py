@@ -47,7 +47,19 @@ from .control import l1 as l1_law
 from .control import smc as smc_law
 from .control.l1 import L1_STATE
 from .control.shared import law_scratch, split_inputs, work_views
-from .disturbance import MAX_SAMPLES_PER_STEP, MODES
+from .disturbance import (  # the disturbance's layouts and sample kernels, beside its law
+    _FILTERED,
+    _HELD,
+    D_EPS,
+    D_MODE,
+    D_RATE,
+    MAX_SAMPLES_PER_STEP,
+    S_K,
+    S_ROW,
+    S_ROWS,
+    disturbance_advance,
+    disturbance_value,
+)
 from .kinds import KINDS
 
 OK, DEFER = 0, 1
@@ -64,9 +76,8 @@ ARGS = {name: kind.args for name, kind in KINDS.items()}
 TIME, NEXT_SAMPLE, TS, TS_FIXED, H_CHECKED = range(5)
 CLOCK_SIZE = 5
 
-# enumeration codes the steps compare with, from the tables that name them
-_OFF, _FILTERED, _HELD, _CONSTANT = (float(MODES.index(m)) for m in
-                                     ("off", "filtered", "held", "constant"))
+# enumeration codes the steps compare with, from the tables that name them (the
+# disturbance's: uvms.disturbance)
 
 
 def pack(table: np.ndarray, arrays) -> None:
@@ -83,12 +94,6 @@ def pack(table: np.ndarray, arrays) -> None:
                              f"not {a.dtype} with flags {a.flags}")
         table[1 + 2 * k] = a.ctypes.data
         table[2 + 2 * k] = a.size
-
-
-def address(kind: str) -> int:
-    """The address of ``kind``'s C entry point (compiles or loads it on first use)."""
-    from . import _cfuncs
-    return _cfuncs.address(kind)
 
 
 # ---- reading an argument table inside compiled code ---------------------------------------
@@ -169,57 +174,6 @@ def reference_step(args, t, h):
 
 
 # ---- the disturbance ----------------------------------------------------------------------
-# params layout (Disturbance._kernel_arrays): mode, mean, sigma, rate, grid_eps, then the
-# filter (A row-major (4), B (2), C (2), D) and the per-channel gain (N)
-D_MODE, D_MEAN, D_SIGMA, D_RATE, D_EPS, D_A, D_B, D_C, D_D, D_GAIN = 0, 1, 2, 3, 4, 5, 9, 11, 13, 14
-# state layout: the current sample index k, the next unread row of ``noise``, the rows
-# in it, then w (N) and the filter state x (2 N, row-major (2, N))
-S_K, S_ROW, S_ROWS, S_W = 0, 1, 2, 3
-
-
-@njit
-def disturbance_advance(p, state, noise, k):
-    """Advance the sample index towards k, consuming one row of pre-drawn unit normals
-    per sample and stopping at the last row drawn (the callers check there are enough:
-    the compiled step defers, the generator refills; tests/oracles.py has the array
-    form)."""
-    N = (state.shape[0] - S_W) // 3
-    w, x = state[S_W:S_W + N], state[S_W + N:S_W + 3 * N]
-    mode = p[D_MODE]
-    A00, A01, A10, A11 = p[D_A], p[D_A + 1], p[D_A + 2], p[D_A + 3]
-    B0, B1, C0, C1, D = p[D_B], p[D_B + 1], p[D_C], p[D_C + 1], p[D_D]
-    row = int(state[S_ROW])
-    while state[S_K] < k and row < state[S_ROWS]:      # never past the rows drawn
-        state[S_K] += 1.0
-        e = noise[row * N:(row + 1) * N]
-        row += 1
-        if mode == _FILTERED:
-            for i in range(N):
-                x0, x1 = x[i], x[N + i]
-                w[i] = (C0 * x0 + C1 * x1) + D * e[i]
-                x[i] = (A00 * x0 + A01 * x1) + B0 * e[i]
-                x[N + i] = (A10 * x0 + A11 * x1) + B1 * e[i]
-        else:
-            for i in range(N):
-                w[i] = e[i]
-    state[S_ROW] = row
-
-
-@njit
-def disturbance_value(p, state, out):
-    N = out.shape[0]
-    mode = p[D_MODE]
-    if mode == _OFF:
-        for i in range(N):
-            out[i] = 0.0
-    elif mode == _CONSTANT:
-        for i in range(N):
-            out[i] = p[D_GAIN + i] * p[D_MEAN]
-    else:
-        for i in range(N):
-            out[i] = p[D_GAIN + i] * (p[D_MEAN] + p[D_SIGMA] * state[S_W + i])
-
-
 @njit
 def disturbance_step(args, t, h):
     blk, clock, p, state, noise = (arg(args, 0), arg(args, 1), arg(args, 2), arg(args, 3),

@@ -2,8 +2,7 @@
 
 (a) no import cycle among the modules of uvms/, orchestrator/ and analysis/, counting the
     imports inside functions (a late import is still an import: a cycle hidden in a
-    function is a cycle), but the few edges of ``LATE_EDGES``, each with its reason; and
-    none at all among the module-level imports (what runs when a module is imported);
+    function is a cycle), and so none among the module-level imports (what runs when a module is imported);
 (b) nothing outside orchestrator/fmi.py uses a private (``_underscore``) name that fmi
     defines (its module's or its objects'): the FMI host layer owns every status check and buffer;
 (c) the core (uvms/) imports no fmpy, pythonfmu or python-control.
@@ -103,22 +102,11 @@ def find_cycle(graph: dict[str, set[str]]) -> list[str] | None:
 
 #: the packages whose modules form one import graph
 PACKAGES = ("uvms", "orchestrator", "analysis")
-#: (importer, imported) -> why this import, made inside a function, closes a cycle that is
-#: kept. Each must be a late import (a module-level one would fail at import time) on a
-#: cycle of the graph (an entry that no longer closes one is removed).
-LATE_EDGES = {
-    ("uvms.steps", "uvms._cfuncs"):
-        "steps.address loads a kind's C entry point on first use, and _cfuncs wraps steps' "
-        "kernels (it imports steps). Not kept for start-up time (importing _cfuncs compiles "
-        "nothing): kept while branch d1 reworks uvms/steps.py; the cut is uvms/component.py "
-        "asking _cfuncs.address for its entry, and steps.address gone",
-    ("uvms.disturbance", "uvms.steps"):
-        "DisturbanceGenerator takes its state layout (S_K, S_W) and its compiled advance "
-        "from steps, which takes MODES and MAX_SAMPLES_PER_STEP from disturbance. Not kept "
-        "for start-up time (every component imports steps): kept while branch d1 reworks "
-        "uvms/steps.py; the cut is the layout named beside its law (issue 26 D2), imported "
-        "by steps",
-}
+# No allow-list: the graph of every import, those inside functions included, has no cycle
+# (the two late edges the core had, steps -> _cfuncs and disturbance -> steps, were cut:
+# the component asks _cfuncs for its C entry; the disturbance's layouts and sample kernels
+# live beside its law, imported by steps). A late import kept for start-up time that
+# closes a cycle would need one, with its reason.
 
 
 def _graph(*, top_level: bool) -> dict[str, set[str]]:
@@ -127,38 +115,13 @@ def _graph(*, top_level: bool) -> dict[str, set[str]]:
 
 
 def test_no_import_cycle_counting_imports_inside_functions():
-    graph = _graph(top_level=False)
-    for a, b in LATE_EDGES:
-        graph[a].discard(b)
-    cycle = find_cycle(graph)
+    cycle = find_cycle(_graph(top_level=False))
     assert cycle is None, "import cycle: " + " -> ".join(cycle)
 
 
 def test_no_import_cycle_among_module_level_imports():
     cycle = find_cycle(_graph(top_level=True))
     assert cycle is None, "import cycle: " + " -> ".join(cycle)
-
-
-def _reaches(graph: dict[str, set[str]], start: str, goal: str) -> bool:
-    seen, todo = set(), [start]
-    while todo:
-        n = todo.pop()
-        if n == goal:
-            return True
-        if n not in seen:
-            seen.add(n)
-            todo.extend(graph.get(n, ()))
-    return False
-
-
-@pytest.mark.parametrize("edge", sorted(LATE_EDGES), ids=" -> ".join)
-def test_each_kept_edge_is_a_late_import_that_closes_a_cycle(edge):
-    a, b = edge
-    every, top = _graph(top_level=False), _graph(top_level=True)
-    assert b in every[a], f"{a} no longer imports {b}: remove it from LATE_EDGES"
-    assert b not in top[a], f"{a} imports {b} at module level"
-    assert _reaches(every, b, a), f"{a} -> {b} closes no cycle: remove it from LATE_EDGES"
-    assert len(LATE_EDGES[edge]) > 40                  # a reason, not a placeholder
 
 
 def test_the_cycle_finder_finds_one():
