@@ -2,7 +2,8 @@
 
 (a) no import cycle among the modules of uvms/, orchestrator/ and analysis/, counting the
     imports inside functions (a late import is still an import: a cycle hidden in a
-    function is a cycle), and so none among the module-level imports (what runs when a module is imported);
+    function is a cycle), and so none among the module-level imports (what runs when a
+    module is imported);
 (b) nothing outside orchestrator/fmi.py uses a private (``_underscore``) name that fmi
     defines (its module's or its objects'): the FMI host layer owns every status check and buffer;
 (c) the core (uvms/) imports no fmpy, pythonfmu or python-control.
