@@ -175,25 +175,13 @@ def _forward_pass(P, R, eta, zeta, ws, N):
             r0 = a0 * cq + a1 * sq
             r1 = -a0 * sq + a1 * cq
             r2 = P[o + O_RFIX + 3 * r + 2]
-            for s in range(3):
-                ws[c + W_RPC + 3 * r + s] = (r0 * P[o + O_RLINK + s]
-                                             + r1 * P[o + O_RLINK + 3 + s]
-                                             + r2 * P[o + O_RLINK + 6 + s])
-            ws[c + W_PPC + r] = P[o + O_PFIX + r] + (r0 * P[o + O_PLINK]
-                                                     + r1 * P[o + O_PLINK + 1]
-                                                     + r2 * P[o + O_PLINK + 2])
+            _compose_row(r0, r1, r2, P, o + O_RLINK, P, o + O_PLINK, P[o + O_PFIX + r],
+                         ws, c + W_RPC + 3 * r, c + W_PPC + r)
         # NED orientation and position
         for r in range(3):
-            pr0 = ws[p + W_RN + 3 * r]
-            pr1 = ws[p + W_RN + 3 * r + 1]
-            pr2 = ws[p + W_RN + 3 * r + 2]
-            for s in range(3):
-                ws[c + W_RN + 3 * r + s] = (pr0 * ws[c + W_RPC + s]
-                                            + pr1 * ws[c + W_RPC + 3 + s]
-                                            + pr2 * ws[c + W_RPC + 6 + s])
-            ws[c + W_PN + r] = ws[p + W_PN + r] + (pr0 * ws[c + W_PPC]
-                                                   + pr1 * ws[c + W_PPC + 1]
-                                                   + pr2 * ws[c + W_PPC + 2])
+            _compose_row(ws[p + W_RN + 3 * r], ws[p + W_RN + 3 * r + 1],
+                         ws[p + W_RN + 3 * r + 2], ws, c + W_RPC, ws, c + W_PPC,
+                         ws[p + W_PN + r], ws, c + W_RN + 3 * r, c + W_PN + r)
         # motion transform parent -> child: w_c = R^T w_p ; v_c = R^T (v_p + w_p x ppc)
         _transform_motion(ws, c, ws, p + W_V, ws, c + W_V)
         _transform_motion(ws, c, ws, p + W_A, ws, c + W_A)
@@ -212,6 +200,16 @@ def _forward_pass(P, R, eta, zeta, ws, N):
         ws[c + W_A + 3] += w1 * sa2 - w2 * sa1
         ws[c + W_A + 4] += w2 * sa0 - w0 * sa2
         ws[c + W_A + 5] += w0 * sa1 - w1 * sa0
+
+
+@njit
+def _compose_row(r0, r1, r2, R, oR, t, ot, base, out, o_row, o_point):
+    """Row r of a frame composition: (r0, r1, r2), row r of a rotation, times the row-major
+    3 x 3 ``R[oR:oR + 9]`` into ``out[o_row:o_row + 3]``, and ``base`` + that row times the
+    vector ``t[ot:ot + 3]`` into ``out[o_point]``."""
+    for s in range(3):
+        out[o_row + s] = r0 * R[oR + s] + r1 * R[oR + 3 + s] + r2 * R[oR + 6 + s]
+    out[o_point] = base + (r0 * t[ot] + r1 * t[ot + 1] + r2 * t[ot + 2])
 
 
 @njit
