@@ -21,8 +21,9 @@ def cmd_demo(args: argparse.Namespace) -> int:
     experiments, which every controller can hold), FBL, SMC, L1 and PID, 60 s each, in
     parallel processes; print the comparison table and a line on what it shows.
     Same as `uvms-cosim grid scenarios/demo_grid.toml --out results/demo`. The first
-    call builds the 9 MARES FMUs (about 1.5 minutes on 2 cores); `make demo` took 4 min
-    24 s on a clean clone (the set-up, that build and the grid), `make test` 31 min (959 tests).
+    call builds the 9 MARES FMUs (about 1.5 minutes on 2 cores); `make demo` took 2 min
+    22 s on a clean clone (that build and the grid, the venv in place), `make test` 22 min
+    (1087 tests).
     """
     ns = argparse.Namespace(spec=str(SCENARIOS_DIR / "demo_grid.toml"),
                             out=args.out, jobs=args.jobs, force=args.force,
