@@ -7,8 +7,8 @@ folder is read-only (an FMU extracted into a read-only place, a system install),
 falls back to ``~/.cache/numba``; if that is unusable too, decorating with ``cache=True``
 raises ``RuntimeError: cannot cache function ...: no locator available``. We then point
 numba at a fresh temporary folder seeded with any shipped cache files, and as a last
-resort compile without caching (correct, only slower to start). See spec/FMI.md,
-"Speed of the core inside an FMU".
+resort compile without caching (correct, only slower to start). docs/fmus.md says what
+each FMU ships of this cache.
 """
 
 from __future__ import annotations

@@ -1,5 +1,5 @@
 """Feedback linearisation (computed torque) [Fossen 2021 ch. 12; thesis §6.1 corrected:
-the sign of eq. 6.3 and the earth-frame terms, CONTROL.md §1 and §6].
+the sign of eq. 6.3 and the earth-frame terms, docs/thesis.md#errata].
 
 ``u = eta_d_ddot - K_d e_dot - K_p e``, ``tau_e = M_e_hat u + n_e_hat(eta, eta_dot)``:
 with an exact model the error obeys ``e_ddot + K_d e_dot + K_p e = 0``.

@@ -1,5 +1,5 @@
 """L1 adaptive control on top of nominal inversion [Hovakimyan & Cao 2010, ch. 2-3;
-Xargay, Hovakimyan & Cao, ACC 2010; CONTROL.md §3 with its errata §6].
+Xargay, Hovakimyan & Cao, ACC 2010; docs/controllers.md, errata in docs/thesis.md].
 
 ``tau_e = M_e_hat (u_n + u_ad) + n_e_hat``, ``u_n = eta_d_ddot - K_p e - K_d e_dot``.
 Per DOF i, with x_i = [e_i, e_dot_i], A_m = [[0, 1], [-k_p, -k_d]], b = [0, 1]:

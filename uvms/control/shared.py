@@ -3,10 +3,10 @@ inversion ``tau_e = M_e acc + n_e``, the body-frame command (J^T, saturation), t
 baseline's Lyapunov solution, the checks of gains and sample times (the projection
 operator is L1's: uvms.control.l1).
 
-Conventions (spec/CONTROL.md): ``e = eta - eta_d`` with every angular entry (index >= 3:
+Conventions (docs/controllers.md): ``e = eta - eta_d`` with every angular entry (index >= 3:
 Euler angles and joints) wrapped to (-pi, pi]; ``e_dot = eta_dot - eta_d_dot``. The
 controllers compute an earth-frame command ``tau_e`` and send ``tau = J^T tau_e``
-(MODEL.md §1), saturated elementwise to the actuator limits.
+(docs/model.md), saturated elementwise to the actuator limits.
 
 One source per law: each law's sample is a compiled kernel (its module's ``sample``) over
 the packed inputs (``Inputs.packed``: the layout of a controller's inputs in its signal
@@ -179,7 +179,7 @@ def lyapunov_2x2(kp: np.ndarray, kd: np.ndarray) -> np.ndarray:
 def default_gains(ndof: int, zeta: float = 1.0, wn_vehicle: float = 0.5,
                   wn_joint: float = 2.0) -> tuple[np.ndarray, np.ndarray]:
     """K_p = w_n^2, K_d = 2 zeta w_n per DOF; w_n = 0.5 rad/s (vehicle), 2 rad/s (joints)
-    (CONTROL.md §1 [R])."""
+    (docs/controllers.md; [R])."""
     wn = np.full(ndof, wn_vehicle)
     wn[6:] = wn_joint
     return wn * wn, 2.0 * zeta * wn

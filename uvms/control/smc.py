@@ -1,6 +1,6 @@
 """Sliding-mode control with a boundary layer [Slotine & Li 1991 ch. 7 and 9; Fahimi 2008
 ch. 5; thesis §6.2, corrected: gains from *assumed* bounds, not the unknown true errors
-(CONTROL.md §2, §6)].
+(docs/controllers.md, docs/thesis.md#errata)].
 
 ``s = e_dot + Lambda e``, ``eta_r_dot = eta_d_dot - Lambda e``,
 ``tau_e = M_e_hat eta_r_ddot + n_e_hat(eta, eta_dot) - K_D s - K sat(s / Phi)``.
