@@ -22,7 +22,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     parallel processes; print the comparison table and a line on what it shows.
     Same as `uvms-cosim grid scenarios/demo_grid.toml --out results/demo`. The first
     call builds the 9 MARES FMUs (about 1.5 minutes on 2 cores); `make demo` took 2 min
-    22 s on a clean clone (that build and the grid, the venv in place), `make test` 22 min
+    22 s on a clean clone (that build and the grid, the venv in place), `make test` 20 min
     (1087 tests).
     """
     ns = argparse.Namespace(spec=str(SCENARIOS_DIR / "demo_grid.toml"),
